@@ -1,0 +1,22 @@
+# Two commands set up and run everything on a fresh machine:
+#   make run    - simulate the built-in default scenario end to end (writes out/default/)
+#   make test   - lint (ruff), type check (mypy) and the whole test suite (pytest)
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test bench
+$(STAMP): pyproject.toml
+	bash .ci/bootstrap $(VENV)
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/testbed run --out out/default
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+	$(BIN)/pytest -q
+
+bench: $(STAMP)
+	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
