@@ -1,1 +1,14 @@
 """sim package."""
+
+
+def _register_gym_envs() -> None:
+    """Register `relock/Warehouse-v0` and `relock/Lab-v0` (string entry points, lazy)."""
+    try:
+        from sim.envs import register_envs
+
+        register_envs()
+    except ImportError:  # gymnasium not installed: the envs are simply not registered
+        pass
+
+
+_register_gym_envs()

@@ -1,12 +1,239 @@
-"""The `testbed` command line."""
+"""The `testbed` command line.
 
+    testbed run [SCENARIO] --out DIR        the whole loop, tables, report.json, plots, .rrd
+    testbed simulate [SCENARIO] --out DIR   world + motion + reader files only
+    testbed slam DIR                        SLAM on a simulated DIR; prints ATE/RPE
+    testbed campaign [--out DIR]            every lab replica; Tables I-VI beside the paper's
+    testbed scenarios                       the built-in scenarios
+    testbed regress [--update]              fast regression subset against the baseline
+
+Bad input (unknown scenario, bad override, unwritable directory) prints one line on stderr
+and exits with status 2; nothing half-written is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
 import sys
+import time
+from pathlib import Path
+from typing import Any
+
+#: Exit status for bad input / a failed run, and for a detected regression.
+EXIT_ERROR = 2
+EXIT_REGRESSION = 1
+
+#: Where `testbed regress` finds the committed baseline (relative to the repository root).
+BASELINE = Path(__file__).resolve().parent.parent / "benchmarks" / "baseline" / "regression.json"
+
+
+#: Packages whose own exception types (ValueError / RuntimeError / OSError subclasses, one
+#: type per module by house rule) mean bad input or an unusable run, not a bug.
+_PROJECT = ("sim", "relock", "slam", "scenarios")
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    """Bad input or an unwritable output: reported in one line, without a traceback."""
+    if isinstance(exc, OSError):
+        return True
+    root = type(exc).__module__.split(".")[0]
+    return root in _PROJECT and isinstance(exc, ValueError | RuntimeError)
+
+
+def _message(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and not type(exc).__module__.startswith(("sim", "relock", "slam")):
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        return f"cannot write or read{where}: {exc.strerror or exc}"
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _overrides(items: list[str] | None) -> dict[str, Any]:
+    from sim.testbed import parse_override
+
+    return dict(parse_override(s) for s in (items or []))
+
+
+def _add_common(p: argparse.ArgumentParser, *, scenario: bool = True) -> None:
+    if scenario:
+        p.add_argument("scenario", nargs="?", default=None,
+                       help="built-in name or TOML path (default: the built-in default)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", dest="overrides",
+                   help="override a scenario field, dotted, TOML value (repeatable), "
+                        "e.g. --set duration_s=10 --set robot.speed_mps=0.1")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="testbed", description="ReLock Testbed: a simulated RFID "
+                                 "inventory robot scored against ground truth.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("run", help="the whole loop: simulate, SLAM, relock, evaluate, report")
+    _add_common(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="run directory (replaced)")
+    p.add_argument("--pose-source", choices=("slam", "gt"), default="slam",
+                   help="antenna poses from SLAM (default) or ground truth")
+    p.add_argument("--ci-threshold", type=float, default=1.0, metavar="METRES",
+                   help="CI95 half-width below which a tag is reliable (default 1.0)")
+    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
+
+    p = sub.add_parser("simulate", help="world, motion and reader; write the simulation files")
+    _add_common(p)
+    p.add_argument("--out", required=True, metavar="DIR", help="run directory (replaced)")
+
+    p = sub.add_parser("slam", help="SLAM on a simulated run directory; print ATE/RPE")
+    p.add_argument("dir", metavar="DIR")
+
+    p = sub.add_parser("campaign", help="every lab replica; Tables I-VI beside the paper's")
+    _add_common(p, scenario=False)
+    p.add_argument("--out", default="out/campaign", metavar="DIR",
+                   help="parent of one run directory per replica (default out/campaign)")
+    p.add_argument("--pose-source", choices=("slam", "gt"), default="slam")
+    p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
+    p.add_argument("--only", action="append", metavar="NAME",
+                   help="restrict to these replicas (repeatable)")
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    p = sub.add_parser("regress", help="fast end-to-end regression against the baseline")
+    p.add_argument("--update", action="store_true",
+                   help="rewrite the baseline with this run's figures (on purpose)")
+    p.add_argument("--baseline", type=Path, default=BASELINE, metavar="PATH")
+    p.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def _cmd_run(a: argparse.Namespace) -> int:
+    from sim import testbed
+
+    sc = testbed.load_scenario(a.scenario, _overrides(a.overrides))
+    rep = testbed.run(sc, a.out, pose_source=a.pose_source, progress=not a.no_progress,
+                      ci_threshold_m=a.ci_threshold, write_recording=not a.no_recording)
+    print(rep.tables)
+    print(f"\nwrote {rep.out_dir}/ (report.json, tables.txt, tags.csv, plots, "
+          f"{'' if a.no_recording else 'recording.rrd, '}trajectories, maps, read tables)")
+    return 0
+
+
+def _cmd_simulate(a: argparse.Namespace) -> int:
+    from sim import testbed
+
+    sc = testbed.load_scenario(a.scenario, _overrides(a.overrides))
+    out = testbed.simulate_to(sc, a.out, progress=not a.no_progress)
+    print(f"wrote {out}/ (reads.csv, reads_gt.csv, tags_truth.csv, trajectory_gt.tum, "
+          "odometry.tum, scans.npz, mounts.json, scenario.toml)")
+    return 0
+
+
+def _cmd_slam(a: argparse.Namespace) -> int:
+    from sim import testbed
+
+    t0 = time.perf_counter()
+    err = testbed.slam_dir(a.dir)
+    wall = time.perf_counter() - t0
+    print(f"wrote {a.dir}/ (trajectory_est.tum, map.pgm, map.yaml, map.ply) in {wall:.1f} s")
+    if err:
+        print(
+            f"ATE RMSE {err['ate_rmse_m'] * 100:.2f} cm (mean {err['ate_mean_m'] * 100:.2f}, "
+            f"max {err['ate_max_m'] * 100:.2f}; xy {err['ate_xy_rmse_m'] * 100:.2f} cm), "
+            f"heading RMSE {err['heading_rmse_deg']:.3f} deg, "
+            f"RPE({err['rpe_delta_s']:.1f} s) {err['rpe_trans_rmse_m'] * 100:.2f} cm, "
+            f"{err['n_poses']} poses"
+        )
+    return 0
+
+
+def lab_replicas() -> list[str]:
+    """Built-in scenarios that replicate the paper's lab campaign (all but warehouses)."""
+    import scenarios
+
+    return [n for n in scenarios.builtin() if "warehouse" not in n.lower()]
+
+
+def _cmd_campaign(a: argparse.Namespace) -> int:
+    from sim import evaluation, report, testbed
+
+    names = a.only or lab_replicas()
+    ov = _overrides(a.overrides)
+    scs = [testbed.load_scenario(n, ov) for n in names]  # fail fast on a bad name / override
+    out = Path(a.out)
+    report.ensure_writable(out / "probe")
+    runs = []
+    for sc in scs:
+        print(f"== {sc.name} ({sc.duration_s:.0f} s simulated)", file=sys.stderr)
+        rep = testbed.run(sc, out / sc.name, pose_source=a.pose_source,
+                          progress=not a.no_progress, write_recording=not a.no_recording)
+        runs.append(testbed._summary(rep.data))
+    text = evaluation.tables_text(runs)
+    print(text)
+    report.atomic_write_text(out / "campaign_tables.txt", text + "\n")
+    report.write_report(out / "campaign.json", {
+        "runs": {r.name: r.report for r in runs},
+    })
+    print(f"\nwrote {out}/ (one run directory per replica, campaign_tables.txt, campaign.json)")
+    return 0
+
+
+def _cmd_scenarios(a: argparse.Namespace) -> int:
+    import numpy as np
+
+    import scenarios
+    from sim import paper_tables
+
+    rows = []
+    for name in scenarios.builtin():
+        try:
+            sc = scenarios.load(name)
+            exp = paper_tables.experiment_of(name)
+            n_tags = len(scenarios.tag_layout(sc, np.random.default_rng(0)).ids)
+            rows.append((name, f"{sc.duration_s:.0f} s", f"{n_tags} tags",
+                         f"{exp[0]} \"{exp[1]}\"" if exp else "—", sc.description))
+        except Exception as exc:  # a broken built-in is listed, not fatal
+            rows.append((name, "?", "?", "?", f"(does not load: {_message(exc)})"))
+    default = getattr(scenarios, "DEFAULT", "default")
+    w = [max(len(r[k]) for r in rows) for k in range(4)] if rows else [0] * 4
+    print(f"built-in scenarios ('{default}' = {_default_name()}):")
+    for r in rows:
+        print("  " + "  ".join(r[k].ljust(w[k]) for k in range(4)) + "  " + r[4])
+    return 0
+
+
+def _default_name() -> str:
+    try:
+        from scenarios.loader import ALIASES, DEFAULT
+
+        return ALIASES.get(DEFAULT, DEFAULT)
+    except ImportError:
+        return "?"
+
+
+def _cmd_regress(a: argparse.Namespace) -> int:
+    from sim import testbed
+
+    ok, text = testbed.regress(a.baseline, update=a.update, progress=not a.no_progress)
+    print(text)
+    return 0 if ok else EXIT_REGRESSION
+
+
+COMMANDS = {
+    "run": _cmd_run, "simulate": _cmd_simulate, "slam": _cmd_slam, "campaign": _cmd_campaign,
+    "scenarios": _cmd_scenarios, "regress": _cmd_regress,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    print(f"testbed: '{' '.join(args) or '(no command)'}' is not built yet", file=sys.stderr)
-    return 2
+    """Entry point of the `testbed` console script; returns the exit status."""
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        return COMMANDS[args.command](args)
+    except Exception as exc:
+        if not _is_user_error(exc):
+            raise
+        print(f"testbed {args.command}: {_message(exc)}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print(f"testbed {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

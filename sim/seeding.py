@@ -9,4 +9,5 @@ STREAMS = ("layout", "odometry", "lidar", "reader", "slam", "relock", "faults", 
 def rngs(seed: int) -> dict[str, np.random.Generator]:
     """Generators keyed by component name, from `SeedSequence(seed).spawn`."""
     children = np.random.SeedSequence(seed).spawn(len(STREAMS))
-    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children, strict=True)}
+    pairs = zip(STREAMS, children, strict=True)
+    return {name: np.random.default_rng(child) for name, child in pairs}

@@ -1,0 +1,57 @@
+"""End-to-end speed of the testbed loop on the built-in default scenario.
+
+Prints wall time per phase (world, motion, reader, slam, relock, evaluate, write) and the
+loop's real-time factor (simulated seconds per wall second; target >= 20x on 2 cores).
+
+    .venv/bin/python benchmarks/e2e_speed.py [SCENARIO] [--set KEY=VALUE ...] [--no-write]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+
+from sim import testbed
+from sim.evaluation import PHASES
+
+TARGET_RTF = 20.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenario", nargs="?", default=None)
+    ap.add_argument("--set", action="append", dest="overrides", default=[])
+    ap.add_argument("--no-write", action="store_true", help="skip the run directory")
+    a = ap.parse_args(argv)
+    sc = testbed.load_scenario(a.scenario, dict(testbed.parse_override(s) for s in a.overrides))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = None if a.no_write else os.path.join(tmp, "run")
+        t0 = time.perf_counter()
+        rep = testbed.run(sc, out, progress=False)
+        wall = time.perf_counter() - t0
+    timing = rep.data["timing"]
+    ph = timing["phases_s"]
+    dur = float(sc.duration_s)
+    print(f"e2e speed: scenario {sc.name}, {dur:.1f} s simulated, "
+          f"{rep.data['counts']['n_reads']} reads, {rep.data['counts']['n_tags']} tags, "
+          f"{os.cpu_count()} CPUs")
+    for k in PHASES:
+        if k in ph:
+            print(f"  {k:<9} {ph[k]:8.2f} s   {dur / ph[k] if ph[k] > 0 else float('inf'):9.1f}x")
+    for m, tot in timing["locate_total_s"].items():
+        per = timing["locate_per_antenna_s"][m]
+        print(f"    relock {m:<6} fused call {tot:6.2f} s (fusion {timing['fusion_s'][m]:6.2f} s), "
+              f"per antenna " + ", ".join(f"{a}: {v:.2f}" for a, v in per.items()) + " s")
+    loop = timing["loop_s"]
+    rtf = dur / loop
+    print(f"  loop      {loop:8.2f} s   {rtf:9.1f}x real time (without writing outputs)")
+    print(f"  total     {wall:8.2f} s   {dur / wall:9.1f}x real time (with outputs)")
+    print(f"  target >= {TARGET_RTF:.0f}x: {'met' if rtf >= TARGET_RTF else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""Env steps per second of `RelockEnv`, as a ratio to gymnasium's `Ant-v5` in the same run.
+
+    python benchmarks/env_speed.py [--steps N] [--ant-steps N] [--no-full]
+
+One core (BLAS/OpenMP threads pinned to 1 before numpy loads). Ant-v5 takes random actions
+and resets on termination; RelockEnv drives a gentle left arc (v = max, ω = 0.2·max) so the
+reader and the incremental estimator have work, resetting at the time budget. Reported:
+steps/s (wall), the ratio to Ant-v5, and the simulated seconds per wall second.
+Targets (issue 7): fast mode ≥ 0.5× Ant-v5; full mode ≥ 100 steps/s.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+
+def ant_steps_per_s(n: int) -> float:
+    import gymnasium as gym
+
+    env = gym.make("Ant-v5")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset()
+    rate = n / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def relock_steps_per_s(env_id: str, n: int, **options) -> tuple[float, float, int]:
+    """(steps/s, simulated s per wall s, episodes) over n steps."""
+    from sim.envs import ENV_SPECS
+    from sim.envs.relock_env import RelockEnv
+
+    env = RelockEnv(**{**ENV_SPECS[env_id], **options})
+    env.reset(seed=0)
+    action = np.array([1.0, 0.2], np.float32)
+    episodes = 1
+    sim_s = 0.0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _, _, term, trunc, _ = env.step(action)
+        sim_s += env.cfg.decision_period_s
+        if term or trunc:
+            env.reset()
+            episodes += 1
+    wall = time.perf_counter() - t0
+    return n / wall, sim_s / wall, episodes
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=120, help="RelockEnv steps per case")
+    ap.add_argument("--ant-steps", type=int, default=3000)
+    ap.add_argument("--no-full", action="store_true", help="skip the full-fidelity case")
+    a = ap.parse_args()
+    ant = ant_steps_per_s(a.ant_steps)
+    print(f"Ant-v5 (gymnasium, MuJoCo)            {ant:9.1f} steps/s   1.000x")
+    cases = [
+        ("relock/Lab-v0", "fast", {}),
+        ("relock/Lab-v0", "fast, 0.25 s decisions", {"decision_period_s": 0.25}),
+        ("relock/Warehouse-v0", "fast", {}),
+    ]
+    if not a.no_full:
+        cases.append(("relock/Lab-v0", "full (physics + KISS-ICP)", {"fidelity": "full"}))
+    for env_id, label, opts in cases:
+        rate, rtf, eps = relock_steps_per_s(env_id, a.steps, **opts)
+        print(f"{env_id:<20} {label:<26} {rate:9.1f} steps/s {rate / ant:7.3f}x   "
+              f"({rtf:6.1f} sim-s per wall-s, {eps} episodes)")
+    print("targets: fast >= 0.5x Ant-v5; full >= 100 steps/s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

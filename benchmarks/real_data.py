@@ -1,0 +1,200 @@
+"""Phase ReLock on the paper group's real robot data: the paper's method beside ours.
+
+Reads ../shared/data/real/<dataset>/{reads.csv,truth.csv} (relative to the repository root) and
+prints, per dataset and antenna, a markdown table: the paper's method (per-antenna fit, plain
+CI sigma^2 (J^T J)^-1, CI < 1 m, k-means fusion) beside ours (joint fusion, calibrated CI of
+relock.calibration, with locate's plausibility and lack-of-fit checks): mean / median / p90
+error over all tags, tags reliable, mean error of the reliable ones, reliable tags > 1 m off,
+and CI95 coverage (all three axes inside the CI, an infinite CI covers).
+The paper's Tables I, II and VI ("Trajectory Planning of a Moving Robot Empowers 3D
+Localization of RFID Tags with a Single Antenna") are printed beside, for the same setups.
+
+    .venv/bin/python benchmarks/real_data.py
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import relock
+from relock.io import read_read_table
+
+REAL_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
+DATASETS = ("SBH_straight", "SBH_S", "SBH_V", "SBV_V")
+# (dataset, antenna) -> the paper's mean error [cm] with CI < 1 m (tags); fused: Table VI
+PAPER_CM = {
+    ("SBH_S", "1"): "43.5 (46/50)",
+    ("SBH_S", "2"): "51.6 (42/50)",
+    ("SBH_S", "fused"): "45.2",
+    ("SBH_V", "1"): "52.1 (50/50)",
+    ("SBH_V", "fused"): "50.0",
+    ("SBV_V", "1"): "51.5 (43/50)",
+    ("SBV_V", "2"): "42.2 (49/50)",
+    ("SBV_V", "3"): "37.2 (45/50)",
+    ("SBV_V", "4"): "39.7 (34/50)",
+    ("SBV_V", "fused"): "34.1",
+}
+METHODS = {"paper": {"fuse": "kmeans", "ci_method": "paper"},
+           "ours": {"fuse": "joint", "ci_method": "calibrated"}}
+FLOOR_Z_M = 0.0  # the SLAM map's floor: the antenna heights are measured from it
+
+
+def _locate():
+    fn = getattr(relock, "locate", None)
+    if fn is None:  # until relock/__init__ exports it
+        from relock.core import locate as fn
+    return fn
+
+
+def known_halfspace(ds: str):
+    """The paper "considered the half-space known": the horizontal banner lies below both
+    antennas (the boresights are horizontal, so no tilt tells). The vertical banner spans the
+    antenna heights: no prior (the solver's default)."""
+    from relock.core import LocateConfig
+    from relock.solver import SolverConfig
+
+    if ds.startswith("SBH"):
+        return LocateConfig(solver=SolverConfig(horizontal_side="below"), floor_z_m=FLOOR_Z_M)
+    return LocateConfig(floor_z_m=FLOOR_Z_M)
+
+
+def load_truth(ds: str) -> dict[str, np.ndarray]:
+    rows = (REAL_DIR / ds / "truth.csv").read_text().strip().splitlines()[1:]
+    out = {}
+    for r in rows:
+        tag, x, y, z = r.split(",")
+        out[tag] = np.array([float(x), float(y), float(z)])
+    return out
+
+
+def score(est, truth: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Per antenna id (and "fused"): error statistics [m], reliability and CI coverage."""
+    tag = np.asarray(est.tag).astype(str)
+    ant = np.asarray(est.antenna).astype(str)
+    xyz = np.stack([np.asarray(est.x), np.asarray(est.y), np.asarray(est.z)], axis=1)
+    ci = np.stack([np.asarray(est.ci_x), np.asarray(est.ci_y), np.asarray(est.ci_z)], axis=1)
+    rel = np.asarray(est.reliable).astype(bool)
+    t = np.stack([truth[k] for k in tag])
+    e = xyz - t
+    err = np.linalg.norm(e, axis=1)
+    err = np.where(np.isfinite(err), err, np.inf)
+    cov = np.all(np.abs(e) <= ci, axis=1) | np.all(np.isinf(ci), axis=1)
+    out = {}
+    for a in sorted(set(ant)):
+        m = ant == a
+        er, rl = err[m], rel[m]
+        fin = er[np.isfinite(er)]
+        out[a] = {
+            "n": int(m.sum()),
+            "mean": float(np.mean(fin)) if fin.size else np.nan,
+            "median": float(np.median(er)),
+            "p90": float(np.percentile(er, 90)),
+            "n_rel": int(rl.sum()),
+            "mean_rel": float(np.mean(er[rl])) if rl.any() else np.nan,
+            "bad_rel": int(np.sum(rl & (er > 1.0))),
+            "coverage": float(np.mean(cov[m])),
+            "coverage_rel": float(np.mean(cov[m][rl])) if rl.any() else np.nan,
+        }
+    return out
+
+
+def _cm(v: float) -> str:
+    return "—" if not np.isfinite(v) else f"{100 * v:.1f}"
+
+
+ABLATION = {
+    "plain (paper)": None,
+    "tau": {"pose_sigma_m": 0.0, "height_sigma_m": 0.0, "shape_sigma_m": 0.0,
+            "small_sample": False},
+    "tau + t": {"pose_sigma_m": 0.0, "height_sigma_m": 0.0, "shape_sigma_m": 0.0},
+    "tau + t + pose floor": {"shape_sigma_m": 0.0},
+    "full (default)": {},
+}
+
+
+def ablation(locate) -> None:
+    """What each part of the calibrated covariance does, pooled over the four datasets."""
+    from unittest import mock
+
+    from relock import calibration
+
+    base = calibration.calibrated_covariance
+    print("\n| CI variant | rows | per-antenna: reliable / mean cm / > 1 m / coverage | "
+          "joint fused: reliable / mean cm / > 1 m / coverage |")
+    print("|---|---|---|---|")
+    for name, kw in ABLATION.items():
+        agg = {"single": [], "fused": []}
+        for ds in DATASETS:
+            table = read_read_table(REAL_DIR / ds / "reads.csv")
+            truth = load_truth(ds)
+            cfg = known_halfspace(ds)
+            ci_method = "paper" if kw is None else "calibrated"
+
+            def patched(*a, _kw=kw or {}, **k):
+                return base(*a, **{**k, **_kw})
+
+            with mock.patch.object(calibration, "calibrated_covariance", patched):
+                est = locate(table, config=cfg, fuse="joint", ci_method=ci_method)
+            tag = np.asarray(est.tag).astype(str)
+            ant = np.asarray(est.antenna).astype(str)
+            xyz = np.stack([np.asarray(est.x), np.asarray(est.y), np.asarray(est.z)], axis=1)
+            ci = np.stack([np.asarray(est.ci_x), np.asarray(est.ci_y), np.asarray(est.ci_z)], 1)
+            e = xyz - np.stack([truth[t] for t in tag])
+            err = np.linalg.norm(e, axis=1)
+            for key, m in (("single", ant != "fused"), ("fused", ant == "fused")):
+                agg[key].append((err[m], np.asarray(est.reliable, bool)[m],
+                                 np.all(np.abs(e[m]) <= ci[m], axis=1)
+                                 | np.all(np.isinf(ci[m]), axis=1)))
+        cells = []
+        for key in ("single", "fused"):
+            err = np.concatenate([a[0] for a in agg[key]])
+            rel = np.concatenate([a[1] for a in agg[key]])
+            cov = np.concatenate([a[2] for a in agg[key]])
+            mean_rel = _cm(float(np.mean(err[rel]))) if rel.any() else "—"
+            cells.append(f"{rel.sum()}/{rel.size} / {mean_rel} / {np.sum(rel & (err > 1))} / "
+                         f"{cov.mean():.0%}")
+        print(f"| {name} | all datasets | {cells[0]} | {cells[1]} |")
+
+
+def main() -> int:
+    if not REAL_DIR.is_dir():
+        print(f"real data not found at {REAL_DIR}", file=sys.stderr)
+        return 1
+    locate = _locate()
+    print("| dataset | antenna | method | mean cm | median cm | p90 cm | reliable | "
+          "mean reliable cm | reliable > 1 m | CI95 coverage (all / reliable) | paper cm |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    t0 = time.perf_counter()
+    for ds in DATASETS:
+        table = read_read_table(REAL_DIR / ds / "reads.csv")
+        truth = load_truth(ds)
+        cfg = known_halfspace(ds)
+        # the paper's method: no lack-of-fit test, no floor (its plain reliability metric)
+        paper_cfg = dataclasses.replace(cfg, max_rms_rad=np.inf, floor_z_m=None)
+        ests = {name: locate(table, config=paper_cfg if name == "paper" else cfg, **kw)
+                for name, kw in METHODS.items()}
+        res = {name: score(e, truth) for name, e in ests.items()}
+        for a in sorted(res["ours"]):
+            for name in res:
+                s = res[name].get(a)
+                if s is None:
+                    continue
+                cr = s["coverage_rel"]
+                cr_txt = "—" if not np.isfinite(cr) else f"{cr:.0%}"
+                print(f"| {ds} | {a} | {name} | {_cm(s['mean'])} | {_cm(s['median'])} | "
+                      f"{_cm(s['p90'])} | {s['n_rel']}/{s['n']} | {_cm(s['mean_rel'])} | "
+                      f"{s['bad_rel']} | {s['coverage']:.0%} / {cr_txt} | "
+                      f"{PAPER_CM.get((ds, a), '—')} |")
+    print(f"\n(wall time {time.perf_counter() - t0:.1f} s; 'mean' over tags with a finite "
+          "estimate; coverage counts an infinite CI as covering)")
+    ablation(locate)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,167 @@
+"""Speed of the batched Phase ReLock solver vs a per-tag scipy loop and the grid baseline.
+
+450 tags x 200 reads on a curved (S) path, Gaussian phase noise 0.1 rad, one core. Prints
+amortised ms per tag for: the batched solver (initial point, LM, half-space check,
+refinement, covariance) and, separately, the whole ``locate`` (with unwrapping and table
+assembly); a per-tag ``scipy.optimize.least_squares`` loop on the same unwrapped data, from
+the same initial points; the grid baseline (wrapped cost, on a subset of tags, box +-0.3 m
+around the truth: favourable to the grid). Then the ratios and the largest position
+difference between batched and scipy estimates.
+
+    .venv/bin/python benchmarks/relock_speed.py [--tags 450] [--reads 200] [--grid-tags 8]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"  # one core (set before numpy loads BLAS)
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+from relock import core, synth  # noqa: E402
+from relock.grid import grid_search  # noqa: E402
+from relock.solver import lm_solve  # noqa: E402
+
+CPU_S: dict[str, float] = {}
+
+
+def _best_of(fn, repeat: int, name: str = "") -> tuple[float, float, object]:
+    """(min, median) wall seconds over ``repeat`` runs, and the last result; the least CPU
+    (process) time goes to CPU_S[name] (less sensitive to other processes on the machine)."""
+    times, cpu = [], []
+    out = None
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU_S[name] = min(cpu)
+    return min(times), float(np.median(times)), out
+
+
+def _scipy_loop(probs: core.ProblemSet, p0: np.ndarray) -> np.ndarray:
+    """One least_squares (LM, analytic Jacobian) per problem, same data and start."""
+    g = probs.pseg[probs.seg]
+    out = np.empty((probs.G, 3))
+    bounds = np.searchsorted(g, np.arange(probs.G + 1))
+    for i in range(probs.G):  # the baseline: a Python loop over tags
+        sl = slice(bounds[i], bounds[i + 1])
+        pos, k, y = probs.pos[sl], probs.k[sl], probs.y[sl]
+        seg = probs.seg[sl] - probs.seg[sl][0]
+        S = int(seg[-1]) + 1
+        d0 = np.linalg.norm(p0[i] - pos, axis=1)
+        c0 = np.bincount(seg, y - k * d0, S) / np.bincount(seg, minlength=S)
+        onehot = np.zeros((seg.size, S))
+        onehot[np.arange(seg.size), seg] = 1.0
+
+        def res(x, pos=pos, k=k, y=y, seg=seg):
+            return k * np.linalg.norm(x[:3] - pos, axis=1) + x[3:][seg] - y
+
+        def jac(x, pos=pos, k=k, onehot=onehot):
+            diff = x[:3] - pos
+            d = np.linalg.norm(diff, axis=1)
+            return np.concatenate([diff * (k / d)[:, None], onehot], axis=1)
+
+        r = least_squares(res, np.concatenate([p0[i], c0]), jac=jac, method="lm",
+                          xtol=1e-12, ftol=1e-12)
+        out[i] = r.x[:3]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--tags", type=int, default=450)
+    ap.add_argument("--reads", type=int, default=200)
+    ap.add_argument("--grid-tags", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--seed", type=int, default=2)
+    a = ap.parse_args()
+
+    rng = np.random.default_rng(a.seed)
+    table, truth = synth.shelf_scene(a.tags, a.reads, rng)
+    T = a.tags
+    cfg = core.LocateConfig()
+    prep = core.prepare(table, cfg)
+    probs = prep.probs
+    assert probs.G == T, "every tag should be solvable"
+
+    t_solve, t_solve_med, sol = _best_of(lambda: core.solve_problems(probs, cfg.solver),
+                                         a.repeat, "solver")
+    t_loc, t_loc_med, est = _best_of(lambda: core.locate(table, fuse="none"), a.repeat,
+                                     "locate")
+    p_batch = sol.lm.p                               # problems in tag order (sorted ids)
+    p0, _, _, _ = core._initial(probs, cfg.solver)
+    # like for like: plain batched LM vs plain scipy LM, same data, same initial points
+    used = sol.probs
+    t_lm, t_lm_med, lm = _best_of(lambda: lm_solve(used.pseg, used.seg, used.pos, used.k,
+                                                   used.y, p0), a.repeat, "lm")
+    t_scipy, _, p_scipy = _best_of(lambda: _scipy_loop(used, p0), 1, "scipy")
+
+    # grid baseline on a few tags
+    n_g = min(a.grid_tags, T)
+    g = used.pseg[used.seg]
+    bounds = np.searchsorted(g, np.arange(T + 1))
+    t0 = time.perf_counter()
+    p_grid = np.empty((n_g, 3))
+    for i in range(n_g):
+        sl = slice(bounds[i], bounds[i + 1])
+        trk = used.seg[sl]
+        p_grid[i], _ = grid_search(used.pos[sl], used.phase_w[sl], used.k[sl], trk,
+                                   truth[i] - 0.3, truth[i] + 0.3, step_m=0.02,
+                                   refine_step_m=0.002)
+    t_grid = time.perf_counter() - t0
+
+    ms = 1e3 / T
+    e_b = np.linalg.norm(p_batch - truth, axis=1)
+    e_s = np.linalg.norm(p_scipy - truth, axis=1)
+    e_g = np.linalg.norm(p_grid - truth[:n_g], axis=1)
+    diff_lm = np.linalg.norm(lm.p - p_scipy, axis=1)
+    diff = np.linalg.norm(p_batch - p_scipy, axis=1)
+    print(f"relock speed: {T} tags x {a.reads} reads, S path, sigma 0.1 rad, one core "
+          f"(best of {a.repeat}; median in brackets)")
+    print(f"  batched LM           {t_lm * ms:8.4f} ms/tag  [{t_lm_med * ms:.4f}]  "
+          f"total {t_lm * 1e3:7.1f} ms   converged {int(lm.converged.sum())}/{T}")
+    print(f"  batched solver       {t_solve * ms:8.4f} ms/tag  [{t_solve_med * ms:.4f}]  "
+          f"total {t_solve * 1e3:7.1f} ms   (init + LM + half-space + refine + covariance)")
+    print(f"  locate end-to-end    {t_loc * ms:8.4f} ms/tag  [{t_loc_med * ms:.4f}]  "
+          f"total {t_loc * 1e3:7.1f} ms   (+ unwrap + table)")
+    print(f"  scipy LM per tag     {t_scipy * ms:8.4f} ms/tag            "
+          f"total {t_scipy * 1e3:7.1f} ms   (least_squares 'lm', analytic Jacobian)")
+    print(f"  grid ML ({n_g} tags)     {t_grid / n_g * 1e3:8.1f} ms/tag            "
+          f"2 cm grid in a 0.6 m box around the truth + 2 mm refinement")
+    print(f"  ratio scipy / batched LM     : {t_scipy / t_lm:7.1f}x   "
+          f"scipy / batched solver: {t_scipy / t_solve:.1f}x   "
+          f"scipy / locate: {t_scipy / t_loc:.1f}x")
+    print(f"  ratio grid / batched solver  : {t_grid / n_g / (t_solve / T):7.0f}x")
+    print(f"  max |batched solver - scipy LM| position: {diff.max() * 1e3:.2e} mm; "
+          f"tags > 1 mm apart: {int((diff > 1e-3).sum())}/{T}")
+    print(f"  plain batched LM vs scipy LM (same data, same start): median "
+          f"{np.median(diff_lm) * 1e3:.1e} mm, {int((diff_lm > 1e-3).sum())}/{T} tags > 1 mm "
+          f"apart (different local minima, e.g. the mirror; the solver's half-space check "
+          f"removes them)")
+    print(f"  3D error vs truth [cm]: solver mean {e_b.mean() * 100:.2f} / max "
+          f"{e_b.max() * 100:.2f}; scipy mean {e_s.mean() * 100:.2f} / max "
+          f"{e_s.max() * 100:.2f}; grid ({n_g} tags) mean {e_g.mean() * 100:.2f} vs solver "
+          f"on them {e_b[:n_g].mean() * 100:.2f}")
+    c = {k: v * ms for k, v in CPU_S.items()}
+    print(f"  CPU (process) time, ms/tag: batched LM {c['lm']:.4f}, solver {c['solver']:.4f}, "
+          f"locate {c['locate']:.4f}, scipy {c['scipy']:.4f}")
+    print(f"  CPU ratios: scipy / batched LM {c['scipy'] / c['lm']:.1f}x, scipy / solver "
+          f"{c['scipy'] / c['solver']:.1f}x, scipy / locate {c['scipy'] / c['locate']:.1f}x")
+    # targets on CPU time (one core; wall time on a shared machine includes waiting)
+    ok = (c["solver"] <= 0.05, c["scipy"] / c["solver"] >= 30, diff.max() <= 1e-3)
+    print(f"  targets (CPU): solver <= 0.05 ms/tag {'met' if ok[0] else 'NOT met'}; >= 30x "
+          f"scipy {'met' if ok[1] else 'NOT met'}; within 1 mm of scipy "
+          f"{'met' if ok[2] else 'NOT met'}  (load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores)")
+    del est
+
+
+if __name__ == "__main__":
+    main()

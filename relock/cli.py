@@ -1,0 +1,158 @@
+"""Command line: ``python -m relock locate READS --out EST ...`` and ``python -m relock demo``.
+
+Bad input files give one line on stderr and exit code 2 (never a traceback); per-tag
+problems go to the ``status`` column of the estimates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import NoReturn
+
+import numpy as np
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
+        print(f"relock: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="python -m relock", description="Phase ReLock 3D RFID tag localisation")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    lo = sub.add_parser("locate", help="read table -> estimates table")
+    lo.add_argument("reads", help="read table (.csv or .parquet)")
+    lo.add_argument("--out", required=True, help="estimates table (.csv or .parquet)")
+    lo.add_argument("--fuse", default="joint", choices=["none", "kmeans", "exhaustive", "joint"])
+    lo.add_argument("--ci-threshold", type=float, default=1.0, metavar="METRES",
+                    help="reliable iff all CI95 half-widths <= this (default 1 m)")
+    lo.add_argument("--ci-method", default="paper", choices=["paper", "calibrated"])
+    de = sub.add_parser("demo", help="simulate an S-shaped aperture, localise, print errors")
+    de.add_argument("--seed", type=int, default=0)
+    de.add_argument("--tags", type=int, default=8)
+    de.add_argument("--sigma", type=float, default=0.1, help="phase noise [rad]")
+    de.add_argument("--hop", action="store_true", help="hop over 4 ETSI channels")
+    de.add_argument("--fuse", default="joint", choices=["kmeans", "exhaustive", "joint"])
+    de.add_argument("--compare-fusion", type=int, default=0, metavar="SCENES",
+                    help="also compare kmeans / exhaustive / joint over this many scenes")
+    de.add_argument("--coverage", type=int, default=0, metavar="TRIALS",
+                    help="also measure RMSE/CRLB and CI95 coverage over this many trials")
+    im = sub.add_parser("import", help="Impinj-style log + TUM trajectory + mounts -> reads")
+    im.add_argument("log", help="reader log CSV (EPC, antenna port, timestamp_us, ...)")
+    im.add_argument("--trajectory", required=True, help="TUM file of the robot base")
+    im.add_argument("--mounts", required=True, help="mounts.json with antenna extrinsics")
+    im.add_argument("--out", required=True, help="read table (.csv or .parquet)")
+    im.add_argument("--phase-unit", default="rad", choices=["rad", "deg"])
+    im.add_argument("--outside", default="error", choices=["error", "drop"],
+                    help="reads outside the trajectory's time span")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code."""
+    args = _parser().parse_args(argv)
+    from relock.core import LocateError
+    from relock.io import ReadTableError
+
+    try:
+        if args.cmd == "locate":
+            return _locate(args)
+        if args.cmd == "demo":
+            return _demo(args)
+        if args.cmd == "import":
+            return _import(args)
+    except (ReadTableError, LocateError) as exc:
+        print(f"relock: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        print(f"relock: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return EXIT_BAD_INPUT
+
+
+def _locate(args: argparse.Namespace) -> int:
+    from relock.core import locate
+    from relock.io import read_read_table, write_estimates
+
+    table = read_read_table(args.reads)
+    t0 = time.perf_counter()
+    est = locate(table, fuse=args.fuse, ci_threshold_m=args.ci_threshold,
+                 ci_method=args.ci_method)
+    dt = time.perf_counter() - t0
+    write_estimates(args.out, est)
+    per_ant = est.antenna != "fused"
+    n_tags = np.unique(est.tag).size
+    fused = est.antenna == "fused"
+    print(f"relock: {len(table)} reads, {n_tags} tags -> {args.out} "
+          f"({int(est.reliable[per_ant].sum())}/{int(per_ant.sum())} per-antenna and "
+          f"{int(est.reliable[fused].sum())}/{int(fused.sum())} fused estimates reliable; "
+          f"{dt * 1e3:.0f} ms)")
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from relock.core import locate
+    from relock.demo import coverage_study, errors, fusion_study, make_scene
+
+    sc = make_scene(args.seed, n_tags=args.tags, sigma_rad=args.sigma, hop=args.hop)
+    t0 = time.perf_counter()
+    est = locate(sc.table, fuse=args.fuse)
+    dt = time.perf_counter() - t0
+    err, ci, rel = errors(est, sc)
+    print(f"relock demo: seed {args.seed}, S-shaped aperture 4 m x 0.4 m, 4 tilted antennas, "
+          f"{len(sc.table)} reads, sigma {args.sigma} rad, "
+          f"{'4-channel hopping' if args.hop else '866.9 MHz'}, fusion '{args.fuse}'")
+    print(f"{'tag':6} {'x':>6} {'y':>6} {'z':>6} | {'err [cm]':>8} {'ci_x':>6} {'ci_y':>6} "
+          f"{'ci_z':>6} [cm] reliable  antennas")
+    for i, tid in enumerate(sc.tag_ids):
+        rows = (est.tag == tid) & (est.antenna != "fused")
+        ants = ",".join(f"{a}{'*' if r else ''}" for a, r in
+                        zip(est.antenna[rows], est.reliable[rows]))
+        e = np.linalg.norm(err[i]) * 100
+        x, y, z = sc.tags_xyz_m[i]
+        print(f"{tid:6} {x:6.2f} {y:6.2f} {z:6.2f} | {e:8.2f} "
+              + " ".join(f"{c * 100:6.2f}" if np.isfinite(c) else f"{'inf':>6}" for c in ci[i])
+              + f"      {'yes' if rel[i] else 'no ':3}  {ants}")
+    e3 = np.linalg.norm(err, axis=1)
+    cover = np.mean(np.abs(err[rel]) <= ci[rel], axis=0) if rel.any() else np.full(3, np.nan)
+    print(f"summary: {int(rel.sum())}/{len(sc.tag_ids)} tags reliable; 3D error of reliable "
+          f"tags mean {np.nanmean(e3[rel]) * 100 if rel.any() else np.nan:.2f} cm, "
+          f"max {np.nanmax(e3[rel]) * 100 if rel.any() else np.nan:.2f} cm; "
+          f"|err| <= CI95 per axis {np.round(cover * 100).astype(int).tolist()} %; "
+          f"localised in {dt * 1e3:.0f} ms ('*' = reliable per-antenna estimate)")
+    if args.compare_fusion:
+        for hs in (True, False):
+            res = fusion_study(args.seed, n_scenes=args.compare_fusion, sigma_rad=args.sigma,
+                               halfspace=hs)
+            print(f"fusion over {args.compare_fusion} scenes x 20 tags, "
+                  + ("each antenna reads only its tilt's half-space:" if hs else
+                     "antennas also read tags on the other side of their height:"))
+            for m, r in res.items():
+                print(f"  {m:10}: {int(r['fused'])} tags, 3D error mean "
+                      f"{r['mean_m'] * 100:.3f} cm, median {r['median_m'] * 100:.3f} cm, "
+                      f"p90 {r['p90_m'] * 100:.3f} cm, >10 cm {r['over_10cm'] * 100:.1f} %; "
+                      f"reliable {int(r['reliable'])}")
+    if args.coverage:
+        c = coverage_study(args.coverage, seed=args.seed, sigma_rad=args.sigma)
+        rx = np.round(np.asarray(c["rmse_over_crlb_xyz"]), 3).tolist()
+        cov = np.round(np.asarray(c["coverage_xyz"]) * 100, 1).tolist()
+        print(f"coverage over {args.coverage} trials (sigma {args.sigma} rad): RMSE/CRLB "
+              f"{c['rmse_over_crlb']:.3f} (x,y,z {rx}); CI95 covers truth x,y,z {cov} %; "
+              f"status ok {c['ok_fraction'] * 100:.1f} %")
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from relock.importer import import_impinj
+    from relock.io import write_read_table
+
+    table = import_impinj(args.log, args.trajectory, args.mounts, phase_unit=args.phase_unit,
+                          outside=args.outside)
+    write_read_table(args.out, table)
+    print(f"relock: {len(table)} reads -> {args.out}")
+    return 0

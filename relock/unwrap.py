@@ -1,0 +1,247 @@
+"""Phase model and robust unwrapping of (tag, antenna, frequency) tracks, all tracks at once.
+
+Phase model (after "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
+Tags with a Single Antenna", eq. 4, with a wavelength per read so hopping readers work):
+
+    phi_i = k_i * |p - a_i| + c_s,   k_i = 4*pi*f_i / c0   [rad/m]
+
+with one offset ``c_s`` per unwrapping segment ``s`` (a segment lies inside one track).
+
+Unwrapping works per track in time order and handles:
+- gaps: a new segment starts when the antenna moved more than ``gap_fraction * lambda/4``
+  since the previous read of the track (then the round-trip phase may have changed by more
+  than pi and the 2*pi count is lost; |delta d| <= |delta a| makes this a guarantee), or when
+  more than ``max_gap_s`` passed;
+- the pi ambiguity (readers reporting theta or theta+pi): a track with persistent jumps of
+  pi (within ``pi_band_rad``, at least ``pi_min_events`` and ``pi_min_fraction`` of its read
+  pairs) where the antenna barely moved is unwrapped in the doubled-phase domain (2*theta is
+  blind to pi flips), then halved; the flip state is then absorbed by the segment offset.
+  Such tracks use ``lambda/8`` instead of ``lambda/4`` for the gap rule;
+- isolated outliers: a read that disagrees (in the doubled domain) with the midpoint of its
+  two neighbours by more than ``outlier_rad`` and ``outlier_k_sigma`` robust sigmas of its
+  track's disagreements, while the neighbours are close in space (so i.i.d. multipath,
+  which moves every read, is not trimmed away);
+- a stationary robot: repeated positions are just repeated samples (no special case needed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+C0_M_S = 299_792_458.0
+TWO_PI = 2.0 * np.pi
+
+
+def wrap_pi(x: np.ndarray) -> np.ndarray:
+    """Wrap angles [rad] to [-pi, pi)."""
+    x = np.asarray(x, dtype=np.float64)
+    return x - TWO_PI * np.floor((x + np.pi) / TWO_PI)   # floor: much faster than %
+
+
+def wavenumber_rad_m(freq_hz: float | np.ndarray) -> np.ndarray:
+    """Round-trip phase per metre of one-way distance, 4*pi/lambda [rad/m]."""
+    return 4.0 * np.pi * np.asarray(freq_hz, dtype=np.float64) / C0_M_S
+
+
+@dataclass(frozen=True)
+class UnwrapConfig:
+    """Unwrapping parameters (defaults in code)."""
+
+    gap_fraction: float = 1.0      # split when |delta a| > gap_fraction * lambda/4
+    max_gap_s: float = 10.0        # split when more time than this passed [s]
+    outlier_rad: float = 1.2       # doubled-domain midpoint disagreement for an outlier [rad]
+    outlier_k_sigma: float = 5.0   # ... and this many robust sigmas of the track's ones
+    outlier_passes: int = 2
+    pi_ambiguity: str = "auto"     # "auto" | "on" | "off"
+    pi_band_rad: float = 0.5       # auto: a pi jump is within this of +-pi [rad] ...
+    pi_min_events: int = 3         # ... and a track needs this many of them ...
+    pi_min_fraction: float = 0.05  # ... and this share of its near-stationary read pairs
+    min_segment_reads: int = 2
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.gap_fraction <= 2.0:
+            raise ValueError(f"UnwrapConfig.gap_fraction={self.gap_fraction}; allowed: (0, 2]")
+        if not self.max_gap_s > 0.0:
+            raise ValueError(f"UnwrapConfig.max_gap_s={self.max_gap_s}; allowed: > 0")
+        if not self.outlier_k_sigma >= 0.0:
+            raise ValueError(f"UnwrapConfig.outlier_k_sigma={self.outlier_k_sigma}; allowed: >= 0")
+        if not self.outlier_rad > 0.0:
+            raise ValueError(f"UnwrapConfig.outlier_rad={self.outlier_rad}; allowed: > 0")
+        if self.pi_ambiguity not in ("auto", "on", "off"):
+            raise ValueError(
+                f"UnwrapConfig.pi_ambiguity={self.pi_ambiguity!r}; allowed: auto, on, off")
+        if not 0.0 < self.pi_band_rad < np.pi / 2 or self.pi_min_events < 1 \
+                or not 0.0 <= self.pi_min_fraction <= 1.0:
+            raise ValueError("UnwrapConfig: 0 < pi_band_rad < pi/2, pi_min_events >= 1, "
+                             "0 <= pi_min_fraction <= 1")
+        if self.min_segment_reads < 1 or self.outlier_passes < 0:
+            raise ValueError("UnwrapConfig: min_segment_reads >= 1 and outlier_passes >= 0")
+
+
+@dataclass(frozen=True)
+class Unwrapped:
+    """Unwrapped reads, sorted by (track, time); M kept reads, S segments."""
+
+    src: np.ndarray        # (M,) int64 row index into the input arrays
+    seg: np.ndarray        # (M,) int64 segment id in [0, S), contiguous and sorted
+    track: np.ndarray      # (M,) int64 track id (index into the input's unique tracks)
+    phase_u: np.ndarray    # (M,) unwrapped phase [rad]
+    phase_w: np.ndarray    # (M,) reported wrapped phase [rad]
+    k: np.ndarray          # (M,) 4*pi/lambda [rad/m]
+    seg_flip: np.ndarray   # (S,) bool: segment from a pi-ambiguous track (halved domain)
+    seg_track: np.ndarray  # (S,) int64 track of each segment
+    n_outliers: int        # reads dropped as outliers
+    n_short: int           # reads dropped in segments shorter than min_segment_reads
+
+
+def _track_median(v: np.ndarray, tr: np.ndarray, n_tracks: int) -> np.ndarray:
+    """(n_tracks,) median of v per track id (NaN for a track without values)."""
+    med = np.full(n_tracks, np.nan)
+    if v.size == 0:
+        return med
+    order = np.lexsort((v, tr))
+    trs, vs = tr[order], v[order]
+    cnt = np.bincount(trs, minlength=n_tracks)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    has = cnt > 0
+    lo = start + (cnt - 1) // 2
+    hi = start + cnt // 2
+    med[has] = 0.5 * (vs[lo[has]] + vs[hi[has]])
+    return med
+
+
+def _neighbour_outliers(psi: np.ndarray, pos: np.ndarray, lam: np.ndarray,
+                        same_prev: np.ndarray, thr: float, tr: np.ndarray,
+                        k_sigma: float) -> np.ndarray:
+    """Bool (n,) outlier flags from doubled phases ``psi`` of time-sorted reads.
+
+    A read is an outlier when it disagrees with the midpoint of its two (close) neighbours by
+    more than ``thr`` and by more than ``k_sigma`` robust sigmas of that track's
+    disagreements: under i.i.d. multipath every read deviates (two-ray: up to asin(rho) each),
+    and such reads are data, not outliers."""
+    n = psi.shape[0]
+    out = np.zeros(n, bool)
+    if n < 3:
+        return out
+    interior = same_prev[1:-1] & same_prev[2:]  # i-1, i, i+1 in one track
+    span = np.linalg.norm(pos[2:] - pos[:-2], axis=1)
+    ok = interior & (span < lam[1:-1] / 16.0)
+    mid = psi[:-2] + 0.5 * wrap_pi(psi[2:] - psi[:-2])
+    e = np.abs(wrap_pi(psi[1:-1] - mid))
+    t_mid = tr[1:-1]
+    nt = int(tr.max()) + 1
+    scale = 1.4826 * _track_median(e[ok], t_mid[ok], nt)
+    lim = np.maximum(thr, k_sigma * np.nan_to_num(scale, nan=0.0))[t_mid]
+    out[1:-1] = ok & (e > lim)
+    return out
+
+
+def unwrap_tracks(track: np.ndarray, t_s: np.ndarray, phase_rad: np.ndarray,
+                  freq_hz: np.ndarray, pos_m: np.ndarray,
+                  cfg: UnwrapConfig | None = None) -> Unwrapped:
+    """Unwrap every track (reads sharing an int ``track`` id) in time order.
+
+    track (N,) int; t_s (N,) [s]; phase_rad (N,) in [0, 2pi); freq_hz (N,); pos_m (N, 3).
+    Reads with equal time keep their input order.
+    """
+    cfg = cfg or UnwrapConfig()
+    n = int(np.asarray(t_s).shape[0])
+    order = np.lexsort((np.arange(n), t_s, track))
+    tr = np.asarray(track)[order].astype(np.int64)
+    th = np.asarray(phase_rad, np.float64)[order]
+    tt = np.asarray(t_s, np.float64)[order]
+    ff = np.asarray(freq_hz, np.float64)[order]
+    aa = np.asarray(pos_m, np.float64)[order]
+    src = order.astype(np.int64)
+    lam = C0_M_S / ff
+
+    # --- isolated outliers (doubled domain, blind to pi flips)
+    n_out = 0
+    for _ in range(cfg.outlier_passes):
+        same = np.zeros(tr.shape[0], bool)
+        same[1:] = tr[1:] == tr[:-1]
+        bad = _neighbour_outliers((2.0 * th) % TWO_PI, aa, lam, same, cfg.outlier_rad, tr,
+                                  cfg.outlier_k_sigma)
+        if not bad.any():
+            break
+        keep = ~bad
+        n_out += int(bad.sum())
+        tr, th, tt, ff, aa, src, lam = (v[keep] for v in (tr, th, tt, ff, aa, src, lam))
+
+    m = tr.shape[0]
+    same = np.zeros(m, bool)
+    same[1:] = tr[1:] == tr[:-1]
+    da = np.zeros(m)
+    dt = np.zeros(m)
+    if m > 1:
+        da[1:] = np.linalg.norm(aa[1:] - aa[:-1], axis=1)
+        dt[1:] = tt[1:] - tt[:-1]
+    d_plain = np.zeros(m)
+    d_plain[1:] = wrap_pi(th[1:] - th[:-1])
+
+    # --- pi-ambiguous tracks: a near-pi jump where the antenna barely moved
+    n_tracks = int(tr.max()) + 1 if m else 0
+    if cfg.pi_ambiguity == "on":
+        flip_track = np.ones(n_tracks, bool)
+    elif cfg.pi_ambiguity == "off":
+        flip_track = np.zeros(n_tracks, bool)
+    elif m:
+        # A reader's pi flip is a jump of pi (+ noise) where the antenna barely moved, and a
+        # flipping reader does it again and again. Two-ray multipath cannot fake that: each
+        # read deviates by at most asin(rho) < pi/2, so i.i.d. deviations jump by < 2 asin(rho)
+        # (2.24 rad at rho = 0.9), and near pi only in rare noise tails, never persistently.
+        still = same & (da < lam / 16.0)
+        ev = still & (np.abs(d_plain) > np.pi - cfg.pi_band_rad)
+        n_ev = np.bincount(tr[ev], minlength=n_tracks)
+        n_still = np.bincount(tr[still], minlength=n_tracks)
+        flip_track = (n_ev >= cfg.pi_min_events) & (n_ev >= cfg.pi_min_fraction * n_still)
+    else:
+        flip_track = np.zeros(0, bool)
+    flip = flip_track[tr] if m else np.zeros(0, bool)
+
+    # --- segments
+    lim = np.where(flip, lam / 8.0, lam / 4.0) * cfg.gap_fraction
+    new_seg = ~same | (da > lim) | (dt > cfg.max_gap_s)
+    if m:
+        new_seg[0] = True
+    seg = np.cumsum(new_seg) - 1
+
+    # --- drop short segments
+    counts = np.bincount(seg, minlength=int(seg[-1]) + 1 if m else 0)
+    keep = counts[seg] >= cfg.min_segment_reads
+    n_short = int((~keep).sum())
+    if n_short:
+        tr, th, tt, ff, aa, src, lam, flip, new_seg = (
+            v[keep] for v in (tr, th, tt, ff, aa, src, lam, flip, new_seg))
+        seg = seg[keep]
+        _, seg = np.unique(seg, return_inverse=True)
+        seg = seg.ravel()
+        new_seg = np.ones(seg.shape[0], bool)
+        new_seg[1:] = seg[1:] != seg[:-1]
+    m = tr.shape[0]
+
+    # --- unwrap: cumulative wrapped differences inside each segment
+    x = np.where(flip, (2.0 * th) % TWO_PI, th)
+    d = np.zeros(m)
+    if m > 1:
+        d[1:] = wrap_pi(x[1:] - x[:-1])
+    d[new_seg] = 0.0
+    cs = np.cumsum(d)
+    start = np.flatnonzero(new_seg)
+    seg_start = start[seg] if m else start
+    u = x[seg_start] + cs - cs[seg_start]
+    u = np.where(flip, 0.5 * u, u)
+
+    seg_flip = flip[start] if m else np.zeros(0, bool)
+    seg_track = tr[start] if m else np.zeros(0, np.int64)
+    return Unwrapped(src=src, seg=seg.astype(np.int64), track=tr, phase_u=u, phase_w=th,
+                     k=4.0 * np.pi / lam, seg_flip=seg_flip, seg_track=seg_track,
+                     n_outliers=n_out, n_short=n_short)
+
+
+def reunwrap_to_model(phase_w: np.ndarray, pred: np.ndarray, flip: np.ndarray) -> np.ndarray:
+    """Unwrapped phase nearest to a model prediction: 2*pi branch (pi branch where ``flip``)."""
+    r = phase_w - pred
+    return np.where(flip, pred + 0.5 * wrap_pi(2.0 * r), pred + wrap_pi(r))

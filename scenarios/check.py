@@ -1,0 +1,122 @@
+"""Geometric sanity checks of a Scenario (numpy only)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenarios.layout import Solid, solids, tag_layout
+from scenarios.loader import ScenarioError
+from scenarios.routes import route_polyline
+from scenarios.schema import BannerTags, Scenario, ShelfTags
+
+_EPS = 1e-6
+
+
+def _point_box_distance_xy(pts: np.ndarray, s: Solid) -> np.ndarray:
+    """Distance (N,) [m] from xy points (N, 2) to a solid's footprint (0 inside)."""
+    c, sn = np.cos(s.yaw_rad), np.sin(s.yaw_rad)
+    d = pts - np.asarray(s.center_m[:2])
+    lx = c * d[:, 0] + sn * d[:, 1]
+    ly = -sn * d[:, 0] + c * d[:, 1]
+    qx = np.maximum(np.abs(lx) - s.size_m[0] / 2, 0.0)
+    qy = np.maximum(np.abs(ly) - s.size_m[1] / 2, 0.0)
+    return np.hypot(qx, qy)
+
+
+def check_scenario(sc: Scenario) -> None:
+    """Raise ScenarioError (one line) unless the scenario is geometrically sound.
+
+    Checks: unique names and antenna ids; references to banners/racks/antennas exist; every
+    solid and tag inside the room; antennas and lidar below the ceiling; the whole route
+    inside the room and at least the robot's footprint radius from every solid; fault
+    windows well-formed.
+    """
+    name = sc.name
+    sx, sy, sz = sc.space.room.size_m
+    # names
+    names = [w.name for w in sc.space.walls] + [b.name for b in sc.space.clutter]
+    names += [r.name for r in sc.space.racks] + [b.name for b in sc.space.banners]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ScenarioError(f"{name}: space: duplicate item name '{dup[0]}'; names must be unique")
+    ids = [a.id for a in sc.robot.antennas]
+    if not ids:
+        raise ScenarioError(f"{name}: robot.antennas: empty; at least one antenna is required")
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise ScenarioError(f"{name}: robot.antennas: duplicate id '{dup[0]}'; ids must be unique")
+    for i, a in enumerate(sc.robot.antennas):
+        if a.height_m >= sz:
+            raise ScenarioError(
+                f"{name}: robot.antennas.{i}.height_m = {a.height_m}: must be below the room "
+                f"height {sz}"
+            )
+    if sc.robot.lidar.height_m >= sz:
+        raise ScenarioError(f"{name}: robot.lidar.height_m = {sc.robot.lidar.height_m}: must be "
+                            f"below the room height {sz}")
+    banners = {b.name for b in sc.space.banners}
+    racks = {r.name for r in sc.space.racks}
+    for i, popn in enumerate(sc.tags):
+        if isinstance(popn, BannerTags) and popn.banner not in banners:
+            raise ScenarioError(f"{name}: tags.{i}.banner = '{popn.banner}': no such banner "
+                                f"(banners: {', '.join(sorted(banners)) or 'none'})")
+        if isinstance(popn, ShelfTags):
+            for rn in popn.racks:
+                if rn not in racks:
+                    raise ScenarioError(f"{name}: tags.{i}.racks: '{rn}' is not a rack "
+                                        f"(racks: {', '.join(sorted(racks)) or 'none'})")
+    for i, f in enumerate(sc.faults.antenna_dead):
+        if f.antenna not in ids:
+            raise ScenarioError(f"{name}: faults.antenna_dead.{i}.antenna = '{f.antenna}': no "
+                                f"such antenna (antennas: {', '.join(ids)})")
+    # solids inside the room (perimeter walls excluded)
+    sol = solids(sc)
+    for s in sol:
+        if s.kind == "wall" and s.name.startswith(("wall_", "ceiling")):
+            continue
+        cxy = s.corners_xy()
+        zlo = s.center_m[2] - s.size_m[2] / 2
+        zhi = s.center_m[2] + s.size_m[2] / 2
+        if (cxy.min() < -_EPS or cxy[:, 0].max() > sx + _EPS or cxy[:, 1].max() > sy + _EPS
+                or zlo < -_EPS or zhi > sz + _EPS):
+            raise ScenarioError(f"{name}: space: '{s.name}' extends outside the room "
+                                f"[0, {sx}] × [0, {sy}] × [0, {sz}] m")
+    # tags
+    tags = tag_layout(sc, np.random.default_rng(0))
+    seen: set[str] = set()
+    for t in tags.ids:
+        if t in seen:
+            raise ScenarioError(f"{name}: tags: duplicate tag id '{t}'; ids must be unique")
+        seen.add(t)
+    if len(tags.ids):
+        p = tags.pos_m
+        bad = np.flatnonzero((p[:, 0] < 0) | (p[:, 0] > sx) | (p[:, 1] < 0) | (p[:, 1] > sy)
+                             | (p[:, 2] < 0) | (p[:, 2] > sz))
+        if len(bad):
+            k = int(bad[0])
+            raise ScenarioError(f"{name}: tags: tag '{tags.ids[k]}' at "
+                                f"({p[k, 0]:.3f}, {p[k, 1]:.3f}, {p[k, 2]:.3f}) m is outside the "
+                                f"room [0, {sx}] × [0, {sy}] × [0, {sz}] m")
+    # route
+    xy = route_polyline(sc.route)
+    if sc.robot.start_xy_m is not None:
+        xy = np.vstack([np.asarray(sc.robot.start_xy_m, dtype=float)[None], xy])
+    r = sc.robot.footprint_radius_m
+    out = np.flatnonzero((xy[:, 0] < r) | (xy[:, 0] > sx - r) | (xy[:, 1] < r)
+                         | (xy[:, 1] > sy - r))
+    if len(out):
+        k = int(out[0])
+        raise ScenarioError(f"{name}: route: point ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) m is not "
+                            f"inside the room by the robot radius {r} m "
+                            f"(room {sx} × {sy} m)")
+    for s in sol:
+        if s.kind == "wall" and s.name.startswith(("wall_", "ceiling")):
+            continue
+        d = _point_box_distance_xy(xy, s)
+        k = int(np.argmin(d))
+        if d[k] < r:
+            raise ScenarioError(f"{name}: route: point ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) m is "
+                                f"{d[k]:.2f} m from '{s.name}'; clearance must be ≥ the robot "
+                                f"radius {r} m")
+    if not sc.duration_s > 0:
+        raise ScenarioError(f"{name}: duration_s = {sc.duration_s}: must be > 0")

@@ -1,0 +1,100 @@
+"""Route generators: a scenario's route as a dense xy polyline (numpy only)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenarios.schema import Route
+
+_ARC_STEP_M = 0.002  # arcs are sampled this finely before resampling (smooth curvature)
+
+
+def polyline_length_m(xy: np.ndarray) -> float:
+    """Total length [m] of an (N, 2) polyline."""
+    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
+
+
+def resample(xy: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Resample an (N, 2) polyline at (nearly) uniform arc-length spacing; keeps both ends."""
+    seg = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-12])
+    xy = xy[keep]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    n = max(int(np.ceil(s[-1] / spacing_m)), 1)
+    s_new = np.linspace(0.0, s[-1], n + 1)
+    return np.column_stack([np.interp(s_new, s, xy[:, 0]), np.interp(s_new, s, xy[:, 1])])
+
+
+def _fillet(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, r_m: float) -> np.ndarray:
+    """Points replacing the corner p1 of p0→p1→p2 by a circular arc of radius r_m."""
+    a = p0 - p1
+    b = p2 - p1
+    la, lb = np.linalg.norm(a), np.linalg.norm(b)
+    a, b = a / la, b / lb
+    cos_t = float(np.clip(a @ b, -1.0, 1.0))
+    theta = np.arccos(cos_t)  # interior angle
+    if r_m <= 0 or theta < 1e-6 or np.pi - theta < 1e-6:
+        return p1[None, :]
+    d = min(r_m / np.tan(theta / 2), 0.45 * la, 0.45 * lb)
+    r = d * np.tan(theta / 2)
+    t0 = p1 + a * d
+    t1 = p1 + b * d
+    bis = (a + b) / np.linalg.norm(a + b)
+    c = p1 + bis * (r / np.sin(theta / 2))
+    ang0 = np.arctan2(*(t0 - c)[::-1])
+    ang1 = np.arctan2(*(t1 - c)[::-1])
+    dang = (ang1 - ang0 + np.pi) % (2 * np.pi) - np.pi
+    n = max(int(np.ceil(abs(dang) * r / _ARC_STEP_M)), 8)
+    ang = ang0 + np.linspace(0.0, 1.0, n) * dang
+    return c + r * np.column_stack([np.cos(ang), np.sin(ang)])
+
+
+def _filleted(pts: np.ndarray, r_m: float) -> np.ndarray:
+    out = [pts[:1]]
+    for i in range(1, len(pts) - 1):
+        out.append(_fillet(pts[i - 1], pts[i], pts[i + 1], r_m))
+    out.append(pts[-1:])
+    return np.concatenate(out, axis=0)
+
+
+def _local_to_world(route: Route, uv: np.ndarray) -> np.ndarray:
+    h = np.deg2rad(route.heading_deg)
+    c, s = np.cos(h), np.sin(h)
+    x = route.start_m[0] + c * uv[:, 0] - s * uv[:, 1]
+    y = route.start_m[1] + s * uv[:, 0] + c * uv[:, 1]
+    return np.column_stack([x, y])
+
+
+def route_polyline(route: Route) -> np.ndarray:
+    """The route as a dense (N, 2) xy polyline [m], points `route.spacing_m` apart."""
+    L, W = route.length_m, route.width_m
+    if route.kind == "waypoints":
+        pts = _filleted(np.asarray(route.waypoints_m, dtype=float), route.corner_radius_m)
+    elif route.kind == "straight":
+        pts = _local_to_world(route, np.array([[0.0, 0.0], [L, 0.0]]))
+    elif route.kind == "v":
+        uv = np.array([[0.0, 0.0], [L / 2, W], [L, 0.0]])
+        pts = _filleted(_local_to_world(route, uv), route.corner_radius_m)
+    elif route.kind == "s":
+        u = np.linspace(0.0, L, max(int(L / 0.002), 200))
+        v = 0.5 * W * np.sin(np.pi * route.turns * u / L)
+        pts = _local_to_world(route, np.column_stack([u, v]))
+    elif route.kind == "aisle_patrol":
+        x0, x1 = route.start_m[0], route.end_x_m
+        ys = route.aisle_y_m
+        parts: list[np.ndarray] = [np.array([[route.start_m[0], route.start_m[1]], [x0, ys[0]]])]
+        for i, y in enumerate(ys):
+            a, b = (x0, x1) if i % 2 == 0 else (x1, x0)
+            parts.append(np.array([[a, y], [b, y]]))
+            if i + 1 < len(ys):
+                yn = ys[i + 1]
+                r = abs(yn - y) / 2
+                out = 1.0 if b >= a else -1.0  # bulge beyond the aisle end
+                n_arc = max(int(np.ceil(np.pi * r / _ARC_STEP_M)), 48)
+                ang = np.linspace(-np.pi / 2, np.pi / 2, n_arc) * np.sign(yn - y)
+                cy = (y + yn) / 2
+                parts.append(np.column_stack([b + out * r * np.cos(ang), cy + r * np.sin(ang)]))
+        pts = np.concatenate(parts, axis=0)
+    else:  # pragma: no cover - Literal guards this
+        raise ValueError(route.kind)
+    return resample(pts, route.spacing_m)

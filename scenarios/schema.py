@@ -1,0 +1,358 @@
+"""Scenario schema: frozen, validated pydantic models with defaults in code.
+
+A scenario file names only what it overrides; unknown keys are errors. Units are SI except
+angles in files, which are degrees and say so in their names (`yaw_deg`, `tilt_deg`).
+World frame: z up, floor at z = 0, the room spans [0, size_x] × [0, size_y].
+"""
+
+from __future__ import annotations
+
+import typing
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from scenarios.reader import ReaderConfig
+
+Material = Literal["concrete", "metal", "wood", "cardboard", "plastic", "glass", "drywall"]
+MATERIALS: tuple[str, ...] = typing.get_args(Material)
+
+#: A derived duration is travel time × (1 + DURATION_MARGIN_FRAC) + DURATION_MARGIN_S: the
+#: robot ramps up and down and slows where the route bends sharply.
+DURATION_MARGIN_S = 2.0
+DURATION_MARGIN_FRAC = 0.02
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+PosFloat = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+# --------------------------------------------------------------------------- space
+class Room(_Model):
+    """Rectangular room with four perimeter walls; interior spans [0, size_x] × [0, size_y]."""
+
+    size_m: Vec3 = (8.0, 6.0, 3.0)
+    wall_thickness_m: PosFloat = 0.2
+    wall_material: Material = "concrete"
+    floor_material: Material = "concrete"
+    ceiling: bool = False
+    ceiling_material: Material = "concrete"
+
+
+class Wall(_Model):
+    """Interior wall segment from `start_m` to `end_m` (xy), standing on the floor."""
+
+    name: Name
+    start_m: Vec2
+    end_m: Vec2
+    height_m: PosFloat = 2.5
+    thickness_m: PosFloat = 0.1
+    material: Material = "drywall"
+
+
+class Box(_Model):
+    """A free-standing box (desk, cabinet, machine): centre, full size, yaw about z."""
+
+    name: Name
+    center_m: Vec3
+    size_m: Vec3
+    yaw_deg: float = 0.0
+    material: Material = "wood"
+
+
+class Rack(_Model):
+    """A shelving rack: footprint centred at `center_m` (xy), long axis along its local x.
+
+    Four uprights and `levels` shelf boards (the lowest at `first_level_m`); each board carries
+    `boxes_per_level` boxes spread along its length.
+    """
+
+    name: Name
+    center_m: Vec2
+    yaw_deg: float = 0.0
+    length_m: PosFloat = 2.0
+    depth_m: PosFloat = 0.6
+    height_m: PosFloat = 2.0
+    levels: Annotated[int, Field(ge=1, le=12)] = 4
+    first_level_m: NonNeg = 0.15
+    material: Material = "metal"
+    boxes_per_level: Annotated[int, Field(ge=0, le=50)] = 0
+    box_size_m: Vec3 = (0.4, 0.4, 0.3)
+    box_material: Material = "cardboard"
+
+
+class Banner(_Model):
+    """A roll-up banner: a thin vertical sheet of `width_m` × `height_m`.
+
+    `center_m` is the xy of the sheet's centre, `bottom_m` its lower edge above the floor,
+    `yaw_deg` the direction of its front normal (0 = facing +x). Tags sit on the front face.
+    """
+
+    name: Name
+    center_m: Vec2
+    yaw_deg: float = 0.0
+    width_m: PosFloat = 0.5
+    height_m: PosFloat = 2.0
+    bottom_m: NonNeg = 0.05
+    thickness_m: PosFloat = 0.004
+    material: Material = "plastic"
+    stand: bool = True
+
+
+class Space(_Model):
+    room: Room = Room()
+    walls: tuple[Wall, ...] = ()
+    clutter: tuple[Box, ...] = ()  # desks, cabinets, machines, pillars...
+    racks: tuple[Rack, ...] = ()
+    banners: tuple[Banner, ...] = ()
+
+
+# --------------------------------------------------------------------------- tags
+class ExplicitTag(_Model):
+    """One tag: position and dipole axis (world frame); the axis need not be unit."""
+
+    id: Name
+    pos_m: Vec3
+    dipole: Vec3 = (1.0, 0.0, 0.0)
+
+
+class ExplicitTags(_Model):
+    kind: Literal["explicit"] = "explicit"
+    tags: tuple[ExplicitTag, ...]
+
+
+class BannerTags(_Model):
+    """`rows × cols` tags on a grid on a banner's front face, `margin_m` from its edges.
+
+    orientation "random": dipole at a uniform random angle in the banner plane (layout rng);
+    "horizontal" / "vertical": all dipoles along the banner's width / height.
+    """
+
+    kind: Literal["banner"] = "banner"
+    banner: Name
+    rows: Annotated[int, Field(ge=1, le=200)] = 10
+    cols: Annotated[int, Field(ge=1, le=200)] = 5
+    margin_m: NonNeg = 0.05
+    orientation: Literal["random", "horizontal", "vertical"] = "random"
+    prefix: str = ""
+
+
+class ShelfTags(_Model):
+    """One tag on the aisle-facing side of every box of the named racks (all racks if empty).
+
+    `fill` is the fraction of boxes that carry a tag (chosen by the layout rng).
+    """
+
+    kind: Literal["shelves"] = "shelves"
+    racks: tuple[Name, ...] = ()
+    fill: Annotated[float, Field(gt=0, le=1)] = 1.0
+    orientation: Literal["random", "horizontal", "vertical"] = "random"
+    prefix: str = ""
+
+
+TagPopulation = Annotated[ExplicitTags | BannerTags | ShelfTags, Field(discriminator="kind")]
+
+
+# --------------------------------------------------------------------------- robot
+class AntennaMount(_Model):
+    """A reader antenna on the mast.
+
+    `height_m` above the floor; `side` the robot side it faces (boresight azimuth +90° left,
+    −90° right, 0 front, 180 back); `yaw_deg` an extra azimuth offset; `tilt_deg` the
+    boresight elevation (+ up); `x_m` its offset along the robot's forward axis.
+    """
+
+    id: Annotated[str, Field(pattern=r"^[0-9A-Za-z_]+$")]
+    height_m: PosFloat
+    side: Literal["left", "right", "front", "back"] = "left"
+    yaw_deg: float = 0.0
+    tilt_deg: Annotated[float, Field(ge=-90, le=90)] = 0.0
+    x_m: float = 0.0
+
+
+class Lidar(_Model):
+    """Spinning lidar: `beams` azimuth samples × `channels` elevation rings per scan.
+
+    `channels = 1` gives a planar scan at elevation 0; otherwise channels are spread evenly
+    over `fov_v_deg` (centred on the horizontal). `dropout` is the per-ray probability of no
+    return; `range_noise_m` the std of additive Gaussian range noise.
+    """
+
+    beams: Annotated[int, Field(ge=8, le=4096)] = 360
+    channels: Annotated[int, Field(ge=1, le=128)] = 16
+    fov_h_deg: Annotated[float, Field(gt=0, le=360)] = 360.0
+    fov_v_deg: Annotated[float, Field(ge=0, le=180)] = 30.0
+    rate_hz: Annotated[float, Field(gt=0, le=100)] = 10.0
+    min_range_m: NonNeg = 0.1
+    max_range_m: PosFloat = 30.0
+    range_noise_m: NonNeg = 0.01
+    dropout: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    height_m: PosFloat = 0.45
+    x_m: float = 0.1
+
+
+class Odometry(_Model):
+    """Wheel-encoder odometry.
+
+    `wheel_noise_frac`: std of the multiplicative noise on each wheel's angle increment;
+    `wheel_radius_error_frac` / `track_error_frac`: systematic calibration errors of the
+    radius and track the odometry believes in (typical of a real base: distance off by
+    ~0.5 %, turns by ~1 %).
+    """
+
+    rate_hz: Annotated[float, Field(gt=0, le=1000)] = 50.0
+    wheel_noise_frac: NonNeg = 0.01
+    wheel_radius_error_frac: Annotated[float, Field(gt=-0.5, lt=0.5)] = 0.005
+    track_error_frac: Annotated[float, Field(gt=-0.5, lt=0.5)] = 0.01
+
+
+def _default_antennas() -> tuple[AntennaMount, ...]:
+    return (
+        AntennaMount(id="1", height_m=0.63, tilt_deg=30.0),
+        AntennaMount(id="2", height_m=1.07, tilt_deg=15.0),
+        AntennaMount(id="3", height_m=1.53, tilt_deg=-15.0),
+        AntennaMount(id="4", height_m=1.93, tilt_deg=-30.0),
+    )
+
+
+class Robot(_Model):
+    """The robot: speed along the route, mounts and sensors.
+
+    The start pose defaults to the route's first point, facing along the route; `start_xy_m`
+    / `start_yaw_deg` override it (the tracker then converges onto the route).
+    """
+
+    speed_mps: Annotated[float, Field(gt=0, le=2.0)] = 0.02
+    start_xy_m: Vec2 | None = None
+    start_yaw_deg: float | None = None
+    antennas: tuple[AntennaMount, ...] = Field(default_factory=_default_antennas)
+    lidar: Lidar = Lidar()
+    odometry: Odometry = Odometry()
+    control_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 50.0
+    tracking_settle_m: PosFloat = 0.12  # path tracker: distance to settle a lateral error
+    footprint_radius_m: PosFloat = 0.3
+
+
+# --------------------------------------------------------------------------- route
+class Route(_Model):
+    """The path the robot follows, as explicit waypoints or a generator.
+
+    kind "waypoints": `waypoints_m` (xy). Generators start at `start_m`, head along
+    `heading_deg` for `length_m` of forward progress and swing `width_m` to the left
+    (negative: right): "straight"; "v" (one turn, apex at mid-length); "s" (slalom with
+    `turns` direction changes, sinusoidal). "aisle_patrol": boustrophedon along x from
+    `start_m[0]` to `end_x_m` through each y in `aisle_y_m`.
+    """
+
+    kind: Literal["waypoints", "straight", "v", "s", "aisle_patrol"] = "s"
+    waypoints_m: tuple[Vec2, ...] = ()
+    start_m: Vec2 = (1.0, 1.0)
+    heading_deg: float = 0.0
+    length_m: PosFloat = 3.0
+    width_m: float = 0.8
+    turns: Annotated[int, Field(ge=1, le=50)] = 4
+    corner_radius_m: NonNeg = 0.15
+    aisle_y_m: tuple[float, ...] = ()
+    end_x_m: float = 0.0
+    spacing_m: Annotated[float, Field(gt=0, le=0.5)] = 0.01
+
+    @model_validator(mode="after")
+    def _kind_fields(self) -> Route:
+        if self.kind == "waypoints" and len(self.waypoints_m) < 2:
+            raise ValueError("kind 'waypoints' needs at least 2 waypoints_m")
+        if self.kind == "aisle_patrol" and len(self.aisle_y_m) < 1:
+            raise ValueError("kind 'aisle_patrol' needs at least 1 aisle_y_m")
+        return self
+
+
+# --------------------------------------------------------------------------- faults
+class WheelSlip(_Model):
+    """Between t_start_s and t_end_s wheel odometry reports `factor` × the true wheel motion."""
+
+    t_start_s: NonNeg
+    t_end_s: NonNeg
+    factor: Annotated[float, Field(ge=0, le=5)] = 1.2
+
+    @model_validator(mode="after")
+    def _order(self) -> WheelSlip:
+        if self.t_end_s <= self.t_start_s:
+            raise ValueError("t_end_s must be greater than t_start_s")
+        return self
+
+
+class AntennaDead(_Model):
+    """Antenna port `antenna` returns no reads between t_start_s and t_end_s."""
+
+    antenna: str
+    t_start_s: NonNeg
+    t_end_s: NonNeg
+
+    @model_validator(mode="after")
+    def _order(self) -> AntennaDead:
+        if self.t_end_s <= self.t_start_s:
+            raise ValueError("t_end_s must be greater than t_start_s")
+        return self
+
+
+class Faults(_Model):
+    """Injected faults. `lidar_blackout`: [t_start_s, t_end_s] windows with no scans."""
+
+    lidar_blackout: tuple[tuple[NonNeg, NonNeg], ...] = ()
+    wheel_slip: tuple[WheelSlip, ...] = ()
+    reads_lost_fraction: Annotated[float, Field(ge=0, le=1)] = 0.0
+    antenna_dead: tuple[AntennaDead, ...] = ()
+
+    @model_validator(mode="after")
+    def _windows(self) -> Faults:
+        for a, b in self.lidar_blackout:
+            if b <= a:
+                raise ValueError(f"lidar_blackout window [{a}, {b}] must have t_end > t_start")
+        return self
+
+
+# --------------------------------------------------------------------------- scenario
+class Scenario(_Model):
+    """A complete, validated scenario.
+
+    `duration_s` defaults to the route's travel time (length / speed) plus a margin to start,
+    stop and slow in bends; a file may set it explicitly (shorter: the robot stops part-way;
+    the robot stands still once it has arrived).
+    """
+
+    name: str = "unnamed"
+    description: str = ""
+    seed: Annotated[int, Field(ge=0)] = 0
+    duration_s: Annotated[float, Field(gt=0)] = 1.0  # derived when absent (see below)
+    space: Space = Space()
+    tags: tuple[TagPopulation, ...] = ()
+    robot: Robot = Robot()
+    route: Route = Route()
+    reader: ReaderConfig = ReaderConfig()
+    faults: Faults = Faults()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _resolve_duration(cls, data: object) -> object:
+        if not isinstance(data, dict) or data.get("duration_s") is not None:
+            return data
+        from pydantic import ValidationError
+
+        from scenarios.routes import polyline_length_m, route_polyline
+
+        try:
+            route = data.get("route", Route())
+            route = route if isinstance(route, Route) else Route.model_validate(route)
+            robot = data.get("robot", Robot())
+            robot = robot if isinstance(robot, Robot) else Robot.model_validate(robot)
+        except (ValidationError, TypeError, ValueError):
+            return data  # the field validation that follows reports the real error
+        length_m = polyline_length_m(route_polyline(route))
+        travel_s = length_m / robot.speed_mps
+        return dict(data, duration_s=float(travel_s * (1 + DURATION_MARGIN_FRAC)
+                                           + DURATION_MARGIN_S))

@@ -1,0 +1,52 @@
+"""Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v0`, `relock/Lab-v0`).
+
+Importing this package is cheap (no gymnasium, pydantic or MuJoCo); the env loads on first use.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+#: Registered ids and their default options (entry point `sim.envs.relock_env:RelockEnv`).
+ENV_SPECS: dict[str, dict[str, Any]] = {
+    # one aisle of the built-in warehouse: two facing rows of 4 racks (224 tagged cartons),
+    # the single-antenna robot
+    "relock/Warehouse-v0": {"scenario": "warehouse", "start_pose": (2.0, 2.5, 0.0),
+                            "antennas": ("2",), "crop_x_m": (0.0, 13.0), "crop_y_m": (0.0, 4.5),
+                            "time_budget_s": 120.0, "max_speed_mps": 0.05,
+                            "max_turn_rad_s": 0.5},
+    # the lab replica of the paper's single-banner campaign (50 tags on a banner), with its
+    # single-antenna robot (antenna 2: 1.07 m, tilted 15° up)
+    "relock/Lab-v0": {"scenario": "single_v", "start_pose": (2.0, 2.0, 0.0), "antennas": ("2",),
+                      "time_budget_s": 120.0, "max_speed_mps": 0.05, "max_turn_rad_s": 0.5},
+}
+ENTRY_POINT = "sim.envs.relock_env:RelockEnv"
+
+
+def register_envs() -> None:
+    """Register every id of `ENV_SPECS` with gymnasium (idempotent)."""
+    from gymnasium.envs.registration import register, registry
+
+    for env_id, kwargs in ENV_SPECS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point=ENTRY_POINT, kwargs=dict(kwargs))
+
+
+def __getattr__(name: str) -> Any:
+    if name == "RoutePrimitives":
+        from sim.envs.primitives import RoutePrimitives
+
+        return RoutePrimitives
+    if name in ("RelockEnv", "EnvError", "prepare_scenario"):
+        from sim.envs import relock_env
+
+        return getattr(relock_env, name)
+    if name in ("EnvConfig", "RewardWeights"):
+        from sim.envs import config
+
+        return getattr(config, name)
+    raise AttributeError(f"module 'sim.envs' has no attribute {name!r}")
+
+
+__all__ = ["ENV_SPECS", "ENTRY_POINT", "EnvConfig", "RelockEnv", "RewardWeights", "RoutePrimitives",
+           "register_envs"]

@@ -1,0 +1,81 @@
+"""Environment configuration: frozen, validated, defaults in code."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class RewardWeights(_Model):
+    """r = newly_reliable·Δn + logdet·Δu − time·dt − energy·(v̂² + ω̂²)·dt − collision·[hit].
+
+    Δn: change of the number of reliable tags this step (negative when a tag loses its
+    verdict after more reads); Δu: decrease of the summed per-tag
+    log-det uncertainty (each tag in [0, 1], 1 = prior, 0 = at the floor or reliable);
+    v̂, ω̂ the normalised commands; dt [s] the decision period.
+    """
+
+    newly_reliable: NonNeg = 1.0
+    logdet: NonNeg = 1.0
+    time: NonNeg = 0.01
+    energy: NonNeg = 0.005
+    collision: NonNeg = 25.0
+
+
+class EnvConfig(_Model):
+    """Options of `RelockEnv` (see its docstring)."""
+
+    scenario: str = "single_v"
+    fidelity: Literal["fast", "full"] = "fast"
+    #: fast fidelity only: poses the estimator sees ("gt" or wheel "odometry").
+    pose_source: Literal["gt", "odometry"] = "gt"
+    #: start pose (x [m], y [m], yaw [deg]); None: the scenario route's start, facing along it.
+    start_pose: tuple[float, float, float] | None = None
+    time_budget_s: Pos = 60.0
+    decision_period_s: Annotated[float, Field(gt=0, le=10)] = 1.0
+    max_speed_mps: Annotated[float, Field(gt=0, le=2)] = 0.1
+    max_turn_rad_s: Annotated[float, Field(gt=0, le=3)] = 0.5
+    ci_threshold_m: Pos = 0.5
+    min_reads: Annotated[int, Field(ge=8)] = 12
+    #: re-solve a tag only when its reads grew by this fraction since its last solve.
+    resolve_growth: NonNeg = 0.15
+    #: a tag without an ok solution is retried (cold, batched with the others) every
+    #: `cold_every` steps once its reads grew by `cold_growth`.
+    cold_every: Annotated[int, Field(ge=1)] = 3
+    cold_growth: NonNeg = 0.5
+    #: LM iterations per incremental solve.
+    solver_max_iter: Annotated[int, Field(ge=1, le=200)] = 20
+    prior_std_m: Pos = 2.0
+    #: keep a reliable tag's estimate and stop re-solving it (cheaper; an early verdict sticks)
+    freeze_reliable: bool = False
+    #: termination: all the scenario's tags reliable ("all"), or every tag heard so far
+    #: (at least `min_heard` of them) reliable ("heard").
+    known_tags: Literal["all", "heard"] = "all"
+    min_heard: Annotated[int, Field(ge=1)] = 5
+    reward: RewardWeights = RewardWeights()
+    #: observation: lidar beams (planar, evenly spaced over 360°), reliability sectors.
+    lidar_beams: Annotated[int, Field(ge=4, le=360)] = 32
+    lidar_max_range_m: Pos = 8.0
+    sectors: Annotated[int, Field(ge=1, le=36)] = 8
+    sector_range_m: Pos = 5.0
+    #: antennas used (None: all of the scenario's); e.g. ["2"] for the paper's single antenna.
+    antennas: tuple[str, ...] | None = None
+    #: fast fidelity radio: line of sight only and a coarser visibility refresh [m].
+    fast_reflections: bool = False
+    fast_visibility_step_m: Annotated[float, Field(ge=0, le=1)] = 0.2
+    #: keep only the scenario's racks whose centre x lies in [crop_x_m[0], crop_x_m[1]] and
+    #: y in crop_y_m (None: keep all) — a smaller, faster slice of a large warehouse.
+    crop_x_m: tuple[float, float] | None = None
+    crop_y_m: tuple[float, float] | None = None
+    #: full fidelity: lidar scans per second fed to the lidar odometry (KISS-ICP).
+    slam_scan_rate_hz: Annotated[float, Field(gt=0, le=20)] = 2.0
+    #: planar pose sampling of the motion within a step [Hz].
+    track_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0

@@ -1,0 +1,428 @@
+"""`RelockEnv`: drive the RFID robot so that as many tags as possible become reliably located.
+
+The loop per step (one decision period of simulated time, default 1 s):
+(v, ω) command → robot motion → reader inventory along the true antenna poses → reads get
+antenna poses from the robot's *estimated* trajectory → incremental Phase ReLock
+(`sim.envs.tracker.ReliabilityTracker`) → reward from the progress in reliability.
+
+Fidelity:
+- ``fast``: ideal differential-drive kinematics (exact unicycle arcs, no physics), estimator
+  poses from ground truth or wheel odometry (``pose_source``), line-of-sight radio channel
+  with a coarser visibility refresh (``fast_reflections``, ``fast_visibility_step_m``).
+- ``full``: MuJoCo physics with the wheel actuators, wheel odometry, 3D lidar scans fused by
+  the lidar odometry of `slam` (KISS-ICP) for the estimator's poses, the scenario's radio.
+
+Spaces (all bounded):
+- action ``Box(-1, 1, (2,))``: v = max_speed·(a₀ + 1)/2 ∈ [0, max_speed] [m/s] (a₀ = −1 stops),
+  ω = max_turn·a₁ [rad/s] (positive = left).
+- observation ``Box(-1, 1, (6 + B + 3·S + 3,), float32)``, layout in `RelockEnv.obs_layout`:
+  pose estimate (x, y scaled to the room, cos yaw, sin yaw), last command (v̂, ω̂);
+  B lidar ranges / max range (planar, evenly over 360° from the robot's heading, CCW);
+  per sector around the robot (S sectors of 360°/S from the heading, CCW, within
+  sector_range_m of the estimated tag positions): tags heard n/(n+5), tags reliable
+  n/(n+5), median max-axis CI95 / (4·threshold) clipped to 1 (1 when none);
+  reliable fraction of the known tags, heard fraction, elapsed fraction of the budget.
+
+Reward, termination and truncation: see `sim.envs.config.RewardWeights` and `EnvConfig`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sim.envs.config import EnvConfig
+from sim.envs.geometry import Footprint, PlanarTrack, arc, planar_se3
+from sim.envs.tracker import ReliabilityTracker
+
+
+class EnvError(ValueError):
+    """Bad environment option (one-line message)."""
+
+
+def _wrap(a: np.ndarray | float) -> np.ndarray:
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar pose composition a ∘ b (3,)."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
+
+
+def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar relative pose a⁻¹ ∘ b (3,)."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, b[2] - a[2]])
+
+
+def prepare_scenario(cfg: EnvConfig) -> Any:
+    """The scenario of `cfg`: loaded, cropped to `crop_x_m`/`crop_y_m`, antennas selected."""
+    import scenarios
+
+    sc = scenarios.load(cfg.scenario)
+    data = sc.model_dump(mode="python")
+    if cfg.crop_x_m is not None or cfg.crop_y_m is not None:
+        x0, x1 = cfg.crop_x_m or (-np.inf, np.inf)
+        y0, y1 = cfg.crop_y_m or (-np.inf, np.inf)
+        racks = [r for r in data["space"]["racks"]
+                 if x0 <= r["center_m"][0] <= x1 and y0 <= r["center_m"][1] <= y1]
+        if not racks and data["space"]["racks"]:
+            raise EnvError(f"crop_x_m={cfg.crop_x_m}, crop_y_m={cfg.crop_y_m}: no rack of "
+                           f"'{cfg.scenario}' is left; widen the crop")
+        data["space"]["racks"] = racks
+        names = {r["name"] for r in racks}
+        for pop in data["tags"]:
+            if pop.get("kind") == "shelves" and pop.get("racks"):
+                pop["racks"] = tuple(n for n in pop["racks"] if n in names)
+    if cfg.antennas is not None:
+        have = [a["id"] for a in data["robot"]["antennas"]]
+        bad = [a for a in cfg.antennas if a not in have]
+        if bad or not cfg.antennas:
+            raise EnvError(f"antennas={list(cfg.antennas)}: scenario '{cfg.scenario}' has "
+                           f"antennas {have}")
+        data["robot"]["antennas"] = [a for a in data["robot"]["antennas"]
+                                     if a["id"] in cfg.antennas]
+    data["duration_s"] = float(cfg.time_budget_s)
+    return scenarios.from_dict(data, f"{sc.name} (env)")
+
+
+class RelockEnv(gym.Env):
+    """Gymnasium environment of the RFID inventory robot (see the module docstring).
+
+    Construct with an `EnvConfig` or its fields as keywords, e.g.
+    ``RelockEnv(scenario="warehouse", fidelity="full", time_budget_s=120,
+    reward={"collision": 10.0})``.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None,
+                 **options: Any) -> None:
+        from sim.lidar import Lidar  # noqa: F401  (fail early if the world stack is missing)
+        from sim.seeding import rngs
+        from sim.world import build
+
+        base = config.model_dump() if config is not None else {}
+        try:
+            self.cfg = EnvConfig(**{**base, **options})
+        except Exception as exc:  # pydantic ValidationError → one line
+            raise EnvError(f"RelockEnv options: {' '.join(str(exc).split())}") from None
+        if render_mode is not None:
+            raise EnvError(f"render_mode={render_mode!r}: RelockEnv renders nothing; use None")
+        self.render_mode = None
+        cfg = self.cfg
+        self.scenario = prepare_scenario(cfg)
+        sc = self.scenario
+        self.world = build(sc, rngs(int(sc.seed))["layout"])
+        w = self.world
+        self.tag_ids = list(w.tag_ids)
+        self.truth_pos_m = np.asarray(w.tag_pos_m, float)
+        self.antenna_ids = list(w.antenna_ids)
+        self._mounts = np.stack([w.T_base_antenna[a] for a in self.antenna_ids])  # (A, 4, 4)
+        self.footprint = Footprint(w.solids, sc.robot.footprint_radius_m)
+        if cfg.start_pose is not None:
+            x, y, yaw_deg = cfg.start_pose
+            w.set_base_planar(float(x), float(y), float(np.deg2rad(yaw_deg)))
+        self.pose0 = np.array(w.base_planar(), float)
+        if self.footprint.hits(self.pose0[None, :2])[0]:
+            where = [round(float(c), 3) for c in self.pose0]
+            raise EnvError(f"start pose {where} of '{cfg.scenario}' overlaps an obstacle; "
+                           "choose another start_pose")
+        self.room_m = np.array(sc.space.room.size_m[:2], float)
+        rc = sc.reader
+        if cfg.fidelity == "fast":
+            rc = rc.model_copy(update={"channel": rc.channel.model_copy(update={
+                "reflections": cfg.fast_reflections,
+                "visibility_step_m": cfg.fast_visibility_step_m})})
+        self.reader_cfg = rc
+        self._obs_lidar_cfg = sc.robot.lidar.model_copy(update={
+            "beams": cfg.lidar_beams, "channels": 1, "fov_h_deg": 360.0,
+            "max_range_m": cfg.lidar_max_range_m, "dropout": 0.0, "range_noise_m": 0.0})
+        B, S = cfg.lidar_beams, cfg.sectors
+        n = 6 + B + 3 * S + 3
+        self.obs_layout = {"pose": slice(0, 4), "command": slice(4, 6),
+                           "lidar": slice(6, 6 + B), "sectors": slice(6 + B, 6 + B + 3 * S),
+                           "global": slice(6 + B + 3 * S, n)}
+        self._obs_size = n
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._started = False
+
+    # ------------------------------------------------------------------ helpers
+    def command(self, action: np.ndarray) -> tuple[float, float]:
+        """(v [m/s], ω [rad/s]) of a normalised action."""
+        a = np.clip(np.asarray(action, float).reshape(2), -1.0, 1.0)
+        return (float(self.cfg.max_speed_mps * (a[0] + 1.0) / 2.0),
+                float(self.cfg.max_turn_rad_s * a[1]))
+
+    def antenna_poses(self, track: PlanarTrack, t_s: np.ndarray):
+        """(pos (K, A, 3), R_world_antenna (K, A, 3, 3)) from a planar base track ∘ mounts."""
+        T = planar_se3(track.at(t_s))
+        TT = np.einsum("kij,ajl->kail", T, self._mounts)
+        return TT[..., :3, 3], TT[..., :3, :3]
+
+    def _reader_poses(self, t_s: np.ndarray):
+        return self.antenna_poses(self._gt, t_s)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        import mujoco
+
+        from sim.lidar import Lidar
+        from sim.odometry import WheelOdometry
+        from sim.reader import Reader
+        from sim.seeding import rngs
+
+        super().reset(seed=seed)
+        self._started = True
+        cfg, sc, w = self.cfg, self.scenario, self.world
+        ep_seed = int(self.np_random.integers(0, 2**31 - 1))
+        self._rngs = rngs(ep_seed)
+        self.reader = Reader(w, self.reader_cfg, self._rngs["reader"], faults=sc.faults)
+        self.tracker = ReliabilityTracker(
+            self.tag_ids, self.antenna_ids, ci_threshold_m=cfg.ci_threshold_m,
+            min_reads=cfg.min_reads, prior_std_m=cfg.prior_std_m,
+            freeze_reliable=cfg.freeze_reliable, resolve_growth=cfg.resolve_growth,
+            cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter)
+        self.t_s = 0.0
+        self._pose = self.pose0.copy()
+        self._gt = PlanarTrack(0.0, self._pose)
+        self._est = PlanarTrack(0.0, self._pose)
+        self._last_cmd = np.zeros(2)
+        self.distance_m = 0.0
+        self.collisions = 0
+        self.reads_total = 0
+        self._obs_lidar = Lidar(w, self._obs_lidar_cfg, self._rngs["lidar"])
+        self._u_prev = float(self.tracker.logdet_terms(self._floor_std()).sum())
+        self._n_rel_prev = 0
+        self._enc = np.zeros(2)
+        if cfg.fidelity == "fast" and cfg.pose_source == "odometry":
+            self._odo = WheelOdometry(sc.robot.odometry, self._rngs["odometry"],
+                                      tuple(self._pose), self._enc.copy())
+        if cfg.fidelity == "full":
+            from slam.odometry import LidarOdometry, OdometryConfig
+
+            key = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_KEY, "home")
+            mujoco.mj_resetDataKeyframe(w.model, w.data, key)
+            w.set_base_planar(*self._pose)
+            self._odo = WheelOdometry(sc.robot.odometry, self._rngs["odometry"],
+                                      tuple(self._pose), w.wheel_angles_rad())
+            self._scan_lidar = Lidar(w, sc.robot.lidar, self._rngs["lidar"])
+            self._lo = LidarOdometry(OdometryConfig(), sc.robot.lidar.max_range_m,
+                                     planar_se3(self._pose[None])[0])
+            self._odo_pose = self._pose.copy()  # wheel odometry at the last scan
+            self._anchor = self._pose.copy()  # fused estimate at the last scan
+            self._next_scan = 0.0
+            self._full_scan(0.0)
+        return self._observation(), self._info(np.zeros(0, int), False)
+
+    def step(self, action: np.ndarray):
+        if not self._started:
+            raise EnvError("step() before reset(): call reset() first")
+        cfg = self.cfg
+        v, om = self.command(action)
+        self._last_cmd = np.array([v / cfg.max_speed_mps, om / cfg.max_turn_rad_s])
+        t0, dt = self.t_s, float(cfg.decision_period_s)
+        if cfg.fidelity == "fast":
+            collided = self._move_fast(v, om, t0, dt)
+        else:
+            collided = self._move_full(v, om, t0, dt)
+        self.t_s = t0 + dt
+        raw = self.reader.advance(self.t_s, self._reader_poses)
+        self._ingest(raw)
+        newly = self.tracker.update()
+        u = float(self.tracker.logdet_terms(self._floor_std()).sum())
+        rw = cfg.reward
+        n_rel = int(self.tracker.reliable.sum())
+        reward = (rw.newly_reliable * (n_rel - self._n_rel_prev) + rw.logdet * (self._u_prev - u)
+                  - rw.time * dt - rw.energy * float(np.sum(self._last_cmd**2)) * dt
+                  - rw.collision * float(collided))
+        self._u_prev = u
+        self._n_rel_prev = n_rel
+        self.collisions += int(collided)
+        terminated = bool(collided or self._all_reliable())
+        truncated = bool(not terminated and self.t_s >= cfg.time_budget_s - 1e-9)
+        self._gt.trim_before(self.t_s - 2.0 * dt)
+        self._est.trim_before(self.t_s - 2.0 * dt)
+        return self._observation(), float(reward), terminated, truncated, \
+            self._info(newly, collided)
+
+    # ------------------------------------------------------------------ motion
+    def _substeps(self, dt: float) -> np.ndarray:
+        n = max(1, int(round(dt * self.cfg.track_rate_hz)))
+        return np.linspace(dt / n, dt, n)
+
+    def _move_fast(self, v: float, om: float, t0: float, dt: float) -> bool:
+        tau = self._substeps(dt)
+        poses = arc(self._pose, v, om, tau)
+        hit = self.footprint.hits(poses[:, :2])
+        collided = bool(hit.any())
+        if collided:
+            k = int(np.argmax(hit))
+            poses[k:] = poses[k - 1] if k > 0 else self._pose
+        prev = np.vstack([self._pose, poses[:-1]])
+        step = np.linalg.norm(np.diff(np.vstack([self._pose[None], poses])[:, :2], axis=0), axis=1)
+        self.distance_m += float(step.sum())
+        self._gt.append(t0 + tau, poses)
+        if self.cfg.pose_source == "odometry":
+            from sim.robot import TRACK_M, WHEEL_RADIUS_M
+
+            dth = poses[:, 2] - prev[:, 2]
+            ds = step * np.sign(v if v != 0 else 1.0)
+            enc = self._enc + np.cumsum(np.column_stack(
+                [(ds - 0.5 * TRACK_M * dth) / WHEEL_RADIUS_M,
+                 (ds + 0.5 * TRACK_M * dth) / WHEEL_RADIUS_M]), axis=0)
+            est = np.array([self._odo.update(t0 + tk, e) for tk, e in zip(tau, enc)])
+            self._enc = enc[-1]
+            self._est.append(t0 + tau, est)
+        else:
+            self._est.append(t0 + tau, poses)
+        self._pose = poses[-1].copy()
+        return collided
+
+    def _move_full(self, v: float, om: float, t0: float, dt: float) -> bool:
+        import mujoco
+
+        from sim.robot import wheel_speeds
+
+        w, sc = self.world, self.scenario
+        m, d = w.model, w.data
+        n_sub = max(int(round(1.0 / (sc.robot.control_rate_hz * m.opt.timestep))), 1)
+        dt_ctrl = n_sub * m.opt.timestep
+        n_ctrl = max(int(round(dt / dt_ctrl)), 1)
+        wl, wr = wheel_speeds(v, om)
+        d.ctrl[w.wheel_actuator_ids[0]] = wl
+        d.ctrl[w.wheel_actuator_ids[1]] = wr
+        ts, gt, est = [], [], []
+        collided = False
+        for k in range(1, n_ctrl + 1):
+            mujoco.mj_step(m, d, nstep=n_sub)
+            t = t0 + k * dt_ctrl
+            p = np.array(w.base_planar())
+            if self.footprint.hits(p[None, :2])[0]:
+                collided = True
+            self.distance_m += float(np.hypot(*(p[:2] - self._pose[:2])))
+            self._pose = p
+            odo = self._odo.update(t, w.wheel_angles_rad())
+            if t >= self._next_scan - 1e-9:
+                self._odo_pose = odo.copy()
+                self._full_scan(t)
+            e = _compose(self._anchor, _between(self._odo_pose, odo))
+            ts.append(t)
+            gt.append(p)
+            est.append(e)
+        self._gt.append(np.array(ts), np.array(gt))
+        self._est.append(np.array(ts), np.array(est))
+        if collided:
+            d.ctrl[w.wheel_actuator_ids] = 0.0
+        return collided
+
+    def _full_scan(self, t: float) -> None:
+        """One 3D scan at the true pose → lidar odometry → new fused anchor pose."""
+        from slam.odometry import planar_slice
+
+        w = self.world
+        T_wb = w.T_world_base()
+        pts = self._scan_lidar.scan(T_wb @ w.T_base_lidar).astype(np.float64)
+        T_bl = w.T_base_lidar
+        pts_b = pts @ T_bl[:3, :3].T + T_bl[:3, 3]
+        sl = planar_slice(pts_b, self._scan_lidar.planar, float(T_bl[2, 3]), 0.25)
+        prev = getattr(self, "_odo_scan_prev", None)
+        odo_now = planar_se3(self._odo_pose[None])[0]
+        delta = np.eye(4) if prev is None else np.linalg.inv(prev) @ odo_now
+        self._odo_scan_prev = odo_now
+        T_est, _, _, _ = self._lo.register(pts_b, delta, sl[:, :2])
+        self._anchor = np.array([T_est[0, 3], T_est[1, 3], np.arctan2(T_est[1, 0], T_est[0, 0])])
+        self._next_scan = t + 1.0 / self.cfg.slam_scan_rate_hz
+
+    # ------------------------------------------------------------------ estimator
+    def _ingest(self, raw: Any) -> None:
+        n = len(raw)
+        if n == 0:
+            return
+        self.reads_total += n
+        pos, R = self.antenna_poses(self._est, raw.t_s)
+        col = ReliabilityTracker._lookup(np.asarray(raw.antenna).astype(str),
+                                         np.asarray(self.antenna_ids))
+        i = np.arange(n)
+        self.tracker.add_reads(raw.tag, raw.antenna, raw.t_s, raw.phase_rad, raw.freq_hz,
+                               pos[i, col], R[i, col, :, 2])
+
+    def _floor_std(self) -> float:
+        return self.cfg.ci_threshold_m / 1.959963984540054
+
+    def _all_reliable(self) -> bool:
+        tr = self.tracker
+        if self.cfg.known_tags == "all":
+            return bool(tr.reliable.all())
+        heard = tr.heard
+        return bool(heard.sum() >= self.cfg.min_heard and tr.reliable[heard].all())
+
+    # ------------------------------------------------------------------ observation
+    def pose_estimate(self) -> np.ndarray:
+        """Current estimated planar pose (3,)."""
+        return self._est.last
+
+    def _observation(self) -> np.ndarray:
+        cfg = self.cfg
+        est = self._est.last
+        obs = np.zeros(self._obs_size, np.float32)
+        L = self.obs_layout
+        obs[L["pose"]] = [2 * est[0] / self.room_m[0] - 1, 2 * est[1] / self.room_m[1] - 1,
+                          np.cos(est[2]), np.sin(est[2])]
+        obs[L["command"]] = [self._last_cmd[0], self._last_cmd[1]]
+        T_wl = planar_se3(self._pose[None])[0] @ self.world.T_base_lidar
+        r, _ = self._obs_lidar.cast(T_wl)
+        r = np.where(r < 0, cfg.lidar_max_range_m, r)
+        obs[L["lidar"]] = np.clip(r / cfg.lidar_max_range_m, 0.0, 1.0)
+        obs[L["sectors"]] = self._sectors(est).ravel()
+        tr = self.tracker
+        T = max(tr.n_tags, 1)
+        obs[L["global"]] = [tr.reliable.sum() / T, tr.heard.sum() / T,
+                            min(self.t_s / cfg.time_budget_s, 1.0)]
+        return np.clip(obs, -1.0, 1.0)
+
+    def _sectors(self, est: np.ndarray) -> np.ndarray:
+        cfg, tr = self.cfg, self.tracker
+        S = cfg.sectors
+        out = np.zeros((S, 3))
+        out[:, 2] = 1.0
+        g = tr.guess_pos_m()
+        heard = tr.heard & np.all(np.isfinite(g), axis=1)
+        if not heard.any():
+            return out
+        d = g[heard, :2] - est[:2]
+        near = np.hypot(d[:, 0], d[:, 1]) <= cfg.sector_range_m
+        if not near.any():
+            return out
+        ang = _wrap(np.arctan2(d[near, 1], d[near, 0]) - est[2]) % (2 * np.pi)
+        k = np.minimum((ang / (2 * np.pi / S)).astype(int), S - 1)
+        rel = tr.reliable[heard][near]
+        ci = np.max(tr.ci_m[heard][near], axis=1)
+        nh = np.bincount(k, minlength=S)
+        nr = np.bincount(k, rel.astype(float), minlength=S)
+        out[:, 0] = nh / (nh + 5.0)
+        out[:, 1] = nr / (nr + 5.0)
+        ci_n = np.minimum(ci / (4 * cfg.ci_threshold_m), 1.0)
+        for s in np.flatnonzero(nh):
+            out[s, 2] = float(np.median(ci_n[k == s]))
+        return out
+
+    def _info(self, newly: np.ndarray, collided: bool) -> dict[str, Any]:
+        tr = self.tracker
+        return {"t_s": self.t_s, "pose_est": self._est.last, "pose_gt": self._pose.copy(),
+                "distance_m": self.distance_m, "n_tags": tr.n_tags,
+                "n_heard": int(tr.heard.sum()), "n_reliable": int(tr.reliable.sum()),
+                "newly_reliable": int(np.asarray(newly).size), "collided": bool(collided),
+                "reads_total": self.reads_total}
+
+    # ------------------------------------------------------------------ evaluation
+    def reliable_errors_m(self) -> np.ndarray:
+        """3D errors [m] of the tags currently reliable, against the world's true positions."""
+        tr = self.tracker
+        e = np.linalg.norm(tr.pos_m - self.truth_pos_m, axis=1)
+        return e[tr.reliable]

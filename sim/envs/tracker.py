@@ -1,0 +1,329 @@
+"""Incremental Phase ReLock: re-solve only the tags that got new reads, warm-started.
+
+`ReliabilityTracker` keeps every read the robot has collected (tag index, antenna, time,
+phase, frequency, antenna position and boresight from the robot's *estimated* pose) and, on
+`update()`, re-solves the joint multi-antenna problem ("fused" position of each tag) for the
+tags with reads since the last update, all of them in one batch:
+
+- a tag solved before is warm-started from its previous estimate (`relock.core.solve_problems`
+  with `p_init`), so the batched LM converges in a few iterations;
+- a tag never solved goes through `relock.locate(fuse="joint")` (the estimator's own
+  per-antenna initialisation and half-space rule), then is warm from the next update on;
+  cold solves are batched every `cold_every` updates, and a solved tag is solved cold again
+  whenever its reads grew by `refresh_factor` since its last cold solve (so an early,
+  wrong basin cannot trap the warm starts; O(log n) cold solves per tag).
+
+Covariance, CI95 and the reliability rule (all three CI95 half-widths ≤ `ci_threshold_m`,
+status ok) follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags
+with a Single Antenna" (eqs. 7-10), as computed by `relock`. A tag that became reliable can be
+frozen (`freeze_reliable`): it keeps its estimate and is no longer re-solved.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Z95 = 1.959963984540054
+
+
+class TrackerError(ValueError):
+    """Bad input to the reliability tracker (one-line message)."""
+
+
+@dataclass(frozen=True)
+class TrackerState:
+    """Snapshot of all tags (T known tags): what the robot believes now."""
+
+    pos_m: np.ndarray  # (T, 3) estimated position [m], NaN if unsolved
+    cov_m2: np.ndarray  # (T, 3, 3) position covariance [m²] (prior where unsolved)
+    ci_m: np.ndarray  # (T, 3) CI95 half-widths [m], inf if unsolved
+    reliable: np.ndarray  # (T,) bool
+    heard: np.ndarray  # (T,) bool: at least one read
+    n_reads: np.ndarray  # (T,) int reads collected
+
+
+class _Buffer:
+    """Growable column store of reads (amortised O(1) append)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        cap = 4096
+        self.tag = np.zeros(cap, np.int64)
+        self.ant = np.zeros(cap, np.int64)
+        self.t = np.zeros(cap)
+        self.ph = np.zeros(cap)
+        self.f = np.zeros(cap)
+        self.pos = np.zeros((cap, 3))
+        self.bore = np.zeros((cap, 3))
+
+    def append(self, tag: np.ndarray, ant: np.ndarray, t: np.ndarray, ph: np.ndarray,
+               f: np.ndarray, pos: np.ndarray, bore: np.ndarray) -> None:
+        k = tag.shape[0]
+        need = self.n + k
+        if need > self.tag.shape[0]:
+            cap = max(need, 2 * self.tag.shape[0])
+            for name in ("tag", "ant", "t", "ph", "f", "pos", "bore"):
+                old = getattr(self, name)
+                new = np.zeros((cap,) + old.shape[1:], old.dtype)
+                new[: self.n] = old[: self.n]
+                setattr(self, name, new)
+        s = slice(self.n, need)
+        self.tag[s], self.ant[s], self.t[s], self.ph[s], self.f[s] = tag, ant, t, ph, f
+        self.pos[s], self.bore[s] = pos, bore
+        self.n = need
+
+
+class ReliabilityTracker:
+    """Per-tag estimates, covariances and reliability, updated incrementally.
+
+    tag_ids: the known tags (inventory list), length T; antenna_ids: reader antenna ids.
+    prior_std_m: the position uncertainty assumed for an unsolved tag (its covariance is
+    prior_std_m² I), used by the reward's log-det term and by the planner.
+    """
+
+    def __init__(self, tag_ids: list[str], antenna_ids: list[str], *, ci_threshold_m: float = 1.0,
+                 min_reads: int = 12, prior_std_m: float = 2.0, freeze_reliable: bool = True,
+                 resolve_growth: float = 0.15, cold_growth: float = 0.5, cold_every: int = 3,
+                 refresh_factor: float = 2.0, max_iter: int = 20):
+        if not ci_threshold_m > 0:
+            raise TrackerError(f"ci_threshold_m={ci_threshold_m}; allowed: > 0 m")
+        self.tag_ids = np.asarray(tag_ids).astype(str)
+        self.antenna_ids = np.asarray(antenna_ids).astype(str)
+        self.ci_threshold_m = float(ci_threshold_m)
+        self.min_reads = int(min_reads)
+        self.prior_std_m = float(prior_std_m)
+        self.freeze_reliable = bool(freeze_reliable)
+        self.resolve_growth = float(resolve_growth)
+        self.cold_growth = float(cold_growth)
+        self.cold_every = max(int(cold_every), 1)
+        self.refresh_factor = float(refresh_factor)
+        self._updates = 0
+        from relock.core import LocateConfig
+        from relock.solver import SolverConfig
+
+        self.solver_cfg = SolverConfig(max_iter=int(max_iter), xtol_m=1e-6, ftol=1e-9)
+        self.locate_cfg = LocateConfig(solver=self.solver_cfg)
+        T = self.tag_ids.size
+        self.buf = _Buffer()
+        self.pos_m = np.full((T, 3), np.nan)
+        self.raw_pos_m = np.full((T, 3), np.nan)  # last finite solution, whatever its status
+        self.cov_m2 = np.tile(np.eye(3) * self.prior_std_m**2, (T, 1, 1))
+        self.ci_m = np.full((T, 3), np.inf)
+        self.reliable = np.zeros(T, bool)
+        self.n_reads = np.zeros(T, np.int64)
+        self.sigma2 = np.full(T, np.nan)
+        self._dirty = np.zeros(T, bool)
+        self._n_at_solve = np.zeros(T, np.int64)  # reads when the tag was last solved
+        self._n_at_cold = np.zeros(T, np.int64)  # reads at the tag's last cold solve
+        self.solves = 0  # tags solved (cumulative), a cost counter
+        self.mean_pos_m = np.zeros((T, 3))  # mean antenna position of the tag's reads
+        self.mean_bore = np.zeros((T, 3))
+
+    @property
+    def n_tags(self) -> int:
+        return int(self.tag_ids.size)
+
+    @property
+    def heard(self) -> np.ndarray:
+        return self.n_reads > 0
+
+    def state(self) -> TrackerState:
+        return TrackerState(self.pos_m.copy(), self.cov_m2.copy(), self.ci_m.copy(),
+                            self.reliable.copy(), self.heard.copy(), self.n_reads.copy())
+
+    def add_reads(self, tag: np.ndarray, antenna: np.ndarray, t_s: np.ndarray,
+                  phase_rad: np.ndarray, freq_hz: np.ndarray, antenna_pos_m: np.ndarray,
+                  boresight: np.ndarray) -> None:
+        """Append reads (length K arrays; tag/antenna as ids); reads of unknown tags are dropped."""
+        k = np.asarray(t_s).shape[0]
+        if k == 0:
+            return
+        ti = self._lookup(np.asarray(tag).astype(str), self.tag_ids)
+        ai = self._lookup(np.asarray(antenna).astype(str), self.antenna_ids)
+        keep = (ti >= 0) & (ai >= 0)
+        if not keep.all():
+            ti, ai = ti[keep], ai[keep]
+        sel = np.flatnonzero(keep)
+        pos = np.asarray(antenna_pos_m, float)[sel]
+        bore = np.asarray(boresight, float)[sel]
+        self.buf.append(ti, ai, np.asarray(t_s, float)[sel], np.asarray(phase_rad, float)[sel],
+                        np.asarray(freq_hz, float)[sel], pos, bore)
+        cnt = np.bincount(ti, minlength=self.n_tags)
+        n_old = self.n_reads.astype(float)
+        n_new = n_old + cnt
+        upd = cnt > 0
+        for j in range(3):
+            sp = np.bincount(ti, pos[:, j], self.n_tags)
+            sb = np.bincount(ti, bore[:, j], self.n_tags)
+            self.mean_pos_m[upd, j] = (self.mean_pos_m[upd, j] * n_old[upd] + sp[upd]) / n_new[upd]
+            self.mean_bore[upd, j] = (self.mean_bore[upd, j] * n_old[upd] + sb[upd]) / n_new[upd]
+        self.n_reads += cnt
+        self._dirty |= upd
+
+    @staticmethod
+    def _lookup(names: np.ndarray, universe: np.ndarray) -> np.ndarray:
+        order = np.argsort(universe)
+        srt = universe[order]
+        j = np.searchsorted(srt, names)
+        j = np.clip(j, 0, max(srt.size - 1, 0))
+        ok = srt.size > 0
+        hit = (srt[j] == names) if ok else np.zeros(names.shape, bool)
+        return np.where(hit, order[j] if ok else -1, -1).astype(np.int64)
+
+    def guess_pos_m(self) -> np.ndarray:
+        """(T, 3) best position guess: the ok estimate, else the last finite solution, else
+        1.2 m along the mean boresight of the tag's reads; NaN if never heard."""
+        g = self.pos_m.copy()
+        need = ~np.all(np.isfinite(g), axis=1)
+        raw_ok = need & np.all(np.isfinite(self.raw_pos_m), axis=1)
+        g[raw_ok] = self.raw_pos_m[raw_ok]
+        need &= ~raw_ok & self.heard
+        b = self.mean_bore[need]
+        b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
+        g[need] = self.mean_pos_m[need] + 1.2 * b
+        return g
+
+    # ------------------------------------------------------------------ the verb
+    def update(self) -> np.ndarray:
+        """Re-solve the tags with new reads; returns the indices of tags that became reliable."""
+        dirty = self._dirty & (self.n_reads >= self.min_reads)
+        # re-solve only when the reads grew enough since the last solve (cost control)
+        solved = np.all(np.isfinite(self.pos_m), axis=1)
+        growth = np.where(solved, self.resolve_growth, self.cold_growth)
+        dirty &= self.n_reads >= np.ceil(self._n_at_solve * (1.0 + growth))
+        if self.freeze_reliable:
+            dirty &= ~self.reliable
+        # never-solved tags are solved cold in batches, every `cold_every` updates
+        self._updates += 1
+        if self._updates % self.cold_every != 1 and self.cold_every > 1:
+            dirty &= solved
+        self._dirty &= ~dirty
+        idx = np.flatnonzero(dirty)
+        if idx.size == 0:
+            return idx
+        was = self.reliable.copy()
+        # warm start from an ok solution, except when the reads doubled since the tag's last
+        # cold solve: then a cold solve again, so an early basin cannot trap the estimate
+        cold_turn = self.cold_every == 1 or self._updates % self.cold_every == 1
+        refresh = cold_turn & (self.n_reads >= self.refresh_factor * self._n_at_cold)
+        warm = idx[np.all(np.isfinite(self.pos_m[idx]), axis=1) & ~refresh[idx]]
+        cold = np.setdiff1d(idx, warm)
+        self._n_at_cold[cold] = self.n_reads[cold]
+        if cold.size:
+            self._solve_cold(cold)
+        if warm.size:
+            self._solve_warm(warm)
+        self._n_at_solve[idx] = self.n_reads[idx]
+        self.solves += int(idx.size)
+        return np.flatnonzero(self.reliable & ~was)
+
+    def _table(self, tags: np.ndarray):
+        from relock.io import ReadTable
+
+        b = self.buf
+        n = b.n
+        mask = np.zeros(self.n_tags, bool)
+        mask[tags] = True
+        sel = np.flatnonzero(mask[b.tag[:n]])
+        table = ReadTable(tag=self.tag_ids[b.tag[sel]], antenna=self.antenna_ids[b.ant[sel]],
+                          t_s=b.t[sel], phase_rad=b.ph[sel], freq_hz=b.f[sel],
+                          antenna_pos_m=b.pos[sel], boresight=b.bore[sel])
+        return table, sel
+
+    def _set(self, tags: np.ndarray, pos: np.ndarray, cov: np.ndarray, ci: np.ndarray,
+             ok: np.ndarray) -> None:
+        finite_p = np.all(np.isfinite(pos), axis=1)
+        good = ok & finite_p
+        ci = np.where(good[:, None], ci, np.inf)
+        self.ci_m[tags] = ci
+        # only an ok solution is a warm start; a failed tag is retried cold (`cold_growth`)
+        self.pos_m[tags] = np.where(good[:, None], pos, np.nan)
+        self.raw_pos_m[tags] = np.where(finite_p[:, None], pos, self.raw_pos_m[tags])
+        finite = good & np.all(np.isfinite(cov.reshape(-1, 9)), axis=1)
+        prior = np.eye(3) * self.prior_std_m**2
+        c = np.where(finite[:, None, None], cov, prior)
+        # never more uncertain than the prior (keeps the log-det term bounded)
+        self.cov_m2[tags] = c
+        self.reliable[tags] = good & np.all(ci <= self.ci_threshold_m, axis=1)
+
+    def _solve_cold(self, tags: np.ndarray) -> None:
+        import relock
+
+        table, _ = self._table(tags)
+        # one antenna: its own row is the fused estimate (the joint solve would repeat it)
+        single = self.antenna_ids.size == 1
+        est = relock.locate(table, fuse="none" if single else "joint",
+                            ci_threshold_m=self.ci_threshold_m, config=self.locate_cfg)
+        fused = np.asarray(est.antenna) == (self.antenna_ids[0] if single else "fused")
+        names = np.asarray(est.tag)[fused]
+        j = self._lookup(names.astype(str), self.tag_ids)
+        pos = np.column_stack([est.x[fused], est.y[fused], est.z[fused]])
+        ci = np.column_stack([est.ci_x[fused], est.ci_y[fused], est.ci_z[fused]])
+        st = np.asarray(est.status)[fused]
+        ok = np.isin(st, ("ok", "z_side_assumed"))
+        with np.errstate(invalid="ignore"):
+            var = (ci / Z95) ** 2
+        cov = np.zeros((j.size, 3, 3))
+        cov[:, [0, 1, 2], [0, 1, 2]] = var
+        keep = j >= 0
+        rms = np.asarray(est.rms_residual, float)[fused]
+        self.sigma2[j[keep]] = np.where(np.isfinite(rms[keep]), rms[keep] ** 2, np.nan)
+        self._set(j[keep], pos[keep], cov[keep], ci[keep], ok[keep])
+
+    def _solve_warm(self, tags: np.ndarray) -> None:
+        from relock import core
+        from relock.unwrap import UnwrapConfig, unwrap_tracks
+
+        table, sel = self._table(tags)
+        b = self.buf
+        ti = b.tag[sel]
+        ai = b.ant[sel]
+        fq, fi = np.unique(b.f[sel], return_inverse=True)
+        nA = self.antenna_ids.size
+        key = (ti * nA + ai) * fq.size + fi.ravel()
+        _, track = np.unique(key, return_inverse=True)
+        track = track.ravel()
+        track_tag = np.zeros(int(track.max()) + 1, np.int64)
+        track_tag[track] = ti
+        uw = unwrap_tracks(track, table.t_s, table.phase_rad, table.freq_hz,
+                           table.antenna_pos_m, UnwrapConfig())
+        seg_tag = track_tag[uw.seg_track]  # (S,) global tag index
+        T = self.n_tags
+        n_used = np.bincount(seg_tag[uw.seg], minlength=T)
+        n_seg = np.bincount(seg_tag, minlength=T)
+        solvable = np.zeros(T, bool)
+        solvable[tags] = True
+        solvable &= (n_used >= self.min_reads) & (n_used - 3 - n_seg >= 1)
+        st_idx = np.flatnonzero(solvable)
+        if st_idx.size == 0:
+            return
+        prob_of_tag = np.full(T, -1)
+        prob_of_tag[st_idx] = np.arange(st_idx.size)
+        seg_ok = solvable[seg_tag]
+        probs = core._build(prob_of_tag[seg_tag], uw, table, seg_ok, st_idx.size)
+        g = probs.pseg[probs.seg]
+        zmax = np.full(probs.G, -np.inf)
+        zmin = np.full(probs.G, np.inf)
+        np.maximum.at(zmax, g, probs.pos[:, 2])
+        np.minimum.at(zmin, g, probs.pos[:, 2])
+        hs = (zmax - zmin) < core.LocateConfig().joint_halfspace_span_m
+        out = core.solve_problems(probs, self.solver_cfg, p_init=self.pos_m[st_idx],
+                                  halfspace=hs)
+        ci = core._ci(out.cov, "normal")
+        status = core._status(out)
+        ok = np.isin(status, ("ok", "z_side_assumed"))
+        self.sigma2[st_idx] = out.cov.sigma2
+        self._set(st_idx, out.lm.p, out.cov.cov_p, ci, ok)
+
+    # ------------------------------------------------------------------ summaries
+    def logdet_terms(self, floor_std_m: float) -> np.ndarray:
+        """(T,) per-tag uncertainty in [0, 1]: log det of the covariance between the floor
+        (floor_std_m² I, 0) and the prior (prior_std_m² I, 1); a reliable tag counts 0."""
+        sign, ld = np.linalg.slogdet(self.cov_m2)
+        lo = 3.0 * np.log(floor_std_m**2)
+        hi = 3.0 * np.log(self.prior_std_m**2)
+        ld = np.where(sign > 0, ld, hi)
+        u = np.clip((ld - lo) / (hi - lo), 0.0, 1.0)
+        return np.where(self.reliable, 0.0, u)

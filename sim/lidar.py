@@ -1,0 +1,92 @@
+"""Simulated spinning lidar from `mujoco.mj_multiRay`: planar or multi-channel 3D scans.
+
+Rays leave the `lidar` site. By default they are cast in `World.lidar_model`, a static copy
+of the world (shelf cartons merged per rack level) without the robot, because mj_multiRay
+visits every geom of a model per ray; with `use_proxies=False` they are cast in the full
+model, where the robot's own geoms are excluded twice over (its geom groups are not in
+`LIDAR_GEOM_GROUPS`, and `bodyexclude` is the base). Either way it never sees itself.
+Returns are kept between `min_range_m` and `max_range_m`; each ray drops out with
+probability `dropout`; Gaussian range noise of std `range_noise_m` is added. Points are in
+the lidar frame (x forward, y left, z up). A scan is a snapshot (no motion distortion).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from scenarios.schema import Lidar as LidarConfig
+from sim.world import LIDAR_GEOM_GROUPS, World
+
+
+class LidarError(ValueError):
+    """Bad lidar input (one-line message)."""
+
+
+def ray_directions(cfg: LidarConfig) -> np.ndarray:
+    """Unit ray directions (channels·beams, 3) in the lidar frame, channel-major."""
+    if cfg.fov_h_deg >= 360.0:
+        az = np.arange(cfg.beams) * (2 * np.pi / cfg.beams)
+    else:
+        half = np.deg2rad(cfg.fov_h_deg) / 2
+        az = np.linspace(-half, half, cfg.beams)
+    if cfg.channels == 1:
+        el = np.zeros(1)
+    else:
+        half_v = np.deg2rad(cfg.fov_v_deg) / 2
+        el = np.linspace(-half_v, half_v, cfg.channels)
+    E, A = np.meshgrid(el, az, indexing="ij")
+    d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
+    return d.reshape(-1, 3)
+
+
+class Lidar:
+    """One verb: `scan()` casts every ray from the current lidar pose of `world.data`."""
+
+    def __init__(self, world: World, cfg: LidarConfig, rng: np.random.Generator,
+                 use_proxies: bool = True) -> None:
+        self.world = world
+        self.use_proxies = use_proxies
+        self.cfg = cfg
+        self.rng = rng
+        self.dirs_lidar = ray_directions(cfg)  # (R, 3)
+        n = len(self.dirs_lidar)
+        self.n_rays = n
+        self._geomid = np.zeros(n, dtype=np.int32)
+        self._dist = np.zeros(n, dtype=np.float64)
+        self.rays_cast = 0
+
+    @property
+    def planar(self) -> bool:
+        return self.cfg.channels == 1
+
+    def cast(self, T_world_lidar: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Noise-free ranges (R,) [m] (-1: no hit within max range) and hit geom ids (R,).
+
+        The pose defaults to the current base pose (qpos) composed with T_base_lidar.
+        """
+        if self.use_proxies and self.world.lidar_model is not None:
+            m, d, exclude = self.world.lidar_model, self.world.lidar_data, -1
+        else:
+            m, d, exclude = self.world.model, self.world.data, self.world.base_body_id
+        if T_world_lidar is None:
+            T_world_lidar = self.world.T_world_base() @ self.world.T_base_lidar
+        p = np.ascontiguousarray(T_world_lidar[:3, 3], dtype=np.float64)
+        R = T_world_lidar[:3, :3]
+        vec = (self.dirs_lidar @ R.T).reshape(-1)
+        mujoco.mj_multiRay(m, d, p, vec, LIDAR_GEOM_GROUPS, 1, exclude,
+                           self._geomid, self._dist, None, self.n_rays, self.cfg.max_range_m)
+        self.rays_cast += self.n_rays
+        return self._dist.copy(), self._geomid.copy()
+
+    def scan(self, T_world_lidar: np.ndarray | None = None) -> np.ndarray:
+        """Points (n, 3) float32 [m] in the lidar frame for the returns of one scan."""
+        r, _ = self.cast(T_world_lidar)
+        n = self.n_rays
+        noise = self.rng.normal(0.0, self.cfg.range_noise_m, size=n) if self.cfg.range_noise_m \
+            else np.zeros(n)
+        keep = self.rng.random(n) >= self.cfg.dropout if self.cfg.dropout else np.ones(n, bool)
+        keep &= (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
+        rn = r + noise
+        keep &= rn > 0
+        return (self.dirs_lidar[keep] * rn[keep, None]).astype(np.float32)

@@ -1,0 +1,183 @@
+"""Run the robot along its route: physics + path tracking + wheel odometry + lidar.
+
+`simulate_motion(scenario, world, rngs)` steps the MuJoCo world for `scenario.duration_s`,
+records the ground-truth base pose (and hence every antenna pose) at each control step,
+integrates wheel odometry from the encoders, and takes lidar scans at the lidar rate.
+Faults: no scans inside `faults.lidar_blackout` windows; odometry scaled inside
+`faults.wheel_slip` windows. Same scenario, world build and seed ⇒ identical outputs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from scenarios.schema import Scenario
+from sim.lidar import Lidar
+from sim.odometry import WheelOdometry
+from sim.robot import PathGeometry, PathTracker, wheel_speeds
+from sim.world import World
+from slam.io import ScanLog
+from slam.trajectory import Trajectory
+
+ProgressFn = Callable[[float, float], None]  # (t_s done, duration_s)
+
+
+class MotionError(ValueError):
+    """Bad input to simulate_motion (one-line message)."""
+
+
+@dataclass(frozen=True)
+class MotionResult:
+    """Outputs of one run of the robot along its route.
+
+    trajectory_gt: base pose in the world at every control step (t = 0, dt, …).
+    odometry: wheel-odometry base pose at the same times (planar, z = 0).
+    scans: lidar scans (lidar frame) at the lidar rate, minus blackout windows.
+    tracking_error_m: (N,) distance [m] from the base to the route at each control step.
+    antenna_pos_m: (N, A, 3) and antenna_R_world: (N, A, 3, 3) ground-truth antenna poses
+    (order of `antenna_ids`). wheel_angles_rad: (N, 2) encoder readings (left, right).
+    reached_end: whether the robot arrived at the route's end within the duration.
+    """
+
+    trajectory_gt: Trajectory
+    odometry: Trajectory
+    scans: ScanLog
+    tracking_error_m: np.ndarray
+    antenna_ids: list[str]
+    antenna_pos_m: np.ndarray
+    antenna_R_world: np.ndarray
+    wheel_angles_rad: np.ndarray
+    reached_end: bool
+    wall_time_s: float
+    physics_steps: int
+    rays_cast: int
+    mujoco_warnings: int = 0  # sum of MjData.warning counters after the run (0 = clean)
+
+    @property
+    def tracking_rms_m(self) -> float:
+        return float(np.sqrt(np.mean(self.tracking_error_m**2)))
+
+    @property
+    def tracking_max_m(self) -> float:
+        return float(np.max(self.tracking_error_m))
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return float(self.trajectory_gt.t_s[-1] / max(self.wall_time_s, 1e-9))
+
+
+def _in_windows(t_s: float, windows: tuple[tuple[float, float], ...]) -> bool:
+    return any(a <= t_s < b for a, b in windows)
+
+
+def simulate_motion(scenario: Scenario, world: World, rngs: dict[str, np.random.Generator],
+                    progress: ProgressFn | None = None,
+                    duration_s: float | None = None) -> MotionResult:
+    """Drive the robot along the scenario's route for its duration (or `duration_s`).
+
+    rngs: the streams of `sim.seeding.rngs(seed)`; uses "odometry" and "lidar".
+    progress: called about once per simulated second with (t_s, duration_s).
+    """
+    t_wall0 = time.perf_counter()
+    dur = float(scenario.duration_s) if duration_s is None else float(duration_s)
+    if not dur > 0:
+        raise MotionError(f"{scenario.name}: duration_s = {dur}: must be > 0")
+    m, d = world.model, world.data
+    dt_phys = float(m.opt.timestep)
+    rob = scenario.robot
+    n_sub = max(int(round(1.0 / (rob.control_rate_hz * dt_phys))), 1)
+    dt_ctrl = n_sub * dt_phys
+    n_ctrl = int(np.ceil(dur / dt_ctrl - 1e-9))
+    tracker = PathTracker(PathGeometry.from_polyline(world.route_xy), rob.speed_mps,
+                          settle_m=rob.tracking_settle_m)
+    lidar = Lidar(world, rob.lidar, rngs["lidar"])
+    x0 = world.base_planar()
+    odo = WheelOdometry(rob.odometry, rngs["odometry"], x0, world.wheel_angles_rad(),
+                        scenario.faults.wheel_slip)
+    scan_period = 1.0 / rob.lidar.rate_hz
+    odo_period = 1.0 / rob.odometry.rate_hz
+    blackout = scenario.faults.lidar_blackout
+
+    t_log = np.zeros(n_ctrl + 1)
+    qpos_adr = m.jnt_qposadr[m.body_jntadr[world.base_body_id]]
+    base_q = np.zeros((n_ctrl + 1, 7))
+    wheels = np.zeros((n_ctrl + 1, 2))
+    err = np.zeros(n_ctrl + 1)
+    odo_t: list[float] = []
+    odo_pose: list[np.ndarray] = []
+    scan_t: list[float] = []
+    scan_pts: list[np.ndarray] = []
+    next_scan = 0.0
+    next_odo = 0.0
+    next_progress = 1.0
+    act = world.wheel_actuator_ids
+    wadr = world.wheel_qpos_adr
+    T_bl = world.T_base_lidar
+    start_step = int(round(d.time / dt_phys))
+
+    for k in range(n_ctrl + 1):
+        t = k * dt_ctrl
+        base_q[k] = d.qpos[qpos_adr:qpos_adr + 7]
+        wheels[k] = d.qpos[wadr]
+        t_log[k] = t
+        x, y = base_q[k, 0], base_q[k, 1]
+        qw, qx, qy, qz = base_q[k, 3:]
+        yaw = float(np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
+        if t >= next_odo - 1e-9:
+            odo_t.append(t)
+            odo_pose.append(odo.update(t, wheels[k]))
+            next_odo += odo_period
+        if t >= next_scan - 1e-9:
+            if not _in_windows(t, blackout):
+                scan_t.append(t)
+                scan_pts.append(lidar.scan(world.T_world_base() @ T_bl))
+            next_scan += scan_period
+        v, w, e_y = tracker.command(float(x), float(y), yaw, dt_ctrl)
+        err[k] = abs(e_y)
+        if k == n_ctrl:
+            break
+        wl, wr = wheel_speeds(v, w)
+        d.ctrl[act[0]] = wl
+        d.ctrl[act[1]] = wr
+        mujoco.mj_step(m, d, nstep=n_sub)
+        if progress is not None and t + dt_ctrl >= next_progress:
+            progress(t + dt_ctrl, dur)
+            next_progress += 1.0
+    mujoco.mj_forward(m, d)
+
+    T = np.tile(np.eye(4), (n_ctrl + 1, 1, 1))
+    Rf = np.zeros(9)
+    for k in range(n_ctrl + 1):
+        q = base_q[k, 3:]
+        mujoco.mju_quat2Mat(Rf, q / np.linalg.norm(q))
+        T[k, :3, :3] = Rf.reshape(3, 3)
+    T[:, :3, 3] = base_q[:, :3]
+    gt = Trajectory.from_poses_se3(t_log, T)
+    T_ba = np.stack([world.T_base_antenna[a] for a in world.antenna_ids])  # (A, 4, 4)
+    T_wa = np.einsum("nij,ajk->naik", T, T_ba)
+    odometry = Trajectory.from_planar(np.asarray(odo_t), np.asarray(odo_pose))
+    scans = ScanLog.from_scans(np.asarray(scan_t), scan_pts, T_bl, lidar.planar,
+                               rob.lidar.max_range_m)
+    if progress is not None:
+        progress(dur, dur)
+    return MotionResult(
+        trajectory_gt=gt,
+        odometry=odometry,
+        scans=scans,
+        tracking_error_m=err,
+        antenna_ids=list(world.antenna_ids),
+        antenna_pos_m=T_wa[:, :, :3, 3].copy(),
+        antenna_R_world=T_wa[:, :, :3, :3].copy(),
+        wheel_angles_rad=wheels,
+        reached_end=tracker.done,
+        wall_time_s=time.perf_counter() - t_wall0,
+        physics_steps=int(round(d.time / dt_phys)) - start_step,
+        rays_cast=lidar.rays_cast,
+        mujoco_warnings=int(np.sum(d.warning.number)),
+    )

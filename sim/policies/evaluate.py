@@ -1,0 +1,251 @@
+"""Run policies on `RelockEnv` episodes and compare them (`testbed policies`).
+
+Per episode: reliable tags at the end, per metre driven and per second, mean 3D error of the
+reliable tags against ground truth, collisions, reads, wall time. Seeds select the episode's
+random streams (reader MAC and noise, phase offsets, odometry, lidar); the layout is the
+scenario's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Short names of the evaluation environments → registered ids.
+ENV_ALIASES = {"lab": "relock/Lab-v0", "warehouse": "relock/Warehouse-v0"}
+
+
+class PolicyError(ValueError):
+    """Bad policy / evaluation option (one-line message)."""
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One episode of one policy."""
+
+    env: str
+    policy: str
+    seed: int
+    steps: int
+    time_s: float
+    distance_m: float
+    n_tags: int
+    n_heard: int
+    n_reliable: int
+    reliable_per_m: float
+    reliable_per_s: float
+    mean_error_reliable_m: float
+    median_error_reliable_m: float
+    collisions: int
+    reads: int
+    episode_return: float
+    wall_s: float
+
+
+def make_env(name: str, **options: Any) -> Any:
+    """A `RelockEnv` for an alias ("lab", "warehouse"), a registered id or a scenario name.
+
+    A built-in scenario name gets the options of `relock/Warehouse-v0` if it names a
+    warehouse, else those of `relock/Lab-v0` (the lab replicas share its geometry), with
+    its own scenario; any other name (a TOML path) gets the env defaults.
+    """
+    import scenarios
+    from sim.envs import ENV_SPECS
+    from sim.envs.relock_env import RelockEnv
+
+    env_id = ENV_ALIASES.get(name, name)
+    if env_id in ENV_SPECS:
+        return RelockEnv(**{**ENV_SPECS[env_id], **options})
+    if name in scenarios.builtin():
+        base = ENV_SPECS["relock/Warehouse-v0" if "warehouse" in name else "relock/Lab-v0"]
+        return RelockEnv(**{**base, "scenario": name, **options})
+    return RelockEnv(scenario=name, **options)
+
+
+def make_policy(name: str) -> Any:
+    """A policy by name: straight, v, s, lawnmower, planner, or ppo:PATH (stable-baselines3)."""
+    from sim.policies import planner, scripted
+
+    table = {"straight": scripted.Straight, "v": scripted.VRoute, "s": scripted.Slalom,
+             "lawnmower": scripted.Lawnmower, "planner": planner.InfoPlanner}
+    if name in table:
+        return table[name]()
+    if name.startswith("ppo:"):
+        from sim.policies.train_ppo import PPOPolicy
+
+        return PPOPolicy(name[4:])
+    raise PolicyError(f"policy {name!r}: allowed {', '.join(table)} or ppo:PATH")
+
+
+def run_episode(env: Any, policy: Any, seed: int, env_name: str = "") -> EpisodeResult:
+    """Run one episode to termination or truncation; returns its scores."""
+    t0 = time.perf_counter()
+    obs, info = env.reset(seed=int(seed))
+    policy.reset(env, info)
+    ret, steps = 0.0, 0
+    while True:
+        obs, r, term, trunc, info = env.step(policy.act(obs, info))
+        ret += float(r)
+        steps += 1
+        if term or trunc:
+            break
+    u = env.unwrapped
+    err = u.reliable_errors_m()
+    n_rel = int(info["n_reliable"])
+    dist = float(info["distance_m"])
+    t = float(info["t_s"])
+    return EpisodeResult(
+        env=env_name or u.cfg.scenario, policy=getattr(policy, "name", type(policy).__name__),
+        seed=int(seed), steps=steps, time_s=t, distance_m=dist, n_tags=int(info["n_tags"]),
+        n_heard=int(info["n_heard"]), n_reliable=n_rel,
+        reliable_per_m=n_rel / dist if dist > 1e-9 else 0.0,
+        reliable_per_s=n_rel / t if t > 0 else 0.0,
+        mean_error_reliable_m=float(err.mean()) if err.size else float("nan"),
+        median_error_reliable_m=float(np.median(err)) if err.size else float("nan"),
+        collisions=int(u.collisions), reads=int(u.reads_total), episode_return=ret,
+        wall_s=time.perf_counter() - t0)
+
+
+def evaluate(envs: list[str], policies: list[str], seeds: list[int],
+             env_options: dict[str, Any] | None = None, progress: bool = True
+             ) -> list[EpisodeResult]:
+    """Every policy on every env and seed (one env instance per env name)."""
+    out: list[EpisodeResult] = []
+    for name in envs:
+        env = make_env(name, **(env_options or {}))
+        for pname in policies:
+            for s in seeds:
+                res = run_episode(env, make_policy(pname), s, env_name=name)
+                out.append(res)
+                if progress:
+                    print(f"  {name:<10} {res.policy:<10} seed {s}: {res.n_reliable}/"
+                          f"{res.n_tags} reliable, {res.distance_m:.1f} m, "
+                          f"{res.collisions} collisions ({res.wall_s:.1f} s)", file=sys.stderr)
+    return out
+
+
+def summary_table(results: list[EpisodeResult]) -> str:
+    """Side-by-side means over seeds (reliable: mean ± std), one row per (env, policy)."""
+    head = (f"{'env':<12} {'policy':<10} {'episodes':>8} {'reliable':>13} {'per m':>7} "
+            f"{'per s':>7} {'err [m]':>8} {'med err':>8} {'collis.':>7} {'dist [m]':>8} "
+            f"{'return':>8}")
+    lines = [head, "-" * len(head)]
+    keys: list[tuple[str, str]] = []
+    for r in results:
+        if (r.env, r.policy) not in keys:
+            keys.append((r.env, r.policy))
+    for env, pol in keys:
+        rs = [r for r in results if r.env == env and r.policy == pol]
+        errs = [r.mean_error_reliable_m for r in rs if np.isfinite(r.mean_error_reliable_m)]
+        err = f"{np.mean(errs):8.3f}" if errs else f"{'—':>8}"
+        meds = [r.median_error_reliable_m for r in rs if np.isfinite(r.median_error_reliable_m)]
+        med = f"{np.mean(meds):8.3f}" if meds else f"{'—':>8}"
+        nrel = [r.n_reliable for r in rs]
+        lines.append(
+            f"{env:<12} {pol:<10} {len(rs):>8d} "
+            f"{np.mean(nrel):7.1f} ± {np.std(nrel):3.0f} "
+            f"{np.mean([r.reliable_per_m for r in rs]):7.2f} "
+            f"{np.mean([r.reliable_per_s for r in rs]):7.3f} {err} {med} "
+            f"{sum(r.collisions for r in rs):7d} "
+            f"{np.mean([r.distance_m for r in rs]):8.2f} "
+            f"{np.mean([r.episode_return for r in rs]):8.2f}")
+    return "\n".join(lines)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'100,101' or '100-104' or a mix → list of ints."""
+    out: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = part.split("-", 1)
+                out.extend(range(int(a), int(b) + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        raise PolicyError(f"--seeds {text!r}: expected e.g. 100,101 or 100-104") from None
+    if not out:
+        raise PolicyError(f"--seeds {text!r}: no seed given")
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="testbed policies",
+        description="Evaluate route policies on held-out seeds: reliable tags per metre and "
+                    "per second, mean error of reliable tags, collisions.")
+    ap.add_argument("--scenario", action="append", metavar="NAME",
+                    help="env alias (lab, warehouse), registered id or scenario name "
+                         "(repeatable; default: lab and warehouse)")
+    ap.add_argument("--seeds", default="1000-1002", help="held-out seeds (default 1000-1002)")
+    ap.add_argument("--policies", default=",".join(("straight", "v", "s", "lawnmower",
+                                                    "planner")),
+                    help="comma-separated: straight,v,s,lawnmower,planner,ppo:PATH")
+    ap.add_argument("--ppo", metavar="PATH", help="also evaluate this trained PPO policy (.zip)")
+    ap.add_argument("--budget", type=float, metavar="S", help="time budget per episode [s]")
+    ap.add_argument("--fidelity", choices=("fast", "full"), default=None)
+    ap.add_argument("--out", metavar="DIR", help="write policies.json and policies.txt here")
+    return ap
+
+
+def cli_main(argv: list[str] | None = None) -> int:
+    """`testbed policies ...`; returns the exit status (2 on bad input)."""
+    a = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        envs = a.scenario or ["lab", "warehouse"]
+        pols = [p.strip() for p in a.policies.split(",") if p.strip()]
+        if a.ppo:
+            pols.append(f"ppo:{a.ppo}")
+        for p in pols:
+            make_policy(p)  # fail fast on a bad name
+        seeds = parse_seeds(a.seeds)
+        opts: dict[str, Any] = {}
+        if a.budget is not None:
+            opts["time_budget_s"] = a.budget
+        if a.fidelity is not None:
+            opts["fidelity"] = a.fidelity
+        out = Path(a.out) if a.out else None
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            if not os.access(out, os.W_OK):
+                raise PolicyError(f"--out {out}: directory is not writable")
+        t0 = time.perf_counter()
+        res = evaluate(envs, pols, seeds, opts)
+        text = summary_table(res)
+        print(text)
+        print(f"\n({len(res)} episodes, {time.perf_counter() - t0:.0f} s wall; per m / per s: "
+              "reliable tags per metre driven / per second; err / med err: mean / median 3D "
+              "error of the reliable tags, averaged over seeds)")
+        if out is not None:
+            _atomic_write(out / "policies.txt", text + "\n")
+            _atomic_write(out / "policies.json", json.dumps(
+                {"episodes": [asdict(r) for r in res], "seeds": seeds, "envs": envs,
+                 "policies": pols, "env_options": opts}, indent=2, default=float) + "\n")
+            print(f"wrote {out}/policies.txt, policies.json")
+        return 0
+    except (ValueError, OSError, ImportError) as exc:
+        print(f"testbed policies: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2

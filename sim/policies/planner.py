@@ -1,0 +1,245 @@
+"""Information-driven planner: steer where the predicted reads shrink the tags' CIs the most.
+
+At each decision the planner scores a small set of candidate manoeuvres over `horizon_s`:
+constant arcs (v, ω) and S-like wiggles (ω for the first half, −ω for the second); it
+executes the first command of the best one. For every tag still unreliable it computes
+
+- the *current* position information I₀ = Σ_antennas (Σ jjᵀ − (Σj)(Σj)ᵀ/n)/σ² + I_prior from
+  the reads already collected (j = ∂φ/∂p = k (p − a)/|p − a| at the tag's current position
+  guess; the Schur complement removes one unknown phase offset per antenna), and
+- the *expected* information ΔI of the reads the candidate would produce: predicted antenna
+  poses along the arc, tags inside the read range and the antenna beam, reads at the rate
+  observed so far, each antenna's new reads with their own offset (Schur complement again).
+
+Score = Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted
+CI95 = 1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold), over collision-free candidates
+(footprint clearance along the arc), where u ∈ [0, 1] is the env's per-tag log-det
+uncertainty (−log det I between the CI-threshold floor and the prior). Arcs that end where
+the robot has already been are discounted (the model is optimistic about lingering). The
+Gauss-Newton information JᵀJ/σ² and the CI follow
+"Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with a Single
+Antenna" (eqs. 7-11). With nothing to gain (no unreliable tag in reach) it drives straight,
+or turns towards the most open candidate when straight is blocked; with no collision-free
+candidate it turns in place.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from sim.envs.geometry import arc, planar_se3
+
+C0_M_S = 299_792_458.0
+
+
+class InfoPlanner:
+    """Greedy expected-Fisher-information planner over candidate (v, ω) arcs."""
+
+    name = "planner"
+
+    def __init__(self, turn_levels: tuple[float, ...] = (-0.5, -0.25, -0.1, 0.0, 0.1, 0.25, 0.5),
+                 speed_levels: tuple[float, ...] = (1.0,), horizon_s: float = 6.0,
+                 wiggle_levels: tuple[float, ...] = (0.25, 0.5),
+                 samples: int = 8, read_range_m: float = 4.0, beam_half_deg: float = 60.0,
+                 sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.02,
+                 clearance_m: float = 0.05, revisit_m: float = 0.3,
+                 revisit_factor: float = 0.5) -> None:
+        # (v, ω first half of the horizon, ω second half): constant arcs and S-like wiggles
+        arcs = [(v, w, w) for v in speed_levels for w in turn_levels]
+        wig = [(v, s * w, -s * w) for v in speed_levels for w in wiggle_levels for s in (1, -1)]
+        self.cands = np.array(arcs + wig, float)
+        self.horizon_s = float(horizon_s)
+        self.samples = int(samples)
+        self.read_range_m = float(read_range_m)
+        self.cos_beam = float(np.cos(np.deg2rad(beam_half_deg)))
+        self.sigma_rad = float(sigma_rad)
+        self.cross_bonus = float(cross_bonus)
+        self.keep_bonus = float(keep_bonus)
+        self.clearance_m = float(clearance_m)
+        self.revisit_m = float(revisit_m)
+        self.revisit_factor = float(revisit_factor)
+        self.last_scores: np.ndarray | None = None
+
+    def reset(self, env: Any, info: dict[str, Any]) -> None:
+        self.env = env.unwrapped
+        self._prev = -1
+        self._visited = [np.asarray(info["pose_est"], float)[:2]]
+        rc = self.env.reader_cfg
+        f_hz = float(np.mean(rc.channels_hz))
+        self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
+        self.gap_m = C0_M_S / f_hz / 4.0  # relock's unwrapping gap rule (λ/4)
+        n_ports = len(rc.antenna_sequence or self.env.antenna_ids)
+        self.cycle_s = n_ports * rc.antenna_dwell_s
+
+    # ------------------------------------------------------------------ information
+    def _sigma2(self, tags: np.ndarray) -> np.ndarray:
+        """(n,) phase residual variance [rad²] per tag: the tracker's, else the median of the
+        solved tags', else sigma_rad²."""
+        s2 = self.env.tracker.sigma2
+        fin = np.isfinite(s2)
+        default = float(np.median(s2[fin])) if fin.any() else self.sigma_rad**2
+        out = s2[tags].copy()
+        return np.where(np.isfinite(out), np.maximum(out, self.sigma_rad**2 / 4), default)
+
+    @staticmethod
+    def _schur(J: np.ndarray, grp: np.ndarray, tag_of_grp: np.ndarray, n: int,
+               w: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) Σ_groups (Σ w jjᵀ − (Σ w j)(Σ w j)ᵀ / Σ w): one unknown offset per group
+        (an unwrapping segment of one tag and antenna), summed per tag (no 1/σ²)."""
+        G = tag_of_grp.size
+        cnt = np.bincount(grp, w, G)
+        s = np.stack([np.bincount(grp, w * J[:, i], G) for i in range(3)], axis=1)  # (G, 3)
+        out = np.zeros((G, 3, 3))
+        for i in range(3):
+            for j in range(i, 3):
+                v = np.bincount(grp, w * J[:, i] * J[:, j], G)
+                out[:, i, j] = out[:, j, i] = v
+        out -= np.einsum("gi,gj->gij", s, s) / np.maximum(cnt, 1e-9)[:, None, None]
+        res = np.zeros((n, 3, 3))
+        np.add.at(res, tag_of_grp, out)
+        return res
+
+    def _current_info(self, tags: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) information about each tag's position: the inverse of the tracker's
+        covariance where it has an ok solution, else from the collected reads at the guess
+        (a new offset wherever the antenna moved more than λ/4 between reads)."""
+        tr = self.env.tracker
+        b = tr.buf
+        n = tags.size
+        info = np.tile(np.eye(3) / tr.prior_std_m**2, (n, 1, 1))
+        solved = np.all(np.isfinite(tr.pos_m[tags]), axis=1)
+        if solved.any():
+            info[solved] = np.linalg.inv(tr.cov_m2[tags[solved]])
+        raw = tags[~solved]
+        if raw.size == 0:
+            return info
+        local = np.full(tr.n_tags, -1)
+        local[raw] = np.arange(raw.size)
+        sel = np.flatnonzero(local[b.tag[: b.n]] >= 0)
+        if sel.size == 0:
+            return info
+        li = local[b.tag[sel]]
+        ai = b.ant[sel]
+        order = np.lexsort((b.t[sel], ai, li))
+        sel, li, ai = sel[order], li[order], ai[order]
+        pos = b.pos[sel]
+        brk = np.ones(sel.size, bool)
+        brk[1:] = (li[1:] != li[:-1]) | (ai[1:] != ai[:-1]) | \
+            (np.linalg.norm(np.diff(pos, axis=0), axis=1) > self.gap_m)
+        grp = np.cumsum(brk) - 1
+        tag_of_grp = li[brk]
+        d = guess[~solved][li] - pos
+        r = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
+        J = self.k_rad_m * d / r
+        I_raw = self._schur(J, grp, tag_of_grp, raw.size, np.ones(sel.size))
+        info[~solved] += I_raw / self._sigma2(raw)[:, None, None]
+        return info
+
+    def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,
+                        rate_hz: float, sigma2: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) expected information of the reads along planar poses (M, 3)."""
+        env = self.env
+        T = planar_se3(poses)
+        TT = np.einsum("mij,ajl->mail", T, env._mounts)  # (M, A, 4, 4)
+        a = TT[..., :3, 3]  # (M, A, 3)
+        bore = TT[..., :3, 2]
+        M, A = a.shape[:2]
+        dt = self.horizon_s / M
+        # antenna travel per multiplexing cycle beyond λ/4 breaks the unwrapping: then
+        # every cycle's reads carry their own offset
+        step = np.linalg.norm(np.diff(np.concatenate([a[:1], a]), axis=0), axis=2)  # (M, A)
+        broken = step / dt * self.cycle_s > self.gap_m
+        seg = np.where(broken, (np.arange(M)[:, None] * dt // self.cycle_s).astype(int) + 1, 0)
+        d = guess[:, None, None, :] - a[None]  # (n, M, A, 3)
+        r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
+        cosb = np.einsum("nmai,mai->nma", d, bore) / r
+        vis = (r <= self.read_range_m) & (cosb >= self.cos_beam)
+        w = vis * (rate_hz * dt / A)  # expected reads per (tag, sample, antenna)
+        n = tags.size
+        S = int(seg.max()) + 1
+        J = (self.k_rad_m * d / r[..., None]).reshape(-1, 3)
+        grp = (np.arange(n)[:, None, None] * A + np.arange(A)[None, None, :]) * S + seg[None]
+        tag_of_grp = np.repeat(np.arange(n), A * S)
+        I = self._schur(J, grp.reshape(-1), tag_of_grp, n, w.reshape(-1).astype(float))
+        return I / sigma2[:, None, None]
+
+    @staticmethod
+    def _uncertainty(info: np.ndarray, tr: Any) -> np.ndarray:
+        """(n,) log-det uncertainty in [0, 1] as the env's reward counts it (1 = prior)."""
+        _, ld = np.linalg.slogdet(info)
+        lo = 3.0 * np.log((tr.ci_threshold_m / 1.959963984540054) ** 2)
+        hi = 3.0 * np.log(tr.prior_std_m**2)
+        return np.clip((-ld - lo) / (hi - lo), 0.0, 1.0)
+
+    # ------------------------------------------------------------------ decision
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        env = self.env
+        cfg = env.cfg
+        tr = env.tracker
+        pose = np.asarray(info["pose_est"], float)
+        tau = np.linspace(self.horizon_s / self.samples, self.horizon_s, self.samples)
+        C = self.cands.shape[0]
+        half = tau <= self.horizon_s / 2 + 1e-9
+        paths = np.zeros((C, tau.size, 3))
+        for c, (v, w1, w2) in enumerate(self.cands):
+            vv = cfg.max_speed_mps * v
+            first = arc(pose, vv, cfg.max_turn_rad_s * w1, tau)
+            mid = arc(pose, vv, cfg.max_turn_rad_s * w1, np.array([self.horizon_s / 2]))[0]
+            second = arc(mid, vv, cfg.max_turn_rad_s * w2, tau - self.horizon_s / 2)
+            paths[c] = np.where(half[:, None], first, second)  # (M, 3)
+        clear = env.footprint.clearance_m(paths[:, :, :2].reshape(-1, 2)).reshape(C, -1)
+        feasible = clear.min(axis=1) >= self.clearance_m
+        guess = tr.guess_pos_m()
+        todo = np.flatnonzero(tr.heard & ~tr.reliable & np.all(np.isfinite(guess), axis=1))
+        scores = np.zeros(C)
+        if todo.size:
+            g = guess[todo]
+            near = np.linalg.norm(g[:, :2] - pose[:2], axis=1) <= self.read_range_m + \
+                cfg.max_speed_mps * self.horizon_s
+            todo, g = todo[near], g[near]
+        if todo.size:
+            I0 = self._current_info(todo, g)
+            u0 = self._uncertainty(I0, tr)
+            s2 = self._sigma2(todo)
+            heard_n = max(int(tr.heard.sum()), 1)
+            rate = env.reads_total / max(env.t_s, 1e-6) / heard_n if env.t_s > 0 else 3.0
+            thr = tr.ci_threshold_m
+            for c in range(C):
+                if not feasible[c]:
+                    continue
+                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2)
+                u1 = self._uncertainty(I1, tr)
+                cov = np.linalg.inv(I1)
+                ci = 1.959963984540054 * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2),
+                                                         0, None))
+                cross = np.all(ci <= thr, axis=1)
+                scores[c] = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
+        # the model is optimistic about lingering: discount arcs ending where it has been
+        vis_xy = np.asarray(self._visited[:-3]) if len(self._visited) > 3 else np.zeros((0, 2))
+        if vis_xy.size:
+            end = paths[:, -1, :2]
+            dmin = np.min(np.linalg.norm(end[:, None] - vis_xy[None], axis=2), axis=1)
+            scores = np.where(dmin < self.revisit_m, scores * self.revisit_factor, scores)
+        self._visited.append(pose[:2].copy())
+        if self._prev >= 0:
+            scores[self._prev] += self.keep_bonus * max(abs(scores).max(), 1.0)
+        if not feasible.any():
+            # boxed in: turn in place (the circular footprint cannot hit anything) towards
+            # the side whose arcs end most open
+            self._prev = -1
+            side = np.sign(self.cands[int(np.argmax(clear[:, -1])), 1]) or 1.0
+            return np.array([-1.0, side], np.float32)
+        if not np.any(scores[feasible] > 1e-9):
+            # nothing to learn in reach: straight ahead if free, else the most open arc
+            straight = int(np.argmin(np.abs(self.cands[:, 1]) + np.abs(self.cands[:, 2])
+                                     - self.cands[:, 0]))
+            best = straight if feasible[straight] else int(np.argmax(clear.min(axis=1)))
+        else:
+            masked = np.where(feasible, scores, -np.inf)
+            best = int(np.argmax(masked))
+        self._prev = best
+        self.last_scores = scores
+        v, w, _ = self.cands[best]
+        return np.array([2.0 * v - 1.0, w], np.float32)

@@ -1,0 +1,150 @@
+"""Scripted route baselines as policies over the env's (v, ω) action space.
+
+Each follows a reference heading ψ_ref(s) (relative to its start heading) as a function of
+the distance s it has driven, closed-loop on the env's *pose estimate*:
+ω = clip(k_ψ · wrap(ψ_ref − ψ)), full speed unless the heading error is large.
+
+- ``straight``: ψ_ref = 0.
+- ``v``: one turn: +α for the first half of the path, −α for the second (α from the lateral
+  swing `width_m` over half the path the time budget allows).
+- ``s``: slalom, lateral offset (width_m/2)·sin(2π s/λ) with `turns` direction changes.
+- ``lawnmower``: boustrophedon legs of `leg_m` joined by half-circle turns `spacing_m` apart,
+  always stepping to the left (the antennas' side).
+Turns are to the left (+y of the robot), towards the side the antennas face. Widths default
+to what fits the free room beside the straight line ahead (`lateral_free_m`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def _wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def lateral_free_m(env: Any, pose: np.ndarray, path_m: float, side: float,
+                   margin_m: float = 0.1, reach_m: float = 3.0,
+                   part: tuple[float, float] = (0.15, 0.85)) -> float:
+    """Free lateral room [m] beside the straight line of `path_m` ahead of `pose` (3,):
+    the smallest, over the `part` of the line (fractions of its length), distance to the
+    left (side=+1) or right (−1) the footprint can move with `margin_m` of clearance."""
+    fp = env.unwrapped.footprint
+    s = np.linspace(part[0] * path_m, part[1] * path_m, max(int(path_m / 0.1), 2))
+    lat = np.arange(0.0, reach_m + 1e-9, 0.05)
+    c, sn = np.cos(pose[2]), np.sin(pose[2])
+    x = pose[0] + s[:, None] * c - side * lat[None, :] * sn
+    y = pose[1] + s[:, None] * sn + side * lat[None, :] * c
+    ok = fp.clearance_m(np.column_stack([x.ravel(), y.ravel()])).reshape(x.shape) >= margin_m
+    blocked = ~ok
+    first = np.where(blocked.any(axis=1), np.argmax(blocked, axis=1), lat.size)
+    return float(lat[max(int(first.min()) - 1, 0)])
+
+
+class HeadingPolicy:
+    """Base: follow ψ_ref(s); subclasses define `psi_ref(s_m)` [rad] and may use `path_m`."""
+
+    name = "heading"
+
+    def __init__(self, gain_1ps: float = 2.0) -> None:
+        self.gain_1ps = float(gain_1ps)
+
+    def reset(self, env: Any, info: dict[str, Any]) -> None:
+        u = env.unwrapped
+        self.max_turn = float(u.cfg.max_turn_rad_s)
+        self.path_m = float(u.cfg.max_speed_mps * u.cfg.time_budget_s)
+        p = np.asarray(info["pose_est"], float)
+        self.yaw0 = float(p[2])
+        self._last = p.copy()
+        self.s_m = 0.0
+        self.free_left_m = lateral_free_m(u, p, self.path_m, +1.0)
+        self.free_right_m = lateral_free_m(u, p, self.path_m, -1.0)
+        self.setup()
+
+    free_left_m = free_right_m = np.inf
+
+    def setup(self) -> None:
+        """Derive the pattern's parameters once `path_m` (and the free room) is known."""
+
+    def psi_ref(self, s_m: float) -> float:
+        return 0.0
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        p = np.asarray(info["pose_est"], float)
+        self.s_m += float(np.hypot(*(p[:2] - self._last[:2])))
+        self._last = p.copy()
+        # look a little ahead along the pattern (the heading loop lags by ~1/k)
+        err = _wrap(self.yaw0 + self.psi_ref(self.s_m + 0.05) - p[2])
+        om = np.clip(self.gain_1ps * err / self.max_turn, -1.0, 1.0)
+        v_frac = 1.0 if abs(err) < 0.6 else max(0.25, float(np.cos(err)))
+        return np.array([2.0 * v_frac - 1.0, om], np.float32)
+
+
+class Straight(HeadingPolicy):
+    name = "straight"
+
+
+class VRoute(HeadingPolicy):
+    """One turn: lateral swing `width_m` at mid-path."""
+
+    name = "v"
+
+    def __init__(self, width_m: float | None = None, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.width_m = width_m
+
+    def setup(self) -> None:
+        w = self.width_m if self.width_m is not None else \
+            min(1.0, 0.15 * self.path_m, 0.9 * self.free_left_m)
+        self.alpha = float(np.arcsin(np.clip(w / max(self.path_m / 2, 1e-6), 0.0, 0.9)))
+
+    def psi_ref(self, s_m: float) -> float:
+        return self.alpha if s_m < self.path_m / 2 else -self.alpha
+
+
+class Slalom(HeadingPolicy):
+    """'S': lateral offset (width_m / 2)·sin(2π s / λ), `turns` direction changes."""
+
+    name = "s"
+
+    def __init__(self, width_m: float | None = None, turns: int = 4, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.width_m = width_m
+        self.turns = int(turns)
+
+    def setup(self) -> None:
+        self.lam = 2.0 * self.path_m / max(self.turns, 1)
+        w = self.width_m if self.width_m is not None else \
+            min(0.6, 0.1 * self.path_m, 1.8 * min(self.free_left_m, self.free_right_m))
+        self.amp = float(np.pi * w / self.lam)
+
+    def psi_ref(self, s_m: float) -> float:
+        return float(np.arcsin(np.clip(self.amp * np.cos(2 * np.pi * s_m / self.lam), -0.9, 0.9)))
+
+
+class Lawnmower(HeadingPolicy):
+    """Boustrophedon patrol: legs of `leg_m`, half-circle turns of diameter `spacing_m`."""
+
+    name = "lawnmower"
+
+    def __init__(self, leg_m: float | None = None, spacing_m: float = 0.6, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.leg_m = leg_m
+        self.spacing_m = float(spacing_m)
+
+    def setup(self) -> None:
+        self.leg = self.leg_m if self.leg_m is not None else 0.5 * self.path_m
+        self.spacing = min(self.spacing_m, 0.9 * self.free_left_m)
+        self.turn = np.pi * max(self.spacing, 0.05) / 2.0
+
+    def psi_ref(self, s_m: float) -> float:
+        period = self.leg + self.turn
+        k = int(s_m // period)
+        r = s_m - k * period
+        sign = 1.0 if k % 2 == 0 else -1.0  # left turn from 0 to π, right turn from π to 0
+        base = 0.0 if k % 2 == 0 else np.pi
+        if r < self.leg:
+            return base
+        return base + sign * np.pi * (r - self.leg) / self.turn

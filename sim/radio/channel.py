@@ -1,0 +1,347 @@
+"""Ray channel between reader antennas and tags: LOS + first-order specular reflections.
+
+Vectorised over links (antenna pose, tag) and over reflection paths. The forward (reader →
+tag) channel of one link is the coherent sum over paths
+
+    h_f = Σ_i sqrt(G_a(k_i)) · [t(k_i') · D_i · e_a(k_i)] · λ/(4π L_i) · e^{-j 2π L_i/λ} · T_i
+
+with e_a the patch's unit complex polarisation toward the departure direction, t the tag's
+effective dipole vector along the arrival direction, D_i the identity (LOS) or the TE/TM
+reflection dyad of a face (image method; the reflection point must lie inside the finite
+face), L_i the unfolded path length and T_i the transmission of the path's legs through
+occluders (0 if blocked). The link is reciprocal, so the round trip is h_f².
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.radio.antenna import cosq_exponent, dipole_vector, patch_gain, patch_polarisation
+from sim.radio.materials import C0, permittivity, slab
+from sim.radio.scene import RadioScene, segment_transmission
+
+
+class ChannelError(ValueError):
+    """Bad input to the channel model."""
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """Paths open for a set of links at one instant (blocking sampled, geometry not frozen).
+
+    los_T: (N,) complex LOS transmission; row/face/leg_T: (P,) reflection paths: the link
+    index, the face index and the product of both legs' transmissions.
+    """
+
+    los_T: np.ndarray
+    row: np.ndarray
+    face: np.ndarray
+    leg_T: np.ndarray
+
+
+@dataclass(frozen=True)
+class Reflection:
+    """Image-method geometry of (link, face) pairs, all (P, ...) arrays."""
+
+    point: np.ndarray  # (P, 3) reflection point [m]
+    valid: np.ndarray  # (P,) both ends in front of the face and point inside it
+    length_m: np.ndarray  # (P,) unfolded path length
+    k_dep: np.ndarray  # (P, 3) unit direction antenna → point
+    k_arr: np.ndarray  # (P, 3) unit direction point → tag
+
+
+def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, 1e-12), n[..., 0]
+
+
+def reflect_geometry(
+    scene: RadioScene, face: np.ndarray, a_pos: np.ndarray, t_pos: np.ndarray, clearance_m: float
+) -> Reflection:
+    """Specular reflection of links a_pos → t_pos (P, 3) off faces `face` (P,), image method."""
+    c = scene.face_center[face]
+    n = scene.face_normal[face]
+    dA = np.sum((a_pos - c) * n, axis=1)
+    dT = np.sum((t_pos - c) * n, axis=1)
+    image = a_pos - 2.0 * dA[:, None] * n
+    s = dA / np.where(dA + dT > 0, dA + dT, 1.0)
+    point = image + s[:, None] * (t_pos - image)
+    rel = point - c
+    inside = (np.abs(np.sum(rel * scene.face_u[face], axis=1)) <= scene.face_half[face, 0]) & (
+        np.abs(np.sum(rel * scene.face_v[face], axis=1)) <= scene.face_half[face, 1]
+    )
+    valid = (dA > clearance_m) & (dT > clearance_m) & inside
+    k_dep, _ = _unit(point - a_pos)
+    k_arr, _ = _unit(t_pos - point)
+    length = np.linalg.norm(t_pos - image, axis=1)
+    return Reflection(point, valid, length, k_dep, k_arr)
+
+
+def reflection_dyad_apply(
+    scene: RadioScene,
+    face: np.ndarray,
+    k_in: np.ndarray,
+    k_out: np.ndarray,
+    e: np.ndarray,
+    freq_hz: np.ndarray,
+) -> np.ndarray:
+    """Field vector after reflecting complex field `e` (P, 3) travelling along k_in into k_out.
+
+    D·e = R_s (ŝ·e) ŝ + R_p (p̂_in·e) p̂_out with ŝ = k_in × n̂ (normalised), p̂ = ŝ × k̂;
+    R_s, R_p the slab (or half-space) coefficients of the face's material.
+    """
+    n = scene.face_normal[face]
+    s_vec = np.cross(k_in, n)
+    s_norm = np.linalg.norm(s_vec, axis=1, keepdims=True)
+    s_vec = np.where(s_norm > 1e-9, s_vec / np.maximum(s_norm, 1e-12), scene.face_u[face])
+    p_in = np.cross(s_vec, k_in)
+    p_out = np.cross(s_vec, k_out)
+    cos_i = np.clip(-np.sum(k_in * n, axis=1), 1e-9, 1.0)
+    eps = np.empty(face.shape, dtype=complex)
+    mats = scene.face_material[face]
+    for m_idx in np.unique(mats):
+        sel = mats == m_idx
+        eps[sel] = permittivity(scene.materials[m_idx], freq_hz[sel])
+    R_s, R_p, _, _ = slab(eps, cos_i, scene.face_thickness[face], freq_hz)
+    a_s = np.sum(s_vec * e, axis=1)
+    a_p = np.sum(p_in * e, axis=1)
+    return (R_s * a_s)[:, None] * s_vec + (R_p * a_p)[:, None] * p_out
+
+
+class Channel:
+    """Forward channel of reader-antenna/tag links in a `RadioScene`.
+
+    Parameters are plain numbers (unpacked from the reader config by the caller).
+    """
+
+    def __init__(
+        self,
+        scene: RadioScene,
+        *,
+        gain_dbic: float = 8.0,
+        hpbw_deg: float = 70.0,
+        front_to_back_db: float = 20.0,
+        handedness: str = "rhcp",
+        axial_ratio_db: float = 0.0,
+        tag_gain_dbi: float = 2.15,
+        reflections: bool = True,
+        min_reflector_area_m2: float = 0.04,
+        max_reflectors: int = 64,
+        max_reflections_per_tag: int = 1000,
+        shadow_db: float = np.inf,
+        clearance_m: float = 0.02,
+        scatterer_pos_m: np.ndarray | None = None,
+        scatterer_phase_rad: np.ndarray | None = None,
+        scatterer_rcs_m2: float = 0.05,
+    ) -> None:
+        self.scene = scene
+        self.scatterer_pos_m = (
+            np.zeros((0, 3)) if scatterer_pos_m is None else np.asarray(scatterer_pos_m, float)
+        )
+        self.scatterer_phase_rad = (
+            np.zeros(self.scatterer_pos_m.shape[0])
+            if scatterer_phase_rad is None
+            else np.asarray(scatterer_phase_rad, float)
+        )
+        self.scatterer_rcs_m2 = scatterer_rcs_m2
+        self.gain_dbic = gain_dbic
+        self.q = cosq_exponent(hpbw_deg)
+        self.front_to_back_db = front_to_back_db
+        self.handedness = handedness
+        self.axial_ratio_db = axial_ratio_db
+        self.tag_gain_dbi = tag_gain_dbi
+        self.reflections = reflections
+        self.min_area = min_reflector_area_m2
+        self.max_reflectors = max_reflectors
+        self.max_reflections_per_tag = max_reflections_per_tag
+        self.shadow_db = shadow_db
+        self.clearance_m = clearance_m
+        self._face_ok = scene.face_area_m2 >= min_reflector_area_m2
+
+    # -- blocking / candidate paths at one instant -------------------------------------
+    def candidate_faces(self, a_pos: np.ndarray) -> np.ndarray:
+        """Faces facing the antenna at `a_pos` (3,), by solid angle, at most max_reflectors."""
+        sc = self.scene
+        if not self.reflections or sc.face_center.shape[0] == 0:
+            return np.zeros(0, dtype=int)
+        rel = a_pos[None, :] - sc.face_center
+        height = np.sum(rel * sc.face_normal, axis=1)
+        ok = self._face_ok & (height > self.clearance_m)
+        idx = np.nonzero(ok)[0]
+        if idx.size <= self.max_reflectors:
+            return idx
+        r = rel[idx]
+        cu = np.clip(
+            np.sum(r * sc.face_u[idx], axis=1), -sc.face_half[idx, 0], sc.face_half[idx, 0]
+        )
+        cv = np.clip(
+            np.sum(r * sc.face_v[idx], axis=1), -sc.face_half[idx, 1], sc.face_half[idx, 1]
+        )
+        closest = sc.face_center[idx] + cu[:, None] * sc.face_u[idx] + cv[:, None] * sc.face_v[idx]
+        dist2 = np.maximum(np.sum((a_pos - closest) ** 2, axis=1), 1e-6)
+        area = np.minimum(sc.face_area_m2[idx], 1e6)
+        score = area * height[idx] / np.sqrt(dist2) / dist2
+        top = np.argsort(-score, kind="stable")[: self.max_reflectors]
+        return np.sort(idx[top])
+
+    def visibility(self, a_pos: np.ndarray, t_pos: np.ndarray, freq_hz: float) -> Visibility:
+        """Open paths from one antenna position (3,) to tags (K, 3) at `freq_hz`."""
+        a_pos = np.asarray(a_pos, dtype=float).reshape(3)
+        t_pos = np.asarray(t_pos, dtype=float).reshape(-1, 3)
+        K = t_pos.shape[0]
+        a_rep = np.broadcast_to(a_pos, (K, 3))
+        freqs = np.full(K, freq_hz)
+        los_T = segment_transmission(self.scene, a_rep, t_pos, freqs, self.clearance_m)
+        faces = self.candidate_faces(a_pos)
+        rows = np.zeros(0, dtype=int)
+        fidx = np.zeros(0, dtype=int)
+        # Tags deep in an occluder's shadow get no specular paths either.
+        lit = np.nonzero(np.abs(los_T) >= 10.0 ** (-self.shadow_db / 20.0))[0]
+        if faces.size and lit.size:
+            rr, ff = np.meshgrid(lit, faces, indexing="ij")
+            rr, ff = rr.ravel(), ff.ravel()
+            geo = reflect_geometry(self.scene, ff, a_rep[rr], t_pos[rr], self.clearance_m)
+            keep = np.nonzero(geo.valid)[0]
+            if keep.size:
+                # At most max_reflections_per_tag per tag, shortest unfolded paths first.
+                order = keep[np.lexsort((geo.length_m[keep], rr[keep]))]
+                r_o = rr[order]
+                first = np.searchsorted(r_o, r_o, side="left")
+                keep = order[np.arange(order.size) - first < self.max_reflections_per_tag]
+                keep = np.sort(keep)
+            rows, fidx, pts = rr[keep], ff[keep], geo.point[keep]
+        else:
+            pts = np.zeros((0, 3))
+        P = rows.size
+        seg0 = np.concatenate([a_rep[rows], pts])
+        seg1 = np.concatenate([pts, t_pos[rows]])
+        T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz), self.clearance_m)
+        leg_T = T[:P] * T[P:]
+        open_ = np.abs(leg_T) > 0
+        return Visibility(los_T, rows[open_], fidx[open_], leg_T[open_])
+
+    # -- exact channel for given link geometry --------------------------------------------
+    def forward(
+        self,
+        a_pos: np.ndarray,
+        R_world_antenna: np.ndarray,
+        t_pos: np.ndarray,
+        t_axis: np.ndarray,
+        freq_hz: np.ndarray,
+        vis: Visibility,
+        return_paths: bool = False,
+    ) -> np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Forward channel h_f (N,) complex of N links; dimensionless (|h_f|² = power gain).
+
+        a_pos (N, 3) [m]; R_world_antenna (N, 3, 3); t_pos (N, 3) [m]; t_axis (N, 3) unit
+        dipole axes; freq_hz (N,); vis: paths per link (vis.row indexes the N links).
+        With return_paths: also (h_los (N,), h_refl (P,)), the per-path terms.
+        """
+        a_pos = np.asarray(a_pos, dtype=float)
+        N = a_pos.shape[0]
+        freq_hz = np.broadcast_to(np.asarray(freq_hz, dtype=float), (N,))
+        if vis.los_T.shape[0] != N:
+            raise ChannelError(f"visibility has {vis.los_T.shape[0]} links, geometry has {N}")
+        lam = C0 / freq_hz
+        k_los, d = _unit(t_pos - a_pos)
+        if np.any(d <= 0):
+            raise ChannelError("a tag coincides with an antenna phase centre (distance 0)")
+        boresight = R_world_antenna[:, :, 2]
+        h_los = (
+            self._term(R_world_antenna, boresight, k_los, k_los, t_axis, None, d, lam) * vis.los_T
+        )
+        h = h_los.copy()
+        h_ref = np.zeros(0, dtype=complex)
+        if vis.row.size:
+            r, f = vis.row, vis.face
+            geo = reflect_geometry(self.scene, f, a_pos[r], t_pos[r], self.clearance_m)
+            e = patch_polarisation(
+                R_world_antenna[r], geo.k_dep, self.handedness, self.axial_ratio_db
+            )
+            e = reflection_dyad_apply(self.scene, f, geo.k_dep, geo.k_arr, e, freq_hz[r])
+            h_ref = self._term(
+                R_world_antenna[r],
+                boresight[r],
+                geo.k_dep,
+                geo.k_arr,
+                t_axis[r],
+                e,
+                geo.length_m,
+                lam[r],
+            )
+            h_ref = h_ref * vis.leg_T * geo.valid
+            h = h + np.bincount(r, h_ref.real, N) + 1j * np.bincount(r, h_ref.imag, N)
+        if self.scatterer_pos_m.shape[0]:
+            h = h + self._diffuse(a_pos, R_world_antenna, t_pos, t_axis, lam)
+        if return_paths:
+            return h, h_los, h_ref
+        return h
+
+    def _diffuse(
+        self,
+        a_pos: np.ndarray,
+        R: np.ndarray,
+        t_pos: np.ndarray,
+        t_axis: np.ndarray,
+        lam: np.ndarray,
+        chunk: int = 4096,
+    ) -> np.ndarray:
+        """Diffuse term: point scatterers (bistatic radar equation, random phase, unblocked).
+
+        Each scatterer re-radiates the incident field's component transverse to the new
+        direction; amplitude sqrt(G_a)·λ·sqrt(σ)/((4π)^1.5 d1 d2).
+        """
+        N, J = a_pos.shape[0], self.scatterer_pos_m.shape[0]
+        out = np.zeros(N, dtype=complex)
+        S = self.scatterer_pos_m
+        for i0 in range(0, N, max(1, chunk // max(J, 1) + 1)):
+            sl = slice(i0, min(N, i0 + max(1, chunk // max(J, 1) + 1)))
+            n = sl.stop - sl.start
+            a = np.repeat(a_pos[sl], J, axis=0)
+            t = np.repeat(t_pos[sl], J, axis=0)
+            s = np.tile(S, (n, 1))
+            Rr = np.repeat(R[sl], J, axis=0)
+            k1, d1 = _unit(s - a)
+            k2, d2 = _unit(t - s)
+            g = patch_gain(
+                np.sum(k1 * Rr[:, :, 2], axis=1), self.gain_dbic, self.q, self.front_to_back_db
+            )
+            e = patch_polarisation(Rr, k1, self.handedness, self.axial_ratio_db)
+            e = e - np.sum(e * k2, axis=1, keepdims=True) * k2
+            tv = dipole_vector(np.repeat(t_axis[sl], J, axis=0), k2, self.tag_gain_dbi)
+            lam_r = np.repeat(lam[sl], J)
+            amp = (
+                np.sqrt(g) * lam_r * np.sqrt(self.scatterer_rcs_m2) / ((4 * np.pi) ** 1.5 * d1 * d2)
+            )
+            ph = -2 * np.pi * (d1 + d2) / lam_r + np.tile(self.scatterer_phase_rad, n)
+            term = amp * np.sum(tv * e, axis=1) * np.exp(1j * ph)
+            out[sl] = term.reshape(n, J).sum(axis=1)
+        return out
+
+    def _term(
+        self,
+        R: np.ndarray,
+        boresight: np.ndarray,
+        k_dep: np.ndarray,
+        k_arr: np.ndarray,
+        t_axis: np.ndarray,
+        e_field: np.ndarray | None,
+        length_m: np.ndarray,
+        lam: np.ndarray,
+    ) -> np.ndarray:
+        g = patch_gain(
+            np.sum(k_dep * boresight, axis=1), self.gain_dbic, self.q, self.front_to_back_db
+        )
+        if e_field is None:
+            e_field = patch_polarisation(R, k_dep, self.handedness, self.axial_ratio_db)
+        t_vec = dipole_vector(t_axis, k_arr, self.tag_gain_dbi)
+        coupling = np.sum(t_vec * e_field, axis=1)
+        return (
+            np.sqrt(g)
+            * coupling
+            * lam
+            / (4 * np.pi * length_m)
+            * np.exp(-2j * np.pi * length_m / lam)
+        )

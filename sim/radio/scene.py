@@ -1,0 +1,351 @@
+"""Radio view of a MuJoCo model: specular reflector faces and occluders, from group-3 geoms.
+
+Conventions (shared with the world builder): radio-relevant geoms are in geom group 3 and
+carry a material named ``rf_<material>``; a box geom gives six faces (centre, outward normal,
+in-plane axes, half-extents, thickness along its normal) and one occluder; a plane geom gives
+one face (half-space) and blocks any segment that crosses it; other geom types block as their
+local bounding box but do not reflect specularly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import mujoco
+import numpy as np
+
+from sim.radio.materials import MATERIALS, OPAQUE, slab
+
+RADIO_GEOM_GROUP = 3
+_INF_HALF = 1.0e6
+
+
+class SceneError(ValueError):
+    """The model's radio geoms do not follow the naming conventions."""
+
+
+@dataclass(frozen=True)
+class BoxIndex:
+    """Uniform xy grid over the boxes' world AABBs (broad phase for segment tests).
+
+    Boxes are registered in every cell their xy AABB, grown by a quarter cell, touches; a
+    segment is sampled every half cell, so every box whose AABB the segment crosses shares
+    a cell with one of its samples. Boxes covering many cells are tested against all segments.
+    """
+
+    bmin: np.ndarray  # (B, 3) world AABB min
+    bmax: np.ndarray  # (B, 3) world AABB max
+    origin: np.ndarray  # (2,) grid origin (x, y) [m]
+    cell_m: float
+    shape: tuple[int, int]  # (nx, ny)
+    cell_start: np.ndarray  # (nx*ny + 1,) CSR offsets into cell_boxes
+    cell_boxes: np.ndarray  # box ids, grouped by cell
+    large: np.ndarray  # ids of boxes covering many cells (tested against every segment)
+    center: np.ndarray  # (B, 3) box centres
+    aligned: np.ndarray  # (B,) box axes are a signed permutation of the world axes
+    half_aligned: np.ndarray  # (B, 3) half-extents: world-frame for aligned boxes, else local
+
+    @staticmethod
+    def build(center: np.ndarray, R: np.ndarray, half: np.ndarray, cell_m: float = 1.0) -> BoxIndex:
+        B = center.shape[0]
+        half_w = np.einsum("bij,bj->bi", np.abs(R), half) if B else np.zeros((0, 3))
+        bmin, bmax = center - half_w, center + half_w
+        grow = 0.25 * cell_m
+        origin = (bmin[:, :2].min(axis=0) - grow) if B else np.zeros(2)
+        top = (bmax[:, :2].max(axis=0) + grow) if B else np.ones(2)
+        nx, ny = (np.floor((top - origin) / cell_m).astype(int) + 1).tolist()
+        i0 = np.floor((bmin[:, :2] - grow - origin) / cell_m).astype(int)
+        i1 = np.floor((bmax[:, :2] + grow - origin) / cell_m).astype(int)
+        n_cells = np.prod(i1 - i0 + 1, axis=1)
+        large = np.nonzero(n_cells > 16)[0]
+        small = np.nonzero(n_cells <= 16)[0]
+        cells, own = _expand_rects(i0[small], i1[small])
+        boxes = small[own]
+        flat = cells[:, 0] * ny + cells[:, 1]
+        order = np.argsort(flat, kind="stable")
+        start = np.searchsorted(flat[order], np.arange(nx * ny + 1))
+        aligned = (
+            np.all(np.isclose(np.abs(R).max(axis=1), 1.0, atol=1e-12), axis=1)
+            if B
+            else np.zeros(0, dtype=bool)
+        )
+        half_al = np.where(aligned[:, None], half_w, half)
+        return BoxIndex(
+            bmin,
+            bmax,
+            origin,
+            cell_m,
+            (nx, ny),
+            start,
+            boxes[order],
+            large,
+            center,
+            aligned,
+            half_al,
+        )
+
+    def candidates(self, p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Unique (segment, box) pairs whose world AABBs overlap; p0, p1: (S, 3)."""
+        nx, ny = self.shape
+        S, B = p0.shape[0], self.bmin.shape[0]
+        step = 0.5 * self.cell_m
+        n = np.floor(np.linalg.norm(p1[:, :2] - p0[:, :2], axis=1) / step).astype(int) + 2
+        seg = np.repeat(np.arange(S), n)
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        t = k / (n[seg] - 1.0)
+        xy = p0[seg, :2] + t[:, None] * (p1[seg, :2] - p0[seg, :2])
+        ij = np.floor((xy - self.origin) / self.cell_m).astype(int)
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        flat = np.where(inside, ij[:, 0] * ny + ij[:, 1], -1)
+        new = np.ones(flat.size, dtype=bool)
+        new[1:] = (flat[1:] != flat[:-1]) | (seg[1:] != seg[:-1])
+        keep = new & inside
+        seg, flat = seg[keep], flat[keep]
+        cnt = self.cell_start[flat + 1] - self.cell_start[flat]
+        tot = int(cnt.sum())
+        si = np.repeat(seg, cnt)
+        offs = np.arange(tot) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        bi = self.cell_boxes[np.repeat(self.cell_start[flat], cnt) + offs]
+        key = si.astype(np.int64) * B + bi
+        if S * B <= 64_000_000:
+            mark = np.zeros(S * B, dtype=bool)
+            mark[key] = True
+            if self.large.size:
+                mark.reshape(S, B)[:, self.large] = True
+            key = np.flatnonzero(mark)
+        else:
+            if self.large.size:
+                extra = np.arange(S, dtype=np.int64)[:, None] * B + self.large[None, :]
+                key = np.concatenate([key, extra.ravel()])
+            key = np.unique(key)
+        si, bi = key // B, key % B
+        smin, smax = np.minimum(p0[si], p1[si]), np.maximum(p0[si], p1[si])
+        ok = np.all((smin <= self.bmax[bi]) & (smax >= self.bmin[bi]), axis=1)
+        return si[ok], bi[ok]
+
+
+def _expand_rects(i0: np.ndarray, i1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All integer cells of rectangles [i0, i1] (N, 2): (cells (P, 2), owner index (P,))."""
+    w = i1[:, 0] - i0[:, 0] + 1
+    h = i1[:, 1] - i0[:, 1] + 1
+    cnt = w * h
+    owner = np.repeat(np.arange(i0.shape[0]), cnt)
+    k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    wr = w[owner]
+    cells = np.stack([i0[owner, 0] + k % wr, i0[owner, 1] + k // wr], axis=1)
+    return cells, owner
+
+
+@dataclass(frozen=True)
+class RadioScene:
+    """Static radio geometry, world frame. F faces, B boxes, L planes; M material names."""
+
+    materials: tuple[str, ...]  # (M,)
+    face_center: np.ndarray  # (F, 3) [m]
+    face_normal: np.ndarray  # (F, 3) outward unit normal
+    face_u: np.ndarray  # (F, 3) in-plane unit axis
+    face_v: np.ndarray  # (F, 3) in-plane unit axis
+    face_half: np.ndarray  # (F, 2) half-extents along u, v [m]
+    face_thickness: np.ndarray  # (F,) slab thickness along the normal [m] (inf: half-space)
+    face_material: np.ndarray  # (F,) int index into materials
+    face_geom: np.ndarray  # (F,) MuJoCo geom id
+    box_center: np.ndarray  # (B, 3)
+    box_R: np.ndarray  # (B, 3, 3) columns = box axes in world
+    box_half: np.ndarray  # (B, 3)
+    box_material: np.ndarray  # (B,) int
+    box_geom: np.ndarray  # (B,) MuJoCo geom id
+    plane_point: np.ndarray  # (L, 3)
+    plane_normal: np.ndarray  # (L, 3)
+
+    @cached_property
+    def box_index(self) -> BoxIndex:
+        """Broad-phase index of the boxes (built on first use)."""
+        return BoxIndex.build(self.box_center, self.box_R, self.box_half)
+
+    @property
+    def face_area_m2(self) -> np.ndarray:
+        """(F,) face areas [m^2]."""
+        return 4.0 * self.face_half[:, 0] * self.face_half[:, 1]
+
+
+def material_of(model: mujoco.MjModel, geom_id: int) -> str:
+    """Radio material name of a geom from its ``rf_<material>`` MuJoCo material."""
+    mat_id = int(model.geom_matid[geom_id])
+    gname = model.geom(geom_id).name or f"#{geom_id}"
+    if mat_id < 0:
+        raise SceneError(f"radio geom {gname!r} (group 3) has no material; expected rf_<material>")
+    name = model.mat(mat_id).name
+    if not name.startswith("rf_") or name[3:] not in MATERIALS:
+        raise SceneError(
+            f"radio geom {gname!r} has material {name!r}; "
+            f"expected rf_<m> with m in {sorted(MATERIALS)}"
+        )
+    return name[3:]
+
+
+def from_model(model: mujoco.MjModel, data: mujoco.MjData | None = None) -> RadioScene:
+    """Extract the radio scene (faces, boxes, planes) from the group-3 geoms of `model`.
+
+    Geom poses are taken from a kinematics pass on a copy of `data` (qpos0 if None); radio
+    geoms are assumed static for the run.
+    """
+    d = mujoco.MjData(model)
+    if data is not None:
+        d.qpos[:] = data.qpos
+    mujoco.mj_kinematics(model, d)
+    gids = np.nonzero(model.geom_group == RADIO_GEOM_GROUP)[0]
+    mats = tuple(sorted(MATERIALS))
+    fc, fn, fu, fv, fh, ft, fm, fg = ([] for _ in range(8))
+    bc, bR, bh, bm, bg = ([] for _ in range(5))
+    pp, pn = [], []
+    for g in gids:
+        m_idx = mats.index(material_of(model, int(g)))
+        pos = d.geom_xpos[g].copy()
+        R = d.geom_xmat[g].reshape(3, 3).copy()
+        size = model.geom_size[g]
+        gtype = model.geom_type[g]
+        if gtype == mujoco.mjtGeom.mjGEOM_PLANE:
+            hx = size[0] if size[0] > 0 else _INF_HALF
+            hy = size[1] if size[1] > 0 else _INF_HALF
+            fc.append(pos)
+            fn.append(R[:, 2])
+            fu.append(R[:, 0])
+            fv.append(R[:, 1])
+            fh.append([hx, hy])
+            ft.append(np.inf)
+            fm.append(m_idx)
+            fg.append(g)
+            pp.append(pos)
+            pn.append(R[:, 2])
+            continue
+        if gtype == mujoco.mjtGeom.mjGEOM_BOX:
+            half = size[:3].copy()
+            center = pos
+            for ax in range(3):
+                a1, a2 = [i for i in range(3) if i != ax]
+                for sgn in (1.0, -1.0):
+                    fc.append(center + sgn * half[ax] * R[:, ax])
+                    fn.append(sgn * R[:, ax])
+                    fu.append(R[:, a1])
+                    fv.append(R[:, a2])
+                    fh.append([half[a1], half[a2]])
+                    ft.append(2.0 * half[ax])
+                    fm.append(m_idx)
+                    fg.append(g)
+        else:
+            aabb = model.geom_aabb[g]
+            center = pos + R @ aabb[:3]
+            half = aabb[3:].copy()
+        bc.append(center)
+        bR.append(R)
+        bh.append(half)
+        bm.append(m_idx)
+        bg.append(g)
+
+    def arr(x: list, shape: tuple[int, ...], dtype: type = float) -> np.ndarray:
+        return np.asarray(x, dtype=dtype).reshape(shape)
+
+    return RadioScene(
+        materials=mats,
+        face_center=arr(fc, (-1, 3)),
+        face_normal=arr(fn, (-1, 3)),
+        face_u=arr(fu, (-1, 3)),
+        face_v=arr(fv, (-1, 3)),
+        face_half=arr(fh, (-1, 2)),
+        face_thickness=arr(ft, (-1,)),
+        face_material=arr(fm, (-1,), int),
+        face_geom=arr(fg, (-1,), int),
+        box_center=arr(bc, (-1, 3)),
+        box_R=arr(bR, (-1, 3, 3)),
+        box_half=arr(bh, (-1, 3)),
+        box_material=arr(bm, (-1,), int),
+        box_geom=arr(bg, (-1,), int),
+        plane_point=arr(pp, (-1, 3)),
+        plane_normal=arr(pn, (-1, 3)),
+    )
+
+
+def _eps_table(scene: RadioScene, freq_hz: np.ndarray) -> np.ndarray:
+    """(N, M) complex permittivity of every material at each frequency."""
+    from sim.radio.materials import permittivity
+
+    return np.stack([permittivity(m, freq_hz) for m in scene.materials], axis=-1)
+
+
+def segment_transmission(
+    scene: RadioScene,
+    p0: np.ndarray,
+    p1: np.ndarray,
+    freq_hz: np.ndarray,
+    clearance_m: float = 0.02,
+    chunk_pairs: int = 500_000,
+) -> np.ndarray:
+    """Complex transmission of straight segments p0 → p1 through the scene's occluders.
+
+    p0, p1: (S, 3) [m]; freq_hz: (S,). Returns (S,) complex: 1 for a clear segment, 0 if an
+    opaque (metal) box or a plane is crossed, else the product of normal-incidence slab
+    transmissions over the chord of every box crossed. Crossings within `clearance_m` of
+    either end point are ignored.
+    """
+    p0 = np.asarray(p0, dtype=float)
+    p1 = np.asarray(p1, dtype=float)
+    S = p0.shape[0]
+    freq_hz = np.broadcast_to(np.asarray(freq_hz, dtype=float), (S,))
+    out_log = np.zeros(S)
+    out_arg = np.zeros(S)
+    blocked = np.zeros(S, dtype=bool)
+    seg = p1 - p0
+    length = np.linalg.norm(seg, axis=1)
+    safe_len = np.maximum(length, 1e-9)
+    t_lo = np.minimum(clearance_m / safe_len, 0.5)
+    t_hi = 1.0 - t_lo
+    # Planes: crossing = end points strictly on opposite sides beyond the clearance.
+    for q, n in zip(scene.plane_point, scene.plane_normal):
+        s0 = (p0 - q) @ n
+        s1 = (p1 - q) @ n
+        blocked |= ((s0 > clearance_m) & (s1 < -clearance_m)) | (
+            (s0 < -clearance_m) & (s1 > clearance_m)
+        )
+    B = scene.box_center.shape[0]
+    if B == 0 or S == 0:
+        return np.where(blocked, 0.0, np.exp(out_log + 1j * out_arg))
+    opaque_mat = np.array([m in OPAQUE for m in scene.materials])
+    si_all, bi_all = scene.box_index.candidates(p0, p1)
+    for c0 in range(0, si_all.size, chunk_pairs):
+        gi, bi = si_all[c0 : c0 + chunk_pairs], bi_all[c0 : c0 + chunk_pairs]
+        # Narrow phase: slab test in the box frame (axis-aligned boxes: in the world frame).
+        idx = scene.box_index
+        rot = ~idx.aligned[bi]
+        q0 = p0[gi] - idx.center[bi]
+        dq = seg[gi].copy()
+        h = idx.half_aligned[bi]
+        if np.any(rot):
+            Rb = scene.box_R[bi[rot]]  # (P', 3, 3)
+            q0[rot] = np.einsum("pkj,pk->pj", Rb, q0[rot])
+            dq[rot] = np.einsum("pkj,pk->pj", Rb, dq[rot])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / np.where(np.abs(dq) < 1e-15, 1e-15, dq)
+            ta = (-h - q0) * inv
+            tb = (h - q0) * inv
+        tmin = np.max(np.minimum(ta, tb), axis=1)
+        tmax = np.min(np.maximum(ta, tb), axis=1)
+        enter = np.maximum(tmin, t_lo[gi])
+        leave = np.minimum(tmax, t_hi[gi])
+        hit = leave > enter
+        if not np.any(hit):
+            continue
+        gi, bi = gi[hit], bi[hit]
+        chord = (leave[hit] - enter[hit]) * length[gi]
+        mat = scene.box_material[bi]
+        op = opaque_mat[mat]
+        blocked[gi[op]] = True
+        keep = ~op
+        if np.any(keep):
+            gk, mk, ck = gi[keep], mat[keep], chord[keep]
+            eps = _eps_table(scene, freq_hz[gk])[np.arange(gk.size), mk]
+            _, _, T, _ = slab(eps, np.ones_like(ck), ck, freq_hz[gk])
+            T = np.where(np.abs(T) > 0, T, 1e-300)
+            np.add.at(out_log, gk, np.log(np.abs(T)))
+            np.add.at(out_arg, gk, np.angle(T))
+    return np.where(blocked, 0.0, np.exp(out_log + 1j * out_arg))

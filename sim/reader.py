@@ -1,0 +1,575 @@
+"""Simulated EPC Gen2 UHF RFID reader: ray channel + Gen2 MAC → raw reads as a reader reports.
+
+`Reader(world, cfg, rng).advance(t_end_s, antenna_poses)` runs the inventory from the
+reader's clock to `t_end_s`. The MAC decides when each tag is singulated; the channel is
+evaluated exactly at every read's time (batched) for the reported phase and RSSI. Which
+paths are open (blocking) and which tags are powered is refreshed every
+`cfg.channel.visibility_update_s`, at every antenna switch and at dead-window edges.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from scenarios.reader import DeadAntennaWindow, ReaderConfig, ReaderFaults
+from sim.radio.antenna import patch_gain
+from sim.radio.channel import Channel, Visibility
+from sim.radio.gen2 import Gen2Inventory
+from sim.radio.materials import C0
+from sim.radio.scene import from_model
+
+PosesFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+RAW_COLUMNS = ("t", "tag", "antenna", "phase", "rssi_dbm", "channel", "frequency")
+
+
+class ReaderError(ValueError):
+    """Bad reader input (config vs world, poses, raw-read files)."""
+
+
+@dataclass(frozen=True)
+class RawReads:
+    """Reads as a reader reports them, arrays of length N, in time order."""
+
+    t_s: np.ndarray  # (N,) float64 [s]
+    tag: np.ndarray  # (N,) str
+    antenna: np.ndarray  # (N,) str
+    phase_rad: np.ndarray  # (N,) float64 in [0, 2π), quantised
+    rssi_dbm: np.ndarray  # (N,) float64
+    channel: np.ndarray  # (N,) int64 channel index in the plan
+    freq_hz: np.ndarray  # (N,) float64
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @staticmethod
+    def empty() -> RawReads:
+        """No reads."""
+        z = np.zeros(0)
+        s = np.zeros(0, dtype=str)
+        return RawReads(z, s, s.copy(), z.copy(), z.copy(), np.zeros(0, np.int64), z.copy())
+
+    @staticmethod
+    def concat(parts: Sequence[RawReads]) -> RawReads:
+        """Concatenate in the given order."""
+        if not parts:
+            return RawReads.empty()
+        return RawReads(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
+
+
+_FIELDS = ("t_s", "tag", "antenna", "phase_rad", "rssi_dbm", "channel", "freq_hz")
+
+
+def _faults_from(faults: Any, cfg: ReaderConfig) -> ReaderFaults:
+    """Reader faults from a scenario `faults` section (duck-typed) or the reader config.
+
+    Accepts `read_loss_prob` / `dead_antennas[antenna, start_s, end_s]` or the scenario
+    schema's `reads_lost_fraction` / `antenna_dead[antenna, t_start_s, t_end_s]`.
+    """
+    if faults is None:
+        return cfg.faults
+    loss = getattr(faults, "read_loss_prob", None)
+    if loss is None:
+        loss = getattr(faults, "reads_lost_fraction", 0.0)
+    raw = getattr(faults, "dead_antennas", None)
+    if raw is None:
+        raw = getattr(faults, "antenna_dead", ())
+    windows = []
+    for w in raw or ():
+        start: Any = getattr(w, "start_s", getattr(w, "t_start_s", None))
+        end: Any = getattr(w, "end_s", getattr(w, "t_end_s", None))
+        windows.append(
+            DeadAntennaWindow(antenna=str(w.antenna), start_s=float(start), end_s=float(end))
+        )
+    return ReaderFaults(read_loss_prob=float(loss or 0.0), dead_antennas=tuple(windows))
+
+
+class Reader:
+    """Simulated reader bound to a world (tags and radio geoms) and a config.
+
+    world: object with `.model`, `.data`, `.tag_ids`, `.tag_site_ids`, `.antenna_ids`
+    (the `sim.world.World` fields). rng: the reader's generator (spawned into streams).
+    faults: optional scenario faults section (fields `read_loss_prob`, `dead_antennas` with
+    `antenna, start_s, end_s`); without it `cfg.faults` is used. `faults_source` says which.
+    """
+
+    def __init__(self, world: Any, cfg: ReaderConfig, rng: np.random.Generator, faults: Any = None):
+        self.cfg = cfg
+        self.faults = _faults_from(faults, cfg)
+        self.faults_source = "scenario" if faults is not None else "reader"
+        model: mujoco.MjModel = world.model
+        self.scene = from_model(model, world.data)
+        d = mujoco.MjData(model)
+        d.qpos[:] = world.data.qpos
+        mujoco.mj_kinematics(model, d)
+        sites = np.asarray(world.tag_site_ids, dtype=int)
+        self.tag_ids = np.asarray([str(t) for t in world.tag_ids])
+        self.tag_pos_m = d.site_xpos[sites].copy() if sites.size else np.zeros((0, 3))
+        self.tag_axis = (
+            d.site_xmat[sites].reshape(-1, 3, 3)[:, :, 0].copy() if sites.size else np.zeros((0, 3))
+        )
+        self.antenna_ids = [str(a) for a in world.antenna_ids]
+        seq = cfg.antenna_sequence or tuple(self.antenna_ids)
+        unknown = [a for a in seq if a not in self.antenna_ids]
+        if unknown:
+            raise ReaderError(
+                f"reader.antenna_sequence names antennas {unknown}; "
+                f"the world has {self.antenna_ids}"
+            )
+        bad = [w.antenna for w in self.faults.dead_antennas if w.antenna not in self.antenna_ids]
+        if bad:
+            raise ReaderError(
+                f"dead_antennas name antennas {bad}; the world has {self.antenna_ids}"
+            )
+        self.port_cols = np.array([self.antenna_ids.index(a) for a in seq])
+        self.port_ids = list(seq)
+        a = cfg.antenna
+        s_mac, s_noise, s_flip, s_loss, s_rssi, s_off, s_clutter = rng.spawn(7)
+        scat_pos, scat_phase = self._scatterers(s_clutter)
+        self.channel = Channel(
+            self.scene,
+            gain_dbic=a.gain_dbic,
+            hpbw_deg=a.hpbw_deg,
+            front_to_back_db=a.front_to_back_db,
+            handedness=a.handedness,
+            axial_ratio_db=a.axial_ratio_db,
+            tag_gain_dbi=cfg.tag.gain_dbi,
+            reflections=cfg.channel.reflections,
+            min_reflector_area_m2=cfg.channel.min_reflector_area_m2,
+            max_reflectors=cfg.channel.max_reflectors,
+            max_reflections_per_tag=cfg.channel.max_reflections_per_tag,
+            shadow_db=cfg.channel.shadow_db,
+            clearance_m=cfg.channel.endpoint_clearance_m,
+            scatterer_pos_m=scat_pos,
+            scatterer_phase_rad=scat_phase,
+            scatterer_rcs_m2=cfg.channel.scatterer_rcs_m2,
+        )
+        self._rng_noise, self._rng_flip, self._rng_loss, self._rng_rssi = (
+            s_noise,
+            s_flip,
+            s_loss,
+            s_rssi,
+        )
+        n_tags = self.tag_ids.shape[0]
+        chans = np.asarray(cfg.channels_hz)
+        self.hop_order = (
+            s_off.permutation(chans.size) if cfg.region == "fcc" else np.arange(chans.size)
+        )
+        self.plan_hz = chans
+        self.tag_offset_rad = np.asarray(
+            s_off.uniform(0, 2 * np.pi, n_tags) if cfg.tag_phase_offsets else np.zeros(n_tags)
+        )
+        n_ant = len(self.antenna_ids)
+        self.antenna_offset_rad: np.ndarray = (
+            s_off.uniform(0, 2 * np.pi, (n_ant, chans.size))
+            if cfg.antenna_phase_offsets
+            else np.zeros((n_ant, chans.size))
+        )
+        self.mac = Gen2Inventory(n_tags, cfg.gen2, s_mac)
+        self._seg_key: tuple[int, int, bool] | None = None
+        self._seg_vis: Visibility | None = None
+        self._cache: dict[tuple[int, int], dict[str, Any]] = {}
+        self._anchors: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        #: Per advance call: one-way multipath-to-LOS amplitude ratio |h - h_LOS| / |h_LOS| of
+        #: every returned read (inf when the LOS is blocked), aligned with the reads.
+        self.read_rho: list[np.ndarray] = []
+        #: Number of open-path (blocking) evaluations and of extra powered-set evaluations.
+        self.n_field_evaluations = 0
+        self.n_power_evaluations = 0
+        self._fwd_const_db = cfg.tx_power_dbm - a.cable_loss_db
+
+    def _scatterers(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Diffuse point scatterers, uniform in the radio geoms' bounding box (z in 0 .. 2.5 m)."""
+        n = self.cfg.channel.diffuse_scatterers
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros(0)
+        sc = self.scene
+        pts = np.concatenate(
+            [
+                sc.box_center - sc.box_half.max(1, keepdims=True),
+                sc.box_center + sc.box_half.max(1, keepdims=True),
+                self.tag_pos_m,
+            ]
+        )
+        lo, hi = pts.min(0), pts.max(0)
+        lo[2], hi[2] = 0.0, 2.5
+        return rng.uniform(lo, hi, (n, 3)), rng.uniform(0, 2 * np.pi, n)
+
+    # -- schedule --------------------------------------------------------------------------
+    def channel_index(self, t_s: np.ndarray) -> np.ndarray:
+        """Channel index (into the plan) in use at times t_s [s]."""
+        slot = np.floor(np.asarray(t_s) / self.cfg.hop_dwell_s).astype(np.int64)
+        return self.hop_order[slot % self.hop_order.size]
+
+    def _port_at(self, t: float) -> tuple[int, float, float]:
+        dwell = self.cfg.antenna_dwell_s
+        j = int(np.floor(t / dwell + 1e-12))
+        return j % len(self.port_ids), j * dwell, (j + 1) * dwell
+
+    def _dead(self, col: int, t0: float, t1: float) -> tuple[bool, float]:
+        """Is antenna column `col` dead at t0, and the next dead-window edge after t0 (< t1)."""
+        aid = self.antenna_ids[col]
+        dead = False
+        edge = t1
+        for w in self.faults.dead_antennas:
+            if w.antenna != aid:
+                continue
+            if w.start_s <= t0 < w.end_s:
+                dead = True
+            for e in (w.start_s, w.end_s):
+                if t0 < e < edge:
+                    edge = e
+        return dead, edge
+
+    # -- main verb -------------------------------------------------------------------------
+    def advance(self, t_end_s: float, antenna_poses: PosesFn) -> RawReads:
+        """Simulate the inventory up to `t_end_s` [s]; returns the reads in time order.
+
+        antenna_poses(t_s (K,)) -> (pos_m (K, A, 3), R_world_antenna (K, A, 3, 3)), antenna
+        columns in `world.antenna_ids` order, +z of R = boresight, +x = patch reference axis.
+        """
+        if not np.isfinite(t_end_s):
+            raise ReaderError(f"advance: t_end_s must be finite, got {t_end_s}")
+        self._poses_fn = antenna_poses
+        upd = self.cfg.channel.visibility_update_s
+        self._prefetch_anchor_poses(self.mac.t_s, t_end_s, antenna_poses)
+        segs: list[tuple[int, Visibility, np.ndarray, np.ndarray, np.ndarray]] = []
+        while self.mac.t_s < t_end_s:
+            t = self.mac.t_s
+            port, p0, p1 = self._port_at(t)
+            col = int(self.port_cols[port])
+            k = int(np.floor(t / upd + 1e-12))
+            anchor = max(k * upd, p0)
+            dead, stop = self._dead(col, t, min(p1, (k + 1) * upd))
+            key = (port, int(round(anchor * 1e9)), dead)
+            if key != self._seg_key:
+                self._seg_key = key
+                self._seg_vis, powered = self._field_cached(col, anchor, dead)
+                self.mac.set_powered(powered)
+            tags, times = self.mac.run(stop, t_end_s)
+            if tags.size:
+                assert self._seg_vis is not None
+                segs.append((col, self._seg_vis, tags, times, np.full(tags.size, port)))
+            if self.mac.t_s < stop and self.mac.t_s < t_end_s:
+                break  # the next slot would end after t_end_s
+            if self.mac.t_s >= p1 - 1e-12:
+                self.mac.end_round()
+        return self._report(segs, antenna_poses)
+
+    def _prefetch_anchor_poses(self, t0: float, t1: float, antenna_poses: PosesFn) -> None:
+        """Antenna poses at every possible evaluation time in [t0, t1], in one call."""
+        upd, dwell = self.cfg.channel.visibility_update_s, self.cfg.antenna_dwell_s
+        grid = np.arange(np.floor(t0 / upd), np.ceil(t1 / upd) + 1) * upd
+        ports = np.arange(np.floor(t0 / dwell), np.ceil(t1 / dwell) + 1) * dwell
+        times = np.unique(np.concatenate([grid, ports]))
+        times = times[(times <= t1) & (times >= 0.0)]
+        if times.size == 0:
+            self._anchors = {}
+            return
+        pos, R = antenna_poses(times)
+        self._check_poses(pos, R, times.size)
+        self._anchors = {int(round(t * 1e9)): (pos[i], R[i]) for i, t in enumerate(times)}
+
+    def _anchor_pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        hit = self._anchors.get(int(round(t_s * 1e9)))
+        if hit is None:
+            pos, R = self._poses_fn(np.array([t_s]))
+            return pos[0], R[0]
+        return hit
+
+    def _field_cached(self, col: int, t_s: float, dead: bool) -> tuple[Visibility, np.ndarray]:
+        """Open paths and powered tags for antenna column `col` at anchor time t_s.
+
+        The open paths (blocking, candidate reflections: the costly part) are recomputed
+        when the antenna moved more than `visibility_step_m` or turned more than
+        `visibility_step_deg` since they were last computed for this port and channel; the
+        powered set (coherent forward power, exact geometry on those paths) when it moved
+        more than `power_step_m` or turned more than `power_step_deg`.
+        """
+        n = self.tag_ids.shape[0]
+        if dead or n == 0:
+            return self._empty_vis(), np.zeros(n, dtype=bool)
+        pos, R = self._anchor_pose(t_s)
+        a_pos, a_R = pos[col], R[col]
+        ch = int(self.channel_index(np.array([t_s]))[0])
+        c = self.cfg.channel
+        hit = self._cache.get((col, ch))
+
+        def moved(p_old: np.ndarray, R_old: np.ndarray, step_m: float, step_deg: float) -> bool:
+            cos_turn = np.clip((np.trace(R_old.T @ a_R) - 1.0) / 2.0, -1.0, 1.0)
+            return bool(
+                np.linalg.norm(a_pos - p_old) > step_m or np.degrees(np.arccos(cos_turn)) > step_deg
+            )
+
+        if hit is None or moved(hit["pos"], hit["R"], c.visibility_step_m, c.visibility_step_deg):
+            vis, cand = self._paths(a_pos, a_R, t_s)
+            self.n_field_evaluations += 1
+            powered = self._power(a_pos, a_R, t_s, vis, cand)
+            self._cache[(col, ch)] = dict(
+                pos=a_pos, R=a_R, vis=vis, cand=cand, p_pos=a_pos, p_R=a_R, powered=powered
+            )
+            return vis, powered
+        if moved(hit["p_pos"], hit["p_R"], c.power_step_m, c.power_step_deg):
+            hit["powered"] = self._power(a_pos, a_R, t_s, hit["vis"], hit["cand"])
+            hit["p_pos"], hit["p_R"] = a_pos, a_R
+            self.n_power_evaluations += 1
+        return hit["vis"], hit["powered"]
+
+    def _empty_vis(self) -> Visibility:
+        n = self.tag_ids.shape[0]
+        return Visibility(
+            np.zeros(n, complex), np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex)
+        )
+
+    def _paths(
+        self, a_pos: np.ndarray, a_R: np.ndarray, t_s: float
+    ) -> tuple[Visibility, np.ndarray]:
+        """Open paths (global tag rows) and the candidate tags from antenna pose (a_pos, a_R)."""
+        n = self.tag_ids.shape[0]
+        freq = float(self.plan_hz[self.channel_index(np.array([t_s]))[0]])
+        # Cull tags that even an unblocked LOS (+ margin for constructive multipath) cannot power.
+        ch = self.channel
+        rel = self.tag_pos_m - a_pos
+        d = np.maximum(np.linalg.norm(rel, axis=1), 1e-6)
+        g = patch_gain(rel @ a_R[:, 2] / d, ch.gain_dbic, ch.q, ch.front_to_back_db)
+        lam = C0 / freq
+        bound_db = (
+            self._fwd_const_db
+            + 10 * np.log10(g)
+            + self.cfg.tag.gain_dbi
+            + 20 * np.log10(lam / (4 * np.pi * d))
+            + self.cfg.channel.cull_margin_db
+        )
+        cand = np.nonzero(bound_db >= self.cfg.tag.sensitivity_dbm)[0]
+        if cand.size == 0:
+            return self._empty_vis(), cand
+        vis_c = ch.visibility(a_pos, self.tag_pos_m[cand], freq)
+        los_T = np.zeros(n, complex)
+        los_T[cand] = vis_c.los_T
+        return Visibility(los_T, cand[vis_c.row], vis_c.face, vis_c.leg_T), cand
+
+    def _power(
+        self, a_pos: np.ndarray, a_R: np.ndarray, t_s: float, vis: Visibility, cand: np.ndarray
+    ) -> np.ndarray:
+        """Powered mask (n_tags,) from the coherent forward power on the paths `vis`."""
+        n = self.tag_ids.shape[0]
+        powered = np.zeros(n, dtype=bool)
+        K = cand.size
+        if K == 0:
+            return powered
+        local = np.full(n, -1)
+        local[cand] = np.arange(K)
+        vis_c = Visibility(vis.los_T[cand], local[vis.row], vis.face, vis.leg_T)
+        freq = float(self.plan_hz[self.channel_index(np.array([t_s]))[0]])
+        h = self.channel.forward(
+            np.broadcast_to(a_pos, (K, 3)),
+            np.broadcast_to(a_R, (K, 3, 3)),
+            self.tag_pos_m[cand],
+            self.tag_axis[cand],
+            np.full(K, freq),
+            vis_c,
+        )
+        p_tag = self._fwd_const_db + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
+        powered[cand] = p_tag >= self.cfg.tag.sensitivity_dbm
+        return powered
+
+    _poses_fn: PosesFn
+
+    def _report(self, segs: list, antenna_poses: PosesFn) -> RawReads:
+        """Evaluate the channel at every read (batched) and build what the reader reports."""
+        if not segs:
+            self.read_rho.append(np.zeros(0))
+            return RawReads.empty()
+        col = np.concatenate([np.full(s[2].size, s[0]) for s in segs])
+        tags = np.concatenate([s[2] for s in segs])
+        t = np.concatenate([s[3] for s in segs])
+        port = np.concatenate([s[4] for s in segs])
+        # Reflection pairs of each read, gathered from its segment's visibility (CSR by tag).
+        rows, faces, legs, los = [], [], [], []
+        base = 0
+        for _, vis, tg, _, _ in segs:
+            los.append(vis.los_T[tg])
+            if vis.row.size:
+                order = np.argsort(vis.row, kind="stable")
+                r_sorted = vis.row[order]
+                start = np.searchsorted(r_sorted, tg, side="left")
+                count = np.searchsorted(r_sorted, tg, side="right") - start
+                tot = int(count.sum())
+                if tot:
+                    read_local = np.repeat(np.arange(tg.size), count)
+                    offs = np.arange(tot) - np.repeat(np.cumsum(count) - count, count)
+                    pair = order[np.repeat(start, count) + offs]
+                    rows.append(read_local + base)
+                    faces.append(vis.face[pair])
+                    legs.append(vis.leg_T[pair])
+            base += tg.size
+        N = t.size
+        vis_all = Visibility(
+            np.concatenate(los),
+            np.concatenate(rows) if rows else np.zeros(0, int),
+            np.concatenate(faces) if faces else np.zeros(0, int),
+            np.concatenate(legs) if legs else np.zeros(0, complex),
+        )
+        pos, R = antenna_poses(t)
+        self._check_poses(pos, R, N)
+        idx = np.arange(N)
+        a_pos, a_R = pos[idx, col], R[idx, col]
+        ch_idx = self.channel_index(t)
+        freq = self.plan_hz[ch_idx]
+        h, h_los, _ = self.channel.forward(
+            a_pos, a_R, self.tag_pos_m[tags], self.tag_axis[tags], freq, vis_all, return_paths=True
+        )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rho = np.where(np.abs(h_los) > 0, np.abs(h - h_los) / np.abs(h_los), np.inf)
+        amp_db = 20 * np.log10(np.maximum(np.abs(h), 1e-30))
+        cfg = self.cfg
+        p_tag = self._fwd_const_db + amp_db
+        rssi = (
+            cfg.tx_power_dbm
+            - 2 * cfg.antenna.cable_loss_db
+            + 2 * amp_db
+            + cfg.tag.backscatter_loss_db
+        )
+        ok = (p_tag >= cfg.tag.sensitivity_dbm) & (rssi >= cfg.reader_sensitivity_dbm)
+        # Random streams are drawn for every singulated read, kept or not, for determinism.
+        noise: np.ndarray = self._rng_noise.normal(0.0, 1.0, N) * cfg.phase_noise_std_rad
+        flips = self._rng_flip.random(N) < cfg.pi_flip_prob
+        lost = self._rng_loss.random(N) < self.faults.read_loss_prob
+        rssi = rssi + self._rng_rssi.normal(0.0, 1.0, N) * cfg.rssi_noise_std_db
+        ok &= ~lost
+        phase = (
+            -np.angle(h * h)
+            + self.antenna_offset_rad[col, ch_idx]
+            + self.tag_offset_rad[tags]
+            + noise
+            + np.pi * flips
+        )
+        levels = 1 << cfg.phase_bits
+        q = np.mod(np.round(np.mod(phase, 2 * np.pi) / (2 * np.pi) * levels), levels)
+        phase_q = q * (2 * np.pi / levels)
+        if cfg.rssi_step_db > 0:
+            rssi = np.round(rssi / cfg.rssi_step_db) * cfg.rssi_step_db
+        ids = np.asarray(self.antenna_ids)
+        del port
+        self.read_rho.append(rho[ok])
+        return RawReads(
+            t_s=t[ok],
+            tag=self.tag_ids[tags[ok]],
+            antenna=ids[col[ok]],
+            phase_rad=phase_q[ok],
+            rssi_dbm=rssi[ok],
+            channel=ch_idx[ok].astype(np.int64),
+            freq_hz=freq[ok],
+        )
+
+    def _check_poses(self, pos: np.ndarray, R: np.ndarray, K: int) -> None:
+        A = len(self.antenna_ids)
+        if pos.shape != (K, A, 3) or R.shape != (K, A, 3, 3):
+            raise ReaderError(
+                f"antenna_poses returned shapes {pos.shape}, {R.shape}; expected ({K}, {A}, 3) "
+                f"and ({K}, {A}, 3, 3)"
+            )
+
+
+def write_raw_reads(path: str | os.PathLike, reads: RawReads) -> None:
+    """Write raw reads to CSV (t,tag,antenna,phase,rssi_dbm,channel,frequency), atomically."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(RAW_COLUMNS)
+            w.writerows(
+                zip(
+                    (repr(float(x)) for x in reads.t_s),
+                    reads.tag,
+                    reads.antenna,
+                    (repr(float(x)) for x in reads.phase_rad),
+                    (repr(float(x)) for x in reads.rssi_dbm),
+                    (int(x) for x in reads.channel),
+                    (repr(float(x)) for x in reads.freq_hz),
+                )
+            )
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_raw_reads(path: str | os.PathLike) -> RawReads:
+    """Read a raw-reads CSV written by `write_raw_reads` (or a real reader's log in that form)."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as f:
+            r = csv.reader(f)
+            header = next(r, None)
+            rows = list(r)
+    except OSError as e:
+        raise ReaderError(f"cannot read raw reads {path}: {e.strerror}") from None
+    if header is None or tuple(header) != RAW_COLUMNS:
+        raise ReaderError(f"{path}: header {header} is not {','.join(RAW_COLUMNS)}")
+    if not rows:
+        return RawReads.empty()
+    try:
+        cols = list(zip(*rows))
+        return RawReads(
+            t_s=np.asarray(cols[0], dtype=float),
+            tag=np.asarray(cols[1], dtype=str),
+            antenna=np.asarray(cols[2], dtype=str),
+            phase_rad=np.asarray(cols[3], dtype=float),
+            rssi_dbm=np.asarray(cols[4], dtype=float),
+            channel=np.asarray(cols[5], dtype=np.int64),
+            freq_hz=np.asarray(cols[6], dtype=float),
+        )
+    except ValueError as e:
+        raise ReaderError(f"{path}: bad value in raw reads ({e})") from None
+
+
+def to_read_table(raw: RawReads, antenna_poses: PosesFn, antenna_ids: Sequence[str] | None = None):
+    """relock.io.ReadTable of `raw` with each read's antenna position and boresight.
+
+    antenna_poses as in `Reader.advance`; antenna_ids: the order of its antenna columns
+    (default "1", "2", ... by column).
+    """
+    from relock.io import ReadTable
+
+    n = len(raw)
+    if n == 0:
+        z = np.zeros(0)
+        return ReadTable(
+            tag=raw.tag,
+            antenna=raw.antenna,
+            t_s=z,
+            phase_rad=z.copy(),
+            freq_hz=z.copy(),
+            antenna_pos_m=np.zeros((0, 3)),
+            boresight=np.zeros((0, 3)),
+        )
+    pos, R = antenna_poses(raw.t_s)
+    ids = (
+        list(antenna_ids) if antenna_ids is not None else [str(i + 1) for i in range(pos.shape[1])]
+    )
+    uniq, inv = np.unique(np.asarray(raw.antenna, dtype=str), return_inverse=True)
+    missing = [a for a in uniq if a not in ids]
+    if missing:
+        raise ReaderError(f"to_read_table: antennas {missing} not among {ids}")
+    col = np.array([ids.index(a) for a in uniq])[inv]
+    idx = np.arange(n)
+    return ReadTable(
+        tag=raw.tag,
+        antenna=raw.antenna,
+        t_s=raw.t_s,
+        phase_rad=raw.phase_rad,
+        freq_hz=raw.freq_hz,
+        antenna_pos_m=pos[idx, col],
+        boresight=R[idx, col, :, 2],
+    )

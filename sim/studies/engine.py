@@ -1,0 +1,374 @@
+"""Execution engine for studies: pure trials, a resumable JSONL store, local pool or Ray.
+
+A trial is a pure function ``fn(params: dict, seed: int) -> dict`` named by its import path
+(``"package.module:function"``) so that spawned processes and Ray workers resolve the same
+code. Its result values are JSON scalars (float, int, str, bool) or flat lists of them.
+
+Every finished trial is appended to a JSONL results file (one record a line, flushed and
+fsynced) keyed by a stable hash of ``(fn, params, seed)``. Running the same trials again
+loads the file first and only runs what is missing, so a killed study resumes where it
+stopped: nothing finished is lost or run twice. Only the parent process writes the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import importlib
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+#: Environment that pins BLAS/OpenMP to one thread in every worker process.
+THREAD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1",
+    "VECLIB_MAXIMUM_THREADS": "1",
+}
+
+#: Engines accepted by :func:`run_trials`.
+ENGINES = ("local", "ray", "inline")
+
+
+class EngineError(ValueError):
+    """Bad input to the study engine (trial, record, engine option or results file)."""
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One unit of work: parameters (JSON-able dict) and an integer seed."""
+
+    params: Mapping[str, Any]
+    seed: int
+
+    def key(self, fn: str) -> str:
+        """Stable 20-hex-digit hash of (fn, params, seed); independent of dict order."""
+        return trial_key(fn, self.params, self.seed)
+
+
+def trial_key(fn: str, params: Mapping[str, Any], seed: int) -> str:
+    """Stable hash of a trial: sha256 of canonical JSON (sorted keys, repr floats)."""
+    try:
+        blob = json.dumps(
+            {"fn": fn, "params": dict(params), "seed": int(seed)},
+            sort_keys=True,
+            separators=(",", ":"),
+            allow_nan=True,
+        )
+    except TypeError as exc:
+        raise EngineError(f"trial params must be JSON values: {exc}") from None
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def resolve(fn: str) -> Callable[[dict, int], dict]:
+    """Import ``"module:function"`` and return the function."""
+    mod_name, sep, attr = fn.partition(":")
+    if not sep or not mod_name or not attr:
+        raise EngineError(f"trial function {fn!r} must be 'module:function'")
+    try:
+        return getattr(importlib.import_module(mod_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise EngineError(f"trial function {fn!r} cannot be imported: {exc}") from None
+
+
+def _check_value(name: str, v: Any) -> Any:
+    if isinstance(v, bool | str):
+        return v
+    if isinstance(v, int | float):
+        return v
+    if hasattr(v, "item") and getattr(v, "ndim", 1) == 0:  # numpy scalar
+        return v.item()
+    if isinstance(v, list | tuple) or hasattr(v, "tolist"):
+        seq = v.tolist() if hasattr(v, "tolist") else list(v)
+        if all(isinstance(x, bool | str | int | float) for x in seq):
+            return seq
+    raise EngineError(
+        f"trial result field {name!r} is {type(v).__name__}; allowed: float, int, str, bool "
+        "or a flat list of them"
+    )
+
+
+def execute(fn: str, params: Mapping[str, Any], seed: int) -> dict[str, Any]:
+    """Run one trial and wrap its result in a record (same code in every engine)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = resolve(fn)(dict(params), int(seed))
+    if not isinstance(result, Mapping):
+        raise EngineError(f"trial function {fn!r} returned {type(result).__name__}, not a dict")
+    clean = {str(k): _check_value(str(k), v) for k, v in result.items()}
+    return {
+        "key": trial_key(fn, params, seed),
+        "fn": fn,
+        "seed": int(seed),
+        "params": dict(params),
+        "result": clean,
+        "elapsed_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
+    }
+
+
+class ResultStore:
+    """Append-only JSONL file of trial records keyed by ``record["key"]``.
+
+    A torn last line (a process killed mid-write) is ignored on load and overwritten by the
+    next append; any other malformed line is an error.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def load(self) -> dict[str, dict[str, Any]]:
+        """Records already in the file, by key (the first record of a key wins)."""
+        if not self.path.exists():
+            return {}
+        out: dict[str, dict[str, Any]] = {}
+        lines = self.path.read_bytes().split(b"\n")
+        torn = False
+        for i, raw in enumerate(lines):
+            if not raw.strip():
+                continue
+            try:
+                rec = json.loads(raw)
+                key = rec["key"]
+            except (ValueError, KeyError, TypeError):
+                if i == len(lines) - 1:  # torn tail: no newline after it
+                    self._truncate_tail(len(raw))
+                    torn = True
+                    break
+                raise EngineError(f"{self.path}: line {i + 1} is not a trial record") from None
+            out.setdefault(key, rec)
+        if lines[-1].strip() and not torn:  # complete record, newline lost
+            with open(self.path, "ab") as fh:
+                fh.write(b"\n")
+        return out
+
+    def _truncate_tail(self, n_bytes: int) -> None:
+        size = self.path.stat().st_size
+        with open(self.path, "r+b") as fh:
+            fh.truncate(size - n_bytes)
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Append one record, flush and fsync."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        line = json.dumps(record, sort_keys=True, allow_nan=True) + "\n"
+        with open(self.path, "a", encoding="utf-8") as fh:
+            fh.write(line)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+class Progress:
+    """Trials done, rate and ETA on stderr (redrawn in place on a terminal)."""
+
+    def __init__(self, label: str, total: int, done: int = 0, enabled: bool = True) -> None:
+        self.label, self.total, self.start_done = label, total, done
+        self.done = done
+        self.enabled = enabled and total > 0
+        self.t0 = time.monotonic()
+        self._last = 0.0
+        self._tty = sys.stderr.isatty()
+
+    def update(self, n: int = 1) -> None:
+        self.done += n
+        now = time.monotonic()
+        min_gap = 0.2 if self._tty else 5.0
+        if self.enabled and (now - self._last >= min_gap or self.done == self.total):
+            self._last = now
+            self._draw(now)
+
+    def _draw(self, now: float) -> None:
+        ran = self.done - self.start_done
+        dt = max(now - self.t0, 1e-9)
+        rate = ran / dt
+        left = self.total - self.done
+        eta = f"{left / rate:6.0f}s" if rate > 0 else "     ?"
+        width = 24
+        filled = int(width * self.done / self.total)
+        bar = "#" * filled + "." * (width - filled)
+        msg = (
+            f"[{self.label}] |{bar}| {self.done}/{self.total} trials "
+            f"{rate:6.2f}/s ETA {eta}"
+        )
+        end = "\r" if self._tty and self.done < self.total else "\n"
+        print(msg, end=end, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled and self._tty and self.done < self.total:
+            print(file=sys.stderr, flush=True)
+
+
+@dataclass
+class RunStats:
+    """What :func:`run_trials` did: records in trial order, how many ran and were reused."""
+
+    records: list[dict[str, Any]]
+    n_run: int
+    n_cached: int
+    elapsed_s: float
+    keys_run: list[str] = field(default_factory=list)
+
+
+@contextlib.contextmanager
+def _thread_env() -> Iterator[None]:
+    """Set THREAD_ENV in this process while workers are spawned (they inherit it)."""
+    old = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update(THREAD_ENV)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _init_worker() -> None:
+    os.environ.update(THREAD_ENV)
+    with contextlib.suppress(Exception):  # optional: clamp pools already loaded
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+
+
+def run_trials(
+    fn: str,
+    trials: Sequence[Trial],
+    results_path: str | Path,
+    *,
+    engine: str = "local",
+    workers: int = 1,
+    address: str | None = None,
+    progress: bool = True,
+    label: str = "study",
+) -> RunStats:
+    """Run the trials not yet in ``results_path``; return all records in trial order.
+
+    engine: "local" (process pool, spawn, one BLAS thread per process), "ray" (Ray tasks;
+    ``address`` joins a running cluster, otherwise a local instance with ``workers`` CPUs)
+    or "inline" (this process, serial; for debugging). Duplicated trials run once.
+    """
+    if engine not in ENGINES:
+        raise EngineError(f"engine {engine!r} is not one of {', '.join(ENGINES)}")
+    if workers < 1:
+        raise EngineError(f"workers must be >= 1, got {workers}")
+    resolve(fn)  # fail early, in the parent, on a bad function name
+    t0 = time.monotonic()
+    store = ResultStore(results_path)
+    have = store.load()
+    keys = [t.key(fn) for t in trials]
+    todo: dict[str, Trial] = {}
+    for k, t in zip(keys, trials):
+        if k not in have and k not in todo:
+            todo[k] = t
+    n_unique = len(set(keys))
+    bar = Progress(label, n_unique, n_unique - len(todo), enabled=progress)
+    done_keys: list[str] = []
+
+    def finish(rec: dict[str, Any]) -> None:
+        store.append(rec)
+        have[rec["key"]] = rec
+        done_keys.append(rec["key"])
+        bar.update()
+
+    try:
+        if todo:
+            if engine == "inline":
+                for t in todo.values():
+                    finish(execute(fn, t.params, t.seed))
+            elif engine == "local":
+                _run_local(fn, list(todo.values()), workers, finish)
+            else:
+                _run_ray(fn, list(todo.values()), workers, address, finish)
+    finally:
+        bar.close()
+    records = [have[k] for k in keys]
+    return RunStats(records, len(done_keys), n_unique - len(todo), time.monotonic() - t0,
+                    done_keys)
+
+
+def _run_local(fn: str, trials: list[Trial], workers: int, finish: Callable) -> None:
+    with _thread_env():
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker
+        )
+        try:
+            # Keep a bounded window in flight so an interrupt loses little queued work.
+            it = iter(trials)
+            window = 4 * workers
+            pending = set()
+            for t in it:
+                pending.add(pool.submit(execute, fn, dict(t.params), t.seed))
+                if len(pending) >= window:
+                    break
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    finish(fut.result())
+                    nxt = next(it, None)
+                    if nxt is not None:
+                        pending.add(pool.submit(execute, fn, dict(nxt.params), nxt.seed))
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+
+
+def _run_ray(
+    fn: str, trials: list[Trial], workers: int, address: str | None, finish: Callable
+) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise EngineError(
+            "engine 'ray' needs Ray: pip install 'relock-testbed[cluster]' (ray[default])"
+        ) from None
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {
+            "runtime_env": {"env_vars": dict(THREAD_ENV)},
+            "log_to_driver": False,
+            "configure_logging": False,
+        }
+        if address:
+            kwargs["address"] = address
+        else:
+            kwargs.update(num_cpus=workers, include_dashboard=False)
+        ray.init(**kwargs)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=2)(execute)
+        it = iter(trials)
+        window = max(4 * workers, 16)
+        pending = [remote.remote(fn, dict(t.params), t.seed) for _, t in zip(range(window), it)]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                finish(ray.get(ref))
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.append(remote.remote(fn, dict(nxt.params), nxt.seed))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def seed_for(study_seed: int, *path: int) -> int:
+    """Deterministic 63-bit trial seed from the study seed and integer indices."""
+    from numpy.random import SeedSequence
+
+    state = SeedSequence([int(study_seed), *[int(p) for p in path]]).generate_state(2)
+    return int((int(state[0]) << 31) ^ int(state[1])) & ((1 << 63) - 1)
+
+
+def is_finite(x: float) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x)

@@ -1,0 +1,210 @@
+"""Run a named study: build its trials, run them resumably, write CSV, plots and a summary."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from pydantic import ValidationError
+
+from .common import flat_records, write_csv, write_json, write_text
+from .engine import ENGINES, EngineError, RunStats, run_trials
+
+#: Study name -> module implementing it (NAME, DESCRIPTION, Config, PRESETS, TRIAL_FN,
+#: trials(cfg, seed), run_trial(params, seed), report(cfg, records, out_dir) -> markdown).
+MODULES = {
+    "trajectory": "sim.studies.trajectory",
+    "ci-threshold": "sim.studies.ci_threshold",
+    "antennas": "sim.studies.antennas",
+    "speed": "sim.studies.speed",
+}
+
+
+class StudyError(ValueError):
+    """Bad study name, preset or option."""
+
+
+def study_module(name: str) -> ModuleType:
+    if name not in MODULES:
+        raise StudyError(f"unknown study {name!r}; available: {', '.join(MODULES)}")
+    return importlib.import_module(MODULES[name])
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    """Where a study wrote its files and what the engine did."""
+
+    out_dir: Path
+    summary_path: Path
+    stats: RunStats
+    config: Any
+
+
+def run_study(
+    name: str,
+    preset: str = "quick",
+    out_dir: str | Path | None = None,
+    *,
+    workers: int = 1,
+    engine: str = "local",
+    address: str | None = None,
+    seed: int = 0,
+    config: Any = None,
+    progress: bool = True,
+) -> StudyResult:
+    """Run study `name` (preset "quick"/"full", or an explicit Config) into out_dir.
+
+    Files: results.jsonl (one record per trial, resumable), trials.csv (scalars per trial),
+    seeds.csv (trial key -> seed), config.json (resolved), study CSVs and PNGs, summary.md.
+    """
+    mod = study_module(name)
+    if config is None:
+        if preset not in mod.PRESETS:
+            raise StudyError(f"study {name!r} has no preset {preset!r}; "
+                             f"available: {', '.join(mod.PRESETS)}")
+        config = mod.PRESETS[preset]
+    label = f"{name}-{preset}" + (f"-{config.source}" if hasattr(config, "source") else "")
+    out = Path(out_dir) if out_dir is not None else Path("out") / "studies" / label
+    out.mkdir(parents=True, exist_ok=True)
+    trials = mod.trials(config, seed)
+    fn = mod.trial_fn(config) if hasattr(mod, "trial_fn") else mod.TRIAL_FN
+    if getattr(config, "source", "synthetic") == "testbed" or getattr(config, "lab", None):
+        from .lab import testbed_available
+
+        if not testbed_available():
+            hint = "--set lab=null" if name == "trajectory" else "--source synthetic"
+            raise StudyError(f"study {name!r}: testbed runs need sim.testbed, sim.world and "
+                             f"sim.reader; use {hint}")
+    write_json(out / "config.json", {
+        "study": name, "preset": preset, "seed": seed, "engine": engine, "workers": workers,
+        "address": address, "trial_fn": fn, "n_trials": len(trials),
+        "config": config.model_dump(mode="json"),
+        "python": platform.python_version(), "started_utc": time.strftime(
+            "%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    })
+    write_csv(out / "seeds.csv", [{"key": t.key(fn), "seed": t.seed} for t in trials])
+    stats = run_trials(fn, trials, out / "results.jsonl", engine=engine,
+                       workers=workers, address=address, progress=progress, label=name)
+    write_csv(out / "trials.csv", flat_records(stats.records))
+    body = mod.report(config, stats.records, out)
+    head = [
+        f"# Study `{name}` ({preset})",
+        "",
+        f"{mod.DESCRIPTION}.",
+        "",
+        f"Trials: {len(trials)} ({stats.n_run} run now, {stats.n_cached} reused from "
+        f"results.jsonl) in {stats.elapsed_s:.1f} s on engine `{engine}` with {workers} "
+        f"worker(s); {sum(r.get('elapsed_s', 0.0) for r in stats.records):.0f} s of trial "
+        f"time in all; study seed {seed} (trial seeds in seeds.csv, configuration in "
+        "config.json).",
+        "",
+    ]
+    summary = out / "summary.md"
+    write_text(summary, "\n".join(head) + body + "\n")
+    return StudyResult(out, summary, stats, config)
+
+
+def override(config: Any, items: list[str]) -> Any:
+    """A copy of a frozen study config with ``KEY=VALUE`` items applied and re-validated."""
+    import json
+
+    data = config.model_dump(mode="json")
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise StudyError(f"--set {item!r}: expected KEY=VALUE, e.g. iterations=500")
+        try:
+            value = json.loads(raw)
+        except ValueError:
+            value = raw
+        cur = data
+        parts = key.split(".")
+        for k in parts[:-1]:
+            if not isinstance(cur.get(k), dict):
+                raise StudyError(f"--set {item!r}: {k!r} is not a section of the config")
+            cur = cur[k]
+        if parts[-1] not in cur:
+            raise StudyError(f"--set {item!r}: no field {parts[-1]!r}; fields: "
+                             f"{', '.join(sorted(cur))}")
+        cur[parts[-1]] = value
+    return type(config).model_validate(data)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="testbed study", description="Run one of the paper's "
+                                "studies as a resumable sweep.")
+    p.add_argument("name", choices=list(MODULES), help="study to run")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quick", dest="preset", action="store_const", const="quick",
+                   help="small preset (minutes on 2 cores; default)")
+    g.add_argument("--full", dest="preset", action="store_const", const="full",
+                   help="the full sweep")
+    p.set_defaults(preset="quick")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default out/studies/NAME-PRESET); re-running resumes")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--engine", choices=list(ENGINES), default="local",
+                   help="local process pool (default), ray, or inline (this process)")
+    p.add_argument("--address", default=None, help="Ray cluster HOST:PORT (engine ray)")
+    p.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
+    p.add_argument("--source", choices=["testbed", "synthetic"], default=None,
+                   help="campaign studies: full testbed simulations or synthetic apertures "
+                   "(default: the preset's)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field of the preset (dotted for nested fields, "
+                   "VALUE as JSON), e.g. --set iterations=500 --set aperture.rho=0.3")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    return p
+
+
+def cli_main(argv: list[str]) -> int:
+    """`testbed study NAME [--quick|--full] [--out DIR] [--workers N] [--engine local|ray]
+    [--address HOST:PORT] [--seed N] [--source testbed|synthetic] [--set KEY=VALUE ...]`;
+    returns the exit code."""
+    p = _parser()
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed the one-line error / help
+        return int(exc.code or 0)
+    if args.workers < 1:
+        print("testbed study: --workers must be >= 1", file=sys.stderr)
+        return 2
+    if args.address and args.engine != "ray":
+        print("testbed study: --address needs --engine ray", file=sys.stderr)
+        return 2
+    try:
+        config = None
+        if args.source is not None or args.overrides:
+            base = study_module(args.name).PRESETS[args.preset]
+            sets = list(args.overrides)
+            if args.source is not None:
+                if "source" not in type(base).model_fields:
+                    raise StudyError("--source applies to ci-threshold, antennas and speed")
+                sets.append(f"source={args.source}")
+            config = override(base, sets)
+        res = run_study(args.name, args.preset, args.out, workers=args.workers,
+                        engine=args.engine, address=args.address, seed=args.seed,
+                        config=config, progress=not args.no_progress)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        where = ".".join(str(x) for x in e["loc"])
+        print(f"testbed study {args.name}: config field {where}={e.get('input')!r}: "
+              f"{e['msg']}", file=sys.stderr)
+        return 2
+    except (StudyError, EngineError) as exc:
+        msg = str(exc).splitlines()[0]
+        print(f"testbed study {args.name}: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"testbed study {args.name}: interrupted; finished trials are kept, re-run the "
+              "same command to resume", file=sys.stderr)
+        return 130
+    print(res.summary_path)
+    return 0

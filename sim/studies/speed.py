@@ -1,0 +1,276 @@
+"""Study `speed`: localization error and tags localized vs robot speed (x1..x15 of 2 cm/s).
+
+Fig 19 of "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with
+a Single Antenna" downsamples recorded reads (1 of every m reads ~ speed x m). Two modes,
+both on synthetic lab-campaign apertures, antenna 1 (z = 0.63 m) as in the paper:
+
+* downsample — the x1 read stream of each antenna, every m-th read kept (works on any read
+  table: :func:`sim.studies.apertures.downsample`);
+* resimulate — the campaign generated again at m x the speed: the reader's read rate is
+  shared by the tags in the beam, so tag density acts as it does with a real reader.
+
+A tag is localized when its CI95 is below ``ci_threshold_m`` on every coordinate. A speed is
+usable for a setup when it localizes at least ``min_fraction`` of the tags localized at x1
+and its median error is at most ``max_error_ratio`` times the x1 median (and so are all
+lower speeds).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from .apertures import CampaignAperture, campaign_reads, downsample, subset_rows
+from .common import (
+    PERCENTILES,
+    EstimatorOptions,
+    estimator_params,
+    fmt_cm,
+    jsonable,
+    locate,
+    percentiles,
+    pyplot,
+    score,
+    write_csv,
+)
+from .engine import Trial, seed_for
+from .lab import SCENARIOS
+
+NAME = "speed"
+DESCRIPTION = ("Fig 19: antenna-1 error percentiles and fraction of tags localized vs speed "
+               "x1..x15 of 2 cm/s, by downsampling reads and by re-simulating; highest usable "
+               "speed per setup")
+TRIAL_FN = "sim.studies.speed:run_trial"
+ROUTES = {"V": 1, "S": 2}
+#: Banner area [m²] per setup (0.5 m x 2 m banners), for tags per m².
+AREA_M2 = {"back2back": 1.0, "side2side": 2.0, "single": 1.0, "horizontal": 1.0}
+
+
+class Config(BaseModel):
+    """Resolved configuration of the speed study."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    setups: tuple[str, ...] = ("back2back", "side2side", "single", "horizontal")
+    routes: tuple[str, ...] = ("V",)
+    multiples: tuple[int, ...] = tuple(range(1, 16))
+    modes: tuple[str, ...] = ("downsample", "resimulate")
+    antenna: str = "1"
+    iterations: int = Field(6, ge=1)
+    ci_threshold_m: float = Field(1.0, gt=0.0)
+    min_fraction: float = Field(0.5, ge=0.0, le=1.0)
+    max_error_ratio: float = Field(2.0, ge=1.0)
+    aperture: CampaignAperture = CampaignAperture()
+    estimator: EstimatorOptions = EstimatorOptions()
+    source: Literal["testbed", "synthetic"] = "testbed"
+    pose_source: Literal["gt", "slam"] = "gt"
+
+
+PRESETS = {
+    "quick": Config(multiples=(1, 2, 3, 4, 6, 8, 10, 12, 15), iterations=1,
+                    setups=("back2back", "single")),
+    "full": Config(iterations=3),
+}
+
+
+def trial_fn(cfg: Config) -> str:
+    return "sim.studies.lab:run_trial" if cfg.source == "testbed" else TRIAL_FN
+
+
+def trials(cfg: Config, seed: int) -> list[Trial]:
+    base = cfg.aperture.model_dump(mode="json")
+    out = []
+    if cfg.source == "testbed":
+        # downsample: one simulation at x1 solved at every factor; resimulate: one per speed.
+        for i in range(cfg.iterations):
+            for si, setup in enumerate(cfg.setups):
+                for route in cfg.routes:
+                    s = seed_for(seed, i, si, ROUTES[route])
+                    p = {"scenario": SCENARIOS[(setup, route)], "setup": setup, "route": route,
+                         "iteration": i, "antennas": [cfg.antenna],
+                         "pose_source": cfg.pose_source,
+                         "estimator": estimator_params(cfg.estimator)}
+                    if "downsample" in cfg.modes:
+                        out.append(Trial(dict(p, mode="downsample",
+                                              downsample=[int(m) for m in cfg.multiples]), s))
+                    if "resimulate" in cfg.modes:
+                        for m in cfg.multiples:
+                            out.append(Trial(dict(p, mode="resimulate", speed_multiple=int(m),
+                                                  downsample=[1]), s))
+        return out
+    for i in range(cfg.iterations):
+        for si, setup in enumerate(cfg.setups):
+            for route in cfg.routes:
+                s = seed_for(seed, i, si, ROUTES[route])
+                for mode in cfg.modes:
+                    for m in cfg.multiples:
+                        p = dict(base, setup=setup, n_turns=ROUTES[route])
+                        p.update(route=route, iteration=i, mode=mode, multiple=int(m),
+                                 estimator=estimator_params(cfg.estimator),
+                                 antenna=cfg.antenna)
+                        out.append(Trial(p, s))
+    return out
+
+
+def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
+    """Per-tag 3D error and max CI [m] of the chosen antenna at speed x multiple."""
+    keys = ("route", "iteration", "mode", "multiple", "antenna", "estimator")
+    cfg = CampaignAperture(**{k: v for k, v in params.items() if k not in keys})
+    m, ant = int(params["multiple"]), str(params["antenna"])
+    if params["mode"] == "resimulate":
+        run = campaign_reads(cfg.model_copy(update={"speed_mps": cfg.speed_mps * m}), seed)
+        table = run.table
+    else:
+        run = campaign_reads(cfg, seed)
+        table = downsample(run.table, m)
+    table = subset_rows(table, table.antenna == ant)
+    s_out: dict[str, Any] = {"n_tags": len(run.tag_ids), "n_reads": len(table.t_s)}
+    if len(table.t_s) == 0:
+        s_out["err_3d"] = [float("nan")] * len(run.tag_ids)
+        s_out["ci_max"] = [float("inf")] * len(run.tag_ids)
+        return s_out
+    est = locate(table, params.get("estimator"), fuse="none")
+    s = score(est, run.tag_ids, run.tag_pos_m, ant)
+    s_out["err_3d"] = jsonable(s["err_3d"])
+    s_out["ci_max"] = jsonable(np.where(s["ok"], s["ci_max"], np.inf))
+    return s_out
+
+
+def observations(cfg: Config, records: list[dict]) -> list[dict[str, Any]]:
+    """(setup, mode, multiple, err_3d, ci_max, n_tags, n_reads) from either kind of record."""
+    obs = []
+    for r in records:
+        p, res = r["params"], r["result"]
+        if "scenario" not in p:  # synthetic trial: one speed per record
+            obs.append({"setup": p["setup"], "mode": p["mode"], "multiple": p["multiple"],
+                        "err_3d": res["err_3d"], "ci_max": res["ci_max"],
+                        "n_tags": res["n_tags"], "n_reads": res["n_reads"]})
+            continue
+        a = p["antennas"][0]
+        for f in p["downsample"]:
+            m = int(f) if p["mode"] == "downsample" else int(p["speed_multiple"])
+            k = f"a{a}_d{int(f)}"
+            obs.append({"setup": p["setup"], "mode": p["mode"], "multiple": m,
+                        "err_3d": res[f"err_3d_{k}"], "ci_max": res[f"ci_max_{k}"],
+                        "n_tags": res["n_tags"], "n_reads": res[f"n_reads_{k}"]})
+    return obs
+
+
+def aggregate(cfg: Config, records: list[dict]) -> list[dict[str, Any]]:
+    """Rows per (setup, mode, multiple): percentiles of localized tags, fraction localized."""
+    rows = []
+    cells: dict[tuple, list[dict]] = {}
+    for o in observations(cfg, records):
+        cells.setdefault((o["setup"], o["mode"], o["multiple"]), []).append(o)
+    for (setup, mode, m), recs in cells.items():
+        err = np.concatenate([np.asarray(r["err_3d"], float) for r in recs])
+        ci = np.concatenate([np.asarray(r["ci_max"], float) for r in recs])
+        loc = np.isfinite(err) & (ci < cfg.ci_threshold_m)
+        n_tags = int(sum(r["n_tags"] for r in recs))
+        row: dict[str, Any] = {
+            "setup": setup, "mode": mode, "multiple": m,
+            "speed_mps": cfg.aperture.speed_mps * m,
+            "tags_per_m2": n_tags / len(recs) / AREA_M2.get(setup, 1.0),
+            "reads_per_tag": sum(r["n_reads"] for r in recs) / max(n_tags, 1),
+            "fraction_localized": float(loc.sum() / max(n_tags, 1)), "n_localized": int(loc.sum()),
+        }
+        row.update(percentiles(err[loc]))
+        rows.append(row)
+    rows.sort(key=lambda r: (cfg.setups.index(r["setup"]), cfg.modes.index(r["mode"]),
+                             r["multiple"]))
+    return rows
+
+
+def usable(cfg: Config, agg: list[dict]) -> list[dict[str, Any]]:
+    """Highest usable multiple per (setup, mode) by the rule in the module docstring."""
+    out = []
+    for setup in cfg.setups:
+        for mode in cfg.modes:
+            rs = [r for r in agg if r["setup"] == setup and r["mode"] == mode]
+            if not rs:
+                continue
+            base, n1 = rs[0]["p50_m"], rs[0]["n_localized"]
+            ok = [r["multiple"] for r in rs if n1 > 0
+                  and r["n_localized"] >= cfg.min_fraction * n1
+                  and np.isfinite(r["p50_m"]) and r["p50_m"] <= cfg.max_error_ratio * base]
+            # Highest multiple such that every lower one is usable too.
+            best = 0
+            for r in rs:
+                if r["multiple"] in ok:
+                    best = r["multiple"]
+                else:
+                    break
+            out.append({"setup": setup, "mode": mode, "tags_per_m2": rs[0]["tags_per_m2"],
+                        "max_multiple": best,
+                        "max_speed_mps": best * cfg.aperture.speed_mps})
+    return out
+
+
+def _plot(cfg: Config, agg: list[dict], out_dir: Path) -> str:
+    plt = pyplot()
+    n = len(cfg.setups)
+    fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 5.2), squeeze=False, sharex=True)
+    for j, setup in enumerate(cfg.setups):
+        for mi, mode in enumerate(cfg.modes):
+            rs = [r for r in agg if r["setup"] == setup and r["mode"] == mode]
+            x = [r["multiple"] for r in rs]
+            for p, mk in zip(PERCENTILES, "v^os"):
+                axes[0, j].semilogy(x, [100 * r[f"p{p}_m"] for r in rs], mk + ("-" if p == 50
+                                    else ":"), ms=3, color=f"C{mi}",
+                                    label=f"{mode}" if p == 50 else None)
+            axes[1, j].plot(x, [r["fraction_localized"] for r in rs], "o-", ms=3,
+                            color=f"C{mi}", label=mode)
+        axes[0, j].set_title(f"{setup}", fontsize=9)
+        axes[0, j].grid(True, which="both", alpha=0.3)
+        axes[1, j].grid(True, alpha=0.3)
+        axes[1, j].set_xlabel("speed multiple of 2 cm/s")
+        axes[1, j].set_ylim(0, 1.05)
+    axes[0, 0].set_ylabel("error [cm] (p25..p99)")
+    axes[1, 0].set_ylabel("fraction localized")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "speed.png", dpi=110)
+    plt.close(fig)
+    return "speed.png"
+
+
+def _source_text(cfg: Config) -> str:
+    if cfg.source == "testbed":
+        return ("full testbed simulations of the built-in lab scenarios (ray-cast reader, Gen2 "
+                "MAC; `resimulate` drives the robot at the higher speed, so the MAC and tag "
+                f"density act; {'true' if cfg.pose_source == 'gt' else 'SLAM'} antenna poses)")
+    return ("synthetic lab-campaign apertures (`resimulate` re-generates them at the higher "
+            "speed with the shared read-rate reader model)")
+
+
+def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
+    agg = aggregate(cfg, records)
+    use = usable(cfg, agg)
+    write_csv(out_dir / "speed.csv", agg)
+    write_csv(out_dir / "speed_usable.csv", use)
+    png = _plot(cfg, agg, out_dir)
+    lines = [
+        f"Source: {_source_text(cfg)}, antenna {cfg.antenna}; routes "
+        f"{', '.join(cfg.routes)}; {cfg.iterations} iteration(s).",
+        "",
+        f"Highest usable speed (tags localized >= {cfg.min_fraction} x those at x1, median "
+        f"<= {cfg.max_error_ratio} x the x1 median; x0: antenna {cfg.antenna} localizes no "
+        "tag of the setup even at x1):",
+        "",
+        "| setup | tags/m² | mode | max multiple | max speed [cm/s] |",
+        "|---|---|---|---|---|",
+    ]
+    for u in use:
+        lines.append(f"| {u['setup']} | {u['tags_per_m2']:.0f} | {u['mode']} | "
+                     f"x{u['max_multiple']} | {100 * u['max_speed_mps']:.0f} |")
+    lines += ["", "| setup | mode | x | localized | p25 | p50 | p75 | p99 [cm] |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in agg:
+        lines.append(f"| {r['setup']} | {r['mode']} | {r['multiple']} | "
+                     f"{r['fraction_localized']:.2f} | "
+                     + " | ".join(fmt_cm(r[f"p{p}_m"]) for p in PERCENTILES) + " |")
+    lines += ["", f"Files: speed.csv, speed_usable.csv, {png}"]
+    return "\n".join(lines)

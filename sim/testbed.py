@@ -1,0 +1,761 @@
+"""The end-to-end loop: world → motion → reader → SLAM → relock → evaluation → report.
+
+One verb per component, wired here and nowhere else:
+`sim.world.build`, `sim.motion.simulate_motion`, `sim.reader.Reader.advance`,
+`slam.run_slam`, `relock.locate`, `sim.evaluation`, `sim.report`, `sim.recording`.
+
+The paper's method ("Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
+Tags with a Single Antenna", Sections II-V) runs as `fuse="kmeans", ci_method="paper"`; ours
+as `fuse="joint", ci_method="calibrated"`, on the same read table.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from sim import evaluation, recording, report
+from sim.seeding import rngs as make_rngs
+
+PoseSource = Literal["slam", "gt"]
+
+#: The two estimator configurations every run compares.
+METHODS: dict[str, dict[str, str]] = {
+    "paper": {"fuse": "kmeans", "ci_method": "paper"},
+    "ours": {"fuse": "joint", "ci_method": "calibrated"},
+}
+
+#: Reader simulation is advanced in chunks of this many simulated seconds (progress bar).
+READER_CHUNK_S = 5.0
+
+
+class TestbedError(RuntimeError):
+    """A run that cannot proceed (bad options, a component returned unusable data)."""
+
+
+# ---------------------------------------------------------------- progress
+
+
+class Progress:
+    """A small progress bar over the loop's phases on stderr; also the per-phase wall clock."""
+
+    def __init__(self, phases: tuple[str, ...], enabled: bool = True, stream: Any = None):
+        self.phases = phases
+        self.enabled = enabled
+        self.stream = stream if stream is not None else sys.stderr
+        self.wall_s: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+        self._current: str | None = None
+        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    @contextlib.contextmanager
+    def phase(self, name: str) -> Iterator[Callable[[float], None]]:
+        """Time phase `name`; yields `update(fraction_done)` for a finer bar inside it."""
+        self._current = name
+        t0 = time.perf_counter()
+        self._draw(name, 0.0)
+        try:
+            yield lambda frac: self._draw(name, frac)
+        finally:
+            self.wall_s[name] = self.wall_s.get(name, 0.0) + time.perf_counter() - t0
+            self._draw(name, 1.0, done=True)
+
+    def _draw(self, name: str, frac: float, done: bool = False) -> None:
+        if not self.enabled:
+            return
+        k = self.phases.index(name) if name in self.phases else len(self.phases) - 1
+        total = (k + min(max(frac, 0.0), 1.0)) / max(len(self.phases), 1)
+        width = 30
+        fill = int(round(total * width))
+        bar = "#" * fill + "." * (width - fill)
+        el = time.perf_counter() - self._t0
+        text = f"[{bar}] {total * 100:5.1f}% {name:<9} {el:7.1f}s"
+        if self._tty:
+            end = "\n" if done and name == self.phases[-1] else ""
+            print("\r" + text, end=end, file=self.stream, flush=True)
+        elif done:
+            print(text, file=self.stream, flush=True)
+
+
+# ---------------------------------------------------------------- scenario helpers
+
+
+def load_scenario(name_or_path: str | None, overrides: Mapping[str, Any] | None = None) -> Any:
+    """`scenarios.load` (None = the built-in default) with dotted-key overrides applied.
+
+    overrides: {"duration_s": 5.0, "robot.speed_mps": 0.2, ...}; the result is validated
+    again, so a bad override fails like a bad file (ScenarioError, one line).
+    """
+    import scenarios
+
+    sc = scenarios.load(scenarios.DEFAULT if name_or_path is None else name_or_path)
+    if overrides:
+        data = sc.model_dump(mode="python")
+        for dotted, value in overrides.items():
+            cur = data
+            keys = dotted.split(".")
+            for k in keys[:-1]:
+                if not isinstance(cur, dict) or k not in cur or not isinstance(cur[k], dict):
+                    raise scenarios.ScenarioError(
+                        f"override {dotted!r}: {k!r} is not a section of the scenario"
+                    )
+                cur = cur[k]
+            cur[keys[-1]] = value
+        if "duration_s" not in overrides and any(
+            k.startswith(("route", "robot.speed")) for k in overrides
+        ):
+            data["duration_s"] = None  # re-derive from the new route / speed
+        sc = scenarios.from_dict(data, f"{sc.name} with overrides")
+    scenarios.check_scenario(sc)
+    return sc
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """'a.b=VALUE' -> ("a.b", value) with VALUE parsed as TOML (bare words as strings)."""
+    import tomllib
+
+    import scenarios
+
+    if "=" not in text:
+        raise scenarios.ScenarioError(f"--set {text!r}: expected KEY=VALUE, e.g. duration_s=10")
+    key, raw = (s.strip() for s in text.split("=", 1))
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+# ---------------------------------------------------------------- read tables
+
+
+def antenna_pose_fn(traj: Any, antenna_ids: list[str], T_base_antenna: Mapping[str, np.ndarray]):
+    """`antenna_poses(t_s (K,)) -> (pos_m (K, A, 3), R_world_antenna (K, A, 3, 3))`."""
+    mounts = np.stack([np.asarray(T_base_antenna[a], float) for a in antenna_ids])  # (A, 4, 4)
+
+    def antenna_poses(t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        T_wb = traj.sample_se3(np.asarray(t_s, float), outside="clamp")  # (K, 4, 4)
+        T = np.einsum("kij,ajl->kail", T_wb, mounts)  # (K, A, 4, 4)
+        return T[..., :3, 3], T[..., :3, :3]
+
+    return antenna_poses
+
+
+def read_table(raw: Any, traj: Any, T_base_antenna: Mapping[str, np.ndarray]):
+    """`relock.io.ReadTable` of raw reads with antenna poses from `traj` ∘ mount.
+
+    Position = mount origin (phase centre); boresight = mount +z axis, both world frame.
+    """
+    from relock.io import ReadTable
+
+    t = np.asarray(raw.t_s, float)
+    ant = np.asarray(raw.antenna).astype(str)
+    T_wb = traj.sample_se3(t, outside="clamp") if t.size else np.zeros((0, 4, 4))
+    pos = np.zeros((t.size, 3))
+    bore = np.zeros((t.size, 3))
+    for a in np.unique(ant):
+        if a not in T_base_antenna:
+            raise TestbedError(
+                f"reads: antenna {a!r} has no mount (mounts: {list(T_base_antenna)})"
+            )
+        m = ant == a
+        T = T_wb[m] @ np.asarray(T_base_antenna[a], float)
+        pos[m] = T[:, :3, 3]
+        bore[m] = T[:, :3, 2]
+    return ReadTable(
+        tag=np.asarray(raw.tag).astype(str), antenna=ant, t_s=t,
+        phase_rad=np.asarray(raw.phase_rad, float), freq_hz=np.asarray(raw.freq_hz, float),
+        antenna_pos_m=pos, boresight=bore,
+    )
+
+
+# ---------------------------------------------------------------- the pieces
+
+
+@dataclass
+class Simulation:
+    """What `simulate` produced (in memory)."""
+
+    scenario: Any
+    world: Any
+    motion: Any
+    raw: Any
+    reads_gt: Any
+    truth_tags: np.ndarray
+    truth_pos_m: np.ndarray
+    rngs: dict[str, np.random.Generator]
+
+
+def tag_truth(world: Any) -> tuple[np.ndarray, np.ndarray]:
+    """True tag ids (T,) and site positions (T, 3) [m] from the MuJoCo world."""
+    import mujoco
+
+    if getattr(world, "tag_pos_m", None) is not None:
+        return np.asarray(world.tag_ids).astype(str), np.array(world.tag_pos_m, float)
+    mujoco.mj_kinematics(world.model, world.data)
+    ids = np.asarray(world.tag_site_ids, dtype=int)
+    return np.asarray(world.tag_ids).astype(str), np.array(world.data.site_xpos[ids], float)
+
+
+def simulate(scenario: Any, progress: Progress) -> Simulation:
+    """Build the world, drive the route, simulate the reader over the whole duration."""
+    from sim.motion import simulate_motion
+    from sim.reader import Reader
+    from sim.world import build
+
+    rngs = make_rngs(int(scenario.seed))
+    with progress.phase("world"):
+        world = build(scenario, rngs["layout"])
+        truth_tags, truth_pos = tag_truth(world)
+    with progress.phase("motion") as update:
+        motion = simulate_motion(scenario, world, rngs,
+                                 progress=lambda t, dur: update(t / dur if dur > 0 else 1.0))
+    with progress.phase("reader") as update:
+        reader = Reader(world, scenario.reader, rngs["reader"], faults=reader_faults(scenario))
+        poses = antenna_pose_fn(motion.trajectory_gt, list(world.antenna_ids), world.T_base_antenna)
+        duration = float(scenario.duration_s)
+        n_chunks = max(1, int(np.ceil(duration / READER_CHUNK_S)))
+        parts = []
+        for k in range(1, n_chunks + 1):
+            parts.append(reader.advance(min(duration, k * READER_CHUNK_S), poses))
+            update(k / n_chunks)
+        raw = concat_raw_reads(parts)
+        reads_gt = read_table(raw, motion.trajectory_gt, world.T_base_antenna)
+    return Simulation(scenario, world, motion, raw, reads_gt, truth_tags, truth_pos, rngs)
+
+
+def concat_raw_reads(parts: list[Any]) -> Any:
+    """One `RawReads` from the chunks `Reader.advance` returned."""
+    from sim.reader import RawReads
+
+    return parts[0] if len(parts) == 1 else RawReads.concat(parts)
+
+
+def reader_faults(scenario: Any) -> Any:
+    """The scenario's `faults` section when it injects reader faults (reads lost at random,
+    dead antenna ports), else None, so that the reader section's own `faults` apply."""
+    f = getattr(scenario, "faults", None)
+    if f is None or (not float(f.reads_lost_fraction or 0.0) and not tuple(f.antenna_dead)):
+        return None
+    return f
+
+
+def run_slam_on(motion: Any, rng: np.random.Generator) -> Any:
+    """`slam.run_slam` on the simulated scans and wheel odometry."""
+    import slam
+
+    return slam.run_slam(motion.scans, motion.odometry, rng=rng)
+
+
+@dataclass
+class MethodResult:
+    """One estimator configuration's estimates and timing."""
+
+    estimates: Any
+    per_antenna_s: dict[str, float]
+    fusion_s: float
+    total_s: float
+
+
+def locate_methods(reads: Any, ci_threshold_m: float) -> dict[str, MethodResult]:
+    """Run both estimator configurations; time each antenna (Table V) and the fusion."""
+    import relock
+
+    out: dict[str, MethodResult] = {}
+    ant_ids = sorted(set(np.asarray(reads.antenna).tolist()), key=_antenna_key)
+    for name, cfg in METHODS.items():
+        per: dict[str, float] = {}
+        for a in ant_ids:
+            sub = reads.select(np.asarray(reads.antenna) == a)
+            t0 = time.perf_counter()
+            relock.locate(sub, fuse="none", ci_threshold_m=ci_threshold_m,
+                          ci_method=cfg["ci_method"])
+            per[a] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        relock.locate(reads, fuse="none", ci_threshold_m=ci_threshold_m,
+                      ci_method=cfg["ci_method"])
+        t_none = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        est = relock.locate(reads, fuse=cfg["fuse"], ci_threshold_m=ci_threshold_m,
+                            ci_method=cfg["ci_method"])
+        total = time.perf_counter() - t0
+        # fusion cost (Table VI): the fused call minus the same call without fusion
+        out[name] = MethodResult(est, per, max(total - t_none, 0.0), total)
+    return out
+
+
+def _antenna_key(a: str) -> tuple[int, int, str]:
+    return (0, int(a), a) if a.isdigit() else (1, 0, a)
+
+
+# ---------------------------------------------------------------- writing
+
+
+def _write_csv(path: Path, header: list[str], columns: list[np.ndarray], fmts: list[str]) -> None:
+    n = len(columns[0]) if columns else 0
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(header)
+        cols = []
+        for c, f in zip(columns, fmts):
+            c = np.asarray(c)
+            if f == "s":
+                cols.append(c.astype(str))
+            elif f == "b":
+                cols.append(np.where(c.astype(bool), "true", "false"))
+            elif f == "d":
+                cols.append(c.astype(np.int64).astype(str))
+            else:
+                cols.append(np.char.mod(f"%.{f}g", c.astype(float)))
+        for i in range(n):
+            w.writerow([c[i] for c in cols])
+
+
+def write_simulation(d: Path, sim_: Simulation) -> None:
+    """The `testbed simulate` files into directory `d`."""
+    import scenarios
+    from relock.io import write_read_table
+    from sim.reader import write_raw_reads
+    from slam.io import write_scans
+    from slam.trajectory import write_tum
+
+    world, motion = sim_.world, sim_.motion
+    write_raw_reads(d / "reads.csv", sim_.raw)
+    write_read_table(d / "reads_gt.csv", sim_.reads_gt)
+    _write_csv(d / "tags_truth.csv", ["tag", "x", "y", "z"],
+               [sim_.truth_tags, *sim_.truth_pos_m.T], ["s", "17", "17", "17"])
+    write_tum(d / "trajectory_gt.tum", motion.trajectory_gt)
+    write_tum(d / "odometry.tum", motion.odometry)
+    write_scans(d / "scans.npz", motion.scans)
+    mounts = {
+        "antennas": {a: np.asarray(world.T_base_antenna[a]).tolist() for a in world.antenna_ids},
+        "lidar": np.asarray(world.T_base_lidar).tolist(),
+    }
+    report.atomic_write_text(d / "mounts.json", json.dumps(mounts, indent=2) + "\n")
+    report.atomic_write_text(d / "scenario.toml", scenarios.dump_toml(sim_.scenario))
+
+
+def write_slam_outputs(d: Path, result: Any) -> None:
+    """`trajectory_est.tum`, `map.pgm` + `map.yaml`, `map.ply` of a SLAM result into `d`."""
+    import slam
+
+    slam.write_outputs(result, d)
+
+
+def write_tags_csv(path: Path, methods: Mapping[str, Any], truth_tags: np.ndarray,
+                   truth_pos_m: np.ndarray) -> None:
+    """`tags.csv`: every estimate row of every method with the true position and the error."""
+    header = ["method", "tag", "antenna", "x", "y", "z", "offset", "ci_x", "ci_y", "ci_z",
+              "n_reads", "rms_residual", "reliable", "status", "x_true", "y_true", "z_true",
+              "error"]
+    cols: list[list[np.ndarray]] = [[] for _ in header]
+    for name, est in methods.items():
+        sc = evaluation.score(est, truth_tags, truth_pos_m)
+        vals = [np.full(len(est), name), est.tag, est.antenna, est.x, est.y, est.z, est.offset,
+                est.ci_x, est.ci_y, est.ci_z, est.n_reads, est.rms_residual, est.reliable,
+                est.status, *sc.true_m.T, sc.err_m]
+        for c, v in zip(cols, vals):
+            c.append(np.asarray(v))
+    fmts = ["s", "s", "s", "10", "10", "10", "10", "6", "6", "6", "d", "6", "b", "s",
+            "10", "10", "10", "6"]
+    _write_csv(path, header, [np.concatenate(c) for c in cols], fmts)
+
+
+# ---------------------------------------------------------------- report
+
+
+@dataclass
+class Report:
+    """A finished run: the report dict (report.json), the printed tables, where it went."""
+
+    data: dict[str, Any]
+    tables: str
+    out_dir: Path | None
+    estimates: dict[str, Any] = field(default_factory=dict)
+
+
+def _counts(sim_: Simulation) -> dict[str, Any]:
+    raw = sim_.raw
+    ant = np.asarray(raw.antenna).astype(str)
+    ids, n = np.unique(ant, return_counts=True)
+    dur = float(sim_.scenario.duration_s)
+    return {
+        "n_tags": int(len(sim_.truth_tags)),
+        "n_reads": int(len(ant)),
+        "reads_per_s": float(len(ant) / dur) if dur > 0 else None,
+        "reads_per_antenna": {str(a): int(k) for a, k in zip(ids, n)},
+        "tags_read": int(len(np.unique(np.asarray(raw.tag)))),
+        "n_scans": int(len(sim_.motion.scans.t_s)),
+    }
+
+
+def _faults(sc: Any) -> dict[str, Any]:
+    f = getattr(sc, "faults", None)
+    return f.model_dump(mode="json") if f is not None else {}
+
+
+def _comparison(methods_eval: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    fp = (methods_eval.get("paper") or {}).get("fused")
+    fo = (methods_eval.get("ours") or {}).get("fused")
+    if fp and fo:
+        mp, mo = fp["reliable"]["mean_m"], fo["reliable"]["mean_m"]
+        out = {
+            "fused_reliable_mean_m": {"paper": mp, "ours": mo},
+            "fused_reliable_n": {"paper": fp["reliable"]["n"], "ours": fo["reliable"]["n"]},
+            "fused_all_mean_m": {"paper": fp["all"]["mean_m"], "ours": fo["all"]["mean_m"]},
+            "mean_gain_m": (mp - mo) if (mp is not None and mo is not None) else None,
+            "mean_gain_pct": (100 * (mp - mo) / mp) if (mp and mo is not None) else None,
+        }
+    return out
+
+
+def build_report(sim_: Simulation, *, pose_source: str, slam_errors: dict | None,
+                 odom_errors: dict | None, methods: Mapping[str, MethodResult],
+                 methods_eval: Mapping[str, Any], ci_threshold_m: float,
+                 phases_s: Mapping[str, float]) -> dict[str, Any]:
+    """The report dict; wall-clock numbers only under "timing"."""
+    from sim import paper_tables
+
+    sc = sim_.scenario
+    motion = sim_.motion
+    tr = np.asarray(getattr(motion, "tracking_error_m", np.zeros(0)), float).ravel()
+    exp = paper_tables.experiment_of(sc.name)
+    loop_s = sum(v for k, v in phases_s.items() if k != "write")
+    dur = float(sc.duration_s)
+    return {
+        "schema": report.REPORT_SCHEMA,
+        "scenario": {
+            "name": sc.name, "seed": int(sc.seed), "duration_s": dur,
+            "paper_experiment": list(exp) if exp else None,
+        },
+        "pose_source": pose_source,
+        "ci_threshold_m": float(ci_threshold_m),
+        "methods_config": METHODS,
+        "counts": _counts(sim_),
+        "faults": _faults(sc),
+        "motion": {
+            "tracking_error_rms_m": float(np.sqrt(np.mean(tr**2))) if tr.size else None,
+            "tracking_error_max_m": float(np.max(np.abs(tr))) if tr.size else None,
+        },
+        "slam": slam_errors,
+        "odometry": odom_errors,
+        "methods": dict(methods_eval),
+        "comparison": _comparison(methods_eval),
+        "timing": {
+            "phases_s": dict(phases_s),
+            "loop_s": loop_s,
+            "realtime_factor": dur / loop_s if loop_s > 0 else None,
+            "locate_per_antenna_s": {m: r.per_antenna_s for m, r in methods.items()},
+            "fusion_s": {m: r.fusion_s for m, r in methods.items()},
+            "locate_total_s": {m: r.total_s for m, r in methods.items()},
+        },
+    }
+
+
+# ---------------------------------------------------------------- plots and recording
+
+
+def _write_plots(d: Path, sim_: Simulation, methods: Mapping[str, MethodResult],
+                 est_traj: Any, slam_result: Any, ci_threshold_m: float, ate_m: float | None):
+    truth_tags, truth_pos = sim_.truth_tags, sim_.truth_pos_m
+    for name, mr in methods.items():
+        sc = evaluation.score(mr.estimates, truth_tags, truth_pos)
+        labels = [f"antenna {a}" for a in evaluation.antenna_ids(sc)] + ["fused"]
+        errs = {lab: sc.err_m[sc.antenna == (lab.split()[-1] if lab != "fused" else "fused")]
+                for lab in labels}
+        report.plot_error_cdf(d / f"error_cdf_{name}.png", errs,
+                              title=f"Localisation error CDF — method {name!r}")
+        ci_max = np.max(np.where(np.isfinite(sc.ci_m), sc.ci_m, np.inf), axis=-1)
+        report.plot_error_vs_ci(d / f"error_vs_ci_{name}.png", sc.err_m, ci_max,
+                                np.where(sc.antenna == "fused", "fused", "antenna " + sc.antenna),
+                                threshold_m=ci_threshold_m,
+                                title=f"Error vs CI95 — method {name!r}")
+        fused = sc.antenna == "fused"
+        if fused.any():
+            report.plot_map(
+                d / f"map_tags_{name}.png", true_xy_m=sc.true_m[fused, :2],
+                est_xy_m=sc.est_m[fused, :2], ci_xy_m=sc.ci_m[fused, :2],
+                reliable=sc.reliable[fused],
+                trajectory_xy_m=np.asarray(sim_.motion.trajectory_gt.positions_xyz)[:, :2],
+                boxes_xy=_box_footprints(sim_.world),
+                occupancy=_occupancy_for_plot(slam_result),
+                title=f"Tags (fused, method {name!r}): truth x, estimates with CI95",
+            )
+    report.plot_trajectories(
+        d / "trajectory.png",
+        gt_xy_m=np.asarray(sim_.motion.trajectory_gt.positions_xyz)[:, :2],
+        est_xy_m=np.asarray(est_traj.positions_xyz)[:, :2] if est_traj is not None else None,
+        odom_xy_m=np.asarray(sim_.motion.odometry.positions_xyz)[:, :2], ate_rmse_m=ate_m,
+    )
+
+
+def _occupancy_for_plot(slam_result: Any) -> tuple[np.ndarray, float, tuple[float, float]] | None:
+    grid = getattr(slam_result, "grid", None) if slam_result is not None else None
+    if grid is None:
+        return None
+    o = np.asarray(grid.origin_xy, float)
+    return (np.asarray(grid.probability(), float), float(grid.resolution_m), (o[0], o[1]))
+
+
+def scene_boxes(world: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centres (B, 3), half sizes (B, 3), quats wxyz (B, 4) of radio box geoms (group 3)."""
+    import mujoco
+
+    from sim.world import RADIO_GEOM_GROUP
+
+    m, dd = world.model, world.data
+    mujoco.mj_kinematics(m, dd)
+    sel = (m.geom_type == mujoco.mjtGeom.mjGEOM_BOX) & (m.geom_group == RADIO_GEOM_GROUP)
+    idx = np.nonzero(sel)[0]
+    centers = np.array(dd.geom_xpos[idx], float).reshape(-1, 3)
+    half = np.array(m.geom_size[idx], float).reshape(-1, 3)
+    quats = np.zeros((idx.size, 4))
+    for k, g in enumerate(idx):  # one conversion per static box, once per run
+        mujoco.mju_mat2Quat(quats[k], dd.geom_xmat[g])
+    return centers, half, quats
+
+
+def _box_footprints(world: Any) -> list[tuple[float, float, float, float]]:
+    c, h, q = scene_boxes(world)
+    out = []
+    for ci, hi, qi in zip(c, h, q):
+        w, x, y, z = qi
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        hx = abs(np.cos(yaw)) * hi[0] + abs(np.sin(yaw)) * hi[1]
+        hy = abs(np.sin(yaw)) * hi[0] + abs(np.cos(yaw)) * hi[1]
+        if hi[2] > 0.02:
+            out.append((float(ci[0]), float(ci[1]), float(hx), float(hy)))
+    return out
+
+
+def _write_recording(d: Path, sim_: Simulation, reads_est: Any, est_traj: Any,
+                     methods: Mapping[str, MethodResult]) -> None:
+    world, motion = sim_.world, sim_.motion
+    gt = motion.trajectory_gt
+    ids = list(world.antenna_ids)
+    ant_gt, _ = antenna_pose_fn(gt, ids, world.T_base_antenna)(gt.t_s)
+    base_est, ant_est = None, None
+    if est_traj is not None:
+        base_est = recording.PoseSeries(est_traj.t_s, est_traj.positions_xyz, est_traj.quats_wxyz)
+        ant_est, _ = antenna_pose_fn(est_traj, ids, world.T_base_antenna)(est_traj.t_s)
+    scans = motion.scans
+    T_wl = gt.sample_se3(scans.t_s, outside="clamp") @ np.asarray(scans.T_base_lidar, float)
+    offs = np.asarray(scans.offsets, np.int64)
+    counts = np.diff(offs)
+    which = np.repeat(np.arange(len(counts)), counts)
+    pts = np.asarray(scans.points_xyz, float)
+    pts_w = np.einsum("nij,nj->ni", T_wl[which, :3, :3], pts) + T_wl[which, :3, 3]
+    centers, half, quats = scene_boxes(world)
+    layers = {}
+    for name, mr in methods.items():
+        e = mr.estimates
+        f = np.asarray(e.antenna) == "fused"
+        layers[name] = recording.TagLayer(
+            np.asarray(e.tag)[f], np.c_[e.x, e.y, e.z][f], np.c_[e.ci_x, e.ci_y, e.ci_z][f],
+            np.asarray(e.reliable)[f],
+        )
+    dur = float(sim_.scenario.duration_s)
+    st = np.arange(1.0, max(dur, 1.0) + 1e-9, 1.0)
+    # reliable tags over time: the fused estimate of our method, from each tag's last read
+    tags_r = np.asarray(reads_est.tag)
+    t_r = np.asarray(reads_est.t_s)
+    order = np.argsort(tags_r, kind="stable")
+    u, first = np.unique(tags_r[order], return_index=True)
+    last_t = np.maximum.reduceat(t_r[order], first) if u.size else np.zeros(0)
+    rel_layer = layers.get("ours") or next(iter(layers.values()), None)
+    rel_tags = rel_layer.tags[rel_layer.reliable] if rel_layer else np.zeros(0, str)
+    tag_rel = np.isin(u, rel_tags)
+    rate, nrel = recording.time_series(st, t_r, last_t, tag_rel)
+    recording.write_recording(
+        d / "recording.rrd",
+        recording.RecordingInput(
+            base_gt=recording.PoseSeries(gt.t_s, gt.positions_xyz, gt.quats_wxyz),
+            base_est=base_est, antenna_ids=ids, antenna_gt_m=ant_gt, antenna_est_m=ant_est,
+            box_centers_m=centers, box_half_sizes_m=half, box_quats_wxyz=quats,
+            scan_t_s=np.asarray(scans.t_s), scan_points_m=pts_w, scan_offsets=offs,
+            read_t_s=t_r, read_pos_m=np.asarray(reads_est.antenna_pos_m),
+            read_phase_rad=np.asarray(reads_est.phase_rad),
+            true_tags=sim_.truth_tags, true_pos_m=sim_.truth_pos_m, estimates=layers,
+            series_t_s=st, reads_per_s=rate, reliable_tags=nrel,
+        ),
+        recording_id=f"{sim_.scenario.name}-seed{int(sim_.scenario.seed)}",
+    )
+
+
+# ---------------------------------------------------------------- the run
+
+
+PHASES = evaluation.PHASES
+
+
+def run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: PoseSource = "slam",
+        progress: bool = True, *, ci_threshold_m: float = 1.0, write_recording: bool = True,
+        write_plots: bool = True) -> Report:
+    """Run the whole loop on `scenario`; write the run directory `out_dir` atomically.
+
+    pose_source: "slam" (estimated poses, the real pipeline) or "gt" (ground-truth antenna
+    poses: isolates the radio error; SLAM is skipped). out_dir None: nothing is written.
+    """
+    if pose_source not in ("slam", "gt"):
+        raise TestbedError(f"pose_source={pose_source!r}; allowed 'slam' or 'gt'")
+    if out_dir is not None:
+        report.ensure_writable(out_dir)
+    prog = Progress(PHASES, enabled=progress)
+    sim_ = simulate(scenario, prog)
+    world, motion = sim_.world, sim_.motion
+    slam_result, est_traj, slam_err = None, None, None
+    with prog.phase("slam"):
+        if pose_source == "slam":
+            slam_result = run_slam_on(motion, sim_.rngs["slam"])
+            est_traj = slam_result.trajectory
+            reads_est = read_table(sim_.raw, est_traj, world.T_base_antenna)
+            slam_err = evaluation.trajectory_errors(motion.trajectory_gt, est_traj)
+        else:
+            reads_est = sim_.reads_gt
+        odom_err = evaluation.trajectory_errors(motion.trajectory_gt, motion.odometry)
+    with prog.phase("relock"):
+        methods = locate_methods(reads_est, ci_threshold_m)
+    with prog.phase("evaluate"):
+        methods_eval = {
+            name: evaluation.evaluate_method(mr.estimates, sim_.truth_tags, sim_.truth_pos_m,
+                                             ci_threshold_m=ci_threshold_m)
+            for name, mr in methods.items()
+        }
+    phases = dict(prog.wall_s)
+    data = build_report(sim_, pose_source=pose_source, slam_errors=slam_err,
+                        odom_errors=odom_err, methods=methods, methods_eval=methods_eval,
+                        ci_threshold_m=ci_threshold_m, phases_s=phases)
+    if out_dir is not None:
+        t_write = time.perf_counter()
+        with report.staged_dir(out_dir) as d:
+            from relock.io import write_estimates, write_read_table
+
+            write_simulation(d, sim_)
+            if slam_result is not None:
+                write_slam_outputs(d, slam_result)
+            write_read_table(d / "reads_est.csv", reads_est)
+            for name, mr in methods.items():
+                write_estimates(d / f"estimates_{name}.csv", mr.estimates)
+            write_tags_csv(d / "tags.csv", {n: m.estimates for n, m in methods.items()},
+                           sim_.truth_tags, sim_.truth_pos_m)
+            if write_plots:
+                _write_plots(d, sim_, methods, est_traj, slam_result, ci_threshold_m,
+                             slam_err["ate_rmse_m"] if slam_err else None)
+            if write_recording:
+                _write_recording(d, sim_, reads_est, est_traj, methods)
+            data["timing"]["phases_s"]["write"] = time.perf_counter() - t_write
+            report.atomic_write_text(d / "tables.txt",
+                                     evaluation.tables_text([_summary(data)]) + "\n")
+            report.write_report(d / "report.json", data)
+    tables = evaluation.tables_text([_summary(data)])
+    return Report(data, tables, Path(out_dir) if out_dir is not None else None,
+                  {n: m.estimates for n, m in methods.items()})
+
+
+def _summary(data: Mapping[str, Any]) -> evaluation.RunSummary:
+    exp = data["scenario"].get("paper_experiment")
+    return evaluation.RunSummary(data["scenario"]["name"], tuple(exp) if exp else None, data)
+
+
+def simulate_to(scenario: Any, out_dir: str | os.PathLike[str], progress: bool = True) -> Path:
+    """`testbed simulate`: world, motion and reader; write the simulation files atomically."""
+    report.ensure_writable(out_dir)
+    prog = Progress(("world", "motion", "reader", "write"), enabled=progress)
+    sim_ = simulate(scenario, prog)
+    with prog.phase("write"), report.staged_dir(out_dir) as d:
+        write_simulation(d, sim_)
+    return Path(out_dir)
+
+
+def slam_dir(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """`testbed slam DIR`: SLAM on DIR's scans + odometry; write its outputs into DIR.
+
+    Files are staged in a temporary sibling and moved in only when all are written.
+    Returns ATE/RPE against DIR/trajectory_gt.tum (if present).
+    """
+    import shutil
+    import tempfile
+
+    import scenarios
+    import slam
+    from slam.io import read_scans
+    from slam.trajectory import read_tum
+
+    d = Path(run_dir)
+    if not d.is_dir():
+        raise TestbedError(f"{d}: not a run directory (run `testbed simulate --out {d}` first)")
+    for need in ("scans.npz", "odometry.tum"):
+        if not (d / need).is_file():
+            raise TestbedError(f"{d}: {need} is missing (written by `testbed simulate`)")
+    seed = 0
+    if (d / "scenario.toml").is_file():
+        seed = int(scenarios.load(str(d / "scenario.toml")).seed)
+    scans = read_scans(d / "scans.npz")
+    odom = read_tum(d / "odometry.tum")
+    result = slam.run_slam(scans, odom, rng=make_rngs(seed)["slam"])
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{d.name}.slam-", dir=d.parent))
+    except OSError as exc:
+        raise report.OutputError(f"cannot write into {d}: {exc.strerror or exc}") from None
+    try:
+        write_slam_outputs(tmp, result)
+        for p in sorted(tmp.iterdir()):
+            os.replace(p, d / p.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    out: dict[str, Any] = {}
+    if (d / "trajectory_gt.tum").is_file():
+        out = evaluation.trajectory_errors(read_tum(d / "trajectory_gt.tum"), result.trajectory)
+    return out
+
+
+# ---------------------------------------------------------------- regression
+
+#: The fast regression subset: (built-in scenario, overrides). Full lab replicas (SLAM poses),
+#: chosen to finish in well under 5 minutes on 2 cores.
+REGRESSION_SUBSET: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("side2side_s", {}),
+    ("single_v", {}),
+    ("horizontal_v", {}),
+)
+
+
+def regress(baseline_path: str | os.PathLike[str], *, update: bool = False,
+            progress: bool = True) -> tuple[bool, str]:
+    """Run the regression subset; compare with (or, with `update`, rewrite) the baseline."""
+    current: dict[str, dict[str, Any]] = {}
+    walls: dict[str, float] = {}
+    for name, ov in REGRESSION_SUBSET:
+        sc = load_scenario(name, ov)
+        t0 = time.perf_counter()
+        rep = run(sc, None, pose_source="slam", progress=progress)
+        walls[name] = time.perf_counter() - t0
+        current[name] = {"overrides": ov, **evaluation.regression_metrics(rep.data)}
+    wall_txt = ", ".join(f"{k} {v:.1f} s" for k, v in walls.items())
+    path = Path(baseline_path)
+    if update:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        report.write_report(path, {
+            "schema": "relock-testbed/regression/1",
+            "note": "regenerate on purpose with `testbed regress --update`",
+            "tolerances": evaluation.REGRESSION_TOLERANCES,
+            "scenarios": current,
+        })
+        return True, f"baseline rewritten: {path} (wall: {wall_txt})"
+    if not path.is_file():
+        raise TestbedError(f"{path}: no baseline; create it with `testbed regress --update`")
+    base = report.read_report(path)
+    tol = base.get("tolerances") or evaluation.REGRESSION_TOLERANCES
+    ok, text = evaluation.compare_regression(current, base.get("scenarios", {}), tol)
+    return ok, text + f"\n(wall: {wall_txt})"

@@ -1,0 +1,297 @@
+"""The SLAM pipeline: fused lidar odometry → maps → particle-filter localisation on the map.
+
+`run_slam` is the one verb; `write_outputs` writes what a run directory holds
+(`trajectory_est.tum`, `map.pgm` + `map.yaml`, `map.ply`, `slam_config.json`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from slam.io import ScanLog
+from slam.mapping import (
+    CloudConfig,
+    GridConfig,
+    OccupancyGrid,
+    build_cloud,
+    build_grid,
+    keyframes,
+    write_map,
+    write_ply,
+)
+from slam.mcl import LikelihoodField, MclConfig, ParticleFilter, Step, refine_pose
+from slam.odometry import OdometryConfig, OdometryResult, base_points, planar_slice, run_odometry
+from slam.trajectory import Trajectory, write_tum
+
+__all__ = ["SlamConfig", "SlamError", "SlamResult", "run_slam", "write_outputs"]
+
+
+class SlamError(ValueError):
+    """Bad input to the SLAM pipeline."""
+
+
+class SlamConfig(BaseModel):
+    """Whole-pipeline settings; every section has defaults in code."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    odometry: OdometryConfig = OdometryConfig()
+    grid: GridConfig = GridConfig()
+    cloud: CloudConfig = CloudConfig()
+    mcl: MclConfig = MclConfig()
+    localise: bool = Field(True, description="run the particle filter on the built map")
+    global_init: bool = Field(False, description="start the filter without the first pose")
+    motion_source: Literal["lidar_odometry", "wheel"] = Field(
+        "lidar_odometry", description="increments that drive the filter's motion model"
+    )
+    cloud_every: int = Field(5, ge=1, description="every k-th scan goes into the 3D cloud")
+    update_min_m: float = Field(0.02, ge=0, description="filter sensor update after this travel")
+    update_min_rad: float = Field(0.02, ge=0, description="...or this rotation")
+    update_max_scans: int = Field(5, ge=1, description="...or this many scans")
+    refine: bool = Field(True, description="polish each filter estimate on the distance field")
+    refine_gate_m: float = Field(0.1, gt=0, description="reject polishes that move further")
+    refine_gate_rad: float = Field(0.05, gt=0)
+    refine_beams: int = Field(120, ge=10, description="beams used by the polish (subsampled)")
+    track: bool = Field(
+        True, description="output = odometry-carried, map-polished pose, supervised by the filter"
+    )
+    relocalise_m: float = Field(0.25, gt=0, description="filter/track disagreement that counts")
+    relocalise_rad: float = Field(0.1, gt=0)
+    relocalise_updates: int = Field(3, ge=1, description="...for this many filter updates")
+    relocalise_spread_m: float = Field(0.2, gt=0, description="...while the filter is this sure")
+
+
+@dataclass(frozen=True)
+class SlamResult:
+    """trajectory: estimated base poses at the scan times (world = odometry frame);
+    lidar_odometry: the fused lidar/wheel odometry; grid: occupancy grid; cloud_xyz: (n, 3)
+    3D map [m]; stats: timings (ms per scan) and diagnostics."""
+
+    trajectory: Trajectory
+    lidar_odometry: Trajectory
+    grid: OccupancyGrid
+    cloud_xyz: np.ndarray
+    config: SlamConfig
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+def _world_slices(
+    scans: ScanLog, poses: np.ndarray, cfg: SlamConfig, idx: np.ndarray
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Lidar origins (K, 2) and 2D end points in the world for scans idx."""
+    lidar_z = float(scans.T_base_lidar[2, 3])
+    origins = (poses[idx] @ scans.T_base_lidar)[:, :2, 3]
+    ends = []
+    for k in idx:
+        pts = planar_slice(
+            base_points(scans, int(k)), scans.planar, lidar_z, cfg.odometry.slice_half_height_m
+        )
+        T = poses[k]
+        ends.append(pts[:, :2] @ T[:2, :2].T + T[:2, 3])
+    return origins, ends
+
+
+def _between_planar(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar pose b expressed in frame a: (dx, dy, dyaw) with a⁻¹ ∘ b."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return np.array([c * dx + s * dy, -s * dx + c * dy, np.angle(np.exp(1j * (b[2] - a[2])))])
+
+
+def _compose_planar(a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Planar a ∘ d."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    return np.array(
+        [
+            a[0] + c * d[0] - s * d[1],
+            a[1] + s * d[0] + c * d[1],
+            np.angle(np.exp(1j * (a[2] + d[2]))),
+        ]
+    )
+
+
+def run_slam(
+    scans: ScanLog,
+    odometry: Trajectory,
+    config: SlamConfig | None = None,
+    rng: np.random.Generator | None = None,
+) -> SlamResult:
+    """Estimate the base trajectory at the scan times and map the scene.
+
+    scans: lidar log (points in the lidar frame, T_base_lidar mount); odometry: wheel
+    odometry of the base (any rate, held at its ends); rng: the filter's generator (default
+    seed 0). Same inputs and seed ⇒ identical outputs.
+    """
+    cfg = config or SlamConfig()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    if len(scans) < 2:
+        raise SlamError(f"run_slam: need at least 2 scans, got {len(scans)}")
+    stats: dict[str, float] = {}
+
+    # 1. fused lidar + wheel odometry
+    lio: OdometryResult = run_odometry(scans, odometry, cfg.odometry)
+    stats["odometry_ms_per_scan"] = lio.ms_per_scan
+    stats["degenerate_fraction"] = float(lio.degenerate.mean())
+    stats["icp_rejected"] = float(lio.icp_rejected.sum())
+    t_s = lio.trajectory.t_s
+    S = len(t_s)
+    keep = np.searchsorted(scans.t_s, t_s)  # scan index of each trajectory time
+    poses = np.zeros((len(scans), 4, 4))
+    poses[keep] = lio.trajectory.poses_se3()
+    planar_lio = lio.trajectory.planar()
+
+    # 2. maps
+    t0 = time.perf_counter()
+    # map only what the lidar odometry tracked: stop at the first loss of tracking (kidnap)
+    lost = lio.lost if lio.lost is not None else np.zeros(S, dtype=bool)
+    n_ok = int(np.argmax(lost)) if lost.any() else S
+    stats["lost_at_s"] = float(t_s[n_ok]) if n_ok < S else float("nan")
+    kf = keep[keyframes(planar_lio[: max(n_ok, 1)], cfg.grid)]
+    origins, ends = _world_slices(scans, poses, cfg, kf)
+    grid = build_grid(origins, ends, cfg.grid)
+    cloud_idx = keep[: max(n_ok, 1) : cfg.cloud_every]
+    cloud_pts = [
+        base_points(scans, int(k)) @ poses[k][:3, :3].T + poses[k][:3, 3] for k in cloud_idx
+    ]
+    cloud = build_cloud(np.concatenate(cloud_pts) if cloud_pts else np.zeros((0, 3)), cfg.cloud)
+    stats["mapping_ms_per_scan"] = 1e3 * (time.perf_counter() - t0) / S
+    stats["keyframes"] = float(len(kf))
+
+    if not cfg.localise:
+        return SlamResult(lio.trajectory, lio.trajectory, grid, cloud, cfg, stats)
+
+    # 3. particle filter on the map
+    t0 = time.perf_counter()
+    # obstacles: the mapped end points that fall in occupied cells (sub-cell precise)
+    occ = grid.occupied()
+    allends = np.concatenate(ends) if ends else np.zeros((0, 2))
+    ij = grid.cell_of(allends)
+    H, W = grid.shape
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < H) & (ij[:, 1] >= 0) & (ij[:, 1] < W)
+    ij, allends = ij[inside], allends[inside]
+    obstacles = allends[occ[ij[:, 0], ij[:, 1]]]
+    field_ = LikelihoodField(obstacles, cfg.mcl.field_resolution_m, cfg.mcl.field_max_dist_m)
+    fr, fc = np.nonzero(grid.free())
+    pf = ParticleFilter(
+        field_,
+        grid.centres(fr, fc),
+        cfg.mcl,
+        rng,
+        init_pose=None if cfg.global_init else planar_lio[0],
+        free_cell_m=grid.resolution_m,
+    )
+    if cfg.motion_source == "wheel":
+        motion = odometry.interpolate(t_s, outside="clamp").planar()
+    else:
+        motion = planar_lio
+    lidar_z = float(scans.T_base_lidar[2, 3])
+    est = np.zeros((S, 3))
+    n_particles = np.zeros(S)
+    n_inject = 0
+    anchor = planar_lio[0].copy()
+    last_update = 0
+    n_updates = 0
+    n_refined = 0
+    n_disagree = 0
+    n_switch = 0
+    spread = 0.0
+    mcl = np.zeros((S, 3))
+    for i in range(S):
+        if i:
+            pf.predict(motion[i - 1], motion[i])
+        pts = planar_slice(
+            base_points(scans, int(keep[i])),
+            scans.planar,
+            lidar_z,
+            cfg.odometry.slice_half_height_m,
+        )
+        moved = np.hypot(*(motion[i, :2] - motion[last_update, :2]))
+        turned = abs(np.angle(np.exp(1j * (motion[i, 2] - motion[last_update, 2]))))
+        updated = (
+            i == 0
+            or moved >= cfg.update_min_m
+            or turned >= cfg.update_min_rad
+            or i - last_update >= cfg.update_max_scans
+        )
+        if updated:
+            step = pf.update(pts[:, :2])
+            last_update = i
+            n_updates += 1
+            mcl_i, spread = pf.estimate()
+            anchor = mcl_i.copy()
+        else:
+            # between sensor updates: the last posterior estimate moved by the increment
+            step = Step(len(pf.particles), float("nan"), 0, False)
+            mcl_i = _compose_planar(anchor, _between_planar(motion[last_update], motion[i]))
+        mcl[i] = mcl_i
+        # output: the previous output carried by the odometry increment and polished on the
+        # map (precise); the filter supervises it and takes over when it confidently disagrees
+        pred = (
+            _compose_planar(est[i - 1], _between_planar(motion[i - 1], motion[i])) if i else mcl_i
+        )
+        if updated and i and spread < cfg.relocalise_spread_m:
+            far = (
+                np.hypot(*(mcl_i[:2] - pred[:2])) > cfg.relocalise_m
+                or abs(np.angle(np.exp(1j * (mcl_i[2] - pred[2])))) > cfg.relocalise_rad
+            )
+            n_disagree = n_disagree + 1 if far else 0
+        follow_filter = i == 0 or not cfg.track or n_disagree >= cfg.relocalise_updates
+        if follow_filter and i:
+            n_switch += n_disagree >= cfg.relocalise_updates
+            n_disagree = 0
+        starts = [mcl_i] if follow_filter else [pred, mcl_i]
+        est[i] = starts[0]
+        if cfg.refine and len(pts):
+            sel = np.linspace(0, len(pts) - 1, min(len(pts), cfg.refine_beams)).astype(np.intp)
+            for x0 in starts:
+                x, n_in = refine_pose(field_, pts[sel, :2], x0)
+                dyaw = abs(np.angle(np.exp(1j * (x[2] - x0[2]))))
+                if (
+                    n_in >= 10
+                    and np.hypot(*(x[:2] - x0[:2])) < cfg.refine_gate_m
+                    and dyaw < cfg.refine_gate_rad
+                ):
+                    est[i] = x
+                    n_refined += 1
+                    break
+        n_particles[i] = step.n_particles
+        n_inject += step.injected > 0
+    stats["filter_ms_per_scan"] = 1e3 * (time.perf_counter() - t0) / S
+    stats["mean_particles"] = float(n_particles.mean())
+    stats["injection_steps"] = float(n_inject)
+    stats["filter_updates"] = float(n_updates)
+    stats["refined_fraction"] = n_refined / S
+    stats["relocalisations"] = float(n_switch)
+    traj = Trajectory.from_planar(t_s, est, z_m=float(lio.trajectory.positions_xyz[0, 2]))
+    if not cfg.odometry.planar:
+        # keep lidar odometry's z / roll / pitch, replace the planar part
+        T = lio.trajectory.poses_se3()
+        Tp = traj.poses_se3()
+        yaw_lio = planar_lio[:, 2]
+        for i in range(S):
+            c, s = np.cos(est[i, 2] - yaw_lio[i]), np.sin(est[i, 2] - yaw_lio[i])
+            Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+            Tp[i, :3, :3] = Rz @ T[i, :3, :3]
+            Tp[i, 2, 3] = T[i, 2, 3]
+        traj = Trajectory.from_poses_se3(t_s, Tp)
+    return SlamResult(traj, lio.trajectory, grid, cloud, cfg, stats)
+
+
+def write_outputs(result: SlamResult, out_dir: str | os.PathLike[str]) -> None:
+    """Write trajectory_est.tum, map.pgm + map.yaml, map.ply and slam_config.json (atomic)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tum(out / "trajectory_est.tum", result.trajectory)
+    write_map(out / "map.yaml", result.grid)
+    write_ply(out / "map.ply", result.cloud_xyz)
+    tmp = out / ".slam_config.json.tmp"
+    tmp.write_text(json.dumps(result.config.model_dump(), indent=2) + "\n")
+    os.replace(tmp, out / "slam_config.json")

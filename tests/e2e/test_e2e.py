@@ -1,0 +1,169 @@
+"""End to end on a SHORT scenario (the built-in default, sped up and cut to a few seconds).
+
+Real components only: world, motion, reader, SLAM, relock, evaluation, report, recording.
+Checks the run-directory contracts and that the same seed gives the identical report.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import scenarios
+from relock.io import read_estimates, read_read_table
+from sim import cli, recording, report, testbed
+from slam.io import read_scans
+from slam.trajectory import read_tum
+
+#: A few seconds of simulated driving at 25 cm/s along the default "S" route.
+SHORT = {"duration_s": 8.0, "robot.speed_mps": 0.25}
+SHORT_ARGS = ["--set", "duration_s=8.0", "--set", "robot.speed_mps=0.25"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The same short scenario twice: once through the CLI (everything written), once in
+    process without plots / recording (for the determinism check)."""
+    base = tmp_path_factory.mktemp("e2e")
+    a = base / "a"
+    assert cli.main(["run", *SHORT_ARGS, "--out", str(a), "--no-progress"]) == 0
+    sc = testbed.load_scenario(None, SHORT)
+    rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, write_recording=False)
+    return a, base / "b", rep_b, sc
+
+
+def _header(path: Path) -> list[str]:
+    with open(path, newline="") as fh:
+        return next(csv.reader(fh))
+
+
+def test_same_seed_identical_report(runs):
+    a, b, rep_b, _ = runs
+    ra, rb = report.read_report(a / "report.json"), report.read_report(b / "report.json")
+    assert report.deterministic_part(ra) == report.deterministic_part(rb)
+    assert report.deterministic_part(ra) == report.deterministic_part(rep_b.data)
+    assert set(ra["timing"]["phases_s"]) == set(testbed.PHASES)
+    # the inputs are identical too, byte for byte
+    for name in ("reads.csv", "reads_gt.csv", "reads_est.csv", "tags.csv", "trajectory_est.tum"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+
+
+def test_run_directory_contract_files(runs):
+    a, _, _, sc = runs
+    assert _header(a / "reads.csv") == ["t", "tag", "antenna", "phase", "rssi_dbm", "channel",
+                                        "frequency"]
+    read_cols = ["tag", "antenna", "t", "phase", "frequency", "ax", "ay", "az", "bx", "by", "bz"]
+    assert _header(a / "reads_gt.csv") == read_cols
+    assert _header(a / "reads_est.csv") == read_cols
+    assert _header(a / "tags_truth.csv") == ["tag", "x", "y", "z"]
+    est_cols = ["tag", "antenna", "x", "y", "z", "offset", "ci_x", "ci_y", "ci_z", "n_reads",
+                "rms_residual", "reliable", "status"]
+    for m in testbed.METHODS:
+        assert _header(a / f"estimates_{m}.csv") == est_cols
+        est = read_estimates(a / f"estimates_{m}.csv")
+        assert "fused" in set(est.antenna.tolist())
+    tags_hdr = _header(a / "tags.csv")
+    assert tags_hdr[:2] == ["method", "tag"] and {"x_true", "y_true", "z_true", "error"} <= set(
+        tags_hdr)
+    gt, est_reads = read_read_table(a / "reads_gt.csv"), read_read_table(a / "reads_est.csv")
+    assert len(gt) == len(est_reads) > 0
+    np.testing.assert_allclose(np.linalg.norm(gt.boresight, axis=1), 1.0, atol=1e-9)
+    # estimated antenna positions are close to the true ones (SLAM error only)
+    assert np.max(np.linalg.norm(gt.antenna_pos_m - est_reads.antenna_pos_m, axis=1)) < 0.3
+    tg, te, od = (read_tum(a / f) for f in ("trajectory_gt.tum", "trajectory_est.tum",
+                                            "odometry.tum"))
+    assert tg.t_s[-1] == pytest.approx(8.0, abs=0.1) and len(te) > 10 and len(od) > 10
+    scans = read_scans(a / "scans.npz")
+    assert scans.n_scans > 10
+    mounts = json.loads((a / "mounts.json").read_text())
+    assert sorted(mounts["antennas"]) == ["1", "2", "3", "4"]
+    assert np.asarray(mounts["lidar"]).shape == (4, 4)
+    resolved = scenarios.load(str(a / "scenario.toml"))
+    assert resolved == sc
+    for f in ("map.pgm", "map.yaml", "map.ply", "tables.txt"):
+        assert (a / f).stat().st_size > 0, f
+    for f in ("error_cdf_paper", "error_cdf_ours", "error_vs_ci_paper", "map_tags_paper",
+              "trajectory"):
+        assert (a / f"{f}.png").read_bytes()[:4] == b"\x89PNG", f
+    assert not [p for p in a.parent.iterdir() if p.name.startswith(".")]  # no temporaries
+
+
+def test_report_figures(runs):
+    a, _, _, sc = runs
+    r = report.read_report(a / "report.json")
+    assert r["scenario"]["name"] == sc.name and r["scenario"]["seed"] == sc.seed
+    assert r["scenario"]["paper_experiment"] == ["Side2Side", "S"]
+    assert r["counts"]["n_tags"] == 100
+    assert sum(r["counts"]["reads_per_antenna"].values()) == r["counts"]["n_reads"]
+    assert 0 <= r["slam"]["ate_rmse_m"] < 0.1
+    for m in ("paper", "ours"):
+        per = r["methods"][m]["per_antenna"]
+        assert sorted(per) == ["1", "2", "3", "4"]
+        for s in per.values():
+            assert s["n_rows"] == s["n_unsolved"] + s["all"]["n"]
+            assert s["reliable"]["n"] <= s["all"]["n"]
+    # tags.csv errors agree with the report's
+    with open(a / "tags.csv", newline="") as fh:
+        rows = [row for row in csv.DictReader(fh) if row["method"] == "paper"
+                and row["antenna"] == "1" and row["error"] != "nan"]
+    assert len(rows) == r["methods"]["paper"]["per_antenna"]["1"]["all"]["n"]
+
+
+def test_recording_entities(runs):
+    a = runs[0]
+    ents = recording.recorded_entities(a / "recording.rrd")
+    for e in ("/world/scene/boxes", "/world/robot/gt", "/world/robot/est", "/world/lidar",
+              "/world/reads", "/world/tags/true", "/world/tags/paper", "/world/tags/ours",
+              "/plots/reads_per_s", "/plots/reliable_tags"):
+        assert e in ents, e
+
+
+FAULTS = {
+    "faults.reads_lost_fraction": 0.5,
+    "faults.antenna_dead": [{"antenna": "1", "t_start_s": 2.0, "t_end_s": 5.0}],
+    "faults.lidar_blackout": [[3.0, 6.0]],
+    "faults.wheel_slip": [{"t_start_s": 1.0, "t_end_s": 4.0, "factor": 1.3}],
+}
+
+
+def test_faults_are_wired_and_the_loop_completes(runs, tmp_path):
+    """Every fault knob reaches its component; the loop still completes and scores."""
+    a = runs[0]
+    sc = testbed.load_scenario(None, {**SHORT, **FAULTS})
+    rep = testbed.run(sc, tmp_path / "f", progress=False, write_plots=False,
+                      write_recording=False)
+    raw = read_read_table(tmp_path / "f" / "reads_gt.csv")
+    clean = read_read_table(a / "reads_gt.csv")
+    # reads lost at random: about half of the clean count (the dead port loses more)
+    assert 0.2 * len(clean) < len(raw) < 0.65 * len(clean)
+    # dead antenna port: no reads from antenna 1 inside its window, some outside
+    in_win = (raw.antenna == "1") & (raw.t_s >= 2.0) & (raw.t_s <= 5.0)
+    assert not in_win.any() and (raw.antenna == "1").any()
+    # lidar blackout: no scans inside the window
+    scans = read_scans(tmp_path / "f" / "scans.npz")
+    assert not np.any((scans.t_s > 3.0) & (scans.t_s < 6.0))
+    # wheel slip: odometry drifts more than without slip
+    clean_rep = report.read_report(a / "report.json")
+    assert rep.data["odometry"]["ate_rmse_m"] > 2 * clean_rep["odometry"]["ate_rmse_m"]
+    assert rep.data["faults"]["reads_lost_fraction"] == 0.5
+    for m in testbed.METHODS:
+        f = rep.data["methods"][m]["fused"]
+        assert f is not None and f["n_reliable_wrong"] == 0
+
+
+def test_simulate_then_slam_commands(tmp_path, capsys):
+    d = tmp_path / "sim"
+    assert cli.main(["simulate", *SHORT_ARGS, "--out", str(d), "--no-progress"]) == 0
+    names = {p.name for p in d.iterdir()}
+    assert {"reads.csv", "reads_gt.csv", "tags_truth.csv", "trajectory_gt.tum", "odometry.tum",
+            "scans.npz", "mounts.json", "scenario.toml"} <= names
+    assert "trajectory_est.tum" not in names
+    capsys.readouterr()
+    assert cli.main(["slam", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "ATE RMSE" in out and "RPE" in out
+    for f in ("trajectory_est.tum", "map.pgm", "map.yaml", "map.ply"):
+        assert (d / f).stat().st_size > 0
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]

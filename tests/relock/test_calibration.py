@@ -1,0 +1,267 @@
+"""Calibrated covariance: coverage under i.i.d. and AR(1) phase noise, singular geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from relock.calibration import (
+    CalibrationError,
+    calibrated_covariance,
+    effective_reads,
+    in_front_fraction,
+    integrated_autocorrelation,
+    mirror_half_width_m,
+    plain_covariance,
+)
+
+LAMBDA_M = 299_792_458.0 / 866e6
+K_RAD_PER_M = 4 * np.pi / LAMBDA_M
+Z95 = 1.959963984540054
+NO_POSE = {"pose_sigma_m": 0.0, "height_sigma_m": 0.0}
+
+
+def _curved_path(n: int) -> np.ndarray:
+    """An 'S'-like antenna path, (n, 3) [m], 2.4 m long, height 0.63 m."""
+    s = np.linspace(0.0, 2.4, n)
+    return np.stack([s, 0.25 * np.sin(2 * np.pi * s / 2.4), np.full(n, 0.63)], axis=1)
+
+
+def _fit_batch(a_m: np.ndarray, phase_u: np.ndarray, x0: np.ndarray, iters: int = 8):
+    """Gauss-Newton for many noise draws at once; a_m (N, 3), phase_u (T, N), x0 (4,)."""
+    T = phase_u.shape[0]
+    p = np.tile(x0, (T, 1))
+    for _ in range(iters):
+        d = a_m[None] - p[:, None, :3]  # (T, N, 3)
+        dist = np.linalg.norm(d, axis=2)
+        model = K_RAD_PER_M * dist + p[:, 3:4]
+        jac = np.concatenate(
+            [-K_RAD_PER_M * d / dist[..., None], np.ones((T, a_m.shape[0], 1))], axis=2
+        )
+        r = phase_u - model
+        jtr = np.einsum("tnp,tn->tp", jac, r)[..., None]
+        step = np.linalg.solve(np.einsum("tnp,tnq->tpq", jac, jac), jtr)[..., 0]
+        p = p + step
+    d = a_m[None] - p[:, None, :3]
+    dist = np.linalg.norm(d, axis=2)
+    jac = np.concatenate(
+        [-K_RAD_PER_M * d / dist[..., None], np.ones((T, a_m.shape[0], 1))], axis=2
+    )
+    resid = phase_u - (K_RAD_PER_M * dist + p[:, 3:4])
+    return p, jac, resid
+
+
+def _ar1(rng: np.random.Generator, T: int, N: int, rho: float, sigma: float) -> np.ndarray:
+    e = np.empty((T, N))
+    innov = rng.normal(0.0, sigma * np.sqrt(1 - rho**2), size=(T, N))
+    e[:, 0] = rng.normal(0.0, sigma, size=T)
+    for i in range(1, N):
+        e[:, i] = rho * e[:, i - 1] + innov[:, i]
+    return e
+
+
+def _coverage(p: np.ndarray, truth: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    half = Z95 * np.sqrt(np.einsum("tpp->tp", cov)[:, :3])
+    return np.mean(np.abs(p[:, :3] - truth[:3]) <= half, axis=0)
+
+
+def _simulate(noise: str, T: int = 1500, N: int = 300, seed: int = 7, rho: float = 0.9):
+    rng = np.random.default_rng(seed)
+    a = _curved_path(N)
+    truth = np.array([1.2, 1.1, 0.35, 0.7])
+    clean = K_RAD_PER_M * np.linalg.norm(a - truth[:3], axis=1) + truth[3]
+    if noise == "iid":
+        e = rng.normal(0.0, 0.1, size=(T, N))
+    else:
+        e = _ar1(rng, T, N, rho=rho, sigma=0.1)
+    p, jac, resid = _fit_batch(a, clean[None] + e, truth)
+    mask = np.ones((T, N), dtype=bool)
+    sigma2 = np.sum(resid**2, axis=1) / (N - 4)
+    return a, truth, p, jac, resid, mask, sigma2
+
+
+def test_iid_noise_calibrated_equals_plain_and_covers_95() -> None:
+    a, truth, p, jac, resid, mask, sigma2 = _simulate("iid")
+    plain = plain_covariance(jac, mask, sigma2)
+    cal = calibrated_covariance(jac, resid, mask, sigma2, **NO_POSE)
+    ratio = np.einsum("tpp->tp", cal)[:, :3] / np.einsum("tpp->tp", plain)[:, :3]
+    assert 0.97 <= np.median(ratio) <= 1.15, np.median(ratio)
+    tau = integrated_autocorrelation(resid, mask)
+    assert np.median(tau) < 1.15
+    # 93-97% to the Monte Carlo precision of 1,500 draws (+-0.6%)
+    for c in (_coverage(p, truth, plain), _coverage(p, truth, cal)):
+        assert np.all((c >= 0.93) & (c <= 0.975)), c
+
+
+def test_ar1_noise_plain_undercovers_calibrated_covers() -> None:
+    # rho = 0.9: tau = 19 reads, 600 reads = 32 effectively independent ones
+    a, truth, p, jac, resid, mask, sigma2 = _simulate("ar1", T=700, N=600)
+    plain = plain_covariance(jac, mask, sigma2)
+    cal = calibrated_covariance(jac, resid, mask, sigma2, **NO_POSE)
+    c_plain = _coverage(p, truth, plain)
+    c_cal = _coverage(p, truth, cal)
+    assert np.all(c_plain < 0.7), c_plain  # the textbook CI is ~sqrt(19) too narrow
+    assert np.all((c_cal >= 0.92) & (c_cal <= 0.98)), c_cal
+    # tau of AR(1) is (1 + rho) / (1 - rho) = 19; fitted residuals see a little less
+    tau = integrated_autocorrelation(resid, mask)[:, 0]
+    assert 13 < np.median(tau) < 22, np.median(tau)
+    assert np.allclose(effective_reads(resid, mask), 600 / tau)
+
+
+def test_straight_path_is_infinite_never_tiny() -> None:
+    rng = np.random.default_rng(3)
+    N = 200
+    s = np.linspace(0.0, 2.0, N)
+    a = np.stack([s, np.zeros(N), np.full(N, 0.63)], axis=1)
+    truth = np.array([1.0, 1.0, 0.3, 0.2])
+    clean = K_RAD_PER_M * np.linalg.norm(a - truth[:3], axis=1) + truth[3]
+    d = a - truth[:3]
+    dist = np.linalg.norm(d, axis=1)
+    jac = np.concatenate([-K_RAD_PER_M * d / dist[:, None], np.ones((N, 1))], axis=1)[None]
+    resid = (rng.normal(0, 0.1, N) + clean - clean)[None]
+    mask = np.ones((1, N), dtype=bool)
+    sigma2 = np.array([0.01])
+    for cov in (
+        plain_covariance(jac, mask, sigma2),
+        calibrated_covariance(jac, resid, mask, sigma2),
+        calibrated_covariance(jac, resid, mask, sigma2, antenna_pos_m=a[None]),
+    ):
+        var = np.diag(cov[0])
+        assert np.isposinf(var[1]) and np.isposinf(var[2])  # the circle: y and z unknown
+        assert not np.any(np.isnan(cov))
+
+
+def test_tag_at_antenna_height_and_too_few_reads_are_infinite() -> None:
+    N = 120
+    a = _curved_path(N)
+    tag = np.array([1.2, 1.1, 0.63])  # in the antenna's plane: d(phase)/dz = 0 for every read
+    d = a - tag
+    dist = np.linalg.norm(d, axis=1)
+    jac = np.concatenate([-K_RAD_PER_M * d / dist[:, None], np.ones((N, 1))], axis=1)
+    rng = np.random.default_rng(5)
+    resid = rng.normal(0, 0.1, N)
+    jac2 = np.stack([jac, jac])
+    resid2 = np.stack([resid, resid])
+    mask = np.ones((2, N), dtype=bool)
+    mask[1, 3:] = False  # three reads for four parameters
+    cov = calibrated_covariance(jac2, resid2, mask, np.array([0.01, 0.01]))
+    assert np.isposinf(cov[0, 2, 2]) and np.isfinite(cov[0, 0, 0])
+    assert np.all(np.isposinf(np.diag(cov[1])))
+
+
+def test_padding_floor_and_tracks() -> None:
+    a, truth, p, jac, resid, mask, sigma2 = _simulate("ar1", T=3, N=300, seed=11)
+    base = calibrated_covariance(jac, resid, mask, sigma2, **NO_POSE)
+    # padding a tag with garbage rows that the mask excludes changes nothing
+    jac_p = np.concatenate([jac, np.full((3, 50, 4), 7.0)], axis=1)
+    res_p = np.concatenate([resid, np.full((3, 50), 9.0)], axis=1)
+    mask_p = np.concatenate([mask, np.zeros((3, 50), dtype=bool)], axis=1)
+    padded = calibrated_covariance(jac_p, res_p, mask_p, sigma2, **NO_POSE)
+    np.testing.assert_allclose(padded, base, rtol=1e-12)
+    # the pose floor adds its variance to the position block only
+    floor = calibrated_covariance(jac, resid, mask, sigma2, pose_sigma_m=0.05, height_sigma_m=0.01)
+    np.testing.assert_allclose(
+        np.einsum("tpp->tp", floor - base), np.tile([0.0025, 0.0025, 1e-4, 0.0], (3, 1)),
+        atol=1e-15,
+    )
+    # two tracks stacked (correlation estimated per track): about half the variance
+    jac2 = np.concatenate([jac, jac], axis=1)
+    res2 = np.concatenate([resid, resid], axis=1)
+    mask2 = np.ones((3, 600), dtype=bool)
+    track = np.repeat(np.array([[0, 1]]), 300, axis=1).repeat(3, axis=0)
+    sigma2_2 = np.sum(res2**2, axis=1) / (600 - 4)
+    two = calibrated_covariance(jac2, res2, mask2, sigma2_2, track=track, small_sample=False,
+                                **NO_POSE)
+    one = calibrated_covariance(jac, resid, mask, sigma2, small_sample=False, **NO_POSE)
+    ratio = np.einsum("tpp->tp", two) / np.einsum("tpp->tp", one)
+    assert np.all((ratio > 0.25) & (ratio < 0.6)), ratio
+
+
+def test_shape_error_term_is_psd_and_grows_for_straighter_paths() -> None:
+    N = 300
+    rng = np.random.default_rng(2)
+    covs = []
+    for bend_m in (0.25, 0.02):
+        s = np.linspace(0.0, 2.4, N)
+        a = np.stack([s, bend_m * np.sin(2 * np.pi * s / 2.4), np.full(N, 0.63)], axis=1)
+        tag = np.array([1.2, 1.1, 0.35])
+        d = a - tag
+        dist = np.linalg.norm(d, axis=1)
+        jac = np.concatenate([-K_RAD_PER_M * d / dist[:, None], np.ones((N, 1))], axis=1)[None]
+        resid = rng.normal(0, 0.1, (1, N))
+        mask = np.ones((1, N), dtype=bool)
+        kw = {"pose_sigma_m": 0.0, "height_sigma_m": 0.0}
+        without = calibrated_covariance(jac, resid, mask, np.array([0.01]), **kw)
+        with_ = calibrated_covariance(
+            jac, resid, mask, np.array([0.01]), antenna_pos_m=a[None], **kw
+        )
+        extra = with_[0] - without[0]
+        assert np.linalg.eigvalsh(extra).min() > -1e-12 * np.abs(extra).max()
+        covs.append(np.trace(extra[:3, :3]))
+    assert covs[1] > 10 * covs[0]
+
+
+def test_bad_input() -> None:
+    with pytest.raises(CalibrationError, match="jac"):
+        calibrated_covariance(np.zeros((2, 3)), np.zeros((2, 3)), np.ones((2, 3), bool), np.ones(2))
+    with pytest.raises(CalibrationError, match="sigma2"):
+        calibrated_covariance(np.zeros((2, 3, 4)), np.zeros((2, 3)), np.ones((2, 3), bool),
+                              np.ones(3))
+    with pytest.raises(CalibrationError, match="pose_sigma_m"):
+        calibrated_covariance(np.zeros((2, 3, 4)), np.zeros((2, 3)), np.ones((2, 3), bool),
+                              np.ones(2), pose_sigma_m=-1.0)
+
+
+def test_tracks_inferred_from_offset_columns_and_interleaving_is_harmless() -> None:
+    a, truth, p, jac, resid, mask, sigma2 = _simulate("ar1", T=2, N=300, seed=13)
+    # a joint fit: two tracks (the same path twice, independent AR(1) noise), one offset each
+    rng = np.random.default_rng(4)
+    r2 = np.concatenate([resid, _ar1(rng, 2, 300, 0.9, 0.1)], axis=1)
+    j2 = np.zeros((2, 600, 5))
+    j2[:, :300, :4] = jac
+    j2[:, 300:, :3] = jac[:, :, :3]
+    j2[:, 300:, 4] = 1.0
+    m2 = np.ones((2, 600), dtype=bool)
+    s2 = np.sum(r2**2, axis=1) / (600 - 5)
+    grouped = calibrated_covariance(j2, r2, m2, s2, **NO_POSE)
+    explicit = calibrated_covariance(
+        j2, r2, m2, s2, track=np.repeat([[0, 1]], 300, axis=1).repeat(2, axis=0), **NO_POSE
+    )
+    np.testing.assert_allclose(grouped, explicit, rtol=1e-12)
+    inter = np.stack([np.arange(300), np.arange(300) + 300], axis=1).ravel()  # time order
+    interleaved = calibrated_covariance(j2[:, inter], r2[:, inter], m2, s2, **NO_POSE)
+    np.testing.assert_allclose(interleaved, grouped, rtol=1e-10)
+
+
+def test_plausibility_helpers() -> None:
+    ant = np.array([[0.0, 0.0, 0.6], [1.0, 0.0, 0.6], [2.0, 0.0, 0.6]])
+    bore = np.tile([0.0, 1.0, 0.0], (3, 1))
+    group = np.array([0, 0, 0])
+    front = in_front_fraction(group, np.array([[1.0, 1.0, 0.3]]), ant, bore)
+    behind = in_front_fraction(group, np.array([[1.0, -0.2, 0.3]]), ant, bore)
+    assert front[0] == 1.0 and behind[0] == 0.0
+    np.testing.assert_allclose(mirror_half_width_m(np.array([0.2, 1.0]), 0.6), [0.8, 0.8])
+
+
+def test_implausible_estimates_get_no_confidence_and_mirror_is_covered() -> None:
+    N = 300
+    a = _curved_path(N)
+    bore = np.tile([0.0, 1.0, 0.0], (N, 1))  # facing +y, horizontal
+    tags = np.array([[1.2, 1.1, 0.35], [1.2, -0.9, 0.35], [1.2, 1.1, -0.2]])
+    jac = np.zeros((3, N, 4))
+    for i, tag in enumerate(tags):
+        d = a - tag
+        jac[i, :, :3] = -K_RAD_PER_M * d / np.linalg.norm(d, axis=1)[:, None]
+        jac[i, :, 3] = 1.0
+    rng = np.random.default_rng(8)
+    resid = rng.normal(0, 0.1, (3, N))
+    mask = np.ones((3, N), dtype=bool)
+    kw = {"antenna_pos_m": np.stack([a] * 3), "tag_pos_m": tags,
+          "boresight": np.stack([bore] * 3)}
+    cov = calibrated_covariance(jac, resid, mask, np.full(3, 0.01), **kw)
+    assert np.all(np.isfinite(np.diag(cov[0])))
+    assert np.isposinf(cov[1, 0, 0]) and np.isposinf(cov[2, 2, 2])  # behind; below the floor
+    side = calibrated_covariance(jac, resid, mask, np.full(3, 0.01),
+                                 side_assumed=np.array([True, False, False]), **kw)
+    assert Z95 * np.sqrt(side[0, 2, 2]) >= 2 * (0.63 - 0.35) - 1e-12
+    assert side[0, 0, 0] == cov[0, 0, 0]

@@ -1,0 +1,80 @@
+"""``python -m relock``: locate, demo, and one-line errors with exit code 2 for bad files."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import TAGS
+
+from relock import synth
+from relock.cli import main
+from relock.io import READ_COLUMNS, read_estimates, write_read_table
+
+
+def test_locate_writes_estimates(tmp_path, s_aperture, capsys):
+    pos, bore = s_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(0), sigma_rad=0.1)
+    write_read_table(tmp_path / "reads.parquet", tb)
+    for fuse in ("none", "kmeans", "joint"):
+        out = tmp_path / f"est_{fuse}.csv"
+        rc = main(["locate", str(tmp_path / "reads.parquet"), "--out", str(out), "--fuse", fuse,
+                   "--ci-threshold", "0.5"])
+        assert rc == 0
+        est = read_estimates(out)
+        assert len(est) == len(TAGS) * (1 if fuse == "none" else 2)
+        assert (est.status == "ok").all() and est.reliable.all()
+    assert "reliable" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("content,needle", [
+    ("tag,antenna,t\nA,1,0\n", "missing column"),
+    (",".join(READ_COLUMNS) + "\nA,1,0,nan,866e6,0,0,0,0,1,0\n", "'phase' is nan"),
+    (",".join(READ_COLUMNS) + "\nA,1,0,1,866,0,0,0,0,1,0\n", "MHz"),
+    (",".join(READ_COLUMNS) + "\nA,1,x,1,866e6,0,0,0,0,1,0\n", "'t' is 'x'"),
+    (",".join(READ_COLUMNS) + "\nA,1,1,1,866e6,0,0,0,0,1,0\nA,1,0,1,866e6,0,0,0,0,1,0\n",
+     "backwards"),
+])
+def test_bad_file_one_line_exit_2_no_traceback(tmp_path, content, needle):
+    p = tmp_path / "reads.csv"
+    p.write_text(content)
+    r = subprocess.run([sys.executable, "-m", "relock", "locate", str(p), "--out",
+                        str(tmp_path / "e.csv")], capture_output=True, text=True)
+    assert r.returncode == 2
+    err = r.stderr.strip()
+    assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
+    assert not (tmp_path / "e.csv").exists()
+
+
+def test_missing_file_and_bad_args_exit_2(tmp_path, capsys):
+    assert main(["locate", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "e.csv")]) == 2
+    assert "not found" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ei:
+        main(["locate", "x.csv", "--out", "e.csv", "--fuse", "bogus"])
+    assert ei.value.code == 2
+
+
+def test_demo_runs_and_is_deterministic(capsys):
+    assert main(["demo", "--seed", "3", "--tags", "4"]) == 0
+    a = capsys.readouterr().out
+    assert main(["demo", "--seed", "3", "--tags", "4"]) == 0
+    b = capsys.readouterr().out
+    assert "summary: 4/4 tags reliable" in a
+    strip = [ln.split("localised in")[0] for ln in (a, b)]
+    assert strip[0] == strip[1]
+
+
+def test_import_command_round_trip(tmp_path, capsys):
+    from test_importer import _write
+
+    _write(tmp_path)
+    out = tmp_path / "reads.csv"
+    rc = main(["import", str(tmp_path / "log.csv"), "--trajectory", str(tmp_path / "traj.tum"),
+               "--mounts", str(tmp_path / "mounts.json"), "--out", str(out)])
+    assert rc == 0 and "400 reads" in capsys.readouterr().out
+    assert main(["locate", str(out), "--out", str(tmp_path / "est.parquet"),
+                 "--fuse", "none"]) == 0
+    assert read_estimates(tmp_path / "est.parquet").status.tolist() == ["ok"]
+    rc = main(["import", str(tmp_path / "log.csv"), "--trajectory", str(tmp_path / "nope.tum"),
+               "--mounts", str(tmp_path / "mounts.json"), "--out", str(out)])
+    assert rc == 2 and "not found" in capsys.readouterr().err

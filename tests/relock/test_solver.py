@@ -1,0 +1,280 @@
+"""Batched solver and reliability: exact recovery, straight-path degeneracy, CRLB, coverage,
+mirror solution, agreement with scipy, per-tag status, determinism."""
+
+import numpy as np
+import pytest
+from conftest import TAGS
+from scipy.optimize import least_squares
+
+from relock import locate, synth
+from relock.core import LocateConfig
+from relock.solver import SolverConfig, covariance, lm_solve
+from relock.unwrap import wavenumber_rad_m
+
+
+def _xyz(est, antenna="1"):
+    m = est.antenna == antenna
+    return np.stack([est.x[m], est.y[m], est.z[m]], 1), \
+        np.stack([est.ci_x[m], est.ci_y[m], est.ci_z[m]], 1), est.reliable[m], est.status[m]
+
+
+def test_noise_free_curved_aperture_sub_mm(s_aperture):
+    pos, bore = s_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(0), sigma_rad=0.0)
+    est = locate(tb, fuse="none")
+    xyz, ci, rel, st = _xyz(est)
+    assert np.abs(xyz - TAGS).max() < 1e-3
+    assert (st == "ok").all() and rel.all() and (ci < 1e-6).all()
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.1])
+def test_straight_aperture_every_tag_unreliable_with_infinite_ci(straight_aperture, sigma):
+    pos, bore = straight_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(1), sigma_rad=sigma)
+    for fuse in ("none", "joint"):
+        est = locate(tb, fuse=fuse)
+        assert not est.reliable.any()
+        assert np.isinf(est.ci_x).all() and np.isinf(est.ci_y).all() and np.isinf(est.ci_z).all()
+        assert (est.status == "degenerate_geometry").all()
+
+
+def test_nearly_straight_aperture_gets_large_not_tiny_ci():
+    base, hd = synth.s_path(200, 3.0, 0.0005, 1.0)      # 0.5 mm wiggle
+    pos, bore = synth.mount(base, hd, np.array([0, 0, 1.0]), synth.tilted_boresight(30))
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(2), sigma_rad=0.1)
+    est = locate(tb, fuse="none")
+    assert not est.reliable.any()
+    ci = np.maximum(est.ci_y, est.ci_z)
+    assert (ci > 1.0).all()               # large (or infinite), never a tiny one
+
+
+def _crlb(tag, pos, sigma, k):
+    d = np.linalg.norm(tag - pos, axis=1)
+    J = np.concatenate([k * (tag - pos) / d[:, None], np.ones((pos.shape[0], 1))], axis=1)
+    return sigma**2 * np.linalg.inv(J.T @ J)[:3, :3]
+
+
+def test_gaussian_noise_rmse_at_crlb_and_ci_covers_95(s_aperture):
+    pos, bore = s_aperture
+    n, sigma = 1000, 0.1
+    tag = np.array([1.5, 1.2, 1.5])
+    tb = synth.simulate_reads(np.repeat(tag[None], n, 0), pos, bore,
+                              rng=np.random.default_rng(12345), sigma_rad=sigma,
+                              tag_ids=[f"T{i:04d}" for i in range(n)])
+    xyz, ci, rel, st = _xyz(locate(tb, fuse="none"))
+    err = xyz - tag
+    C = _crlb(tag, pos, sigma, wavenumber_rad_m(866.9e6))
+    ratio = np.sqrt(np.mean(np.sum(err**2, axis=1)) / np.trace(C))
+    assert ratio <= 1.1, ratio
+    cover = np.mean(np.abs(err) <= ci, axis=0)
+    assert np.all((cover >= 0.93) & (cover <= 0.97)), cover
+    assert (st == "ok").all() and rel.all()
+
+
+def test_mirror_solution_not_returned():
+    # planar aperture: z and its mirror about the antenna height fit equally well; whatever
+    # the start, the solution is on the side the tilt selects
+    from relock import core
+
+    base, hd = synth.s_path(200, 3.0, 0.4, 1.0)
+    tags = np.array([[1.5, 1.2, 1.6], [1.0, 1.0, 1.3], [2.0, 1.4, 2.1]])
+    for elev, tz in ((30.0, +1), (-30.0, -1)):
+        t = tags.copy()
+        t[:, 2] = 1.0 + tz * (t[:, 2] - 1.0)
+        pos, bore = synth.mount(base, hd, np.array([0, 0, 1.0]), synth.tilted_boresight(elev))
+        tb = synth.simulate_reads(t, pos, bore, rng=np.random.default_rng(3), sigma_rad=0.05)
+        xyz, _, rel, st = _xyz(locate(tb, fuse="none"))
+        assert np.all(np.sign(xyz[:, 2] - 1.0) == tz) and np.abs(xyz - t).max() < 0.05
+        # start exactly at the mirror image: still the tilt's side
+        real = core.locate  # the same pipeline, with the initial point forced to the mirror
+        mirror = t.copy()
+        mirror[:, 2] = 2.0 - mirror[:, 2]
+        orig = core._initial
+
+        def forced(probs, cfg, _orig=orig, _m=mirror):
+            p0, h, side, hor = _orig(probs, cfg)
+            return _m.copy(), h, side, hor
+        core._initial = forced
+        try:
+            xyz2, _, rel2, _ = _xyz(real(tb, fuse="none"))
+        finally:
+            core._initial = orig
+        assert np.all(np.sign(xyz2[:, 2] - 1.0) == tz), xyz2
+        assert np.abs(xyz2 - t).max() < 0.05 and rel2.all()
+
+
+def test_horizontal_boresight_uses_documented_default_and_marks_it():
+    base, hd = synth.s_path(200, 3.0, 0.4, 1.0)
+    pos, bore = synth.mount(base, hd, np.array([0, 0, 1.0]), synth.tilted_boresight(0.0))
+    tag = np.array([[1.5, 1.2, 0.6]])             # below the antenna
+    tb = synth.simulate_reads(tag, pos, bore, rng=np.random.default_rng(4), sigma_rad=0.05)
+    xyz, _, _, st = _xyz(locate(tb, fuse="none"))
+    assert st[0] == "z_side_assumed" and xyz[0, 2] > 1.0          # default: above (mirror)
+    cfg = LocateConfig(solver=SolverConfig(horizontal_side="below"))    # known: not flagged
+    xyz, _, _, st = _xyz(locate(tb, fuse="none", config=cfg))
+    assert st[0] == "ok" and np.abs(xyz[0] - tag[0]).max() < 0.05
+
+
+def _scipy_fit(pos, k, y, seg, p0):
+    S = int(seg.max()) + 1
+    d0 = np.linalg.norm(p0 - pos, axis=1)
+    c0 = np.bincount(seg, y - k * d0, S) / np.bincount(seg, minlength=S)
+
+    def f(x):
+        return k * np.linalg.norm(x[:3] - pos, axis=1) + x[3:][seg] - y
+    return least_squares(f, np.concatenate([p0, c0]), method="lm", xtol=1e-15, ftol=1e-15,
+                         gtol=1e-15).x
+
+
+def test_batched_agrees_with_scipy_least_squares(s_aperture):
+    pos, bore = s_aperture
+    rng = np.random.default_rng(5)
+    T = 12
+    tags = np.stack([rng.uniform(0.5, 2.5, T), rng.uniform(0.8, 1.8, T),
+                     rng.uniform(1.2, 2.2, T)], 1)
+    k = wavenumber_rad_m(866.9e6) * np.ones(pos.shape[0])
+    d = np.linalg.norm(tags[:, None] - pos[None], axis=2)
+    y = k * d + rng.normal(0, 0.1, d.shape) + rng.uniform(0, 6, (T, 1))
+    # two segments per tag (a split in the middle), all tags in one batch
+    seg1 = (np.arange(pos.shape[0]) >= 120).astype(int)
+    seg = (np.arange(T)[:, None] * 2 + seg1[None]).ravel()
+    pseg = np.repeat(np.arange(T), 2)
+    p0 = tags + rng.normal(0, 0.2, tags.shape)
+    res = lm_solve(pseg, seg, np.tile(pos, (T, 1)), np.tile(k, T), y.ravel(), p0)
+    assert res.converged.all()
+    for i in range(T):
+        x = _scipy_fit(pos, k, y[i], seg1, p0[i])
+        assert np.abs(x[:3] - res.p[i]).max() < 1e-3
+        assert np.abs(x[:3] - res.p[i]).max() < 1e-6        # in fact the same minimum
+    cov = covariance(pseg, seg, np.tile(pos, (T, 1)), np.tile(k, T), y.ravel(), res)
+    assert (cov.dof == 200 - 5).all() and not cov.singular.any()
+
+
+def test_per_tag_problems_in_status_others_unaffected(s_aperture, straight_aperture):
+    pos, bore = s_aperture
+    rng = np.random.default_rng(6)
+    good = synth.simulate_reads(TAGS[:2], pos, bore, rng=rng, tag_ids=["G0", "G1"])
+    few = synth.simulate_reads(TAGS[2:3], pos[:5], bore[:5], rng=rng, tag_ids=["FEW"])
+    sp, sb = straight_aperture
+    flat = synth.simulate_reads(TAGS[3:4], sp, sb, rng=rng, tag_ids=["FLAT"])
+    back = synth.simulate_reads(TAGS[0:1], pos, bore, rng=rng, tag_ids=["BACK"])
+    t = back.t_s.copy()
+    t[50], t[51] = t[51], t[50] - 1.0                    # time goes backwards in its track
+    back = synth.ReadTable(back.tag, back.antenna, t, back.phase_rad, back.freq_hz,
+                           back.antenna_pos_m, back.boresight)
+    tb = synth.concat([good, few, flat, back])
+    est = locate(tb, fuse="joint")
+    st = {(a, b): s for a, b, s in zip(est.tag, est.antenna, est.status)}
+    assert st[("G0", "1")] == st[("G1", "1")] == "ok"
+    assert st[("FEW", "1")] == "too_few_reads" and st[("FEW", "fused")] == "too_few_reads"
+    assert st[("FLAT", "1")] == "degenerate_geometry"
+    assert st[("BACK", "1")] == "time_backwards"
+    alone = locate(good, fuse="joint")
+    m = np.isin(est.tag, ["G0", "G1"])
+    np.testing.assert_allclose(est.x[m], alone.x, atol=1e-9)
+    np.testing.assert_allclose(est.ci_z[m], alone.ci_z, rtol=1e-6)
+
+
+def test_deterministic(s_aperture):
+    pos, bore = s_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(7), sigma_rad=0.1)
+    a, b = locate(tb), locate(tb)
+    for k, v in a.columns().items():
+        np.testing.assert_array_equal(v, b.columns()[k])
+    tb2 = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(7), sigma_rad=0.1)
+    np.testing.assert_array_equal(tb.phase_rad, tb2.phase_rad)
+
+
+def test_ci_methods_and_bad_arguments(s_aperture):
+    pos, bore = s_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(8), sigma_rad=0.1)
+    plain = locate(tb, fuse="none", ci_method="paper")
+    cal = locate(tb, fuse="none", ci_method="calibrated")
+    assert np.isfinite(cal.ci_x).all() and (cal.ci_x >= plain.ci_x * 0.5).all()
+    np.testing.assert_array_equal(plain.x, cal.x)
+    from relock.core import LocateError
+    with pytest.raises(LocateError, match="fuse="):
+        locate(tb, fuse="bogus")
+    with pytest.raises(LocateError, match="ci_method="):
+        locate(tb, ci_method="bogus")
+    with pytest.raises(LocateError, match="ci_threshold_m="):
+        locate(tb, ci_threshold_m=0.0)
+
+
+def test_empty_and_tiny_tables():
+    from relock import ReadTable
+
+    z = np.zeros(0)
+    empty = ReadTable(tag=z.astype(str), antenna=z.astype(str), t_s=z, phase_rad=z, freq_hz=z,
+                      antenna_pos_m=np.zeros((0, 3)), boresight=np.zeros((0, 3)))
+    for fuse in ("none", "joint", "kmeans"):
+        assert len(locate(empty, fuse=fuse)) == 0
+    tiny = ReadTable(tag=["a"] * 3, antenna=["1"] * 3, t_s=[0, 1, 2], phase_rad=[0.1, 0.2, 0.3],
+                     freq_hz=[866e6] * 3, antenna_pos_m=[[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0]],
+                     boresight=[[0, 1, 0]] * 3)
+    est = locate(tiny, fuse="kmeans")
+    assert est.status.tolist() == ["too_few_reads", "no_reliable_antenna"]
+    assert not est.reliable.any() and np.isnan(est.x).all()
+
+
+def test_relock_imports_nothing_from_the_other_rooms():
+    import subprocess
+    import sys
+
+    code = ("import sys, relock, relock.cli, relock.importer, relock.multipath, relock.grid; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in "
+            "('sim', 'slam', 'scenarios', 'mujoco', 'gymnasium')]; print(bad); "
+            "sys.exit(1 if bad else 0)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_schur_covariance_equals_dense_inverse(s_aperture):
+    from relock.solver import full_covariance
+
+    pos, _ = s_aperture
+    rng = np.random.default_rng(9)
+    tag = np.array([1.4, 1.1, 1.6])
+    k = wavenumber_rad_m(866.9e6) * np.ones(pos.shape[0])
+    y = k * np.linalg.norm(tag - pos, axis=1) + rng.normal(0, 0.1, pos.shape[0])
+    seg = (np.arange(pos.shape[0]) >= 80).astype(int) + (np.arange(pos.shape[0]) >= 150)
+    pseg = np.zeros(3, int)
+    res = lm_solve(pseg, seg, pos, k, y, tag[None] + 0.1)
+    cov = covariance(pseg, seg, pos, k, y, res)
+    C = full_covariance(cov, pseg, 0)
+    d = np.linalg.norm(res.p[0] - pos, axis=1)
+    J = np.concatenate([k[:, None] * (res.p[0] - pos) / d[:, None], np.eye(3)[seg]], axis=1)
+    r = k * d + res.c[seg] - y
+    dense = (r @ r / (len(y) - 6)) * np.linalg.inv(J.T @ J)
+    np.testing.assert_allclose(C, dense, rtol=1e-6, atol=1e-14)
+
+
+def test_not_converged_rows_carry_no_position(s_aperture):
+    """An LM iterate that did not converge is not an estimate: NaN position, inf CI."""
+    pos, bore = s_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(0), sigma_rad=0.1)
+    est = locate(tb, fuse="joint", config=LocateConfig(solver=SolverConfig(max_iter=1)))
+    nc = est.status == "not_converged"
+    assert nc.any()
+    assert np.isnan(est.x[nc]).all() and np.isinf(est.ci_x[nc]).all()
+    assert not est.reliable[nc].any()
+
+
+def test_lack_of_fit_smooth_misfit_vs_iid_errors(s_aperture):
+    """Same rms residual (~0.9 rad), two kinds: i.i.d. errors average out (status ok, the CI
+    widens), a slowly varying misfit along the path biases the fit (status lack_of_fit)."""
+    pos, bore = s_aperture
+    rng = np.random.default_rng(4)
+    iid = synth.simulate_reads(TAGS, pos, bore, rng=rng, sigma_rad=0.9)
+    est = locate(iid, fuse="none")
+    assert (est.status == "ok").all() and (est.rms_residual > 0.6).all()
+    clean = synth.simulate_reads(TAGS, pos, bore, rng=rng, sigma_rad=0.02)
+    s = np.cumsum(np.r_[0.0, np.linalg.norm(np.diff(pos, axis=0), axis=1)])   # path [m]
+    idx = np.searchsorted(np.unique(clean.t_s), clean.t_s)
+    bend = 1.3 * np.sin(2 * np.pi * s[idx] / 0.7 + 0.5 * np.arange(len(TAGS)).repeat(len(s)))
+    smooth = synth.ReadTable(clean.tag, clean.antenna, clean.t_s,
+                             (clean.phase_rad + bend) % (2 * np.pi), clean.freq_hz,
+                             clean.antenna_pos_m, clean.boresight)
+    est2 = locate(smooth, fuse="none")
+    big = est2.rms_residual > 0.6
+    assert big.any() and (est2.status[big] == "lack_of_fit").all()
+    assert not est2.reliable[big].any()

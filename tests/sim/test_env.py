@@ -1,0 +1,137 @@
+"""The gymnasium environment: checker, determinism, vectorisation, reward sign, contracts."""
+
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import sim  # noqa: F401  (registers relock/Warehouse-v0 and relock/Lab-v0)
+from sim.envs import ENV_SPECS
+from sim.envs.relock_env import EnvError, RelockEnv
+
+LAB = ENV_SPECS["relock/Lab-v0"]
+
+
+def _lab(**kw):
+    return RelockEnv(**{**LAB, **kw})
+
+
+def test_import_sim_is_cheap_and_registers_envs():
+    code = ("import sys, sim, gymnasium; from gymnasium.envs.registration import registry; "
+            "assert 'relock/Warehouse-v0' in registry and 'relock/Lab-v0' in registry; "
+            "assert 'mujoco' not in sys.modules and 'sim.envs.relock_env' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_check_env_passes():
+    env = _lab(time_budget_s=3.0)
+    check_env(env, skip_render_check=True)
+
+
+def test_seeded_runs_are_identical():
+    actions = np.array([[1.0, 0.4]] * 6, np.float32)
+
+    def run(seed):
+        env = _lab(time_budget_s=6.0)
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        rews = []
+        for a in actions:
+            obs, r, term, trunc, info = env.step(a)
+            out.append(obs)
+            rews.append(r)
+        return np.array(out), np.array(rews), info, env.tracker.pos_m.copy()
+
+    o1, r1, i1, p1 = run(7)
+    o2, r2, i2, p2 = run(7)
+    np.testing.assert_array_equal(o1, o2)
+    np.testing.assert_array_equal(r1, r2)
+    np.testing.assert_array_equal(p1, p2)
+    assert i1["reads_total"] == i2["reads_total"] > 0
+    o3, _, i3, _ = run(8)
+    assert i3["reads_total"] != i1["reads_total"] or not np.array_equal(o1, o3)
+
+
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_works(mode):
+    envs = gym.make_vec("relock/Lab-v0", num_envs=2, vectorization_mode=mode, time_budget_s=3.0)
+    try:
+        obs, info = envs.reset(seed=[1, 2])
+        assert obs.shape == (2,) + envs.single_observation_space.shape
+        act = np.tile([[1.0, 0.0]], (2, 1)).astype(np.float32)
+        for _ in range(4):  # runs past one episode (3 steps): autoreset
+            obs, rew, term, trunc, info = envs.step(act)
+            assert obs.shape[0] == 2 and rew.shape == (2,)
+            assert envs.single_observation_space.contains(obs[0].astype(np.float32))
+    finally:
+        envs.close()
+
+
+def test_curved_drive_past_tags_beats_standing_still():
+    from sim.policies import run_episode
+    from sim.policies.scripted import Straight, VRoute
+
+    class Still(Straight):
+        def act(self, obs, info):
+            return np.array([-1.0, 0.0], np.float32)
+
+    # the V passes the banner (x = 4 m) 1.5 m → ~0.7 m → 1.5 m away, the single antenna facing it
+    opts = {**LAB, "time_budget_s": 40.0, "start_pose": (3.0, 2.0, 0.0)}
+    still = run_episode(RelockEnv(**opts), Still(), seed=3)
+    curve = run_episode(RelockEnv(**opts), VRoute(), seed=3)
+    assert still.distance_m == 0.0 and still.n_reliable == 0
+    assert curve.collisions == 0 and curve.distance_m == pytest.approx(2.0, rel=0.02)
+    assert curve.n_reliable >= 10 > still.n_reliable
+    assert curve.episode_return > still.episode_return + 10.0
+
+
+def test_collision_terminates_with_penalty():
+    # facing the room's west wall 0.5 m away: the first metre of driving hits it
+    env = RelockEnv(scenario="single_v", start_pose=(0.6, 1.0, 180.0), time_budget_s=10.0,
+                    max_speed_mps=0.5)
+    env.reset(seed=0)
+    _, r, term, trunc, info = env.step(np.array([1.0, 0.0], np.float32))
+    assert term and not trunc and info["collided"]
+    assert r <= -env.cfg.reward.collision + 1e-6
+    assert env.footprint.clearance_m(info["pose_gt"][None, :2])[0] >= 0.0
+
+
+def test_spaces_and_bad_options():
+    env = _lab(time_budget_s=2.0)
+    assert env.action_space.shape == (2,) and env.observation_space.shape[0] == 6 + 32 + 24 + 3
+    assert env.command(np.array([-1.0, 0.0])) == (0.0, 0.0)
+    v, w = env.command(np.array([5.0, -5.0]))  # clipped
+    assert v == pytest.approx(env.cfg.max_speed_mps) and w == pytest.approx(-env.cfg.max_turn_rad_s)
+    with pytest.raises(EnvError, match="fidelity"):
+        RelockEnv(fidelity="slow")
+    with pytest.raises(EnvError, match="antennas"):
+        RelockEnv(antennas=("9",))
+    with pytest.raises(EnvError, match="step\\(\\) before reset"):
+        env.step(np.zeros(2, np.float32))
+
+
+def test_full_fidelity_runs_with_slam_poses():
+    env = _lab(fidelity="full", time_budget_s=3.0)
+    obs, info = env.reset(seed=0)
+    for _ in range(3):
+        obs, r, term, trunc, info = env.step(np.array([1.0, 0.3], np.float32))
+    assert trunc and env.observation_space.contains(obs)
+    # the estimate comes from lidar odometry, the truth from physics: close, not identical
+    err = np.hypot(*(info["pose_est"][:2] - info["pose_gt"][:2]))
+    assert err < 0.05 and info["distance_m"] > 0.1
+
+
+@pytest.mark.filterwarnings("ignore:.*different from the unwrapped")
+def test_route_primitives_wrapper():
+    from sim.envs.primitives import RoutePrimitives
+
+    env = RoutePrimitives(_lab(time_budget_s=4.0), turn=0.5)
+    check_env(env, skip_render_check=True)
+    env.reset(seed=0)
+    assert env.action(0).tolist() == [1.0, 0.0] and env.action(4).tolist() == [-1.0, 0.0]
+    assert [float(env.action(3)[1]) for _ in range(3)] == [0.5, -0.5, 0.5]
+    with pytest.raises(ValueError, match="route primitive"):
+        env.action(9)

@@ -1,0 +1,73 @@
+"""Incremental Phase ReLock of the env: exact recovery, warm updates agree with a batch solve."""
+
+import numpy as np
+
+import relock
+from relock import synth
+from sim.envs.tracker import ReliabilityTracker
+
+
+def _reads(rng: np.random.Generator, sigma_rad: float):
+    tags = np.array([[1.0, 1.2, 1.4], [2.0, 1.0, 0.4], [1.5, 1.5, 1.0]])
+    base, head = synth.s_path(600, length_m=3.0, amplitude_m=0.4, periods=1.0)
+    t = np.arange(base.shape[0]) * 0.05
+    parts = []
+    for aid, (z, el) in {"1": (0.6, 30.0), "2": (1.5, -15.0)}.items():
+        a, b = synth.mount(base, head, np.array([0.0, 0.05, z]), synth.tilted_boresight(el))
+        parts.append(synth.simulate_reads(tags, a, b, rng=rng, sigma_rad=sigma_rad, t_s=t,
+                                          antenna_id=aid, tag_ids=["A", "B", "C"],
+                                          fov_deg=80.0))
+    return tags, synth.sort_by_time(synth.concat(parts))
+
+
+def _feed(tr: ReliabilityTracker, table, upto_s: float, from_s: float) -> None:
+    m = (table.t_s >= from_s) & (table.t_s < upto_s)
+    tr.add_reads(table.tag[m], table.antenna[m], table.t_s[m], table.phase_rad[m],
+                 table.freq_hz[m], table.antenna_pos_m[m], table.boresight[m])
+
+
+def test_incremental_recovers_noise_free_tags_exactly():
+    tags, table = _reads(np.random.default_rng(1), sigma_rad=1e-4)
+    tr = ReliabilityTracker(["A", "B", "C"], ["1", "2"], ci_threshold_m=0.05, resolve_growth=0.0,
+                            freeze_reliable=False)
+    edges = [0.0, 10.0, 20.0, 30.0]
+    for a, b in zip(edges[:-1], edges[1:]):
+        _feed(tr, table, b, a)
+        tr.update()
+    assert tr.solves == 9  # every tag solved at each of the three updates (cold, then warm)
+    np.testing.assert_allclose(tr.pos_m, tags, atol=1e-3)
+    assert tr.reliable.all()
+    assert np.all(tr.ci_m < 0.01)
+
+
+def test_warm_update_matches_batch_locate():
+    tags, table = _reads(np.random.default_rng(2), sigma_rad=0.05)
+    tr = ReliabilityTracker(["A", "B", "C"], ["1", "2"], ci_threshold_m=0.5, resolve_growth=0.0,
+                            freeze_reliable=False, max_iter=60)
+    _feed(tr, table, 15.0, 0.0)
+    tr.update()
+    _feed(tr, table, 31.0, 15.0)
+    tr.update()
+    est = relock.locate(table, fuse="joint", ci_threshold_m=0.5)
+    f = est.antenna == "fused"
+    order = np.argsort(est.tag[f])
+    batch = np.column_stack([est.x[f], est.y[f], est.z[f]])[order]
+    np.testing.assert_allclose(tr.pos_m, batch, atol=2e-3)
+    ci_b = np.column_stack([est.ci_x[f], est.ci_y[f], est.ci_z[f]])[order]
+    np.testing.assert_allclose(tr.ci_m, ci_b, rtol=0.05)
+    np.testing.assert_allclose(tr.pos_m, tags, atol=0.05)
+
+
+def test_unheard_tags_keep_the_prior_and_frozen_tags_are_not_resolved():
+    tags, table = _reads(np.random.default_rng(3), sigma_rad=1e-3)
+    tr = ReliabilityTracker(["A", "B", "C", "Z"], ["1", "2"], ci_threshold_m=0.05,
+                            prior_std_m=2.0)
+    _feed(tr, table, 31.0, 0.0)
+    tr.update()
+    assert not tr.heard[3] and not tr.reliable[3]
+    np.testing.assert_allclose(tr.cov_m2[3], 4.0 * np.eye(3))
+    u = tr.logdet_terms(0.05 / 1.96)
+    assert u[3] == 1.0 and np.all(u[:3] == 0.0)
+    n = tr.solves
+    _feed(tr, table, 31.0, 0.0)  # more reads of the reliable tags: frozen, not re-solved
+    assert tr.update().size == 0 and tr.solves == n

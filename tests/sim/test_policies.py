@@ -1,0 +1,109 @@
+"""Route policies: scripted heading references, the planner's information model, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sim.envs import ENV_SPECS
+from sim.envs.relock_env import RelockEnv
+from sim.policies import cli_main, make_policy, run_episode
+from sim.policies.planner import InfoPlanner
+from sim.policies.scripted import Lawnmower, Slalom, VRoute
+
+LAB = ENV_SPECS["relock/Lab-v0"]
+
+
+def _setup(policy, path_m):
+    policy.path_m = path_m
+    policy.setup()
+    return policy
+
+
+def test_v_turns_once_by_the_swing_angle():
+    p = _setup(VRoute(width_m=1.0), path_m=6.0)
+    assert p.alpha == pytest.approx(np.arcsin(1.0 / 3.0))
+    assert p.psi_ref(1.0) == pytest.approx(p.alpha) and p.psi_ref(4.0) == pytest.approx(-p.alpha)
+
+
+def test_lawnmower_alternates_half_turns_to_the_left():
+    p = _setup(Lawnmower(leg_m=2.0, spacing_m=0.6), path_m=10.0)
+    assert p.spacing == 0.6
+    turn = np.pi * 0.3
+    assert p.psi_ref(1.0) == 0.0
+    assert p.psi_ref(2.0 + turn / 2) == pytest.approx(np.pi / 2)  # left (CCW) half-turn
+    assert p.psi_ref(2.0 + turn + 1.0) == pytest.approx(np.pi)
+    assert p.psi_ref(2 * (2.0 + turn) - turn / 2) == pytest.approx(np.pi / 2)  # right (CW)
+    assert p.psi_ref(2 * (2.0 + turn) + 0.5) == pytest.approx(0.0)
+
+
+def test_slalom_lateral_amplitude():
+    p = _setup(Slalom(width_m=0.6, turns=4), path_m=6.0)
+    s = np.linspace(0.0, 6.0, 6001)
+    y = np.cumsum(np.sin([p.psi_ref(x) for x in s])) * (s[1] - s[0])
+    assert np.ptp(y) == pytest.approx(0.6, rel=0.05)  # peak-to-peak swing = width
+    signs = np.sign([p.psi_ref(x) for x in s])
+    assert np.count_nonzero(np.diff(signs[signs != 0])) == 4  # four direction changes
+
+
+def test_v_policy_drives_the_swing_in_the_env():
+    env = RelockEnv(**{**LAB, "time_budget_s": 20.0, "max_speed_mps": 0.1})
+    pol = VRoute(width_m=0.4)
+    obs, info = env.reset(seed=0)
+    pol.reset(env, info)
+    ys = []
+    for _ in range(20):
+        obs, _, term, trunc, info = env.step(pol.act(obs, info))
+        ys.append(info["pose_gt"][1] - env.pose0[1])
+    assert trunc and not info["collided"]
+    assert info["distance_m"] == pytest.approx(2.0, rel=0.02)
+    assert max(ys) == pytest.approx(0.4, abs=0.06)  # the apex, half-way
+    assert int(np.argmax(ys)) in (9, 10, 11)
+    assert abs(ys[-1]) < 0.08  # back on the start line at the end
+
+
+def test_straight_aperture_information_is_rank_deficient_a_turn_fixes_it():
+    planner = InfoPlanner(sigma_rad=0.1)
+    planner.k_rad_m = 36.0
+    tag = np.array([[1.5, 1.0, 1.6]])  # above the aperture plane (z = 1 m)
+    x = np.linspace(0.0, 3.0, 200)
+
+    def info(pos):
+        J = planner.k_rad_m * (tag - pos) / np.linalg.norm(tag - pos, axis=1, keepdims=True)
+        return planner._schur(J, np.zeros(len(pos), int), np.zeros(1, int), 1,
+                              np.ones(len(pos)))[0]
+
+    straight = np.column_stack([x, np.zeros_like(x), np.full_like(x, 1.0)])
+    bent = straight.copy()
+    bent[100:, 1] = (x[100:] - x[100]) * 0.6  # a turn half-way
+    ev_s = np.linalg.eigvalsh(info(straight))
+    ev_b = np.linalg.eigvalsh(info(bent))
+    assert ev_s[0] / ev_s[2] < 1e-9  # the circle about the path is unobservable
+    assert ev_b[0] / ev_b[2] > 1e-4
+
+
+def test_planner_beats_straight_on_the_lab_replica():
+    env = RelockEnv(**{**LAB, "time_budget_s": 30.0})
+    straight = run_episode(env, make_policy("straight"), seed=11)
+    planner = run_episode(env, make_policy("planner"), seed=11)
+    assert planner.collisions == 0
+    assert planner.n_reliable > straight.n_reliable
+
+
+def test_cli_writes_the_comparison(tmp_path, capsys):
+    rc = cli_main(["--scenario", "lab", "--seeds", "5", "--budget", "3",
+                   "--policies", "straight,planner", "--out", str(tmp_path)])
+    assert rc == 0
+    data = json.loads((tmp_path / "policies.json").read_text())
+    assert [e["policy"] for e in data["episodes"]] == ["straight", "planner"]
+    assert all(e["time_s"] == 3.0 for e in data["episodes"])
+    assert "reliable" in (tmp_path / "policies.txt").read_text()
+    assert "planner" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv", [["--policies", "teleport"], ["--seeds", "x"],
+                                  ["--policies", "ppo:/nonexistent/policy.zip"]])
+def test_cli_bad_input_is_one_line_exit_2(argv, capsys):
+    assert cli_main(["--scenario", "lab", "--budget", "2", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("testbed policies:") and "\n" not in err

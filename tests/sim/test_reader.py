@@ -1,0 +1,156 @@
+"""Reader: determinism, chunking, faults, frequency plans, errors, file round trip."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from scenarios.reader import FCC_CHANNELS_HZ, ReaderConfig
+from sim.radio.scenes import frame_from_axes, lab_scene, make_world, static_poses
+from sim.reader import RawReads, Reader, ReaderError, read_raw_reads, to_read_table, write_raw_reads
+
+
+@pytest.fixture(scope="module")
+def lab():
+    world, poses, _ = lab_scene(np.random.default_rng(0), n_tags=40)
+    return world, poses
+
+
+def _fields_equal(a: RawReads, b: RawReads):
+    for f in ("t_s", "tag", "antenna", "phase_rad", "rssi_dbm", "channel", "freq_hz"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_same_seed_same_reads_and_chunking_does_not_matter(lab):
+    world, poses = lab
+    cfg = ReaderConfig()
+    r1 = Reader(world, cfg, np.random.default_rng(11)).advance(6.0, poses)
+    r2 = Reader(world, cfg, np.random.default_rng(11))
+    parts = [r2.advance(t, poses) for t in (0.9, 2.5, 2.5, 6.0)]
+    _fields_equal(r1, RawReads.concat(parts))
+    assert len(r1) > 500 and np.all(np.diff(r1.t_s) > 0)
+    r3 = Reader(world, cfg, np.random.default_rng(12)).advance(6.0, poses)
+    assert len(r3) != len(r1) or not np.array_equal(r3.phase_rad, r1.phase_rad)
+
+
+def test_antenna_multiplexing_and_upper_antennas_miss_low_tags(lab):
+    world, poses = lab
+    reads = Reader(world, ReaderConfig(antenna_dwell_s=0.5), np.random.default_rng(1)).advance(
+        20.0, poses
+    )
+    # A read is stamped at the end of its slot; a slot opened before the switch may end after it.
+    ids = np.array(["1", "2", "3", "4"])
+    now = ids[np.floor(reads.t_s / 0.5).astype(int) % 4]
+    before = ids[np.floor((reads.t_s - 0.005) / 0.5).astype(int) % 4]
+    assert np.all((reads.antenna == now) | (reads.antenna == before))
+    assert np.mean(reads.antenna == now) > 0.98
+    z = world.data.site_xpos[np.asarray(world.tag_site_ids)][:, 2]
+    tag_z = dict(zip(world.tag_ids, z))
+    zr = np.array([tag_z[t] for t in reads.tag])
+    low, high = zr < 0.6, zr > 1.5
+    share = lambda m: np.mean(reads.antenna[m] == "1") / np.mean(reads.antenna[m] == "4")  # noqa: E731
+    assert share(low) > 1.5 * share(high)  # the low antenna sees relatively more of the low tags
+
+
+def test_dead_antenna_window_and_read_loss(lab):
+    world, poses = lab
+    dead = SimpleNamespace(antenna="2", t_start_s=1.0, t_end_s=4.0)
+    faults = SimpleNamespace(reads_lost_fraction=0.3, antenna_dead=[dead])
+    base = Reader(world, ReaderConfig(), np.random.default_rng(5)).advance(8.0, poses)
+    rd = Reader(world, ReaderConfig(), np.random.default_rng(5), faults=faults)
+    reads = rd.advance(8.0, poses)
+    assert rd.faults_source == "scenario"
+    in_win = (reads.t_s >= 1.0) & (reads.t_s < 4.0)
+    assert not np.any(in_win & (reads.antenna == "2"))
+    assert np.any(~in_win & (reads.antenna == "2"))
+    # Outside the window, about 30 % of the reads are lost.
+    keep = lambda r: ((r.t_s < 1.0) | (r.t_s >= 4.0)) | (r.antenna != "2")  # noqa: E731
+    ratio = keep(reads).sum() / keep(base).sum()
+    assert 0.6 < ratio < 0.8
+    # The same fault from the reader's own config section.
+    cfg = ReaderConfig(faults={"dead_antennas": [{"antenna": "2", "start_s": 1.0, "end_s": 4.0}]})
+    r_cfg = Reader(world, cfg, np.random.default_rng(5))
+    assert r_cfg.faults_source == "reader"
+    reads2 = r_cfg.advance(8.0, poses)
+    assert not np.any((reads2.t_s >= 1.0) & (reads2.t_s < 4.0) & (reads2.antenna == "2"))
+
+
+def test_fcc_hopping_reports_plan_channels(lab):
+    world, poses = lab
+    cfg = ReaderConfig(region="fcc", hop_dwell_s=0.1)
+    reads = Reader(world, cfg, np.random.default_rng(2)).advance(6.0, poses)
+    assert np.unique(reads.channel).size > 20
+    np.testing.assert_array_equal(reads.freq_hz, np.asarray(FCC_CHANNELS_HZ)[reads.channel])
+
+
+def test_pi_flips_shift_phase_by_pi():
+    tags = [("a", [0.0, 2.0, 1.0], [1.0, 0.0, 0.0])]
+    world = make_world(tags=tags, n_antennas=1)
+    poses = static_poses(np.array([[0.0, 0.0, 1.0]]), frame_from_axes([1, 0, 0], [0, 1, 0])[None])
+    cfg = ReaderConfig(phase_noise_std_rad=0.0, pi_flip_prob=0.5)
+    reads = Reader(world, cfg, np.random.default_rng(0)).advance(2.0, poses)
+    d = np.angle(np.exp(1j * (reads.phase_rad - reads.phase_rad[0])))
+    near0, nearpi = np.abs(d) < 1e-3, np.abs(np.abs(d) - np.pi) < 1e-3
+    assert np.all(near0 | nearpi) and 0.3 < nearpi.mean() < 0.7
+
+
+def test_bad_config_errors_are_one_line(lab):
+    world, _ = lab
+    with pytest.raises(ReaderError) as e:
+        Reader(world, ReaderConfig(antenna_sequence=("1", "9")), np.random.default_rng(0))
+    assert "antenna_sequence" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(ValidationError, match="tx_power_dbm"):
+        ReaderConfig(tx_power_dbm=45.0)
+    with pytest.raises(ValidationError, match="etsi_channels"):
+        ReaderConfig(etsi_channels=(7,))
+    with pytest.raises(ValidationError, match="extra"):
+        ReaderConfig(txpower=30)
+    with pytest.raises(ValidationError):
+        ReaderConfig(region="fcc", hop_dwell_s=1.0)
+
+
+def test_raw_reads_csv_round_trip(tmp_path, lab):
+    world, poses = lab
+    reads = Reader(world, ReaderConfig(), np.random.default_rng(3)).advance(2.0, poses)
+    path = tmp_path / "reads.csv"
+    write_raw_reads(path, reads)
+    assert path.read_text().splitlines()[0] == "t,tag,antenna,phase,rssi_dbm,channel,frequency"
+    _fields_equal(read_raw_reads(path), reads)
+    assert list(tmp_path.iterdir()) == [path]  # atomic: no temp file left
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,tag\n1,a\n")
+    with pytest.raises(ReaderError, match="header"):
+        read_raw_reads(bad)
+
+
+def test_to_read_table_uses_poses_at_read_times(lab):
+    pytest.importorskip("relock.io")
+    world, poses = lab
+    reads = Reader(world, ReaderConfig(), np.random.default_rng(4)).advance(3.0, poses)
+    table = to_read_table(reads, poses)
+    pos, R = poses(reads.t_s)
+    col = reads.antenna.astype(int) - 1
+    idx = np.arange(len(reads))
+    np.testing.assert_allclose(table.antenna_pos_m, pos[idx, col])
+    np.testing.assert_allclose(table.boresight, R[idx, col, :, 2])
+    np.testing.assert_array_equal(table.phase_rad, reads.phase_rad)
+
+
+def test_tags_enter_and_leave_the_field_as_the_antenna_passes():
+    tags = [("a", [0.0, 1.0, 1.0], [1.0, 0.0, 0.0]), ("b", [60.0, 1.0, 1.0], [1.0, 0.0, 0.0])]
+    world = make_world(tags=tags, n_antennas=1)
+    R = frame_from_axes([1, 0, 0], [0, 1, 0])
+
+    def poses(t_s):
+        t = np.asarray(t_s, float)
+        pos = np.stack([-60.0 + 4.0 * t, np.zeros_like(t), np.ones_like(t)], axis=1)[:, None]
+        return pos, np.broadcast_to(R, (t.size, 1, 3, 3)).copy()
+
+    reader = Reader(world, ReaderConfig(), np.random.default_rng(0))
+    reads = reader.advance(40.0, poses)
+    for tag, x_tag in (("a", 0.0), ("b", 60.0)):
+        x = poses(reads.t_s[reads.tag == tag])[0][:, 0, 0]
+        assert x.size > 100
+        d = np.hypot(x - x_tag, 1.0)
+        assert d.max() < 25.0 and d.min() < 2.0  # read only while within range
