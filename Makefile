@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench
+.PHONY: run test bench regress
 $(STAMP): pyproject.toml
 	bash .ci/bootstrap $(VENV)
 	touch $(STAMP)
@@ -20,3 +20,6 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
+
+regress: $(STAMP)
+	$(BIN)/testbed regress --no-progress

@@ -3,10 +3,12 @@
 450 tags x 200 reads on a curved (S) path, Gaussian phase noise 0.1 rad, one core. Prints
 amortised ms per tag for: the batched solver (initial point, LM, half-space check,
 refinement, covariance) and, separately, the whole ``locate`` (with unwrapping and table
-assembly); a per-tag ``scipy.optimize.least_squares`` loop on the same unwrapped data, from
-the same initial points; the grid baseline (wrapped cost, on a subset of tags, box +-0.3 m
-around the truth: favourable to the grid). Then the ratios and the largest position
-difference between batched and scipy estimates.
+assembly); per-tag ``scipy.optimize.least_squares`` loops on the same unwrapped data, from
+the same initial points, analytic Jacobian: method "lm" (MINPACK, the headline baseline:
+the faster of the two) and scipy's default "trf" (same tolerances); the grid baseline
+(wrapped cost, on a subset of tags, box +-0.3 m around the truth: favourable to the grid).
+Then the ratios and the largest position
+difference between batched and scipy estimates. CPU (process) times decide the targets.
 
     .venv/bin/python benchmarks/relock_speed.py [--tags 450] [--reads 200] [--grid-tags 8]
 """
@@ -45,8 +47,9 @@ def _best_of(fn, repeat: int, name: str = "") -> tuple[float, float, object]:
     return min(times), float(np.median(times)), out
 
 
-def _scipy_loop(probs: core.ProblemSet, p0: np.ndarray) -> np.ndarray:
-    """One least_squares (LM, analytic Jacobian) per problem, same data and start."""
+def _scipy_loop(probs: core.ProblemSet, p0: np.ndarray, method: str = "lm") -> np.ndarray:
+    """One least_squares (analytic Jacobian; ``method`` "lm" = MINPACK, "trf" = scipy's
+    default) per problem, same data, start and tolerances."""
     g = probs.pseg[probs.seg]
     out = np.empty((probs.G, 3))
     bounds = np.searchsorted(g, np.arange(probs.G + 1))
@@ -68,7 +71,7 @@ def _scipy_loop(probs: core.ProblemSet, p0: np.ndarray) -> np.ndarray:
             d = np.linalg.norm(diff, axis=1)
             return np.concatenate([diff * (k / d)[:, None], onehot], axis=1)
 
-        r = least_squares(res, np.concatenate([p0[i], c0]), jac=jac, method="lm",
+        r = least_squares(res, np.concatenate([p0[i], c0]), jac=jac, method=method,
                           xtol=1e-12, ftol=1e-12)
         out[i] = r.x[:3]
     return out
@@ -102,6 +105,7 @@ def main() -> None:
     t_lm, t_lm_med, lm = _best_of(lambda: lm_solve(used.pseg, used.seg, used.pos, used.k,
                                                    used.y, p0), a.repeat, "lm")
     t_scipy, _, p_scipy = _best_of(lambda: _scipy_loop(used, p0), 1, "scipy")
+    t_trf, _, p_trf = _best_of(lambda: _scipy_loop(used, p0, "trf"), 1, "trf")
 
     # grid baseline on a few tags
     n_g = min(a.grid_tags, T)
@@ -133,6 +137,9 @@ def main() -> None:
           f"total {t_loc * 1e3:7.1f} ms   (+ unwrap + table)")
     print(f"  scipy LM per tag     {t_scipy * ms:8.4f} ms/tag            "
           f"total {t_scipy * 1e3:7.1f} ms   (least_squares 'lm', analytic Jacobian)")
+    print(f"  scipy TRF per tag    {t_trf * ms:8.4f} ms/tag            "
+          f"total {t_trf * 1e3:7.1f} ms   (least_squares 'trf' = scipy's default method, "
+          f"analytic Jacobian, same xtol = ftol = 1e-12 as the LM loop)")
     print(f"  grid ML ({n_g} tags)     {t_grid / n_g * 1e3:8.1f} ms/tag            "
           f"2 cm grid in a 0.6 m box around the truth + 2 mm refinement")
     print(f"  ratio scipy / batched LM     : {t_scipy / t_lm:7.1f}x   "
@@ -149,15 +156,22 @@ def main() -> None:
           f"{e_b.max() * 100:.2f}; scipy mean {e_s.mean() * 100:.2f} / max "
           f"{e_s.max() * 100:.2f}; grid ({n_g} tags) mean {e_g.mean() * 100:.2f} vs solver "
           f"on them {e_b[:n_g].mean() * 100:.2f}")
+    diff_trf = np.linalg.norm(p_batch - p_trf, axis=1)
+    print(f"  max |batched solver - scipy TRF| position: {diff_trf.max() * 1e3:.2e} mm; "
+          f"tags > 1 mm apart: {int((diff_trf > 1e-3).sum())}/{T}")
     c = {k: v * ms for k, v in CPU_S.items()}
     print(f"  CPU (process) time, ms/tag: batched LM {c['lm']:.4f}, solver {c['solver']:.4f}, "
-          f"locate {c['locate']:.4f}, scipy {c['scipy']:.4f}")
-    print(f"  CPU ratios: scipy / batched LM {c['scipy'] / c['lm']:.1f}x, scipy / solver "
-          f"{c['scipy'] / c['solver']:.1f}x, scipy / locate {c['scipy'] / c['locate']:.1f}x")
-    # targets on CPU time (one core; wall time on a shared machine includes waiting)
+          f"locate {c['locate']:.4f}, scipy LM {c['scipy']:.4f}, scipy TRF {c['trf']:.4f}")
+    print(f"  CPU ratios: scipy LM / batched LM {c['scipy'] / c['lm']:.1f}x, scipy LM / solver "
+          f"{c['scipy'] / c['solver']:.1f}x, scipy LM / locate {c['scipy'] / c['locate']:.1f}x")
+    print(f"  CPU ratios: scipy TRF / batched LM {c['trf'] / c['lm']:.1f}x, scipy TRF / solver "
+          f"{c['trf'] / c['solver']:.1f}x, scipy TRF / locate {c['trf'] / c['locate']:.1f}x")
+    # targets on CPU time (one core; wall time on a shared machine includes waiting); the
+    # headline baseline is the MINPACK 'lm' loop, the faster of the two scipy loops
     ok = (c["solver"] <= 0.05, c["scipy"] / c["solver"] >= 30, diff.max() <= 1e-3)
     print(f"  targets (CPU): solver <= 0.05 ms/tag {'met' if ok[0] else 'NOT met'}; >= 30x "
-          f"scipy {'met' if ok[1] else 'NOT met'}; within 1 mm of scipy "
+          f"scipy LM {'met' if ok[1] else 'NOT met'} ({c['scipy'] / c['solver']:.1f}x; vs "
+          f"TRF {c['trf'] / c['solver']:.1f}x); within 1 mm of scipy LM "
           f"{'met' if ok[2] else 'NOT met'}  (load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} cores)")
     del est

@@ -118,10 +118,15 @@ def _initial(probs: ProblemSet, cfg: SolverConfig):
     """
     g = probs.pseg[probs.seg]
     G = probs.G
-    n = np.maximum(np.bincount(g, minlength=G), 1)[:, None]
-    PB = np.ascontiguousarray(np.concatenate([probs.pos, probs.bore], axis=1).T)   # (6, M)
-    mean6 = np.stack([np.bincount(g, PB[j], G) for j in range(6)], 1) / n
-    a_mean, b_mean = mean6[:, :3], mean6[:, 3:].copy()
+    cnt_g = np.bincount(g, minlength=G)
+    n = np.maximum(cnt_g, 1)[:, None]
+    if g.size and cnt_g.min() > 0 and not np.any(g[1:] < g[:-1]):   # grouped: contiguous sums
+        st = np.concatenate([[0], np.cumsum(cnt_g)[:-1]])
+        a_mean = np.add.reduceat(probs.pos, st, axis=0) / n
+        b_mean = np.add.reduceat(probs.bore, st, axis=0) / n
+    else:
+        a_mean = np.stack([np.bincount(g, probs.pos[:, j], G) for j in range(3)], 1) / n
+        b_mean = np.stack([np.bincount(g, probs.bore[:, j], G) for j in range(3)], 1) / n
     b_mean /= np.maximum(np.linalg.norm(b_mean, axis=1, keepdims=True), 1e-12)
     elev = np.arcsin(np.clip(b_mean[:, 2], -1, 1))
     horizontal = np.abs(elev) < np.deg2rad(cfg.horizontal_tol_deg)
@@ -148,11 +153,14 @@ def _initial(probs: ProblemSet, cfg: SolverConfig):
         in_big = np.zeros(S, bool)
         in_big[big] = True
         sel = in_big[probs.seg]
-        da = probs.pos[sel] - probs.pos[imin[probs.seg[sel]]]
-        u = np.einsum("ij,ij->i", da, da)
-        v = probs.y[sel] - ymin[probs.seg[sel]]
-        w = u < 0.25
-        sg = probs.seg[sel]
+        sg = probs.seg
+        pmin = probs.pos[imin]                                   # (S, 3) closest approach
+        u = np.zeros(sg.size)
+        for j in range(3):                                       # 1-D passes, all reads
+            dj = probs.pos[:, j] - pmin[sg, j]
+            u += dj * dj
+        v = probs.y - ymin[sg]
+        w = sel & (u < 0.25)
         suv = np.bincount(sg, np.where(w, u * v, 0.0), S)[big]
         suu = np.bincount(sg, np.where(w, u * u, 0.0), S)[big]
         with np.errstate(all="ignore"):
@@ -259,8 +267,10 @@ def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | No
     n_reads = np.bincount(gr, minlength=G)
     # a patch antenna reads from the side its boresight faces: an estimate behind the
     # antenna plane for most of its reads is a wrong branch of the cost, not a location
-    v = res.p[gr] - probs.pos
-    front = np.einsum("ij,ij->i", v, probs.bore) > 0
+    vb = np.zeros(gr.size)
+    for j in range(3):                       # 1-D passes: (p - a) . boresight
+        vb += (res.p[:, j][gr] - probs.pos[:, j]) * probs.bore[:, j]
+    front = vb > 0
     with np.errstate(invalid="ignore"):
         behind = np.bincount(gr, front, G) / np.maximum(n_reads, 1) < 0.5
     assumed = horizontal & hs & (cfg.horizontal_side is None)

@@ -6,10 +6,13 @@ one segment s(i) of one problem g(i):
     r_i = k_i * |p_g - a_i| + c_s - y_i            [rad]
 
 The normal equations are reduced by the Schur complement over the offsets (their block is
-diagonal), so each LM step solves one 3x3 system per problem; all sums are ``np.bincount``
-over reads, with no Python loop over problems. Least-squares and covariance follow
-"Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with a Single
-Antenna" (eqs. 5, 8, 10): C = sigma^2 (J^T J)^-1, sigma^2 = sum r^2 / (N - P).
+diagonal), so each LM step solves one 3x3 system per problem; all sums are contiguous
+reductions over reads, with no Python loop over problems. Fast path (``_Pad``): when read
+counts are near-equal and problems have <= ``PAD_MAX_SEGMENTS`` segments, reads are padded
+to (problems, N) rows, the offsets are projected out exactly for each trial position and
+every sum comes from one small batched Gram product per iteration. Least-squares and
+covariance follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
+Tags with a Single Antenna" (eqs. 5, 8, 10): C = sigma^2 (J^T J)^-1, sigma^2 = sum r^2 / (N - P).
 """
 
 from __future__ import annotations
@@ -88,8 +91,11 @@ def _eval(p: np.ndarray, c: np.ndarray, g: np.ndarray, seg: np.ndarray, pos: np.
 def _resid(p: np.ndarray, c: np.ndarray, g: np.ndarray, seg: np.ndarray, pos: np.ndarray,
            k: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Residuals (M,) only (no Jacobian) [rad]."""
-    diff = p[g] - pos
-    return k * np.maximum(np.sqrt(np.einsum("ij,ij->i", diff, diff)), 1e-12) + c[seg] - y
+    d2 = np.zeros(g.size)
+    for j in range(3):                      # 1-D passes (no (M, 3) temporaries)
+        dj = p[:, j][g] - pos[:, j]
+        d2 += dj * dj
+    return k * np.maximum(np.sqrt(d2), 1e-12) + c[seg] - y
 
 
 def _reduced(A6: np.ndarray, B: np.ndarray, Dn: np.ndarray, pseg: np.ndarray, G: int,
@@ -235,20 +241,32 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     seg_start = np.concatenate([[0], np.cumsum(seg_cnt)[:-1]]).astype(np.intp)
     prob_scnt = np.bincount(pseg, minlength=G)
     prob_sstart = np.concatenate([[0], np.cumsum(prob_scnt)[:-1]]).astype(np.intp)
-    pos_t = np.ascontiguousarray(np.asarray(pos, np.float64).T)
+    pos = np.asarray(pos, np.float64)
     k = np.asarray(k, np.float64)
     y = np.asarray(y, np.float64)
     p_acc = np.array(p0, dtype=np.float64)
-    if c0 is None:
-        rep = np.repeat(p_acc.T, np.bincount(pseg[seg], minlength=G), axis=1) - pos_t
-        d0 = np.sqrt(np.einsum("ij,ij->j", rep, rep))
-        c_acc = np.bincount(seg, y - k * d0, S) / np.maximum(seg_cnt, 1)
+    run = np.ones(G, bool) if active is None else np.asarray(active, bool)
+    run = run & (prob_scnt > 0)
+    zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)
+    prob_rcnt = np.bincount(pseg, weights=seg_cnt, minlength=G).astype(np.int64)
+    fast = zb is None and bool(run.any()) and _pad_eligible(prob_rcnt[run], prob_scnt[run])
+    if c0 is None and fast and run.all():
+        # every offset is re-solved exactly on the fast path; this only centres the phases
+        fr_ = seg_start[seg_cnt > 0]
+        dv = p_acc[pseg[seg_cnt > 0]] - pos[fr_]
+        c_acc = np.zeros(S)
+        c_acc[seg_cnt > 0] = y[fr_] - k[fr_] * np.sqrt((dv * dv).sum(axis=1))
+    elif c0 is None:
+        d0 = np.zeros(seg.size)
+        for j in range(3):                                 # 1-D passes over the reads
+            dj = np.repeat(p_acc[:, j], prob_rcnt) - pos[:, j]   # reads grouped by problem
+            d0 += dj * dj
+        c_acc = (np.add.reduceat(y - k * np.sqrt(d0), seg_start) if S else np.zeros(0)) \
+            / np.maximum(seg_cnt, 1)
     else:
         c_acc = np.array(c0, dtype=np.float64)
     cost_acc = np.full(G, np.inf)
     converged = np.zeros(G, bool)
-    run = np.ones(G, bool) if active is None else np.asarray(active, bool)
-    run = run & (prob_scnt > 0)
     # state carried across working-set compactions
     mu_g = np.full(G, cfg.mu0)
     nu_g = np.full(G, 2.0)
@@ -261,12 +279,18 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     pt_g = p_acc.T.copy()
     ct_g = c_acc.copy()
     fc, fu, fv, fw = frames if frames is not None else aperture_frames(pseg, seg, pos, G)
-    zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)
     if zb is not None:
         p_acc[:, 2] = np.clip(p_acc[:, 2], zb[:, 0], zb[:, 1])
         pt_g = p_acc.T.copy()
     gids = np.flatnonzero(run)
     it = 0
+    pos_t = pos if fast else np.ascontiguousarray(pos.T)
+    if fast:
+        cost_p, conv_p, it = _lm_padded(gids, p_acc, c_acc, pos, k, y, seg_start, seg_cnt,
+                                        prob_sstart, prob_scnt, (fc, fu, fv, fw), cfg)
+        cost_acc[gids] = cost_p[gids]
+        converged[gids] = conv_p[gids]
+        gids = gids[:0]
     while gids.size and it < cfg.max_iter:
         blk = _Block(gids, pseg, seg, pos_t, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt)
         sids = blk.sids
@@ -402,7 +426,7 @@ def aperture_frames(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, G: int):
     g = pseg[seg]
     n = np.bincount(g, minlength=G)
     nn = np.maximum(n, 1).astype(np.float64)
-    X = np.ascontiguousarray(np.asarray(pos, np.float64).T)              # (3, M)
+    X = np.asarray(pos, np.float64).T                                    # (3, M) view
     S = np.zeros((9, G))
     if g.size:
         if np.any(np.diff(g) < 0):
@@ -411,9 +435,14 @@ def aperture_frames(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, G: int):
         start = np.concatenate([[0], np.cumsum(n)[:-1]])[has]
         ref = np.zeros((3, G))
         ref[:, has] = X[:, start]
-        Xc = X - ref[:, g]
-        P = np.stack([Xc[0], Xc[1], Xc[2], Xc[0] * Xc[0], Xc[0] * Xc[1], Xc[0] * Xc[2],
-                      Xc[1] * Xc[1], Xc[1] * Xc[2], Xc[2] * Xc[2]])
+        P = np.empty((9, g.size))
+        for j in range(3):                                  # 1-D passes
+            np.subtract(X[j], ref[j][g], out=P[j])
+        q = 3
+        for i in range(3):
+            for j in range(i, 3):
+                np.multiply(P[i], P[j], out=P[q])
+                q += 1
         S[:, has] = np.add.reduceat(P, start, axis=1)
     else:
         ref = np.zeros((3, G))
@@ -541,11 +570,275 @@ def robust_sigma(r: np.ndarray, g: np.ndarray, G: int) -> np.ndarray:
     col = np.arange(r.size) - start[g]
     pad = np.full((G, int(cnt.max())), np.inf)
     pad[g, col] = np.abs(r)
-    pad.sort(axis=1)
-    med = pad[np.arange(G), np.maximum(cnt - 1, 0) // 2]
+    kth = np.maximum(cnt - 1, 0) // 2
+    pad.partition(np.unique(kth), axis=1)   # the medians' ranks in place (O(N), not a sort)
+    med = pad[np.arange(G), kth]
     return np.where(cnt > 0, 1.4826 * med, np.nan)
 
 
 def wrapped_offset(c: np.ndarray) -> np.ndarray:
     """Offsets wrapped to [0, 2pi)."""
     return wrap_pi(c) % (2.0 * np.pi)
+
+
+# ---------------------------------------------------------------------------------------
+# Fast path: problems with equal-ish read counts and few segments, padded to (g, N) rows.
+# Offsets are projected out exactly (variable projection: for p fixed, the best offset of a
+# segment is minus its mean of k d - y), so one evaluation is a handful of contiguous passes
+# over the reads plus one small batched Gram product; no ragged reductions.
+
+PAD_MAX_SEGMENTS = 4       # fast path only when no problem has more segments than this ...
+PAD_MAX_WASTE = 0.3        # ... and padding adds at most this fraction of reads
+RECENTRE_RAD = 0.5         # re-centre the phases on the offsets when one moved this much
+
+
+class _Pad:
+    """Problems ``gids`` padded to rows of N reads. Antenna positions X (g, 3, N) relative to
+    a per-problem reference (its first read); padding reads have X = 0, k = 0, y' = 0, so
+    they contribute nothing. Work array Z (g, 5 + Smax, N): rows [t x, t y, t z, t, u,
+    Smax one-hot segment rows] with t = k / d and u = k d - y' (y' = y - shift of the
+    segment); the Jacobian t (p - X) is never formed: its sums follow from the Gram matrix
+    of Z by a 3x4 linear map."""
+
+    def __init__(self, gids: np.ndarray, pos: np.ndarray, k: np.ndarray, y: np.ndarray,
+                 seg_start: np.ndarray, seg_cnt: np.ndarray, prob_sstart: np.ndarray,
+                 prob_scnt: np.ndarray, shift: np.ndarray):
+        """pos (M, 3) antenna positions [m]; other arrays as in ``lm_solve``."""
+        g = gids.size
+        ns = prob_scnt[gids]
+        if g == prob_scnt.size and np.all(ns > 0):
+            self.sids = np.arange(seg_cnt.size)
+            nr = seg_cnt
+            rids = np.arange(int(nr.sum()))
+        else:
+            self.sids = _ranges(prob_sstart[gids], ns)             # (s,) global segment ids
+            nr = seg_cnt[self.sids]
+            rids = _ranges(seg_start[self.sids], nr)              # (m,) global read ids
+        sst = np.concatenate([[0], np.cumsum(ns)[:-1]]).astype(np.intp)
+        rcnt = np.add.reduceat(nr, sst) if g else np.zeros(0, np.int64)
+        S = int(ns.max()) if g else 1
+        N = int(rcnt.max()) if g else 1
+        self.S, self.N = S, N
+        row = np.repeat(np.arange(g), rcnt)
+        rst = np.concatenate([[0], np.cumsum(rcnt)[:-1]])
+        col = np.arange(rids.size) - np.repeat(rst, rcnt)
+        srank = np.arange(self.sids.size) - np.repeat(sst, ns)    # rank of segment in problem
+        rrank = np.repeat(srank, nr)                               # per read
+        flat = row * N + col
+        self.ref = pos[rids[rst]].T if g else np.zeros((3, 0))    # (3, g)
+        full = rids.size == pos.shape[0]
+        self.X = np.zeros((g, 3, N))
+        flat3 = row * (3 * N) + col
+        for c in range(3):                                         # 1-D scatters (fast)
+            pc = pos[:, c] if full else pos[:, c][rids]
+            self.X.reshape(-1)[flat3 + c * N] = pc - np.repeat(self.ref[c], rcnt)
+        self.XX = np.einsum("gcn,gcn->gn", self.X, self.X)
+        self.k = np.zeros((g, N))
+        self.k.reshape(-1)[flat] = k if full else k[rids]
+        self.y = np.zeros((g, N))
+        self.y.reshape(-1)[flat] = (y if full else y[rids]) - np.repeat(shift[self.sids], nr)
+        rk = np.full((g, N), S, np.intp)                           # padding: rank S
+        rk.reshape(-1)[flat] = rrank
+        self.rk = rk
+        self.Z = np.empty((g, 5 + S, N))                           # rows 0-4: set by gram
+        for j in range(S):
+            np.equal(rk, j, out=self.Z[:, 5 + j])
+        n_s = np.zeros((g, S))
+        n_s[np.repeat(np.arange(g), ns), srank] = nr
+        self.n_s = n_s
+        self.inv_n = np.where(n_s > 0, 1.0 / np.maximum(n_s, 1.0), 0.0)   # (g, S)
+        self.sh = np.zeros((g, S))                                 # shift per (row, rank)
+        self.sh[np.repeat(np.arange(g), ns), srank] = shift[self.sids]
+        self.seg_pos = (np.repeat(np.arange(g), ns), srank)         # (s,) -> (row, rank)
+        self.d = np.empty((g, N))
+
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the rows ``keep`` (bool (g,))."""
+        sk = keep[self.seg_pos[0]]
+        self.sids = self.sids[sk]
+        rows = np.cumsum(keep) - 1
+        self.seg_pos = (rows[self.seg_pos[0][sk]], self.seg_pos[1][sk])
+        self.X, self.XX, self.k, self.y = self.X[keep], self.XX[keep], self.k[keep], self.y[keep]
+        self.Z, self.inv_n, self.d = self.Z[keep], self.inv_n[keep], self.d[keep]
+        self.rk, self.n_s, self.sh = self.rk[keep], self.n_s[keep], self.sh[keep]
+        self.ref = self.ref[:, keep]
+
+    def recentre(self, delta: np.ndarray) -> None:
+        """Add delta (g, S) [rad] to the segment shifts (y' -= delta): keeps u = k d - y'
+        near the residual, so the projected sums lose no precision to cancellation."""
+        g = delta.shape[0]
+        ext = np.zeros((g, self.S + 1))
+        ext[:, :self.S] = delta
+        idx = self.rk + (np.arange(g) * (self.S + 1))[:, None]
+        self.y -= ext.reshape(-1)[idx]
+        self.sh += delta
+
+    def gram(self, pt: np.ndarray):
+        """At positions pt (3, g): M (g, 4, 4) = Gram of [J (3 rows), u] with the offsets
+        projected out, per-segment sums of J (g, 3, S) and of u (g, S)."""
+        Z, d = self.Z, self.d
+        pc = (pt - self.ref).T                                     # (g, 3)
+        np.einsum("gcn,gc->gn", self.X, -2.0 * pc, out=d)
+        d += self.XX
+        d += (pc * pc).sum(axis=1)[:, None]
+        np.maximum(d, 1e-24, out=d)
+        np.sqrt(d, out=d)
+        t = Z[:, 3]
+        np.divide(self.k, d, out=t)
+        u = Z[:, 4]
+        np.multiply(self.k, d, out=u)
+        u -= self.y
+        np.multiply(self.X, t[:, None, :], out=Z[:, :3])
+        Gm = np.matmul(Z[:, :5], Z.transpose(0, 2, 1))            # (g, 5, 5 + S)
+        # J = t (p - X): rows J_a = p_a * t - (t X)_a
+        Jr = pc[:, :, None] * Gm[:, 3:4, :] - Gm[:, :3, :]        # (g, 3, 5 + S)
+        JJ = Jr[:, :, 3:4] * pc[:, None, :] - Jr[:, :, :3]        # (g, 3, 3)
+        F = np.empty((Gm.shape[0], 4, 4 + self.S))                 # [J; u] x [J, u, E]
+        F[:, :3, :3] = JJ
+        F[:, :3, 3:] = Jr[:, :, 4:]
+        F[:, 3, :3] = F[:, :3, 3]
+        F[:, 3, 3:] = Gm[:, 4, 4:]
+        Es = F[:, :, 4:] * self.inv_n[:, None, :]                  # (g, 4, S) / n_s
+        M = F[:, :, :4] - np.matmul(Es, F[:, :, 4:].transpose(0, 2, 1))
+        return M, F[:, :3, 4:], F[:, 3, 4:]
+
+
+def _pad_eligible(prob_rcnt: np.ndarray, prob_scnt: np.ndarray) -> bool:
+    if prob_rcnt.size == 0:
+        return False
+    return (int(prob_scnt.max()) <= PAD_MAX_SEGMENTS and
+            prob_rcnt.size * int(prob_rcnt.max()) <= (1.0 + PAD_MAX_WASTE) * prob_rcnt.sum())
+
+
+def _lm_padded(gids0: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray, pos: np.ndarray,
+               k: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray,
+               prob_sstart: np.ndarray, prob_scnt: np.ndarray, frames, cfg: SolverConfig):
+    """LM on the padded fast path for problems gids0; same damping, trust radius, steps and
+    stopping rules as ``lm_solve``. Updates p_acc, c_acc in place; returns (cost, conv, it).
+    (A warm start on every 4th read was measured slower: the full-data LM then crawled.)"""
+    G = p_acc.shape[0]
+    cost_acc = np.full(G, np.inf)
+    converged = np.zeros(G, bool)
+    fc, fu, fv, fw = frames
+    blk = _Pad(gids0, pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, c_acc)
+    FC = fc[:, gids0].T
+    UVW = np.stack([fu[:, gids0].T, fv[:, gids0].T, fw[:, gids0].T], axis=1)  # (g, 3, 3)
+    _, _, it = _lm_loop(blk, gids0, p_acc[gids0].copy(), FC, UVW, cfg, p_acc, c_acc,
+                        cost_acc, converged)
+    return cost_acc, converged, it
+
+
+def _lm_loop(blk: _Pad, gids: np.ndarray, p_start: np.ndarray, FC: np.ndarray,
+             UVW: np.ndarray, cfg: SolverConfig, p_acc: np.ndarray, c_acc: np.ndarray,
+             cost_acc: np.ndarray, converged: np.ndarray):
+    """The LM iterations on a _Pad (rows ``gids``, start p_start (g, 3)); results go to
+    p_acc, c_acc, cost_acc, converged (global arrays). Modifies blk. Returns the arrays and
+    the iteration count."""
+    n = gids.size
+    pa = p_start.copy()                                           # (g, 3)
+    pt = pa.copy()
+    costa = np.full(n, np.inf)
+    mu = np.full(n, cfg.mu0)
+    nu = np.full(n, 2.0)
+    rad = np.full(n, cfg.max_step_m)
+    pred = np.zeros(n)
+    A = np.zeros((n, 3, 3))
+    gr = np.zeros((n, 3))
+    uE = np.zeros((n, blk.S))
+    conv = np.zeros(n, bool)
+    with np.errstate(invalid="ignore", divide="ignore"):     # NaN/inf problems stay NaN
+        return _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv,
+                           FC, UVW, cfg, p_acc, c_acc, cost_acc, converged)
+
+
+def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv, FC, UVW,
+                cfg, p_acc, c_acc, cost_acc, converged):
+    """The iterations of ``_lm_loop`` (state arrays as set up there)."""
+    eye = np.eye(3)
+    di = np.arange(3)
+    it = 0
+    n0 = gids.size
+    while it < cfg.max_iter:
+        it += 1
+        M, _, uE_t = blk.gram(pt.T)
+        cost_t = np.maximum(M[:, 3, 3], 0.0)      # projected cost (>= 0 but for rounding)
+        better = ~conv & (cost_t < costa)
+        worse = ~conv & ~better
+        dpt = pt - pa
+        step = np.sqrt((dpt * dpt).sum(axis=1))
+        rel = (costa - cost_t) / np.maximum(costa, 1e-300)
+        newly = better & np.isfinite(costa) & ((step < cfg.xtol_m) | (rel < cfg.ftol))
+        newly |= worse & ((step < cfg.xtol_m) | (-rel <= 1e-12) | (mu > 1e10))
+        costa_old = costa.copy()
+        pa[better] = pt[better]
+        costa[better] = cost_t[better]
+        A[better] = M[better, :3, :3]
+        gr[better] = M[better, :3, 3]
+        uE[better] = uE_t[better]
+        delta = -uE * blk.inv_n                    # best offsets at the accepted points
+        if np.abs(delta).max(initial=0.0) > RECENTRE_RAD:
+            blk.recentre(delta)
+            uE = uE + blk.n_s * delta
+        mu = np.where(better, np.maximum(mu / 3.0, 1e-12), np.where(worse, mu * nu, mu))
+        nu = np.where(better, 2.0, np.where(worse, nu * 2.0, nu))
+        rho = np.where(pred > 0, (costa_old - cost_t) / pred, -1.0)
+        rho = np.where(np.isfinite(costa_old) & ~conv, rho, 0.5)
+        rad = np.where(rho < 0.25, 0.5 * np.maximum(step, 1e-9),
+                       np.where(rho > 0.75, np.minimum(cfg.max_step_m,
+                                                       np.maximum(rad, 2.0 * step)), rad))
+        pr3 = np.einsum("gij,gj->gi", UVW, pa - FC)              # (x along, s_v, s_w)
+        x_ax, sv, sw = pr3[:, 0], pr3[:, 1], pr3[:, 2]
+        rr = np.maximum(np.hypot(sv, sw), 1e-3)
+        cph, sph = sv / rr, sw / rr
+        if cfg.cylindrical:
+            U, V, W = UVW[:, 0], UVW[:, 1], UVW[:, 2]
+            Cm = np.stack([U, cph[:, None] * V + sph[:, None] * W,
+                           rr[:, None] * (cph[:, None] * W - sph[:, None] * V)], axis=2)
+        else:
+            Cm = np.broadcast_to(eye, (pa.shape[0], 3, 3))
+        q = np.matmul(Cm.transpose(0, 2, 1), np.matmul(A, Cm))      # (g, 3, 3)
+        gq = np.einsum("gji,gj->gi", Cm, gr)
+        qd = q.copy()
+        qd[:, di, di] *= (1.0 + mu)[:, None]
+        dq = _solve3(qd, -gq)
+        dp = np.einsum("gij,gj->gi", Cm, dq)                        # linear displacement
+        nrm = np.sqrt((dp * dp).sum(axis=1))
+        scale = np.minimum(1.0, rad / np.maximum(nrm, 1e-300))
+        dq *= scale[:, None]
+        dp *= scale[:, None]
+        pred = -(2.0 * (gq * dq).sum(axis=1) + (dq * np.einsum("gij,gj->gi", q, dq)).sum(axis=1))
+        if cfg.cylindrical:
+            r1 = np.maximum(rr + dq[:, 1], 1e-3)
+            ph1 = np.arctan2(sph, cph) + dq[:, 2]
+            p_new = (FC + (x_ax + dq[:, 0])[:, None] * UVW[:, 0]
+                     + r1[:, None] * (np.cos(ph1)[:, None] * UVW[:, 1]
+                                      + np.sin(ph1)[:, None] * UVW[:, 2]))
+        else:
+            p_new = pa + dp
+        newly |= better & np.isfinite(cost_t) & (nrm < cfg.xtol_m)
+        conv |= newly
+        pt = np.where(conv[:, None], pa, p_new)
+        done = bool(conv.all())
+        if done or it >= cfg.max_iter or (conv.sum() * 2 > n0 and n0 > 8):
+            # write back the finished (or all, when stopping) problems
+            stop = done or it >= cfg.max_iter
+            out = np.ones(conv.size, bool) if stop else conv
+            go = gids[out]
+            p_acc[go] = pa[out]
+            cost_acc[go] = costa[out]
+            converged[go] = conv[out]
+            sk = out[blk.seg_pos[0]]
+            rows, rk = blk.seg_pos[0][sk], blk.seg_pos[1][sk]
+            c_acc[blk.sids[sk]] = blk.sh[rows, rk] - uE[rows, rk] * blk.inv_n[rows, rk]
+            if stop:
+                break
+            keep = ~conv
+            blk.take(keep)
+            gids = gids[keep]
+            pa, pt, costa, mu, nu, rad, pred = (pa[keep], pt[keep], costa[keep],
+                                                mu[keep], nu[keep], rad[keep], pred[keep])
+            A, gr, uE = A[keep], gr[keep], uE[keep]
+            FC, UVW = FC[keep], UVW[keep]
+            conv = np.zeros(gids.size, bool)
+            n0 = gids.size
+    return cost_acc, converged, it

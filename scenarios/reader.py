@@ -26,12 +26,15 @@ class AntennaConfig(BaseModel):
 
     model_config = _FROZEN
 
-    gain_dbic: float = Field(8.0, ge=-10.0, le=20.0)
+    #: Peak gain of a compact UHF patch [dBic].
+    gain_dbic: float = Field(6.0, ge=-10.0, le=20.0)
     hpbw_deg: float = Field(70.0, gt=10.0, lt=170.0)
     front_to_back_db: float = Field(20.0, ge=0.0, le=60.0)
     handedness: Literal["rhcp", "lhcp"] = "rhcp"
     axial_ratio_db: float = Field(1.0, ge=0.0, le=40.0)
-    cable_loss_db: float = Field(1.0, ge=0.0, le=20.0)
+    #: Cable, connector and port-multiplexer loss between reader and patch [dB]; with the
+    #: defaults 30 dBm - 3 dB + 6 dBic = 33 dBm EIRP, inside ETSI's 2 W ERP (35.1 dBm EIRP).
+    cable_loss_db: float = Field(3.0, ge=0.0, le=20.0)
 
 
 class TagConfig(BaseModel):
@@ -39,7 +42,8 @@ class TagConfig(BaseModel):
 
     model_config = _FROZEN
 
-    sensitivity_dbm: float = Field(-20.0, ge=-40.0, le=0.0)
+    #: Read (power-up) sensitivity of a current tag IC on a real label [dBm].
+    sensitivity_dbm: float = Field(-18.0, ge=-40.0, le=0.0)
     #: Peak gain; the pattern is the half-wave dipole's. 0 dBi: a compact (meandered) tag
     #: antenna is a little less efficient than an ideal half-wave dipole (2.15 dBi).
     gain_dbi: float = Field(0.0, ge=-20.0, le=6.0)

@@ -14,6 +14,7 @@ and exits with status 2; nothing half-written is left behind.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 import time
 from pathlib import Path
@@ -100,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rewrite the baseline with this run's figures (on purpose)")
     p.add_argument("--baseline", type=Path, default=BASELINE, metavar="PATH")
     p.add_argument("--no-progress", action="store_true")
+
+    for name, (_, help_text) in DELEGATED.items():
+        p = sub.add_parser(name, help=help_text, add_help=False)
+        p.add_argument("args", nargs=argparse.REMAINDER)
     return ap
 
 
@@ -144,10 +149,15 @@ def _cmd_slam(a: argparse.Namespace) -> int:
 
 
 def lab_replicas() -> list[str]:
-    """Built-in scenarios that replicate the paper's lab campaign (all but warehouses)."""
+    """Built-in scenarios that replicate the paper's lab campaign.
+
+    Not the warehouse, nor the `real_*` replicas of the real-robot measurements (those run
+    at the real robot's speed and belong to `testbed fidelity`).
+    """
     import scenarios
 
-    return [n for n in scenarios.builtin() if "warehouse" not in n.lower()]
+    return [n for n in scenarios.builtin()
+            if "warehouse" not in n.lower() and not n.startswith("real_")]
 
 
 def _cmd_campaign(a: argparse.Namespace) -> int:
@@ -221,9 +231,21 @@ COMMANDS = {
 }
 
 
+#: Subcommands with a command line of their own: name -> (module, help).
+DELEGATED = {
+    "study": ("sim.studies", "the paper's studies as resumable sweeps (testbed study -h)"),
+    "policies": ("sim.policies", "evaluate route policies side by side (testbed policies -h)"),
+    "fidelity": ("sim.fidelity", "simulated vs real-robot statistics (testbed fidelity -h)"),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `testbed` console script; returns the exit status."""
-    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in DELEGATED:
+        module = importlib.import_module(DELEGATED[argv[0]][0])
+        return int(module.cli_main(argv[1:]))
+    args = build_parser().parse_args(argv)
     try:
         return COMMANDS[args.command](args)
     except Exception as exc:

@@ -467,12 +467,13 @@ def tables_text(runs: Sequence[RunSummary], *, method: str = "paper") -> str:
     po_all = pool_stats([r.report["methods"]["ours"]["fused"]["reliable"] for r in runs
                          if r.report["methods"].get("ours", {}).get("fused")])
     if pp_all["n"] and po_all["n"]:
-        gain = pp_all["mean_m"] - po_all["mean_m"]
+        pp_mean, po_mean = float(pp_all["mean_m"] or 0.0), float(po_all["mean_m"] or 0.0)
+        gain = pp_mean - po_mean
         out.append(
             f"Ours vs the paper's method (fused, reliable tags, all runs): mean error "
             f"{_cm(pp_all['mean_m'])} -> {_cm(po_all['mean_m'])} cm "
             f"({'-' if gain >= 0 else '+'}{abs(gain) * 100:.1f} cm, "
-            f"{-100 * gain / pp_all['mean_m']:+.0f}%), std {_cm(pp_all['std_m'])} -> "
+            f"{-100 * gain / pp_mean:+.0f}%), std {_cm(pp_all['std_m'])} -> "
             f"{_cm(po_all['std_m'])} cm, tags called reliable {pp_all['n']} -> {po_all['n']}"
         )
     return "\n\n".join(out)

@@ -11,6 +11,10 @@ Statistics (per antenna unless said otherwise; a *track* = the reads of one (tag
   first and last read (positions thinned to ≥ 5 cm steps, so pose jitter does not add
   length); median over tracks.
 - tags read [%]: share of the ground-truth tags with a track of ≥ `MIN_TRACK_READS` reads.
+- reads per low / high tag (tall banners only): median reads of a tag at
+  [`LOW_TAG_MIN_M`, `LOW_TAG_MAX_M`) / above `HIGH_TAG_MIN_M` (the paper's Fig. 15: upper
+  antennas read fewer low tags, lower ones fewer high tags).
+- Both sides are first cut to each track's longest pass (`longest_passes`).
 - track length [m]: median travelled distance of a track.
 - gaps: time between consecutive reads of a track [s] pooled over tracks (p50/p90/max), and
   the same in cm of travel (gap × the track's mean speed).
@@ -42,8 +46,21 @@ MIN_TRACK_READS = 10
 PATH_STEP_M = 0.05
 #: Default real-data root: `../shared/data/real/` beside the repository checkout.
 REAL_ROOT = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "real"
+#: A track is cut at gaps longer than this [s] and only its longest pass is kept, on both
+#: sides: the real files hold the one continuous pass per (tag, antenna) that the authors kept
+#: (max gap 9.5 s); the simulated tracks also hold re-entries into the field (S route).
+PASS_SPLIT_GAP_S = 10.0
 #: Real dataset -> built-in replica scenario.
-REPLICAS: dict[str, str] = {"SBH_straight": "real_sbh_straight", "SBH_S": "real_sbh_s"}
+REPLICAS: dict[str, str] = {"SBH_straight": "real_sbh_straight", "SBH_S": "real_sbh_s",
+                            "SBV_V": "real_sbv_v"}
+#: Datasets recorded by more than one reader: the antenna ports of each (simulated as that many
+#: readers over the same motion). The real vertical-banner run reads each of its four antennas
+#: as often as the two-antenna horizontal runs do (≈ 200 reads per tag per metre), which one
+#: reader cycling four ports cannot; the robot carries two readers.
+READER_GROUPS: dict[str, tuple[tuple[str, ...], ...]] = {"SBV_V": (("1", "2"), ("3", "4"))}
+#: Height bands [m] for the "upper antennas see little of low tags" rows (tall banners only).
+LOW_TAG_MIN_M, LOW_TAG_MAX_M = 0.4, 0.8  # the real vertical banner's lowest tag: 0.465 m
+HIGH_TAG_MIN_M = 1.5
 
 
 class FidelityError(ValueError):
@@ -81,13 +98,15 @@ class FidelityTable:
     #: Simulated reads per tag [count] by antenna (keys) and tag-height band (inner keys).
     height_profile: dict[str, dict[str, float]]
     wall_s: float
+    note: str = ""
 
     def flagged(self) -> list[Row]:
         return [r for r in self.rows if r.flag]
 
     def format(self) -> str:
         """The side-by-side table as text."""
-        lines = [f"== {self.dataset}  vs  scenario {self.scenario}  (sim {self.wall_s:.0f} s wall)",
+        lines = [f"== {self.dataset}  vs  scenario {self.scenario}{self.note}"
+                 f"  (sim {self.wall_s:.0f} s wall)",
                  f"{'statistic':<34}{'real':>10}{'sim':>10}{'diff':>8}  flag"]
         for r in self.rows:
             d = r.rel_diff
@@ -156,6 +175,38 @@ def track_stats(table: Any) -> dict[tuple[str, str], TrackStats]:
     return out
 
 
+def longest_passes(table: Any, split_gap_s: float = PASS_SPLIT_GAP_S) -> Any:
+    """The read table restricted to each (tag, antenna) track's longest pass.
+
+    A pass is a run of reads with no gap longer than `split_gap_s`; "longest" = most reads.
+    """
+    tag = np.asarray(table.tag).astype(str)
+    ant = np.asarray(table.antenna).astype(str)
+    t = np.asarray(table.t_s, float)
+    key = np.char.add(np.char.add(tag, "\x00"), ant)
+    order = np.lexsort((t, key))
+    ks, ts = key[order], t[order]
+    new_track = np.r_[True, ks[1:] != ks[:-1]]
+    new_pass = new_track | np.r_[True, np.diff(ts) > split_gap_s]
+    pass_id = np.cumsum(new_pass) - 1
+    track_id = np.cumsum(new_track) - 1
+    n_pass = np.bincount(pass_id)
+    # best pass of each track: the one with most reads (first on ties)
+    pass_track = track_id[new_pass]
+    best = np.full(track_id.max() + 1 if len(t) else 0, -1)
+    op = np.lexsort((np.arange(n_pass.size), -n_pass, pass_track))
+    first = np.r_[True, pass_track[op][1:] != pass_track[op][:-1]]
+    best[pass_track[op][first]] = op[first]
+    keep_sorted = pass_id == best[track_id]
+    keep = np.zeros(len(t), bool)
+    keep[order] = keep_sorted
+    from relock.io import ReadTable
+
+    return ReadTable(tag=table.tag[keep], antenna=table.antenna[keep], t_s=table.t_s[keep],
+                     phase_rad=table.phase_rad[keep], freq_hz=table.freq_hz[keep],
+                     antenna_pos_m=table.antenna_pos_m[keep], boresight=table.boresight[keep])
+
+
 def _errors(est: Any, truth: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Position error [m] per estimate row's antenna ("1".., "fused")."""
     out: dict[str, list[float]] = {}
@@ -163,25 +214,33 @@ def _errors(est: Any, truth: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         p = np.array([est.x[i], est.y[i], est.z[i]], float)
         if str(est.tag[i]) not in truth or not np.all(np.isfinite(p)):
             continue
-        out.setdefault(str(est.antenna[i]), []).append(float(np.linalg.norm(p - truth[str(est.tag[i])])))
+        e = float(np.linalg.norm(p - truth[str(est.tag[i])]))
+        out.setdefault(str(est.antenna[i]), []).append(e)
     return {a: np.asarray(v) for a, v in out.items()}
 
 
 def statistics(table: Any, truth: dict[str, np.ndarray], antennas: Sequence[str],
                rssi_dbm: np.ndarray | None = None, estimate: bool = True) -> dict[str, float]:
     """Named statistics of one read table (see the module docstring); NaN where undefined."""
-    from sim.testbed import METHODS
-
     import relock
+    from sim.testbed import METHODS
 
     s: dict[str, float] = {}
     tracks = track_stats(table)
+    z_all = np.array([p[2] for p in truth.values()])
+    z_span = float(np.ptp(z_all)) if z_all.size else 0.0
     for a in antennas:
         tr = [v for (tg, aa), v in tracks.items() if aa == a and tg in truth]
         good = [v for v in tr if v.n_reads >= MIN_TRACK_READS]
         rates = [v.rate_per_m for v in good if math.isfinite(v.rate_per_m)]
         s[f"ant {a}: reads/tag/m (median)"] = float(np.median(rates)) if rates else math.nan
         s[f"ant {a}: tags read [%]"] = 100.0 * len(good) / max(len(truth), 1)
+        if z_span > 1.0:  # a tall banner: the Fig. 15 rows (reads per tag by tag height)
+            for lab, sel in (("low", lambda z: LOW_TAG_MIN_M <= z < LOW_TAG_MAX_M),
+                             ("high", lambda z: z > HIGH_TAG_MIN_M)):
+                sel_tags = [tg for tg in truth if sel(truth[tg][2])]
+                n = [tracks[(tg, a)].n_reads if (tg, a) in tracks else 0 for tg in sel_tags]
+                s[f"ant {a}: reads per {lab} tag (median)"] = float(np.median(n)) if n else 0.0
         s[f"ant {a}: track length m (median)"] = (
             float(np.median([v.length_m for v in good])) if good else math.nan)
         gaps = np.concatenate([v.gaps_s for v in good]) if good else np.zeros(0)
@@ -199,13 +258,18 @@ def statistics(table: Any, truth: dict[str, np.ndarray], antennas: Sequence[str]
         for q in (10, 50, 90):
             s[f"RSSI p{q} dBm"] = math.nan
     if estimate:
-        est = relock.locate(table, **METHODS["ours"])
+        m_cfg = METHODS["ours"]
+        est = relock.locate(table, fuse=m_cfg["fuse"], ci_method=m_cfg["ci_method"])
         err = _errors(est, truth)
-        for a in antennas:
+        for a in [*antennas, "fused"]:
             m = np.asarray(est.antenna).astype(str) == a
             rms = np.asarray(est.rms_residual, float)[m]
             rms = rms[np.isfinite(rms)]
-            s[f"ant {a}: residual rms rad (median)"] = float(np.median(rms)) if rms.size else math.nan
+            lab = "joint" if a == "fused" else f"ant {a}"
+            s[f"{lab}: residual rms rad (median)"] = float(np.median(rms)) if rms.size else math.nan
+        for a in antennas:
+            s[f"ant {a}: estimates returned [%]"] = (
+                100.0 * err.get(a, np.zeros(0)).size / max(len(truth), 1))
         for a in [*antennas, "fused"]:
             e = err.get(a, np.zeros(0))
             lab = "joint" if a == "fused" else f"ant {a}"
@@ -214,8 +278,10 @@ def statistics(table: Any, truth: dict[str, np.ndarray], antennas: Sequence[str]
     return s
 
 
-def height_profile(table: Any, truth: dict[str, np.ndarray], antennas: Sequence[str],
-                   edges_m: Sequence[float] = (0.0, 0.3, 0.45, 10.0)) -> dict[str, dict[str, float]]:
+def height_profile(
+    table: Any, truth: dict[str, np.ndarray], antennas: Sequence[str],
+    edges_m: Sequence[float] = (0.0, 0.3, 0.45, 10.0),
+) -> dict[str, dict[str, float]]:
     """Mean reads per tag by antenna and tag-height band [reads]."""
     tags = np.array(sorted(truth))
     z = np.array([truth[t][2] for t in tags])
@@ -270,22 +336,75 @@ def simulate_replica(scenario: Any) -> tuple[Any, dict[str, np.ndarray], np.ndar
     return sim_.reads_gt, truth, np.asarray(sim_.raw.rssi_dbm, float)
 
 
-def compare(real_dir: str | Path, scenario: Any, *, estimate: bool = True) -> FidelityTable:
-    """Real dataset `real_dir` vs the simulated `scenario` (name, path or Scenario)."""
+def simulate_readers(scenario: Any, groups: Sequence[Sequence[str]] | None
+                     ) -> tuple[Any, dict[str, np.ndarray], np.ndarray]:
+    """`simulate_replica`, once per reader (antenna-port group) when `groups` is given, merged."""
+    if not groups:
+        return simulate_replica(scenario)
+    from relock.io import ReadTable
+
+    parts = []
+    for ports in groups:
+        r = scenario.reader.model_copy(update={"antenna_sequence": tuple(ports)})
+        parts.append(simulate_replica(scenario.model_copy(update={"reader": r})))
+    tabs = [p[0] for p in parts]
+    cat = {f: np.concatenate([getattr(t, f) for t in tabs]) for f in
+           ("tag", "antenna", "t_s", "phase_rad", "freq_hz", "antenna_pos_m", "boresight")}
+    return ReadTable(**cat), parts[0][1], np.concatenate([p[2] for p in parts])
+
+
+def perturb_poses(table: Any, sigma_m: float, tau_s: float, rng: np.random.Generator) -> Any:
+    """`table` with a smooth horizontal pose error added to every antenna position.
+
+    The error is an Ornstein-Uhlenbeck process in x and y (std `sigma_m` [m], correlation time
+    `tau_s` [s]; common to all antennas, as a base-pose error is), sampled at 10 Hz and
+    interpolated to the read times: a stand-in for SLAM's pose error, which the real data carry.
+    """
+    if sigma_m <= 0 or len(table.t_s) == 0:
+        return table
+    t = np.asarray(table.t_s, float)
+    dt = 0.1
+    tg = np.arange(t.min(), t.max() + dt, dt)
+    a = math.exp(-dt / max(tau_s, 1e-9))
+    w = rng.normal(size=(tg.size, 2)) * sigma_m
+    e = np.empty_like(w)
+    e[0] = w[0]
+    for k in range(1, tg.size):  # a recursive filter over ~2,000 samples
+        e[k] = a * e[k - 1] + math.sqrt(1 - a * a) * w[k]
+    pos = np.array(table.antenna_pos_m, float)
+    pos[:, 0] += np.interp(t, tg, e[:, 0])
+    pos[:, 1] += np.interp(t, tg, e[:, 1])
+    return dataclasses.replace(table, antenna_pos_m=pos)
+
+
+def compare(real_dir: str | Path, scenario: Any, *, estimate: bool = True,
+            pose_error_m: float = 0.0, pose_error_tau_s: float = 10.0) -> FidelityTable:
+    """Real dataset `real_dir` vs the simulated `scenario` (name, path or Scenario).
+
+    `pose_error_m` > 0 adds a smooth SLAM-like pose error (`perturb_poses`, seeded by the
+    scenario) to the simulated antenna positions; 0 = ground-truth poses.
+    """
     import scenarios
 
     sc = scenarios.load(scenario) if isinstance(scenario, str | Path) else scenario
     real, truth_r = load_real(real_dir)
     antennas = sorted(set(np.asarray(real.antenna).astype(str)), key=lambda a: (len(a), a))
     t0 = time.perf_counter()
-    simt, truth_s, rssi = simulate_replica(sc)
+    simt, truth_s, rssi = simulate_readers(sc, READER_GROUPS.get(Path(real_dir).name))
+    simt = perturb_poses(simt, pose_error_m, pose_error_tau_s,
+                         np.random.default_rng([int(sc.seed), 9]))
     wall = time.perf_counter() - t0
+    real, simt = longest_passes(real), longest_passes(simt)
     sr = statistics(real, truth_r, antennas, None, estimate)
     ss = statistics(simt, truth_s, antennas, rssi, estimate)
     rows = tuple(Row(k, sr[k], ss[k]) for k in sr)
     all_ants = sorted(set(np.asarray(simt.antenna).astype(str)), key=lambda a: (len(a), a))
+    z = np.array([p[2] for p in truth_s.values()])
+    tall = np.ptp(z) > 1.0
+    edges = (0.0, LOW_TAG_MAX_M, HIGH_TAG_MIN_M, 10.0) if tall else (0.0, 0.3, 0.45, 10.0)
     return FidelityTable(Path(real_dir).name, str(sc.name or scenario), rows,
-                         height_profile(simt, truth_s, all_ants), wall)
+                         height_profile(simt, truth_s, all_ants, edges), wall,
+                         f", pose error {pose_error_m * 100:g} cm" if pose_error_m > 0 else "")
 
 
 # ---------------------------------------------------------------- CLI
@@ -303,6 +422,10 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--duration-s", type=float, default=None,
                     help="shorten the simulated run (quick look; statistics get noisier)")
     ap.add_argument("--no-estimate", action="store_true", help="skip the relock rows")
+    ap.add_argument("--pose-error-m", type=float, default=0.0,
+                    help="smooth SLAM-like pose error std added to the simulated poses [m]")
+    ap.add_argument("--pose-error-tau-s", type=float, default=10.0,
+                    help="correlation time of that pose error [s]")
     args = ap.parse_args(list(argv) if argv is not None else None)
     import scenarios
 
@@ -316,7 +439,9 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
             sc = scenarios.load(args.scenario or REPLICAS[ds])
             if args.duration_s is not None:
                 sc = sc.model_copy(update={"duration_s": float(args.duration_s)})
-            table = compare(Path(args.real_root) / ds, sc, estimate=not args.no_estimate)
+            table = compare(Path(args.real_root) / ds, sc, estimate=not args.no_estimate,
+                            pose_error_m=args.pose_error_m,
+                            pose_error_tau_s=args.pose_error_tau_s)
         except (FidelityError, scenarios.ScenarioError) as e:
             print(f"testbed fidelity: {e}", file=sys.stderr)
             return 2

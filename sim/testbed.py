@@ -30,9 +30,10 @@ from sim.seeding import rngs as make_rngs
 PoseSource = Literal["slam", "gt"]
 
 #: The two estimator configurations every run compares.
-METHODS: dict[str, dict[str, str]] = {
-    "paper": {"fuse": "kmeans", "ci_method": "paper"},
-    "ours": {"fuse": "joint", "ci_method": "calibrated"},
+METHODS: dict[str, dict[str, Any]] = {
+    "paper": {"fuse": "kmeans", "ci_method": "paper", "floor_z_m": None},
+    # ours also knows where the floor is (z = 0 in every scene): no tag below it
+    "ours": {"fuse": "joint", "ci_method": "calibrated", "floor_z_m": 0.0},
 }
 
 #: Reader simulation is advanced in chunks of this many simulated seconds (progress bar).
@@ -270,24 +271,26 @@ class MethodResult:
 def locate_methods(reads: Any, ci_threshold_m: float) -> dict[str, MethodResult]:
     """Run both estimator configurations; time each antenna (Table V) and the fusion."""
     import relock
+    from relock.core import LocateConfig
 
     out: dict[str, MethodResult] = {}
     ant_ids = sorted(set(np.asarray(reads.antenna).tolist()), key=_antenna_key)
     for name, cfg in METHODS.items():
+        lcfg = LocateConfig(floor_z_m=cfg["floor_z_m"])
         per: dict[str, float] = {}
         for a in ant_ids:
             sub = reads.select(np.asarray(reads.antenna) == a)
             t0 = time.perf_counter()
             relock.locate(sub, fuse="none", ci_threshold_m=ci_threshold_m,
-                          ci_method=cfg["ci_method"])
+                          ci_method=cfg["ci_method"], config=lcfg)
             per[a] = time.perf_counter() - t0
         t0 = time.perf_counter()
         relock.locate(reads, fuse="none", ci_threshold_m=ci_threshold_m,
-                      ci_method=cfg["ci_method"])
+                      ci_method=cfg["ci_method"], config=lcfg)
         t_none = time.perf_counter() - t0
         t0 = time.perf_counter()
         est = relock.locate(reads, fuse=cfg["fuse"], ci_threshold_m=ci_threshold_m,
-                            ci_method=cfg["ci_method"])
+                            ci_method=cfg["ci_method"], config=lcfg)
         total = time.perf_counter() - t0
         # fusion cost (Table VI): the fused call minus the same call without fusion
         out[name] = MethodResult(est, per, max(total - t_none, 0.0), total)

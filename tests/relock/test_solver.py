@@ -278,3 +278,61 @@ def test_lack_of_fit_smooth_misfit_vs_iid_errors(s_aperture):
     big = est2.rms_residual > 0.6
     assert big.any() and (est2.status[big] == "lack_of_fit").all()
     assert not est2.reliable[big].any()
+
+
+def test_z_bounds_give_the_bounded_least_squares_solution(s_aperture):
+    """A bound that excludes the unconstrained optimum: lm_solve ends on the bound at the
+    same point as scipy's bounded least squares (trust-region reflective)."""
+    pos, bore = s_aperture
+    rng = np.random.default_rng(6)
+    T = 6
+    tags = np.stack([rng.uniform(0.8, 2.2, T), rng.uniform(1.0, 1.6, T),
+                     rng.uniform(1.6, 2.0, T)], 1)
+    k = wavenumber_rad_m(866.9e6) * np.ones(pos.shape[0])
+    d = np.linalg.norm(tags[:, None] - pos[None], axis=2)
+    y = k * d + rng.normal(0, 0.1, d.shape) + rng.uniform(0, 6, (T, 1))
+    seg = np.repeat(np.arange(T), pos.shape[0])
+    hi = tags[:, 2] - 0.2                                   # the truth is excluded
+    zb = np.stack([np.full(T, -np.inf), hi], 1)
+    p0 = tags + np.array([0.05, -0.05, -0.3])
+    res = lm_solve(np.arange(T), seg, np.tile(pos, (T, 1)), np.tile(k, T), y.ravel(), p0,
+                   z_bounds=zb)
+    assert res.converged.all() and np.allclose(res.p[:, 2], hi)
+    for i in range(T):
+        def f(x, i=i):
+            return k * np.linalg.norm(x[:3] - pos, axis=1) + x[3] - y[i]
+        c0 = np.mean(y[i] - k * np.linalg.norm(p0[i] - pos, axis=1))
+        lo_b = np.array([-np.inf, -np.inf, -np.inf, -np.inf])
+        hi_b = np.array([np.inf, np.inf, hi[i], np.inf])
+        x = least_squares(f, np.r_[p0[i], c0], bounds=(lo_b, hi_b), xtol=1e-14,
+                          ftol=1e-14, gtol=1e-14).x
+        assert np.abs(x[:3] - res.p[i]).max() < 1e-3, (x[:3], res.p[i])
+
+
+def test_padded_fast_path_matches_ragged_path(monkeypatch):
+    """The padded fast path (regular read counts, few segments; offsets projected out in
+    closed form) reaches the same minimum as the general ragged path: same positions,
+    offsets and cost, on a shelf scene with 1-3 segments per tag and an active subset."""
+    from relock import core, solver
+
+    table, _ = synth.shelf_scene(60, 120, np.random.default_rng(11))
+    cfg = LocateConfig()
+    pr = core.prepare(table, cfg).probs
+    n_seg = np.bincount(pr.pseg, minlength=pr.G)
+    assert n_seg.max() > 1                               # the segment elimination is exercised
+    p0, _, _, _ = core._initial(pr, cfg.solver)
+    active = np.arange(pr.G) % 3 != 1
+    runs = {}
+    for name, max_seg in (("fast", solver.PAD_MAX_SEGMENTS), ("ragged", 0)):
+        monkeypatch.setattr(solver, "PAD_MAX_SEGMENTS", max_seg)
+        runs[name] = [lm_solve(pr.pseg, pr.seg, pr.pos, pr.k, pr.y, p0, active=a)
+                      for a in (None, active)]
+    for fast, ragged in zip(runs["fast"], runs["ragged"]):
+        assert fast.converged.all() and ragged.converged.all()
+        same = np.linalg.norm(fast.p - ragged.p, axis=1) < 1e-5       # [m]
+        assert same.mean() >= 0.95                     # a rare tag may take another basin
+        np.testing.assert_allclose(fast.cost[same], ragged.cost[same], rtol=1e-6, atol=1e-9)
+        ds = np.abs(solver.wrap_pi(fast.c - ragged.c))[same[pr.pseg]]
+        assert ds.max() < 1e-3                                         # [rad]
+    # inactive problems stay at p0 on both paths
+    assert np.array_equal(runs["fast"][1].p[~active], p0[~active])

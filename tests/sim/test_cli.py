@@ -74,3 +74,17 @@ def test_parse_override_types():
     assert parse_override("robot.speed_mps = 0.2") == ("robot.speed_mps", 0.2)
     assert parse_override("route.kind=v") == ("route.kind", "v")
     assert parse_override("faults.reads_lost_fraction=0.1") == ("faults.reads_lost_fraction", 0.1)
+
+
+@pytest.mark.parametrize("command", ["study", "policies", "fidelity"])
+def test_delegated_commands_reject_bad_input_in_one_line(command, capsys):
+    """`testbed study|policies|fidelity` hand their arguments to their own command line."""
+    from sim.cli import main
+
+    try:
+        code = main([command, "--no-such-option"])
+    except SystemExit as exc:  # argparse exits from inside the delegated command line
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err and err[-1].startswith(f"testbed {command}: error:")

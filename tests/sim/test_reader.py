@@ -7,8 +7,20 @@ import pytest
 from pydantic import ValidationError
 
 from scenarios.reader import FCC_CHANNELS_HZ, ReaderConfig
-from sim.radio.scenes import frame_from_axes, lab_scene, make_world, static_poses
+from sim.radio.scenes import (
+    frame_from_axes,
+    lab_scene,
+    make_world,
+    mount_transforms,
+    path_poses,
+    static_poses,
+)
 from sim.reader import RawReads, Reader, ReaderError, read_raw_reads, to_read_table, write_raw_reads
+
+#: On lab_scene's slalom the antennas face away from the banners (the path starts 0.3 m before
+#: banner 1 and swings away from it) until ≈ 8.5 s: with the default 33 dBm EIRP link budget no
+#: tag is powered before then. Windows that must contain reads lie after T_IN_BEAM_S.
+T_IN_BEAM_S = 9.0
 
 
 @pytest.fixture(scope="module")
@@ -25,17 +37,26 @@ def _fields_equal(a: RawReads, b: RawReads):
 def test_same_seed_same_reads_and_chunking_does_not_matter(lab):
     world, poses = lab
     cfg = ReaderConfig()
-    r1 = Reader(world, cfg, np.random.default_rng(11)).advance(6.0, poses)
+    t_end = T_IN_BEAM_S + 7.0
+    r1 = Reader(world, cfg, np.random.default_rng(11)).advance(t_end, poses)
     r2 = Reader(world, cfg, np.random.default_rng(11))
-    parts = [r2.advance(t, poses) for t in (0.9, 2.5, 2.5, 6.0)]
+    # Chunk edges both before the tags enter the beam and inside the busy part, plus an empty chunk.
+    cuts = (0.9, T_IN_BEAM_S + 0.5, T_IN_BEAM_S + 3.0, T_IN_BEAM_S + 3.0, t_end)
+    parts = [r2.advance(t, poses) for t in cuts]
+    assert len(parts[2]) > 100 and len(parts[3]) == 0
     _fields_equal(r1, RawReads.concat(parts))
-    assert len(r1) > 500 and np.all(np.diff(r1.t_s) > 0)
-    r3 = Reader(world, cfg, np.random.default_rng(12)).advance(6.0, poses)
+    assert len(r1) > 700 and np.all(np.diff(r1.t_s) > 0)
+    r3 = Reader(world, cfg, np.random.default_rng(12)).advance(t_end, poses)
     assert len(r3) != len(r1) or not np.array_equal(r3.phase_rad, r1.phase_rad)
 
 
 def test_antenna_multiplexing_and_upper_antennas_miss_low_tags(lab):
-    world, poses = lab
+    world, _ = lab
+    # Untilted patches at 0.63 / 1.07 / 1.53 / 1.93 m (as on the real robot) passing banner 1 at
+    # 0.78 m: each beam covers only part of the 0.1-1.95 m tag column. (With lab_scene's tilted
+    # mounts all four beams converge on the banner and every antenna powers nearly every tag, so
+    # the MAC, not the geometry, sets the shares.)
+    poses = path_poses("straight", 0.05, [3.3, 3.4], 0.0, mount_transforms(tilts_deg=(0.0,) * 4))
     reads = Reader(world, ReaderConfig(antenna_dwell_s=0.5), np.random.default_rng(1)).advance(
         20.0, poses
     )
@@ -50,36 +71,44 @@ def test_antenna_multiplexing_and_upper_antennas_miss_low_tags(lab):
     zr = np.array([tag_z[t] for t in reads.tag])
     low, high = zr < 0.6, zr > 1.5
     share = lambda m: np.mean(reads.antenna[m] == "1") / np.mean(reads.antenna[m] == "4")  # noqa: E731
-    assert share(low) > 1.5 * share(high)  # the low antenna sees relatively more of the low tags
+    assert share(low) > 3.0 * share(high)  # the low antenna sees relatively more of the low tags
 
 
 def test_dead_antenna_window_and_read_loss(lab):
     world, poses = lab
-    dead = SimpleNamespace(antenna="2", t_start_s=1.0, t_end_s=4.0)
+    # The dead window lies where the tags are in the beam, with live time on either side of it
+    # (port 2's first read on this path is at ≈ 10.3 s); its edges fall inside other ports' dwells.
+    t0, t1, t_end = T_IN_BEAM_S + 2.0, T_IN_BEAM_S + 5.0, T_IN_BEAM_S + 8.0
+    dead = SimpleNamespace(antenna="2", t_start_s=t0, t_end_s=t1)
     faults = SimpleNamespace(reads_lost_fraction=0.3, antenna_dead=[dead])
-    base = Reader(world, ReaderConfig(), np.random.default_rng(5)).advance(8.0, poses)
+    base = Reader(world, ReaderConfig(), np.random.default_rng(5)).advance(t_end, poses)
+    in_base = (base.t_s >= t0) & (base.t_s < t1) & (base.antenna == "2")
+    assert in_base.sum() > 50  # without the fault, port 2 reads plenty in the window
     rd = Reader(world, ReaderConfig(), np.random.default_rng(5), faults=faults)
-    reads = rd.advance(8.0, poses)
+    reads = rd.advance(t_end, poses)
     assert rd.faults_source == "scenario"
-    in_win = (reads.t_s >= 1.0) & (reads.t_s < 4.0)
+    in_win = (reads.t_s >= t0) & (reads.t_s < t1)
     assert not np.any(in_win & (reads.antenna == "2"))
-    assert np.any(~in_win & (reads.antenna == "2"))
+    assert np.any((reads.t_s < t0) & (reads.antenna == "2"))
+    assert np.any((reads.t_s >= t1) & (reads.antenna == "2"))
     # Outside the window, about 30 % of the reads are lost.
-    keep = lambda r: ((r.t_s < 1.0) | (r.t_s >= 4.0)) | (r.antenna != "2")  # noqa: E731
+    keep = lambda r: ((r.t_s < t0) | (r.t_s >= t1)) | (r.antenna != "2")  # noqa: E731
+    assert keep(base).sum() > 500
     ratio = keep(reads).sum() / keep(base).sum()
     assert 0.6 < ratio < 0.8
     # The same fault from the reader's own config section.
-    cfg = ReaderConfig(faults={"dead_antennas": [{"antenna": "2", "start_s": 1.0, "end_s": 4.0}]})
+    cfg = ReaderConfig(faults={"dead_antennas": [{"antenna": "2", "start_s": t0, "end_s": t1}]})
     r_cfg = Reader(world, cfg, np.random.default_rng(5))
     assert r_cfg.faults_source == "reader"
-    reads2 = r_cfg.advance(8.0, poses)
-    assert not np.any((reads2.t_s >= 1.0) & (reads2.t_s < 4.0) & (reads2.antenna == "2"))
+    reads2 = r_cfg.advance(t_end, poses)
+    assert not np.any((reads2.t_s >= t0) & (reads2.t_s < t1) & (reads2.antenna == "2"))
+    assert np.any((reads2.t_s >= t1) & (reads2.antenna == "2"))
 
 
 def test_fcc_hopping_reports_plan_channels(lab):
     world, poses = lab
     cfg = ReaderConfig(region="fcc", hop_dwell_s=0.1)
-    reads = Reader(world, cfg, np.random.default_rng(2)).advance(6.0, poses)
+    reads = Reader(world, cfg, np.random.default_rng(2)).advance(T_IN_BEAM_S + 7.0, poses)
     assert np.unique(reads.channel).size > 20
     np.testing.assert_array_equal(reads.freq_hz, np.asarray(FCC_CHANNELS_HZ)[reads.channel])
 
@@ -138,19 +167,21 @@ def test_to_read_table_uses_poses_at_read_times(lab):
 
 
 def test_tags_enter_and_leave_the_field_as_the_antenna_passes():
-    tags = [("a", [0.0, 1.0, 1.0], [1.0, 0.0, 0.0]), ("b", [60.0, 1.0, 1.0], [1.0, 0.0, 0.0])]
+    tags = [("a", [0.0, 1.0, 1.0], [1.0, 0.0, 0.0]), ("b", [30.0, 1.0, 1.0], [1.0, 0.0, 0.0])]
     world = make_world(tags=tags, n_antennas=1)
     R = frame_from_axes([1, 0, 0], [0, 1, 0])
 
     def poses(t_s):
         t = np.asarray(t_s, float)
-        pos = np.stack([-60.0 + 4.0 * t, np.zeros_like(t), np.ones_like(t)], axis=1)[:, None]
+        pos = np.stack([-30.0 + 2.0 * t, np.zeros_like(t), np.ones_like(t)], axis=1)[:, None]
         return pos, np.broadcast_to(R, (t.size, 1, 3, 3)).copy()
 
     reader = Reader(world, ReaderConfig(), np.random.default_rng(0))
     reads = reader.advance(40.0, poses)
-    for tag, x_tag in (("a", 0.0), ("b", 60.0)):
+    # Patch beam x the tag dipole's null along the path: a field of about ±1.2 m along x.
+    for tag, x_tag in (("a", 0.0), ("b", 30.0)):
         x = poses(reads.t_s[reads.tag == tag])[0][:, 0, 0]
         assert x.size > 100
+        assert np.min(x - x_tag) < -0.5 and np.max(x - x_tag) > 0.5  # read on both sides
         d = np.hypot(x - x_tag, 1.0)
-        assert d.max() < 25.0 and d.min() < 2.0  # read only while within range
+        assert d.max() < 2.0 and d.min() < 1.05  # read only while within range
