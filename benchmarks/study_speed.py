@@ -5,7 +5,7 @@ relock.locate) into fresh results files with 1 and then 2 worker processes and p
 rates and the speed-up (target >= 1.8x on 2 free cores). Pool start-up (spawn + imports) is
 included in the wall time; the second rate counts only the time spent inside trials.
 
-    .venv/bin/python benchmarks/study_speed.py [--trials 240] [--workers 1 2]
+    .venv/bin/python benchmarks/study_speed.py [--trials 1500] [--workers 1 2]
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def bench(n_trials: int, workers: int) -> tuple[float, float, float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials", type=int, default=240)
+    ap.add_argument("--trials", type=int, default=1500)  # enough to amortise pool start-up
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     args = ap.parse_args()
     rates = {}

@@ -154,7 +154,7 @@ def test_raw_reads_csv_round_trip(tmp_path, lab):
 
 
 def test_to_read_table_uses_poses_at_read_times(lab):
-    pytest.importorskip("relock.io")
+    import relock.io  # noqa: F401  (the read-table contract this converts to)
     world, poses = lab
     reads = Reader(world, ReaderConfig(), np.random.default_rng(4)).advance(3.0, poses)
     table = to_read_table(reads, poses)
