@@ -192,14 +192,21 @@ def integrated_autocorrelation(
     cols = [np.ones((M, 1))]
     done_lag = 0
     tau = np.ones(M)
+    # Only tags with a track whose sequence has not ended get more lags (an ended sequence
+    # ignores later lags, so their zeros change nothing); chunks double in length, so the
+    # sequences are re-evaluated O(log L) times.
+    chunk_len = _LAG_CHUNK
+    rows = np.arange(T)
     while done_lag < L:
-        hi = min(L, done_lag + _LAG_CHUNK)
+        hi = min(L, done_lag + chunk_len)
         chunk = np.zeros((M, hi - done_lag))
+        r_l, ok_l, trk_l, idx_l = r[rows], ok[rows], trk[rows], idx[rows]
         for j, lag in enumerate(range(done_lag + 1, hi + 1)):
-            same = ok[:, lag:] & ok[:, :-lag] & (trk[:, lag:] == trk[:, :-lag])
-            prod = np.where(same, r[:, lag:] * r[:, :-lag], 0.0)
-            chunk[:, j] = np.bincount(idx[:, lag:].ravel(), weights=prod.ravel(), minlength=M)
+            same = ok_l[:, lag:] & ok_l[:, :-lag] & (trk_l[:, lag:] == trk_l[:, :-lag])
+            prod = np.where(same, r_l[:, lag:] * r_l[:, :-lag], 0.0)
+            chunk[:, j] = np.bincount(idx_l[:, lag:].ravel(), weights=prod.ravel(), minlength=M)
         cols.append(chunk / safe[:, None])
+        chunk_len *= 2
         done_lag = hi
         rho = np.concatenate(cols, axis=1)
         cols = [rho]
@@ -210,6 +217,7 @@ def integrated_autocorrelation(
         live = (c0 > 0) & ~(ended_raw & ended)
         if not live.any():
             break
+        rows = np.flatnonzero(live.reshape(T, K).any(axis=1))
     tau = np.where((n_k > 0) & (c0 > 0), np.maximum(tau, 1.0), 1.0)
     return tau.reshape(T, K)
 

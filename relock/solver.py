@@ -114,23 +114,9 @@ def _reduced(A6: np.ndarray, B: np.ndarray, Dn: np.ndarray, pseg: np.ndarray, G:
 
 
 def _solve3(Sm: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Batched 3x3 solve by the adjugate; zero step where the matrix is singular."""
-    a, b, c = Sm[:, 0, 0], Sm[:, 0, 1], Sm[:, 0, 2]
-    e, f, i = Sm[:, 1, 1], Sm[:, 1, 2], Sm[:, 2, 2]
-    c00 = e * i - f * f
-    c01 = c * f - b * i
-    c02 = b * f - c * e
-    c11 = a * i - c * c
-    c12 = b * c - a * f
-    c22 = a * e - b * b
-    det = a * c00 + b * c01 + c * c02
-    scale = np.maximum(np.abs(a * e * i), 1e-300)
-    ok = np.abs(det) > 1e-14 * scale
-    inv_det = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    x0 = c00 * rhs[:, 0] + c01 * rhs[:, 1] + c02 * rhs[:, 2]
-    x1 = c01 * rhs[:, 0] + c11 * rhs[:, 1] + c12 * rhs[:, 2]
-    x2 = c02 * rhs[:, 0] + c12 * rhs[:, 1] + c22 * rhs[:, 2]
-    return np.stack([x0, x1, x2], axis=1) * inv_det[:, None]
+    """Batched symmetric 3x3 solve, Sm (g, 3, 3), rhs (g, 3) -> (g, 3); zero where singular."""
+    return _solve3_soa(Sm[:, 0, 0], Sm[:, 0, 1], Sm[:, 0, 2], Sm[:, 1, 1], Sm[:, 1, 2],
+                       Sm[:, 2, 2], rhs.T).T
 
 
 

@@ -285,15 +285,11 @@ def locate_methods(reads: Any, ci_threshold_m: float) -> dict[str, MethodResult]
                           ci_method=cfg["ci_method"], config=lcfg)
             per[a] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        relock.locate(reads, fuse="none", ci_threshold_m=ci_threshold_m,
-                      ci_method=cfg["ci_method"], config=lcfg)
-        t_none = time.perf_counter() - t0
-        t0 = time.perf_counter()
         est = relock.locate(reads, fuse=cfg["fuse"], ci_threshold_m=ci_threshold_m,
                             ci_method=cfg["ci_method"], config=lcfg)
         total = time.perf_counter() - t0
-        # fusion cost (Table VI): the fused call minus the same call without fusion
-        out[name] = MethodResult(est, per, max(total - t_none, 0.0), total)
+        # fusion cost (Table VI): the fused call minus its per-antenna solves, timed above
+        out[name] = MethodResult(est, per, max(total - sum(per.values()), 0.0), total)
     return out
 
 
