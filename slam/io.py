@@ -9,13 +9,14 @@ lidar frame [m], ``offsets`` (S+1,) int64, ``T_base_lidar`` (4, 4) float64,
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from slam._atomic import atomic_file
 
 __all__ = ["FORMAT", "ScanLog", "ScanLogError", "read_scans", "write_scans"]
 
@@ -120,26 +121,17 @@ class ScanLog:
 
 def write_scans(path: str | os.PathLike[str], log: ScanLog) -> None:
     """Write the log as an uncompressed .npz, atomically (tmp file in the same folder, rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                format=np.array(FORMAT),
-                t_s=log.t_s,
-                points_xyz=log.points_xyz,
-                offsets=log.offsets,
-                T_base_lidar=log.T_base_lidar,
-                planar=np.array(log.planar),
-                max_range_m=np.array(log.max_range_m),
-            )
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "wb") as f:
+        np.savez(
+            f,
+            format=np.array(FORMAT),
+            t_s=log.t_s,
+            points_xyz=log.points_xyz,
+            offsets=log.offsets,
+            T_base_lidar=log.T_base_lidar,
+            planar=np.array(log.planar),
+            max_range_m=np.array(log.max_range_m),
+        )
 
 
 def read_scans(path: str | os.PathLike[str]) -> ScanLog:

@@ -7,12 +7,13 @@ y in origin_y + [i, i+1)·res; the PGM's first image row is the grid's last row 
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from slam._atomic import atomic_file, atomic_path
 
 __all__ = [
     "CloudConfig",
@@ -185,16 +186,8 @@ def build_grid(
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "wb") as f:
+        f.write(data)
 
 
 def write_map(yaml_path: str | os.PathLike[str], grid: OccupancyGrid) -> None:
@@ -296,15 +289,7 @@ def write_ply(path: str | os.PathLike[str], points: np.ndarray) -> None:
     import open3d as o3d
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".ply")
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".ply") as tmp:  # open3d picks the format by suffix
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
         if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False):  # type: ignore[arg-type]
             raise MapError(f"{path}: open3d could not write the point cloud")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from slam._atomic import atomic_file
 from slam.io import ScanLog
 from slam.mapping import (
     CloudConfig,
@@ -292,6 +293,5 @@ def write_outputs(result: SlamResult, out_dir: str | os.PathLike[str]) -> None:
     write_tum(out / "trajectory_est.tum", result.trajectory)
     write_map(out / "map.yaml", result.grid)
     write_ply(out / "map.ply", result.cloud_xyz)
-    tmp = out / ".slam_config.json.tmp"
-    tmp.write_text(json.dumps(result.config.model_dump(), indent=2) + "\n")
-    os.replace(tmp, out / "slam_config.json")
+    with atomic_file(out / "slam_config.json", "w") as f:
+        f.write(json.dumps(result.config.model_dump(), indent=2) + "\n")

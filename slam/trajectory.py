@@ -7,13 +7,14 @@ Conventions: positions in metres (world frame, z up); quaternions (w, x, y, z) i
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
+
+from slam._atomic import atomic_file
 
 __all__ = [
     "AteResult",
@@ -208,17 +209,9 @@ def write_tum(path: str | os.PathLike[str], traj: Trajectory) -> None:
     path = Path(path)
     q = traj.quats_wxyz
     data = np.column_stack([traj.t_s, traj.positions_xyz, q[:, 1:4], q[:, 0]])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write("# timestamp tx ty tz qx qy qz qw\n")
-            np.savetxt(f, data, fmt="%.9f %.9f %.9f %.9f %.9f %.9f %.9f %.9f")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, "w") as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        np.savetxt(f, data, fmt="%.9f %.9f %.9f %.9f %.9f %.9f %.9f %.9f")
 
 
 def read_tum(path: str | os.PathLike[str]) -> Trajectory:

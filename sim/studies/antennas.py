@@ -15,16 +15,16 @@ from __future__ import annotations
 
 from itertools import combinations
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from . import lab
 from .apertures import CampaignAperture, campaign_reads, subset_rows
 from .common import (
     PERCENTILES,
-    EstimatorOptions,
+    CampaignStudyConfig,
     estimator_params,
     fmt_cm,
     jsonable,
@@ -43,20 +43,14 @@ TRIAL_FN = "sim.studies.antennas:run_trial"
 ROUTES = {"V": 1, "S": 2}
 
 
-class Config(BaseModel):
+class Config(CampaignStudyConfig):
     """Resolved configuration of the antennas study."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     setups: tuple[str, ...] = ("back2back", "side2side", "single")
     routes: tuple[str, ...] = ("V", "S")
     iterations: int = Field(8, ge=1)
     methods: tuple[str, ...] = ("kmeans", "joint")
     ci_threshold_m: float = Field(1.0, gt=0.0)
-    aperture: CampaignAperture = CampaignAperture()
-    estimator: EstimatorOptions = EstimatorOptions()
-    source: Literal["testbed", "synthetic"] = "testbed"
-    pose_source: Literal["gt", "slam"] = "gt"
 
 
 PRESETS = {"quick": Config(iterations=1, setups=("side2side", "single"), routes=("V",)),

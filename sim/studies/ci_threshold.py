@@ -12,15 +12,15 @@ each estimate comes from ``relock.locate(fuse="none")``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from .apertures import CampaignAperture, campaign_reads
 from .common import (
     PERCENTILES,
-    EstimatorOptions,
+    CampaignStudyConfig,
     estimator_params,
     fmt_cm,
     group,
@@ -41,19 +41,13 @@ TRIAL_FN = "sim.studies.ci_threshold:run_trial"
 ROUTES = {"V": 1, "S": 2}
 
 
-class Config(BaseModel):
+class Config(CampaignStudyConfig):
     """Resolved configuration of the ci-threshold study."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     setups: tuple[str, ...] = ("back2back", "side2side", "single", "horizontal")
     routes: tuple[str, ...] = ("V", "S")
     iterations: int = Field(10, ge=1)
     thresholds_m: tuple[float, ...] = (2.0, 1.0, 0.5, 0.2)
-    aperture: CampaignAperture = CampaignAperture()
-    estimator: EstimatorOptions = EstimatorOptions()
-    source: Literal["testbed", "synthetic"] = "testbed"
-    pose_source: Literal["gt", "slam"] = "gt"  # testbed: true or SLAM antenna poses
 
 
 PRESETS = {"quick": Config(iterations=1, routes=("V",)), "full": Config(iterations=3)}

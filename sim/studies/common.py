@@ -9,10 +9,12 @@ import os
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from .apertures import CampaignAperture
 
 #: Percentiles reported by the distribution studies (Figs 18, 19, 21 of the paper).
 PERCENTILES = (25, 50, 75, 99)
@@ -159,6 +161,19 @@ class EstimatorOptions(BaseModel):
     outlier_passes: int | None = Field(0, ge=0)
     gap_fraction: float | None = Field(None, gt=0.0, le=2.0)  # unwrap split, x lambda/4
     ci_method: str = "paper"
+
+
+class CampaignStudyConfig(BaseModel):
+    """Fields every lab-campaign study shares: the synthetic aperture, the estimator options,
+    where the reads come from (full testbed runs or synthetic apertures) and, for the testbed,
+    which antenna poses the estimator sees."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    aperture: CampaignAperture = CampaignAperture()
+    estimator: EstimatorOptions = EstimatorOptions()
+    source: Literal["testbed", "synthetic"] = "testbed"
+    pose_source: Literal["gt", "slam"] = "gt"  # testbed: true or SLAM antenna poses
 
 
 def estimator_params(o: EstimatorOptions) -> dict[str, Any]:

@@ -18,15 +18,15 @@ lower speeds).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from .apertures import CampaignAperture, campaign_reads, downsample, subset_rows
 from .common import (
     PERCENTILES,
-    EstimatorOptions,
+    CampaignStudyConfig,
     estimator_params,
     fmt_cm,
     jsonable,
@@ -49,10 +49,8 @@ ROUTES = {"V": 1, "S": 2}
 AREA_M2 = {"back2back": 1.0, "side2side": 2.0, "single": 1.0, "horizontal": 1.0}
 
 
-class Config(BaseModel):
+class Config(CampaignStudyConfig):
     """Resolved configuration of the speed study."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     setups: tuple[str, ...] = ("back2back", "side2side", "single", "horizontal")
     routes: tuple[str, ...] = ("V",)
@@ -63,10 +61,6 @@ class Config(BaseModel):
     ci_threshold_m: float = Field(1.0, gt=0.0)
     min_fraction: float = Field(0.5, ge=0.0, le=1.0)
     max_error_ratio: float = Field(2.0, ge=1.0)
-    aperture: CampaignAperture = CampaignAperture()
-    estimator: EstimatorOptions = EstimatorOptions()
-    source: Literal["testbed", "synthetic"] = "testbed"
-    pose_source: Literal["gt", "slam"] = "gt"
 
 
 PRESETS = {
