@@ -22,8 +22,8 @@ from relock.solver import (
     SolverConfig,
     _eval,
     _resid,
-    aperture_frames,
     covariance,
+    linear_init,
     lm_solve,
     robust_sigma,
     wrapped_offset,
@@ -109,9 +109,18 @@ class SolveOutput:
 
 
 def _initial(probs: ProblemSet, cfg: SolverConfig):
-    """Initial points (G, 3), antenna heights (G,), half-space sides (G,), horizontal flags.
+    """Initial points (G, 3), antenna heights (G,), half-space sides (G,), horizontal flags
+    (see ``_initial_frames``)."""
+    return _initial_frames(probs, cfg)[:4]
 
-    Start at the read of closest approach (smallest unwrapped phase in the problem's largest
+
+def _initial_frames(probs: ProblemSet, cfg: SolverConfig):
+    """Initial points (G, 3), antenna heights (G,), half-space sides (G,), horizontal flags
+    and the aperture frames (``aperture_frames``).
+
+    The closed form of ``linear_init`` where the aperture allows it (in the half-space the
+    mean boresight's tilt selects when all reads share one antenna height). Elsewhere:
+    start at the read of closest approach (smallest unwrapped phase in the problem's largest
     segment), moved along that read's boresight by a range estimated from the phase
     curvature there (y ~ y_min + k |a - a_min|^2 / (2 R)), clamped to [0.2, 5] m; then put in
     the half-space the mean boresight's tilt selects.
@@ -134,7 +143,9 @@ def _initial(probs: ProblemSet, cfg: SolverConfig):
     side = np.where(horizontal, default, np.sign(b_mean[:, 2]))
     h = a_mean[:, 2]
     p0 = a_mean + cfg.init_range_m * b_mean
-    if probs.seg.size:
+    frames, p_lin, ok = linear_init(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, side,
+                                    cfg.init_min_height_m)
+    if probs.seg.size and not ok.all():
         S = probs.pseg.size
         cnt = np.bincount(probs.seg, minlength=S)
         start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -171,7 +182,8 @@ def _initial(probs: ProblemSet, cfg: SolverConfig):
                                  cfg)
     dz = side * (p0[:, 2] - h)
     p0[:, 2] = np.where(dz < cfg.init_min_height_m, h + side * cfg.init_min_height_m, p0[:, 2])
-    return p0, h, side, horizontal
+    p0[ok] = p_lin[ok]
+    return p0, h, side, horizontal, frames
 
 
 def _best_candidate(probs: ProblemSet, gi: np.ndarray, a0: np.ndarray, b0: np.ndarray,
@@ -229,12 +241,11 @@ def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | No
     ``z_bounds`` (G, 2) [m] constrains z (see ``lm_solve``).
     """
     G = probs.G
-    p0, h, side, horizontal = _initial(probs, cfg)
+    p0, h, side, horizontal, fr = _initial_frames(probs, cfg)
     if p_init is not None:
         use = np.all(np.isfinite(p_init), axis=1)
         p0[use] = p_init[use]
     hs = np.ones(G, bool) if halfspace is None else np.asarray(halfspace, bool)
-    fr = aperture_frames(probs.pseg, probs.seg, probs.pos, G)
     res = lm_solve(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, p0, cfg=cfg, frames=fr,
                    z_bounds=z_bounds)
     res = _fix_mirror(probs, res, h, side, hs, cfg, fr, z_bounds)
@@ -259,7 +270,8 @@ def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | No
                           c0=c_old, cfg=cfg, active=touched, frames=fr, z_bounds=z_bounds)
             res = LMResult(p=r2.p, c=r2.c, cost=np.where(touched, r2.cost, res.cost),
                            converged=np.where(touched, r2.converged, res.converged),
-                           n_iter=res.n_iter + r2.n_iter)
+                           n_iter=res.n_iter + r2.n_iter,
+                           **_merge_gram(res, r2, touched, probs.pseg, seg_keep))
             res = _fix_mirror(probs, res, h, side, hs, cfg, fr, z_bounds)
     cov = covariance(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, res, cfg)
     wrong = hs & (side * (res.p[:, 2] - h) < 0)
@@ -297,7 +309,19 @@ def _fix_mirror(probs: ProblemSet, res: LMResult, h: np.ndarray, side: np.ndarra
     c = np.where(ws, r2.c, res.c)
     return LMResult(p=p, c=c, cost=np.where(w, r2.cost, res.cost),
                     converged=np.where(w, r2.converged, res.converged),
-                    n_iter=res.n_iter + r2.n_iter)
+                    n_iter=res.n_iter + r2.n_iter,
+                    **_merge_gram(res, r2, w, probs.pseg))
+
+
+def _merge_gram(old: LMResult, new: LMResult, take: np.ndarray, pseg: np.ndarray,
+                seg_old: np.ndarray | None = None) -> dict[str, np.ndarray | None]:
+    """LMResult Gram fields: ``new``'s for problems ``take`` (G,), ``old``'s elsewhere;
+    ``seg_old`` (S_new,): the index in ``old`` of each segment of ``new`` (default: same)."""
+    if old.jtj is None or new.jtj is None or old.jsum is None or new.jsum is None:
+        return {"jtj": None, "jsum": None}
+    js_old = old.jsum if seg_old is None else old.jsum[seg_old]
+    return {"jtj": np.where(take[:, None, None], new.jtj, old.jtj),
+            "jsum": np.where(take[pseg][:, None], new.jsum, js_old)}
 
 
 def _ci(cov: Covariance, quantile: str) -> np.ndarray:

@@ -61,6 +61,9 @@ class LMResult:
     cost: np.ndarray       # (G,) sum of squared residuals [rad^2]
     converged: np.ndarray  # (G,) bool
     n_iter: int
+    # at p, from the padded fast path (None otherwise; NaN rows for problems not iterated):
+    jtj: np.ndarray | None = None   # (G, 3, 3) J^T J with the offsets projected out [rad^2/m^2]
+    jsum: np.ndarray | None = None  # (S, 3) per-segment sum of d r / d p [rad/m]
 
 
 def _sums(g: np.ndarray, seg: np.ndarray, G: int, S: int, J: np.ndarray, r: np.ndarray):
@@ -271,9 +274,11 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     gids = np.flatnonzero(run)
     it = 0
     pos_t = pos if fast else np.ascontiguousarray(pos.T)
+    jtj = jsum = None
     if fast:
-        cost_p, conv_p, it = _lm_padded(gids, p_acc, c_acc, pos, k, y, seg_start, seg_cnt,
-                                        prob_sstart, prob_scnt, (fc, fu, fv, fw), cfg)
+        cost_p, conv_p, it, jtj, jsum = _lm_padded(gids, p_acc, c_acc, pos, k, y, seg_start,
+                                                   seg_cnt, prob_sstart, prob_scnt,
+                                                   (fc, fu, fv, fw), cfg)
         cost_acc[gids] = cost_p[gids]
         converged[gids] = conv_p[gids]
         gids = gids[:0]
@@ -399,7 +404,7 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
         converged[gids] = conv
         gids = gids[~conv]
     return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost_acc), cost_acc, np.nan),
-                    converged=converged | ~run, n_iter=it)
+                    converged=converged | ~run, n_iter=it, jtj=jtj, jsum=jsum)
 
 
 def aperture_frames(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, G: int):
@@ -439,15 +444,7 @@ def aperture_frames(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, G: int):
         for j in range(i, 3):
             C[:, i, j] = C[:, j, i] = S[q] / nn - m[i] * m[j]
             q += 1
-    c = ref + m
-    _, vec = np.linalg.eigh(C)
-    u = vec[:, :, 2]                                                          # (G, 3)
-    z = np.array([0.0, 0.0, 1.0])
-    v = np.cross(z, u)
-    nv = np.linalg.norm(v, axis=1, keepdims=True)
-    v = np.where(nv > 1e-6, v / np.maximum(nv, 1e-12), np.array([0.0, 1.0, 0.0]))
-    w = np.cross(u, v)
-    return c, u.T.copy(), v.T.copy(), w.T.copy()
+    return (ref + m, *_frame_axes(C))
 
 
 def _solve3_soa(a, b, c, e, f, i, rhs):
@@ -492,7 +489,13 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     ns = np.bincount(pseg, minlength=G)
     contiguous = (seg.size > 0 and bool(np.all(np.diff(seg) >= 0)) and bool(
         np.all(np.diff(pseg) >= 0)) and Dn.min(initial=1) > 0 and ns.min(initial=1) > 0)
-    if contiguous:   # the fast path of the LM loop (reduceat over contiguous blocks)
+    from_lm = (res.jtj is not None and res.jsum is not None and res.jsum.shape[0] == S
+               and bool(np.isfinite(res.jtj).all()) and bool(np.isfinite(res.jsum).all()))
+    Sm = None
+    if from_lm:      # the LM's Gram at p (offsets projected out): nothing to recompute
+        assert res.jtj is not None and res.jsum is not None
+        Sm, B, cost = res.jtj, res.jsum, np.where(np.isfinite(res.cost), res.cost, np.inf)
+    elif contiguous:   # the fast path of the LM loop (reduceat over contiguous blocks)
         seg_start = np.concatenate([[0], np.cumsum(Dn.astype(np.int64))[:-1]]).astype(np.intp)
         sstart = np.concatenate([[0], np.cumsum(ns)[:-1]]).astype(np.intp)
         blk = _Block(np.arange(G), np.asarray(pseg, np.int64), np.asarray(seg, np.int64),
@@ -507,7 +510,8 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     P = 3 + np.bincount(pseg, minlength=G)
     dof = n - P
     sigma2 = np.where(dof > 0, cost / np.maximum(dof, 1), np.nan)
-    Sm = _reduced(A, B, np.maximum(Dn, 1), pseg, G)
+    if Sm is None:
+        Sm = _reduced(A, B, np.maximum(Dn, 1), pseg, G)
     # conditioning on the scale-normalised matrix (units of k^2 everywhere, so no scaling)
     ev = np.linalg.eigvalsh(Sm)
     emax = np.maximum(ev[:, 2], 1e-300)
@@ -700,7 +704,8 @@ def _lm_padded(gids0: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray, pos: np.
                k: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray,
                prob_sstart: np.ndarray, prob_scnt: np.ndarray, frames, cfg: SolverConfig):
     """LM on the padded fast path for problems gids0; same damping, trust radius, steps and
-    stopping rules as ``lm_solve``. Updates p_acc, c_acc in place; returns (cost, conv, it).
+    stopping rules as ``lm_solve``. Updates p_acc, c_acc in place; returns (cost, conv, it,
+    jtj (G, 3, 3), jsum (S, 3)) (see ``LMResult``).
     (A warm start on every 4th read was measured slower: the full-data LM then crawled.)"""
     G = p_acc.shape[0]
     cost_acc = np.full(G, np.inf)
@@ -709,17 +714,19 @@ def _lm_padded(gids0: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray, pos: np.
     blk = _Pad(gids0, pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, c_acc)
     FC = fc[:, gids0].T
     UVW = np.stack([fu[:, gids0].T, fv[:, gids0].T, fw[:, gids0].T], axis=1)  # (g, 3, 3)
+    jtj = np.full((G, 3, 3), np.nan)
+    jsum = np.full((c_acc.shape[0], 3), np.nan)
     _, _, it = _lm_loop(blk, gids0, p_acc[gids0].copy(), FC, UVW, cfg, p_acc, c_acc,
-                        cost_acc, converged)
-    return cost_acc, converged, it
+                        cost_acc, converged, jtj, jsum)
+    return cost_acc, converged, it, jtj, jsum
 
 
 def _lm_loop(blk: _Pad, gids: np.ndarray, p_start: np.ndarray, FC: np.ndarray,
              UVW: np.ndarray, cfg: SolverConfig, p_acc: np.ndarray, c_acc: np.ndarray,
-             cost_acc: np.ndarray, converged: np.ndarray):
+             cost_acc: np.ndarray, converged: np.ndarray, jtj: np.ndarray, jsum: np.ndarray):
     """The LM iterations on a _Pad (rows ``gids``, start p_start (g, 3)); results go to
-    p_acc, c_acc, cost_acc, converged (global arrays). Modifies blk. Returns the arrays and
-    the iteration count."""
+    p_acc, c_acc, cost_acc, converged, jtj, jsum (global arrays). Modifies blk. Returns the
+    arrays and the iteration count."""
     n = gids.size
     pa = p_start.copy()                                           # (g, 3)
     pt = pa.copy()
@@ -731,14 +738,15 @@ def _lm_loop(blk: _Pad, gids: np.ndarray, p_start: np.ndarray, FC: np.ndarray,
     A = np.zeros((n, 3, 3))
     gr = np.zeros((n, 3))
     uE = np.zeros((n, blk.S))
+    Bs = np.zeros((n, 3, blk.S))
     conv = np.zeros(n, bool)
     with np.errstate(invalid="ignore", divide="ignore"):     # NaN/inf problems stay NaN
-        return _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv,
-                           FC, UVW, cfg, p_acc, c_acc, cost_acc, converged)
+        return _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv,
+                           FC, UVW, cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum)
 
 
-def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv, FC, UVW,
-                cfg, p_acc, c_acc, cost_acc, converged):
+def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv, FC, UVW,
+                cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum):
     """The iterations of ``_lm_loop`` (state arrays as set up there)."""
     eye = np.eye(3)
     di = np.arange(3)
@@ -746,7 +754,7 @@ def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv, FC
     n0 = gids.size
     while it < cfg.max_iter:
         it += 1
-        M, _, uE_t = blk.gram(pt.T)
+        M, Bs_t, uE_t = blk.gram(pt.T)
         cost_t = np.maximum(M[:, 3, 3], 0.0)      # projected cost (>= 0 but for rounding)
         better = ~conv & (cost_t < costa)
         worse = ~conv & ~better
@@ -761,6 +769,7 @@ def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv, FC
         A[better] = M[better, :3, :3]
         gr[better] = M[better, :3, 3]
         uE[better] = uE_t[better]
+        Bs[better] = Bs_t[better]
         delta = -uE * blk.inv_n                    # best offsets at the accepted points
         if np.abs(delta).max(initial=0.0) > RECENTRE_RAD:
             blk.recentre(delta)
@@ -816,6 +825,8 @@ def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv, FC
             sk = out[blk.seg_pos[0]]
             rows, rk = blk.seg_pos[0][sk], blk.seg_pos[1][sk]
             c_acc[blk.sids[sk]] = blk.sh[rows, rk] - uE[rows, rk] * blk.inv_n[rows, rk]
+            jtj[go] = A[out]
+            jsum[blk.sids[sk]] = Bs[rows, :, rk]
             if stop:
                 break
             keep = ~conv
@@ -823,8 +834,164 @@ def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, conv, FC
             gids = gids[keep]
             pa, pt, costa, mu, nu, rad, pred = (pa[keep], pt[keep], costa[keep],
                                                 mu[keep], nu[keep], rad[keep], pred[keep])
-            A, gr, uE = A[keep], gr[keep], uE[keep]
+            A, gr, uE, Bs = A[keep], gr[keep], uE[keep], Bs[keep]
             FC, UVW = FC[keep], UVW[keep]
             conv = np.zeros(gids.size, bool)
             n0 = gids.size
     return cost_acc, converged, it
+
+
+# ---------------------------------------------------------------------------------------
+# Closed-form initial point. With rho = y / k [m] and b_s = c_s / k, the model reads
+# rho_i - b_s = |p - a_i|; squaring gives an equation linear in p, b_s and
+# e_s = b_s^2 - |p|^2:   2 a_i . p - 2 rho_i b_s + e_s = |a_i|^2 - rho_i^2.
+# A ground robot's antennas move in horizontal planes, so within one segment the height
+# term is constant and goes into e_s: the linear system gives the in-plane coordinates, and
+# each segment then gives the squared height difference (p_w - h_s)^2 to its antenna.
+# Several antenna heights fix p_w linearly; one height leaves the mirror pair, of which the
+# antenna tilt picks one.
+
+LINEAR_MIN_SPREAD_M = 0.01    # in-plane spread (std, both axes) needed for the closed form
+LINEAR_MIN_HEIGHTS_M = 0.1    # spread (std) of segment heights to solve p_w linearly
+
+
+def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray,
+                y: np.ndarray, up: np.ndarray, min_out_m: float = 0.0
+                ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+    """Aperture frames and a closed-form position per problem from the squared ranges.
+
+    Arrays as in ``lm_solve`` (reads grouped by segment, segments by problem, every
+    segment non-empty); ``up`` (G,) +1/-1: the side of the aperture plane (along +z) the
+    tag is on, used when all segments share one height; the height difference is then at
+    least ``min_out_m`` [m]. Returns (frames as ``aperture_frames``, p (G, 3) [m], ok (G,)
+    bool); ok is False for too few reads, a nearly straight aperture or a singular system
+    (p is NaN there). One pass of segment sums about each problem's first read serves both.
+    """
+    pseg = np.asarray(pseg, np.int64)
+    seg = np.asarray(seg, np.int64)
+    S = pseg.shape[0]
+    G = up.shape[0]
+    cnt = np.bincount(seg, minlength=S)
+    nseg = np.bincount(pseg, minlength=G)
+    nread = np.bincount(pseg, weights=cnt, minlength=G).astype(np.int64)
+    has = nseg > 0
+    p = np.full((G, 3), np.nan)
+    if seg.size == 0 or S == 0:
+        return aperture_frames(pseg, seg, pos, G), p, np.zeros(G, bool)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.intp)
+    pst = np.concatenate([[0], np.cumsum(nseg)[:-1]]).astype(np.intp)[has]
+    X = np.asarray(pos, np.float64).T
+    ref = np.zeros((3, G))
+    ref[:, has] = X[:, start[pst]]
+    W = np.empty((19, seg.size))
+    for j in range(3):                                   # x = a - ref (first read)
+        np.subtract(X[j], np.repeat(ref[j], nread), out=W[j])
+    rho, t, rho2 = W[3], W[4], W[5]
+    np.divide(y, k, out=rho)
+    np.multiply(rho, rho, out=rho2)
+    np.multiply(W[0], W[0], out=t)
+    t += W[1] * W[1]
+    t += W[2] * W[2]
+    t -= rho2
+    for j in range(3):
+        np.multiply(W[j], rho, out=W[6 + j])             # x rho
+        np.multiply(W[j], t, out=W[16 + j])              # x t
+    q = 9
+    for i in range(3):
+        for j in range(i, 3):
+            np.multiply(W[i], W[j], out=W[q])            # x x^T (upper triangle)
+            q += 1
+    np.multiply(t, rho, out=W[15])                       # t rho
+    Ss = np.add.reduceat(W, start, axis=1)                # (19, S) segment sums
+    n = cnt.astype(np.float64)
+    nn = np.maximum(nread, 1).astype(np.float64)
+    # aperture frames from the per-problem first and second moments
+    Pm = np.zeros((9, G))
+    Pm[:, has] = np.add.reduceat(Ss[[0, 1, 2, 9, 10, 11, 12, 13, 14]], pst, axis=1)
+    mg = Pm[:3] / nn
+    Cg = np.empty((G, 3, 3))
+    q = 3
+    for i in range(3):
+        for j in range(i, 3):
+            Cg[:, i, j] = Cg[:, j, i] = Pm[q] / nn - mg[i] * mg[j]
+            q += 1
+    fu, fv, fw = _frame_axes(Cg)
+    frames = (ref + mg, fu, fv, fw)
+    # segment moments about the segment means; [1, rho] projected out of x and t
+    mx, mr, mt = Ss[:3] / n, Ss[3] / n, Ss[4] / n
+    C_rr = Ss[5] - n * mr * mr
+    inv_rr = np.where(C_rr > 0, 1.0 / np.where(C_rr > 0, C_rr, 1.0), 0.0)
+    C_xr = Ss[6:9] - n * mx * mr                          # (3, S)
+    C_tr = Ss[15] - n * mt * mr
+    R = np.empty((9, S))                                  # R_xx (6), R_xt (3)
+    q = 0
+    for i in range(3):
+        for j in range(i, 3):
+            R[q] = Ss[9 + q] - n * mx[i] * mx[j] - C_xr[i] * C_xr[j] * inv_rr
+            q += 1
+    R[6:9] = Ss[16:19] - n * mx * mt - C_xr * (C_tr * inv_rr)
+    # the plane of motion: eigenvectors of the pooled within-segment covariance
+    Cw6 = np.empty((6, S))
+    q = 0
+    for i in range(3):
+        for j in range(i, 3):
+            Cw6[q] = Ss[9 + q] - n * mx[i] * mx[j]
+            q += 1
+    T = np.zeros((15, G))
+    T[:, has] = np.add.reduceat(np.concatenate([R, Cw6]), pst, axis=1)
+    ix = ((0, 1, 2), (1, 3, 4), (2, 4, 5))
+    Cw = np.empty((G, 3, 3))
+    for i in range(3):
+        for j in range(3):
+            Cw[:, i, j] = T[9 + ix[i][j]] / nn
+    ev, vec = np.linalg.eigh(Cw)
+    pu_ax, pv_ax, pw_ax = vec[:, :, 2].T, vec[:, :, 1].T, vec[:, :, 0].T
+
+    def quad(M6: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return sum(a[i] * M6[ix[i][j]] * b[j] for i in range(3) for j in range(3))
+
+    # normal equations in the plane, columns 2 x.u and 2 x.v
+    eu, ev_, ew = pu_ax, pv_ax, pw_ax
+    a_uu, a_uv, a_vv = 4 * quad(T, eu, eu), 4 * quad(T, eu, ev_), 4 * quad(T, ev_, ev_)
+    r_u = 2 * (T[6:9] * eu).sum(0)
+    r_v = 2 * (T[6:9] * ev_).sum(0)
+    det = a_uu * a_vv - a_uv * a_uv
+    ok = has & (nread >= 6) & (ev[:, 1] > LINEAR_MIN_SPREAD_M ** 2)
+    ok &= det > 1e-12 * np.maximum(a_uu * a_vv, 1e-300)
+    with np.errstate(all="ignore"):
+        pu = (a_vv * r_u - a_uv * r_v) / det
+        pv = (a_uu * r_v - a_uv * r_u) / det
+        pp = pu * eu + pv * ev_                           # (3, G) in-plane, about ref
+        pps = pp[:, pseg]
+        b = -(C_tr - 2.0 * (C_xr * pps).sum(0)) * inv_rr / 2.0
+        e = mt - 2.0 * (mx * pps).sum(0) + 2.0 * b * mr
+        h = (mx * ew[:, pseg]).sum(0)                     # segment height along w
+        D = b * b - e - (pu * pu + pv * pv)[pseg] + h * h  # (p_w - h_s)^2 per segment
+        # weighted fit of D - h^2 = p_w^2 - 2 h p_w over the segments of each problem
+        Z = np.zeros((5, G))
+        Z[:, has] = np.add.reduceat(np.stack([n, n * h, n * h * h, n * (D - h * h),
+                                              n * h * (D - h * h)]), pst, axis=1)
+        mh = Z[1] / nn
+        var_h = Z[2] / nn - mh * mh
+        cov_hd = Z[4] / nn - mh * Z[3] / nn
+        pw_lin = -0.5 * cov_hd / var_h
+        D_bar = (Z[3] + Z[2]) / nn - mh * mh              # mean D about the mean height
+        pw_one = mh + np.where(ew[2] >= 0, 1.0, -1.0) * np.where(up >= 0, 1.0, -1.0) * \
+            np.sqrt(np.maximum(D_bar, min_out_m ** 2))
+        pw = np.where(var_h > LINEAR_MIN_HEIGHTS_M ** 2, pw_lin, pw_one)
+    ok &= np.isfinite(pu) & np.isfinite(pv) & np.isfinite(pw)
+    qp = ref + pp + pw * ew
+    p[ok] = qp.T[ok]
+    return frames, p, ok
+
+
+def _frame_axes(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axes u (principal), v (horizontal, perpendicular to u), w = u x v of covariances
+    C (G, 3, 3); each (3, G)."""
+    _, vec = np.linalg.eigh(C)
+    u = vec[:, :, 2]
+    v = np.cross(np.array([0.0, 0.0, 1.0]), u)
+    nv = np.linalg.norm(v, axis=1, keepdims=True)
+    v = np.where(nv > 1e-6, v / np.maximum(nv, 1e-12), np.array([0.0, 1.0, 0.0]))
+    w = np.cross(u, v)
+    return u.T.copy(), v.T.copy(), w.T.copy()

@@ -336,3 +336,54 @@ def test_padded_fast_path_matches_ragged_path(monkeypatch):
         assert ds.max() < 1e-3                                         # [rad]
     # inactive problems stay at p0 on both paths
     assert np.array_equal(runs["fast"][1].p[~active], p0[~active])
+
+
+def test_closed_form_initial_point_is_exact_on_noise_free_reads():
+    """linear_init: exact on noise-free reads for one antenna height (the tilt picks the side)
+    and for several heights (no mirror: p_w is linear); NaN/ok=False on a straight path."""
+    from relock.solver import linear_init
+
+    rng = np.random.default_rng(5)
+    tags = np.array([[1.0, 1.2, 1.4], [2.0, 0.9, 0.3], [0.5, 1.5, 2.0]])
+    s = np.linspace(0.0, 3.0, 120)
+    path = np.stack([s, 0.15 * np.sin(2.0 * s), np.zeros_like(s)], 1)
+    k = np.full(s.size, wavenumber_rad_m(866e6))
+    for heights in ([0.8], [0.4, 0.9, 1.3]):
+        pos = np.concatenate([path + [0, 0, h] for h in heights])
+        seg_r = np.repeat(np.arange(len(heights)), s.size)
+        P = []
+        for t in tags:
+            d = np.linalg.norm(t - pos, axis=1)
+            P.append(k[0] * d + rng.uniform(-50, 50, len(heights))[seg_r])
+        G, S = len(tags), len(tags) * len(heights)
+        seg = np.repeat(np.arange(S), s.size)
+        pseg = np.repeat(np.arange(G), len(heights))
+        up = np.sign(tags[:, 2] - np.mean(heights))
+        _, p, ok = linear_init(pseg, seg, np.tile(pos, (G, 1)), np.tile(np.tile(k, len(heights)), G),
+                               np.concatenate(P), up)
+        assert ok.all() and np.abs(p - tags).max() < 1e-6
+    straight = np.stack([s, np.zeros_like(s), np.full_like(s, 0.8)], 1)
+    d = np.linalg.norm(tags[0] - straight, axis=1)
+    _, p, ok = linear_init(np.zeros(1, int), np.zeros(s.size, int), straight, k, k * d,
+                           np.ones(1))
+    assert not ok[0] and np.isnan(p[0]).all()
+
+
+def test_covariance_from_the_lm_gram_equals_the_recomputed_one():
+    import dataclasses
+
+    from relock import core
+
+    table, _ = synth.shelf_scene(60, 150, np.random.default_rng(3))
+    cfg = LocateConfig()
+    sol = core.solve_problems(core.prepare(table, cfg).probs, cfg.solver)
+    assert sol.lm.jtj is not None
+    pr = sol.probs
+    c1 = covariance(pr.pseg, pr.seg, pr.pos, pr.k, pr.y, sol.lm, cfg.solver)
+    c2 = covariance(pr.pseg, pr.seg, pr.pos, pr.k, pr.y,
+                    dataclasses.replace(sol.lm, jtj=None), cfg.solver)
+    for f in ("sigma2", "cov_p", "var_c", "cov_pc", "eig_ratio"):
+        a, b = getattr(c1, f), getattr(c2, f)
+        assert (np.isfinite(a) == np.isfinite(b)).all()
+        m = np.isfinite(b)
+        np.testing.assert_allclose(a[m], b[m], rtol=1e-8, atol=1e-14)
