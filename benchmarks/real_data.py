@@ -123,7 +123,7 @@ def ablation(locate) -> None:
 
     from relock import calibration
 
-    base = calibration.calibrated_covariance
+    base = calibration.calibrated_position_covariance
     print("\n| CI variant | rows | per-antenna: reliable / mean cm / > 1 m / coverage | "
           "joint fused: reliable / mean cm / > 1 m / coverage |")
     print("|---|---|---|---|")
@@ -138,7 +138,7 @@ def ablation(locate) -> None:
             def patched(*a, _kw=kw or {}, **k):
                 return base(*a, **{**k, **_kw})
 
-            with mock.patch.object(calibration, "calibrated_covariance", patched):
+            with mock.patch.object(calibration, "calibrated_position_covariance", patched):
                 est = locate(table, config=cfg, fuse="joint", ci_method=ci_method)
             tag = np.asarray(est.tag).astype(str)
             ant = np.asarray(est.antenna).astype(str)

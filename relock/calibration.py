@@ -55,6 +55,7 @@ __all__ = [
     "in_front_fraction",
     "mirror_half_width_m",
     "calibrated_covariance",
+    "calibrated_position_covariance",
     "effective_reads",
     "integrated_autocorrelation",
     "plain_covariance",
@@ -434,6 +435,204 @@ def calibrated_covariance(
             h = np.sum(np.where(ok, pos_sorted[:, :, 2], 0.0), axis=1) / np.maximum(n, 1)
             need = (mirror_half_width_m(tp[:, 2], h) / _Z95) ** 2
             cov[:, 2, 2] = np.where(sa, np.maximum(cov[:, 2, 2], need), cov[:, 2, 2])
+    return _finish(np.nan_to_num(cov, nan=0.0, posinf=0.0), bad)
+
+
+def _track_tau(r: np.ndarray, start: np.ndarray, n_k: np.ndarray, p_k: np.ndarray,
+               cap: int = 5000) -> np.ndarray:
+    """Integrated autocorrelation time per track, (K,) >= 1, as in
+    ``integrated_autocorrelation`` (fit-bias correction, Geyer's monotone sequence) but with
+    the lag sums of each track by FFT and lags only up to the track's length - 1.
+
+    r (M,) residuals [rad] grouped by track (read order within a track); start, n_k (K,)
+    first row and reads of each track; p_k (K,) parameters the fit absorbed, per track."""
+    K = n_k.size
+    tau = np.ones(K)
+    nfft = 2 ** np.ceil(np.log2(np.maximum(2 * n_k, 2))).astype(np.int64)
+    for v in np.unique(nfft[n_k > 1]):
+        ids = np.flatnonzero((nfft == v) & (n_k > 1))
+        n = n_k[ids]
+        Lb = int(min(cap, n.max() - 1))
+        rows = np.repeat(np.arange(ids.size), n)
+        cols = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+        X = np.zeros((ids.size, int(v)))
+        X[rows, cols] = r[np.repeat(start[ids], n) + cols]
+        F = np.fft.rfft(X, axis=1)
+        acf = np.fft.irfft(F.real ** 2 + F.imag ** 2, n=int(v), axis=1)[:, :Lb + 1]
+        c0 = acf[:, 0]
+        live = c0 > 0
+        lag = np.arange(Lb + 1)[None, :]
+        inside = lag < n[:, None]
+        rho = np.where(inside, acf / np.where(live, c0, 1.0)[:, None], 0.0)
+        tau_raw, _ = _geyer(rho)
+        tau_raw = np.maximum(tau_raw, 1.0)
+        bias = np.clip(p_k[ids] * tau_raw / n, 0.0, _MAX_BIAS)[:, None]
+        t, _ = _geyer(np.where(inside, (rho + bias) / (1.0 + bias), 0.0))
+        tau[ids] = np.where(live, np.maximum(t, 1.0), 1.0)
+    return tau
+
+
+def _chain_sums(x: np.ndarray, rho_in: np.ndarray, start: np.ndarray, n_k: np.ndarray
+                ) -> np.ndarray:
+    """y_i = sum_j prod(rho along i..j) x_j over the reads j of i's track (the exponential
+    kernel's row sums), for x (M, C) grouped by track; rho_in (M,) the factor between read
+    i - 1 and read i (0 at a track's first read). A loop over read slots, vectorised over
+    tracks (longest first)."""
+    order = np.argsort(-n_k, kind="stable")
+    st, ln = start[order], n_k[order]
+    fwd = x.copy()
+    bwd = x.copy()
+    L = int(ln.max(initial=0))
+    live = np.searchsorted(-ln, -np.arange(L + 1), side="left")   # tracks longer than j
+    for j in range(1, L):
+        ii = st[:live[j]] + j
+        fwd[ii] += rho_in[ii, None] * fwd[ii - 1]
+    for j in range(L - 2, -1, -1):
+        ii = st[:live[j + 1]] + j
+        bwd[ii] += rho_in[ii + 1, None] * bwd[ii + 1]
+    return fwd + bwd - x
+
+
+def _sym3(v6: np.ndarray) -> np.ndarray:
+    """(n, 6) upper triangles xx, xy, xz, yy, yz, zz -> (n, 3, 3)."""
+    out = np.empty((v6.shape[0], 3, 3))
+    for q, (i, j) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+        out[:, i, j] = out[:, j, i] = v6[:, q]
+    return out
+
+
+def calibrated_position_covariance(
+    jac_p: np.ndarray,
+    resid: np.ndarray,
+    segment: np.ndarray,
+    segment_tag: np.ndarray,
+    sigma2: np.ndarray,
+    *,
+    track: np.ndarray | None = None,
+    pose_sigma_m: float = DEFAULT_POSE_SIGMA_M,
+    height_sigma_m: float = DEFAULT_HEIGHT_SIGMA_M,
+    antenna_pos_m: np.ndarray | None = None,
+    shape_sigma_m: float = DEFAULT_SHAPE_SIGMA_M,
+    shape_length_m: float = DEFAULT_SHAPE_LENGTH_M,
+    small_sample: bool = True,
+    tag_pos_m: np.ndarray | None = None,
+    boresight: np.ndarray | None = None,
+    floor_z_m: float | None = 0.0,
+) -> np.ndarray:
+    """Position block (T, 3, 3) [m^2] of the calibrated covariance for the phase model with
+    one offset per segment, on flat reads (no padding, no offset columns).
+
+    jac_p (M, 3): d residual / d tag position [rad/m]; resid (M,) [rad]; segment (M,) int
+    offset id in [0, S); segment_tag (S,) int tag of each segment in [0, T); sigma2 (T,) the
+    plain residual variance [rad^2] (sum r^2 / (n - P), P = 3 + segments). track (M,) int:
+    the reads whose errors may be correlated (e.g. one antenna pass; segments nest in it),
+    non-decreasing, read order within a track (None: track = segment, then ``segment`` must
+    be non-decreasing). antenna_pos_m, boresight (M, 3); tag_pos_m (T, 3); other arguments
+    as in ``calibrated_covariance``. With the offsets eliminated (Schur complement) the
+    sandwich needs only the Jacobian centred per segment: O(M) work instead of O(M P^2).
+    Unlike the padded form, lags never reach past a track's own length.
+    """
+    if not (np.isfinite(pose_sigma_m) and pose_sigma_m >= 0):
+        raise CalibrationError(f"calibration: pose_sigma_m must be >= 0, got {pose_sigma_m}")
+    if not (np.isfinite(height_sigma_m) and height_sigma_m >= 0):
+        raise CalibrationError(f"calibration: height_sigma_m must be >= 0, got {height_sigma_m}")
+    g = np.asarray(jac_p, dtype=np.float64)
+    r = np.asarray(resid, dtype=np.float64)
+    sg = np.asarray(segment)
+    stag = np.asarray(segment_tag)
+    sigma2 = np.asarray(sigma2, dtype=np.float64)
+    M, S, T = r.shape[0], stag.shape[0], sigma2.shape[0]
+    trk_in = sg if track is None else np.asarray(track)
+    for name, a in (("segment", sg), ("track", trk_in)):
+        if a.shape != (M,) or not np.issubdtype(a.dtype, np.integer):
+            raise CalibrationError(f"calibration: {name} must be integer ({M},), got {a.shape}")
+    if g.shape != (M, 3):
+        raise CalibrationError(f"calibration: jac_p must be ({M}, 3), got {g.shape}")
+    if M and (sg.min() < 0 or sg.max() >= S):
+        raise CalibrationError(f"calibration: segment ids must be in [0, {S})")
+    if M and np.any(np.diff(trk_in) < 0):
+        raise CalibrationError("calibration: reads must be grouped by track (non-decreasing)")
+    if S and (not np.issubdtype(stag.dtype, np.integer) or stag.min() < 0 or stag.max() >= T):
+        raise CalibrationError(f"calibration: segment_tag must be integer ids in [0, {T})")
+    if not (np.isfinite(r).all() and np.isfinite(g).all()):
+        raise CalibrationError("calibration: jac_p and resid must be finite")
+    if M and np.any(stag[sg[1:]] != stag[sg[:-1]]) and \
+            np.any((trk_in[1:] == trk_in[:-1]) & (stag[sg[1:]] != stag[sg[:-1]])):
+        raise CalibrationError("calibration: a track spans two tags")
+    _, trk = np.unique(trk_in, return_inverse=True)
+    trk = trk.ravel().astype(np.int64)
+    K = int(trk.max(initial=-1)) + 1
+    n_k = np.bincount(trk, minlength=K).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(n_k)[:-1]]).astype(np.int64)
+    ttag = np.zeros(K, np.int64)
+    if M:
+        ttag[trk] = stag[sg]                                       # tag of each track
+    nk = n_k.astype(np.float64)
+    ss_k = np.bincount(trk, r * r, K)
+    n = np.bincount(ttag, nk, T)
+    ss = np.bincount(ttag, ss_k, T)
+    P_t = 3.0 + np.bincount(stag, np.bincount(sg, minlength=S) > 0, T)
+    p_k = P_t[ttag] * nk / np.where(n[ttag] > 0, n[ttag], 1.0)
+    tau = _track_tau(r, start, n_k, p_k)
+    n_eff = np.bincount(ttag, nk / tau, T)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_fit = n - P_t * n / np.where(n_eff > 0, n_eff, 1.0)
+        s2_tag = sigma2 * (n - P_t) / np.where(n_fit > 0, n_fit, np.nan)
+        dof_factor = np.where(ss > 0, s2_tag * n / ss, np.nan)
+        s2_k = np.where(n_k > 0, ss_k / np.where(n_k > 0, nk, 1.0), 0.0) * dof_factor[ttag]
+    # Jacobian centred per segment: the offsets projected out
+    n_s = np.maximum(np.bincount(sg, minlength=S), 1)
+    gbar = np.stack([np.bincount(sg, g[:, j], S) for j in range(3)], 1) / n_s[:, None]
+    gt = g - gbar[sg]
+    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    A_k = np.stack([np.bincount(trk, gt[:, i] * gt[:, j], K) for i, j in pairs], 1)   # (K, 6)
+    w_k = np.nan_to_num(s2_k * tau, nan=0.0, posinf=0.0)
+    jtj = _sym3(np.stack([np.bincount(ttag, A_k[:, q], T) for q in range(6)], 1))
+    meat = _sym3(np.stack([np.bincount(ttag, w_k * A_k[:, q], T) for q in range(6)], 1))
+    bread, bad = _bread(jtj)
+    cov = np.einsum("tpa,tab,tbq->tpq", bread, meat, bread)
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    bad = bad | ~(n_fit > 0)[:, None]
+    if small_sample:
+        dof = n_eff - P_t
+        enough = dof >= 1.0
+        tq = stats.t.ppf(0.975, np.where(enough, dof, 1.0))
+        cov = cov * ((tq / _Z95) ** 2)[:, None, None]
+        bad = bad | ~enough[:, None]
+    bad = bad | ~np.isfinite(sigma2)[:, None]
+    pos = None if antenna_pos_m is None else np.asarray(antenna_pos_m, dtype=np.float64)
+    if pos is not None and pos.shape != (M, 3):
+        raise CalibrationError(f"calibration: antenna_pos_m must be ({M}, 3), got {pos.shape}")
+    if shape_sigma_m > 0 and pos is not None and M > 1:
+        step = np.hypot(np.diff(pos[:, 0]), np.diff(pos[:, 1]))
+        rho_in = np.zeros(M)
+        rho_in[1:] = np.where(trk[1:] == trk[:-1], np.exp(-step / shape_length_m), 0.0)
+        x = np.concatenate([gt * g[:, :1], gt * g[:, 1:2]], axis=1)     # (M, 6): h = x, y
+        y = _chain_sums(x, rho_in, start, n_k)
+        m = np.zeros((T, 3, 3))
+        tag_of = ttag[trk]
+        for h in (0, 3):
+            for i in range(3):
+                for j in range(3):
+                    m[:, i, j] += np.bincount(tag_of, x[:, h + i] * y[:, h + j], T)
+        m = 0.5 * (m + np.swapaxes(m, 1, 2))
+        cov = cov + shape_sigma_m ** 2 * np.einsum("tpa,tab,tbq->tpq", bread, m, bread)
+    cov[:, [0, 1, 2], [0, 1, 2]] += np.array([pose_sigma_m ** 2, pose_sigma_m ** 2,
+                                              height_sigma_m ** 2])
+    if tag_pos_m is not None:
+        tp = np.asarray(tag_pos_m, dtype=np.float64)
+        if tp.shape != (T, 3):
+            raise CalibrationError(f"calibration: tag_pos_m must be {(T, 3)}, got {tp.shape}")
+        implausible = ~np.all(np.isfinite(tp), axis=1)
+        if floor_z_m is not None:
+            implausible |= tp[:, 2] < floor_z_m
+        if boresight is not None and pos is not None:
+            bs = np.asarray(boresight, dtype=np.float64)
+            if bs.shape != (M, 3):
+                raise CalibrationError(f"calibration: boresight must be ({M}, 3), got {bs.shape}")
+            frac = in_front_fraction(ttag[trk], np.nan_to_num(tp), pos, bs)
+            implausible |= ~(frac >= 0.5)
+        bad = bad | implausible[:, None]
     return _finish(np.nan_to_num(cov, nan=0.0, posinf=0.0), bad)
 
 

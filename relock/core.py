@@ -249,10 +249,10 @@ def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | No
     res = lm_solve(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, p0, cfg=cfg, frames=fr,
                    z_bounds=z_bounds)
     res = _fix_mirror(probs, res, h, side, hs, cfg, fr, z_bounds)
+    D = _offsets(res.p, probs)
     if cfg.refine:
         g = probs.pseg[probs.seg]
-        r = _resid(res.p, res.c, g, probs.seg, probs.pos, probs.k, probs.y)
-        pred = r + probs.y
+        pred = probs.k * np.maximum(np.sqrt((D * D).sum(axis=0)), 1e-12) + res.c[probs.seg]
         y2 = reunwrap_to_model(probs.phase_w, pred, probs.flip)
         r2 = pred - y2
         s_rob = robust_sigma(r2, g, G)
@@ -273,21 +273,29 @@ def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | No
                            n_iter=res.n_iter + r2.n_iter,
                            **_merge_gram(res, r2, touched, probs.pseg, seg_keep))
             res = _fix_mirror(probs, res, h, side, hs, cfg, fr, z_bounds)
+            D = _offsets(res.p, probs)
     cov = covariance(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, res, cfg)
     wrong = hs & (side * (res.p[:, 2] - h) < 0)
     gr = probs.pseg[probs.seg]
     n_reads = np.bincount(gr, minlength=G)
     # a patch antenna reads from the side its boresight faces: an estimate behind the
     # antenna plane for most of its reads is a wrong branch of the cost, not a location
-    vb = np.zeros(gr.size)
-    for j in range(3):                       # 1-D passes: (p - a) . boresight
-        vb += (res.p[:, j][gr] - probs.pos[:, j]) * probs.bore[:, j]
-    front = vb > 0
+    front = np.einsum("jm,mj->m", D, probs.bore) > 0        # (p - a) . boresight
     with np.errstate(invalid="ignore"):
         behind = np.bincount(gr, front, G) / np.maximum(n_reads, 1) < 0.5
     assumed = horizontal & hs & (cfg.horizontal_side is None)
     return SolveOutput(lm=res, cov=cov, probs=probs, height_m=h, side=side,
                        horizontal=assumed, wrong_side=wrong, n_reads=n_reads, behind=behind)
+
+
+def _offsets(p: np.ndarray, probs: ProblemSet) -> np.ndarray:
+    """p - a per read (3, M) [m]; reads grouped by problem (as ``lm_solve`` requires)."""
+    n = np.bincount(probs.pseg, weights=np.bincount(probs.seg, minlength=probs.pseg.size),
+                    minlength=probs.G).astype(np.int64)
+    D = np.empty((3, probs.seg.size))
+    for j in range(3):                       # 1-D passes
+        np.subtract(np.repeat(p[:, j], n), probs.pos[:, j], out=D[j])
+    return D
 
 
 def _fix_mirror(probs: ProblemSet, res: LMResult, h: np.ndarray, side: np.ndarray,
@@ -340,51 +348,11 @@ def _ci(cov: Covariance, quantile: str) -> np.ndarray:
     return ci
 
 
-def padded_jacobian(out: SolveOutput) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
-                                                np.ndarray]:
-    """Jacobian, residuals, mask and antenna positions padded per problem, reads in time order.
-
-    Returns jac (G, N, P) with columns [x, y, z, offset of segment 1, ...] (segments in
-    order of first read; missing segments are zero columns), resid (G, N), mask (G, N),
-    sigma2 (G,), antenna_pos_m (G, N, 3). N = most reads of a problem, P = 3 + most
-    segments of a problem.
-    """
-    pr = out.probs
-    G = pr.G
-    g = pr.pseg[pr.seg]
-    r, J = _eval(out.lm.p, out.lm.c, g, pr.seg, pr.pos, pr.k, pr.y)
-    order = np.lexsort((pr.t_s, g))
-    n = np.bincount(g, minlength=G)
-    start = np.concatenate([[0], np.cumsum(n)[:-1]])
-    col = np.empty(g.size, np.int64)
-    col[order] = np.arange(g.size) - start[g[order]]
-    # segment rank within its problem, by first read time
-    S = pr.pseg.size
-    first_t = np.full(S, np.inf)
-    np.minimum.at(first_t, pr.seg, pr.t_s)
-    so = np.lexsort((first_t, pr.pseg))
-    ns = np.bincount(pr.pseg, minlength=G)
-    sstart = np.concatenate([[0], np.cumsum(ns)[:-1]])
-    srank = np.empty(S, np.int64)
-    srank[so] = np.arange(S) - sstart[pr.pseg[so]]
-    N = int(n.max()) if G else 0
-    P = 3 + (int(ns.max()) if G else 0)
-    jac = np.zeros((G, N, P))
-    resid = np.zeros((G, N))
-    mask = np.zeros((G, N), bool)
-    apos = np.zeros((G, N, 3))
-    jac[g, col, :3] = J
-    jac[g, col, 3 + srank[pr.seg]] = 1.0
-    resid[g, col] = r
-    mask[g, col] = True
-    apos[g, col] = pr.pos
-    return jac, resid, mask, out.cov.sigma2, apos
-
-
 def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0) -> np.ndarray:
-    """(G, 3) CI95 half-widths from ``relock.calibration.calibrated_covariance`` (which folds
-    its own small-sample correction in, so the plain 1.96 applies). Its plausibility checks
-    get the estimates, the boresights (behind the antennas' plane: inf) and the floor."""
+    """(G, 3) CI95 half-widths from ``relock.calibration.calibrated_position_covariance``
+    (which folds its own small-sample correction in, so the plain 1.96 applies). Its
+    plausibility checks get the estimates, the boresights (behind the antennas' plane: inf)
+    and the floor."""
     try:
         from relock import calibration  # written by the calibration engineer
     except ImportError as exc:
@@ -393,31 +361,21 @@ def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0) -> np.ndarra
             "use ci_method='paper'") from exc
     if out.probs.G == 0:
         return np.zeros((0, 3))
-    jac, resid, mask, sigma2, apos = padded_jacobian(out)
-    bore = padded_boresight(out)
-    C = np.asarray(calibration.calibrated_covariance(
-        jac, resid, mask, sigma2, antenna_pos_m=apos, tag_pos_m=out.lm.p, boresight=bore,
-        floor_z_m=floor_z_m), float)
-    var = np.diagonal(C[:, :3, :3], axis1=1, axis2=2)
+    pr = out.probs
+    g = pr.pseg[pr.seg]
+    r, J = _eval(out.lm.p, out.lm.c, g, pr.seg, pr.pos, pr.k, pr.y)
+    # one correlation track per segment (its own offset), reads in time order; grouping the
+    # gap-split segments of a pass instead was measured: fewer reliable tags on the
+    # simulated default run, no better coverage on the real data
+    o = np.lexsort((pr.t_s, pr.seg))
+    C = np.asarray(calibration.calibrated_position_covariance(
+        J[o], r[o], pr.seg[o], pr.pseg, out.cov.sigma2, antenna_pos_m=pr.pos[o],
+        tag_pos_m=out.lm.p, boresight=pr.bore[o], floor_z_m=floor_z_m), float)
+    var = np.diagonal(C, axis1=1, axis2=2)
     with np.errstate(invalid="ignore"):
         ci = 1.959963984540054 * np.sqrt(var)
     bad = out.cov.singular | ~np.isfinite(out.cov.sigma2)
     return np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci)
-
-
-def padded_boresight(out: SolveOutput) -> np.ndarray:
-    """(G, N, 3) boresight of each read, padded like ``padded_jacobian`` (zeros pad)."""
-    pr = out.probs
-    G = pr.G
-    g = pr.pseg[pr.seg]
-    order = np.lexsort((pr.t_s, g))
-    n = np.bincount(g, minlength=G)
-    start = np.concatenate([[0], np.cumsum(n)[:-1]])
-    col = np.empty(g.size, np.int64)
-    col[order] = np.arange(g.size) - start[g[order]]
-    bore = np.zeros((G, int(n.max()) if G else 0, 3))
-    bore[g, col] = pr.bore
-    return bore
 
 
 def _mirror_ci(out: SolveOutput, ci: np.ndarray) -> np.ndarray:

@@ -265,3 +265,67 @@ def test_implausible_estimates_get_no_confidence_and_mirror_is_covered() -> None
                                  side_assumed=np.array([True, False, False]), **kw)
     assert Z95 * np.sqrt(side[0, 2, 2]) >= 2 * (0.63 - 0.35) - 1e-12
     assert side[0, 0, 0] == cov[0, 0, 0]
+
+
+def test_flat_position_covariance_equals_padded_form_and_covers() -> None:
+    """calibrated_position_covariance (offsets eliminated, flat reads, FFT lag sums, slot
+    recursion) gives the padded form's position block, shape term and floors included, and
+    covers 92-98% under AR(1) noise."""
+    from relock.calibration import calibrated_position_covariance
+
+    T, N = 400, 500
+    a, truth, p, jac, resid, mask, sigma2 = _simulate("ar1", T=T, N=N, seed=11)
+    apos = np.broadcast_to(a, (T, N, 3))
+    tp = p[:, :3]
+    bore = np.broadcast_to(np.array([0.0, 1.0, 0.0]), (T, N, 3))
+    flats = []
+    for kw in ({**NO_POSE, "shape_sigma_m": 0.0}, {}):
+        full = calibrated_covariance(jac, resid, mask, sigma2, antenna_pos_m=apos,
+                                     tag_pos_m=tp, boresight=bore, **kw)[:, :3, :3]
+        flat = calibrated_position_covariance(
+            jac[:, :, :3].reshape(-1, 3), resid.ravel(), np.repeat(np.arange(T), N),
+            np.arange(T), sigma2, antenna_pos_m=apos.reshape(-1, 3), tag_pos_m=tp,
+            boresight=bore.reshape(-1, 3), **kw)
+        np.testing.assert_allclose(flat, full, rtol=1e-8, atol=1e-14)
+        flats.append(flat)
+    c = _coverage(p, truth, flats[0])          # no pose floor: the noise alone
+    assert np.all((c >= 0.92) & (c <= 0.98)), c
+    # bad input: one line naming the argument
+    with pytest.raises(CalibrationError, match="grouped by track"):
+        calibrated_position_covariance(np.zeros((3, 3)), np.zeros(3), np.array([1, 0, 1]),
+                                       np.zeros(2, int), np.ones(1),
+                                       track=np.array([1, 0, 1]))
+    with pytest.raises(CalibrationError, match="finite"):
+        calibrated_position_covariance(np.zeros((2, 3)), np.array([0.0, np.nan]),
+                                       np.zeros(2, int), np.zeros(1, int), np.ones(1))
+
+
+def test_flat_position_covariance_two_offsets_per_tag_and_singular_geometry() -> None:
+    """Two segments per tag (each its own offset) match the padded form with two offset
+    columns; a straight path stays infinite in y and z."""
+    from relock.calibration import calibrated_position_covariance
+
+    rng = np.random.default_rng(4)
+    N = 240
+    a = _curved_path(N)
+    truth = np.array([1.2, 1.1, 0.35])
+    d = a - truth
+    dist = np.linalg.norm(d, axis=1)
+    g = -K_RAD_PER_M * d / dist[:, None]
+    seg = (np.arange(N) >= N // 2).astype(int)
+    jac = np.concatenate([g, (seg == 0)[:, None], (seg == 1)[:, None]], axis=1)[None] * 1.0
+    resid = rng.normal(0, 0.1, (1, N))
+    resid -= np.array([resid[0, seg == s].mean() for s in (0, 1)])[seg][None]
+    sigma2 = np.array([np.sum(resid ** 2) / (N - 5)])
+    full = calibrated_covariance(jac, resid, np.ones((1, N), bool), sigma2, **NO_POSE)
+    flat = calibrated_position_covariance(g, resid[0], seg, np.zeros(2, int), sigma2,
+                                          **NO_POSE)
+    np.testing.assert_allclose(flat, full[:, :3, :3], rtol=1e-8)
+    s = np.linspace(0.0, 2.0, N)
+    line = np.stack([s, np.zeros(N), np.full(N, 0.63)], axis=1)
+    dl = line - truth
+    gl = -K_RAD_PER_M * dl / np.linalg.norm(dl, axis=1)[:, None]
+    cov = calibrated_position_covariance(gl, rng.normal(0, 0.1, N), np.zeros(N, int),
+                                         np.zeros(1, int), np.array([0.01]),
+                                         antenna_pos_m=line)
+    assert np.isposinf(cov[0, 1, 1]) and np.isposinf(cov[0, 2, 2]) and not np.isnan(cov).any()
