@@ -58,6 +58,12 @@ class LocateConfig:
     #   below this; ~2 for independent errors): see ``lack_of_fit``
     floor_z_m: float | None = None   # the floor's height [m] when known: estimates below
     #   it are implausible ("below_floor") and the joint fit is bounded by it; None: no floor
+    beam_half_angle_deg: float = 180.0  # calibrated CI: a fit from one antenna height
+    #   whose mirror (about that height) is within this angle of the boresight for most
+    #   reads gets a z CI that reaches the mirror, unless the side is given (solver's
+    #   horizontal_side). 180: always (the phase cost is symmetric about the aperture plane,
+    #   and tags are read from behind the antenna at short range too: a tilt's half-space is
+    #   a prior, not a measurement); 90: mirrors in front of the antenna only
 
     def __post_init__(self) -> None:
         if self.ci_quantile not in ("normal", "t"):
@@ -66,6 +72,9 @@ class LocateConfig:
             raise LocateError(f"min_reads={self.min_reads}; allowed: >= 4")
         if not self.max_rms_rad > 0:
             raise LocateError(f"max_rms_rad={self.max_rms_rad}; allowed: > 0 rad")
+        if not 0 < self.beam_half_angle_deg <= 180:
+            raise LocateError(f"beam_half_angle_deg={self.beam_half_angle_deg}; "
+                              "allowed: (0, 180] deg")
 
 
 @dataclass(frozen=True)
@@ -106,6 +115,8 @@ class SolveOutput:
     wrong_side: np.ndarray     # (G,) bool: solution stayed in the wrong half-space
     behind: np.ndarray         # (G,) bool: behind the antenna plane for most reads
     n_reads: np.ndarray        # (G,) reads used
+    side_given: np.ndarray | None = None  # (G,) bool: side from the configured
+    #                                       horizontal_side (a prior the user states)
 
 
 def _initial(probs: ProblemSet, cfg: SolverConfig):
@@ -285,7 +296,8 @@ def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | No
         behind = np.bincount(gr, front, G) / np.maximum(n_reads, 1) < 0.5
     assumed = horizontal & hs & (cfg.horizontal_side is None)
     return SolveOutput(lm=res, cov=cov, probs=probs, height_m=h, side=side,
-                       horizontal=assumed, wrong_side=wrong, n_reads=n_reads, behind=behind)
+                       horizontal=assumed, wrong_side=wrong, n_reads=n_reads, behind=behind,
+                       side_given=horizontal & hs & (cfg.horizontal_side is not None))
 
 
 def _offsets(p: np.ndarray, probs: ProblemSet) -> np.ndarray:
@@ -348,7 +360,8 @@ def _ci(cov: Covariance, quantile: str) -> np.ndarray:
     return ci
 
 
-def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0) -> np.ndarray:
+def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0,
+                   beam_half_angle_deg: float | None = None) -> np.ndarray:
     """(G, 3) CI95 half-widths from ``relock.calibration.calibrated_position_covariance``
     (which folds its own small-sample correction in, so the plain 1.96 applies). Its
     plausibility checks get the estimates, the boresights (behind the antennas' plane: inf)
@@ -375,7 +388,35 @@ def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0) -> np.ndarra
     with np.errstate(invalid="ignore"):
         ci = 1.959963984540054 * np.sqrt(var)
     bad = out.cov.singular | ~np.isfinite(out.cov.sigma2)
+    if beam_half_angle_deg is not None:
+        amb = mirror_in_beam(out, beam_half_angle_deg) & ~out.horizontal
+        if out.side_given is not None:
+            amb &= ~out.side_given
+        ci[amb, 2] += 2.0 * np.abs(out.lm.p[amb, 2] - out.height_m[amb])
     return np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci)
+
+
+def mirror_in_beam(out: SolveOutput, half_angle_deg: float, height_span_m: float = 0.05
+                   ) -> np.ndarray:
+    """(G,) bool: the reads come from one antenna height (spread < height_span_m [m]) and
+    the mirror of the estimate about that height lies within half_angle_deg of the
+    boresight for at least half of them: the phase data fit it as well as the estimate
+    (a planar aperture's cost is symmetric about its plane), and only the antenna pattern,
+    which the estimator does not model, prefers one of the two."""
+    pr = out.probs
+    G = pr.G
+    g = pr.pseg[pr.seg]
+    n = np.maximum(np.bincount(g, minlength=G), 1)
+    zm = np.bincount(g, pr.pos[:, 2], G) / n
+    zs = np.sqrt(np.maximum(np.bincount(g, pr.pos[:, 2] ** 2, G) / n - zm * zm, 0.0))
+    pm = out.lm.p.copy()
+    pm[:, 2] = 2.0 * out.height_m - pm[:, 2]
+    v = pm[g] - pr.pos
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cosang = np.einsum("ij,ij->i", v, pr.bore) / (
+            np.linalg.norm(v, axis=1) * np.linalg.norm(pr.bore, axis=1))
+        inside = np.bincount(g, cosang >= np.cos(np.deg2rad(half_angle_deg)), G) / n
+    return (zs < height_span_m) & (inside >= 0.5) & np.all(np.isfinite(out.lm.p), axis=1)
 
 
 def _mirror_ci(out: SolveOutput, ci: np.ndarray) -> np.ndarray:
@@ -551,8 +592,8 @@ def locate(table: ReadTable, *, fuse: str = "joint", ci_threshold_m: float = 1.0
     present, n_pair_reads, bad_pair = pr.present, pr.n_pair_reads, pr.bad_pair
     prob_of_pair, probs, uw, seg_pair = pr.prob_of_pair, pr.probs, pr.uw, pr.seg_pair
     out = solve_problems(probs, cfg.solver)
-    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m) if ci_method == "calibrated"
-                    else _ci(out.cov, cfg.ci_quantile))
+    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m, cfg.beam_half_angle_deg)
+                    if ci_method == "calibrated" else _ci(out.cov, cfg.ci_quantile))
     status = _status(out, cfg)
     rms = np.sqrt(out.lm.cost / np.maximum(out.n_reads, 1))
     offs = _main_offset(out)
@@ -812,9 +853,9 @@ def _joint_rows(rows, cfg: LocateConfig, table: ReadTable, uw, seg_pair, bad_pai
     out = SolveOutput(lm=out.lm, cov=out.cov, probs=out.probs, height_m=out.height_m,
                       side=out.side, horizontal=out.horizontal,
                       wrong_side=out.wrong_side | ((nc > 0) & (good < 0.5 * nc)),
-                      behind=out.behind, n_reads=out.n_reads)
-    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m) if ci_method == "calibrated"
-                    else _ci(out.cov, cfg.ci_quantile))
+                      behind=out.behind, n_reads=out.n_reads, side_given=out.side_given)
+    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m, cfg.beam_half_angle_deg)
+                    if ci_method == "calibrated" else _ci(out.cov, cfg.ci_quantile))
     status = _status(out, cfg)
     any_fit = Fp.any(axis=1)[st_idx]                                   # (G,)
     joint_lof = (status == "lack_of_fit") & any_fit

@@ -359,8 +359,8 @@ def test_closed_form_initial_point_is_exact_on_noise_free_reads():
         seg = np.repeat(np.arange(S), s.size)
         pseg = np.repeat(np.arange(G), len(heights))
         up = np.sign(tags[:, 2] - np.mean(heights))
-        _, p, ok = linear_init(pseg, seg, np.tile(pos, (G, 1)), np.tile(np.tile(k, len(heights)), G),
-                               np.concatenate(P), up)
+        kk = np.tile(np.tile(k, len(heights)), G)
+        _, p, ok = linear_init(pseg, seg, np.tile(pos, (G, 1)), kk, np.concatenate(P), up)
         assert ok.all() and np.abs(p - tags).max() < 1e-6
     straight = np.stack([s, np.zeros_like(s), np.full_like(s, 0.8)], 1)
     d = np.linalg.norm(tags[0] - straight, axis=1)
@@ -387,3 +387,25 @@ def test_covariance_from_the_lm_gram_equals_the_recomputed_one():
         assert (np.isfinite(a) == np.isfinite(b)).all()
         m = np.isfinite(b)
         np.testing.assert_allclose(a[m], b[m], rtol=1e-8, atol=1e-14)
+
+
+def test_calibrated_z_ci_reaches_the_mirror_of_a_one_height_fit(s_aperture):
+    """A tag below an up-tilted antenna (read from behind, as real patches are at short
+    range): the tilt's half-space picks the mirror about the antenna height. The paper's CI
+    is tiny there (confident and wrong); the calibrated z CI reaches the truth."""
+    pos, bore = s_aperture                     # 1 m high, tilted 30 deg up
+    tag = np.array([[1.5, 1.1, 0.55]])
+    tb = synth.simulate_reads(tag, pos, bore, rng=np.random.default_rng(2), sigma_rad=0.05)
+    paper = locate(tb, fuse="none", ci_method="paper")
+    cal = locate(tb, fuse="none", ci_method="calibrated")
+    for est in (paper, cal):
+        assert abs(est.z[0] - (2.0 - 0.55)) < 0.05          # the mirror, 0.9 m too high
+    assert paper.reliable[0] and paper.ci_z[0] < 0.1
+    assert cal.ci_z[0] >= abs(cal.z[0] - 0.55) and not cal.reliable[0]
+    # the same geometry above the antenna: the mirror rule widens z by 2 |z - h| only
+    up = np.array([[1.5, 1.1, 1.25]])
+    tb_up = synth.simulate_reads(up, pos, bore, rng=np.random.default_rng(2), sigma_rad=0.05)
+    c_up = locate(tb_up, fuse="none", ci_method="calibrated")
+    assert abs(c_up.z[0] - 1.25) < 0.05 and 0.5 <= c_up.ci_z[0] < 1.0
+    with pytest.raises(ValueError, match="beam_half_angle_deg"):
+        LocateConfig(beam_half_angle_deg=0.0)
