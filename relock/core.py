@@ -746,6 +746,7 @@ def z_bounds_of(probs: ProblemSet, req_side: np.ndarray, floor_z_m: float | None
 JOINT_START_MIN_SEP_M = 0.05
 JOINT_START_ITER = 8
 JOINT_TOP_SEEDS = 2
+JOINT_ALT_MIN_SEP_M = 0.3     # a distinct alternative minimum is this far from the chosen one
 
 
 def _projected_cost(probs: ProblemSet, p: np.ndarray) -> np.ndarray:
@@ -760,13 +761,15 @@ def _projected_cost(probs: ProblemSet, p: np.ndarray) -> np.ndarray:
 
 
 def _joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np.ndarray,
-                 zb: np.ndarray | None = None) -> np.ndarray:
+                 zb: np.ndarray | None = None, alternatives: bool = False) -> Any:
     """Multi-start for the joint fit: (G, 3) the point of least cost among the plausible ones
     reached from the boresight start and the plausible ``seeds`` (K, G, 3) (per-antenna
     estimates and their mirrors; NaN = none; in front of the antennas, above the floor, on
     the known side, and at least JOINT_START_MIN_SEP_M from an earlier start). Where no
     result is plausible: the boresight start's (on real data the least-cost implausible
-    branch is often the farthest from the truth)."""
+    branch is often the farthest from the truth). ``alternatives``: LM from every distinct
+    seed, plausible or not, and also return (G, 3) the least-cost minimum (above the floor,
+    > JOINT_ALT_MIN_SEP_M away) that fits better than the chosen one (NaN: none)."""
     G = probs.G
     p_def, _, _, _ = _initial(probs, cfg.solver)
     starts = np.concatenate([p_def[None], seeds], axis=0)             # (K, G, 3)
@@ -777,7 +780,8 @@ def _joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np
     for j in range(1, starts.shape[0]):                   # loop over candidate starts only
         if not have[j].any():
             continue
-        have[j] &= plausible(probs, np.nan_to_num(starts[j]), req, cfg.floor_z_m)
+        if not alternatives:
+            have[j] &= plausible(probs, np.nan_to_num(starts[j]), req, cfg.floor_z_m)
         for i in range(j):
             near = np.linalg.norm(starts[j] - starts[i], axis=1) < JOINT_START_MIN_SEP_M
             have[j] &= ~(near & have[i])
@@ -793,8 +797,9 @@ def _joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np
         rank = np.argsort(np.argsort(cost0[1:], axis=0), axis=0)
         have[1:] &= rank < JOINT_TOP_SEEDS
     used = np.flatnonzero(have[1:].any(axis=1)) + 1
+    none = np.full((G, 3), np.nan)
     if used.size == 0:
-        return p_def
+        return (p_def, none) if alternatives else p_def
     ks = np.concatenate([[0], used])
     K = ks.size
     hv = have[ks]
@@ -810,8 +815,20 @@ def _joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np
     cost = np.where(hv & np.isfinite(res.cost.reshape(K, G)), res.cost.reshape(K, G), np.inf)
     c_pl = np.where(ok, cost, np.inf)
     best = np.where(np.isfinite(c_pl).any(axis=0), np.argmin(c_pl, axis=0), 0)
-    pk = res.p.reshape(K, G, 3)[best, np.arange(G)]
-    return np.where(multi[:, None], pk, p_def)
+    P = res.p.reshape(K, G, 3)
+    pk = P[best, np.arange(G)]
+    p_out = np.where(multi[:, None], pk, p_def)
+    if not alternatives:
+        return p_out
+    # a minimum that fits better than the chosen one but failed the plausibility prior
+    # (e.g. "behind the antenna": back-lobe reads happen at short range)
+    c_best = cost[best, np.arange(G)]
+    far = np.linalg.norm(P - p_out[None], axis=2) > JOINT_ALT_MIN_SEP_M
+    floor_ok = np.ones_like(far) if cfg.floor_z_m is None else P[..., 2] >= cfg.floor_z_m
+    c_alt = np.where(far & floor_ok & np.isfinite(cost), cost, np.inf)
+    a = np.argmin(c_alt, axis=0)
+    better = multi & (c_alt[a, np.arange(G)] < c_best)
+    return p_out, np.where(better[:, None], P[a, np.arange(G)], np.nan)
 
 
 def _joint_rows(rows, cfg: LocateConfig, table: ReadTable, uw, seg_pair, bad_pair, nT, nA,
@@ -843,7 +860,9 @@ def _joint_rows(rows, cfg: LocateConfig, table: ReadTable, uw, seg_pair, bad_pai
     mir[..., 2] = 2.0 * Hp - Pp[..., 2]
     seeds = np.concatenate([Pp, mir], axis=1).transpose(1, 0, 2)[:, st_idx]  # (2A, G, 3)
     zb = z_bounds_of(probs, side_constraint(probs, cfg.solver, hs), cfg.floor_z_m)
-    p_init = _joint_start(probs, cfg, seeds, hs, zb)
+    calibrated = ci_method == "calibrated"
+    start = _joint_start(probs, cfg, seeds, hs, zb, alternatives=calibrated)
+    p_init, p_alt = start if calibrated else (start, None)
     out = solve_problems(probs, cfg.solver, p_init=p_init, halfspace=hs, z_bounds=zb)
     req = side_constraint(out.probs, cfg.solver, hs)
     gr = out.probs.pseg[out.probs.seg]
@@ -856,6 +875,9 @@ def _joint_rows(rows, cfg: LocateConfig, table: ReadTable, uw, seg_pair, bad_pai
                       behind=out.behind, n_reads=out.n_reads, side_given=out.side_given)
     ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m, cfg.beam_half_angle_deg)
                     if ci_method == "calibrated" else _ci(out.cov, cfg.ci_quantile))
+    if p_alt is not None:        # the data prefer a minimum the prior rejected: cover both
+        alt = np.all(np.isfinite(p_alt), axis=1)
+        ci[alt] = ci[alt] + np.abs(p_alt[alt] - out.lm.p[alt])
     status = _status(out, cfg)
     any_fit = Fp.any(axis=1)[st_idx]                                   # (G,)
     joint_lof = (status == "lack_of_fit") & any_fit
