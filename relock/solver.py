@@ -487,10 +487,11 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     Dn = np.bincount(seg, minlength=S).astype(np.float64)
     n = np.bincount(g, minlength=G)
     ns = np.bincount(pseg, minlength=G)
-    contiguous = (seg.size > 0 and bool(np.all(np.diff(seg) >= 0)) and bool(
-        np.all(np.diff(pseg) >= 0)) and Dn.min(initial=1) > 0 and ns.min(initial=1) > 0)
     from_lm = (res.jtj is not None and res.jsum is not None and res.jsum.shape[0] == S
                and bool(np.isfinite(res.jtj).all()) and bool(np.isfinite(res.jsum).all()))
+    contiguous = not from_lm and (
+        seg.size > 0 and bool(np.all(np.diff(seg) >= 0)) and bool(np.all(np.diff(pseg) >= 0))
+        and Dn.min(initial=1) > 0 and ns.min(initial=1) > 0)
     Sm = None
     if from_lm:      # the LM's Gram at p (offsets projected out): nothing to recompute
         assert res.jtj is not None and res.jsum is not None
