@@ -299,6 +299,20 @@ def _shape_term(
     return out
 
 
+def _check_floors(pose_sigma_m: float, height_sigma_m: float) -> None:
+    for name, v in (("pose_sigma_m", pose_sigma_m), ("height_sigma_m", height_sigma_m)):
+        if not (np.isfinite(v) and v >= 0):
+            raise CalibrationError(f"calibration: {name} must be >= 0, got {v}")
+
+
+def _implausible(tag_pos_m: np.ndarray, floor_z_m: float | None) -> np.ndarray:
+    """(T,) bool: no finite estimate, or below the floor [m] (None: no floor)."""
+    bad = ~np.all(np.isfinite(tag_pos_m), axis=1)
+    if floor_z_m is not None:
+        bad |= tag_pos_m[:, 2] < floor_z_m
+    return bad
+
+
 def plain_covariance(jac: np.ndarray, mask: np.ndarray, sigma2: np.ndarray) -> np.ndarray:
     """The paper's C = sigma^2 (J^T J)^-1, (T, P, P), infinite where J^T J is singular."""
     T, N = np.shape(mask)
@@ -350,10 +364,7 @@ def calibrated_covariance(
     z variance is raised so that the CI95 reaches the mirror about the mean antenna height.
     Returns (T, P, P); unobservable parameters get an infinite variance.
     """
-    if not (np.isfinite(pose_sigma_m) and pose_sigma_m >= 0):
-        raise CalibrationError(f"calibration: pose_sigma_m must be >= 0, got {pose_sigma_m}")
-    if not (np.isfinite(height_sigma_m) and height_sigma_m >= 0):
-        raise CalibrationError(f"calibration: height_sigma_m must be >= 0, got {height_sigma_m}")
+    _check_floors(pose_sigma_m, height_sigma_m)
     jac, r, ok, sigma2, trk = _check(jac, resid, mask, sigma2, track)
     T, N, P = jac.shape
     if track is None and P > 3:
@@ -414,9 +425,7 @@ def calibrated_covariance(
         tp = np.asarray(tag_pos_m, dtype=np.float64)
         if tp.shape != (T, 3):
             raise CalibrationError(f"calibration: tag_pos_m must be {(T, 3)}, got {tp.shape}")
-        implausible = ~np.all(np.isfinite(tp), axis=1)
-        if floor_z_m is not None:
-            implausible |= tp[:, 2] < floor_z_m
+        implausible = _implausible(tp, floor_z_m)
         if boresight is not None and pos_sorted is not None:
             bs = np.asarray(boresight, dtype=np.float64)
             if bs.shape != (T, N, 3):
@@ -532,10 +541,7 @@ def calibrated_position_covariance(
     sandwich needs only the Jacobian centred per segment: O(M) work instead of O(M P^2).
     Unlike the padded form, lags never reach past a track's own length.
     """
-    if not (np.isfinite(pose_sigma_m) and pose_sigma_m >= 0):
-        raise CalibrationError(f"calibration: pose_sigma_m must be >= 0, got {pose_sigma_m}")
-    if not (np.isfinite(height_sigma_m) and height_sigma_m >= 0):
-        raise CalibrationError(f"calibration: height_sigma_m must be >= 0, got {height_sigma_m}")
+    _check_floors(pose_sigma_m, height_sigma_m)
     g = np.asarray(jac_p, dtype=np.float64)
     r = np.asarray(resid, dtype=np.float64)
     sg = np.asarray(segment)
@@ -623,9 +629,7 @@ def calibrated_position_covariance(
         tp = np.asarray(tag_pos_m, dtype=np.float64)
         if tp.shape != (T, 3):
             raise CalibrationError(f"calibration: tag_pos_m must be {(T, 3)}, got {tp.shape}")
-        implausible = ~np.all(np.isfinite(tp), axis=1)
-        if floor_z_m is not None:
-            implausible |= tp[:, 2] < floor_z_m
+        implausible = _implausible(tp, floor_z_m)
         if boresight is not None and pos is not None:
             bs = np.asarray(boresight, dtype=np.float64)
             if bs.shape != (M, 3):

@@ -437,13 +437,7 @@ def aperture_frames(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, G: int):
         S[:, has] = np.add.reduceat(P, start, axis=1)
     else:
         ref = np.zeros((3, G))
-    m = S[:3] / nn
-    C = np.empty((G, 3, 3))
-    q = 3
-    for i in range(3):
-        for j in range(i, 3):
-            C[:, i, j] = C[:, j, i] = S[q] / nn - m[i] * m[j]
-            q += 1
+    m, C = _mean_cov(S, nn)
     return (ref + m, *_frame_axes(C))
 
 
@@ -909,13 +903,7 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     # aperture frames from the per-problem first and second moments
     Pm = np.zeros((9, G))
     Pm[:, has] = np.add.reduceat(Ss[[0, 1, 2, 9, 10, 11, 12, 13, 14]], pst, axis=1)
-    mg = Pm[:3] / nn
-    Cg = np.empty((G, 3, 3))
-    q = 3
-    for i in range(3):
-        for j in range(i, 3):
-            Cg[:, i, j] = Cg[:, j, i] = Pm[q] / nn - mg[i] * mg[j]
-            q += 1
+    mg, Cg = _mean_cov(Pm, nn)
     fu, fv, fw = _frame_axes(Cg)
     frames = (ref + mg, fu, fv, fw)
     # segment moments about the segment means; [1, rho] projected out of x and t
@@ -984,6 +972,19 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     qp = ref + pp + pw * ew
     p[ok] = qp.T[ok]
     return frames, p, ok
+
+
+def _mean_cov(S9: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (3, G) and covariance (G, 3, 3) from sums S9 (9, G) = [x, y, z, xx, xy, xz, yy,
+    yz, zz] over n (G,) points."""
+    m = S9[:3] / n
+    C = np.empty((n.size, 3, 3))
+    q = 3
+    for i in range(3):
+        for j in range(i, 3):
+            C[:, i, j] = C[:, j, i] = S9[q] / n - m[i] * m[j]
+            q += 1
+    return m, C
 
 
 def _frame_axes(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
