@@ -362,18 +362,23 @@ def _ci(cov: Covariance, quantile: str) -> np.ndarray:
 
 def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0,
                    beam_half_angle_deg: float | None = None) -> np.ndarray:
-    """(G, 3) CI95 half-widths from ``relock.calibration.calibrated_position_covariance``
-    (which folds its own small-sample correction in, so the plain 1.96 applies). Its
-    plausibility checks get the estimates, the boresights (behind the antennas' plane: inf)
-    and the floor."""
-    try:
-        from relock import calibration  # written by the calibration engineer
-    except ImportError as exc:
-        raise LocateError(
-            "ci_method='calibrated' needs relock/calibration.py, which is not installed; "
-            "use ci_method='paper'") from exc
+    """(G, 3) CI95 half-widths of ``calibrated_ci_cov``."""
+    return calibrated_ci_cov(out, floor_z_m, beam_half_angle_deg)[0]
+
+
+def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
+                      beam_half_angle_deg: float | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Calibrated CI95 half-widths (G, 3) [m] and position covariances (G, 3, 3) [m^2] of a
+    solve, from ``relock.calibration.calibrated_position_covariance`` (its small-sample
+    correction folded in, so the plain 1.96 applies; plausibility checks: behind the
+    antennas' plane or below ``floor_z_m`` [m] is inf). ``beam_half_angle_deg``: the
+    one-height mirror rule of ``LocateConfig`` widens the z CI (not the covariance); None:
+    off. Singular geometry: inf."""
+    from relock import calibration
+
     if out.probs.G == 0:
-        return np.zeros((0, 3))
+        return np.zeros((0, 3)), np.zeros((0, 3, 3))
     pr = out.probs
     g = pr.pseg[pr.seg]
     r, J = _eval(out.lm.p, out.lm.c, g, pr.seg, pr.pos, pr.k, pr.y)
@@ -393,7 +398,7 @@ def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0,
         if out.side_given is not None:
             amb &= ~out.side_given
         ci[amb, 2] += 2.0 * np.abs(out.lm.p[amb, 2] - out.height_m[amb])
-    return np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci)
+    return np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci), C
 
 
 def mirror_in_beam(out: SolveOutput, half_angle_deg: float, height_span_m: float = 0.05
