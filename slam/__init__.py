@@ -1,6 +1,6 @@
 """SLAM from a robot's own sensors: lidar odometry fused with wheel odometry, maps, MCL.
 
-Pure core: numpy/scipy plus kiss-icp and open3d; knows nothing of RFID or the simulator.
+Pure core: numpy/scipy plus kiss-icp; knows nothing of RFID or the simulator.
 The pipeline names (`run_slam`, `SlamResult`, `SlamConfig`, `write_outputs`) load lazily so
 `import slam.trajectory` stays light.
 """

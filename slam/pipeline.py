@@ -54,6 +54,11 @@ class SlamConfig(BaseModel):
         "lidar_odometry", description="increments that drive the filter's motion model"
     )
     cloud_every: int = Field(5, ge=1, description="every k-th scan goes into the 3D cloud")
+    scan_min_m: float = Field(
+        0.03, ge=0, description="register a scan after this wheel-odometry travel (0: all)"
+    )
+    scan_min_rad: float = Field(0.03, ge=0, description="...or this wheel-odometry rotation")
+    scan_max_interval_s: float = Field(1.5, gt=0, description="...or this long after the last")
     update_min_m: float = Field(0.02, ge=0, description="filter sensor update after this travel")
     update_min_rad: float = Field(0.02, ge=0, description="...or this rotation")
     update_max_scans: int = Field(5, ge=1, description="...or this many scans")
@@ -119,6 +124,73 @@ def _compose_planar(a: np.ndarray, d: np.ndarray) -> np.ndarray:
     )
 
 
+def select_scans(
+    t_s: np.ndarray, odo_planar: np.ndarray, min_m: float, min_rad: float, max_dt_s: float
+) -> np.ndarray:
+    """Indices of the scans worth registering, (K,) increasing, first and last included.
+
+    t_s: (S,) scan times [s]; odo_planar: (S, 3) wheel odometry (x, y, yaw) at those times.
+    A scan is taken once the odometry moved min_m or turned min_rad since the last one taken,
+    or max_dt_s passed. Scans with a repeated time are never taken twice.
+    """
+    S = len(t_s)
+    keep = [0]
+    last = 0
+    for k in range(1, S):
+        if t_s[k] <= t_s[last]:
+            continue
+        d = odo_planar[k] - odo_planar[last]
+        if (
+            min_m <= 0
+            or np.hypot(d[0], d[1]) >= min_m
+            or abs(np.angle(np.exp(1j * d[2]))) >= min_rad
+            or t_s[k] - t_s[last] >= max_dt_s - 1e-9
+        ):
+            keep.append(k)
+            last = k
+    if S > 1 and keep[-1] != S - 1 and t_s[S - 1] > t_s[keep[-1]]:
+        keep.append(S - 1)
+    return np.asarray(keep, dtype=np.intp)
+
+
+def _subset(scans: ScanLog, idx: np.ndarray) -> ScanLog:
+    """The scans idx of a log, as a log of their own."""
+    off = scans.offsets
+    counts = off[idx + 1] - off[idx]
+    starts = np.repeat(off[idx] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    pts = scans.points_xyz[np.arange(int(counts.sum())) + starts]
+    return ScanLog(
+        scans.t_s[idx],
+        pts,
+        np.concatenate([[0], np.cumsum(counts)]),
+        scans.T_base_lidar,
+        scans.planar,
+        scans.max_range_m,
+    )
+
+
+def densify(traj: Trajectory, odometry: Trajectory, t_s: np.ndarray) -> Trajectory:
+    """`traj` (poses at a subset of times) at times t_s, carried between its poses by odometry.
+
+    The map-to-odometry correction D = T_traj ∘ T_odo⁻¹ at traj's times is interpolated
+    (linear position, slerp) and applied to the odometry at t_s: exact at traj's own times,
+    odometry-smooth between them. t_s must lie within traj's time span.
+    """
+    T_odo_k = odometry.sample_se3(traj.t_s, outside="clamp")
+    D = traj.poses_se3() @ np.linalg.inv(T_odo_k)
+    D_t = Trajectory.from_poses_se3(traj.t_s, D).sample_se3(t_s, outside="clamp")
+    T = D_t @ odometry.sample_se3(t_s, outside="clamp")
+    out = Trajectory.from_poses_se3(t_s, T)
+    # keep the registered poses bit for bit where they were computed
+    k = np.searchsorted(t_s, traj.t_s)
+    ok = (k < len(t_s)) & (t_s[np.minimum(k, len(t_s) - 1)] == traj.t_s)
+    pos = out.positions_xyz.copy()
+    quat = out.quats_wxyz.copy()
+    pos[k[ok]] = traj.positions_xyz[ok]
+    quat[k[ok]] = traj.quats_wxyz[ok]
+    return Trajectory(t_s, pos, quat)
+
+
 def run_slam(
     scans: ScanLog,
     odometry: Trajectory,
@@ -135,6 +207,40 @@ def run_slam(
     rng = rng if rng is not None else np.random.default_rng(0)
     if len(scans) < 2:
         raise SlamError(f"run_slam: need at least 2 scans, got {len(scans)}")
+    if len(odometry) == 0:
+        raise SlamError("run_slam: the wheel odometry is empty")
+    # the robot is slow next to the lidar: register only the scans after enough motion (or
+    # time); wheel odometry carries the estimate between them
+    all_t = scans.t_s[np.concatenate([[True], np.diff(scans.t_s) > 0])]
+    T_odo = odometry.sample_se3(scans.t_s, outside="clamp")  # [S, 4, 4]
+    sel = select_scans(
+        scans.t_s,
+        np.column_stack([T_odo[:, :2, 3], np.arctan2(T_odo[:, 1, 0], T_odo[:, 0, 0])]),
+        cfg.scan_min_m,
+        cfg.scan_min_rad,
+        cfg.scan_max_interval_s,
+    )
+    if len(sel) < len(scans):
+        res = _run_slam(_subset(scans, sel), odometry, cfg, rng)
+        stats = dict(res.stats)
+        stats["registered_fraction"] = len(sel) / len(scans)
+        return SlamResult(
+            densify(res.trajectory, odometry, all_t),
+            densify(res.lidar_odometry, odometry, all_t),
+            res.grid,
+            res.cloud_xyz,
+            cfg,
+            stats,
+        )
+    res = _run_slam(scans, odometry, cfg, rng)
+    res.stats["registered_fraction"] = 1.0
+    return res
+
+
+def _run_slam(
+    scans: ScanLog, odometry: Trajectory, cfg: SlamConfig, rng: np.random.Generator
+) -> SlamResult:
+    """run_slam on every scan of `scans`."""
     stats: dict[str, float] = {}
 
     # 1. fused lidar + wheel odometry
