@@ -4,6 +4,12 @@ Prints wall time per phase (world, motion, reader, slam, relock, evaluate, write
 loop's real-time factor (simulated seconds per wall second; target >= 20x on 2 cores).
 
     .venv/bin/python benchmarks/e2e_speed.py [SCENARIO] [--set KEY=VALUE ...] [--no-write]
+        [--serial | --parallel]
+
+Phases run one after the other in the main process; with a helper process (`--parallel`, the
+default for long runs on 2+ CPUs) SLAM runs beside the reader and the plots beside the other
+outputs, so the main process's "slam" phase is only the wait for it. The helper's own wall
+and CPU time per job, and the CPU time of both processes, are printed below the phases.
 """
 
 from __future__ import annotations
@@ -25,12 +31,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scenario", nargs="?", default=None)
     ap.add_argument("--set", action="append", dest="overrides", default=[])
     ap.add_argument("--no-write", action="store_true", help="skip the run directory")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--serial", dest="parallel", action="store_false", default=None,
+                      help="everything in one process")
+    mode.add_argument("--parallel", dest="parallel", action="store_true",
+                      help="SLAM and plots in a helper process")
     a = ap.parse_args(argv)
     sc = testbed.load_scenario(a.scenario, dict(testbed.parse_override(s) for s in a.overrides))
     with tempfile.TemporaryDirectory() as tmp:
         out = None if a.no_write else os.path.join(tmp, "run")
         t0 = time.perf_counter()
-        rep = testbed.run(sc, out, progress=False)
+        rep = testbed.run(sc, out, progress=False, parallel=a.parallel)
         wall = time.perf_counter() - t0
     timing = rep.data["timing"]
     ph = timing["phases_s"]
@@ -45,6 +56,14 @@ def main(argv: list[str] | None = None) -> int:
         per = timing["locate_per_antenna_s"][m]
         print(f"    relock {m:<6} fused call {tot:6.2f} s (fusion {timing['fusion_s'][m]:6.2f} s), "
               f"per antenna " + ", ".join(f"{a}: {v:.2f}" for a, v in per.items()) + " s")
+    for name, j in timing.get("jobs", {}).items():
+        where = "helper process" if j["in_helper"] else "main process"
+        print(f"    job {name:<6} {j['wall_s']:6.2f} s wall, {j['cpu_s']:6.2f} s CPU ({where})")
+    cpu = timing.get("cpu_s", {})
+    if cpu:
+        print(f"  CPU       main {cpu.get('main', 0.0):.2f} s "
+              f"(loop {cpu.get('main_loop', 0.0):.2f} s)"
+              f", helper {cpu.get('helper', 0.0):.2f} s; parallel: {timing.get('parallel')}")
     loop = timing["loop_s"]
     rtf = dur / loop
     print(f"  loop      {loop:8.2f} s   {rtf:9.1f}x real time (without writing outputs)")

@@ -82,11 +82,23 @@ class Lidar:
     def scan(self, T_world_lidar: np.ndarray | None = None) -> np.ndarray:
         """Points (n, 3) float32 [m] in the lidar frame for the returns of one scan."""
         r, _ = self.cast(T_world_lidar)
+        return self.points(r, *self.draw_noise())
+
+    def draw_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """One scan's share of the generator: range noise (R,) [m] and kept rays (R,) bool.
+
+        Draws exactly what `scan` draws, so noise drawn now and rays cast later (`points`)
+        give the scan `scan` would have given at the same point in the stream.
+        """
         n = self.n_rays
         noise = self.rng.normal(0.0, self.cfg.range_noise_m, size=n) if self.cfg.range_noise_m \
             else np.zeros(n)
         keep = self.rng.random(n) >= self.cfg.dropout if self.cfg.dropout else np.ones(n, bool)
-        keep &= (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
+        return noise, keep
+
+    def points(self, r: np.ndarray, noise: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        """Points (n, 3) float32 [m], lidar frame, from ranges (R,) and `draw_noise` output."""
+        keep = keep & (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
         rn = r + noise
         keep &= rn > 0
         return (self.dirs_lidar[keep] * rn[keep, None]).astype(np.float32)

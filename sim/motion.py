@@ -10,8 +10,8 @@ Faults: no scans inside `faults.lidar_blackout` windows; odometry scaled inside
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -31,13 +31,56 @@ class MotionError(ValueError):
     """Bad input to simulate_motion (one-line message)."""
 
 
+@dataclass
+class PendingScans:
+    """Lidar scans taken during the drive whose rays are not cast yet.
+
+    t_s: (S,) scan times [s]; T_world_lidar: (S, 4, 4) lidar poses; noise_m / keep: (S, R)
+    each scan's pre-drawn range noise and kept rays (`Lidar.draw_noise`, in stream order).
+    Rays are cast in the lidar's static model, so casting later, in any order, gives the
+    scans a cast during the drive would have given.
+    """
+
+    lidar: Lidar
+    t_s: np.ndarray
+    T_world_lidar: np.ndarray
+    noise_m: np.ndarray
+    keep: np.ndarray
+    T_base_lidar: np.ndarray
+    max_range_m: float
+    _points: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def cast(self, idx: Iterable[int] | None = None) -> None:
+        """Cast the rays of scans idx (None: all) not cast yet."""
+        for k in range(len(self)) if idx is None else idx:
+            k = int(k)
+            if k not in self._points:
+                r, _ = self.lidar.cast(self.T_world_lidar[k])
+                self._points[k] = self.lidar.points(r, self.noise_m[k], self.keep[k])
+
+    def log(self, idx: Iterable[int] | None = None) -> ScanLog:
+        """The scan log with the points of scans idx (None: all; cast as needed); the other
+        scans keep their times but hold no points."""
+        want = range(len(self)) if idx is None else [int(k) for k in idx]
+        self.cast(want)
+        empty = np.zeros((0, 3), np.float32)
+        chosen = set(want)
+        pts = [self._points[k] if k in chosen else empty for k in range(len(self))]
+        return ScanLog.from_scans(self.t_s, pts, self.T_base_lidar, self.lidar.planar,
+                                  self.max_range_m)
+
+
 @dataclass(frozen=True)
 class MotionResult:
     """Outputs of one run of the robot along its route.
 
     trajectory_gt: base pose in the world at every control step (t = 0, dt, …).
     odometry: wheel-odometry base pose at the same times (planar, z = 0).
-    scans: lidar scans (lidar frame) at the lidar rate, minus blackout windows.
+    scans: lidar scans (lidar frame) at the lidar rate, minus blackout windows (with
+    `cast_scans=False`: their times only, no points; `pending_scans` casts them).
     tracking_error_m: (N,) distance [m] from the base to the route at each control step.
     antenna_pos_m: (N, A, 3) and antenna_R_world: (N, A, 3, 3) ground-truth antenna poses
     (order of `antenna_ids`). wheel_angles_rad: (N, 2) encoder readings (left, right).
@@ -57,6 +100,7 @@ class MotionResult:
     physics_steps: int
     rays_cast: int
     mujoco_warnings: int = 0  # sum of MjData.warning counters after the run (0 = clean)
+    pending_scans: PendingScans | None = None
 
     @property
     def tracking_rms_m(self) -> float:
@@ -78,11 +122,13 @@ def _in_windows(t_s: float, windows: tuple[tuple[float, float], ...]) -> bool:
 
 def simulate_motion(scenario: Scenario, world: World, rngs: dict[str, np.random.Generator],
                     progress: ProgressFn | None = None,
-                    duration_s: float | None = None) -> MotionResult:
+                    duration_s: float | None = None, cast_scans: bool = True) -> MotionResult:
     """Drive the robot along the scenario's route for its duration (or `duration_s`).
 
     rngs: the streams of `sim.seeding.rngs(seed)`; uses "odometry" and "lidar".
     progress: called about once per simulated second with (t_s, duration_s).
+    cast_scans: False leaves the lidar rays to `result.pending_scans` (cast them when and
+    where convenient: the result is the same).
     """
     t_wall0 = time.perf_counter()
     dur = float(scenario.duration_s) if duration_s is None else float(duration_s)
@@ -112,7 +158,9 @@ def simulate_motion(scenario: Scenario, world: World, rngs: dict[str, np.random.
     odo_t: list[float] = []
     odo_pose: list[np.ndarray] = []
     scan_t: list[float] = []
-    scan_pts: list[np.ndarray] = []
+    scan_T: list[np.ndarray] = []
+    scan_noise: list[np.ndarray] = []
+    scan_keep: list[np.ndarray] = []
     next_scan = 0.0
     next_odo = 0.0
     next_progress = 1.0
@@ -136,7 +184,10 @@ def simulate_motion(scenario: Scenario, world: World, rngs: dict[str, np.random.
         if t >= next_scan - 1e-9:
             if not _in_windows(t, blackout):
                 scan_t.append(t)
-                scan_pts.append(lidar.scan(world.T_world_base() @ T_bl))
+                scan_T.append(world.T_world_base() @ T_bl)
+                noise, keep = lidar.draw_noise()
+                scan_noise.append(noise)
+                scan_keep.append(keep)
             next_scan += scan_period
         v, w, e_y = tracker.command(float(x), float(y), yaw, dt_ctrl)
         err[k] = abs(e_y)
@@ -162,8 +213,13 @@ def simulate_motion(scenario: Scenario, world: World, rngs: dict[str, np.random.
     T_ba = np.stack([world.T_base_antenna[a] for a in world.antenna_ids])  # (A, 4, 4)
     T_wa = np.einsum("nij,ajk->naik", T, T_ba)
     odometry = Trajectory.from_planar(np.asarray(odo_t), np.asarray(odo_pose))
-    scans = ScanLog.from_scans(np.asarray(scan_t), scan_pts, T_bl, lidar.planar,
-                               rob.lidar.max_range_m)
+    R = lidar.n_rays
+    pending = PendingScans(
+        lidar, np.asarray(scan_t, float), np.asarray(scan_T, float).reshape(-1, 4, 4),
+        np.asarray(scan_noise, float).reshape(-1, R), np.asarray(scan_keep, bool).reshape(-1, R),
+        np.asarray(T_bl, float), float(rob.lidar.max_range_m),
+    )
+    scans = pending.log(None if cast_scans else ())
     if progress is not None:
         progress(dur, dur)
     return MotionResult(
@@ -178,6 +234,7 @@ def simulate_motion(scenario: Scenario, world: World, rngs: dict[str, np.random.
         reached_end=tracker.done,
         wall_time_s=time.perf_counter() - t_wall0,
         physics_steps=int(round(d.time / dt_phys)) - start_step,
-        rays_cast=lidar.rays_cast,
+        rays_cast=len(pending) * R,
         mujoco_warnings=int(np.sum(d.warning.number)),
+        pending_scans=None if cast_scans else pending,
     )

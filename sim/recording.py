@@ -110,6 +110,13 @@ def write_recording(path: str | os.PathLike[str], rec_in: RecordingInput, *,
         rec.disconnect()
 
 
+def scans_shown(n_scans: int, max_scans: int = 300) -> np.ndarray:
+    """Indices of the scans a recording shows: at most max_scans, evenly spread."""
+    if n_scans <= 0:
+        return np.zeros(0, int)
+    return np.unique(np.linspace(0, n_scans - 1, min(max_scans, n_scans)).round().astype(int))
+
+
 def _decimate(t_s: np.ndarray, rate_hz: float) -> np.ndarray:
     """Indices of `t_s` keeping at most one sample per 1/rate_hz bin (first of each bin)."""
     if t_s.size == 0:
@@ -172,7 +179,7 @@ def _log_all(rr, rec, d: RecordingInput, max_scans: int, max_pts: int, rate_hz: 
     s = np.asarray(d.scan_t_s, float)
     if s.size:
         offs = np.asarray(d.scan_offsets, np.int64)
-        keep = np.unique(np.linspace(0, s.size - 1, min(max_scans, s.size)).round().astype(int))
+        keep = scans_shown(s.size, max_scans)
         chunks, lens = [], []
         for i in keep:
             p = np.asarray(d.scan_points_m[offs[i]:offs[i + 1]], np.float32)

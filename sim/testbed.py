@@ -88,6 +88,134 @@ class Progress:
             print(text, file=self.stream, flush=True)
 
 
+# ---------------------------------------------------------------- a helper process
+
+#: Runs shorter than this (simulated seconds) stay in one process: a helper's start-up
+#: (about a second of CPU on the other core) would cost more than the overlap saves.
+PARALLEL_MIN_DURATION_S = 30.0
+
+
+def auto_parallel(scenario: Any) -> bool:
+    """Whether `run(parallel=None)` uses a helper process: two or more CPUs and a run of at
+    least PARALLEL_MIN_DURATION_S simulated seconds."""
+    try:
+        n_cpu = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        n_cpu = os.cpu_count() or 1
+    return n_cpu >= 2 and float(scenario.duration_s) >= PARALLEL_MIN_DURATION_S
+
+
+def _warm_worker() -> None:
+    """Import what the helper's jobs need while the main process drives the robot."""
+    import kiss_icp.kiss_icp  # noqa: F401
+    import matplotlib.backends.backend_agg  # noqa: F401
+
+    import slam.pipeline  # noqa: F401
+
+    warm_relock()
+
+
+def warm_relock() -> None:
+    """Import the estimator's lazily loaded parts, so that no timed call pays for imports."""
+    import importlib
+
+    for name in ("relock", "relock.calibration", "relock.fusion"):
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
+
+
+def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float, float]:
+    """fn(*args) with its wall and CPU time [s] (CPU of the process running it)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn(*args)
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+class Job:
+    """One job of a `Worker`: `result()` waits for it (serial: runs it, once)."""
+
+    def __init__(self, future: Any, fn: Callable[..., Any], args: tuple[Any, ...]):
+        self._future, self._fn, self._args = future, fn, args
+        self._done: tuple[Any, float, float] | None = None
+        self.in_helper = future is not None
+
+    def result(self) -> Any:
+        if self._done is None:
+            if self._future is not None:
+                from concurrent.futures.process import BrokenProcessPool
+
+                try:
+                    self._done = self._future.result()
+                except BrokenProcessPool:  # the helper died (killed, out of memory): do it here
+                    self.in_helper = False
+                    self._done = _timed(self._fn, *self._args)
+            else:
+                self._done = _timed(self._fn, *self._args)
+            self._args = ()
+        return self._done[0]
+
+    @property
+    def wall_s(self) -> float:
+        return self._done[1] if self._done is not None else 0.0
+
+    @property
+    def cpu_s(self) -> float:
+        return self._done[2] if self._done is not None else 0.0
+
+    def settle(self) -> None:
+        """Wait until a helper job has stopped, ignoring its outcome (cleanup after errors)."""
+        if self._future is not None and self._done is None:
+            with contextlib.suppress(BaseException):
+                self._future.exception()
+
+
+class Worker:
+    """Jobs in one spawned helper process (parallel=True) or, lazily, in this one.
+
+    Jobs are plain functions of picklable arguments that depend on nothing but them (their
+    generators travel with them), so a job gives the same result wherever it runs.
+    """
+
+    def __init__(self, parallel: bool):
+        self._pool: Any = None
+        self.jobs: dict[str, Job] = {}
+        if parallel:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
+            self._pool.submit(_warm_worker)
+
+    @property
+    def parallel(self) -> bool:
+        return self._pool is not None
+
+    def submit(self, name: str, fn: Callable[..., Any], *args: Any) -> Job:
+        fut = self._pool.submit(_timed, fn, *args) if self._pool is not None else None
+        job = self.jobs[name] = Job(fut, fn, args)
+        return job
+
+    def close(self) -> None:
+        if self._pool is not None:
+            for j in self.jobs.values():
+                j.settle()
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> Worker:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def timing(self) -> dict[str, Any]:
+        """Wall and CPU seconds of each finished job, and where it ran."""
+        return {
+            name: {"wall_s": j.wall_s, "cpu_s": j.cpu_s, "in_helper": j.in_helper}
+            for name, j in self.jobs.items()
+        }
+
+
 # ---------------------------------------------------------------- scenario helpers
 
 
@@ -195,6 +323,7 @@ class Simulation:
     truth_tags: np.ndarray
     truth_pos_m: np.ndarray
     rngs: dict[str, np.random.Generator]
+    slam_job: Job | None = None  # run_slam on (scans, odometry), when asked of `simulate`
 
 
 def tag_truth(world: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -208,19 +337,36 @@ def tag_truth(world: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(world.tag_ids).astype(str), np.array(world.data.site_xpos[ids], float)
 
 
-def simulate(scenario: Any, progress: Progress) -> Simulation:
-    """Build the world, drive the route, simulate the reader over the whole duration."""
+def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None) -> Simulation:
+    """Build the world, drive the route, simulate the reader over the whole duration.
+
+    slam_on: also run SLAM there (`Simulation.slam_job`), started as soon as the scans it
+    registers are cast, so that it overlaps the rest of the simulation.
+    """
+    from dataclasses import replace
+
     from sim.motion import simulate_motion
     from sim.reader import Reader
     from sim.world import build
 
     rngs = make_rngs(int(scenario.seed))
+    slam_job = None
     with progress.phase("world"):
         world = build(scenario, rngs["layout"])
         truth_tags, truth_pos = tag_truth(world)
     with progress.phase("motion") as update:
         motion = simulate_motion(scenario, world, rngs,
-                                 progress=lambda t, dur: update(t / dur if dur > 0 else 1.0))
+                                 progress=lambda t, dur: update(t / dur if dur > 0 else 1.0),
+                                 cast_scans=slam_on is None)
+        if slam_on is not None:
+            from slam.pipeline import scans_used
+
+            pending = motion.pending_scans
+            assert pending is not None
+            # SLAM needs only the scans it registers (chosen from times and odometry)
+            part = pending.log(scans_used(pending.t_s, motion.odometry))
+            slam_job = slam_on.submit("slam", _slam_job, part, motion.odometry, rngs["slam"])
+            motion = replace(motion, scans=pending.log(), pending_scans=None)
     with progress.phase("reader") as update:
         reader = Reader(world, scenario.reader, rngs["reader"], faults=reader_faults(scenario))
         poses = antenna_pose_fn(motion.trajectory_gt, list(world.antenna_ids), world.T_base_antenna)
@@ -232,7 +378,14 @@ def simulate(scenario: Any, progress: Progress) -> Simulation:
             update(k / n_chunks)
         raw = concat_raw_reads(parts)
         reads_gt = read_table(raw, motion.trajectory_gt, world.T_base_antenna)
-    return Simulation(scenario, world, motion, raw, reads_gt, truth_tags, truth_pos, rngs)
+    return Simulation(scenario, world, motion, raw, reads_gt, truth_tags, truth_pos, rngs,
+                      slam_job)
+
+
+def _slam_job(scans: Any, odometry: Any, rng: np.random.Generator) -> Any:
+    import slam
+
+    return slam.run_slam(scans, odometry, rng=rng)
 
 
 def concat_raw_reads(parts: list[Any]) -> Any:
@@ -268,13 +421,42 @@ class MethodResult:
     total_s: float
 
 
-def locate_methods(reads: Any, ci_threshold_m: float) -> dict[str, MethodResult]:
-    """Run both estimator configurations; time each antenna (Table V) and the fusion."""
+def locate_methods(reads: Any, ci_threshold_m: float,
+                   worker: Worker | None = None) -> dict[str, MethodResult]:
+    """Run both estimator configurations; time each antenna (Table V) and the fusion.
+
+    The per-antenna calls only time the per-antenna solves (the fused call repeats them);
+    with a parallel `worker` they run in the helper while this process makes the fused calls.
+    """
     import relock
     from relock.core import LocateConfig
 
+    warm_relock()
+    job = worker.submit("relock_per_antenna", per_antenna_times, reads, ci_threshold_m) \
+        if worker is not None and worker.parallel else None
+    fused: dict[str, tuple[Any, float]] = {}
+    for name, cfg in METHODS.items():
+        t0 = time.perf_counter()
+        est = relock.locate(reads, fuse=cfg["fuse"], ci_threshold_m=ci_threshold_m,
+                            ci_method=cfg["ci_method"],
+                            config=LocateConfig(floor_z_m=cfg["floor_z_m"]))
+        fused[name] = (est, time.perf_counter() - t0)
+    per_all = job.result() if job is not None else per_antenna_times(reads, ci_threshold_m)
     out: dict[str, MethodResult] = {}
+    for name, (est, total) in fused.items():
+        per = per_all[name]
+        # fusion cost (Table VI): the fused call minus its per-antenna solves, timed apart
+        out[name] = MethodResult(est, per, max(total - sum(per.values()), 0.0), total)
+    return out
+
+
+def per_antenna_times(reads: Any, ci_threshold_m: float) -> dict[str, dict[str, float]]:
+    """Wall time [s] of `relock.locate` on each antenna's reads alone, per method (Table V)."""
+    import relock
+    from relock.core import LocateConfig
+
     ant_ids = sorted(set(np.asarray(reads.antenna).tolist()), key=_antenna_key)
+    out: dict[str, dict[str, float]] = {}
     for name, cfg in METHODS.items():
         lcfg = LocateConfig(floor_z_m=cfg["floor_z_m"])
         per: dict[str, float] = {}
@@ -284,12 +466,7 @@ def locate_methods(reads: Any, ci_threshold_m: float) -> dict[str, MethodResult]
             relock.locate(sub, fuse="none", ci_threshold_m=ci_threshold_m,
                           ci_method=cfg["ci_method"], config=lcfg)
             per[a] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        est = relock.locate(reads, fuse=cfg["fuse"], ci_threshold_m=ci_threshold_m,
-                            ci_method=cfg["ci_method"], config=lcfg)
-        total = time.perf_counter() - t0
-        # fusion cost (Table VI): the fused call minus its per-antenna solves, timed above
-        out[name] = MethodResult(est, per, max(total - sum(per.values()), 0.0), total)
+        out[name] = per
     return out
 
 
@@ -465,37 +642,55 @@ def build_report(sim_: Simulation, *, pose_source: str, slam_errors: dict | None
 # ---------------------------------------------------------------- plots and recording
 
 
-def _write_plots(d: Path, sim_: Simulation, methods: Mapping[str, MethodResult],
-                 est_traj: Any, slam_result: Any, ci_threshold_m: float, ate_m: float | None):
+def _plot_inputs(sim_: Simulation, methods: Mapping[str, MethodResult], est_traj: Any,
+                 slam_result: Any, ci_threshold_m: float, ate_m: float | None) -> dict[str, Any]:
+    """Everything the plots show, as plain arrays (picklable: they may render elsewhere)."""
     truth_tags, truth_pos = sim_.truth_tags, sim_.truth_pos_m
+    gt_xy = np.asarray(sim_.motion.trajectory_gt.positions_xyz)[:, :2]
+    per_method = {}
     for name, mr in methods.items():
         sc = evaluation.score(mr.estimates, truth_tags, truth_pos)
-        labels = [f"antenna {a}" for a in evaluation.antenna_ids(sc)] + ["fused"]
-        errs = {lab: sc.err_m[sc.antenna == (lab.split()[-1] if lab != "fused" else "fused")]
+        per_method[name] = {
+            "antennas": list(evaluation.antenna_ids(sc)), "antenna": np.asarray(sc.antenna),
+            "err_m": sc.err_m, "ci_m": sc.ci_m, "true_m": sc.true_m, "est_m": sc.est_m,
+            "reliable": sc.reliable,
+        }
+    return {
+        "methods": per_method, "ci_threshold_m": ci_threshold_m, "ate_m": ate_m,
+        "gt_xy_m": gt_xy,
+        "est_xy_m": np.asarray(est_traj.positions_xyz)[:, :2] if est_traj is not None else None,
+        "odom_xy_m": np.asarray(sim_.motion.odometry.positions_xyz)[:, :2],
+        "boxes_xy": _box_footprints(sim_.world), "occupancy": _occupancy_for_plot(slam_result),
+    }
+
+
+def _render_plots(d: Path, inp: Mapping[str, Any]) -> None:
+    """The run's PNG plots into directory d, from `_plot_inputs`."""
+    for name, m in inp["methods"].items():
+        ant = m["antenna"]
+        labels = [f"antenna {a}" for a in m["antennas"]] + ["fused"]
+        errs = {lab: m["err_m"][ant == (lab.split()[-1] if lab != "fused" else "fused")]
                 for lab in labels}
         report.plot_error_cdf(d / f"error_cdf_{name}.png", errs,
                               title=f"Localisation error CDF — method {name!r}")
-        ci_max = np.max(np.where(np.isfinite(sc.ci_m), sc.ci_m, np.inf), axis=-1)
-        report.plot_error_vs_ci(d / f"error_vs_ci_{name}.png", sc.err_m, ci_max,
-                                np.where(sc.antenna == "fused", "fused", "antenna " + sc.antenna),
-                                threshold_m=ci_threshold_m,
+        ci = m["ci_m"]
+        ci_max = np.max(np.where(np.isfinite(ci), ci, np.inf), axis=-1)
+        report.plot_error_vs_ci(d / f"error_vs_ci_{name}.png", m["err_m"], ci_max,
+                                np.where(ant == "fused", "fused", "antenna " + ant),
+                                threshold_m=inp["ci_threshold_m"],
                                 title=f"Error vs CI95 — method {name!r}")
-        fused = sc.antenna == "fused"
+        fused = ant == "fused"
         if fused.any():
             report.plot_map(
-                d / f"map_tags_{name}.png", true_xy_m=sc.true_m[fused, :2],
-                est_xy_m=sc.est_m[fused, :2], ci_xy_m=sc.ci_m[fused, :2],
-                reliable=sc.reliable[fused],
-                trajectory_xy_m=np.asarray(sim_.motion.trajectory_gt.positions_xyz)[:, :2],
-                boxes_xy=_box_footprints(sim_.world),
-                occupancy=_occupancy_for_plot(slam_result),
+                d / f"map_tags_{name}.png", true_xy_m=m["true_m"][fused, :2],
+                est_xy_m=m["est_m"][fused, :2], ci_xy_m=ci[fused, :2],
+                reliable=m["reliable"][fused], trajectory_xy_m=inp["gt_xy_m"],
+                boxes_xy=inp["boxes_xy"], occupancy=inp["occupancy"],
                 title=f"Tags (fused, method {name!r}): truth x, estimates with CI95",
             )
     report.plot_trajectories(
-        d / "trajectory.png",
-        gt_xy_m=np.asarray(sim_.motion.trajectory_gt.positions_xyz)[:, :2],
-        est_xy_m=np.asarray(est_traj.positions_xyz)[:, :2] if est_traj is not None else None,
-        odom_xy_m=np.asarray(sim_.motion.odometry.positions_xyz)[:, :2], ate_rmse_m=ate_m,
+        d / "trajectory.png", gt_xy_m=inp["gt_xy_m"], est_xy_m=inp["est_xy_m"],
+        odom_xy_m=inp["odom_xy_m"], ate_rmse_m=inp["ate_m"],
     )
 
 
@@ -543,17 +738,23 @@ def _write_recording(d: Path, sim_: Simulation, reads_est: Any, est_traj: Any,
     world, motion = sim_.world, sim_.motion
     gt = motion.trajectory_gt
     ids = list(world.antenna_ids)
-    ant_gt, _ = antenna_pose_fn(gt, ids, world.T_base_antenna)(gt.t_s)
+    ant_gt = getattr(motion, "antenna_pos_m", None)  # (N, A, 3) at gt.t_s, from the drive
+    if ant_gt is None or len(ant_gt) != len(gt.t_s):
+        ant_gt, _ = antenna_pose_fn(gt, ids, world.T_base_antenna)(gt.t_s)
     base_est, ant_est = None, None
     if est_traj is not None:
         base_est = recording.PoseSeries(est_traj.t_s, est_traj.positions_xyz, est_traj.quats_wxyz)
         ant_est, _ = antenna_pose_fn(est_traj, ids, world.T_base_antenna)(est_traj.t_s)
     scans = motion.scans
-    T_wl = gt.sample_se3(scans.t_s, outside="clamp") @ np.asarray(scans.T_base_lidar, float)
-    offs = np.asarray(scans.offsets, np.int64)
-    counts = np.diff(offs)
+    # only the scans the recording shows, in the world frame
+    shown = recording.scans_shown(len(scans))
+    scan_t = np.asarray(scans.t_s)[shown]
+    T_wl = gt.sample_se3(scan_t, outside="clamp") @ np.asarray(scans.T_base_lidar, float)
+    parts = [np.asarray(scans.scan(int(k)), float) for k in shown]
+    counts = np.array([len(p) for p in parts], np.int64)
+    offs = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     which = np.repeat(np.arange(len(counts)), counts)
-    pts = np.asarray(scans.points_xyz, float)
+    pts = np.concatenate(parts) if parts else np.zeros((0, 3))
     pts_w = np.einsum("nij,nj->ni", T_wl[which, :3, :3], pts) + T_wl[which, :3, 3]
     centers, half, quats = scene_boxes(world)
     layers = {}
@@ -582,7 +783,7 @@ def _write_recording(d: Path, sim_: Simulation, reads_est: Any, est_traj: Any,
             base_gt=recording.PoseSeries(gt.t_s, gt.positions_xyz, gt.quats_wxyz),
             base_est=base_est, antenna_ids=ids, antenna_gt_m=ant_gt, antenna_est_m=ant_est,
             box_centers_m=centers, box_half_sizes_m=half, box_quats_wxyz=quats,
-            scan_t_s=np.asarray(scans.t_s), scan_points_m=pts_w, scan_offsets=offs,
+            scan_t_s=scan_t, scan_points_m=pts_w, scan_offsets=offs,
             read_t_s=t_r, read_pos_m=np.asarray(reads_est.antenna_pos_m),
             read_phase_rad=np.asarray(reads_est.phase_rad),
             true_tags=sim_.truth_tags, true_pos_m=sim_.truth_pos_m, estimates=layers,
@@ -600,23 +801,37 @@ PHASES = evaluation.PHASES
 
 def run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: PoseSource = "slam",
         progress: bool = True, *, ci_threshold_m: float = 1.0, write_recording: bool = True,
-        write_plots: bool = True) -> Report:
+        write_plots: bool = True, parallel: bool | None = None) -> Report:
     """Run the whole loop on `scenario`; write the run directory `out_dir` atomically.
 
     pose_source: "slam" (estimated poses, the real pipeline) or "gt" (ground-truth antenna
     poses: isolates the radio error; SLAM is skipped). out_dir None: nothing is written.
+    parallel: True runs SLAM (beside the reader) and the plots (beside the other outputs) in
+    a helper process, False keeps everything in this one, None decides (`auto_parallel`).
+    Both give identical results and files.
     """
     if pose_source not in ("slam", "gt"):
         raise TestbedError(f"pose_source={pose_source!r}; allowed 'slam' or 'gt'")
     if out_dir is not None:
         report.ensure_writable(out_dir)
+    if parallel is None:
+        parallel = auto_parallel(scenario)
+    with Worker(parallel) as worker:
+        return _run(scenario, out_dir, pose_source, progress, ci_threshold_m, write_recording,
+                    write_plots, worker)
+
+
+def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: PoseSource,
+         progress: bool, ci_threshold_m: float, write_recording: bool, write_plots: bool,
+         worker: Worker) -> Report:
+    cpu0 = time.process_time()
     prog = Progress(PHASES, enabled=progress)
-    sim_ = simulate(scenario, prog)
+    sim_ = simulate(scenario, prog, slam_on=worker if pose_source == "slam" else None)
     world, motion = sim_.world, sim_.motion
     slam_result, est_traj, slam_err = None, None, None
     with prog.phase("slam"):
-        if pose_source == "slam":
-            slam_result = run_slam_on(motion, sim_.rngs["slam"])
+        if sim_.slam_job is not None:
+            slam_result = sim_.slam_job.result()
             est_traj = slam_result.trajectory
             reads_est = read_table(sim_.raw, est_traj, world.T_base_antenna)
             slam_err = evaluation.trajectory_errors(motion.trajectory_gt, est_traj)
@@ -624,7 +839,7 @@ def run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pose
             reads_est = sim_.reads_gt
         odom_err = evaluation.trajectory_errors(motion.trajectory_gt, motion.odometry)
     with prog.phase("relock"):
-        methods = locate_methods(reads_est, ci_threshold_m)
+        methods = locate_methods(reads_est, ci_threshold_m, worker)
     with prog.phase("evaluate"):
         methods_eval = {
             name: evaluation.evaluate_method(mr.estimates, sim_.truth_tags, sim_.truth_pos_m,
@@ -635,31 +850,63 @@ def run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pose
     data = build_report(sim_, pose_source=pose_source, slam_errors=slam_err,
                         odom_errors=odom_err, methods=methods, methods_eval=methods_eval,
                         ci_threshold_m=ci_threshold_m, phases_s=phases)
+    timing = data["timing"]
+    timing["parallel"] = worker.parallel
+    timing["cpu_s"] = {"main_loop": time.process_time() - cpu0}
     if out_dir is not None:
         t_write = time.perf_counter()
         with report.staged_dir(out_dir) as d:
-            from relock.io import write_estimates, write_read_table
-
-            write_simulation(d, sim_)
-            if slam_result is not None:
-                write_slam_outputs(d, slam_result)
-            write_read_table(d / "reads_est.csv", reads_est)
-            for name, mr in methods.items():
-                write_estimates(d / f"estimates_{name}.csv", mr.estimates)
-            write_tags_csv(d / "tags.csv", {n: m.estimates for n, m in methods.items()},
-                           sim_.truth_tags, sim_.truth_pos_m)
-            if write_plots:
-                _write_plots(d, sim_, methods, est_traj, slam_result, ci_threshold_m,
-                             slam_err["ate_rmse_m"] if slam_err else None)
-            if write_recording:
-                _write_recording(d, sim_, reads_est, est_traj, methods)
-            data["timing"]["phases_s"]["write"] = time.perf_counter() - t_write
+            plots = None
+            try:
+                if write_plots:  # rendered beside the other outputs when there is a helper
+                    plots = worker.submit(
+                        "plots", _render_plots, d,
+                        _plot_inputs(sim_, methods, est_traj, slam_result, ci_threshold_m,
+                                     slam_err["ate_rmse_m"] if slam_err else None),
+                    )
+                _write_outputs(d, sim_, slam_result, reads_est, est_traj, methods,
+                               write_recording)
+                if plots is not None:
+                    plots.result()
+            finally:
+                if plots is not None:
+                    plots.settle()  # never leave the helper writing into a removed directory
+            timing["phases_s"]["write"] = time.perf_counter() - t_write
+            _job_timing(timing, worker, cpu0)
             report.atomic_write_text(d / "tables.txt",
                                      evaluation.tables_text([_summary(data)]) + "\n")
             report.write_report(d / "report.json", data)
+    else:
+        _job_timing(timing, worker, cpu0)
     tables = evaluation.tables_text([_summary(data)])
     return Report(data, tables, Path(out_dir) if out_dir is not None else None,
                   {n: m.estimates for n, m in methods.items()})
+
+
+def _job_timing(timing: dict[str, Any], worker: Worker, cpu0: float) -> None:
+    """Wall and CPU seconds of the helper's jobs and of this process, into `timing`."""
+    timing["jobs"] = worker.timing()
+    timing["cpu_s"]["main"] = time.process_time() - cpu0
+    timing["cpu_s"]["helper"] = sum(
+        j["cpu_s"] for j in timing["jobs"].values() if j["in_helper"]
+    )
+
+
+def _write_outputs(d: Path, sim_: Simulation, slam_result: Any, reads_est: Any, est_traj: Any,
+                   methods: Mapping[str, MethodResult], write_recording: bool) -> None:
+    """The run directory's files except the plots, report.json and tables.txt."""
+    from relock.io import write_estimates, write_read_table
+
+    write_simulation(d, sim_)
+    if slam_result is not None:
+        write_slam_outputs(d, slam_result)
+    write_read_table(d / "reads_est.csv", reads_est)
+    for name, mr in methods.items():
+        write_estimates(d / f"estimates_{name}.csv", mr.estimates)
+    write_tags_csv(d / "tags.csv", {n: m.estimates for n, m in methods.items()},
+                   sim_.truth_tags, sim_.truth_pos_m)
+    if write_recording:
+        _write_recording(d, sim_, reads_est, est_traj, methods)
 
 
 def _summary(data: Mapping[str, Any]) -> evaluation.RunSummary:

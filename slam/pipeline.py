@@ -32,7 +32,16 @@ from slam.mcl import LikelihoodField, MclConfig, ParticleFilter, Step, refine_po
 from slam.odometry import OdometryConfig, OdometryResult, base_points, planar_slice, run_odometry
 from slam.trajectory import Trajectory, write_tum
 
-__all__ = ["SlamConfig", "SlamError", "SlamResult", "run_slam", "write_outputs"]
+__all__ = [
+    "SlamConfig",
+    "SlamError",
+    "SlamResult",
+    "densify",
+    "run_slam",
+    "scans_used",
+    "select_scans",
+    "write_outputs",
+]
 
 
 class SlamError(ValueError):
@@ -153,6 +162,26 @@ def select_scans(
     return np.asarray(keep, dtype=np.intp)
 
 
+def scans_used(
+    t_s: np.ndarray, odometry: Trajectory, config: SlamConfig | None = None
+) -> np.ndarray:
+    """Indices of the scans (times t_s (S,) [s]) `run_slam` registers, (K,) increasing.
+
+    They depend on the scan times and the wheel odometry only, never on the points: a log
+    whose other scans hold no points gives the same result.
+    """
+    cfg = config or SlamConfig()
+    t_s = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    T_odo = odometry.sample_se3(t_s, outside="clamp")  # [S, 4, 4]
+    return select_scans(
+        t_s,
+        np.column_stack([T_odo[:, :2, 3], np.arctan2(T_odo[:, 1, 0], T_odo[:, 0, 0])]),
+        cfg.scan_min_m,
+        cfg.scan_min_rad,
+        cfg.scan_max_interval_s,
+    )
+
+
 def _subset(scans: ScanLog, idx: np.ndarray) -> ScanLog:
     """The scans idx of a log, as a log of their own."""
     off = scans.offsets
@@ -212,14 +241,7 @@ def run_slam(
     # the robot is slow next to the lidar: register only the scans after enough motion (or
     # time); wheel odometry carries the estimate between them
     all_t = scans.t_s[np.concatenate([[True], np.diff(scans.t_s) > 0])]
-    T_odo = odometry.sample_se3(scans.t_s, outside="clamp")  # [S, 4, 4]
-    sel = select_scans(
-        scans.t_s,
-        np.column_stack([T_odo[:, :2, 3], np.arctan2(T_odo[:, 1, 0], T_odo[:, 0, 0])]),
-        cfg.scan_min_m,
-        cfg.scan_min_rad,
-        cfg.scan_max_interval_s,
-    )
+    sel = scans_used(scans.t_s, odometry, cfg)
     if len(sel) < len(scans):
         res = _run_slam(_subset(scans, sel), odometry, cfg, rng)
         stats = dict(res.stats)

@@ -160,8 +160,20 @@ class Trajectory:
             k = t.shape[0]
             return np.repeat(self.positions_xyz, k, axis=0), np.repeat(self.quats_wxyz, k, axis=0)
         pos = np.column_stack([np.interp(t, self.t_s, self.positions_xyz[:, i]) for i in range(3)])
-        slerp = Slerp(self.t_s, _rotation_from_wxyz(self.quats_wxyz))
-        quat = _wxyz_from_rotation(slerp(t)) if t.size else np.zeros((0, 4))
+        if not t.size:
+            return pos, np.zeros((0, 4))
+        if t.size >= len(self):
+            slerp = Slerp(self.t_s, _rotation_from_wxyz(self.quats_wxyz))
+            return pos, _wxyz_from_rotation(slerp(t))
+        # few queries: slerp on their bracketing pairs only (what scipy's Slerp computes, bit
+        # for bit, without the relative rotation of every pair of the trajectory)
+        ind = np.searchsorted(self.t_s, t) - 1
+        ind[t == self.t_s[0]] = 0
+        r0 = _rotation_from_wxyz(self.quats_wxyz[ind])
+        r1 = _rotation_from_wxyz(self.quats_wxyz[ind + 1])
+        alpha = (t - self.t_s[ind]) / (self.t_s[ind + 1] - self.t_s[ind])
+        rotvec = (r0.inv() * r1).as_rotvec()
+        quat = _wxyz_from_rotation(r0 * Rotation.from_rotvec(rotvec * alpha[:, None]))
         return pos, quat
 
     def sample_se3(

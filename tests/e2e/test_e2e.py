@@ -24,13 +24,15 @@ SHORT_ARGS = ["--set", "duration_s=8.0", "--set", "robot.speed_mps=0.25"]
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """The same short scenario twice: once through the CLI (everything written), once in
-    process without plots / recording (for the determinism check)."""
+    """The same short scenario twice: once through the CLI (everything written, one process:
+    the run is too short for a helper), once in process with a helper process (SLAM beside
+    the reader) and without plots / recording (for the determinism check)."""
     base = tmp_path_factory.mktemp("e2e")
     a = base / "a"
     assert cli.main(["run", *SHORT_ARGS, "--out", str(a), "--no-progress"]) == 0
     sc = testbed.load_scenario(None, SHORT)
-    rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, write_recording=False)
+    rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, write_recording=False,
+                        parallel=True)
     return a, base / "b", rep_b, sc
 
 
@@ -45,9 +47,38 @@ def test_same_seed_identical_report(runs):
     assert report.deterministic_part(ra) == report.deterministic_part(rb)
     assert report.deterministic_part(ra) == report.deterministic_part(rep_b.data)
     assert set(ra["timing"]["phases_s"]) == set(testbed.PHASES)
-    # the inputs are identical too, byte for byte
-    for name in ("reads.csv", "reads_gt.csv", "reads_est.csv", "tags.csv", "trajectory_est.tum"):
+    # one process (a) and two (b) give the same files, byte for byte
+    assert ra["timing"]["parallel"] is False and rb["timing"]["parallel"] is True
+    assert rb["timing"]["jobs"]["slam"]["in_helper"]
+    for name in ("reads.csv", "reads_gt.csv", "reads_est.csv", "tags.csv", "trajectory_est.tum",
+                 "odometry.tum", "trajectory_gt.tum", "map.pgm", "map.ply", "estimates_ours.csv"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    sa, sb = read_scans(a / "scans.npz"), read_scans(b / "scans.npz")
+    np.testing.assert_array_equal(sa.points_xyz, sb.points_xyz)
+    np.testing.assert_array_equal(sa.offsets, sb.offsets)
+
+
+def test_helper_process_errors_reach_the_caller():
+    """A job that fails in the helper raises the same exception in the caller."""
+    with testbed.Worker(parallel=True) as w:
+        job = w.submit("bad", int, "not a number")
+        with pytest.raises(ValueError, match="not a number"):
+            job.result()
+        assert w.submit("ok", int, "7").result() == 7
+
+
+def test_parallel_run_failing_mid_write_leaves_nothing(tmp_path, monkeypatch):
+    """The plots render in the helper while the main process writes; when the main process
+    fails, the run directory does not appear and no temporaries are left behind."""
+    sc = testbed.load_scenario(None, {**SHORT, "duration_s": 3.0})
+
+    def boom(*a, **k):
+        raise OSError("disk full (simulated)")
+
+    monkeypatch.setattr(testbed, "_write_recording", boom)
+    with pytest.raises(OSError, match="disk full"):
+        testbed.run(sc, tmp_path / "r", progress=False, parallel=True)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_run_directory_contract_files(runs):

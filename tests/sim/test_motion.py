@@ -81,3 +81,22 @@ def test_progress_and_default_duration():
     assert res.trajectory_gt.t_s[-1] == pytest.approx(2.5)
     assert calls[-1] == (2.5, 2.5) and len(calls) >= 3
     assert res.real_time_factor > 0 and res.physics_steps > 0 and res.rays_cast > 0
+
+
+def test_scans_cast_later_in_any_order_are_the_scans_cast_during_the_drive():
+    sc = scenarios.load("default")
+    _, now = _run(sc, 1.5)
+    r = rngs(sc.seed)
+    w = W.build(sc, r["layout"])
+    later = simulate_motion(sc, w, r, duration_s=1.5, cast_scans=False)
+    pending = later.pending_scans
+    assert pending is not None and len(pending) == len(now.scans)
+    assert later.scans.points_xyz.shape == (0, 3)  # times only until cast
+    np.testing.assert_array_equal(later.scans.t_s, now.scans.t_s)
+    n = len(pending)
+    part = pending.log([n - 1, 0])  # out of order, a subset: the others hold no points
+    assert len(part.scan(1)) == 0 and len(part.scan(0)) == len(now.scans.scan(0))
+    full = pending.log()
+    np.testing.assert_array_equal(full.points_xyz, now.scans.points_xyz)
+    np.testing.assert_array_equal(full.offsets, now.scans.offsets)
+    np.testing.assert_array_equal(later.odometry.positions_xyz, now.odometry.positions_xyz)

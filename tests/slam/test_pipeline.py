@@ -138,3 +138,63 @@ def test_kidnapped_robot_in_the_pipeline():
     t, e = res.trajectory.t_s, ate(res.trajectory, gt).errors_m
     assert e[t < t_k].max() < 0.03
     assert e[t > t_k + 10.0].max() < 0.03  # re-localised well within 10 s
+
+
+def test_registers_moving_scans_only_and_ignores_the_others(lab_run):
+    """run_slam registers the scans chosen from times and wheel odometry alone: a log whose
+    other scans hold no points gives the identical result."""
+    from slam.io import ScanLog
+    from slam.pipeline import scans_used
+
+    gt, scans, odo, res = lab_run
+    sel = scans_used(scans.t_s, odo)
+    assert sel[0] == 0 and sel[-1] == len(scans) - 1 and 1 < len(sel) < len(scans) / 2
+    assert res.stats["registered_fraction"] == pytest.approx(len(sel) / len(scans))
+    chosen = set(sel.tolist())
+    empty = np.zeros((0, 3), np.float32)
+    part = ScanLog.from_scans(
+        scans.t_s,
+        [scans.scan(k) if k in chosen else empty for k in range(len(scans))],
+        scans.T_base_lidar,
+        scans.planar,
+        scans.max_range_m,
+    )
+    again = run_slam(part, odo, rng=np.random.default_rng(5))
+    np.testing.assert_array_equal(again.trajectory.positions_xyz, res.trajectory.positions_xyz)
+    np.testing.assert_array_equal(again.trajectory.quats_wxyz, res.trajectory.quats_wxyz)
+    np.testing.assert_array_equal(again.grid.log_odds, res.grid.log_odds)
+    np.testing.assert_array_equal(again.cloud_xyz, res.cloud_xyz)
+
+
+def test_select_scans_thresholds():
+    from slam.pipeline import select_scans
+
+    t = np.arange(0.0, 10.0, 0.1)
+    xy_yaw = np.column_stack([0.0051 * np.arange(len(t)), np.zeros(len(t)), np.zeros(len(t))])
+    np.testing.assert_array_equal(select_scans(t, xy_yaw, 0.0, 0.0, 1.0), np.arange(len(t)))
+    k = select_scans(t, xy_yaw, 0.02, 0.02, 100.0)  # every 4th (2 cm), plus the last
+    np.testing.assert_array_equal(k, np.r_[np.arange(0, len(t), 4), len(t) - 1])
+    standing = np.zeros((len(t), 3))
+    k = select_scans(t, standing, 0.02, 0.02, 1.0)  # standing still: once per second
+    np.testing.assert_allclose(np.diff(t[k])[:-1], 1.0)
+    turning = standing.copy()
+    turning[:, 2] = 0.0101 * np.arange(len(t))  # 0.0101 rad per scan
+    assert np.all(np.diff(select_scans(t, turning, 0.02, 0.05, 100.0))[:-1] == 5)
+
+
+def test_densify_is_exact_at_its_poses_and_follows_odometry_between():
+    from slam.pipeline import densify
+
+    gt = sy.s_path((1.0, 4.0), 4.0, 1.0, 4.0, 0.2)
+    sub = np.r_[np.arange(0, len(gt), 7), len(gt) - 1]
+    sparse = Trajectory(gt.t_s[sub], gt.positions_xyz[sub], gt.quats_wxyz[sub])
+    # odometry = truth seen from a frame shifted and turned by a constant transform
+    T_shift = np.eye(4)
+    c, s = np.cos(0.3), np.sin(0.3)
+    T_shift[:2, :2] = [[c, -s], [s, c]]
+    T_shift[:3, 3] = [0.5, -0.2, 0.0]
+    odo = Trajectory.from_poses_se3(gt.t_s, T_shift @ gt.poses_se3())
+    dense = densify(sparse, odo, gt.t_s)
+    np.testing.assert_array_equal(dense.positions_xyz[sub], gt.positions_xyz[sub])
+    np.testing.assert_allclose(dense.positions_xyz, gt.positions_xyz, atol=1e-9)
+    np.testing.assert_allclose(np.abs(np.sum(dense.quats_wxyz * gt.quats_wxyz, 1)), 1, atol=1e-9)

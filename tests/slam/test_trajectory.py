@@ -194,3 +194,18 @@ def test_ate_exact_and_heading():
     biased = Trajectory.from_planar(ref.t_s, pl, z_m=0.1)
     assert ate(biased, ref).heading_rmse_rad == pytest.approx(0.01, rel=1e-6)
     assert ate(biased, ref).rmse_m == pytest.approx(0.0, abs=1e-12)
+
+
+def test_sampling_few_times_equals_scipy_slerp_bit_for_bit():
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.01, 0.2, 200))
+    q = rng.normal(size=(200, 4))
+    traj = Trajectory(t, rng.normal(size=(200, 3)), q)
+    query = np.r_[t[0], rng.uniform(t[0], t[-1], 50), t[-1], t[10]]  # fewer than the poses
+    _, quat = traj.sample(query)
+    ref = Slerp(t, Rotation.from_quat(traj.quats_wxyz[:, [1, 2, 3, 0]]))(query).as_quat()
+    ref = ref[:, [3, 0, 1, 2]]
+    ref[ref[:, 0] < 0] *= -1
+    np.testing.assert_array_equal(quat, ref)
