@@ -23,6 +23,16 @@ class LidarError(ValueError):
     """Bad lidar input (one-line message)."""
 
 
+def _multi_ray(m: mujoco.MjModel, d: mujoco.MjData, exclude: int, dirs_lidar: np.ndarray,
+               T_world_lidar: np.ndarray, max_range_m: float, geomid: np.ndarray,
+               dist: np.ndarray) -> None:
+    """Cast rays dirs_lidar (R, 3) from the lidar pose (4, 4) into geomid / dist (R,)."""
+    p = np.ascontiguousarray(T_world_lidar[:3, 3], dtype=np.float64)
+    vec = (dirs_lidar @ T_world_lidar[:3, :3].T).reshape(-1)
+    mujoco.mj_multiRay(m, d, p, vec, LIDAR_GEOM_GROUPS, 1, exclude, geomid, dist, None,
+                       len(dirs_lidar), max_range_m)
+
+
 def ray_directions(cfg: LidarConfig) -> np.ndarray:
     """Unit ray directions (channels·beams, 3) in the lidar frame, channel-major."""
     if cfg.fov_h_deg >= 360.0:
@@ -71,13 +81,17 @@ class Lidar:
             m, d, exclude = self.world.model, self.world.data, self.world.base_body_id
         if T_world_lidar is None:
             T_world_lidar = self.world.T_world_base() @ self.world.T_base_lidar
-        p = np.ascontiguousarray(T_world_lidar[:3, 3], dtype=np.float64)
-        R = T_world_lidar[:3, :3]
-        vec = (self.dirs_lidar @ R.T).reshape(-1)
-        mujoco.mj_multiRay(m, d, p, vec, LIDAR_GEOM_GROUPS, 1, exclude,
-                           self._geomid, self._dist, None, self.n_rays, self.cfg.max_range_m)
+        _multi_ray(m, d, exclude, self.dirs_lidar, T_world_lidar, self.cfg.max_range_m,
+                   self._geomid, self._dist)
         self.rays_cast += self.n_rays
         return self._dist.copy(), self._geomid.copy()
+
+    def caster(self) -> ScanCaster | None:
+        """A picklable stand-in that casts this lidar's scans in another process (None when
+        the rays need the full, moving world: `use_proxies=False` or no proxy model)."""
+        if not self.use_proxies or self.world.lidar_model is None:
+            return None
+        return ScanCaster(self.world.lidar_model, self.cfg)
 
     def scan(self, T_world_lidar: np.ndarray | None = None) -> np.ndarray:
         """Points (n, 3) float32 [m] in the lidar frame for the returns of one scan."""
@@ -98,7 +112,37 @@ class Lidar:
 
     def points(self, r: np.ndarray, noise: np.ndarray, keep: np.ndarray) -> np.ndarray:
         """Points (n, 3) float32 [m], lidar frame, from ranges (R,) and `draw_noise` output."""
-        keep = keep & (r >= self.cfg.min_range_m) & (r <= self.cfg.max_range_m)
-        rn = r + noise
-        keep &= rn > 0
-        return (self.dirs_lidar[keep] * rn[keep, None]).astype(np.float32)
+        return _points(self.cfg, self.dirs_lidar, r, noise, keep)
+
+
+class ScanCaster:
+    """Casts scans of a `Lidar` in its static proxy model; picklable (for a helper process).
+
+    `points(T_world_lidar (K, 4, 4), noise_m (K, R), keep (K, R))` gives the K scans the
+    lidar's `cast` + `points` give for the same poses and pre-drawn noise.
+    """
+
+    def __init__(self, lidar_model: mujoco.MjModel, cfg: LidarConfig):
+        self.model = lidar_model
+        self.cfg = cfg
+
+    def points(self, T_world_lidar: np.ndarray, noise_m: np.ndarray,
+               keep: np.ndarray) -> list[np.ndarray]:
+        d = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, d)  # static proxies: placed once
+        dirs = ray_directions(self.cfg)
+        n = len(dirs)
+        geomid, dist = np.zeros(n, np.int32), np.zeros(n, np.float64)
+        out = []
+        for T, noise, kp in zip(T_world_lidar, noise_m, keep):
+            _multi_ray(self.model, d, -1, dirs, T, self.cfg.max_range_m, geomid, dist)
+            out.append(_points(self.cfg, dirs, dist, noise, kp))
+        return out
+
+
+def _points(cfg: LidarConfig, dirs: np.ndarray, r: np.ndarray, noise: np.ndarray,
+            keep: np.ndarray) -> np.ndarray:
+    keep = keep & (r >= cfg.min_range_m) & (r <= cfg.max_range_m)
+    rn = r + noise
+    keep &= rn > 0
+    return (dirs[keep] * rn[keep, None]).astype(np.float32)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -60,6 +61,20 @@ class PendingScans:
             if k not in self._points:
                 r, _ = self.lidar.cast(self.T_world_lidar[k])
                 self._points[k] = self.lidar.points(r, self.noise_m[k], self.keep[k])
+
+    def cast_elsewhere(self, idx: Iterable[int]) -> tuple[Any, tuple[Any, ...]] | None:
+        """(function, args) that cast scans idx in another process (`add` the points it
+        returns), or None when only this process can (rays in the full world)."""
+        caster = self.lidar.caster()
+        if caster is None:
+            return None
+        k = np.asarray(list(idx), dtype=np.intp)
+        return caster.points, (self.T_world_lidar[k], self.noise_m[k], self.keep[k])
+
+    def add(self, idx: Iterable[int], points: list[np.ndarray]) -> None:
+        """Points of scans idx cast elsewhere (see `cast_elsewhere`)."""
+        for k, p in zip(idx, points):
+            self._points[int(k)] = p
 
     def log(self, idx: Iterable[int] | None = None) -> ScanLog:
         """The scan log with the points of scans idx (None: all; cast as needed); the other

@@ -324,6 +324,17 @@ class Simulation:
     truth_pos_m: np.ndarray
     rngs: dict[str, np.random.Generator]
     slam_job: Job | None = None  # run_slam on (scans, odometry), when asked of `simulate`
+    scans_job: tuple[Job, Any, np.ndarray] | None = None  # (job, pending scans, their indices)
+
+    def complete_scans(self) -> None:
+        """Wait for the scans cast in the helper and put them into `motion.scans`."""
+        if self.scans_job is not None:
+            from dataclasses import replace
+
+            job, pending, idx = self.scans_job
+            pending.add(idx, job.result())
+            self.motion = replace(self.motion, scans=pending.log())
+            self.scans_job = None
 
 
 def tag_truth(world: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -337,11 +348,15 @@ def tag_truth(world: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(world.tag_ids).astype(str), np.array(world.data.site_xpos[ids], float)
 
 
-def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None) -> Simulation:
+def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None,
+             all_scans: bool = True) -> Simulation:
     """Build the world, drive the route, simulate the reader over the whole duration.
 
     slam_on: also run SLAM there (`Simulation.slam_job`), started as soon as the scans it
-    registers are cast, so that it overlaps the rest of the simulation.
+    registers are cast, so that it overlaps the rest of the simulation; a parallel worker
+    then also casts the other scans (call `Simulation.complete_scans` before using them).
+    all_scans False (with slam_on): cast only the scans SLAM registers; the others keep
+    their times but hold no points (a run that writes no files never looks at them).
     """
     from dataclasses import replace
 
@@ -351,6 +366,7 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None) -
 
     rngs = make_rngs(int(scenario.seed))
     slam_job = None
+    scans_job: tuple[Job, Any, np.ndarray] | None = None
     with progress.phase("world"):
         world = build(scenario, rngs["layout"])
         truth_tags, truth_pos = tag_truth(world)
@@ -364,9 +380,16 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None) -
             pending = motion.pending_scans
             assert pending is not None
             # SLAM needs only the scans it registers (chosen from times and odometry)
-            part = pending.log(scans_used(pending.t_s, motion.odometry))
+            used = scans_used(pending.t_s, motion.odometry)
+            part = pending.log(used)
             slam_job = slam_on.submit("slam", _slam_job, part, motion.odometry, rngs["slam"])
-            motion = replace(motion, scans=pending.log(), pending_scans=None)
+            rest = np.setdiff1d(np.arange(len(pending)), used)
+            elsewhere = pending.cast_elsewhere(rest) if slam_on.parallel and all_scans else None
+            if elsewhere is not None:
+                cast_fn, cast_args = elsewhere
+                scans_job = (slam_on.submit("scans", cast_fn, *cast_args), pending, rest)
+            motion = replace(motion, scans=pending.log() if all_scans and elsewhere is None
+                             else part, pending_scans=None)
     with progress.phase("reader") as update:
         reader = Reader(world, scenario.reader, rngs["reader"], faults=reader_faults(scenario))
         poses = antenna_pose_fn(motion.trajectory_gt, list(world.antenna_ids), world.T_base_antenna)
@@ -379,7 +402,7 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None) -
         raw = concat_raw_reads(parts)
         reads_gt = read_table(raw, motion.trajectory_gt, world.T_base_antenna)
     return Simulation(scenario, world, motion, raw, reads_gt, truth_tags, truth_pos, rngs,
-                      slam_job)
+                      slam_job, scans_job)
 
 
 def _slam_job(scans: Any, odometry: Any, rng: np.random.Generator) -> Any:
@@ -801,22 +824,24 @@ PHASES = evaluation.PHASES
 
 def run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: PoseSource = "slam",
         progress: bool = True, *, ci_threshold_m: float = 1.0, write_recording: bool = True,
-        write_plots: bool = True, parallel: bool | None = None) -> Report:
+        write_plots: bool = True, parallel: bool | Worker | None = None) -> Report:
     """Run the whole loop on `scenario`; write the run directory `out_dir` atomically.
 
     pose_source: "slam" (estimated poses, the real pipeline) or "gt" (ground-truth antenna
     poses: isolates the radio error; SLAM is skipped). out_dir None: nothing is written.
     parallel: True runs SLAM (beside the reader) and the plots (beside the other outputs) in
-    a helper process, False keeps everything in this one, None decides (`auto_parallel`).
-    Both give identical results and files.
+    a helper process, False keeps everything in this one, None decides (`auto_parallel`);
+    a `Worker`: use it (and leave it open, for the next run). All give identical results.
     """
     if pose_source not in ("slam", "gt"):
         raise TestbedError(f"pose_source={pose_source!r}; allowed 'slam' or 'gt'")
     if out_dir is not None:
         report.ensure_writable(out_dir)
-    if parallel is None:
-        parallel = auto_parallel(scenario)
-    with Worker(parallel) as worker:
+    if isinstance(parallel, Worker):
+        parallel.jobs = {}
+        return _run(scenario, out_dir, pose_source, progress, ci_threshold_m, write_recording,
+                    write_plots, parallel)
+    with Worker(auto_parallel(scenario) if parallel is None else parallel) as worker:
         return _run(scenario, out_dir, pose_source, progress, ci_threshold_m, write_recording,
                     write_plots, worker)
 
@@ -826,7 +851,8 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
          worker: Worker) -> Report:
     cpu0 = time.process_time()
     prog = Progress(PHASES, enabled=progress)
-    sim_ = simulate(scenario, prog, slam_on=worker if pose_source == "slam" else None)
+    sim_ = simulate(scenario, prog, slam_on=worker if pose_source == "slam" else None,
+                    all_scans=out_dir is not None)
     world, motion = sim_.world, sim_.motion
     slam_result, est_traj, slam_err = None, None, None
     with prog.phase("slam"):
@@ -855,6 +881,7 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
     timing["cpu_s"] = {"main_loop": time.process_time() - cpu0}
     if out_dir is not None:
         t_write = time.perf_counter()
+        sim_.complete_scans()
         with report.staged_dir(out_dir) as d:
             plots = None
             try:
@@ -982,12 +1009,14 @@ def regress(baseline_path: str | os.PathLike[str], *, update: bool = False,
     """Run the regression subset; compare with (or, with `update`, rewrite) the baseline."""
     current: dict[str, dict[str, Any]] = {}
     walls: dict[str, float] = {}
-    for name, ov in REGRESSION_SUBSET:
-        sc = load_scenario(name, ov)
-        t0 = time.perf_counter()
-        rep = run(sc, None, pose_source="slam", progress=progress)
-        walls[name] = time.perf_counter() - t0
-        current[name] = {"overrides": ov, **evaluation.regression_metrics(rep.data)}
+    subset = [(name, ov, load_scenario(name, ov)) for name, ov in REGRESSION_SUBSET]
+    # one helper process for the whole subset (when its runs are long enough for one)
+    with Worker(any(auto_parallel(sc) for _, _, sc in subset)) as worker:
+        for name, ov, sc in subset:
+            t0 = time.perf_counter()
+            rep = run(sc, None, pose_source="slam", progress=progress, parallel=worker)
+            walls[name] = time.perf_counter() - t0
+            current[name] = {"overrides": ov, **evaluation.regression_metrics(rep.data)}
     wall_txt = ", ".join(f"{k} {v:.1f} s" for k, v in walls.items())
     path = Path(baseline_path)
     if update:

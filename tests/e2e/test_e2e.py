@@ -23,7 +23,14 @@ SHORT_ARGS = ["--set", "duration_s=8.0", "--set", "robot.speed_mps=0.25"]
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def helper():
+    """One helper process for this module's parallel runs."""
+    with testbed.Worker(parallel=True) as w:
+        yield w
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, helper):
     """The same short scenario twice: once through the CLI (everything written, one process:
     the run is too short for a helper), once in process with a helper process (SLAM beside
     the reader) and without plots / recording (for the determinism check)."""
@@ -32,7 +39,7 @@ def runs(tmp_path_factory):
     assert cli.main(["run", *SHORT_ARGS, "--out", str(a), "--no-progress"]) == 0
     sc = testbed.load_scenario(None, SHORT)
     rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, write_recording=False,
-                        parallel=True)
+                        parallel=helper)
     return a, base / "b", rep_b, sc
 
 
@@ -58,16 +65,15 @@ def test_same_seed_identical_report(runs):
     np.testing.assert_array_equal(sa.offsets, sb.offsets)
 
 
-def test_helper_process_errors_reach_the_caller():
+def test_helper_process_errors_reach_the_caller(helper):
     """A job that fails in the helper raises the same exception in the caller."""
-    with testbed.Worker(parallel=True) as w:
-        job = w.submit("bad", int, "not a number")
-        with pytest.raises(ValueError, match="not a number"):
-            job.result()
-        assert w.submit("ok", int, "7").result() == 7
+    job = helper.submit("bad", int, "not a number")
+    with pytest.raises(ValueError, match="not a number"):
+        job.result()
+    assert helper.submit("ok", int, "7").result() == 7
 
 
-def test_parallel_run_failing_mid_write_leaves_nothing(tmp_path, monkeypatch):
+def test_parallel_run_failing_mid_write_leaves_nothing(tmp_path, monkeypatch, helper):
     """The plots render in the helper while the main process writes; when the main process
     fails, the run directory does not appear and no temporaries are left behind."""
     sc = testbed.load_scenario(None, {**SHORT, "duration_s": 3.0})
@@ -77,7 +83,7 @@ def test_parallel_run_failing_mid_write_leaves_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(testbed, "_write_recording", boom)
     with pytest.raises(OSError, match="disk full"):
-        testbed.run(sc, tmp_path / "r", progress=False, parallel=True)
+        testbed.run(sc, tmp_path / "r", pose_source="gt", progress=False, parallel=helper)
     assert list(tmp_path.iterdir()) == []
 
 

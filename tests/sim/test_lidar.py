@@ -122,3 +122,24 @@ def test_ray_directions_layout():
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
     el = np.rad2deg(np.arcsin(d[:, 2]))
     np.testing.assert_allclose(np.unique(np.round(el, 6)), [-10, -10 / 3, 10 / 3, 10], atol=1e-6)
+
+
+def test_scan_caster_in_another_process_gives_the_same_scans():
+    """A pickled ScanCaster (what a helper process gets) casts the lidar's own scans."""
+    import pickle
+
+    sc = scenarios.load("default")
+    w = W.build(sc, rngs(0)["layout"])
+    lidar = Lidar(w, sc.robot.lidar, np.random.default_rng(4))
+    poses, noise, keep, ref = [], [], [], []
+    for k in range(3):
+        w.set_base_planar(2.0 + 0.5 * k, 1.0, 0.4 * k)
+        T = w.T_world_base() @ w.T_base_lidar
+        nz, kp = lidar.draw_noise()
+        r, _ = lidar.cast(T)
+        poses.append(T), noise.append(nz), keep.append(kp), ref.append(lidar.points(r, nz, kp))
+    caster = pickle.loads(pickle.dumps(lidar.caster()))
+    got = caster.points(np.array(poses), np.array(noise), np.array(keep))
+    for a, b in zip(got, ref):
+        np.testing.assert_array_equal(a, b)
+    assert Lidar(w, sc.robot.lidar, np.random.default_rng(4), use_proxies=False).caster() is None
