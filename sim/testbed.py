@@ -106,11 +106,16 @@ def auto_parallel(scenario: Any) -> bool:
 
 
 def _warm_worker() -> None:
-    """Import what the helper's jobs need while the main process drives the robot."""
+    """Import what SLAM needs while the main process drives the robot."""
     import kiss_icp.kiss_icp  # noqa: F401
-    import matplotlib.backends.backend_agg  # noqa: F401
 
     import slam.pipeline  # noqa: F401
+
+
+def _warm_outputs() -> None:
+    """Import what the later jobs need (estimator, plots, recording) while the helper idles."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import rerun  # noqa: F401
 
     warm_relock()
 
@@ -390,6 +395,8 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None,
                 scans_job = (slam_on.submit("scans", cast_fn, *cast_args), pending, rest)
             motion = replace(motion, scans=pending.log() if all_scans and elsewhere is None
                              else part, pending_scans=None)
+            if slam_on.parallel:
+                slam_on.submit("warm", _warm_outputs)
     with progress.phase("reader") as update:
         reader = Reader(world, scenario.reader, rngs["reader"], faults=reader_faults(scenario))
         poses = antenna_pose_fn(motion.trajectory_gt, list(world.antenna_ids), world.T_base_antenna)
@@ -757,7 +764,20 @@ def _box_footprints(world: Any) -> list[tuple[float, float, float, float]]:
 
 
 def _write_recording(d: Path, sim_: Simulation, reads_est: Any, est_traj: Any,
-                     methods: Mapping[str, MethodResult]) -> None:
+                     methods: Mapping[str, MethodResult], worker: Worker) -> Job:
+    """`recording.rrd`: its inputs gathered here, written by the worker (`Job.result`)."""
+    inp = _recording_input(sim_, reads_est, est_traj, methods)
+    rid = f"{sim_.scenario.name}-seed{int(sim_.scenario.seed)}"
+    return worker.submit("recording", _write_rrd, d / "recording.rrd", inp, rid)
+
+
+def _write_rrd(path: Path, inp: Any, recording_id: str) -> None:
+    recording.write_recording(path, inp, recording_id=recording_id)
+
+
+def _recording_input(sim_: Simulation, reads_est: Any, est_traj: Any,
+                     methods: Mapping[str, MethodResult]) -> Any:
+    """What the recording shows, as a picklable `recording.RecordingInput`."""
     world, motion = sim_.world, sim_.motion
     gt = motion.trajectory_gt
     ids = list(world.antenna_ids)
@@ -800,19 +820,15 @@ def _write_recording(d: Path, sim_: Simulation, reads_est: Any, est_traj: Any,
     rel_tags = rel_layer.tags[rel_layer.reliable] if rel_layer else np.zeros(0, str)
     tag_rel = np.isin(u, rel_tags)
     rate, nrel = recording.time_series(st, t_r, last_t, tag_rel)
-    recording.write_recording(
-        d / "recording.rrd",
-        recording.RecordingInput(
-            base_gt=recording.PoseSeries(gt.t_s, gt.positions_xyz, gt.quats_wxyz),
-            base_est=base_est, antenna_ids=ids, antenna_gt_m=ant_gt, antenna_est_m=ant_est,
-            box_centers_m=centers, box_half_sizes_m=half, box_quats_wxyz=quats,
-            scan_t_s=scan_t, scan_points_m=pts_w, scan_offsets=offs,
-            read_t_s=t_r, read_pos_m=np.asarray(reads_est.antenna_pos_m),
-            read_phase_rad=np.asarray(reads_est.phase_rad),
-            true_tags=sim_.truth_tags, true_pos_m=sim_.truth_pos_m, estimates=layers,
-            series_t_s=st, reads_per_s=rate, reliable_tags=nrel,
-        ),
-        recording_id=f"{sim_.scenario.name}-seed{int(sim_.scenario.seed)}",
+    return recording.RecordingInput(
+        base_gt=recording.PoseSeries(gt.t_s, gt.positions_xyz, gt.quats_wxyz),
+        base_est=base_est, antenna_ids=ids, antenna_gt_m=ant_gt, antenna_est_m=ant_est,
+        box_centers_m=centers, box_half_sizes_m=half, box_quats_wxyz=quats,
+        scan_t_s=scan_t, scan_points_m=pts_w, scan_offsets=offs,
+        read_t_s=t_r, read_pos_m=np.asarray(reads_est.antenna_pos_m),
+        read_phase_rad=np.asarray(reads_est.phase_rad),
+        true_tags=sim_.truth_tags, true_pos_m=sim_.truth_pos_m, estimates=layers,
+        series_t_s=st, reads_per_s=rate, reliable_tags=nrel,
     )
 
 
@@ -883,21 +899,22 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
         t_write = time.perf_counter()
         sim_.complete_scans()
         with report.staged_dir(out_dir) as d:
-            plots = None
+            jobs: list[Job] = []  # plots and recording: in the helper beside the other files
             try:
-                if write_plots:  # rendered beside the other outputs when there is a helper
-                    plots = worker.submit(
+                if write_plots:
+                    jobs.append(worker.submit(
                         "plots", _render_plots, d,
                         _plot_inputs(sim_, methods, est_traj, slam_result, ci_threshold_m,
                                      slam_err["ate_rmse_m"] if slam_err else None),
-                    )
-                _write_outputs(d, sim_, slam_result, reads_est, est_traj, methods,
-                               write_recording)
-                if plots is not None:
-                    plots.result()
+                    ))
+                if write_recording:
+                    jobs.append(_write_recording(d, sim_, reads_est, est_traj, methods, worker))
+                _write_outputs(d, sim_, slam_result, reads_est, methods)
+                for job in jobs:
+                    job.result()
             finally:
-                if plots is not None:
-                    plots.settle()  # never leave the helper writing into a removed directory
+                for job in jobs:
+                    job.settle()  # never leave the helper writing into a removed directory
             timing["phases_s"]["write"] = time.perf_counter() - t_write
             _job_timing(timing, worker, cpu0)
             report.atomic_write_text(d / "tables.txt",
@@ -919,9 +936,9 @@ def _job_timing(timing: dict[str, Any], worker: Worker, cpu0: float) -> None:
     )
 
 
-def _write_outputs(d: Path, sim_: Simulation, slam_result: Any, reads_est: Any, est_traj: Any,
-                   methods: Mapping[str, MethodResult], write_recording: bool) -> None:
-    """The run directory's files except the plots, report.json and tables.txt."""
+def _write_outputs(d: Path, sim_: Simulation, slam_result: Any, reads_est: Any,
+                   methods: Mapping[str, MethodResult]) -> None:
+    """The run directory's files except plots, recording, report.json and tables.txt."""
     from relock.io import write_estimates, write_read_table
 
     write_simulation(d, sim_)
@@ -932,8 +949,6 @@ def _write_outputs(d: Path, sim_: Simulation, slam_result: Any, reads_est: Any, 
         write_estimates(d / f"estimates_{name}.csv", mr.estimates)
     write_tags_csv(d / "tags.csv", {n: m.estimates for n, m in methods.items()},
                    sim_.truth_tags, sim_.truth_pos_m)
-    if write_recording:
-        _write_recording(d, sim_, reads_est, est_traj, methods)
 
 
 def _summary(data: Mapping[str, Any]) -> evaluation.RunSummary:

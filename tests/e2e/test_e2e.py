@@ -33,13 +33,13 @@ def helper():
 def runs(tmp_path_factory, helper):
     """The same short scenario twice: once through the CLI (everything written, one process:
     the run is too short for a helper), once in process with a helper process (SLAM beside
-    the reader) and without plots / recording (for the determinism check)."""
+    the reader, the recording beside the other files) and without plots (for the
+    determinism check)."""
     base = tmp_path_factory.mktemp("e2e")
     a = base / "a"
     assert cli.main(["run", *SHORT_ARGS, "--out", str(a), "--no-progress"]) == 0
     sc = testbed.load_scenario(None, SHORT)
-    rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, write_recording=False,
-                        parallel=helper)
+    rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, parallel=helper)
     return a, base / "b", rep_b, sc
 
 
@@ -148,9 +148,9 @@ def test_report_figures(runs):
     assert len(rows) == r["methods"]["paper"]["per_antenna"]["1"]["all"]["n"]
 
 
-def test_recording_entities(runs):
-    a = runs[0]
-    ents = recording.recorded_entities(a / "recording.rrd")
+@pytest.mark.parametrize("which", [0, 1])  # written in one process, and by the helper
+def test_recording_entities(runs, which):
+    ents = recording.recorded_entities(runs[which] / "recording.rrd")
     for e in ("/world/scene/boxes", "/world/robot/gt", "/world/robot/est", "/world/lidar",
               "/world/reads", "/world/tags/true", "/world/tags/paper", "/world/tags/ours",
               "/plots/reads_per_s", "/plots/reliable_tags"):
