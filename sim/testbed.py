@@ -196,7 +196,14 @@ class Worker:
         return self._pool is not None
 
     def submit(self, name: str, fn: Callable[..., Any], *args: Any) -> Job:
-        fut = self._pool.submit(_timed, fn, *args) if self._pool is not None else None
+        fut = None
+        if self._pool is not None:
+            from concurrent.futures.process import BrokenProcessPool
+
+            try:
+                fut = self._pool.submit(_timed, fn, *args)
+            except BrokenProcessPool:  # the helper could not start or died: carry on here
+                fut = None
         job = self.jobs[name] = Job(fut, fn, args)
         return job
 
