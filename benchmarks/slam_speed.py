@@ -5,6 +5,11 @@ Prints ms per scan for lidar odometry, mapping and the particle filter, the real
 and ATE / heading RMSE against ground truth.
 
     .venv/bin/python benchmarks/slam_speed.py [--3d] [--duration 180] [--threads 1]
+        [--every-scan]
+
+By default SLAM registers only the scans taken after enough wheel-odometry motion (see
+`SlamConfig.scan_min_m`); the per-scan figures are per registered scan, and the share of
+scans registered is printed. `--every-scan` registers them all (the former behaviour).
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=180.0, help="run length [s]")
     ap.add_argument("--threads", type=int, default=1, help="KISS-ICP threads (0: all)")
     ap.add_argument("--range-noise", type=float, default=0.01, help="lidar range noise [m]")
+    ap.add_argument("--every-scan", action="store_true", help="register every scan")
     args = ap.parse_args()
 
     def path(speed_mps: float, rate_hz: float = 100.0) -> Trajectory:
@@ -70,7 +76,10 @@ def main() -> None:
         yaw_bias_rad_per_m=0.01,
         scale_bias=0.02,
     )
-    cfg = SlamConfig(odometry=OdometryConfig(max_threads=args.threads))
+    cfg = SlamConfig(
+        odometry=OdometryConfig(max_threads=args.threads),
+        **({"scan_min_m": 0.0} if args.every_scan else {}),
+    )
     t0, c0 = time.perf_counter(), time.process_time()
     res = run_slam(scans, odo, cfg, np.random.default_rng(2))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -86,6 +95,10 @@ def main() -> None:
         f"{len(scans.points_xyz) / len(scans):.0f} points/scan, {sim_s:.0f} s simulated "
         f"(scan synthesis {t_sim:.1f} s, not counted)"
     )
+    print(
+        f"registered {100 * st['registered_fraction']:.0f} % of the scans "
+        "(per-scan figures below: per registered scan)"
+    )
     print(f"odometry  {st['odometry_ms_per_scan']:7.2f} ms/scan  (KISS-ICP + wheel fusion)")
     print(
         f"mapping   {st['mapping_ms_per_scan']:7.2f} ms/scan  (grid + cloud, "
@@ -95,7 +108,8 @@ def main() -> None:
         f"filter    {st['filter_ms_per_scan']:7.2f} ms/scan  (MCL, mean "
         f"{st['mean_particles']:.0f} particles, {st['injection_steps']:.0f} injecting steps)"
     )
-    print(f"total     {1e3 * wall / len(scans):7.2f} ms/scan  wall {wall:.2f} s, CPU {cpu:.2f} s")
+    print(f"total     {1e3 * wall / len(scans):7.2f} ms per scan of the log, wall {wall:.2f} s, "
+          f"CPU {cpu:.2f} s")
     print(
         f"real-time factor: {sim_s / wall:.1f}x wall-clock, {sim_s / cpu:.1f}x per CPU-second "
         "(baseline: real time; target >= 10x on 2 cores; wall-clock suffers on a shared machine)"
