@@ -76,7 +76,7 @@ def test_helper_process_errors_reach_the_caller(helper):
 def test_parallel_run_failing_mid_write_leaves_nothing(tmp_path, monkeypatch, helper):
     """The plots render in the helper while the main process writes; when the main process
     fails, the run directory does not appear and no temporaries are left behind."""
-    sc = testbed.load_scenario(None, {**SHORT, "duration_s": 3.0})
+    sc = testbed.load_scenario(None, {**SHORT, "duration_s": 2.0})
 
     def boom(*a, **k):
         raise OSError("disk full (simulated)")

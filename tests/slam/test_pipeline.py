@@ -43,14 +43,6 @@ def test_noise_free_sub_cm(lab_run):
     assert ate(odo, gt).rmse_m > 5 * a.rmse_m
 
 
-def test_same_seed_identical_trajectory(lab_run):
-    gt, scans, odo, res = lab_run
-    again = run_slam(scans, odo, rng=np.random.default_rng(5))
-    np.testing.assert_array_equal(again.trajectory.positions_xyz, res.trajectory.positions_xyz)
-    np.testing.assert_array_equal(again.trajectory.quats_wxyz, res.trajectory.quats_wxyz)
-    np.testing.assert_array_equal(again.grid.log_odds, res.grid.log_odds)
-
-
 def test_write_outputs(lab_run, tmp_path):
     gt, scans, odo, res = lab_run
     write_outputs(res, tmp_path)
@@ -140,9 +132,10 @@ def test_kidnapped_robot_in_the_pipeline():
     assert e[t > t_k + 10.0].max() < 0.03  # re-localised well within 10 s
 
 
-def test_registers_moving_scans_only_and_ignores_the_others(lab_run):
-    """run_slam registers the scans chosen from times and wheel odometry alone: a log whose
-    other scans hold no points gives the identical result."""
+def test_same_seed_identical_and_unregistered_scans_never_matter(lab_run):
+    """Same inputs and seed ⇒ identical outputs; run_slam registers the scans chosen from
+    times and wheel odometry alone, so a log whose other scans hold no points gives the
+    identical result too."""
     from slam.io import ScanLog
     from slam.pipeline import scans_used
 
