@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
                       help="SLAM and plots in a helper process")
     a = ap.parse_args(argv)
     sc = testbed.load_scenario(a.scenario, dict(testbed.parse_override(s) for s in a.overrides))
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     with tempfile.TemporaryDirectory() as tmp:
         out = None if a.no_write else os.path.join(tmp, "run")
         t0 = time.perf_counter()
@@ -49,9 +50,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"e2e speed: scenario {sc.name}, {dur:.1f} s simulated, "
           f"{rep.data['counts']['n_reads']} reads, {rep.data['counts']['n_tags']} tags, "
           f"{os.cpu_count()} CPUs")
+    cpu_ph = timing.get("phases_cpu_s", {})
+    print(f"  {'phase':<9} {'wall':>8}     {'RTF':>9}    CPU of the main process")
     for k in PHASES:
         if k in ph:
-            print(f"  {k:<9} {ph[k]:8.2f} s   {dur / ph[k] if ph[k] > 0 else float('inf'):9.1f}x")
+            print(f"  {k:<9} {ph[k]:8.2f} s   {dur / ph[k] if ph[k] > 0 else float('inf'):9.1f}x"
+                  f"   {cpu_ph.get(k, float('nan')):6.2f} s")
     for m, tot in timing["locate_total_s"].items():
         per = timing["locate_per_antenna_s"][m]
         print(f"    relock {m:<6} fused call {tot:6.2f} s (fusion {timing['fusion_s'][m]:6.2f} s), "
@@ -68,7 +72,13 @@ def main(argv: list[str] | None = None) -> int:
     rtf = dur / loop
     print(f"  loop      {loop:8.2f} s   {rtf:9.1f}x real time (without writing outputs)")
     print(f"  total     {wall:8.2f} s   {dur / wall:9.1f}x real time (with outputs)")
-    print(f"  target >= {TARGET_RTF:.0f}x: {'met' if rtf >= TARGET_RTF else 'NOT met'}")
+    main_cpu = float(cpu.get("main_loop", 0.0)) if cpu else 0.0
+    if main_cpu > 0:
+        print(f"  loop CPU  {main_cpu:8.2f} s   {dur / main_cpu:9.1f}x per CPU-second of the main "
+              "process (the loop's wall time on 2 idle cores, if the helper keeps up)")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"  target >= {TARGET_RTF:.0f}x: {'met' if rtf >= TARGET_RTF else 'NOT met'} "
+          f"(load average before the run {load0:.1f}, after {load:.1f})")
     return 0
 
 

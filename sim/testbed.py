@@ -55,6 +55,7 @@ class Progress:
         self.enabled = enabled
         self.stream = stream if stream is not None else sys.stderr
         self.wall_s: dict[str, float] = {}
+        self.cpu_s: dict[str, float] = {}  # CPU time of this process per phase [s]
         self._t0 = time.perf_counter()
         self._current: str | None = None
         self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
@@ -63,12 +64,13 @@ class Progress:
     def phase(self, name: str) -> Iterator[Callable[[float], None]]:
         """Time phase `name`; yields `update(fraction_done)` for a finer bar inside it."""
         self._current = name
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         self._draw(name, 0.0)
         try:
             yield lambda frac: self._draw(name, frac)
         finally:
             self.wall_s[name] = self.wall_s.get(name, 0.0) + time.perf_counter() - t0
+            self.cpu_s[name] = self.cpu_s.get(name, 0.0) + time.process_time() - c0
             self._draw(name, 1.0, done=True)
 
     def _draw(self, name: str, frac: float, done: bool = False) -> None:
@@ -127,6 +129,28 @@ def warm_relock() -> None:
     for name in ("relock", "relock.calibration", "relock.fusion"):
         with contextlib.suppress(ImportError):
             importlib.import_module(name)
+
+
+@contextlib.contextmanager
+def _main_module_hidden() -> Iterator[None]:
+    """Start processes that do not import the caller's main script.
+
+    A spawned process normally runs the parent's `__main__` again (up to its `if __name__`
+    guard), repeating whatever a script without the guard did before calling `run`. The
+    helper's jobs are functions of importable modules, so it needs none of it: while this
+    context is open, `__main__` names no file and no module for multiprocessing to import.
+    """
+    main = sys.modules.get("__main__")
+    saved = {k: main.__dict__[k] for k in ("__file__", "__spec__") if main and k in main.__dict__}
+    try:
+        if main is not None:
+            main.__dict__.pop("__file__", None)
+            main.__dict__["__spec__"] = None
+        yield
+    finally:
+        if main is not None:
+            main.__dict__.pop("__spec__", None)
+            main.__dict__.update(saved)
 
 
 def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float, float]:
@@ -189,7 +213,8 @@ class Worker:
             from concurrent.futures import ProcessPoolExecutor
 
             self._pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
-            self._pool.submit(_warm_worker)
+            with _main_module_hidden():  # the helper starts on this first submit
+                self._pool.submit(_warm_worker)
 
     @property
     def parallel(self) -> bool:
@@ -902,8 +927,9 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
     timing = data["timing"]
     timing["parallel"] = worker.parallel
     timing["cpu_s"] = {"main_loop": time.process_time() - cpu0}
+    timing["phases_cpu_s"] = dict(prog.cpu_s)
     if out_dir is not None:
-        t_write = time.perf_counter()
+        t_write, c_write = time.perf_counter(), time.process_time()
         sim_.complete_scans()
         with report.staged_dir(out_dir) as d:
             jobs: list[Job] = []  # plots and recording: in the helper beside the other files
@@ -923,6 +949,7 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
                 for job in jobs:
                     job.settle()  # never leave the helper writing into a removed directory
             timing["phases_s"]["write"] = time.perf_counter() - t_write
+            timing["phases_cpu_s"]["write"] = time.process_time() - c_write
             _job_timing(timing, worker, cpu0)
             report.atomic_write_text(d / "tables.txt",
                                      evaluation.tables_text([_summary(data)]) + "\n")

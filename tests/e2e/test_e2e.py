@@ -204,3 +204,28 @@ def test_simulate_then_slam_commands(tmp_path, capsys):
     for f in ("trajectory_est.tum", "map.pgm", "map.yaml", "map.ply"):
         assert (d / f).stat().st_size > 0
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_helper_does_not_rerun_a_script_without_main_guard(tmp_path):
+    """The helper process never executes the caller's script again (a script without an
+    `if __name__ == "__main__"` guard would otherwise repeat its side effects there)."""
+    import os
+    import subprocess
+    import sys
+
+    marker = tmp_path / "ran.txt"
+    script = tmp_path / "no_guard.py"
+    script.write_text(
+        "from pathlib import Path\n"
+        "from sim import testbed\n"
+        f"with open({str(marker)!r}, 'a') as fh:\n"
+        "    fh.write('x')\n"
+        "sc = testbed.load_scenario(None, {'duration_s': 1.0})\n"
+        "rep = testbed.run(sc, None, pose_source='gt', progress=False, parallel=True)\n"
+        "assert rep.data['timing']['jobs']['relock_per_antenna']['in_helper']\n"
+    )
+    root = Path(testbed.__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(root)})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert marker.read_text() == "x"
