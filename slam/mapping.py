@@ -107,7 +107,7 @@ def _ray_cells(
 
     Vectorised digital differential analyser over all rays at once (a supercover-free
     Bresenham equivalent: one cell per step along the dominant axis). Returns flat indices of
-    the free cells and of the end cells (both unique).
+    the free cells and of the end cells (each may repeat).
     """
     H, W = shape
     d = e_ij - o_ij  # [R, 2]
@@ -119,9 +119,9 @@ def _ray_cells(
     frac = k / np.maximum(n[ray], 1)
     cells = np.rint(o_ij + d[ray] * frac[:, None]).astype(np.int64)
     ok = (cells[:, 0] >= 0) & (cells[:, 0] < H) & (cells[:, 1] >= 0) & (cells[:, 1] < W)
-    free = np.unique(cells[ok, 0] * W + cells[ok, 1])
+    free = cells[ok, 0] * W + cells[ok, 1]
     eok = (e_ij[:, 0] >= 0) & (e_ij[:, 0] < H) & (e_ij[:, 1] >= 0) & (e_ij[:, 1] < W)
-    hit = np.unique(e_ij[eok, 0] * W + e_ij[eok, 1])
+    hit = e_ij[eok, 0] * W + e_ij[eok, 1]
     return free, hit
 
 
@@ -168,6 +168,8 @@ def build_grid(
         np.zeros((H, W), np.float32), res, lo, cfg.occupied_thresh, cfg.free_thresh
     )
     L = grid.log_odds.reshape(-1)
+    free_m = np.zeros(H * W, bool)  # cells of one scan, each counted once (masks, not sorts)
+    hit_m = np.zeros(H * W, bool)
     for o, e in zip(origins_xy, endpoints_xy):
         e = np.asarray(e, dtype=np.float64).reshape(-1, 2)
         if len(e) == 0:
@@ -175,12 +177,16 @@ def build_grid(
         o_ij = grid.cell_of(o[None])[0]
         e_ij = grid.cell_of(e)
         free, hit = _ray_cells(o_ij, e_ij, (H, W))
+        free_m[:] = False
+        hit_m[:] = False
+        free_m[free] = True
+        hit_m[hit] = True
         # a hit cell and its 8 neighbours are never freed by the same scan: grazing beams
         # would otherwise erase the wall cells next to their own end points
         nb = (hit[:, None] + _NEIGHBOURS(W)[None, :]).ravel()
-        free = np.setdiff1d(free, nb)
-        L[free] -= cfg.l_free
-        L[hit] += cfg.l_occ
+        free_m[nb[(nb >= 0) & (nb < H * W)]] = False
+        L[free_m] -= cfg.l_free
+        L[hit_m] += cfg.l_occ
     np.clip(L, cfg.l_min, cfg.l_max, out=L)
     return grid
 
