@@ -193,6 +193,11 @@ class Job:
     def cpu_s(self) -> float:
         return self._done[2] if self._done is not None else 0.0
 
+    def cancel(self) -> None:
+        """Drop a helper job that has not started (its result is no longer wanted)."""
+        if self._future is not None and self._done is None:
+            self._future.cancel()
+
     def settle(self) -> None:
         """Wait until a helper job has stopped, ignoring its outcome (cleanup after errors)."""
         if self._future is not None and self._done is None:
@@ -235,7 +240,10 @@ class Worker:
         return job
 
     def close(self) -> None:
+        """Drop the jobs not started, wait for the one running, stop the helper."""
         if self._pool is not None:
+            for j in self.jobs.values():
+                j.cancel()
             for j in self.jobs.values():
                 j.settle()
             self._pool.shutdown(wait=True, cancel_futures=True)
