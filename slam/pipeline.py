@@ -64,7 +64,7 @@ class SlamConfig(BaseModel):
     )
     cloud_every: int = Field(5, ge=1, description="every k-th scan goes into the 3D cloud")
     scan_min_m: float = Field(
-        0.03, ge=0, description="register a scan after this wheel-odometry travel (0: all)"
+        0.025, ge=0, description="register a scan after this wheel-odometry travel (0: all)"
     )
     scan_min_rad: float = Field(0.03, ge=0, description="...or this wheel-odometry rotation")
     scan_max_interval_s: float = Field(1.5, gt=0, description="...or this long after the last")
