@@ -7,6 +7,13 @@ One verb per component, wired here and nowhere else:
 The paper's method ("Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
 Tags with a Single Antenna", Sections II-V) runs as `fuse="kmeans", ci_method="paper"`; ours
 as `fuse="joint", ci_method="calibrated"`, on the same read table.
+
+Two processes (`run(parallel=...)`, on by default for runs of 30 s or more on 2+ CPUs): the
+main process drives the robot, simulates the reader, runs the estimator and writes the
+files; a spawned helper (`Worker`) runs SLAM beside the reader, casts the lidar scans SLAM
+does not register, times the per-antenna solves beside the fused ones, and renders the
+plots and the recording beside the other files. Every job is a function of picklable
+inputs (generators included), so both ways give identical results and files.
 """
 
 from __future__ import annotations
