@@ -10,9 +10,9 @@ as `fuse="joint", ci_method="calibrated"`, on the same read table.
 
 Two processes (`run(parallel=...)`, on by default for runs of 30 s or more on 2+ CPUs): the
 main process drives the robot, simulates the reader, runs the estimator and writes the
-files; a spawned helper (`Worker`) runs SLAM beside the reader, casts the lidar scans SLAM
-does not register, times the per-antenna solves beside the fused ones, and renders the
-plots and the recording beside the other files. Every job is a function of picklable
+files; a spawned helper (`Worker`) runs SLAM beside the reader, times the per-antenna
+solves beside the fused ones, and casts the lidar scans SLAM did not register and renders
+the plots and the recording beside the other files. Every job is a function of picklable
 inputs (generators included), so both ways give identical results and files.
 """
 
@@ -378,17 +378,29 @@ class Simulation:
     truth_pos_m: np.ndarray
     rngs: dict[str, np.random.Generator]
     slam_job: Job | None = None  # run_slam on (scans, odometry), when asked of `simulate`
-    scans_job: tuple[Job, Any, np.ndarray] | None = None  # (job, pending scans, their indices)
+    # scans not cast yet (pending scans, their indices) and, once started, the helper's job
+    scans_rest: tuple[Any, np.ndarray] | None = None
+    scans_job: Job | None = None
+
+    def start_scans(self, worker: Worker) -> None:
+        """Have a parallel worker cast the scans not cast yet (`complete_scans` collects)."""
+        if self.scans_rest is not None and self.scans_job is None and worker.parallel:
+            pending, idx = self.scans_rest
+            elsewhere = pending.cast_elsewhere(idx)
+            if elsewhere is not None:
+                fn, args = elsewhere
+                self.scans_job = worker.submit("scans", fn, *args)
 
     def complete_scans(self) -> None:
-        """Wait for the scans cast in the helper and put them into `motion.scans`."""
-        if self.scans_job is not None:
+        """Every scan in `motion.scans`: collect the helper's, cast any others here."""
+        if self.scans_rest is not None:
             from dataclasses import replace
 
-            job, pending, idx = self.scans_job
-            pending.add(idx, job.result())
+            pending, idx = self.scans_rest
+            if self.scans_job is not None:
+                pending.add(idx, self.scans_job.result())
             self.motion = replace(self.motion, scans=pending.log())
-            self.scans_job = None
+            self.scans_rest, self.scans_job = None, None
 
 
 def tag_truth(world: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -407,10 +419,10 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None,
     """Build the world, drive the route, simulate the reader over the whole duration.
 
     slam_on: also run SLAM there (`Simulation.slam_job`), started as soon as the scans it
-    registers are cast, so that it overlaps the rest of the simulation; a parallel worker
-    then also casts the other scans (call `Simulation.complete_scans` before using them).
-    all_scans False (with slam_on): cast only the scans SLAM registers; the others keep
-    their times but hold no points (a run that writes no files never looks at them).
+    registers are cast, so that it overlaps the rest of the simulation. The other scans are
+    then cast later, when the files are written (`Simulation.start_scans`, `complete_scans`;
+    until then they keep their times but hold no points); all_scans False: never (a run
+    that writes no files never looks at them).
     """
     from dataclasses import replace
 
@@ -420,7 +432,7 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None,
 
     rngs = make_rngs(int(scenario.seed))
     slam_job = None
-    scans_job: tuple[Job, Any, np.ndarray] | None = None
+    scans_rest: tuple[Any, np.ndarray] | None = None
     with progress.phase("world"):
         world = build(scenario, rngs["layout"])
         truth_tags, truth_pos = tag_truth(world)
@@ -437,13 +449,9 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None,
             used = scans_used(pending.t_s, motion.odometry)
             part = pending.log(used)
             slam_job = slam_on.submit("slam", _slam_job, part, motion.odometry, rngs["slam"])
-            rest = np.setdiff1d(np.arange(len(pending)), used)
-            elsewhere = pending.cast_elsewhere(rest) if slam_on.parallel and all_scans else None
-            if elsewhere is not None:
-                cast_fn, cast_args = elsewhere
-                scans_job = (slam_on.submit("scans", cast_fn, *cast_args), pending, rest)
-            motion = replace(motion, scans=pending.log() if all_scans and elsewhere is None
-                             else part, pending_scans=None)
+            if all_scans:
+                scans_rest = (pending, np.setdiff1d(np.arange(len(pending)), used))
+            motion = replace(motion, scans=part, pending_scans=None)
             if slam_on.parallel:
                 slam_on.submit("warm", _warm_outputs)
     with progress.phase("reader") as update:
@@ -458,7 +466,7 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None,
         raw = concat_raw_reads(parts)
         reads_gt = read_table(raw, motion.trajectory_gt, world.T_base_antenna)
     return Simulation(scenario, world, motion, raw, reads_gt, truth_tags, truth_pos, rngs,
-                      slam_job, scans_job)
+                      slam_job, scans_rest)
 
 
 def _slam_job(scans: Any, odometry: Any, rng: np.random.Generator) -> Any:
@@ -576,8 +584,8 @@ def _write_csv(path: Path, header: list[str], columns: list[np.ndarray], fmts: l
             w.writerow([c[i] for c in cols])
 
 
-def write_simulation(d: Path, sim_: Simulation) -> None:
-    """The `testbed simulate` files into directory `d`."""
+def write_simulation(d: Path, sim_: Simulation, scans: bool = True) -> None:
+    """The `testbed simulate` files into directory `d` (scans False: all but `scans.npz`)."""
     import scenarios
     from relock.io import write_read_table
     from sim.reader import write_raw_reads
@@ -591,7 +599,8 @@ def write_simulation(d: Path, sim_: Simulation) -> None:
                [sim_.truth_tags, *sim_.truth_pos_m.T], ["s", "17", "17", "17"])
     write_tum(d / "trajectory_gt.tum", motion.trajectory_gt)
     write_tum(d / "odometry.tum", motion.odometry)
-    write_scans(d / "scans.npz", motion.scans)
+    if scans:
+        write_scans(d / "scans.npz", motion.scans)
     mounts = {
         "antennas": {a: np.asarray(world.T_base_antenna[a]).tolist() for a in world.antenna_ids},
         "lidar": np.asarray(world.T_base_lidar).tolist(),
@@ -946,10 +955,14 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
     timing["cpu_s"] = {"main_loop": time.process_time() - cpu0}
     timing["phases_cpu_s"] = dict(prog.cpu_s)
     if out_dir is not None:
+        from slam.io import write_scans
+
         t_write, c_write = time.perf_counter(), time.process_time()
-        sim_.complete_scans()
         with report.staged_dir(out_dir) as d:
-            jobs: list[Job] = []  # plots and recording: in the helper beside the other files
+            # the helper casts the remaining scans, renders the plots and the recording
+            # while this process writes the other files
+            sim_.start_scans(worker)
+            jobs: list[Job] = [sim_.scans_job] if sim_.scans_job is not None else []
             try:
                 if write_plots:
                     jobs.append(worker.submit(
@@ -957,9 +970,11 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
                         _plot_inputs(sim_, methods, est_traj, slam_result, ci_threshold_m,
                                      slam_err["ate_rmse_m"] if slam_err else None),
                     ))
+                _write_outputs(d, sim_, slam_result, reads_est, methods)
+                sim_.complete_scans()
+                write_scans(d / "scans.npz", sim_.motion.scans)
                 if write_recording:
                     jobs.append(_write_recording(d, sim_, reads_est, est_traj, methods, worker))
-                _write_outputs(d, sim_, slam_result, reads_est, methods)
                 for job in jobs:
                     job.result()
             finally:
@@ -989,10 +1004,10 @@ def _job_timing(timing: dict[str, Any], worker: Worker, cpu0: float) -> None:
 
 def _write_outputs(d: Path, sim_: Simulation, slam_result: Any, reads_est: Any,
                    methods: Mapping[str, MethodResult]) -> None:
-    """The run directory's files except plots, recording, report.json and tables.txt."""
+    """The run directory's files except scans, plots, recording, report and tables."""
     from relock.io import write_estimates, write_read_table
 
-    write_simulation(d, sim_)
+    write_simulation(d, sim_, scans=False)
     if slam_result is not None:
         write_slam_outputs(d, slam_result)
     write_read_table(d / "reads_est.csv", reads_est)
