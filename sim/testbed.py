@@ -379,26 +379,34 @@ class Simulation:
     rngs: dict[str, np.random.Generator]
     slam_job: Job | None = None  # run_slam on (scans, odometry), when asked of `simulate`
     # scans not cast yet (pending scans, their indices) and, once started, the helper's job
+    # with the indices it casts
     scans_rest: tuple[Any, np.ndarray] | None = None
-    scans_job: Job | None = None
+    scans_job: tuple[Job, np.ndarray] | None = None
 
-    def start_scans(self, worker: Worker) -> None:
-        """Have a parallel worker cast the scans not cast yet (`complete_scans` collects)."""
+    def start_scans(self, worker: Worker) -> Job | None:
+        """Have a parallel worker cast the first half of the scans not cast yet (this
+        process casts the other half in `complete_scans`, after its other files)."""
         if self.scans_rest is not None and self.scans_job is None and worker.parallel:
             pending, idx = self.scans_rest
-            elsewhere = pending.cast_elsewhere(idx)
+            mine = idx[: len(idx) // 2]
+            elsewhere = pending.cast_elsewhere(mine)
             if elsewhere is not None:
                 fn, args = elsewhere
-                self.scans_job = worker.submit("scans", fn, *args)
+                self.scans_job = (worker.submit("scans", fn, *args), mine)
+                return self.scans_job[0]
+        return None
 
     def complete_scans(self) -> None:
-        """Every scan in `motion.scans`: collect the helper's, cast any others here."""
+        """Every scan in `motion.scans`: cast those left to this process, collect the
+        helper's."""
         if self.scans_rest is not None:
             from dataclasses import replace
 
             pending, idx = self.scans_rest
             if self.scans_job is not None:
-                pending.add(idx, self.scans_job.result())
+                job, theirs = self.scans_job
+                pending.cast(np.setdiff1d(idx, theirs))
+                pending.add(theirs, job.result())
             self.motion = replace(self.motion, scans=pending.log())
             self.scans_rest, self.scans_job = None, None
 
@@ -420,9 +428,9 @@ def simulate(scenario: Any, progress: Progress, slam_on: Worker | None = None,
 
     slam_on: also run SLAM there (`Simulation.slam_job`), started as soon as the scans it
     registers are cast, so that it overlaps the rest of the simulation. The other scans are
-    then cast later, when the files are written (`Simulation.start_scans`, `complete_scans`;
-    until then they keep their times but hold no points); all_scans False: never (a run
-    that writes no files never looks at them).
+    then cast later, when the files are written, half by a parallel worker
+    (`Simulation.start_scans`, `complete_scans`; until then they keep their times but hold no
+    points); all_scans False: never (a run that writes no files never looks at them).
     """
     from dataclasses import replace
 
@@ -961,8 +969,8 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
         with report.staged_dir(out_dir) as d:
             # the helper casts the remaining scans, renders the plots and the recording
             # while this process writes the other files
-            sim_.start_scans(worker)
-            jobs: list[Job] = [sim_.scans_job] if sim_.scans_job is not None else []
+            scans_job = sim_.start_scans(worker)
+            jobs: list[Job] = [scans_job] if scans_job is not None else []
             try:
                 if write_plots:
                     jobs.append(worker.submit(
