@@ -23,14 +23,23 @@ SHORT_ARGS = ["--set", "duration_s=8.0", "--set", "robot.speed_mps=0.25"]
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """The same short scenario twice: once through the CLI (everything written), once in
-    process without plots / recording (for the determinism check)."""
+def helper():
+    """One helper process for this module's parallel runs."""
+    with testbed.Worker(parallel=True) as w:
+        yield w
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, helper):
+    """The same short scenario twice: once through the CLI (everything written, one process:
+    the run is too short for a helper), once in process with a helper process (SLAM beside
+    the reader, the recording beside the other files) and without plots (for the
+    determinism check)."""
     base = tmp_path_factory.mktemp("e2e")
     a = base / "a"
     assert cli.main(["run", *SHORT_ARGS, "--out", str(a), "--no-progress"]) == 0
     sc = testbed.load_scenario(None, SHORT)
-    rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, write_recording=False)
+    rep_b = testbed.run(sc, base / "b", progress=False, write_plots=False, parallel=helper)
     return a, base / "b", rep_b, sc
 
 
@@ -45,9 +54,37 @@ def test_same_seed_identical_report(runs):
     assert report.deterministic_part(ra) == report.deterministic_part(rb)
     assert report.deterministic_part(ra) == report.deterministic_part(rep_b.data)
     assert set(ra["timing"]["phases_s"]) == set(testbed.PHASES)
-    # the inputs are identical too, byte for byte
-    for name in ("reads.csv", "reads_gt.csv", "reads_est.csv", "tags.csv", "trajectory_est.tum"):
+    # one process (a) and two (b) give the same files, byte for byte
+    assert ra["timing"]["parallel"] is False and rb["timing"]["parallel"] is True
+    assert rb["timing"]["jobs"]["slam"]["in_helper"]
+    for name in ("reads.csv", "reads_gt.csv", "reads_est.csv", "tags.csv", "trajectory_est.tum",
+                 "odometry.tum", "trajectory_gt.tum", "map.pgm", "map.ply", "estimates_ours.csv"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    sa, sb = read_scans(a / "scans.npz"), read_scans(b / "scans.npz")
+    np.testing.assert_array_equal(sa.points_xyz, sb.points_xyz)
+    np.testing.assert_array_equal(sa.offsets, sb.offsets)
+
+
+def test_helper_process_errors_reach_the_caller(helper):
+    """A job that fails in the helper raises the same exception in the caller."""
+    job = helper.submit("bad", int, "not a number")
+    with pytest.raises(ValueError, match="not a number"):
+        job.result()
+    assert helper.submit("ok", int, "7").result() == 7
+
+
+def test_parallel_run_failing_mid_write_leaves_nothing(tmp_path, monkeypatch, helper):
+    """The plots render in the helper while the main process writes; when the main process
+    fails, the run directory does not appear and no temporaries are left behind."""
+    sc = testbed.load_scenario(None, {**SHORT, "duration_s": 2.0})
+
+    def boom(*a, **k):
+        raise OSError("disk full (simulated)")
+
+    monkeypatch.setattr(testbed, "_write_recording", boom)
+    with pytest.raises(OSError, match="disk full"):
+        testbed.run(sc, tmp_path / "r", pose_source="gt", progress=False, parallel=helper)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_run_directory_contract_files(runs):
@@ -111,9 +148,9 @@ def test_report_figures(runs):
     assert len(rows) == r["methods"]["paper"]["per_antenna"]["1"]["all"]["n"]
 
 
-def test_recording_entities(runs):
-    a = runs[0]
-    ents = recording.recorded_entities(a / "recording.rrd")
+@pytest.mark.parametrize("which", [0, 1])  # written in one process, and by the helper
+def test_recording_entities(runs, which):
+    ents = recording.recorded_entities(runs[which] / "recording.rrd")
     for e in ("/world/scene/boxes", "/world/robot/gt", "/world/robot/est", "/world/lidar",
               "/world/reads", "/world/tags/true", "/world/tags/paper", "/world/tags/ours",
               "/plots/reads_per_s", "/plots/reliable_tags"):
@@ -167,3 +204,28 @@ def test_simulate_then_slam_commands(tmp_path, capsys):
     for f in ("trajectory_est.tum", "map.pgm", "map.yaml", "map.ply"):
         assert (d / f).stat().st_size > 0
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_helper_does_not_rerun_a_script_without_main_guard(tmp_path):
+    """The helper process never executes the caller's script again (a script without an
+    `if __name__ == "__main__"` guard would otherwise repeat its side effects there)."""
+    import os
+    import subprocess
+    import sys
+
+    marker = tmp_path / "ran.txt"
+    script = tmp_path / "no_guard.py"
+    script.write_text(
+        "from pathlib import Path\n"
+        "from sim import testbed\n"
+        f"with open({str(marker)!r}, 'a') as fh:\n"
+        "    fh.write('x')\n"
+        "sc = testbed.load_scenario(None, {'duration_s': 1.0})\n"
+        "rep = testbed.run(sc, None, pose_source='gt', progress=False, parallel=True)\n"
+        "assert rep.data['timing']['jobs']['relock_per_antenna']['in_helper']\n"
+    )
+    root = Path(testbed.__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(root)})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert marker.read_text() == "x"
