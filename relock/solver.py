@@ -477,9 +477,8 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     """Covariance of (p, offsets) at the LM solution; singular geometry -> inf."""
     cfg = cfg or SolverConfig()
     G, S = res.p.shape[0], pseg.shape[0]
-    g = pseg[seg]
     Dn = np.bincount(seg, minlength=S).astype(np.float64)
-    n = np.bincount(g, minlength=G)
+    n = np.bincount(pseg, weights=Dn, minlength=G).astype(np.int64)
     ns = np.bincount(pseg, minlength=G)
     from_lm = (res.jtj is not None and res.jsum is not None and res.jsum.shape[0] == S
                and bool(np.isfinite(res.jtj).all()) and bool(np.isfinite(res.jsum).all()))
@@ -500,6 +499,7 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
         A6, _, Bt, _, cost = blk.sums(np.ascontiguousarray(res.p.T), res.c)
         A, B = A6.T, Bt.T
     else:
+        g = pseg[seg]
         r, J = _eval(res.p, res.c, g, seg, pos, k, y)
         A, _, B, _, cost = _sums(g, seg, G, S, J, r)
     P = 3 + np.bincount(pseg, minlength=G)
