@@ -10,16 +10,18 @@ from typing import Any
 #: Registered ids and their default options (entry point `sim.envs.relock_env:RelockEnv`).
 ENV_SPECS: dict[str, dict[str, Any]] = {
     # one aisle of the built-in warehouse: two facing rows of 4 racks (224 tagged cartons),
-    # the single-antenna robot
+    # the robot's four antennas (joint fusion), calibrated CI
     "relock/Warehouse-v0": {"scenario": "warehouse", "start_pose": (2.0, 2.5, 0.0),
-                            "antennas": ("2",), "crop_x_m": (0.0, 13.0), "crop_y_m": (0.0, 4.5),
-                            "time_budget_s": 120.0, "max_speed_mps": 0.05,
-                            "max_turn_rad_s": 0.5},
-    # the lab replica of the paper's single-banner campaign (50 tags on a banner), with its
-    # single-antenna robot (antenna 2: 1.07 m, tilted 15° up)
-    "relock/Lab-v0": {"scenario": "single_v", "start_pose": (2.0, 2.0, 0.0), "antennas": ("2",),
-                      "time_budget_s": 120.0, "max_speed_mps": 0.05, "max_turn_rad_s": 0.5},
+                            "crop_x_m": (0.0, 13.0), "crop_y_m": (0.0, 4.5),
+                            "time_budget_s": 180.0, "max_speed_mps": 0.03,
+                            "max_turn_rad_s": 0.3},
+    # the lab replica of the paper's single-banner campaign (50 tags on a banner), with the
+    # robot's four antennas (0.63 / 1.07 / 1.53 / 1.93 m, joint fusion), calibrated CI
+    "relock/Lab-v0": {"scenario": "single_v", "start_pose": (2.0, 2.0, 0.0),
+                      "time_budget_s": 180.0, "max_speed_mps": 0.03, "max_turn_rad_s": 0.3},
 }
+#: Version history: v0 (this session) — four antennas, calibrated CI, 0.03 m/s, 180 s
+#: (earlier drafts used the single antenna 2, the plain CI, 0.05 m/s and 120 s).
 ENTRY_POINT = "sim.envs.relock_env:RelockEnv"
 
 

@@ -44,6 +44,9 @@ class EnvConfig(_Model):
     max_speed_mps: Annotated[float, Field(gt=0, le=2)] = 0.1
     max_turn_rad_s: Annotated[float, Field(gt=0, le=3)] = 0.5
     ci_threshold_m: Pos = 0.5
+    #: CI of the reliability verdict: "calibrated" (honest under correlated residuals, the
+    #: testbed's "ours") or the paper's plain σ²(JᵀJ)⁻¹ ("paper", over-confident).
+    ci_method: Literal["calibrated", "paper"] = "calibrated"
     min_reads: Annotated[int, Field(ge=8)] = 12
     #: re-solve a tag only when its reads grew by this fraction since its last solve.
     resolve_growth: NonNeg = 0.15

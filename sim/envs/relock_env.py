@@ -187,7 +187,8 @@ class RelockEnv(gym.Env):
             self.tag_ids, self.antenna_ids, ci_threshold_m=cfg.ci_threshold_m,
             min_reads=cfg.min_reads, prior_std_m=cfg.prior_std_m,
             freeze_reliable=cfg.freeze_reliable, resolve_growth=cfg.resolve_growth,
-            cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter)
+            cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter,
+            ci_method=cfg.ci_method, floor_z_m=0.0)
         self.t_s = 0.0
         self._pose = self.pose0.copy()
         self._gt = PlanarTrack(0.0, self._pose)
@@ -421,6 +422,13 @@ class RelockEnv(gym.Env):
                 "reads_total": self.reads_total}
 
     # ------------------------------------------------------------------ evaluation
+    def reliable_coverage(self) -> tuple[int, int]:
+        """(covered, reliable): reliable tags whose true position lies inside their CI95 box
+        on all three axes, and the number of reliable tags."""
+        tr = self.tracker
+        err = np.abs(tr.pos_m - self.truth_pos_m)[tr.reliable]
+        return int(np.all(err <= tr.ci_m[tr.reliable], axis=1).sum()), int(tr.reliable.sum())
+
     def reliable_errors_m(self) -> np.ndarray:
         """3D errors [m] of the tags currently reliable, against the world's true positions."""
         tr = self.tracker

@@ -11,12 +11,19 @@ tags with reads since the last update, all of them in one batch:
   per-antenna initialisation and half-space rule), then is warm from the next update on;
   cold solves are batched every `cold_every` updates, and a solved tag is solved cold again
   whenever its reads grew by `refresh_factor` since its last cold solve (so an early,
-  wrong basin cannot trap the warm starts; O(log n) cold solves per tag).
+  wrong basin cannot trap the warm starts; O(log n) cold solves per tag). The cold solve
+  only places a tag (plain CI, cheap); with the calibrated CI the tag is then solved warm
+  from there in the same update, batched with the others, and that solve's CI decides.
 
-Covariance, CI95 and the reliability rule (all three CI95 half-widths ≤ `ci_threshold_m`,
-status ok) follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags
-with a Single Antenna" (eqs. 7-10), as computed by `relock`. A tag that became reliable can be
-frozen (`freeze_reliable`): it keeps its estimate and is no longer re-solved.
+Reliability rule: status ok and all three CI95 half-widths ≤ `ci_threshold_m`. The CI is
+`ci_method="calibrated"` by default: `relock.calibration.calibrated_covariance` (an
+effective-sample-size sandwich that accounts for residuals correlated along the path, plus
+antenna-pose and path-shape error terms and plausibility checks), the CI of the testbed's
+"ours" method. `ci_method="paper"` is the plain σ²(JᵀJ)⁻¹ of "Trajectory Planning of a Moving
+Robot Empowers 3D Localization of RFID Tags with a Single Antenna" (eqs. 7-10), which is
+over-confident on multipath-correlated residuals (tags it calls reliable can be a metre
+off). A tag that became reliable can be frozen (`freeze_reliable`): it keeps its estimate
+and is no longer re-solved.
 """
 
 from __future__ import annotations
@@ -86,9 +93,14 @@ class ReliabilityTracker:
     def __init__(self, tag_ids: list[str], antenna_ids: list[str], *, ci_threshold_m: float = 1.0,
                  min_reads: int = 12, prior_std_m: float = 2.0, freeze_reliable: bool = True,
                  resolve_growth: float = 0.15, cold_growth: float = 0.5, cold_every: int = 3,
-                 refresh_factor: float = 2.0, max_iter: int = 20):
+                 refresh_factor: float = 2.0, max_iter: int = 20,
+                 ci_method: str = "calibrated", floor_z_m: float | None = 0.0):
         if not ci_threshold_m > 0:
             raise TrackerError(f"ci_threshold_m={ci_threshold_m}; allowed: > 0 m")
+        if ci_method not in ("calibrated", "paper"):
+            raise TrackerError(f"ci_method={ci_method!r}; allowed: calibrated, paper")
+        self.ci_method = ci_method
+        self.floor_z_m = None if floor_z_m is None else float(floor_z_m)
         self.tag_ids = np.asarray(tag_ids).astype(str)
         self.antenna_ids = np.asarray(antenna_ids).astype(str)
         self.ci_threshold_m = float(ci_threshold_m)
@@ -104,7 +116,7 @@ class ReliabilityTracker:
         from relock.solver import SolverConfig
 
         self.solver_cfg = SolverConfig(max_iter=int(max_iter), xtol_m=1e-6, ftol=1e-9)
-        self.locate_cfg = LocateConfig(solver=self.solver_cfg)
+        self.locate_cfg = LocateConfig(solver=self.solver_cfg, floor_z_m=self.floor_z_m)
         T = self.tag_ids.size
         self.buf = _Buffer()
         self.pos_m = np.full((T, 3), np.nan)
@@ -114,6 +126,7 @@ class ReliabilityTracker:
         self.reliable = np.zeros(T, bool)
         self.n_reads = np.zeros(T, np.int64)
         self.sigma2 = np.full(T, np.nan)
+        self.status = np.full(T, "unsolved", dtype=object)  # last solve's relock status
         self._dirty = np.zeros(T, bool)
         self._n_at_solve = np.zeros(T, np.int64)  # reads when the tag was last solved
         self._n_at_cold = np.zeros(T, np.int64)  # reads at the tag's last cold solve
@@ -213,6 +226,11 @@ class ReliabilityTracker:
         self._n_at_cold[cold] = self.n_reads[cold]
         if cold.size:
             self._solve_cold(cold)
+            if self.ci_method == "calibrated":
+                # the cold solve placed the tags (plain CI: cheap); their calibrated CI comes
+                # from a warm solve from there, batched with the other warm tags
+                placed = cold[np.all(np.isfinite(self.pos_m[cold]), axis=1)]
+                warm = np.union1d(warm, placed)
         if warm.size:
             self._solve_warm(warm)
         self._n_at_solve[idx] = self.n_reads[idx]
@@ -255,7 +273,8 @@ class ReliabilityTracker:
         # one antenna: its own row is the fused estimate (the joint solve would repeat it)
         single = self.antenna_ids.size == 1
         est = relock.locate(table, fuse="none" if single else "joint",
-                            ci_threshold_m=self.ci_threshold_m, config=self.locate_cfg)
+                            ci_threshold_m=self.ci_threshold_m, ci_method="paper",
+                            config=self.locate_cfg)
         fused = np.asarray(est.antenna) == (self.antenna_ids[0] if single else "fused")
         names = np.asarray(est.tag)[fused]
         j = self._lookup(names.astype(str), self.tag_ids)
@@ -263,6 +282,7 @@ class ReliabilityTracker:
         ci = np.column_stack([est.ci_x[fused], est.ci_y[fused], est.ci_z[fused]])
         st = np.asarray(est.status)[fused]
         ok = np.isin(st, ("ok", "z_side_assumed"))
+        self.status[j[j >= 0]] = st[j >= 0]
         with np.errstate(invalid="ignore"):
             var = (ci / Z95) ** 2
         cov = np.zeros((j.size, 3, 3))
@@ -309,13 +329,39 @@ class ReliabilityTracker:
         np.maximum.at(zmax, g, probs.pos[:, 2])
         np.minimum.at(zmin, g, probs.pos[:, 2])
         hs = (zmax - zmin) < core.LocateConfig().joint_halfspace_span_m
+        zb = core.z_bounds_of(probs, core.side_constraint(probs, self.solver_cfg, hs),
+                              self.floor_z_m)
         out = core.solve_problems(probs, self.solver_cfg, p_init=self.pos_m[st_idx],
-                                  halfspace=hs)
-        ci = core._ci(out.cov, "normal")
-        status = core._status(out)
+                                  halfspace=hs, z_bounds=zb)
+        if self.ci_method == "calibrated":
+            ci, cov = self._calibrated(out)
+        else:
+            ci, cov = core._ci(out.cov, "normal"), out.cov.cov_p
+        # where the z side was assumed (horizontal boresight), the mirror fits as well
+        a = out.horizontal
+        ci[a, 2] = ci[a, 2] + 2.0 * np.abs(out.lm.p[a, 2] - out.height_m[a])
+        status = core._status(out, self.locate_cfg)
         ok = np.isin(status, ("ok", "z_side_assumed"))
+        self.status[st_idx] = status
         self.sigma2[st_idx] = out.cov.sigma2
-        self._set(st_idx, out.lm.p, out.cov.cov_p, ci, ok)
+        self._set(st_idx, out.lm.p, cov, ci, ok)
+
+    def _calibrated(self, out) -> tuple[np.ndarray, np.ndarray]:
+        """(G, 3) CI95 half-widths and (G, 3, 3) position covariances of a solve, from
+        `relock.calibration.calibrated_covariance` (the calibrated CI of `relock.locate`)."""
+        from relock import calibration, core
+
+        jac, resid, mask, sigma2, apos = core.padded_jacobian(out)
+        bore = core.padded_boresight(out)
+        C = np.asarray(calibration.calibrated_covariance(
+            jac, resid, mask, sigma2, antenna_pos_m=apos, tag_pos_m=out.lm.p, boresight=bore,
+            floor_z_m=self.floor_z_m), float)[:, :3, :3]
+        var = np.diagonal(C, axis1=1, axis2=2)
+        with np.errstate(invalid="ignore"):
+            ci = Z95 * np.sqrt(var)
+        bad = out.cov.singular | ~np.isfinite(out.cov.sigma2)
+        ci = np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci)
+        return ci, C
 
     # ------------------------------------------------------------------ summaries
     def logdet_terms(self, floor_std_m: float) -> np.ndarray:

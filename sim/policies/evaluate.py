@@ -45,6 +45,8 @@ class EpisodeResult:
     reliable_per_s: float
     mean_error_reliable_m: float
     median_error_reliable_m: float
+    #: reliable tags whose true position lies inside their CI95 box (all three axes)
+    n_covered: int
     collisions: int
     reads: int
     episode_return: float
@@ -100,6 +102,7 @@ def run_episode(env: Any, policy: Any, seed: int, env_name: str = "") -> Episode
             break
     u = env.unwrapped
     err = u.reliable_errors_m()
+    n_cov, _ = u.reliable_coverage()
     n_rel = int(info["n_reliable"])
     dist = float(info["distance_m"])
     t = float(info["t_s"])
@@ -111,7 +114,8 @@ def run_episode(env: Any, policy: Any, seed: int, env_name: str = "") -> Episode
         reliable_per_s=n_rel / t if t > 0 else 0.0,
         mean_error_reliable_m=float(err.mean()) if err.size else float("nan"),
         median_error_reliable_m=float(np.median(err)) if err.size else float("nan"),
-        collisions=int(u.collisions), reads=int(u.reads_total), episode_return=ret,
+        n_covered=n_cov, collisions=int(u.collisions), reads=int(u.reads_total),
+        episode_return=ret,
         wall_s=time.perf_counter() - t0)
 
 
@@ -134,10 +138,11 @@ def evaluate(envs: list[str], policies: list[str], seeds: list[int],
 
 
 def summary_table(results: list[EpisodeResult]) -> str:
-    """Side-by-side means over seeds (reliable: mean ± std), one row per (env, policy)."""
+    """Side-by-side means over seeds (reliable: mean ± std), one row per (env, policy);
+    CI cov.: share of all the reliable tags (pooled over seeds) inside their CI95 box."""
     head = (f"{'env':<12} {'policy':<10} {'episodes':>8} {'reliable':>13} {'per m':>7} "
-            f"{'per s':>7} {'err [m]':>8} {'med err':>8} {'collis.':>7} {'dist [m]':>8} "
-            f"{'return':>8}")
+            f"{'per s':>7} {'err [m]':>8} {'med err':>8} {'CI cov.':>7} {'collis.':>7} "
+            f"{'dist [m]':>8} {'return':>8}")
     lines = [head, "-" * len(head)]
     keys: list[tuple[str, str]] = []
     for r in results:
@@ -150,11 +155,13 @@ def summary_table(results: list[EpisodeResult]) -> str:
         meds = [r.median_error_reliable_m for r in rs if np.isfinite(r.median_error_reliable_m)]
         med = f"{np.mean(meds):8.3f}" if meds else f"{'—':>8}"
         nrel = [r.n_reliable for r in rs]
+        cov = (f"{100.0 * sum(r.n_covered for r in rs) / sum(nrel):6.0f}%" if sum(nrel)
+               else f"{'—':>7}")
         lines.append(
             f"{env:<12} {pol:<10} {len(rs):>8d} "
             f"{np.mean(nrel):7.1f} ± {np.std(nrel):3.0f} "
             f"{np.mean([r.reliable_per_m for r in rs]):7.2f} "
-            f"{np.mean([r.reliable_per_s for r in rs]):7.3f} {err} {med} "
+            f"{np.mean([r.reliable_per_s for r in rs]):7.3f} {err} {med} {cov} "
             f"{sum(r.collisions for r in rs):7d} "
             f"{np.mean([r.distance_m for r in rs]):8.2f} "
             f"{np.mean([r.episode_return for r in rs]):8.2f}")
@@ -238,7 +245,8 @@ def cli_main(argv: list[str] | None = None) -> int:
         print(text)
         print(f"\n({len(res)} episodes, {time.perf_counter() - t0:.0f} s wall; per m / per s: "
               "reliable tags per metre driven / per second; err / med err: mean / median 3D "
-              "error of the reliable tags, averaged over seeds)")
+              "error of the reliable tags, averaged over seeds; CI cov.: reliable tags inside "
+              "their CI95 on all three axes, pooled)")
         if out is not None:
             _atomic_write(out / "policies.txt", text + "\n")
             _atomic_write(out / "policies.json", json.dumps(

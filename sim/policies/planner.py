@@ -1,26 +1,29 @@
-"""Information-driven planner: steer where the predicted reads shrink the tags' CIs the most.
+"""Information-driven planner: steer where the predicted reads shrink the tags' CIs the most
+per metre driven.
 
-At each decision the planner scores a small set of candidate manoeuvres over `horizon_s`:
-constant arcs (v, ω) and S-like wiggles (ω for the first half, −ω for the second); it
-executes the first command of the best one. For every tag still unreliable it computes
+At each decision the planner scores candidate manoeuvres over `horizon_s`: a target heading
+ψ relative to the *aisle axis* (the start heading; the antennas look to its left) and a
+speed, followed by the same heading loop as the scripted routes. For every tag still
+unreliable it computes
 
-- the *current* position information I₀ = Σ_antennas (Σ jjᵀ − (Σj)(Σj)ᵀ/n)/σ² + I_prior from
-  the reads already collected (j = ∂φ/∂p = k (p − a)/|p − a| at the tag's current position
-  guess; the Schur complement removes one unknown phase offset per antenna), and
+- the *current* position information I₀: the inverse of the tracker's (calibrated)
+  covariance where the tag has a solution, else Σ_segments (Σ jjᵀ − (Σj)(Σj)ᵀ/n)/σ² + I_prior
+  from the reads already collected (j = ∂φ/∂p = k (p − a)/|p − a| at the tag's current
+  position guess; the Schur complement removes the unknown phase offset of each unwrapping
+  segment), and
 - the *expected* information ΔI of the reads the candidate would produce: predicted antenna
-  poses along the arc, tags inside the read range and the antenna beam, reads at the rate
-  observed so far, each antenna's new reads with their own offset (Schur complement again).
+  poses along it, tags inside the read range and the antenna beam, reads at the rate observed
+  so far per (tag, antenna), and a new offset per read wherever the antenna would move more
+  than λ/4 between two reads of the same tag (the unwrapping would break there).
 
-Score = Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted
-CI95 = 1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold), over collision-free candidates
-(footprint clearance along the arc), where u ∈ [0, 1] is the env's per-tag log-det
-uncertainty (−log det I between the CI-threshold floor and the prior). Arcs that end where
-the robot has already been are discounted (the model is optimistic about lingering). The
-Gauss-Newton information JᵀJ/σ² and the CI follow
-"Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with a Single
-Antenna" (eqs. 7-11). With nothing to gain (no unreliable tag in reach) it drives straight,
-or turns towards the most open candidate when straight is blocked; with no collision-free
-candidate it turns in place.
+Score = (Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted CI95 =
+1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold)) / (metres driven + `time_m_per_s` ·
+seconds), over collision-free candidates (footprint clearance along the path), where
+u ∈ [0, 1] is the env's per-tag log-det uncertainty. The Gauss-Newton information JᵀJ/σ²
+and the CI follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
+Tags with a Single Antenna" (eqs. 7-11). With nothing to gain (no unreliable tag in reach)
+it drives along the aisle axis at full speed, or turns towards the most open candidate
+when that is blocked; with no collision-free candidate it turns in place.
 """
 
 from __future__ import annotations
@@ -35,21 +38,18 @@ C0_M_S = 299_792_458.0
 
 
 class InfoPlanner:
-    """Greedy expected-Fisher-information planner over candidate (v, ω) arcs."""
+    """Greedy expected-Fisher-information planner over (heading, speed) candidates."""
 
     name = "planner"
 
-    def __init__(self, turn_levels: tuple[float, ...] = (-0.5, -0.25, -0.1, 0.0, 0.1, 0.25, 0.5),
-                 speed_levels: tuple[float, ...] = (1.0,), horizon_s: float = 6.0,
-                 wiggle_levels: tuple[float, ...] = (0.25, 0.5),
-                 samples: int = 8, read_range_m: float = 4.0, beam_half_deg: float = 60.0,
+    def __init__(self, headings_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0),
+                 speed_levels: tuple[float, ...] = (0.5, 1.0), horizon_s: float = 10.0,
+                 samples: int = 10, read_range_m: float = 4.0, beam_half_deg: float = 60.0,
                  sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.02,
-                 clearance_m: float = 0.05, revisit_m: float = 0.3,
-                 revisit_factor: float = 0.5) -> None:
-        # (v, ω first half of the horizon, ω second half): constant arcs and S-like wiggles
-        arcs = [(v, w, w) for v in speed_levels for w in turn_levels]
-        wig = [(v, s * w, -s * w) for v in speed_levels for w in wiggle_levels for s in (1, -1)]
-        self.cands = np.array(arcs + wig, float)
+                 clearance_m: float = 0.05, time_m_per_s: float | None = None,
+                 gain_1ps: float = 2.0, commit_s: float = 0.0) -> None:
+        self.cands = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
+                              float)  # (C, 2): speed fraction, heading relative to the axis
         self.horizon_s = float(horizon_s)
         self.samples = int(samples)
         self.read_range_m = float(read_range_m)
@@ -58,14 +58,20 @@ class InfoPlanner:
         self.cross_bonus = float(cross_bonus)
         self.keep_bonus = float(keep_bonus)
         self.clearance_m = float(clearance_m)
-        self.revisit_m = float(revisit_m)
-        self.revisit_factor = float(revisit_factor)
+        #: metres a second of time is worth in the score's denominator (None: half the
+        #: env's top speed, so half speed must gain ≥ 2/3 of full speed's information)
+        self.time_m_per_s = time_m_per_s
+        self.gain_1ps = float(gain_1ps)
+        #: a chosen candidate is kept this long [s] (unless it becomes blocked): greedy
+        #: re-planning every step zig-zags on noisy scores
+        self.commit_s = float(commit_s)
         self.last_scores: np.ndarray | None = None
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
         self.env = env.unwrapped
         self._prev = -1
-        self._visited = [np.asarray(info["pose_est"], float)[:2]]
+        self._until_s = -np.inf
+        self.yaw0 = float(np.asarray(info["pose_est"], float)[2])
         rc = self.env.reader_cfg
         f_hz = float(np.mean(rc.channels_hz))
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
@@ -139,7 +145,8 @@ class InfoPlanner:
 
     def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,
                         rate_hz: float, sigma2: np.ndarray) -> np.ndarray:
-        """(n, 3, 3) expected information of the reads along planar poses (M, 3)."""
+        """(n, 3, 3) expected information of the reads along planar poses (M, 3) sampled
+        over the horizon; rate_hz: reads per second of one (tag, antenna) pair in view."""
         env = self.env
         T = planar_se3(poses)
         TT = np.einsum("mij,ajl->mail", T, env._mounts)  # (M, A, 4, 4)
@@ -147,16 +154,19 @@ class InfoPlanner:
         bore = TT[..., :3, 2]
         M, A = a.shape[:2]
         dt = self.horizon_s / M
-        # antenna travel per multiplexing cycle beyond λ/4 breaks the unwrapping: then
-        # every cycle's reads carry their own offset
+        # antenna travel between two reads of a tag beyond λ/4 breaks the unwrapping: then
+        # every read interval carries its own offset
+        interval_s = max(self.cycle_s, 1.0 / max(rate_hz, 1e-6))
         step = np.linalg.norm(np.diff(np.concatenate([a[:1], a]), axis=0), axis=2)  # (M, A)
-        broken = step / dt * self.cycle_s > self.gap_m
-        seg = np.where(broken, (np.arange(M)[:, None] * dt // self.cycle_s).astype(int) + 1, 0)
+        broken = step / dt * interval_s > self.gap_m  # (M, A)
+        # a read past a break is its own segment (no position information); the linked
+        # reads between two breaks share one offset
+        seg = np.cumsum(broken, axis=0)
         d = guess[:, None, None, :] - a[None]  # (n, M, A, 3)
         r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
         cosb = np.einsum("nmai,mai->nma", d, bore) / r
         vis = (r <= self.read_range_m) & (cosb >= self.cos_beam)
-        w = vis * (rate_hz * dt / A)  # expected reads per (tag, sample, antenna)
+        w = vis * ~broken[None] * (rate_hz * dt)  # expected reads per (tag, sample, antenna)
         n = tags.size
         S = int(seg.max()) + 1
         J = (self.k_rad_m * d / r[..., None]).reshape(-1, 3)
@@ -164,6 +174,24 @@ class InfoPlanner:
         tag_of_grp = np.repeat(np.arange(n), A * S)
         I = self._schur(J, grp.reshape(-1), tag_of_grp, n, w.reshape(-1).astype(float))
         return I / sigma2[:, None, None]
+
+    def _path(self, pose: np.ndarray, v_mps: float, psi_rad: float, tau: np.ndarray
+              ) -> np.ndarray:
+        """(M, 3) poses at times tau (M,) of the heading loop towards yaw0 + psi at v."""
+        cfg = self.env.cfg
+        out = np.zeros((tau.size, 3))
+        p = np.asarray(pose, float)
+        t_prev = 0.0
+        sub = 4
+        for i, t in enumerate(tau):
+            h = (t - t_prev) / sub
+            for _ in range(sub):
+                err = _wrap(self.yaw0 + psi_rad - p[2])
+                om = float(np.clip(self.gain_1ps * err, -cfg.max_turn_rad_s, cfg.max_turn_rad_s))
+                p = arc(p, v_mps, om, np.array([h]))[0]
+            out[i] = p
+            t_prev = t
+        return out
 
     @staticmethod
     def _uncertainty(info: np.ndarray, tr: Any) -> np.ndarray:
@@ -181,16 +209,12 @@ class InfoPlanner:
         pose = np.asarray(info["pose_est"], float)
         tau = np.linspace(self.horizon_s / self.samples, self.horizon_s, self.samples)
         C = self.cands.shape[0]
-        half = tau <= self.horizon_s / 2 + 1e-9
-        paths = np.zeros((C, tau.size, 3))
-        for c, (v, w1, w2) in enumerate(self.cands):
-            vv = cfg.max_speed_mps * v
-            first = arc(pose, vv, cfg.max_turn_rad_s * w1, tau)
-            mid = arc(pose, vv, cfg.max_turn_rad_s * w1, np.array([self.horizon_s / 2]))[0]
-            second = arc(mid, vv, cfg.max_turn_rad_s * w2, tau - self.horizon_s / 2)
-            paths[c] = np.where(half[:, None], first, second)  # (M, 3)
+        paths = np.stack([self._path(pose, cfg.max_speed_mps * v, psi, tau)
+                          for v, psi in self.cands])  # (C, M, 3)
         clear = env.footprint.clearance_m(paths[:, :, :2].reshape(-1, 2)).reshape(C, -1)
         feasible = clear.min(axis=1) >= self.clearance_m
+        if self._prev >= 0 and env.t_s < self._until_s - 1e-9 and feasible[self._prev]:
+            return self._command(self._prev, pose)
         guess = tr.guess_pos_m()
         todo = np.flatnonzero(tr.heard & ~tr.reliable & np.all(np.isfinite(guess), axis=1))
         scores = np.zeros(C)
@@ -204,8 +228,11 @@ class InfoPlanner:
             u0 = self._uncertainty(I0, tr)
             s2 = self._sigma2(todo)
             heard_n = max(int(tr.heard.sum()), 1)
-            rate = env.reads_total / max(env.t_s, 1e-6) / heard_n if env.t_s > 0 else 3.0
+            A = max(len(env.antenna_ids), 1)
+            rate = env.reads_total / max(env.t_s, 1e-6) / heard_n / A if env.t_s > 0 else 1.0
             thr = tr.ci_threshold_m
+            t_w = (0.5 * cfg.max_speed_mps if self.time_m_per_s is None
+                   else self.time_m_per_s)
             for c in range(C):
                 if not feasible[c]:
                     continue
@@ -215,31 +242,37 @@ class InfoPlanner:
                 ci = 1.959963984540054 * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2),
                                                          0, None))
                 cross = np.all(ci <= thr, axis=1)
-                scores[c] = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
-        # the model is optimistic about lingering: discount arcs ending where it has been
-        vis_xy = np.asarray(self._visited[:-3]) if len(self._visited) > 3 else np.zeros((0, 2))
-        if vis_xy.size:
-            end = paths[:, -1, :2]
-            dmin = np.min(np.linalg.norm(end[:, None] - vis_xy[None], axis=2), axis=1)
-            scores = np.where(dmin < self.revisit_m, scores * self.revisit_factor, scores)
-        self._visited.append(pose[:2].copy())
+                gain = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
+                metres = cfg.max_speed_mps * self.cands[c, 0] * self.horizon_s
+                scores[c] = gain / (metres + t_w * self.horizon_s)
         if self._prev >= 0:
-            scores[self._prev] += self.keep_bonus * max(abs(scores).max(), 1.0)
+            scores[self._prev] += self.keep_bonus * max(abs(scores).max(), 1e-9)
+        self.last_scores = scores
         if not feasible.any():
             # boxed in: turn in place (the circular footprint cannot hit anything) towards
-            # the side whose arcs end most open
+            # the side whose paths end most open
             self._prev = -1
             side = np.sign(self.cands[int(np.argmax(clear[:, -1])), 1]) or 1.0
             return np.array([-1.0, side], np.float32)
-        if not np.any(scores[feasible] > 1e-9):
-            # nothing to learn in reach: straight ahead if free, else the most open arc
-            straight = int(np.argmin(np.abs(self.cands[:, 1]) + np.abs(self.cands[:, 2])
-                                     - self.cands[:, 0]))
-            best = straight if feasible[straight] else int(np.argmax(clear.min(axis=1)))
+        if not np.any(scores[feasible] > 1e-12):
+            # nothing to learn in reach: along the axis at full speed if free, else the most
+            # open candidate
+            ahead = int(np.argmin(np.abs(self.cands[:, 1]) - self.cands[:, 0]))
+            best = ahead if feasible[ahead] else int(np.argmax(clear.min(axis=1)))
         else:
-            masked = np.where(feasible, scores, -np.inf)
-            best = int(np.argmax(masked))
+            best = int(np.argmax(np.where(feasible, scores, -np.inf)))
         self._prev = best
-        self.last_scores = scores
-        v, w, _ = self.cands[best]
-        return np.array([2.0 * v - 1.0, w], np.float32)
+        self._until_s = env.t_s + self.commit_s
+        return self._command(best, pose)
+
+    def _command(self, c: int, pose: np.ndarray) -> np.ndarray:
+        """The normalised action of candidate c from the estimated pose (3,)."""
+        cfg = self.env.cfg
+        v, psi = self.cands[c]
+        err = _wrap(self.yaw0 + psi - pose[2])
+        om = float(np.clip(self.gain_1ps * err / cfg.max_turn_rad_s, -1.0, 1.0))
+        return np.array([2.0 * v - 1.0, om], np.float32)
+
+
+def _wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)

@@ -78,14 +78,32 @@ def test_curved_drive_past_tags_beats_standing_still():
         def act(self, obs, info):
             return np.array([-1.0, 0.0], np.float32)
 
-    # the V passes the banner (x = 4 m) 1.5 m → ~0.7 m → 1.5 m away, the single antenna facing it
-    opts = {**LAB, "time_budget_s": 40.0, "start_pose": (3.0, 2.0, 0.0)}
+    # the V passes the banner (x = 4 m) 1.5 m → ~0.9 m → 1.5 m away, four antennas facing it
+    opts = {**LAB, "time_budget_s": 60.0, "start_pose": (3.0, 2.0, 0.0)}
     still = run_episode(RelockEnv(**opts), Still(), seed=3)
     curve = run_episode(RelockEnv(**opts), VRoute(), seed=3)
     assert still.distance_m == 0.0 and still.n_reliable == 0
-    assert curve.collisions == 0 and curve.distance_m == pytest.approx(2.0, rel=0.02)
+    assert curve.collisions == 0 and curve.distance_m == pytest.approx(1.8, rel=0.02)
     assert curve.n_reliable >= 10 > still.n_reliable
     assert curve.episode_return > still.episode_return + 10.0
+
+
+def test_reliable_tags_are_inside_their_calibrated_ci():
+    """The env's promise: a tag it calls reliable is within its CI95. The calibrated CI keeps
+    it on the simulated lab (multipath-correlated residuals); the plain σ²(JᵀJ)⁻¹ does not."""
+    from sim.policies import run_episode
+    from sim.policies.scripted import VRoute
+
+    opts = {**LAB, "time_budget_s": 60.0, "start_pose": (3.0, 2.0, 0.0)}
+    cal = RelockEnv(**opts)
+    run_episode(cal, VRoute(), seed=3)
+    covered, n_rel = cal.reliable_coverage()
+    assert n_rel >= 25 and covered >= 0.95 * n_rel
+    assert cal.reliable_errors_m().mean() < 0.15
+    plain = RelockEnv(**{**opts, "ci_method": "paper"})
+    run_episode(plain, VRoute(), seed=3)
+    covered_p, n_rel_p = plain.reliable_coverage()
+    assert n_rel_p > n_rel and covered_p < 0.5 * n_rel_p  # over-confident
 
 
 def test_collision_terminates_with_penalty():
@@ -114,7 +132,7 @@ def test_spaces_and_bad_options():
 
 
 def test_full_fidelity_runs_with_slam_poses():
-    env = _lab(fidelity="full", time_budget_s=3.0)
+    env = _lab(fidelity="full", time_budget_s=3.0, max_speed_mps=0.1)
     obs, info = env.reset(seed=0)
     for _ in range(3):
         obs, r, term, trunc, info = env.step(np.array([1.0, 0.3], np.float32))

@@ -1,6 +1,8 @@
-"""Incremental Phase ReLock of the env: exact recovery, warm updates agree with a batch solve."""
+"""Incremental Phase ReLock of the env: exact recovery, warm updates agree with a batch solve
+(plain and calibrated CI)."""
 
 import numpy as np
+import pytest
 
 import relock
 from relock import synth
@@ -29,7 +31,7 @@ def _feed(tr: ReliabilityTracker, table, upto_s: float, from_s: float) -> None:
 def test_incremental_recovers_noise_free_tags_exactly():
     tags, table = _reads(np.random.default_rng(1), sigma_rad=1e-4)
     tr = ReliabilityTracker(["A", "B", "C"], ["1", "2"], ci_threshold_m=0.05, resolve_growth=0.0,
-                            freeze_reliable=False)
+                            freeze_reliable=False, ci_method="paper")
     edges = [0.0, 10.0, 20.0, 30.0]
     for a, b in zip(edges[:-1], edges[1:]):
         _feed(tr, table, b, a)
@@ -40,15 +42,18 @@ def test_incremental_recovers_noise_free_tags_exactly():
     assert np.all(tr.ci_m < 0.01)
 
 
-def test_warm_update_matches_batch_locate():
+@pytest.mark.parametrize("ci_method", ["paper", "calibrated"])
+def test_warm_update_matches_batch_locate(ci_method):
     tags, table = _reads(np.random.default_rng(2), sigma_rad=0.05)
     tr = ReliabilityTracker(["A", "B", "C"], ["1", "2"], ci_threshold_m=0.5, resolve_growth=0.0,
-                            freeze_reliable=False, max_iter=60)
+                            freeze_reliable=False, max_iter=60, ci_method=ci_method,
+                            floor_z_m=None)
     _feed(tr, table, 15.0, 0.0)
     tr.update()
     _feed(tr, table, 31.0, 15.0)
     tr.update()
-    est = relock.locate(table, fuse="joint", ci_threshold_m=0.5)
+    assert tr.solves == 6 and tr.status.tolist() == ["ok"] * 3
+    est = relock.locate(table, fuse="joint", ci_threshold_m=0.5, ci_method=ci_method)
     f = est.antenna == "fused"
     order = np.argsort(est.tag[f])
     batch = np.column_stack([est.x[f], est.y[f], est.z[f]])[order]
@@ -61,7 +66,7 @@ def test_warm_update_matches_batch_locate():
 def test_unheard_tags_keep_the_prior_and_frozen_tags_are_not_resolved():
     tags, table = _reads(np.random.default_rng(3), sigma_rad=1e-3)
     tr = ReliabilityTracker(["A", "B", "C", "Z"], ["1", "2"], ci_threshold_m=0.05,
-                            prior_std_m=2.0)
+                            prior_std_m=2.0, ci_method="paper")
     _feed(tr, table, 31.0, 0.0)
     tr.update()
     assert not tr.heard[3] and not tr.reliable[3]
@@ -71,3 +76,19 @@ def test_unheard_tags_keep_the_prior_and_frozen_tags_are_not_resolved():
     n = tr.solves
     _feed(tr, table, 31.0, 0.0)  # more reads of the reliable tags: frozen, not re-solved
     assert tr.update().size == 0 and tr.solves == n
+
+
+def test_calibrated_ci_is_wider_than_the_plain_one_and_bad_method_fails():
+    _, table = _reads(np.random.default_rng(4), sigma_rad=0.05)
+    cis = {}
+    for m in ("paper", "calibrated"):
+        tr = ReliabilityTracker(["A", "B", "C"], ["1", "2"], ci_method=m, resolve_growth=0.0)
+        _feed(tr, table, 31.0, 0.0)
+        tr.update()
+        cis[m] = tr.ci_m.copy()
+    # the calibrated CI adds the antenna-pose floor (5 cm, 1 sigma) and the correlation
+    # of the residuals: never narrower than the plain sigma^2 (J^T J)^-1
+    assert np.all(cis["calibrated"] >= cis["paper"])
+    assert np.all(cis["calibrated"][:, :2] >= 1.96 * 0.05)
+    with pytest.raises(ValueError, match="ci_method"):
+        ReliabilityTracker(["A"], ["1"], ci_method="magic")

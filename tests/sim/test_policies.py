@@ -7,7 +7,7 @@ import pytest
 
 from sim.envs import ENV_SPECS
 from sim.envs.relock_env import RelockEnv
-from sim.policies import cli_main, make_policy, run_episode
+from sim.policies import cli_main
 from sim.policies.planner import InfoPlanner
 from sim.policies.scripted import Lawnmower, Slalom, VRoute
 
@@ -47,7 +47,7 @@ def test_slalom_lateral_amplitude():
 
 
 def test_v_policy_drives_the_swing_in_the_env():
-    env = RelockEnv(**{**LAB, "time_budget_s": 20.0, "max_speed_mps": 0.1})
+    env = RelockEnv(**{**LAB, "time_budget_s": 20.0, "max_speed_mps": 0.1, "max_turn_rad_s": 0.5})
     pol = VRoute(width_m=0.4)
     obs, info = env.reset(seed=0)
     pol.reset(env, info)
@@ -82,12 +82,29 @@ def test_straight_aperture_information_is_rank_deficient_a_turn_fixes_it():
     assert ev_b[0] / ev_b[2] > 1e-4
 
 
-def test_planner_beats_straight_on_the_lab_replica():
-    env = RelockEnv(**{**LAB, "time_budget_s": 30.0})
-    straight = run_episode(env, make_policy("straight"), seed=11)
-    planner = run_episode(env, make_policy("planner"), seed=11)
-    assert planner.collisions == 0
-    assert planner.n_reliable > straight.n_reliable
+def test_planner_predicts_the_unwrapping_break_of_sparse_reads():
+    """λ/4 rule: when the antenna moves more than λ/4 (8.7 cm at 866 MHz) between two reads of
+    a tag, every read gets its own offset and carries no position information; below it,
+    the longer aperture of the faster path carries more."""
+    from sim.envs.geometry import arc
+
+    env = RelockEnv(**LAB)
+    _, info = env.reset(seed=0)
+    planner = InfoPlanner()
+    planner.reset(env, info)
+    tag = np.array([[3.0, 3.4, 1.2]])
+    tau = np.linspace(1.0, 10.0, 10)
+
+    def info_at(v_mps, rate_hz):
+        poses = arc(env.pose0, v_mps, 0.0, tau)
+        return planner._predicted_info(np.array([0]), tag, poses, rate_hz, np.array([0.01]))[0]
+
+    # a read every 4 s: 12 cm apart at 0.03 m/s (broken), 6 cm at 0.015 m/s (linked)
+    fast, slow = info_at(0.03, 0.25), info_at(0.015, 0.25)
+    assert np.trace(fast) < 1e-6 * np.trace(slow)
+    # a read every cycle (1 s): linked at both speeds, the longer aperture wins
+    fast, slow = info_at(0.03, 1.0), info_at(0.015, 1.0)
+    assert np.linalg.det(fast) > np.linalg.det(slow) > 0
 
 
 def test_cli_writes_the_comparison(tmp_path, capsys):
