@@ -4,7 +4,9 @@
 
 One core (BLAS/OpenMP threads pinned to 1 before numpy loads). Ant-v5 takes random actions
 and resets on termination; RelockEnv drives a gentle left arc (v = max, ω = 0.2·max) so the
-reader and the incremental estimator have work, resetting at the time budget. Reported:
+reader and the incremental estimator have work, resetting at the time budget. The env
+defaults (four antennas, joint fusion, calibrated CI, a batched solve every 2 s) are the
+first case; the others show what the estimator's cadence, CI and the step period cost. Reported:
 steps/s (wall), the ratio to Ant-v5, and the simulated seconds per wall second.
 Targets (issue 7): fast mode ≥ 0.5× Ant-v5; full mode ≥ 100 steps/s.
 """
@@ -61,7 +63,7 @@ def relock_steps_per_s(env_id: str, n: int, **options) -> tuple[float, float, in
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=120, help="RelockEnv steps per case")
+    ap.add_argument("--steps", type=int, default=180, help="RelockEnv steps per case")
     ap.add_argument("--ant-steps", type=int, default=3000)
     ap.add_argument("--no-full", action="store_true", help="skip the full-fidelity case")
     a = ap.parse_args()
@@ -69,6 +71,8 @@ def main() -> int:
     print(f"Ant-v5 (gymnasium, MuJoCo)            {ant:9.1f} steps/s   1.000x")
     cases = [
         ("relock/Lab-v0", "fast", {}),
+        ("relock/Lab-v0", "fast, solve every step", {"solve_period_s": 1.0}),
+        ("relock/Lab-v0", "fast, plain CI (paper)", {"ci_method": "paper"}),
         ("relock/Lab-v0", "fast, 0.25 s decisions", {"decision_period_s": 0.25}),
         ("relock/Warehouse-v0", "fast", {}),
     ]

@@ -48,6 +48,9 @@ class EnvConfig(_Model):
     #: testbed's "ours") or the paper's plain σ²(JᵀJ)⁻¹ ("paper", over-confident).
     ci_method: Literal["calibrated", "paper"] = "calibrated"
     min_reads: Annotated[int, Field(ge=8)] = 12
+    #: the estimator re-solves (batched) at most once per this much simulated time [s], and
+    #: at the episode's last step; between solves the reward's reliability terms wait.
+    solve_period_s: Annotated[float, Field(gt=0, le=30)] = 2.0
     #: re-solve a tag only when its reads grew by this fraction since its last solve.
     resolve_growth: NonNeg = 0.15
     #: a tag without an ok solution is retried (cold, batched with the others) every

@@ -3,7 +3,13 @@
 The loop per step (one decision period of simulated time, default 1 s):
 (v, ω) command → robot motion → reader inventory along the true antenna poses → reads get
 antenna poses from the robot's *estimated* trajectory → incremental Phase ReLock
-(`sim.envs.tracker.ReliabilityTracker`) → reward from the progress in reliability.
+(`sim.envs.tracker.ReliabilityTracker`, batched every `solve_period_s`, default 2 s, and at
+the last step) → reward from the progress in reliability.
+
+Reliability is honest by default: a tag is reliable when its joint (all antennas) fit is ok
+and all three half-widths of its *calibrated* CI95 (`relock.calibration`, the testbed's
+"ours") are ≤ `ci_threshold_m`; `reliable_coverage()` and `reliable_errors_m()` check the
+verdicts against the truth.
 
 Fidelity:
 - ``fast``: ideal differential-drive kinematics (exact unicycle arcs, no physics), estimator
@@ -190,6 +196,7 @@ class RelockEnv(gym.Env):
             cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter,
             ci_method=cfg.ci_method, floor_z_m=0.0)
         self.t_s = 0.0
+        self._next_solve_s = 0.0
         self._pose = self.pose0.copy()
         self._gt = PlanarTrack(0.0, self._pose)
         self._est = PlanarTrack(0.0, self._pose)
@@ -235,7 +242,12 @@ class RelockEnv(gym.Env):
         self.t_s = t0 + dt
         raw = self.reader.advance(self.t_s, self._reader_poses)
         self._ingest(raw)
-        newly = self.tracker.update()
+        last = self.t_s >= cfg.time_budget_s - 1e-9
+        if collided or last or self.t_s >= self._next_solve_s - 1e-9:
+            newly = self.tracker.update()
+            self._next_solve_s = self.t_s + cfg.solve_period_s
+        else:
+            newly = np.zeros(0, int)
         u = float(self.tracker.logdet_terms(self._floor_std()).sum())
         rw = cfg.reward
         n_rel = int(self.tracker.reliable.sum())

@@ -7,14 +7,18 @@ speed, followed by the same heading loop as the scripted routes. For every tag s
 unreliable it computes
 
 - the *current* position information I₀: the inverse of the tracker's (calibrated)
-  covariance where the tag has a solution, else Σ_segments (Σ jjᵀ − (Σj)(Σj)ᵀ/n)/σ² + I_prior
-  from the reads already collected (j = ∂φ/∂p = k (p − a)/|p − a| at the tag's current
-  position guess; the Schur complement removes the unknown phase offset of each unwrapping
-  segment), and
+  covariance where the tag has a solution, else I_prior + Σ_segments (Σ jjᵀ −
+  (Σj)(Σj)ᵀ/n)/(σ² τ) from the reads already collected (j = ∂φ/∂p = k (p − a)/|p − a| at
+  the tag's current position guess; the Schur complement removes the unknown phase offset
+  of each unwrapping segment; τ, measured on the solved tags, is how many correlated reads
+  the calibrated CI counts as one), and
 - the *expected* information ΔI of the reads the candidate would produce: predicted antenna
-  poses along it, tags inside the read range and the antenna beam, reads at the rate observed
-  so far per (tag, antenna), and a new offset per read wherever the antenna would move more
-  than λ/4 between two reads of the same tag (the unwrapping would break there).
+  poses along it; reads at the rate observed so far per (tag, antenna) times a read
+  probability from the forward-link margin (the reader's power, cable loss and patch gain
+  with its cos^q pattern, free-space loss, the tag's sensitivity; 0 at the threshold, 1 at
+  `fade_db` above it); and a new offset per read wherever the antenna would move more
+  than λ/4 between two reads of the same tag (the unwrapping would break there); deflated
+  by the same τ.
 
 Score = (Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted CI95 =
 1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold)) / (metres driven + `time_m_per_s` ·
@@ -44,16 +48,16 @@ class InfoPlanner:
 
     def __init__(self, headings_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0),
                  speed_levels: tuple[float, ...] = (0.5, 1.0), horizon_s: float = 10.0,
-                 samples: int = 10, read_range_m: float = 4.0, beam_half_deg: float = 60.0,
+                 samples: int = 10, read_range_m: float = 4.0,
                  sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.02,
                  clearance_m: float = 0.05, time_m_per_s: float | None = None,
-                 gain_1ps: float = 2.0, commit_s: float = 0.0) -> None:
+                 gain_1ps: float = 2.0, commit_s: float = 0.0,
+                 default_tau: float = 20.0, fade_db: float = 10.0) -> None:
         self.cands = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
                               float)  # (C, 2): speed fraction, heading relative to the axis
         self.horizon_s = float(horizon_s)
         self.samples = int(samples)
         self.read_range_m = float(read_range_m)
-        self.cos_beam = float(np.cos(np.deg2rad(beam_half_deg)))
         self.sigma_rad = float(sigma_rad)
         self.cross_bonus = float(cross_bonus)
         self.keep_bonus = float(keep_bonus)
@@ -65,6 +69,9 @@ class InfoPlanner:
         #: a chosen candidate is kept this long [s] (unless it becomes blocked): greedy
         #: re-planning every step zig-zags on noisy scores
         self.commit_s = float(commit_s)
+        #: plain-to-calibrated information deflation before any tag is solved
+        self.default_tau = float(default_tau)
+        self.fade_db = float(fade_db)
         self.last_scores: np.ndarray | None = None
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
@@ -78,6 +85,14 @@ class InfoPlanner:
         self.gap_m = C0_M_S / f_hz / 4.0  # relock's unwrapping gap rule (λ/4)
         n_ports = len(rc.antenna_sequence or self.env.antenna_ids)
         self.cycle_s = n_ports * rc.antenna_dwell_s
+        # forward link: power at the tag at boresight and 1 m minus its sensitivity [dB]
+        # (circular to linear polarisation: −3 dB), and the patch's cos^q power pattern
+        lam_m = C0_M_S / f_hz
+        ant = rc.antenna
+        self.margin_1m_db = (rc.tx_power_dbm - ant.cable_loss_db + ant.gain_dbic - 3.0
+                             + rc.tag.gain_dbi - 20 * np.log10(4 * np.pi / lam_m)
+                             - rc.tag.sensitivity_dbm)
+        self.pattern_q = float(np.log(0.5) / np.log(np.cos(np.deg2rad(ant.hpbw_deg / 2))))
 
     # ------------------------------------------------------------------ information
     def _sigma2(self, tags: np.ndarray) -> np.ndarray:
@@ -107,25 +122,19 @@ class InfoPlanner:
         np.add.at(res, tag_of_grp, out)
         return res
 
-    def _current_info(self, tags: np.ndarray, guess: np.ndarray) -> np.ndarray:
-        """(n, 3, 3) information about each tag's position: the inverse of the tracker's
-        covariance where it has an ok solution, else from the collected reads at the guess
-        (a new offset wherever the antenna moved more than λ/4 between reads)."""
+    def _reads_info(self, tags: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) plain Fisher information ΣJᵀJ/σ² of the reads collected so far about
+        each tag's position at `guess` (n, 3), one offset per unwrapping segment (a new one
+        wherever the antenna moved more than λ/4 between two reads)."""
         tr = self.env.tracker
         b = tr.buf
         n = tags.size
-        info = np.tile(np.eye(3) / tr.prior_std_m**2, (n, 1, 1))
-        solved = np.all(np.isfinite(tr.pos_m[tags]), axis=1)
-        if solved.any():
-            info[solved] = np.linalg.inv(tr.cov_m2[tags[solved]])
-        raw = tags[~solved]
-        if raw.size == 0:
-            return info
+        out = np.zeros((n, 3, 3))
         local = np.full(tr.n_tags, -1)
-        local[raw] = np.arange(raw.size)
+        local[tags] = np.arange(n)
         sel = np.flatnonzero(local[b.tag[: b.n]] >= 0)
         if sel.size == 0:
-            return info
+            return out
         li = local[b.tag[sel]]
         ai = b.ant[sel]
         order = np.lexsort((b.t[sel], ai, li))
@@ -136,12 +145,35 @@ class InfoPlanner:
             (np.linalg.norm(np.diff(pos, axis=0), axis=1) > self.gap_m)
         grp = np.cumsum(brk) - 1
         tag_of_grp = li[brk]
-        d = guess[~solved][li] - pos
+        d = guess[li] - pos
         r = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
         J = self.k_rad_m * d / r
-        I_raw = self._schur(J, grp, tag_of_grp, raw.size, np.ones(sel.size))
-        info[~solved] += I_raw / self._sigma2(raw)[:, None, None]
-        return info
+        I_raw = self._schur(J, grp, tag_of_grp, n, np.ones(sel.size))
+        return I_raw / self._sigma2(tags)[:, None, None]
+
+    def _current_info(self, tags: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float]:
+        """(n, 3, 3) information about each tag's position now, and the deflation τ ≥ 1 of
+        plain information: the inverse of the tracker's (calibrated) covariance where the tag
+        has an ok solution; else the prior plus the plain information of its reads / τ.
+        τ = median over the solved tags of tr(plain) / tr(calibrated) information — how many
+        correlated reads the calibrated CI counts as one (`default_tau` before any solve)."""
+        tr = self.env.tracker
+        n = tags.size
+        info = np.tile(np.eye(3) / tr.prior_std_m**2, (n, 1, 1))
+        plain = self._reads_info(tags, guess)
+        solved = np.all(np.isfinite(tr.pos_m[tags]), axis=1)
+        tau = self.default_tau
+        if solved.any():
+            cal = np.linalg.inv(tr.cov_m2[tags[solved]])
+            info[solved] = cal
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ratio = np.trace(plain[solved], axis1=1, axis2=2) / \
+                    np.trace(cal, axis1=1, axis2=2)
+            ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+            if ratio.size:
+                tau = float(np.clip(np.median(ratio), 1.0, 1e4))
+        info[~solved] += plain[~solved] / tau
+        return info, tau
 
     def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,
                         rate_hz: float, sigma2: np.ndarray) -> np.ndarray:
@@ -154,23 +186,27 @@ class InfoPlanner:
         bore = TT[..., :3, 2]
         M, A = a.shape[:2]
         dt = self.horizon_s / M
-        # antenna travel between two reads of a tag beyond λ/4 breaks the unwrapping: then
-        # every read interval carries its own offset
-        interval_s = max(self.cycle_s, 1.0 / max(rate_hz, 1e-6))
-        step = np.linalg.norm(np.diff(np.concatenate([a[:1], a]), axis=0), axis=2)  # (M, A)
-        broken = step / dt * interval_s > self.gap_m  # (M, A)
-        # a read past a break is its own segment (no position information); the linked
-        # reads between two breaks share one offset
-        seg = np.cumsum(broken, axis=0)
         d = guess[:, None, None, :] - a[None]  # (n, M, A, 3)
         r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
         cosb = np.einsum("nmai,mai->nma", d, bore) / r
-        vis = (r <= self.read_range_m) & (cosb >= self.cos_beam)
-        w = vis * ~broken[None] * (rate_hz * dt)  # expected reads per (tag, sample, antenna)
+        # read probability from the forward-link margin: 0 at the tag's sensitivity, 1 at
+        # `fade_db` above it (multipath fades eat the rest)
+        margin = self.margin_1m_db - 20 * np.log10(r) + \
+            10 * self.pattern_q * np.log10(np.maximum(cosb, 1e-3))
+        p_read = np.clip(margin / self.fade_db, 0.0, 1.0) * (cosb > 0) * (r <= self.read_range_m)
+        rate = rate_hz * p_read  # (n, M, A) reads per second
+        # antenna travel between two reads of a tag beyond λ/4 breaks the unwrapping: a read
+        # past a break is its own segment (no position information); the linked reads
+        # between two breaks share one offset
+        interval_s = np.maximum(self.cycle_s, 1.0 / np.maximum(rate, 1e-6))
+        step = np.linalg.norm(np.diff(np.concatenate([a[:1], a]), axis=0), axis=2)  # (M, A)
+        broken = step[None] / dt * interval_s > self.gap_m  # (n, M, A)
+        seg = np.cumsum(broken, axis=1)
+        w = rate * ~broken * dt  # expected reads per (tag, sample, antenna)
         n = tags.size
         S = int(seg.max()) + 1
         J = (self.k_rad_m * d / r[..., None]).reshape(-1, 3)
-        grp = (np.arange(n)[:, None, None] * A + np.arange(A)[None, None, :]) * S + seg[None]
+        grp = (np.arange(n)[:, None, None] * A + np.arange(A)[None, None, :]) * S + seg
         tag_of_grp = np.repeat(np.arange(n), A * S)
         I = self._schur(J, grp.reshape(-1), tag_of_grp, n, w.reshape(-1).astype(float))
         return I / sigma2[:, None, None]
@@ -224,7 +260,7 @@ class InfoPlanner:
                 cfg.max_speed_mps * self.horizon_s
             todo, g = todo[near], g[near]
         if todo.size:
-            I0 = self._current_info(todo, g)
+            I0, tau = self._current_info(todo, g)
             u0 = self._uncertainty(I0, tr)
             s2 = self._sigma2(todo)
             heard_n = max(int(tr.heard.sum()), 1)
@@ -236,7 +272,7 @@ class InfoPlanner:
             for c in range(C):
                 if not feasible[c]:
                     continue
-                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2)
+                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2) / tau
                 u1 = self._uncertainty(I1, tr)
                 cov = np.linalg.inv(I1)
                 ci = 1.959963984540054 * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2),
@@ -246,7 +282,8 @@ class InfoPlanner:
                 metres = cfg.max_speed_mps * self.cands[c, 0] * self.horizon_s
                 scores[c] = gain / (metres + t_w * self.horizon_s)
         if self._prev >= 0:
-            scores[self._prev] += self.keep_bonus * max(abs(scores).max(), 1e-9)
+            # hysteresis: switch only for a clear gain (noisy scores otherwise zig-zag)
+            scores[self._prev] *= 1.0 + self.keep_bonus
         self.last_scores = scores
         if not feasible.any():
             # boxed in: turn in place (the circular footprint cannot hit anything) towards
