@@ -46,8 +46,11 @@ def relock_steps_per_s(env_id: str, n: int, **options) -> tuple[float, float, in
     from sim.envs.relock_env import RelockEnv
 
     env = RelockEnv(**{**ENV_SPECS[env_id], **options})
-    env.reset(seed=0)
     action = np.array([1.0, 0.2], np.float32)
+    env.reset(seed=1)  # warm-up (lazy imports, first solves), not timed
+    for _ in range(15):
+        env.step(action)
+    env.reset(seed=0)
     episodes = 1
     sim_s = 0.0
     t0 = time.perf_counter()

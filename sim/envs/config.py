@@ -77,11 +77,16 @@ class EnvConfig(_Model):
     #: fast fidelity radio: line of sight only and a coarser visibility refresh [m].
     fast_reflections: bool = False
     fast_visibility_step_m: Annotated[float, Field(ge=0, le=1)] = 0.2
+    #: fast fidelity: the reader re-evaluates which tags are powered at most this often [s]
+    #: (and at every antenna switch); the scenario's is 0.1 s. At the env's speeds the
+    #: antennas move < 1 cm in 0.25 s, well inside the 5 cm power refresh step.
+    fast_visibility_update_s: Annotated[float, Field(gt=0, le=5)] = 0.25
     #: keep only the scenario's racks whose centre x lies in [crop_x_m[0], crop_x_m[1]] and
     #: y in crop_y_m (None: keep all) — a smaller, faster slice of a large warehouse.
     crop_x_m: tuple[float, float] | None = None
     crop_y_m: tuple[float, float] | None = None
     #: full fidelity: lidar scans per second fed to the lidar odometry (KISS-ICP).
-    slam_scan_rate_hz: Annotated[float, Field(gt=0, le=20)] = 2.0
+    #: (1 Hz: the robot moves ≤ 3 cm between scans at the envs' speeds)
+    slam_scan_rate_hz: Annotated[float, Field(gt=0, le=20)] = 1.0
     #: planar pose sampling of the motion within a step [Hz].
     track_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0

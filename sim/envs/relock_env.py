@@ -143,7 +143,8 @@ class RelockEnv(gym.Env):
         if cfg.fidelity == "fast":
             rc = rc.model_copy(update={"channel": rc.channel.model_copy(update={
                 "reflections": cfg.fast_reflections,
-                "visibility_step_m": cfg.fast_visibility_step_m})})
+                "visibility_step_m": cfg.fast_visibility_step_m,
+                "visibility_update_s": cfg.fast_visibility_update_s})})
         self.reader_cfg = rc
         self._obs_lidar_cfg = sc.robot.lidar.model_copy(update={
             "beams": cfg.lidar_beams, "channels": 1, "fov_h_deg": 360.0,
@@ -311,13 +312,10 @@ class RelockEnv(gym.Env):
         d.ctrl[w.wheel_actuator_ids[0]] = wl
         d.ctrl[w.wheel_actuator_ids[1]] = wr
         ts, gt, est = [], [], []
-        collided = False
         for k in range(1, n_ctrl + 1):
             mujoco.mj_step(m, d, nstep=n_sub)
             t = t0 + k * dt_ctrl
             p = np.array(w.base_planar())
-            if self.footprint.hits(p[None, :2])[0]:
-                collided = True
             self.distance_m += float(np.hypot(*(p[:2] - self._pose[:2])))
             self._pose = p
             odo = self._odo.update(t, w.wheel_angles_rad())
@@ -328,7 +326,9 @@ class RelockEnv(gym.Env):
             ts.append(t)
             gt.append(p)
             est.append(e)
-        self._gt.append(np.array(ts), np.array(gt))
+        gt_a = np.array(gt)
+        collided = bool(self.footprint.hits(gt_a[:, :2]).any())  # one batched test
+        self._gt.append(np.array(ts), gt_a)
         self._est.append(np.array(ts), np.array(est))
         if collided:
             d.ctrl[w.wheel_actuator_ids] = 0.0

@@ -100,6 +100,9 @@ class ReliabilityTracker:
         if ci_method not in ("calibrated", "paper"):
             raise TrackerError(f"ci_method={ci_method!r}; allowed: calibrated, paper")
         self.ci_method = ci_method
+        if ci_method == "calibrated":
+            # import once here (it pulls scipy.stats, ~1-3 s), not in the first step
+            from relock import calibration  # noqa: F401
         self.floor_z_m = None if floor_z_m is None else float(floor_z_m)
         self.tag_ids = np.asarray(tag_ids).astype(str)
         self.antenna_ids = np.asarray(antenna_ids).astype(str)
