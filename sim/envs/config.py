@@ -47,6 +47,8 @@ class EnvConfig(_Model):
     #: CI of the reliability verdict: "calibrated" (honest under correlated residuals, the
     #: testbed's "ours") or the paper's plain σ²(JᵀJ)⁻¹ ("paper", over-confident).
     ci_method: Literal["calibrated", "paper"] = "calibrated"
+    #: a tag is reliable only once its reads' antenna positions span this much horizontally [m]
+    min_aperture_m: NonNeg = 0.3
     min_reads: Annotated[int, Field(ge=8)] = 12
     #: the estimator re-solves (batched) at most once per this much simulated time [s], and
     #: at the episode's last step; between solves the reward's reliability terms wait.

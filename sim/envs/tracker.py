@@ -15,7 +15,10 @@ tags with reads since the last update, all of them in one batch:
   only places a tag (plain CI, cheap); with the calibrated CI the tag is then solved warm
   from there in the same update, batched with the others, and that solve's CI decides.
 
-Reliability rule: status ok and all three CI95 half-widths ≤ `ci_threshold_m`. The CI is
+Reliability rule: status ok, all three CI95 half-widths ≤ `ci_threshold_m`, and the reads'
+antenna positions spanning at least `min_aperture_m` horizontally (a robot standing or turning
+in place has only its antennas' vertical line as aperture: the circle about that line is
+unresolved, and both CIs can miss it). The CI is
 `ci_method="calibrated"` by default: `relock.calibration.calibrated_covariance` (an
 effective-sample-size sandwich that accounts for residuals correlated along the path, plus
 antenna-pose and path-shape error terms and plausibility checks), the CI of the testbed's
@@ -94,12 +97,14 @@ class ReliabilityTracker:
                  min_reads: int = 12, prior_std_m: float = 2.0, freeze_reliable: bool = True,
                  resolve_growth: float = 0.15, cold_growth: float = 0.5, cold_every: int = 3,
                  refresh_factor: float = 2.0, max_iter: int = 20,
-                 ci_method: str = "calibrated", floor_z_m: float | None = 0.0):
+                 ci_method: str = "calibrated", floor_z_m: float | None = 0.0,
+                 min_aperture_m: float = 0.0):
         if not ci_threshold_m > 0:
             raise TrackerError(f"ci_threshold_m={ci_threshold_m}; allowed: > 0 m")
         if ci_method not in ("calibrated", "paper"):
             raise TrackerError(f"ci_method={ci_method!r}; allowed: calibrated, paper")
         self.ci_method = ci_method
+        self.min_aperture_m = float(min_aperture_m)
         if ci_method == "calibrated":
             # import once here (it pulls scipy.stats, ~1-3 s), not in the first step
             from relock import calibration  # noqa: F401
@@ -136,6 +141,8 @@ class ReliabilityTracker:
         self.solves = 0  # tags solved (cumulative), a cost counter
         self.mean_pos_m = np.zeros((T, 3))  # mean antenna position of the tag's reads
         self.mean_bore = np.zeros((T, 3))
+        self.xy_lo_m = np.full((T, 2), np.inf)  # bounding box of the reads' antenna xy
+        self.xy_hi_m = np.full((T, 2), -np.inf)
 
     @property
     def n_tags(self) -> int:
@@ -175,6 +182,9 @@ class ReliabilityTracker:
             sb = np.bincount(ti, bore[:, j], self.n_tags)
             self.mean_pos_m[upd, j] = (self.mean_pos_m[upd, j] * n_old[upd] + sp[upd]) / n_new[upd]
             self.mean_bore[upd, j] = (self.mean_bore[upd, j] * n_old[upd] + sb[upd]) / n_new[upd]
+        for j in range(2):
+            np.minimum.at(self.xy_lo_m[:, j], ti, pos[:, j])
+            np.maximum.at(self.xy_hi_m[:, j], ti, pos[:, j])
         self.n_reads += cnt
         self._dirty |= upd
 
@@ -267,7 +277,10 @@ class ReliabilityTracker:
         c = np.where(finite[:, None, None], cov, prior)
         # never more uncertain than the prior (keeps the log-det term bounded)
         self.cov_m2[tags] = c
-        self.reliable[tags] = good & np.all(ci <= self.ci_threshold_m, axis=1)
+        # a vertical-only aperture (robot standing or turning in place) leaves the circle
+        # about the antennas' vertical line unresolved, whatever a local CI says
+        wide = self.aperture_m()[tags] >= self.min_aperture_m
+        self.reliable[tags] = good & wide & np.all(ci <= self.ci_threshold_m, axis=1)
 
     def _solve_cold(self, tags: np.ndarray) -> None:
         import relock
@@ -367,6 +380,12 @@ class ReliabilityTracker:
         return ci, C
 
     # ------------------------------------------------------------------ summaries
+    def aperture_m(self) -> np.ndarray:
+        """(T,) horizontal extent [m] of the antenna positions of each tag's reads (the
+        diagonal of their xy bounding box; 0 when unheard)."""
+        d = np.where(self.heard[:, None], self.xy_hi_m - self.xy_lo_m, 0.0)
+        return np.hypot(d[:, 0], d[:, 1])
+
     def logdet_terms(self, floor_std_m: float) -> np.ndarray:
         """(T,) per-tag uncertainty in [0, 1]: log det of the covariance between the floor
         (floor_std_m² I, 0) and the prior (prior_std_m² I, 1); a reliable tag counts 0."""

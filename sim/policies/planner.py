@@ -13,10 +13,11 @@ unreliable it computes
   of each unwrapping segment; τ, measured on the solved tags, is how many correlated reads
   the calibrated CI counts as one), and
 - the *expected* information ΔI of the reads the candidate would produce: predicted antenna
-  poses along it; reads at the rate observed so far per (tag, antenna) times a read
-  probability from the forward-link margin (the reader's power, cable loss and patch gain
-  with its cos^q pattern, free-space loss, the tag's sensitivity; 0 at the threshold, 1 at
-  `fade_db` above it); and a new offset per read wherever the antenna would move more
+  poses along it; the reader's observed throughput shared (slotted Aloha) among the tags
+  each antenna would power, each with a read probability from the forward-link margin
+  (the reader's power, cable loss and patch gain with its cos^q pattern, free-space loss,
+  the tag's sensitivity; 0 at the threshold, 1 at `fade_db` above it); and a new offset
+  per read wherever the antenna would move more
   than λ/4 between two reads of the same tag (the unwrapping would break there); deflated
   by the same τ.
 
@@ -175,10 +176,29 @@ class InfoPlanner:
         info[~solved] += plain[~solved] / tau
         return info, tau
 
+    def _p_read(self, pos_m: np.ndarray, a: np.ndarray, bore: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Read probability (n, M, A) of tags at pos_m (n, 3) from antennas at a (M, A, 3)
+        with boresights bore (M, A, 3), and the tag-to-antenna vectors (n, M, A, 3): from
+        the forward-link margin, 0 at the tag's sensitivity, 1 at `fade_db` above it."""
+        d = pos_m[:, None, None, :] - a[None]
+        r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
+        cosb = np.einsum("nmai,mai->nma", d, bore) / r
+        margin = self.margin_1m_db - 20 * np.log10(r) + \
+            10 * self.pattern_q * np.log10(np.maximum(cosb, 1e-3))
+        p = np.clip(margin / self.fade_db, 0.0, 1.0) * (cosb > 0) * (r <= self.read_range_m)
+        return p, d
+
     def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,
-                        rate_hz: float, sigma2: np.ndarray) -> np.ndarray:
+                        rate_hz: float, sigma2: np.ndarray,
+                        crowd_m: np.ndarray | None = None) -> np.ndarray:
         """(n, 3, 3) expected information of the reads along planar poses (M, 3) sampled
-        over the horizon; rate_hz: reads per second of one (tag, antenna) pair in view."""
+        over the horizon.
+
+        Without `crowd_m`, rate_hz is the reads per second of one (tag, antenna) pair in
+        view. With it (the positions (N, 3) of every tag the reader may power), rate_hz is
+        the reader's total throughput [reads/s]: slotted Aloha shares it among the tags an
+        antenna powers, each antenna being active 1/A of the time."""
         env = self.env
         T = planar_se3(poses)
         TT = np.einsum("mij,ajl->mail", T, env._mounts)  # (M, A, 4, 4)
@@ -186,15 +206,13 @@ class InfoPlanner:
         bore = TT[..., :3, 2]
         M, A = a.shape[:2]
         dt = self.horizon_s / M
-        d = guess[:, None, None, :] - a[None]  # (n, M, A, 3)
+        p_read, d = self._p_read(guess, a, bore)
         r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
-        cosb = np.einsum("nmai,mai->nma", d, bore) / r
-        # read probability from the forward-link margin: 0 at the tag's sensitivity, 1 at
-        # `fade_db` above it (multipath fades eat the rest)
-        margin = self.margin_1m_db - 20 * np.log10(r) + \
-            10 * self.pattern_q * np.log10(np.maximum(cosb, 1e-3))
-        p_read = np.clip(margin / self.fade_db, 0.0, 1.0) * (cosb > 0) * (r <= self.read_range_m)
-        rate = rate_hz * p_read  # (n, M, A) reads per second
+        if crowd_m is None:
+            rate = rate_hz * p_read  # (n, M, A) reads per second
+        else:
+            n_powered = self._p_read(crowd_m, a, bore)[0].sum(axis=0)  # (M, A)
+            rate = rate_hz / A * p_read / np.maximum(n_powered, 1.0)[None]
         # antenna travel between two reads of a tag beyond λ/4 breaks the unwrapping: a read
         # past a break is its own segment (no position information); the linked reads
         # between two breaks share one offset
@@ -263,16 +281,16 @@ class InfoPlanner:
             I0, tau = self._current_info(todo, g)
             u0 = self._uncertainty(I0, tr)
             s2 = self._sigma2(todo)
-            heard_n = max(int(tr.heard.sum()), 1)
-            A = max(len(env.antenna_ids), 1)
-            rate = env.reads_total / max(env.t_s, 1e-6) / heard_n / A if env.t_s > 0 else 1.0
+            # the reader's throughput, shared among the tags each antenna powers
+            rate = env.reads_total / env.t_s if env.t_s > 0 else 50.0
+            crowd = guess[tr.heard & np.all(np.isfinite(guess), axis=1)]
             thr = tr.ci_threshold_m
             t_w = (0.5 * cfg.max_speed_mps if self.time_m_per_s is None
                    else self.time_m_per_s)
             for c in range(C):
                 if not feasible[c]:
                     continue
-                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2) / tau
+                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2, crowd) / tau
                 u1 = self._uncertainty(I1, tr)
                 cov = np.linalg.inv(I1)
                 ci = 1.959963984540054 * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2),

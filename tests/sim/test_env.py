@@ -153,3 +153,20 @@ def test_route_primitives_wrapper():
     assert [float(env.action(3)[1]) for _ in range(3)] == [0.5, -0.5, 0.5]
     with pytest.raises(ValueError, match="route primitive"):
         env.action(9)
+
+
+def test_turning_in_place_never_makes_a_tag_reliable():
+    """Turning in place sweeps the antennas round a 6 cm circle: the circle about their
+    vertical line stays unresolved, so no verdict may be given (`min_aperture_m`)."""
+    from sim.policies import run_episode
+    from sim.policies.scripted import Straight
+
+    class Spin(Straight):
+        def act(self, obs, info):
+            return np.array([-1.0, 1.0], np.float32)
+
+    env = _lab(time_budget_s=90.0)
+    res = run_episode(env, Spin(), seed=1000)
+    assert res.distance_m == 0.0 and res.n_heard > 10
+    assert np.all(env.tracker.aperture_m() < env.cfg.min_aperture_m)
+    assert res.n_reliable == 0
