@@ -278,7 +278,7 @@ class InfoPlanner:
                 cfg.max_speed_mps * self.horizon_s
             todo, g = todo[near], g[near]
         if todo.size:
-            I0, tau = self._current_info(todo, g)
+            I0, tau_corr = self._current_info(todo, g)
             u0 = self._uncertainty(I0, tr)
             s2 = self._sigma2(todo)
             # the reader's throughput, shared among the tags each antenna powers
@@ -290,7 +290,7 @@ class InfoPlanner:
             for c in range(C):
                 if not feasible[c]:
                     continue
-                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2, crowd) / tau
+                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2, crowd) / tau_corr
                 u1 = self._uncertainty(I1, tr)
                 cov = np.linalg.inv(I1)
                 ci = 1.959963984540054 * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2),
