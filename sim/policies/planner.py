@@ -17,18 +17,19 @@ unreliable it computes
   each antenna would power, each with a read probability from the forward-link margin
   (the reader's power, cable loss and patch gain with its cos^q pattern, free-space loss,
   the tag's sensitivity; 0 at the threshold, 1 at `fade_db` above it); and a new offset
-  per read wherever the antenna would move more
-  than λ/4 between two reads of the same tag (the unwrapping would break there); deflated
-  by the same τ.
+  per read wherever the antenna would move more than λ/4 between two reads of the same tag
+  (the unwrapping would break there); deflated by the same τ.
 
 Score = (Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted CI95 =
 1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold)) / (metres driven + `time_m_per_s` ·
 seconds), over collision-free candidates (footprint clearance along the path), where
 u ∈ [0, 1] is the env's per-tag log-det uncertainty. The Gauss-Newton information JᵀJ/σ²
 and the CI follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
-Tags with a Single Antenna" (eqs. 7-11). With nothing to gain (no unreliable tag in reach)
-it drives along the aisle axis at full speed, or turns towards the most open candidate
-when that is blocked; with no collision-free candidate it turns in place.
+Tags with a Single Antenna" (eqs. 7-11). A candidate replaces the current one only when it
+scores `keep_bonus` (20 %) more (greedy re-planning on noisy scores zig-zags). With nothing
+to gain (no unreliable tag in reach) it drives along the aisle axis at full speed, or turns
+towards the most open candidate when that is blocked; with no collision-free candidate it
+turns in place.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class InfoPlanner:
     def __init__(self, headings_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0),
                  speed_levels: tuple[float, ...] = (0.5, 1.0), horizon_s: float = 10.0,
                  samples: int = 10, read_range_m: float = 4.0,
-                 sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.02,
+                 sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.2,
                  clearance_m: float = 0.05, time_m_per_s: float | None = None,
                  gain_1ps: float = 2.0, commit_s: float = 0.0,
                  default_tau: float = 20.0, fade_db: float = 10.0) -> None:
