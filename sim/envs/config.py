@@ -44,7 +44,15 @@ class EnvConfig(_Model):
     max_speed_mps: Annotated[float, Field(gt=0, le=2)] = 0.1
     max_turn_rad_s: Annotated[float, Field(gt=0, le=3)] = 0.5
     ci_threshold_m: Pos = 0.5
+    #: CI of the reliability verdict: "calibrated" (honest under correlated residuals, the
+    #: testbed's "ours") or the paper's plain σ²(JᵀJ)⁻¹ ("paper", over-confident).
+    ci_method: Literal["calibrated", "paper"] = "calibrated"
+    #: a tag is reliable only once its reads' antenna positions span this much horizontally [m]
+    min_aperture_m: NonNeg = 0.3
     min_reads: Annotated[int, Field(ge=8)] = 12
+    #: the estimator re-solves (batched) at most once per this much simulated time [s], and
+    #: at the episode's last step; between solves the reward's reliability terms wait.
+    solve_period_s: Annotated[float, Field(gt=0, le=30)] = 2.0
     #: re-solve a tag only when its reads grew by this fraction since its last solve.
     resolve_growth: NonNeg = 0.15
     #: a tag without an ok solution is retried (cold, batched with the others) every
@@ -71,11 +79,16 @@ class EnvConfig(_Model):
     #: fast fidelity radio: line of sight only and a coarser visibility refresh [m].
     fast_reflections: bool = False
     fast_visibility_step_m: Annotated[float, Field(ge=0, le=1)] = 0.2
+    #: fast fidelity: the reader re-evaluates which tags are powered at most this often [s]
+    #: (and at every antenna switch); the scenario's is 0.1 s. At the env's speeds the
+    #: antennas move < 1 cm in 0.25 s, well inside the 5 cm power refresh step.
+    fast_visibility_update_s: Annotated[float, Field(gt=0, le=5)] = 0.25
     #: keep only the scenario's racks whose centre x lies in [crop_x_m[0], crop_x_m[1]] and
     #: y in crop_y_m (None: keep all) — a smaller, faster slice of a large warehouse.
     crop_x_m: tuple[float, float] | None = None
     crop_y_m: tuple[float, float] | None = None
     #: full fidelity: lidar scans per second fed to the lidar odometry (KISS-ICP).
-    slam_scan_rate_hz: Annotated[float, Field(gt=0, le=20)] = 2.0
+    #: (1 Hz: the robot moves ≤ 3 cm between scans at the envs' speeds)
+    slam_scan_rate_hz: Annotated[float, Field(gt=0, le=20)] = 1.0
     #: planar pose sampling of the motion within a step [Hz].
     track_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0

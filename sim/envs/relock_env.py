@@ -3,7 +3,13 @@
 The loop per step (one decision period of simulated time, default 1 s):
 (v, ω) command → robot motion → reader inventory along the true antenna poses → reads get
 antenna poses from the robot's *estimated* trajectory → incremental Phase ReLock
-(`sim.envs.tracker.ReliabilityTracker`) → reward from the progress in reliability.
+(`sim.envs.tracker.ReliabilityTracker`, batched every `solve_period_s`, default 2 s, and at
+the last step) → reward from the progress in reliability.
+
+Reliability is honest by default: a tag is reliable when its joint (all antennas) fit is ok
+and all three half-widths of its *calibrated* CI95 (`relock.calibration`, the testbed's
+"ours") are ≤ `ci_threshold_m`; `reliable_coverage()` and `reliable_errors_m()` check the
+verdicts against the truth.
 
 Fidelity:
 - ``fast``: ideal differential-drive kinematics (exact unicycle arcs, no physics), estimator
@@ -137,7 +143,8 @@ class RelockEnv(gym.Env):
         if cfg.fidelity == "fast":
             rc = rc.model_copy(update={"channel": rc.channel.model_copy(update={
                 "reflections": cfg.fast_reflections,
-                "visibility_step_m": cfg.fast_visibility_step_m})})
+                "visibility_step_m": cfg.fast_visibility_step_m,
+                "visibility_update_s": cfg.fast_visibility_update_s})})
         self.reader_cfg = rc
         self._obs_lidar_cfg = sc.robot.lidar.model_copy(update={
             "beams": cfg.lidar_beams, "channels": 1, "fov_h_deg": 360.0,
@@ -187,8 +194,10 @@ class RelockEnv(gym.Env):
             self.tag_ids, self.antenna_ids, ci_threshold_m=cfg.ci_threshold_m,
             min_reads=cfg.min_reads, prior_std_m=cfg.prior_std_m,
             freeze_reliable=cfg.freeze_reliable, resolve_growth=cfg.resolve_growth,
-            cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter)
+            cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter,
+            ci_method=cfg.ci_method, floor_z_m=0.0, min_aperture_m=cfg.min_aperture_m)
         self.t_s = 0.0
+        self._next_solve_s = 0.0
         self._pose = self.pose0.copy()
         self._gt = PlanarTrack(0.0, self._pose)
         self._est = PlanarTrack(0.0, self._pose)
@@ -234,7 +243,12 @@ class RelockEnv(gym.Env):
         self.t_s = t0 + dt
         raw = self.reader.advance(self.t_s, self._reader_poses)
         self._ingest(raw)
-        newly = self.tracker.update()
+        last = self.t_s >= cfg.time_budget_s - 1e-9
+        if collided or last or self.t_s >= self._next_solve_s - 1e-9:
+            newly = self.tracker.update()
+            self._next_solve_s = self.t_s + cfg.solve_period_s
+        else:
+            newly = np.zeros(0, int)
         u = float(self.tracker.logdet_terms(self._floor_std()).sum())
         rw = cfg.reward
         n_rel = int(self.tracker.reliable.sum())
@@ -298,13 +312,10 @@ class RelockEnv(gym.Env):
         d.ctrl[w.wheel_actuator_ids[0]] = wl
         d.ctrl[w.wheel_actuator_ids[1]] = wr
         ts, gt, est = [], [], []
-        collided = False
         for k in range(1, n_ctrl + 1):
             mujoco.mj_step(m, d, nstep=n_sub)
             t = t0 + k * dt_ctrl
             p = np.array(w.base_planar())
-            if self.footprint.hits(p[None, :2])[0]:
-                collided = True
             self.distance_m += float(np.hypot(*(p[:2] - self._pose[:2])))
             self._pose = p
             odo = self._odo.update(t, w.wheel_angles_rad())
@@ -315,7 +326,9 @@ class RelockEnv(gym.Env):
             ts.append(t)
             gt.append(p)
             est.append(e)
-        self._gt.append(np.array(ts), np.array(gt))
+        gt_a = np.array(gt)
+        collided = bool(self.footprint.hits(gt_a[:, :2]).any())  # one batched test
+        self._gt.append(np.array(ts), gt_a)
         self._est.append(np.array(ts), np.array(est))
         if collided:
             d.ctrl[w.wheel_actuator_ids] = 0.0
@@ -421,6 +434,13 @@ class RelockEnv(gym.Env):
                 "reads_total": self.reads_total}
 
     # ------------------------------------------------------------------ evaluation
+    def reliable_coverage(self) -> tuple[int, int]:
+        """(covered, reliable): reliable tags whose true position lies inside their CI95 box
+        on all three axes, and the number of reliable tags."""
+        tr = self.tracker
+        err = np.abs(tr.pos_m - self.truth_pos_m)[tr.reliable]
+        return int(np.all(err <= tr.ci_m[tr.reliable], axis=1).sum()), int(tr.reliable.sum())
+
     def reliable_errors_m(self) -> np.ndarray:
         """3D errors [m] of the tags currently reliable, against the world's true positions."""
         tr = self.tracker

@@ -1,26 +1,35 @@
-"""Information-driven planner: steer where the predicted reads shrink the tags' CIs the most.
+"""Information-driven planner: steer where the predicted reads shrink the tags' CIs the most
+per metre driven.
 
-At each decision the planner scores a small set of candidate manoeuvres over `horizon_s`:
-constant arcs (v, ω) and S-like wiggles (ω for the first half, −ω for the second); it
-executes the first command of the best one. For every tag still unreliable it computes
+At each decision the planner scores candidate manoeuvres over `horizon_s`: a target heading
+ψ relative to the *aisle axis* (the start heading; the antennas look to its left) and a
+speed, followed by the same heading loop as the scripted routes. For every tag still
+unreliable it computes
 
-- the *current* position information I₀ = Σ_antennas (Σ jjᵀ − (Σj)(Σj)ᵀ/n)/σ² + I_prior from
-  the reads already collected (j = ∂φ/∂p = k (p − a)/|p − a| at the tag's current position
-  guess; the Schur complement removes one unknown phase offset per antenna), and
+- the *current* position information I₀: the inverse of the tracker's (calibrated)
+  covariance where the tag has a solution, else I_prior + Σ_segments (Σ jjᵀ −
+  (Σj)(Σj)ᵀ/n)/(σ² τ) from the reads already collected (j = ∂φ/∂p = k (p − a)/|p − a| at
+  the tag's current position guess; the Schur complement removes the unknown phase offset
+  of each unwrapping segment; τ, measured on the solved tags, is how many correlated reads
+  the calibrated CI counts as one), and
 - the *expected* information ΔI of the reads the candidate would produce: predicted antenna
-  poses along the arc, tags inside the read range and the antenna beam, reads at the rate
-  observed so far, each antenna's new reads with their own offset (Schur complement again).
+  poses along it; the reader's observed throughput shared (slotted Aloha) among the tags
+  each antenna would power, each with a read probability from the forward-link margin
+  (the reader's power, cable loss and patch gain with its cos^q pattern, free-space loss,
+  the tag's sensitivity; 0 at the threshold, 1 at `fade_db` above it); and a new offset
+  per read wherever the antenna would move more than λ/4 between two reads of the same tag
+  (the unwrapping would break there); deflated by the same τ.
 
-Score = Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted
-CI95 = 1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold), over collision-free candidates
-(footprint clearance along the arc), where u ∈ [0, 1] is the env's per-tag log-det
-uncertainty (−log det I between the CI-threshold floor and the prior). Arcs that end where
-the robot has already been are discounted (the model is optimistic about lingering). The
-Gauss-Newton information JᵀJ/σ² and the CI follow
-"Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with a Single
-Antenna" (eqs. 7-11). With nothing to gain (no unreliable tag in reach) it drives straight,
-or turns towards the most open candidate when straight is blocked; with no collision-free
-candidate it turns in place.
+Score = (Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted CI95 =
+1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold)) / (metres driven + `time_m_per_s` ·
+seconds), over collision-free candidates (footprint clearance along the path), where
+u ∈ [0, 1] is the env's per-tag log-det uncertainty. The Gauss-Newton information JᵀJ/σ²
+and the CI follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
+Tags with a Single Antenna" (eqs. 7-11). A candidate replaces the current one only when it
+scores `keep_bonus` (20 %) more (greedy re-planning on noisy scores zig-zags). With nothing
+to gain (no unreliable tag in reach) it drives along the aisle axis at full speed, or turns
+towards the most open candidate when that is blocked; with no collision-free candidate it
+turns in place.
 """
 
 from __future__ import annotations
@@ -35,43 +44,57 @@ C0_M_S = 299_792_458.0
 
 
 class InfoPlanner:
-    """Greedy expected-Fisher-information planner over candidate (v, ω) arcs."""
+    """Greedy expected-Fisher-information planner over (heading, speed) candidates."""
 
     name = "planner"
 
-    def __init__(self, turn_levels: tuple[float, ...] = (-0.5, -0.25, -0.1, 0.0, 0.1, 0.25, 0.5),
-                 speed_levels: tuple[float, ...] = (1.0,), horizon_s: float = 6.0,
-                 wiggle_levels: tuple[float, ...] = (0.25, 0.5),
-                 samples: int = 8, read_range_m: float = 4.0, beam_half_deg: float = 60.0,
-                 sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.02,
-                 clearance_m: float = 0.05, revisit_m: float = 0.3,
-                 revisit_factor: float = 0.5) -> None:
-        # (v, ω first half of the horizon, ω second half): constant arcs and S-like wiggles
-        arcs = [(v, w, w) for v in speed_levels for w in turn_levels]
-        wig = [(v, s * w, -s * w) for v in speed_levels for w in wiggle_levels for s in (1, -1)]
-        self.cands = np.array(arcs + wig, float)
+    def __init__(self, headings_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0),
+                 speed_levels: tuple[float, ...] = (0.5, 1.0), horizon_s: float = 10.0,
+                 samples: int = 10, read_range_m: float = 4.0,
+                 sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.2,
+                 clearance_m: float = 0.05, time_m_per_s: float | None = None,
+                 gain_1ps: float = 2.0, commit_s: float = 0.0,
+                 default_tau: float = 20.0, fade_db: float = 10.0) -> None:
+        self.cands = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
+                              float)  # (C, 2): speed fraction, heading relative to the axis
         self.horizon_s = float(horizon_s)
         self.samples = int(samples)
         self.read_range_m = float(read_range_m)
-        self.cos_beam = float(np.cos(np.deg2rad(beam_half_deg)))
         self.sigma_rad = float(sigma_rad)
         self.cross_bonus = float(cross_bonus)
         self.keep_bonus = float(keep_bonus)
         self.clearance_m = float(clearance_m)
-        self.revisit_m = float(revisit_m)
-        self.revisit_factor = float(revisit_factor)
+        #: metres a second of time is worth in the score's denominator (None: half the
+        #: env's top speed, so half speed must gain ≥ 2/3 of full speed's information)
+        self.time_m_per_s = time_m_per_s
+        self.gain_1ps = float(gain_1ps)
+        #: a chosen candidate is kept this long [s] (unless it becomes blocked): greedy
+        #: re-planning every step zig-zags on noisy scores
+        self.commit_s = float(commit_s)
+        #: plain-to-calibrated information deflation before any tag is solved
+        self.default_tau = float(default_tau)
+        self.fade_db = float(fade_db)
         self.last_scores: np.ndarray | None = None
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
         self.env = env.unwrapped
         self._prev = -1
-        self._visited = [np.asarray(info["pose_est"], float)[:2]]
+        self._until_s = -np.inf
+        self.yaw0 = float(np.asarray(info["pose_est"], float)[2])
         rc = self.env.reader_cfg
         f_hz = float(np.mean(rc.channels_hz))
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
         self.gap_m = C0_M_S / f_hz / 4.0  # relock's unwrapping gap rule (λ/4)
         n_ports = len(rc.antenna_sequence or self.env.antenna_ids)
         self.cycle_s = n_ports * rc.antenna_dwell_s
+        # forward link: power at the tag at boresight and 1 m minus its sensitivity [dB]
+        # (circular to linear polarisation: −3 dB), and the patch's cos^q power pattern
+        lam_m = C0_M_S / f_hz
+        ant = rc.antenna
+        self.margin_1m_db = (rc.tx_power_dbm - ant.cable_loss_db + ant.gain_dbic - 3.0
+                             + rc.tag.gain_dbi - 20 * np.log10(4 * np.pi / lam_m)
+                             - rc.tag.sensitivity_dbm)
+        self.pattern_q = float(np.log(0.5) / np.log(np.cos(np.deg2rad(ant.hpbw_deg / 2))))
 
     # ------------------------------------------------------------------ information
     def _sigma2(self, tags: np.ndarray) -> np.ndarray:
@@ -101,25 +124,19 @@ class InfoPlanner:
         np.add.at(res, tag_of_grp, out)
         return res
 
-    def _current_info(self, tags: np.ndarray, guess: np.ndarray) -> np.ndarray:
-        """(n, 3, 3) information about each tag's position: the inverse of the tracker's
-        covariance where it has an ok solution, else from the collected reads at the guess
-        (a new offset wherever the antenna moved more than λ/4 between reads)."""
+    def _reads_info(self, tags: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) plain Fisher information ΣJᵀJ/σ² of the reads collected so far about
+        each tag's position at `guess` (n, 3), one offset per unwrapping segment (a new one
+        wherever the antenna moved more than λ/4 between two reads)."""
         tr = self.env.tracker
         b = tr.buf
         n = tags.size
-        info = np.tile(np.eye(3) / tr.prior_std_m**2, (n, 1, 1))
-        solved = np.all(np.isfinite(tr.pos_m[tags]), axis=1)
-        if solved.any():
-            info[solved] = np.linalg.inv(tr.cov_m2[tags[solved]])
-        raw = tags[~solved]
-        if raw.size == 0:
-            return info
+        out = np.zeros((n, 3, 3))
         local = np.full(tr.n_tags, -1)
-        local[raw] = np.arange(raw.size)
+        local[tags] = np.arange(n)
         sel = np.flatnonzero(local[b.tag[: b.n]] >= 0)
         if sel.size == 0:
-            return info
+            return out
         li = local[b.tag[sel]]
         ai = b.ant[sel]
         order = np.lexsort((b.t[sel], ai, li))
@@ -130,16 +147,59 @@ class InfoPlanner:
             (np.linalg.norm(np.diff(pos, axis=0), axis=1) > self.gap_m)
         grp = np.cumsum(brk) - 1
         tag_of_grp = li[brk]
-        d = guess[~solved][li] - pos
+        d = guess[li] - pos
         r = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
         J = self.k_rad_m * d / r
-        I_raw = self._schur(J, grp, tag_of_grp, raw.size, np.ones(sel.size))
-        info[~solved] += I_raw / self._sigma2(raw)[:, None, None]
-        return info
+        I_raw = self._schur(J, grp, tag_of_grp, n, np.ones(sel.size))
+        return I_raw / self._sigma2(tags)[:, None, None]
+
+    def _current_info(self, tags: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float]:
+        """(n, 3, 3) information about each tag's position now, and the deflation τ ≥ 1 of
+        plain information: the inverse of the tracker's (calibrated) covariance where the tag
+        has an ok solution; else the prior plus the plain information of its reads / τ.
+        τ = median over the solved tags of tr(plain) / tr(calibrated) information — how many
+        correlated reads the calibrated CI counts as one (`default_tau` before any solve)."""
+        tr = self.env.tracker
+        n = tags.size
+        info = np.tile(np.eye(3) / tr.prior_std_m**2, (n, 1, 1))
+        plain = self._reads_info(tags, guess)
+        solved = np.all(np.isfinite(tr.pos_m[tags]), axis=1)
+        tau = self.default_tau
+        if solved.any():
+            cal = np.linalg.inv(tr.cov_m2[tags[solved]])
+            info[solved] = cal
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ratio = np.trace(plain[solved], axis1=1, axis2=2) / \
+                    np.trace(cal, axis1=1, axis2=2)
+            ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
+            if ratio.size:
+                tau = float(np.clip(np.median(ratio), 1.0, 1e4))
+        info[~solved] += plain[~solved] / tau
+        return info, tau
+
+    def _p_read(self, pos_m: np.ndarray, a: np.ndarray, bore: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """Read probability (n, M, A) of tags at pos_m (n, 3) from antennas at a (M, A, 3)
+        with boresights bore (M, A, 3), and the tag-to-antenna vectors (n, M, A, 3): from
+        the forward-link margin, 0 at the tag's sensitivity, 1 at `fade_db` above it."""
+        d = pos_m[:, None, None, :] - a[None]
+        r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
+        cosb = np.einsum("nmai,mai->nma", d, bore) / r
+        margin = self.margin_1m_db - 20 * np.log10(r) + \
+            10 * self.pattern_q * np.log10(np.maximum(cosb, 1e-3))
+        p = np.clip(margin / self.fade_db, 0.0, 1.0) * (cosb > 0) * (r <= self.read_range_m)
+        return p, d
 
     def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,
-                        rate_hz: float, sigma2: np.ndarray) -> np.ndarray:
-        """(n, 3, 3) expected information of the reads along planar poses (M, 3)."""
+                        rate_hz: float, sigma2: np.ndarray,
+                        crowd_m: np.ndarray | None = None) -> np.ndarray:
+        """(n, 3, 3) expected information of the reads along planar poses (M, 3) sampled
+        over the horizon.
+
+        Without `crowd_m`, rate_hz is the reads per second of one (tag, antenna) pair in
+        view. With it (the positions (N, 3) of every tag the reader may power), rate_hz is
+        the reader's total throughput [reads/s]: slotted Aloha shares it among the tags an
+        antenna powers, each antenna being active 1/A of the time."""
         env = self.env
         T = planar_se3(poses)
         TT = np.einsum("mij,ajl->mail", T, env._mounts)  # (M, A, 4, 4)
@@ -147,23 +207,46 @@ class InfoPlanner:
         bore = TT[..., :3, 2]
         M, A = a.shape[:2]
         dt = self.horizon_s / M
-        # antenna travel per multiplexing cycle beyond λ/4 breaks the unwrapping: then
-        # every cycle's reads carry their own offset
-        step = np.linalg.norm(np.diff(np.concatenate([a[:1], a]), axis=0), axis=2)  # (M, A)
-        broken = step / dt * self.cycle_s > self.gap_m
-        seg = np.where(broken, (np.arange(M)[:, None] * dt // self.cycle_s).astype(int) + 1, 0)
-        d = guess[:, None, None, :] - a[None]  # (n, M, A, 3)
+        p_read, d = self._p_read(guess, a, bore)
         r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
-        cosb = np.einsum("nmai,mai->nma", d, bore) / r
-        vis = (r <= self.read_range_m) & (cosb >= self.cos_beam)
-        w = vis * (rate_hz * dt / A)  # expected reads per (tag, sample, antenna)
+        if crowd_m is None:
+            rate = rate_hz * p_read  # (n, M, A) reads per second
+        else:
+            n_powered = self._p_read(crowd_m, a, bore)[0].sum(axis=0)  # (M, A)
+            rate = rate_hz / A * p_read / np.maximum(n_powered, 1.0)[None]
+        # antenna travel between two reads of a tag beyond λ/4 breaks the unwrapping: a read
+        # past a break is its own segment (no position information); the linked reads
+        # between two breaks share one offset
+        interval_s = np.maximum(self.cycle_s, 1.0 / np.maximum(rate, 1e-6))
+        step = np.linalg.norm(np.diff(np.concatenate([a[:1], a]), axis=0), axis=2)  # (M, A)
+        broken = step[None] / dt * interval_s > self.gap_m  # (n, M, A)
+        seg = np.cumsum(broken, axis=1)
+        w = rate * ~broken * dt  # expected reads per (tag, sample, antenna)
         n = tags.size
         S = int(seg.max()) + 1
         J = (self.k_rad_m * d / r[..., None]).reshape(-1, 3)
-        grp = (np.arange(n)[:, None, None] * A + np.arange(A)[None, None, :]) * S + seg[None]
+        grp = (np.arange(n)[:, None, None] * A + np.arange(A)[None, None, :]) * S + seg
         tag_of_grp = np.repeat(np.arange(n), A * S)
         I = self._schur(J, grp.reshape(-1), tag_of_grp, n, w.reshape(-1).astype(float))
         return I / sigma2[:, None, None]
+
+    def _path(self, pose: np.ndarray, v_mps: float, psi_rad: float, tau: np.ndarray
+              ) -> np.ndarray:
+        """(M, 3) poses at times tau (M,) of the heading loop towards yaw0 + psi at v."""
+        cfg = self.env.cfg
+        out = np.zeros((tau.size, 3))
+        p = np.asarray(pose, float)
+        t_prev = 0.0
+        sub = 4
+        for i, t in enumerate(tau):
+            h = (t - t_prev) / sub
+            for _ in range(sub):
+                err = _wrap(self.yaw0 + psi_rad - p[2])
+                om = float(np.clip(self.gain_1ps * err, -cfg.max_turn_rad_s, cfg.max_turn_rad_s))
+                p = arc(p, v_mps, om, np.array([h]))[0]
+            out[i] = p
+            t_prev = t
+        return out
 
     @staticmethod
     def _uncertainty(info: np.ndarray, tr: Any) -> np.ndarray:
@@ -181,16 +264,12 @@ class InfoPlanner:
         pose = np.asarray(info["pose_est"], float)
         tau = np.linspace(self.horizon_s / self.samples, self.horizon_s, self.samples)
         C = self.cands.shape[0]
-        half = tau <= self.horizon_s / 2 + 1e-9
-        paths = np.zeros((C, tau.size, 3))
-        for c, (v, w1, w2) in enumerate(self.cands):
-            vv = cfg.max_speed_mps * v
-            first = arc(pose, vv, cfg.max_turn_rad_s * w1, tau)
-            mid = arc(pose, vv, cfg.max_turn_rad_s * w1, np.array([self.horizon_s / 2]))[0]
-            second = arc(mid, vv, cfg.max_turn_rad_s * w2, tau - self.horizon_s / 2)
-            paths[c] = np.where(half[:, None], first, second)  # (M, 3)
+        paths = np.stack([self._path(pose, cfg.max_speed_mps * v, psi, tau)
+                          for v, psi in self.cands])  # (C, M, 3)
         clear = env.footprint.clearance_m(paths[:, :, :2].reshape(-1, 2)).reshape(C, -1)
         feasible = clear.min(axis=1) >= self.clearance_m
+        if self._prev >= 0 and env.t_s < self._until_s - 1e-9 and feasible[self._prev]:
+            return self._command(self._prev, pose)
         guess = tr.guess_pos_m()
         todo = np.flatnonzero(tr.heard & ~tr.reliable & np.all(np.isfinite(guess), axis=1))
         scores = np.zeros(C)
@@ -200,46 +279,56 @@ class InfoPlanner:
                 cfg.max_speed_mps * self.horizon_s
             todo, g = todo[near], g[near]
         if todo.size:
-            I0 = self._current_info(todo, g)
+            I0, tau_corr = self._current_info(todo, g)
             u0 = self._uncertainty(I0, tr)
             s2 = self._sigma2(todo)
-            heard_n = max(int(tr.heard.sum()), 1)
-            rate = env.reads_total / max(env.t_s, 1e-6) / heard_n if env.t_s > 0 else 3.0
+            # the reader's throughput, shared among the tags each antenna powers
+            rate = env.reads_total / env.t_s if env.t_s > 0 else 50.0
+            crowd = guess[tr.heard & np.all(np.isfinite(guess), axis=1)]
             thr = tr.ci_threshold_m
+            t_w = (0.5 * cfg.max_speed_mps if self.time_m_per_s is None
+                   else self.time_m_per_s)
             for c in range(C):
                 if not feasible[c]:
                     continue
-                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2)
+                I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2, crowd) / tau_corr
                 u1 = self._uncertainty(I1, tr)
                 cov = np.linalg.inv(I1)
                 ci = 1.959963984540054 * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2),
                                                          0, None))
                 cross = np.all(ci <= thr, axis=1)
-                scores[c] = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
-        # the model is optimistic about lingering: discount arcs ending where it has been
-        vis_xy = np.asarray(self._visited[:-3]) if len(self._visited) > 3 else np.zeros((0, 2))
-        if vis_xy.size:
-            end = paths[:, -1, :2]
-            dmin = np.min(np.linalg.norm(end[:, None] - vis_xy[None], axis=2), axis=1)
-            scores = np.where(dmin < self.revisit_m, scores * self.revisit_factor, scores)
-        self._visited.append(pose[:2].copy())
+                gain = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
+                metres = cfg.max_speed_mps * self.cands[c, 0] * self.horizon_s
+                scores[c] = gain / (metres + t_w * self.horizon_s)
         if self._prev >= 0:
-            scores[self._prev] += self.keep_bonus * max(abs(scores).max(), 1.0)
+            # hysteresis: switch only for a clear gain (noisy scores otherwise zig-zag)
+            scores[self._prev] *= 1.0 + self.keep_bonus
+        self.last_scores = scores
         if not feasible.any():
             # boxed in: turn in place (the circular footprint cannot hit anything) towards
-            # the side whose arcs end most open
+            # the side whose paths end most open
             self._prev = -1
             side = np.sign(self.cands[int(np.argmax(clear[:, -1])), 1]) or 1.0
             return np.array([-1.0, side], np.float32)
-        if not np.any(scores[feasible] > 1e-9):
-            # nothing to learn in reach: straight ahead if free, else the most open arc
-            straight = int(np.argmin(np.abs(self.cands[:, 1]) + np.abs(self.cands[:, 2])
-                                     - self.cands[:, 0]))
-            best = straight if feasible[straight] else int(np.argmax(clear.min(axis=1)))
+        if not np.any(scores[feasible] > 1e-12):
+            # nothing to learn in reach: along the axis at full speed if free, else the most
+            # open candidate
+            ahead = int(np.argmin(np.abs(self.cands[:, 1]) - self.cands[:, 0]))
+            best = ahead if feasible[ahead] else int(np.argmax(clear.min(axis=1)))
         else:
-            masked = np.where(feasible, scores, -np.inf)
-            best = int(np.argmax(masked))
+            best = int(np.argmax(np.where(feasible, scores, -np.inf)))
         self._prev = best
-        self.last_scores = scores
-        v, w, _ = self.cands[best]
-        return np.array([2.0 * v - 1.0, w], np.float32)
+        self._until_s = env.t_s + self.commit_s
+        return self._command(best, pose)
+
+    def _command(self, c: int, pose: np.ndarray) -> np.ndarray:
+        """The normalised action of candidate c from the estimated pose (3,)."""
+        cfg = self.env.cfg
+        v, psi = self.cands[c]
+        err = _wrap(self.yaw0 + psi - pose[2])
+        om = float(np.clip(self.gain_1ps * err / cfg.max_turn_rad_s, -1.0, 1.0))
+        return np.array([2.0 * v - 1.0, om], np.float32)
+
+
+def _wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
