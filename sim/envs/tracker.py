@@ -19,7 +19,7 @@ Reliability rule: status ok, all three CI95 half-widths ≤ `ci_threshold_m`, an
 antenna positions spanning at least `min_aperture_m` horizontally (a robot standing or turning
 in place has only its antennas' vertical line as aperture: the circle about that line is
 unresolved, and both CIs can miss it). The CI is
-`ci_method="calibrated"` by default: `relock.calibration.calibrated_covariance` (an
+`ci_method="calibrated"` by default: `relock.core.calibrated_ci_cov` (an
 effective-sample-size sandwich that accounts for residuals correlated along the path, plus
 antenna-pose and path-shape error terms and plausibility checks), the CI of the testbed's
 "ours" method. `ci_method="paper"` is the plain σ²(JᵀJ)⁻¹ of "Trajectory Planning of a Moving
@@ -364,20 +364,12 @@ class ReliabilityTracker:
 
     def _calibrated(self, out) -> tuple[np.ndarray, np.ndarray]:
         """(G, 3) CI95 half-widths and (G, 3, 3) position covariances of a solve, from
-        `relock.calibration.calibrated_covariance` (the calibrated CI of `relock.locate`)."""
-        from relock import calibration, core
+        `relock.core.calibrated_ci_cov` (the calibrated CI of `relock.locate`, with its
+        one-height mirror rule)."""
+        from relock import core
 
-        jac, resid, mask, sigma2, apos = core.padded_jacobian(out)
-        bore = core.padded_boresight(out)
-        C = np.asarray(calibration.calibrated_covariance(
-            jac, resid, mask, sigma2, antenna_pos_m=apos, tag_pos_m=out.lm.p, boresight=bore,
-            floor_z_m=self.floor_z_m), float)[:, :3, :3]
-        var = np.diagonal(C, axis1=1, axis2=2)
-        with np.errstate(invalid="ignore"):
-            ci = Z95 * np.sqrt(var)
-        bad = out.cov.singular | ~np.isfinite(out.cov.sigma2)
-        ci = np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci)
-        return ci, C
+        return core.calibrated_ci_cov(out, self.floor_z_m,
+                                      self.locate_cfg.beam_half_angle_deg)
 
     # ------------------------------------------------------------------ summaries
     def aperture_m(self) -> np.ndarray:
