@@ -29,7 +29,7 @@ class SolverConfig:
     """Solver parameters (defaults in code)."""
 
     max_iter: int = 60
-    xtol_m: float = 1e-6           # converged when the accepted step is below this [m]
+    xtol_m: float = 1e-5           # converged when the accepted step is below this [m]
     ftol: float = 1e-10            # ... or the relative cost decrease is below this
     mu0: float = 1e-3              # initial Marquardt damping
     max_step_m: float = 0.5        # longest position step per iteration [m]
