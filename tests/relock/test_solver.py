@@ -145,7 +145,7 @@ def test_batched_agrees_with_scipy_least_squares(s_aperture):
     for i in range(T):
         x = _scipy_fit(pos, k, y[i], seg1, p0[i])
         assert np.abs(x[:3] - res.p[i]).max() < 1e-3
-        assert np.abs(x[:3] - res.p[i]).max() < 1e-6        # in fact the same minimum
+        assert np.abs(x[:3] - res.p[i]).max() < 2e-5        # in fact the same minimum (xtol 10 um)
     cov = covariance(pseg, seg, np.tile(pos, (T, 1)), np.tile(k, T), y.ravel(), res)
     assert (cov.dof == 200 - 5).all() and not cov.singular.any()
 
