@@ -117,6 +117,7 @@ def auto_parallel(scenario: Any) -> bool:
 def _warm_worker() -> None:
     """Import what SLAM needs while the main process drives the robot."""
     import kiss_icp.kiss_icp  # noqa: F401
+    import open3d  # noqa: F401  (the 3D map)
 
     import slam.pipeline  # noqa: F401
 

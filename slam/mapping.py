@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from slam._atomic import atomic_file
+from slam._atomic import atomic_file, atomic_path
 
 __all__ = [
     "CloudConfig",
@@ -276,37 +276,26 @@ def read_map(yaml_path: str | os.PathLike[str]) -> OccupancyGrid:
 
 
 def build_cloud(points_world: np.ndarray, cfg: CloudConfig | None = None) -> np.ndarray:
-    """Voxel-downsampled, outlier-filtered 3D map, (n, 3) float64 [m], in voxel order.
-
-    Each occupied voxel of edge voxel_m gives the mean of its points; a point whose mean
-    distance to its outlier_neighbours nearest others exceeds the population's mean by more
-    than outlier_std_ratio standard deviations is dropped (statistical outlier removal).
-    """
-    from scipy.spatial import cKDTree
+    """Voxel-downsampled, outlier-filtered 3D map (open3d), (n, 3) float64 [m]."""
+    import open3d as o3d
 
     cfg = cfg or CloudConfig()
     pts = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         return np.zeros((0, 3))
-    ijk = np.floor((pts - pts.min(axis=0)) / cfg.voxel_m).astype(np.int64)  # [n, 3]
-    dims = ijk.max(axis=0) + 1
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    _, inv, n = np.unique(key, return_inverse=True, return_counts=True)
-    cloud = np.column_stack([np.bincount(inv, weights=pts[:, i]) for i in range(3)]) / n[:, None]
-    k = cfg.outlier_neighbours
-    if len(cloud) > k:
-        d, _ = cKDTree(cloud).query(cloud, k=k + 1)  # the first neighbour is the point itself
-        mean_d = d[:, 1:].mean(axis=1)
-        cloud = cloud[mean_d <= mean_d.mean() + cfg.outlier_std_ratio * mean_d.std()]
-    return cloud
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc = pc.voxel_down_sample(cfg.voxel_m)
+    if len(pc.points) > cfg.outlier_neighbours:
+        pc, _ = pc.remove_statistical_outlier(cfg.outlier_neighbours, cfg.outlier_std_ratio)
+    return np.asarray(pc.points)
 
 
 def write_ply(path: str | os.PathLike[str], points: np.ndarray) -> None:
-    """Write a point cloud (n, 3) [m] as binary little-endian PLY (double x, y, z), atomically."""
-    pts = np.ascontiguousarray(np.asarray(points, dtype="<f8").reshape(-1, 3))
-    header = (
-        "ply\nformat binary_little_endian 1.0\ncomment relock-testbed 3D map [m]\n"
-        f"element vertex {len(pts)}\nproperty double x\nproperty double y\n"
-        "property double z\nend_header\n"
-    )
-    _atomic_write_bytes(Path(path), header.encode() + pts.tobytes())
+    """Write a point cloud (n, 3) [m] as binary PLY via open3d, atomically."""
+    import open3d as o3d
+
+    path = Path(path)
+    with atomic_path(path, suffix=".ply") as tmp:  # open3d picks the format by suffix
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+        if not o3d.io.write_point_cloud(tmp, pc, write_ascii=False):  # type: ignore[arg-type]
+            raise MapError(f"{path}: open3d could not write the point cloud")
