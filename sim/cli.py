@@ -169,11 +169,13 @@ def _cmd_campaign(a: argparse.Namespace) -> int:
     out = Path(a.out)
     report.ensure_writable(out / "probe")
     runs = []
-    for sc in scs:
-        print(f"== {sc.name} ({sc.duration_s:.0f} s simulated)", file=sys.stderr)
-        rep = testbed.run(sc, out / sc.name, pose_source=a.pose_source,
-                          progress=not a.no_progress, write_recording=not a.no_recording)
-        runs.append(testbed._summary(rep.data))
+    with testbed.Worker(any(testbed.auto_parallel(sc) for sc in scs)) as worker:  # one helper
+        for sc in scs:
+            print(f"== {sc.name} ({sc.duration_s:.0f} s simulated)", file=sys.stderr)
+            rep = testbed.run(sc, out / sc.name, pose_source=a.pose_source,
+                              progress=not a.no_progress, write_recording=not a.no_recording,
+                              parallel=worker)
+            runs.append(testbed._summary(rep.data))
     text = evaluation.tables_text(runs)
     print(text)
     report.atomic_write_text(out / "campaign_tables.txt", text + "\n")
