@@ -604,26 +604,24 @@ class _Pad:
         S = int(ns.max()) if g else 1
         N = int(rcnt.max()) if g else 1
         self.S, self.N = S, N
-        row = np.repeat(np.arange(g), rcnt)
         rst = np.concatenate([[0], np.cumsum(rcnt)[:-1]])
-        col = np.arange(rids.size) - np.repeat(rst, rcnt)
         srank = np.arange(self.sids.size) - np.repeat(sst, ns)    # rank of segment in problem
         rrank = np.repeat(srank, nr)                               # per read
-        flat = row * N + col
         self.ref = pos[rids[rst]].T if g else np.zeros((3, 0))    # (3, g)
         full = rids.size == pos.shape[0]
+        # reads are grouped by problem, so a row-major boolean mask places them in order
+        live = np.arange(N)[None, :] < rcnt[:, None]                # (g, N)
         self.X = np.zeros((g, 3, N))
-        flat3 = row * (3 * N) + col
-        for c in range(3):                                         # 1-D scatters (fast)
+        for c in range(3):
             pc = pos[:, c] if full else pos[:, c][rids]
-            self.X.reshape(-1)[flat3 + c * N] = pc - np.repeat(self.ref[c], rcnt)
+            self.X[:, c][live] = pc - np.repeat(self.ref[c], rcnt)
         self.XX = np.einsum("gcn,gcn->gn", self.X, self.X)
         self.k = np.zeros((g, N))
-        self.k.reshape(-1)[flat] = k if full else k[rids]
+        self.k[live] = k if full else k[rids]
         self.y = np.zeros((g, N))
-        self.y.reshape(-1)[flat] = (y if full else y[rids]) - np.repeat(shift[self.sids], nr)
+        self.y[live] = (y if full else y[rids]) - np.repeat(shift[self.sids], nr)
         rk = np.full((g, N), S, np.intp)                           # padding: rank S
-        rk.reshape(-1)[flat] = rrank
+        rk[live] = rrank
         self.rk = rk
         self.Z = np.empty((g, 5 + S, N))                           # rows 0-4: set by gram
         for j in range(S):
