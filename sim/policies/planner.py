@@ -23,13 +23,24 @@ unreliable it computes
 Score = (Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted CI95 =
 1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold)) / (metres driven + `time_m_per_s` ·
 seconds), over collision-free candidates (footprint clearance along the path), where
-u ∈ [0, 1] is the env's per-tag log-det uncertainty. The Gauss-Newton information JᵀJ/σ²
+u ∈ [0, 1] is the per-axis uncertainty: the mean over x, y, z of log(CI95/threshold) /
+log(prior CI95/threshold), clipped per axis (`measure="axes"`; the reliability rule needs
+every axis below the threshold, and the env reward's log-det term, `measure="logdet"`, calls a
+thin ellipsoid — a low tag's unresolved height — done). The Gauss-Newton information JᵀJ/σ²
 and the CI follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
 Tags with a Single Antenna" (eqs. 7-11). A candidate replaces the current one only when it
 scores `keep_bonus` (20 %) more (greedy re-planning on noisy scores zig-zags). With nothing
 to gain (no unreliable tag in reach) it drives along the aisle axis at full speed, or turns
 towards the most open candidate when that is blocked; with no collision-free candidate it
 turns in place.
+
+Route geometry: the headings are narrowed (`fit_room`) so that the widest one swings the
+robot by no more than the free room on the antennas' side over half the path the budget
+allows (the V route's rule; in a narrow warehouse aisle a wide heading only zig-zags towards
+a rack face too close to read well). The antennas look left only, so the tags on the right of
+the aisle are never heard on the way out: at `turn_back_at` of the budget, with at least
+`turn_back_unheard` of the known tags unheard, the planner reverses its aisle axis once and
+drives back with the other side in view (the turn, nearly in place, costs time, not metres).
 """
 
 from __future__ import annotations
@@ -54,9 +65,14 @@ class InfoPlanner:
                  sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.2,
                  clearance_m: float = 0.05, time_m_per_s: float | None = None,
                  gain_1ps: float = 2.0, commit_s: float = 0.0,
-                 default_tau: float = 20.0, fade_db: float = 10.0) -> None:
-        self.cands = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
-                              float)  # (C, 2): speed fraction, heading relative to the axis
+                 default_tau: float = 20.0, fade_db: float = 10.0,
+                 measure: str = "axes", turn_back_at: float | None = 0.5,
+                 turn_back_unheard: float = 0.5, fit_room: bool = True) -> None:
+        self.cands0 = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
+                               float)  # (C, 2): speed fraction, heading relative to the axis
+        self.cands = self.cands0.copy()
+        #: narrow the headings to the lateral room beside the aisle axis (see `reset`)
+        self.fit_room = bool(fit_room)
         self.horizon_s = float(horizon_s)
         self.samples = int(samples)
         self.read_range_m = float(read_range_m)
@@ -74,13 +90,37 @@ class InfoPlanner:
         #: plain-to-calibrated information deflation before any tag is solved
         self.default_tau = float(default_tau)
         self.fade_db = float(fade_db)
+        #: per-tag uncertainty of the score: "axes" (per-axis CI, the reliability rule) or
+        #: "logdet" (the env reward's term)
+        self.measure = str(measure)
+        #: reverse the aisle axis once at this fraction of the budget when at least
+        #: `turn_back_unheard` of the known tags are unheard (None: never)
+        self.turn_back_at = turn_back_at
+        self.turn_back_unheard = float(turn_back_unheard)
         self.last_scores: np.ndarray | None = None
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
         self.env = env.unwrapped
         self._prev = -1
         self._until_s = -np.inf
-        self.yaw0 = float(np.asarray(info["pose_est"], float)[2])
+        self._turned = False
+        pose = np.asarray(info["pose_est"], float)
+        self.yaw0 = float(pose[2])
+        self.cands = self.cands0.copy()
+        if self.fit_room:
+            # the widest heading swings the robot by no more than the free room on the
+            # antennas' side over half the path the budget allows (the V route's rule): in a
+            # narrow aisle a wide heading only trades forward progress for a rack face too
+            # close to read well
+            from sim.policies.scripted import lateral_free_m
+
+            cfg = self.env.cfg
+            path_m = cfg.max_speed_mps * cfg.time_budget_s
+            free_m = lateral_free_m(self.env, pose, path_m, +1.0)
+            psi_max = float(np.arcsin(np.clip(free_m / max(0.5 * path_m, 1e-6), 0.0, 1.0)))
+            widest = float(np.max(np.abs(self.cands0[:, 1])))
+            if widest > psi_max > 0:
+                self.cands[:, 1] *= psi_max / widest
         rc = self.env.reader_cfg
         f_hz = float(np.mean(rc.channels_hz))
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
@@ -248,13 +288,35 @@ class InfoPlanner:
             t_prev = t
         return out
 
+    def _uncertainty(self, info: np.ndarray, tr: Any) -> np.ndarray:
+        """(n,) uncertainty in [0, 1] (1 = prior, 0 = reliable) of information matrices
+        (n, 3, 3).
+
+        ``measure="axes"``: the mean over the three axes of log(CI95/threshold) /
+        log(CI95 of the prior/threshold), clipped to [0, 1] per axis — the reliability rule
+        asks every axis's half-width to be below the threshold, and a thin ellipsoid (small
+        determinant, one long axis) is not reliable. ``measure="logdet"``: the env reward's
+        log-det term."""
+        if self.measure == "logdet":
+            _, ld = np.linalg.slogdet(info)
+            lo = 3.0 * np.log((tr.ci_threshold_m / 1.959963984540054) ** 2)
+            hi = 3.0 * np.log(tr.prior_std_m**2)
+            return np.clip((-ld - lo) / (hi - lo), 0.0, 1.0)
+        ci = self._ci95(info)
+        span = np.log(1.959963984540054 * tr.prior_std_m / tr.ci_threshold_m)
+        with np.errstate(divide="ignore"):
+            u = np.clip(np.log(np.maximum(ci, 1e-12) / tr.ci_threshold_m) / span, 0.0, 1.0)
+        return u.mean(axis=1)
+
     @staticmethod
-    def _uncertainty(info: np.ndarray, tr: Any) -> np.ndarray:
-        """(n,) log-det uncertainty in [0, 1] as the env's reward counts it (1 = prior)."""
-        _, ld = np.linalg.slogdet(info)
-        lo = 3.0 * np.log((tr.ci_threshold_m / 1.959963984540054) ** 2)
-        hi = 3.0 * np.log(tr.prior_std_m**2)
-        return np.clip((-ld - lo) / (hi - lo), 0.0, 1.0)
+    def _ci95(info: np.ndarray) -> np.ndarray:
+        """(n, 3) CI95 half-widths [m] of information matrices (n, 3, 3) (inf if singular)."""
+        try:
+            cov = np.linalg.inv(info)
+        except np.linalg.LinAlgError:
+            cov = np.linalg.pinv(info)
+        d = np.diagonal(cov, axis1=1, axis2=2)
+        return np.where(d > 0, 1.959963984540054 * np.sqrt(np.abs(d)), np.inf)
 
     # ------------------------------------------------------------------ decision
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
@@ -262,6 +324,7 @@ class InfoPlanner:
         cfg = env.cfg
         tr = env.tracker
         pose = np.asarray(info["pose_est"], float)
+        self._maybe_turn_back(tr, env.t_s, cfg.time_budget_s)
         tau = np.linspace(self.horizon_s / self.samples, self.horizon_s, self.samples)
         C = self.cands.shape[0]
         paths = np.stack([self._path(pose, cfg.max_speed_mps * v, psi, tau)
@@ -293,9 +356,7 @@ class InfoPlanner:
                     continue
                 I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2, crowd) / tau_corr
                 u1 = self._uncertainty(I1, tr)
-                cov = np.linalg.inv(I1)
-                ci = 1.959963984540054 * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2),
-                                                         0, None))
+                ci = self._ci95(I1)
                 cross = np.all(ci <= thr, axis=1)
                 gain = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
                 metres = cfg.max_speed_mps * self.cands[c, 0] * self.horizon_s
@@ -320,6 +381,23 @@ class InfoPlanner:
         self._prev = best
         self._until_s = env.t_s + self.commit_s
         return self._command(best, pose)
+
+    def _maybe_turn_back(self, tr: Any, t_s: float, budget_s: float) -> None:
+        """The aisle's other side: the antennas look to the left only, so the tags on the
+        right of the aisle axis are never heard on the way out. Once `turn_back_at` of the
+        budget has elapsed and at least `turn_back_unheard` of the inventory is still unheard,
+        reverse the aisle axis once (the heading loop turns the robot round, nearly in
+        place: the turn costs time, not metres) and let the planner drive the way back with
+        the other side in view."""
+        if self._turned or self.turn_back_at is None:
+            return
+        if t_s < self.turn_back_at * budget_s - 1e-9:
+            return
+        if np.mean(~tr.heard) < self.turn_back_unheard:
+            return
+        self._turned = True
+        self.yaw0 = float(_wrap(self.yaw0 + np.pi))
+        self._prev = -1
 
     def _command(self, c: int, pose: np.ndarray) -> np.ndarray:
         """The normalised action of candidate c from the estimated pose (3,)."""

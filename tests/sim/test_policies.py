@@ -1,6 +1,7 @@
 """Route policies: scripted heading references, the planner's information model, the CLI."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -124,3 +125,56 @@ def test_cli_bad_input_is_one_line_exit_2(argv, capsys):
     assert cli_main(["--scenario", "lab", "--budget", "2", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("testbed policies:") and "\n" not in err
+
+
+def test_planner_uncertainty_counts_a_thin_ellipsoid_as_unresolved():
+    """The reliability rule asks every axis's CI95 to be below the threshold: a covariance
+    with a small determinant but one long axis (a low tag's height) still has something to
+    gain under the per-axis measure, while the log-det measure calls it done."""
+    tr = SimpleNamespace(ci_threshold_m=0.5, prior_std_m=2.0)
+    std_m = np.array([0.05, 0.05, 0.4])  # CI95: 0.1, 0.1, 0.78 m (z above the threshold)
+    thin = np.diag(1.0 / std_m**2)[None]
+    small = np.diag(np.full(3, 1.0 / 0.1**2))[None]  # CI95 0.2 m on every axis: reliable
+    axes, logdet = InfoPlanner(measure="axes"), InfoPlanner(measure="logdet")
+    assert logdet._uncertainty(thin, tr)[0] == 0.0
+    u = axes._uncertainty(thin, tr)[0]
+    span = np.log(1.959963984540054 * 2.0 / 0.5)
+    assert u == pytest.approx(np.log(1.959963984540054 * 0.4 / 0.5) / span / 3.0)
+    assert axes._uncertainty(small, tr)[0] == 0.0
+    prior = np.eye(3)[None] / 2.0**2
+    assert axes._uncertainty(prior, tr)[0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(("unheard", "t_s", "turns"), [(0.8, 90.0, True), (0.8, 80.0, False),
+                                                       (0.3, 90.0, False)])
+def test_planner_turns_back_once_for_the_other_side_of_the_aisle(unheard, t_s, turns):
+    """Antennas on the left: with most of the inventory unheard at half the budget, the
+    planner reverses its aisle axis once (the right-hand side comes into view)."""
+    planner = InfoPlanner(turn_back_at=0.5, turn_back_unheard=0.5)
+    planner.yaw0, planner._turned, planner._prev = 0.25, False, 3
+    heard = np.arange(100) >= int(100 * unheard)
+    tr = SimpleNamespace(heard=heard)
+    planner._maybe_turn_back(tr, t_s, 180.0)
+    assert planner.yaw0 == pytest.approx(0.25 - np.pi if turns else 0.25)
+    if turns:
+        planner._maybe_turn_back(tr, t_s + 10.0, 180.0)  # never a second time
+        assert planner.yaw0 == pytest.approx(0.25 - np.pi)
+
+
+def test_planner_headings_fit_the_lateral_room():
+    """The widest heading swings the robot by at most the free room on the antennas' side
+    over half the path (the V route's rule); without fit_room the configured headings stay."""
+    from sim.policies.scripted import lateral_free_m
+
+    env = RelockEnv(**LAB)
+    _, info = env.reset(seed=0)
+    path_m = env.cfg.max_speed_mps * env.cfg.time_budget_s
+    free_m = lateral_free_m(env, env.pose0, path_m, +1.0)
+    fit, wide = InfoPlanner(), InfoPlanner(fit_room=False)
+    fit.reset(env, info)
+    wide.reset(env, info)
+    assert np.max(np.abs(wide.cands[:, 1])) == pytest.approx(np.deg2rad(30.0))
+    psi_max = np.arcsin(free_m / (0.5 * path_m))
+    assert np.deg2rad(5.0) < psi_max < np.deg2rad(30.0)
+    assert np.max(np.abs(fit.cands[:, 1])) == pytest.approx(psi_max)
+    assert np.allclose(fit.cands[:, 1] / psi_max, wide.cands[:, 1] / np.deg2rad(30.0))
