@@ -142,8 +142,9 @@ def _initial_frames(probs: ProblemSet, cfg: SolverConfig):
     n = np.maximum(cnt_g, 1)[:, None]
     if g.size and cnt_g.min() > 0 and not np.any(g[1:] < g[:-1]):   # grouped: contiguous sums
         st = np.concatenate([[0], np.cumsum(cnt_g)[:-1]])
-        a_mean = np.add.reduceat(probs.pos, st, axis=0) / n
-        b_mean = np.add.reduceat(probs.bore, st, axis=0) / n
+        # 1-D reductions per column (reduceat along axis 0 of an (M, 3) array is slow)
+        a_mean = np.stack([np.add.reduceat(probs.pos[:, j], st) for j in range(3)], 1) / n
+        b_mean = np.stack([np.add.reduceat(probs.bore[:, j], st) for j in range(3)], 1) / n
     else:
         a_mean = np.stack([np.bincount(g, probs.pos[:, j], G) for j in range(3)], 1) / n
         b_mean = np.stack([np.bincount(g, probs.bore[:, j], G) for j in range(3)], 1) / n
