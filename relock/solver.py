@@ -238,7 +238,7 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     run = run & (prob_scnt > 0)
     zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)
     prob_rcnt = np.bincount(pseg, weights=seg_cnt, minlength=G).astype(np.int64)
-    fast = zb is None and bool(run.any()) and _pad_eligible(prob_rcnt[run], prob_scnt[run])
+    fast = bool(run.any()) and _pad_eligible(prob_rcnt[run], prob_scnt[run])
     if c0 is None and fast and run.all():
         # every offset is re-solved exactly on the fast path; this only centres the phases
         fr_ = seg_start[seg_cnt > 0]
@@ -278,7 +278,7 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     if fast:
         cost_p, conv_p, it, jtj, jsum = _lm_padded(gids, p_acc, c_acc, pos, k, y, seg_start,
                                                    seg_cnt, prob_sstart, prob_scnt,
-                                                   (fc, fu, fv, fw), cfg)
+                                                   (fc, fu, fv, fw), cfg, zb)
         cost_acc[gids] = cost_p[gids]
         converged[gids] = conv_p[gids]
         gids = gids[:0]
@@ -368,26 +368,12 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
                 p_new = pa + dp
             if zb is not None:
                 # active bound (at it and pushed out): Cartesian LM step in x, y only
-                lo_b, hi_b = zb[gids, 0], zb[gids, 1]
-                act = (((pa[2] <= lo_b) & (p_new[2] < lo_b))
-                       | ((pa[2] >= hi_b) & (p_new[2] > hi_b)))
-                if act.any():
-                    a2, b2, e2 = Sp[0] * damp, Sp[1], Sp[3] * damp
-                    det2 = a2 * e2 - b2 * b2
-                    ok2 = act & (np.abs(det2) > 1e-300)
-                    inv2 = np.where(ok2, 1.0 / np.where(ok2, det2, 1.0), 0.0)
-                    dx = -(e2 * gr[0] - b2 * gr[1]) * inv2
-                    dy = -(a2 * gr[1] - b2 * gr[0]) * inv2
-                    n2 = np.hypot(dx, dy)
-                    sc2 = np.minimum(1.0, rad / np.maximum(n2, 1e-300))
-                    dx, dy = dx * sc2, dy * sc2
-                    p_new = np.where(act, pa + np.stack([dx, dy, 0.0 * dx]), p_new)
-                    pred = np.where(act, -(2.0 * (gr[0] * dx + gr[1] * dy)
-                                           + Sp[0] * dx * dx + 2.0 * Sp[1] * dx * dy
-                                           + Sp[3] * dy * dy), pred)
-                p_new[2] = np.clip(p_new[2], lo_b, hi_b)
+                A3 = np.zeros((pa.shape[1], 3, 3))
+                A3[:, 0, 0], A3[:, 0, 1], A3[:, 1, 1] = Sp[0], Sp[1], Sp[3]
+                pn, pred, nrm = _bounded_step(pa.T, p_new.T, pred, nrm, A3, gr.T, mu, rad,
+                                              zb[gids])
+                p_new = pn.T
                 dp = p_new - pa
-                nrm = np.minimum(nrm, np.sqrt((dp * dp).sum(axis=0)))  # projected step
             # a just-accepted point whose next step is negligible is converged
             newly |= better & np.isfinite(cost_t) & (nrm < cfg.xtol_m)
             conv |= newly
@@ -686,6 +672,34 @@ class _Pad:
         return M, F[:, :3, 4:], F[:, 3, 4:]
 
 
+def _bounded_step(pa: np.ndarray, p_new: np.ndarray, pred: np.ndarray, nrm: np.ndarray,
+                  A: np.ndarray, gr: np.ndarray, mu: np.ndarray, rad: np.ndarray,
+                  ZB: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """z box bounds ZB (g, 2) on the padded path, as the ragged loop applies them: where the
+    accepted point is at a bound and the step pushes out, a damped Cartesian x-y step; then
+    z is clipped. pa, p_new (g, 3) [m]; A (g, 3, 3) reduced J^T J; gr (g, 3) gradient.
+    Returns the step's end point, its predicted decrease and its length [m]."""
+    lo, hi = ZB[:, 0], ZB[:, 1]
+    act = ((pa[:, 2] <= lo) & (p_new[:, 2] < lo)) | ((pa[:, 2] >= hi) & (p_new[:, 2] > hi))
+    if act.any():
+        damp = 1.0 + mu
+        a2, b2, e2 = A[:, 0, 0] * damp, A[:, 0, 1], A[:, 1, 1] * damp
+        det2 = a2 * e2 - b2 * b2
+        ok2 = act & (np.abs(det2) > 1e-300)
+        inv2 = np.where(ok2, 1.0 / np.where(ok2, det2, 1.0), 0.0)
+        dx = -(e2 * gr[:, 0] - b2 * gr[:, 1]) * inv2
+        dy = -(a2 * gr[:, 1] - b2 * gr[:, 0]) * inv2
+        sc2 = np.minimum(1.0, rad / np.maximum(np.hypot(dx, dy), 1e-300))
+        dx, dy = dx * sc2, dy * sc2
+        p_new = np.where(act[:, None], pa + np.stack([dx, dy, 0.0 * dx], axis=1), p_new)
+        pred = np.where(act, -(2.0 * (gr[:, 0] * dx + gr[:, 1] * dy) + A[:, 0, 0] * dx * dx
+                               + 2.0 * A[:, 0, 1] * dx * dy + A[:, 1, 1] * dy * dy), pred)
+    p_new = p_new.copy()
+    p_new[:, 2] = np.clip(p_new[:, 2], lo, hi)
+    dp = p_new - pa
+    return p_new, pred, np.minimum(nrm, np.sqrt((dp * dp).sum(axis=1)))
+
+
 def _pad_eligible(prob_rcnt: np.ndarray, prob_scnt: np.ndarray) -> bool:
     if prob_rcnt.size == 0:
         return False
@@ -695,10 +709,11 @@ def _pad_eligible(prob_rcnt: np.ndarray, prob_scnt: np.ndarray) -> bool:
 
 def _lm_padded(gids0: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray, pos: np.ndarray,
                k: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray,
-               prob_sstart: np.ndarray, prob_scnt: np.ndarray, frames, cfg: SolverConfig):
-    """LM on the padded fast path for problems gids0; same damping, trust radius, steps and
-    stopping rules as ``lm_solve``. Updates p_acc, c_acc in place; returns (cost, conv, it,
-    jtj (G, 3, 3), jsum (S, 3)) (see ``LMResult``).
+               prob_sstart: np.ndarray, prob_scnt: np.ndarray, frames, cfg: SolverConfig,
+               z_bounds: np.ndarray | None = None):
+    """LM on the padded fast path for problems gids0; same damping, trust radius, steps,
+    z bounds and stopping rules as ``lm_solve``. Updates p_acc, c_acc in place; returns
+    (cost, conv, it, jtj (G, 3, 3), jsum (S, 3)) (see ``LMResult``).
     (A warm start on every 4th read was measured slower: the full-data LM then crawled.)"""
     G = p_acc.shape[0]
     cost_acc = np.full(G, np.inf)
@@ -709,14 +724,16 @@ def _lm_padded(gids0: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray, pos: np.
     UVW = np.stack([fu[:, gids0].T, fv[:, gids0].T, fw[:, gids0].T], axis=1)  # (g, 3, 3)
     jtj = np.full((G, 3, 3), np.nan)
     jsum = np.full((c_acc.shape[0], 3), np.nan)
+    ZB = None if z_bounds is None else z_bounds[gids0]
     _, _, it = _lm_loop(blk, gids0, p_acc[gids0].copy(), FC, UVW, cfg, p_acc, c_acc,
-                        cost_acc, converged, jtj, jsum)
+                        cost_acc, converged, jtj, jsum, ZB)
     return cost_acc, converged, it, jtj, jsum
 
 
 def _lm_loop(blk: _Pad, gids: np.ndarray, p_start: np.ndarray, FC: np.ndarray,
              UVW: np.ndarray, cfg: SolverConfig, p_acc: np.ndarray, c_acc: np.ndarray,
-             cost_acc: np.ndarray, converged: np.ndarray, jtj: np.ndarray, jsum: np.ndarray):
+             cost_acc: np.ndarray, converged: np.ndarray, jtj: np.ndarray, jsum: np.ndarray,
+             ZB: np.ndarray | None = None):
     """The LM iterations on a _Pad (rows ``gids``, start p_start (g, 3)); results go to
     p_acc, c_acc, cost_acc, converged, jtj, jsum (global arrays). Modifies blk. Returns the
     arrays and the iteration count."""
@@ -735,11 +752,11 @@ def _lm_loop(blk: _Pad, gids: np.ndarray, p_start: np.ndarray, FC: np.ndarray,
     conv = np.zeros(n, bool)
     with np.errstate(invalid="ignore", divide="ignore"):     # NaN/inf problems stay NaN
         return _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv,
-                           FC, UVW, cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum)
+                           FC, UVW, cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum, ZB)
 
 
 def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv, FC, UVW,
-                cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum):
+                cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum, ZB=None):
     """The iterations of ``_lm_loop`` (state arrays as set up there)."""
     eye = np.eye(3)
     di = np.arange(3)
@@ -803,6 +820,8 @@ def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv
                                       + np.sin(ph1)[:, None] * UVW[:, 2]))
         else:
             p_new = pa + dp
+        if ZB is not None:
+            p_new, pred, nrm = _bounded_step(pa, p_new, pred, nrm, A, gr, mu, rad, ZB)
         newly |= better & np.isfinite(cost_t) & (nrm < cfg.xtol_m)
         conv |= newly
         pt = np.where(conv[:, None], pa, p_new)
@@ -829,6 +848,7 @@ def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv
                                                 mu[keep], nu[keep], rad[keep], pred[keep])
             A, gr, uE, Bs = A[keep], gr[keep], uE[keep], Bs[keep]
             FC, UVW = FC[keep], UVW[keep]
+            ZB = None if ZB is None else ZB[keep]
             conv = np.zeros(gids.size, bool)
             n0 = gids.size
     return cost_acc, converged, it

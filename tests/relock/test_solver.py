@@ -280,9 +280,15 @@ def test_lack_of_fit_smooth_misfit_vs_iid_errors(s_aperture):
     assert not est2.reliable[big].any()
 
 
-def test_z_bounds_give_the_bounded_least_squares_solution(s_aperture):
+@pytest.mark.parametrize("path", ["padded", "ragged"])
+def test_z_bounds_give_the_bounded_least_squares_solution(s_aperture, path, monkeypatch):
     """A bound that excludes the unconstrained optimum: lm_solve ends on the bound at the
-    same point as scipy's bounded least squares (trust-region reflective)."""
+    same point as scipy's bounded least squares (trust-region reflective), on the padded
+    fast path and on the ragged path."""
+    from relock import solver
+
+    if path == "ragged":
+        monkeypatch.setattr(solver, "PAD_MAX_SEGMENTS", 0)
     pos, bore = s_aperture
     rng = np.random.default_rng(6)
     T = 6
