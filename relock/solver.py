@@ -560,7 +560,7 @@ def wrapped_offset(c: np.ndarray) -> np.ndarray:
 
 PAD_MAX_SEGMENTS = 4       # fast path only when no problem has more segments than this ...
 PAD_MAX_WASTE = 0.3        # ... and padding adds at most this fraction of reads
-RECENTRE_RAD = 0.5         # re-centre the phases on the offsets when one moved this much
+RECENTRE_RAD = 5.0         # re-centre the phases on the offsets when one moved this much
 
 
 class _Pad:
