@@ -152,7 +152,6 @@ def _geyer(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # largest fit-induced autocorrelation bias corrected (first order in b: valid for b << 1)
 _MAX_BIAS = 0.3
-_LAG_CHUNK = 16
 
 
 def integrated_autocorrelation(
@@ -173,53 +172,23 @@ def integrated_autocorrelation(
     effectively independent reads, which lowers every rho_l by b (1 - rho_l), b = P tau / n.
     The bias is undone, rho = (rho_hat + b) / (1 + b), in one step from the raw tau (b capped
     at 0.3, where the first-order correction stops being trustworthy); Geyer's initial
-    monotone sequence picks the lag window. Lags are computed in chunks until every track's
-    corrected sequence has ended.
+    monotone sequence picks the lag window. Lag sums per track by FFT (``_track_tau``), up
+    to the track's own length - 1 (and ``max_lag``).
     """
     T, N = np.shape(resid)
     dummy = np.zeros((T, N, 1))
     _, r, ok, _, trk = _check(dummy, resid, mask, np.ones(T), track)
     idx, K = _track_index(ok, trk)
-    flat = idx.ravel()
     M = T * K
-    c0 = np.bincount(flat, weights=(r * r).ravel(), minlength=M)  # (T*K,)
-    n_k = np.bincount(flat, weights=ok.ravel().astype(np.float64), minlength=M)
-    cap = 5000 if max_lag is None else int(max_lag)
-    L = max(1, min(cap, N - 1))
-    n_tag = n_k.reshape(T, K).sum(axis=1, keepdims=True)
+    flat = idx[ok]                                   # valid rows, row-major: read order kept
+    order = np.argsort(flat, kind="stable")          # grouped by (tag, track)
+    n_k = np.bincount(flat, minlength=M).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(n_k)[:-1]]).astype(np.int64)
+    n_tag = n_k.reshape(T, K).sum(axis=1, keepdims=True).astype(np.float64)
     n_par = np.broadcast_to(np.asarray(n_params, dtype=np.float64), (T,))[:, None]
     p_k = (n_par * n_k.reshape(T, K) / np.where(n_tag > 0, n_tag, 1.0)).ravel()
-    safe = np.where(c0 > 0, c0, 1.0)
-    cols = [np.ones((M, 1))]
-    done_lag = 0
-    tau = np.ones(M)
-    # Only tags with a track whose sequence has not ended get more lags (an ended sequence
-    # ignores later lags, so their zeros change nothing); chunks double in length, so the
-    # sequences are re-evaluated O(log L) times.
-    chunk_len = _LAG_CHUNK
-    rows = np.arange(T)
-    while done_lag < L:
-        hi = min(L, done_lag + chunk_len)
-        chunk = np.zeros((M, hi - done_lag))
-        r_l, ok_l, trk_l, idx_l = r[rows], ok[rows], trk[rows], idx[rows]
-        for j, lag in enumerate(range(done_lag + 1, hi + 1)):
-            same = ok_l[:, lag:] & ok_l[:, :-lag] & (trk_l[:, lag:] == trk_l[:, :-lag])
-            prod = np.where(same, r_l[:, lag:] * r_l[:, :-lag], 0.0)
-            chunk[:, j] = np.bincount(idx_l[:, lag:].ravel(), weights=prod.ravel(), minlength=M)
-        cols.append(chunk / safe[:, None])
-        chunk_len *= 2
-        done_lag = hi
-        rho = np.concatenate(cols, axis=1)
-        cols = [rho]
-        tau_raw, ended_raw = _geyer(rho)
-        tau_raw = np.maximum(tau_raw, 1.0)
-        bias = np.clip(p_k * tau_raw / np.where(n_k > 0, n_k, 1.0), 0.0, _MAX_BIAS)[:, None]
-        tau, ended = _geyer((rho + bias) / (1.0 + bias))
-        live = (c0 > 0) & ~(ended_raw & ended)
-        if not live.any():
-            break
-        rows = np.flatnonzero(live.reshape(T, K).any(axis=1))
-    tau = np.where((n_k > 0) & (c0 > 0), np.maximum(tau, 1.0), 1.0)
+    cap = 5000 if max_lag is None else int(max_lag)
+    tau = _track_tau(r[ok][order], start, n_k, p_k, cap=max(1, cap))
     return tau.reshape(T, K)
 
 
@@ -449,9 +418,9 @@ def calibrated_covariance(
 
 def _track_tau(r: np.ndarray, start: np.ndarray, n_k: np.ndarray, p_k: np.ndarray,
                cap: int = 5000) -> np.ndarray:
-    """Integrated autocorrelation time per track, (K,) >= 1, as in
-    ``integrated_autocorrelation`` (fit-bias correction, Geyer's monotone sequence) but with
-    the lag sums of each track by FFT and lags only up to the track's length - 1.
+    """Integrated autocorrelation time per track, (K,) >= 1 (the method of
+    ``integrated_autocorrelation``: fit-bias correction, Geyer's monotone sequence), with the
+    lag sums of each track by FFT and lags only up to the track's length - 1.
 
     r (M,) residuals [rad] grouped by track (read order within a track); start, n_k (K,)
     first row and reads of each track; p_k (K,) parameters the fit absorbed, per track."""
@@ -539,7 +508,6 @@ def calibrated_position_covariance(
     be non-decreasing). antenna_pos_m, boresight (M, 3); tag_pos_m (T, 3); other arguments
     as in ``calibrated_covariance``. With the offsets eliminated (Schur complement) the
     sandwich needs only the Jacobian centred per segment: O(M) work instead of O(M P^2).
-    Unlike the padded form, lags never reach past a track's own length.
     """
     _check_floors(pose_sigma_m, height_sigma_m)
     g = np.asarray(jac_p, dtype=np.float64)

@@ -353,9 +353,7 @@ class ReliabilityTracker:
             ci, cov = self._calibrated(out)
         else:
             ci, cov = core._ci(out.cov, "normal"), out.cov.cov_p
-        # where the z side was assumed (horizontal boresight), the mirror fits as well
-        a = out.horizontal
-        ci[a, 2] = ci[a, 2] + 2.0 * np.abs(out.lm.p[a, 2] - out.height_m[a])
+        ci = core._mirror_ci(out, ci)   # assumed z side (horizontal boresight): reach the mirror
         status = core._status(out, self.locate_cfg)
         ok = np.isin(status, ("ok", "z_side_assumed"))
         self.status[st_idx] = status
