@@ -239,6 +239,8 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)
     prob_rcnt = np.bincount(pseg, weights=seg_cnt, minlength=G).astype(np.int64)
     fast = bool(run.any()) and _pad_eligible(prob_rcnt[run], prob_scnt[run])
+    buckets = [np.flatnonzero(run)] if fast else (
+        _pad_buckets(np.flatnonzero(run), prob_rcnt, prob_scnt) if PAD_GENERAL else None)
     if c0 is None and fast and run.all():
         # every offset is re-solved exactly on the fast path; this only centres the phases
         fr_ = seg_start[seg_cnt > 0]
@@ -273,14 +275,15 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
         pt_g = p_acc.T.copy()
     gids = np.flatnonzero(run)
     it = 0
-    pos_t = pos if fast else np.ascontiguousarray(pos.T)
+    pos_t = pos if buckets is not None else np.ascontiguousarray(pos.T)
     jtj = jsum = None
-    if fast:
-        cost_p, conv_p, it, jtj, jsum = _lm_padded(gids, p_acc, c_acc, pos, k, y, seg_start,
-                                                   seg_cnt, prob_sstart, prob_scnt,
-                                                   (fc, fu, fv, fw), cfg, zb)
-        cost_acc[gids] = cost_p[gids]
-        converged[gids] = conv_p[gids]
+    if buckets is not None:
+        jtj = np.full((G, 3, 3), np.nan)
+        jsum = np.full((S, 3), np.nan)
+        for bk in buckets:
+            it = max(it, _lm_padded(bk, p_acc, c_acc, pos, k, y, seg_start, seg_cnt,
+                                    prob_sstart, prob_scnt, (fc, fu, fv, fw), cfg, zb,
+                                    cost_acc, converged, jtj, jsum, general=not fast))
         gids = gids[:0]
     while gids.size and it < cfg.max_iter:
         blk = _Block(gids, pseg, seg, pos_t, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt)
@@ -560,6 +563,13 @@ def wrapped_offset(c: np.ndarray) -> np.ndarray:
 
 PAD_MAX_SEGMENTS = 4       # fast path only when no problem has more segments than this ...
 PAD_MAX_WASTE = 0.3        # ... and padding adds at most this fraction of reads
+# Every other batch runs the general LM (offsets as unknowns, Schur complement) on padded
+# blocks too, unless PAD_GENERAL is False (then on the flat reads, ``_Block``):
+PAD_GENERAL = True
+PAD_GENERAL_MAX_SEGMENTS = 32  # ... when no problem has more segments than this,
+PAD_SMALL_SLOTS = 16384    # ... blocks by read count, each padded to at most 1 + PAD_MAX_WASTE
+#                            times its reads plus this many slots (small: overhead-bound) ...
+PAD_MAX_BLOCKS = 6         # ... and at most this many blocks
 RECENTRE_RAD = 5.0         # re-centre the phases on the offsets when one moved this much
 
 
@@ -592,9 +602,9 @@ class _Pad:
         self.S, self.N = S, N
         rst = np.concatenate([[0], np.cumsum(rcnt)[:-1]])
         srank = np.arange(self.sids.size) - np.repeat(sst, ns)    # rank of segment in problem
-        rrank = np.repeat(srank, nr)                               # per read
         self.ref = pos[rids[rst]].T if g else np.zeros((3, 0))    # (3, g)
         full = rids.size == pos.shape[0]
+        rrank = np.repeat(srank, nr)                               # per read
         # reads are grouped by problem, so a row-major boolean mask places them in order
         live = np.arange(N)[None, :] < rcnt[:, None]                # (g, N)
         self.X = np.zeros((g, 3, N))
@@ -608,9 +618,8 @@ class _Pad:
         self.y[live] = (y if full else y[rids]) - np.repeat(shift[self.sids], nr)
         rk = np.full((g, N), S, np.intp)                           # padding: rank S
         rk[live] = rrank
-        self.rk = rk
         self.Z = np.empty((g, 5 + S, N))                           # rows 0-4: set by gram
-        for j in range(S):
+        for j in range(S):                                         # one-hot segment rows
             np.equal(rk, j, out=self.Z[:, 5 + j])
         n_s = np.zeros((g, S))
         n_s[np.repeat(np.arange(g), ns), srank] = nr
@@ -629,25 +638,24 @@ class _Pad:
         self.seg_pos = (rows[self.seg_pos[0][sk]], self.seg_pos[1][sk])
         self.X, self.XX, self.k, self.y = self.X[keep], self.XX[keep], self.k[keep], self.y[keep]
         self.Z, self.inv_n, self.d = self.Z[keep], self.inv_n[keep], self.d[keep]
-        self.rk, self.n_s, self.sh = self.rk[keep], self.n_s[keep], self.sh[keep]
+        self.n_s, self.sh = self.n_s[keep], self.sh[keep]
         self.ref = self.ref[:, keep]
 
-    def recentre(self, delta: np.ndarray) -> None:
-        """Add delta (g, S) [rad] to the segment shifts (y' -= delta): keeps u = k d - y'
-        near the residual, so the projected sums lose no precision to cancellation."""
-        g = delta.shape[0]
-        ext = np.zeros((g, self.S + 1))
-        ext[:, :self.S] = delta
-        idx = self.rk + (np.arange(g) * (self.S + 1))[:, None]
-        self.y -= ext.reshape(-1)[idx]
-        self.sh += delta
+    def recentre(self, rows: np.ndarray, delta: np.ndarray) -> None:
+        """Add delta (r, S) [rad] to the segment shifts of rows (r,) (y' -= delta): keeps
+        u = k d - y' near the residual, so the projected sums lose no precision to
+        cancellation."""
+        self.y[rows] -= np.matmul(delta[:, None, :], self.Z[rows, 5:])[:, 0]
+        self.sh[rows] += delta
 
-    def gram(self, pt: np.ndarray):
-        """At positions pt (3, g): M (g, 4, 4) = Gram of [J (3 rows), u] with the offsets
-        projected out, per-segment sums of J (g, 3, S) and of u (g, S)."""
-        Z, d = self.Z, self.d
-        pc = (pt - self.ref).T                                     # (g, 3)
-        np.einsum("gcn,gc->gn", self.X, -2.0 * pc, out=d)
+    def gram(self, pt: np.ndarray, T: np.ndarray, c: np.ndarray | None = None) -> None:
+        """At positions pt (g, 3) [m], into T (g, 4, 5 + S): [:, :, :4] the Gram M of [J (3
+        rows), u] with the offsets projected out, [:, :3, 4:4+S] per-segment sums of J,
+        [:, 3, 4:4+S] of u, [:, :3, -1] = pt. With offsets ``c`` (g, S) [rad] (relative to
+        the shifts): u = k d + c - y' is the residual and nothing is projected out."""
+        Z, d, S = self.Z, self.d, self.S
+        pc = pt - self.ref.T                                       # (g, 3)
+        np.matmul((-2.0 * pc)[:, None, :], self.X, out=d[:, None, :])
         d += self.XX
         d += (pc * pc).sum(axis=1)[:, None]
         np.maximum(d, 1e-24, out=d)
@@ -657,19 +665,23 @@ class _Pad:
         u = Z[:, 4]
         np.multiply(self.k, d, out=u)
         u -= self.y
+        if c is not None:
+            u += np.matmul(c[:, None, :], Z[:, 5:])[:, 0]
         np.multiply(self.X, t[:, None, :], out=Z[:, :3])
         Gm = np.matmul(Z[:, :5], Z.transpose(0, 2, 1))            # (g, 5, 5 + S)
         # J = t (p - X): rows J_a = p_a * t - (t X)_a
-        Jr = pc[:, :, None] * Gm[:, 3:4, :] - Gm[:, :3, :]        # (g, 3, 5 + S)
-        JJ = Jr[:, :, 3:4] * pc[:, None, :] - Jr[:, :, :3]        # (g, 3, 3)
-        F = np.empty((Gm.shape[0], 4, 4 + self.S))                 # [J; u] x [J, u, E]
-        F[:, :3, :3] = JJ
+        Jr = pc[:, :, None] * Gm[:, 3:4, :]
+        Jr -= Gm[:, :3, :]                                         # (g, 3, 5 + S)
+        F = T[:, :, :4 + S]                                        # [J; u] x [J, u, E]
+        np.multiply(Jr[:, :, 3:4], pc[:, None, :], out=F[:, :3, :3])
+        F[:, :3, :3] -= Jr[:, :, :3]
         F[:, :3, 3:] = Jr[:, :, 4:]
-        F[:, 3, :3] = F[:, :3, 3]
+        F[:, 3, :3] = Jr[:, :, 4]
         F[:, 3, 3:] = Gm[:, 4, 4:]
-        Es = F[:, :, 4:] * self.inv_n[:, None, :]                  # (g, 4, S) / n_s
-        M = F[:, :, :4] - np.matmul(Es, F[:, :, 4:].transpose(0, 2, 1))
-        return M, F[:, :3, 4:], F[:, 3, 4:]
+        if c is None:
+            E = F[:, :, 4:]
+            F[:, :, :4] -= np.matmul(E * self.inv_n[:, None, :], E.transpose(0, 2, 1))
+        T[:, :3, -1] = pt
 
 
 def _bounded_step(pa: np.ndarray, p_new: np.ndarray, pred: np.ndarray, nrm: np.ndarray,
@@ -701,129 +713,190 @@ def _bounded_step(pa: np.ndarray, p_new: np.ndarray, pred: np.ndarray, nrm: np.n
 
 
 def _pad_eligible(prob_rcnt: np.ndarray, prob_scnt: np.ndarray) -> bool:
+    """The variable-projection fast path: near-equal read counts, few segments."""
     if prob_rcnt.size == 0:
         return False
     return (int(prob_scnt.max()) <= PAD_MAX_SEGMENTS and
             prob_rcnt.size * int(prob_rcnt.max()) <= (1.0 + PAD_MAX_WASTE) * prob_rcnt.sum())
 
 
+def _pad_buckets(run: np.ndarray, prob_rcnt: np.ndarray, prob_scnt: np.ndarray
+                 ) -> list[np.ndarray] | None:
+    """Problems ``run`` (sorted ids) split into padded blocks, or None (ragged path).
+
+    Greedy over the problems by decreasing read count: a block grows while its padded size
+    (problems x its largest read count) stays within ``1 + PAD_MAX_WASTE`` of its reads plus
+    ``PAD_SMALL_SLOTS`` (below that the per-iteration overhead, not the padding, costs).
+    None when a problem has more than ``PAD_GENERAL_MAX_SEGMENTS`` segments or more than
+    ``PAD_MAX_BLOCKS`` blocks would be needed. Each block's ids are sorted."""
+    if run.size == 0 or int(prob_scnt[run].max()) > PAD_GENERAL_MAX_SEGMENTS:
+        return None
+    n = prob_rcnt[run]
+    if run.size * int(n.max()) <= (1.0 + PAD_MAX_WASTE) * n.sum() + PAD_SMALL_SLOTS:
+        return [run]
+    order = np.argsort(-n, kind="stable")
+    ns = n[order]
+    csum = np.cumsum(ns)
+    out = []
+    i = 0
+    while i < ns.size:
+        if len(out) == PAD_MAX_BLOCKS:
+            return None
+        # largest j with (j - i) * ns[i] <= (1 + w) * (csum[j-1] - csum[i-1]) + slack
+        before = csum[i - 1] if i else 0
+        fits = (np.arange(i + 1, ns.size + 1) - i) * float(ns[i]) <= \
+            (1.0 + PAD_MAX_WASTE) * (csum[i:] - before) + PAD_SMALL_SLOTS
+        j = i + 1 + int(np.flatnonzero(fits).max(initial=0))
+        out.append(np.sort(run[order[i:j]]))
+        i = j
+    return out
+
+
 def _lm_padded(gids0: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray, pos: np.ndarray,
                k: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray,
                prob_sstart: np.ndarray, prob_scnt: np.ndarray, frames, cfg: SolverConfig,
-               z_bounds: np.ndarray | None = None):
-    """LM on the padded fast path for problems gids0; same damping, trust radius, steps,
-    z bounds and stopping rules as ``lm_solve``. Updates p_acc, c_acc in place; returns
-    (cost, conv, it, jtj (G, 3, 3), jsum (S, 3)) (see ``LMResult``).
+               z_bounds: np.ndarray | None, cost_acc: np.ndarray, converged: np.ndarray,
+               jtj: np.ndarray, jsum: np.ndarray, general: bool = False) -> int:
+    """LM on a padded block of problems gids0; same damping, trust radius, steps, z bounds
+    and stopping rules as ``lm_solve``. ``general`` False: offsets projected out (variable
+    projection, the fast path); True: the ragged path's iteration (offsets as unknowns from
+    c_acc, eliminated by the Schur complement in each step) on the padded layout. Writes
+    p_acc, c_acc, cost_acc, converged, jtj (G, 3, 3), jsum (S, 3) (see ``LMResult``) for
+    gids0's rows; returns the iteration count.
     (A warm start on every 4th read was measured slower: the full-data LM then crawled.)"""
-    G = p_acc.shape[0]
-    cost_acc = np.full(G, np.inf)
-    converged = np.zeros(G, bool)
     fc, fu, fv, fw = frames
     blk = _Pad(gids0, pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, c_acc)
     FC = fc[:, gids0].T
     UVW = np.stack([fu[:, gids0].T, fv[:, gids0].T, fw[:, gids0].T], axis=1)  # (g, 3, 3)
-    jtj = np.full((G, 3, 3), np.nan)
-    jsum = np.full((c_acc.shape[0], 3), np.nan)
     ZB = None if z_bounds is None else z_bounds[gids0]
     _, _, it = _lm_loop(blk, gids0, p_acc[gids0].copy(), FC, UVW, cfg, p_acc, c_acc,
-                        cost_acc, converged, jtj, jsum, ZB)
-    return cost_acc, converged, it, jtj, jsum
+                        cost_acc, converged, jtj, jsum, ZB, general)
+    return it
 
 
 def _lm_loop(blk: _Pad, gids: np.ndarray, p_start: np.ndarray, FC: np.ndarray,
              UVW: np.ndarray, cfg: SolverConfig, p_acc: np.ndarray, c_acc: np.ndarray,
              cost_acc: np.ndarray, converged: np.ndarray, jtj: np.ndarray, jsum: np.ndarray,
-             ZB: np.ndarray | None = None):
+             ZB: np.ndarray | None = None, general: bool = False):
     """The LM iterations on a _Pad (rows ``gids``, start p_start (g, 3)); results go to
     p_acc, c_acc, cost_acc, converged, jtj, jsum (global arrays). Modifies blk. Returns the
     arrays and the iteration count."""
+    with np.errstate(invalid="ignore", divide="ignore"):     # NaN/inf problems stay NaN
+        return _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc,
+                           converged, jtj, jsum, ZB, general)
+
+
+def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, converged, jtj,
+                jsum, ZB=None, general=False):
+    """The iterations of ``_lm_loop``. The accepted state of each problem is one row of
+    ``acc`` (g, 4, 5 + S) laid out like the trial ``T`` that ``_Pad.gram`` fills (Gram,
+    segment sums, position), so accepting trials is one masked copy; the per-iteration cost
+    on small batches is the number of numpy calls, kept low here. ``general``: offsets ca
+    (g, S) (relative to the block's shifts, which start at c_acc) are unknowns too."""
+    S = blk.S
     n = gids.size
-    pa = p_start.copy()                                           # (g, 3)
-    pt = pa.copy()
-    costa = np.full(n, np.inf)
+    ca = np.zeros((n, S))                                     # general: accepted offsets
+    ct = ca.copy()                                            # ... and trial offsets
+    T = np.zeros((n, 4, 5 + S))
+    acc = np.zeros((n, 4, 5 + S))
+    acc[:, 3, 3] = np.inf                                     # cost: nothing accepted yet
+    acc[:, :3, -1] = p_start
+    pt = np.array(p_start, dtype=np.float64)
     mu = np.full(n, cfg.mu0)
     nu = np.full(n, 2.0)
     rad = np.full(n, cfg.max_step_m)
     pred = np.zeros(n)
-    A = np.zeros((n, 3, 3))
-    gr = np.zeros((n, 3))
-    uE = np.zeros((n, blk.S))
-    Bs = np.zeros((n, 3, blk.S))
     conv = np.zeros(n, bool)
-    with np.errstate(invalid="ignore", divide="ignore"):     # NaN/inf problems stay NaN
-        return _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv,
-                           FC, UVW, cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum, ZB)
-
-
-def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv, FC, UVW,
-                cfg, p_acc, c_acc, cost_acc, converged, jtj, jsum, ZB=None):
-    """The iterations of ``_lm_loop`` (state arrays as set up there)."""
-    eye = np.eye(3)
-    di = np.arange(3)
+    R = np.zeros((n, 3, 3))                                   # (x, r, phi) -> linear step
+    R[:, 0, 0] = 1.0
+    UVWt = UVW.transpose(0, 2, 1)
     it = 0
-    n0 = gids.size
+    n0 = n
+    di = np.arange(3)
     while it < cfg.max_iter:
         it += 1
-        M, Bs_t, uE_t = blk.gram(pt.T)
-        cost_t = np.maximum(M[:, 3, 3], 0.0)      # projected cost (>= 0 but for rounding)
-        better = ~conv & (cost_t < costa)
-        worse = ~conv & ~better
-        dpt = pt - pa
+        blk.gram(pt, T, ct if general else None)
+        cost_t = T[:, 3, 3]
+        np.maximum(cost_t, 0.0, out=cost_t)       # projected cost (>= 0 but for rounding)
+        costa_old = acc[:, 3, 3].copy()
+        live = ~conv
+        better = live & (cost_t < costa_old)
+        worse = live ^ better
+        dpt = pt - acc[:, :3, -1]
         step = np.sqrt((dpt * dpt).sum(axis=1))
-        rel = (costa - cost_t) / np.maximum(costa, 1e-300)
-        newly = better & np.isfinite(costa) & ((step < cfg.xtol_m) | (rel < cfg.ftol))
-        newly |= worse & ((step < cfg.xtol_m) | (-rel <= 1e-12) | (mu > 1e10))
-        costa_old = costa.copy()
-        pa[better] = pt[better]
-        costa[better] = cost_t[better]
-        A[better] = M[better, :3, :3]
-        gr[better] = M[better, :3, 3]
-        uE[better] = uE_t[better]
-        Bs[better] = Bs_t[better]
-        delta = -uE * blk.inv_n                    # best offsets at the accepted points
-        if np.abs(delta).max(initial=0.0) > RECENTRE_RAD:
-            blk.recentre(delta)
-            uE = uE + blk.n_s * delta
+        rel = (costa_old - cost_t) / np.maximum(costa_old, 1e-300)
+        small = step < cfg.xtol_m
+        newly = (better & np.isfinite(costa_old) & (small | (rel < cfg.ftol))) | \
+            (worse & (small | (rel >= -1e-12) | (mu > 1e10)))
+        np.copyto(acc, T, where=better[:, None, None])
+        A, gr, uE = acc[:, :3, :3], acc[:, :3, 3], acc[:, 3, 4:4 + S]
+        pa = acc[:, :3, -1]
+        costa = acc[:, 3, 3]
+        if general:
+            # offsets eliminated for the step (Schur complement): J^T J - B N^-1 B^T and
+            # the gradient g_p - B N^-1 g_c, with B (g, 3, S) the segment sums of J
+            np.copyto(ca, ct, where=better[:, None])
+            Bs = acc[:, :3, 4:4 + S]
+            Bn = Bs * blk.inv_n[:, None, :]
+            A = A - np.matmul(Bn, Bs.transpose(0, 2, 1))
+            gr = gr - np.matmul(Bn, uE[:, :, None])[:, :, 0]
+        else:
+            delta = uE * blk.inv_n                  # minus the best offsets at the accepted
+            far = np.abs(delta).max(axis=1, initial=0.0) > RECENTRE_RAD
+            if far.any():
+                rows = np.flatnonzero(far)
+                blk.recentre(rows, -delta[rows])
+                uE[rows] = 0.0                      # sum of u over the segment: now zero
         mu = np.where(better, np.maximum(mu / 3.0, 1e-12), np.where(worse, mu * nu, mu))
         nu = np.where(better, 2.0, np.where(worse, nu * 2.0, nu))
         rho = np.where(pred > 0, (costa_old - cost_t) / pred, -1.0)
-        rho = np.where(np.isfinite(costa_old) & ~conv, rho, 0.5)
+        rho = np.where(np.isfinite(costa_old) & live, rho, 0.5)
         rad = np.where(rho < 0.25, 0.5 * np.maximum(step, 1e-9),
                        np.where(rho > 0.75, np.minimum(cfg.max_step_m,
                                                        np.maximum(rad, 2.0 * step)), rad))
-        pr3 = np.einsum("gij,gj->gi", UVW, pa - FC)              # (x along, s_v, s_w)
-        x_ax, sv, sw = pr3[:, 0], pr3[:, 1], pr3[:, 2]
+        pr3 = np.matmul(UVW, (pa - FC)[:, :, None])[:, :, 0]      # (x along, s_v, s_w)
+        sv, sw = pr3[:, 1], pr3[:, 2]
         rr = np.maximum(np.hypot(sv, sw), 1e-3)
         cph, sph = sv / rr, sw / rr
         if cfg.cylindrical:
-            U, V, W = UVW[:, 0], UVW[:, 1], UVW[:, 2]
-            Cm = np.stack([U, cph[:, None] * V + sph[:, None] * W,
-                           rr[:, None] * (cph[:, None] * W - sph[:, None] * V)], axis=2)
+            R[:, 1, 1] = cph
+            R[:, 2, 1] = sph
+            R[:, 1, 2] = -rr * sph
+            R[:, 2, 2] = rr * cph
+            Cm = np.matmul(UVWt, R)                  # columns: d p / d (x, r, phi)
         else:
-            Cm = np.broadcast_to(eye, (pa.shape[0], 3, 3))
-        q = np.matmul(Cm.transpose(0, 2, 1), np.matmul(A, Cm))      # (g, 3, 3)
-        gq = np.einsum("gji,gj->gi", Cm, gr)
+            Cm = np.broadcast_to(np.eye(3), (n, 3, 3))
+        CmT = Cm.transpose(0, 2, 1)
+        q = np.matmul(CmT, np.matmul(A, Cm))                        # (g, 3, 3)
+        gq = np.matmul(CmT, gr[:, :, None])                         # (g, 3, 1)
         qd = q.copy()
         qd[:, di, di] *= (1.0 + mu)[:, None]
-        dq = _solve3(qd, -gq)
-        dp = np.einsum("gij,gj->gi", Cm, dq)                        # linear displacement
+        dq = _solve3_batch(qd, -gq)                                 # (g, 3, 1)
+        dp = np.matmul(Cm, dq)[:, :, 0]                             # linear displacement
         nrm = np.sqrt((dp * dp).sum(axis=1))
         scale = np.minimum(1.0, rad / np.maximum(nrm, 1e-300))
-        dq *= scale[:, None]
+        dq *= scale[:, None, None]
         dp *= scale[:, None]
-        pred = -(2.0 * (gq * dq).sum(axis=1) + (dq * np.einsum("gij,gj->gi", q, dq)).sum(axis=1))
+        pred = -(2.0 * gq + np.matmul(q, dq))
+        pred = (pred * dq).sum(axis=(1, 2))
         if cfg.cylindrical:
-            r1 = np.maximum(rr + dq[:, 1], 1e-3)
-            ph1 = np.arctan2(sph, cph) + dq[:, 2]
-            p_new = (FC + (x_ax + dq[:, 0])[:, None] * UVW[:, 0]
-                     + r1[:, None] * (np.cos(ph1)[:, None] * UVW[:, 1]
-                                      + np.sin(ph1)[:, None] * UVW[:, 2]))
+            r1 = np.maximum(rr + dq[:, 1, 0], 1e-3)
+            ph1 = np.arctan2(sph, cph) + dq[:, 2, 0]
+            loc = np.empty((n, 3, 1))
+            loc[:, 0, 0] = pr3[:, 0] + dq[:, 0, 0]
+            loc[:, 1, 0] = r1 * np.cos(ph1)
+            loc[:, 2, 0] = r1 * np.sin(ph1)
+            p_new = FC + np.matmul(UVWt, loc)[:, :, 0]
         else:
             p_new = pa + dp
         if ZB is not None:
             p_new, pred, nrm = _bounded_step(pa, p_new, pred, nrm, A, gr, mu, rad, ZB)
         newly |= better & np.isfinite(cost_t) & (nrm < cfg.xtol_m)
         conv |= newly
+        if general:                                 # offsets follow the position step
+            dpc = dp if ZB is None else p_new - pa   # as the ragged loop: linear step
+            dc = -(uE + np.matmul(dpc[:, None, :], Bs)[:, 0]) * blk.inv_n
+            ct = np.where(conv[:, None], ca, ca + dc)
         pt = np.where(conv[:, None], pa, p_new)
         done = bool(conv.all())
         if done or it >= cfg.max_iter or (conv.sum() * 2 > n0 and n0 > 8):
@@ -836,22 +909,48 @@ def _lm_iterate(blk, gids, pa, pt, costa, mu, nu, rad, pred, A, gr, uE, Bs, conv
             converged[go] = conv[out]
             sk = out[blk.seg_pos[0]]
             rows, rk = blk.seg_pos[0][sk], blk.seg_pos[1][sk]
-            c_acc[blk.sids[sk]] = blk.sh[rows, rk] - uE[rows, rk] * blk.inv_n[rows, rk]
+            c_acc[blk.sids[sk]] = blk.sh[rows, rk] + (
+                ca[rows, rk] if general else -uE[rows, rk] * blk.inv_n[rows, rk])
             jtj[go] = A[out]
-            jsum[blk.sids[sk]] = Bs[rows, :, rk]
+            jsum[blk.sids[sk]] = acc[rows, :3, 4 + rk]
             if stop:
                 break
             keep = ~conv
             blk.take(keep)
             gids = gids[keep]
-            pa, pt, costa, mu, nu, rad, pred = (pa[keep], pt[keep], costa[keep],
-                                                mu[keep], nu[keep], rad[keep], pred[keep])
-            A, gr, uE, Bs = A[keep], gr[keep], uE[keep], Bs[keep]
-            FC, UVW = FC[keep], UVW[keep]
+            acc, T, pt, R, ca, ct = acc[keep], T[keep], pt[keep], R[keep], ca[keep], ct[keep]
+            mu, nu, rad, pred = mu[keep], nu[keep], rad[keep], pred[keep]
+            FC, UVW, UVWt = FC[keep], UVW[keep], UVWt[keep]
             ZB = None if ZB is None else ZB[keep]
-            conv = np.zeros(gids.size, bool)
-            n0 = gids.size
+            n = n0 = gids.size
+            conv = np.zeros(n, bool)
     return cost_acc, converged, it
+
+
+def _solve3_batch(Q: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Batched 3x3 solve by the adjugate, Q (g, 3, 3) symmetric, rhs (g, 3, 1) -> (g, 3, 1);
+    zero where singular (|det| <= 1e-14 |q00 q11 q22|), as ``_solve3_soa``."""
+    f = Q.reshape(-1, 9)[:, _ADJ_IDX]                          # (g, 4, 9)
+    adj = (f[:, 0] * f[:, 1] - f[:, 2] * f[:, 3]).reshape(-1, 3, 3)
+    det = (Q[:, 0, :] * adj[:, :, 0]).sum(axis=1)
+    scale = np.abs(Q[:, 0, 0] * Q[:, 1, 1] * Q[:, 2, 2])
+    ok = np.abs(det) > 1e-14 * np.maximum(scale, 1e-300)
+    inv_det = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    return np.matmul(adj, rhs) * inv_det[:, None, None]
+
+
+def _adj_index() -> np.ndarray:
+    """Flat indices (4, 9): adj_ij = Q[a] Q[b] - Q[c] Q[d] (cofactor of (j, i))."""
+    idx = np.empty((4, 9), np.intp)
+    for i in range(3):
+        for j in range(3):
+            r1, r2 = (j + 1) % 3, (j + 2) % 3                 # rows/cols of the minor of (j, i)
+            c1, c2 = (i + 1) % 3, (i + 2) % 3
+            idx[:, 3 * i + j] = (3 * r1 + c1, 3 * r2 + c2, 3 * r1 + c2, 3 * r2 + c1)
+    return idx
+
+
+_ADJ_IDX = _adj_index()
 
 
 # ---------------------------------------------------------------------------------------
