@@ -280,15 +280,17 @@ def test_lack_of_fit_smooth_misfit_vs_iid_errors(s_aperture):
     assert not est2.reliable[big].any()
 
 
-@pytest.mark.parametrize("path", ["padded", "ragged"])
+@pytest.mark.parametrize("path", ["padded", "ragged", "flat"])
 def test_z_bounds_give_the_bounded_least_squares_solution(s_aperture, path, monkeypatch):
     """A bound that excludes the unconstrained optimum: lm_solve ends on the bound at the
     same point as scipy's bounded least squares (trust-region reflective), on the padded
-    fast path and on the ragged path."""
+    fast path and on the general (ragged) path, padded and on the flat reads."""
     from relock import solver
 
-    if path == "ragged":
+    if path != "padded":
         monkeypatch.setattr(solver, "PAD_MAX_SEGMENTS", 0)
+    if path == "flat":
+        monkeypatch.setattr(solver, "PAD_GENERAL", False)
     pos, bore = s_aperture
     rng = np.random.default_rng(6)
     T = 6
@@ -342,6 +344,78 @@ def test_padded_fast_path_matches_ragged_path(monkeypatch):
         assert ds.max() < 1e-3                                         # [rad]
     # inactive problems stay at p0 on both paths
     assert np.array_equal(runs["fast"][1].p[~active], p0[~active])
+
+
+def _ragged_scene(seed: int = 12):
+    """Shelf-scene problems with uneven read counts (a random third of each tag's reads
+    dropped, at least one read kept per segment) and 1-3 segments: off the fast path."""
+    from relock import core
+
+    table, _ = synth.shelf_scene(40, 150, np.random.default_rng(seed))
+    pr = core.prepare(table, LocateConfig()).probs
+    rng = np.random.default_rng(seed + 1)
+    keep = rng.random(pr.seg.size) > rng.uniform(0.0, 0.8, pr.G)[pr.pseg[pr.seg]]
+    first = np.ones(pr.seg.size, bool)
+    first[1:] = pr.seg[1:] != pr.seg[:-1]
+    pr = pr.select_reads(keep | first)
+    p0, _, _, _ = core._initial(pr, SolverConfig())
+    return pr, p0
+
+
+@pytest.mark.parametrize("max_iter", [3, 60])
+def test_general_path_padded_equals_flat(monkeypatch, max_iter):
+    """The general LM on padded blocks takes the same iterates as on the flat reads
+    (``_Block``): after 3 iterations (not converged) and at convergence, with z bounds and
+    an active subset; uneven read counts and several segments per problem."""
+    from relock import solver
+
+    pr, p0 = _ragged_scene()
+    n = np.bincount(pr.pseg[pr.seg], minlength=pr.G)
+    assert n.size * n.max() > 1.3 * n.sum() and np.bincount(pr.pseg).max() > 1
+    zb = np.stack([np.full(pr.G, -np.inf), p0[:, 2] + 0.02], 1)      # some bounds active
+    active = np.arange(pr.G) % 4 != 1
+    cfg = SolverConfig(max_iter=max_iter)
+    runs = {}
+    for flat in (False, True):
+        monkeypatch.setattr(solver, "PAD_MAX_SEGMENTS", 0)          # never the fast path
+        monkeypatch.setattr(solver, "PAD_GENERAL", not flat)
+        runs[flat] = [lm_solve(pr.pseg, pr.seg, pr.pos, pr.k, pr.y, p0, cfg=cfg, active=a,
+                               z_bounds=b) for a, b in ((None, None), (active, zb))]
+    for pad, flat in zip(runs[False], runs[True]):
+        assert pad.jtj is not None and flat.jtj is None              # padded: Gram kept
+        assert pad.n_iter == flat.n_iter
+        np.testing.assert_array_equal(pad.converged, flat.converged)
+        assert np.abs(pad.p - flat.p).max() < 1e-9                  # [m]
+        np.testing.assert_allclose(pad.cost, flat.cost, rtol=1e-9)
+        assert np.abs(pad.c - flat.c).max() < 1e-7                  # [rad]
+    if max_iter == 60:
+        assert runs[False][0].converged.all()
+    else:
+        assert not runs[False][0].converged.all()
+
+
+def test_general_path_blocks_and_covariance(monkeypatch):
+    """Read counts spread over a wide range give several padded blocks (each within the
+    waste rule); the Gram the blocks return gives the same covariance as recomputing it."""
+    from relock import solver
+
+    pr, p0 = _ragged_scene(14)
+    monkeypatch.setattr(solver, "PAD_MAX_SEGMENTS", 0)
+    monkeypatch.setattr(solver, "PAD_SMALL_SLOTS", 0)
+    n = np.bincount(pr.pseg[pr.seg], minlength=pr.G)
+    blocks = solver._pad_buckets(np.arange(pr.G), n, np.bincount(pr.pseg, minlength=pr.G))
+    assert blocks is not None and len(blocks) > 1
+    assert np.array_equal(np.sort(np.concatenate(blocks)), np.arange(pr.G))
+    for b in blocks:
+        assert b.size * n[b].max() <= (1 + solver.PAD_MAX_WASTE) * n[b].sum()
+    res = lm_solve(pr.pseg, pr.seg, pr.pos, pr.k, pr.y, p0)
+    assert res.converged.all() and res.jtj is not None
+    cov = covariance(pr.pseg, pr.seg, pr.pos, pr.k, pr.y, res)
+    bare = type(res)(p=res.p, c=res.c, cost=res.cost, converged=res.converged,
+                     n_iter=res.n_iter)
+    cov2 = covariance(pr.pseg, pr.seg, pr.pos, pr.k, pr.y, bare)
+    np.testing.assert_allclose(cov.cov_p, cov2.cov_p, rtol=1e-6)
+    np.testing.assert_allclose(cov.sigma2, cov2.sigma2, rtol=1e-9)
 
 
 def test_closed_form_initial_point_is_exact_on_noise_free_reads():
