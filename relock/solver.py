@@ -737,7 +737,7 @@ def _pad_buckets(run: np.ndarray, prob_rcnt: np.ndarray, prob_scnt: np.ndarray
     order = np.argsort(-n, kind="stable")
     ns = n[order]
     csum = np.cumsum(ns)
-    out = []
+    out: list[np.ndarray] = []
     i = 0
     while i < ns.size:
         if len(out) == PAD_MAX_BLOCKS:
