@@ -195,14 +195,17 @@ def _ranges(start: np.ndarray, cnt: np.ndarray) -> np.ndarray:
     return (np.arange(tot) + off).astype(np.intp)
 
 
-def _check_contiguous(pseg: np.ndarray, seg: np.ndarray, G: int) -> None:
+def _check_contiguous(pseg: np.ndarray, seg: np.ndarray, G: int) -> np.ndarray:
+    """Validate the grouping ``lm_solve`` requires; returns the reads per segment (S,)."""
     S = pseg.shape[0]
-    if seg.size and (np.any(np.diff(seg) < 0) or np.any(np.diff(pseg) < 0)):
+    if seg.size and (bool((seg[1:] < seg[:-1]).any()) or bool((pseg[1:] < pseg[:-1]).any())):
         raise ValueError("lm_solve: reads must be sorted by segment and segments by problem")
     if seg.size and (seg[0] < 0 or seg[-1] >= S) or (S and (pseg[0] < 0 or pseg[-1] >= G)):
         raise ValueError("lm_solve: segment or problem id out of range")
-    if S and np.bincount(seg, minlength=S).min() == 0:
+    seg_cnt = np.bincount(seg, minlength=S)
+    if S and seg_cnt.min() == 0:
         raise ValueError("lm_solve: every segment needs at least one read")
+    return seg_cnt
 
 
 def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, y: np.ndarray,
@@ -225,8 +228,7 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     pseg = np.asarray(pseg, np.int64)
     seg = np.asarray(seg, np.int64)
     G, S = p0.shape[0], pseg.shape[0]
-    _check_contiguous(pseg, seg, G)
-    seg_cnt = np.bincount(seg, minlength=S)
+    seg_cnt = _check_contiguous(pseg, seg, G)
     seg_start = np.concatenate([[0], np.cumsum(seg_cnt)[:-1]]).astype(np.intp)
     prob_scnt = np.bincount(pseg, minlength=G)
     prob_sstart = np.concatenate([[0], np.cumsum(prob_scnt)[:-1]]).astype(np.intp)
