@@ -839,9 +839,9 @@ def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, conver
             # the gradient g_p - B N^-1 g_c, with B (g, 3, S) the segment sums of J
             np.copyto(ca, ct, where=better[:, None])
             Bs = acc[:, :3, 4:4 + S]
-            Bn = Bs * blk.inv_n[:, None, :]
-            A = A - np.matmul(Bn, Bs.transpose(0, 2, 1))
-            gr = gr - np.matmul(Bn, uE[:, :, None])[:, :, 0]
+            Sch = acc[:, :3, :4] - np.matmul(Bs * blk.inv_n[:, None, :],
+                                             acc[:, :, 4:4 + S].transpose(0, 2, 1))
+            A, gr = Sch[:, :, :3], Sch[:, :, 3]
         else:
             delta = uE * blk.inv_n                  # minus the best offsets at the accepted
             far = np.abs(delta).max(axis=1, initial=0.0) > RECENTRE_RAD
