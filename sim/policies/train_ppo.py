@@ -3,24 +3,87 @@
     python -m sim.policies.train_ppo --minutes 5 --out policy.zip [--env lab] [--seed 0]
     testbed policies --scenario lab --ppo policy.zip
 
-Needs the optional `rl` extra (`torch` CPU build and `stable-baselines3`). The policy is an
-MLP on the env's flat observation; training stops after the wall-clock budget. `PPOPolicy`
-wraps a saved model as a policy for `sim.policies.evaluate` (deterministic actions).
+Needs the optional `rl` extra (`torch` CPU build and `stable-baselines3`). What makes a few
+minutes of CPU (~100 episodes of 180 steps) enough:
+
+- actions: the discrete route primitives (`sim.envs.RoutePrimitives`: straight, arc left,
+  arc right, slalom, stop) held for `repeat` env steps each (one decision per 3 s by
+  default), instead of the raw (v, ω) box, whose initial Gaussian policy wanders into the
+  furniture within two metres;
+- `VecNormalize` on observations and rewards (the reward mixes unit tag rewards with the
+  −25 collision penalty); the observation statistics are saved beside the model
+  (`<out>.meta.json`) and applied again by `PPOPolicy`;
+- short rollouts (4 envs × 64 decisions) so that a 5-minute run gets ~25 updates, and
+  γ = 0.97 per decision (a ~100 s horizon, the time a tag takes to become reliable).
+
+The env itself keeps its defaults (reward weights may be passed as options, e.g.
+``train(..., reward={"collision": 50.0})``). Training stops after the wall-clock budget.
+`PPOPolicy` wraps a saved model as a policy for `sim.policies.evaluate` (deterministic).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+
+#: PPO settings of the example (per decision, i.e. per `repeat` env steps)
+PPO_KW: dict[str, Any] = {"n_steps": 64, "batch_size": 64, "n_epochs": 10,
+                          "learning_rate": 3e-4, "gamma": 0.97, "gae_lambda": 0.95,
+                          "clip_range": 0.2, "ent_coef": 0.01}
+
+
+def meta_path(model_path: str | Path) -> Path:
+    """The sidecar `<stem>.meta.json` of a saved model (action mapping, observation stats)."""
+    p = Path(model_path)
+    return p.with_name(p.stem + ".meta.json") if p.suffix == ".zip" else \
+        p.with_name(p.name + ".meta.json")
+
+
+class ActionRepeat(gym.Wrapper):
+    """Hold each action for `repeat` env steps (rewards summed; stops at the episode's end);
+    counts the env steps in `env_steps`."""
+
+    def __init__(self, env: gym.Env, repeat: int = 1) -> None:
+        super().__init__(env)
+        self.repeat = int(repeat)
+        self.env_steps = 0
+
+    def step(self, action: Any):
+        total = 0.0
+        for _ in range(self.repeat):
+            obs, r, term, trunc, info = self.env.step(action)
+            self.env_steps += 1
+            total += float(r)
+            if term or trunc:
+                break
+        return obs, total, term, trunc, info
+
+
+def make_train_env(env_name: str, primitives: bool = True, turn: float = 0.5, repeat: int = 3,
+                   **env_options: Any) -> Any:
+    """The training env: `make_env` → route primitives (optional) → action repeat."""
+    from sim.envs.primitives import RoutePrimitives
+    from sim.policies.evaluate import make_env
+
+    env = make_env(env_name, **env_options)
+    if primitives:
+        env = RoutePrimitives(env, turn=turn)
+    return ActionRepeat(env, repeat)
 
 
 class PPOPolicy:
-    """A trained stable-baselines3 PPO model as a route policy."""
+    """A trained stable-baselines3 PPO model as a route policy (deterministic actions).
+
+    Reads the sidecar `<stem>.meta.json` when present (route primitives, action repeat,
+    observation normalisation); without it the model acts on the raw (v, ω) box.
+    """
 
     name = "ppo"
 
@@ -34,26 +97,61 @@ class PPOPolicy:
         if not p.exists():
             raise FileNotFoundError(f"ppo policy {p}: no such file")
         self.model = PPO.load(str(p), device="cpu")
+        mp = meta_path(p)
+        self.meta: dict[str, Any] = json.loads(mp.read_text()) if mp.exists() else {}
+        norm = self.meta.get("obs_norm")
+        if norm is not None:
+            self._mean = np.asarray(norm["mean"], np.float64)
+            self._std = np.sqrt(np.asarray(norm["var"], np.float64) + float(norm["epsilon"]))
+            self._clip = float(norm["clip"])
+        self.primitives = bool(self.meta.get("primitives", False))
+        self.repeat = int(self.meta.get("repeat", 1))
+        self._k = 0
+        self._held: Any = None
+        self._prim: Any = None
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
-        pass
+        self._k = 0
+        self._held = None
+        if self.primitives:
+            from sim.envs.primitives import RoutePrimitives
+
+            self._prim = RoutePrimitives(env, turn=float(self.meta.get("turn", 0.5)))
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """The observation as the model saw it in training (VecNormalize statistics)."""
+        o = np.asarray(obs, np.float64)
+        if self.meta.get("obs_norm") is not None:
+            o = np.clip((o - self._mean) / self._std, -self._clip, self._clip)
+        return o.astype(np.float32)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        a, _ = self.model.predict(np.asarray(obs, np.float32), deterministic=True)
-        return np.asarray(a, np.float32)
+        if self._held is None or self._k % self.repeat == 0:
+            self._held, _ = self.model.predict(self.normalize(obs), deterministic=True)
+        self._k += 1
+        if self._prim is not None:
+            return self._prim.action(int(np.asarray(self._held).reshape(())))
+        return np.asarray(self._held, np.float32)
 
 
-def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int = 1,
-          **env_options: Any) -> dict[str, Any]:
-    """Train PPO for `minutes` of wall clock on `env_name`; saves the model to `out`."""
+def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int = 4,
+          primitives: bool = True, turn: float = 0.5, repeat: int = 3,
+          max_steps: int | None = None, ppo_kw: dict[str, Any] | None = None,
+          verbose: int = 0, **env_options: Any) -> dict[str, Any]:
+    """Train PPO for `minutes` of wall clock (or `max_steps` decisions) on `env_name`.
+
+    Saves the model to `out` and its sidecar (`meta_path(out)`). `n_envs` envs step in one
+    process (`DummyVecEnv`); torch uses one thread. `env_options` go to the env constructor
+    (e.g. ``reward={"collision": 50.0}``, ``time_budget_s=120``).
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-
-    from sim.policies.evaluate import make_env
+    from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(1)
+    kw = {**PPO_KW, **(ppo_kw or {})}
 
     class _Deadline(BaseCallback):
         def __init__(self, seconds: float) -> None:
@@ -63,18 +161,32 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
         def _on_step(self) -> bool:
             return time.perf_counter() < self.t_end
 
-    venv = make_vec_env(lambda: make_env(env_name, **env_options), n_envs=n_envs, seed=seed)
-    model = PPO("MlpPolicy", venv, n_steps=128, batch_size=64, n_epochs=5, learning_rate=3e-4,
-                gamma=0.98, gae_lambda=0.95, ent_coef=0.005, seed=seed, device="cpu",
-                verbose=0)
+    venv = make_vec_env(make_train_env, n_envs=n_envs, seed=seed,
+                        env_kwargs={"env_name": env_name, "primitives": primitives,
+                                    "turn": turn, "repeat": repeat, **env_options})
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0,
+                        gamma=kw["gamma"])
+    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=verbose,
+                policy_kwargs={"net_arch": [64, 64]}, **kw)
     t0 = time.perf_counter()
-    model.learn(total_timesteps=10**9, callback=_Deadline(60.0 * minutes))
+    model.learn(total_timesteps=max_steps if max_steps is not None else 10**9,
+                callback=_Deadline(60.0 * minutes))
+    wall = time.perf_counter() - t0
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(str(out))
     if out.suffix != ".zip" and Path(str(out) + ".zip").exists():
         Path(str(out) + ".zip").replace(out)
-    return {"env": env_name, "timesteps": int(model.num_timesteps),
-            "wall_s": time.perf_counter() - t0, "out": str(out)}
+    rms = venv.obs_rms
+    meta = {"env": env_name, "env_options": env_options, "seed": seed, "n_envs": n_envs,
+            "primitives": primitives, "turn": turn, "repeat": repeat, "ppo": kw,
+            "decisions": int(model.num_timesteps),
+            "env_steps": int(sum(venv.get_attr("env_steps"))),
+            "wall_s": wall,
+            "obs_norm": {"mean": rms.mean.tolist(), "var": rms.var.tolist(),
+                         "clip": float(venv.clip_obs), "epsilon": float(venv.epsilon)}}
+    meta_path(out).write_text(json.dumps(meta, indent=1, default=str) + "\n")
+    return {"env": env_name, "timesteps": int(model.num_timesteps), "repeat": repeat,
+            "env_steps": meta["env_steps"], "wall_s": wall, "out": str(out)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,18 +197,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--env", default="lab", help="env alias, registered id or scenario")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--budget", type=float, default=None, help="episode time budget [s]")
+    ap.add_argument("--n-envs", type=int, default=4, help="envs stepped in one process")
+    ap.add_argument("--repeat", type=int, default=3, help="env steps per decision")
+    ap.add_argument("-v", "--verbose", action="count", default=0,
+                    help="print stable-baselines3's progress table per update")
+    ap.add_argument("--continuous", action="store_true",
+                    help="act on the raw (v, ω) box instead of the route primitives")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
-    if not a.minutes > 0:
-        print("train_ppo: --minutes must be > 0", file=sys.stderr)
+    if not a.minutes > 0 or a.n_envs < 1 or a.repeat < 1:
+        print("train_ppo: --minutes must be > 0, --n-envs and --repeat ≥ 1", file=sys.stderr)
         return 2
     opts = {} if a.budget is None else {"time_budget_s": a.budget}
     try:
-        res = train(a.env, a.minutes, a.out, seed=a.seed, **opts)
+        res = train(a.env, a.minutes, a.out, seed=a.seed, n_envs=a.n_envs,
+                    primitives=not a.continuous, repeat=a.repeat, verbose=a.verbose,
+                    **opts)
     except ImportError as exc:
         print(f"train_ppo: {exc}", file=sys.stderr)
         return 2
-    print(f"trained PPO on {res['env']}: {res['timesteps']} env steps in {res['wall_s']:.0f} s; "
-          f"wrote {res['out']}")
+    print(f"trained PPO on {res['env']}: {res['timesteps']} decisions × {res['repeat']} "
+          f"({res['env_steps']} env steps) in {res['wall_s']:.0f} s; wrote {res['out']} "
+          f"and {meta_path(res['out'])}")
     return 0
 
 

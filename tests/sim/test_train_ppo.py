@@ -1,0 +1,79 @@
+"""The PPO example: the action-repeat wrapper, and (with the optional `rl` extra) a short
+training run's save → load → predict round trip through `testbed policies`' PPO policy."""
+
+import json
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from sim.envs import ENV_SPECS
+from sim.envs.primitives import RoutePrimitives
+from sim.envs.relock_env import RelockEnv
+from sim.policies.train_ppo import ActionRepeat, make_train_env, meta_path
+
+LAB = ENV_SPECS["relock/Lab-v0"]
+
+
+def test_action_repeat_holds_the_primitive_and_sums_rewards():
+    env = ActionRepeat(RoutePrimitives(RelockEnv(**{**LAB, "time_budget_s": 7.0})), repeat=3)
+    ref = RoutePrimitives(RelockEnv(**{**LAB, "time_budget_s": 7.0}))
+    env.reset(seed=3)
+    ref.reset(seed=3)
+    for _ in range(2):
+        _, r, term, trunc, info = env.step(0)
+        r_ref = sum(ref.step(0)[1] for _ in range(3))
+        assert r == pytest.approx(r_ref)
+    assert info["t_s"] == 6.0 and env.env_steps == 6
+    _, _, term, trunc, info = env.step(4)  # one step left in the budget: stops there
+    assert trunc and info["t_s"] == 7.0 and env.env_steps == 7
+    assert info["distance_m"] == pytest.approx(6 * LAB["max_speed_mps"])
+
+
+def test_train_env_is_discrete_with_the_env_observation():
+    env = make_train_env("lab", repeat=2, time_budget_s=4.0)
+    assert env.action_space.n == 5
+    assert env.observation_space.shape == RelockEnv(**LAB).observation_space.shape
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    pytest.importorskip("stable_baselines3")
+    from sim.policies.train_ppo import train
+
+    out = tmp_path_factory.mktemp("ppo") / "policy.zip"
+    res = train("lab", 1.0, out, seed=0, n_envs=2, max_steps=64, time_budget_s=30.0,
+                ppo_kw={"n_steps": 16, "batch_size": 32})
+    return out, res
+
+
+def test_short_training_saves_model_and_sidecar(trained):
+    out, res = trained
+    assert out.exists() and res["timesteps"] == 64
+    meta = json.loads(meta_path(out).read_text())
+    n = RelockEnv(**LAB).observation_space.shape[0]
+    assert meta["primitives"] and meta["repeat"] == 3 and meta["env_options"]["time_budget_s"] == 30
+    assert len(meta["obs_norm"]["mean"]) == n and min(meta["obs_norm"]["var"]) >= 0
+    assert res["env_steps"] >= 64 * 3 - 2 * 3  # the last decision of an episode may be cut
+
+
+def test_ppo_policy_round_trip_is_deterministic(trained):
+    from sim.policies.evaluate import make_policy, run_episode
+
+    out, _ = trained
+    pol = make_policy(f"ppo:{out}")
+    assert pol.primitives and pol.repeat == 3
+    env = RelockEnv(**{**LAB, "time_budget_s": 9.0})
+    a = asdict(run_episode(env, pol, seed=2000))
+    b = asdict(run_episode(env, make_policy(f"ppo:{out}"), seed=2000))
+    a.pop("wall_s"), b.pop("wall_s")
+    assert repr(a) == repr(b) and a["steps"] == 9  # (repr: NaN errors when none is reliable)
+    # each decision is held for `repeat` env steps, mapped to the env's (v, ω) box
+    obs, info = env.reset(seed=1)
+    pol.reset(env, info)
+    calls = []
+    predict = pol.model.predict
+    pol.model.predict = lambda o, **kw: calls.append(o) or predict(o, **kw)
+    acts = [pol.act(obs, info) for _ in range(6)]
+    assert len(calls) == 2 and all(np.all(np.abs(x) <= 1.0) and x.shape == (2,) for x in acts)
+    assert not np.allclose(calls[0], obs)  # normalised with the training statistics
