@@ -33,6 +33,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+#: route primitives the policy chooses from (`sim.envs.primitives.PRIMITIVES`); "stop" is
+#: left out: the reward never pays for standing still, and an undertrained policy parks.
+DEFAULT_PRIMITIVES: tuple[str, ...] = ("straight", "left", "right", "slalom")
+
 #: PPO settings of the example (per decision, i.e. per `repeat` env steps)
 PPO_KW: dict[str, Any] = {"n_steps": 64, "batch_size": 64, "n_epochs": 10,
                           "learning_rate": 3e-4, "gamma": 0.97, "gae_lambda": 0.95,
@@ -66,15 +70,33 @@ class ActionRepeat(gym.Wrapper):
         return obs, total, term, trunc, info
 
 
-def make_train_env(env_name: str, primitives: bool = True, turn: float = 0.5, repeat: int = 3,
-                   **env_options: Any) -> Any:
-    """The training env: `make_env` → route primitives (optional) → action repeat."""
+class PrimitiveSubset(gym.ActionWrapper):
+    """`Discrete(len(names))` over a subset of the route primitives (`PRIMITIVES` names)."""
+
+    def __init__(self, env: gym.Env, names: tuple[str, ...]) -> None:
+        from sim.envs.primitives import PRIMITIVES
+
+        super().__init__(env)
+        bad = [n for n in names if n not in PRIMITIVES]
+        if bad or not names:
+            raise ValueError(f"primitives {list(names)}: allowed {', '.join(PRIMITIVES)}")
+        self.index = [PRIMITIVES.index(n) for n in names]
+        self.action_space = gym.spaces.Discrete(len(names))
+
+    def action(self, action: Any) -> int:
+        return self.index[int(action)]
+
+
+def make_train_env(env_name: str, primitives: tuple[str, ...] | None = DEFAULT_PRIMITIVES,
+                   turn: float = 0.5, repeat: int = 3, **env_options: Any) -> Any:
+    """The training env: `make_env` → route primitives (None: the raw (v, ω) box) → action
+    repeat."""
     from sim.envs.primitives import RoutePrimitives
     from sim.policies.evaluate import make_env
 
     env = make_env(env_name, **env_options)
-    if primitives:
-        env = RoutePrimitives(env, turn=turn)
+    if primitives is not None:
+        env = PrimitiveSubset(RoutePrimitives(env, turn=turn), tuple(primitives))
     return ActionRepeat(env, repeat)
 
 
@@ -104,7 +126,8 @@ class PPOPolicy:
             self._mean = np.asarray(norm["mean"], np.float64)
             self._std = np.sqrt(np.asarray(norm["var"], np.float64) + float(norm["epsilon"]))
             self._clip = float(norm["clip"])
-        self.primitives = bool(self.meta.get("primitives", False))
+        prims = self.meta.get("primitives")
+        self.primitives: tuple[str, ...] | None = None if prims is None else tuple(prims)
         self.repeat = int(self.meta.get("repeat", 1))
         self._k = 0
         self._held: Any = None
@@ -113,10 +136,11 @@ class PPOPolicy:
     def reset(self, env: Any, info: dict[str, Any]) -> None:
         self._k = 0
         self._held = None
-        if self.primitives:
+        if self.primitives is not None:
             from sim.envs.primitives import RoutePrimitives
 
-            self._prim = RoutePrimitives(env, turn=float(self.meta.get("turn", 0.5)))
+            self._prim = PrimitiveSubset(RoutePrimitives(env, turn=float(self.meta["turn"])),
+                                         self.primitives)
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """The observation as the model saw it in training (VecNormalize statistics)."""
@@ -130,12 +154,14 @@ class PPOPolicy:
             self._held, _ = self.model.predict(self.normalize(obs), deterministic=True)
         self._k += 1
         if self._prim is not None:
-            return self._prim.action(int(np.asarray(self._held).reshape(())))
+            k = self._prim.action(int(np.asarray(self._held).reshape(())))
+            return self._prim.env.action(k)
         return np.asarray(self._held, np.float32)
 
 
 def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int = 4,
-          primitives: bool = True, turn: float = 0.5, repeat: int = 3,
+          primitives: tuple[str, ...] | None = DEFAULT_PRIMITIVES, turn: float = 0.5,
+          repeat: int = 3,
           max_steps: int | None = None, ppo_kw: dict[str, Any] | None = None,
           verbose: int = 0, **env_options: Any) -> dict[str, Any]:
     """Train PPO for `minutes` of wall clock (or `max_steps` decisions) on `env_name`.
@@ -176,9 +202,10 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     model.save(str(out))
     if out.suffix != ".zip" and Path(str(out) + ".zip").exists():
         Path(str(out) + ".zip").replace(out)
-    rms = venv.obs_rms
+    rms: Any = venv.obs_rms  # one RunningMeanStd (a Box observation)
     meta = {"env": env_name, "env_options": env_options, "seed": seed, "n_envs": n_envs,
-            "primitives": primitives, "turn": turn, "repeat": repeat, "ppo": kw,
+            "primitives": None if primitives is None else list(primitives), "turn": turn,
+            "repeat": repeat, "ppo": kw,
             "decisions": int(model.num_timesteps),
             "env_steps": int(sum(venv.get_attr("env_steps"))),
             "wall_s": wall,
@@ -201,6 +228,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="env steps per decision")
     ap.add_argument("-v", "--verbose", action="count", default=0,
                     help="print stable-baselines3's progress table per update")
+    ap.add_argument("--primitives", default=",".join(DEFAULT_PRIMITIVES),
+                    help="comma-separated route primitives to choose from "
+                         "(straight,left,right,slalom,stop)")
     ap.add_argument("--continuous", action="store_true",
                     help="act on the raw (v, ω) box instead of the route primitives")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
@@ -208,12 +238,13 @@ def main(argv: list[str] | None = None) -> int:
         print("train_ppo: --minutes must be > 0, --n-envs and --repeat ≥ 1", file=sys.stderr)
         return 2
     opts = {} if a.budget is None else {"time_budget_s": a.budget}
+    prims = tuple(p.strip() for p in a.primitives.split(",") if p.strip())
     try:
         res = train(a.env, a.minutes, a.out, seed=a.seed, n_envs=a.n_envs,
-                    primitives=not a.continuous, repeat=a.repeat, verbose=a.verbose,
-                    **opts)
-    except ImportError as exc:
-        print(f"train_ppo: {exc}", file=sys.stderr)
+                    primitives=None if a.continuous else prims, repeat=a.repeat,
+                    verbose=a.verbose, **opts)
+    except (ImportError, ValueError) as exc:
+        print(f"train_ppo: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     print(f"trained PPO on {res['env']}: {res['timesteps']} decisions × {res['repeat']} "
           f"({res['env_steps']} env steps) in {res['wall_s']:.0f} s; wrote {res['out']} "

@@ -10,7 +10,13 @@ import pytest
 from sim.envs import ENV_SPECS
 from sim.envs.primitives import RoutePrimitives
 from sim.envs.relock_env import RelockEnv
-from sim.policies.train_ppo import ActionRepeat, make_train_env, meta_path
+from sim.policies.train_ppo import (
+    DEFAULT_PRIMITIVES,
+    ActionRepeat,
+    PrimitiveSubset,
+    make_train_env,
+    meta_path,
+)
 
 LAB = ENV_SPECS["relock/Lab-v0"]
 
@@ -32,8 +38,12 @@ def test_action_repeat_holds_the_primitive_and_sums_rewards():
 
 def test_train_env_is_discrete_with_the_env_observation():
     env = make_train_env("lab", repeat=2, time_budget_s=4.0)
-    assert env.action_space.n == 5
+    assert env.action_space.n == len(DEFAULT_PRIMITIVES) and "stop" not in DEFAULT_PRIMITIVES
     assert env.observation_space.shape == RelockEnv(**LAB).observation_space.shape
+    sub = PrimitiveSubset(RoutePrimitives(env.unwrapped), ("stop", "left"))
+    assert sub.action_space.n == 2 and [sub.action(k) for k in (0, 1)] == [4, 1]
+    with pytest.raises(ValueError, match="allowed"):
+        PrimitiveSubset(RoutePrimitives(env.unwrapped), ("teleport",))
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +72,7 @@ def test_ppo_policy_round_trip_is_deterministic(trained):
 
     out, _ = trained
     pol = make_policy(f"ppo:{out}")
-    assert pol.primitives and pol.repeat == 3
+    assert pol.primitives == DEFAULT_PRIMITIVES and pol.repeat == 3
     env = RelockEnv(**{**LAB, "time_budget_s": 9.0})
     a = asdict(run_episode(env, pol, seed=2000))
     b = asdict(run_episode(env, make_policy(f"ppo:{out}"), seed=2000))
