@@ -6,10 +6,10 @@
 Needs the optional `rl` extra (`torch` CPU build and `stable-baselines3`). What makes a few
 minutes of CPU (~100 episodes of 180 steps) enough:
 
-- actions: the discrete route primitives (`sim.envs.RoutePrimitives`: straight, arc left,
-  arc right, slalom, stop) held for `repeat` env steps each (one decision per 3 s by
-  default), instead of the raw (v, ω) box, whose initial Gaussian policy wanders into the
-  furniture within two metres;
+- actions: the discrete route primitives (`sim.envs.RoutePrimitives`; straight, arc left,
+  arc right and slalom — not stop, see `DEFAULT_PRIMITIVES`) held for `repeat` env steps
+  each (one decision per 3 s by default), instead of the raw (v, ω) box, whose initial
+  Gaussian policy wanders into the furniture within two metres (`--continuous` keeps it);
 - `VecNormalize` on observations and rewards (the reward mixes unit tag rewards with the
   −25 collision penalty); the observation statistics are saved beside the model
   (`<out>.meta.json`) and applied again by `PPOPolicy`;
