@@ -118,6 +118,8 @@ class PPOPolicy:
         p = Path(path)
         if not p.exists():
             raise FileNotFoundError(f"ppo policy {p}: no such file")
+        from sim.policies.evaluate import PolicyError
+
         self.model = PPO.load(str(p), device="cpu")
         mp = meta_path(p)
         self.meta: dict[str, Any] = json.loads(mp.read_text()) if mp.exists() else {}
@@ -128,6 +130,9 @@ class PPOPolicy:
             self._clip = float(norm["clip"])
         prims = self.meta.get("primitives")
         self.primitives: tuple[str, ...] | None = None if prims is None else tuple(prims)
+        if self.primitives is None and isinstance(self.model.action_space, gym.spaces.Discrete):
+            raise PolicyError(f"ppo policy {p}: a discrete (route primitive) model needs its "
+                              f"sidecar {mp}, which is missing or names no primitives")
         self.repeat = int(self.meta.get("repeat", 1))
         self._k = 0
         self._held: Any = None

@@ -87,3 +87,13 @@ def test_ppo_policy_round_trip_is_deterministic(trained):
     acts = [pol.act(obs, info) for _ in range(6)]
     assert len(calls) == 2 and all(np.all(np.abs(x) <= 1.0) and x.shape == (2,) for x in acts)
     assert not np.allclose(calls[0], obs)  # normalised with the training statistics
+
+
+def test_a_discrete_model_without_its_sidecar_is_refused(trained, tmp_path):
+    from sim.policies.evaluate import PolicyError, make_policy
+
+    out, _ = trained
+    lone = tmp_path / "lone.zip"
+    lone.write_bytes(out.read_bytes())
+    with pytest.raises(PolicyError, match="sidecar"):
+        make_policy(f"ppo:{lone}")
