@@ -63,6 +63,7 @@ __all__ = [
     "DEFAULT_HEIGHT_SIGMA_M",
     "DEFAULT_SHAPE_SIGMA_M",
     "DEFAULT_SHAPE_LENGTH_M",
+    "DEFAULT_PATH_SCALE_SIGMA",
 ]
 
 # 1-sigma error of the antenna positions that is common to a whole pass: a 2D lidar particle
@@ -76,6 +77,13 @@ DEFAULT_HEIGHT_SIGMA_M = 0.01
 # path wiggles no larger than the localisation error (a "straight" path with SLAM jitter).
 DEFAULT_SHAPE_SIGMA_M = 0.02
 DEFAULT_SHAPE_LENGTH_M = 0.3
+# Prior 1-sigma of the relative excess of the electrical path over the geometric one: a tag
+# read through its own carton or packaging (a dielectric slab of thickness t and index n
+# between tag and aperture) has a phase path longer by (n - 1) t / cos(theta), i.e. nearly
+# proportional to the distance, by (n - 1) t / h of it at stand-off h (0.6 m of cardboard
+# at 1.2 m: ~0.2). The fit, which assumes free space, turns it into a range error that the
+# residuals cannot show where the aperture does not separate scale from range.
+DEFAULT_PATH_SCALE_SIGMA = 0.2
 # Relative eigenvalue (of the column-equilibrated J^T J) below which a direction is unobservable.
 _SINGULAR_RTOL = 1e-10
 _Z95 = float(stats.norm.ppf(0.975))
@@ -496,6 +504,7 @@ def calibrated_position_covariance(
     tag_pos_m: np.ndarray | None = None,
     boresight: np.ndarray | None = None,
     floor_z_m: float | None = 0.0,
+    path_scale_sigma: float = DEFAULT_PATH_SCALE_SIGMA,
 ) -> np.ndarray:
     """Position block (T, 3, 3) [m^2] of the calibrated covariance for the phase model with
     one offset per segment, on flat reads (no padding, no offset columns).
@@ -508,8 +517,13 @@ def calibrated_position_covariance(
     be non-decreasing). antenna_pos_m, boresight (M, 3); tag_pos_m (T, 3); other arguments
     as in ``calibrated_covariance``. With the offsets eliminated (Schur complement) the
     sandwich needs only the Jacobian centred per segment: O(M) work instead of O(M P^2).
+    path_scale_sigma: prior 1-sigma of an unmodelled relative excess path length (needs
+    antenna_pos_m and tag_pos_m; 0: off), see ``_path_scale_term``.
     """
     _check_floors(pose_sigma_m, height_sigma_m)
+    if not (np.isfinite(path_scale_sigma) and path_scale_sigma >= 0):
+        raise CalibrationError(f"calibration: path_scale_sigma must be >= 0, got "
+                               f"{path_scale_sigma}")
     g = np.asarray(jac_p, dtype=np.float64)
     r = np.asarray(resid, dtype=np.float64)
     sg = np.asarray(segment)
@@ -591,6 +605,12 @@ def calibrated_position_covariance(
                     m[:, i, j] += np.bincount(tag_of, x[:, h + i] * y[:, h + j], T)
         m = 0.5 * (m + np.swapaxes(m, 1, 2))
         cov = cov + shape_sigma_m ** 2 * np.einsum("tpa,tab,tbq->tpq", bread, m, bread)
+    if path_scale_sigma > 0 and pos is not None and tag_pos_m is not None and M:
+        tp0 = np.asarray(tag_pos_m, dtype=np.float64)
+        if tp0.shape == (T, 3):
+            diff = np.nan_to_num(tp0)[ttag[trk]] - pos          # p - a per read [m]
+            cov = cov + _path_scale_term(g, gt, r, sg, S, trk, ttag, T, w_k, bread, diff,
+                                         path_scale_sigma)
     cov[:, [0, 1, 2], [0, 1, 2]] += np.array([pose_sigma_m ** 2, pose_sigma_m ** 2,
                                               height_sigma_m ** 2])
     if tag_pos_m is not None:
@@ -606,6 +626,43 @@ def calibrated_position_covariance(
             implausible |= ~(frac >= 0.5)
         bad = bad | implausible[:, None]
     return _finish(np.nan_to_num(cov, nan=0.0, posinf=0.0), bad)
+
+
+def _path_scale_term(
+    g: np.ndarray, gt: np.ndarray, r: np.ndarray, sg: np.ndarray, S: int, trk: np.ndarray,
+    ttag: np.ndarray, T: int, w_k: np.ndarray, bread: np.ndarray, diff: np.ndarray,
+    sigma: float,
+) -> np.ndarray:
+    """Covariance (T, 3, 3) [m^2] of the estimate from an unmodelled path-length scale.
+
+    The phase of read i is modelled as k d_i + c; an electrical path (1 + e) d_i adds
+    e k d_i = e J_i . (p - a_i) [rad], which the free-space fit turns into the shift
+    e b, b = -B J^T j (j the scale column, offsets projected out per segment). What the
+    reads say about e: its least-squares estimate from the residuals along the part of j
+    the position cannot absorb (information I, variance of the estimate from the same
+    per-track weights as the sandwich); combined with the prior N(0, sigma^2), the
+    posterior mean m and variance v give the estimate's error b e with second moment
+    b b^T (m^2 + v). Where the aperture separates scale from range (a pass on both sides
+    of the tag) the data pin e down; where it does not (a one-sided or short aperture) the
+    prior stays and the range CI widens.
+    """
+    gd = np.einsum("ij,ij->i", g, diff)            # k d_i [rad]: d residual / d e
+    n_s = np.maximum(np.bincount(sg, minlength=S), 1)
+    jc = gd - (np.bincount(sg, gd, S) / n_s)[sg]    # offsets projected out
+    tag_of = ttag[trk]
+    a_pk = np.stack([np.bincount(tag_of, gt[:, q] * jc, T) for q in range(3)], 1)  # (T, 3)
+    b = -np.einsum("tpq,tq->tp", bread, a_pk)                                     # (T, 3)
+    jp = jc + np.einsum("ij,ij->i", gt, b[tag_of])   # the part of j the position cannot absorb
+    info = np.bincount(tag_of, jp * jp, T)
+    noise = np.bincount(tag_of, w_k[trk] * jp * jp, T)  # per-track weights (s2 tau)
+    proj = np.bincount(tag_of, jp * r, T)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e_hat = proj / info
+        var_d = noise / (info * info)
+        prec = 1.0 / sigma ** 2 + np.where((info > 0) & (var_d > 0), 1.0 / var_d, 0.0)
+        mean = np.where((info > 0) & (var_d > 0), e_hat / var_d, 0.0) / prec
+    second = mean * mean + 1.0 / prec
+    return np.einsum("tp,tq->tpq", b, b) * np.nan_to_num(second)[:, None, None]
 
 
 def in_front_fraction(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -285,7 +287,7 @@ def test_flat_position_covariance_equals_padded_form_and_covers() -> None:
         flat = calibrated_position_covariance(
             jac[:, :, :3].reshape(-1, 3), resid.ravel(), np.repeat(np.arange(T), N),
             np.arange(T), sigma2, antenna_pos_m=apos.reshape(-1, 3), tag_pos_m=tp,
-            boresight=bore.reshape(-1, 3), **kw)
+            boresight=bore.reshape(-1, 3), path_scale_sigma=0.0, **kw)
         np.testing.assert_allclose(flat, full, rtol=1e-8, atol=1e-14)
         flats.append(flat)
     c = _coverage(p, truth, flats[0])          # no pose floor: the noise alone
@@ -329,3 +331,59 @@ def test_flat_position_covariance_two_offsets_per_tag_and_singular_geometry() ->
                                          np.zeros(1, int), np.array([0.01]),
                                          antenna_pos_m=line)
     assert np.isposinf(cov[0, 1, 1]) and np.isposinf(cov[0, 2, 2]) and not np.isnan(cov).any()
+
+
+def _slab_fit(excess: float, x0_m: float, x1_m: float, seed: int):
+    """One antenna on a pass x0..x1 at y = 0, weaving in height (z = 1 +- 0.3 m), a tag at
+    (0, 1.2, 1.1) m whose
+    electrical path is (1 + excess) times the geometric one (read through a dielectric
+    slab parallel to the pass); returns the free-space fit (``solve_problems``), its flat
+    calibration inputs and the truth."""
+    from relock import core, synth
+    from relock.solver import _eval
+
+    n = 600
+    x = np.linspace(x0_m, x1_m, n)
+    a = np.column_stack([x, np.zeros(n), 1.0 + 0.3 * np.sin(np.linspace(0, 4 * np.pi, n))])
+    bore = np.broadcast_to(np.array([0.0, 1.0, 0.0]), (n, 3)).copy()
+    truth = np.array([[0.0, 1.2, 1.1]])
+    t = synth.simulate_reads(truth, a, bore, rng=np.random.default_rng(seed), sigma_rad=0.05,
+                             t_s=np.arange(n) * 0.05)
+    d = np.linalg.norm(truth - t.antenna_pos_m, axis=1)
+    k = 4 * np.pi * t.freq_hz / 299_792_458.0
+    t = dataclasses.replace(t, phase_rad=np.mod(t.phase_rad + excess * k * d, 2 * np.pi))
+    cfg = core.LocateConfig(solver=dataclasses.replace(core.SolverConfig(),
+                                                       horizontal_side="above"))
+    pr = core.prepare(t, cfg)
+    out = core.solve_problems(pr.probs, cfg.solver, p_init=truth)
+    P = out.probs
+    g = P.pseg[P.seg]
+    r, J = _eval(out.lm.p, out.lm.c, g, P.seg, P.pos, P.k, P.y)
+    o = np.lexsort((P.t_s, P.seg))
+    args = (J[o], r[o], P.seg[o], P.pseg, out.cov.sigma2)
+    kw = {"antenna_pos_m": P.pos[o], "tag_pos_m": out.lm.p, "floor_z_m": None}
+    return out.lm.p[0], truth[0], args, kw
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_path_scale_term_covers_a_slab_excess_on_a_one_sided_pass(seed: int) -> None:
+    """A tag read through a slab (electrical path 5 % long) from a pass that ends before its
+    broadside: the free-space fit pulls the range in, the path-scale term widens the range
+    CI by >= 30 % and it covers; a pass on both sides of a free-space tag lets the reads pin
+    the scale down (CI at most 30 % wider than without the term)."""
+    from relock.calibration import calibrated_position_covariance
+
+    p, truth, args, kw = _slab_fit(0.05, -2.0, -0.2, seed)
+    ci0 = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw,
+                                                               path_scale_sigma=0.0)[0]))
+    ci = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw)[0]))
+    assert p[1] < truth[1] - 0.1                      # range pulled in towards the pass
+    assert ci[1] >= 1.3 * ci0[1]
+    assert np.all(np.abs(p - truth) <= ci), (p - truth, ci)
+    p, truth, args, kw = _slab_fit(0.0, -1.5, 1.5, seed)
+    ci0 = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw,
+                                                               path_scale_sigma=0.0)[0]))
+    ci = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw)[0]))
+    assert np.all(ci <= 1.3 * ci0) and np.all(np.abs(p - truth) <= ci)
+    with pytest.raises(CalibrationError, match="path_scale_sigma"):
+        calibrated_position_covariance(*args, **kw, path_scale_sigma=-1.0)
