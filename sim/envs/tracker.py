@@ -15,10 +15,12 @@ tags with reads since the last update, all of them in one batch:
   only places a tag (plain CI, cheap); with the calibrated CI the tag is then solved warm
   from there in the same update, batched with the others, and that solve's CI decides.
 
-Reliability rule: status ok, all three CI95 half-widths ≤ `ci_threshold_m`, and the reads'
-antenna positions spanning at least `min_aperture_m` horizontally (a robot standing or turning
-in place has only its antennas' vertical line as aperture: the circle about that line is
-unresolved, and both CIs can miss it). The CI is
+Reliability rule: status ok, all three CI95 half-widths ≤ `ci_threshold_m`, and one antenna's
+reads spanning at least `min_aperture_m` horizontally *at a fixed heading*
+(`translation_aperture_m`: boresight azimuths within one 10° bin). A robot standing or
+turning in place sweeps its antennas over a short arc round its own axis: the tag's range is
+unresolved there, the local fit finds confident minima near the robot, and both CIs can
+miss them (seen on the warehouse planner's turn-back: 2-3 m errors with 0.12 m CIs). The CI is
 `ci_method="calibrated"` by default: `relock.core.calibrated_ci_cov` (an
 effective-sample-size sandwich that accounts for residuals correlated along the path, plus
 antenna-pose and path-shape error terms and plausibility checks), the CI of the testbed's
@@ -36,6 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 Z95 = 1.959963984540054
+#: heading bin of the translation aperture [deg] (see `translation_aperture_m`)
+HEADING_BIN_DEG = 10.0
 
 
 class TrackerError(ValueError):
@@ -277,10 +281,13 @@ class ReliabilityTracker:
         c = np.where(finite[:, None, None], cov, prior)
         # never more uncertain than the prior (keeps the log-det term bounded)
         self.cov_m2[tags] = c
-        # a vertical-only aperture (robot standing or turning in place) leaves the circle
-        # about the antennas' vertical line unresolved, whatever a local CI says
-        wide = self.aperture_m()[tags] >= self.min_aperture_m
-        self.reliable[tags] = good & wide & np.all(ci <= self.ci_threshold_m, axis=1)
+        # an aperture swept by turning (in place or nearly) leaves the tag's range
+        # unresolved, whatever a local CI says: only translation at a fixed heading counts
+        cand = good & np.all(ci <= self.ci_threshold_m, axis=1)
+        wide = np.zeros(tags.size, bool)
+        if cand.any():
+            wide[cand] = self.translation_aperture_m(tags[cand]) >= self.min_aperture_m
+        self.reliable[tags] = cand & wide
 
     def _solve_cold(self, tags: np.ndarray) -> None:
         import relock
@@ -375,6 +382,42 @@ class ReliabilityTracker:
         diagonal of their xy bounding box; 0 when unheard)."""
         d = np.where(self.heard[:, None], self.xy_hi_m - self.xy_lo_m, 0.0)
         return np.hypot(d[:, 0], d[:, 1])
+
+    def translation_aperture_m(self, tags: np.ndarray) -> np.ndarray:
+        """(len(tags),) horizontal extent [m] of each tag's aperture driven at a fixed heading:
+        the largest xy bounding-box diagonal of the antenna positions of one antenna's reads
+        whose boresight azimuths lie within one `HEADING_BIN_DEG` bin (two bin grids offset
+        by half a bin). Turning moves an antenna by its lever arm times the angle, at most
+        ~lever · bin here; a sweep made by turning is a short arc round the robot's axis, on
+        which a local fit finds confident minima near the robot (a wrong basin)."""
+        tags = np.asarray(tags, np.int64)
+        out = np.zeros(tags.size)
+        if tags.size == 0:
+            return out
+        b = self.buf
+        n = b.n
+        slot = np.full(self.n_tags, -1)
+        slot[tags] = np.arange(tags.size)
+        sel = np.flatnonzero(slot[b.tag[:n]] >= 0)
+        if sel.size == 0:
+            return out
+        row = slot[b.tag[sel]]
+        az = np.arctan2(b.bore[sel, 1], b.bore[sel, 0])
+        w = np.deg2rad(HEADING_BIN_DEG)
+        nA = self.antenna_ids.size
+        nb = int(np.ceil(2 * np.pi / w)) + 2
+        for shift in (0.0, 0.5):
+            key = (row * nA + b.ant[sel]) * nb + np.floor((az + np.pi) / w + shift).astype(int)
+            u, inv = np.unique(key, return_inverse=True)
+            inv = inv.ravel()
+            lo = np.full((u.size, 2), np.inf)
+            hi = np.full((u.size, 2), -np.inf)
+            for j in range(2):
+                np.minimum.at(lo[:, j], inv, b.pos[sel, j])
+                np.maximum.at(hi[:, j], inv, b.pos[sel, j])
+            d = np.hypot(hi[:, 0] - lo[:, 0], hi[:, 1] - lo[:, 1])
+            np.maximum.at(out, u // (nA * nb), d)
+        return out
 
     def logdet_terms(self, floor_std_m: float) -> np.ndarray:
         """(T,) per-tag uncertainty in [0, 1]: log det of the covariance between the floor

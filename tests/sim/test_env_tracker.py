@@ -92,3 +92,24 @@ def test_calibrated_ci_is_wider_than_the_plain_one_and_bad_method_fails():
     assert np.all(cis["calibrated"][:, :2] >= 1.96 * 0.05)
     with pytest.raises(ValueError, match="ci_method"):
         ReliabilityTracker(["A"], ["1"], ci_method="magic")
+
+
+def test_translation_aperture_counts_driving_not_turning():
+    """Antennas 0.25 m off the robot's axis: turning 90 deg in place sweeps them over a 0.35 m
+    chord (the bounding-box aperture), but only driving at a fixed heading counts (a 1 m
+    straight pass: ~1 m; the turn: at most the lever times a heading bin)."""
+    tr = ReliabilityTracker(["turn", "drive"], ["1"], ci_method="paper")
+    n = 200
+    yaw = np.linspace(0.0, np.pi / 2, n)
+    lever = 0.25
+    bore_t = np.column_stack([-np.sin(yaw), np.cos(yaw), np.zeros(n)])   # looking left
+    pos_t = np.column_stack([lever * -np.sin(yaw), lever * np.cos(yaw), np.full(n, 1.0)])
+    x = np.linspace(0.0, 1.0, n)
+    pos_d = np.column_stack([x, np.full(n, lever), np.full(n, 1.0)])
+    bore_d = np.broadcast_to([0.0, 1.0, 0.0], (n, 3))
+    for tag, pos, bore in (("turn", pos_t, bore_t), ("drive", pos_d, bore_d)):
+        tr.add_reads(np.full(n, tag), np.full(n, "1"), np.arange(n) * 0.1, np.zeros(n),
+                     np.full(n, 866.9e6), pos, bore)
+    assert tr.aperture_m()[0] > 0.3
+    ap = tr.translation_aperture_m(np.array([0, 1]))
+    assert ap[0] < lever * np.deg2rad(2 * 10.0) and abs(ap[1] - 1.0) < 1e-9
