@@ -64,6 +64,7 @@ __all__ = [
     "DEFAULT_SHAPE_SIGMA_M",
     "DEFAULT_SHAPE_LENGTH_M",
     "DEFAULT_PATH_SCALE_SIGMA",
+    "PACKAGED_PATH_SCALE_SIGMA",
 ]
 
 # 1-sigma error of the antenna positions that is common to a whole pass: a 2D lidar particle
@@ -77,13 +78,15 @@ DEFAULT_HEIGHT_SIGMA_M = 0.01
 # path wiggles no larger than the localisation error (a "straight" path with SLAM jitter).
 DEFAULT_SHAPE_SIGMA_M = 0.02
 DEFAULT_SHAPE_LENGTH_M = 0.3
-# Prior 1-sigma of the relative excess of the electrical path over the geometric one: a tag
-# read through its own carton or packaging (a dielectric slab of thickness t and index n
-# between tag and aperture) has a phase path longer by (n - 1) t / cos(theta), i.e. nearly
-# proportional to the distance, by (n - 1) t / h of it at stand-off h (0.6 m of cardboard
-# at 1.2 m: ~0.2). The fit, which assumes free space, turns it into a range error that the
-# residuals cannot show where the aperture does not separate scale from range.
-DEFAULT_PATH_SCALE_SIGMA = 0.2
+# Prior 1-sigma of the relative excess of the electrical path over the geometric one. 0 is
+# free space (the phase model's k = 4 pi f / c exactly: tags on banners, in air). A tag read
+# through its own carton or packaging (a dielectric slab of thickness t and index n between
+# tag and aperture) has a phase path longer by (n - 1) t / cos(theta), nearly proportional
+# to the distance: (n - 1) t / h of it at stand-off h, ~0.2 for 0.6 m of cardboard at 1.2 m
+# (PACKAGED_PATH_SCALE_SIGMA). The free-space fit turns it into a range error the residuals
+# cannot show, and a CI without this term misses it.
+DEFAULT_PATH_SCALE_SIGMA = 0.0
+PACKAGED_PATH_SCALE_SIGMA = 0.2
 # Relative eigenvalue (of the column-equilibrated J^T J) below which a direction is unobservable.
 _SINGULAR_RTOL = 1e-10
 _Z95 = float(stats.norm.ppf(0.975))

@@ -56,6 +56,9 @@ class LocateConfig:
     max_rms_rad: float = 0.6         # lack of fit: rms residual above this [rad] ...
     lack_of_fit_vn: float = 1.0      # ... and the residuals are smooth (von Neumann ratio
     #   below this; ~2 for independent errors): see ``lack_of_fit``
+    path_scale_sigma: float = 0.0    # calibrated CI: prior 1-sigma of an unmodelled relative
+    #   excess path length (0: free space; ~0.2: tags read through their cartons), see
+    #   ``relock.calibration.DEFAULT_PATH_SCALE_SIGMA``
     floor_z_m: float | None = None   # the floor's height [m] when known: estimates below
     #   it are implausible ("below_floor") and the joint fit is bounded by it; None: no floor
     beam_half_angle_deg: float = 180.0  # calibrated CI: a fit from one antenna height
@@ -72,6 +75,8 @@ class LocateConfig:
             raise LocateError(f"min_reads={self.min_reads}; allowed: >= 4")
         if not self.max_rms_rad > 0:
             raise LocateError(f"max_rms_rad={self.max_rms_rad}; allowed: > 0 rad")
+        if not (np.isfinite(self.path_scale_sigma) and self.path_scale_sigma >= 0):
+            raise LocateError(f"path_scale_sigma={self.path_scale_sigma}; allowed: >= 0")
         if not 0 < self.beam_half_angle_deg <= 180:
             raise LocateError(f"beam_half_angle_deg={self.beam_half_angle_deg}; "
                               "allowed: (0, 180] deg")
@@ -362,20 +367,23 @@ def _ci(cov: Covariance, quantile: str) -> np.ndarray:
 
 
 def _calibrated_ci(out: SolveOutput, floor_z_m: float | None = 0.0,
-                   beam_half_angle_deg: float | None = None) -> np.ndarray:
+                   beam_half_angle_deg: float | None = None,
+                   path_scale_sigma: float = 0.0) -> np.ndarray:
     """(G, 3) CI95 half-widths of ``calibrated_ci_cov``."""
-    return calibrated_ci_cov(out, floor_z_m, beam_half_angle_deg)[0]
+    return calibrated_ci_cov(out, floor_z_m, beam_half_angle_deg, path_scale_sigma)[0]
 
 
 def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
-                      beam_half_angle_deg: float | None = None
+                      beam_half_angle_deg: float | None = None,
+                      path_scale_sigma: float = 0.0
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Calibrated CI95 half-widths (G, 3) [m] and position covariances (G, 3, 3) [m^2] of a
     solve, from ``relock.calibration.calibrated_position_covariance`` (its small-sample
     correction folded in, so the plain 1.96 applies; plausibility checks: behind the
     antennas' plane or below ``floor_z_m`` [m] is inf). ``beam_half_angle_deg``: the
     one-height mirror rule of ``LocateConfig`` widens the z CI (not the covariance); None:
-    off. Singular geometry: inf."""
+    off. ``path_scale_sigma``: prior 1-sigma of an unmodelled relative excess path length
+    (``LocateConfig.path_scale_sigma``; 0: free space). Singular geometry: inf."""
     from relock import calibration
 
     if out.probs.G == 0:
@@ -389,7 +397,8 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
     o = np.lexsort((pr.t_s, pr.seg))
     C = np.asarray(calibration.calibrated_position_covariance(
         J[o], r[o], pr.seg[o], pr.pseg, out.cov.sigma2, antenna_pos_m=pr.pos[o],
-        tag_pos_m=out.lm.p, boresight=pr.bore[o], floor_z_m=floor_z_m), float)
+        tag_pos_m=out.lm.p, boresight=pr.bore[o], floor_z_m=floor_z_m,
+        path_scale_sigma=path_scale_sigma), float)
     var = np.diagonal(C, axis1=1, axis2=2)
     with np.errstate(invalid="ignore"):
         ci = 1.959963984540054 * np.sqrt(var)
@@ -598,7 +607,8 @@ def locate(table: ReadTable, *, fuse: str = "joint", ci_threshold_m: float = 1.0
     present, n_pair_reads, bad_pair = pr.present, pr.n_pair_reads, pr.bad_pair
     prob_of_pair, probs, uw, seg_pair = pr.prob_of_pair, pr.probs, pr.uw, pr.seg_pair
     out = solve_problems(probs, cfg.solver)
-    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m, cfg.beam_half_angle_deg)
+    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m, cfg.beam_half_angle_deg,
+                                   cfg.path_scale_sigma)
                     if ci_method == "calibrated" else _ci(out.cov, cfg.ci_quantile))
     status = _status(out, cfg)
     rms = np.sqrt(out.lm.cost / np.maximum(out.n_reads, 1))
@@ -879,7 +889,8 @@ def _joint_rows(rows, cfg: LocateConfig, table: ReadTable, uw, seg_pair, bad_pai
                       side=out.side, horizontal=out.horizontal,
                       wrong_side=out.wrong_side | ((nc > 0) & (good < 0.5 * nc)),
                       behind=out.behind, n_reads=out.n_reads, side_given=out.side_given)
-    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m, cfg.beam_half_angle_deg)
+    ci = _mirror_ci(out, _calibrated_ci(out, cfg.floor_z_m, cfg.beam_half_angle_deg,
+                                   cfg.path_scale_sigma)
                     if ci_method == "calibrated" else _ci(out.cov, cfg.ci_quantile))
     if p_alt is not None:        # the data prefer a minimum the prior rejected: cover both
         alt = np.all(np.isfinite(p_alt), axis=1)

@@ -24,7 +24,10 @@ miss them (seen on the warehouse planner's turn-back: 2-3 m errors with 0.12 m C
 `ci_method="calibrated"` by default: `relock.core.calibrated_ci_cov` (an
 effective-sample-size sandwich that accounts for residuals correlated along the path, plus
 antenna-pose and path-shape error terms and plausibility checks), the CI of the testbed's
-"ours" method. `ci_method="paper"` is the plain σ²(JᵀJ)⁻¹ of "Trajectory Planning of a Moving
+"ours" method; `path_scale_sigma` (default 0: free space) is its prior on an unmodelled
+relative excess path length, ~0.2 where tags are read through their cartons (the warehouse's
+back-of-box tags: the free-space fit pulls them 0.3-0.9 m towards the aisle, and only this
+term makes their CI reach the truth). `ci_method="paper"` is the plain σ²(JᵀJ)⁻¹ of "Trajectory Planning of a Moving
 Robot Empowers 3D Localization of RFID Tags with a Single Antenna" (eqs. 7-10), which is
 over-confident on multipath-correlated residuals (tags it calls reliable can be a metre
 off). A tag that became reliable can be frozen (`freeze_reliable`): it keeps its estimate
@@ -102,7 +105,7 @@ class ReliabilityTracker:
                  resolve_growth: float = 0.15, cold_growth: float = 0.5, cold_every: int = 3,
                  refresh_factor: float = 2.0, max_iter: int = 20,
                  ci_method: str = "calibrated", floor_z_m: float | None = 0.0,
-                 min_aperture_m: float = 0.0):
+                 min_aperture_m: float = 0.0, path_scale_sigma: float = 0.0):
         if not ci_threshold_m > 0:
             raise TrackerError(f"ci_threshold_m={ci_threshold_m}; allowed: > 0 m")
         if ci_method not in ("calibrated", "paper"):
@@ -128,7 +131,8 @@ class ReliabilityTracker:
         from relock.solver import SolverConfig
 
         self.solver_cfg = SolverConfig(max_iter=int(max_iter), xtol_m=1e-6, ftol=1e-9)
-        self.locate_cfg = LocateConfig(solver=self.solver_cfg, floor_z_m=self.floor_z_m)
+        self.locate_cfg = LocateConfig(solver=self.solver_cfg, floor_z_m=self.floor_z_m,
+                                       path_scale_sigma=float(path_scale_sigma))
         T = self.tag_ids.size
         self.buf = _Buffer()
         self.pos_m = np.full((T, 3), np.nan)
@@ -374,7 +378,8 @@ class ReliabilityTracker:
         from relock import core
 
         return core.calibrated_ci_cov(out, self.floor_z_m,
-                                      self.locate_cfg.beam_half_angle_deg)
+                                      self.locate_cfg.beam_half_angle_deg,
+                                      self.locate_cfg.path_scale_sigma)
 
     # ------------------------------------------------------------------ summaries
     def aperture_m(self) -> np.ndarray:

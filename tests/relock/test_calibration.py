@@ -371,19 +371,21 @@ def test_path_scale_term_covers_a_slab_excess_on_a_one_sided_pass(seed: int) -> 
     broadside: the free-space fit pulls the range in, the path-scale term widens the range
     CI by >= 30 % and it covers; a pass on both sides of a free-space tag lets the reads pin
     the scale down (CI at most 30 % wider than without the term)."""
-    from relock.calibration import calibrated_position_covariance
+    from relock.calibration import PACKAGED_PATH_SCALE_SIGMA, calibrated_position_covariance
 
     p, truth, args, kw = _slab_fit(0.05, -2.0, -0.2, seed)
     ci0 = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw,
                                                                path_scale_sigma=0.0)[0]))
-    ci = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw)[0]))
+    ci = Z95 * np.sqrt(np.diag(calibrated_position_covariance(
+        *args, **kw, path_scale_sigma=PACKAGED_PATH_SCALE_SIGMA)[0]))
     assert p[1] < truth[1] - 0.1                      # range pulled in towards the pass
     assert ci[1] >= 1.3 * ci0[1]
     assert np.all(np.abs(p - truth) <= ci), (p - truth, ci)
     p, truth, args, kw = _slab_fit(0.0, -1.5, 1.5, seed)
     ci0 = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw,
                                                                path_scale_sigma=0.0)[0]))
-    ci = Z95 * np.sqrt(np.diag(calibrated_position_covariance(*args, **kw)[0]))
+    ci = Z95 * np.sqrt(np.diag(calibrated_position_covariance(
+        *args, **kw, path_scale_sigma=PACKAGED_PATH_SCALE_SIGMA)[0]))
     assert np.all(ci <= 1.3 * ci0) and np.all(np.abs(p - truth) <= ci)
     with pytest.raises(CalibrationError, match="path_scale_sigma"):
         calibrated_position_covariance(*args, **kw, path_scale_sigma=-1.0)

@@ -113,3 +113,42 @@ def test_translation_aperture_counts_driving_not_turning():
     assert tr.aperture_m()[0] > 0.3
     ap = tr.translation_aperture_m(np.array([0, 1]))
     assert ap[0] < lever * np.deg2rad(2 * 10.0) and abs(ap[1] - 1.0) < 1e-9
+
+
+def _straight_reads(tag_x_m: float, seed: int):
+    """Two antennas (0.6 m, 30 deg up; 1.5 m, 15 deg down) on a straight 2 m pass along x;
+    one tag at (tag_x_m, 1.0, 1.0) m."""
+    base, head = synth.straight_path(600, length_m=2.0)
+    t = np.arange(base.shape[0]) * 0.05
+    tag = np.array([[tag_x_m, 1.0, 1.0]])
+    parts = []
+    for aid, (z, el) in {"1": (0.6, 30.0), "2": (1.5, -15.0)}.items():
+        a, b = synth.mount(base, head, np.array([0.0, 0.05, z]), synth.tilted_boresight(el))
+        parts.append(synth.simulate_reads(tag, a, b, rng=np.random.default_rng(seed),
+                                          sigma_rad=0.05, t_s=t, antenna_id=aid,
+                                          tag_ids=["A"], fov_deg=80.0))
+    return synth.sort_by_time(synth.concat(parts))
+
+
+def test_path_scale_prior_widens_the_calibrated_ci_and_is_validated():
+    """The tracker's path_scale_sigma (tags read through packaging) reaches the calibrated
+    CI: same estimates, no half-width narrower, some wider; with independent 0.05 rad noise
+    and two antenna heights the reads pin the scale down (< 10 % wider), on a pass past the
+    tag's broadside and on one ending 0.5 m before it."""
+    for tag_x in (1.0, 2.5):
+        table = _straight_reads(tag_x, seed=5)
+        cis, pos = [], []
+        for s in (0.0, 0.2):
+            tr = ReliabilityTracker(["A"], ["1", "2"], ci_threshold_m=0.5,
+                                    freeze_reliable=False, max_iter=60, floor_z_m=None,
+                                    path_scale_sigma=s)
+            _feed(tr, table, 31.0, 0.0)
+            tr.update()
+            cis.append(tr.ci_m.copy())
+            pos.append(tr.pos_m.copy())
+        np.testing.assert_allclose(pos[0], pos[1], atol=1e-9)
+        assert np.all(np.isfinite(cis[0])) and np.all(cis[1] >= cis[0] - 1e-12)
+        ratio = cis[1] / cis[0]
+        assert 1.0 + 1e-6 < ratio.max() < 1.1, (tag_x, ratio)
+    with pytest.raises(ValueError, match="path_scale_sigma"):
+        ReliabilityTracker(["A"], ["1"], path_scale_sigma=-0.1)
