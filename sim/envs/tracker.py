@@ -28,10 +28,10 @@ antenna-pose and path-shape error terms and plausibility checks), the CI of the 
 relative excess path length, ~0.2 where tags are read through their cartons (the warehouse's
 back-of-box tags: the free-space fit pulls them 0.3-0.9 m towards the aisle, and only this
 term makes their CI reach the truth). `ci_method="paper"` is the plain σ²(JᵀJ)⁻¹ of
-"Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with a Single Antenna" (eqs. 7-10), which is
-over-confident on multipath-correlated residuals (tags it calls reliable can be a metre
-off). A tag that became reliable can be frozen (`freeze_reliable`): it keeps its estimate
-and is no longer re-solved.
+"Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with a Single
+Antenna" (eqs. 7-10), which is over-confident on multipath-correlated residuals (tags it
+calls reliable can be a metre off). A tag that became reliable can be frozen
+(`freeze_reliable`): it keeps its estimate and is no longer re-solved.
 """
 
 from __future__ import annotations
