@@ -36,6 +36,7 @@ calls reliable can be a metre off). A tag that became reliable can be frozen
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,8 @@ import numpy as np
 Z95 = 1.959963984540054
 #: heading bin of the translation aperture [deg] (see `translation_aperture_m`)
 HEADING_BIN_DEG = 10.0
+#: 95 % quantile of chi-square with 3 degrees of freedom (a position's likelihood ratio)
+CHI2_3_95 = 7.814727903251178
 
 
 class TrackerError(ValueError):
@@ -105,13 +108,16 @@ class ReliabilityTracker:
                  resolve_growth: float = 0.15, cold_growth: float = 0.5, cold_every: int = 3,
                  refresh_factor: float = 2.0, max_iter: int = 20,
                  ci_method: str = "calibrated", floor_z_m: float | None = 0.0,
-                 min_aperture_m: float = 0.0, path_scale_sigma: float = 0.0):
+                 min_aperture_m: float = 0.0, path_scale_sigma: float = 0.0,
+                 confirm_cold: bool = True):
         if not ci_threshold_m > 0:
             raise TrackerError(f"ci_threshold_m={ci_threshold_m}; allowed: > 0 m")
         if ci_method not in ("calibrated", "paper"):
             raise TrackerError(f"ci_method={ci_method!r}; allowed: calibrated, paper")
         self.ci_method = ci_method
         self.min_aperture_m = float(min_aperture_m)
+        self.confirm_cold = bool(confirm_cold)
+        self.confirmations = 0  # tags re-solved from a cold start before a first verdict
         if ci_method == "calibrated":
             # import once here (it pulls scipy.stats, ~1-3 s), not in the first step
             from relock import calibration  # noqa: F401
@@ -358,18 +364,102 @@ class ReliabilityTracker:
         hs = (zmax - zmin) < core.LocateConfig().joint_halfspace_span_m
         zb = core.z_bounds_of(probs, core.side_constraint(probs, self.solver_cfg, hs),
                               self.floor_z_m)
-        out = core.solve_problems(probs, self.solver_cfg, p_init=self.pos_m[st_idx],
-                                  halfspace=hs, z_bounds=zb)
+        sol = self._fit(probs, self.pos_m[st_idx], hs, zb)
+        if self.confirm_cold and self.ci_method == "calibrated":
+            sol = self._confirm(st_idx, probs, hs, zb, sol)
+        out, ci, cov, status = sol
+        ok = np.isin(status, ("ok", "z_side_assumed"))
+        self.status[st_idx] = status
+        self.sigma2[st_idx] = out.cov.sigma2
+        self._set(st_idx, out.lm.p, cov, ci, ok)
+
+    def _fit(self, probs, p_init: np.ndarray, hs: np.ndarray, zb: np.ndarray):
+        """(out, ci (G, 3), cov (G, 3, 3), status (G,)) of one batched solve from p_init."""
+        from relock import core
+
+        out = core.solve_problems(probs, self.solver_cfg, p_init=p_init, halfspace=hs,
+                                  z_bounds=zb)
         if self.ci_method == "calibrated":
             ci, cov = self._calibrated(out)
         else:
             ci, cov = core._ci(out.cov, "normal"), out.cov.cov_p
         ci = core._mirror_ci(out, ci)   # assumed z side (horizontal boresight): reach the mirror
-        status = core._status(out, self.locate_cfg)
-        ok = np.isin(status, ("ok", "z_side_assumed"))
-        self.status[st_idx] = status
-        self.sigma2[st_idx] = out.cov.sigma2
-        self._set(st_idx, out.lm.p, cov, ci, ok)
+        return out, ci, cov, core._status(out, self.locate_cfg)
+
+    def _confirm(self, st_idx: np.ndarray, probs, hs: np.ndarray, zb: np.ndarray, sol):
+        """Before a first reliable verdict, solve again from a start that knows no history
+        (``relock.locate``'s own, cold): a warm start can sit in a wrong basin. A distinct
+        minimum (outside the CI) that fits better replaces the warm one; one that fits
+        nearly as well (likelihood ratio below the 95 % chi-square with 3 dof, the cost
+        difference in units of sigma^2 times the calibrated-to-plain variance ratio, i.e.
+        how many correlated reads count as one) widens the CI to reach it."""
+
+        out, ci, cov, status = sol
+        thr = self.ci_threshold_m
+        new = (np.isin(status, ("ok", "z_side_assumed")) & np.all(ci <= thr, axis=1)
+               & ~self.reliable[st_idx])
+        if not new.any():
+            return sol
+        p_cold = self._cold_positions(st_idx[new])
+        have = np.all(np.isfinite(p_cold), axis=1)
+        rows = np.flatnonzero(new)[have]
+        if rows.size == 0:
+            return sol
+        p0 = out.lm.p.copy()
+        p0[rows] = p_cold[have]
+        out2, ci2, cov2, status2 = self._fit(probs, p0, hs, zb)
+        p1, p2 = out.lm.p[rows], out2.lm.p[rows]
+        far = ~np.all(np.abs(p2 - p1) <= ci[rows], axis=1)
+        ok2 = np.isin(status2[rows], ("ok", "z_side_assumed"))
+        plain = np.trace(out.cov.cov_p[rows], axis1=1, axis2=2)
+        vif = np.maximum(np.trace(cov[rows], axis1=1, axis2=2) / np.where(plain > 0, plain,
+                                                                         np.inf), 1.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            lr = np.abs(out2.lm.cost[rows] - out.lm.cost[rows]) / (out.cov.sigma2[rows] * vif)
+        close = ~(lr >= CHI2_3_95)                      # NaN (undefined): treat as close
+        better = far & ok2 & (out2.lm.cost[rows] < out.lm.cost[rows])
+        gap = np.abs(p2 - p1)
+        ci = ci.copy()
+        cov = cov.copy()
+        status = status.copy()
+        take = rows[better]
+        ci[take] = ci2[take] + np.where(close[better, None], gap[better], 0.0)
+        cov[take] = cov2[take]
+        status[take] = status2[take]
+        amb = rows[far & ~better & close & ok2]
+        ci[amb] = ci[amb] + gap[far & ~better & close & ok2]
+        if take.size:
+            lm = out.lm
+            p = lm.p.copy()
+            p[take] = out2.lm.p[take]
+            cost = lm.cost.copy()
+            cost[take] = out2.lm.cost[take]
+            lm = dataclasses.replace(lm, p=p, cost=cost)
+            sig = out.cov.sigma2.copy()
+            sig[take] = out2.cov.sigma2[take]
+            out = dataclasses.replace(out, lm=lm, cov=dataclasses.replace(out.cov, sigma2=sig))
+        self.confirmations += int(rows.size)
+        return out, ci, cov, status
+
+    def _cold_positions(self, tags: np.ndarray) -> np.ndarray:
+        """(len(tags), 3) fused positions [m] of ``relock.locate`` (joint, plain CI: cheap)
+        on the tags' reads, NaN where it finds none."""
+        import relock
+
+        table, _ = self._table(tags)
+        single = self.antenna_ids.size == 1
+        est = relock.locate(table, fuse="none" if single else "joint",
+                            ci_threshold_m=self.ci_threshold_m, ci_method="paper",
+                            config=self.locate_cfg)
+        fused = np.asarray(est.antenna) == (self.antenna_ids[0] if single else "fused")
+        j = self._lookup(np.asarray(est.tag)[fused].astype(str), self.tag_ids)
+        pos = np.column_stack([est.x[fused], est.y[fused], est.z[fused]])
+        slot = np.full(self.n_tags, -1)
+        slot[tags] = np.arange(tags.size)
+        out = np.full((tags.size, 3), np.nan)
+        keep = (j >= 0) & (slot[np.maximum(j, 0)] >= 0)
+        out[slot[j[keep]]] = pos[keep]
+        return out
 
     def _calibrated(self, out) -> tuple[np.ndarray, np.ndarray]:
         """(G, 3) CI95 half-widths and (G, 3, 3) position covariances of a solve, from

@@ -152,3 +152,24 @@ def test_path_scale_prior_widens_the_calibrated_ci_and_is_validated():
         assert 1.0 + 1e-6 < ratio.max() < 1.1, (tag_x, ratio)
     with pytest.raises(ValueError, match="path_scale_sigma"):
         ReliabilityTracker(["A"], ["1"], path_scale_sigma=-0.1)
+
+
+def test_cold_confirmation_keeps_a_good_warm_minimum_and_counts_its_checks():
+    """Before a first reliable verdict the tracker re-solves from `relock.locate`'s own cold
+    start; where the warm start already sits in the only basin (an S pass), estimates and
+    CIs are those of the unconfirmed tracker, and no verdict was checked twice."""
+    tags, table = _reads(np.random.default_rng(6), sigma_rad=0.05)
+    res = []
+    for conf in (False, True):
+        tr = ReliabilityTracker(["A", "B", "C"], ["1", "2"], ci_threshold_m=0.5,
+                                resolve_growth=0.0, freeze_reliable=False, max_iter=60,
+                                floor_z_m=None, confirm_cold=conf)
+        for a, b in ((0.0, 12.0), (12.0, 31.0)):
+            _feed(tr, table, b, a)
+            tr.update()
+        res.append((tr.pos_m.copy(), tr.ci_m.copy(), tr.reliable.copy(), tr.confirmations))
+    (p0, c0, r0, n0), (p1, c1, r1, n1) = res
+    assert r0.all() and (r1 == r0).all() and n0 == 0 and 1 <= n1 <= 3
+    np.testing.assert_allclose(p1, p0, atol=1e-6)
+    np.testing.assert_allclose(c1, c0, rtol=1e-6)
+    np.testing.assert_allclose(p1, tags, atol=0.05)
