@@ -60,14 +60,16 @@ class InfoPlanner:
     name = "planner"
 
     def __init__(self, headings_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0),
-                 speed_levels: tuple[float, ...] = (0.5, 1.0), horizon_s: float = 10.0,
-                 samples: int = 10, read_range_m: float = 4.0,
+                 speed_levels: tuple[float, ...] = (1.0,), horizon_s: float = 60.0,
+                 samples: int = 15, read_range_m: float = 4.0,
                  sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.2,
                  clearance_m: float = 0.05, time_m_per_s: float | None = None,
                  gain_1ps: float = 2.0, commit_s: float = 0.0,
                  default_tau: float = 20.0, fade_db: float = 10.0,
                  measure: str = "axes", turn_back_at: float | None = 0.5,
-                 turn_back_unheard: float = 0.5, fit_room: bool = True) -> None:
+                 turn_back_unheard: float = 0.5, fit_room: bool = True,
+                 stop_when_done: bool = True, lanes: int = 6,
+                 lane_gain_rad_m: float = 1.5) -> None:
         self.cands0 = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
                                float)  # (C, 2): speed fraction, heading relative to the axis
         self.cands = self.cands0.copy()
@@ -97,6 +99,16 @@ class InfoPlanner:
         #: `turn_back_unheard` of the known tags are unheard (None: never)
         self.turn_back_at = turn_back_at
         self.turn_back_unheard = float(turn_back_unheard)
+        #: stand still once every tag of the inventory is heard and no candidate is expected
+        #: to teach anything (driving on only adds metres)
+        self.stop_when_done = bool(stop_when_done)
+        #: lanes > 0: candidates are (speed, target lateral offset [m] from the aisle axis
+        #: line), `lanes` offsets spread over the free room on both sides, followed by
+        #: ψ = clip(lane_gain · offset error, ±widest heading); 0: fixed headings
+        self.lanes = int(lanes)
+        self.lane_gain_rad_m = float(lane_gain_rad_m)
+        self.speed_levels = tuple(float(v) for v in speed_levels)
+        self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
         self.last_scores: np.ndarray | None = None
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
@@ -107,6 +119,8 @@ class InfoPlanner:
         pose = np.asarray(info["pose_est"], float)
         self.yaw0 = float(pose[2])
         self.cands = self.cands0.copy()
+        self.origin = pose[:2].copy()
+        self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
         if self.fit_room:
             # the widest heading swings the robot by no more than the free room on the
             # antennas' side over half the path the budget allows (the V route's rule): in a
@@ -121,6 +135,15 @@ class InfoPlanner:
             widest = float(np.max(np.abs(self.cands0[:, 1])))
             if widest > psi_max > 0:
                 self.cands[:, 1] *= psi_max / widest
+                self.psi_max = psi_max
+        if self.lanes > 0:
+            from sim.policies.scripted import lateral_free_m
+
+            cfg = self.env.cfg
+            path_m = cfg.max_speed_mps * cfg.time_budget_s
+            self.free_m = (lateral_free_m(self.env, pose, path_m, +1.0),
+                           lateral_free_m(self.env, pose, path_m, -1.0))
+            self._set_lanes()
         rc = self.env.reader_cfg
         f_hz = float(np.mean(rc.channels_hz))
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
@@ -135,6 +158,24 @@ class InfoPlanner:
                              + rc.tag.gain_dbi - 20 * np.log10(4 * np.pi / lam_m)
                              - rc.tag.sensitivity_dbm)
         self.pattern_q = float(np.log(0.5) / np.log(np.cos(np.deg2rad(ant.hpbw_deg / 2))))
+
+    def _set_lanes(self) -> None:
+        """Lane candidates (speed, lateral offset [m]) over the free room (left, right)."""
+        left, right = self.free_m
+        offs = np.linspace(-0.5 * right, left, self.lanes) if self.lanes > 1 else np.zeros(1)
+        self.cands = np.array([(v, o) for v in self.speed_levels for o in offs], float)
+
+    def _lateral_m(self, pose: np.ndarray) -> float:
+        """Signed offset [m] of a planar pose (3,) to the left of the aisle axis line."""
+        d = np.asarray(pose[:2], float) - self.origin
+        return float(-np.sin(self.yaw0) * d[0] + np.cos(self.yaw0) * d[1])
+
+    def _psi_ref(self, target: float, pose: np.ndarray) -> float:
+        """Heading [rad] relative to the aisle axis a candidate asks for at pose (3,)."""
+        if self.lanes <= 0:
+            return float(target)
+        err = target - self._lateral_m(pose)
+        return float(np.clip(self.lane_gain_rad_m * err, -self.psi_max, self.psi_max))
 
     # ------------------------------------------------------------------ information
     def _sigma2(self, tags: np.ndarray) -> np.ndarray:
@@ -270,9 +311,10 @@ class InfoPlanner:
         I = self._schur(J, grp.reshape(-1), tag_of_grp, n, w.reshape(-1).astype(float))
         return I / sigma2[:, None, None]
 
-    def _path(self, pose: np.ndarray, v_mps: float, psi_rad: float, tau: np.ndarray
+    def _path(self, pose: np.ndarray, v_mps: float, target: float, tau: np.ndarray
               ) -> np.ndarray:
-        """(M, 3) poses at times tau (M,) of the heading loop towards yaw0 + psi at v."""
+        """(M, 3) poses at times tau (M,) of the heading loop towards yaw0 + ψ at v (ψ: the
+        candidate's heading, or its lane's steering, `_psi_ref`)."""
         cfg = self.env.cfg
         out = np.zeros((tau.size, 3))
         p = np.asarray(pose, float)
@@ -281,7 +323,7 @@ class InfoPlanner:
         for i, t in enumerate(tau):
             h = (t - t_prev) / sub
             for _ in range(sub):
-                err = _wrap(self.yaw0 + psi_rad - p[2])
+                err = _wrap(self.yaw0 + self._psi_ref(target, p) - p[2])
                 om = float(np.clip(self.gain_1ps * err, -cfg.max_turn_rad_s, cfg.max_turn_rad_s))
                 p = arc(p, v_mps, om, np.array([h]))[0]
             out[i] = p
@@ -369,12 +411,18 @@ class InfoPlanner:
             # boxed in: turn in place (the circular footprint cannot hit anything) towards
             # the side whose paths end most open
             self._prev = -1
-            side = np.sign(self.cands[int(np.argmax(clear[:, -1])), 1]) or 1.0
+            c_open = int(np.argmax(clear[:, -1]))
+            side = np.sign(self._psi_ref(self.cands[c_open, 1], pose)) or 1.0
             return np.array([-1.0, side], np.float32)
         if not np.any(scores[feasible] > 1e-12):
+            if self.stop_when_done and bool(tr.heard.all()):
+                # the whole inventory heard and nothing left to learn: stand still
+                self._prev = -1
+                return np.array([-1.0, 0.0], np.float32)
             # nothing to learn in reach: along the axis at full speed if free, else the most
             # open candidate
-            ahead = int(np.argmin(np.abs(self.cands[:, 1]) - self.cands[:, 0]))
+            psi0 = np.array([self._psi_ref(t, pose) for t in self.cands[:, 1]])
+            ahead = int(np.argmin(np.abs(psi0) - self.cands[:, 0]))
             best = ahead if feasible[ahead] else int(np.argmax(clear.min(axis=1)))
         else:
             best = int(np.argmax(np.where(feasible, scores, -np.inf)))
@@ -398,12 +446,15 @@ class InfoPlanner:
         self._turned = True
         self.yaw0 = float(_wrap(self.yaw0 + np.pi))
         self._prev = -1
+        if self.lanes > 0:
+            self.free_m = self.free_m[::-1]  # the old right-hand room is now on the left
+            self._set_lanes()
 
     def _command(self, c: int, pose: np.ndarray) -> np.ndarray:
         """The normalised action of candidate c from the estimated pose (3,)."""
         cfg = self.env.cfg
-        v, psi = self.cands[c]
-        err = _wrap(self.yaw0 + psi - pose[2])
+        v, target = self.cands[c]
+        err = _wrap(self.yaw0 + self._psi_ref(target, pose) - pose[2])
         om = float(np.clip(self.gain_1ps * err / cfg.max_turn_rad_s, -1.0, 1.0))
         return np.array([2.0 * v - 1.0, om], np.float32)
 

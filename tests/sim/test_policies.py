@@ -91,7 +91,7 @@ def test_planner_predicts_the_unwrapping_break_of_sparse_reads():
 
     env = RelockEnv(**LAB)
     _, info = env.reset(seed=0)
-    planner = InfoPlanner()
+    planner = InfoPlanner(horizon_s=10.0, samples=10)  # the poses below span 10 s
     planner.reset(env, info)
     tag = np.array([[3.0, 3.4, 1.2]])
     tau = np.linspace(1.0, 10.0, 10)
@@ -152,10 +152,15 @@ def test_planner_turns_back_once_for_the_other_side_of_the_aisle(unheard, t_s, t
     planner reverses its aisle axis once (the right-hand side comes into view)."""
     planner = InfoPlanner(turn_back_at=0.5, turn_back_unheard=0.5)
     planner.yaw0, planner._turned, planner._prev = 0.25, False, 3
+    planner.free_m = (1.0, 0.4)  # free room left, right of the way out [m]
+    planner._set_lanes()
     heard = np.arange(100) >= int(100 * unheard)
     tr = SimpleNamespace(heard=heard)
     planner._maybe_turn_back(tr, t_s, 180.0)
     assert planner.yaw0 == pytest.approx(0.25 - np.pi if turns else 0.25)
+    # the lanes of the way back span the room of the other side
+    left = 0.4 if turns else 1.0
+    assert np.max(planner.cands[:, 1]) == pytest.approx(left)
     if turns:
         planner._maybe_turn_back(tr, t_s + 10.0, 180.0)  # never a second time
         assert planner.yaw0 == pytest.approx(0.25 - np.pi)
@@ -163,14 +168,16 @@ def test_planner_turns_back_once_for_the_other_side_of_the_aisle(unheard, t_s, t
 
 def test_planner_headings_fit_the_lateral_room():
     """The widest heading swings the robot by at most the free room on the antennas' side
-    over half the path (the V route's rule); without fit_room the configured headings stay."""
+    over half the path (the V route's rule); without fit_room the configured headings stay.
+    Lane candidates span the free room: from half the right-hand room to all the left."""
     from sim.policies.scripted import lateral_free_m
 
     env = RelockEnv(**LAB)
     _, info = env.reset(seed=0)
     path_m = env.cfg.max_speed_mps * env.cfg.time_budget_s
     free_m = lateral_free_m(env, env.pose0, path_m, +1.0)
-    fit, wide = InfoPlanner(), InfoPlanner(fit_room=False)
+    free_right_m = lateral_free_m(env, env.pose0, path_m, -1.0)
+    fit, wide = InfoPlanner(lanes=0), InfoPlanner(lanes=0, fit_room=False)
     fit.reset(env, info)
     wide.reset(env, info)
     assert np.max(np.abs(wide.cands[:, 1])) == pytest.approx(np.deg2rad(30.0))
@@ -178,3 +185,25 @@ def test_planner_headings_fit_the_lateral_room():
     assert np.deg2rad(5.0) < psi_max < np.deg2rad(30.0)
     assert np.max(np.abs(fit.cands[:, 1])) == pytest.approx(psi_max)
     assert np.allclose(fit.cands[:, 1] / psi_max, wide.cands[:, 1] / np.deg2rad(30.0))
+    lanes = InfoPlanner(lanes=5)
+    lanes.reset(env, info)
+    assert lanes.psi_max == pytest.approx(psi_max)
+    assert np.allclose(lanes.cands[:, 1], np.linspace(-0.5 * free_right_m, free_m, 5))
+
+
+def test_planner_lane_steering_returns_to_its_line():
+    """Lane candidates steer by the lateral offset error, clipped to the widest heading: the
+    predicted path converges to the lane's line and then runs along the aisle axis."""
+    env = RelockEnv(**LAB)
+    _, info = env.reset(seed=0)
+    planner = InfoPlanner(lanes=5)
+    planner.reset(env, info)
+    assert planner._psi_ref(0.0, env.pose0) == pytest.approx(0.0)
+    assert planner._psi_ref(5.0, env.pose0) == pytest.approx(planner.psi_max)
+    assert planner._psi_ref(-5.0, env.pose0) == pytest.approx(-planner.psi_max)
+    tau = np.linspace(4.0, 120.0, 30)
+    path = planner._path(env.pose0, env.cfg.max_speed_mps, 0.6, tau)
+    lat = np.array([planner._lateral_m(p) for p in path])
+    assert np.all(np.diff(lat) > -1e-6)  # no overshoot back and forth
+    assert lat[-1] == pytest.approx(0.6, abs=0.05)
+    assert abs(planner._psi_ref(0.6, path[-1])) < np.deg2rad(5.0)
