@@ -1,10 +1,18 @@
 """Information-driven planner: steer where the predicted reads shrink the tags' CIs the most
 per metre driven.
 
-At each decision the planner scores candidate manoeuvres over `horizon_s`: a target heading
-ψ relative to the *aisle axis* (the start heading; the antennas look to its left) and a
-speed, followed by the same heading loop as the scripted routes. For every tag still
-unreliable it computes
+At each decision the planner scores candidate manoeuvres over `horizon_s` (60 s, 1.8 m at
+the envs' top speed): by default a *lane*, a target lateral offset [m] from the *aisle axis*
+line (the start pose and heading; the antennas look to its left), `lanes` of them from half
+the free room on the right to all of it on the left, steered to by ψ = clip(k·(offset
+error), ±ψ_max) and then followed along the axis; with `lanes=0`, a fixed target heading ψ
+relative to the axis instead. Either way a speed level and the scripted routes' heading
+loop. Why lanes over a long horizon: how far the robot passes from the tags (the standoff)
+decides how much their height is resolved — a low banner passed at 1.1 m ends all
+reliable where one passed at 1.9 m leaves a third unresolved — but a lane change pays off
+only over the pass that follows it: scored over 10 s, a heading towards the tags loses to
+one away from them (which turns the beams onto the tags ahead) and the robot drifts out.
+For every tag still unreliable it computes
 
 - the *current* position information I₀: the inverse of the tracker's (calibrated)
   covariance where the tag has a solution, else I_prior + Σ_segments (Σ jjᵀ −
@@ -30,17 +38,20 @@ thin ellipsoid — a low tag's unresolved height — done). The Gauss-Newton inf
 and the CI follow "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID
 Tags with a Single Antenna" (eqs. 7-11). A candidate replaces the current one only when it
 scores `keep_bonus` (20 %) more (greedy re-planning on noisy scores zig-zags). With nothing
-to gain (no unreliable tag in reach) it drives along the aisle axis at full speed, or turns
-towards the most open candidate when that is blocked; with no collision-free candidate it
-turns in place.
+to gain (no unreliable tag in reach, or none whose CI the reads can still shrink) it stands
+still when every tag of the inventory has been heard (`stop_when_done`: driving on adds
+metres and no tag), else drives along the aisle axis at full speed, or turns towards the
+most open candidate when that is blocked; with no collision-free candidate it turns in
+place.
 
-Route geometry: the headings are narrowed (`fit_room`) so that the widest one swings the
-robot by no more than the free room on the antennas' side over half the path the budget
-allows (the V route's rule; in a narrow warehouse aisle a wide heading only zig-zags towards
-a rack face too close to read well). The antennas look left only, so the tags on the right of
-the aisle are never heard on the way out: at `turn_back_at` of the budget, with at least
-`turn_back_unheard` of the known tags unheard, the planner reverses its aisle axis once and
-drives back with the other side in view (the turn, nearly in place, costs time, not metres).
+Route geometry: the headings (and the lanes' ψ_max) are narrowed (`fit_room`) so that the
+widest one swings the robot by no more than the free room on the antennas' side over half
+the path the budget allows (the V route's rule; in a narrow warehouse aisle a wide heading
+only zig-zags towards a rack face too close to read well). The antennas look left only, so
+the tags on the right of the aisle are never heard on the way out: at `turn_back_at` of the
+budget, with at least `turn_back_unheard` of the known tags unheard, the planner reverses
+its aisle axis once and drives back with the other side in view (the turn, nearly in place,
+costs time, not metres; the lanes then span the other side's room).
 """
 
 from __future__ import annotations
