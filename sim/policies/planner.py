@@ -10,8 +10,8 @@ relative to the axis instead. Either way a speed level and the scripted routes' 
 loop. Why lanes over a long horizon: how far the robot passes from the tags (the standoff)
 decides how much their height is resolved — a low banner passed at 1.1 m ends all
 reliable where one passed at 1.9 m leaves a third unresolved — but a lane change pays off
-only over the pass that follows it: scored over 10 s, a heading towards the tags loses to
-one away from them (which turns the beams onto the tags ahead) and the robot drifts out.
+only over the pass that follows it: scored over 10 s, headings away from the tags
+scored higher and the robot drifted out to 2 m from a low banner.
 For every tag still unreliable it computes
 
 - the *current* position information I₀: the inverse of the tracker's (calibrated)

@@ -207,3 +207,27 @@ def test_planner_lane_steering_returns_to_its_line():
     assert np.all(np.diff(lat) > -1e-6)  # no overshoot back and forth
     assert lat[-1] == pytest.approx(0.6, abs=0.05)
     assert abs(planner._psi_ref(0.6, path[-1])) < np.deg2rad(5.0)
+
+
+@pytest.mark.parametrize(("n_heard_missing", "stands"), [(0, True), (1, False)])
+def test_planner_stands_still_once_the_inventory_is_heard_and_nothing_is_in_reach(
+        n_heard_missing, stands):
+    """Every tag heard, none left in reach to learn about: driving on adds metres and no
+    tag, so the planner stops; with one tag of the inventory unheard it drives on at full
+    speed along the aisle axis to find it."""
+    env = RelockEnv(**LAB)
+    obs, info = env.reset(seed=0)
+    planner = InfoPlanner()
+    planner.reset(env, info)
+    tr = env.tracker
+    ids = np.asarray(env.tag_ids)[n_heard_missing:]
+    far = np.tile([env.pose0[0] + 20.0, env.pose0[1], 1.0], (ids.size, 1))  # out of reach
+    bore = np.tile([0.0, 1.0, 0.0], (ids.size, 1))
+    tr.add_reads(ids, np.full(ids.size, env.antenna_ids[0]), np.zeros(ids.size),
+                 np.zeros(ids.size), np.full(ids.size, 866e6), far, bore)
+    assert bool(tr.heard.all()) == stands
+    action = planner.act(obs, info)
+    if stands:
+        assert action.tolist() == [-1.0, 0.0]
+    else:
+        assert action[0] == pytest.approx(1.0)
