@@ -49,6 +49,9 @@ class EnvConfig(_Model):
     ci_method: Literal["calibrated", "paper"] = "calibrated"
     #: a tag is reliable only once its reads' antenna positions span this much horizontally [m]
     min_aperture_m: NonNeg = 0.3
+    #: calibrated CI: prior 1-sigma of an unmodelled relative excess path length (tags read
+    #: through their cartons; `relock.calibration.PACKAGED_PATH_SCALE_SIGMA`); 0: free space.
+    path_scale_sigma: NonNeg = 0.0
     min_reads: Annotated[int, Field(ge=8)] = 12
     #: the estimator re-solves (batched) at most once per this much simulated time [s], and
     #: at the episode's last step; between solves the reward's reliability terms wait.

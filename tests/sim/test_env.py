@@ -170,3 +170,15 @@ def test_turning_in_place_never_makes_a_tag_reliable():
     assert res.distance_m == 0.0 and res.n_heard > 10
     assert np.all(env.tracker.aperture_m() < env.cfg.min_aperture_m)
     assert res.n_reliable == 0
+
+
+def test_warehouse_env_widens_the_ci_for_packaged_tags():
+    """Warehouse-v0 passes the packaged-tag path-scale prior to its estimator; the lab does not."""
+    from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
+
+    wh = RelockEnv(**ENV_SPECS["relock/Warehouse-v0"])
+    wh.reset(seed=0)
+    assert wh.tracker.locate_cfg.path_scale_sigma == PACKAGED_PATH_SCALE_SIGMA
+    lab = RelockEnv(**ENV_SPECS["relock/Lab-v0"])
+    lab.reset(seed=0)
+    assert lab.tracker.locate_cfg.path_scale_sigma == 0.0
