@@ -97,3 +97,19 @@ def test_a_discrete_model_without_its_sidecar_is_refused(trained, tmp_path):
     lone.write_bytes(out.read_bytes())
     with pytest.raises(PolicyError, match="sidecar"):
         make_policy(f"ppo:{lone}")
+
+
+def test_the_shipped_lab_policy_drives_past_the_banner_without_collision():
+    """assets/policies/ppo_lab.zip (5 min of training, seed 0) on a held-out seed: no
+    collision, and more reliable tags per metre than the straight route of the same seed."""
+    pytest.importorskip("stable_baselines3")
+    from pathlib import Path
+
+    from sim.policies.evaluate import make_policy, run_episode
+
+    path = Path(__file__).resolve().parents[2] / "assets" / "policies" / "ppo_lab.zip"
+    env = RelockEnv(**LAB)
+    ppo = run_episode(env, make_policy(f"ppo:{path}"), seed=2000)
+    straight = run_episode(env, make_policy("straight"), seed=2000)
+    assert ppo.collisions == 0 and ppo.n_reliable >= 45
+    assert ppo.n_reliable / ppo.distance_m > straight.n_reliable / straight.distance_m
