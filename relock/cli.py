@@ -32,6 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--ci-threshold", type=float, default=1.0, metavar="METRES",
                     help="reliable iff all CI95 half-widths <= this (default 1 m)")
     lo.add_argument("--ci-method", default="paper", choices=["paper", "calibrated"])
+    lo.add_argument("--path-scale-sigma", type=float, default=0.0, metavar="FRACTION",
+                    help="calibrated CI: prior 1-sigma of an unmodelled relative excess path "
+                         "(tags read through cartons: 0.2); default 0 = free space")
     de = sub.add_parser("demo", help="simulate an S-shaped aperture, localise, print errors")
     de.add_argument("--seed", type=int, default=0)
     de.add_argument("--tags", type=int, default=8)
@@ -76,13 +79,17 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _locate(args: argparse.Namespace) -> int:
-    from relock.core import locate
+    from relock.core import LocateConfig, LocateError, locate
     from relock.io import read_read_table, write_estimates
 
+    if args.path_scale_sigma and args.ci_method != "calibrated":
+        raise LocateError(f"--path-scale-sigma {args.path_scale_sigma}: needs --ci-method "
+                          "calibrated")
+    cfg = LocateConfig(path_scale_sigma=args.path_scale_sigma)
     table = read_read_table(args.reads)
     t0 = time.perf_counter()
     est = locate(table, fuse=args.fuse, ci_threshold_m=args.ci_threshold,
-                 ci_method=args.ci_method)
+                 ci_method=args.ci_method, config=cfg)
     dt = time.perf_counter() - t0
     write_estimates(args.out, est)
     per_ant = est.antenna != "fused"

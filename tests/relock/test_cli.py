@@ -78,3 +78,26 @@ def test_import_command_round_trip(tmp_path, capsys):
     rc = main(["import", str(tmp_path / "log.csv"), "--trajectory", str(tmp_path / "nope.tum"),
                "--mounts", str(tmp_path / "mounts.json"), "--out", str(out)])
     assert rc == 2 and "not found" in capsys.readouterr().err
+
+
+def test_path_scale_prior_only_widens_the_calibrated_ci(tmp_path, s_aperture, capsys):
+    """--path-scale-sigma adds a positive semi-definite term: no CI95 gets narrower, the
+    estimates do not move; with the plain CI it is refused on one line (exit 2)."""
+    pos, bore = s_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(3), sigma_rad=0.1)
+    write_read_table(tmp_path / "reads.csv", tb)
+    est = {}
+    for sig in ("0", "0.2"):
+        out = tmp_path / f"est_{sig}.csv"
+        assert main(["locate", str(tmp_path / "reads.csv"), "--out", str(out),
+                     "--ci-method", "calibrated", "--path-scale-sigma", sig]) == 0
+        est[sig] = read_estimates(out)
+    a, b = est["0"], est["0.2"]
+    np.testing.assert_allclose(np.c_[a.x, a.y, a.z], np.c_[b.x, b.y, b.z], atol=1e-12)
+    ca, cb = np.c_[a.ci_x, a.ci_y, a.ci_z], np.c_[b.ci_x, b.ci_y, b.ci_z]
+    assert np.all(cb >= ca * (1 - 1e-9)) and np.any(cb > ca * (1 + 1e-4))
+    capsys.readouterr()
+    assert main(["locate", str(tmp_path / "reads.csv"), "--out", str(tmp_path / "e.csv"),
+                 "--path-scale-sigma", "0.2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "needs --ci-method calibrated" in err and "\n" not in err
