@@ -10,6 +10,7 @@ paths are open (blocking) and which tags are powered is refreshed every
 from __future__ import annotations
 
 import csv
+import math
 import os
 import tempfile
 from collections.abc import Callable, Sequence
@@ -90,6 +91,20 @@ def _faults_from(faults: Any, cfg: ReaderConfig) -> ReaderFaults:
             DeadAntennaWindow(antenna=str(w.antenna), start_s=float(start), end_s=float(end))
         )
     return ReaderFaults(read_loss_prob=float(loss or 0.0), dead_antennas=tuple(windows))
+
+
+def _moved(
+    p_old: list[float], R_old: list[float], p: list[float], R: list[float], step_m: float,
+    step_deg: float,
+) -> bool:
+    """Has an antenna pose (position [m] (3,), row-major rotation (9,)) moved more than
+    step_m or turned more than step_deg since (p_old, R_old)?"""
+    dx, dy, dz = p[0] - p_old[0], p[1] - p_old[1], p[2] - p_old[2]
+    if math.sqrt(dx * dx + dy * dy + dz * dz) > step_m:
+        return True
+    trace = sum(a * b for a, b in zip(R_old, R))  # trace(R_old^T R)
+    cos_turn = min(max((trace - 1.0) / 2.0, -1.0), 1.0)
+    return math.degrees(math.acos(cos_turn)) > step_deg
 
 
 class Reader:
@@ -177,6 +192,8 @@ class Reader:
         self._seg_key: tuple[int, int, bool] | None = None
         self._seg_vis: Visibility | None = None
         self._cache: dict[tuple[int, int], dict[str, Any]] = {}
+        #: Fields evaluated ahead, by segment key: (open paths, powered mask (n_tags,)).
+        self._fields: dict[tuple, tuple[Visibility, np.ndarray]] = {}
         self._anchors: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         #: Per advance call: one-way multipath-to-LOS amplitude ratio |h - h_LOS| / |h_LOS| of
         #: every returned read (inf when the LOS is blocked), aligned with the reads.
@@ -235,24 +252,25 @@ class Reader:
 
         antenna_poses(t_s (K,)) -> (pos_m (K, A, 3), R_world_antenna (K, A, 3, 3)), antenna
         columns in `world.antenna_ids` order, +z of R = boresight, +x = patch reference axis.
+        The fields (open paths, powered tags) of every schedule segment up to `t_end_s` are
+        evaluated first, the powered sets of all of them in one batched channel call; then the
+        MAC runs through the segments.
         """
         if not np.isfinite(t_end_s):
             raise ReaderError(f"advance: t_end_s must be finite, got {t_end_s}")
         self._poses_fn = antenna_poses
-        upd = self.cfg.channel.visibility_update_s
         self._prefetch_anchor_poses(self.mac.t_s, t_end_s, antenna_poses)
+        self._evaluate_fields(self._plan(self.mac.t_s, t_end_s))
         segs: list[tuple[int, Visibility, np.ndarray, np.ndarray, np.ndarray]] = []
         while self.mac.t_s < t_end_s:
-            t = self.mac.t_s
-            port, p0, p1 = self._port_at(t)
-            col = int(self.port_cols[port])
-            k = int(np.floor(t / upd + 1e-12))
-            anchor = max(k * upd, p0)
-            dead, stop = self._dead(col, t, min(p1, (k + 1) * upd))
-            key = (port, int(round(anchor * 1e9)), dead)
+            port, col, anchor, dead, stop, p1, key = self._segment_at(self.mac.t_s)
             if key != self._seg_key:
                 self._seg_key = key
-                self._seg_vis, powered = self._field_cached(col, anchor, dead)
+                field = self._fields.pop(key, None)
+                if field is None:  # not planned (a slot overran a whole segment)
+                    self._evaluate_fields([(col, anchor, key, dead)])
+                    field = self._fields.pop(key)
+                self._seg_vis, powered = field
                 self.mac.set_powered(powered)
             tags, times = self.mac.run(stop, t_end_s)
             if tags.size:
@@ -262,7 +280,33 @@ class Reader:
                 break  # the next slot would end after t_end_s
             if self.mac.t_s >= p1 - 1e-12:
                 self.mac.end_round()
+        # Fields evaluated ahead for segments the MAC has passed are dropped.
+        now = self._seg_key[1] if self._seg_key is not None else -1
+        self._fields = {k: v for k, v in self._fields.items() if k[1] >= now}
         return self._report(segs, antenna_poses)
+
+    def _segment_at(self, t: float) -> tuple[int, int, float, bool, float, float, tuple]:
+        """Schedule segment at time t [s]: (port, antenna column, anchor time [s], dead,
+        segment end [s], port dwell end [s], key (port, anchor [ns], dead))."""
+        upd = self.cfg.channel.visibility_update_s
+        port, p0, p1 = self._port_at(t)
+        col = int(self.port_cols[port])
+        k = math.floor(t / upd + 1e-12)
+        anchor = max(k * upd, p0)
+        dead, stop = self._dead(col, t, min(p1, (k + 1) * upd))
+        return port, col, anchor, dead, stop, p1, (port, int(round(anchor * 1e9)), dead)
+
+    def _plan(self, t0: float, t1: float) -> list[tuple[int, float, tuple, bool]]:
+        """(antenna column, anchor time [s], key, dead) of the schedule segments that start
+        before t1 [s], from the one holding t0, in time order, skipping those evaluated."""
+        out: list[tuple[int, float, tuple, bool]] = []
+        t = t0
+        while t < t1:
+            _, col, anchor, dead, stop, _, key = self._segment_at(t)
+            if key != self._seg_key and key not in self._fields:
+                out.append((col, anchor, key, dead))
+            t = stop
+        return out
 
     def _prefetch_anchor_poses(self, t0: float, t1: float, antenna_poses: PosesFn) -> None:
         """Antenna poses at every possible evaluation time in [t0, t1], in one call."""
@@ -276,7 +320,7 @@ class Reader:
             return
         pos, R = antenna_poses(times)
         self._check_poses(pos, R, times.size)
-        self._anchors = {int(round(t * 1e9)): (pos[i], R[i]) for i, t in enumerate(times)}
+        self._anchors = {int(round(t * 1e9)): (pos[i], R[i]) for i, t in enumerate(times.tolist())}
 
     def _anchor_pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         hit = self._anchors.get(int(round(t_s * 1e9)))
@@ -285,43 +329,57 @@ class Reader:
             return pos[0], R[0]
         return hit
 
-    def _field_cached(self, col: int, t_s: float, dead: bool) -> tuple[Visibility, np.ndarray]:
-        """Open paths and powered tags for antenna column `col` at anchor time t_s.
+    def _channel_at(self, t_s: float) -> int:
+        """Channel index (into the plan) in use at time t_s [s] (scalar `channel_index`)."""
+        order = self.hop_order
+        return int(order[math.floor(t_s / self.cfg.hop_dwell_s) % order.size])
 
-        The open paths (blocking, candidate reflections: the costly part) are recomputed
-        when the antenna moved more than `visibility_step_m` or turned more than
-        `visibility_step_deg` since they were last computed for this port and channel; the
-        powered set (coherent forward power, exact geometry on those paths) when it moved
-        more than `power_step_m` or turned more than `power_step_deg`.
+    def _evaluate_fields(self, plan: list[tuple[int, float, tuple, bool]]) -> None:
+        """Open paths and powered tags of the planned segments, into `self._fields[key]`.
+
+        In segment order, per (antenna column, channel): the open paths (blocking, candidate
+        reflections: the costly part) are recomputed when the antenna moved more than
+        `visibility_step_m` or turned more than `visibility_step_deg` since they were last
+        computed; the powered set (coherent forward power, exact geometry on those paths) when
+        it moved more than `power_step_m` or turned more than `power_step_deg`. All powered
+        sets due are computed in one batched channel evaluation.
         """
         n = self.tag_ids.shape[0]
-        if dead or n == 0:
-            return self._empty_vis(), np.zeros(n, dtype=bool)
-        pos, R = self._anchor_pose(t_s)
-        a_pos, a_R = pos[col], R[col]
-        ch = int(self.channel_index(np.array([t_s]))[0])
         c = self.cfg.channel
-        hit = self._cache.get((col, ch))
-
-        def moved(p_old: np.ndarray, R_old: np.ndarray, step_m: float, step_deg: float) -> bool:
-            cos_turn = np.clip((np.trace(R_old.T @ a_R) - 1.0) / 2.0, -1.0, 1.0)
-            return bool(
-                np.linalg.norm(a_pos - p_old) > step_m or np.degrees(np.arccos(cos_turn)) > step_deg
-            )
-
-        if hit is None or moved(hit["pos"], hit["R"], c.visibility_step_m, c.visibility_step_deg):
-            vis, cand = self._paths(a_pos, a_R, t_s)
-            self.n_field_evaluations += 1
-            powered = self._power(a_pos, a_R, t_s, vis, cand)
-            self._cache[(col, ch)] = dict(
-                pos=a_pos, R=a_R, vis=vis, cand=cand, p_pos=a_pos, p_R=a_R, powered=powered
-            )
-            return vis, powered
-        if moved(hit["p_pos"], hit["p_R"], c.power_step_m, c.power_step_deg):
-            hit["powered"] = self._power(a_pos, a_R, t_s, hit["vis"], hit["cand"])
-            hit["p_pos"], hit["p_R"] = a_pos, a_R
-            self.n_power_evaluations += 1
-        return hit["vis"], hit["powered"]
+        jobs: list[tuple[dict[str, Any], dict[str, Any], np.ndarray, np.ndarray, float]] = []
+        pending: list[tuple[tuple, Visibility, Any]] = []
+        for col, t_s, key, dead in plan:
+            if dead or n == 0:
+                self._fields[key] = (self._empty_vis(), np.zeros(n, dtype=bool))
+                continue
+            pos, R = self._anchor_pose(t_s)
+            a_pos, a_R = pos[col], R[col]
+            ap, aR = a_pos.tolist(), a_R.ravel().tolist()
+            ch = self._channel_at(t_s)
+            hit = self._cache.get((col, ch))
+            if hit is None or _moved(hit["pos"], hit["R"], ap, aR, c.visibility_step_m,
+                                     c.visibility_step_deg):
+                vis, cand = self._paths(a_pos, a_R, t_s)
+                self.n_field_evaluations += 1
+                hit = dict(pos=ap, R=aR, vis=vis, cand=cand, p_pos=ap, p_R=aR, powered=None)
+                self._cache[(col, ch)] = hit
+            elif _moved(hit["p_pos"], hit["p_R"], ap, aR, c.power_step_m, c.power_step_deg):
+                hit["p_pos"], hit["p_R"], hit["powered"] = ap, aR, None
+                self.n_power_evaluations += 1
+            if hit["powered"] is None:
+                job: dict[str, Any] = dict(powered=None)
+                hit["powered"] = job
+                jobs.append((hit, job, a_pos, a_R, t_s))
+            pending.append((key, hit["vis"], hit["powered"]))
+        if jobs:
+            batch = [(a, R, t, h["vis"], h["cand"]) for h, _, a, R, t in jobs]
+            for (_, job, _, _, _), p in zip(jobs, self._power_batch(batch)):
+                job["powered"] = p
+        for key, vis, pw in pending:
+            self._fields[key] = (vis, pw["powered"] if isinstance(pw, dict) else pw)
+        for h, _, _, _, _ in jobs:  # keep the arrays in the cache, not the job records
+            if isinstance(h["powered"], dict):
+                h["powered"] = h["powered"]["powered"]
 
     def _empty_vis(self) -> Visibility:
         n = self.tag_ids.shape[0]
@@ -356,30 +414,55 @@ class Reader:
         los_T[cand] = vis_c.los_T
         return Visibility(los_T, cand[vis_c.row], vis_c.face, vis_c.leg_T), cand
 
-    def _power(
-        self, a_pos: np.ndarray, a_R: np.ndarray, t_s: float, vis: Visibility, cand: np.ndarray
-    ) -> np.ndarray:
-        """Powered mask (n_tags,) from the coherent forward power on the paths `vis`."""
+    def _power_batch(
+        self, jobs: list[tuple[np.ndarray, np.ndarray, float, Visibility, np.ndarray]]
+    ) -> list[np.ndarray]:
+        """Powered masks (n_tags,) from the coherent forward power, one per job
+        (antenna position (3,), R_world_antenna (3, 3), time [s], paths, candidate tags),
+        all jobs in one channel evaluation."""
         n = self.tag_ids.shape[0]
-        powered = np.zeros(n, dtype=bool)
-        K = cand.size
-        if K == 0:
-            return powered
+        out = [np.zeros(n, dtype=bool) for _ in jobs]
+        live = [(i, j) for i, j in enumerate(jobs) if j[4].size]
+        if not live:
+            return out
         local = np.full(n, -1)
-        local[cand] = np.arange(K)
-        vis_c = Visibility(vis.los_T[cand], local[vis.row], vis.face, vis.leg_T)
-        freq = float(self.plan_hz[self.channel_index(np.array([t_s]))[0]])
-        h = self.channel.forward(
-            np.broadcast_to(a_pos, (K, 3)),
-            np.broadcast_to(a_R, (K, 3, 3)),
-            self.tag_pos_m[cand],
-            self.tag_axis[cand],
-            np.full(K, freq),
-            vis_c,
+        los, rows, faces, legs, a_pos, a_R, freq, tags = [], [], [], [], [], [], [], []
+        base = 0
+        for _, (p, R, t_s, vis, cand) in live:
+            K = cand.size
+            local[cand] = np.arange(K)
+            los.append(vis.los_T[cand])
+            if vis.row.size:
+                rows.append(local[vis.row] + base)
+                faces.append(vis.face)
+                legs.append(vis.leg_T)
+            a_pos.append(np.broadcast_to(p, (K, 3)))
+            a_R.append(np.broadcast_to(R, (K, 3, 3)))
+            freq.append(np.full(K, float(self.plan_hz[self._channel_at(t_s)])))
+            tags.append(cand)
+            base += K
+        vis_all = Visibility(
+            np.concatenate(los),
+            np.concatenate(rows) if rows else np.zeros(0, int),
+            np.concatenate(faces) if faces else np.zeros(0, int),
+            np.concatenate(legs) if legs else np.zeros(0, complex),
         )
-        p_tag = self._fwd_const_db + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
-        powered[cand] = p_tag >= self.cfg.tag.sensitivity_dbm
-        return powered
+        cand_all = np.concatenate(tags)
+        h = self.channel.forward(
+            np.concatenate(a_pos),
+            np.concatenate(a_R),
+            self.tag_pos_m[cand_all],
+            self.tag_axis[cand_all],
+            np.concatenate(freq),
+            vis_all,
+        )
+        ok = self._fwd_const_db + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
+        ok = ok >= self.cfg.tag.sensitivity_dbm
+        start = 0
+        for i, cand in zip((i for i, _ in live), tags):
+            out[i][cand] = ok[start : start + cand.size]
+            start += cand.size
+        return out
 
     _poses_fn: PosesFn
 

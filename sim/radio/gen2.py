@@ -1,14 +1,15 @@
 """EPC Gen2 inventory MAC: link timing from the spec's formulas and the Q-algorithm.
 
 The MAC decides *when* each tag is singulated; the channel decides what is reported.
-Time advances slot by slot (a scalar walk over slots), with the tags of a round handled as
-arrays: at each Query / QueryAdjust every participating tag draws its slot counter, and the
-number of replies per slot (0, 1, ≥2) follows from a bincount.
+Time advances slot by slot (a scalar walk over slots): at each Query / QueryAdjust every
+participating tag draws its slot counter, and the number of replies per slot (0, 1, ≥2)
+and the replying tag of each single slot are indexed once per (sub)round.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -86,9 +87,15 @@ class Gen2Inventory:
     """Resumable Gen2 inventory state machine over `n_tags` tags (one reader, one session).
 
     State: MAC clock `t_s`, Qfp, the current (sub)round (participants, their slot counters,
-    which of them are done), the session's inventoried flags (False = A, True = B) and when
-    each flag was set.
+    which of them were read), the session's inventoried flags (False = A, True = B) and when
+    each flag was set. The slot walk is a scalar loop: under the Q-algorithm a (sub)round
+    lasts a handful of slots (Qfp leaves its ±0.5 band after ~5 slots), so its cost is per
+    (sub)round. Small participant sets are handled as Python lists; from `NUMPY_DRAW`
+    participants on, the counters are drawn and indexed with numpy. Both take the counters
+    from the same buffered uniform stream, so the draw does not depend on the path.
     """
+
+    NUMPY_DRAW = 40
 
     def __init__(self, n_tags: int, cfg: Gen2Config, rng: np.random.Generator, t0_s: float = 0.0):
         self.cfg = cfg
@@ -97,76 +104,132 @@ class Gen2Inventory:
         self.n_tags = n_tags
         self.t_s = t0_s
         self.qfp = float(cfg.q_initial)
-        self.flag_b = np.zeros(n_tags, dtype=bool)
-        self.flag_set_s = np.full(n_tags, -np.inf)
+        self._flag: list[bool] = [False] * n_tags  # inventoried flag per tag (True = B)
+        self._flag_set: list[float] = [-np.inf] * n_tags  # when each flag was last set [s]
+        self._query_s = -np.inf  # time of the last Query (S1 expiry applied up to it)
         self.target_b = False
-        self._part = np.zeros(0, dtype=np.int64)  # participating tag indices
-        self._counter = np.zeros(0, dtype=np.int64)  # slot each participant replies in
-        self._done = np.zeros(0, dtype=bool)  # singulated in this (sub)round
+        # The (sub)round: participants (tag indices), their slot counters, replies per slot,
+        # the participant of each single-reply slot, participants read so far (local indices).
+        self._part: Any = []
+        self._ctr: Any = []
+        self._cnt: Any = []
+        self._who: Any = []
+        self._read: list[int] = []
         self._slot = 0
         self._n_slots = 0
         self._q_round = 0
         self._command_s = 0.0
         self._replies = 0
-        self._counts: list[int] = []
-        self._buf = np.zeros(0)
+        self._buf = np.zeros(0)  # buffered uniform stream
+        self._ubuf: list[float] = []  # the same uniforms as Python floats
         self._buf_pos = 0
         self.slots = np.zeros(3, dtype=np.int64)  # counts of empty, single, collided slots
         self._powered = np.zeros(n_tags, dtype=bool)
+        self._pw_idx: list[int] = []  # powered tag indices, ascending
 
     @property
     def q(self) -> int:
         """Current Q = round(Qfp)."""
         return int(np.floor(self.qfp + 0.5))
 
+    @property
+    def flag_b(self) -> np.ndarray:
+        """(n_tags,) bool inventoried flags (True = B), S1 expiry applied at the last Query."""
+        f = np.asarray(self._flag, dtype=bool).reshape(-1)
+        if self.cfg.session == "S1":
+            f &= self._query_s - self.flag_set_s < self.cfg.s1_persistence_s
+        return f
+
+    @property
+    def flag_set_s(self) -> np.ndarray:
+        """(n_tags,) time each tag's flag was last set by a read [s] (-inf: never)."""
+        return np.asarray(self._flag_set, dtype=float).reshape(-1)
+
     def end_round(self) -> None:
         """Abort the current round (e.g. antenna switch): the next slot starts with a Query."""
-        self._part = self._part[:0]
-        self._counter = self._counter[:0]
-        self._done = self._done[:0]
+        self._part, self._ctr, self._cnt, self._who, self._read = [], [], [], [], []
         self._slot = self._n_slots = 0
 
     def set_powered(self, powered: np.ndarray) -> None:
         """Tags powered from now on; unpowered tags leave the round (S0 flags reset to A)."""
-        powered = np.asarray(powered, dtype=bool)
-        if self.cfg.session == "S0":
-            self.flag_b &= powered
-        if self._part.size:
-            keep = powered[self._part] & ~self._done
-            self._part, self._counter = self._part[keep], self._counter[keep]
-            self._done = self._done[keep]
-            self._index_slots()
+        powered = np.asarray(powered, dtype=bool).reshape(-1)
+        if self.cfg.session == "S0" and not powered.all():
+            self._flag = (np.asarray(self._flag, dtype=bool) & powered).tolist()
+        if len(self._part):
+            keep = self._unread()
+            part, ctr = np.asarray(self._part)[keep], np.asarray(self._ctr)[keep]
+            keep = powered[part]
+            part, ctr = part[keep], ctr[keep]
+            if part.size < self.NUMPY_DRAW:
+                part, ctr = part.tolist(), ctr.tolist()
+            self._set_round(part, ctr)
         self._powered = powered
+        self._pw_idx = np.flatnonzero(powered).tolist()
 
-    def _draw_slots(self, m: int, n_slots: int) -> np.ndarray:
-        """m independent uniform slot counters in [0, n_slots), from a buffered uniform stream."""
-        if self._buf_pos + m > self._buf.size:
-            self._buf = np.concatenate([self._buf[self._buf_pos :], self.rng.random(max(4096, m))])
-            self._buf_pos = 0
-        u = self._buf[self._buf_pos : self._buf_pos + m]
-        self._buf_pos += m
-        return (u * n_slots).astype(np.int64)
+    def _unread(self) -> np.ndarray:
+        """(m,) bool: participants of the (sub)round not read in it."""
+        keep = np.ones(len(self._part), dtype=bool)
+        keep[self._read] = False
+        return keep
 
-    def _index_slots(self) -> None:
-        self._counts = np.bincount(self._counter, minlength=self._n_slots).tolist()
+    def _set_round(self, part: Any, ctr: Any) -> None:
+        """Participants with their counters (lists below `NUMPY_DRAW` participants, else
+        int64 arrays); index the replies per slot and the owner of each single-reply slot."""
+        m, ns = len(part), self._n_slots
+        self._read = []
+        if m >= self.NUMPY_DRAW:
+            part = np.asarray(part, dtype=np.int64)
+            self._cnt = np.bincount(ctr, minlength=ns)
+            who = np.zeros(ns, dtype=np.int64)
+            who[ctr] = np.arange(m)
+            self._who = who
+        else:
+            cnt, who = [0] * ns, [0] * ns
+            for j, s in enumerate(ctr):
+                cnt[s] += 1
+                who[s] = j
+            self._cnt, self._who = cnt, who
+        self._part, self._ctr = part, ctr
 
     def _start_round(self, adjust: bool) -> None:
         if not adjust:
+            flag, tb = self._flag, self.target_b
             if self.cfg.session == "S1":
-                expired = self.t_s - self.flag_set_s >= self.cfg.s1_persistence_s
-                self.flag_b &= ~expired
-            self._part = np.nonzero(self._powered & (self.flag_b == self.target_b))[0]
+                t, fs, pers = self.t_s, self._flag_set, self.cfg.s1_persistence_s
+                for k in self._pw_idx:
+                    if flag[k] and t - fs[k] >= pers:
+                        flag[k] = False
+                self._query_s = t
+            part: Any = [k for k in self._pw_idx if flag[k] == tb]
             self._command_s = self.timing.query_s
             self._replies = 0
         else:
-            self._part = self._part[~self._done]
+            part = self._part
+            if self._read:
+                if isinstance(part, list):
+                    read = set(self._read)
+                    part = [k for j, k in enumerate(part) if j not in read]
+                else:
+                    part = part[self._unread()]
+                    if part.size < self.NUMPY_DRAW:
+                        part = part.tolist()
             self._command_s = self.timing.query_adjust_s
         self._q_round = self.q
-        self._n_slots = 1 << self._q_round
-        self._counter = self._draw_slots(self._part.size, self._n_slots)
-        self._done = np.zeros(self._part.size, dtype=bool)
+        self._n_slots = ns = 1 << self._q_round
         self._slot = 0
-        self._index_slots()
+        # m counters uniform in [0, n_slots) from the buffered uniform stream.
+        m, pos = len(part), self._buf_pos
+        if pos + m > self._buf.size:
+            self._buf = np.concatenate([self._buf[pos:], self.rng.random(max(4096, m))])
+            self._ubuf = self._buf.tolist()
+            pos = 0
+        self._buf_pos = pos + m
+        if m >= self.NUMPY_DRAW:
+            ctr: Any = (self._buf[pos : pos + m] * ns).astype(np.int64)
+        else:
+            u = self._ubuf
+            ctr = [int(u[i] * ns) for i in range(pos, pos + m)]
+        self._set_round(part, ctr)
 
     def _finish_round(self) -> None:
         # Dual target: switch A <-> B once a round drew no reply (that state is exhausted).
@@ -180,33 +243,30 @@ class Gen2Inventory:
 
         Returns (tag indices (R,) int64, read times (R,) [s], end of the EPC reply).
         """
-        tags: list[int] = []
-        times: list[float] = []
-        if not self._powered.any():
+        if not self._pw_idx:
             self.end_round()
             self.t_s = max(self.t_s, start_before_s)
             return np.zeros(0, dtype=np.int64), np.zeros(0)
+        tags: list[int] = []
+        times: list[float] = []
         tm = self.timing
         c = self.cfg.q_c
         rep = tm.query_rep_s
         base_empty = tm.t1_s + tm.t3_s
         base_coll = tm.t1_s + tm.rn16_s + tm.t2_s
         base_single = base_coll + tm.ack_s + tm.t1_s + tm.epc_s + tm.t2_s
-        flag_b, flag_set = self.flag_b, self.flag_set_s
+        flag, flag_set = self._flag, self._flag_set
         n_empty = n_single = n_coll = 0
         t, qfp = self.t_s, self.qfp
-        slot, n_slots, counts, command = self._slot, self._n_slots, self._counts, self._command_s
+        slot, n_slots, command, q_round = self._slot, self._n_slots, self._command_s, self._q_round
+        cnt, who, part, read = self._cnt, self._who, self._part, self._read
         while t < start_before_s:
             if slot >= n_slots:
                 self.t_s, self.qfp = t, qfp
                 self._start_round(adjust=False)
-                slot, n_slots, counts, command = (
-                    self._slot,
-                    self._n_slots,
-                    self._counts,
-                    self._command_s,
-                )
-            n = counts[slot]
+                slot, n_slots, command, q_round = 0, self._n_slots, self._command_s, self._q_round
+                cnt, who, part, read = self._cnt, self._who, self._part, self._read
+            n = cnt[slot]
             if n == 0:
                 t_next = t + command + base_empty
                 if t_next > end_by_s:
@@ -218,13 +278,13 @@ class Gen2Inventory:
                 if t_next > end_by_s:
                     break
                 n_single += 1
-                j = int(np.flatnonzero(self._counter == slot)[0])
-                k = int(self._part[j])
+                j = int(who[slot])
+                k = int(part[j])
                 tags.append(k)
                 times.append(t_next)
-                flag_b[k] = not flag_b[k]
+                flag[k] = not flag[k]
                 flag_set[k] = t_next
-                self._done[j] = True
+                read.append(j)
                 self._replies += 1
             else:
                 t_next = t + command + base_coll
@@ -236,20 +296,16 @@ class Gen2Inventory:
             t = t_next
             command = rep
             slot += 1
-            if int(qfp + 0.5) != self._q_round and slot < n_slots:
+            if int(qfp + 0.5) != q_round and slot < n_slots:
                 # QueryAdjust: every unread participant (incl. collided) redraws.
                 self.t_s, self.qfp, self._slot = t, qfp, slot
                 self._start_round(adjust=True)
-                slot, n_slots, counts, command = (
-                    self._slot,
-                    self._n_slots,
-                    self._counts,
-                    self._command_s,
-                )
+                slot, n_slots, command, q_round = 0, self._n_slots, self._command_s, self._q_round
+                cnt, who, part, read = self._cnt, self._who, self._part, self._read
             elif slot >= n_slots:
                 self.t_s, self.qfp = t, qfp
                 self._finish_round()
-                slot, n_slots, counts = 0, 0, self._counts
+                slot, n_slots, cnt = 0, 0, self._cnt
         self.t_s, self.qfp, self._slot, self._command_s = t, qfp, slot, command
         self.slots += (n_empty, n_single, n_coll)
         return np.asarray(tags, dtype=np.int64), np.asarray(times, dtype=float)
