@@ -215,6 +215,8 @@ class Channel:
         else:
             pts = np.zeros((0, 3))
         P = rows.size
+        if P == 0:
+            return Visibility(los_T, rows, fidx, np.zeros(0, dtype=complex))
         seg0 = np.concatenate([a_rep[rows], pts])
         seg1 = np.concatenate([pts, t_pos[rows]])
         T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz), self.clearance_m)

@@ -10,7 +10,7 @@ local bounding box but do not reflect specularly.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import mujoco
 import numpy as np
@@ -85,10 +85,26 @@ class BoxIndex:
             half_al,
         )
 
+    #: Up to this many segment x box pairs, `candidates` tests every pair's AABBs directly
+    #: (a few whole-array comparisons) instead of walking the grid.
+    DENSE_PAIRS = 1 << 18
+
     def candidates(self, p0: np.ndarray, p1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Unique (segment, box) pairs whose world AABBs overlap; p0, p1: (S, 3)."""
-        nx, ny = self.shape
+        """(segment, box) pairs, sorted, that may cross: p0, p1 (S, 3) [m].
+
+        Every pair whose segment crosses the box is returned. Few pairs: exactly the pairs
+        whose world AABBs overlap; many: those among them that share a grid cell.
+        """
         S, B = p0.shape[0], self.bmin.shape[0]
+        if S * B <= self.DENSE_PAIRS:
+            smin, smax = np.minimum(p0, p1), np.maximum(p0, p1)
+            ok = (smin[:, None, 0] <= self.bmax[None, :, 0]) & (smax[:, None, 0] >= self.bmin[None, :, 0])
+            for a in (1, 2):
+                ok &= smin[:, None, a] <= self.bmax[None, :, a]
+                ok &= smax[:, None, a] >= self.bmin[None, :, a]
+            si, bi = np.nonzero(ok)
+            return si, bi
+        nx, ny = self.shape
         step = 0.5 * self.cell_m
         n = np.floor(np.linalg.norm(p1[:, :2] - p0[:, :2], axis=1) / step).astype(int) + 2
         seg = np.repeat(np.arange(S), n)
@@ -268,9 +284,18 @@ def from_model(model: mujoco.MjModel, data: mujoco.MjData | None = None) -> Radi
 
 def _eps_table(scene: RadioScene, freq_hz: np.ndarray) -> np.ndarray:
     """(N, M) complex permittivity of every material at each frequency."""
+    rows = [_eps_row(scene.materials, float(f)) for f in np.asarray(freq_hz).tolist()]
+    return np.array(rows).reshape(-1, len(scene.materials))
+
+
+@lru_cache(maxsize=4096)
+def _eps_row(materials: tuple[str, ...], freq_hz: float) -> np.ndarray:
+    """(M,) complex permittivity of `materials` at one frequency (cached: plans are short)."""
     from sim.radio.materials import permittivity
 
-    return np.stack([permittivity(m, freq_hz) for m in scene.materials], axis=-1)
+    row = np.stack([permittivity(m, np.array([freq_hz]))[0] for m in materials])
+    row.setflags(write=False)
+    return row
 
 
 def segment_transmission(
@@ -312,28 +337,31 @@ def segment_transmission(
         return np.where(blocked, 0.0, np.exp(out_log + 1j * out_arg))
     opaque_mat = np.array([m in OPAQUE for m in scene.materials])
     si_all, bi_all = scene.box_index.candidates(p0, p1)
+    idx = scene.box_index
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_seg = 1.0 / np.where(np.abs(seg) < 1e-15, 1e-15, seg)  # (S, 3)
     for c0 in range(0, si_all.size, chunk_pairs):
         gi, bi = si_all[c0 : c0 + chunk_pairs], bi_all[c0 : c0 + chunk_pairs]
         # Narrow phase: slab test in the box frame (axis-aligned boxes: in the world frame).
-        idx = scene.box_index
-        rot = ~idx.aligned[bi]
         q0 = p0[gi] - idx.center[bi]
-        dq = seg[gi].copy()
         h = idx.half_aligned[bi]
-        if np.any(rot):
+        inv = inv_seg[gi]
+        rot = ~idx.aligned[bi]
+        if rot.any():
             Rb = scene.box_R[bi[rot]]  # (P', 3, 3)
             q0[rot] = np.einsum("pkj,pk->pj", Rb, q0[rot])
-            dq[rot] = np.einsum("pkj,pk->pj", Rb, dq[rot])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / np.where(np.abs(dq) < 1e-15, 1e-15, dq)
-            ta = (-h - q0) * inv
-            tb = (h - q0) * inv
-        tmin = np.max(np.minimum(ta, tb), axis=1)
-        tmax = np.min(np.maximum(ta, tb), axis=1)
+            dq = np.einsum("pkj,pk->pj", Rb, seg[gi[rot]])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv[rot] = 1.0 / np.where(np.abs(dq) < 1e-15, 1e-15, dq)
+        ta = (-h - q0) * inv
+        tb = (h - q0) * inv
+        lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
+        tmin = np.maximum(np.maximum(lo[:, 0], lo[:, 1]), lo[:, 2])
+        tmax = np.minimum(np.minimum(hi[:, 0], hi[:, 1]), hi[:, 2])
         enter = np.maximum(tmin, t_lo[gi])
         leave = np.minimum(tmax, t_hi[gi])
-        hit = leave > enter
-        if not np.any(hit):
+        hit = np.flatnonzero(leave > enter)
+        if hit.size == 0:
             continue
         gi, bi = gi[hit], bi[hit]
         chord = (leave[hit] - enter[hit]) * length[gi]
@@ -343,7 +371,8 @@ def segment_transmission(
         keep = ~op
         if np.any(keep):
             gk, mk, ck = gi[keep], mat[keep], chord[keep]
-            eps = _eps_table(scene, freq_hz[gk])[np.arange(gk.size), mk]
+            f_u, f_inv = np.unique(freq_hz[gk], return_inverse=True)
+            eps = _eps_table(scene, f_u)[f_inv.reshape(-1), mk]
             _, _, T, _ = slab(eps, np.ones_like(ck), ck, freq_hz[gk])
             T = np.where(np.abs(T) > 0, T, 1e-300)
             np.add.at(out_log, gk, np.log(np.abs(T)))
