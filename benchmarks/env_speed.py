@@ -1,14 +1,16 @@
 """Env steps per second of `RelockEnv`, as a ratio to gymnasium's `Ant-v5` in the same run.
 
-    python benchmarks/env_speed.py [--steps N] [--ant-steps N] [--no-full]
+    python benchmarks/env_speed.py [--steps N] [--ant-steps N] [--no-full] [--repeat N]
 
 One core (BLAS/OpenMP threads pinned to 1 before numpy loads). Ant-v5 takes random actions
 and resets on termination; RelockEnv drives a gentle left arc (v = max, ω = 0.2·max) so the
 reader and the incremental estimator have work, resetting at the time budget. The env
 defaults (four antennas, joint fusion, calibrated CI, a batched solve every 2 s) are the
 first case; the others show what the estimator's cadence, CI and the step period cost. Reported:
-steps/s (wall), the ratio to Ant-v5, and the simulated seconds per wall second.
-Targets (issue 7): fast mode ≥ 0.5× Ant-v5; full mode ≥ 100 steps/s.
+steps/s (wall) and its ratio to Ant-v5, and simulated seconds per wall second and its ratio to
+Ant-v5's (Ant-v5 simulates `env.unwrapped.dt` = 0.05 s per step; one RelockEnv step is one
+decision period, 1 s of reading by default, so the two ratios differ by that factor).
+Targets (issue 7): fast mode ≥ 0.5× Ant-v5 steps/s; full mode ≥ 100 steps/s.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def ant_steps_per_s(n: int) -> float:
+def ant_steps_per_s(n: int) -> tuple[float, float]:
+    """(steps/s, simulated seconds per step) of gymnasium's Ant-v5 over n random steps."""
     import gymnasium as gym
 
     env = gym.make("Ant-v5")
@@ -36,8 +39,9 @@ def ant_steps_per_s(n: int) -> float:
         if term or trunc:
             env.reset()
     rate = n / (time.perf_counter() - t0)
+    dt = float(env.unwrapped.dt)
     env.close()
-    return rate
+    return rate, dt
 
 
 def relock_steps_per_s(env_id: str, n: int, **options) -> tuple[float, float, int]:
@@ -69,9 +73,13 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=180, help="RelockEnv steps per case")
     ap.add_argument("--ant-steps", type=int, default=3000)
     ap.add_argument("--no-full", action="store_true", help="skip the full-fidelity case")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time every case this many times and keep the fastest (noisy machines)")
     a = ap.parse_args()
-    ant = ant_steps_per_s(a.ant_steps)
-    print(f"Ant-v5 (gymnasium, MuJoCo)            {ant:9.1f} steps/s   1.000x")
+    ant, ant_dt = max(ant_steps_per_s(a.ant_steps) for _ in range(a.repeat))
+    ant_rtf = ant * ant_dt
+    print(f"{'Ant-v5 (gymnasium, MuJoCo)':<47} {ant:9.1f} steps/s   1.000x   "
+          f"({ant_rtf:6.1f} sim-s per wall-s  1.000x; dt {ant_dt:g} s)")
     cases = [
         ("relock/Lab-v0", "fast", {}),
         ("relock/Lab-v0", "fast, solve every step", {"solve_period_s": 1.0}),
@@ -82,10 +90,12 @@ def main() -> int:
     if not a.no_full:
         cases.append(("relock/Lab-v0", "full (physics + KISS-ICP)", {"fidelity": "full"}))
     for env_id, label, opts in cases:
-        rate, rtf, eps = relock_steps_per_s(env_id, a.steps, **opts)
+        rate, rtf, eps = max(relock_steps_per_s(env_id, a.steps, **opts)
+                             for _ in range(a.repeat))
         print(f"{env_id:<20} {label:<26} {rate:9.1f} steps/s {rate / ant:7.3f}x   "
-              f"({rtf:6.1f} sim-s per wall-s, {eps} episodes)")
-    print("targets: fast >= 0.5x Ant-v5; full >= 100 steps/s")
+              f"({rtf:6.1f} sim-s per wall-s {rtf / ant_rtf:6.3f}x; {eps} episodes)")
+    print("ratios: steps/s and simulated s per wall s, each relative to Ant-v5 in this run")
+    print("targets: fast >= 0.5x Ant-v5 steps/s; full >= 100 steps/s")
     return 0
 
 
