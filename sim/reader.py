@@ -456,8 +456,8 @@ class Reader:
             np.concatenate(freq),
             vis_all,
         )
-        ok = self._fwd_const_db + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
-        ok = ok >= self.cfg.tag.sensitivity_dbm
+        p_tag = self._fwd_const_db + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
+        ok = p_tag >= self.cfg.tag.sensitivity_dbm
         start = 0
         for i, cand in zip((i for i, _ in live), tags):
             out[i][cand] = ok[start : start + cand.size]

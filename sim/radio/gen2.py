@@ -180,9 +180,9 @@ class Gen2Inventory:
         if m >= self.NUMPY_DRAW:
             part = np.asarray(part, dtype=np.int64)
             self._cnt = np.bincount(ctr, minlength=ns)
-            who = np.zeros(ns, dtype=np.int64)
-            who[ctr] = np.arange(m)
-            self._who = who
+            owner = np.zeros(ns, dtype=np.int64)
+            owner[ctr] = np.arange(m)
+            self._who = owner
         else:
             cnt, who = [0] * ns, [0] * ns
             for j, s in enumerate(ctr):

@@ -98,7 +98,8 @@ class BoxIndex:
         S, B = p0.shape[0], self.bmin.shape[0]
         if S * B <= self.DENSE_PAIRS:
             smin, smax = np.minimum(p0, p1), np.maximum(p0, p1)
-            ok = (smin[:, None, 0] <= self.bmax[None, :, 0]) & (smax[:, None, 0] >= self.bmin[None, :, 0])
+            ok = smin[:, None, 0] <= self.bmax[None, :, 0]
+            ok &= smax[:, None, 0] >= self.bmin[None, :, 0]
             for a in (1, 2):
                 ok &= smin[:, None, a] <= self.bmax[None, :, a]
                 ok &= smax[:, None, a] >= self.bmin[None, :, a]

@@ -85,3 +85,22 @@ def test_bad_link_parameters_are_rejected():
         Gen2Config(blf_hz=640e3, divide_ratio="8", tari_s=25e-6)
     with pytest.raises(ValidationError, match="miller_m"):
         Gen2Config(miller_m=3)
+
+
+def test_list_and_numpy_rounds_draw_the_same_counters():
+    # Rounds below NUMPY_DRAW participants run on Python lists, larger ones on arrays; both
+    # take the counters from the same uniform stream, so the reads do not depend on the path.
+    out = []
+    for threshold in (1, 10**9):
+        m = Gen2Inventory(120, Gen2Config(), np.random.default_rng(5))
+        m.NUMPY_DRAW = threshold
+        rng = np.random.default_rng(6)
+        parts = []
+        for k in range(1, 13):
+            m.set_powered(rng.random(120) < 0.6)
+            parts.append(m.run(0.25 * k, 0.25 * k))
+        out.append((np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                    m.slots.copy(), m.flag_b))
+    assert out[0][0].size > 500
+    for a, b in zip(*out):
+        np.testing.assert_array_equal(a, b)

@@ -255,3 +255,26 @@ def test_diffuse_scatterer_follows_bistatic_radar_equation():
     # Dipole ⟂ path (pattern 1), CP -> linear coupling 1/√2, d1 = d2 = 1 m, sqrt(σ) = 0.1.
     expect = np.sqrt(g) * LAM * 0.1 / np.sqrt(2) / ((4 * np.pi) ** 1.5 * 1.0 * 1.0)
     np.testing.assert_allclose(abs(out[0][0]), expect, rtol=1e-9)
+
+
+def test_dense_and_grid_broad_phases_give_the_same_transmission(monkeypatch):
+    # Racks of dielectric cartons and metal posts, some rotated: the dense AABB test (few
+    # pairs) and the grid walk (many pairs) must find every crossed box, so the products of
+    # slab transmissions agree exactly.
+    rng = np.random.default_rng(3)
+    boxes = []
+    for i in range(40):
+        c = [rng.uniform(-4, 4), rng.uniform(1, 6), rng.uniform(0.2, 2.0)]
+        yaw = rng.uniform(0, np.pi) if i % 5 == 0 else 0.0
+        boxes.append(Box(c, [0.2, 0.15, 0.2], "metal" if i % 7 == 0 else "cardboard",
+                         name=f"b{i}", R=frame_from_axes([np.cos(yaw), np.sin(yaw), 0.0])))
+    sc = from_model(make_world(boxes, n_antennas=1).model)
+    n = 300
+    a = np.column_stack([rng.uniform(-4, 4, n), np.zeros(n), rng.uniform(0.3, 2, n)])
+    t = np.column_stack([rng.uniform(-4, 4, n), rng.uniform(1, 7, n), rng.uniform(0.1, 2, n)])
+    f = np.full(n, F_HZ)
+    dense = segment_transmission(sc, a, t, f)
+    monkeypatch.setattr(type(sc.box_index), "DENSE_PAIRS", 0)
+    grid = segment_transmission(sc, a, t, f)
+    assert np.count_nonzero(dense == 0) > 10 and np.count_nonzero((dense != 0) & (dense != 1)) > 20
+    np.testing.assert_array_equal(dense, grid)

@@ -50,6 +50,25 @@ def test_same_seed_same_reads_and_chunking_does_not_matter(lab):
     assert len(r3) != len(r1) or not np.array_equal(r3.phase_rad, r1.phase_rad)
 
 
+def test_fields_evaluated_ahead_equal_segment_by_segment(lab):
+    # One call evaluates the powered sets of all its schedule segments in one batched channel
+    # call; calls of 10 ms evaluate them one segment at a time. Same reads, same evaluations.
+    world, poses = lab
+    cfg = ReaderConfig()
+    t_end = T_IN_BEAM_S + 3.0
+    r1 = Reader(world, cfg, np.random.default_rng(4))
+    one = r1.advance(t_end, poses)
+    r2 = Reader(world, cfg, np.random.default_rng(4))
+    many = RawReads.concat([r2.advance(t, poses) for t in np.arange(0.01, t_end + 1e-9, 0.01)])
+    assert len(one) > 300
+    _fields_equal(one, many)
+    assert (r1.n_field_evaluations, r1.n_power_evaluations) == (
+        r2.n_field_evaluations,
+        r2.n_power_evaluations,
+    )
+    assert r1.n_power_evaluations > 0
+
+
 def test_antenna_multiplexing_and_upper_antennas_miss_low_tags(lab):
     world, _ = lab
     # Untilted patches at 0.63 / 1.07 / 1.53 / 1.93 m (as on the real robot) passing banner 1 at
