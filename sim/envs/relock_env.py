@@ -168,9 +168,17 @@ class RelockEnv(gym.Env):
 
     def antenna_poses(self, track: PlanarTrack, t_s: np.ndarray):
         """(pos (K, A, 3), R_world_antenna (K, A, 3, 3)) from a planar base track ∘ mounts."""
-        T = planar_se3(track.at(t_s))
-        TT = np.einsum("kij,ajl->kail", T, self._mounts)
-        return TT[..., :3, 3], TT[..., :3, :3]
+        p = track.at(t_s)
+        c, s = np.cos(p[:, 2])[:, None, None], np.sin(p[:, 2])[:, None, None]
+        M = self._mounts  # (A, 4, 4)
+        # Rows of planar_se3(p) @ M, written out (the base frame has z = 0 and no tilt).
+        rows = np.empty((p.shape[0], M.shape[0], 3, 4))
+        rows[:, :, 0] = c * M[None, :, 0] - s * M[None, :, 1]
+        rows[:, :, 1] = s * M[None, :, 0] + c * M[None, :, 1]
+        rows[:, :, 2] = M[None, :, 2]
+        rows[:, :, 0, 3] += p[:, 0, None]
+        rows[:, :, 1, 3] += p[:, 1, None]
+        return rows[..., 3], rows[..., :3]
 
     def _reader_poses(self, t_s: np.ndarray):
         return self.antenna_poses(self._gt, t_s)
@@ -422,8 +430,12 @@ class RelockEnv(gym.Env):
         out[:, 0] = nh / (nh + 5.0)
         out[:, 1] = nr / (nr + 5.0)
         ci_n = np.minimum(ci / (4 * cfg.ci_threshold_m), 1.0)
-        for s in np.flatnonzero(nh):
-            out[s, 2] = float(np.median(ci_n[k == s]))
+        # Median per sector: sort by (sector, value), take the middle one or two of each run.
+        v = ci_n[np.lexsort((ci_n, k))]
+        occ = np.flatnonzero(nh)
+        start = np.cumsum(nh)[occ] - nh[occ]
+        lo, hi = start + (nh[occ] - 1) // 2, start + nh[occ] // 2
+        out[occ, 2] = (v[lo] + v[hi]) / 2.0
         return out
 
     def _info(self, newly: np.ndarray, collided: bool) -> dict[str, Any]:
