@@ -1,15 +1,18 @@
 """EPC Gen2 inventory MAC: link timing from the spec's formulas and the Q-algorithm.
 
 The MAC decides *when* each tag is singulated; the channel decides what is reported.
-Time advances slot by slot (a scalar walk over slots): at each Query / QueryAdjust every
-participating tag draws its slot counter, and the number of replies per slot (0, 1, ≥2)
-and the replying tag of each single slot are indexed once per (sub)round.
+Time advances slot by slot (a scalar walk over slots). At each Query / QueryAdjust every
+participating tag draws a slot counter uniform in [0, 2^Q); instead of drawing all counters
+up front, the walk draws, slot by slot, how many of the tags still ahead reply in this slot
+(`slot_replies`: binomial, the exact law of iid uniform counters) and, for a single reply
+or a collision, which of them (uniformly). A (sub)round then costs O(1) however many tags
+take part, and only the slots actually walked cost anything: under the Q-algorithm a
+(sub)round lasts a handful of slots before the next QueryAdjust.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -55,6 +58,31 @@ class LinkTiming:
         )
 
 
+def slot_replies(r: int, n_left: int, u: float) -> int:
+    """Replies in the current slot when r tags still have their counters ahead, uniform over
+    the n_left slots from this one on: Binomial(r, 1/n_left), by inversion of the uniform u.
+    """
+    if r == 0:
+        return 0
+    if n_left <= 1:
+        return r
+    p = 1.0 / n_left
+    q = 1.0 - p
+    pk = q**r
+    cum = pk
+    if u < cum:
+        return 0
+    ratio = p / q
+    k = 0
+    while k < r:
+        pk *= (r - k) / (k + 1) * ratio
+        k += 1
+        cum += pk
+        if u < cum:
+            return k
+    return r
+
+
 def link_timing(cfg: Gen2Config) -> LinkTiming:
     """Gen2 timing: reader symbols from Tari/RTcal/TRcal, tag symbols M/BLF, T1 from RTcal/Tpri."""
     tari = cfg.tari_s
@@ -86,16 +114,11 @@ def link_timing(cfg: Gen2Config) -> LinkTiming:
 class Gen2Inventory:
     """Resumable Gen2 inventory state machine over `n_tags` tags (one reader, one session).
 
-    State: MAC clock `t_s`, Qfp, the current (sub)round (participants, their slot counters,
-    which of them were read), the session's inventoried flags (False = A, True = B) and when
-    each flag was set. The slot walk is a scalar loop: under the Q-algorithm a (sub)round
-    lasts a handful of slots (Qfp leaves its ±0.5 band after ~5 slots), so its cost is per
-    (sub)round. Small participant sets are handled as Python lists; from `NUMPY_DRAW`
-    participants on, the counters are drawn and indexed with numpy. Both take the counters
-    from the same buffered uniform stream, so the draw does not depend on the path.
+    State: MAC clock `t_s`, Qfp, the current (sub)round (the participants whose slot is
+    still ahead, those that collided, the slot), the session's inventoried flags (False = A,
+    True = B) and when each flag was set. Randomness: one uniform stream (buffered) from
+    `rng`, one draw per walked slot with tags ahead plus one per replying tag.
     """
-
-    NUMPY_DRAW = 40
 
     def __init__(self, n_tags: int, cfg: Gen2Config, rng: np.random.Generator, t0_s: float = 0.0):
         self.cfg = cfg
@@ -108,23 +131,16 @@ class Gen2Inventory:
         self._flag_set: list[float] = [-np.inf] * n_tags  # when each flag was last set [s]
         self._query_s = -np.inf  # time of the last Query (S1 expiry applied up to it)
         self.target_b = False
-        # The (sub)round: participants (tag indices), their slot counters, replies per slot,
-        # the participant of each single-reply slot, participants read so far (local indices).
-        self._part: Any = []
-        self._ctr: Any = []
-        self._cnt: Any = []
-        self._who: Any = []
-        self._read: list[int] = []
+        self._ahead: list[int] = []  # unread participants whose slot is still ahead
+        self._passed: list[int] = []  # unread participants whose slot collided
         self._slot = 0
         self._n_slots = 0
         self._q_round = 0
         self._command_s = 0.0
         self._replies = 0
-        self._buf = np.zeros(0)  # buffered uniform stream
-        self._ubuf: list[float] = []  # the same uniforms as Python floats
-        self._buf_pos = 0
+        self._u: list[float] = []  # buffered uniforms
+        self._ui = 0
         self.slots = np.zeros(3, dtype=np.int64)  # counts of empty, single, collided slots
-        self._powered = np.zeros(n_tags, dtype=bool)
         self._pw_idx: list[int] = []  # powered tag indices, ascending
 
     @property
@@ -147,7 +163,7 @@ class Gen2Inventory:
 
     def end_round(self) -> None:
         """Abort the current round (e.g. antenna switch): the next slot starts with a Query."""
-        self._part, self._ctr, self._cnt, self._who, self._read = [], [], [], [], []
+        self._ahead, self._passed = [], []
         self._slot = self._n_slots = 0
 
     def set_powered(self, powered: np.ndarray) -> None:
@@ -155,41 +171,16 @@ class Gen2Inventory:
         powered = np.asarray(powered, dtype=bool).reshape(-1)
         if self.cfg.session == "S0" and not powered.all():
             self._flag = (np.asarray(self._flag, dtype=bool) & powered).tolist()
-        if len(self._part):
-            keep = self._unread()
-            part, ctr = np.asarray(self._part)[keep], np.asarray(self._ctr)[keep]
-            keep = powered[part]
-            part, ctr = part[keep], ctr[keep]
-            if part.size < self.NUMPY_DRAW:
-                part, ctr = part.tolist(), ctr.tolist()
-            self._set_round(part, ctr)
-        self._powered = powered
+        if self._ahead or self._passed:
+            pw = powered.tolist()
+            self._ahead = [k for k in self._ahead if pw[k]]
+            self._passed = [k for k in self._passed if pw[k]]
         self._pw_idx = np.flatnonzero(powered).tolist()
 
-    def _unread(self) -> np.ndarray:
-        """(m,) bool: participants of the (sub)round not read in it."""
-        keep = np.ones(len(self._part), dtype=bool)
-        keep[self._read] = False
-        return keep
-
-    def _set_round(self, part: Any, ctr: Any) -> None:
-        """Participants with their counters (lists below `NUMPY_DRAW` participants, else
-        int64 arrays); index the replies per slot and the owner of each single-reply slot."""
-        m, ns = len(part), self._n_slots
-        self._read = []
-        if m >= self.NUMPY_DRAW:
-            part = np.asarray(part, dtype=np.int64)
-            self._cnt = np.bincount(ctr, minlength=ns)
-            owner = np.zeros(ns, dtype=np.int64)
-            owner[ctr] = np.arange(m)
-            self._who = owner
-        else:
-            cnt, who = [0] * ns, [0] * ns
-            for j, s in enumerate(ctr):
-                cnt[s] += 1
-                who[s] = j
-            self._cnt, self._who = cnt, who
-        self._part, self._ctr = part, ctr
+    def _refill(self) -> list[float]:
+        self._u = self.rng.random(4096).tolist()
+        self._ui = 0
+        return self._u
 
     def _start_round(self, adjust: bool) -> None:
         if not adjust:
@@ -200,36 +191,18 @@ class Gen2Inventory:
                     if flag[k] and t - fs[k] >= pers:
                         flag[k] = False
                 self._query_s = t
-            part: Any = [k for k in self._pw_idx if flag[k] == tb]
+            self._ahead = [k for k in self._pw_idx if flag[k] == tb]
+            self._passed = []
             self._command_s = self.timing.query_s
             self._replies = 0
         else:
-            part = self._part
-            if self._read:
-                if isinstance(part, list):
-                    read = set(self._read)
-                    part = [k for j, k in enumerate(part) if j not in read]
-                else:
-                    part = part[self._unread()]
-                    if part.size < self.NUMPY_DRAW:
-                        part = part.tolist()
+            # QueryAdjust: every unread participant (incl. collided) redraws.
+            self._ahead.extend(self._passed)
+            self._passed = []
             self._command_s = self.timing.query_adjust_s
         self._q_round = self.q
-        self._n_slots = ns = 1 << self._q_round
+        self._n_slots = 1 << self._q_round
         self._slot = 0
-        # m counters uniform in [0, n_slots) from the buffered uniform stream.
-        m, pos = len(part), self._buf_pos
-        if pos + m > self._buf.size:
-            self._buf = np.concatenate([self._buf[pos:], self.rng.random(max(4096, m))])
-            self._ubuf = self._buf.tolist()
-            pos = 0
-        self._buf_pos = pos + m
-        if m >= self.NUMPY_DRAW:
-            ctr: Any = (self._buf[pos : pos + m] * ns).astype(np.int64)
-        else:
-            u = self._ubuf
-            ctr = [int(u[i] * ns) for i in range(pos, pos + m)]
-        self._set_round(part, ctr)
 
     def _finish_round(self) -> None:
         # Dual target: switch A <-> B once a round drew no reply (that state is exhausted).
@@ -259,53 +232,70 @@ class Gen2Inventory:
         n_empty = n_single = n_coll = 0
         t, qfp = self.t_s, self.qfp
         slot, n_slots, command, q_round = self._slot, self._n_slots, self._command_s, self._q_round
-        cnt, who, part, read = self._cnt, self._who, self._part, self._read
+        ahead, passed = self._ahead, self._passed
+        u, ui = self._u, self._ui
         while t < start_before_s:
             if slot >= n_slots:
                 self.t_s, self.qfp = t, qfp
                 self._start_round(adjust=False)
                 slot, n_slots, command, q_round = 0, self._n_slots, self._command_s, self._q_round
-                cnt, who, part, read = self._cnt, self._who, self._part, self._read
-            n = cnt[slot]
+                ahead, passed = self._ahead, self._passed
+            r = len(ahead)
+            if r:
+                if ui >= len(u):
+                    u, ui = self._refill(), 0
+                n = slot_replies(r, n_slots - slot, u[ui])
+                ui += 1
+            else:
+                n = 0
             if n == 0:
                 t_next = t + command + base_empty
                 if t_next > end_by_s:
+                    ui -= r > 0  # the slot is not walked: give its draw back
                     break
                 n_empty += 1
                 qfp = qfp - c if qfp > c else 0.0
-            elif n == 1:
-                t_next = t + command + base_single
-                if t_next > end_by_s:
-                    break
-                n_single += 1
-                j = int(who[slot])
-                k = int(part[j])
-                tags.append(k)
-                times.append(t_next)
-                flag[k] = not flag[k]
-                flag_set[k] = t_next
-                read.append(j)
-                self._replies += 1
             else:
-                t_next = t + command + base_coll
+                t_next = t + command + (base_single if n == 1 else base_coll)
                 if t_next > end_by_s:
+                    ui -= 1
                     break
-                n_coll += 1
-                qfp = qfp + c if qfp < 15.0 - c else 15.0
+                # Which of the tags ahead reply: n uniform picks without replacement.
+                picked = []
+                for _ in range(n):
+                    if ui >= len(u):
+                        u, ui = self._refill(), 0
+                    i = int(u[ui] * len(ahead))
+                    ui += 1
+                    picked.append(ahead[i])
+                    ahead[i] = ahead[-1]
+                    ahead.pop()
                 self._replies += 1
+                if n == 1:
+                    n_single += 1
+                    k = picked[0]
+                    tags.append(k)
+                    times.append(t_next)
+                    flag[k] = not flag[k]
+                    flag_set[k] = t_next
+                else:
+                    n_coll += 1
+                    passed.extend(picked)
+                    qfp = qfp + c if qfp < 15.0 - c else 15.0
             t = t_next
             command = rep
             slot += 1
             if int(qfp + 0.5) != q_round and slot < n_slots:
-                # QueryAdjust: every unread participant (incl. collided) redraws.
                 self.t_s, self.qfp, self._slot = t, qfp, slot
                 self._start_round(adjust=True)
                 slot, n_slots, command, q_round = 0, self._n_slots, self._command_s, self._q_round
-                cnt, who, part, read = self._cnt, self._who, self._part, self._read
+                ahead, passed = self._ahead, self._passed
             elif slot >= n_slots:
                 self.t_s, self.qfp = t, qfp
                 self._finish_round()
-                slot, n_slots, cnt = 0, 0, self._cnt
+                slot, n_slots = 0, 0
+                ahead, passed = self._ahead, self._passed
+        self._u, self._ui = u, ui
         self.t_s, self.qfp, self._slot, self._command_s = t, qfp, slot, command
         self.slots += (n_empty, n_single, n_coll)
         return np.asarray(tags, dtype=np.int64), np.asarray(times, dtype=float)

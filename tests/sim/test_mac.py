@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 from pydantic import ValidationError
+from scipy import stats
 
 from scenarios.reader import Gen2Config
-from sim.radio.gen2 import Gen2Inventory, link_timing
+from sim.radio.gen2 import Gen2Inventory, link_timing, slot_replies
 
 
 def _run(n, seconds, cfg=None, seed=0):
@@ -87,20 +88,38 @@ def test_bad_link_parameters_are_rejected():
         Gen2Config(miller_m=3)
 
 
-def test_list_and_numpy_rounds_draw_the_same_counters():
-    # Rounds below NUMPY_DRAW participants run on Python lists, larger ones on arrays; both
-    # take the counters from the same uniform stream, so the reads do not depend on the path.
-    out = []
-    for threshold in (1, 10**9):
-        m = Gen2Inventory(120, Gen2Config(), np.random.default_rng(5))
-        m.NUMPY_DRAW = threshold
-        rng = np.random.default_rng(6)
-        parts = []
-        for k in range(1, 13):
-            m.set_powered(rng.random(120) < 0.6)
-            parts.append(m.run(0.25 * k, 0.25 * k))
-        out.append((np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
-                    m.slots.copy(), m.flag_b))
-    assert out[0][0].size > 500
-    for a, b in zip(*out):
-        np.testing.assert_array_equal(a, b)
+@pytest.mark.parametrize("m, n_slots", [(1, 1), (3, 2), (12, 16), (40, 32), (200, 256)])
+def test_slot_walk_has_the_law_of_iid_uniform_counters(m, n_slots):
+    # The MAC draws the replies slot by slot (binomial among the tags still ahead) instead of
+    # all counters up front; a full walk must give the slot-count law of m iid uniform
+    # counters: same distribution of (empty, single, collided) slots per (sub)round.
+    rng = np.random.default_rng(m)
+    N = 4000
+    walk = np.zeros((N, 3), int)
+    u = rng.random((N, n_slots))
+    for i in range(N):
+        r = m
+        for s in range(n_slots):
+            n = slot_replies(r, n_slots - s, u[i, s])
+            r -= n
+            walk[i, min(n, 2)] += 1
+        assert r == 0
+    cnt = np.stack([np.bincount(rng.integers(0, n_slots, m), minlength=n_slots) for _ in range(N)])
+    iid = np.stack([(cnt == 0).sum(1), (cnt == 1).sum(1), (cnt >= 2).sum(1)], axis=1)
+    # Exact mean of the singles: n_slots * m/n_slots * (1 - 1/n_slots)^(m - 1).
+    mean_single = m * (1 - 1 / n_slots) ** (m - 1)
+    sd = max(walk[:, 1].std(), 1e-9) / np.sqrt(N)
+    assert abs(walk[:, 1].mean() - mean_single) < 4 * sd + 1e-12
+    for k in range(3):
+        if walk[:, k].std() == 0:
+            np.testing.assert_array_equal(walk[:, k], iid[:, k])
+        else:
+            assert stats.ks_2samp(walk[:, k], iid[:, k]).pvalue > 1e-3
+
+
+def test_singulation_picks_every_participant_alike():
+    # Which tag answers a single slot is uniform among those ahead: over many one-slot
+    # rounds of 4 powered tags (Q = 0 after a while) every tag gets about a quarter of reads.
+    m, tags, _ = _run(4, 30.0, Gen2Config(q_initial=0), seed=9)
+    counts = np.bincount(tags, minlength=4)
+    assert stats.chisquare(counts).pvalue > 1e-3 and counts.sum() > 2000
