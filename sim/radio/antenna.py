@@ -48,8 +48,8 @@ def patch_polarisation(
     x = R_world_antenna[..., :, 0]
     y = R_world_antenna[..., :, 1]
     p = x + 1j * sign * ratio * y  # (N, 3)
-    p_t = p - np.sum(p * k_out, axis=-1, keepdims=True) * k_out
-    norm = np.sqrt(np.sum(np.abs(p_t) ** 2, axis=-1, keepdims=True))
+    p_t = p - (p * k_out).sum(axis=-1, keepdims=True) * k_out
+    norm = np.sqrt((np.abs(p_t) ** 2).sum(axis=-1, keepdims=True))
     return p_t / np.maximum(norm, 1e-12)
 
 
@@ -60,7 +60,7 @@ def dipole_vector(u_axis: np.ndarray, k_dir: np.ndarray, gain_dbi: float) -> np.
     Magnitude = sqrt(G)·cos(π/2·cosθ)/sinθ (the half-wave dipole pattern, θ from the axis),
     direction = the axis projected on the transverse plane. Returns (N, 3).
     """
-    cos_t = np.sum(u_axis * k_dir, axis=-1, keepdims=True)
+    cos_t = (u_axis * k_dir).sum(axis=-1, keepdims=True)
     u_t = u_axis - cos_t * k_dir  # |u_t| = sinθ
     sin2 = np.maximum(1.0 - cos_t**2, 1e-12)
     amp = np.sqrt(10.0 ** (gain_dbi / 10.0)) * np.cos(0.5 * np.pi * cos_t) / sin2

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.radio.antenna import cosq_exponent, dipole_vector, patch_gain, patch_polarisation
-from sim.radio.materials import C0, permittivity, slab
-from sim.radio.scene import RadioScene, segment_transmission
+from sim.radio.materials import C0, slab
+from sim.radio.scene import RadioScene, eps_table, segment_transmission
 
 
 class ChannelError(ValueError):
@@ -52,8 +52,15 @@ class Reflection:
     k_arr: np.ndarray  # (P, 3) unit direction point → tag
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (P, 3) arrays (numpy.cross's arithmetic, less overhead)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt((v * v).sum(axis=-1, keepdims=True))
     return v / np.maximum(n, 1e-12), n[..., 0]
 
 
@@ -63,19 +70,20 @@ def reflect_geometry(
     """Specular reflection of links a_pos → t_pos (P, 3) off faces `face` (P,), image method."""
     c = scene.face_center[face]
     n = scene.face_normal[face]
-    dA = np.sum((a_pos - c) * n, axis=1)
-    dT = np.sum((t_pos - c) * n, axis=1)
+    dA = ((a_pos - c) * n).sum(axis=1)
+    dT = ((t_pos - c) * n).sum(axis=1)
     image = a_pos - 2.0 * dA[:, None] * n
     s = dA / np.where(dA + dT > 0, dA + dT, 1.0)
     point = image + s[:, None] * (t_pos - image)
     rel = point - c
-    inside = (np.abs(np.sum(rel * scene.face_u[face], axis=1)) <= scene.face_half[face, 0]) & (
-        np.abs(np.sum(rel * scene.face_v[face], axis=1)) <= scene.face_half[face, 1]
+    inside = (np.abs((rel * scene.face_u[face]).sum(axis=1)) <= scene.face_half[face, 0]) & (
+        np.abs((rel * scene.face_v[face]).sum(axis=1)) <= scene.face_half[face, 1]
     )
     valid = (dA > clearance_m) & (dT > clearance_m) & inside
     k_dep, _ = _unit(point - a_pos)
     k_arr, _ = _unit(t_pos - point)
-    length = np.linalg.norm(t_pos - image, axis=1)
+    d = t_pos - image
+    length = np.sqrt((d * d).sum(axis=1))
     return Reflection(point, valid, length, k_dep, k_arr)
 
 
@@ -93,20 +101,17 @@ def reflection_dyad_apply(
     R_s, R_p the slab (or half-space) coefficients of the face's material.
     """
     n = scene.face_normal[face]
-    s_vec = np.cross(k_in, n)
-    s_norm = np.linalg.norm(s_vec, axis=1, keepdims=True)
+    s_vec = _cross(k_in, n)
+    s_norm = np.sqrt((s_vec * s_vec).sum(axis=1, keepdims=True))
     s_vec = np.where(s_norm > 1e-9, s_vec / np.maximum(s_norm, 1e-12), scene.face_u[face])
-    p_in = np.cross(s_vec, k_in)
-    p_out = np.cross(s_vec, k_out)
-    cos_i = np.clip(-np.sum(k_in * n, axis=1), 1e-9, 1.0)
-    eps = np.empty(face.shape, dtype=complex)
-    mats = scene.face_material[face]
-    for m_idx in np.unique(mats):
-        sel = mats == m_idx
-        eps[sel] = permittivity(scene.materials[m_idx], freq_hz[sel])
+    p_in = _cross(s_vec, k_in)
+    p_out = _cross(s_vec, k_out)
+    cos_i = np.clip(-(k_in * n).sum(axis=1), 1e-9, 1.0)
+    f_u, f_inv = np.unique(freq_hz, return_inverse=True)
+    eps = eps_table(scene, f_u)[f_inv.reshape(-1), scene.face_material[face]]
     R_s, R_p, _, _ = slab(eps, cos_i, scene.face_thickness[face], freq_hz)
-    a_s = np.sum(s_vec * e, axis=1)
-    a_p = np.sum(p_in * e, axis=1)
+    a_s = (s_vec * e).sum(axis=1)
+    a_p = (p_in * e).sum(axis=1)
     return (R_s * a_s)[:, None] * s_vec + (R_p * a_p)[:, None] * p_out
 
 
@@ -167,20 +172,20 @@ class Channel:
         if not self.reflections or sc.face_center.shape[0] == 0:
             return np.zeros(0, dtype=int)
         rel = a_pos[None, :] - sc.face_center
-        height = np.sum(rel * sc.face_normal, axis=1)
+        height = (rel * sc.face_normal).sum(axis=1)
         ok = self._face_ok & (height > self.clearance_m)
         idx = np.nonzero(ok)[0]
         if idx.size <= self.max_reflectors:
             return idx
         r = rel[idx]
         cu = np.clip(
-            np.sum(r * sc.face_u[idx], axis=1), -sc.face_half[idx, 0], sc.face_half[idx, 0]
+            (r * sc.face_u[idx]).sum(axis=1), -sc.face_half[idx, 0], sc.face_half[idx, 0]
         )
         cv = np.clip(
-            np.sum(r * sc.face_v[idx], axis=1), -sc.face_half[idx, 1], sc.face_half[idx, 1]
+            (r * sc.face_v[idx]).sum(axis=1), -sc.face_half[idx, 1], sc.face_half[idx, 1]
         )
         closest = sc.face_center[idx] + cu[:, None] * sc.face_u[idx] + cv[:, None] * sc.face_v[idx]
-        dist2 = np.maximum(np.sum((a_pos - closest) ** 2, axis=1), 1e-6)
+        dist2 = np.maximum(((a_pos - closest) ** 2).sum(axis=1), 1e-6)
         area = np.minimum(sc.face_area_m2[idx], 1e6)
         score = area * height[idx] / np.sqrt(dist2) / dist2
         top = np.argsort(-score, kind="stable")[: self.max_reflectors]
@@ -308,17 +313,17 @@ class Channel:
             k1, d1 = _unit(s - a)
             k2, d2 = _unit(t - s)
             g = patch_gain(
-                np.sum(k1 * Rr[:, :, 2], axis=1), self.gain_dbic, self.q, self.front_to_back_db
+                (k1 * Rr[:, :, 2]).sum(axis=1), self.gain_dbic, self.q, self.front_to_back_db
             )
             e = patch_polarisation(Rr, k1, self.handedness, self.axial_ratio_db)
-            e = e - np.sum(e * k2, axis=1, keepdims=True) * k2
+            e = e - (e * k2).sum(axis=1, keepdims=True) * k2
             tv = dipole_vector(np.repeat(t_axis[sl], J, axis=0), k2, self.tag_gain_dbi)
             lam_r = np.repeat(lam[sl], J)
             amp = (
                 np.sqrt(g) * lam_r * np.sqrt(self.scatterer_rcs_m2) / ((4 * np.pi) ** 1.5 * d1 * d2)
             )
             ph = -2 * np.pi * (d1 + d2) / lam_r + np.tile(self.scatterer_phase_rad, n)
-            term = amp * np.sum(tv * e, axis=1) * np.exp(1j * ph)
+            term = amp * (tv * e).sum(axis=1) * np.exp(1j * ph)
             out[sl] = term.reshape(n, J).sum(axis=1)
         return out
 
@@ -334,12 +339,12 @@ class Channel:
         lam: np.ndarray,
     ) -> np.ndarray:
         g = patch_gain(
-            np.sum(k_dep * boresight, axis=1), self.gain_dbic, self.q, self.front_to_back_db
+            (k_dep * boresight).sum(axis=1), self.gain_dbic, self.q, self.front_to_back_db
         )
         if e_field is None:
             e_field = patch_polarisation(R, k_dep, self.handedness, self.axial_ratio_db)
         t_vec = dipole_vector(t_axis, k_arr, self.tag_gain_dbi)
-        coupling = np.sum(t_vec * e_field, axis=1)
+        coupling = (t_vec * e_field).sum(axis=1)
         return (
             np.sqrt(g)
             * coupling

@@ -180,7 +180,7 @@ class RadioScene:
         """Broad-phase index of the boxes (built on first use)."""
         return BoxIndex.build(self.box_center, self.box_R, self.box_half)
 
-    @property
+    @cached_property
     def face_area_m2(self) -> np.ndarray:
         """(F,) face areas [m^2]."""
         return 4.0 * self.face_half[:, 0] * self.face_half[:, 1]
@@ -283,7 +283,7 @@ def from_model(model: mujoco.MjModel, data: mujoco.MjData | None = None) -> Radi
     )
 
 
-def _eps_table(scene: RadioScene, freq_hz: np.ndarray) -> np.ndarray:
+def eps_table(scene: RadioScene, freq_hz: np.ndarray) -> np.ndarray:
     """(N, M) complex permittivity of every material at each frequency."""
     rows = [_eps_row(scene.materials, float(f)) for f in np.asarray(freq_hz).tolist()]
     return np.array(rows).reshape(-1, len(scene.materials))
@@ -373,7 +373,7 @@ def segment_transmission(
         if np.any(keep):
             gk, mk, ck = gi[keep], mat[keep], chord[keep]
             f_u, f_inv = np.unique(freq_hz[gk], return_inverse=True)
-            eps = _eps_table(scene, f_u)[f_inv.reshape(-1), mk]
+            eps = eps_table(scene, f_u)[f_inv.reshape(-1), mk]
             _, _, T, _ = slab(eps, np.ones_like(ck), ck, freq_hz[gk])
             T = np.where(np.abs(T) > 0, T, 1e-300)
             np.add.at(out_log, gk, np.log(np.abs(T)))
