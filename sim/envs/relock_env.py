@@ -52,17 +52,18 @@ def _wrap(a: np.ndarray | float) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Planar pose composition a ∘ b (3,)."""
-    c, s = np.cos(a[2]), np.sin(a[2])
-    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
+def _compose_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar pose compositions a ∘ b, row by row: a, b (K, 3) (x [m], y [m], yaw [rad])."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    return np.column_stack([a[:, 0] + c * b[:, 0] - s * b[:, 1],
+                            a[:, 1] + s * b[:, 0] + c * b[:, 1], a[:, 2] + b[:, 2]])
 
 
-def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Planar relative pose a⁻¹ ∘ b (3,)."""
-    c, s = np.cos(a[2]), np.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, b[2] - a[2]])
+def _between_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Planar relative poses a⁻¹ ∘ b, row by row: a, b (K, 3) (x [m], y [m], yaw [rad])."""
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, b[:, 2] - a[:, 2]])
 
 
 def prepare_scenario(cfg: EnvConfig) -> Any:
@@ -320,25 +321,29 @@ class RelockEnv(gym.Env):
         wl, wr = wheel_speeds(v, om)
         d.ctrl[w.wheel_actuator_ids[0]] = wl
         d.ctrl[w.wheel_actuator_ids[1]] = wr
-        ts, gt, est = [], [], []
+        ts, gt, odo_k, ref_k, anchor_k = [], [], [], [], []
         for k in range(1, n_ctrl + 1):
             mujoco.mj_step(m, d, nstep=n_sub)
             t = t0 + k * dt_ctrl
-            p = np.array(w.base_planar())
-            self.distance_m += float(np.hypot(*(p[:2] - self._pose[:2])))
-            self._pose = p
+            gt.append(w.base_planar())
             odo = self._odo.update(t, w.wheel_angles_rad())
             if t >= self._next_scan - 1e-9:
                 self._odo_pose = odo.copy()
                 self._full_scan(t)
-            e = _compose(self._anchor, _between(self._odo_pose, odo))
             ts.append(t)
-            gt.append(p)
-            est.append(e)
+            odo_k.append(odo)
+            ref_k.append(self._odo_pose)
+            anchor_k.append(self._anchor)
         gt_a = np.array(gt)
+        # Estimate = anchor ∘ (odometry at the last scan)⁻¹ ∘ odometry, for all control steps.
+        est = _compose_rows(np.array(anchor_k), _between_rows(np.array(ref_k), np.array(odo_k)))
+        steps = np.hypot(*(np.diff(np.vstack([self._pose[None], gt_a]), axis=0)[:, :2].T))
+        for dist in steps.tolist():
+            self.distance_m += dist
+        self._pose = gt_a[-1].copy()
         collided = bool(self.footprint.hits(gt_a[:, :2]).any())  # one batched test
         self._gt.append(np.array(ts), gt_a)
-        self._est.append(np.array(ts), np.array(est))
+        self._est.append(np.array(ts), est)
         if collided:
             d.ctrl[w.wheel_actuator_ids] = 0.0
         return collided
