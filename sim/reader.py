@@ -228,7 +228,7 @@ class Reader:
 
     def _port_at(self, t: float) -> tuple[int, float, float]:
         dwell = self.cfg.antenna_dwell_s
-        j = int(np.floor(t / dwell + 1e-12))
+        j = math.floor(t / dwell + 1e-12)
         return j % len(self.port_ids), j * dwell, (j + 1) * dwell
 
     def _dead(self, col: int, t0: float, t1: float) -> tuple[bool, float]:
@@ -311,16 +311,15 @@ class Reader:
     def _prefetch_anchor_poses(self, t0: float, t1: float, antenna_poses: PosesFn) -> None:
         """Antenna poses at every possible evaluation time in [t0, t1], in one call."""
         upd, dwell = self.cfg.channel.visibility_update_s, self.cfg.antenna_dwell_s
-        grid = np.arange(np.floor(t0 / upd), np.ceil(t1 / upd) + 1) * upd
-        ports = np.arange(np.floor(t0 / dwell), np.ceil(t1 / dwell) + 1) * dwell
-        times = np.unique(np.concatenate([grid, ports]))
-        times = times[(times <= t1) & (times >= 0.0)]
-        if times.size == 0:
+        grid = [k * upd for k in range(math.floor(t0 / upd), math.ceil(t1 / upd) + 1)]
+        ports = [k * dwell for k in range(math.floor(t0 / dwell), math.ceil(t1 / dwell) + 1)]
+        times = sorted({t for t in grid + ports if 0.0 <= t <= t1})
+        if not times:
             self._anchors = {}
             return
-        pos, R = antenna_poses(times)
-        self._check_poses(pos, R, times.size)
-        self._anchors = {int(round(t * 1e9)): (pos[i], R[i]) for i, t in enumerate(times.tolist())}
+        pos, R = antenna_poses(np.array(times))
+        self._check_poses(pos, R, len(times))
+        self._anchors = {int(round(t * 1e9)): (pos[i], R[i]) for i, t in enumerate(times)}
 
     def _anchor_pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         hit = self._anchors.get(int(round(t_s * 1e9)))
