@@ -137,8 +137,13 @@ class BoxIndex:
                 key = np.concatenate([key, extra.ravel()])
             key = np.unique(key)
         si, bi = key // B, key % B
-        smin, smax = np.minimum(p0[si], p1[si]), np.maximum(p0[si], p1[si])
-        ok = np.all((smin <= self.bmax[bi]) & (smax >= self.bmin[bi]), axis=1)
+        smin, smax = np.minimum(p0, p1), np.maximum(p0, p1)
+        ok = smin[:, 0].take(si) <= self.bmax[:, 0].take(bi)
+        for a, lo in ((0, False), (1, True), (1, False), (2, True), (2, False)):
+            if lo:
+                ok &= smin[:, a].take(si) <= self.bmax[:, a].take(bi)
+            else:
+                ok &= smax[:, a].take(si) >= self.bmin[:, a].take(bi)
         return si[ok], bi[ok]
 
 
