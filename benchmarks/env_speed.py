@@ -3,8 +3,9 @@
     python benchmarks/env_speed.py [--steps N] [--ant-steps N] [--no-full] [--repeat N]
 
 One core (BLAS/OpenMP threads pinned to 1 before numpy loads). Ant-v5 takes random actions
-and resets on termination; RelockEnv drives a gentle left arc (v = max, ω = 0.2·max) so the
-reader and the incremental estimator have work, resetting at the time budget. The env
+and resets on termination; RelockEnv is driven by the scripted `straight` route (along the
+aisle, past the tags, no collision), resetting at the time budget or when every tag is
+reliable. The env
 defaults (four antennas, joint fusion, calibrated CI, a batched solve every 2 s) are the
 first case; the others show what the estimator's cadence, CI and the step period cost. Reported:
 steps/s (wall) and its ratio to Ant-v5, and simulated seconds per wall second and its ratio to
@@ -22,8 +23,6 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import time  # noqa: E402
-
-import numpy as np  # noqa: E402
 
 
 def ant_steps_per_s(n: int) -> tuple[float, float]:
@@ -48,21 +47,25 @@ def relock_steps_per_s(env_id: str, n: int, **options) -> tuple[float, float, in
     """(steps/s, simulated s per wall s, episodes) over n steps."""
     from sim.envs import ENV_SPECS
     from sim.envs.relock_env import RelockEnv
+    from sim.policies.scripted import Straight
 
     env = RelockEnv(**{**ENV_SPECS[env_id], **options})
-    action = np.array([1.0, 0.2], np.float32)
-    env.reset(seed=1)  # warm-up (lazy imports, first solves), not timed
+    policy = Straight()
+    obs, info = env.reset(seed=1)  # warm-up (lazy imports, first solves), not timed
+    policy.reset(env, info)
     for _ in range(15):
-        env.step(action)
-    env.reset(seed=0)
+        obs, _, _, _, info = env.step(policy.act(obs, info))
+    obs, info = env.reset(seed=0)
+    policy.reset(env, info)
     episodes = 1
     sim_s = 0.0
     t0 = time.perf_counter()
     for _ in range(n):
-        _, _, term, trunc, _ = env.step(action)
+        obs, _, term, trunc, info = env.step(policy.act(obs, info))
         sim_s += env.cfg.decision_period_s
         if term or trunc:
-            env.reset()
+            obs, info = env.reset()
+            policy.reset(env, info)
             episodes += 1
     wall = time.perf_counter() - t0
     return n / wall, sim_s / wall, episodes
