@@ -125,7 +125,7 @@ class Channel:
         self,
         scene: RadioScene,
         *,
-        gain_dbic: float = 8.0,
+        gain_dbic: float = 6.0,  # the scenario reader default (scenarios.reader)
         hpbw_deg: float = 70.0,
         front_to_back_db: float = 20.0,
         handedness: str = "rhcp",
