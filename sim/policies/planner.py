@@ -78,9 +78,10 @@ class InfoPlanner:
                  gain_1ps: float = 2.0, commit_s: float = 0.0,
                  default_tau: float = 20.0, fade_db: float = 10.0,
                  measure: str = "axes", turn_back_at: float | None = 0.5,
-                 turn_back_unheard: float = 0.5, fit_room: bool = True,
+                 turn_back_unheard: float = 0.5, turn_back_quiet_s: float = 30.0,
+                 fit_room: bool = True,
                  stop_when_done: bool = True, lanes: int = 6,
-                 lane_gain_rad_m: float = 1.5) -> None:
+                 lane_gain_rad_m: float = 1.5, model_path_scale: bool = True) -> None:
         self.cands0 = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
                                float)  # (C, 2): speed fraction, heading relative to the axis
         self.cands = self.cands0.copy()
@@ -110,6 +111,9 @@ class InfoPlanner:
         #: `turn_back_unheard` of the known tags are unheard (None: never)
         self.turn_back_at = turn_back_at
         self.turn_back_unheard = float(turn_back_unheard)
+        #: ... and no new tag has been heard for this long [s] (the way out has stopped
+        #: bringing tags into view; in a long aisle it keeps doing so)
+        self.turn_back_quiet_s = float(turn_back_quiet_s)
         #: stand still once every tag of the inventory is heard and no candidate is expected
         #: to teach anything (driving on only adds metres)
         self.stop_when_done = bool(stop_when_done)
@@ -118,15 +122,21 @@ class InfoPlanner:
         #: ψ = clip(lane_gain · offset error, ±widest heading); 0: fixed headings
         self.lanes = int(lanes)
         self.lane_gain_rad_m = float(lane_gain_rad_m)
+        #: model the env's path-scale prior (EnvConfig.path_scale_sigma > 0) as a nuisance
+        #: parameter of every tag's information (see `_pos_info`)
+        self.model_path_scale = bool(model_path_scale)
+        self.scale_sigma = 0.0
         self.speed_levels = tuple(float(v) for v in speed_levels)
         self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
         self.last_scores: np.ndarray | None = None
+        self._n_heard, self._t_new_s = 0, 0.0
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
         self.env = env.unwrapped
         self._prev = -1
         self._until_s = -np.inf
         self._turned = False
+        self._n_heard, self._t_new_s = 0, 0.0
         pose = np.asarray(info["pose_est"], float)
         self.yaw0 = float(pose[2])
         self.cands = self.cands0.copy()
@@ -155,6 +165,8 @@ class InfoPlanner:
             self.free_m = (lateral_free_m(self.env, pose, path_m, +1.0),
                            lateral_free_m(self.env, pose, path_m, -1.0))
             self._set_lanes()
+        sig = float(getattr(self.env.cfg, "path_scale_sigma", 0.0) or 0.0)
+        self.scale_sigma = sig if self.model_path_scale else 0.0
         rc = self.env.reader_cfg
         f_hz = float(np.mean(rc.channels_hz))
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
@@ -201,18 +213,20 @@ class InfoPlanner:
     @staticmethod
     def _schur(J: np.ndarray, grp: np.ndarray, tag_of_grp: np.ndarray, n: int,
                w: np.ndarray) -> np.ndarray:
-        """(n, 3, 3) Σ_groups (Σ w jjᵀ − (Σ w j)(Σ w j)ᵀ / Σ w): one unknown offset per group
-        (an unwrapping segment of one tag and antenna), summed per tag (no 1/σ²)."""
+        """(n, D, D) Σ_groups (Σ w jjᵀ − (Σ w j)(Σ w j)ᵀ / Σ w) of Jacobian rows J (N, D): one
+        unknown offset per group (an unwrapping segment of one tag and antenna), summed per
+        tag (no 1/σ²)."""
         G = tag_of_grp.size
+        D = J.shape[1]
         cnt = np.bincount(grp, w, G)
-        s = np.stack([np.bincount(grp, w * J[:, i], G) for i in range(3)], axis=1)  # (G, 3)
-        out = np.zeros((G, 3, 3))
-        for i in range(3):
-            for j in range(i, 3):
+        s = np.stack([np.bincount(grp, w * J[:, i], G) for i in range(D)], axis=1)  # (G, D)
+        out = np.zeros((G, D, D))
+        for i in range(D):
+            for j in range(i, D):
                 v = np.bincount(grp, w * J[:, i] * J[:, j], G)
                 out[:, i, j] = out[:, j, i] = v
         out -= np.einsum("gi,gj->gij", s, s) / np.maximum(cnt, 1e-9)[:, None, None]
-        res = np.zeros((n, 3, 3))
+        res = np.zeros((n, D, D))
         np.add.at(res, tag_of_grp, out)
         return res
 
@@ -223,7 +237,8 @@ class InfoPlanner:
         tr = self.env.tracker
         b = tr.buf
         n = tags.size
-        out = np.zeros((n, 3, 3))
+        D = 4 if self.scale_sigma > 0 else 3
+        out = np.zeros((n, D, D))
         local = np.full(tr.n_tags, -1)
         local[tags] = np.arange(n)
         sel = np.flatnonzero(local[b.tag[: b.n]] >= 0)
@@ -241,32 +256,63 @@ class InfoPlanner:
         tag_of_grp = li[brk]
         d = guess[li] - pos
         r = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
-        J = self.k_rad_m * d / r
+        J = self._jac(d, r[:, 0])
         I_raw = self._schur(J, grp, tag_of_grp, n, np.ones(sel.size))
         return I_raw / self._sigma2(tags)[:, None, None]
 
+    def _jac(self, d: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """(N, D) phase Jacobian rows [rad/m] of antenna-to-tag vectors d (N, 3), ranges r (N,)
+        [m]: ∂φ/∂p = k d/r, and with the path-scale nuisance e (φ = k r (1 + e)) ∂φ/∂e = k r."""
+        J = self.k_rad_m * d / r[:, None]
+        if self.scale_sigma > 0:
+            J = np.column_stack([J, self.k_rad_m * r])
+        return J
+
+    def _pos_info(self, info: np.ndarray) -> np.ndarray:
+        """(n, 3, 3) position information of (n, D, D) matrices: with the path-scale nuisance
+        (D = 4; the env's calibrated CI carries a prior N(0, path_scale_sigma²) on a common
+        relative excess path length of a tag's reads) its Schur complement — a one-sided,
+        constant-standoff pass cannot tell the scale from the range, so the CI keeps ≈ 1.96 σ
+        × the standoff across the pass (the warehouse's back-of-box tags); range diversity
+        (changing the standoff) or a nearer pass shrinks it."""
+        if info.shape[-1] == 3:
+            return info
+        c = info[:, :3, 3]
+        return info[:, :3, :3] - np.einsum("ni,nj->nij", c, c) / info[:, 3, 3][:, None, None]
+
     def _current_info(self, tags: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, float]:
-        """(n, 3, 3) information about each tag's position now, and the deflation τ ≥ 1 of
-        plain information: the inverse of the tracker's (calibrated) covariance where the tag
-        has an ok solution; else the prior plus the plain information of its reads / τ.
-        τ = median over the solved tags of tr(plain) / tr(calibrated) information — how many
-        correlated reads the calibrated CI counts as one (`default_tau` before any solve)."""
+        """(n, D, D) information about each tag's position (and the path scale, D = 4) now,
+        and the deflation τ ≥ 1 of plain information: the prior plus the plain information
+        of its reads / τ; where the tag has an ok solution, the position block is set so that
+        `_pos_info` gives the inverse of the tracker's (calibrated) covariance, the scale
+        coupling staying the model's. τ = median over the solved tags of tr(plain) /
+        tr(calibrated) position information — how many correlated reads the calibrated CI
+        counts as one (`default_tau` before any solve)."""
         tr = self.env.tracker
         n = tags.size
-        info = np.tile(np.eye(3) / tr.prior_std_m**2, (n, 1, 1))
         plain = self._reads_info(tags, guess)
+        D = plain.shape[-1]
+        prior = np.full(D, 1.0 / tr.prior_std_m**2)
+        if D == 4:
+            prior[3] = 1.0 / self.scale_sigma**2
+        info = np.tile(np.diag(prior), (n, 1, 1))
         solved = np.all(np.isfinite(tr.pos_m[tags]), axis=1)
         tau = self.default_tau
+        cal = None
         if solved.any():
             cal = np.linalg.inv(tr.cov_m2[tags[solved]])
-            info[solved] = cal
             with np.errstate(invalid="ignore", divide="ignore"):
-                ratio = np.trace(plain[solved], axis1=1, axis2=2) / \
+                ratio = np.trace(plain[solved, :3, :3], axis1=1, axis2=2) / \
                     np.trace(cal, axis1=1, axis2=2)
             ratio = ratio[np.isfinite(ratio) & (ratio > 0)]
             if ratio.size:
                 tau = float(np.clip(np.median(ratio), 1.0, 1e4))
-        info[~solved] += plain[~solved] / tau
+        info += plain / tau
+        if cal is not None:
+            if D == 4:
+                c = info[solved, :3, 3]
+                cal = cal + np.einsum("ni,nj->nij", c, c) / info[solved, 3, 3][:, None, None]
+            info[solved, :3, :3] = cal
         return info, tau
 
     def _p_read(self, pos_m: np.ndarray, a: np.ndarray, bore: np.ndarray
@@ -316,7 +362,7 @@ class InfoPlanner:
         w = rate * ~broken * dt  # expected reads per (tag, sample, antenna)
         n = tags.size
         S = int(seg.max()) + 1
-        J = (self.k_rad_m * d / r[..., None]).reshape(-1, 3)
+        J = self._jac(d.reshape(-1, 3), r.reshape(-1))
         grp = (np.arange(n)[:, None, None] * A + np.arange(A)[None, None, :]) * S + seg
         tag_of_grp = np.repeat(np.arange(n), A * S)
         I = self._schur(J, grp.reshape(-1), tag_of_grp, n, w.reshape(-1).astype(float))
@@ -396,7 +442,7 @@ class InfoPlanner:
             todo, g = todo[near], g[near]
         if todo.size:
             I0, tau_corr = self._current_info(todo, g)
-            u0 = self._uncertainty(I0, tr)
+            u0 = self._uncertainty(self._pos_info(I0), tr)
             s2 = self._sigma2(todo)
             # the reader's throughput, shared among the tags each antenna powers
             rate = env.reads_total / env.t_s if env.t_s > 0 else 50.0
@@ -408,8 +454,9 @@ class InfoPlanner:
                 if not feasible[c]:
                     continue
                 I1 = I0 + self._predicted_info(todo, g, paths[c], rate, s2, crowd) / tau_corr
-                u1 = self._uncertainty(I1, tr)
-                ci = self._ci95(I1)
+                P1 = self._pos_info(I1)
+                u1 = self._uncertainty(P1, tr)
+                ci = self._ci95(P1)
                 cross = np.all(ci <= thr, axis=1)
                 gain = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
                 metres = cfg.max_speed_mps * self.cands[c, 0] * self.horizon_s
@@ -450,10 +497,15 @@ class InfoPlanner:
         the other side in view."""
         if self._turned or self.turn_back_at is None:
             return
+        n_heard = int(np.sum(tr.heard))
+        if n_heard > self._n_heard:
+            self._n_heard, self._t_new_s = n_heard, float(t_s)
         if t_s < self.turn_back_at * budget_s - 1e-9:
             return
         if np.mean(~tr.heard) < self.turn_back_unheard:
             return
+        if t_s - self._t_new_s < self.turn_back_quiet_s - 1e-9:
+            return  # the way out still brings new tags into view
         self._turned = True
         self.yaw0 = float(_wrap(self.yaw0 + np.pi))
         self._prev = -1

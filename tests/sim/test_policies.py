@@ -145,17 +145,22 @@ def test_planner_uncertainty_counts_a_thin_ellipsoid_as_unresolved():
     assert axes._uncertainty(prior, tr)[0] == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize(("unheard", "t_s", "turns"), [(0.8, 90.0, True), (0.8, 80.0, False),
-                                                       (0.3, 90.0, False)])
-def test_planner_turns_back_once_for_the_other_side_of_the_aisle(unheard, t_s, turns):
-    """Antennas on the left: with most of the inventory unheard at half the budget, the
-    planner reverses its aisle axis once (the right-hand side comes into view)."""
-    planner = InfoPlanner(turn_back_at=0.5, turn_back_unheard=0.5)
+@pytest.mark.parametrize(("unheard", "t_s", "last_new_s", "turns"),
+                         [(0.8, 90.0, 50.0, True), (0.8, 80.0, 40.0, False),
+                          (0.3, 90.0, 50.0, False), (0.8, 90.0, 75.0, False)])
+def test_planner_turns_back_once_for_the_other_side_of_the_aisle(unheard, t_s, last_new_s,
+                                                                  turns):
+    """Antennas on the left: with most of the inventory unheard at half the budget and no new
+    tag for `turn_back_quiet_s` (30 s), the planner reverses its aisle axis once (the
+    right-hand side comes into view); a way out still bringing new tags goes on."""
+    planner = InfoPlanner(turn_back_at=0.5, turn_back_unheard=0.5, turn_back_quiet_s=30.0)
     planner.yaw0, planner._turned, planner._prev = 0.25, False, 3
     planner.free_m = (1.0, 0.4)  # free room left, right of the way out [m]
     planner._set_lanes()
     heard = np.arange(100) >= int(100 * unheard)
+    planner._maybe_turn_back(SimpleNamespace(heard=heard & (np.arange(100) > 95)), 10.0, 180.0)
     tr = SimpleNamespace(heard=heard)
+    planner._maybe_turn_back(tr, last_new_s, 180.0)  # the last new tag
     planner._maybe_turn_back(tr, t_s, 180.0)
     assert planner.yaw0 == pytest.approx(0.25 - np.pi if turns else 0.25)
     # the lanes of the way back span the room of the other side
@@ -231,3 +236,32 @@ def test_planner_stands_still_once_the_inventory_is_heard_and_nothing_is_in_reac
         assert action.tolist() == [-1.0, 0.0]
     else:
         assert action[0] == pytest.approx(1.0)
+
+
+def test_planner_path_scale_nuisance_widens_the_range_axis_of_a_one_sided_pass():
+    """With the path-scale prior (σ = 0.2) as a nuisance, a one-sided straight pass at
+    warehouse-like read correlation (τ = 3000) keeps a range-direction (y) CI95 several
+    times the free-space one, the along-path axis (x) nearly unchanged; 150× more
+    information (τ = 20) pins the scale down again. σ = 0: the plain position information."""
+    planner = InfoPlanner()
+    planner.k_rad_m = 36.0
+    tag = np.array([1.5, 1.2, 1.0])
+    x = np.linspace(0.0, 3.0, 300)
+    pos = np.column_stack([x, np.zeros_like(x), np.ones_like(x)])
+
+    def ci(sigma, tau):
+        planner.scale_sigma = sigma
+        d = tag - pos
+        r = np.linalg.norm(d, axis=1)
+        info = planner._schur(planner._jac(d, r), np.zeros(len(pos), int), np.zeros(1, int),
+                              1, np.ones(len(pos))) / 0.01 / tau
+        assert info.shape == ((1, 4, 4) if sigma > 0 else (1, 3, 3))
+        info[:, :3, :3] += np.eye(3) / 2.0**2
+        if sigma > 0:
+            info[:, 3, 3] += 1.0 / sigma**2
+        return planner._ci95(planner._pos_info(info))[0]
+
+    free, scaled = ci(0.0, 3000.0), ci(0.2, 3000.0)
+    assert scaled[1] > 3.0 * free[1] and scaled[1] > 0.5  # not reliable on y
+    assert scaled[0] == pytest.approx(free[0], rel=0.05)
+    assert ci(0.2, 20.0)[1] < 0.2
