@@ -28,6 +28,14 @@ For every tag still unreliable it computes
   per read wherever the antenna would move more than λ/4 between two reads of the same tag
   (the unwrapping would break there); deflated by the same τ.
 
+Where the env's calibrated CI carries a path-scale prior (`EnvConfig.path_scale_sigma` σ > 0,
+Warehouse-v0: a common relative excess path length e of a tag's reads, φ = k r (1 + e)), the
+information is 4×4 over (position, e) with the prior 1/σ² on e, and the position block is
+its Schur complement (`_pos_info`): a pass at a constant standoff R hardly tells e from the
+range, so the range-direction CI keeps ≈ 1.96 σ R, which a nearer pass or one that changes
+the standoff shrinks. For solved tags the position block is set to match the tracker's
+calibrated covariance exactly; only the scale coupling is the model's.
+
 Score = (Σ_tags [u(I₀) − u(I₀ + ΔI)] + `cross_bonus` · #(tags whose predicted CI95 =
 1.96·sqrt(diag (I₀+ΔI)⁻¹) falls below the threshold)) / (metres driven + `time_m_per_s` ·
 seconds), over collision-free candidates (footprint clearance along the path), where
@@ -49,9 +57,12 @@ widest one swings the robot by no more than the free room on the antennas' side 
 the path the budget allows (the V route's rule; in a narrow warehouse aisle a wide heading
 only zig-zags towards a rack face too close to read well). The antennas look left only, so
 the tags on the right of the aisle are never heard on the way out: at `turn_back_at` of the
-budget, with at least `turn_back_unheard` of the known tags unheard, the planner reverses
-its aisle axis once and drives back with the other side in view (the turn, nearly in place,
-costs time, not metres; the lanes then span the other side's room).
+budget, with at least `turn_back_unheard` of the known tags unheard and no new tag heard for
+`turn_back_quiet_s` (30 s: the way out has stopped bringing tags into view — in a long
+warehouse aisle it keeps doing so, and turning there left the unfinished side for a second,
+shorter pass), the planner reverses its aisle axis once and drives back with the other side
+in view (the turn, nearly in place, costs time, not metres; the lanes then span the other
+side's room).
 """
 
 from __future__ import annotations
