@@ -300,18 +300,7 @@ class ReliabilityTracker:
         self.reliable[tags] = cand & wide
 
     def _solve_cold(self, tags: np.ndarray) -> None:
-        import relock
-
-        table, _ = self._table(tags)
-        # one antenna: its own row is the fused estimate (the joint solve would repeat it)
-        single = self.antenna_ids.size == 1
-        est = relock.locate(table, fuse="none" if single else "joint",
-                            ci_threshold_m=self.ci_threshold_m, ci_method="paper",
-                            config=self.locate_cfg)
-        fused = np.asarray(est.antenna) == (self.antenna_ids[0] if single else "fused")
-        names = np.asarray(est.tag)[fused]
-        j = self._lookup(names.astype(str), self.tag_ids)
-        pos = np.column_stack([est.x[fused], est.y[fused], est.z[fused]])
+        est, fused, j, pos = self._locate_fused(tags)
         ci = np.column_stack([est.ci_x[fused], est.ci_y[fused], est.ci_z[fused]])
         st = np.asarray(est.status)[fused]
         ok = np.isin(st, ("ok", "z_side_assumed"))
@@ -441,12 +430,13 @@ class ReliabilityTracker:
         self.confirmations += int(rows.size)
         return out, ci, cov, status
 
-    def _cold_positions(self, tags: np.ndarray) -> np.ndarray:
-        """(len(tags), 3) fused positions [m] of ``relock.locate`` (joint, plain CI: cheap)
-        on the tags' reads, NaN where it finds none."""
+    def _locate_fused(self, tags: np.ndarray):
+        """``relock.locate`` (joint, plain CI: cheap) on the tags' reads: (estimates, mask of
+        the fused rows, tracker index of each fused row (-1: unknown), their xyz (n, 3) [m])."""
         import relock
 
         table, _ = self._table(tags)
+        # one antenna: its own row is the fused estimate (the joint solve would repeat it)
         single = self.antenna_ids.size == 1
         est = relock.locate(table, fuse="none" if single else "joint",
                             ci_threshold_m=self.ci_threshold_m, ci_method="paper",
@@ -454,6 +444,12 @@ class ReliabilityTracker:
         fused = np.asarray(est.antenna) == (self.antenna_ids[0] if single else "fused")
         j = self._lookup(np.asarray(est.tag)[fused].astype(str), self.tag_ids)
         pos = np.column_stack([est.x[fused], est.y[fused], est.z[fused]])
+        return est, fused, j, pos
+
+    def _cold_positions(self, tags: np.ndarray) -> np.ndarray:
+        """(len(tags), 3) fused positions [m] of ``relock.locate`` (joint, plain CI: cheap)
+        on the tags' reads, NaN where it finds none."""
+        _, _, j, pos = self._locate_fused(tags)
         slot = np.full(self.n_tags, -1)
         slot[tags] = np.arange(tags.size)
         out = np.full((tags.size, 3), np.nan)
