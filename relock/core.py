@@ -562,7 +562,7 @@ def prepare(table: ReadTable, cfg: LocateConfig | None = None) -> Prepared:
     bad_pair[pair[back]] = True
 
     uw = unwrap_tracks(track, table.t_s, table.phase_rad, table.freq_hz, table.antenna_pos_m,
-                       cfg.unwrap)
+                       cfg.unwrap, boresight=table.boresight)
     seg_pair = track_pair[uw.seg_track]                        # (S,)
     n_used = np.bincount(seg_pair[uw.seg], minlength=nT * nA)
     n_seg = np.bincount(seg_pair, minlength=nT * nA)

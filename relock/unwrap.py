@@ -59,8 +59,18 @@ class UnwrapConfig:
     pi_min_events: int = 3         # ... and a track needs this many of them ...
     pi_min_fraction: float = 0.05  # ... and this share of its near-stationary read pairs
     min_segment_reads: int = 2
+    #: split a track where its antenna's boresight azimuth, followed continuously from the
+    #: track's first read, enters another sector of this width [deg] centred on that first
+    #: azimuth (None: off). A robot that turns round rotates its circularly polarised
+    #: antennas, and with them the polarisation phase, which the phase model does not carry;
+    #: one offset per sector absorbs it, while steering within +-width/2 keeps one segment.
+    #: Needs ``boresight`` in ``unwrap_tracks``.
+    turn_sector_deg: float | None = None
 
     def __post_init__(self) -> None:
+        if self.turn_sector_deg is not None and not 0.0 < self.turn_sector_deg <= 360.0:
+            raise ValueError(f"UnwrapConfig.turn_sector_deg={self.turn_sector_deg}; allowed: "
+                             "None or (0, 360]")
         if not 0.0 < self.gap_fraction <= 2.0:
             raise ValueError(f"UnwrapConfig.gap_fraction={self.gap_fraction}; allowed: (0, 2]")
         if not self.max_gap_s > 0.0:
@@ -140,11 +150,13 @@ def _neighbour_outliers(psi: np.ndarray, pos: np.ndarray, lam: np.ndarray,
 
 def unwrap_tracks(track: np.ndarray, t_s: np.ndarray, phase_rad: np.ndarray,
                   freq_hz: np.ndarray, pos_m: np.ndarray,
-                  cfg: UnwrapConfig | None = None) -> Unwrapped:
+                  cfg: UnwrapConfig | None = None,
+                  boresight: np.ndarray | None = None) -> Unwrapped:
     """Unwrap every track (reads sharing an int ``track`` id) in time order.
 
-    track (N,) int; t_s (N,) [s]; phase_rad (N,) in [0, 2pi); freq_hz (N,); pos_m (N, 3).
-    Reads with equal time keep their input order.
+    track (N,) int; t_s (N,) [s]; phase_rad (N,) in [0, 2pi); freq_hz (N,); pos_m (N, 3);
+    boresight (N, 3) unit vectors (used by ``cfg.turn_sector_deg`` only). Reads with equal
+    time keep their input order.
     """
     cfg = cfg or UnwrapConfig()
     n = int(np.asarray(t_s).shape[0])
@@ -156,6 +168,13 @@ def unwrap_tracks(track: np.ndarray, t_s: np.ndarray, phase_rad: np.ndarray,
     aa = np.asarray(pos_m, np.float64)[order]
     src = order.astype(np.int64)
     lam = C0_M_S / ff
+    if cfg.turn_sector_deg is not None:
+        if boresight is None:
+            raise ValueError("unwrap_tracks: UnwrapConfig.turn_sector_deg needs boresight (N, 3)")
+        bo = np.asarray(boresight, np.float64)[order]
+        az = np.arctan2(bo[:, 1], bo[:, 0])                   # boresight azimuth [rad]
+    else:
+        az = np.zeros(n)
 
     # --- isolated outliers (doubled domain, blind to pi flips)
     n_out = 0
@@ -168,7 +187,8 @@ def unwrap_tracks(track: np.ndarray, t_s: np.ndarray, phase_rad: np.ndarray,
             break
         keep = ~bad
         n_out += int(bad.sum())
-        tr, th, tt, ff, aa, src, lam = (v[keep] for v in (tr, th, tt, ff, aa, src, lam))
+        tr, th, tt, ff, aa, src, lam, az = (
+            v[keep] for v in (tr, th, tt, ff, aa, src, lam, az))
 
     m = tr.shape[0]
     same = np.zeros(m, bool)
@@ -204,6 +224,13 @@ def unwrap_tracks(track: np.ndarray, t_s: np.ndarray, phase_rad: np.ndarray,
     # --- segments
     lim = np.where(flip, lam / 8.0, lam / 4.0) * cfg.gap_fraction
     new_seg = ~same | (da > lim) | (dt > cfg.max_gap_s)
+    if cfg.turn_sector_deg is not None and m > 1:
+        daz = np.zeros(m)
+        daz[1:] = np.where(same[1:], wrap_pi(az[1:] - az[:-1]), 0.0)
+        c = np.cumsum(daz)                           # azimuth followed along each track
+        t0 = np.maximum.accumulate(np.where(~same, np.arange(m), 0))   # track's first read
+        sector = np.round(np.degrees(c - c[t0]) / cfg.turn_sector_deg)
+        new_seg[1:] |= sector[1:] != sector[:-1]
     if m:
         new_seg[0] = True
     seg = np.cumsum(new_seg) - 1

@@ -52,6 +52,11 @@ class EnvConfig(_Model):
     #: calibrated CI: prior 1-sigma of an unmodelled relative excess path length (tags read
     #: through their cartons; `relock.calibration.PACKAGED_PATH_SCALE_SIGMA`); 0: free space.
     path_scale_sigma: NonNeg = 0.0
+    #: unwrapping: a new segment (offset) when an antenna has turned into another sector of
+    #: this width [deg] about its track's first heading (turning round rotates the
+    #: polarisation phase: +-15 deg keeps its change within ~0.26 rad at a 30 deg tilt); None:
+    #: off (`relock.unwrap.UnwrapConfig.turn_sector_deg`).
+    turn_sector_deg: Annotated[float, Field(gt=0, le=360)] | None = 30.0
     min_reads: Annotated[int, Field(ge=8)] = 12
     #: the estimator re-solves (batched) at most once per this much simulated time [s], and
     #: at the episode's last step; between solves the reward's reliability terms wait.

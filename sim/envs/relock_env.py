@@ -205,7 +205,7 @@ class RelockEnv(gym.Env):
             freeze_reliable=cfg.freeze_reliable, resolve_growth=cfg.resolve_growth,
             cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter,
             ci_method=cfg.ci_method, floor_z_m=0.0, min_aperture_m=cfg.min_aperture_m,
-            path_scale_sigma=cfg.path_scale_sigma)
+            path_scale_sigma=cfg.path_scale_sigma, turn_sector_deg=cfg.turn_sector_deg)
         self.t_s = 0.0
         self._next_solve_s = 0.0
         self._pose = self.pose0.copy()

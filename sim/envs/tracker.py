@@ -109,7 +109,7 @@ class ReliabilityTracker:
                  refresh_factor: float = 2.0, max_iter: int = 20,
                  ci_method: str = "calibrated", floor_z_m: float | None = 0.0,
                  min_aperture_m: float = 0.0, path_scale_sigma: float = 0.0,
-                 confirm_cold: bool = True):
+                 confirm_cold: bool = True, turn_sector_deg: float | None = None):
         if not ci_threshold_m > 0:
             raise TrackerError(f"ci_threshold_m={ci_threshold_m}; allowed: > 0 m")
         if ci_method not in ("calibrated", "paper"):
@@ -135,10 +135,13 @@ class ReliabilityTracker:
         self._updates = 0
         from relock.core import LocateConfig
         from relock.solver import SolverConfig
+        from relock.unwrap import UnwrapConfig
 
         self.solver_cfg = SolverConfig(max_iter=int(max_iter), xtol_m=1e-6, ftol=1e-9)
+        self.unwrap_cfg = UnwrapConfig(turn_sector_deg=turn_sector_deg)
         self.locate_cfg = LocateConfig(solver=self.solver_cfg, floor_z_m=self.floor_z_m,
-                                       path_scale_sigma=float(path_scale_sigma))
+                                       path_scale_sigma=float(path_scale_sigma),
+                                       unwrap=self.unwrap_cfg)
         T = self.tag_ids.size
         self.buf = _Buffer()
         self.pos_m = np.full((T, 3), np.nan)
@@ -316,7 +319,7 @@ class ReliabilityTracker:
 
     def _solve_warm(self, tags: np.ndarray) -> None:
         from relock import core
-        from relock.unwrap import UnwrapConfig, unwrap_tracks
+        from relock.unwrap import unwrap_tracks
 
         table, sel = self._table(tags)
         b = self.buf
@@ -330,7 +333,7 @@ class ReliabilityTracker:
         track_tag = np.zeros(int(track.max()) + 1, np.int64)
         track_tag[track] = ti
         uw = unwrap_tracks(track, table.t_s, table.phase_rad, table.freq_hz,
-                           table.antenna_pos_m, UnwrapConfig())
+                           table.antenna_pos_m, self.unwrap_cfg, boresight=table.boresight)
         seg_tag = track_tag[uw.seg_track]  # (S,) global tag index
         T = self.n_tags
         n_used = np.bincount(seg_tag[uw.seg], minlength=T)

@@ -172,3 +172,35 @@ def test_defaults_survive_iid_two_ray_multipath(rho, n_reads):
         errs[mode] = np.mean(e)
     bound = {0.5: 0.05, 0.9: 0.1}[rho]
     assert errs["auto"] <= bound and errs["auto"] <= 1.2 * errs["off"] + 1e-3, errs
+
+
+def _turn(az_deg):
+    """An antenna turning on the spot (a few mm of travel) through the azimuths az_deg."""
+    n, tag = az_deg.size, np.array([1.0, 0.5, 0.3])
+    pos = np.stack([np.linspace(0, 0.004, n), np.zeros(n), np.zeros(n)], 1)
+    a = np.radians(az_deg)
+    bore = np.stack([np.cos(a), np.sin(a), np.zeros(n)], 1)
+    ph = _phase(pos, tag) % (2 * np.pi)
+    return np.zeros(n, int), np.arange(n) * 0.01, ph, np.full(n, 866.9e6), pos, bore
+
+
+def test_turn_sectors_split_a_turn_on_the_spot_and_nothing_else():
+    cfg = UnwrapConfig(turn_sector_deg=30.0)
+    # half a turn: sectors of 30 deg centred on the first azimuth -> 0, 1, ..., 6
+    tr, t, ph, f, pos, bore = _turn(np.linspace(0.0, 180.0, 361))
+    u = unwrap_tracks(tr, t, ph, f, pos, cfg, boresight=bore)
+    assert u.seg.max() + 1 == 7
+    az = np.degrees(np.arctan2(bore[u.src, 1], bore[u.src, 0]))
+    cuts = az[np.flatnonzero(np.diff(u.seg)) + 1]
+    np.testing.assert_allclose(cuts, [15, 45, 75, 105, 135, 165], atol=0.5)
+    # steering within +-15 deg of the first heading, across the +-180 deg wrap: one segment
+    tr, t, ph, f, pos, bore = _turn(180.0 + 14.0 * np.sin(np.linspace(0, 6 * np.pi, 300)))
+    u = unwrap_tracks(tr, t, ph, f, pos, cfg, boresight=bore)
+    assert u.seg.max() == 0
+    # off (default): the same turn stays one segment, as before
+    tr, t, ph, f, pos, bore = _turn(np.linspace(0.0, 180.0, 361))
+    assert unwrap_tracks(tr, t, ph, f, pos).seg.max() == 0
+    with pytest.raises(ValueError, match="needs boresight"):
+        unwrap_tracks(tr, t, ph, f, pos, cfg)
+    with pytest.raises(ValueError, match="turn_sector_deg"):
+        UnwrapConfig(turn_sector_deg=0.0)
