@@ -517,9 +517,21 @@ class MethodResult:
     total_s: float
 
 
-def locate_methods(reads: Any, ci_threshold_m: float,
-                   worker: Worker | None = None) -> dict[str, MethodResult]:
+def packaged_path_scale_sigma(scenario: Any) -> float:
+    """The calibrated CI's path-scale prior for a scenario: tags on cartons (a `shelves` tag
+    population) are partly read through them (a longer electrical path the free-space fit
+    turns into a short range): `relock.calibration.PACKAGED_PATH_SCALE_SIGMA`; else 0."""
+    from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
+
+    on_boxes = any(getattr(pop, "kind", "") == "shelves" for pop in scenario.tags)
+    return PACKAGED_PATH_SCALE_SIGMA if on_boxes else 0.0
+
+
+def locate_methods(reads: Any, ci_threshold_m: float, worker: Worker | None = None,
+                   path_scale_sigma: float = 0.0) -> dict[str, MethodResult]:
     """Run both estimator configurations; time each antenna (Table V) and the fusion.
+    ``path_scale_sigma``: the calibrated CI's path-scale prior ("ours"; the paper's plain
+    CI has none), see `packaged_path_scale_sigma`.
 
     The per-antenna calls only time the per-antenna solves (the fused call repeats them);
     with a parallel `worker` they run in the helper while this process makes the fused calls.
@@ -533,9 +545,10 @@ def locate_methods(reads: Any, ci_threshold_m: float,
     fused: dict[str, tuple[Any, float]] = {}
     for name, cfg in METHODS.items():
         t0 = time.perf_counter()
+        pss = path_scale_sigma if cfg["ci_method"] == "calibrated" else 0.0
         est = relock.locate(reads, fuse=cfg["fuse"], ci_threshold_m=ci_threshold_m,
                             ci_method=cfg["ci_method"],
-                            config=LocateConfig(floor_z_m=cfg["floor_z_m"]))
+                            config=LocateConfig(floor_z_m=cfg["floor_z_m"], path_scale_sigma=pss))
         fused[name] = (est, time.perf_counter() - t0)
     per_all = job.result() if job is not None else per_antenna_times(reads, ci_threshold_m)
     out: dict[str, MethodResult] = {}
@@ -948,7 +961,8 @@ def _run(scenario: Any, out_dir: str | os.PathLike[str] | None, pose_source: Pos
             reads_est = sim_.reads_gt
         odom_err = evaluation.trajectory_errors(motion.trajectory_gt, motion.odometry)
     with prog.phase("relock"):
-        methods = locate_methods(reads_est, ci_threshold_m, worker)
+        methods = locate_methods(reads_est, ci_threshold_m, worker,
+                                 packaged_path_scale_sigma(scenario))
     with prog.phase("evaluate"):
         methods_eval = {
             name: evaluation.evaluate_method(mr.estimates, sim_.truth_tags, sim_.truth_pos_m,

@@ -88,3 +88,15 @@ def test_delegated_commands_reject_bad_input_in_one_line(command, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err and err[-1].startswith(f"testbed {command}: error:")
+
+
+def test_tags_on_cartons_get_the_packaged_path_scale_prior():
+    """A scenario whose tags sit on boxes (a `shelves` population) makes `testbed run`'s
+    calibrated CI carry the packaged-tag path-scale prior; banner scenarios stay free space."""
+    import scenarios
+    from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
+    from sim.testbed import packaged_path_scale_sigma
+
+    assert packaged_path_scale_sigma(scenarios.load("warehouse")) == PACKAGED_PATH_SCALE_SIGMA
+    for name in ("default", "single_v", "back2back_v"):
+        assert packaged_path_scale_sigma(scenarios.load(name)) == 0.0
