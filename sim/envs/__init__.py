@@ -11,12 +11,12 @@ from typing import Any
 ENV_SPECS: dict[str, dict[str, Any]] = {
     # one aisle of the built-in warehouse: two facing rows of 4 racks (224 tagged cartons),
     # the robot's four antennas (joint fusion), calibrated CI with the packaged-tag path-scale
-    # prior (relock.calibration.PACKAGED_PATH_SCALE_SIGMA: back-of-box tags are read through
-    # 0.6 m of cardboard, their path is longer)
+    # prior (tags on boxes: back-of-box tags are read through 0.6 m of cardboard, their path
+    # is longer; see EnvConfig.path_scale_sigma)
     "relock/Warehouse-v0": {"scenario": "warehouse", "start_pose": (2.0, 2.5, 0.0),
                             "crop_x_m": (0.0, 13.0), "crop_y_m": (0.0, 4.5),
                             "time_budget_s": 180.0, "max_speed_mps": 0.03,
-                            "max_turn_rad_s": 0.3, "path_scale_sigma": 0.2},
+                            "max_turn_rad_s": 0.3},
     # the lab replica of the paper's single-banner campaign (50 tags on a banner), with the
     # robot's four antennas (0.63 / 1.07 / 1.53 / 1.93 m, joint fusion), calibrated CI
     "relock/Lab-v0": {"scenario": "single_v", "start_pose": (2.0, 2.0, 0.0),

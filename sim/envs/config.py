@@ -49,9 +49,10 @@ class EnvConfig(_Model):
     ci_method: Literal["calibrated", "paper"] = "calibrated"
     #: a tag is reliable only once its reads' antenna positions span this much horizontally [m]
     min_aperture_m: NonNeg = 0.3
-    #: calibrated CI: prior 1-sigma of an unmodelled relative excess path length (tags read
-    #: through their cartons; `relock.calibration.PACKAGED_PATH_SCALE_SIGMA`); 0: free space.
-    path_scale_sigma: NonNeg = 0.0
+    #: calibrated CI: prior 1-sigma of an unmodelled relative excess path length (0: free
+    #: space); None: the scenario's (`sim.testbed.packaged_path_scale_sigma`: tags on boxes are
+    #: partly read through their cartons, `relock.calibration.PACKAGED_PATH_SCALE_SIGMA`).
+    path_scale_sigma: NonNeg | None = None
     #: unwrapping: a new segment (offset) when an antenna has turned into another sector of
     #: this width [deg] about its track's first heading (turning round rotates the
     #: polarisation phase: +-15 deg keeps its change within ~0.26 rad at a 30 deg tilt); None:

@@ -111,6 +111,7 @@ class RelockEnv(gym.Env):
                  **options: Any) -> None:
         from sim.lidar import Lidar  # noqa: F401  (fail early if the world stack is missing)
         from sim.seeding import rngs
+        from sim.testbed import packaged_path_scale_sigma
         from sim.world import build
 
         base = config.model_dump() if config is not None else {}
@@ -124,6 +125,9 @@ class RelockEnv(gym.Env):
         cfg = self.cfg
         self.scenario = prepare_scenario(cfg)
         sc = self.scenario
+        #: the calibrated CI's path-scale prior (the option, else the scenario's)
+        self.path_scale_sigma = float(cfg.path_scale_sigma) if cfg.path_scale_sigma is not None \
+            else packaged_path_scale_sigma(sc)
         self.world = build(sc, rngs(int(sc.seed))["layout"])
         w = self.world
         self.tag_ids = list(w.tag_ids)
@@ -169,7 +173,11 @@ class RelockEnv(gym.Env):
 
     def antenna_poses(self, track: PlanarTrack, t_s: np.ndarray):
         """(pos (K, A, 3), R_world_antenna (K, A, 3, 3)) from a planar base track ∘ mounts."""
-        p = track.at(t_s)
+        return self.mount_poses(track.at(t_s))
+
+    def mount_poses(self, p: np.ndarray):
+        """(pos (K, A, 3), R_world_antenna (K, A, 3, 3)) of the antennas at planar base poses
+        p (K, 3) (x [m], y [m], yaw [rad])."""
         c, s = np.cos(p[:, 2])[:, None, None], np.sin(p[:, 2])[:, None, None]
         M = self._mounts  # (A, 4, 4)
         # Rows of planar_se3(p) @ M, written out (the base frame has z = 0 and no tilt).
@@ -205,7 +213,7 @@ class RelockEnv(gym.Env):
             freeze_reliable=cfg.freeze_reliable, resolve_growth=cfg.resolve_growth,
             cold_growth=cfg.cold_growth, cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter,
             ci_method=cfg.ci_method, floor_z_m=0.0, min_aperture_m=cfg.min_aperture_m,
-            path_scale_sigma=cfg.path_scale_sigma, turn_sector_deg=cfg.turn_sector_deg)
+            path_scale_sigma=self.path_scale_sigma, turn_sector_deg=cfg.turn_sector_deg)
         self.t_s = 0.0
         self._next_solve_s = 0.0
         self._pose = self.pose0.copy()

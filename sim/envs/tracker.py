@@ -158,8 +158,6 @@ class ReliabilityTracker:
         self.solves = 0  # tags solved (cumulative), a cost counter
         self.mean_pos_m = np.zeros((T, 3))  # mean antenna position of the tag's reads
         self.mean_bore = np.zeros((T, 3))
-        self.xy_lo_m = np.full((T, 2), np.inf)  # bounding box of the reads' antenna xy
-        self.xy_hi_m = np.full((T, 2), -np.inf)
 
     @property
     def n_tags(self) -> int:
@@ -199,9 +197,6 @@ class ReliabilityTracker:
             sb = np.bincount(ti, bore[:, j], self.n_tags)
             self.mean_pos_m[upd, j] = (self.mean_pos_m[upd, j] * n_old[upd] + sp[upd]) / n_new[upd]
             self.mean_bore[upd, j] = (self.mean_bore[upd, j] * n_old[upd] + sb[upd]) / n_new[upd]
-        for j in range(2):
-            np.minimum.at(self.xy_lo_m[:, j], ti, pos[:, j])
-            np.maximum.at(self.xy_hi_m[:, j], ti, pos[:, j])
         self.n_reads += cnt
         self._dirty |= upd
 
@@ -353,7 +348,7 @@ class ReliabilityTracker:
         zmin = np.full(probs.G, np.inf)
         np.maximum.at(zmax, g, probs.pos[:, 2])
         np.minimum.at(zmin, g, probs.pos[:, 2])
-        hs = (zmax - zmin) < core.LocateConfig().joint_halfspace_span_m
+        hs = (zmax - zmin) < self.locate_cfg.joint_halfspace_span_m
         zb = core.z_bounds_of(probs, core.side_constraint(probs, self.solver_cfg, hs),
                               self.floor_z_m)
         sol = self._fit(probs, self.pos_m[st_idx], hs, zb)
@@ -471,12 +466,6 @@ class ReliabilityTracker:
                                       self.locate_cfg.path_scale_sigma)
 
     # ------------------------------------------------------------------ summaries
-    def aperture_m(self) -> np.ndarray:
-        """(T,) horizontal extent [m] of the antenna positions of each tag's reads (the
-        diagonal of their xy bounding box; 0 when unheard)."""
-        d = np.where(self.heard[:, None], self.xy_hi_m - self.xy_lo_m, 0.0)
-        return np.hypot(d[:, 0], d[:, 1])
-
     def translation_aperture_m(self, tags: np.ndarray) -> np.ndarray:
         """(len(tags),) horizontal extent [m] of each tag's aperture driven at a fixed heading:
         the largest xy bounding-box diagonal of the antenna positions of one antenna's reads

@@ -28,7 +28,7 @@ For every tag still unreliable it computes
   per read wherever the antenna would move more than λ/4 between two reads of the same tag
   (the unwrapping would break there); deflated by the same τ.
 
-Where the env's calibrated CI carries a path-scale prior (`EnvConfig.path_scale_sigma` σ > 0,
+Where the env's calibrated CI carries a path-scale prior (`RelockEnv.path_scale_sigma` σ > 0,
 Warehouse-v0: a common relative excess path length e of a tag's reads, φ = k r (1 + e)), the
 information is 4×4 over (position, e) with the prior 1/σ² on e, and the position block is
 its Schur complement (`_pos_info`): a pass at a constant standoff R hardly tells e from the
@@ -71,7 +71,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.envs.geometry import arc, planar_se3
+from sim.envs.geometry import arc
 
 C0_M_S = 299_792_458.0
 
@@ -133,7 +133,7 @@ class InfoPlanner:
         #: ψ = clip(lane_gain · offset error, ±widest heading); 0: fixed headings
         self.lanes = int(lanes)
         self.lane_gain_rad_m = float(lane_gain_rad_m)
-        #: model the env's path-scale prior (EnvConfig.path_scale_sigma > 0) as a nuisance
+        #: model the env's path-scale prior (RelockEnv.path_scale_sigma > 0) as a nuisance
         #: parameter of every tag's information (see `_pos_info`)
         self.model_path_scale = bool(model_path_scale)
         self.scale_sigma = 0.0
@@ -153,30 +153,26 @@ class InfoPlanner:
         self.cands = self.cands0.copy()
         self.origin = pose[:2].copy()
         self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
-        if self.fit_room:
-            # the widest heading swings the robot by no more than the free room on the
-            # antennas' side over half the path the budget allows (the V route's rule): in a
-            # narrow aisle a wide heading only trades forward progress for a rack face too
-            # close to read well
+        if self.fit_room or self.lanes > 0:
             from sim.policies.scripted import lateral_free_m
 
             cfg = self.env.cfg
             path_m = cfg.max_speed_mps * cfg.time_budget_s
             free_m = lateral_free_m(self.env, pose, path_m, +1.0)
+        if self.fit_room:
+            # the widest heading swings the robot by no more than the free room on the
+            # antennas' side over half the path the budget allows (the V route's rule): in a
+            # narrow aisle a wide heading only trades forward progress for a rack face too
+            # close to read well
             psi_max = float(np.arcsin(np.clip(free_m / max(0.5 * path_m, 1e-6), 0.0, 1.0)))
             widest = float(np.max(np.abs(self.cands0[:, 1])))
             if widest > psi_max > 0:
                 self.cands[:, 1] *= psi_max / widest
                 self.psi_max = psi_max
         if self.lanes > 0:
-            from sim.policies.scripted import lateral_free_m
-
-            cfg = self.env.cfg
-            path_m = cfg.max_speed_mps * cfg.time_budget_s
-            self.free_m = (lateral_free_m(self.env, pose, path_m, +1.0),
-                           lateral_free_m(self.env, pose, path_m, -1.0))
+            self.free_m = (free_m, lateral_free_m(self.env, pose, path_m, -1.0))
             self._set_lanes()
-        sig = float(getattr(self.env.cfg, "path_scale_sigma", 0.0) or 0.0)
+        sig = float(getattr(self.env, "path_scale_sigma", 0.0) or 0.0)
         self.scale_sigma = sig if self.model_path_scale else 0.0
         rc = self.env.reader_cfg
         f_hz = float(np.mean(rc.channels_hz))
@@ -349,11 +345,8 @@ class InfoPlanner:
         view. With it (the positions (N, 3) of every tag the reader may power), rate_hz is
         the reader's total throughput [reads/s]: slotted Aloha shares it among the tags an
         antenna powers, each antenna being active 1/A of the time."""
-        env = self.env
-        T = planar_se3(poses)
-        TT = np.einsum("mij,ajl->mail", T, env._mounts)  # (M, A, 4, 4)
-        a = TT[..., :3, 3]  # (M, A, 3)
-        bore = TT[..., :3, 2]
+        a, R = self.env.mount_poses(poses)  # (M, A, 3), (M, A, 3, 3)
+        bore = R[..., 2]
         M, A = a.shape[:2]
         dt = self.horizon_s / M
         p_read, d = self._p_read(guess, a, bore)

@@ -168,7 +168,10 @@ def test_turning_in_place_never_makes_a_tag_reliable():
     env = _lab(time_budget_s=90.0)
     res = run_episode(env, Spin(), seed=1000)
     assert res.distance_m == 0.0 and res.n_heard > 10
-    assert np.all(env.tracker.aperture_m() < env.cfg.min_aperture_m)
+    b = env.tracker.buf   # every heard tag's reads span < min_aperture_m horizontally
+    xy, tag = b.pos[: b.n, :2], b.tag[: b.n]
+    span = [np.hypot(*np.ptp(xy[tag == i], axis=0)) for i in np.unique(tag)]
+    assert np.all(np.array(span) < env.cfg.min_aperture_m)
     assert res.n_reliable == 0
 
 

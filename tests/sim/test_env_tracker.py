@@ -110,7 +110,7 @@ def test_translation_aperture_counts_driving_not_turning():
     for tag, pos, bore in (("turn", pos_t, bore_t), ("drive", pos_d, bore_d)):
         tr.add_reads(np.full(n, tag), np.full(n, "1"), np.arange(n) * 0.1, np.zeros(n),
                      np.full(n, 866.9e6), pos, bore)
-    assert tr.aperture_m()[0] > 0.3
+    assert np.hypot(*np.ptp(pos_t[:, :2], axis=0)) > 0.3   # the turn's xy bounding box
     ap = tr.translation_aperture_m(np.array([0, 1]))
     assert ap[0] < lever * np.deg2rad(2 * 10.0) and abs(ap[1] - 1.0) < 1e-9
 
