@@ -9,7 +9,11 @@ and CI95 coverage (all three axes inside the CI, an infinite CI covers).
 The paper's Tables I, II and VI ("Trajectory Planning of a Moving Robot Empowers 3D
 Localization of RFID Tags with a Single Antenna") are printed beside, for the same setups.
 
-    .venv/bin/python benchmarks/real_data.py
+    .venv/bin/python benchmarks/real_data.py [--turn-sector-deg DEG] [--no-ablation]
+
+``--turn-sector-deg`` gives ours a new phase offset per heading sector of that width (the
+robot's turns rotate the circularly polarised antennas, and the phase with them; see
+``relock.unwrap.UnwrapConfig.turn_sector_deg``); the paper's method is left as it is.
 """
 
 from __future__ import annotations
@@ -161,7 +165,14 @@ def ablation(locate) -> None:
         print(f"| {name} | all datasets | {cells[0]} | {cells[1]} |")
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--turn-sector-deg", type=float, default=None, metavar="DEG",
+                    help="ours: a new offset per heading sector of this width (default off)")
+    ap.add_argument("--no-ablation", action="store_true", help="skip the CI ablation table")
+    opt = ap.parse_args(argv)
     if not REAL_DIR.is_dir():
         print(f"real data not found at {REAL_DIR}", file=sys.stderr)
         return 1
@@ -174,8 +185,13 @@ def main() -> int:
         table = read_read_table(REAL_DIR / ds / "reads.csv")
         truth = load_truth(ds)
         cfg = known_halfspace(ds)
+        if opt.turn_sector_deg is not None:
+            from relock.unwrap import UnwrapConfig
+
+            cfg = dataclasses.replace(
+                cfg, unwrap=UnwrapConfig(turn_sector_deg=opt.turn_sector_deg))
         # the paper's method: no lack-of-fit test, no floor (its plain reliability metric)
-        paper_cfg = dataclasses.replace(cfg, max_rms_rad=np.inf, floor_z_m=None)
+        paper_cfg = dataclasses.replace(known_halfspace(ds), max_rms_rad=np.inf, floor_z_m=None)
         ests = {name: locate(table, config=paper_cfg if name == "paper" else cfg, **kw)
                 for name, kw in METHODS.items()}
         res = {name: score(e, truth) for name, e in ests.items()}
@@ -192,7 +208,8 @@ def main() -> int:
                       f"{PAPER_CM.get((ds, a), '—')} |")
     print(f"\n(wall time {time.perf_counter() - t0:.1f} s; 'mean' over tags with a finite "
           "estimate; coverage counts an infinite CI as covering)")
-    ablation(locate)
+    if not opt.no_ablation:
+        ablation(locate)
     return 0
 
 

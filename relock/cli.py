@@ -35,6 +35,11 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--path-scale-sigma", type=float, default=0.0, metavar="FRACTION",
                     help="calibrated CI: prior 1-sigma of an unmodelled relative excess path "
                          "(tags read through cartons: 0.2); default 0 = free space")
+    lo.add_argument("--turn-sector-deg", type=float, default=None, metavar="DEG",
+                    help="a new phase offset whenever an antenna has turned into another "
+                         "sector of this width about its track's first heading (the "
+                         "polarisation phase turns with the robot; 30 on routes that turn); "
+                         "default off")
     de = sub.add_parser("demo", help="simulate an S-shaped aperture, localise, print errors")
     de.add_argument("--seed", type=int, default=0)
     de.add_argument("--tags", type=int, default=8)
@@ -85,7 +90,13 @@ def _locate(args: argparse.Namespace) -> int:
     if args.path_scale_sigma and args.ci_method != "calibrated":
         raise LocateError(f"--path-scale-sigma {args.path_scale_sigma}: needs --ci-method "
                           "calibrated")
-    cfg = LocateConfig(path_scale_sigma=args.path_scale_sigma)
+    from relock.unwrap import UnwrapConfig
+
+    try:
+        unwrap = UnwrapConfig(turn_sector_deg=args.turn_sector_deg)
+    except ValueError as exc:
+        raise LocateError(f"--turn-sector-deg {args.turn_sector_deg}: {exc}") from None
+    cfg = LocateConfig(path_scale_sigma=args.path_scale_sigma, unwrap=unwrap)
     table = read_read_table(args.reads)
     t0 = time.perf_counter()
     est = locate(table, fuse=args.fuse, ci_threshold_m=args.ci_threshold,

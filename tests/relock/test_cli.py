@@ -101,3 +101,34 @@ def test_path_scale_prior_only_widens_the_calibrated_ci(tmp_path, s_aperture, ca
                  "--path-scale-sigma", "0.2"]) == 2
     err = capsys.readouterr().err.strip()
     assert "needs --ci-method calibrated" in err and "\n" not in err
+
+
+def test_turn_sector_flag_keeps_exact_recovery_and_costs_information(tmp_path, s_aperture,
+                                                                     capsys):
+    """--turn-sector-deg 30 on an S path (heading swings +-40 deg): noise-free reads are still
+    recovered to < 1 mm (a new offset per sector loses no consistency); with noise the extra
+    offsets widen the CIs; a width outside (0, 360] is refused on one line (exit 2)."""
+    pos, bore = s_aperture
+    clean = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(4), sigma_rad=0.0)
+    noisy = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(4), sigma_rad=0.1)
+    ci = {}
+    for name, tb in (("clean", clean), ("noisy", noisy)):
+        write_read_table(tmp_path / f"{name}.csv", tb)
+        for sector in (None, "30"):
+            out = tmp_path / f"est_{name}_{sector}.csv"
+            extra = [] if sector is None else ["--turn-sector-deg", sector]
+            assert main(["locate", str(tmp_path / f"{name}.csv"), "--out", str(out)]
+                        + extra) == 0
+            est = read_estimates(out)
+            f = est.antenna == "fused"
+            truth = TAGS[[int(t[1:]) for t in est.tag[f]]]  # simulate_reads names tags T000..
+            if name == "clean":
+                err = np.linalg.norm(np.c_[est.x, est.y, est.z][f] - truth, axis=1)
+                assert err.max() < 1e-3, (sector, err)
+            ci[name, sector] = np.c_[est.ci_x, est.ci_y, est.ci_z][f]
+    assert np.mean(ci["noisy", "30"]) > 1.05 * np.mean(ci["noisy", None])
+    capsys.readouterr()
+    assert main(["locate", str(tmp_path / "clean.csv"), "--out", str(tmp_path / "e.csv"),
+                 "--turn-sector-deg", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--turn-sector-deg" in err and "\n" not in err
