@@ -198,6 +198,10 @@ class Reader:
         #: Per advance call: one-way multipath-to-LOS amplitude ratio |h - h_LOS| / |h_LOS| of
         #: every returned read (inf when the LOS is blocked), aligned with the reads.
         self.read_rho: list[np.ndarray] = []
+        #: Of the last advance call's reads: (tag index into `tag_ids` (N,), antenna column
+        #: (N,)), and the antenna poses they were evaluated at ((N, 3) [m], (N, 3, 3)).
+        self.last_rows: tuple[np.ndarray, np.ndarray] | None = None
+        self.last_antenna_poses: tuple[np.ndarray, np.ndarray] | None = None
         #: Number of open-path (blocking) evaluations and of extra powered-set evaluations.
         self.n_field_evaluations = 0
         self.n_power_evaluations = 0
@@ -469,6 +473,8 @@ class Reader:
         """Evaluate the channel at every read (batched) and build what the reader reports."""
         if not segs:
             self.read_rho.append(np.zeros(0))
+            self.last_rows = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+            self.last_antenna_poses = (np.zeros((0, 3)), np.zeros((0, 3, 3)))
             return RawReads.empty()
         col = np.concatenate([np.full(s[2].size, s[0]) for s in segs])
         tags = np.concatenate([s[2] for s in segs])
@@ -542,6 +548,8 @@ class Reader:
         ids = np.asarray(self.antenna_ids)
         del port
         self.read_rho.append(rho[ok])
+        self.last_rows = (tags[ok], col[ok])
+        self.last_antenna_poses = (a_pos[ok], a_R[ok])
         return RawReads(
             t_s=t[ok],
             tag=self.tag_ids[tags[ok]],

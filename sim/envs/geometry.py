@@ -24,48 +24,68 @@ def arc(pose0: np.ndarray, v_mps: float, omega_rad_s: float, tau_s: np.ndarray) 
 
 
 class PlanarTrack:
-    """Time-stamped planar poses, appended in time order; linear interpolation (yaw unwrapped)."""
+    """Time-stamped planar poses, appended in time order; linear interpolation (yaw unwrapped).
+
+    Stored in one growable buffer; `trim_before` moves the first kept sample (amortised O(1)).
+    """
 
     def __init__(self, t0_s: float, pose0: np.ndarray) -> None:
-        self._t = [np.array([t0_s], float)]
-        self._p = [np.asarray(pose0, float).reshape(1, 3)]
-        self._cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._tb = np.zeros(64)
+        self._pb = np.zeros((64, 3))
+        self._tb[0] = t0_s
+        self._pb[0] = np.asarray(pose0, float).reshape(3)
+        self._lo, self._hi = 0, 1  # live samples: [_lo, _hi)
 
     def append(self, t_s: np.ndarray, poses: np.ndarray) -> None:
-        t_s = np.asarray(t_s, float)
-        if t_s.size == 0:
+        t_s = np.asarray(t_s, float).reshape(-1)
+        k = t_s.size
+        if k == 0:
             return
-        poses = np.asarray(poses, float).reshape(-1, 3).copy()
-        last = self._p[-1][-1, 2]
-        # keep yaw continuous with the stored track (interpolation in unwrapped yaw)
-        poses[:, 2] = last + np.unwrap(np.concatenate([[last], poses[:, 2]]))[1:] - last
-        self._t.append(t_s)
-        self._p.append(poses)
-        self._cache = None
+        poses = np.asarray(poses, float).reshape(-1, 3)
+        lo, hi = self._lo, self._hi
+        if hi + k > self._tb.size:  # compact to the front, grow if still short
+            n = hi - lo
+            cap = max(self._tb.size, 2 * (n + k))
+            tb, pb = np.zeros(cap), np.zeros((cap, 3))
+            tb[:n], pb[:n] = self._tb[lo:hi], self._pb[lo:hi]
+            self._tb, self._pb, self._lo, self._hi = tb, pb, 0, n
+            lo, hi = 0, n
+        last = float(self._pb[hi - 1, 2])
+        self._tb[hi:hi + k] = t_s
+        self._pb[hi:hi + k] = poses
+        # keep yaw continuous with the stored track (interpolation in unwrapped yaw);
+        # np.unwrap's arithmetic, short-cut where no step reaches π (it changes nothing then)
+        if k == 1 and abs(float(poses[0, 2]) - last) < np.pi:
+            self._pb[hi, 2] = last + float(poses[0, 2]) - last
+        else:
+            yaw = np.empty(k + 1)
+            yaw[0] = last
+            yaw[1:] = poses[:, 2]
+            self._pb[hi:hi + k, 2] = last + np.unwrap(yaw)[1:] - last
+        self._hi = hi + k
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._cache is None:
-            self._cache = (np.concatenate(self._t), np.concatenate(self._p))
-            self._t, self._p = [self._cache[0]], [self._cache[1]]
-        return self._cache
+        """(t (N,) [s], poses (N, 3)) of the live samples (views: do not modify)."""
+        return self._tb[self._lo:self._hi], self._pb[self._lo:self._hi]
 
     def trim_before(self, t_s: float) -> None:
         """Forget poses older than t_s, keeping one sample at or before it."""
-        t, p = self.arrays()
+        t = self._tb[self._lo:self._hi]
         k = max(int(np.searchsorted(t, t_s, side="right")) - 1, 0)
-        if k > 0:
-            self._t, self._p = [t[k:]], [p[k:]]
-            self._cache = None
+        self._lo += k
 
     def at(self, t_s: np.ndarray) -> np.ndarray:
         """(K, 3) poses at times t_s (clamped to the stored range)."""
         t, p = self.arrays()
         q = np.asarray(t_s, float).reshape(-1)
-        return np.column_stack([np.interp(q, t, p[:, j]) for j in range(3)])
+        out = np.empty((q.size, 3))
+        for j in range(3):
+            out[:, j] = np.interp(q, t, p[:, j])
+        return out
 
     @property
     def last(self) -> np.ndarray:
-        return self._p[-1][-1].copy()
+        return self._pb[self._hi - 1].copy()
 
 
 def planar_se3(poses: np.ndarray) -> np.ndarray:

@@ -167,9 +167,10 @@ class RelockEnv(gym.Env):
     # ------------------------------------------------------------------ helpers
     def command(self, action: np.ndarray) -> tuple[float, float]:
         """(v [m/s], ω [rad/s]) of a normalised action."""
-        a = np.clip(np.asarray(action, float).reshape(2), -1.0, 1.0)
-        return (float(self.cfg.max_speed_mps * (a[0] + 1.0) / 2.0),
-                float(self.cfg.max_turn_rad_s * a[1]))
+        a0, a1 = np.asarray(action, float).reshape(2).tolist()
+        a0 = min(max(a0, -1.0), 1.0) if a0 == a0 else a0  # np.clip's, NaN kept
+        a1 = min(max(a1, -1.0), 1.0) if a1 == a1 else a1
+        return (self.cfg.max_speed_mps * (a0 + 1.0) / 2.0, self.cfg.max_turn_rad_s * a1)
 
     def antenna_poses(self, track: PlanarTrack, t_s: np.ndarray):
         """(pos (K, A, 3), R_world_antenna (K, A, 3, 3)) from a planar base track ∘ mounts."""
@@ -207,6 +208,8 @@ class RelockEnv(gym.Env):
         ep_seed = int(self.np_random.integers(0, 2**31 - 1))
         self._rngs = rngs(ep_seed)
         self.reader = Reader(w, self.reader_cfg, self._rngs["reader"], faults=sc.faults)
+        self._reader_rows = (list(self.reader.tag_ids) == self.tag_ids
+                             and list(self.reader.antenna_ids) == self.antenna_ids)
         self.tracker = ReliabilityTracker(
             self.tag_ids, self.antenna_ids, ci_threshold_m=cfg.ci_threshold_m,
             min_reads=cfg.min_reads, prior_std_m=cfg.prior_std_m,
@@ -218,13 +221,16 @@ class RelockEnv(gym.Env):
         self._next_solve_s = 0.0
         self._pose = self.pose0.copy()
         self._gt = PlanarTrack(0.0, self._pose)
-        self._est = PlanarTrack(0.0, self._pose)
+        # fast fidelity with ground-truth poses: the estimator's track is the true one
+        self._shared_track = cfg.fidelity == "fast" and cfg.pose_source == "gt"
+        self._est = self._gt if self._shared_track else PlanarTrack(0.0, self._pose)
+        self._sector_cache: tuple[int, int, tuple[np.ndarray, ...] | None] | None = None
         self._last_cmd = np.zeros(2)
         self.distance_m = 0.0
         self.collisions = 0
         self.reads_total = 0
         self._obs_lidar = Lidar(w, self._obs_lidar_cfg, self._rngs["lidar"])
-        self._u_prev = float(self.tracker.logdet_terms(self._floor_std()).sum())
+        self._u_prev = self.tracker.logdet_sum(self._floor_std())
         self._n_rel_prev = 0
         self._enc = np.zeros(2)
         if cfg.fidelity == "fast" and cfg.pose_source == "odometry":
@@ -267,7 +273,7 @@ class RelockEnv(gym.Env):
             self._next_solve_s = self.t_s + cfg.solve_period_s
         else:
             newly = np.zeros(0, int)
-        u = float(self.tracker.logdet_terms(self._floor_std()).sum())
+        u = self.tracker.logdet_sum(self._floor_std())
         rw = cfg.reward
         n_rel = int(self.tracker.reliable.sum())
         reward = (rw.newly_reliable * (n_rel - self._n_rel_prev) + rw.logdet * (self._u_prev - u)
@@ -279,14 +285,18 @@ class RelockEnv(gym.Env):
         terminated = bool(collided or self._all_reliable())
         truncated = bool(not terminated and self.t_s >= cfg.time_budget_s - 1e-9)
         self._gt.trim_before(self.t_s - 2.0 * dt)
-        self._est.trim_before(self.t_s - 2.0 * dt)
+        if not self._shared_track:
+            self._est.trim_before(self.t_s - 2.0 * dt)
         return self._observation(), float(reward), terminated, truncated, \
             self._info(newly, collided)
 
     # ------------------------------------------------------------------ motion
     def _substeps(self, dt: float) -> np.ndarray:
-        n = max(1, int(round(dt * self.cfg.track_rate_hz)))
-        return np.linspace(dt / n, dt, n)
+        c = getattr(self, "_tau_cache", None)
+        if c is None or c[0] != dt:
+            n = max(1, int(round(dt * self.cfg.track_rate_hz)))
+            c = self._tau_cache = (dt, np.linspace(dt / n, dt, n))
+        return c[1]
 
     def _move_fast(self, v: float, om: float, t0: float, dt: float) -> bool:
         tau = self._substeps(dt)
@@ -296,13 +306,14 @@ class RelockEnv(gym.Env):
         if collided:
             k = int(np.argmax(hit))
             poses[k:] = poses[k - 1] if k > 0 else self._pose
-        prev = np.vstack([self._pose, poses[:-1]])
-        step = np.linalg.norm(np.diff(np.vstack([self._pose[None], poses])[:, :2], axis=0), axis=1)
+        d = np.diff(np.vstack([self._pose[None], poses])[:, :2], axis=0)
+        step = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # np.linalg.norm's arithmetic
         self.distance_m += float(step.sum())
         self._gt.append(t0 + tau, poses)
         if self.cfg.pose_source == "odometry":
             from sim.robot import TRACK_M, WHEEL_RADIUS_M
 
+            prev = np.vstack([self._pose, poses[:-1]])
             dth = poses[:, 2] - prev[:, 2]
             ds = step * np.sign(v if v != 0 else 1.0)
             enc = self._enc + np.cumsum(np.column_stack(
@@ -311,7 +322,7 @@ class RelockEnv(gym.Env):
             est = np.array([self._odo.update(t0 + tk, e) for tk, e in zip(tau, enc)])
             self._enc = enc[-1]
             self._est.append(t0 + tau, est)
-        else:
+        elif not self._shared_track:
             self._est.append(t0 + tau, poses)
         self._pose = poses[-1].copy()
         return collided
@@ -380,12 +391,26 @@ class RelockEnv(gym.Env):
         if n == 0:
             return
         self.reads_total += n
+        # (tag index, antenna column) of these reads, when the reader's orders are ours
+        rows = self.reader.last_rows if self._reader_rows else None
+        poses = self.reader.last_antenna_poses  # the reads' antenna poses on the true track
+        if rows is not None and poses is not None and self._shared_track:
+            ti, col = rows
+            a_pos, a_R = poses
+            self.tracker.add_read_rows(ti, col, raw.t_s, raw.phase_rad, raw.freq_hz,
+                                       a_pos, a_R[:, :, 2])
+            return
         pos, R = self.antenna_poses(self._est, raw.t_s)
-        col = ReliabilityTracker._lookup(np.asarray(raw.antenna).astype(str),
-                                         np.asarray(self.antenna_ids))
+        if rows is not None:
+            ti, col = rows
+        else:
+            ti = ReliabilityTracker._lookup(np.asarray(raw.tag).astype(str),
+                                            np.asarray(self.tag_ids))
+            col = ReliabilityTracker._lookup(np.asarray(raw.antenna).astype(str),
+                                             np.asarray(self.antenna_ids))
         i = np.arange(n)
-        self.tracker.add_reads(raw.tag, raw.antenna, raw.t_s, raw.phase_rad, raw.freq_hz,
-                               pos[i, col], R[i, col, :, 2])
+        self.tracker.add_read_rows(ti, col, raw.t_s, raw.phase_rad, raw.freq_hz,
+                                   pos[i, col], R[i, col, :, 2])
 
     def _floor_std(self) -> float:
         return self.cfg.ci_threshold_m / 1.959963984540054
@@ -421,30 +446,49 @@ class RelockEnv(gym.Env):
                             min(self.t_s / cfg.time_budget_s, 1.0)]
         return np.clip(obs, -1.0, 1.0)
 
+    def _sector_tags(self) -> tuple[np.ndarray, ...] | None:
+        """Per-tag inputs of `_sectors` that change only with the tracker's guesses or CIs:
+        (xy (H, 2) [m], reliable (H,) float, normalised max-axis CI (H,)) of the heard tags
+        with a finite guess, sorted by that CI (stable); None when there are none."""
+        tr = self.tracker
+        key = (tr.revision, tr.guess_revision)
+        c = self._sector_cache
+        if c is not None and c[:2] == key:
+            return c[2]
+        g = tr.guess_pos_m()
+        heard = tr.heard & np.all(np.isfinite(g), axis=1)
+        out: tuple[np.ndarray, ...] | None = None
+        if heard.any():
+            ci_n = np.minimum(np.max(tr.ci_m[heard], axis=1) / (4 * self.cfg.ci_threshold_m), 1.0)
+            o = np.argsort(ci_n, kind="stable")
+            out = (np.ascontiguousarray(g[heard, :2][o]),
+                   tr.reliable[heard][o].astype(float), ci_n[o])
+        self._sector_cache = (key[0], key[1], out)
+        return out
+
     def _sectors(self, est: np.ndarray) -> np.ndarray:
-        cfg, tr = self.cfg, self.tracker
+        cfg = self.cfg
         S = cfg.sectors
         out = np.zeros((S, 3))
         out[:, 2] = 1.0
-        g = tr.guess_pos_m()
-        heard = tr.heard & np.all(np.isfinite(g), axis=1)
-        if not heard.any():
+        tags = self._sector_tags()
+        if tags is None:
             return out
-        d = g[heard, :2] - est[:2]
+        xy, rel_all, ci_all = tags
+        d = xy - est[:2]
         near = np.hypot(d[:, 0], d[:, 1]) <= cfg.sector_range_m
         if not near.any():
             return out
-        ang = _wrap(np.arctan2(d[near, 1], d[near, 0]) - est[2]) % (2 * np.pi)
+        d = d[near]
+        ang = _wrap(np.arctan2(d[:, 1], d[:, 0]) - est[2]) % (2 * np.pi)
         k = np.minimum((ang / (2 * np.pi / S)).astype(int), S - 1)
-        rel = tr.reliable[heard][near]
-        ci = np.max(tr.ci_m[heard][near], axis=1)
         nh = np.bincount(k, minlength=S)
-        nr = np.bincount(k, rel.astype(float), minlength=S)
+        nr = np.bincount(k, rel_all[near], minlength=S)
         out[:, 0] = nh / (nh + 5.0)
         out[:, 1] = nr / (nr + 5.0)
-        ci_n = np.minimum(ci / (4 * cfg.ci_threshold_m), 1.0)
-        # Median per sector: sort by (sector, value), take the middle one or two of each run.
-        v = ci_n[np.lexsort((ci_n, k))]
+        # Median per sector: the tags are sorted by CI, so a stable sort by sector orders
+        # each sector's run by value; take the middle one or two of each run.
+        v = ci_all[near][np.argsort(k, kind="stable")]
         occ = np.flatnonzero(nh)
         start = np.cumsum(nh)[occ] - nh[occ]
         lo, hi = start + (nh[occ] - 1) // 2, start + nh[occ] // 2

@@ -156,8 +156,17 @@ class ReliabilityTracker:
         self._n_at_solve = np.zeros(T, np.int64)  # reads when the tag was last solved
         self._n_at_cold = np.zeros(T, np.int64)  # reads at the tag's last cold solve
         self.solves = 0  # tags solved (cumulative), a cost counter
-        self.mean_pos_m = np.zeros((T, 3))  # mean antenna position of the tag's reads
-        self.mean_bore = np.zeros((T, 3))
+        self._mean6 = np.zeros((T, 6))
+        self.mean_pos_m = self._mean6[:, :3]  # mean antenna position of the tag's reads
+        self.mean_bore = self._mean6[:, 3:]  # mean boresight of the tag's reads
+        # caches of what only changes at a solve (`_set`) or with new reads of unplaced tags
+        self._tag_order = np.argsort(self.tag_ids)
+        self._ant_order = np.argsort(self.antenna_ids)
+        self.revision = 0  # bumped whenever a tag's estimate, CI or verdict may change
+        self.guess_revision = 0  # bumped whenever `guess_pos_m` may change
+        self._placed = np.zeros(T, bool)  # raw_pos_m finite: the guess ignores new reads
+        self._logdet: tuple[int, float, np.ndarray, float] | None = None
+        self._guess: tuple[int, np.ndarray] | None = None
 
     @property
     def n_tags(self) -> int:
@@ -178,31 +187,51 @@ class ReliabilityTracker:
         k = np.asarray(t_s).shape[0]
         if k == 0:
             return
-        ti = self._lookup(np.asarray(tag).astype(str), self.tag_ids)
-        ai = self._lookup(np.asarray(antenna).astype(str), self.antenna_ids)
+        ti = self._lookup(np.asarray(tag).astype(str), self.tag_ids, self._tag_order)
+        ai = self._lookup(np.asarray(antenna).astype(str), self.antenna_ids, self._ant_order)
+        self.add_read_rows(ti, ai, t_s, phase_rad, freq_hz, antenna_pos_m, boresight)
+
+    def add_read_rows(self, ti: np.ndarray, ai: np.ndarray, t_s: np.ndarray,
+                      phase_rad: np.ndarray, freq_hz: np.ndarray, antenna_pos_m: np.ndarray,
+                      boresight: np.ndarray) -> None:
+        """`add_reads` with tags and antennas as indices into `tag_ids` / `antenna_ids`
+        (int (K,), -1: unknown, dropped)."""
+        ti = np.asarray(ti, np.int64)
+        ai = np.asarray(ai, np.int64)
+        if ti.size == 0:
+            return
         keep = (ti >= 0) & (ai >= 0)
-        if not keep.all():
-            ti, ai = ti[keep], ai[keep]
-        sel = np.flatnonzero(keep)
+        if keep.all():
+            sel: slice | np.ndarray = slice(None)
+        else:
+            sel = np.flatnonzero(keep)
+            ti, ai = ti[sel], ai[sel]
         pos = np.asarray(antenna_pos_m, float)[sel]
         bore = np.asarray(boresight, float)[sel]
         self.buf.append(ti, ai, np.asarray(t_s, float)[sel], np.asarray(phase_rad, float)[sel],
                         np.asarray(freq_hz, float)[sel], pos, bore)
-        cnt = np.bincount(ti, minlength=self.n_tags)
+        T = self.n_tags
+        cnt = np.bincount(ti, minlength=T)
         n_old = self.n_reads.astype(float)
         n_new = n_old + cnt
         upd = cnt > 0
-        for j in range(3):
-            sp = np.bincount(ti, pos[:, j], self.n_tags)
-            sb = np.bincount(ti, bore[:, j], self.n_tags)
-            self.mean_pos_m[upd, j] = (self.mean_pos_m[upd, j] * n_old[upd] + sp[upd]) / n_new[upd]
-            self.mean_bore[upd, j] = (self.mean_bore[upd, j] * n_old[upd] + sb[upd]) / n_new[upd]
+        # per-tag sums of (pos, bore) in read order (np.bincount's, one pass for 6 columns)
+        w = np.concatenate([pos, bore], axis=1)
+        s6 = np.bincount((ti[:, None] * 6 + np.arange(6)).ravel(), w.ravel(), 6 * T)
+        s6 = s6.reshape(T, 6)
+        m6 = self._mean6
+        m6[upd] = (m6[upd] * n_old[upd, None] + s6[upd]) / n_new[upd, None]
         self.n_reads += cnt
         self._dirty |= upd
+        if not self._placed[ti].all():
+            self.guess_revision += 1
 
     @staticmethod
-    def _lookup(names: np.ndarray, universe: np.ndarray) -> np.ndarray:
-        order = np.argsort(universe)
+    def _lookup(names: np.ndarray, universe: np.ndarray,
+                order: np.ndarray | None = None) -> np.ndarray:
+        """Index of each name in universe (-1: absent); order: argsort(universe) if known."""
+        if order is None:
+            order = np.argsort(universe)
         srt = universe[order]
         j = np.searchsorted(srt, names)
         j = np.clip(j, 0, max(srt.size - 1, 0))
@@ -213,6 +242,8 @@ class ReliabilityTracker:
     def guess_pos_m(self) -> np.ndarray:
         """(T, 3) best position guess: the ok estimate, else the last finite solution, else
         1.2 m along the mean boresight of the tag's reads; NaN if never heard."""
+        if self._guess is not None and self._guess[0] == self.guess_revision:
+            return self._guess[1].copy()
         g = self.pos_m.copy()
         need = ~np.all(np.isfinite(g), axis=1)
         raw_ok = need & np.all(np.isfinite(self.raw_pos_m), axis=1)
@@ -221,7 +252,8 @@ class ReliabilityTracker:
         b = self.mean_bore[need]
         b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
         g[need] = self.mean_pos_m[need] + 1.2 * b
-        return g
+        self._guess = (self.guess_revision, g)
+        return g.copy()
 
     # ------------------------------------------------------------------ the verb
     def update(self) -> np.ndarray:
@@ -279,6 +311,8 @@ class ReliabilityTracker:
              ok: np.ndarray) -> None:
         finite_p = np.all(np.isfinite(pos), axis=1)
         good = ok & finite_p
+        self.revision += 1
+        self.guess_revision += 1
         ci = np.where(good[:, None], ci, np.inf)
         self.ci_m[tags] = ci
         # only an ok solution is a warm start; a failed tag is retried cold (`cold_growth`)
@@ -296,6 +330,7 @@ class ReliabilityTracker:
         if cand.any():
             wide[cand] = self.translation_aperture_m(tags[cand]) >= self.min_aperture_m
         self.reliable[tags] = cand & wide
+        self._placed[tags] = np.all(np.isfinite(self.raw_pos_m[tags]), axis=1)
 
     def _solve_cold(self, tags: np.ndarray) -> None:
         est, fused, j, pos = self._locate_fused(tags)
@@ -505,9 +540,21 @@ class ReliabilityTracker:
     def logdet_terms(self, floor_std_m: float) -> np.ndarray:
         """(T,) per-tag uncertainty in [0, 1]: log det of the covariance between the floor
         (floor_std_m² I, 0) and the prior (prior_std_m² I, 1); a reliable tag counts 0."""
+        return self._logdet_cached(floor_std_m)[0].copy()
+
+    def logdet_sum(self, floor_std_m: float) -> float:
+        """Sum of `logdet_terms` (cached between solves)."""
+        return self._logdet_cached(floor_std_m)[1]
+
+    def _logdet_cached(self, floor_std_m: float) -> tuple[np.ndarray, float]:
+        c = self._logdet
+        if c is not None and c[0] == self.revision and c[1] == floor_std_m:
+            return c[2], c[3]
         sign, ld = np.linalg.slogdet(self.cov_m2)
         lo = 3.0 * np.log(floor_std_m**2)
         hi = 3.0 * np.log(self.prior_std_m**2)
         ld = np.where(sign > 0, ld, hi)
         u = np.clip((ld - lo) / (hi - lo), 0.0, 1.0)
-        return np.where(self.reliable, 0.0, u)
+        out = np.where(self.reliable, 0.0, u)
+        self._logdet = (self.revision, float(floor_std_m), out, float(out.sum()))
+        return out, self._logdet[3]
