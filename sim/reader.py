@@ -145,6 +145,7 @@ class Reader:
                 f"dead_antennas name antennas {bad}; the world has {self.antenna_ids}"
             )
         self.port_cols = np.array([self.antenna_ids.index(a) for a in seq])
+        self._antenna_id_array = np.asarray(self.antenna_ids)
         self.port_ids = list(seq)
         a = cfg.antenna
         s_mac, s_noise, s_flip, s_loss, s_rssi, s_off, s_clutter = rng.spawn(7)
@@ -194,7 +195,6 @@ class Reader:
         self._cache: dict[tuple[int, int], dict[str, Any]] = {}
         #: Fields evaluated ahead, by segment key: (open paths, powered mask (n_tags,)).
         self._fields: dict[tuple, tuple[Visibility, np.ndarray]] = {}
-        self._anchors: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         #: Per advance call: one-way multipath-to-LOS amplitude ratio |h - h_LOS| / |h_LOS| of
         #: every returned read (inf when the LOS is blocked), aligned with the reads.
         self.read_rho: list[np.ndarray] = []
@@ -263,8 +263,9 @@ class Reader:
         if not np.isfinite(t_end_s):
             raise ReaderError(f"advance: t_end_s must be finite, got {t_end_s}")
         self._poses_fn = antenna_poses
-        self._prefetch_anchor_poses(self.mac.t_s, t_end_s, antenna_poses)
-        self._evaluate_fields(self._plan(self.mac.t_s, t_end_s))
+        plan = self._plan(self.mac.t_s, t_end_s)
+        if plan:
+            self._evaluate_fields(plan)
         segs: list[tuple[int, Visibility, np.ndarray, np.ndarray, np.ndarray]] = []
         while self.mac.t_s < t_end_s:
             port, col, anchor, dead, stop, p1, key = self._segment_at(self.mac.t_s)
@@ -286,7 +287,8 @@ class Reader:
                 self.mac.end_round()
         # Fields evaluated ahead for segments the MAC has passed are dropped.
         now = self._seg_key[1] if self._seg_key is not None else -1
-        self._fields = {k: v for k, v in self._fields.items() if k[1] >= now}
+        if any(k[1] < now for k in self._fields):
+            self._fields = {k: v for k, v in self._fields.items() if k[1] >= now}
         return self._report(segs, antenna_poses)
 
     def _segment_at(self, t: float) -> tuple[int, int, float, bool, float, float, tuple]:
@@ -312,26 +314,6 @@ class Reader:
             t = stop
         return out
 
-    def _prefetch_anchor_poses(self, t0: float, t1: float, antenna_poses: PosesFn) -> None:
-        """Antenna poses at every possible evaluation time in [t0, t1], in one call."""
-        upd, dwell = self.cfg.channel.visibility_update_s, self.cfg.antenna_dwell_s
-        grid = [k * upd for k in range(math.floor(t0 / upd), math.ceil(t1 / upd) + 1)]
-        ports = [k * dwell for k in range(math.floor(t0 / dwell), math.ceil(t1 / dwell) + 1)]
-        times = sorted({t for t in grid + ports if 0.0 <= t <= t1})
-        if not times:
-            self._anchors = {}
-            return
-        pos, R = antenna_poses(np.array(times))
-        self._check_poses(pos, R, len(times))
-        self._anchors = {int(round(t * 1e9)): (pos[i], R[i]) for i, t in enumerate(times)}
-
-    def _anchor_pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        hit = self._anchors.get(int(round(t_s * 1e9)))
-        if hit is None:
-            pos, R = self._poses_fn(np.array([t_s]))
-            return pos[0], R[0]
-        return hit
-
     def _channel_at(self, t_s: float) -> int:
         """Channel index (into the plan) in use at time t_s [s] (scalar `channel_index`)."""
         order = self.hop_order
@@ -351,12 +333,18 @@ class Reader:
         c = self.cfg.channel
         jobs: list[tuple[dict[str, Any], dict[str, Any], np.ndarray, np.ndarray, float]] = []
         pending: list[tuple[tuple, Visibility, Any]] = []
+        # antenna poses at the anchors of the live segments, in one call
+        times = [t_s for _, t_s, _, dead in plan if not (dead or n == 0)]
+        if times:
+            pos_k, R_k = self._poses_fn(np.array(times))
+            self._check_poses(pos_k, R_k, len(times))
+        i = 0
         for col, t_s, key, dead in plan:
             if dead or n == 0:
                 self._fields[key] = (self._empty_vis(), np.zeros(n, dtype=bool))
                 continue
-            pos, R = self._anchor_pose(t_s)
-            a_pos, a_R = pos[col], R[col]
+            a_pos, a_R = pos_k[i, col], R_k[i, col]
+            i += 1
             ap, aR = a_pos.tolist(), a_R.ravel().tolist()
             ch = self._channel_at(t_s)
             hit = self._cache.get((col, ch))
@@ -476,10 +464,13 @@ class Reader:
             self.last_rows = (np.zeros(0, np.int64), np.zeros(0, np.int64))
             self.last_antenna_poses = (np.zeros((0, 3)), np.zeros((0, 3, 3)))
             return RawReads.empty()
-        col = np.concatenate([np.full(s[2].size, s[0]) for s in segs])
-        tags = np.concatenate([s[2] for s in segs])
-        t = np.concatenate([s[3] for s in segs])
-        port = np.concatenate([s[4] for s in segs])
+        if len(segs) == 1:
+            col = np.full(segs[0][2].size, segs[0][0])
+            tags, t = segs[0][2], segs[0][3]
+        else:
+            col = np.concatenate([np.full(s[2].size, s[0]) for s in segs])
+            tags = np.concatenate([s[2] for s in segs])
+            t = np.concatenate([s[3] for s in segs])
         # Reflection pairs of each read, gathered from its segment's visibility (CSR by tag).
         rows, faces, legs, los = [], [], [], []
         base = 0
@@ -501,7 +492,7 @@ class Reader:
             base += tg.size
         N = t.size
         vis_all = Visibility(
-            np.concatenate(los),
+            np.concatenate(los) if len(los) > 1 else los[0],
             np.concatenate(rows) if rows else np.zeros(0, int),
             np.concatenate(faces) if faces else np.zeros(0, int),
             np.concatenate(legs) if legs else np.zeros(0, complex),
@@ -515,8 +506,9 @@ class Reader:
         h, h_los, _ = self.channel.forward(
             a_pos, a_R, self.tag_pos_m[tags], self.tag_axis[tags], freq, vis_all, return_paths=True
         )
+        a_los = np.abs(h_los)
         with np.errstate(divide="ignore", invalid="ignore"):
-            rho = np.where(np.abs(h_los) > 0, np.abs(h - h_los) / np.abs(h_los), np.inf)
+            rho = np.where(a_los > 0, np.abs(h - h_los) / a_los, np.inf)
         amp_db = 20 * np.log10(np.maximum(np.abs(h), 1e-30))
         cfg = self.cfg
         p_tag = self._fwd_const_db + amp_db
@@ -545,19 +537,21 @@ class Reader:
         phase_q = q * (2 * np.pi / levels)
         if cfg.rssi_step_db > 0:
             rssi = np.round(rssi / cfg.rssi_step_db) * cfg.rssi_step_db
-        ids = np.asarray(self.antenna_ids)
-        del port
-        self.read_rho.append(rho[ok])
-        self.last_rows = (tags[ok], col[ok])
-        self.last_antenna_poses = (a_pos[ok], a_R[ok])
+        ids = self._antenna_id_array
+        if not ok.all():
+            rho, tags, col, a_pos, a_R = rho[ok], tags[ok], col[ok], a_pos[ok], a_R[ok]
+            t, phase_q, rssi, ch_idx, freq = t[ok], phase_q[ok], rssi[ok], ch_idx[ok], freq[ok]
+        self.read_rho.append(rho)
+        self.last_rows = (tags, col)
+        self.last_antenna_poses = (a_pos, a_R)
         return RawReads(
-            t_s=t[ok],
-            tag=self.tag_ids[tags[ok]],
-            antenna=ids[col[ok]],
-            phase_rad=phase_q[ok],
-            rssi_dbm=rssi[ok],
-            channel=ch_idx[ok].astype(np.int64),
-            freq_hz=freq[ok],
+            t_s=t,
+            tag=self.tag_ids[tags],
+            antenna=ids[col],
+            phase_rad=phase_q,
+            rssi_dbm=rssi,
+            channel=ch_idx.astype(np.int64),
+            freq_hz=freq,
         )
 
     def _check_poses(self, pos: np.ndarray, R: np.ndarray, K: int) -> None:
