@@ -256,6 +256,8 @@ class Reader:
 
         antenna_poses(t_s (K,)) -> (pos_m (K, A, 3), R_world_antenna (K, A, 3, 3)), antenna
         columns in `world.antenna_ids` order, +z of R = boresight, +x = patch reference axis.
+        It may have `at_columns(t_s (K,), col (K,)) -> (pos_m (K, 3), R (K, 3, 3))`, the same
+        poses of one antenna column per time (then used instead: less work per call).
         The fields (open paths, powered tags) of every schedule segment up to `t_end_s` are
         evaluated first, the powered sets of all of them in one batched channel call; then the
         MAC runs through the segments.
@@ -334,16 +336,16 @@ class Reader:
         jobs: list[tuple[dict[str, Any], dict[str, Any], np.ndarray, np.ndarray, float]] = []
         pending: list[tuple[tuple, Visibility, Any]] = []
         # antenna poses at the anchors of the live segments, in one call
-        times = [t_s for _, t_s, _, dead in plan if not (dead or n == 0)]
-        if times:
-            pos_k, R_k = self._poses_fn(np.array(times))
-            self._check_poses(pos_k, R_k, len(times))
+        live = [(t_s, col) for col, t_s, _, dead in plan if not (dead or n == 0)]
+        if live:
+            pos_k, R_k = self._column_poses(self._poses_fn, np.array([t for t, _ in live]),
+                                            np.array([c for _, c in live], np.int64))
         i = 0
         for col, t_s, key, dead in plan:
             if dead or n == 0:
                 self._fields[key] = (self._empty_vis(), np.zeros(n, dtype=bool))
                 continue
-            a_pos, a_R = pos_k[i, col], R_k[i, col]
+            a_pos, a_R = pos_k[i], R_k[i]
             i += 1
             ap, aR = a_pos.tolist(), a_R.ravel().tolist()
             ch = self._channel_at(t_s)
@@ -497,10 +499,7 @@ class Reader:
             np.concatenate(faces) if faces else np.zeros(0, int),
             np.concatenate(legs) if legs else np.zeros(0, complex),
         )
-        pos, R = antenna_poses(t)
-        self._check_poses(pos, R, N)
-        idx = np.arange(N)
-        a_pos, a_R = pos[idx, col], R[idx, col]
+        a_pos, a_R = self._column_poses(antenna_poses, t, col)
         ch_idx = self.channel_index(t)
         freq = self.plan_hz[ch_idx]
         h, h_los, _ = self.channel.forward(
@@ -553,6 +552,22 @@ class Reader:
             channel=ch_idx.astype(np.int64),
             freq_hz=freq,
         )
+
+    def _column_poses(self, antenna_poses: PosesFn, t: np.ndarray, col: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Pose of antenna column col[k] at time t[k]: (pos (K, 3) [m], R (K, 3, 3))."""
+        K = t.shape[0]
+        at = getattr(antenna_poses, "at_columns", None)
+        if at is not None:
+            pos, R = at(t, col)
+            if pos.shape != (K, 3) or R.shape != (K, 3, 3):
+                raise ReaderError(f"antenna_poses.at_columns returned shapes {pos.shape}, "
+                                  f"{R.shape}; expected ({K}, 3) and ({K}, 3, 3)")
+            return pos, R
+        pos, R = antenna_poses(t)
+        self._check_poses(pos, R, K)
+        idx = np.arange(K)
+        return pos[idx, col], R[idx, col]
 
     def _check_poses(self, pos: np.ndarray, R: np.ndarray, K: int) -> None:
         A = len(self.antenna_ids)

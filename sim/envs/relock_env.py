@@ -48,6 +48,23 @@ class EnvError(ValueError):
     """Bad environment option (one-line message)."""
 
 
+_uclip = getattr(getattr(np, "_core", None), "umath", np).clip  # np.clip's ufunc, less overhead
+
+
+class _TrackPoses:
+    """The reader's `antenna_poses` (see `sim.reader.Reader.advance`) along the env's true
+    track, with `at_columns(t_s (N,), col (N,))`: one antenna per time (what the reader uses)."""
+
+    def __init__(self, env: RelockEnv) -> None:
+        self.env = env
+
+    def __call__(self, t_s: np.ndarray):
+        return self.env.antenna_poses(self.env._gt, t_s)
+
+    def at_columns(self, t_s: np.ndarray, col: np.ndarray):
+        return self.env.mount_poses_at(self.env._gt.at(t_s), col)
+
+
 def _wrap(a: np.ndarray | float) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
@@ -190,6 +207,19 @@ class RelockEnv(gym.Env):
         rows[:, :, 1, 3] += p[:, 1, None]
         return rows[..., 3], rows[..., :3]
 
+    def mount_poses_at(self, p: np.ndarray, col: np.ndarray):
+        """(pos (K, 3), R_world_antenna (K, 3, 3)) of antenna column col[k] at planar base
+        pose p[k] (K, 3) (`mount_poses`' arithmetic, one antenna per pose)."""
+        c, s = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
+        M = self._mounts[np.asarray(col, np.intp)]  # (K, 4, 4)
+        rows = np.empty((p.shape[0], 3, 4))
+        rows[:, 0] = c * M[:, 0] - s * M[:, 1]
+        rows[:, 1] = s * M[:, 0] + c * M[:, 1]
+        rows[:, 2] = M[:, 2]
+        rows[:, 0, 3] += p[:, 0]
+        rows[:, 1, 3] += p[:, 1]
+        return rows[..., 3], rows[..., :3]
+
     def _reader_poses(self, t_s: np.ndarray):
         return self.antenna_poses(self._gt, t_s)
 
@@ -225,6 +255,8 @@ class RelockEnv(gym.Env):
         self._shared_track = cfg.fidelity == "fast" and cfg.pose_source == "gt"
         self._est = self._gt if self._shared_track else PlanarTrack(0.0, self._pose)
         self._sector_cache: tuple[int, int, tuple[np.ndarray, ...] | None] | None = None
+        self._track_poses = _TrackPoses(self)
+        self._free: tuple[float, float, float] | None = None  # (x, y, clearance [m]) known
         self._last_cmd = np.zeros(2)
         self.distance_m = 0.0
         self.collisions = 0
@@ -258,14 +290,16 @@ class RelockEnv(gym.Env):
             raise EnvError("step() before reset(): call reset() first")
         cfg = self.cfg
         v, om = self.command(action)
-        self._last_cmd = np.array([v / cfg.max_speed_mps, om / cfg.max_turn_rad_s])
+        c0, c1 = v / cfg.max_speed_mps, om / cfg.max_turn_rad_s
+        self._last_cmd = np.array([c0, c1])
+        self._cmd_sq = c0 * c0 + c1 * c1  # np.sum(self._last_cmd**2)'s
         t0, dt = self.t_s, float(cfg.decision_period_s)
         if cfg.fidelity == "fast":
             collided = self._move_fast(v, om, t0, dt)
         else:
             collided = self._move_full(v, om, t0, dt)
         self.t_s = t0 + dt
-        raw = self.reader.advance(self.t_s, self._reader_poses)
+        raw = self.reader.advance(self.t_s, self._track_poses)
         self._ingest(raw)
         last = self.t_s >= cfg.time_budget_s - 1e-9
         if collided or last or self.t_s >= self._next_solve_s - 1e-9:
@@ -277,7 +311,7 @@ class RelockEnv(gym.Env):
         rw = cfg.reward
         n_rel = int(self.tracker.reliable.sum())
         reward = (rw.newly_reliable * (n_rel - self._n_rel_prev) + rw.logdet * (self._u_prev - u)
-                  - rw.time * dt - rw.energy * float(np.sum(self._last_cmd**2)) * dt
+                  - rw.time * dt - rw.energy * self._cmd_sq * dt
                   - rw.collision * float(collided))
         self._u_prev = u
         self._n_rel_prev = n_rel
@@ -301,7 +335,7 @@ class RelockEnv(gym.Env):
     def _move_fast(self, v: float, om: float, t0: float, dt: float) -> bool:
         tau = self._substeps(dt)
         poses = arc(self._pose, v, om, tau)
-        hit = self.footprint.hits(poses[:, :2])
+        hit = self._hits(poses[:, :2])
         collided = bool(hit.any())
         if collided:
             k = int(np.argmax(hit))
@@ -326,6 +360,19 @@ class RelockEnv(gym.Env):
             self._est.append(t0 + tau, poses)
         self._pose = poses[-1].copy()
         return collided
+
+    def _hits(self, xy: np.ndarray) -> np.ndarray:
+        """`footprint.hits(xy)` (K,), skipped inside the disc around the last tested point
+        that its clearance proves free (the clearance is 1-Lipschitz in the position)."""
+        f = self._free
+        if f is not None:
+            dx, dy = xy[:, 0] - f[0], xy[:, 1] - f[1]
+            if bool(np.all(dx * dx + dy * dy < (f[2] - 1e-6) ** 2)) and f[2] > 1e-6:
+                return np.zeros(xy.shape[0], bool)
+        c = self.footprint.clearance_m(xy)
+        k = int(np.argmax(c))
+        self._free = (float(xy[k, 0]), float(xy[k, 1]), float(c[k]))
+        return c < 0.0
 
     def _move_full(self, v: float, om: float, t0: float, dt: float) -> bool:
         import mujoco
@@ -438,13 +485,13 @@ class RelockEnv(gym.Env):
         T_wl = planar_se3(self._pose[None])[0] @ self.world.T_base_lidar
         r, _ = self._obs_lidar.cast(T_wl)
         r = np.where(r < 0, cfg.lidar_max_range_m, r)
-        obs[L["lidar"]] = np.clip(r / cfg.lidar_max_range_m, 0.0, 1.0)
+        obs[L["lidar"]] = _uclip(r / cfg.lidar_max_range_m, 0.0, 1.0)
         obs[L["sectors"]] = self._sectors(est).ravel()
         tr = self.tracker
         T = max(tr.n_tags, 1)
         obs[L["global"]] = [tr.reliable.sum() / T, tr.heard.sum() / T,
                             min(self.t_s / cfg.time_budget_s, 1.0)]
-        return np.clip(obs, -1.0, 1.0)
+        return _uclip(obs, -1.0, 1.0)
 
     def _sector_tags(self) -> tuple[np.ndarray, ...] | None:
         """Per-tag inputs of `_sectors` that change only with the tracker's guesses or CIs:
