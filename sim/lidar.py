@@ -65,6 +65,33 @@ class Lidar:
         self._geomid = np.zeros(n, dtype=np.int32)
         self._dist = np.zeros(n, dtype=np.float64)
         self.rays_cast = 0
+        #: (model, data) the rays are cast in after `cull_to_plane` (None: the usual model)
+        self.culled: tuple[mujoco.MjModel, mujoco.MjData] | None = None
+
+    def cull_to_plane(self, z_m: float, margin_m: float = 0.01) -> int:
+        """Cast later rays in a copy of the proxy model without the boxes that a horizontal
+        ray at height z_m [m] cannot hit (world z extent farther than margin_m from z_m):
+        the same ranges and geom ids for such rays, fewer geoms visited per ray. Only for
+        planar lidars whose rays stay horizontal at z_m (the caller's promise). Returns the
+        number of geoms culled (0 without a proxy model)."""
+        import copy
+
+        m0, d0 = self.world.lidar_model, self.world.lidar_data
+        if not self.use_proxies or m0 is None or d0 is None or self.cfg.channels != 1:
+            return 0
+        R = d0.geom_xmat.reshape(-1, 3, 3)
+        hz = (np.abs(R[:, 2, :]) * m0.geom_size).sum(axis=1)  # box half-height in world z
+        far = (m0.geom_type == mujoco.mjtGeom.mjGEOM_BOX) & \
+            (np.abs(d0.geom_xpos[:, 2] - z_m) > hz + margin_m)
+        off = [g for g in range(6) if not LIDAR_GEOM_GROUPS[g]]
+        if not far.any() or not off:
+            return 0
+        m = copy.deepcopy(m0)
+        m.geom_group[far] = off[0]
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        self.culled = (m, d)
+        return int(far.sum())
 
     @property
     def planar(self) -> bool:
@@ -75,7 +102,9 @@ class Lidar:
 
         The pose defaults to the current base pose (qpos) composed with T_base_lidar.
         """
-        if self.use_proxies and self.world.lidar_model is not None:
+        if self.culled is not None:
+            (m, d), exclude = self.culled, -1
+        elif self.use_proxies and self.world.lidar_model is not None:
             m, d, exclude = self.world.lidar_model, self.world.lidar_data, -1
         else:
             m, d, exclude = self.world.model, self.world.data, self.world.base_body_id

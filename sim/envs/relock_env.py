@@ -180,6 +180,7 @@ class RelockEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._started = False
+        self._lidar_culled: tuple[Any, ...] | None = None  # the observation lidar's model
 
     # ------------------------------------------------------------------ helpers
     def command(self, action: np.ndarray) -> tuple[float, float]:
@@ -262,6 +263,13 @@ class RelockEnv(gym.Env):
         self.collisions = 0
         self.reads_total = 0
         self._obs_lidar = Lidar(w, self._obs_lidar_cfg, self._rngs["lidar"])
+        if self._lidar_culled is None:
+            R_bl = w.T_base_lidar[:3, :3]
+            if np.array_equal(R_bl[2], [0.0, 0.0, 1.0]) and np.array_equal(R_bl[:2, 2], [0, 0]):
+                # the observation's rays stay horizontal at the lidar's height (planar poses)
+                self._obs_lidar.cull_to_plane(float(w.T_base_lidar[2, 3]))
+            self._lidar_culled = (self._obs_lidar.culled,)
+        self._obs_lidar.culled = self._lidar_culled[0]
         self._u_prev = self.tracker.logdet_sum(self._floor_std())
         self._n_rel_prev = 0
         self._enc = np.zeros(2)
