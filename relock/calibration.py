@@ -469,17 +469,32 @@ def _chain_sums(x: np.ndarray, rho_in: np.ndarray, start: np.ndarray, n_k: np.nd
     tracks (longest first)."""
     order = np.argsort(-n_k, kind="stable")
     st, ln = start[order], n_k[order]
-    fwd = x.copy()
-    bwd = x.copy()
     L = int(ln.max(initial=0))
     live = np.searchsorted(-ln, -np.arange(L + 1), side="left")   # tracks longer than j
-    for j in range(1, L):
-        ii = st[:live[j]] + j
-        fwd[ii] += rho_in[ii, None] * fwd[ii - 1]
-    for j in range(L - 2, -1, -1):
-        ii = st[:live[j + 1]] + j
-        bwd[ii] += rho_in[ii + 1, None] * bwd[ii + 1]
-    return fwd + bwd - x
+    # Reads in slot-major order (slot j of every live track, longest track first): slot j's
+    # reads are one contiguous run, and its first live[j + 1] rows pair with slot j + 1's.
+    kk = np.repeat(np.arange(ln.size), ln)
+    jj = np.arange(kk.size) - np.repeat(np.cumsum(ln) - ln, ln)
+    perm = (st[kk] + jj)[np.lexsort((kk, jj))]
+    off = np.concatenate([[0], np.cumsum(live[:L])]).tolist()
+    nl = live.tolist()
+    xs = x[perm]
+    rs = rho_in[perm][:, None]
+    fwd = xs.copy()
+    bwd = xs.copy()
+    tmp = np.empty((nl[1] if L > 1 else 0, x.shape[1]))
+    mul, add = np.multiply, np.add
+    for j in range(1, L):            # fwd_i += rho_i * fwd_(i-1), per track
+        a, b, n = off[j], off[j - 1], nl[j]
+        t = mul(rs[a:a + n], fwd[b:b + n], out=tmp[:n])
+        add(fwd[a:a + n], t, out=fwd[a:a + n])
+    for j in range(L - 2, -1, -1):   # bwd_i += rho_(i+1) * bwd_(i+1), per track
+        a, b, n = off[j], off[j + 1], nl[j + 1]
+        t = mul(rs[b:b + n], bwd[b:b + n], out=tmp[:n])
+        add(bwd[a:a + n], t, out=bwd[a:a + n])
+    out = np.empty_like(fwd)
+    out[perm] = fwd + bwd - xs
+    return out
 
 
 def _sym3(v6: np.ndarray) -> np.ndarray:
