@@ -255,7 +255,8 @@ class RelockEnv(gym.Env):
         # fast fidelity with ground-truth poses: the estimator's track is the true one
         self._shared_track = cfg.fidelity == "fast" and cfg.pose_source == "gt"
         self._est = self._gt if self._shared_track else PlanarTrack(0.0, self._pose)
-        self._sector_cache: tuple[int, int, tuple[np.ndarray, ...] | None] | None = None
+        #: ((revision, heard_revision, guess_revision), tag rows, `_sector_tags` output)
+        self._sector_cache: tuple[tuple[int, int, int], Any, Any] | None = None
         self._track_poses = _TrackPoses(self)
         self._free: tuple[float, float, float] | None = None  # (x, y, clearance [m]) known
         self._last_cmd = np.zeros(2)
@@ -506,19 +507,28 @@ class RelockEnv(gym.Env):
         (xy (H, 2) [m], reliable (H,) float, normalised max-axis CI (H,)) of the heard tags
         with a finite guess, sorted by that CI (stable); None when there are none."""
         tr = self.tracker
-        key = (tr.revision, tr.guess_revision)
+        key = (tr.revision, tr.heard_revision, tr.guess_revision)
         c = self._sector_cache
-        if c is not None and c[:2] == key:
+        if c is not None and c[0] == key:
             return c[2]
-        g = tr.guess_pos_m()
+        g = tr._guess_array()
+        if c is not None and c[0][:2] == key[:2] and c[1] is not None:
+            # same tags and CIs, moved guesses: re-gather the positions
+            sel = c[1]
+            xy = g[sel, :2]
+            if bool(np.isfinite(g[sel]).all()):
+                out = (xy, *c[2][1:]) if c[2] is not None else None
+                self._sector_cache = (key, sel, out)
+                return out
         heard = tr.heard & np.all(np.isfinite(g), axis=1)
-        out: tuple[np.ndarray, ...] | None = None
+        out = None
+        sel = None
         if heard.any():
             ci_n = np.minimum(np.max(tr.ci_m[heard], axis=1) / (4 * self.cfg.ci_threshold_m), 1.0)
             o = np.argsort(ci_n, kind="stable")
-            out = (np.ascontiguousarray(g[heard, :2][o]),
-                   tr.reliable[heard][o].astype(float), ci_n[o])
-        self._sector_cache = (key[0], key[1], out)
+            sel = np.flatnonzero(heard)[o]
+            out = (g[sel, :2], tr.reliable[sel].astype(float), ci_n[o])
+        self._sector_cache = (key, sel, out)
         return out
 
     def _sectors(self, est: np.ndarray) -> np.ndarray:

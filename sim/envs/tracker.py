@@ -164,6 +164,7 @@ class ReliabilityTracker:
         self._ant_order = np.argsort(self.antenna_ids)
         self.revision = 0  # bumped whenever a tag's estimate, CI or verdict may change
         self.guess_revision = 0  # bumped whenever `guess_pos_m` may change
+        self.heard_revision = 0  # bumped when a tag is heard for the first time (or may be)
         self._placed = np.zeros(T, bool)  # raw_pos_m finite: the guess ignores new reads
         self._logdet: tuple[int, float, np.ndarray, float] | None = None
         self._guess: tuple[int, np.ndarray] | None = None
@@ -224,7 +225,19 @@ class ReliabilityTracker:
         self.n_reads += cnt
         self._dirty |= upd
         if not self._placed[ti].all():
+            current = self._guess is not None and self._guess[0] == self.guess_revision
             self.guess_revision += 1
+            newly_heard = not bool((n_old[upd] > 0).all())
+            if newly_heard:
+                self.heard_revision += 1
+            if current and not newly_heard and self._guess is not None:
+                # only the mean-boresight guesses of unplaced tags moved: refresh those rows
+                rows = np.flatnonzero(upd & ~self._placed)
+                b = self.mean_bore[rows]
+                b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
+                g = self._guess[1]
+                g[rows] = self.mean_pos_m[rows] + 1.2 * b
+                self._guess = (self.guess_revision, g)
 
     @staticmethod
     def _lookup(names: np.ndarray, universe: np.ndarray,
@@ -242,8 +255,12 @@ class ReliabilityTracker:
     def guess_pos_m(self) -> np.ndarray:
         """(T, 3) best position guess: the ok estimate, else the last finite solution, else
         1.2 m along the mean boresight of the tag's reads; NaN if never heard."""
+        return self._guess_array().copy()
+
+    def _guess_array(self) -> np.ndarray:
+        """`guess_pos_m` without the copy (do not modify)."""
         if self._guess is not None and self._guess[0] == self.guess_revision:
-            return self._guess[1].copy()
+            return self._guess[1]
         g = self.pos_m.copy()
         need = ~np.all(np.isfinite(g), axis=1)
         raw_ok = need & np.all(np.isfinite(self.raw_pos_m), axis=1)
@@ -253,7 +270,7 @@ class ReliabilityTracker:
         b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
         g[need] = self.mean_pos_m[need] + 1.2 * b
         self._guess = (self.guess_revision, g)
-        return g.copy()
+        return g
 
     # ------------------------------------------------------------------ the verb
     def update(self) -> np.ndarray:
