@@ -268,7 +268,7 @@ class Reader:
         plan = self._plan(self.mac.t_s, t_end_s)
         if plan:
             self._evaluate_fields(plan)
-        segs: list[tuple[int, Visibility, np.ndarray, np.ndarray, np.ndarray]] = []
+        segs: list[tuple[int, Visibility, np.ndarray, np.ndarray, int]] = []
         while self.mac.t_s < t_end_s:
             port, col, anchor, dead, stop, p1, key = self._segment_at(self.mac.t_s)
             if key != self._seg_key:
@@ -282,7 +282,7 @@ class Reader:
             tags, times = self.mac.run(stop, t_end_s)
             if tags.size:
                 assert self._seg_vis is not None
-                segs.append((col, self._seg_vis, tags, times, np.full(tags.size, port)))
+                segs.append((col, self._seg_vis, tags, times, port))
             if self.mac.t_s < stop and self.mac.t_s < t_end_s:
                 break  # the next slot would end after t_end_s
             if self.mac.t_s >= p1 - 1e-12:

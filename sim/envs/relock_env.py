@@ -376,7 +376,7 @@ class RelockEnv(gym.Env):
         f = self._free
         if f is not None:
             dx, dy = xy[:, 0] - f[0], xy[:, 1] - f[1]
-            if bool(np.all(dx * dx + dy * dy < (f[2] - 1e-6) ** 2)) and f[2] > 1e-6:
+            if f[2] > 1e-6 and bool((dx * dx + dy * dy < (f[2] - 1e-6) ** 2).all()):
                 return np.zeros(xy.shape[0], bool)
         c = self.footprint.clearance_m(xy)
         k = int(np.argmax(c))

@@ -234,7 +234,8 @@ class ReliabilityTracker:
                 # only the mean-boresight guesses of unplaced tags moved: refresh those rows
                 rows = np.flatnonzero(upd & ~self._placed)
                 b = self.mean_bore[rows]
-                b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
+                # np.linalg.norm's arithmetic, without its wrapper
+                b = b / np.maximum(np.sqrt(np.add.reduce(b * b, axis=1, keepdims=True)), 1e-9)
                 g = self._guess[1]
                 g[rows] = self.mean_pos_m[rows] + 1.2 * b
                 self._guess = (self.guess_revision, g)

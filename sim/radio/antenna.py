@@ -13,6 +13,9 @@ import math
 
 import numpy as np
 
+_add = np.add.reduce  # ndarray.sum's reduction without its Python wrapper
+_uclip = getattr(getattr(np, "_core", None), "umath", np).clip  # np.clip's ufunc
+
 
 def cosq_exponent(hpbw_deg: float) -> float:
     """Exponent q of the cos^q(θ) power pattern whose half-power beamwidth is `hpbw_deg`."""
@@ -28,7 +31,7 @@ def patch_gain(
     G(θ) = G0·max(cos^q θ, 10^(-FBR/10)) in front, G0·10^(-FBR/10) behind.
     """
     back = 10.0 ** (-front_to_back_db / 10.0)
-    c = np.clip(cos_theta, 0.0, 1.0)
+    c = _uclip(cos_theta, 0.0, 1.0)
     return 10.0 ** (gain_dbic / 10.0) * np.maximum(c**q, back)
 
 
@@ -48,8 +51,8 @@ def patch_polarisation(
     x = R_world_antenna[..., :, 0]
     y = R_world_antenna[..., :, 1]
     p = x + 1j * sign * ratio * y  # (N, 3)
-    p_t = p - (p * k_out).sum(axis=-1, keepdims=True) * k_out
-    norm = np.sqrt((np.abs(p_t) ** 2).sum(axis=-1, keepdims=True))
+    p_t = p - _add(p * k_out, axis=-1, keepdims=True) * k_out
+    norm = np.sqrt(_add(np.abs(p_t) ** 2, axis=-1, keepdims=True))
     return p_t / np.maximum(norm, 1e-12)
 
 
@@ -60,7 +63,7 @@ def dipole_vector(u_axis: np.ndarray, k_dir: np.ndarray, gain_dbi: float) -> np.
     Magnitude = sqrt(G)·cos(π/2·cosθ)/sinθ (the half-wave dipole pattern, θ from the axis),
     direction = the axis projected on the transverse plane. Returns (N, 3).
     """
-    cos_t = (u_axis * k_dir).sum(axis=-1, keepdims=True)
+    cos_t = _add(u_axis * k_dir, axis=-1, keepdims=True)
     u_t = u_axis - cos_t * k_dir  # |u_t| = sinθ
     sin2 = np.maximum(1.0 - cos_t**2, 1e-12)
     amp = np.sqrt(10.0 ** (gain_dbi / 10.0)) * np.cos(0.5 * np.pi * cos_t) / sin2

@@ -22,6 +22,8 @@ from sim.radio.antenna import cosq_exponent, dipole_vector, patch_gain, patch_po
 from sim.radio.materials import C0, slab
 from sim.radio.scene import RadioScene, eps_table, segment_transmission
 
+_add = np.add.reduce  # ndarray.sum's reduction without its Python wrapper
+
 
 class ChannelError(ValueError):
     """Bad input to the channel model."""
@@ -60,7 +62,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = np.sqrt((v * v).sum(axis=-1, keepdims=True))
+    n = np.sqrt(_add(v * v, axis=-1, keepdims=True))
     return v / np.maximum(n, 1e-12), n[..., 0]
 
 
@@ -248,12 +250,14 @@ class Channel:
         """
         a_pos = np.asarray(a_pos, dtype=float)
         N = a_pos.shape[0]
-        freq_hz = np.broadcast_to(np.asarray(freq_hz, dtype=float), (N,))
+        freq_hz = np.asarray(freq_hz, dtype=float)
+        if freq_hz.shape != (N,):
+            freq_hz = np.broadcast_to(freq_hz, (N,))
         if vis.los_T.shape[0] != N:
             raise ChannelError(f"visibility has {vis.los_T.shape[0]} links, geometry has {N}")
         lam = C0 / freq_hz
         k_los, d = _unit(t_pos - a_pos)
-        if np.any(d <= 0):
+        if (d <= 0).any():
             raise ChannelError("a tag coincides with an antenna phase centre (distance 0)")
         boresight = R_world_antenna[:, :, 2]
         h_los = (
@@ -339,12 +343,12 @@ class Channel:
         lam: np.ndarray,
     ) -> np.ndarray:
         g = patch_gain(
-            (k_dep * boresight).sum(axis=1), self.gain_dbic, self.q, self.front_to_back_db
+            _add(k_dep * boresight, axis=1), self.gain_dbic, self.q, self.front_to_back_db
         )
         if e_field is None:
             e_field = patch_polarisation(R, k_dep, self.handedness, self.axial_ratio_db)
         t_vec = dipole_vector(t_axis, k_arr, self.tag_gain_dbi)
-        coupling = (t_vec * e_field).sum(axis=1)
+        coupling = _add(t_vec * e_field, axis=1)
         return (
             np.sqrt(g)
             * coupling
