@@ -234,6 +234,7 @@ class Gen2Inventory:
         slot, n_slots, command, q_round = self._slot, self._n_slots, self._command_s, self._q_round
         ahead, passed = self._ahead, self._passed
         u, ui = self._u, self._ui
+        nu = len(u)
         while t < start_before_s:
             if slot >= n_slots:
                 self.t_s, self.qfp = t, qfp
@@ -242,10 +243,18 @@ class Gen2Inventory:
                 ahead, passed = self._ahead, self._passed
             r = len(ahead)
             if r:
-                if ui >= len(u):
+                if ui >= nu:
                     u, ui = self._refill(), 0
-                n = slot_replies(r, n_slots - slot, u[ui])
+                    nu = len(u)
+                uu = u[ui]
                 ui += 1
+                n_left = n_slots - slot
+                if n_left <= 1:
+                    n = r
+                elif uu < (1.0 - 1.0 / n_left) ** r:  # slot_replies' first test: no reply
+                    n = 0
+                else:
+                    n = slot_replies(r, n_left, uu)
             else:
                 n = 0
             if n == 0:
@@ -263,8 +272,9 @@ class Gen2Inventory:
                 # Which of the tags ahead reply: n uniform picks without replacement.
                 picked = []
                 for _ in range(n):
-                    if ui >= len(u):
+                    if ui >= nu:
                         u, ui = self._refill(), 0
+                        nu = len(u)
                     i = int(u[ui] * len(ahead))
                     ui += 1
                     picked.append(ahead[i])
