@@ -29,6 +29,10 @@ from sim.radio.materials import C0
 from sim.radio.scene import from_model
 
 PosesFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+_NO_INT = np.zeros(0, int)  # shared empty path arrays (read only)
+_NO_COMPLEX = np.zeros(0, complex)
+_NO_INT.flags.writeable = False
+_NO_COMPLEX.flags.writeable = False
 RAW_COLUMNS = ("t", "tag", "antenna", "phase", "rssi_dbm", "channel", "frequency")
 
 
@@ -196,8 +200,10 @@ class Reader:
         #: Fields evaluated ahead, by segment key: (open paths, powered mask (n_tags,)).
         self._fields: dict[tuple, tuple[Visibility, np.ndarray]] = {}
         #: Per advance call: one-way multipath-to-LOS amplitude ratio |h - h_LOS| / |h_LOS| of
-        #: every returned read (inf when the LOS is blocked), aligned with the reads.
+        #: every returned read (inf when the LOS is blocked), aligned with the reads; kept
+        #: while `record_rho` is True.
         self.read_rho: list[np.ndarray] = []
+        self.record_rho = True
         #: Of the last advance call's reads: (tag index into `tag_ids` (N,), antenna column
         #: (N,)), and the antenna poses they were evaluated at ((N, 3) [m], (N, 3, 3)).
         self.last_rows: tuple[np.ndarray, np.ndarray] | None = None
@@ -462,7 +468,8 @@ class Reader:
     def _report(self, segs: list, antenna_poses: PosesFn) -> RawReads:
         """Evaluate the channel at every read (batched) and build what the reader reports."""
         if not segs:
-            self.read_rho.append(np.zeros(0))
+            if self.record_rho:
+                self.read_rho.append(np.zeros(0))
             self.last_rows = (np.zeros(0, np.int64), np.zeros(0, np.int64))
             self.last_antenna_poses = (np.zeros((0, 3)), np.zeros((0, 3, 3)))
             return RawReads.empty()
@@ -495,9 +502,9 @@ class Reader:
         N = t.size
         vis_all = Visibility(
             np.concatenate(los) if len(los) > 1 else los[0],
-            np.concatenate(rows) if rows else np.zeros(0, int),
-            np.concatenate(faces) if faces else np.zeros(0, int),
-            np.concatenate(legs) if legs else np.zeros(0, complex),
+            np.concatenate(rows) if rows else _NO_INT,
+            np.concatenate(faces) if faces else _NO_INT,
+            np.concatenate(legs) if legs else _NO_COMPLEX,
         )
         a_pos, a_R = self._column_poses(antenna_poses, t, col)
         ch_idx = self.channel_index(t)
@@ -505,9 +512,11 @@ class Reader:
         h, h_los, _ = self.channel.forward(
             a_pos, a_R, self.tag_pos_m[tags], self.tag_axis[tags], freq, vis_all, return_paths=True
         )
-        a_los = np.abs(h_los)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rho = np.where(a_los > 0, np.abs(h - h_los) / a_los, np.inf)
+        rho = None
+        if self.record_rho:
+            a_los = np.abs(h_los)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rho = np.where(a_los > 0, np.abs(h - h_los) / a_los, np.inf)
         amp_db = 20 * np.log10(np.maximum(np.abs(h), 1e-30))
         cfg = self.cfg
         p_tag = self._fwd_const_db + amp_db
@@ -538,9 +547,11 @@ class Reader:
             rssi = np.round(rssi / cfg.rssi_step_db) * cfg.rssi_step_db
         ids = self._antenna_id_array
         if not ok.all():
-            rho, tags, col, a_pos, a_R = rho[ok], tags[ok], col[ok], a_pos[ok], a_R[ok]
+            tags, col, a_pos, a_R = tags[ok], col[ok], a_pos[ok], a_R[ok]
             t, phase_q, rssi, ch_idx, freq = t[ok], phase_q[ok], rssi[ok], ch_idx[ok], freq[ok]
-        self.read_rho.append(rho)
+            rho = None if rho is None else rho[ok]
+        if rho is not None:
+            self.read_rho.append(rho)
         self.last_rows = (tags, col)
         self.last_antenna_poses = (a_pos, a_R)
         return RawReads(

@@ -239,6 +239,7 @@ class RelockEnv(gym.Env):
         ep_seed = int(self.np_random.integers(0, 2**31 - 1))
         self._rngs = rngs(ep_seed)
         self.reader = Reader(w, self.reader_cfg, self._rngs["reader"], faults=sc.faults)
+        self.reader.record_rho = False  # a diagnostic the env does not use
         self._reader_rows = (list(self.reader.tag_ids) == self.tag_ids
                              and list(self.reader.antenna_ids) == self.antenna_ids)
         self.tracker = ReliabilityTracker(
@@ -349,7 +350,7 @@ class RelockEnv(gym.Env):
         if collided:
             k = int(np.argmax(hit))
             poses[k:] = poses[k - 1] if k > 0 else self._pose
-        d = np.diff(np.vstack([self._pose[None], poses])[:, :2], axis=0)
+        d = poses[:, :2] - np.concatenate([self._pose[None, :2], poses[:-1, :2]])  # np.diff's
         step = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])  # np.linalg.norm's arithmetic
         self.distance_m += float(step.sum())
         self._gt.append(t0 + tau, poses)
