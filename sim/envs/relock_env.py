@@ -151,6 +151,7 @@ class RelockEnv(gym.Env):
         self.truth_pos_m = np.asarray(w.tag_pos_m, float)
         self.antenna_ids = list(w.antenna_ids)
         self._mounts = np.stack([w.T_base_antenna[a] for a in self.antenna_ids])  # (A, 4, 4)
+        self._mount_rows = tuple(np.ascontiguousarray(self._mounts[:, i]) for i in range(3))
         self.footprint = Footprint(w.solids, sc.robot.footprint_radius_m)
         if cfg.start_pose is not None:
             x, y, yaw_deg = cfg.start_pose
@@ -212,11 +213,13 @@ class RelockEnv(gym.Env):
         """(pos (K, 3), R_world_antenna (K, 3, 3)) of antenna column col[k] at planar base
         pose p[k] (K, 3) (`mount_poses`' arithmetic, one antenna per pose)."""
         c, s = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
-        M = self._mounts[np.asarray(col, np.intp)]  # (K, 4, 4)
+        m0, m1, m2 = self._mount_rows
+        col = np.asarray(col, np.intp)
+        M0, M1 = m0[col], m1[col]  # (K, 4) rows 0 and 1 of each read's mount
         rows = np.empty((p.shape[0], 3, 4))
-        rows[:, 0] = c * M[:, 0] - s * M[:, 1]
-        rows[:, 1] = s * M[:, 0] + c * M[:, 1]
-        rows[:, 2] = M[:, 2]
+        rows[:, 0] = c * M0 - s * M1
+        rows[:, 1] = s * M0 + c * M1
+        rows[:, 2] = m2[col]
         rows[:, 0, 3] += p[:, 0]
         rows[:, 1, 3] += p[:, 1]
         return rows[..., 3], rows[..., :3]
