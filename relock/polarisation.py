@@ -305,31 +305,43 @@ def refine_position_axis(tag_index: np.ndarray, group: np.ndarray, n_tags: int,
     (or with fewer than cfg.min_reads reads) are returned unchanged with rms NaN.
     """
     cfg = cfg or PolarisationConfig()
-    ti = np.asarray(tag_index, dtype=np.int64)
-    N = ti.size
-    _, g = np.unique(np.asarray(group), return_inverse=True)
-    g = g.ravel()
-    G = int(g.max()) + 1 if N else 0
-    grp = sp.csr_matrix((np.ones(N), (g, np.arange(N))), shape=(G, N))
-    n_g = np.maximum(np.bincount(g, minlength=G), 1)
-    kw = wavenumber_rad_m(freq_hz)
-    a = np.asarray(antenna_pos_m, dtype=np.float64)
-    e = patch_vector(ref_axis, boresight, cfg.handedness, cfg.axial_ratio_db)   # (N, 3)
-    ph = np.asarray(phase_rad, dtype=np.float64)
+    ti_all = np.asarray(tag_index, dtype=np.int64)
+    _, g_all = np.unique(np.asarray(group), return_inverse=True)
+    g_all = g_all.ravel()
+    kw_all = wavenumber_rad_m(freq_hz)
+    a_all = np.asarray(antenna_pos_m, dtype=np.float64)
+    e_all = patch_vector(ref_axis, boresight, cfg.handedness, cfg.axial_ratio_db)  # (N, 3)
+    ph_all = np.asarray(phase_rad, dtype=np.float64)
     p = np.array(p0_m, dtype=np.float64)
     u = np.array(u0, dtype=np.float64)
-    act = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(u), axis=1)
-    act &= np.bincount(ti, minlength=n_tags) >= cfg.min_reads
+    n = np.bincount(ti_all, minlength=n_tags)
+    act = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(u), axis=1) & (n >= cfg.min_reads)
     p = np.where(act[:, None], p, 0.0)
     u = np.where(act[:, None], u, [[0.0, 0.0, 1.0]])
     u /= np.linalg.norm(u, axis=1, keepdims=True)
 
-    def tag_sum(v: np.ndarray) -> np.ndarray:
-        return np.bincount(ti, v, n_tags)
+    class _Reads:
+        """The reads of a subset of tags (groups renumbered); rebuilt as tags converge."""
 
-    def model(pp: np.ndarray, uu: np.ndarray, jac: bool):
-        """Profiled residual (N,) and, with jac, its Jacobian parts (N, 3) dp, (N, 3) du."""
-        D = pp[ti] - a
+        def __init__(self, tags: np.ndarray) -> None:
+            sel = np.flatnonzero(tags[ti_all])
+            self.size = sel.size
+            self.ti = ti_all[sel]
+            _, gs = np.unique(g_all[sel], return_inverse=True)
+            self.g = gs.ravel()
+            self.G = int(self.g.max()) + 1 if sel.size else 0
+            self.grp = sp.csr_matrix((np.ones(sel.size), (self.g, np.arange(sel.size))),
+                                     shape=(self.G, sel.size))
+            self.n_g = np.maximum(np.bincount(self.g, minlength=self.G), 1)
+            self.kw, self.a, self.e, self.ph = kw_all[sel], a_all[sel], e_all[sel], ph_all[sel]
+
+        def tag_sum(self, v: np.ndarray) -> np.ndarray:
+            return np.bincount(self.ti, v, n_tags)
+
+    def model(R: _Reads, pp: np.ndarray, uu: np.ndarray, jac: bool):
+        """Profiled residual and, with jac, its Jacobian parts (., 3) dp, (., 3) du."""
+        e, ti = R.e, R.ti
+        D = pp[ti] - R.a
         d = np.sqrt(D[:, 0] ** 2 + D[:, 1] ** 2 + D[:, 2] ** 2)
         kh = D / d[:, None]
         ur = uu[ti]
@@ -338,62 +350,67 @@ def refine_position_axis(tag_index: np.ndarray, group: np.ndarray, n_tags: int,
         ue = ur[:, 0] * e[:, 0] + ur[:, 1] * e[:, 1] + ur[:, 2] * e[:, 2]
         z = ue - ek * uk                                     # u·q
         z2 = z * z
-        m = np.exp(1j * (ph - kw * d)) * z2 / np.maximum(np.abs(z2), 1e-300)
-        s = grp @ m
-        r = np.angle(m * np.conj(s[g]))
+        m = np.exp(1j * (R.ph - R.kw * d)) * z2 / np.maximum(np.abs(z2), 1e-300)
+        s = R.grp @ m
+        r = np.angle(m * np.conj(s[R.g]))
         if not jac:
             return r, None, None
         inv_z = np.conj(z) / np.maximum(np.abs(z) ** 2, 1e-300)
-        # dz/dp = -[(u·k) P e + (e·k) P u] / d, P = I - k kᵀ; dz/du = q
+        # dz/dp = -[(u·k) P e + (e·k) P u] / d, P = I - k kᵀ; dz/du = q = P e
         Pe = e - ek[:, None] * kh
         Pu = ur - uk[:, None] * kh
         dz_dp = -(uk[:, None] * Pe + ek[:, None] * Pu) / d[:, None]
-        q = Pe
         # r = ph - k d - pol, pol = -2 arg z  =>  dr = -k dd + 2 Im(dz / z)
-        dr_dp = -kw[:, None] * kh + 2.0 * np.imag(dz_dp * inv_z[:, None])
-        dr_du = 2.0 * np.imag(q * inv_z[:, None])
+        dr_dp = -R.kw[:, None] * kh + 2.0 * np.imag(dz_dp * inv_z[:, None])
+        dr_du = 2.0 * np.imag(Pe * inv_z[:, None])
         # offsets projected out: subtract each group's mean
         for M_ in (dr_dp, dr_du):
             for j in range(3):
-                M_[:, j] -= (np.bincount(g, M_[:, j], G) / n_g)[g]
+                M_[:, j] -= (np.bincount(R.g, M_[:, j], R.G) / R.n_g)[R.g]
         return r, dr_dp, dr_du
 
-    r, _, _ = model(p, u, False)
-    cost = tag_sum(r * r)
+    reads = _Reads(act)
+    r, _, _ = model(reads, p, u, False)
+    cost = reads.tag_sum(r * r)
     lam = np.full(n_tags, 1e-3)
     eye = np.eye(5)
+    live = act.copy()
     for _ in range(cfg.joint_max_iter):
+        if n[live].sum() < 0.6 * reads.size:
+            reads = _Reads(live)
+        ti = reads.ti
         helper = np.where(np.abs(u[:, 0:1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
         e1 = np.cross(u, helper)
         e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
         e2 = np.cross(u, e1)
-        r, jp, ju = model(p, u, True)
+        r, jp, ju = model(reads, p, u, True)
         assert jp is not None and ju is not None
         J = np.concatenate([jp, (ju * e1[ti]).sum(axis=1, keepdims=True),
-                            (ju * e2[ti]).sum(axis=1, keepdims=True)], axis=1)   # (N, 5)
-        JtJ = np.stack([np.stack([tag_sum(J[:, i] * J[:, j]) for j in range(5)], 1)
+                            (ju * e2[ti]).sum(axis=1, keepdims=True)], axis=1)   # (., 5)
+        JtJ = np.stack([np.stack([reads.tag_sum(J[:, i] * J[:, j]) for j in range(5)], 1)
                         for i in range(5)], 1)                       # (T, 5, 5)
-        Jtr = np.stack([tag_sum(J[:, i] * r) for i in range(5)], 1)  # (T, 5)
+        Jtr = np.stack([reads.tag_sum(J[:, i] * r) for i in range(5)], 1)  # (T, 5)
         diag = np.einsum("tii->ti", JtJ)
         A = JtJ + lam[:, None, None] * (diag[:, :, None] * eye) + 1e-12 * eye
-        A[~act] = eye
-        dx = -np.linalg.solve(A, np.where(act[:, None], Jtr, 0.0)[:, :, None])[:, :, 0]
+        A[~live] = eye
+        dx = -np.linalg.solve(A, np.where(live[:, None], Jtr, 0.0)[:, :, None])[:, :, 0]
         dx[:, :3] = np.clip(dx[:, :3], -cfg.joint_step_m, cfg.joint_step_m)
         dx[:, 3:] = np.clip(dx[:, 3:], -0.1, 0.1)
         p_new = p + dx[:, :3]
         u_new = u + dx[:, 3:4] * e1 + dx[:, 4:5] * e2
         u_new /= np.linalg.norm(u_new, axis=1, keepdims=True)
-        r_new, _, _ = model(p_new, u_new, False)
-        c_new = tag_sum(r_new * r_new)
-        better = act & (c_new < cost)
+        r_new, _, _ = model(reads, p_new, u_new, False)
+        c_new = reads.tag_sum(r_new * r_new)
+        better = live & (c_new < cost)
         p = np.where(better[:, None], p_new, p)
         u = np.where(better[:, None], u_new, u)
-        done = np.all(np.abs(dx) < 1e-10, axis=1) | (cost < 1e-20)
+        stalled = better & ((cost - c_new <= 1e-7 * cost)
+                            | np.all(np.abs(dx) < 1e-7, axis=1))
         cost = np.where(better, c_new, cost)
         lam = np.where(better, np.maximum(lam / 5.0, 1e-9), np.minimum(lam * 10.0, 1e9))
-        if not np.any(act & ~done & (lam < 1e8)):
+        live &= ~(stalled | (lam >= 1e8) | (cost < 1e-20))
+        if not live.any():
             break
-    n = np.bincount(ti, minlength=n_tags)
     rms = np.where(act, np.sqrt(cost / np.maximum(n, 1)), np.nan)
     p = np.where(act[:, None], p, np.asarray(p0_m, dtype=np.float64))
     u = np.where(u[:, 2:3] < 0, -u, u)
