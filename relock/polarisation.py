@@ -54,6 +54,10 @@ class PolarisationConfig:
     start_sep_deg: float = 25.0     # ... at least this far apart (sign free)
     joint_max_iter: int = 100       # LM iterations (a biased start walks along the valley)
     joint_step_m: float = 0.02      # largest position step per iteration [m] (< lambda/4)
+    retry_factor: float = 1.2       # tags with rms above this x the median tag's are retried
+    retry_offsets_m: tuple[float, ...] = (-0.3, -0.15, 0.15, 0.3)  # ... from positions moved
+    #   this far along their mean arrival direction (and the smallest, up and down) [m]
+    retry_starts: int = 2           # ... with this many axis starts each
 
     def __post_init__(self) -> None:
         if self.handedness not in HANDEDNESS:
@@ -66,6 +70,10 @@ class PolarisationConfig:
                 or self.min_reads < 3 or self.chunk_elems < 1000:
             raise PolarisationError("PolarisationConfig: grid_points >= 10, refine_iters >= 0, "
                                     "alternations >= 1, min_reads >= 3, chunk_elems >= 1000")
+        if not self.retry_factor >= 1.0 or self.retry_starts < 1 or self.starts < 1 \
+                or not self.joint_step_m > 0:
+            raise PolarisationError("PolarisationConfig: retry_factor >= 1, retry_starts >= 1, "
+                                    "starts >= 1, joint_step_m > 0")
         if not 0 < self.refine_step_deg <= 45:
             raise PolarisationError(f"PolarisationConfig.refine_step_deg="
                                     f"{self.refine_step_deg}; allowed: (0, 45] deg")
@@ -421,7 +429,7 @@ def refine_position_axis(tag_index: np.ndarray, group: np.ndarray, n_tags: int,
 def _multi_start_refine(ti: np.ndarray, grp: np.ndarray, T: int, a: np.ndarray,
                         ref: np.ndarray, bore: np.ndarray, f: np.ndarray, ph: np.ndarray,
                         p0: np.ndarray, starts: np.ndarray, cfg: PolarisationConfig
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``refine_position_axis`` from M axis starts per tag (tags replicated M times, one
     batch); keeps each tag's lowest-rms result. starts (T, M, 3)."""
     M = starts.shape[1]
@@ -436,9 +444,69 @@ def _multi_start_refine(ti: np.ndarray, grp: np.ndarray, T: int, a: np.ndarray,
     rms = np.where(np.isfinite(rms), rms, np.inf).reshape(M, T)
     best = np.argmin(rms, axis=0)
     idx = best * T + np.arange(T)
-    ok = np.isfinite(rms[best, np.arange(T)])
+    r_best = rms[best, np.arange(T)]
+    ok = np.isfinite(r_best)
     return (np.where(ok[:, None], p_m[idx], p0),
-            np.where(ok[:, None], u_m[idx], np.nan))
+            np.where(ok[:, None], u_m[idx], np.nan), np.where(ok, r_best, np.nan))
+
+
+def fit_position_axis(tag_index: np.ndarray, group: np.ndarray, n_tags: int,
+                      antenna_pos_m: np.ndarray, ref_axis: np.ndarray, boresight: np.ndarray,
+                      freq_hz: np.ndarray, phase_rad: np.ndarray, p0_m: np.ndarray,
+                      cfg: PolarisationConfig | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Dipole axis (and, with cfg.joint_refine, a refined position) per tag from p0_m.
+
+    Axis grid + pattern search at p0 (``estimate_dipole_axes``), then the joint LM from the
+    distinct minima; then tags whose rms stays above cfg.retry_factor x the median tag's
+    are retried from positions shifted along their mean arrival direction and the vertical
+    (``cfg.retry_offsets_m``). Returns p (T, 3), u (T, 3), rms (T,) [rad] of the phase
+    residual with the fitted model, rms0 (T,) [rad] of the free-space model at p0.
+    NaN where a tag has no finite p0 or too few reads.
+    """
+    cfg = cfg or PolarisationConfig()
+    ti = np.asarray(tag_index, dtype=np.int64)
+    a = np.asarray(antenna_pos_m, dtype=np.float64)
+    p_r = p0_m[ti]
+    q = coupling_vectors(a, ref_axis, boresight, p_r, cfg.handedness, cfg.axial_ratio_db)
+    r = phase_rad - wavenumber_rad_m(freq_hz) * np.linalg.norm(p_r - a, axis=1)
+    fit = estimate_dipole_axes(ti, group, n_tags, q, r, cfg)
+    if not cfg.joint_refine:
+        return p0_m, fit.axis, fit.spread_rad, fit.spread0_rad
+    p, u, rms = _multi_start_refine(ti, group, n_tags, a, ref_axis, boresight, freq_hz,
+                                    phase_rad, p0_m, fit.starts, cfg)
+    fin = np.isfinite(rms)
+    if not cfg.retry_offsets_m or not fin.any():
+        return p, u, rms, fit.spread0_rad
+    bad = fin & (rms > cfg.retry_factor * np.median(rms[fin]))
+    if not bad.any():
+        return p, u, rms, fit.spread0_rad
+    sel = np.flatnonzero(bad[ti])
+    kh = p[ti[sel]] - a[sel]
+    kh /= np.linalg.norm(kh, axis=1, keepdims=True)
+    k0 = np.stack([np.bincount(ti[sel], kh[:, j], n_tags) for j in range(3)], 1)
+    k0 = k0 / np.maximum(np.linalg.norm(k0, axis=1, keepdims=True), 1e-12)
+    offs = [s_m * k0 for s_m in cfg.retry_offsets_m]
+    offs += [s_m * np.array([[0.0, 0.0, 1.0]]) * np.ones((n_tags, 1))
+             for s_m in cfg.retry_offsets_m if abs(s_m) == min(map(abs, cfg.retry_offsets_m))]
+    S = len(offs)
+    n = sel.size
+    rep = np.repeat(np.arange(S), n)
+    sub = dataclasses.replace(cfg, starts=cfg.retry_starts, retry_offsets_m=())
+    p_v, u_v, rms_v, _ = fit_position_axis(
+        np.tile(ti[sel], S) + rep * n_tags, np.tile(np.asarray(group)[sel], S) * S + rep,
+        S * n_tags, np.tile(a[sel], (S, 1)), np.tile(ref_axis[sel], (S, 1)),
+        np.tile(boresight[sel], (S, 1)), np.tile(freq_hz[sel], S), np.tile(phase_rad[sel], S),
+        np.concatenate([p + o for o in offs]), sub)
+    rms_v = np.where(np.isfinite(rms_v), rms_v, np.inf).reshape(S, n_tags)
+    j = np.argmin(rms_v, axis=0)
+    r_j = rms_v[j, np.arange(n_tags)]
+    take = bad & (r_j < rms)
+    idx = j * n_tags + np.arange(n_tags)
+    p = np.where(take[:, None], p_v[idx], p)
+    u = np.where(take[:, None], u_v[idx], u)
+    rms = np.where(take, r_j, rms)
+    return p, u, rms, fit.spread0_rad
 
 
 # ------------------------------------------------------------------ locate with the model
@@ -519,13 +587,11 @@ def locate_polarised(table: ReadTable, ref_axis: np.ndarray, *, fuse: str = "joi
     ti = ti.ravel()
     T = tags.size
     grp = track_ids(table.tag, table.antenna, table.freq_hz)
-    k = wavenumber_rad_m(table.freq_hz)
     est = locate(table, fuse=fuse, ci_threshold_m=ci_threshold_m, ci_method=ci_method,
                  config=config)
     history = [tag_positions(est, tags)]
     axis = np.full((T, 3), np.nan)
-    fit = AxisFit(axis, np.full(T, np.nan), np.full(T, np.nan), np.bincount(ti, minlength=T),
-                  np.full((T, pol.starts, 3), np.nan))
+    spread = spread0 = np.full(T, np.nan)
     corrected = table
     p_t = history[0]
     for _ in range(pol.alternations):
@@ -535,18 +601,9 @@ def locate_polarised(table: ReadTable, ref_axis: np.ndarray, *, fuse: str = "joi
         sel = np.flatnonzero(use)
         if sel.size == 0:
             break
-        p_r = p_t[ti[sel]]
-        a_r = table.antenna_pos_m[sel]
-        q = coupling_vectors(a_r, ref[sel], table.boresight[sel], p_r, pol.handedness,
-                             pol.axial_ratio_db)
-        r = table.phase_rad[sel] - k[sel] * np.linalg.norm(p_r - a_r, axis=1)
-        fit = estimate_dipole_axes(ti[sel], grp[sel], T, q, r, pol)
-        if pol.joint_refine:
-            p_t, u_t = _multi_start_refine(ti[sel], grp[sel], T, a_r, ref[sel],
-                                           table.boresight[sel], table.freq_hz[sel],
-                                           table.phase_rad[sel], p_t, fit.starts, pol)
-        else:
-            u_t = fit.axis
+        p_t, u_t, spread, spread0 = fit_position_axis(
+            ti[sel], grp[sel], T, table.antenna_pos_m[sel], ref[sel], table.boresight[sel],
+            table.freq_hz[sel], table.phase_rad[sel], p_t, pol)
         axis = np.where(have[:, None], u_t, np.nan)
         corrected = correct_phases(table, ref, p_t[ti], axis[ti], pol.handedness,
                                    pol.axial_ratio_db)
@@ -554,5 +611,5 @@ def locate_polarised(table: ReadTable, ref_axis: np.ndarray, *, fuse: str = "joi
                      config=config)
         history.append(tag_positions(est, tags))
     return PolarisedResult(estimates=est, tags=tags, axis=axis, pos_m=p_t,
-                           spread_rad=fit.spread_rad, spread0_rad=fit.spread0_rad,
+                           spread_rad=spread, spread0_rad=spread0,
                            corrected=corrected, history_m=history)
