@@ -10,12 +10,22 @@ conjugate channel (phi grows with the distance) reports
 
     phi = k |p - a| - 2 arg(t·e) + c.
 
-``polarisation_phase`` returns the -2 arg(t·e) term. It changes along a pass as k̂ sweeps
-and when the robot turns (u and -u give the same term modulo 2 pi). The tag's dipole axis
-is unknown: ``estimate_dipole_axes`` fits it per tag (hemisphere grid, then a pattern
-search) by the circular spread of the residuals after one offset per (tag, antenna,
-frequency) track, and ``locate_polarised`` alternates it with ``relock.locate`` on the
-corrected phases. Opt-in: nothing else in ``relock`` calls this module.
+``polarisation_phase`` returns the -2 arg(t·e) term (the sign of the simulator's reader,
+which reports -arg(h²)). It changes along a pass as k̂ sweeps and when the robot turns
+(u and -u give the same term modulo 2 pi).
+
+The tag's dipole axis is unknown. Per tag, all tags at once:
+1. ``estimate_dipole_axes``: at the current position, a hemisphere grid of axes scored by
+   the circular spread of the residuals about one offset per (tag, antenna, frequency)
+   track, then a pattern search from several distinct grid minima;
+2. ``refine_position_axis``: a joint LM over position and axis (offsets projected out)
+   from those axes. Needed because position and axis trade off: an axis fitted at the
+   free-space position absorbs part of that position's bias and stays there;
+3. ``fit_position_axis`` chains both and retries tags left well above the median residual
+   from positions moved along their arrival direction;
+4. ``locate_polarised`` alternates this with ``relock.locate`` on the corrected phases
+   (CI, status, fusion unchanged).
+Opt-in: nothing else in ``relock`` calls this module.
 """
 
 from __future__ import annotations
@@ -577,7 +587,8 @@ def locate_polarised(table: ReadTable, ref_axis: np.ndarray, *, fuse: str = "joi
 
     ref_axis (N, 3): each read's patch reference axis (world frame; the read table carries
     only the boresight). Rounds: locate -> per tag position -> axis fit on the residuals
-    -> locate on the corrected phases, ``pol.alternations`` times. Tags without a finite
+    -> locate on the corrected phases, ``pol.alternations`` times (the far-start retries of
+    ``fit_position_axis`` in the first round only). Tags without a finite
     position or with too few reads keep their raw phases.
     """
     pol = pol or PolarisationConfig()
@@ -594,7 +605,7 @@ def locate_polarised(table: ReadTable, ref_axis: np.ndarray, *, fuse: str = "joi
     spread = spread0 = np.full(T, np.nan)
     corrected = table
     p_t = history[0]
-    for _ in range(pol.alternations):
+    for rnd in range(pol.alternations):
         p_t = history[-1]
         have = np.all(np.isfinite(p_t), axis=1)
         use = have[ti]
@@ -603,7 +614,8 @@ def locate_polarised(table: ReadTable, ref_axis: np.ndarray, *, fuse: str = "joi
             break
         p_t, u_t, spread, spread0 = fit_position_axis(
             ti[sel], grp[sel], T, table.antenna_pos_m[sel], ref[sel], table.boresight[sel],
-            table.freq_hz[sel], table.phase_rad[sel], p_t, pol)
+            table.freq_hz[sel], table.phase_rad[sel], p_t,
+            pol if rnd == 0 else dataclasses.replace(pol, retry_offsets_m=()))
         axis = np.where(have[:, None], u_t, np.nan)
         corrected = correct_phases(table, ref, p_t[ti], axis[ti], pol.handedness,
                                    pol.axial_ratio_db)

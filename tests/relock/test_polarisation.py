@@ -137,7 +137,7 @@ def _straight_pass(rng, tags, axes, n=300):
         for i, (p, u) in enumerate(zip(tags, axes)):
             ph = (4 * np.pi * f / C0_M_S * np.linalg.norm(p - pos, axis=1)
                   + polarisation_phase(pos, ref, bore, p, u) + rng.uniform(0, TWO_PI))
-            for k, v in (("tag", np.full(n, f"T{i}")), ("ant", np.full(n, aid)),
+            for k, v in (("tag", np.full(n, f"T{i:02d}")), ("ant", np.full(n, aid)),
                          ("t", np.arange(n) * 0.05), ("ph", np.mod(ph, TWO_PI)),
                          ("pos", pos), ("bore", bore), ("ref", ref)):
                 cols[k].append(v)
@@ -168,6 +168,27 @@ def test_noise_free_pass_recovers_position_and_axis():
     ang = np.degrees(np.arccos(np.clip(np.abs((res.axis * axes).sum(axis=1)), 0, 1)))
     assert ang.max() < 1.0
     assert np.all(res.spread_rad < 1e-3) and np.all(res.spread0_rad > 0.1)
+
+
+def test_axis_fit_at_the_true_positions_is_exact_for_all_tags_at_once():
+    from relock.io import track_ids
+    from relock.polarisation import coupling_vectors, estimate_dipole_axes
+    from relock.unwrap import wavenumber_rad_m
+
+    rng = np.random.default_rng(4)
+    T = 12
+    tags = np.column_stack([rng.uniform(0.8, 2.2, T), rng.uniform(0.7, 1.6, T),
+                            rng.uniform(0.4, 1.8, T)])
+    axes = _units(rng, T)
+    table, ref = _straight_pass(rng, tags, axes, n=120)
+    ti = np.unique(table.tag, return_inverse=True)[1].ravel()
+    q = coupling_vectors(table.antenna_pos_m, ref, table.boresight, tags[ti])
+    r = table.phase_rad - wavenumber_rad_m(table.freq_hz) * np.linalg.norm(
+        tags[ti] - table.antenna_pos_m, axis=1)
+    fit = estimate_dipole_axes(ti, track_ids(table.tag, table.antenna, table.freq_hz), T, q, r)
+    ang = np.degrees(np.arccos(np.clip(np.abs((fit.axis * axes).sum(axis=1)), 0, 1)))
+    assert ang.max() < 0.1 and np.all(fit.axis[:, 2] >= 0)
+    assert np.all(fit.spread_rad < 1e-3) and np.all(fit.spread0_rad > 0.05)
 
 
 def test_polarisation_module_imports_nothing_from_the_other_rooms():
