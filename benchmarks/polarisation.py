@@ -18,6 +18,7 @@ tags read through their carton, an unmodelled excess path).
 
     PYTHONPATH=. .venv/bin/python benchmarks/polarisation.py            # all cases
     PYTHONPATH=. .venv/bin/python benchmarks/polarisation.py --cases wh_default
+    PYTHONPATH=. .venv/bin/python benchmarks/polarisation.py --assume-axial-ratio-db 0
 """
 
 from __future__ import annotations
@@ -92,7 +93,9 @@ def score(est: EstimateTable, truth: dict[str, np.ndarray]) -> dict[str, Any]:
             "max_err_m": round(float(e3.max()), 4) if e3.size else None}
 
 
-def run_case(name: str, seed: int = 0) -> dict[str, Any]:
+def run_case(name: str, seed: int = 0, axial_ratio_db: float | None = None) -> dict[str, Any]:
+    """One case; axial_ratio_db: the estimator's assumed patch axial ratio (None: the
+    scenario's, i.e. a known datasheet)."""
     env_name, start, policy, sigma, turning = CASES[name]
     t0 = time.perf_counter()
     env, table, ref = capture_episode(env_name, start, policy, seed)
@@ -100,13 +103,15 @@ def run_case(name: str, seed: int = 0) -> dict[str, Any]:
     truth = {t: env.truth_pos_m[i] for i, t in enumerate(env.tag_ids)}
     axis_true = {t: env.reader.tag_axis[i] for i, t in enumerate(env.tag_ids)}
     ac = env.reader_cfg.antenna
-    pol = PolarisationConfig(handedness=ac.handedness, axial_ratio_db=ac.axial_ratio_db)
+    ar = ac.axial_ratio_db if axial_ratio_db is None else axial_ratio_db
+    pol = PolarisationConfig(handedness=ac.handedness, axial_ratio_db=ar)
     base = LocateConfig(path_scale_sigma=sigma, floor_z_m=0.0, min_reads=12)
     sec = replace(base, unwrap=UnwrapConfig(turn_sector_deg=30.0))
     kw = {"fuse": "joint", "ci_threshold_m": CI_THRESHOLD_M, "ci_method": "calibrated"}
     out: dict[str, Any] = {"case": name, "reads": len(table),
                            "tags_heard": int(np.unique(table.tag).size),
-                           "episode_s": round(t_ep, 1)}
+                           "episode_s": round(t_ep, 1), "assumed_axial_ratio_db": ar,
+                           "sim_axial_ratio_db": ac.axial_ratio_db}
     t1 = time.perf_counter()
     out["raw"] = score(locate(table, config=base, **kw), truth)
     variants = [("pol", base)]
@@ -139,9 +144,11 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--assume-axial-ratio-db", type=float, default=None,
+                    help="the estimator's patch axial ratio [dB] (default: the scenario's)")
     args = ap.parse_args(argv)
     for name in args.cases:
-        print(json.dumps(run_case(name, args.seed)), flush=True)
+        print(json.dumps(run_case(name, args.seed, args.assume_axial_ratio_db)), flush=True)
 
 
 if __name__ == "__main__":
