@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from relock import locate
+from relock.importer import quat_to_rot
 from relock.io import ReadTable
 from relock.polarisation import (
     PolarisationConfig,
@@ -19,13 +20,7 @@ from relock.unwrap import C0_M_S, TWO_PI
 def _rotations(rng, n):
     """n random rotation matrices (n, 3, 3) from unit quaternions."""
     q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], axis=1)
+    return quat_to_rot(q / np.linalg.norm(q, axis=1, keepdims=True))
 
 
 def _units(rng, n):
@@ -189,14 +184,3 @@ def test_axis_fit_at_the_true_positions_is_exact_for_all_tags_at_once():
     ang = np.degrees(np.arccos(np.clip(np.abs((fit.axis * axes).sum(axis=1)), 0, 1)))
     assert ang.max() < 0.1 and np.all(fit.axis[:, 2] >= 0)
     assert np.all(fit.spread_rad < 1e-3) and np.all(fit.spread0_rad > 0.05)
-
-
-def test_polarisation_module_imports_nothing_from_the_other_rooms():
-    import subprocess
-    import sys
-
-    code = ("import sys, relock.polarisation; "
-            "bad = [m for m in sys.modules if m.split('.')[0] in "
-            "('sim', 'slam', 'scenarios', 'mujoco', 'gymnasium')]; print(bad); "
-            "sys.exit(1 if bad else 0)")
-    assert subprocess.run([sys.executable, "-c", code]).returncode == 0

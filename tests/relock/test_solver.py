@@ -221,7 +221,8 @@ def test_relock_imports_nothing_from_the_other_rooms():
     import subprocess
     import sys
 
-    code = ("import sys, relock, relock.cli, relock.importer, relock.multipath, relock.grid; "
+    code = ("import sys, relock, relock.cli, relock.importer, relock.multipath, relock.grid, "
+            "relock.polarisation; "
             "bad = [m for m in sys.modules if m.split('.')[0] in "
             "('sim', 'slam', 'scenarios', 'mujoco', 'gymnasium')]; print(bad); "
             "sys.exit(1 if bad else 0)")
