@@ -9,7 +9,8 @@ and CI95 coverage (all three axes inside the CI, an infinite CI covers).
 The paper's Tables I, II and VI ("Trajectory Planning of a Moving Robot Empowers 3D
 Localization of RFID Tags with a Single Antenna") are printed beside, for the same setups.
 
-    .venv/bin/python benchmarks/real_data.py [--turn-sector-deg DEG] [--no-ablation]
+    .venv/bin/python benchmarks/real_data.py [--turn-sector-deg DEG] [--polarisation rhcp|lhcp]
+        [--no-ablation]
 
 ``--turn-sector-deg`` gives ours a new phase offset per heading sector of that width (the
 robot's turns rotate the circularly polarised antennas, and the phase with them; see
@@ -172,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--turn-sector-deg", type=float, default=None, metavar="DEG",
                     help="ours: a new offset per heading sector of this width (default off)")
     ap.add_argument("--no-ablation", action="store_true", help="skip the CI ablation table")
+    ap.add_argument("--polarisation", choices=["rhcp", "lhcp"], default=None,
+                    help="ours: also fit and remove the dipole-tag polarisation phase "
+                         "(relock.polarisation; patch reference axis = z x boresight, body-fixed "
+                         "for a robot that only yaws)")
     opt = ap.parse_args(argv)
     if not REAL_DIR.is_dir():
         print(f"real data not found at {REAL_DIR}", file=sys.stderr)
@@ -194,6 +199,15 @@ def main(argv: list[str] | None = None) -> int:
         paper_cfg = dataclasses.replace(known_halfspace(ds), max_rms_rad=np.inf, floor_z_m=None)
         ests = {name: locate(table, config=paper_cfg if name == "paper" else cfg, **kw)
                 for name, kw in METHODS.items()}
+        if opt.polarisation:
+            from relock.polarisation import PolarisationConfig, locate_polarised
+
+            b = np.asarray(table.boresight, float)
+            ref = np.cross(np.array([0.0, 0.0, 1.0]), b)
+            ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+            ests["ours"] = locate_polarised(
+                table, ref, config=cfg, pol=PolarisationConfig(handedness=opt.polarisation),
+                **METHODS["ours"]).estimates
         res = {name: score(e, truth) for name, e in ests.items()}
         for a in sorted(res["ours"]):
             for name in res:
