@@ -88,26 +88,42 @@ def make_policy(name: str) -> Any:
     raise PolicyError(f"policy {name!r}: allowed {', '.join(table)} or ppo:PATH")
 
 
-def run_episode(env: Any, policy: Any, seed: int, env_name: str = "") -> EpisodeResult:
-    """Run one episode to termination or truncation; returns its scores."""
+def run_episode(env: Any, policy: Any, seed: int, env_name: str = "",
+                traces: list[Any] | None = None) -> EpisodeResult:
+    """Run one episode to termination or truncation; returns its scores (and appends its
+    `sim.policies.outputs.EpisodeTrace` to `traces` if given)."""
     t0 = time.perf_counter()
     obs, info = env.reset(seed=int(seed))
     policy.reset(env, info)
     ret, steps = 0.0, 0
+    rows = [(info["t_s"], *info["pose_gt"], info["distance_m"], info["n_reliable"])]
     while True:
         obs, r, term, trunc, info = env.step(policy.act(obs, info))
         ret += float(r)
         steps += 1
+        if traces is not None:
+            rows.append((info["t_s"], *info["pose_gt"], info["distance_m"], info["n_reliable"]))
         if term or trunc:
             break
     u = env.unwrapped
+    pname = getattr(policy, "name", type(policy).__name__)
+    if traces is not None:
+        from sim.policies.outputs import EpisodeTrace
+
+        h = np.asarray(rows, float)
+        tr = u.tracker
+        traces.append(EpisodeTrace(
+            env=env_name or u.cfg.scenario, policy=pname, seed=int(seed), t_s=h[:, 0],
+            pose_gt=h[:, 1:4], distance_m=h[:, 4], n_reliable=h[:, 5].astype(int),
+            true_pos_m=np.asarray(u.truth_pos_m, float), est_pos_m=tr.pos_m.copy(),
+            ci_m=tr.ci_m.copy(), reliable=tr.reliable.copy()))
     err = u.reliable_errors_m()
     n_cov, _ = u.reliable_coverage()
     n_rel = int(info["n_reliable"])
     dist = float(info["distance_m"])
     t = float(info["t_s"])
     return EpisodeResult(
-        env=env_name or u.cfg.scenario, policy=getattr(policy, "name", type(policy).__name__),
+        env=env_name or u.cfg.scenario, policy=pname,
         seed=int(seed), steps=steps, time_s=t, distance_m=dist, n_tags=int(info["n_tags"]),
         n_heard=int(info["n_heard"]), n_reliable=n_rel,
         reliable_per_m=n_rel / dist if dist > 1e-9 else 0.0,
@@ -120,15 +136,16 @@ def run_episode(env: Any, policy: Any, seed: int, env_name: str = "") -> Episode
 
 
 def evaluate(envs: list[str], policies: list[str], seeds: list[int],
-             env_options: dict[str, Any] | None = None, progress: bool = True
-             ) -> list[EpisodeResult]:
-    """Every policy on every env and seed (one env instance per env name)."""
+             env_options: dict[str, Any] | None = None, progress: bool = True,
+             traces: list[Any] | None = None) -> list[EpisodeResult]:
+    """Every policy on every env and seed (one env instance per env name); with `traces`,
+    each episode's `EpisodeTrace` is appended to it."""
     out: list[EpisodeResult] = []
     for name in envs:
         env = make_env(name, **(env_options or {}))
         for pname in policies:
             for s in seeds:
-                res = run_episode(env, make_policy(pname), s, env_name=name)
+                res = run_episode(env, make_policy(pname), s, env_name=name, traces=traces)
                 out.append(res)
                 if progress:
                     print(f"  {name:<10} {res.policy:<10} seed {s}: {res.n_reliable}/"
@@ -214,7 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ppo", metavar="PATH", help="also evaluate this trained PPO policy (.zip)")
     ap.add_argument("--budget", type=float, metavar="S", help="time budget per episode [s]")
     ap.add_argument("--fidelity", choices=("fast", "full"), default=None)
-    ap.add_argument("--out", metavar="DIR", help="write policies.json and policies.txt here")
+    ap.add_argument("--out", metavar="DIR",
+                    help="write policies.json, policies.txt, policies.png (paths, reliable tags "
+                         "vs metres) and policies.rrd (rerun recording) here")
     return ap
 
 
@@ -240,7 +259,8 @@ def cli_main(argv: list[str] | None = None) -> int:
             if not os.access(out, os.W_OK):
                 raise PolicyError(f"--out {out}: directory is not writable")
         t0 = time.perf_counter()
-        res = evaluate(envs, pols, seeds, opts)
+        traces: list[Any] | None = [] if out is not None else None
+        res = evaluate(envs, pols, seeds, opts, traces=traces)
         text = summary_table(res)
         print(text)
         print(f"\n({len(res)} episodes, {time.perf_counter() - t0:.0f} s wall; per m / per s: "
@@ -252,7 +272,13 @@ def cli_main(argv: list[str] | None = None) -> int:
             _atomic_write(out / "policies.json", json.dumps(
                 {"episodes": [asdict(r) for r in res], "seeds": seeds, "envs": envs,
                  "policies": pols, "env_options": opts}, indent=2, default=float) + "\n")
-            print(f"wrote {out}/policies.txt, policies.json")
+            from sim.policies.outputs import write_plot, write_recording
+
+            write_plot(out / "policies.png", traces or [])
+            tmp = out / "policies.rrd.tmp"
+            write_recording(tmp, traces or [])
+            os.replace(tmp, out / "policies.rrd")
+            print(f"wrote {out}/policies.txt, policies.json, policies.png, policies.rrd")
         return 0
     except (ValueError, OSError, ImportError) as exc:
         print(f"testbed policies: {' '.join(str(exc).split())}", file=sys.stderr)

@@ -117,6 +117,29 @@ def test_cli_writes_the_comparison(tmp_path, capsys):
     assert all(e["time_s"] == 3.0 for e in data["episodes"])
     assert "reliable" in (tmp_path / "policies.txt").read_text()
     assert "planner" in capsys.readouterr().out
+    assert (tmp_path / "policies.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from sim.recording import recorded_entities
+
+    ents = recorded_entities(tmp_path / "policies.rrd")
+    for e in ("/lab/tags/true", "/lab/straight/seed5/path", "/lab/planner/seed5/robot",
+              "/plots/lab/straight/seed5/reliable_tags"):
+        assert e in ents, (e, sorted(ents))
+
+
+def test_episode_trace_follows_the_episode():
+    """The trace starts at the reset pose, has one row per step, ends at the episode's
+    distance, and its straight-route chords add up to that distance."""
+    from sim.policies.evaluate import make_env, make_policy, run_episode
+
+    traces: list = []
+    res = run_episode(make_env("lab", time_budget_s=10.0), make_policy("straight"), 3, "lab",
+                      traces=traces)
+    (tr,) = traces
+    assert tr.t_s.size == res.steps + 1 and tr.t_s[0] == 0.0 and tr.t_s[-1] == res.time_s
+    assert tr.distance_m[-1] == pytest.approx(res.distance_m, rel=1e-12)
+    chords = np.hypot(*np.diff(tr.pose_gt[:, :2], axis=0).T).sum()
+    assert chords == pytest.approx(res.distance_m, rel=1e-3)
+    assert tr.n_reliable[-1] == res.n_reliable and tr.reliable.sum() == res.n_reliable
 
 
 @pytest.mark.parametrize("argv", [["--policies", "teleport"], ["--seeds", "x"],
