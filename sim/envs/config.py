@@ -39,6 +39,11 @@ class EnvConfig(_Model):
     pose_source: Literal["gt", "odometry"] = "gt"
     #: start pose (x [m], y [m], yaw [deg]); None: the scenario route's start, facing along it.
     start_pose: tuple[float, float, float] | None = None
+    #: reset noise: each episode starts within ±start_jitter_m [m] along and across the start
+    #: heading and ±start_jitter_deg of it (drawn from the env's seeded generator, clear of
+    #: obstacles); 0: the start pose exactly.
+    start_jitter_m: Annotated[float, Field(ge=0, le=2)] = 0.0
+    start_jitter_deg: Annotated[float, Field(ge=0, le=45)] = 0.0
     time_budget_s: Pos = 60.0
     decision_period_s: Annotated[float, Field(gt=0, le=10)] = 1.0
     max_speed_mps: Annotated[float, Field(gt=0, le=2)] = 0.1

@@ -254,7 +254,7 @@ class RelockEnv(gym.Env):
             path_scale_sigma=self.path_scale_sigma, turn_sector_deg=cfg.turn_sector_deg)
         self.t_s = 0.0
         self._next_solve_s = 0.0
-        self._pose = self.pose0.copy()
+        self._pose = self._start_pose()
         self._gt = PlanarTrack(0.0, self._pose)
         # fast fidelity with ground-truth poses: the estimator's track is the true one
         self._shared_track = cfg.fidelity == "fast" and cfg.pose_source == "gt"
@@ -297,6 +297,24 @@ class RelockEnv(gym.Env):
             self._next_scan = 0.0
             self._full_scan(0.0)
         return self._observation(), self._info(np.zeros(0, int), False)
+
+    def _start_pose(self) -> np.ndarray:
+        """The episode's start pose (3,): `pose0`, or with reset noise a uniform draw within
+        the jitter box that the footprint does not hit (at most 100 draws)."""
+        cfg = self.cfg
+        if cfg.start_jitter_m == 0.0 and cfg.start_jitter_deg == 0.0:
+            return self.pose0.copy()
+        c, s = np.cos(self.pose0[2]), np.sin(self.pose0[2])
+        for _ in range(100):
+            u = self.np_random.uniform(-1.0, 1.0, 3)
+            along, across = u[0] * cfg.start_jitter_m, u[1] * cfg.start_jitter_m
+            p = self.pose0 + np.array([along * c - across * s, along * s + across * c,
+                                       np.deg2rad(u[2] * cfg.start_jitter_deg)])
+            if not self.footprint.hits(p[None, :2])[0]:
+                return p
+        where = [round(float(v), 3) for v in self.pose0]
+        raise EnvError(f"start_jitter_m={cfg.start_jitter_m}: no collision-free start pose in "
+                       f"100 draws around {where}; allowed: a smaller jitter")
 
     def step(self, action: np.ndarray):
         if not self._started:

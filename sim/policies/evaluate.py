@@ -231,6 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ppo", metavar="PATH", help="also evaluate this trained PPO policy (.zip)")
     ap.add_argument("--budget", type=float, metavar="S", help="time budget per episode [s]")
     ap.add_argument("--fidelity", choices=("fast", "full"), default=None)
+    ap.add_argument("--start-jitter-m", type=float, default=None, metavar="M",
+                    help="reset noise: start within +-M m along and across the start heading "
+                         "(seeded per episode; default: the env's fixed start)")
+    ap.add_argument("--start-jitter-deg", type=float, default=None, metavar="DEG",
+                    help="reset noise: start heading within +-DEG")
     ap.add_argument("--out", metavar="DIR",
                     help="write policies.json, policies.txt, policies.png (paths, reliable tags "
                          "vs metres) and policies.rrd (rerun recording) here")
@@ -253,6 +258,10 @@ def cli_main(argv: list[str] | None = None) -> int:
             opts["time_budget_s"] = a.budget
         if a.fidelity is not None:
             opts["fidelity"] = a.fidelity
+        if a.start_jitter_m is not None:
+            opts["start_jitter_m"] = a.start_jitter_m
+        if a.start_jitter_deg is not None:
+            opts["start_jitter_deg"] = a.start_jitter_deg
         out = Path(a.out) if a.out else None
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
