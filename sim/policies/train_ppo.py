@@ -229,6 +229,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--env", default="lab", help="env alias, registered id or scenario")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--budget", type=float, default=None, help="episode time budget [s]")
+    ap.add_argument("--start-jitter-m", type=float, default=None, metavar="M",
+                    help="reset noise of the training envs: start within +-M m (EnvConfig)")
+    ap.add_argument("--start-jitter-deg", type=float, default=None, metavar="DEG",
+                    help="reset noise of the training envs: start heading within +-DEG")
     ap.add_argument("--n-envs", type=int, default=4, help="envs stepped in one process")
     ap.add_argument("--repeat", type=int, default=3, help="env steps per decision")
     ap.add_argument("-v", "--verbose", action="count", default=0,
@@ -242,7 +246,11 @@ def main(argv: list[str] | None = None) -> int:
     if not a.minutes > 0 or a.n_envs < 1 or a.repeat < 1:
         print("train_ppo: --minutes must be > 0, --n-envs and --repeat ≥ 1", file=sys.stderr)
         return 2
-    opts = {} if a.budget is None else {"time_budget_s": a.budget}
+    opts: dict[str, Any] = {} if a.budget is None else {"time_budget_s": a.budget}
+    if a.start_jitter_m is not None:
+        opts["start_jitter_m"] = a.start_jitter_m
+    if a.start_jitter_deg is not None:
+        opts["start_jitter_deg"] = a.start_jitter_deg
     prims = tuple(p.strip() for p in a.primitives.split(",") if p.strip())
     try:
         res = train(a.env, a.minutes, a.out, seed=a.seed, n_envs=a.n_envs,
