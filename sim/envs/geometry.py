@@ -7,11 +7,6 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # np.interp's compiled core (np.interp adds only argument checks for real data)
-    from numpy._core.multiarray import interp as _interp
-except ImportError:  # pragma: no cover - other numpy layouts
-    _interp = np.interp
-
 
 def arc(pose0: np.ndarray, v_mps: float, omega_rad_s: float, tau_s: np.ndarray) -> np.ndarray:
     """Poses (K, 3) after driving (v, ω) for times tau_s (K,) [s] from pose0 (3,) (exact)."""
@@ -85,7 +80,7 @@ class PlanarTrack:
         q = np.asarray(t_s, float).reshape(-1)
         out = np.empty((q.size, 3))
         for j in range(3):
-            out[:, j] = _interp(q, t, p[:, j], None, None)
+            out[:, j] = np.interp(q, t, p[:, j])
         return out
 
     @property

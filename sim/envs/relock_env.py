@@ -48,9 +48,6 @@ class EnvError(ValueError):
     """Bad environment option (one-line message)."""
 
 
-_uclip = getattr(getattr(np, "_core", None), "umath", np).clip  # np.clip's ufunc, less overhead
-
-
 class _TrackPoses:
     """The reader's `antenna_poses` (see `sim.reader.Reader.advance`) along the env's true
     track, with `at_columns(t_s (N,), col (N,))`: one antenna per time (what the reader uses)."""
@@ -516,13 +513,13 @@ class RelockEnv(gym.Env):
         T_wl = planar_se3(self._pose[None])[0] @ self.world.T_base_lidar
         r, _ = self._obs_lidar.cast(T_wl)
         r = np.where(r < 0, cfg.lidar_max_range_m, r)
-        obs[L["lidar"]] = _uclip(r / cfg.lidar_max_range_m, 0.0, 1.0)
+        obs[L["lidar"]] = np.clip(r / cfg.lidar_max_range_m, 0.0, 1.0)
         obs[L["sectors"]] = self._sectors(est).ravel()
         tr = self.tracker
         T = max(tr.n_tags, 1)
         obs[L["global"]] = [tr.reliable.sum() / T, tr.heard.sum() / T,
                             min(self.t_s / cfg.time_budget_s, 1.0)]
-        return _uclip(obs, -1.0, 1.0)
+        return np.clip(obs, -1.0, 1.0)
 
     def _sector_tags(self) -> tuple[np.ndarray, ...] | None:
         """Per-tag inputs of `_sectors` that change only with the tracker's guesses or CIs:

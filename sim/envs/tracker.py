@@ -233,11 +233,8 @@ class ReliabilityTracker:
             if current and not newly_heard and self._guess is not None:
                 # only the mean-boresight guesses of unplaced tags moved: refresh those rows
                 rows = np.flatnonzero(upd & ~self._placed)
-                b = self.mean_bore[rows]
-                # np.linalg.norm's arithmetic, without its wrapper
-                b = b / np.maximum(np.sqrt(np.add.reduce(b * b, axis=1, keepdims=True)), 1e-9)
                 g = self._guess[1]
-                g[rows] = self.mean_pos_m[rows] + 1.2 * b
+                g[rows] = self._boresight_guess(rows)
                 self._guess = (self.guess_revision, g)
 
     @staticmethod
@@ -267,11 +264,16 @@ class ReliabilityTracker:
         raw_ok = need & np.all(np.isfinite(self.raw_pos_m), axis=1)
         g[raw_ok] = self.raw_pos_m[raw_ok]
         need &= ~raw_ok & self.heard
-        b = self.mean_bore[need]
-        b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
-        g[need] = self.mean_pos_m[need] + 1.2 * b
+        g[need] = self._boresight_guess(need)
         self._guess = (self.guess_revision, g)
         return g
+
+    def _boresight_guess(self, rows: np.ndarray) -> np.ndarray:
+        """(n, 3) guess [m] of never-placed tags `rows` (indices or mask): 1.2 m along the
+        mean boresight of their reads from the mean antenna position."""
+        b = self.mean_bore[rows]
+        b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
+        return self.mean_pos_m[rows] + 1.2 * b
 
     # ------------------------------------------------------------------ the verb
     def update(self) -> np.ndarray:

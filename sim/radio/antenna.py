@@ -14,7 +14,6 @@ import math
 import numpy as np
 
 _add = np.add.reduce  # ndarray.sum's reduction without its Python wrapper
-_uclip = getattr(getattr(np, "_core", None), "umath", np).clip  # np.clip's ufunc
 
 
 def cosq_exponent(hpbw_deg: float) -> float:
@@ -31,7 +30,7 @@ def patch_gain(
     G(θ) = G0·max(cos^q θ, 10^(-FBR/10)) in front, G0·10^(-FBR/10) behind.
     """
     back = 10.0 ** (-front_to_back_db / 10.0)
-    c = _uclip(cos_theta, 0.0, 1.0)
+    c = np.clip(cos_theta, 0.0, 1.0)
     return 10.0 ** (gain_dbic / 10.0) * np.maximum(c**q, back)
 
 
