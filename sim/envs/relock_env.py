@@ -258,6 +258,8 @@ class RelockEnv(gym.Env):
         self._est = self._gt if self._shared_track else PlanarTrack(0.0, self._pose)
         #: ((revision, heard_revision, guess_revision), tag rows, `_sector_tags` output)
         self._sector_cache: tuple[tuple[int, int, int], Any, Any] | None = None
+        #: (reliable, CI arrays of `_sector_tags`, (near, sector) bytes, `_sectors` output)
+        self._sector_out: tuple[Any, Any, tuple[bytes, bytes], np.ndarray] | None = None
         self._track_poses = _TrackPoses(self)
         self._free: tuple[float, float, float] | None = None  # (x, y, clearance [m]) known
         self._last_cmd = np.zeros(2)
@@ -566,6 +568,12 @@ class RelockEnv(gym.Env):
         d = d[near]
         ang = _wrap(np.arctan2(d[:, 1], d[:, 0]) - est[2]) % (2 * np.pi)
         k = np.minimum((ang / (2 * np.pi / S)).astype(int), S - 1)
+        # the counts and medians depend only on which tags fall in which sector: reuse the
+        # last result while that assignment and the tags' values are unchanged
+        key = (near.tobytes(), k.tobytes())
+        c = self._sector_out
+        if c is not None and c[0] is rel_all and c[1] is ci_all and c[2] == key:
+            return c[3].copy()
         nh = np.bincount(k, minlength=S)
         nr = np.bincount(k, rel_all[near], minlength=S)
         out[:, 0] = nh / (nh + 5.0)
@@ -577,6 +585,7 @@ class RelockEnv(gym.Env):
         start = np.cumsum(nh)[occ] - nh[occ]
         lo, hi = start + (nh[occ] - 1) // 2, start + nh[occ] // 2
         out[occ, 2] = (v[lo] + v[hi]) / 2.0
+        self._sector_out = (rel_all, ci_all, key, out.copy())
         return out
 
     def _info(self, newly: np.ndarray, collided: bool) -> dict[str, Any]:

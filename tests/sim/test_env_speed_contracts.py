@@ -138,6 +138,7 @@ def test_tracker_caches_equal_fresh_computations():
         assert np.array_equal(terms, tr.logdet_terms(env._floor_std()))
         obs = env._observation()
         env._sector_cache = None
+        env._sector_out = None
         assert np.array_equal(obs, env._observation())
     assert tr.heard.any() and np.isfinite(tr.pos_m).any()
 
@@ -176,3 +177,19 @@ def test_chain_sums_equal_the_per_track_recurrence():
     rho = rs.uniform(0.0, 1.0, M)
     rho[start] = 0.0
     assert np.array_equal(_chain_sums(x, rho, start, n_k), _chain_sums_loop(x, rho, start, n_k))
+
+
+def test_sector_reuse_equals_a_fresh_computation_along_a_slow_drive():
+    env = RelockEnv(**{**ENV_SPECS["relock/Lab-v0"], "time_budget_s": 40.0,
+                       "decision_period_s": 0.05})
+    env.reset(seed=2)
+    reused = 0
+    for k in range(600):
+        env.step(np.array([1.0, 0.3 if k % 200 > 150 else 0.0], np.float32))
+        est = env.pose_estimate()
+        before = env._sector_out
+        got = env._sectors(est)
+        reused += env._sector_out is before
+        env._sector_out = None
+        assert np.array_equal(got, env._sectors(est))
+    assert reused > 0
