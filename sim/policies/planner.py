@@ -28,6 +28,13 @@ For every tag still unreliable it computes
   per read wherever the antenna would move more than λ/4 between two reads of the same tag
   (the unwrapping would break there); deflated by the same τ.
 
+With `occlusion=True` the forward-link margin also loses the line-of-sight transmission
+through the scene's boxes (the env's radio scene, a known 3D map): in `relock/Warehouse-v0`
+the front edge of the metal shelf board under a carton set back 0.2 m shadows the tags above
+it from the lower antennas, so a free-space model predicts reads that never come (high tags
+from the low antennas, and more of them at a nearer lane). Off by default: it makes the
+predicted read counts right, but not the planner better (`benchmarks/planner_model.py`).
+
 Where the env's calibrated CI carries a path-scale prior (`RelockEnv.path_scale_sigma` σ > 0,
 Warehouse-v0: a common relative excess path length e of a tag's reads, φ = k r (1 + e)), the
 information is 4×4 over (position, e) with the prior 1/σ² on e, and the position block is
@@ -72,6 +79,7 @@ from typing import Any
 import numpy as np
 
 from sim.envs.geometry import arc
+from sim.radio.scene import segment_transmission
 
 C0_M_S = 299_792_458.0
 
@@ -92,7 +100,8 @@ class InfoPlanner:
                  turn_back_unheard: float = 0.5, turn_back_quiet_s: float = 30.0,
                  fit_room: bool = True,
                  stop_when_done: bool = True, lanes: int = 6,
-                 lane_gain_rad_m: float = 1.5, model_path_scale: bool = True) -> None:
+                 lane_gain_rad_m: float = 1.5, model_path_scale: bool = True,
+                 occlusion: bool = False) -> None:
         self.cands0 = np.array([(v, np.deg2rad(h)) for v in speed_levels for h in headings_deg],
                                float)  # (C, 2): speed fraction, heading relative to the axis
         self.cands = self.cands0.copy()
@@ -137,6 +146,9 @@ class InfoPlanner:
         #: parameter of every tag's information (see `_pos_info`)
         self.model_path_scale = bool(model_path_scale)
         self.scale_sigma = 0.0
+        #: read model with line-of-sight occlusion by the scene's boxes (off: free space)
+        self.occlusion = bool(occlusion)
+        self.f_hz = 866.9e6
         self.speed_levels = tuple(float(v) for v in speed_levels)
         self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
         self.last_scores: np.ndarray | None = None
@@ -176,6 +188,7 @@ class InfoPlanner:
         self.scale_sigma = sig if self.model_path_scale else 0.0
         rc = self.env.reader_cfg
         f_hz = float(np.mean(rc.channels_hz))
+        self.f_hz = f_hz
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
         self.gap_m = C0_M_S / f_hz / 4.0  # relock's unwrapping gap rule (λ/4)
         n_ports = len(rc.antenna_sequence or self.env.antenna_ids)
@@ -332,7 +345,17 @@ class InfoPlanner:
         cosb = np.einsum("nmai,mai->nma", d, bore) / r
         margin = self.margin_1m_db - 20 * np.log10(r) + \
             10 * self.pattern_q * np.log10(np.maximum(cosb, 1e-3))
-        p = np.clip(margin / self.fade_db, 0.0, 1.0) * (cosb > 0) * (r <= self.read_range_m)
+        live = (cosb > 0) & (r <= self.read_range_m)
+        if self.occlusion and live.any():
+            # line-of-sight loss through the scene's boxes (metal: blocked; cardboard: its
+            # slab loss), from the env's radio scene, i.e. a known 3D map of the racks
+            ch = self.env.reader.channel
+            a_b = np.broadcast_to(a[None], d.shape)[live]
+            t_b = np.broadcast_to(pos_m[:, None, None, :], d.shape)[live]
+            T = np.abs(segment_transmission(ch.scene, a_b, t_b, np.full(a_b.shape[0], self.f_hz),
+                                            ch.clearance_m))
+            margin[live] += 20 * np.log10(np.maximum(T, 1e-12))
+        p = np.clip(margin / self.fade_db, 0.0, 1.0) * live
         return p, d
 
     def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,

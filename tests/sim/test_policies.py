@@ -288,3 +288,33 @@ def test_planner_path_scale_nuisance_widens_the_range_axis_of_a_one_sided_pass()
     assert scaled[1] > 3.0 * free[1] and scaled[1] > 0.5  # not reliable on y
     assert scaled[0] == pytest.approx(free[0], rel=0.05)
     assert ci(0.2, 20.0)[1] < 0.2
+
+
+def test_planner_occlusion_blocks_reads_through_a_metal_box_and_leaves_clear_ones():
+    """`occlusion=True`: a tag behind a metal shelf board (the segment crosses the box) gets
+    read probability 0, where the free-space model gives it a read; a tag in the open aisle
+    along the boresight keeps exactly the free-space probability."""
+    env = RelockEnv(**ENV_SPECS["relock/Warehouse-v0"])
+    env.reset(seed=0)
+    sc = env.reader.channel.scene
+    metal = [b for b in range(sc.box_center.shape[0])
+             if sc.materials[sc.box_material[b]] == "metal"
+             and sc.box_half[b].max() > 0.3]  # a shelf board, not a post
+    assert metal
+    box = metal[0]
+    centre = sc.box_center[box]
+    free, occ = InfoPlanner(), InfoPlanner(occlusion=True)
+    for p in (free, occ):
+        p.reset(env, {"pose_est": np.asarray(env.pose0, float)})
+    a = (centre - np.array([0.0, 0.0, 0.8]))[None, None]  # 0.8 m below the board's centre
+    bore = np.array([0.0, 0.0, 1.0])[None, None]  # looking up at it
+    behind = centre + np.array([0.0, 0.0, 0.3])  # 0.3 m above it: the board is in between
+    p_free, _ = free._p_read(behind[None], a, bore)
+    p_occ, _ = occ._p_read(behind[None], a, bore)
+    assert p_free[0, 0, 0] > 0.5 and p_occ[0, 0, 0] == 0.0
+    a_pos, R = env.mount_poses(np.asarray(env.pose0, float)[None])
+    clear = a_pos[0, 0] + 0.5 * R[0, 0][:, 2]  # 0.5 m along antenna 1's boresight, in the aisle
+    pf, _ = free._p_read(clear[None], a_pos, R[..., 2])
+    po, _ = occ._p_read(clear[None], a_pos, R[..., 2])
+    assert pf[0, 0, 0] > 0.5
+    np.testing.assert_array_equal(po[0, 0, 0], pf[0, 0, 0])
