@@ -8,7 +8,11 @@ and with `occlusion=True`) what it would have predicted for the same drive: the 
 reads per antenna and, from the prior alone, how many of the heard tags end with every CI95
 axis below the threshold, at three deflations τ (how many correlated reads the calibrated
 CI counts as one; the planner measures τ online). Truth positions stand in for the guesses,
-so the gap is the model's own. Prints per route the env's reliable count beside the model's,
+so the gap is the model's own. It also runs a fresh env tracker once on all the route's reads,
+with their actual phases and with free-space stand-ins (k·|p − a| + an offset per track +
+0.1 rad noise, the same reads otherwise): if the stand-ins level the routes, what ranks them
+is the phase's systematic part (polarisation, multipath, carton paths), which no free-space
+information model can see. Prints per route the env's reliable count beside the model's,
 the Spearman rank correlation of the two over the routes, and reads per antenna (actual /
 free-space model / occlusion-aware model) by tag height. A planner can only beat a route
 its model ranks below its own choice.
@@ -26,6 +30,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
 
 TAUS = (5.0, 20.0, 80.0)
+IDEAL_SIGMA_RAD = 0.1  # phase noise of the free-space stand-in reads [rad]
 ROUTES = (("straight", -0.2), ("straight", 0.0), ("straight", 0.2), ("straight", 0.45),
           ("v", 0.0))
 
@@ -81,7 +86,35 @@ def _route(spec: tuple[str, str, float, int]) -> dict[str, Any]:
         key = "occlusion" if occ else "free"
         out[key] = counts
         out[f"reads_{key}"] = reads.tolist()
+    out["oneshot"] = _one_shot(u, b.ph[: b.n])
+    rng = np.random.default_rng(seed)
+    n = b.n
+    k = 4 * np.pi * b.f[:n] / 299_792_458.0
+    offset = rng.uniform(0.0, 2 * np.pi, (tr.n_tags, A))[b.tag[:n], b.ant[:n]]
+    ideal = k * np.linalg.norm(truth[b.tag[:n]] - b.pos[:n], axis=1) + offset + \
+        rng.normal(0.0, IDEAL_SIGMA_RAD, n)
+    out["ideal"] = _one_shot(u, np.mod(ideal, 2 * np.pi))
     return out
+
+
+def _one_shot(u: Any, phase_rad: Any) -> int:
+    """Reliable tags of a fresh env tracker given all of an episode's reads at once, with
+    these phases (same tags, antennas, times, frequencies and antenna poses)."""
+    from sim.envs.tracker import ReliabilityTracker
+
+    cfg, b = u.cfg, u.tracker.buf
+    t = ReliabilityTracker(
+        u.tag_ids, u.antenna_ids, ci_threshold_m=cfg.ci_threshold_m, min_reads=cfg.min_reads,
+        prior_std_m=cfg.prior_std_m, freeze_reliable=cfg.freeze_reliable,
+        resolve_growth=cfg.resolve_growth, cold_growth=cfg.cold_growth,
+        cold_every=cfg.cold_every, max_iter=cfg.solver_max_iter, ci_method=cfg.ci_method,
+        floor_z_m=0.0, min_aperture_m=cfg.min_aperture_m, path_scale_sigma=u.path_scale_sigma,
+        turn_sector_deg=cfg.turn_sector_deg)
+    n = b.n
+    t.add_read_rows(b.tag[:n], b.ant[:n], b.t[:n], phase_rad, b.f[:n], b.pos[:n], b.bore[:n])
+    for _ in range(4):  # cold solves, then the confirmations the env tracker would make
+        t.update()
+    return int(t.reliable.sum())
 
 
 def _spearman(a: list[float], b: list[float]) -> float:
@@ -110,15 +143,19 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  done {r['route']} ({time.perf_counter() - t0:.0f} s)", flush=True)
     taus = "/".join(f"{t:g}" for t in TAUS)
     print(f"\nroute on {args.env} (seed {args.seed})   env reliable   model reliable at "
-          f"tau {taus}: free space | occlusion-aware")
+          f"tau {taus}: free space | occlusion-aware   tracker once on all reads: actual "
+          f"phases | free-space phases")
     for r in rows:
         print(f"{r['route']:<22} {r['reliable']:>8}        {str(r['free']):<14} | "
-              f"{r['occlusion']}")
+              f"{str(r['occlusion']):<14}   {r['oneshot']:>4} | {r['ideal']:>4}")
     act = [r["reliable"] for r in rows]
     for key in ("free", "occlusion"):
         rho = [_spearman(act, [r[key][i] for r in rows]) for i in range(len(TAUS))]
         print(f"Spearman(env, model {key}) at tau {taus}: "
               + " / ".join(f"{x:+.2f}" for x in rho))
+    print(f"Spearman(env, tracker on free-space phases, sigma {IDEAL_SIGMA_RAD} rad): "
+          f"{_spearman(act, [r['ideal'] for r in rows]):+.2f}; on the actual phases: "
+          f"{_spearman(act, [r['oneshot'] for r in rows]):+.2f}")
     print("\nreads per antenna over the whole drive, summed over the heard tags of each "
           "height (actual / free-space model / occlusion-aware model):")
     for r in rows:
