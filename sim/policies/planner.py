@@ -1,8 +1,9 @@
 """Information-driven planner: steer where the predicted reads shrink the tags' CIs the most
 per metre driven.
 
-At each decision the planner scores candidate manoeuvres over `horizon_s` (60 s, 1.8 m at
-the envs' top speed): by default a *lane*, a target lateral offset [m] from the *aisle axis*
+At each decision the planner scores candidate manoeuvres over `horizon_s` (60 s), or over
+`horizon_m` (1.8 m) of driving at top speed where that is shorter (the same at the envs'
+0.03 m/s): by default a *lane*, a target lateral offset [m] from the *aisle axis*
 line (the start pose and heading; the antennas look to its left), `lanes` of them from half
 the free room on the right to all of it on the left, steered to by ψ = clip(k·(offset
 error), ±ψ_max) and then followed along the axis; with `lanes=0`, a fixed target heading ψ
@@ -56,8 +57,9 @@ scores `keep_bonus` (20 %) more (greedy re-planning on noisy scores zig-zags). W
 to gain (no unreliable tag in reach, or none whose CI the reads can still shrink) it stands
 still when every tag of the inventory has been heard (`stop_when_done`: driving on adds
 metres and no tag), else drives along the aisle axis at full speed, or turns towards the
-most open candidate when that is blocked; with no collision-free candidate it turns in
-place.
+most open candidate when that is blocked; with no collision-free candidate it takes the
+current heading as a new aisle axis if the straight path ahead is clear (a start facing a
+wall or a dead end: lanes refitted to the room beside it), else turns in place.
 
 Route geometry: the headings (and the lanes' ψ_max) are narrowed (`fit_room`) so that the
 widest one swings the robot by no more than the free room on the antennas' side over half
@@ -91,6 +93,7 @@ class InfoPlanner:
 
     def __init__(self, headings_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0),
                  speed_levels: tuple[float, ...] = (1.0,), horizon_s: float = 60.0,
+                 horizon_m: float = 1.8,
                  samples: int = 15, read_range_m: float = 4.0,
                  sigma_rad: float = 0.15, cross_bonus: float = 1.0, keep_bonus: float = 0.2,
                  clearance_m: float = 0.05, time_m_per_s: float | None = None,
@@ -108,6 +111,10 @@ class InfoPlanner:
         #: narrow the headings to the lateral room beside the aisle axis (see `reset`)
         self.fit_room = bool(fit_room)
         self.horizon_s = float(horizon_s)
+        #: ... and at most this far at the env's top speed [m] (a faster robot in a small
+        #: room otherwise finds every candidate blocked)
+        self.horizon_m = float(horizon_m)
+        self._h_s = self.horizon_s
         self.samples = int(samples)
         self.read_range_m = float(read_range_m)
         self.sigma_rad = float(sigma_rad)
@@ -161,29 +168,11 @@ class InfoPlanner:
         self._turned = False
         self._n_heard, self._t_new_s = 0, 0.0
         pose = np.asarray(info["pose_est"], float)
-        self.yaw0 = float(pose[2])
-        self.cands = self.cands0.copy()
-        self.origin = pose[:2].copy()
-        self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
-        if self.fit_room or self.lanes > 0:
-            from sim.policies.scripted import lateral_free_m
-
-            cfg = self.env.cfg
-            path_m = cfg.max_speed_mps * cfg.time_budget_s
-            free_m = lateral_free_m(self.env, pose, path_m, +1.0)
-        if self.fit_room:
-            # the widest heading swings the robot by no more than the free room on the
-            # antennas' side over half the path the budget allows (the V route's rule): in a
-            # narrow aisle a wide heading only trades forward progress for a rack face too
-            # close to read well
-            psi_max = float(np.arcsin(np.clip(free_m / max(0.5 * path_m, 1e-6), 0.0, 1.0)))
-            widest = float(np.max(np.abs(self.cands0[:, 1])))
-            if widest > psi_max > 0:
-                self.cands[:, 1] *= psi_max / widest
-                self.psi_max = psi_max
-        if self.lanes > 0:
-            self.free_m = (free_m, lateral_free_m(self.env, pose, path_m, -1.0))
-            self._set_lanes()
+        cfg = self.env.cfg
+        h_s = self.horizon_m / max(cfg.max_speed_mps, 1e-9)
+        # the shorter of the two horizons (equal ones: the time one, bit for bit)
+        self._h_s = self.horizon_s if h_s >= self.horizon_s * (1 - 1e-9) else float(h_s)
+        self._set_axis(pose, cfg.max_speed_mps * cfg.time_budget_s)
         sig = float(getattr(self.env, "path_scale_sigma", 0.0) or 0.0)
         self.scale_sigma = sig if self.model_path_scale else 0.0
         rc = self.env.reader_cfg
@@ -201,6 +190,31 @@ class InfoPlanner:
                              + rc.tag.gain_dbi - 20 * np.log10(4 * np.pi / lam_m)
                              - rc.tag.sensitivity_dbm)
         self.pattern_q = float(np.log(0.5) / np.log(np.cos(np.deg2rad(ant.hpbw_deg / 2))))
+
+    def _set_axis(self, pose: np.ndarray, path_m: float) -> None:
+        """Take the aisle axis from planar pose (3,) and fit the candidates to the lateral room
+        beside `path_m` [m] of it."""
+        self.yaw0 = float(pose[2])
+        self.cands = self.cands0.copy()
+        self.origin = np.asarray(pose[:2], float).copy()
+        self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
+        if self.fit_room or self.lanes > 0:
+            from sim.policies.scripted import lateral_free_m
+
+            free_m = lateral_free_m(self.env, pose, path_m, +1.0)
+        if self.fit_room:
+            # the widest heading swings the robot by no more than the free room on the
+            # antennas' side over half the path the budget allows (the V route's rule): in a
+            # narrow aisle a wide heading only trades forward progress for a rack face too
+            # close to read well
+            psi_max = float(np.arcsin(np.clip(free_m / max(0.5 * path_m, 1e-6), 0.0, 1.0)))
+            widest = float(np.max(np.abs(self.cands0[:, 1])))
+            if widest > psi_max > 0:
+                self.cands[:, 1] *= psi_max / widest
+                self.psi_max = psi_max
+        if self.lanes > 0:
+            self.free_m = (free_m, lateral_free_m(self.env, pose, path_m, -1.0))
+            self._set_lanes()
 
     def _set_lanes(self) -> None:
         """Lane candidates (speed, lateral offset [m]) over the free room (left, right)."""
@@ -371,7 +385,7 @@ class InfoPlanner:
         a, R = self.env.mount_poses(poses)  # (M, A, 3), (M, A, 3, 3)
         bore = R[..., 2]
         M, A = a.shape[:2]
-        dt = self.horizon_s / M
+        dt = self._h_s / M
         p_read, d = self._p_read(guess, a, bore)
         r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
         if crowd_m is None:
@@ -451,7 +465,8 @@ class InfoPlanner:
         tr = env.tracker
         pose = np.asarray(info["pose_est"], float)
         self._maybe_turn_back(tr, env.t_s, cfg.time_budget_s)
-        tau = np.linspace(self.horizon_s / self.samples, self.horizon_s, self.samples)
+        h_s = self._h_s
+        tau = np.linspace(h_s / self.samples, h_s, self.samples)
         C = self.cands.shape[0]
         paths = np.stack([self._path(pose, cfg.max_speed_mps * v, psi, tau)
                           for v, psi in self.cands])  # (C, M, 3)
@@ -465,7 +480,7 @@ class InfoPlanner:
         if todo.size:
             g = guess[todo]
             near = np.linalg.norm(g[:, :2] - pose[:2], axis=1) <= self.read_range_m + \
-                cfg.max_speed_mps * self.horizon_s
+                cfg.max_speed_mps * h_s
             todo, g = todo[near], g[near]
         if todo.size:
             I0, tau_corr = self._current_info(todo, g)
@@ -486,13 +501,15 @@ class InfoPlanner:
                 ci = self._ci95(P1)
                 cross = np.all(ci <= thr, axis=1)
                 gain = float(np.sum(u0 - u1)) + self.cross_bonus * float(cross.sum())
-                metres = cfg.max_speed_mps * self.cands[c, 0] * self.horizon_s
-                scores[c] = gain / (metres + t_w * self.horizon_s)
+                metres = cfg.max_speed_mps * self.cands[c, 0] * h_s
+                scores[c] = gain / (metres + t_w * h_s)
         if self._prev >= 0:
             # hysteresis: switch only for a clear gain (noisy scores otherwise zig-zag)
             scores[self._prev] *= 1.0 + self.keep_bonus
         self.last_scores = scores
         if not feasible.any():
+            if self._reanchor(pose, tau):
+                return self.act(obs, info)  # a new axis whose straight path is clear
             # boxed in: turn in place (the circular footprint cannot hit anything) towards
             # the side whose paths end most open
             self._prev = -1
@@ -514,6 +531,20 @@ class InfoPlanner:
         self._prev = best
         self._until_s = env.t_s + self.commit_s
         return self._command(best, pose)
+
+    def _reanchor(self, pose: np.ndarray, tau: np.ndarray) -> bool:
+        """Boxed in on the current axis (every candidate's path hits something): if the
+        straight path ahead of the current heading is clear over the horizon, make it the new
+        aisle axis (lanes fitted to the room beside the path the budget has left) and return
+        True; the robot then turns in place until one is."""
+        env = self.env
+        cfg = env.cfg
+        ahead = arc(np.asarray(pose, float), cfg.max_speed_mps, 0.0, tau)
+        if env.footprint.clearance_m(ahead[:, :2]).min() < self.clearance_m:
+            return False
+        self._set_axis(pose, cfg.max_speed_mps * max(cfg.time_budget_s - env.t_s, 1.0))
+        self._prev = -1
+        return True
 
     def _maybe_turn_back(self, tr: Any, t_s: float, budget_s: float) -> None:
         """The aisle's other side: the antennas look to the left only, so the tags on the

@@ -318,3 +318,29 @@ def test_planner_occlusion_blocks_reads_through_a_metal_box_and_leaves_clear_one
     po, _ = occ._p_read(clear[None], a_pos, R[..., 2])
     assert pf[0, 0, 0] > 0.5
     np.testing.assert_array_equal(po[0, 0, 0], pf[0, 0, 0])
+
+
+def test_planner_horizon_caps_at_its_distance_and_a_blocked_start_takes_a_new_axis():
+    """At the env defaults (0.1 m/s, the scenario's own start, heading into the room's
+    furniture) the 60 s horizon would be 6 m, longer than any clear line: the planner caps it
+    at 1.8 m of driving, turns until the path ahead is clear, takes that heading as its
+    aisle axis and drives without a collision (it used to spin in place all episode). At the
+    lab env's 0.03 m/s both horizons are 60 s."""
+    lab = InfoPlanner()
+    lab_env = RelockEnv(**LAB)
+    _, info = lab_env.reset(seed=0)
+    lab.reset(lab_env, info)
+    assert lab._h_s == 60.0
+    env = RelockEnv(scenario="single_v")
+    planner = InfoPlanner()
+    obs, info = env.reset(seed=1)
+    planner.reset(env, info)
+    assert planner._h_s == pytest.approx(18.0)
+    yaw_start = planner.yaw0
+    for _ in range(40):
+        obs, _, term, trunc, info = env.step(planner.act(obs, info))
+        assert not info["collided"]
+        if term or trunc:
+            break
+    assert info["distance_m"] > 1.0
+    assert planner.yaw0 != yaw_start
