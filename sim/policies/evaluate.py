@@ -185,6 +185,49 @@ def summary_table(results: list[EpisodeResult]) -> str:
     return "\n".join(lines)
 
 
+#: |difference| [reliable tags per metre] counted as a tie (well under one tag over a 5 m
+#: episode: the same count over distances that differ by millimetres)
+TIE_PER_M = 0.01
+
+
+def paired_table(results: list[EpisodeResult], reference: str) -> str:
+    """Per env, `reference` minus every other policy in reliable tags per metre, paired by
+    seed: mean difference, its 95 % Student-t interval over the seeds (n ≥ 2) and
+    wins / ties / losses. Empty when the reference is missing or no seed is shared."""
+    from scipy.stats import t as student_t
+
+    lines: list[str] = []
+    envs = list(dict.fromkeys(r.env for r in results))
+    for env in envs:
+        ref = {r.seed: r.reliable_per_m for r in results if r.env == env and r.policy == reference}
+        if not ref:
+            continue
+        for pol in dict.fromkeys(r.policy for r in results if r.env == env):
+            if pol == reference:
+                continue
+            other = {r.seed: r.reliable_per_m for r in results
+                     if r.env == env and r.policy == pol}
+            seeds = sorted(set(ref) & set(other))
+            if not seeds:
+                continue
+            d = np.array([ref[s] - other[s] for s in seeds])
+            n = d.size
+            if n >= 2:
+                half = float(student_t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n))
+                ci = f"[{d.mean() - half:+6.2f}, {d.mean() + half:+6.2f}]"
+            else:
+                ci = f"{'—':>16}"
+            tie = np.abs(d) <= TIE_PER_M
+            w, t_, lo = int(np.sum(~tie & (d > 0))), int(np.sum(tie)), int(np.sum(~tie & (d < 0)))
+            lines.append(f"{env:<12} {reference + ' - ' + pol:<22} {n:>5d} {d.mean():+8.2f} "
+                         f"{ci:>18} {w:>3d}/{t_:d}/{lo:d}")
+    if not lines:
+        return ""
+    head = (f"{'env':<12} {'difference':<22} {'seeds':>5} {'per m':>8} {'95 % CI':>18} "
+            f"{'w/t/l':>7}")
+    return "\n".join([head, "-" * len(head), *lines])
+
+
 def _atomic_write(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
@@ -236,6 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(seeded per episode; default: the env's fixed start)")
     ap.add_argument("--start-jitter-deg", type=float, default=None, metavar="DEG",
                     help="reset noise: start heading within +-DEG")
+    ap.add_argument("--reference", metavar="POLICY",
+                    help="policy the paired differences are taken from (default: planner if "
+                         "evaluated, else the first policy)")
     ap.add_argument("--out", metavar="DIR",
                     help="write policies.json, policies.txt, policies.png (paths, reliable tags "
                          "vs metres) and policies.rrd (rerun recording) here")
@@ -253,6 +299,8 @@ def cli_main(argv: list[str] | None = None) -> int:
         for p in pols:
             make_policy(p)  # fail fast on a bad name
         seeds = parse_seeds(a.seeds)
+        if a.reference is not None and a.reference not in {make_policy(p).name for p in pols}:
+            raise PolicyError(f"--reference {a.reference!r}: not among the evaluated policies")
         opts: dict[str, Any] = {}
         if a.budget is not None:
             opts["time_budget_s"] = a.budget
@@ -271,6 +319,12 @@ def cli_main(argv: list[str] | None = None) -> int:
         traces: list[Any] | None = [] if out is not None else None
         res = evaluate(envs, pols, seeds, opts, traces=traces)
         text = summary_table(res)
+        names = list(dict.fromkeys(r.policy for r in res))
+        reference = a.reference or ("planner" if "planner" in names else names[0])
+        paired = paired_table(res, reference)
+        if paired:
+            text += ("\n\npaired by seed (reliable tags per metre; w/t/l: seeds the first "
+                     "policy wins / ties / loses)\n" + paired)
         print(text)
         print(f"\n({len(res)} episodes, {time.perf_counter() - t0:.0f} s wall; per m / per s: "
               "reliable tags per metre driven / per second; err / med err: mean / median 3D "

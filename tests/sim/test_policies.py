@@ -344,3 +344,36 @@ def test_planner_horizon_caps_at_its_distance_and_a_blocked_start_takes_a_new_ax
             break
     assert info["distance_m"] > 1.0
     assert planner.yaw0 != yaw_start
+
+
+def test_paired_table_differences_interval_and_wins_by_seed():
+    """planner − v per seed: +1, +2, +3 per metre (mean +2, sd 1, n 3: the 95 % Student-t
+    half-width is t(0.975, 2)/√3 = 2.484); planner − straight: 0 on every seed (three ties,
+    within TIE_PER_M); a policy without the reference's seeds gets no row."""
+    from scipy.stats import t as student_t
+
+    from sim.policies.evaluate import TIE_PER_M, EpisodeResult, paired_table
+
+    def ep(pol, seed, per_m, env="lab"):
+        return EpisodeResult(env, pol, seed, 10, 10.0, 1.0, 5, 5, 1, per_m, 0.1, 0.1, 0.1, 1,
+                             0, 10, 0.0, 0.0)
+
+    res = [ep("planner", s, 5.0 + s) for s in (1, 2, 3)]
+    res += [ep("v", s, 5.0) for s in (1, 2, 3)]
+    res += [ep("straight", s, 5.0 + s + 0.5 * TIE_PER_M) for s in (1, 2, 3)]
+    res += [ep("s", 9, 1.0)]
+    text = paired_table(res, "planner")
+    import re
+
+    rows = {}
+    for line in text.splitlines()[2:]:
+        f = line.split()
+        rows[f[1] + "-" + f[3]] = ([float(x) for x in re.findall(r"[+-]\d+\.\d+", line)], f[-1])
+    assert set(rows) == {"planner-v", "planner-straight"}
+    (mean, lo, hi), wtl = rows["planner-v"]
+    half = student_t.ppf(0.975, 2) * 1.0 / np.sqrt(3)
+    assert mean == pytest.approx(2.0)
+    assert lo == pytest.approx(2.0 - half, abs=0.01) and hi == pytest.approx(2.0 + half, abs=0.01)
+    assert wtl == "3/0/0"
+    assert rows["planner-straight"][1] == "0/3/0"
+    assert paired_table(res, "lawnmower") == ""
