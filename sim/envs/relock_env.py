@@ -178,6 +178,7 @@ class RelockEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._started = False
+        self._odo_scan_prev: np.ndarray | None = None  # full: wheel odometry at the last scan
         self._lidar_culled: tuple[Any, ...] | None = None  # the observation lidar's model
 
     # ------------------------------------------------------------------ helpers
@@ -293,6 +294,7 @@ class RelockEnv(gym.Env):
                                      planar_se3(self._pose[None])[0])
             self._odo_pose = self._pose.copy()  # wheel odometry at the last scan
             self._anchor = self._pose.copy()  # fused estimate at the last scan
+            self._odo_scan_prev = None  # the previous episode's last scan is no motion prior
             self._next_scan = 0.0
             self._full_scan(0.0)
         return self._observation(), self._info(np.zeros(0, int), False)
@@ -454,7 +456,7 @@ class RelockEnv(gym.Env):
         T_bl = w.T_base_lidar
         pts_b = pts @ T_bl[:3, :3].T + T_bl[:3, 3]
         sl = planar_slice(pts_b, self._scan_lidar.planar, float(T_bl[2, 3]), 0.25)
-        prev = getattr(self, "_odo_scan_prev", None)
+        prev = self._odo_scan_prev
         odo_now = planar_se3(self._odo_pose[None])[0]
         delta = np.eye(4) if prev is None else np.linalg.inv(prev) @ odo_now
         self._odo_scan_prev = odo_now

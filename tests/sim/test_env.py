@@ -142,6 +142,24 @@ def test_full_fidelity_runs_with_slam_poses():
     assert err < 0.05 and info["distance_m"] > 0.1
 
 
+def test_full_fidelity_episode_does_not_depend_on_the_previous_one():
+    """Full fidelity, one env instance: an episode after another one (which ended elsewhere)
+    equals the same seed's episode on a fresh instance, pose estimates bit for bit. The lidar
+    odometry's motion prior used to start from the previous episode's last scan, so a second
+    episode's SLAM began with a jump of metres (in the warehouse: 1 reliable tag 5.4 m off
+    and a collision where the first episode had 11)."""
+    actions = [np.array([1.0, 0.3], np.float32)] * 4
+
+    def run(env, seed):
+        env.reset(seed=seed)
+        return np.array([env.step(a)[4]["pose_est"] for a in actions])
+
+    fresh = run(_lab(fidelity="full", time_budget_s=4.0, max_speed_mps=0.1), 3)
+    env = _lab(fidelity="full", time_budget_s=4.0, max_speed_mps=0.1)
+    run(env, 4)
+    np.testing.assert_array_equal(run(env, 3), fresh)
+
+
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped")
 def test_route_primitives_wrapper():
     from sim.envs.primitives import RoutePrimitives
