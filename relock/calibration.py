@@ -48,7 +48,7 @@ mirror about the antenna height).
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
+from scipy import special, stats
 
 __all__ = [
     "CalibrationError",
@@ -391,7 +391,7 @@ def calibrated_covariance(
     if small_sample:
         dof = n_eff - P_t
         enough = dof >= 1.0
-        tq = stats.t.ppf(0.975, np.where(enough, dof, 1.0))
+        tq = special.stdtrit(np.where(enough, dof, 1.0), 0.975)   # stats.t.ppf's core
         cov = cov * ((tq / _Z95) ** 2)[:, None, None]
         bad = bad | ~enough[:, None]
     bad = bad | ~np.isfinite(sigma2)[:, None]
@@ -602,7 +602,7 @@ def calibrated_position_covariance(
     if small_sample:
         dof = n_eff - P_t
         enough = dof >= 1.0
-        tq = stats.t.ppf(0.975, np.where(enough, dof, 1.0))
+        tq = special.stdtrit(np.where(enough, dof, 1.0), 0.975)   # stats.t.ppf's core
         cov = cov * ((tq / _Z95) ** 2)[:, None, None]
         bad = bad | ~enough[:, None]
     bad = bad | ~np.isfinite(sigma2)[:, None]

@@ -23,6 +23,8 @@ import numpy as np
 
 from relock.unwrap import wrap_pi
 
+_add = np.add.reduce   # ndarray.sum's reduction without its Python wrapper
+
 
 @dataclass(frozen=True)
 class SolverConfig:
@@ -688,14 +690,18 @@ class _Pad:
 
 def _bounded_step(pa: np.ndarray, p_new: np.ndarray, pred: np.ndarray, nrm: np.ndarray,
                   A: np.ndarray, gr: np.ndarray, mu: np.ndarray, rad: np.ndarray,
-                  ZB: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  ZB: np.ndarray, own: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """z box bounds ZB (g, 2) on the padded path, as the ragged loop applies them: where the
     accepted point is at a bound and the step pushes out, a damped Cartesian x-y step; then
     z is clipped. pa, p_new (g, 3) [m]; A (g, 3, 3) reduced J^T J; gr (g, 3) gradient.
-    Returns the step's end point, its predicted decrease and its length [m]."""
+    Returns the step's end point, its predicted decrease and its length [m]. ``own``: p_new
+    is the caller's scratch array (clipped in place, not copied)."""
     lo, hi = ZB[:, 0], ZB[:, 1]
-    act = ((pa[:, 2] <= lo) & (p_new[:, 2] < lo)) | ((pa[:, 2] >= hi) & (p_new[:, 2] > hi))
-    if act.any():
+    za, zn = pa[:, 2], p_new[:, 2]
+    act = ((za <= lo) & (zn < lo)) | ((za >= hi) & (zn > hi))
+    moved = bool(act.any())
+    if moved:
         damp = 1.0 + mu
         a2, b2, e2 = A[:, 0, 0] * damp, A[:, 0, 1], A[:, 1, 1] * damp
         det2 = a2 * e2 - b2 * b2
@@ -708,10 +714,12 @@ def _bounded_step(pa: np.ndarray, p_new: np.ndarray, pred: np.ndarray, nrm: np.n
         p_new = np.where(act[:, None], pa + np.stack([dx, dy, 0.0 * dx], axis=1), p_new)
         pred = np.where(act, -(2.0 * (gr[:, 0] * dx + gr[:, 1] * dy) + A[:, 0, 0] * dx * dx
                                + 2.0 * A[:, 0, 1] * dx * dy + A[:, 1, 1] * dy * dy), pred)
-    p_new = p_new.copy()
-    p_new[:, 2] = np.clip(p_new[:, 2], lo, hi)
+    if not (own or moved):
+        p_new = p_new.copy()
+    z = p_new[:, 2]
+    np.minimum(np.maximum(z, lo, out=z), hi, out=z)                  # np.clip's values
     dp = p_new - pa
-    return p_new, pred, np.minimum(nrm, np.sqrt((dp * dp).sum(axis=1)))
+    return p_new, pred, np.minimum(nrm, np.sqrt(_add(dp * dp, axis=1)))
 
 
 def _pad_eligible(prob_rcnt: np.ndarray, prob_scnt: np.ndarray) -> bool:
@@ -814,7 +822,6 @@ def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, conver
     UVWt = UVW.transpose(0, 2, 1)
     it = 0
     n0 = n
-    di = np.arange(3)
     while it < cfg.max_iter:
         it += 1
         blk.gram(pt, T, ct if general else None)
@@ -825,10 +832,12 @@ def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, conver
         better = live & (cost_t < costa_old)
         worse = live ^ better
         dpt = pt - acc[:, :3, -1]
-        step = np.sqrt((dpt * dpt).sum(axis=1))
-        rel = (costa_old - cost_t) / np.maximum(costa_old, 1e-300)
+        step = np.sqrt(_add(dpt * dpt, axis=1))
+        dcost = costa_old - cost_t
+        rel = dcost / np.maximum(costa_old, 1e-300)
         small = step < cfg.xtol_m
-        newly = (better & np.isfinite(costa_old) & (small | (rel < cfg.ftol))) | \
+        fin_old = np.isfinite(costa_old)
+        newly = (better & fin_old & (small | (rel < cfg.ftol))) | \
             (worse & (small | (rel >= -1e-12) | (mu > 1e10)))
         np.copyto(acc, T, where=better[:, None, None])
         A, gr, uE = acc[:, :3, :3], acc[:, :3, 3], acc[:, 3, 4:4 + S]
@@ -851,8 +860,8 @@ def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, conver
                 uE[rows] = 0.0                      # sum of u over the segment: now zero
         mu = np.where(better, np.maximum(mu / 3.0, 1e-12), np.where(worse, mu * nu, mu))
         nu = np.where(better, 2.0, np.where(worse, nu * 2.0, nu))
-        rho = np.where(pred > 0, (costa_old - cost_t) / pred, -1.0)
-        rho = np.where(np.isfinite(costa_old) & live, rho, 0.5)
+        rho = np.where(pred > 0, dcost / pred, -1.0)
+        rho = np.where(fin_old & live, rho, 0.5)
         rad = np.where(rho < 0.25, 0.5 * np.maximum(step, 1e-9),
                        np.where(rho > 0.75, np.minimum(cfg.max_step_m,
                                                        np.maximum(rad, 2.0 * step)), rad))
@@ -872,15 +881,15 @@ def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, conver
         q = np.matmul(CmT, np.matmul(A, Cm))                        # (g, 3, 3)
         gq = np.matmul(CmT, gr[:, :, None])                         # (g, 3, 1)
         qd = q.copy()
-        qd[:, di, di] *= (1.0 + mu)[:, None]
+        qd.reshape(n, 9)[:, ::4] *= (1.0 + mu)[:, None]             # the diagonal
         dq = _solve3_batch(qd, -gq)                                 # (g, 3, 1)
         dp = np.matmul(Cm, dq)[:, :, 0]                             # linear displacement
-        nrm = np.sqrt((dp * dp).sum(axis=1))
+        nrm = np.sqrt(_add(dp * dp, axis=1))
         scale = np.minimum(1.0, rad / np.maximum(nrm, 1e-300))
         dq *= scale[:, None, None]
         dp *= scale[:, None]
         pred = -(2.0 * gq + np.matmul(q, dq))
-        pred = (pred * dq).sum(axis=(1, 2))
+        pred = _add(pred * dq, axis=(1, 2))
         if cfg.cylindrical:
             r1 = np.maximum(rr + dq[:, 1, 0], 1e-3)
             ph1 = np.arctan2(sph, cph) + dq[:, 2, 0]
@@ -892,7 +901,8 @@ def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, conver
         else:
             p_new = pa + dp
         if ZB is not None:
-            p_new, pred, nrm = _bounded_step(pa, p_new, pred, nrm, A, gr, mu, rad, ZB)
+            p_new, pred, nrm = _bounded_step(pa, p_new, pred, nrm, A, gr, mu, rad, ZB,
+                                             own=True)
         newly |= better & np.isfinite(cost_t) & (nrm < cfg.xtol_m)
         conv |= newly
         if general:                                 # offsets follow the position step
@@ -932,10 +942,11 @@ def _lm_iterate(blk, gids, p_start, FC, UVW, cfg, p_acc, c_acc, cost_acc, conver
 def _solve3_batch(Q: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """Batched 3x3 solve by the adjugate, Q (g, 3, 3) symmetric, rhs (g, 3, 1) -> (g, 3, 1);
     zero where singular (|det| <= 1e-14 |q00 q11 q22|), as ``_solve3_soa``."""
-    f = Q.reshape(-1, 9)[:, _ADJ_IDX]                          # (g, 4, 9)
+    Q9 = Q.reshape(-1, 9)
+    f = Q9[:, _ADJ_IDX]                                        # (g, 4, 9)
     adj = (f[:, 0] * f[:, 1] - f[:, 2] * f[:, 3]).reshape(-1, 3, 3)
-    det = (Q[:, 0, :] * adj[:, :, 0]).sum(axis=1)
-    scale = np.abs(Q[:, 0, 0] * Q[:, 1, 1] * Q[:, 2, 2])
+    det = _add(Q[:, 0, :] * adj[:, :, 0], axis=1)
+    scale = np.abs(Q9[:, 0] * Q9[:, 4] * Q9[:, 8])
     ok = np.abs(det) > 1e-14 * np.maximum(scale, 1e-300)
     inv_det = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
     return np.matmul(adj, rhs) * inv_det[:, None, None]
