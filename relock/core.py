@@ -130,9 +130,10 @@ def _initial(probs: ProblemSet, cfg: SolverConfig):
     return _initial_frames(probs, cfg)[:4]
 
 
-def _initial_frames(probs: ProblemSet, cfg: SolverConfig):
+def _initial_frames(probs: ProblemSet, cfg: SolverConfig, p_given: np.ndarray | None = None):
     """Initial points (G, 3), antenna heights (G,), half-space sides (G,), horizontal flags
-    and the aperture frames (``aperture_frames``).
+    and the aperture frames (``aperture_frames``). ``p_given`` (G, 3) finite: the initial
+    points are these (a copy); only heights, sides, flags and frames are computed.
 
     The closed form of ``linear_init`` where the aperture allows it (in the half-space the
     mean boresight's tilt selects when all reads share one antenna height). Elsewhere:
@@ -159,6 +160,10 @@ def _initial_frames(probs: ProblemSet, cfg: SolverConfig):
     default = -1.0 if cfg.horizontal_side == "below" else 1.0
     side = np.where(horizontal, default, np.sign(b_mean[:, 2]))
     h = a_mean[:, 2]
+    if p_given is not None:
+        frames = linear_init(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, side,
+                             cfg.init_min_height_m, frames_only=True)[0]
+        return np.array(p_given, dtype=np.float64), h, side, horizontal, frames
     p0 = a_mean + cfg.init_range_m * b_mean
     frames, p_lin, ok = linear_init(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, side,
                                     cfg.init_min_height_m)
@@ -250,17 +255,25 @@ def _best_candidate(probs: ProblemSet, gi: np.ndarray, a0: np.ndarray, b0: np.nd
 
 def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | None = None,
                    halfspace: np.ndarray | None = None,
-                   z_bounds: np.ndarray | None = None) -> SolveOutput:
+                   z_bounds: np.ndarray | None = None, initial: tuple | None = None
+                   ) -> SolveOutput:
     """Initial point, LM, half-space check, refinement and covariance for a ProblemSet.
 
     ``p_init`` (G, 3) overrides the boresight initial point where finite; ``halfspace``
     (G,) bool says where the tilt half-space rule is enforced (default everywhere);
-    ``z_bounds`` (G, 2) [m] constrains z (see ``lm_solve``).
+    ``z_bounds`` (G, 2) [m] constrains z (see ``lm_solve``). ``initial``: the result of
+    ``_initial_frames(probs, cfg)`` when already computed (not modified).
     """
     G = probs.G
-    p0, h, side, horizontal, fr = _initial_frames(probs, cfg)
+    use = None if p_init is None else np.all(np.isfinite(p_init), axis=1)
+    if initial is not None:
+        p0, h, side, horizontal, fr = initial
+        p0 = p0.copy()
+    elif use is not None and use.all():       # every start given: no boresight start needed
+        p0, h, side, horizontal, fr = _initial_frames(probs, cfg, p_given=p_init)
+    else:
+        p0, h, side, horizontal, fr = _initial_frames(probs, cfg)
     if p_init is not None:
-        use = np.all(np.isfinite(p_init), axis=1)
         p0[use] = p_init[use]
     hs = np.ones(G, bool) if halfspace is None else np.asarray(halfspace, bool)
     res = lm_solve(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, p0, cfg=cfg, frames=fr,
@@ -777,7 +790,8 @@ def _projected_cost(probs: ProblemSet, p: np.ndarray) -> np.ndarray:
 
 
 def _joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np.ndarray,
-                 zb: np.ndarray | None = None, alternatives: bool = False) -> Any:
+                 zb: np.ndarray | None = None, alternatives: bool = False,
+                 initial: tuple | None = None) -> Any:
     """Multi-start for the joint fit: (G, 3) the point of least cost among the plausible ones
     reached from the boresight start and the plausible ``seeds`` (K, G, 3) (per-antenna
     estimates and their mirrors; NaN = none; in front of the antennas, above the floor, on
@@ -785,9 +799,10 @@ def _joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np
     result is plausible: the boresight start's (on real data the least-cost implausible
     branch is often the farthest from the truth). ``alternatives``: LM from every distinct
     seed, plausible or not, and also return (G, 3) the least-cost minimum (above the floor,
-    > JOINT_ALT_MIN_SEP_M away) that fits better than the chosen one (NaN: none)."""
+    > JOINT_ALT_MIN_SEP_M away) that fits better than the chosen one (NaN: none).
+    ``initial``: ``_initial_frames(probs, cfg.solver)`` when already computed."""
     G = probs.G
-    p_def, _, _, _ = _initial(probs, cfg.solver)
+    p_def = (_initial(probs, cfg.solver) if initial is None else initial)[0]
     starts = np.concatenate([p_def[None], seeds], axis=0)             # (K, G, 3)
     if zb is not None:
         starts[..., 2] = np.clip(starts[..., 2], zb[:, 0], zb[:, 1])
@@ -877,9 +892,12 @@ def _joint_rows(rows, cfg: LocateConfig, table: ReadTable, uw, seg_pair, bad_pai
     seeds = np.concatenate([Pp, mir], axis=1).transpose(1, 0, 2)[:, st_idx]  # (2A, G, 3)
     zb = z_bounds_of(probs, side_constraint(probs, cfg.solver, hs), cfg.floor_z_m)
     calibrated = ci_method == "calibrated"
-    start = _joint_start(probs, cfg, seeds, hs, zb, alternatives=calibrated)
+    ini = _initial_frames(probs, cfg.solver)      # the joint start's and the joint solve's
+    start = _joint_start(probs, cfg, seeds, hs, zb, alternatives=calibrated,
+                         initial=(ini[0].copy(), *ini[1:]))
     p_init, p_alt = start if calibrated else (start, None)
-    out = solve_problems(probs, cfg.solver, p_init=p_init, halfspace=hs, z_bounds=zb)
+    out = solve_problems(probs, cfg.solver, p_init=p_init, halfspace=hs, z_bounds=zb,
+                         initial=ini)
     req = side_constraint(out.probs, cfg.solver, hs)
     gr = out.probs.pseg[out.probs.seg]
     nc = np.bincount(gr, req != 0, probs.G)

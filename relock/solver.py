@@ -981,7 +981,8 @@ LINEAR_MIN_HEIGHTS_M = 0.1    # spread (std) of segment heights to solve p_w lin
 
 
 def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray,
-                y: np.ndarray, up: np.ndarray, min_out_m: float = 0.0
+                y: np.ndarray, up: np.ndarray, min_out_m: float = 0.0,
+                frames_only: bool = False
                 ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
     """Aperture frames and a closed-form position per problem from the squared ranges.
 
@@ -991,6 +992,7 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     least ``min_out_m`` [m]. Returns (frames as ``aperture_frames``, p (G, 3) [m], ok (G,)
     bool); ok is False for too few reads, a nearly straight aperture or a singular system
     (p is NaN there). One pass of segment sums about each problem's first read serves both.
+    ``frames_only``: stop after the frames (p NaN, ok False).
     """
     pseg = np.asarray(pseg, np.int64)
     seg = np.asarray(seg, np.int64)
@@ -1036,6 +1038,8 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     mg, Cg = _mean_cov(Pm, nn)
     fu, fv, fw = _frame_axes(Cg)
     frames = (ref + mg, fu, fv, fw)
+    if frames_only:
+        return frames, p, np.zeros(G, bool)
     # segment moments about the segment means; [1, rho] projected out of x and t
     mx, mr, mt = Ss[:3] / n, Ss[3] / n, Ss[4] / n
     C_rr = Ss[5] - n * mr * mr
