@@ -30,7 +30,7 @@ def patch_gain(
     G(θ) = G0·max(cos^q θ, 10^(-FBR/10)) in front, G0·10^(-FBR/10) behind.
     """
     back = 10.0 ** (-front_to_back_db / 10.0)
-    c = np.clip(cos_theta, 0.0, 1.0)
+    c = np.minimum(np.maximum(cos_theta, 0.0), 1.0)  # np.clip's values, without its wrapper
     return 10.0 ** (gain_dbic / 10.0) * np.maximum(c**q, back)
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim.radio.antenna import cosq_exponent, dipole_vector, patch_gain, patch_polarisation
-from sim.radio.materials import C0, slab
+from sim.radio.materials import C0, slab_reflection
 from sim.radio.scene import RadioScene, eps_table, segment_transmission
 
 _add = np.add.reduce  # ndarray.sum's reduction without its Python wrapper
@@ -72,20 +72,21 @@ def reflect_geometry(
     """Specular reflection of links a_pos → t_pos (P, 3) off faces `face` (P,), image method."""
     c = scene.face_center[face]
     n = scene.face_normal[face]
-    dA = ((a_pos - c) * n).sum(axis=1)
-    dT = ((t_pos - c) * n).sum(axis=1)
+    dA = _add((a_pos - c) * n, axis=1)
+    dT = _add((t_pos - c) * n, axis=1)
     image = a_pos - 2.0 * dA[:, None] * n
     s = dA / np.where(dA + dT > 0, dA + dT, 1.0)
     point = image + s[:, None] * (t_pos - image)
     rel = point - c
-    inside = (np.abs((rel * scene.face_u[face]).sum(axis=1)) <= scene.face_half[face, 0]) & (
-        np.abs((rel * scene.face_v[face]).sum(axis=1)) <= scene.face_half[face, 1]
+    half = scene.face_half[face]
+    inside = (np.abs(_add(rel * scene.face_u[face], axis=1)) <= half[:, 0]) & (
+        np.abs(_add(rel * scene.face_v[face], axis=1)) <= half[:, 1]
     )
     valid = (dA > clearance_m) & (dT > clearance_m) & inside
     k_dep, _ = _unit(point - a_pos)
     k_arr, _ = _unit(t_pos - point)
     d = t_pos - image
-    length = np.sqrt((d * d).sum(axis=1))
+    length = np.sqrt(_add(d * d, axis=1))
     return Reflection(point, valid, length, k_dep, k_arr)
 
 
@@ -104,16 +105,21 @@ def reflection_dyad_apply(
     """
     n = scene.face_normal[face]
     s_vec = _cross(k_in, n)
-    s_norm = np.sqrt((s_vec * s_vec).sum(axis=1, keepdims=True))
+    s_norm = np.sqrt(_add(s_vec * s_vec, axis=1, keepdims=True))
     s_vec = np.where(s_norm > 1e-9, s_vec / np.maximum(s_norm, 1e-12), scene.face_u[face])
     p_in = _cross(s_vec, k_in)
     p_out = _cross(s_vec, k_out)
-    cos_i = np.clip(-(k_in * n).sum(axis=1), 1e-9, 1.0)
-    f_u, f_inv = np.unique(freq_hz, return_inverse=True)
-    eps = eps_table(scene, f_u)[f_inv.reshape(-1), scene.face_material[face]]
-    R_s, R_p, _, _ = slab(eps, cos_i, scene.face_thickness[face], freq_hz)
-    a_s = (s_vec * e).sum(axis=1)
-    a_p = (p_in * e).sum(axis=1)
+    cos_i = np.minimum(np.maximum(-_add(k_in * n, axis=1), 1e-9), 1.0)  # np.clip's values
+    mat = scene.face_material[face]
+    freq_hz = np.asarray(freq_hz, dtype=float)
+    if freq_hz.size and bool((freq_hz == freq_hz[0]).all()):   # one carrier: one table row
+        eps = eps_table(scene, freq_hz[:1])[0][mat]
+    else:
+        f_u, f_inv = np.unique(freq_hz, return_inverse=True)
+        eps = eps_table(scene, f_u)[f_inv.reshape(-1), mat]
+    R_s, R_p = slab_reflection(eps, cos_i, scene.face_thickness[face], freq_hz)
+    a_s = _add(s_vec * e, axis=1)
+    a_p = _add(p_in * e, axis=1)
     return (R_s * a_s)[:, None] * s_vec + (R_p * a_p)[:, None] * p_out
 
 

@@ -84,3 +84,26 @@ def slab(
         out.append((np.where(finite, refl, r), np.where(finite, trans, 0.0)))
     (R_s, T_s), (R_p, T_p) = out
     return R_s, R_p, T_s, T_p
+
+
+def slab_reflection(
+    eps: np.ndarray, cos_i: np.ndarray, thickness_m: np.ndarray, freq_hz: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(R_s, R_p) of `slab` (the same arithmetic), without its transmission terms."""
+    eps = np.asarray(eps)
+    cos_i = np.asarray(cos_i, dtype=float)
+    root = np.sqrt(eps - (1.0 - cos_i**2) + 0j)  # fresnel's (and slab's) root
+    r_s = (cos_i - root) / (cos_i + root)
+    r_p = (eps * cos_i - root) / (eps * cos_i + root)
+    k0 = 2 * np.pi * np.asarray(freq_hz, dtype=float) / C0
+    d = np.asarray(thickness_m, dtype=float)
+    finite = np.isfinite(d)
+    delta = k0 * np.where(finite, d, 0.0) * root
+    delta = np.where(delta.imag > 0, -delta, delta)
+    e1 = np.exp(-1j * delta)
+    e2 = e1 * e1
+    out = []
+    for r in (r_s, r_p):
+        den = 1.0 - r * r * e2
+        out.append(np.where(finite, r * (1.0 - e2) / den, r))
+    return out[0], out[1]
