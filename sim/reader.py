@@ -196,6 +196,7 @@ class Reader:
         self.mac = Gen2Inventory(n_tags, cfg.gen2, s_mac)
         self._seg_key: tuple[int, int, bool] | None = None
         self._seg_vis: Visibility | None = None
+        self._csr: tuple[Visibility, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._cache: dict[tuple[int, int], dict[str, Any]] = {}
         #: Fields evaluated ahead, by segment key: (open paths, powered mask (n_tags,)).
         self._fields: dict[tuple, tuple[Visibility, np.ndarray]] = {}
@@ -486,10 +487,9 @@ class Reader:
         for _, vis, tg, _, _ in segs:
             los.append(vis.los_T[tg])
             if vis.row.size:
-                order = np.argsort(vis.row, kind="stable")
-                r_sorted = vis.row[order]
-                start = np.searchsorted(r_sorted, tg, side="left")
-                count = np.searchsorted(r_sorted, tg, side="right") - start
+                order, first, n_of = self._csr_of(vis)
+                start = first[tg]
+                count = n_of[tg]
                 tot = int(count.sum())
                 if tot:
                     read_local = np.repeat(np.arange(tg.size), count)
@@ -563,6 +563,19 @@ class Reader:
             channel=ch_idx.astype(np.int64),
             freq_hz=freq,
         )
+
+    def _csr_of(self, vis: Visibility) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Reflection paths of `vis` grouped by tag: (stable order of `vis.row`, first
+        position and count of each tag's paths in that order), kept while `vis` is the
+        segment's (the same values as searchsorted on the sorted rows)."""
+        c = self._csr
+        if c is not None and c[0] is vis:
+            return c[1], c[2], c[3]
+        order = np.argsort(vis.row, kind="stable")
+        n_of = np.bincount(vis.row, minlength=self.tag_ids.shape[0])
+        first = np.cumsum(n_of) - n_of
+        self._csr = (vis, order, first, n_of)
+        return order, first, n_of
 
     def _column_poses(self, antenna_poses: PosesFn, t: np.ndarray, col: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:

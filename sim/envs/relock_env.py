@@ -341,7 +341,7 @@ class RelockEnv(gym.Env):
             newly = np.zeros(0, int)
         u = self.tracker.logdet_sum(self._floor_std())
         rw = cfg.reward
-        n_rel = int(self.tracker.reliable.sum())
+        n_rel = int(np.count_nonzero(self.tracker.reliable))
         reward = (rw.newly_reliable * (n_rel - self._n_rel_prev) + rw.logdet * (self._u_prev - u)
                   - rw.time * dt - rw.energy * self._cmd_sq * dt
                   - rw.collision * float(collided))
@@ -517,13 +517,13 @@ class RelockEnv(gym.Env):
         T_wl = planar_se3(self._pose[None])[0] @ self.world.T_base_lidar
         r, _ = self._obs_lidar.cast(T_wl)
         r = np.where(r < 0, cfg.lidar_max_range_m, r)
-        obs[L["lidar"]] = np.clip(r / cfg.lidar_max_range_m, 0.0, 1.0)
+        obs[L["lidar"]] = np.minimum(np.maximum(r / cfg.lidar_max_range_m, 0.0), 1.0)  # clip
         obs[L["sectors"]] = self._sectors(est).ravel()
         tr = self.tracker
         T = max(tr.n_tags, 1)
-        obs[L["global"]] = [tr.reliable.sum() / T, tr.heard.sum() / T,
+        obs[L["global"]] = [np.count_nonzero(tr.reliable) / T, np.count_nonzero(tr.n_reads) / T,
                             min(self.t_s / cfg.time_budget_s, 1.0)]
-        return np.clip(obs, -1.0, 1.0)
+        return np.minimum(np.maximum(obs, -1.0, out=obs), 1.0, out=obs)  # np.clip's values
 
     def _sector_tags(self) -> tuple[np.ndarray, ...] | None:
         """Per-tag inputs of `_sectors` that change only with the tracker's guesses or CIs:
@@ -594,7 +594,8 @@ class RelockEnv(gym.Env):
         tr = self.tracker
         return {"t_s": self.t_s, "pose_est": self._est.last, "pose_gt": self._pose.copy(),
                 "distance_m": self.distance_m, "n_tags": tr.n_tags,
-                "n_heard": int(tr.heard.sum()), "n_reliable": int(tr.reliable.sum()),
+                "n_heard": int(np.count_nonzero(tr.n_reads)),
+                "n_reliable": int(np.count_nonzero(tr.reliable)),
                 "newly_reliable": int(np.asarray(newly).size), "collided": bool(collided),
                 "reads_total": self.reads_total}
 

@@ -46,6 +46,7 @@ Z95 = 1.959963984540054
 HEADING_BIN_DEG = 10.0
 #: 95 % quantile of chi-square with 3 degrees of freedom (a position's likelihood ratio)
 CHI2_3_95 = 7.814727903251178
+_SIX = np.arange(6)
 
 
 class TrackerError(ValueError):
@@ -157,6 +158,7 @@ class ReliabilityTracker:
         self._n_at_cold = np.zeros(T, np.int64)  # reads at the tag's last cold solve
         self.solves = 0  # tags solved (cumulative), a cost counter
         self._mean6 = np.zeros((T, 6))
+        self._slot = np.zeros(T, np.int64)  # scratch: rank of each read tag in add_read_rows
         self.mean_pos_m = self._mean6[:, :3]  # mean antenna position of the tag's reads
         self.mean_bore = self._mean6[:, 3:]  # mean boresight of the tag's reads
         # caches of what only changes at a solve (`_set`) or with new reads of unplaced tags
@@ -213,26 +215,28 @@ class ReliabilityTracker:
                         np.asarray(freq_hz, float)[sel], pos, bore)
         T = self.n_tags
         cnt = np.bincount(ti, minlength=T)
-        n_old = self.n_reads.astype(float)
-        n_new = n_old + cnt
-        upd = cnt > 0
-        # per-tag sums of (pos, bore) in read order (np.bincount's, one pass for 6 columns)
+        u = np.flatnonzero(cnt)                       # the tags read (ascending)
+        n_old = self.n_reads[u].astype(float)
+        n_new = n_old + cnt[u]
+        # per-tag sums of (pos, bore) in read order (np.bincount's, one pass for 6 columns),
+        # in one bin per read tag
+        slot = self._slot
+        slot[u] = np.arange(u.size)
         w = np.concatenate([pos, bore], axis=1)
-        s6 = np.bincount((ti[:, None] * 6 + np.arange(6)).ravel(), w.ravel(), 6 * T)
-        s6 = s6.reshape(T, 6)
+        s6 = np.bincount((slot[ti][:, None] * 6 + _SIX).ravel(), w.ravel(), 6 * u.size)
         m6 = self._mean6
-        m6[upd] = (m6[upd] * n_old[upd, None] + s6[upd]) / n_new[upd, None]
-        self.n_reads += cnt
-        self._dirty |= upd
+        m6[u] = (m6[u] * n_old[:, None] + s6.reshape(-1, 6)) / n_new[:, None]
+        self.n_reads[u] += cnt[u]
+        self._dirty[u] = True
         if not self._placed[ti].all():
             current = self._guess is not None and self._guess[0] == self.guess_revision
             self.guess_revision += 1
-            newly_heard = not bool((n_old[upd] > 0).all())
+            newly_heard = not bool((n_old > 0).all())
             if newly_heard:
                 self.heard_revision += 1
             if current and not newly_heard and self._guess is not None:
                 # only the mean-boresight guesses of unplaced tags moved: refresh those rows
-                rows = np.flatnonzero(upd & ~self._placed)
+                rows = u[~self._placed[u]]
                 g = self._guess[1]
                 g[rows] = self._boresight_guess(rows)
                 self._guess = (self.guess_revision, g)

@@ -275,11 +275,12 @@ class Gen2Inventory:
                     if ui >= nu:
                         u, ui = self._refill(), 0
                         nu = len(u)
-                    i = int(u[ui] * len(ahead))
+                    i = int(u[ui] * r)  # r = len(ahead)
                     ui += 1
                     picked.append(ahead[i])
                     ahead[i] = ahead[-1]
                     ahead.pop()
+                    r -= 1
                 self._replies += 1
                 if n == 1:
                     n_single += 1
