@@ -497,6 +497,19 @@ def _chain_sums(x: np.ndarray, rho_in: np.ndarray, start: np.ndarray, n_k: np.nd
     return out
 
 
+_PI = np.array([0, 0, 0, 1, 1, 2])   # upper-triangle pairs xx, xy, xz, yy, yz, zz
+_PJ = np.array([0, 1, 2, 1, 2, 2])
+
+
+def _group_sums(group: np.ndarray, w: np.ndarray, n: int) -> np.ndarray:
+    """(n, C) sums of the rows of w (M, C) by group (M,) ints in [0, n): one bincount over
+    bins group * C + column, i.e. ``np.bincount(group, w[:, c], n)`` for every column c
+    (each bin adds its rows in row order, from 0)."""
+    C = w.shape[1]
+    bins = (group[:, None] * C + np.arange(C)).ravel()
+    return np.bincount(bins, np.ascontiguousarray(w).ravel(), n * C).reshape(n, C)
+
+
 def _sym3(v6: np.ndarray) -> np.ndarray:
     """(n, 6) upper triangles xx, xy, xz, yy, yz, zz -> (n, 3, 3)."""
     out = np.empty((v6.shape[0], 3, 3))
@@ -588,13 +601,14 @@ def calibrated_position_covariance(
         s2_k = np.where(n_k > 0, ss_k / np.where(n_k > 0, nk, 1.0), 0.0) * dof_factor[ttag]
     # Jacobian centred per segment: the offsets projected out
     n_s = np.maximum(np.bincount(sg, minlength=S), 1)
-    gbar = np.stack([np.bincount(sg, g[:, j], S) for j in range(3)], 1) / n_s[:, None]
+    # per-(group, column) sums by one bincount each (bins group * C + column; every bin
+    # sums its rows in read order, as one bincount per column does)
+    gbar = _group_sums(sg, g, S) / n_s[:, None]
     gt = g - gbar[sg]
-    pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    A_k = np.stack([np.bincount(trk, gt[:, i] * gt[:, j], K) for i, j in pairs], 1)   # (K, 6)
+    A_k = _group_sums(trk, gt[:, _PI] * gt[:, _PJ], K)                          # (K, 6)
     w_k = np.nan_to_num(s2_k * tau, nan=0.0, posinf=0.0)
-    jtj = _sym3(np.stack([np.bincount(ttag, A_k[:, q], T) for q in range(6)], 1))
-    meat = _sym3(np.stack([np.bincount(ttag, w_k * A_k[:, q], T) for q in range(6)], 1))
+    jtj = _sym3(_group_sums(ttag, A_k, T))
+    meat = _sym3(_group_sums(ttag, w_k[:, None] * A_k, T))
     bread, bad = _bread(jtj)
     cov = np.einsum("tpa,tab,tbq->tpq", bread, meat, bread)
     cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
@@ -615,12 +629,11 @@ def calibrated_position_covariance(
         rho_in[1:] = np.where(trk[1:] == trk[:-1], np.exp(-step / shape_length_m), 0.0)
         x = np.concatenate([gt * g[:, :1], gt * g[:, 1:2]], axis=1)     # (M, 6): h = x, y
         y = _chain_sums(x, rho_in, start, n_k)
-        m = np.zeros((T, 3, 3))
         tag_of = ttag[trk]
-        for h in (0, 3):
-            for i in range(3):
-                for j in range(3):
-                    m[:, i, j] += np.bincount(tag_of, x[:, h + i] * y[:, h + j], T)
+        # m[:, i, j] = sum over h = 0, 3 of the per-tag sums of x[:, h + i] y[:, h + j]
+        m0 = _group_sums(tag_of, (x[:, 0:3, None] * y[:, None, 0:3]).reshape(-1, 9), T)
+        m3 = _group_sums(tag_of, (x[:, 3:6, None] * y[:, None, 3:6]).reshape(-1, 9), T)
+        m = (m0 + m3).reshape(T, 3, 3)
         m = 0.5 * (m + np.swapaxes(m, 1, 2))
         cov = cov + shape_sigma_m ** 2 * np.einsum("tpa,tab,tbq->tpq", bread, m, bread)
     if path_scale_sigma > 0 and pos is not None and tag_pos_m is not None and M:
