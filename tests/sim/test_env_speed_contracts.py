@@ -193,3 +193,77 @@ def test_sector_reuse_equals_a_fresh_computation_along_a_slow_drive():
         env._sector_out = None
         assert np.array_equal(got, env._sectors(est))
     assert reused > 0
+
+
+def test_slab_reflection_equals_the_slab_coefficients():
+    from sim.radio.materials import permittivity, slab, slab_reflection
+
+    rs = np.random.default_rng(6)
+    n = 400
+    eps = np.stack([permittivity(m, rs.uniform(0.86e9, 0.93e9, n))
+                    for m in ("concrete", "metal", "wood", "cardboard")]).ravel()
+    cos_i = rs.uniform(1e-9, 1.0, eps.size)
+    d = rs.choice([0.01, 0.2, 0.6, np.inf], eps.size)
+    f = rs.uniform(0.86e9, 0.93e9, eps.size)
+    R_s, R_p, _, _ = slab(eps, cos_i, d, f)
+    r_s, r_p = slab_reflection(eps, cos_i, d, f)
+    assert np.array_equal(R_s, r_s) and np.array_equal(R_p, r_p)
+
+
+def test_one_carrier_reflection_equals_the_per_frequency_table(lab):
+    from sim.radio.channel import reflect_geometry, reflection_dyad_apply
+
+    sc = lab.reader.channel.scene
+    rs = np.random.default_rng(7)
+    P = 60
+    face = rs.integers(0, sc.face_center.shape[0], P)
+    a = rs.uniform(0.5, 3.0, (P, 3))
+    t = rs.uniform(0.5, 3.0, (P, 3))
+    geo = reflect_geometry(sc, face, a, t, 0.0)
+    e = rs.normal(size=(P, 3)) + 1j * rs.normal(size=(P, 3))
+    f1 = np.full(P, 915.25e6)
+    one = reflection_dyad_apply(sc, face, geo.k_dep, geo.k_arr, e, f1)   # one carrier
+    # an extra link on another carrier takes the np.unique path; the first P rows are the same
+    f2 = np.append(f1, 902.75e6)
+    k_dep = np.vstack([geo.k_dep, geo.k_dep[:1]])
+    k_arr = np.vstack([geo.k_arr, geo.k_arr[:1]])
+    two = reflection_dyad_apply(sc, np.append(face, face[:1]), k_dep, k_arr,
+                                np.vstack([e, e[:1]]), f2)
+    assert np.array_equal(one, two[:P])
+
+
+def test_reflection_paths_grouped_by_tag_equal_searchsorted(lab):
+    from sim.radio.channel import Visibility
+
+    rd = lab.reader
+    n = rd.tag_ids.shape[0]
+    rs = np.random.default_rng(8)
+    row = rs.integers(0, n, 300)
+    vis = Visibility(np.zeros(n, complex), row, rs.integers(0, 5, 300), np.ones(300, complex))
+    order, first, count = rd._csr_of(vis)
+    assert rd._csr_of(vis)[0] is order                      # kept for the same visibility
+    srt = row[np.argsort(row, kind="stable")]
+    tg = rs.integers(0, n, 50)
+    assert np.array_equal(order, np.argsort(row, kind="stable"))
+    assert np.array_equal(first[tg], np.searchsorted(srt, tg, side="left"))
+    assert np.array_equal(count[tg], np.searchsorted(srt, tg, side="right") - first[tg])
+
+
+def test_tracker_running_means_equal_a_fresh_mean():
+    env = RelockEnv(**{**ENV_SPECS["relock/Lab-v0"], "time_budget_s": 20.0,
+                       "decision_period_s": 0.05})
+    env.reset(seed=0)
+    tr = env.tracker
+    for _ in range(200):
+        env.step(np.array([1.0, 0.05], np.float32))
+    b = tr.buf
+    n = b.n
+    assert n > 100
+    T = tr.n_tags
+    cnt = np.bincount(b.tag[:n], minlength=T)
+    assert np.array_equal(cnt, tr.n_reads)
+    heard = cnt > 0
+    for k, col in ((0, b.pos), (3, b.bore)):
+        s = np.stack([np.bincount(b.tag[:n], col[:n, j], T) for j in range(3)], 1)
+        fresh = (s / np.maximum(cnt, 1)[:, None])[heard]
+        np.testing.assert_allclose(tr._mean6[heard, k:k + 3], fresh, rtol=1e-12, atol=1e-12)
