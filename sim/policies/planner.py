@@ -181,6 +181,9 @@ class InfoPlanner:
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
         self.gap_m = C0_M_S / f_hz / 4.0  # relock's unwrapping gap rule (λ/4)
         n_ports = len(rc.antenna_sequence or self.env.antenna_ids)
+        #: columns of the antennas in the port cycle (None: all of them)
+        self.ports = None if not rc.antenna_sequence else np.array(
+            [list(self.env.antenna_ids).index(str(a)) for a in dict.fromkeys(rc.antenna_sequence)])
         self.cycle_s = n_ports * rc.antenna_dwell_s
         # forward link: power at the tag at boresight and 1 m minus its sensitivity [dB]
         # (circular to linear polarisation: −3 dB), and the patch's cos^q power pattern
@@ -383,6 +386,8 @@ class InfoPlanner:
         the reader's total throughput [reads/s]: slotted Aloha shares it among the tags an
         antenna powers, each antenna being active 1/A of the time."""
         a, R = self.env.mount_poses(poses)  # (M, A, 3), (M, A, 3, 3)
+        if self.ports is not None:  # only the antennas in the reader's port cycle read
+            a, R = a[:, self.ports], R[:, self.ports]
         bore = R[..., 2]
         M, A = a.shape[:2]
         dt = self._h_s / M

@@ -377,3 +377,36 @@ def test_paired_table_differences_interval_and_wins_by_seed():
     assert wtl == "3/0/0"
     assert rows["planner-straight"][1] == "0/3/0"
     assert paired_table(res, "lawnmower") == ""
+
+
+def test_planner_predicts_reads_only_from_the_antennas_in_the_port_cycle():
+    """`real_sbh_s` cycles antennas 1 and 2 of four: the planner's expected information is
+    exactly what an env exposing only those two antennas gives (it used to count reads from
+    antennas 3 and 4, whose height baseline made far lanes look as good as near ones)."""
+    env = RelockEnv(**{**LAB, "scenario": "real_sbh_s"})
+    _, info = env.reset(seed=0)
+    planner = InfoPlanner()
+    planner.reset(env, info)
+    assert planner.ports.tolist() == [0, 1]
+    tags = np.array([0, 1])
+    guess = np.array([[4.0, 3.48, 0.3], [4.5, 3.48, 0.5]])
+    poses = np.column_stack([np.linspace(3.0, 5.0, 15), np.full(15, 2.6), np.zeros(15)])
+    s2 = np.full(2, 0.02)
+    got = planner._predicted_info(tags, guess, poses, 100.0, s2, guess)
+
+    class TwoAntennas:
+        def __init__(self, env):
+            self.__dict__.update(env.__dict__)
+            self._full = env
+
+        def mount_poses(self, p):
+            a, R = self._full.mount_poses(p)
+            return a[:, :2], R[:, :2]
+
+    ref = InfoPlanner()
+    ref.reset(env, info)
+    ref.env, ref.ports = TwoAntennas(env), None
+    np.testing.assert_allclose(got, ref._predicted_info(tags, guess, poses, 100.0, s2, guess),
+                               rtol=1e-12)
+    planner.ports = None
+    assert not np.allclose(planner._predicted_info(tags, guess, poses, 100.0, s2, guess), got)
