@@ -42,6 +42,7 @@ import numpy as np
 from sim.envs.config import EnvConfig
 from sim.envs.geometry import Footprint, PlanarTrack, arc, planar_se3
 from sim.envs.tracker import ReliabilityTracker
+from sim.robot import MAX_WHEEL_SPEED_RAD_S, WHEEL_RADIUS_M
 
 
 class EnvError(ValueError):
@@ -179,6 +180,7 @@ class RelockEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._started = False
         self._odo_scan_prev: np.ndarray | None = None  # full: wheel odometry at the last scan
+        self._t_scan_prev = 0.0  # full: time of the last scan [s]
         self._lidar_culled: tuple[Any, ...] | None = None  # the observation lidar's model
 
     # ------------------------------------------------------------------ helpers
@@ -295,6 +297,7 @@ class RelockEnv(gym.Env):
             self._odo_pose = self._pose.copy()  # wheel odometry at the last scan
             self._anchor = self._pose.copy()  # fused estimate at the last scan
             self._odo_scan_prev = None  # the previous episode's last scan is no motion prior
+            self._t_scan_prev = 0.0
             self._next_scan = 0.0
             self._full_scan(0.0)
         return self._observation(), self._info(np.zeros(0, int), False)
@@ -459,7 +462,17 @@ class RelockEnv(gym.Env):
         prev = self._odo_scan_prev
         odo_now = planar_se3(self._odo_pose[None])[0]
         delta = np.eye(4) if prev is None else np.linalg.inv(prev) @ odo_now
+        # the wheels cannot have carried the robot further than their top speed allows since
+        # the last scan: a larger motion prior is this env's bookkeeping gone wrong, and SLAM
+        # would start from it (tags called reliable metres off), so stop instead
+        limit_m = MAX_WHEEL_SPEED_RAD_S * WHEEL_RADIUS_M * max(
+            t - self._t_scan_prev, 1.0 / self.cfg.slam_scan_rate_hz) + 0.05
+        if float(np.hypot(delta[0, 3], delta[1, 3])) > limit_m:
+            raise EnvError(f"full fidelity at t = {t:.2f} s: wheel-odometry motion prior of "
+                           f"{np.hypot(delta[0, 3], delta[1, 3]):.2f} m since the last scan "
+                           f"exceeds the {limit_m:.2f} m the wheels allow")
         self._odo_scan_prev = odo_now
+        self._t_scan_prev = t
         T_est, _, _, _ = self._lo.register(pts_b, delta, sl[:, :2])
         self._anchor = np.array([T_est[0, 3], T_est[1, 3], np.arctan2(T_est[1, 0], T_est[0, 0])])
         self._next_scan = t + 1.0 / self.cfg.slam_scan_rate_hz

@@ -160,6 +160,20 @@ def test_full_fidelity_episode_does_not_depend_on_the_previous_one():
     np.testing.assert_array_equal(run(env, 3), fresh)
 
 
+def test_full_fidelity_refuses_a_motion_prior_the_wheels_cannot_make():
+    """A wheel-odometry prior of metres between two 1 Hz scans (what the stale-scan bug fed
+    the lidar odometry) stops the episode with one line instead of localising tags on it."""
+    env = _lab(fidelity="full", time_budget_s=4.0, max_speed_mps=0.1)
+    env.reset(seed=0)
+    env.step(np.array([1.0, 0.0], np.float32))
+    stale = env._odo_scan_prev.copy()
+    stale[0, 3] += 5.0
+    env._odo_scan_prev = stale
+    with pytest.raises(EnvError, match=r"motion prior of [45]\.\d+ m since the last scan"):
+        for _ in range(3):
+            env.step(np.array([1.0, 0.0], np.float32))
+
+
 @pytest.mark.filterwarnings("ignore:.*different from the unwrapped")
 def test_route_primitives_wrapper():
     from sim.envs.primitives import RoutePrimitives
