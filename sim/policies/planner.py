@@ -160,12 +160,14 @@ class InfoPlanner:
         self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
         self.last_scores: np.ndarray | None = None
         self._n_heard, self._t_new_s = 0, 0.0
+        self._reanchoring = False
 
     def reset(self, env: Any, info: dict[str, Any]) -> None:
         self.env = env.unwrapped
         self._prev = -1
         self._until_s = -np.inf
         self._turned = False
+        self._reanchoring = False
         self._n_heard, self._t_new_s = 0, 0.0
         pose = np.asarray(info["pose_est"], float)
         cfg = self.env.cfg
@@ -513,8 +515,12 @@ class InfoPlanner:
             scores[self._prev] *= 1.0 + self.keep_bonus
         self.last_scores = scores
         if not feasible.any():
-            if self._reanchor(pose, tau):
-                return self.act(obs, info)  # a new axis whose straight path is clear
+            if not self._reanchoring and self._reanchor(pose, tau):
+                self._reanchoring = True  # once per decision: the new axis's lanes may be
+                try:                      # blocked too, and then the robot turns in place
+                    return self.act(obs, info)
+                finally:
+                    self._reanchoring = False
             # boxed in: turn in place (the circular footprint cannot hit anything) towards
             # the side whose paths end most open
             self._prev = -1
