@@ -53,12 +53,18 @@ class EpisodeResult:
     wall_s: float
 
 
+#: the registered envs' options a scenario file takes over (not their start pose or crop)
+ROBOT_OPTIONS = ("time_budget_s", "max_speed_mps", "max_turn_rad_s")
+
+
 def make_env(name: str, **options: Any) -> Any:
     """A `RelockEnv` for an alias ("lab", "warehouse"), a registered id or a scenario name.
 
     A built-in scenario name gets the options of `relock/Warehouse-v0` if it names a
     warehouse, else those of `relock/Lab-v0` (the lab replicas share its geometry), with
-    its own scenario; any other name (a TOML path) gets the env defaults.
+    its own scenario; a scenario file gets the time budget, speed and turn rate of the
+    registered env of its kind (`ROBOT_OPTIONS`; tags on shelves: Warehouse-v0) and starts
+    where its route does.
     """
     import scenarios
     from sim.envs import ENV_SPECS
@@ -70,7 +76,13 @@ def make_env(name: str, **options: Any) -> Any:
     if name in scenarios.builtin():
         base = ENV_SPECS["relock/Warehouse-v0" if "warehouse" in name else "relock/Lab-v0"]
         return RelockEnv(**{**base, "scenario": name, **options})
-    return RelockEnv(scenario=name, **options)
+    # a scenario file: the robot settings of the registered env of its kind (tags on shelves:
+    # Warehouse-v0, else Lab-v0), its own start (the route's) and its whole space
+    sc = scenarios.load(name)
+    kind = "relock/Warehouse-v0" if any(getattr(p, "kind", "") == "shelves" for p in sc.tags) \
+        else "relock/Lab-v0"
+    robot = {k: v for k, v in ENV_SPECS[kind].items() if k in ROBOT_OPTIONS}
+    return RelockEnv(**{**robot, "scenario": name, **options})
 
 
 def make_policy(name: str) -> Any:

@@ -410,3 +410,22 @@ def test_planner_predicts_reads_only_from_the_antennas_in_the_port_cycle():
                                rtol=1e-12)
     planner.ports = None
     assert not np.allclose(planner._predicted_info(tags, guess, poses, 100.0, s2, guess), got)
+
+
+@pytest.mark.parametrize("builtin", ["single_v", "warehouse"])
+def test_a_scenario_file_gets_the_registered_envs_robot_settings_and_its_own_start(
+        tmp_path, builtin):
+    """`testbed policies --scenario FILE.toml`: a copy of a built-in runs at the registered
+    env's budget, speed and turn rate (not the bare env defaults: 0.1 m/s, 60 s), from the
+    start of its own route."""
+    import scenarios
+    from sim.policies.evaluate import ROBOT_OPTIONS, make_env
+
+    path = tmp_path / f"my_{builtin}.toml"
+    path.write_text(scenarios.loader._resolve_path(builtin).read_text())
+    env = make_env(str(path))
+    spec = ENV_SPECS["relock/Warehouse-v0" if builtin == "warehouse" else "relock/Lab-v0"]
+    for k in ROBOT_OPTIONS:
+        assert getattr(env.cfg, k) == spec[k]
+    np.testing.assert_array_equal(env.pose0, RelockEnv(scenario=str(path)).pose0)
+    assert make_env(str(path), time_budget_s=7.0).cfg.time_budget_s == 7.0
