@@ -67,7 +67,7 @@ def _route(spec: tuple[str, str, float, int]) -> dict[str, Any]:
         pl = InfoPlanner(occlusion=occ)
         pl.reset(env, {"pose_est": h.pose_gt[0]})
         poses = h.pose_gt[1:]
-        pl.horizon_s = float(h.t_s[-1] - h.t_s[0])
+        pl.horizon_s = pl._h_s = float(h.t_s[-1] - h.t_s[0])  # the whole drive
         g = truth[heard]
         a, R = u.mount_poses(poses)
         p, _ = pl._p_read(g, a, R[..., 2])
