@@ -69,11 +69,10 @@ def _route(spec: tuple[str, str, float, int]) -> dict[str, Any]:
         poses = h.pose_gt[1:]
         pl.horizon_s = pl._h_s = float(h.t_s[-1] - h.t_s[0])  # the whole drive
         g = truth[heard]
-        a, R = u.mount_poses(poses)
-        p, _ = pl._p_read(g, a, R[..., 2])
-        n_pow = pl._p_read(g, a, R[..., 2])[0].sum(axis=0)
-        dt = pl.horizon_s / poses.shape[0]
-        reads = (rate / A * p / np.maximum(n_pow, 1.0)[None] * dt).sum(axis=1)  # (n, A)
+        reads = np.zeros((heard.size, A))  # over the whole drive, per antenna of the cycle
+        cols = list(range(A)) if pl.ports is None else pl.ports
+        reads[:, cols] = pl._read_rates(g, poses, rate, g)[0].sum(axis=1) * \
+            (pl.horizon_s / poses.shape[0])
         info = pl._predicted_info(heard, g, poses, rate, pl._sigma2(heard), g)
         D = info.shape[-1]
         prior = np.full(D, 1.0 / tr.prior_std_m**2)

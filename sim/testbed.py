@@ -517,14 +517,18 @@ class MethodResult:
     total_s: float
 
 
+def tags_on_boxes(scenario: Any) -> bool:
+    """Whether a scenario's tags sit on cartons (a `shelves` tag population)."""
+    return any(getattr(pop, "kind", "") == "shelves" for pop in scenario.tags)
+
+
 def packaged_path_scale_sigma(scenario: Any) -> float:
-    """The calibrated CI's path-scale prior for a scenario: tags on cartons (a `shelves` tag
-    population) are partly read through them (a longer electrical path the free-space fit
-    turns into a short range): `relock.calibration.PACKAGED_PATH_SCALE_SIGMA`; else 0."""
+    """The calibrated CI's path-scale prior for a scenario: tags on cartons (`tags_on_boxes`)
+    are partly read through them (a longer electrical path the free-space fit turns into a
+    short range): `relock.calibration.PACKAGED_PATH_SCALE_SIGMA`; else 0."""
     from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
 
-    on_boxes = any(getattr(pop, "kind", "") == "shelves" for pop in scenario.tags)
-    return PACKAGED_PATH_SCALE_SIGMA if on_boxes else 0.0
+    return PACKAGED_PATH_SCALE_SIGMA if tags_on_boxes(scenario) else 0.0
 
 
 def locate_methods(reads: Any, ci_threshold_m: float, worker: Worker | None = None,

@@ -467,10 +467,11 @@ class RelockEnv(gym.Env):
         # would start from it (tags called reliable metres off), so stop instead
         limit_m = MAX_WHEEL_SPEED_RAD_S * WHEEL_RADIUS_M * max(
             t - self._t_scan_prev, 1.0 / self.cfg.slam_scan_rate_hz) + 0.05
-        if float(np.hypot(delta[0, 3], delta[1, 3])) > limit_m:
+        prior_m = float(np.hypot(delta[0, 3], delta[1, 3]))
+        if prior_m > limit_m:
             raise EnvError(f"full fidelity at t = {t:.2f} s: wheel-odometry motion prior of "
-                           f"{np.hypot(delta[0, 3], delta[1, 3]):.2f} m since the last scan "
-                           f"exceeds the {limit_m:.2f} m the wheels allow")
+                           f"{prior_m:.2f} m since the last scan exceeds the {limit_m:.2f} m "
+                           "the wheels allow")
         self._odo_scan_prev = odo_now
         self._t_scan_prev = t
         T_est, _, _, _ = self._lo.register(pts_b, delta, sl[:, :2])

@@ -78,9 +78,9 @@ def make_env(name: str, **options: Any) -> Any:
         return RelockEnv(**{**base, "scenario": name, **options})
     # a scenario file: the robot settings of the registered env of its kind (tags on shelves:
     # Warehouse-v0, else Lab-v0), its own start (the route's) and its whole space
-    sc = scenarios.load(name)
-    kind = "relock/Warehouse-v0" if any(getattr(p, "kind", "") == "shelves" for p in sc.tags) \
-        else "relock/Lab-v0"
+    from sim.testbed import tags_on_boxes
+
+    kind = "relock/Warehouse-v0" if tags_on_boxes(scenarios.load(name)) else "relock/Lab-v0"
     robot = {k: v for k, v in ENV_SPECS[kind].items() if k in ROBOT_OPTIONS}
     return RelockEnv(**{**robot, "scenario": name, **options})
 
@@ -308,10 +308,9 @@ def cli_main(argv: list[str] | None = None) -> int:
         pols = [p.strip() for p in a.policies.split(",") if p.strip()]
         if a.ppo:
             pols.append(f"ppo:{a.ppo}")
-        for p in pols:
-            make_policy(p)  # fail fast on a bad name
+        names = [make_policy(p).name for p in pols]  # fail fast on a bad name
         seeds = parse_seeds(a.seeds)
-        if a.reference is not None and a.reference not in {make_policy(p).name for p in pols}:
+        if a.reference is not None and a.reference not in names:
             raise PolicyError(f"--reference {a.reference!r}: not among the evaluated policies")
         opts: dict[str, Any] = {}
         if a.budget is not None:
@@ -331,7 +330,6 @@ def cli_main(argv: list[str] | None = None) -> int:
         traces: list[Any] | None = [] if out is not None else None
         res = evaluate(envs, pols, seeds, opts, traces=traces)
         text = summary_table(res)
-        names = list(dict.fromkeys(r.policy for r in res))
         reference = a.reference or ("planner" if "planner" in names else names[0])
         paired = paired_table(res, reference)
         if paired:

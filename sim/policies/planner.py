@@ -155,7 +155,7 @@ class InfoPlanner:
         self.scale_sigma = 0.0
         #: read model with line-of-sight occlusion by the scene's boxes (off: free space)
         self.occlusion = bool(occlusion)
-        self.f_hz = 866.9e6
+        self.f_hz = 0.0  # the reader's mean carrier [Hz] (set by `reset`)
         self.speed_levels = tuple(float(v) for v in speed_levels)
         self.psi_max = float(np.max(np.abs(self.cands0[:, 1])))
         self.last_scores: np.ndarray | None = None
@@ -178,15 +178,14 @@ class InfoPlanner:
         sig = float(getattr(self.env, "path_scale_sigma", 0.0) or 0.0)
         self.scale_sigma = sig if self.model_path_scale else 0.0
         rc = self.env.reader_cfg
-        f_hz = float(np.mean(rc.channels_hz))
-        self.f_hz = f_hz
+        self.f_hz = f_hz = float(np.mean(rc.channels_hz))
         self.k_rad_m = 4 * np.pi * f_hz / C0_M_S
         self.gap_m = C0_M_S / f_hz / 4.0  # relock's unwrapping gap rule (λ/4)
-        n_ports = len(rc.antenna_sequence or self.env.antenna_ids)
-        #: columns of the antennas in the port cycle (None: all of them)
-        self.ports = None if not rc.antenna_sequence else np.array(
-            [list(self.env.antenna_ids).index(str(a)) for a in dict.fromkeys(rc.antenna_sequence)])
-        self.cycle_s = n_ports * rc.antenna_dwell_s
+        reader = self.env.reader
+        #: columns of the antennas in the reader's port cycle (None: all of them, in order)
+        cols = list(dict.fromkeys(int(c) for c in reader.port_cols))
+        self.ports = None if cols == list(range(len(self.env.antenna_ids))) else np.array(cols)
+        self.cycle_s = len(reader.port_ids) * rc.antenna_dwell_s
         # forward link: power at the tag at boresight and 1 m minus its sensitivity [dB]
         # (circular to linear polarisation: −3 dB), and the patch's cos^q power pattern
         lam_m = C0_M_S / f_hz
@@ -377,11 +376,12 @@ class InfoPlanner:
         p = np.clip(margin / self.fade_db, 0.0, 1.0) * live
         return p, d
 
-    def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,
-                        rate_hz: float, sigma2: np.ndarray,
-                        crowd_m: np.ndarray | None = None) -> np.ndarray:
-        """(n, 3, 3) expected information of the reads along planar poses (M, 3) sampled
-        over the horizon.
+    def _read_rates(self, guess: np.ndarray, poses: np.ndarray, rate_hz: float,
+                    crowd_m: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Expected reads per second (n, M, A) of tags at `guess` (n, 3) from the antennas of
+        the reader's port cycle along planar poses (M, 3), the tag-to-antenna vectors
+        (n, M, A, 3) and the antenna positions (M, A, 3).
 
         Without `crowd_m`, rate_hz is the reads per second of one (tag, antenna) pair in
         view. With it (the positions (N, 3) of every tag the reader may power), rate_hz is
@@ -391,15 +391,21 @@ class InfoPlanner:
         if self.ports is not None:  # only the antennas in the reader's port cycle read
             a, R = a[:, self.ports], R[:, self.ports]
         bore = R[..., 2]
+        p_read, d = self._p_read(guess, a, bore)
+        if crowd_m is None:
+            return rate_hz * p_read, d, a
+        n_powered = self._p_read(crowd_m, a, bore)[0].sum(axis=0)  # (M, A)
+        return rate_hz / a.shape[1] * p_read / np.maximum(n_powered, 1.0)[None], d, a
+
+    def _predicted_info(self, tags: np.ndarray, guess: np.ndarray, poses: np.ndarray,
+                        rate_hz: float, sigma2: np.ndarray,
+                        crowd_m: np.ndarray | None = None) -> np.ndarray:
+        """(n, 3, 3) expected information of the reads along planar poses (M, 3) sampled
+        over the horizon (rate_hz and crowd_m: see `_read_rates`)."""
+        rate, d, a = self._read_rates(guess, poses, rate_hz, crowd_m)
         M, A = a.shape[:2]
         dt = self._h_s / M
-        p_read, d = self._p_read(guess, a, bore)
         r = np.maximum(np.linalg.norm(d, axis=-1), 1e-6)
-        if crowd_m is None:
-            rate = rate_hz * p_read  # (n, M, A) reads per second
-        else:
-            n_powered = self._p_read(crowd_m, a, bore)[0].sum(axis=0)  # (M, A)
-            rate = rate_hz / A * p_read / np.maximum(n_powered, 1.0)[None]
         # antenna travel between two reads of a tag beyond λ/4 breaks the unwrapping: a read
         # past a break is its own segment (no position information); the linked reads
         # between two breaks share one offset

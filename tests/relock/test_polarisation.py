@@ -28,6 +28,11 @@ def _units(rng, n):
     return u / np.linalg.norm(u, axis=1, keepdims=True)
 
 
+def _axis_error_deg(a, b):
+    """(n,) angle [deg] between axis rows a and b (n, 3), sign-free."""
+    return np.degrees(np.arccos(np.clip(np.abs((a * b).sum(axis=1)), 0, 1)))
+
+
 def _wrap(x):
     return np.angle(np.exp(1j * x))
 
@@ -160,8 +165,7 @@ def test_noise_free_pass_recovers_position_and_axis():
     assert est.tag[fz].tolist() == res.tags.tolist()
     err = np.linalg.norm(np.column_stack([est.x, est.y, est.z])[fz] - tags, axis=1)
     assert err.max() < 1e-3
-    ang = np.degrees(np.arccos(np.clip(np.abs((res.axis * axes).sum(axis=1)), 0, 1)))
-    assert ang.max() < 1.0
+    assert _axis_error_deg(res.axis, axes).max() < 1.0
     assert np.all(res.spread_rad < 1e-3) and np.all(res.spread0_rad > 0.1)
 
 
@@ -181,6 +185,5 @@ def test_axis_fit_at_the_true_positions_is_exact_for_all_tags_at_once():
     r = table.phase_rad - wavenumber_rad_m(table.freq_hz) * np.linalg.norm(
         tags[ti] - table.antenna_pos_m, axis=1)
     fit = estimate_dipole_axes(ti, track_ids(table.tag, table.antenna, table.freq_hz), T, q, r)
-    ang = np.degrees(np.arccos(np.clip(np.abs((fit.axis * axes).sum(axis=1)), 0, 1)))
-    assert ang.max() < 0.1 and np.all(fit.axis[:, 2] >= 0)
+    assert _axis_error_deg(fit.axis, axes).max() < 0.1 and np.all(fit.axis[:, 2] >= 0)
     assert np.all(fit.spread_rad < 1e-3) and np.all(fit.spread0_rad > 0.05)
