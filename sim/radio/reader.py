@@ -169,6 +169,10 @@ class Reader:
         #: Number of open-path (blocking) evaluations and of extra powered-set evaluations.
         self.n_field_evaluations = 0
         self.n_power_evaluations = 0
+        #: Schedule segments the MAC has entered, and their powered tags summed (the tags in
+        #: the beam of the active port: `n_powered_sum / n_segments` on average).
+        self.n_segments = 0
+        self.n_powered_sum = 0
         # Per antenna column (world order): the port's power and gain (`cfg.port`); its gain's
         # difference to `cfg.antenna.gain_dbic` (the channel's pattern) is added in dB, once
         # on the forward link and twice on the round trip.
@@ -272,6 +276,8 @@ class Reader:
                     field = self._fields.pop(key)
                 self._seg_vis, powered = field
                 self.mac.set_powered(powered)
+                self.n_segments += 1
+                self.n_powered_sum += int(np.count_nonzero(powered))
             tags, times = self.mac.run(stop, t_end_s)
             if tags.size:
                 assert self._seg_vis is not None

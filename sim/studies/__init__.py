@@ -15,6 +15,8 @@ STUDIES: dict[str, str] = {
     "ci-threshold": "Fig 18: error percentiles and tag counts vs CI threshold 2/1/0.5/0.2 m",
     "antennas": "Fig 21: fused error vs number of antennas, k-means vs joint fusion",
     "speed": "Fig 19: error and tags localized vs robot speed x1..x15 of 2 cm/s",
+    "density": "highest usable speed vs tag density on any --scenario, fused robot, "
+               "calibrated CI",
 }
 
 __all__ = [

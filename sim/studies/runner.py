@@ -28,6 +28,7 @@ MODULES = {
     "ci-threshold": "sim.studies.ci_threshold",
     "antennas": "sim.studies.antennas",
     "speed": "sim.studies.speed",
+    "density": "sim.studies.density",
 }
 
 
@@ -170,6 +171,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--source", choices=["testbed", "synthetic"], default=None,
                    help="campaign studies: full testbed simulations or synthetic apertures "
                    "(default: the preset's)")
+    p.add_argument("--scenario", dest="scenarios", action="append", default=[],
+                   metavar="FILE|NAME", help="study density: a scenario to sweep (a TOML file "
+                   "or a built-in name; repeat for several; default: the preset's)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field of the preset: dotted key, TOML value, a bare "
                    "word as a string, null for none (as `testbed run --set`), e.g. "
@@ -195,7 +199,7 @@ def cli_main(argv: list[str]) -> int:
         return 2
     try:
         config = None
-        if args.source is not None or args.overrides:
+        if args.source is not None or args.overrides or args.scenarios:
             base = study_module(args.name).PRESETS[args.preset]
             sets = list(args.overrides)
             if args.source is not None:
@@ -203,6 +207,10 @@ def cli_main(argv: list[str]) -> int:
                     raise StudyError("--source applies to ci-threshold, antennas and speed")
                 sets.append(f"source={args.source}")
             config = override(base, sets)
+            if args.scenarios:
+                if "scenarios" not in type(base).model_fields:
+                    raise StudyError("--scenario applies to density")
+                config = config.model_copy(update={"scenarios": tuple(args.scenarios)})
         res = run_study(args.name, args.preset, args.out, workers=args.workers,
                         engine=args.engine, address=args.address, seed=args.seed,
                         config=config, progress=not args.no_progress, force=args.force)
