@@ -27,6 +27,7 @@ others at their first value.
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 from typing import Any, Literal
@@ -146,8 +147,8 @@ class Config(BaseModel):
 
 
 PRESETS = {
-    "quick": Config(densities_per_m2=(10.0, 50.0, 250.0, 1000.0, 2000.0),
-                    speeds_cm_s=(1.0, 2.0, 4.0, 8.0, 16.0, 30.0), sessions=("scenario",),
+    "quick": Config(densities_per_m2=(10.0, 25.0, 50.0, 100.0, 250.0, 1000.0, 2000.0),
+                    speeds_cm_s=(0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 30.0), sessions=("scenario",),
                     rf_modes=("scenario",), q_strategies=("scenario",), antennas=("all",),
                     dwells_s=("scenario",), score_tags=150),
     "full": Config(iterations=2),
@@ -233,7 +234,7 @@ class DensityStudyError(StudyError):
     """A scenario or reader variant the study cannot use (one line)."""
 
 
-def _scenario_data(name: str) -> tuple[str, dict[str, Any]]:
+def scenario_data(name: str) -> tuple[str, dict[str, Any]]:
     """(label, the scenario as data without its derived duration)."""
     try:
         sc = scenarios.load(name)
@@ -249,7 +250,7 @@ def build_scenario(data: dict[str, Any], density_per_m2: float, speed_cm_s: floa
                    reader: dict[str, Any], seed: int) -> scenarios.Scenario:
     """The scenario of one trial: `data` with the reader overrides, speed and seed, its
     populations at the density. ScenarioError (one line) if that is not possible."""
-    d = {k: v for k, v in data.items() if k != "duration_s"}
+    d = copy.deepcopy({k: v for k, v in data.items() if k != "duration_s"})  # params intact
     ov = dict(reader)
     ov["robot.speed_mps"] = speed_cm_s / 100.0
     ov["seed"] = int(seed) % (2**31 - 1)
@@ -263,7 +264,7 @@ def trials(cfg: Config, seed: int) -> list[Trial]:
     out = []
     vs = variants(cfg)
     for si, name in enumerate(cfg.scenarios):
-        label, data = _scenario_data(name)
+        label, data = scenario_data(name)
         for vlabel, reader in vs:
             for di, rho in enumerate(cfg.densities_per_m2):
                 try:  # every variant and density must make a valid scenario: fail here
@@ -488,6 +489,7 @@ def plot_curve(cfg: Config, use: list[dict], out_dir: Path) -> str:
     fig, ax = plt.subplots(figsize=(7.8, 4.2))
     lo, hi = cfg.speeds_cm_s[0], cfg.speeds_cm_s[-1]
     floor = lo / 2.0  # where "not even the slowest speed" is drawn
+    guided = False
     for i, key in enumerate(_panels(use)):
         rs = [u for u in use if (u["scenario"], u["variant"]) == key]
         x = np.array([u["tags_per_m2"] for u in rs])
@@ -500,6 +502,13 @@ def plot_curve(cfg: Config, use: list[dict], out_dir: Path) -> str:
         ax.plot(x[none], y[none], "v", color=c, ms=7, mfc="none")
         top = np.array([u["at_top_of_sweep"] for u in rs])
         ax.plot(x[top], y[top], "^", color=c, ms=7, mfc="none")
+        inner = np.flatnonzero(~none & ~top)
+        if inner.size and not guided:
+            x0, y0 = x[inner[0]], y[inner[0]]
+            gx = np.geomspace(x0, x.max(), 20)
+            ax.plot(gx, y0 * x0 / gx, ":", color="0.3", lw=1.2,
+                    label="∝ 1/density (read-rate sharing)")
+            guided = True
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.axhline(hi, color="0.5", ls=":", lw=1)
@@ -511,6 +520,8 @@ def plot_curve(cfg: Config, use: list[dict], out_dir: Path) -> str:
     xs = sorted({u["tags_per_m2"] for u in use})
     ax.set_xlim(xs[0] / 1.3, xs[-1] * 1.3)
     ax.set_ylim(floor / 1.4, hi * 1.4)
+    for ln in ax.get_lines():  # the guide stays inside the axes
+        ln.set_clip_on(True)
     _log_ticks(ax, "y", [floor, *cfg.speeds_cm_s])
     ax.set_yticklabels(["none"] + [f"{v:g}" for v in cfg.speeds_cm_s])
     _log_ticks(ax, "x", [float(round(x)) for x in xs], "{:.0f}")
@@ -563,23 +574,20 @@ def plot_heatmap(cfg: Config, rows: list[dict], use: list[dict], out_dir: Path) 
             Z[i, j] = r["reliable_share"]
             xs[j] = r["tags_per_m2"]
             cov = r["coverage"]
-            bad_cov[i, j] = not (np.isfinite(cov) and cov >= cfg.usable.min_coverage)
+            bad_cov[i, j] = bool(np.isfinite(cov) and cov < cfg.usable.min_coverage)
         mesh = ax.pcolormesh(_edges(list(xs)), _edges(spd), Z, cmap="viridis", vmin=0, vmax=1,
                              shading="flat")
         thr = rs[0]["threshold_share"]
         ref = rs[0]["reference_share"]
         if len(dens) > 1 and len(spd) > 1:
             X, Y = np.meshgrid(xs, spd)
-            for level, style, name in ((thr, "-", "usable threshold"),
-                                       (0.5 * ref, "--", "half the best")):
+            for level, style in ((thr, "-"), (0.5 * ref, "--")):
                 if np.nanmin(Z) < level < np.nanmax(Z):
-                    cs = ax.contour(X, Y, Z, levels=[level], colors="w", linestyles=style,
-                                    linewidths=1.2)
-                    ax.clabel(cs, fmt={level: f"{name} {level:.2f}"}, fontsize=6,
-                              inline=True)
+                    ax.contour(X, Y, Z, levels=[level], colors="w", linestyles=style,
+                               linewidths=1.4)
         iy, ix = np.nonzero(bad_cov)
-        ax.plot(xs[ix], np.asarray(spd)[iy], "x", color="tab:red", ms=5,
-                label=f"coverage < {cfg.usable.min_coverage:.0%}")
+        ax.plot(xs[ix], np.asarray(spd)[iy], "x", color="tab:red", ms=6, mew=1.5,
+                label=f"CI coverage < {cfg.usable.min_coverage:.0%}")
         us = [u for u in use if (u["scenario"], u["variant"]) == key]
         ux = [u["tags_per_m2"] for u in us if u["max_speed_cm_s"] > 0]
         uy = [u["max_speed_cm_s"] for u in us if u["max_speed_cm_s"] > 0]
@@ -594,13 +602,25 @@ def plot_heatmap(cfg: Config, rows: list[dict], use: list[dict], out_dir: Path) 
         ax.tick_params(axis="x", labelsize=7, labelrotation=45)
     for k in range(len(keys), nrow * ncol):
         axes[k // ncol, k % ncol].set_visible(False)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.tight_layout(rect=(0, 0, 0.86, 1))
+    from matplotlib.lines import Line2D
+
+    u = cfg.usable
+    ref_txt = "the best cell's" if u.reference == "best" else "all tags'"
+    handles = [
+        Line2D([], [], color="0.3", ls="-", lw=1.4,
+               label=f"contour: usable threshold ({u.min_reliable:.0%} of {ref_txt} share)"),
+        Line2D([], [], color="0.3", ls="--", lw=1.4, label="contour: half the best share"),
+        Line2D([], [], color="tab:red", ls="", marker="x", ms=6, mew=1.5,
+               label=f"reliable tags' CI coverage < {u.min_coverage:.0%}"),
+        Line2D([], [], color="tab:orange", marker="o", ms=4, lw=1.5,
+               label="highest usable speed"),
+    ]
+    fig.tight_layout(rect=(0, 0.1 / nrow, 0.88, 1))
     if mesh is not None:
-        cax = fig.add_axes((0.88, 0.35, 0.015, 0.55))
+        cax = fig.add_axes((0.9, 0.3, 0.015, 0.6))
         fig.colorbar(mesh, cax=cax, label="share of tags reliable")
-    fig.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.86, 0.05), fontsize=7,
-               frameon=False)
+    fig.legend(handles=handles, loc="lower center", ncol=2, fontsize=7, frameon=False,
+               bbox_to_anchor=(0.44, 0.0))
     with atomic_path(out_dir / "density_heatmap.png", suffix=".png") as tmp:
         fig.savefig(tmp, dpi=120)
     plt.close(fig)
@@ -637,10 +657,10 @@ def plot_rates(cfg: Config, rows: list[dict], out_dir: Path) -> str:
     axes[1].set_yscale("log")
     axes[2].set_yscale("log")
     axes[0].set_ylim(bottom=0)
-    for ax in axes[1:]:
-        from matplotlib.ticker import LogFormatter
+    from matplotlib.ticker import FuncFormatter
 
-        ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=False))
+    for ax in axes[1:]:
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     fig.suptitle("medians over the swept speeds", fontsize=8)
     fig.tight_layout(rect=(0, 0, 0.84, 1))
     fig.legend(*axes[0].get_legend_handles_labels(), loc="center left",
@@ -676,10 +696,12 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
         lines = [f"**{key[0]}, {key[1]}.** The reader's total read rate barely moves with "
                  f"density: {min(total):.0f}–{max(total):.0f} reads/s from {x[0]:.0f} to "
                  f"{x[-1]:.0f} tags/m² (MAC slot efficiency "
-                 f"{_fmt(np.nanmin(eff), True)}–{_fmt(np.nanmax(eff), True)}; the Q-algorithm "
-                 "keeps it near its ≈ 34 % ceiling, 1/e for ideal framed ALOHA). The tags in "
-                 f"the beam grow with density, {beam[0]:.1f} → {beam[-1]:.0f}, so each of them "
-                 f"is read {per[0]:.1f} → {per[-1]:.2f} times per second while in the beam."]
+                 f"{_fmt(np.nanmin(eff), True)}–{_fmt(np.nanmax(eff), True)}, bounded by 1/e "
+                 "≈ 37 % for framed ALOHA at the matched frame; the Q-algorithm reaches about "
+                 "34 %). The tags in the beam (powered by the active antenna) grow with "
+                 f"density, {beam[0]:.1f} → {beam[-1]:.0f}, so each of them is read "
+                 f"{per[0]:.2g} → {per[-1]:.2g} times per second while in the beam: the "
+                 "reader's rate is shared."]
         inside = [(xx, vv) for xx, vv, u in zip(x, v, us) if vv > 0 and not u["at_top_of_sweep"]]
         if len(inside) >= 2:
             lx, lv = np.log([p[0] for p in inside]), np.log([p[1] for p in inside])
@@ -698,10 +720,10 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
         none = [u for u in us if u["max_speed_cm_s"] == 0]
         if none:
             at = ", ".join(f"{u['tags_per_m2']:.0f}" for u in none)
+            k = [u["reads_per_scored_tag_median"] for u in none]
             lines.append(f"At {at} tags/m² not "
                          "even the slowest swept speed is usable: too many tags share each "
-                         "second of reads (median "
-                         f"{min(u['reads_per_scored_tag_median'] for u in none):.0f} reads per "
+                         f"second of reads (a median {min(k):.0f}–{max(k):.0f} reads per "
                          "tag over the whole pass at the slowest speed).")
         ok = [u for u in us if u["max_speed_cm_s"] > 0]
         if ok:
@@ -732,6 +754,7 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
     ref = ("the best share any cell of the same scenario and variant reaches" if
            u.reference == "best" else "all tags")
     lines = [
+        "",
         f"Source: {_source(cfg)}. Density: tags per m² of the face they are on (a banner's "
         "front; both long sides of a rack, lowest to highest carton), set by scaling each "
         "banner's and carton's tag grid; explicit tags stay.",

@@ -102,13 +102,14 @@ def _check_value(name: str, v: Any) -> Any:
 
 def execute(fn: str, params: Mapping[str, Any], seed: int) -> dict[str, Any]:
     """Run one trial and wrap its result in a record (same code in every engine)."""
+    key = trial_key(fn, params, seed)  # before the call: a trial may not alter its key
     t0, c0 = time.perf_counter(), time.process_time()
     result = resolve(fn)(dict(params), int(seed))
     if not isinstance(result, Mapping):
         raise EngineError(f"trial function {fn!r} returned {type(result).__name__}, not a dict")
     clean = {str(k): _check_value(str(k), v) for k, v in result.items()}
     return {
-        "key": trial_key(fn, params, seed),
+        "key": key,
         "fn": fn,
         "seed": int(seed),
         "params": dict(params),
