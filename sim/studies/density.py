@@ -13,12 +13,13 @@ port in use, averaged over the reader's schedule segments) and the MAC's slot ef
 all tags, the share heard; of the sampled tags, the share reliable, and of those the 3D error
 and the CI coverage (the true position inside the CI95 box on all three axes).
 
-A (density, speed) cell is *usable* when its share of reliable tags is at least
-`usable.min_reliable` times the reference (`usable.reference`: "best", the highest share any
-cell of the same scenario and reader variant reaches — the tags this robot can localise at
-all; "tags": every tag) and the coverage of its reliable tags is at least
-`usable.min_coverage`. The highest usable speed of a density is the highest swept speed with
-it and every slower swept speed usable (0: not even the slowest).
+A (density, speed) cell is *usable* when its share of reliable tags, made non-increasing in
+speed at each density (`monotone_fit`: slower driving never costs reads, so a rise with speed
+is sampling noise), is at least `usable.min_reliable` times the reference
+(`usable.reference`: "best", the highest such share of the same scenario and reader variant —
+the tags this robot can localise at all; "tags": every tag) and the coverage of its reliable
+tags is at least `usable.min_coverage`. The highest usable speed of a density is the highest
+swept speed with it and every slower swept speed usable (0: not even the slowest).
 
 Reader variants are one factor at a time: the scenario's reader, then each other value of
 each swept dimension (session/target, RF mode, Q strategy, antenna set, dwell) with the
@@ -67,7 +68,9 @@ class Usable(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    min_reliable: float = Field(0.9, gt=0.0, le=1.0)
+    #: 0.75 of the best: 17 points below a best share of 68 %, four times the sampling
+    #: noise of 150 scored tags (± 4 points), so noise does not decide a cell.
+    min_reliable: float = Field(0.75, gt=0.0, le=1.0)
     reference: Literal["best", "tags"] = "best"
     min_coverage: float = Field(0.9, ge=0.0, le=1.0)
 
@@ -370,13 +373,31 @@ def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------ aggregation
+def aperture_limit_cm_s(sc: scenarios.Scenario) -> float:
+    """The speed [cm/s] at which an antenna travels λ/4 (of the carrier's mean wavelength)
+    while the reader serves the other ports: (λ/4) / the time per schedule cycle a port is
+    off (the most of any port). inf with one port (it reads all the time)."""
+    seq = sc.reader.antenna_sequence or tuple(a.id for a in sc.robot.antennas)
+    dwell = {a: sc.reader.port(a)[2] for a in seq}
+    cycle = sum(dwell[a] for a in seq)
+    off = max(cycle - dwell[a] * seq.count(a) for a in set(seq))
+    lam = 299_792_458.0 / float(np.mean(sc.reader.channels_hz))
+    return 100.0 * lam / 4 / off if off > 0 else math.inf
+
+
 def aggregate(cfg: Config, records: list[dict]) -> list[dict[str, Any]]:
     """One row per (scenario, variant, density, speed), pooled over iterations."""
     cells: dict[tuple, list[dict]] = {}
+    limit: dict[tuple, float] = {}
     for r in records:
         p = r["params"]
         cells.setdefault((p["scenario"], p["variant"], p["density_per_m2"], p["speed_cm_s"]),
                          []).append(r["result"])
+        if (p["scenario"], p["variant"]) not in limit:
+            limit[(p["scenario"], p["variant"])] = (
+                aperture_limit_cm_s(build_scenario(p["scenario_data"], p["density_per_m2"],
+                                                   p["speed_cm_s"], p["reader"], 0))
+                if "scenario_data" in p else math.nan)
     rows = []
     for (scn, var, rho, v), res in cells.items():
         n_scored = sum(x["n_scored"] for x in res)
@@ -399,6 +420,7 @@ def aggregate(cfg: Config, records: list[dict]) -> list[dict[str, Any]]:
             "err_median_m": float(np.median(err)) if err.size else math.nan,
             "err_p90_m": float(np.percentile(err, 90)) if err.size else math.nan,
             "iterations": len(res),
+            "aperture_limit_cm_s": limit[(scn, var)],
         }
         rows.append(row)
     order = {s: i for i, s in enumerate(dict.fromkeys(r["params"]["scenario"] for r in records))}
@@ -414,18 +436,44 @@ def _mean_of(res: list[dict], key: str) -> float:
     return float(np.mean(v)) if v else math.nan
 
 
+def monotone_fit(y: list[float], w: list[float]) -> list[float]:
+    """The non-increasing sequence closest to y in weighted least squares (pool adjacent
+    violators): the share of reliable tags over rising speeds, whose noise may not
+    increase with speed."""
+    blocks: list[list[float]] = []  # [weighted mean, weight, count]
+    for yi, wi in zip(y, w):
+        blocks.append([float(yi), max(float(wi), 1e-12), 1])
+        while len(blocks) > 1 and blocks[-2][0] < blocks[-1][0]:
+            b = blocks.pop()
+            a = blocks[-1]
+            a[0] = (a[0] * a[1] + b[0] * b[1]) / (a[1] + b[1])
+            a[1] += b[1]
+            a[2] += b[2]
+    return [b[0] for b in blocks for _ in range(int(b[2]))]
+
+
 def _mark_usable(cfg: Config, rows: list[dict]) -> None:
-    """Add `reference_share`, `threshold_share` and `usable` to every cell row."""
+    """Add `fitted_share` (the share of reliable tags made non-increasing in speed per
+    density, `monotone_fit` weighted by tags scored), `reference_share`, `threshold_share`
+    and `usable` to every cell row."""
     u = cfg.usable
+    cols: dict[tuple, list[dict]] = {}
+    for r in rows:
+        cols.setdefault((r["scenario"], r["variant"], r["density_per_m2"]), []).append(r)
+    for rs in cols.values():
+        rs.sort(key=lambda r: r["speed_cm_s"])
+        for r, f in zip(rs, monotone_fit([r["reliable_share"] for r in rs],
+                                         [r["n_scored"] for r in rs])):
+            r["fitted_share"] = f
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["scenario"], r["variant"]), []).append(r)
     for rs in groups.values():
-        ref = max(r["reliable_share"] for r in rs) if u.reference == "best" else 1.0
+        ref = max(r["fitted_share"] for r in rs) if u.reference == "best" else 1.0
         for r in rs:
             r["reference_share"] = ref
             r["threshold_share"] = u.min_reliable * ref
-            r["usable"] = bool(ref > 0 and r["reliable_share"] >= u.min_reliable * ref - 1e-12
+            r["usable"] = bool(ref > 0 and r["fitted_share"] >= u.min_reliable * ref - 1e-12
                                and np.isfinite(r["coverage"])
                                and r["coverage"] >= u.min_coverage - 1e-12)
 
@@ -450,8 +498,9 @@ def highest_usable(rows: list[dict]) -> list[dict[str, Any]]:
                "max_speed_cm_s": best["speed_cm_s"] if best else 0.0,
                "at_top_of_sweep": bool(best is not None and best["speed_cm_s"] == top)}
         ref = best or rs[0]
-        for k in ("reliable_share", "coverage", "err_median_m", "reads_per_scored_tag_median",
-                  "tags_in_beam", "reads_per_s", "threshold_share"):
+        for k in ("reliable_share", "fitted_share", "coverage", "err_median_m",
+                  "reads_per_scored_tag_median", "tags_in_beam", "reads_per_s", "threshold_share",
+                  "aperture_limit_cm_s"):
             row[k] = ref[k]
         out.append(row)
     return out
@@ -486,7 +535,7 @@ def _log_ticks(ax: Any, axis: str, values: list[float], fmt: str = "{:g}") -> No
 def plot_curve(cfg: Config, use: list[dict], out_dir: Path) -> str:
     """Highest usable speed [cm/s] against density, one line per scenario and variant."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7.8, 4.2))
+    fig, ax = plt.subplots(figsize=(7.4, 5.0))
     lo, hi = cfg.speeds_cm_s[0], cfg.speeds_cm_s[-1]
     floor = lo / 2.0  # where "not even the slowest speed" is drawn
     guided = False
@@ -509,6 +558,11 @@ def plot_curve(cfg: Config, use: list[dict], out_dir: Path) -> str:
             ax.plot(gx, y0 * x0 / gx, ":", color="0.3", lw=1.2,
                     label="∝ 1/density (read-rate sharing)")
             guided = True
+    aps = sorted({u["aperture_limit_cm_s"] for u in use
+                  if np.isfinite(u.get("aperture_limit_cm_s", math.nan))})
+    for ap in aps[:1] if len(aps) == 1 else []:  # one line when all variants share it
+        ax.axhline(ap, color="tab:red", ls="--", lw=1,
+                   label=f"λ/4 per antenna cycle: {ap:.1f} cm/s")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.axhline(hi, color="0.5", ls=":", lw=1)
@@ -530,11 +584,12 @@ def plot_curve(cfg: Config, use: list[dict], out_dir: Path) -> str:
     u = cfg.usable
     ref = "of the best share reached" if u.reference == "best" else "of all tags"
     ax.set_title(f"usable: reliable ≥ {u.min_reliable:.0%} {ref}, CI coverage ≥ "
-                 f"{u.min_coverage:.0%}  (▽ none usable, △ usable at the fastest swept)",
+                 f"{u.min_coverage:.0%}\n(▽ none usable, △ usable at the fastest swept speed)",
                  fontsize=8)
     ax.grid(True, which="major", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.16, 1.0), frameon=False)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False,
+              ncol=2)
     with atomic_path(out_dir / "density_curve.png", suffix=".png") as tmp:
         fig.savefig(tmp, dpi=120)
     plt.close(fig)
@@ -567,11 +622,13 @@ def plot_heatmap(cfg: Config, rows: list[dict], use: list[dict], out_dir: Path) 
         dens = sorted({r["density_per_m2"] for r in rs})
         spd = sorted({r["speed_cm_s"] for r in rs})
         Z = np.full((len(spd), len(dens)), np.nan)
+        Zf = Z.copy()  # the fitted share: its contours are the usable rule's
         bad_cov = np.zeros_like(Z, bool)
         xs = np.zeros(len(dens))
         for r in rs:
             i, j = spd.index(r["speed_cm_s"]), dens.index(r["density_per_m2"])
             Z[i, j] = r["reliable_share"]
+            Zf[i, j] = r["fitted_share"]
             xs[j] = r["tags_per_m2"]
             cov = r["coverage"]
             bad_cov[i, j] = bool(np.isfinite(cov) and cov < cfg.usable.min_coverage)
@@ -582,8 +639,8 @@ def plot_heatmap(cfg: Config, rows: list[dict], use: list[dict], out_dir: Path) 
         if len(dens) > 1 and len(spd) > 1:
             X, Y = np.meshgrid(xs, spd)
             for level, style in ((thr, "-"), (0.5 * ref, "--")):
-                if np.nanmin(Z) < level < np.nanmax(Z):
-                    ax.contour(X, Y, Z, levels=[level], colors="w", linestyles=style,
+                if np.nanmin(Zf) < level < np.nanmax(Zf):
+                    ax.contour(X, Y, Zf, levels=[level], colors="w", linestyles=style,
                                linewidths=1.4)
         iy, ix = np.nonzero(bad_cov)
         ax.plot(xs[ix], np.asarray(spd)[iy], "x", color="tab:red", ms=6, mew=1.5,
@@ -710,6 +767,14 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
                          f"falls as density^{slope:.2f} (−1 would be pure read-rate sharing: a "
                          "tag needs a fixed number of reads spread over its pass, and gets "
                          "1/N of the reader's rate with N tags in the beam).")
+        ap = rs[0].get("aperture_limit_cm_s", math.nan)
+        if np.isfinite(ap):
+            lines.append(f"Whatever the density, speeds above about {ap:.1f} cm/s lose the "
+                         "phase: while the reader serves the other antenna ports, each "
+                         "antenna travels more than λ/4 between its own reads, beyond which "
+                         "the round-trip phase of consecutive reads cannot be unwrapped (λ/4 "
+                         "of the carrier over the time a port is off per cycle; `--set "
+                         "antennas=[\"1\"]` or a shorter dwell moves it).")
         top = [u for u in us if u["at_top_of_sweep"]]
         if top:
             at = ", ".join(f"{u['tags_per_m2']:.0f}" for u in top)
@@ -728,8 +793,9 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
         ok = [u for u in us if u["max_speed_cm_s"] > 0]
         if ok:
             k = [u["reads_per_scored_tag_median"] for u in ok]
-            lines.append(f"At the highest usable speed a tag collects a median "
-                         f"{min(k):.0f}–{max(k):.0f} reads over the pass (all antennas).")
+            span = f"{min(k):.0f}" if min(k) == max(k) else f"{min(k):.0f}–{max(k):.0f}"
+            lines.append(f"At the highest usable speed a tag collects a median {span} reads "
+                         "over the pass (all antennas).")
         out.append(" ".join(lines))
     return out
 
@@ -762,13 +828,15 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
         f"**Usable** (`--set usable.min_reliable=…`, `usable.reference=best|tags`, "
         f"`usable.min_coverage=…`): at least {u.min_reliable:.0%} of {ref} reliable, and at "
         f"least {u.min_coverage:.0%} of the reliable tags inside their CI95 box on all three "
-        "axes; the highest usable speed is the fastest swept speed with it and every slower "
-        "one usable.",
+        "axes. The share of reliable tags is first made non-increasing in speed at each "
+        "density (pool-adjacent-violators, weighted by tags scored: driving slower never "
+        "costs reads, so a rise with speed is sampling noise); the highest usable speed is "
+        "the fastest swept speed with it and every slower one usable.",
         "",
         "## Highest usable speed per density",
         "",
-        "| scenario | reader | tags/m² | tags | highest usable [cm/s] | reliable | threshold "
-        "| coverage | median error [cm] | reads/tag | tags in beam |",
+        "| scenario | reader | tags/m² | tags | highest usable [cm/s] | reliable (fitted) "
+        "| threshold | coverage | median error [cm] | reads/tag | tags in beam |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for x in use:
@@ -776,7 +844,8 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
               + (" (top of sweep)" if x["at_top_of_sweep"] else ""))
         lines.append(
             f"| {x['scenario']} | {x['variant']} | {x['tags_per_m2']:.0f} | {x['n_tags']:.0f} | "
-            f"{sp} | {_fmt(x['reliable_share'], True)} | {_fmt(x['threshold_share'], True)} | "
+            f"{sp} | {_fmt(x['reliable_share'], True)} ({_fmt(x['fitted_share'], True)}) | "
+            f"{_fmt(x['threshold_share'], True)} | "
             f"{_fmt(x['coverage'], True)} | {_fmt(100 * x['err_median_m'], digits=1)} | "
             f"{_fmt(x['reads_per_scored_tag_median'])} | {_fmt(x['tags_in_beam'], digits=1)} |")
     lines += ["", "(reliable, coverage, error, reads per tag: at the highest usable speed, or at "

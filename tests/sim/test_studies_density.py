@@ -70,22 +70,29 @@ def _record(rho: float, v: float, share: float, coverage: float = 1.0) -> dict:
 
 
 def test_highest_usable_speed_needs_every_slower_speed_usable():
-    cfg = dens.Config()  # usable: reliable >= 90 % of the best cell's share, coverage >= 90 %
+    # usable: reliable >= 90 % of the best cell's share, coverage >= 90 %
+    cfg = dens.Config(usable=dens.Usable(min_reliable=0.9))
     recs = [_record(10, 1, 0.80), _record(10, 2, 0.78), _record(10, 4, 0.50),
+            _record(50, 1, 0.70), _record(50, 2, 0.74), _record(50, 4, 0.20),
             _record(100, 1, 0.75), _record(100, 2, 0.30), _record(100, 4, 0.74),
             _record(1000, 1, 0.80, coverage=0.5), _record(1000, 2, 0.1),
             _record(1000, 4, 0.1)]
     rows = dens.aggregate(cfg, recs)
-    assert [r["usable"] for r in rows] == [True, True, False, True, False, True,
-                                           False, False, False]
+    # made non-increasing in speed: 0.70, 0.74 pool to 0.72 (usable); 0.30, 0.74 to 0.52
+    fitted = [r["fitted_share"] for r in rows]
+    assert fitted == pytest.approx([0.8, 0.78, 0.5, 0.72, 0.72, 0.2, 0.75, 0.52, 0.52,
+                                    0.8, 0.1, 0.1])
+    assert [r["usable"] for r in rows] == [True, True, False, True, True, False,
+                                           True, False, False, False, False, False]
     assert all(r["threshold_share"] == pytest.approx(0.72) for r in rows)
     use = {u["density_per_m2"]: u for u in dens.highest_usable(rows)}
-    assert {k: u["max_speed_cm_s"] for k, u in use.items()} == {10: 2, 100: 1, 1000: 0}
+    assert {k: u["max_speed_cm_s"] for k, u in use.items()} == {10: 2, 50: 2, 100: 1,
+                                                                1000: 0}
     assert not any(u["at_top_of_sweep"] for u in use.values())
     strict = cfg.model_copy(update={"usable": dens.Usable(reference="tags", min_reliable=0.75)})
     use = {u["density_per_m2"]: u["max_speed_cm_s"]
            for u in dens.highest_usable(dens.aggregate(strict, recs))}
-    assert use == {10: 2, 100: 1, 1000: 0}
+    assert use == {10: 2, 50: 0, 100: 1, 1000: 0}
 
 
 @pytest.mark.slow
@@ -118,6 +125,23 @@ def test_a_tiny_sweep_shares_the_read_rate_and_resumes(tmp_path):
     again = run_study("density", "quick", out, engine="inline", config=cfg, progress=False)
     assert again.stats.n_run == 0 and again.stats.n_cached == 4
     assert json.loads((out / "config.json").read_text())["config"]["scenarios"] == [str(path)]
+
+
+def test_monotone_fit_is_the_weighted_pool_adjacent_violators_fit():
+    assert dens.monotone_fit([3, 2, 1], [1, 1, 1]) == [3, 2, 1]
+    assert dens.monotone_fit([1, 3], [1, 1]) == [2, 2]
+    assert dens.monotone_fit([1, 3], [3, 1]) == pytest.approx([1.5, 1.5])
+    assert dens.monotone_fit([5, 1, 2, 3], [1, 1, 1, 1]) == [5, 2, 2, 2]
+    rng = np.random.default_rng(0)
+    for _ in range(50):  # non-increasing, and no non-increasing sequence is closer
+        y, w = rng.random(6), rng.random(6) + 0.1
+        f = np.array(dens.monotone_fit(list(y), list(w)))
+        assert np.all(np.diff(f) <= 1e-12)
+        cost = float(np.sum(w * (f - y) ** 2))
+        for _ in range(20):
+            g = np.sort(rng.random(6))[::-1]
+            assert cost <= np.sum(w * (g - y) ** 2) + 1e-12
+        assert np.isclose(np.sum(w * f), np.sum(w * y))  # pooling keeps the weighted mean
 
 
 def test_bad_scenarios_and_options_are_one_line_errors(tmp_path, capsys):
