@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -100,6 +101,8 @@ class Config(BaseModel):
     method: Literal["ours", "paper"] = "ours"
     #: Tags localised per trial (a uniform random sample; all of them if fewer).
     score_tags: int = Field(200, ge=10)
+    #: A density needing more tags than this is left out (named in the summary).
+    max_tags: int = Field(100_000, ge=1)
     usable: Usable = Usable()
 
     @field_validator("densities_per_m2", "speeds_cm_s")
@@ -153,7 +156,7 @@ PRESETS = {
     "quick": Config(densities_per_m2=(10.0, 25.0, 50.0, 100.0, 250.0, 1000.0, 2000.0),
                     speeds_cm_s=(0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 30.0), sessions=("scenario",),
                     rf_modes=("scenario",), q_strategies=("scenario",), antennas=("all",),
-                    dwells_s=("scenario",), score_tags=150),
+                    dwells_s=("scenario",), score_tags=150, max_tags=15_000),
     "full": Config(iterations=2),
 }
 
@@ -263,27 +266,51 @@ def build_scenario(data: dict[str, Any], density_per_m2: float, speed_cm_s: floa
     return sc
 
 
-def trials(cfg: Config, seed: int) -> list[Trial]:
-    out = []
+def _plan(cfg: Config) -> Iterator[tuple[int, str, dict, str, dict, int, float, str]]:
+    """(scenario index, label, data, variant label, reader overrides, density index, density,
+    why it is left out or "") of every swept (scenario, variant, density). The lowest density
+    must make a valid scenario (else the scenario or variant is at fault: DensityStudyError);
+    a higher one is left out when its grids, the resource budget or `max_tags` refuse it."""
     vs = variants(cfg)
     for si, name in enumerate(cfg.scenarios):
         label, data = scenario_data(name)
         for vlabel, reader in vs:
             for di, rho in enumerate(cfg.densities_per_m2):
-                try:  # every variant and density must make a valid scenario: fail here
-                    build_scenario(data, rho, cfg.speeds_cm_s[0], reader, 0)
+                why = ""
+                try:  # at the slowest speed: the longest run, the largest budget
+                    sc = build_scenario(data, rho, cfg.speeds_cm_s[0], reader, 0)
+                    n = sum(d.n_tags for d in densities(sc))
+                    if n > cfg.max_tags:
+                        why = f"{n:.0f} tags > max_tags = {cfg.max_tags}"
                 except scenarios.ScenarioError as exc:
+                    why = str(exc)
+                if why and di == 0:
                     raise DensityStudyError(f"scenario {label}, {vlabel}, {rho:g} tags/m²: "
-                                            f"{exc}") from None
-                for v in cfg.speeds_cm_s:
-                    for it in range(cfg.iterations):
-                        p = {"scenario": label, "scenario_data": data, "variant": vlabel,
-                             "reader": reader, "density_per_m2": float(rho),
-                             "speed_cm_s": float(v), "iteration": it,
-                             "pose_source": cfg.pose_source, "method": cfg.method,
-                             "score_tags": cfg.score_tags}
-                        # same seed for every speed and variant: same layout, offsets, noise
-                        out.append(Trial(p, seed_for(seed, si, di, it)))
+                                            f"{why}")
+                yield si, label, data, vlabel, reader, di, rho, why
+
+
+def left_out(cfg: Config) -> list[tuple[str, str, float, str]]:
+    """(scenario, variant, density, why) of each swept density the study leaves out."""
+    try:
+        return [(lb, vl, rho, why) for _, lb, _, vl, _, _, rho, why in _plan(cfg) if why]
+    except DensityStudyError:  # a scenario file gone since the trials ran
+        return []
+
+
+def trials(cfg: Config, seed: int) -> list[Trial]:
+    out = []
+    for si, label, data, vlabel, reader, di, rho, why in _plan(cfg):
+        if why:
+            continue
+        for v in cfg.speeds_cm_s:
+            for it in range(cfg.iterations):
+                p = {"scenario": label, "scenario_data": data, "variant": vlabel,
+                     "reader": reader, "density_per_m2": float(rho), "speed_cm_s": float(v),
+                     "iteration": it, "pose_source": cfg.pose_source, "method": cfg.method,
+                     "score_tags": cfg.score_tags}
+                # same seed for every speed and variant: same layout, offsets, noise
+                out.append(Trial(p, seed_for(seed, si, di, it)))
     return out
 
 
@@ -849,7 +876,13 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
             f"{_fmt(x['coverage'], True)} | {_fmt(100 * x['err_median_m'], digits=1)} | "
             f"{_fmt(x['reads_per_scored_tag_median'])} | {_fmt(x['tags_in_beam'], digits=1)} |")
     lines += ["", "(reliable, coverage, error, reads per tag: at the highest usable speed, or at "
-              "the slowest when none is usable.)", "", "## Why the curve has this shape", ""]
+              "the slowest when none is usable.)", ""]
+    out_ = left_out(cfg)
+    if out_:
+        lines += ["Left out (`--set max_tags=…` or fewer densities):", ""]
+        lines += [f"- {lb}, {vl}, {rho:g} tags/m²: {why}" for lb, vl, rho, why in out_]
+        lines.append("")
+    lines += ["## Why the curve has this shape", ""]
     for para in explain(rows, use):
         lines += [para, ""]
     lines += ["## Share of tags reliable (rows: speed [cm/s], columns: tags/m²)", ""]

@@ -172,3 +172,19 @@ def test_trial_parameters_survive_the_trial():
     assert sc.robot.speed_mps == pytest.approx(0.04) and sc.reader.gen2.session == "S1"
     assert np.isclose(sc.duration_s, dens.build_scenario(data, 100.0, 2.0, {}, 3).duration_s
                       / 2, rtol=0.05)
+
+
+def test_densities_out_of_reach_are_left_out_and_named():
+    cfg = dens.Config(scenarios=("single_v",), densities_per_m2=(10.0, 400.0, 1e7),
+                      speeds_cm_s=(4.0,), sessions=("scenario",), rf_modes=("scenario",),
+                      q_strategies=("scenario",), antennas=("all",), dwells_s=("scenario",),
+                      max_tags=300)
+    ts = dens.trials(cfg, 0)
+    assert [t.params["density_per_m2"] for t in ts] == [10.0]
+    out = dens.left_out(cfg)
+    assert [(o[2], o[3].split(":")[0]) for o in out] == [(400.0, "396 tags > max_tags = 300"),
+                                                         (1e7, "single_v")]
+    assert "at most 200 × 200" in out[1][3]
+    bad = cfg.model_copy(update={"antennas": ("9",)})  # the scenario or variant at fault
+    with pytest.raises(dens.DensityStudyError, match="9"):
+        dens.trials(bad, 0)
