@@ -292,6 +292,11 @@ def test_sessions_2_and_3_reach_the_reader_and_hold_flags_while_powered(model, s
     s0 = Counter(r["epc"] for r in reads_of(run_session(Session(model), rospec(5, session=0,
                                                                                search_mode=1))))
     assert max(s0.values()) >= 10 and sum(s0.values()) > 3 * sum(got.values())
+    # no search mode (sllurp's default): the scenario's dual target, tags keep answering
+    s = Session(model)
+    dual = Counter(r["epc"] for r in reads_of(run_session(s, rospec(5, session=session))))
+    assert s.run.cfg.gen2.target == model.cfg0.gen2.target == "AB"
+    assert max(dual.values()) >= 10 and sum(dual.values()) > 3 * sum(got.values())
 
 
 @pytest.mark.parametrize("change, words", [
