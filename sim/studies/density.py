@@ -845,7 +845,7 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
             plot_rates(cfg, rows, out_dir)]
     u = cfg.usable
     ref = ("the best share any cell of the same scenario and variant reaches" if
-           u.reference == "best" else "all tags")
+           u.reference == "best" else "all tags (a share of 1)")
     lines = [
         "",
         f"Source: {_source(cfg)}. Density: tags per m² of the face they are on (a banner's "
@@ -853,7 +853,8 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
         "banner's and carton's tag grid; explicit tags stay.",
         "",
         f"**Usable** (`--set usable.min_reliable=…`, `usable.reference=best|tags`, "
-        f"`usable.min_coverage=…`): at least {u.min_reliable:.0%} of {ref} reliable, and at "
+        f"`usable.min_coverage=…`): a share of tags reliable at least {u.min_reliable:.0%} "
+        f"of {ref}, and at "
         f"least {u.min_coverage:.0%} of the reliable tags inside their CI95 box on all three "
         "axes. The share of reliable tags is first made non-increasing in speed at each "
         "density (pool-adjacent-violators, weighted by tags scored: driving slower never "
