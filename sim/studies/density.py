@@ -740,7 +740,7 @@ def plot_rates(cfg: Config, rows: list[dict], out_dir: Path) -> str:
         ax.tick_params(axis="x", labelsize=7, labelrotation=45)
     axes[1].set_yscale("log")
     axes[2].set_yscale("log")
-    axes[0].set_ylim(bottom=0)
+    axes[0].set_ylim(0, axes[0].get_ylim()[1] * 1.12)  # the line off the frame
     from matplotlib.ticker import FuncFormatter
 
     for ax in axes[1:]:
