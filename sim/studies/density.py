@@ -861,6 +861,10 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
         "costs reads, so a rise with speed is sampling noise); the highest usable speed is "
         "the fastest swept speed with it and every slower one usable.",
         "",
+        *([] if len(variants(cfg)) > 1 else [
+            "Reader variants, one factor at a time: `--full` (sessions S1/A, S2/AB, S2/A; RF "
+            "modes FM0-640k, M2-320k, M8-160k; fixed Q 4; antenna 1 alone; 1 s dwell) or "
+            "e.g. `--set 'sessions=[\"scenario\",\"S1/A\",\"S2/A\"]'`.", ""]),
         "## Highest usable speed per density",
         "",
         "| scenario | reader | tags/m² | tags | highest usable [cm/s] | reliable (fitted) "
