@@ -272,8 +272,12 @@ def _plan(cfg: Config) -> Iterator[tuple[int, str, dict, str, dict, int, float, 
     must make a valid scenario (else the scenario or variant is at fault: DensityStudyError);
     a higher one is left out when its grids, the resource budget or `max_tags` refuse it."""
     vs = variants(cfg)
+    seen: set[str] = set()
     for si, name in enumerate(cfg.scenarios):
         label, data = scenario_data(name)
+        if label in seen:  # two files of one name: tell them apart by path
+            label = name
+        seen.add(label)
         for vlabel, reader in vs:
             for di, rho in enumerate(cfg.densities_per_m2):
                 why = ""
