@@ -131,7 +131,7 @@ def test_ray_engine_equals_local_on_tiny_study(tiny, tmp_path):
 
 
 def test_cli_errors_and_registry(capsys):
-    assert set(STUDIES) == {"trajectory", "ci-threshold", "antennas", "speed"}
+    assert set(STUDIES) == {"trajectory", "ci-threshold", "antennas", "speed", "density"}
     assert cli_main(["nope"]) == 2
     assert cli_main(["trajectory", "--workers", "0"]) == 2
     assert cli_main(["trajectory", "--address", "h:1"]) == 2
