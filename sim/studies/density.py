@@ -618,9 +618,11 @@ def plot_curve(cfg: Config, use: list[dict], out_dir: Path) -> str:
                  f"{u.min_coverage:.0%}\n(▽ none usable, △ usable at the fastest swept speed)",
                  fontsize=8)
     ax.grid(True, which="major", alpha=0.3)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.15), frameon=False,
-              ncol=2)
+    n_leg = len(ax.get_legend_handles_labels()[1])
+    fig.set_size_inches(7.4, 4.6 + 0.16 * math.ceil(n_leg / 2))
+    fig.tight_layout(rect=(0, 0.04 + 0.035 * math.ceil(n_leg / 2), 1, 1))
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=2,
+               frameon=False, bbox_to_anchor=(0.5, 0.0))
     with atomic_path(out_dir / "density_curve.png", suffix=".png") as tmp:
         fig.savefig(tmp, dpi=120)
     plt.close(fig)
@@ -781,12 +783,16 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
         x = [med("tags_per_m2", d) for d in dens]
         per = [t / b if b and np.isfinite(b) and b > 0 else math.nan for t, b in zip(total, beam)]
         v = [u["max_speed_cm_s"] for u in us]
-        lines = [f"**{key[0]}, {key[1]}.** The reader's total read rate barely moves with "
-                 f"density: {min(total):.0f}–{max(total):.0f} reads/s from {x[0]:.0f} to "
-                 f"{x[-1]:.0f} tags/m² (MAC slot efficiency "
-                 f"{_fmt(np.nanmin(eff), True)}–{_fmt(np.nanmax(eff), True)}, bounded by 1/e "
-                 "≈ 37 % for framed ALOHA at the matched frame; the Q-algorithm reaches about "
-                 "34 %). The tags in the beam (powered by the active antenna) grow with "
+        flat = max(total) <= 1.3 * min(total)
+        lines = [f"**{key[0]}, {key[1]}.** The reader's total read rate "
+                 f"{'barely moves' if flat else 'varies'} with density: "
+                 f"{min(total):.0f}–{max(total):.0f} reads/s from {x[0]:.0f} to {x[-1]:.0f} "
+                 f"tags/m² (MAC slot efficiency {_fmt(np.nanmin(eff), True)}–"
+                 f"{_fmt(np.nanmax(eff), True)}; framed ALOHA at the matched frame reaches "
+                 "1/e ≈ 37 %, the Q-algorithm about 34 %"
+                 + ("" if flat else "; lower: the session leaves tags silent, their flags "
+                    "already inventoried, and slots empty") + "). "
+                 "The tags in the beam (powered by the active antenna) grow with "
                  f"density, {beam[0]:.1f} → {beam[-1]:.0f}, so each of them is read "
                  f"{per[0]:.2g} → {per[-1]:.2g} times per second while in the beam: the "
                  "reader's rate is shared."]
@@ -794,18 +800,23 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
         if len(inside) >= 2:
             lx, lv = np.log([p[0] for p in inside]), np.log([p[1] for p in inside])
             slope = float(np.polyfit(lx, lv, 1)[0]) if np.ptp(lx) > 0 else math.nan
-            lines.append(f"Where the limit lies inside the sweep, the highest usable speed "
-                         f"falls as density^{slope:.2f} (−1 would be pure read-rate sharing: a "
-                         "tag needs a fixed number of reads spread over its pass, and gets "
-                         "1/N of the reader's rate with N tags in the beam).")
+            if slope < -0.5:
+                lines.append(f"Where the limit lies inside the sweep, the highest usable speed "
+                             f"falls as density^{slope:.2f} (−1 is pure read-rate sharing: a "
+                             "tag needs a number of reads spread over its pass, and gets 1/N "
+                             "of the reader's rate with N tags in the beam).")
+            else:
+                lines.append(f"The highest usable speed hardly depends on density here "
+                             f"(density^{slope:.2f}): the read rate is not what limits it (a "
+                             "session's flag persistence or the aperture is).")
         ap = rs[0].get("aperture_limit_cm_s", math.nan)
         if np.isfinite(ap):
             lines.append(f"Whatever the density, speeds above about {ap:.1f} cm/s lose the "
                          "phase: while the reader serves the other antenna ports, each "
                          "antenna travels more than λ/4 between its own reads, beyond which "
                          "the round-trip phase of consecutive reads cannot be unwrapped (λ/4 "
-                         "of the carrier over the time a port is off per cycle; `--set "
-                         "antennas=[\"1\"]` or a shorter dwell moves it).")
+                         "of the carrier over the time a port is off per cycle; a shorter dwell "
+                         "or fewer ports move it).")
         top = [u for u in us if u["at_top_of_sweep"]]
         if top:
             at = ", ".join(f"{u['tags_per_m2']:.0f}" for u in top)
@@ -817,10 +828,26 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
         if none:
             at = ", ".join(f"{u['tags_per_m2']:.0f}" for u in none)
             k = [u["reads_per_scored_tag_median"] for u in none]
-            lines.append(f"At {at} tags/m² not "
-                         "even the slowest swept speed is usable: too many tags share each "
-                         f"second of reads (a median {min(k):.0f}–{max(k):.0f} reads per "
-                         "tag over the whole pass at the slowest speed).")
+            span = f"{min(k):.0f}" if min(k) == max(k) else f"{min(k):.0f}–{max(k):.0f}"
+            if max(k) <= 3:
+                lines.append(f"At {at} tags/m² nothing is usable: a tag answers about once "
+                             f"per pass (a median {span} reads): a single-target session "
+                             "holds its flag (S2/S3 while the tag stays powered, S1 for its "
+                             "persistence), so the reads a tag needs never come.")
+            elif rs[0]["reference_share"] == 0:
+                lines.append(f"At {at} tags/m² nothing is reliable at any speed although a "
+                             f"tag collects a median {span} reads at the slowest: the "
+                             "geometry, not the read rate, is at fault (one antenna on a "
+                             "straight pass, for one, leaves a tag's angle around the path "
+                             "unresolved; antennas at several heights fix it).")
+            else:
+                k_ok = [u["reads_per_scored_tag_median"] for u in us if u["max_speed_cm_s"] > 0]
+                why = ("too many tags share each second of reads" if not k_ok
+                       or max(k) < min(k_ok) else "reads alone do not decide it here: a tag "
+                       "collects as many as where the robot is usable (see the heatmap)")
+                lines.append(f"At {at} tags/m² not even the slowest swept speed is usable: "
+                             f"{why} (a median {span} reads per tag over the whole pass at "
+                             "the slowest speed).")
         ok = [u for u in us if u["max_speed_cm_s"] > 0]
         if ok:
             k = [u["reads_per_scored_tag_median"] for u in ok]
