@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,8 @@ BUILTIN_DIR = Path(__file__).parent / "builtin"
 #: Names that resolve to another built-in file.
 ALIASES: dict[str, str] = {"default": "side2side_s"}
 DEFAULT = "default"
+#: Names "procgen:N" are procedural layouts (`scenarios.procgen.PREFIX`).
+PROCGEN_PREFIX = "procgen:"
 
 
 class ScenarioError(ValueError):
@@ -52,12 +55,13 @@ def _find(s: str) -> Path:
     if not cand.is_file():
         allowed = ", ".join(builtin() + sorted(ALIASES))
         raise ScenarioError(
-            f"unknown scenario '{s}': not a file and not a built-in (built-ins: {allowed})"
+            f"unknown scenario '{s}': not a file and not a built-in (built-ins: {allowed}; "
+            f"or {PROCGEN_PREFIX}N, a procedural warehouse)"
         )
     return cand
 
 
-def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str] | None:
+def _allowed_keys(model: type[BaseModel], loc: tuple[int | str, ...]) -> list[str] | None:
     """Field names of the model that owns the last element of `loc`, if it can be found."""
     cur: Any = model
     for part in loc[:-1]:
@@ -77,10 +81,8 @@ def _allowed_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str] | N
     return None
 
 
-def _unwrap(ann: Any, loc: tuple[Any, ...]) -> Any:
+def _unwrap(ann: Any, loc: tuple[int | str, ...]) -> Any:
     """Strip tuple[...] / Optional / Annotated down to a model class (or a union of them)."""
-    import typing
-
     for _ in range(6):
         origin = typing.get_origin(ann)
         if origin is typing.Annotated:
@@ -93,8 +95,6 @@ def _unwrap(ann: Any, loc: tuple[Any, ...]) -> Any:
 
 
 def _pick_union(ann: Any, tag: str) -> Any:
-    import typing
-
     for arg in typing.get_args(ann):
         if isinstance(arg, type) and issubclass(arg, BaseModel):
             kind = arg.model_fields.get("kind")
@@ -133,8 +133,9 @@ def from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
         raise ScenarioError(format_validation_error(source, err)) from None
 
 
-def load(name_or_path: str | Path) -> Scenario:
-    """A Scenario from a built-in name (see `builtin()`, plus "default") or a TOML path."""
+def load_file(name_or_path: str | Path) -> Scenario:
+    """A Scenario from a built-in name (see `builtin()`, plus "default") or a TOML path
+    (`scenarios.load` also takes the procedural names "procgen:N")."""
     path = _resolve_path(name_or_path)
     try:
         raw = path.read_bytes()
