@@ -188,7 +188,8 @@ class EstimatorMethod(BaseModel):
     path_scale_sigma: the calibrated CI's prior 1-sigma of an unmodelled relative excess
     path length (0: free space); "auto": relock's packaged value when the scenario's tags
     sit on cartons (a `shelves` population) and the CI is calibrated, else 0.
-    turn_sector_deg: a new phase offset per heading sector of this width (none: off).
+    turn_sector_deg: a new phase offset per heading sector of this width (none: off;
+    default: relock's 30 deg).
     """
 
     model_config = _FROZEN
@@ -201,7 +202,7 @@ class EstimatorMethod(BaseModel):
     #: the floor's height [m]: no estimate below it, and it bounds the joint fit; none: unknown
     floor_z_m: Annotated[float | None, *_NONE_WORD] = None
     path_scale_sigma: Annotated[float, Field(ge=0)] | Literal["auto"] = "auto"
-    turn_sector_deg: Annotated[float | None, Field(gt=0, le=360), *_NONE_WORD] = None
+    turn_sector_deg: Annotated[float | None, Field(gt=0, le=360), *_NONE_WORD] = 30.0
 
     @field_validator("path_scale_sigma")
     @classmethod
@@ -222,6 +223,7 @@ class Estimator(BaseModel):
     #: ours: joint fusion, calibrated CI, the floor at z = 0 (true of every scene), one phase
     #: offset per 30 deg heading sector (relock's default)
     ours: EstimatorMethod = EstimatorMethod(method="ours", fuse="joint", ci_method="calibrated",
-                                            floor_z_m=0.0, turn_sector_deg=30.0)
+                                            floor_z_m=0.0)
     #: the paper's: k-means fusion of mirrored candidates, plain CI, no floor, no sectors
-    paper: EstimatorMethod = EstimatorMethod(method="paper", fuse="kmeans", ci_method="paper")
+    paper: EstimatorMethod = EstimatorMethod(method="paper", fuse="kmeans", ci_method="paper",
+                                             turn_sector_deg=None)

@@ -13,7 +13,8 @@ from pydantic import BaseModel
 import relock
 import scenarios
 from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
-from relock.config import CI_METHODS, LocateConfig, UnwrapConfig
+from relock.config import CI_METHODS, LocateConfig, UnwrapConfig, paper_config
+from relock.config import METHODS as RELOCK_METHODS
 from relock.core import FUSE_METHODS
 from scenarios.settings import Estimator, EstimatorMethod, Slam
 from sim import testbed
@@ -89,8 +90,14 @@ def test_estimator_defaults_are_the_compared_methods():
     default = methods(scenarios.load("default"))
     assert list(default) == list(testbed.METHODS) == ["paper", "ours"]
     for name, m in default.items():
-        assert (m.fuse, m.ci_method, m.config.floor_z_m) == tuple(testbed.METHODS[name].values())
-        assert m.config == LocateConfig(floor_z_m=m.config.floor_z_m)  # else relock's defaults
+        assert (m.method, m.fuse, m.ci_method, m.config.floor_z_m) == \
+            tuple(testbed.METHODS[name].values())
+        # else relock's defaults (the paper's method drops what it does not have)
+        expected = LocateConfig(floor_z_m=m.config.floor_z_m)
+        if m.method == "paper":
+            assert paper_config(m.config) == paper_config(expected)
+        else:
+            assert m.config == expected
     # tags on cartons: the calibrated CI ("ours") carries the packaged path-scale prior
     wh = methods(scenarios.load("warehouse"))
     assert wh["ours"].config.path_scale_sigma == PACKAGED_PATH_SCALE_SIGMA
@@ -103,12 +110,13 @@ def test_estimator_section_agrees_with_relock():
     est_fields = EstimatorMethod.model_fields
     assert set(typing.get_args(est_fields["fuse"].annotation)) == set(FUSE_METHODS)
     assert set(typing.get_args(est_fields["ci_method"].annotation)) == set(CI_METHODS)
+    assert set(typing.get_args(est_fields["method"].annotation)) == set(RELOCK_METHODS)
     assert Estimator().ci_threshold_m == \
         inspect.signature(relock.locate).parameters["ci_threshold_m"].default
     # the defaults of the optional priors are relock's
-    m = EstimatorMethod(fuse="joint", ci_method="calibrated")
+    m = EstimatorMethod(method="ours", fuse="joint", ci_method="calibrated")
     assert m.floor_z_m == LocateConfig().floor_z_m
-    assert m.turn_sector_deg == UnwrapConfig().turn_sector_deg
+    assert m.turn_sector_deg == LocateConfig().unwrap.turn_sector_deg
     # the same values are refused on both sides
     for v in (-1.0, 0.0, 1e-6, 30.0, 360.0, 360.5):
         try:
@@ -117,7 +125,8 @@ def test_estimator_section_agrees_with_relock():
         except ValueError:
             relock_ok = False
         try:
-            EstimatorMethod(fuse="joint", ci_method="calibrated", turn_sector_deg=v)
+            EstimatorMethod(method="ours", fuse="joint", ci_method="calibrated",
+                            turn_sector_deg=v)
             ours_ok = True
         except ValueError:
             ours_ok = False
@@ -129,7 +138,8 @@ def test_estimator_section_agrees_with_relock():
         except ValueError:
             relock_ok = False
         try:
-            EstimatorMethod(fuse="joint", ci_method="calibrated", path_scale_sigma=v)
+            EstimatorMethod(method="ours", fuse="joint", ci_method="calibrated",
+                            path_scale_sigma=v)
             ours_ok = True
         except ValueError:
             ours_ok = False
@@ -154,6 +164,7 @@ def test_run_and_slam_use_the_sections(tmp_path):
     the run directory reads them back and reproduces the trajectory."""
     sc = scenarios.load_scenario(None, {
         "duration_s": 6.0, "robot.speed_mps": 0.25,
+        "estimator.ours.method": "paper",
         "estimator.ours.fuse": "kmeans", "estimator.ours.ci_method": "paper",
         "estimator.ours.floor_z_m": "none", "slam.localise": False,
     })
