@@ -21,6 +21,7 @@ each row switches one more part on.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 import time
@@ -32,6 +33,7 @@ import relock
 from relock.config import BasinConfig, LocateConfig, UnwrapConfig
 from relock.datasets import missing_reason, read_truth, real_data_root
 from relock.diagnose import score
+from relock.extras.polarisation import PolarisationConfig, locate_polarised
 from relock.io import EstimateTable, ReadTable, read_read_table
 
 DATASETS = ("SBH_straight", "SBH_S", "SBH_V", "SBV_V")
@@ -109,8 +111,6 @@ def pooled(locators: dict[str, Locator], tables: dict[str, tuple[ReadTable, dict
 
 
 def main(argv: list[str] | None = None) -> int:
-    import argparse
-
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--no-ablation", action="store_true", help="skip the pooled ablation")
     ap.add_argument("--turn-sector-deg", type=float, default=None, metavar="DEG",
@@ -131,8 +131,6 @@ def main(argv: list[str] | None = None) -> int:
 
     def ours(ds: str, table: ReadTable) -> EstimateTable:
         if opt.polarisation:
-            from relock.extras.polarisation import PolarisationConfig, locate_polarised
-
             b = np.asarray(table.boresight, float)
             ref = np.cross(np.array([0.0, 0.0, 1.0]), b)
             ref /= np.linalg.norm(ref, axis=1, keepdims=True)

@@ -35,14 +35,14 @@ import numpy as np
 import relock
 from relock.datasets import read_truth
 from relock.io import ReadTable, read_read_table
+from scenarios.loader import BUILTIN_DIR, from_dict
+from sim.testbed import run
 
 TAG_Z_M = 0.633   # antenna 1's height in the replica
 
 
 def scenario():
     """The replica straight run, re-dressed as a rail at antenna 1's height."""
-    from scenarios.loader import BUILTIN_DIR, from_dict
-
     data = tomllib.loads((BUILTIN_DIR / "real_sbh_straight.toml").read_text())
     ban = data["space"]["banners"][0]
     ban["height_m"] = 0.1
@@ -113,7 +113,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", default=None, metavar="DIR",
                     help="write the simulated run there (default: a temporary folder)")
     opt = ap.parse_args(argv)
-    from sim.testbed import run
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(opt.keep) if opt.keep else Path(tmp) / "rail"

@@ -13,9 +13,15 @@ import pytest
 
 import relock
 from relock import RELIABLE_STATUSES, LocateConfig, LocateError, synth
+from relock.basin import basin_check
 from relock.cli import main
 from relock.config import BasinConfig, CalibrationConfig
-from relock.io import read_estimates, write_read_table
+from relock.core import resolve_floor
+from relock.diagnose import score
+from relock.fit import solve_problems
+from relock.io import EstimateTable, read_estimates, write_read_table
+from relock.problems import prepare
+from relock.reliability import ci_and_cov
 
 #: calibrated CI without the pose, height and path-shape floors: residual noise only, so
 #: its coverage is a statistical claim about the sandwich alone (on i.i.d. noise: ~95 %)
@@ -152,7 +158,6 @@ def test_floor_decides_the_side_and_says_so():
 def test_floor_auto_only_when_every_antenna_is_above_it():
     pos, bore = _one_height_s()
     tb = synth.simulate_reads(BELOW, pos, bore, rng=np.random.default_rng(1), sigma_rad=0.0)
-    from relock.core import resolve_floor
 
     assert resolve_floor(LocateConfig(), tb).floor_z_m == 0.0
     low = dataclasses.replace(tb, antenna_pos_m=tb.antenna_pos_m - np.array([0, 0, 2.0]))
@@ -187,10 +192,6 @@ def test_basin_check_finds_the_better_basin_of_a_trapped_solve():
     """A solve held at a wrong height (z bound 0.6 m above the truth) is not the minimum:
     the basin check profiles heights with x-y re-solved and returns a plausible point that
     fits better, within 5 cm of the truth (noise 0.05 rad)."""
-    from relock.basin import basin_check
-    from relock.fit import solve_problems
-    from relock.problems import prepare
-    from relock.reliability import ci_and_cov
 
     pos, bore = _one_height_s(30.0)
     tag = np.array([[1.5, 1.2, 1.5]])
@@ -308,8 +309,6 @@ def test_cli_priors_truth_and_a_straight_pass_hint(tmp_path, capsys):
 
 
 def test_score_counts_coverage_and_far_reliable_rows():
-    from relock.diagnose import score
-    from relock.io import EstimateTable
 
     est = EstimateTable(
         tag=np.array(["a", "b", "c"]), antenna=np.array(["fused"] * 3),

@@ -15,8 +15,11 @@ import numpy as np
 import pytest
 
 import relock
+from relock.core import LocateConfig
 from relock.datasets import missing_reason, read_truth, real_data_root
+from relock.diagnose import score
 from relock.io import read_read_table
+from relock.solver import SolverConfig
 
 ROOT = real_data_root()
 pytestmark = [pytest.mark.skipif(ROOT is None, reason=missing_reason()), pytest.mark.slow]
@@ -32,9 +35,6 @@ def _config(ds: str):
     """The paper "considered the half-space known": the horizontal banner lies below both
     antennas, whose boresights are horizontal (no tilt tells). The vertical banner spans the
     antenna heights: no prior."""
-    from relock.core import LocateConfig
-    from relock.solver import SolverConfig
-
     # the SLAM map's floor is z = 0 (the antenna heights are measured from it)
     if ds.startswith("SBH"):
         return LocateConfig(solver=SolverConfig(horizontal_side="below"), floor_z_m=0.0)
@@ -119,8 +119,6 @@ def test_calibrated_ci_is_honest(ds: str) -> None:
 def _defaults(ds: str):
     """``relock.locate`` with its defaults and the one true prior of issue 18's scoring
     (``tag_side="below"`` for the horizontal banner), scored against the truth."""
-    from relock.diagnose import score
-
     table = read_read_table(REAL_DIR / ds / "reads.csv")
     est = relock.locate(table, tag_side="below" if ds.startswith("SBH") else None)
     return score(est, _truth(ds))
