@@ -842,12 +842,21 @@ def explain(rows: list[dict], use: list[dict]) -> list[str]:
                              "unresolved; antennas at several heights fix it).")
             else:
                 k_ok = [u["reads_per_scored_tag_median"] for u in us if u["max_speed_cm_s"] > 0]
-                why = ("too many tags share each second of reads" if not k_ok
-                       or max(k) < min(k_ok) else "reads alone do not decide it here: a tag "
-                       "collects as many as where the robot is usable (see the heatmap)")
-                lines.append(f"At {at} tags/m² not even the slowest swept speed is usable: "
-                             f"{why} (a median {span} reads per tag over the whole pass at "
-                             "the slowest speed).")
+                least = min(k_ok) if k_ok else math.inf
+                few = [u for u in none if u["reads_per_scored_tag_median"] < least]
+                many = [u for u in none if u["reads_per_scored_tag_median"] >= least]
+                for grp, text in ((few, "too many tags share each second of reads"),
+                                  (many, "a tag collects as many reads as where the robot "
+                                   "is usable, yet fewer tags are reliable: reads alone do "
+                                   "not set the limit there (see the heatmap)")):
+                    if not grp:
+                        continue
+                    kk = [u["reads_per_scored_tag_median"] for u in grp]
+                    sp = f"{min(kk):.0f}" if min(kk) == max(kk) else f"{min(kk):.0f}–{max(kk):.0f}"
+                    where = ", ".join(f"{u['tags_per_m2']:.0f}" for u in grp)
+                    lines.append(f"At {where} tags/m² not even the slowest swept speed is "
+                                 f"usable: {text} (a median {sp} reads per tag over the pass "
+                                 "at the slowest speed).")
         ok = [u for u in us if u["max_speed_cm_s"] > 0]
         if ok:
             k = [u["reads_per_scored_tag_median"] for u in ok]
