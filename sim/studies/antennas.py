@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from itertools import combinations
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -24,10 +24,11 @@ from relock.io import ReadTable
 from sim.outputs.outdir import atomic_path
 
 from . import lab
-from .apertures import CampaignAperture, campaign_reads, subset_rows
+from .apertures import CampaignAperture, Setup, campaign_reads, subset_rows
 from .common import (
     PERCENTILES,
     CampaignStudyConfig,
+    Route,
     estimator_params,
     fmt_cm,
     jsonable,
@@ -39,6 +40,9 @@ from .common import (
 )
 from .engine import Trial, seed_for
 
+#: The fusion methods the antennas study compares.
+Fusion = Literal["kmeans", "joint"]
+
 NAME = "antennas"
 DESCRIPTION = ("Fig 21: fused error percentiles vs the number of antennas (1-4), k-means "
                "and joint fusion side by side")
@@ -49,10 +53,10 @@ ROUTES = {"V": 1, "S": 2}
 class Config(CampaignStudyConfig):
     """Resolved configuration of the antennas study."""
 
-    setups: tuple[str, ...] = ("back2back", "side2side", "single")
-    routes: tuple[str, ...] = ("V", "S")
+    setups: Annotated[tuple[Setup, ...], Field(min_length=1)] = ("back2back", "side2side", "single")
+    routes: Annotated[tuple[Route, ...], Field(min_length=1)] = ("V", "S")
     iterations: int = Field(8, ge=1)
-    methods: tuple[str, ...] = ("kmeans", "joint")
+    methods: Annotated[tuple[Fusion, ...], Field(min_length=1)] = ("kmeans", "joint")
     ci_threshold_m: float = Field(1.0, gt=0.0)
 
 
@@ -152,8 +156,8 @@ def aggregate(cfg: Config, records: list[dict]) -> list[dict[str, Any]]:
             rel = cat(f"sub_reliable_{m}_k{k}") > 0.5
             for only_rel in (False, True):
                 sel = np.isfinite(err) & (rel if only_rel else True)
-                row = {"view": "subsets", "method": m, "k": k,
-                       "reliable_only": only_rel, "n": int(sel.sum())}
+                row: dict[str, Any] = {"view": "subsets", "method": m, "k": k,
+                                       "reliable_only": only_rel, "n": int(sel.sum())}
                 row.update(percentiles(err[sel]))
                 rows.append(row)
         err, n = cat(f"avail_err_{m}"), cat(f"avail_n_{m}")

@@ -12,17 +12,18 @@ each estimate comes from ``relock.locate(fuse="none")``.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import Field
 
 from sim.outputs.outdir import atomic_path
 
-from .apertures import CampaignAperture, campaign_reads
+from .apertures import CampaignAperture, Setup, campaign_reads
 from .common import (
     PERCENTILES,
     CampaignStudyConfig,
+    Route,
     estimator_params,
     fmt_cm,
     group,
@@ -46,8 +47,9 @@ ROUTES = {"V": 1, "S": 2}
 class Config(CampaignStudyConfig):
     """Resolved configuration of the ci-threshold study."""
 
-    setups: tuple[str, ...] = ("back2back", "side2side", "single", "horizontal")
-    routes: tuple[str, ...] = ("V", "S")
+    setups: Annotated[tuple[Setup, ...], Field(min_length=1)] = (
+        "back2back", "side2side", "single", "horizontal")
+    routes: Annotated[tuple[Route, ...], Field(min_length=1)] = ("V", "S")
     iterations: int = Field(10, ge=1)
     thresholds_m: tuple[float, ...] = (2.0, 1.0, 0.5, 0.2)
 

@@ -9,7 +9,7 @@ import json
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import ModuleType
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -21,6 +21,9 @@ from relock.unwrap import UnwrapConfig
 from sim.outputs.outdir import atomic_write_text
 
 from .apertures import CampaignAperture
+
+#: A route of the lab campaign: "V" (one turn) or "S" (a slalom).
+Route = Literal["V", "S"]
 
 #: Percentiles reported by the distribution studies (Figs 18, 19, 21 of the paper).
 PERCENTILES = (25, 50, 75, 99)
@@ -179,6 +182,10 @@ class CampaignStudyConfig(BaseModel):
     estimator: EstimatorOptions = EstimatorOptions()
     source: Literal["testbed", "synthetic"] = "testbed"
     pose_source: Literal["gt", "slam"] = "gt"  # testbed: true or SLAM antenna poses
+
+    #: Fields that apply to one source only (the synthetic aperture; the testbed's poses):
+    #: `testbed study --set` refuses one under the other source instead of ignoring it.
+    SOURCE_ONLY: ClassVar[dict[str, str]] = {"aperture": "synthetic", "pose_source": "testbed"}
 
 
 def estimator_params(o: EstimatorOptions) -> dict[str, Any]:

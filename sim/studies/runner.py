@@ -136,13 +136,24 @@ def _run_study(mod: ModuleType, name: str, preset: str, out: Path, trials: list[
 def override(config: StudyConfig, items: list[str]) -> StudyConfig:
     """A copy of a frozen study config with ``KEY=VALUE`` items applied and re-validated:
     the `--set` syntax of every command (`scenarios.parse_override`: dotted key, TOML value,
-    a bare word as a string, `null` for none)."""
+    a bare word as a string, `null` for none). A field that does not apply to the config's
+    source (its `SOURCE_ONLY`: the synthetic aperture under the testbed, the testbed's pose
+    source under synthetic apertures) is refused, never ignored."""
     data = config.model_dump(mode="json")
     try:
-        scenarios.apply_overrides(data, scenarios.parse_overrides(items), root="the config")
+        ov = scenarios.parse_overrides(items)
+        scenarios.apply_overrides(data, ov, root="the config")
     except scenarios.ScenarioError as exc:
         raise StudyError(str(exc)) from None
-    return type(config).model_validate(data)
+    new = type(config).model_validate(data)
+    only: dict[str, str] = getattr(type(new), "SOURCE_ONLY", {})
+    source = getattr(new, "source", None)
+    for key in ov:
+        need = only.get(key.split(".")[0])
+        if need is not None and source != need:
+            raise StudyError(f"--set {key}: applies to --source {need} only; this study runs "
+                             f"with source {source!r} (add --source {need}, or leave it out)")
+    return new
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -18,7 +18,7 @@ lower speeds).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -27,10 +27,11 @@ import scenarios
 from sim.outputs import report as run_report
 from sim.outputs.outdir import atomic_path
 
-from .apertures import CampaignAperture, campaign_reads, downsample, subset_rows
+from .apertures import CampaignAperture, Setup, campaign_reads, downsample, subset_rows
 from .common import (
     PERCENTILES,
     CampaignStudyConfig,
+    Route,
     estimator_params,
     fmt_cm,
     jsonable,
@@ -42,6 +43,9 @@ from .common import (
 )
 from .engine import Trial, seed_for
 from .lab import SCENARIOS
+
+#: How the speed study makes a faster drive.
+Mode = Literal["downsample", "resimulate"]
 
 NAME = "speed"
 DESCRIPTION = ("Fig 19: antenna-1 error percentiles and fraction of tags localized vs speed "
@@ -56,10 +60,12 @@ AREA_M2 = {"back2back": 1.0, "side2side": 2.0, "single": 1.0, "horizontal": 1.0}
 class Config(CampaignStudyConfig):
     """Resolved configuration of the speed study."""
 
-    setups: tuple[str, ...] = ("back2back", "side2side", "single", "horizontal")
-    routes: tuple[str, ...] = ("V",)
-    multiples: tuple[int, ...] = tuple(range(1, 16))
-    modes: tuple[str, ...] = ("downsample", "resimulate")
+    setups: Annotated[tuple[Setup, ...], Field(min_length=1)] = (
+        "back2back", "side2side", "single", "horizontal")
+    routes: Annotated[tuple[Route, ...], Field(min_length=1)] = ("V",)
+    multiples: Annotated[tuple[Annotated[int, Field(ge=1)], ...], Field(min_length=1)] = tuple(
+        range(1, 16))
+    modes: Annotated[tuple[Mode, ...], Field(min_length=1)] = ("downsample", "resimulate")
     antenna: str = "1"
     iterations: int = Field(6, ge=1)
     ci_threshold_m: float = Field(1.0, gt=0.0)

@@ -105,3 +105,23 @@ def test_cli_runs_a_tiny_synthetic_speed_study(tmp_path, capsys):
     cfg = (tmp_path / "config.json").read_text()
     assert '"source": "synthetic"' in cfg and '"tags_per_banner": 8' in cfg
     assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 4
+
+
+@pytest.mark.parametrize("sets, says", [
+    (["--set", "aperture.tags_per_banner=200"], "--set aperture.tags_per_banner: applies to "
+                                                "--source synthetic only"),
+    (["--source", "synthetic", "--set", "pose_source=slam"], "--set pose_source: applies to "
+                                                             "--source testbed only"),
+    (["--set", 'setups=["shelf"]'], "setups.0='shelf': Input should be 'back2back'"),
+    (["--set", "setups=[]"], "setups=[]"),
+    (["--set", "multiples=[0]"], "multiples.0=0"),
+    (["--set", "robot.speed=0.1"], "--set robot.speed: unknown key 'robot' in the config"),
+])
+def test_a_set_that_does_not_apply_is_one_line_and_nothing_runs(tmp_path, capsys, sets, says):
+    from sim.studies import cli_main
+
+    out = tmp_path / "s"
+    assert cli_main(["speed", "--quick", "--out", str(out), "--no-progress", *sets]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and says in err, err
+    assert not out.exists()
