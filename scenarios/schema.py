@@ -391,7 +391,9 @@ class Scenario(_Model):
             robot = data.get("robot", Robot())
             robot = robot if isinstance(robot, Robot) else Robot.model_validate(robot)
         except (ValidationError, TypeError, ValueError):
-            return data  # the field validation that follows reports the real error
+            # the field validation that follows reports the real error (a None left here
+            # would be reported first, as if duration_s were the key at fault)
+            return {k: v for k, v in data.items() if k != "duration_s"}
         length_m = polyline_length_m(route_polyline(route))
         travel_s = length_m / robot.speed_mps
         return dict(data, duration_s=float(travel_s * (1 + DURATION_MARGIN_FRAC)

@@ -28,6 +28,7 @@ import numpy as np
 
 import scenarios
 from scenarios.loader import ALIASES
+from sim.clihelp import HelpFormatter, add_version, examples
 from sim.outputs import diagnosis, evaluation, outdir, paper_tables, report
 
 #: Exit status for bad input / a failed run, and for a detected regression.
@@ -81,11 +82,32 @@ def _scenario_inputs(names: list[str | None]) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="testbed", description="ReLock Testbed: a simulated RFID "
-                                 "inventory robot scored against ground truth.")
+    ap = argparse.ArgumentParser(
+        prog="testbed", formatter_class=HelpFormatter,
+        description="ReLock Testbed: a simulated RFID inventory robot scored against ground\n"
+                    "truth. `testbed COMMAND -h` for a command's options.",
+        epilog=examples(
+            "testbed scenarios                                 # what is built in",
+            "testbed run --out out/default                     # the default scenario",
+            "testbed run my_shelf.toml --out out/shelf         # your own scenario file",
+            "testbed run warehouse --out out/wh --set robot.speed_mps=0.5",
+            "testbed study speed --scenario my_shelf.toml      # how fast can it drive?",
+            "testbed campaign --only single_v                  # a replica beside the paper",
+            "python -m sim run --out out/default               # the same, as a module"))
+    add_version(ap)
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("run", help="the whole loop: simulate, SLAM, relock, evaluate, report")
+    def command(name: str, help_text: str, *lines: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help_text, description=help_text[:1].upper()
+                              + help_text[1:] + ".", formatter_class=HelpFormatter,
+                              epilog=examples(*lines) if lines else None)
+
+    p = command("run", "the whole loop: simulate, SLAM, relock, evaluate, report",
+                "testbed run --out out/default",
+                "testbed run my_shelf.toml --out out/shelf --pose-source gt",
+                "testbed run single_v --out out/fast --set robot.speed_mps=0.1",
+                "testbed run warehouse --out out/wh --set 'estimator.ci_threshold_m=0.5' "
+                "--no-recording")
     _add_common(p)
     p.add_argument("--out", required=True, metavar="DIR", help=_OUT_HELP)
     p.add_argument("--force", action="store_true", help=_FORCE_HELP)
@@ -96,40 +118,48 @@ def build_parser() -> argparse.ArgumentParser:
                         "scenario's estimator.ci_threshold_m, 1.0 unless it says otherwise)")
     p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
 
-    p = sub.add_parser("simulate", help="world, motion and reader; write the simulation files")
+    p = command("simulate", "world, motion and reader; write the simulation files",
+                "testbed simulate warehouse --out out/wh_sim",
+                "testbed slam out/wh_sim                 # then SLAM on it")
     _add_common(p)
     p.add_argument("--out", required=True, metavar="DIR", help=_OUT_HELP)
     p.add_argument("--force", action="store_true", help=_FORCE_HELP)
 
-    p = sub.add_parser("slam", help="SLAM on a simulated run directory; print ATE/RPE")
-    p.add_argument("dir", metavar="DIR")
+    p = command("slam", "SLAM on a simulated run directory; print ATE/RPE",
+                "testbed simulate single_v --out out/sv && testbed slam out/sv")
+    p.add_argument("dir", metavar="DIR", help="a `testbed simulate` (or `run`) directory")
     p.add_argument("--force", action="store_true",
                    help="replace SLAM files of DIR that no earlier run wrote")
 
-    p = sub.add_parser("campaign", help="every lab replica; Tables I-VI beside the paper's")
+    p = command("campaign", "every lab replica; Tables I-VI beside the paper's",
+                "testbed campaign                        # all lab replicas, out/campaign",
+                "testbed campaign --only single_v --only side2side_s --pose-source gt")
     _add_common(p, scenario=False)
     p.add_argument("--out", default="out/campaign", metavar="DIR",
                    help="one run directory per replica, written and replaced as a whole "
                         "(default out/campaign)")
     p.add_argument("--force", action="store_true", help=_FORCE_HELP)
-    p.add_argument("--pose-source", choices=("slam", "gt"), default="slam")
+    p.add_argument("--pose-source", choices=("slam", "gt"), default="slam",
+                   help="antenna poses from SLAM or ground truth")
     p.add_argument("--no-recording", action="store_true", help="skip recording.rrd")
     p.add_argument("--only", action="append", metavar="NAME",
-                   help="restrict to these replicas (repeatable)")
+                   help="restrict to these replicas (repeatable; default: every lab replica)")
 
-    sub.add_parser("scenarios", help="list the built-in scenarios")
+    command("scenarios", "list the built-in scenarios", "testbed scenarios")
 
-    p = sub.add_parser("regress", help="fast end-to-end regression against the baseline")
+    p = command("regress", "fast end-to-end regression against the baseline",
+                "testbed regress", "testbed regress --update   # accept today's figures")
     p.add_argument("--update", action="store_true",
                    help="rewrite the baseline with this run's figures (on purpose)")
-    p.add_argument("--baseline", type=Path, default=BASELINE, metavar="PATH")
+    p.add_argument("--baseline", type=Path, default=BASELINE, metavar="PATH",
+                   help="the baseline JSON (default: benchmarks/baseline/regression.json)")
     p.add_argument("--force", action="store_true",
                    help="with --update: overwrite a --baseline file that is not a baseline")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
     for name, (_, help_text) in DELEGATED.items():
         p = sub.add_parser(name, help=help_text, add_help=False)
-        p.add_argument("args", nargs=argparse.REMAINDER)
+        p.add_argument("args", nargs=argparse.REMAINDER, help="its own options (-h)")
     return ap
 
 

@@ -23,6 +23,7 @@ import numpy as np
 
 import scenarios
 from scenarios import procgen
+from sim.clihelp import HelpFormatter, examples
 
 #: Written into every PNG of `plot_layout` (how an earlier plot is recognised).
 PNG_SOFTWARE = "relock-testbed procgen"
@@ -119,7 +120,10 @@ def _params(items: list[str] | None) -> procgen.ProcgenParams | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="testbed procgen",
+    ap = argparse.ArgumentParser(prog="testbed procgen", formatter_class=HelpFormatter,
+                                 epilog=examples("testbed procgen --seed 7 --out wh7.toml "
+                                                 "--png wh7.png",
+                                                 "testbed run procgen:7 --out out/wh7"),
                                  description="Write a procedural warehouse layout as a "
                                              "scenario file.")
     ap.add_argument("--seed", type=int, required=True, metavar="N",

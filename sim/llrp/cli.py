@@ -20,6 +20,7 @@ from pathlib import Path
 from types import FrameType
 
 import scenarios
+from sim.clihelp import HelpFormatter
 from sim.llrp.run import ScenarioReader
 from sim.llrp.server import ReaderServer, ServerError, ServerOptions
 from sim.outputs.outdir import OutputDir
@@ -31,7 +32,7 @@ READER_SERVER_COMMAND = "testbed reader-server"
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="testbed reader-server",
+        prog="testbed reader-server", formatter_class=HelpFormatter,
         description="The scenario's simulated reader over LLRP 1.0.1/1.1 on TCP: reader "
                     "software talks to it as to a real reader (each client gets its own run "
                     "of the robot's route).")

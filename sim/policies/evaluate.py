@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import t as student_t
 
+from sim.clihelp import HelpFormatter
 from sim.envs.relock_env import as_relock_env
 from sim.outputs.outdir import OutputDir, atomic_write_text
 from sim.policies import planner, scripted
@@ -226,7 +227,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="testbed policies",
+        prog="testbed policies", formatter_class=HelpFormatter,
         description="Evaluate route policies on held-out seeds: reliable tags per metre and "
                     "per second, mean error of reliable tags, collisions.")
     ap.add_argument("--scenario", action="append", metavar="NAME",

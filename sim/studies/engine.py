@@ -18,7 +18,6 @@ import importlib
 import json
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -28,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from numpy.random import SeedSequence
+
+from sim.progress import Bar
 
 #: Environment that pins BLAS/OpenMP to one thread in every worker process.
 THREAD_ENV = {
@@ -48,10 +49,17 @@ class EngineError(ValueError):
 
 @dataclass(frozen=True)
 class Trial:
-    """One unit of work: parameters (JSON-able dict) and an integer seed."""
+    """One unit of work: parameters (JSON-able dict) and an integer seed.
+
+    `cost` (any unit, e.g. simulated seconds) and `kind` only steer the ETA, never the key:
+    the ETA of trials of one kind scales the time their finished ones took by cost, and one
+    trial of each kind runs first so that every kind is timed early.
+    """
 
     params: Mapping[str, Any]
     seed: int
+    cost: float = 1.0
+    kind: str = ""
 
     def key(self, fn: str) -> str:
         """Stable 20-hex-digit hash of (fn, params, seed); independent of dict order."""
@@ -169,43 +177,63 @@ class ResultStore:
 
 
 class Progress:
-    """Trials done, rate and ETA on stderr (redrawn in place on a terminal)."""
+    """Trials done, rate and ETA on stderr (`sim.progress.Bar`).
 
-    def __init__(self, label: str, total: int, done: int = 0, enabled: bool = True) -> None:
-        self.label, self.total, self.start_done = label, total, done
-        self.done = done
-        self.enabled = enabled and total > 0
-        self.t0 = time.monotonic()
-        self._last = 0.0
-        self._tty = sys.stderr.isatty()
+    The ETA is cost-weighted per kind of trial: the trials left of a kind take the seconds
+    its finished ones took per unit of cost (a kind not timed yet: the others' rate, or
+    unknown), shared by the workers. So a few slow simulations first and many fast
+    synthetic trials after (or the reverse) no longer throw the early ETA off by the ratio
+    of their costs.
+    """
 
-    def update(self, n: int = 1) -> None:
-        self.done += n
-        now = time.monotonic()
-        min_gap = 0.2 if self._tty else 5.0
-        if self.enabled and (now - self._last >= min_gap or self.done == self.total):
-            self._last = now
-            self._draw(now)
+    def __init__(self, label: str, total: int, done: int = 0, enabled: bool = True,
+                 *, todo: Sequence[Trial] = (), workers: int = 1) -> None:
+        self.bar = Bar(label, total, "trials", enabled=enabled and total > 0, start=done,
+                       every_s=5.0)
+        self.workers = max(int(workers), 1)
+        self.left: dict[str, list[float]] = {}  # kind -> [trials left, cost left]
+        for t in todo:
+            c = self.left.setdefault(t.kind, [0.0, 0.0])
+            c[0] += 1
+            c[1] += max(float(t.cost), 0.0)
+        self.timed: dict[str, list[float]] = {}  # kind -> [seconds, cost] of finished trials
 
-    def _draw(self, now: float) -> None:
-        ran = self.done - self.start_done
-        dt = max(now - self.t0, 1e-9)
-        rate = ran / dt
-        left = self.total - self.done
-        eta = f"{left / rate:6.0f}s" if rate > 0 else "     ?"
-        width = 24
-        filled = int(width * self.done / self.total)
-        bar = "#" * filled + "." * (width - filled)
-        msg = (
-            f"[{self.label}] |{bar}| {self.done}/{self.total} trials "
-            f"{rate:6.2f}/s ETA {eta}"
-        )
-        end = "\r" if self._tty and self.done < self.total else "\n"
-        print(msg, end=end, file=sys.stderr, flush=True)
+    @property
+    def done(self) -> int:
+        return int(self.bar.done)
+
+    def update(self, n: int = 1, trial: Trial | None = None,
+               elapsed_s: float | None = None) -> None:
+        if trial is not None:
+            c = self.left.get(trial.kind)
+            if c is not None:
+                c[0] -= 1
+                c[1] -= max(float(trial.cost), 0.0)
+            if elapsed_s is not None and math.isfinite(elapsed_s):
+                t = self.timed.setdefault(trial.kind, [0.0, 0.0])
+                t[0] += float(elapsed_s)
+                t[1] += max(float(trial.cost), 0.0)
+        self.bar.update(self.bar.done + n, eta_s=self.eta_s())
+
+    def eta_s(self) -> float | None:
+        """Seconds left (None: nothing timed yet), or the bar's plain rate without trials."""
+        if not self.left:
+            return None
+        rates = {k: s / c for k, (s, c) in self.timed.items() if c > 0}
+        if not rates:
+            return None
+        fallback = max(rates.values())
+        work = 0.0
+        n_left = 0
+        for kind, (n, cost) in self.left.items():
+            if n <= 0:
+                continue
+            n_left += int(n)
+            work += max(cost, 0.0) * rates.get(kind, fallback)
+        return work / min(self.workers, max(n_left, 1))
 
     def close(self) -> None:
-        if self.enabled and self._tty and self.done < self.total:
-            print(file=sys.stderr, flush=True)
+        self.bar.close()
 
 
 @dataclass
@@ -274,14 +302,16 @@ def run_trials(
         if k not in have and k not in todo:
             todo[k] = t
     n_unique = len(set(keys))
-    bar = Progress(label, n_unique, n_unique - len(todo), enabled=progress)
+    bar = Progress(label, n_unique, n_unique - len(todo), enabled=progress,
+                   todo=list(todo.values()), workers=1 if engine == "inline" else workers)
     done_keys: list[str] = []
+    todo = _kinds_first(todo)
 
     def finish(rec: dict[str, Any]) -> None:
         store.append(rec)
         have[rec["key"]] = rec
         done_keys.append(rec["key"])
-        bar.update()
+        bar.update(1, todo.get(rec["key"]), rec.get("elapsed_s"))
 
     try:
         if todo:
@@ -297,6 +327,17 @@ def run_trials(
     records = [have[k] for k in keys]
     return RunStats(records, len(done_keys), n_unique - len(todo), time.monotonic() - t0,
                     done_keys)
+
+
+def _kinds_first(todo: dict[str, Trial]) -> dict[str, Trial]:
+    """The same trials with the first of each kind moved to the front (timed early)."""
+    first: dict[str, str] = {}
+    for k, t in todo.items():
+        first.setdefault(t.kind, k)
+    if len(first) < 2:
+        return todo
+    head = {k: todo[k] for k in first.values()}
+    return {**head, **{k: t for k, t in todo.items() if k not in head}}
 
 
 def _run_local(fn: str, trials: list[Trial], workers: int, finish: Callable) -> None:

@@ -62,26 +62,32 @@ def simulate(scenario: str, overrides: dict[str, Any], seed: int, pose_source: s
 
 def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
     """params: scenario, overrides (dict), speed_multiple (int, re-simulate faster),
-    downsample (list of factors), antennas (list of ids), pose_source, estimator.
+    downsample (list of factors), antennas (list of ids, or ["fused"]: every antenna's reads
+    fused by `fuse`, "joint" unless it says), pose_source, estimator.
 
-    Result: n_tags, and per antenna a and factor f: err_3d_a{a}_d{f} (m, NaN unsolved),
-    ci_max_a{a}_d{f} (m, inf unsolved) and n_reads_a{a}_d{f}.
+    Result: n_tags, and per antenna a (or "fused") and factor f: err_3d_a{a}_d{f} (m, NaN
+    unsolved), ci_max_a{a}_d{f} (m, inf unsolved) and n_reads_a{a}_d{f}.
     """
     ov = dict(params.get("overrides", {}))
     m = int(params.get("speed_multiple", 1))
     if m != 1:
-        base = scenarios.load_scenario(params["scenario"]).robot.speed_mps
-        ov["robot.speed_mps"] = float(base) * m
+        base = scenarios.load_scenario(params["scenario"], dict(ov))
+        ov["robot.speed_mps"] = float(base.robot.speed_mps) * m
+        if scenarios.load_scenario(params["scenario"], dict(ov)).duration_s == base.duration_s:
+            ov["duration_s"] = float(base.duration_s) / m  # a file's own duration, scaled too
     table, ids, pos = simulate(params["scenario"], ov, seed, params.get("pose_source", "gt"))
     ants = [str(a) for a in params.get("antennas", ["1", "2", "3", "4"])]
-    table = subset_rows(table, np.isin(table.antenna, ants))
+    fused = ants == ["fused"]
+    if not fused:
+        table = subset_rows(table, np.isin(table.antenna, ants))
+    fuse = str(params.get("fuse", "joint")) if fused else "none"
     out: dict[str, Any] = {"n_tags": len(ids)}
     for f in params.get("downsample", [1]):
         t = downsample(table, int(f)) if int(f) > 1 else table
-        est = locate(t, params.get("estimator"), fuse="none") if len(t.t_s) else None
+        est = locate(t, params.get("estimator"), fuse=fuse) if len(t.t_s) else None
         for a in ants:
             key = f"a{a}_d{int(f)}"
-            out[f"n_reads_{key}"] = int((t.antenna == a).sum())
+            out[f"n_reads_{key}"] = int(len(t.t_s) if fused else (t.antenna == a).sum())
             if est is None:
                 out[f"err_3d_{key}"] = [float("nan")] * len(ids)
                 out[f"ci_max_{key}"] = [float("inf")] * len(ids)

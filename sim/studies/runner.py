@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import platform
 import sys
 import time
@@ -15,6 +16,7 @@ from typing import TypeVar
 from pydantic import BaseModel, ValidationError
 
 import scenarios
+from sim.clihelp import HelpFormatter, examples
 from sim.outputs.outdir import OutputDir, exit_status
 
 from .common import flat_records, write_csv, write_json, write_text
@@ -151,36 +153,49 @@ def override(config: StudyConfig, items: list[str]) -> StudyConfig:
     for key in ov:
         need = only.get(key.split(".")[0])
         if need is not None and source != need:
-            raise StudyError(f"--set {key}: applies to --source {need} only; this study runs "
+            flag = "--scenario" if key == "scenarios" else f"--set {key}"
+            raise StudyError(f"{flag}: applies to --source {need} only; this study runs "
                              f"with source {source!r} (add --source {need}, or leave it out)")
     return new
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="testbed study", description="Run one of the paper's "
-                                "studies as a resumable sweep.")
+    p = argparse.ArgumentParser(
+        prog="testbed study", formatter_class=HelpFormatter,
+        description="Run a study as a resumable sweep: trials in results.jsonl, then CSVs,\n"
+                    "plots and summary.md (docs/studies.md). Re-running the same command\n"
+                    "resumes; progress with an ETA on stderr.",
+        epilog=examples(
+            "testbed study speed --scenario my_shelf.toml   # fused robot, calibrated CI",
+            "testbed study speed --set antenna=1 --set estimator.ci_method=paper  # Fig 19",
+            "testbed study speed --source synthetic --set 'setups=[\"single\"]'",
+            "testbed study trajectory --full --workers 2 --out out/studies/traj",
+            "testbed study ci-threshold --engine ray --address HOST:6379"))
     p.add_argument("name", choices=list(MODULES), help="study to run")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--quick", dest="preset", action="store_const", const="quick",
                    help="small preset (minutes on 2 cores; default)")
     g.add_argument("--full", dest="preset", action="store_const", const="full",
-                   help="the full sweep")
+                   help="the full sweep (hours; not the default)")
     p.set_defaults(preset="quick")
-    p.add_argument("--out", type=Path, default=None,
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default out/studies/NAME-PRESET): a new or empty "
                         "folder or an earlier output of the same study; re-running resumes")
     p.add_argument("--force", action="store_true",
                    help="write into a non-empty folder that is not an earlier output of this "
                         "study: its files are kept, those of the names the study writes "
                         "replaced")
-    p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--engine", choices=list(ENGINES), default="local",
                    help="local process pool (default), ray, or inline (this process)")
     p.add_argument("--address", default=None, help="Ray cluster HOST:PORT (engine ray)")
-    p.add_argument("--seed", type=int, default=0, help="study seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="study seed")
     p.add_argument("--source", choices=["testbed", "synthetic"], default=None,
                    help="campaign studies: full testbed simulations or synthetic apertures "
                    "(default: the preset's)")
+    p.add_argument("--scenario", dest="scenarios", action="append", default=[],
+                   metavar="FILE|NAME", help="speed, density: a scenario to sweep instead of "
+                   "the preset's (a TOML file or a built-in name; repeat for several)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field of the preset: dotted key, TOML value, a bare "
                    "word as a string, null for none (as `testbed run --set`), e.g. "
@@ -206,13 +221,19 @@ def cli_main(argv: list[str]) -> int:
         return 2
     try:
         config = None
-        if args.source is not None or args.overrides:
+        if args.source is not None or args.overrides or args.scenarios:
             base = study_module(args.name).PRESETS[args.preset]
             sets = list(args.overrides)
             if args.source is not None:
                 if "source" not in type(base).model_fields:
                     raise StudyError("--source applies to ci-threshold, antennas and speed")
                 sets.append(f"source={args.source}")
+            if args.scenarios:
+                if "scenarios" not in type(base).model_fields:
+                    raise StudyError("--scenario applies to " + ", ".join(
+                        n for n in MODULES
+                        if "scenarios" in study_module(n).Config.model_fields))
+                sets.append(f"scenarios={json.dumps(list(args.scenarios))}")  # a TOML array
             config = override(base, sets)
         res = run_study(args.name, args.preset, args.out, workers=args.workers,
                         engine=args.engine, address=args.address, seed=args.seed,

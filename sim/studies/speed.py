@@ -1,8 +1,14 @@
-"""Study `speed`: localization error and tags localized vs robot speed (x1..x15 of 2 cm/s).
+"""Study `speed`: localization error and tags localized vs robot speed (x1..x15 of the x1).
 
 Fig 19 of "Trajectory Planning of a Moving Robot Empowers 3D Localization of RFID Tags with
-a Single Antenna" downsamples recorded reads (1 of every m reads ~ speed x m). Two modes,
-both on synthetic lab-campaign apertures, antenna 1 (z = 0.63 m) as in the paper:
+a Single Antenna" downsamples recorded reads (1 of every m reads ~ speed x m) of antenna 1
+(z = 0.63 m) and judges tags by the paper's CI. By default this study answers for the robot
+as it is used: all four antennas fused (``antenna = "fused"``, relock's joint fusion) and the
+calibrated CI (``estimator.ci_method = "calibrated"``); ``--set antenna=1 --set
+estimator.ci_method=paper`` is the paper's figure. It sweeps the paper's lab setups (built-in
+replicas, or synthetic apertures with ``--source synthetic``) or any scenario (``--scenario
+FILE|NAME``, the ``scenarios`` field: x1 is the scenario's own ``robot.speed_mps``). Two
+modes:
 
 * downsample — the x1 read stream of each antenna, every m-th read kept (works on any read
   table: :func:`sim.studies.apertures.downsample`);
@@ -17,11 +23,13 @@ lower speeds).
 
 from __future__ import annotations
 
+import hashlib
+import os
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 import scenarios
 from sim.outputs import report as run_report
@@ -31,6 +39,7 @@ from .apertures import CampaignAperture, Setup, campaign_reads, downsample, subs
 from .common import (
     PERCENTILES,
     CampaignStudyConfig,
+    EstimatorOptions,
     Route,
     estimator_params,
     fmt_cm,
@@ -48,9 +57,9 @@ from .lab import SCENARIOS
 Mode = Literal["downsample", "resimulate"]
 
 NAME = "speed"
-DESCRIPTION = ("Fig 19: antenna-1 error percentiles and fraction of tags localized vs speed "
-               "x1..x15 of 2 cm/s, by downsampling reads and by re-simulating; highest usable "
-               "speed per setup")
+DESCRIPTION = ("Fig 19's sweep: error percentiles and share of tags localized vs robot speed, "
+               "by downsampling reads and by re-simulating, on the paper's setups or any "
+               "scenario; highest usable speed per setup")
 TRIAL_FN = "sim.studies.speed:run_trial"
 ROUTES = {"V": 1, "S": 2}
 #: Banner area [m²] per setup (0.5 m x 2 m banners), for tags per m².
@@ -66,11 +75,36 @@ class Config(CampaignStudyConfig):
     multiples: Annotated[tuple[Annotated[int, Field(ge=1)], ...], Field(min_length=1)] = tuple(
         range(1, 16))
     modes: Annotated[tuple[Mode, ...], Field(min_length=1)] = ("downsample", "resimulate")
-    antenna: str = "1"
+    #: Scenarios (built-in names or TOML files) swept instead of the lab setups; testbed only.
+    scenarios: tuple[str, ...] = ()
+    #: "fused" (every antenna, fused by `fuse`) or one antenna id ("1" is the paper's).
+    antenna: str = "fused"
+    fuse: Literal["joint", "kmeans"] = "joint"
+    estimator: EstimatorOptions = EstimatorOptions(ci_method="calibrated")
     iterations: int = Field(6, ge=1)
     ci_threshold_m: float = Field(1.0, gt=0.0)
     min_fraction: float = Field(0.5, ge=0.0, le=1.0)
     max_error_ratio: float = Field(2.0, ge=1.0)
+
+    SOURCE_ONLY: ClassVar[dict[str, str]] = {**CampaignStudyConfig.SOURCE_ONLY,
+                                             "scenarios": "testbed"}
+
+    @field_validator("scenarios")
+    @classmethod
+    def _scenarios_load(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for name in v:
+            try:
+                scenarios.load(name)
+            except scenarios.ScenarioError as exc:
+                raise ValueError(" ".join(str(exc).split())) from None
+        return v
+
+    @field_validator("antenna")
+    @classmethod
+    def _antenna_id(cls, v: str) -> str:
+        if not v or (v != "fused" and not v.replace("_", "").replace("-", "").isalnum()):
+            raise ValueError("allowed 'fused' or an antenna id such as '1'")
+        return v
 
 
 PRESETS = {
@@ -84,26 +118,57 @@ def trial_fn(cfg: Config) -> str:
     return "sim.studies.lab:run_trial" if cfg.source == "testbed" else TRIAL_FN
 
 
+def cases(cfg: Config) -> list[tuple[str, str, str]]:
+    """(setup label, scenario, route) of each testbed case: the `scenarios` when given (label:
+    the scenario's name, route "-"), else the built-in lab replica of each setup and route."""
+    if cfg.scenarios:
+        return [(scenarios.load(n).name, n, "-") for n in cfg.scenarios]
+    return [(s, SCENARIOS[(s, r)], r) for s in cfg.setups for r in cfg.routes]
+
+
+def setups(cfg: Config) -> list[str]:
+    """The setup labels of the report, in order."""
+    if cfg.source == "testbed":
+        return list(dict.fromkeys(c[0] for c in cases(cfg)))
+    return list(cfg.setups)
+
+
+def _file_digest(name: str) -> str | None:
+    """SHA-1 of a scenario file (part of its trials' keys: an edited file is run again)."""
+    if not os.path.isfile(name):
+        return None
+    with open(name, "rb") as fh:
+        return hashlib.sha1(fh.read()).hexdigest()
+
+
 def trials(cfg: Config, seed: int) -> list[Trial]:
     base = cfg.aperture.model_dump(mode="json")
+    fused = {"fuse": cfg.fuse} if cfg.antenna == "fused" else {}
     out = []
     if cfg.source == "testbed":
         # downsample: one simulation at x1 solved at every factor; resimulate: one per speed.
         for i in range(cfg.iterations):
-            for si, setup in enumerate(cfg.setups):
-                for route in cfg.routes:
-                    s = seed_for(seed, i, si, ROUTES[route])
-                    p = {"scenario": SCENARIOS[(setup, route)], "setup": setup, "route": route,
-                         "iteration": i, "antennas": [cfg.antenna],
-                         "pose_source": cfg.pose_source,
-                         "estimator": estimator_params(cfg.estimator)}
-                    if "downsample" in cfg.modes:
-                        out.append(Trial(dict(p, mode="downsample",
-                                              downsample=[int(m) for m in cfg.multiples]), s))
-                    if "resimulate" in cfg.modes:
-                        for m in cfg.multiples:
-                            out.append(Trial(dict(p, mode="resimulate", speed_multiple=int(m),
-                                                  downsample=[1]), s))
+            for ci, (setup, name, route) in enumerate(cases(cfg)):
+                s = (seed_for(seed, i, 100 + ci) if cfg.scenarios
+                     else seed_for(seed, i, cfg.setups.index(setup), ROUTES[route]))
+                p = {"scenario": name, "setup": setup, "route": route,
+                     "iteration": i, "antennas": [cfg.antenna],
+                     "pose_source": cfg.pose_source,
+                     "estimator": estimator_params(cfg.estimator), **fused}
+                digest = _file_digest(name)
+                if digest is not None:
+                    p["scenario_sha1"] = digest
+                # the simulated seconds: a trial's cost for the ETA
+                dur = float(scenarios.load(name).duration_s)
+                if "downsample" in cfg.modes:
+                    out.append(Trial(dict(p, mode="downsample",
+                                          downsample=[int(m) for m in cfg.multiples]), s,
+                                     cost=dur * 1.2, kind="testbed"))
+                if "resimulate" in cfg.modes:
+                    for m in cfg.multiples:
+                        out.append(Trial(dict(p, mode="resimulate", speed_multiple=int(m),
+                                              downsample=[1]), s, cost=dur / m,
+                                         kind="testbed"))
         return out
     for i in range(cfg.iterations):
         for si, setup in enumerate(cfg.setups):
@@ -114,29 +179,32 @@ def trials(cfg: Config, seed: int) -> list[Trial]:
                         p = dict(base, setup=setup, n_turns=ROUTES[route])
                         p.update(route=route, iteration=i, mode=mode, multiple=int(m),
                                  estimator=estimator_params(cfg.estimator),
-                                 antenna=cfg.antenna)
-                        out.append(Trial(p, s))
+                                 antenna=cfg.antenna, **fused)
+                        out.append(Trial(p, s, cost=1.0 / m if mode == "resimulate" else 1.0,
+                                         kind="synthetic"))
     return out
 
 
 def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
     """Per-tag 3D error and max CI [m] of the chosen antenna at speed x multiple."""
-    keys = ("route", "iteration", "mode", "multiple", "antenna", "estimator")
+    keys = ("route", "iteration", "mode", "multiple", "antenna", "estimator", "fuse")
     cfg = CampaignAperture(**{k: v for k, v in params.items() if k not in keys})
     m, ant = int(params["multiple"]), str(params["antenna"])
+    fuse = str(params.get("fuse", "none")) if ant == "fused" else "none"
     if params["mode"] == "resimulate":
         run = campaign_reads(cfg.model_copy(update={"speed_mps": cfg.speed_mps * m}), seed)
         table = run.table
     else:
         run = campaign_reads(cfg, seed)
         table = downsample(run.table, m)
-    table = subset_rows(table, table.antenna == ant)
+    if ant != "fused":
+        table = subset_rows(table, table.antenna == ant)
     s_out: dict[str, Any] = {"n_tags": len(run.tag_ids), "n_reads": len(table.t_s)}
     if len(table.t_s) == 0:
         s_out["err_3d"] = [float("nan")] * len(run.tag_ids)
         s_out["ci_max"] = [float("inf")] * len(run.tag_ids)
         return s_out
-    est = locate(table, params.get("estimator"), fuse="none")
+    est = locate(table, params.get("estimator"), fuse=fuse)
     s = score(est, run.tag_ids, run.tag_pos_m, ant)
     s_out["err_3d"] = jsonable(s["err_3d"])
     s_out["ci_max"] = jsonable(np.where(s["ok"], s["ci_max"], np.inf))
@@ -177,21 +245,24 @@ def aggregate(cfg: Config, records: list[dict]) -> list[dict[str, Any]]:
         row: dict[str, Any] = {
             "setup": setup, "mode": mode, "multiple": m,
             "speed_mps": base_speed_mps(cfg, setup) * m,
-            "tags_per_m2": n_tags / len(recs) / AREA_M2.get(setup, 1.0),
+            "n_tags": n_tags / len(recs),
+            "tags_per_m2": (n_tags / len(recs) / AREA_M2[setup] if setup in AREA_M2
+                            and not cfg.scenarios else float("nan")),
             "reads_per_tag": sum(r["n_reads"] for r in recs) / max(n_tags, 1),
             "fraction_localized": float(loc.sum() / max(n_tags, 1)), "n_localized": int(loc.sum()),
         }
         row.update(percentiles(err[loc]))
         rows.append(row)
-    rows.sort(key=lambda r: (cfg.setups.index(r["setup"]), cfg.modes.index(r["mode"]),
-                             r["multiple"]))
+    order = setups(cfg)
+    rows.sort(key=lambda r: (order.index(r["setup"]) if r["setup"] in order else len(order),
+                             cfg.modes.index(r["mode"]), r["multiple"]))
     return rows
 
 
 def usable(cfg: Config, agg: list[dict]) -> list[dict[str, Any]]:
     """Highest usable multiple per (setup, mode) by the rule in the module docstring."""
     out = []
-    for setup in cfg.setups:
+    for setup in setups(cfg):
         for mode in cfg.modes:
             rs = [r for r in agg if r["setup"] == setup and r["mode"] == mode]
             if not rs:
@@ -207,16 +278,19 @@ def usable(cfg: Config, agg: list[dict]) -> list[dict[str, Any]]:
                     best = r["multiple"]
                 else:
                     break
-            out.append({"setup": setup, "mode": mode, "tags_per_m2": rs[0]["tags_per_m2"],
+            out.append({"setup": setup, "mode": mode, "n_tags": rs[0]["n_tags"],
+                        "tags_per_m2": rs[0]["tags_per_m2"],
                         "max_multiple": best,
                         "max_speed_mps": best * base_speed_mps(cfg, setup)})
     return out
 
 
 def base_speed_mps(cfg: Config, setup: str) -> float:
-    """The x1 speed of a setup [m/s]: its lab scenario's (testbed) or the aperture's."""
+    """The x1 speed of a setup [m/s]: its scenario's (testbed) or the aperture's."""
     if cfg.source == "testbed":
-        return float(scenarios.load(SCENARIOS[(setup, cfg.routes[0])]).robot.speed_mps)
+        name = next((c[1] for c in cases(cfg) if c[0] == setup), None)
+        if name is not None:
+            return float(scenarios.load(name).robot.speed_mps)
     return float(cfg.aperture.speed_mps)
 
 
@@ -229,9 +303,10 @@ def _plot(cfg: Config, agg: list[dict], out_dir: Path) -> str:
     from matplotlib.patches import Patch
 
     use = usable(cfg, agg)
-    n = len(cfg.setups)
+    labels = setups(cfg)
+    n = len(labels)
     fig, axes = plt.subplots(2, n, figsize=(3.6 * n + 2.4, 6.0), squeeze=False, sharex="col")
-    for j, setup in enumerate(cfg.setups):
+    for j, setup in enumerate(labels):
         v0 = 100 * base_speed_mps(cfg, setup)
         top, bot = axes[0, j], axes[1, j]
         ys: list[float] = []
@@ -268,7 +343,7 @@ def _plot(cfg: Config, agg: list[dict], out_dir: Path) -> str:
         v = v[np.isfinite(v) & (v > 0)]
         if v.size:
             run_report.log_axis(top, "y", float(v.min()) / 1.3, float(v.max()) * 1.3)
-        top.set_title(f"{setup} ({agg_density(agg, setup):.0f} tags/m²)", fontsize=9)
+        top.set_title(_setup_title(agg, setup), fontsize=9)
         top.grid(True, which="major", alpha=0.35)
         top.grid(True, which="minor", alpha=0.1)
         bot.grid(True, alpha=0.3)
@@ -292,8 +367,8 @@ def _plot(cfg: Config, agg: list[dict], out_dir: Path) -> str:
     ]
     fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False,
                bbox_to_anchor=(1.0, 0.95))
-    fig.suptitle(f"Speed: antenna {cfg.antenna}, CI95 < {100 * cfg.ci_threshold_m:.0f} cm "
-                 "localizes a tag", fontsize=10)
+    fig.suptitle(f"Speed: {_robot_text(cfg)}, {cfg.estimator.ci_method} CI95 < "
+                 f"{100 * cfg.ci_threshold_m:.0f} cm localizes a tag", fontsize=10)
     fig.tight_layout(rect=(0, 0, 1 - 2.4 / (3.6 * n + 2.4), 1))
     with atomic_path(out_dir / "speed.png", suffix=".png") as tmp:
         fig.savefig(tmp, dpi=110)
@@ -302,13 +377,27 @@ def _plot(cfg: Config, agg: list[dict], out_dir: Path) -> str:
 
 
 def agg_density(agg: list[dict], setup: str) -> float:
-    """Tags per m² of a setup's banners, from its aggregated rows."""
+    """Tags per m² of a setup's banners, from its aggregated rows (NaN for a scenario)."""
     return next((float(r["tags_per_m2"]) for r in agg if r["setup"] == setup), float("nan"))
+
+
+def _setup_title(agg: list[dict], setup: str) -> str:
+    n = next((float(r["n_tags"]) for r in agg if r["setup"] == setup), float("nan"))
+    d = agg_density(agg, setup)
+    return f"{setup} ({n:.0f} tags" + (f", {d:.0f}/m²)" if np.isfinite(d) else ")")
+
+
+def _robot_text(cfg: Config) -> str:
+    if cfg.antenna == "fused":
+        return f"all antennas fused ({cfg.fuse})"
+    return f"antenna {cfg.antenna}"
 
 
 def _source_text(cfg: Config) -> str:
     if cfg.source == "testbed":
-        return ("full testbed simulations of the built-in lab scenarios (ray-cast reader, Gen2 "
+        what = (f"the scenario(s) {', '.join(f'`{n}`' for n in cfg.scenarios)}"
+                if cfg.scenarios else "the built-in lab scenarios")
+        return (f"full testbed simulations of {what} (ray-cast reader, Gen2 "
                 "MAC; `resimulate` drives the robot at the higher speed, so the MAC and tag "
                 f"density act; {'true' if cfg.pose_source == 'gt' else 'SLAM'} antenna poses)")
     return ("synthetic lab-campaign apertures (`resimulate` re-generates them at the higher "
@@ -322,23 +411,30 @@ def report(cfg: Config, records: list[dict], out_dir: Path) -> str:
     write_csv(out_dir / "speed_usable.csv", use)
     png = _plot(cfg, agg, out_dir)
     lines = [
-        f"Source: {_source_text(cfg)}, antenna {cfg.antenna}; routes "
-        f"{', '.join(cfg.routes)}; {cfg.iterations} iteration(s).",
+        f"Source: {_source_text(cfg)}; {_robot_text(cfg)}; {cfg.estimator.ci_method} CI95 "
+        f"< {100 * cfg.ci_threshold_m:g} cm localizes a tag"
+        + ("" if cfg.scenarios else f"; routes {', '.join(cfg.routes)}")
+        + f"; {cfg.iterations} iteration(s)."
+        + (" The paper's Fig 19 is antenna 1 with the paper's CI (`--set antenna=1 --set "
+           "estimator.ci_method=paper`)." if (cfg.antenna, cfg.estimator.ci_method)
+           != ("1", "paper") else ""),
         "",
         f"Highest usable speed (tags localized >= {cfg.min_fraction} x those at x1, median "
-        f"<= {cfg.max_error_ratio} x the x1 median; x0: antenna {cfg.antenna} localizes no "
+        f"<= {cfg.max_error_ratio} x the x1 median; x0: {_robot_text(cfg)} localizes no "
         "tag of the setup even at x1):",
         "",
-        "| setup | tags/m² | mode | max multiple | max speed [cm/s] |",
-        "|---|---|---|---|---|",
+        "| setup | tags | tags/m² | mode | max multiple | max speed [cm/s] |",
+        "|---|---|---|---|---|---|",
     ]
     for u in use:
-        lines.append(f"| {u['setup']} | {u['tags_per_m2']:.0f} | {u['mode']} | "
-                     f"x{u['max_multiple']} | {100 * u['max_speed_mps']:.0f} |")
-    lines += ["", "| setup | mode | x | localized | p25 | p50 | p75 | p99 [cm] |",
-              "|---|---|---|---|---|---|---|---|"]
+        dens = f"{u['tags_per_m2']:.0f}" if np.isfinite(u["tags_per_m2"]) else "—"
+        lines.append(f"| {u['setup']} | {u['n_tags']:.0f} | {dens} | {u['mode']} | "
+                     f"x{u['max_multiple']} | {100 * u['max_speed_mps']:.1f} |")
+    lines += ["", "| setup | mode | x | speed [cm/s] | localized | p25 | p50 | p75 | p99 [cm] |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for r in agg:
         lines.append(f"| {r['setup']} | {r['mode']} | {r['multiple']} | "
+                     f"{100 * r['speed_mps']:.1f} | "
                      f"{r['fraction_localized']:.2f} | "
                      + " | ".join(fmt_cm(r[f"p{p}_m"]) for p in PERCENTILES) + " |")
     lines += ["", f"Files: speed.csv, speed_usable.csv, {png}"]

@@ -107,7 +107,7 @@ def trials(cfg: Config, seed: int) -> list[Trial]:
                         "route": route, "width_m": float(w), "rho": None, "iteration": i,
                         "antenna": lab.antenna, "max_reads_per_tag": lab.max_reads_per_tag,
                         "pose_source": lab.pose_source,
-                        "estimator": estimator_params(cfg.estimator)}, s))
+                        "estimator": estimator_params(cfg.estimator)}, s, kind="lab"))
     for i in range(cfg.iterations):
         s = seed_for(seed, i)
         for route in cfg.routes:
@@ -116,7 +116,7 @@ def trials(cfg: Config, seed: int) -> list[Trial]:
                     p = dict(base, n_turns=ROUTES[route], width_m=float(w), rho=float(rho))
                     p.update(route=route, iteration=i,
                              estimator=estimator_params(cfg.estimator))
-                    out.append(Trial(p, s))
+                    out.append(Trial(p, s, kind="two-ray"))
     return out
 
 

@@ -102,9 +102,10 @@ class _Steps:
         timing["cpu_s"] = {"main_loop": time.process_time() - cpu0}
         timing["phases_cpu_s"] = dict(prog.cpu_s)
         if self.target is not None:
-            write_run(self.target, sim_, poses, methods, data, worker,
-                      ci_threshold_m=self.ci_threshold_m, plots=self.plots,
-                      recording=self.recording, cpu0=cpu0)
+            with prog.phase("write") as update:
+                write_run(self.target, sim_, poses, methods, data, worker,
+                          ci_threshold_m=self.ci_threshold_m, plots=self.plots,
+                          recording=self.recording, cpu0=cpu0, progress=update)
         else:
             job_timing(timing, worker, cpu0)
         return Report(data, run_text(data),

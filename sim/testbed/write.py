@@ -12,7 +12,7 @@ import csv
 import json
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -53,8 +53,11 @@ def output_dir(out_dir: OutDir, command: str, force: bool = False) -> outdir.Out
 
 def write_run(target: outdir.OutputDir, sim_: Simulation, poses: Localisation,
               methods: Mapping[str, MethodResult], data: ReportData, worker: Worker, *,
-              ci_threshold_m: float, plots: bool, recording: bool, cpu0: float) -> None:
-    """Every file of the run directory; `data`'s timing gains the write phase and the jobs."""
+              ci_threshold_m: float, plots: bool, recording: bool, cpu0: float,
+              progress: Callable[[float], None] | None = None) -> None:
+    """Every file of the run directory; `data`'s timing gains the write phase and the jobs.
+    `progress(fraction)` hears how far it is (the run's progress bar)."""
+    step = progress if progress is not None else (lambda frac: None)
     timing = data["timing"]
     t_write, c_write = time.perf_counter(), time.process_time()
     with target.staged() as d:
@@ -68,12 +71,16 @@ def write_run(target: outdir.OutputDir, sim_: Simulation, poses: Localisation,
                 jobs.append(worker.submit("plots", render_plots, d, plot_inputs(
                     sim_, poses, methods, ci_threshold_m, ate_m)))
             write_estimator_files(d, sim_, poses, methods)
+            step(0.2)
             sim_ = sim_.with_all_scans()
+            step(0.35)
             write_scans(d / "scans.npz", sim_.motion.scans)
+            step(0.45)
             if recording:
                 jobs.append(submit_recording(d, sim_, poses, methods, worker))
-            for job in jobs:
+            for i, job in enumerate(jobs):
                 job.result()
+                step(0.45 + 0.5 * (i + 1) / len(jobs))
         finally:
             for job in jobs:
                 job.settle()  # never leave the helper writing into a removed directory

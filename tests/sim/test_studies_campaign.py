@@ -116,6 +116,10 @@ def test_cli_runs_a_tiny_synthetic_speed_study(tmp_path, capsys):
     (["--set", "setups=[]"], "setups=[]"),
     (["--set", "multiples=[0]"], "multiples.0=0"),
     (["--set", "robot.speed=0.1"], "--set robot.speed: unknown key 'robot' in the config"),
+    (["--scenario", "no_such_shelf.toml"], "no_such_shelf.toml: scenario file not found"),
+    (["--source", "synthetic", "--scenario", "single_v"], "--scenario: applies to --source "
+                                                          "testbed only"),
+    (["--set", "antenna=fused+1"], "config field antenna='fused+1'"),
 ])
 def test_a_set_that_does_not_apply_is_one_line_and_nothing_runs(tmp_path, capsys, sets, says):
     from sim.studies import cli_main
@@ -125,3 +129,71 @@ def test_a_set_that_does_not_apply_is_one_line_and_nothing_runs(tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and says in err, err
     assert not out.exists()
+
+
+def test_speed_defaults_to_the_fused_robot_with_the_calibrated_ci(tmp_path):
+    """The default answers for the robot as used (four antennas fused, calibrated CI); the
+    paper's antenna 1 with its CI stays one --set away. Fused, more tags are localized than
+    by antenna 1 alone on the same reads."""
+    cfg = speed_study.PRESETS["quick"]
+    assert (cfg.antenna, cfg.fuse, cfg.estimator.ci_method) == ("fused", "joint", "calibrated")
+    small = dict(source="synthetic", setups=("single",), multiples=(1, 3), iterations=1,
+                 modes=("downsample",), aperture=SMALL)
+    fused = run_study("speed", "tiny", tmp_path / "f", engine="inline", seed=2, progress=False,
+                      config=speed_study.Config(**small))
+    one = run_study("speed", "tiny", tmp_path / "a", engine="inline", seed=2, progress=False,
+                    config=speed_study.Config(**small, antenna="1"))
+    n = {k: {r["multiple"]: r["n_localized"] for r in speed_study.aggregate(r.config,
+                                                                          r.stats.records)}
+         for k, r in (("fused", fused), ("1", one))}
+    assert n["fused"][1] > n["1"][1] and n["fused"][1] <= 20
+    text = (tmp_path / "f" / "summary.md").read_text()
+    assert "all antennas fused (joint)" in text and "calibrated CI95" in text
+    assert "| speed [cm/s] |" in text
+
+
+@pytest.mark.slow
+def test_speed_study_on_a_scenario_file(tmp_path):
+    """`--scenario FILE`: the file's own speed is x1, its name labels the rows, an edited file
+    is a new trial (its digest is in the key), and a file's duration is scaled with the
+    speed."""
+    from sim.studies import cli_main
+
+    f = tmp_path / "shelf.toml"
+    f.write_text('''description = "a short shelf"
+duration_s = 30.0
+[space.room]
+size_m = [6.0, 4.0, 3.0]
+[[space.racks]]
+name = "shelf"
+center_m = [3.0, 2.9]
+length_m = 2.0
+depth_m = 0.4
+height_m = 1.5
+levels = 3
+boxes_per_level = 4
+box_size_m = [0.4, 0.3, 0.3]
+[[tags]]
+kind = "shelves"
+[robot]
+speed_mps = 0.1
+[route]
+kind = "straight"
+start_m = [1.0, 1.9]
+length_m = 4.0
+''')
+    out = tmp_path / "s"
+    argv = ["speed", "--scenario", str(f), "--set", "multiples=[1,2]", "--set", "iterations=1",
+            "--set", 'modes=["resimulate"]', "--engine", "inline", "--no-progress", "--out",
+            str(out)]
+    assert cli_main(argv) == 0
+    rows = (out / "speed.csv").read_text().splitlines()
+    assert rows[1].startswith("shelf,resimulate,1,0.1,")
+    assert rows[2].startswith("shelf,resimulate,2,0.2,")
+    recs = [__import__("json").loads(ln) for ln in (out / "results.jsonl").read_text()
+            .splitlines()]
+    assert all(r["params"]["antennas"] == ["fused"] and "scenario_sha1" in r["params"]
+               for r in recs)
+    assert all(len(r["result"]["err_3d_afused_d1"]) == 8 for r in recs)  # 2 levels x 4
+    summary = (out / "summary.md").read_text()
+    assert f"`{f}`" in summary and "| shelf | 8 | — | resimulate |" in summary
