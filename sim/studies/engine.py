@@ -197,6 +197,8 @@ class Progress:
             c[0] += 1
             c[1] += max(float(t.cost), 0.0)
         self.timed: dict[str, list[float]] = {}  # kind -> [seconds, cost] of finished trials
+        if self.bar.done < self.bar.total:
+            self.bar.update(self.bar.done, force=True)  # at once: the count, ETA unknown
 
     @property
     def done(self) -> int:
