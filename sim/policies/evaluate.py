@@ -32,6 +32,7 @@ from sim.policies.env_factory import ENV_ALIASES as ENV_ALIASES
 from sim.policies.env_factory import PolicyError, make_env
 from sim.policies.outputs import EpisodeTrace, write_plot, write_recording
 from sim.policies.train_ppo import PPOPolicy, meta_path
+from sim.progress import Bar, fmt_duration
 
 
 @dataclass(frozen=True)
@@ -122,16 +123,21 @@ def evaluate(envs: list[str], policies: list[str], seeds: list[int],
     """Every policy on every env and seed (one env instance per env name); with `traces`,
     each episode's `EpisodeTrace` is appended to it."""
     out: list[EpisodeResult] = []
+    count = Bar("policies", len(envs) * len(policies) * len(seeds), enabled=False)
     for name in envs:
         env = make_env(name, **(env_options or {}))
         for pname in policies:
             for s in seeds:
                 res = run_episode(env, make_policy(pname), s, env_name=name, traces=traces)
                 out.append(res)
+                count.update(len(out))
                 if progress:
-                    print(f"  {name:<10} {res.policy:<10} seed {s}: {res.n_reliable}/"
-                          f"{res.n_tags} reliable, {res.distance_m:.1f} m, "
-                          f"{res.collisions} collisions ({res.wall_s:.1f} s)", file=sys.stderr)
+                    left = ("" if len(out) == count.total else
+                            f", ETA {fmt_duration(count.rate_eta_s())}")
+                    print(f"  [{len(out)}/{count.total:.0f}] {name:<10} {res.policy:<10} "
+                          f"seed {s}: {res.n_reliable}/{res.n_tags} reliable, "
+                          f"{res.distance_m:.1f} m, {res.collisions} collisions "
+                          f"({res.wall_s:.1f} s{left})", file=sys.stderr)
     return out
 
 

@@ -70,17 +70,18 @@ def write_run(target: outdir.OutputDir, sim_: Simulation, poses: Localisation,
                 ate_m = (data["slam"] or {}).get("ate_rmse_m")
                 jobs.append(worker.submit("plots", render_plots, d, plot_inputs(
                     sim_, poses, methods, ci_threshold_m, ate_m)))
+            # rough shares of the phase (the read tables' CSVs take most), for its ETA
             write_estimator_files(d, sim_, poses, methods)
-            step(0.2)
+            step(0.6)
             sim_ = sim_.with_all_scans()
-            step(0.35)
+            step(0.7)
             write_scans(d / "scans.npz", sim_.motion.scans)
-            step(0.45)
+            step(0.8)
             if recording:
                 jobs.append(submit_recording(d, sim_, poses, methods, worker))
             for i, job in enumerate(jobs):
                 job.result()
-                step(0.45 + 0.5 * (i + 1) / len(jobs))
+                step(0.8 + 0.19 * (i + 1) / len(jobs))
         finally:
             for job in jobs:
                 job.settle()  # never leave the helper writing into a removed directory
