@@ -30,6 +30,7 @@ import scenarios
 from scenarios.loader import ALIASES
 from sim.clihelp import HelpFormatter, add_version, examples
 from sim.outputs import diagnosis, evaluation, outdir, paper_tables, report
+from sim.progress import fmt_duration
 
 #: Exit status for bad input / a failed run, and for a detected regression.
 EXIT_ERROR = 2
@@ -245,8 +246,14 @@ def _cmd_campaign(a: argparse.Namespace) -> int:
     runs = []
     with target.staged() as d, \
             testbed.Worker(any(testbed.auto_parallel(sc) for sc in scs)) as worker:  # one helper
-        for sc, sub in zip(scs, dirs):
-            print(f"== {sc.name} ({sc.duration_s:.0f} s simulated)", file=sys.stderr)
+        total_s, done_s, t0 = sum(float(sc.duration_s) for sc in scs), 0.0, time.perf_counter()
+        for k, (sc, sub) in enumerate(zip(scs, dirs)):
+            # the campaign's ETA: its wall time so far per simulated second, over what is left
+            left_s = (time.perf_counter() - t0) * (total_s - done_s) / done_s if done_s else None
+            eta = f", campaign ETA {fmt_duration(left_s)}" if left_s is not None else ""
+            print(f"== {sc.name} ({k + 1}/{len(scs)}, {sc.duration_s:.0f} s simulated{eta})",
+                  file=sys.stderr)
+            done_s += float(sc.duration_s)
             rep = testbed.run(sc, d / sub, pose_source=a.pose_source,
                               progress=not a.no_progress, write_recording=not a.no_recording,
                               parallel=worker)

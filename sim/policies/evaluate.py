@@ -134,10 +134,10 @@ def evaluate(envs: list[str], policies: list[str], seeds: list[int],
                 if progress:
                     left = ("" if len(out) == count.total else
                             f", ETA {fmt_duration(count.rate_eta_s())}")
-                    print(f"  [{len(out)}/{count.total:.0f}] {name:<10} {res.policy:<10} "
-                          f"seed {s}: {res.n_reliable}/{res.n_tags} reliable, "
-                          f"{res.distance_m:.1f} m, {res.collisions} collisions "
-                          f"({res.wall_s:.1f} s{left})", file=sys.stderr)
+                    print(f"  {name:<10} {res.policy:<10} seed {s}: {res.n_reliable}/"
+                          f"{res.n_tags} reliable, {res.distance_m:.1f} m, "
+                          f"{res.collisions} collisions ({res.wall_s:.1f} s; episode "
+                          f"{len(out)} of {count.total:.0f}{left})", file=sys.stderr)
     return out
 
 
