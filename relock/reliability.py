@@ -15,15 +15,19 @@ from scipy import special
 from relock.calibration import calibrated_position_covariance
 from relock.config import CalibrationConfig, LocateConfig, SolverConfig
 from relock.fit import SolveOutput
+from relock.initial import aperture_frames
 from relock.model import residuals, residuals_jacobian
 from relock.primitives import Z95
-from relock.problems import ProblemSet
+from relock.problems import ProblemSet, in_front
 from relock.solver import Covariance
 
 #: statuses whose rows may be called reliable (all other statuses never are)
-RELIABLE_STATUSES: tuple[str, ...] = ("ok", "z_side_assumed")
+RELIABLE_STATUSES: tuple[str, ...] = ("ok", "z_side_assumed", "side_inferred", "z_given")
 #: statuses of an estimate that is not a location (a wrong branch of the cost): CI = inf
 IMPLAUSIBLE_STATUSES: tuple[str, ...] = ("wrong_half_space", "behind_antenna", "below_floor")
+#: statuses whose rows get CI = inf: the implausible ones, and "sparse_reads" (a position
+#: from isolated read pairs: its bias is beyond any covariance)
+NO_CI_STATUSES: tuple[str, ...] = IMPLAUSIBLE_STATUSES + ("sparse_reads",)
 
 
 def plain_ci(cov: Covariance, quantile: str) -> np.ndarray:
@@ -58,6 +62,9 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
     pr = out.probs
     g = pr.pseg[pr.seg]
     r, J = residuals_jacobian(out.lm.p, out.lm.c, g, pr.seg, pr.pos, pr.k, pr.y)
+    fz = np.zeros(pr.G, bool) if out.fixed_z is None else out.fixed_z
+    if fz.any():               # z known there: not a parameter (its column out)
+        J[fz[g], 2] = 0.0
     # one correlation track per segment (its own offset), reads in time order; grouping the
     # gap-split segments of a pass instead was measured: fewer reliable tags on the
     # simulated default run, no better coverage on the real data
@@ -73,9 +80,15 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
     bad = out.cov.singular | ~np.isfinite(out.cov.sigma2)
     if beam_half_angle_deg is not None:
         amb = mirror_in_beam(out, beam_half_angle_deg) & ~out.horizontal
+        amb &= ~floor_decides_side(out, floor_z_m)
         if out.side_given is not None:
             amb &= ~out.side_given
-        ci[amb, 2] += 2.0 * np.abs(out.lm.p[amb, 2] - out.height_m[amb])
+        ci[amb & ~fz, 2] += 2.0 * np.abs(out.lm.p[amb & ~fz, 2] - out.height_m[amb & ~fz])
+    if fz.any():               # the pose floor's height term and the unobservable z: 0
+        C = C.copy()
+        C[fz, 2, :] = 0.0
+        C[fz, :, 2] = 0.0
+        ci[fz, 2] = 0.0
     return np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci), C
 
 
@@ -88,9 +101,62 @@ def ci_and_cov(out: SolveOutput, cfg: LocateConfig, ci_method: str
     if ci_method == "calibrated":
         ci, cov = calibrated_ci_cov(out, cfg.floor_z_m, cfg.beam_half_angle_deg,
                                     cfg.path_scale_sigma, cfg.calibration)
+        if cfg.arc_ci:
+            ci = arc_ci(out, cov, ci)
     else:
         ci, cov = plain_ci(out.cov, cfg.ci_quantile), out.cov.cov_p
-    return mirror_ci(out, ci), cov
+    return mirror_ci(out, ci, cfg.floor_z_m), cov
+
+
+def arc_ci(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, n_arc: int = 33
+           ) -> np.ndarray:
+    """CI95 half-widths (G, 3) [m] that also cover the arc of the valley about the aperture
+    axis. A nearly straight pass leaves the tag on a circle about its line: the cost's
+    valley is that circle, and a linear CI, tangent to it at the estimate, misses the
+    circle's bend (at the top of the circle a z CI of metres comes with a y CI of cm). In
+    cylindrical coordinates (along the axis x, radius r, angle phi; ``aperture_frames``) the
+    covariance ``cov`` (G, 3, 3) gives phi's half-width 1.96 sigma_phi; every axis's
+    half-width is made to reach the points of that arc (plus the x and r half-widths along
+    it). A curved aperture pins phi down: the arc is short and the CI unchanged. Only fits
+    from one antenna height (spread < 5 cm): several heights' circles cross, there is no
+    circular valley (the basin check follows what there is). Rows with z fixed or an
+    infinite CI are left as they are."""
+    G = out.probs.G
+    ci = np.array(ci, dtype=np.float64)
+    fz = np.zeros(G, bool) if out.fixed_z is None else out.fixed_z
+    ok = (np.all(np.isfinite(ci), axis=1) & ~fz & np.all(np.isfinite(out.lm.p), axis=1)
+          & np.all(np.isfinite(cov.reshape(G, 9)), axis=1) & (height_spread(out) < 0.05))
+    if not ok.any():
+        return ci
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _arc_ci(out, cov, ci, ok, n_arc)
+
+
+def _arc_ci(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, ok: np.ndarray, n_arc: int
+            ) -> np.ndarray:
+    pr = out.probs
+    G = pr.G
+    c, u, v, w = (a.T for a in aperture_frames(pr.pseg, pr.seg, pr.pos, G))   # (G, 3)
+    d = np.nan_to_num(out.lm.p) - c
+    x, a, b = (np.einsum("gi,gi->g", d, e) for e in (u, v, w))
+    r = np.maximum(np.hypot(a, b), 1e-6)
+    phi = np.arctan2(b, a)
+    er = (a[:, None] * v + b[:, None] * w) / r[:, None]               # d r / d p
+    ephi = (a[:, None] * w - b[:, None] * v) / (r * r)[:, None]       # d phi / d p
+    Jc = np.stack([u, er, ephi], axis=1)                               # (G, 3, 3)
+    Cc = np.einsum("gai,gij,gbj->gab", Jc, np.nan_to_num(cov), Jc)
+    hw = Z95 * np.sqrt(np.maximum(np.einsum("gaa->ga", Cc), 0.0))       # x, r, phi
+    half = np.minimum(hw[:, 2], np.pi)
+    t = np.linspace(-1.0, 1.0, n_arc)
+    ph = phi[:, None] + half[:, None] * t[None, :]                      # (G, n_arc)
+    pts = (c + x[:, None] * u)[:, None, :] + r[:, None, None] * (
+        np.cos(ph)[..., None] * v[:, None, :] + np.sin(ph)[..., None] * w[:, None, :])
+    dev = np.abs(pts - np.nan_to_num(out.lm.p)[:, None, :]).max(axis=1)   # (G, 3)
+    lin = np.abs(u) * hw[:, :1] + np.abs(er) * hw[:, 1:2]
+    new = dev + lin
+    ok = ok & np.all(np.isfinite(new), axis=1)
+    ci[ok] = np.maximum(ci[ok], new[ok])
+    return ci
 
 
 def reliable_rows(status: np.ndarray, ci_m: np.ndarray, ci_threshold_m: float) -> np.ndarray:
@@ -122,14 +188,63 @@ def mirror_in_beam(out: SolveOutput, half_angle_deg: float, height_span_m: float
     return (zs < height_span_m) & (inside >= 0.5) & np.all(np.isfinite(out.lm.p), axis=1)
 
 
-def mirror_ci(out: SolveOutput, ci: np.ndarray) -> np.ndarray:
+def mirror_ci(out: SolveOutput, ci: np.ndarray, floor_z_m: float | None = None
+              ) -> np.ndarray:
     """Where the z side was assumed (horizontal boresight, no prior), the mirror about the
     antenna height fits as well: the z half-width must reach it and its own interval,
-    ci_z + 2 |z - h|."""
+    ci_z + 2 |z - h| (unless the floor excludes the mirror, ``floor_decides_side``)."""
     ci = ci.copy()
-    a = out.horizontal
+    a = out.horizontal & ~floor_decides_side(out, floor_z_m)
+    if out.fixed_z is not None:
+        a = a & ~out.fixed_z
     ci[a, 2] = ci[a, 2] + 2.0 * np.abs(out.lm.p[a, 2] - out.height_m[a])
     return ci
+
+
+def median_segment_reads(probs: ProblemSet) -> np.ndarray:
+    """(G,) median number of reads per segment of each problem (0 without segments)."""
+    G = probs.G
+    S = probs.pseg.size
+    cnt = np.bincount(probs.seg, minlength=S).astype(np.float64)
+    out = np.zeros(G)
+    if S == 0:
+        return out
+    order = np.lexsort((cnt, probs.pseg))
+    ps, cs = probs.pseg[order], cnt[order]
+    n = np.bincount(ps, minlength=G)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    has = n > 0
+    lo = start + (n - 1) // 2
+    hi = start + n // 2
+    out[has] = 0.5 * (cs[lo[has]] + cs[hi[has]])
+    return out
+
+
+def height_spread(out: SolveOutput) -> np.ndarray:
+    """(G,) standard deviation [m] of the antenna heights of each problem's reads."""
+    pr = out.probs
+    G = pr.G
+    g = pr.pseg[pr.seg]
+    n = np.maximum(np.bincount(g, minlength=G), 1)
+    zm = np.bincount(g, pr.pos[:, 2], G) / n
+    return np.sqrt(np.maximum(np.bincount(g, pr.pos[:, 2] ** 2, G) / n - zm * zm, 0.0))
+
+
+def floor_decides_side(out: SolveOutput, floor_z_m: float | None) -> np.ndarray:
+    """(G,) bool: a fit from one antenna height (spread < 5 cm) whose mirror about that
+    height lies below the floor by more than twice its plain z CI95: the mirror is no
+    location, so the floor has decided the side of the antenna height the tag is on."""
+    G = out.probs.G
+    if floor_z_m is None or G == 0:
+        return np.zeros(G, bool)
+    spread = height_spread(out)
+    with np.errstate(invalid="ignore"):
+        margin = 2.0 * Z95 * np.sqrt(np.abs(np.diagonal(out.cov.cov_p, axis1=1, axis2=2)[:, 2]))
+        mirror = 2.0 * out.height_m - out.lm.p[:, 2]
+        dec = (spread < 0.05) & np.isfinite(margin) & (mirror + margin < floor_z_m)
+    if out.fixed_z is not None:
+        dec &= ~out.fixed_z
+    return dec
 
 
 def lack_of_fit(out: SolveOutput, cfg: LocateConfig) -> np.ndarray:
@@ -163,7 +278,13 @@ def status_of(out: SolveOutput, cfg: LocateConfig | None = None) -> np.ndarray:
     G = out.lm.p.shape[0]
     st = np.full(G, "ok", dtype=object)
     st[out.horizontal] = "z_side_assumed"
+    given = np.zeros(G, bool) if out.side_given is None else out.side_given
+    st[floor_decides_side(out, cfg.floor_z_m) & ~given] = "side_inferred"
+    if out.fixed_z is not None:
+        st[out.fixed_z] = "z_given"
     st[lack_of_fit(out, cfg)] = "lack_of_fit"
+    if cfg.min_segment_median_reads > 0:
+        st[median_segment_reads(out.probs) < cfg.min_segment_median_reads] = "sparse_reads"
     if cfg.floor_z_m is not None:
         st[out.lm.p[:, 2] < cfg.floor_z_m] = "below_floor"
     st[out.wrong_side] = "wrong_half_space"
@@ -177,9 +298,12 @@ def status_of(out: SolveOutput, cfg: LocateConfig | None = None) -> np.ndarray:
 def side_constraint(probs: ProblemSet, cfg: SolverConfig, halfspace: np.ndarray) -> np.ndarray:
     """(M,) required side of each read's antenna height: +1 above, -1 below, 0 unknown.
 
-    A horizontal boresight gives the configured ``horizontal_side`` (0 if None); a tilted one
-    its tilt's sign where ``halfspace`` (G,) says the tilt rule applies."""
+    A known ``tag_side`` gives its sign to every read; else a horizontal boresight gives the
+    configured ``horizontal_side`` (0 if None), a tilted one its tilt's sign where
+    ``halfspace`` (G,) says the tilt rule applies."""
     g = probs.pseg[probs.seg]
+    if cfg.tag_side is not None:           # known for every antenna, whatever its tilt
+        return np.full(g.size, -1.0 if cfg.tag_side == "below" else 1.0)
     horiz = np.abs(probs.bore[:, 2]) < np.sin(np.deg2rad(cfg.horizontal_tol_deg))
     known = {"above": 1.0, "below": -1.0}.get(cfg.horizontal_side or "", 0.0)
     tilt = np.where(halfspace[g], np.sign(probs.bore[:, 2]), 0.0)
@@ -188,16 +312,14 @@ def side_constraint(probs: ProblemSet, cfg: SolverConfig, halfspace: np.ndarray)
 
 def plausible(probs: ProblemSet, p: np.ndarray, req_side: np.ndarray,
               floor_z_m: float | None) -> np.ndarray:
-    """(G,) bool: estimate p (G, 3) in front of the antennas for most reads, above the floor,
-    and on the required side of the antenna height (``req_side`` (M,)) for most constrained
-    reads. A patch antenna reads from the half-space its boresight faces; a tag is not under
-    the floor."""
+    """(G,) bool: estimate p (G, 3) in front of the antennas for most reads of each side
+    they read it from (``relock.problems.in_front``), above the floor, and on the required
+    side of the antenna height (``req_side`` (M,)) for most constrained reads. A patch
+    antenna reads from the half-space its boresight faces; a tag is not under the floor."""
     G = probs.G
     g = probs.pseg[probs.seg]
-    n = np.maximum(np.bincount(g, minlength=G), 1)
     v = p[g] - probs.pos
-    front = np.bincount(g, np.einsum("ij,ij->i", v, probs.bore) > 0, G) / n
-    ok = front >= 0.5
+    ok = in_front(probs, np.nan_to_num(p))
     if floor_z_m is not None:
         ok &= p[:, 2] >= floor_z_m
     con = req_side != 0

@@ -27,8 +27,9 @@ def slam_config(scenario: Scenario) -> SlamConfig:
 
 @dataclass(frozen=True)
 class Method:
-    """One relock configuration: `relock.locate(reads, fuse=, ci_method=, config=)`."""
+    """One relock configuration: `relock.locate(reads, method=, fuse=, ci_method=, config=)`."""
 
+    method: str
     fuse: str
     ci_method: str
     config: LocateConfig
@@ -36,7 +37,8 @@ class Method:
     def summary(self) -> dict[str, Any]:
         """The settings a scenario names, resolved (what `report.json` records)."""
         cfg = self.config
-        return {"fuse": self.fuse, "ci_method": self.ci_method, "floor_z_m": cfg.floor_z_m,
+        return {"method": self.method, "fuse": self.fuse, "ci_method": self.ci_method,
+                "floor_z_m": cfg.floor_z_m,
                 "path_scale_sigma": cfg.path_scale_sigma,
                 "turn_sector_deg": cfg.unwrap.turn_sector_deg}
 
@@ -48,7 +50,7 @@ def _method(scenario: Scenario, m: EstimatorMethod) -> Method:
         pss = packaged_path_scale_sigma(scenario, PACKAGED_PATH_SCALE_SIGMA) if calibrated else 0.0
     cfg = LocateConfig(floor_z_m=m.floor_z_m, path_scale_sigma=float(pss),
                        unwrap=UnwrapConfig(turn_sector_deg=m.turn_sector_deg))
-    return Method(m.fuse, m.ci_method, cfg)
+    return Method(m.method, m.fuse, m.ci_method, cfg)
 
 
 def methods(scenario: Scenario) -> dict[str, Method]:
