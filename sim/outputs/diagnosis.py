@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from relock import RELIABLE_STATUSES
 from sim.outputs import evaluation
 
 #: Speed of light [m/s] (the wavelength of a read is C0 / its frequency).
@@ -141,11 +142,12 @@ def _tracks(facts: RunFacts) -> _Tracks:
 
 
 def _category(status: np.ndarray, reliable: np.ndarray, solved: np.ndarray) -> np.ndarray:
-    """RELIABLE, WIDE_CI (a trusted status, solved, CI over the threshold) or the status."""
+    """RELIABLE, WIDE_CI (a trusted status — `relock.RELIABLE_STATUSES`: ok,
+    z_side_assumed, side_inferred, z_given — solved, CI over the threshold) or the status."""
     st = np.asarray(status).astype(object)
     out = st.copy()
     out[reliable] = RELIABLE
-    wide = ~reliable & solved & np.isin(st, ("ok", "z_side_assumed"))
+    wide = ~reliable & solved & np.isin(st, RELIABLE_STATUSES)
     out[wide] = WIDE_CI
     return out.astype(str)
 

@@ -74,6 +74,17 @@ def test_counts_headline_and_not_heard_are_exact():
     assert any("of tags not heard" in x["text"] for x in s["hints"])
 
 
+@pytest.mark.parametrize("status", ["ok", "z_side_assumed", "side_inferred", "z_given"])
+def test_a_trusted_status_with_a_wide_ci_counts_as_solved_ci_too_wide(status):
+    """Every status relock trusts is one category when its CI is too wide, not a status of
+    its own beside the real failures."""
+    est = _est([("a", "1", 1.0, 1.0, 1.0, 0.1, 0.1, 3.0, False, status),
+                ("a", "fused", 1.0, 1.0, 1.0, 0.1, 0.1, 3.0, False, status)])
+    s = diagnosis.diagnose(est, _facts(TRUTH[:1], POS[:1], _join(_drive("a", 0.01, 0.1, 20))))
+    assert s["tags"]["counts"] == {"reliable": 0, diagnosis.WIDE_CI: 1}
+    assert s["tracks"]["counts"] == {"reliable": 0, diagnosis.WIDE_CI: 1}
+
+
 @pytest.mark.parametrize("v_mps, too_fast", [(0.30, True), (0.02, False)])
 def test_speed_hint_is_lambda_over_four_per_read_interval(v_mps, too_fast):
     dt = 1.0  # one read of the tag per second on its antenna (4 ports × 0.25 s)
