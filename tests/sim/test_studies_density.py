@@ -149,7 +149,7 @@ def test_bad_scenarios_and_options_are_one_line_errors(tmp_path, capsys):
     only.write_text('[[tags]]\nkind = "explicit"\ntags = [{ id = "x", pos_m = [1.0, 1.0, 1.0] '
                     "}]\n")
     cases = [
-        (["speed", "--scenario", "single_v"], "--scenario applies to density"),
+        (["trajectory", "--scenario", "single_v"], "--scenario applies to speed, density"),
         (["density", "--scenario", str(tmp_path / "nope.toml")], "--scenario"),
         (["density", "--scenario", str(only)], "no banner or shelf"),
         (["density", "--set", 'sessions=["S9/A"]'], "S9/A"),
