@@ -235,8 +235,10 @@ def _antenna_rows(pr: Prepared, out: SolveOutput, ci: np.ndarray, status: np.nda
     nr[okp] = out.n_reads[ps[okp]]
     rms = _per_pair(pr, np.sqrt(out.lm.cost / np.maximum(out.n_reads, 1)), np.nan)
     rel = reliable_rows(st, cip, thr)
-    # no position where there is no solution (a non-converged LM iterate is not one)
-    unsolved = np.isin(st, ("too_few_reads", "time_backwards", "not_converged"))
+    # no position where there is no solution (a non-converged LM iterate is not one, also
+    # where the status names the cause, "sparse_reads")
+    unconv = _per_pair(pr, (~out.lm.converged).astype(float), 0.0) > 0
+    unsolved = np.isin(st, ("too_few_reads", "time_backwards", "not_converged")) | unconv
     x[unsolved] = np.nan
     cip[unsolved | np.isin(st, NO_CI_STATUSES)] = np.inf
     return TagRows(x=x, ci=cip, offset=_per_pair(pr, main_offset(out), np.nan), n_reads=nr,

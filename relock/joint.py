@@ -352,7 +352,9 @@ def _tag_rows(nT: int, st_idx: np.ndarray, out: SolveOutput, ci: np.ndarray,
     nr[st_idx] = out.n_reads
     rms[st_idx] = np.sqrt(out.lm.cost / np.maximum(out.n_reads, 1))
     st[st_idx] = status
+    # no position from an unconverged LM iterate, whichever status names the cause
     unsolved = st == "not_converged"
+    unsolved[st_idx] |= ~out.lm.converged
     x[unsolved] = np.nan
     cit[unsolved | np.isin(st, NO_CI_STATUSES)] = np.inf
     return TagRows(x=x, ci=cit, offset=off, n_reads=nr, rms=rms,

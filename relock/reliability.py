@@ -283,14 +283,17 @@ def status_of(out: SolveOutput, cfg: LocateConfig | None = None) -> np.ndarray:
     if out.fixed_z is not None:
         st[out.fixed_z] = "z_given"
     st[lack_of_fit(out, cfg)] = "lack_of_fit"
-    if cfg.min_segment_median_reads > 0:
-        st[median_segment_reads(out.probs) < cfg.min_segment_median_reads] = "sparse_reads"
     if cfg.floor_z_m is not None:
         st[out.lm.p[:, 2] < cfg.floor_z_m] = "below_floor"
     st[out.wrong_side] = "wrong_half_space"
     st[out.behind] = "behind_antenna"
     st[out.cov.singular] = "degenerate_geometry"
     st[~out.lm.converged] = "not_converged"
+    # the reads decide this before any solve, and it is why such a row fails: its cost is
+    # flat where one- and two-read segments carry no range, so the LM often creeps to
+    # ``max_iter`` (the simulated warehouse: 303 of 477 "not_converged" joint rows)
+    if cfg.min_segment_median_reads > 0:
+        st[median_segment_reads(out.probs) < cfg.min_segment_median_reads] = "sparse_reads"
     st[~(out.cov.dof > 0)] = "too_few_reads"
     return st
 

@@ -341,3 +341,27 @@ def test_touching_the_known_side_is_not_the_wrong_half_space():
     assert abs(xyz[0, 2] - 0.6) < 1e-6           # this seed's fit touches the bound
     assert st[0] == "ok" and np.isfinite(ci[0]).all(), (st, xyz)
     assert st[1] == "wrong_half_space" and np.isinf(ci[1]).all(), (st, ci)
+
+
+def test_sparse_reads_is_the_status_whether_or_not_the_lm_converged():
+    """"sparse_reads" is decided by the reads (reads farther apart than lambda/4 on every
+    track), before any solve: the same rows carry it with the full LM and with a one-step
+    LM that converges nowhere, so a user sees the cause and not "not_converged". An
+    unconverged iterate still gives no position; no such row is reliable."""
+    pos, bore = _one_height_s()
+    # bursts of two reads ~2 cm apart every ~20 cm (a reader cycling its antennas)
+    idx = (np.arange(0, pos.shape[0] - 1, 12)[:, None] + np.array([0, 1])).ravel()
+    tb = synth.simulate_reads(BELOW, pos[idx], bore[idx], rng=np.random.default_rng(0),
+                              sigma_rad=0.05, t_s=np.arange(idx.size) * 0.1)
+    full = relock.locate(tb)
+    one = relock.locate(tb, config=LocateConfig(solver=relock.SolverConfig(max_iter=1)))
+    st_full, st_one = np.asarray(full.status), np.asarray(one.status)
+    assert (st_full == "sparse_reads").all()
+    np.testing.assert_array_equal(st_one, st_full)
+    assert np.isnan(one.x).all() and np.isinf(one.ci_x).all()
+    assert not np.asarray(full.reliable).any() and not np.asarray(one.reliable).any()
+    # dense reads of the same pass: the one-step LM's rows are "not_converged", no position
+    dense = relock.locate(synth.simulate_reads(BELOW, pos, bore, rng=np.random.default_rng(0),
+                                               sigma_rad=0.05),
+                          config=LocateConfig(solver=relock.SolverConfig(max_iter=1)))
+    assert (np.asarray(dense.status) == "not_converged").all() and np.isnan(dense.x).all()
