@@ -35,7 +35,12 @@ import numpy as np
 from relock.config import LocateConfig
 from relock.fit import SolveOutput
 from relock.problems import ProblemSet, replicate
-from relock.reliability import RELIABLE_STATUSES, plausible, side_constraint
+from relock.reliability import (
+    RELIABLE_STATUSES,
+    plausible,
+    side_constraint,
+    tilt_side_assumed,
+)
 from relock.solver import lm_solve
 
 #: 95 % quantile of chi-square with 1 degree of freedom (one axis's CI)
@@ -100,7 +105,10 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
                    z_bounds=np.stack([Zc.ravel(), Zc.ravel()], axis=1))
     cost = res.cost.reshape(K, n)
     pk = res.p.reshape(K, n, 3)
-    req = np.concatenate([side_constraint(sub, cfg.solver, np.asarray(halfspace)[gsel])] * K)
+    # where only the tilt rule put the tag on its side of a one-height aperture (the mirror
+    # in the beam, no prior: ``tilt_side_assumed``), the other side is a candidate too
+    hs = np.asarray(halfspace, bool) & ~tilt_side_assumed(out, cfg)
+    req = np.concatenate([side_constraint(sub, cfg.solver, hs[gsel])] * K)
     pl = plausible(rp, res.p, req, cfg.floor_z_m).reshape(K, n) & inside & np.isfinite(cost)
     d = pk - P[None]
     qa = np.einsum("kni,nij,knj->kn", d, A, d)

@@ -28,6 +28,11 @@ IMPLAUSIBLE_STATUSES: tuple[str, ...] = ("wrong_half_space", "behind_antenna", "
 #: statuses whose rows get CI = inf: the implausible ones, and "sparse_reads" (a position
 #: from isolated read pairs: its bias is beyond any covariance)
 NO_CI_STATUSES: tuple[str, ...] = IMPLAUSIBLE_STATUSES + ("sparse_reads",)
+#: an aperture whose lateral rms is within this many times the localised path's wandering
+#: error (``CalibrationConfig.shape_sigma_m``) is nearly straight: the floor does not decide
+#: its side (``floor_decides_side``); a 2 cm rms jitter (one such error) on a straight
+#: pass was enough to make its floor-inferred row confidently wrong
+STRAIGHT_SHAPE_FACTOR = 3.0
 
 
 def plain_ci(cov: Covariance, quantile: str) -> np.ndarray:
@@ -79,10 +84,9 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
         ci = Z95 * np.sqrt(var)
     bad = out.cov.singular | ~np.isfinite(out.cov.sigma2)
     if beam_half_angle_deg is not None:
-        amb = mirror_in_beam(out, beam_half_angle_deg) & ~out.horizontal
-        amb &= ~floor_decides_side(out, floor_z_m)
-        if out.side_given is not None:
-            amb &= ~out.side_given
+        sig = (terms or CalibrationConfig()).shape_sigma_m
+        amb = _tilt_assumed(out, beam_half_angle_deg) & ~floor_decides_side(
+            out, floor_z_m, straight_tol_m(sig))
         ci[amb & ~fz, 2] += 2.0 * np.abs(out.lm.p[amb & ~fz, 2] - out.height_m[amb & ~fz])
     if fz.any():               # the pose floor's height term and the unobservable z: 0
         C = C.copy()
@@ -105,7 +109,7 @@ def ci_and_cov(out: SolveOutput, cfg: LocateConfig, ci_method: str
             ci = arc_ci(out, cov, ci)
     else:
         ci, cov = plain_ci(out.cov, cfg.ci_quantile), out.cov.cov_p
-    return mirror_ci(out, ci, cfg.floor_z_m), cov
+    return mirror_ci(out, ci, cfg.floor_z_m, straight_tol_m(cfg.calibration.shape_sigma_m)), cov
 
 
 def arc_ci(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, n_arc: int = 33
@@ -188,13 +192,32 @@ def mirror_in_beam(out: SolveOutput, half_angle_deg: float, height_span_m: float
     return (zs < height_span_m) & (inside >= 0.5) & np.all(np.isfinite(out.lm.p), axis=1)
 
 
-def mirror_ci(out: SolveOutput, ci: np.ndarray, floor_z_m: float | None = None
-              ) -> np.ndarray:
+def _tilt_assumed(out: SolveOutput, beam_half_angle_deg: float) -> np.ndarray:
+    """(G,) bool: a tilted boresight's sign alone put the fit on its side of a one-height
+    aperture whose mirror lies in the beam (``mirror_in_beam``), no prior gave the side."""
+    amb = mirror_in_beam(out, beam_half_angle_deg) & ~out.horizontal
+    if out.side_given is not None:
+        amb &= ~out.side_given
+    return amb
+
+
+def tilt_side_assumed(out: SolveOutput, cfg: LocateConfig) -> np.ndarray:
+    """(G,) bool: ``cfg``'s one-height mirror rule applies (``beam_half_angle_deg``): only the
+    tilt rule, not the data, a prior or the floor, says which side of the antenna height
+    the tag is on. The floor excluding the mirror does not make the rest of that side a
+    location: a nearly straight pass leaves a circle of candidates about its line, and its
+    points between the fit and the floor can fit as well (the basin check profiles them)."""
+    fz = np.zeros(out.probs.G, bool) if out.fixed_z is None else out.fixed_z
+    return _tilt_assumed(out, cfg.beam_half_angle_deg) & ~fz
+
+
+def mirror_ci(out: SolveOutput, ci: np.ndarray, floor_z_m: float | None = None,
+              straight_m: float = 0.0) -> np.ndarray:
     """Where the z side was assumed (horizontal boresight, no prior), the mirror about the
     antenna height fits as well: the z half-width must reach it and its own interval,
     ci_z + 2 |z - h| (unless the floor excludes the mirror, ``floor_decides_side``)."""
     ci = ci.copy()
-    a = out.horizontal & ~floor_decides_side(out, floor_z_m)
+    a = out.horizontal & ~floor_decides_side(out, floor_z_m, straight_m)
     if out.fixed_z is not None:
         a = a & ~out.fixed_z
     ci[a, 2] = ci[a, 2] + 2.0 * np.abs(out.lm.p[a, 2] - out.height_m[a])
@@ -230,10 +253,38 @@ def height_spread(out: SolveOutput) -> np.ndarray:
     return np.sqrt(np.maximum(np.bincount(g, pr.pos[:, 2] ** 2, G) / n - zm * zm, 0.0))
 
 
-def floor_decides_side(out: SolveOutput, floor_z_m: float | None) -> np.ndarray:
+def straight_tol_m(shape_sigma_m: float) -> float:
+    """Lateral rms [m] of an aperture below which its bend is no information: within
+    ``STRAIGHT_SHAPE_FACTOR`` times the localised path's wandering error (the calibrated
+    CI's ``shape_sigma_m`` [m])."""
+    return STRAIGHT_SHAPE_FACTOR * float(shape_sigma_m)
+
+
+def lateral_rms_m(out: SolveOutput) -> np.ndarray:
+    """(G,) rms distance [m] of each problem's antenna positions from its aperture axis (the
+    line through their centre along their principal direction, ``aperture_frames``)."""
+    pr = out.probs
+    G = pr.G
+    g = pr.pseg[pr.seg]
+    c, u, _, _ = (a.T for a in aperture_frames(pr.pseg, pr.seg, pr.pos, G))   # (G, 3)
+    d = pr.pos - c[g]
+    lat = d - np.einsum("ij,ij->i", d, u[g])[:, None] * u[g]
+    n = np.maximum(np.bincount(g, minlength=G), 1)
+    return np.sqrt(np.bincount(g, np.einsum("ij,ij->i", lat, lat), G) / n)
+
+
+def floor_decides_side(out: SolveOutput, floor_z_m: float | None, straight_m: float = 0.0
+                       ) -> np.ndarray:
     """(G,) bool: a fit from one antenna height (spread < 5 cm) whose mirror about that
     height lies below the floor by more than twice its plain z CI95: the mirror is no
-    location, so the floor has decided the side of the antenna height the tag is on."""
+    location, so the floor has decided the side of the antenna height the tag is on.
+
+    Not for an aperture within ``straight_m`` [m] rms of a line (``lateral_rms_m``; 0: any):
+    a nearly straight pass leaves the tag anywhere on a circle about its line, and the
+    localisation's jitter, not the data, picks the fit's point on it (a horizontal wiggle
+    favours the top of the circle, where the range does not feel it). The floor then rules
+    out only the circle's part below it; the rest, between the fit and the floor and in
+    front of the antenna, is as good a location, and the mirror is not the only other one."""
     G = out.probs.G
     if floor_z_m is None or G == 0:
         return np.zeros(G, bool)
@@ -242,6 +293,8 @@ def floor_decides_side(out: SolveOutput, floor_z_m: float | None) -> np.ndarray:
         margin = 2.0 * Z95 * np.sqrt(np.abs(np.diagonal(out.cov.cov_p, axis1=1, axis2=2)[:, 2]))
         mirror = 2.0 * out.height_m - out.lm.p[:, 2]
         dec = (spread < 0.05) & np.isfinite(margin) & (mirror + margin < floor_z_m)
+    if straight_m > 0 and dec.any():
+        dec &= lateral_rms_m(out) > straight_m
     if out.fixed_z is not None:
         dec &= ~out.fixed_z
     return dec
@@ -279,7 +332,8 @@ def status_of(out: SolveOutput, cfg: LocateConfig | None = None) -> np.ndarray:
     st = np.full(G, "ok", dtype=object)
     st[out.horizontal] = "z_side_assumed"
     given = np.zeros(G, bool) if out.side_given is None else out.side_given
-    st[floor_decides_side(out, cfg.floor_z_m) & ~given] = "side_inferred"
+    straight = straight_tol_m(cfg.calibration.shape_sigma_m)
+    st[floor_decides_side(out, cfg.floor_z_m, straight) & ~given] = "side_inferred"
     if out.fixed_z is not None:
         st[out.fixed_z] = "z_given"
     st[lack_of_fit(out, cfg)] = "lack_of_fit"

@@ -365,3 +365,45 @@ def test_sparse_reads_is_the_status_whether_or_not_the_lm_converged():
                                                sigma_rad=0.05),
                           config=LocateConfig(solver=relock.SolverConfig(max_iter=1)))
     assert (np.asarray(dense.status) == "not_converged").all() and np.isnan(dense.x).all()
+
+
+def _jittered_straight_pass(seed: int, wiggle_m: float = 0.02
+                            ) -> tuple[relock.ReadTable, np.ndarray]:
+    """A 2.7 m straight pass of an antenna 0.63 m high tilted 30 deg up, 50 reads (0.1 rad
+    noise) of a tag 1.14 m to its side and 0.25 m below it; the localised path the
+    estimator gets is the true line plus a slow lateral wiggle of ``wiggle_m`` rms (a random
+    walk, the SLAM jitter of the simulated warehouse). Returns (reads, truth (1, 3))."""
+    n = 50
+    base, hd = synth.straight_path(n, 2.7)
+    pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, 0.63]), synth.tilted_boresight(30.0))
+    rng = np.random.default_rng(seed)
+    tag = np.array([[1.2, 1.14, 0.38]])
+    tb = synth.simulate_reads(tag, pos, bore, rng=rng, sigma_rad=0.1, t_s=np.arange(n) * 0.5)
+    w = np.cumsum(rng.normal(0.0, 1.0, n))
+    w = (w - w.mean()) * wiggle_m / w.std()
+    jitter = np.stack([np.zeros(n), w, np.zeros(n)], axis=1)
+    return dataclasses.replace(tb, antenna_pos_m=tb.antenna_pos_m + jitter), tag
+
+
+def test_floor_does_not_decide_the_side_of_a_jittered_straight_pass():
+    """Confidently wrong before the fix (the warehouse at 0.1 m/s under SLAM poses): a
+    nearly straight pass leaves the tag on a circle about its line, the lateral jitter of
+    the localised path pulls the fit to the top of it (z ~1.8 m, where the range does not
+    feel a horizontal wiggle), and its mirror lies under the floor; the row was
+    "side_inferred", reliable, its CI missing the tag 1.4 m below. The floor excludes only
+    the circle's part under it: such a row covers the truth or is not reliable."""
+    for seed in range(6):
+        tb, tag = _jittered_straight_pass(seed)
+        est = relock.locate(tb, fuse="none", floor_z_m=0.0)
+        xyz, ci, st, rel = _xyz(est)
+        assert xyz[0, 2] > 1.5                      # the fit is at the top of the circle
+        inside = np.all(np.abs(xyz[0] - tag[0]) <= ci[0])
+        assert inside or not rel[0], (seed, st[0], xyz[0], ci[0])
+        assert st[0] != "side_inferred"
+    # a curved single-height pass still lets the floor decide (its bend is information)
+    base, hd = synth.s_path(200, 3.0, 0.4, 1.0)
+    pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, 0.6]), synth.tilted_boresight(30.0))
+    tag = np.array([[1.5, 1.2, 1.5]])
+    tb = synth.simulate_reads(tag, pos, bore, rng=np.random.default_rng(2), sigma_rad=0.0)
+    st = _xyz(relock.locate(tb, fuse="none", floor_z_m=0.0))[2]
+    assert st[0] == "side_inferred"
