@@ -313,7 +313,8 @@ def locate_ours(table: ReadTable, scenario: Scenario | None = None) -> EstimateT
     """`relock.locate` as a run's "ours" configuration (`sim.settings.methods`: the
     scenario's `estimator` section; default: the schema's) — real and simulated alike."""
     m = methods(scenario or Scenario())["ours"]
-    return relock.locate(table, fuse=m.fuse, ci_method=m.ci_method, config=m.config)
+    return relock.locate(table, method=m.method, fuse=m.fuse, ci_method=m.ci_method,
+                         config=m.config)
 
 
 def statistics(table: ReadTable, truth: dict[str, np.ndarray], antennas: Sequence[str],
