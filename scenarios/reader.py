@@ -168,10 +168,11 @@ class ChannelConfig(BaseModel):
     diffuse_scatterers: int = Field(0, ge=0, le=10000)
     #: More of them by volume [1/m^3] of the scene's box (floor to `scatterer_height_m`): the
     #: chairs, instruments, monitors, cables and people that the scene's boxes leave out.
-    #: 0.05 /m³ (9 in the 9 m × 7 m lab) of 0.3 m² each (a chair or an instrument at UHF):
-    #: the real logs' residual rms (`testbed fidelity`) asks for 0.3, the lab campaign's
-    #: per-antenna error regime (Tables I–IV, 35–55 cm) allows 0.05 (docs/fidelity.md).
-    scatterer_density_m3: float = Field(0.05, ge=0.0, le=10.0)
+    #: 0.2 /m³ (35 in the 9 m × 7 m lab) of 0.3 m² each (a chair or an instrument at UHF),
+    #: from the four real datasets (`testbed fidelity`, docs/fidelity.md: 0.05/0.1/0.2/0.3
+    #: measured): residual rms, longest gaps and per-antenna errors move toward the real
+    #: ones on all four; the lab campaign's antenna 2 then leaves the paper's 35–55 cm.
+    scatterer_density_m3: float = Field(0.2, ge=0.0, le=10.0)
     #: Radar cross-section of each diffuse scatterer [m^2].
     scatterer_rcs_m2: float = Field(0.3, gt=0.0, le=100.0)
     #: Diffuse scatterers lie between the floor and this height [m].
