@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import t as student_t
 
+from sim.clihelp import HelpFormatter
 from sim.envs.relock_env import as_relock_env
 from sim.outputs.outdir import OutputDir, atomic_write_text
 from sim.policies import planner, scripted
@@ -31,6 +32,7 @@ from sim.policies.env_factory import ENV_ALIASES as ENV_ALIASES
 from sim.policies.env_factory import PolicyError, make_env
 from sim.policies.outputs import EpisodeTrace, write_plot, write_recording
 from sim.policies.train_ppo import PPOPolicy, meta_path
+from sim.progress import Bar, fmt_duration
 
 
 @dataclass(frozen=True)
@@ -121,16 +123,21 @@ def evaluate(envs: list[str], policies: list[str], seeds: list[int],
     """Every policy on every env and seed (one env instance per env name); with `traces`,
     each episode's `EpisodeTrace` is appended to it."""
     out: list[EpisodeResult] = []
+    count = Bar("policies", len(envs) * len(policies) * len(seeds), enabled=False)
     for name in envs:
         env = make_env(name, **(env_options or {}))
         for pname in policies:
             for s in seeds:
                 res = run_episode(env, make_policy(pname), s, env_name=name, traces=traces)
                 out.append(res)
+                count.update(len(out))
                 if progress:
+                    left = ("" if len(out) == count.total else
+                            f", ETA {fmt_duration(count.rate_eta_s())}")
                     print(f"  {name:<10} {res.policy:<10} seed {s}: {res.n_reliable}/"
                           f"{res.n_tags} reliable, {res.distance_m:.1f} m, "
-                          f"{res.collisions} collisions ({res.wall_s:.1f} s)", file=sys.stderr)
+                          f"{res.collisions} collisions ({res.wall_s:.1f} s; episode "
+                          f"{len(out)} of {count.total:.0f}{left})", file=sys.stderr)
     return out
 
 
@@ -226,7 +233,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="testbed policies",
+        prog="testbed policies", formatter_class=HelpFormatter,
         description="Evaluate route policies on held-out seeds: reliable tags per metre and "
                     "per second, mean error of reliable tags, collisions.")
     ap.add_argument("--scenario", action="append", metavar="NAME",
