@@ -312,7 +312,7 @@ def _points(cfg: LidarConfig, dirs: np.ndarray, sector: np.ndarray, surf: Surfac
         rk = r[keep]
         bias = surf.bias_m[g]
         if cfg.range_10pct_m > 0 or cfg.spot_mrad > 0:
-            cos_i = np.maximum(_cos_incidence(surf, g, origin, dw, rk), 0.087)  # i ≤ 85°
+            cos_i = np.clip(_cos_incidence(surf, g, origin, dw, rk), 0.087, 1.0)  # i ≤ 85°
             if cfg.range_10pct_m > 0:
                 echo = surf.remission[g] * cos_i / np.maximum(rk, 1e-6) ** 2
                 glint = surf.shiny[g] & (cos_i >= np.cos(np.deg2rad(cfg.glint_deg)))
