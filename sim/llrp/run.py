@@ -156,7 +156,8 @@ class ScenarioReader:
         motion = simulate_motion(scenario, self.world, rngs, cast_scans=False)
         self.trajectory = motion.trajectory_gt
         self.antenna_ids = [str(a) for a in self.world.antenna_ids]
-        self.poses = antenna_pose_fn(self.trajectory, self.antenna_ids, self.world.T_base_antenna)
+        self.poses = antenna_pose_fn(self.trajectory, self.antenna_ids,
+                                     self.world.T_base_antenna_true)
         self.faults = scenarios.reader_faults(scenario)
         self._lock = threading.Lock()
         self.cfg0 = scenario.reader
