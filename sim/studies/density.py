@@ -315,6 +315,9 @@ def trials(cfg: Config, seed: int) -> list[Trial]:
                      "score_tags": cfg.score_tags}
                 # same seed for every speed and variant: same layout, offsets, noise
                 out.append(Trial(p, seed_for(seed, si, di, it)))
+    # the costliest first (tags x simulated seconds ~ density / speed), so that the workers
+    # do not wait on the densest, slowest trials at the end (longest-processing-time order)
+    out.sort(key=lambda t: -t.params["density_per_m2"] / t.params["speed_cm_s"])
     return out
 
 
