@@ -31,7 +31,9 @@ Autoreset (gymnasium 1.x, `metadata["autoreset_mode"]`; option ``autoreset_mode`
   robot whose episode ended is an `EnvError`.
 
 `reset(options=...)`: ``{"reset_mask": (N,) bool}`` resets only those robots (the others
-keep their state and observation); any other option is refused with `EnvError`.
+keep their state and observation); any other option is refused with `EnvError`
+(`sim.envs.procgen.ProcgenVectorEnv`, Procgen's vector entry point, also takes
+``layout_seed``). `step_robots(actions, active)` steps only the robots of a mask.
 Rendering: ``render_mode="rgb_array"``: `render()` gives one top-down frame per robot (a
 tuple), as `SyncVectorEnv` does.
 """

@@ -89,7 +89,7 @@ def test_reader_batch_gives_each_reader_its_own_reads(lab):
 
     def reader(i, share=None):
         return Reader(lab.world, lab.reader_cfg, rngs(20 + i)["reader"],
-                      faults=lab.scenario.faults, share=share)
+                      faults=reader_faults(lab.scenario), share=share)
 
     alone = [reader(i) for i in range(3)]
     first = reader(0)
