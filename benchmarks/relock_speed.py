@@ -1,5 +1,10 @@
 """Speed of the batched Phase ReLock solver vs a per-tag scipy loop and the grid baseline.
 
+The solver runs on ``SolverConfig.backend`` "auto" (the compiled kernels when numba is
+installed) and, for comparison, on "numpy"; with numba the compute limit is measured in the
+same process: the LM's passes over the reads (distance, Jacobian and residual sums) and
+nothing else, as many passes as the batched LM took iterations (``--no-limit``: skip).
+
 450 tags x 200 reads on a curved (S) path, Gaussian phase noise 0.1 rad, one core. Prints
 amortised ms per tag for: the batched solver (initial point, LM, half-space check,
 refinement, covariance) and, separately, the whole ``locate`` (with unwrapping and table
@@ -27,6 +32,8 @@ import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from relock import LocateConfig, locate, synth  # noqa: E402
+from relock.backend import use_numba  # noqa: E402
+from relock.config import SolverConfig  # noqa: E402
 from relock.extras.grid import grid_search  # noqa: E402
 from relock.fit import solve_problems  # noqa: E402
 from relock.initial import initial_frames  # noqa: E402
@@ -80,6 +87,46 @@ def _scipy_loop(probs: ProblemSet, p0: np.ndarray, method: str = "lm") -> np.nda
     return out
 
 
+def _limit_kernel():
+    """A numba loop of ``passes`` passes over every problem's reads forming what one LM
+    evaluation needs (distance, Jacobian, residual and their sums), nothing else."""
+    import math
+
+    import numba
+
+    @numba.njit(fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")
+    def passes(n_pass, p, pos, k, y, start, cnt):  # pragma: no cover (compiled)
+        tot = 0.0
+        for _ in range(n_pass):
+            for g in range(p.shape[0]):
+                px, py, pz = p[g, 0], p[g, 1], p[g, 2]
+                a0 = a1 = a2 = a3 = a4 = a5 = b0 = b1 = b2 = j0 = j1 = j2 = su = uu = 0.0
+                for i in range(start[g], start[g] + cnt[g]):
+                    dx, dy, dz = px - pos[i, 0], py - pos[i, 1], pz - pos[i, 2]
+                    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    t = k[i] / d
+                    u = k[i] * d - y[i]
+                    jx, jy, jz = t * dx, t * dy, t * dz
+                    a0 += jx * jx
+                    a1 += jx * jy
+                    a2 += jx * jz
+                    a3 += jy * jy
+                    a4 += jy * jz
+                    a5 += jz * jz
+                    b0 += jx * u
+                    b1 += jy * u
+                    b2 += jz * u
+                    j0 += jx
+                    j1 += jy
+                    j2 += jz
+                    su += u
+                    uu += u * u
+                tot += a0 + a1 + a2 + a3 + a4 + a5 + b0 + b1 + b2 + j0 + j1 + j2 + su + uu
+        return tot
+
+    return passes
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--tags", type=int, default=450)
@@ -87,6 +134,7 @@ def main() -> None:
     ap.add_argument("--grid-tags", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--seed", type=int, default=2)
+    ap.add_argument("--no-limit", action="store_true", help="skip the compute limit")
     a = ap.parse_args()
 
     rng = np.random.default_rng(a.seed)
@@ -97,8 +145,12 @@ def main() -> None:
     probs = prep.probs
     assert probs.G == T, "every tag should be solvable"
 
+    compiled = use_numba(cfg.solver.backend)
+    np_cfg = SolverConfig(backend="numpy")
+    solve_problems(probs, cfg.solver)                # warm-up: loads (or compiles) kernels
     t_solve, t_solve_med, sol = _best_of(lambda: solve_problems(probs, cfg.solver),
                                          a.repeat, "solver")
+    t_np, _, _ = _best_of(lambda: solve_problems(probs, np_cfg), a.repeat, "solver_numpy")
     t_loc, t_loc_med, est = _best_of(lambda: locate(table, fuse="none"), a.repeat,
                                      "locate")
     p_batch = sol.lm.p                               # problems in tag order (sorted ids)
@@ -107,6 +159,19 @@ def main() -> None:
     used = sol.probs
     t_lm, t_lm_med, lm = _best_of(lambda: lm_solve(used.pseg, used.seg, used.pos, used.k,
                                                    used.y, p0), a.repeat, "lm")
+    _best_of(lambda: lm_solve(used.pseg, used.seg, used.pos, used.k, used.y, p0,
+                              cfg=np_cfg), a.repeat, "lm_numpy")
+    limit = None
+    if compiled and not a.no_limit:
+        g_of = used.pseg[used.seg]
+        cnt = np.bincount(g_of, minlength=T)
+        start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+        kern = _limit_kernel()
+        args = (int(lm.n_iter), np.ascontiguousarray(lm.p), used.pos, used.k, used.y,
+                start, cnt)
+        kern(*args)
+        _best_of(lambda: kern(*args), a.repeat, "limit")
+        limit = CPU_S["limit"] / T * 1e6               # us per tag
     t_scipy, _, p_scipy = _best_of(lambda: _scipy_loop(used, p0), 1, "scipy")
     t_trf, _, p_trf = _best_of(lambda: _scipy_loop(used, p0, "trf"), 1, "trf")
 
@@ -171,6 +236,17 @@ def main() -> None:
           f"{c['trf'] / c['solver']:.1f}x, scipy TRF / locate {c['trf'] / c['locate']:.1f}x")
     # targets on CPU time (one core; wall time on a shared machine includes waiting); the
     # headline baseline is the MINPACK 'lm' loop, the faster of the two scipy loops
+    us = {k: v * 1e3 for k, v in c.items()}
+    print(f"  backend: {'numba (relock.kernels)' if compiled else 'numpy'}; numpy backend in "
+          f"this run: solver {us['solver_numpy']:.2f} us/tag "
+          f"({us['solver_numpy'] / us['solver']:.1f}x slower), batched LM "
+          f"{us['lm_numpy']:.2f} us/tag; CPU ratio scipy LM / numpy solver "
+          f"{c['scipy'] / c['solver_numpy']:.1f}x")
+    if limit is not None:
+        print(f"  compute limit (measured here: {lm.n_iter} passes of the LM's sums over every "
+              f"read, nothing else): {limit:.2f} us/tag; batched LM {us['lm'] / limit:.1f}x, "
+              f"solver {us['solver'] / limit:.1f}x the limit; against issue 20's nominal "
+              f"0.7 us/tag: solver {us['solver'] / 0.7:.1f}x (target: within 10x)")
     ok = (c["solver"] <= 0.05, c["scipy"] / c["solver"] >= 30, diff.max() <= 1e-3)
     print(f"  targets (CPU): solver <= 0.05 ms/tag {'met' if ok[0] else 'NOT met'}; >= 30x "
           f"scipy LM {'met' if ok[1] else 'NOT met'} ({c['scipy'] / c['solver']:.1f}x; vs "
