@@ -146,3 +146,46 @@ def kinematic_step(pose: np.ndarray, v: float, om: float, tau: np.ndarray, bc: n
         dist += math.sqrt(dx * dx + dy * dy)
         px, py = poses[k, 0], poses[k, 1]
     return poses, first_hit >= 0, dist
+
+
+@jit
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of a scalar (NaN stays NaN)."""
+    if x != x:
+        return x
+    return min(max(x, lo), hi)
+
+
+@jit
+def heading_path(x: float, y: float, th: float, v: float, target: float, tau: np.ndarray,
+                 yaw0: float, gain: float, max_turn: float, lanes: int, ox: float, oy: float,
+                 lane_gain: float, psi_max: float, sub: int) -> np.ndarray:
+    """``InfoPlanner._path``: (M, 3) poses at times tau (M,) [s] of the heading loop towards
+    yaw0 + psi at v [m/s] from (x, y, th), ``sub`` exact arcs per interval; psi = target
+    (lanes <= 0) or the lane steering clip(lane_gain (target - lateral offset from the axis
+    through (ox, oy)), +-psi_max). The same operations as the Python loop."""
+    out = np.zeros((tau.shape[0], 3))
+    two_pi = 2 * np.pi
+    t_prev = 0.0
+    for i in range(tau.shape[0]):
+        h = (tau[i] - t_prev) / sub
+        for _ in range(sub):
+            if lanes <= 0:
+                psi = target
+            else:
+                lat = -math.sin(yaw0) * (x - ox) + math.cos(yaw0) * (y - oy)
+                psi = _clip(lane_gain * (target - lat), -psi_max, psi_max)
+            err = (yaw0 + psi - th + np.pi) % two_pi - np.pi
+            om = _clip(gain * err, -max_turn, max_turn)
+            th1 = th + om * h
+            if abs(om) > 1e-9:
+                r = v / om
+                x = x + r * (math.sin(th1) - math.sin(th))
+                y = y - r * (math.cos(th1) - math.cos(th))
+            else:
+                x = x + v * h * math.cos(th)
+                y = y + v * h * math.sin(th)
+            th = th1
+        out[i, 0], out[i, 1], out[i, 2] = x, y, th
+        t_prev = tau[i]
+    return out

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.primitives import C0_M_S, Z95, wavenumber_rad_m
 from sim.envs.geometry import arc
 from sim.envs.relock_env import RelockEnv, as_relock_env
@@ -360,10 +361,18 @@ class InfoPlanner:
         """(M, 3) poses at times tau (M,) of the heading loop towards yaw0 + ψ at v (ψ: the
         candidate's heading, or its lane's steering, `_psi_ref`)."""
         cfg = self.env.cfg
+        sub = 4
+        if use_numba("auto"):  # the same loop compiled (`sim.envs.kernels.heading_path`)
+            from sim.envs.kernels import heading_path
+
+            return heading_path(float(pose[0]), float(pose[1]), float(pose[2]), float(v_mps),
+                                float(target), np.asarray(tau, np.float64), float(self.yaw0),
+                                self.gain_1ps, float(cfg.max_turn_rad_s), self.lanes,
+                                float(self.origin[0]), float(self.origin[1]),
+                                self.lane_gain_rad_m, self.psi_max, sub)
         out = np.zeros((tau.size, 3))
         p = np.asarray(pose, float)
         t_prev = 0.0
-        sub = 4
         for i, t in enumerate(tau):
             h = (t - t_prev) / sub
             for _ in range(sub):

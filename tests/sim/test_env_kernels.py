@@ -84,3 +84,35 @@ def test_kinematic_motion_into_a_wall_equals_numpy(monkeypatch):
     for (pa, ca, da), (pb, cb, db) in zip(a, b):
         np.testing.assert_allclose(pb, pa, rtol=0, atol=1e-12)
         assert ca == cb and abs(da - db) < 1e-12
+
+
+def test_planner_paths_and_actions_equal_numpy(monkeypatch):
+    """The planner's predicted paths (the heading loop integrated by exact arcs) compiled:
+    the same actions over a 0.05 s episode, with lanes and without."""
+    import relock.autocorrelation
+    import relock.fit
+    import relock.initial
+    import relock.solver
+    from sim.policies.planner import InfoPlanner
+
+    for mod in (relock.solver, relock.fit, relock.initial, relock.autocorrelation):
+        monkeypatch.setattr(mod, "use_numba", lambda b: False)   # the estimator on numpy
+    for lanes in (0, 3):
+        acts = {}
+        for be in ("numpy", "numba"):
+            monkeypatch.setenv("RELOCK_BACKEND", be)
+            env = RelockEnv(**{**ENV_SPECS[LAB_ID], "decision_period_s": 0.05})
+            pol = InfoPlanner(lanes=lanes)
+            obs, info = env.reset(seed=4)
+            pol.reset(env, info)
+            out = []
+            for _ in range(60):
+                a = pol.act(obs, info)
+                out.append(np.asarray(a).copy())
+                obs, _, term, trunc, info = env.step(a)
+                if term or trunc:
+                    break
+            acts[be] = out
+        assert len(acts["numpy"]) == len(acts["numba"])
+        for x, y in zip(acts["numpy"], acts["numba"]):
+            np.testing.assert_array_equal(x, y)
