@@ -32,13 +32,17 @@ FASTMATH = {"reassoc", "contract", "nsz"}
 #: vectorise (the LM's passes, the initial point's and the autocorrelation's sums)
 jit = numba.njit(cache=True, error_model="numpy", nogil=True)
 jit_fast = numba.njit(cache=True, fastmath=FASTMATH, error_model="numpy", nogil=True)
+#: helpers inlined into their callers (no library of their own to load from the cache)
+helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
+helper_fast = numba.njit(cache=True, fastmath=FASTMATH, error_model="numpy", nogil=True,
+                         inline="always")
 
 
 # ---------------------------------------------------------------------------------------
 # LM: one problem's sums at a trial point, its step, the loop
 
 
-@jit_fast
+@helper_fast
 def _lm_sums(g: int, px: float, py: float, pz: float, pos: np.ndarray, k: np.ndarray,
              y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray,
              prob_sstart: np.ndarray, prob_scnt: np.ndarray, sh: np.ndarray,
@@ -115,7 +119,7 @@ def _lm_sums(g: int, px: float, py: float, pz: float, pos: np.ndarray, k: np.nda
     return max(proj, 0.0)
 
 
-@jit_fast
+@helper_fast
 def _solve3(q: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
     """x = q^-1 b for a 3x3 q by the adjugate; zero where |det| <= 1e-14 |q00 q11 q22|
     (``relock.lm.solve3``)."""
@@ -455,13 +459,13 @@ def mean_antenna(pos: np.ndarray, bore: np.ndarray, g_of_read: np.ndarray,
     return a, b
 
 
-@jit
+@helper
 def _wrap_pi(x: float) -> float:
     two_pi = 2.0 * np.pi
     return x - two_pi * math.floor((x + np.pi) / two_pi)
 
 
-@jit
+@helper
 def _select(a: np.ndarray, n: int, kth: int, tmp: np.ndarray) -> float:
     """The kth smallest of a[:n] as ``np.partition`` orders it (NaN last); a is reordered,
     tmp (>= n,) scratch. Quickselect with a branch-free three-way partition."""
@@ -595,7 +599,7 @@ def front_counts(p: np.ndarray, pos: np.ndarray, bore: np.ndarray, g_of_read: np
 # Covariance of ``relock.solver.covariance`` from the reduced Gram matrices
 
 
-@jit
+@helper
 def _eigvals_sym3(a: np.ndarray, w: np.ndarray) -> None:
     """Eigenvalues, ascending, of the symmetric 3x3 a (cyclic Jacobi rotations on a copy)
     into w (3,); NaN if a is not finite."""
@@ -710,7 +714,7 @@ def gram_covariance(Sm: np.ndarray, B: np.ndarray, Dn: np.ndarray, pseg: np.ndar
 # Autocorrelation of residuals along tracks (``relock.autocorrelation``)
 
 
-@jit_fast
+@helper_fast
 def _geyer_direct(x: np.ndarray, n: int, c0: float, acf: np.ndarray, have: int, lmax: int,
                   bias: float, max_lag: int) -> tuple[float, int, bool]:
     """Geyer's initial monotone sequence over lags 0..lmax of rho_l = acf_l / c0 (0 from lag

@@ -18,6 +18,7 @@ import numpy as np
 __all__ = ["track_poses_at"]
 
 jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
 
 
 @jit
@@ -148,7 +149,7 @@ def kinematic_step(pose: np.ndarray, v: float, om: float, tau: np.ndarray, bc: n
     return poses, first_hit >= 0, dist
 
 
-@jit
+@helper
 def _clip(x: float, lo: float, hi: float) -> float:
     """``np.clip`` of a scalar (NaN stays NaN)."""
     if x != x:

@@ -27,9 +27,10 @@ NEED_UNIFORMS = 1
 NEED_OUTPUT = 2
 
 jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
 
 
-@jit
+@helper
 def _slot_replies(r: int, n_left: int, u: float) -> int:
     """``sim.radio.gen2.slot_replies`` (the same operations)."""
     if r == 0:
