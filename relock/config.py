@@ -18,6 +18,8 @@ from typing import Any, Literal, TypeVar
 
 import numpy as np
 
+from relock.backend import BACKENDS
+
 C = TypeVar("C")
 
 
@@ -143,8 +145,14 @@ class SolverConfig:
     refine: bool = True            # re-unwrap against the model and trim outliers, re-solve
     cylindrical: bool = True       # LM steps in cylindrical coordinates about the aperture
     batch: BatchConfig = field(default_factory=BatchConfig)
+    #: the LM loop: "numba" (``relock.kernels``), "numpy" (the reference, ``relock.lm``) or
+    #: "auto" (numba when installed); they agree within floating-point tolerance
+    backend: Literal["auto", "numpy", "numba"] = "auto"
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"SolverConfig.backend={self.backend!r}; allowed: "
+                             f"{', '.join(BACKENDS)}")
         if self.horizontal_side not in (None, "above", "below"):
             raise ValueError(f"SolverConfig.horizontal_side={self.horizontal_side!r}; "
                              "allowed: None, 'above', 'below'")
@@ -289,6 +297,8 @@ class TrackerConfig:
     #: unwrapping: a new offset per heading sector of this width [deg] (None: off), see
     #: ``UnwrapConfig.turn_sector_deg``
     turn_sector_deg: float | None = 30.0
+    #: compiled kernels or numpy, see ``SolverConfig.backend``
+    backend: Literal["auto", "numpy", "numba"] = "auto"
 
     def __post_init__(self) -> None:
         if not self.ci_threshold_m > 0:
@@ -302,7 +312,8 @@ class TrackerConfig:
 
     def solver_config(self) -> SolverConfig:
         """The solver settings of the incremental solves."""
-        return SolverConfig(max_iter=int(self.max_iter), xtol_m=self.xtol_m, ftol=self.ftol)
+        return SolverConfig(max_iter=int(self.max_iter), xtol_m=self.xtol_m, ftol=self.ftol,
+                            backend=self.backend)
 
     def locate_config(self) -> LocateConfig:
         """The ``LocateConfig`` of the tracker's solves (cold and warm)."""

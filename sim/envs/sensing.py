@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.tracker import index_of
 from scenarios import reader_faults
 from sim.envs.motion import Motion
@@ -22,9 +23,13 @@ class ReadFeed:
     antenna of column col[k] of robot row[k] along its true track at t_s[k].
     """
 
-    def __init__(self, scene: EnvScene, motion: Motion, tracker: ReliabilityTracker) -> None:
+    def __init__(self, scene: EnvScene, motion: Motion, tracker: ReliabilityTracker,
+                 backend: str = "auto") -> None:
         self.scene, self.motion, self.tracker = scene, motion, tracker
         self.n = motion.n
+        #: compiled kernels (`sim.envs.kernels`, the readers' MAC and report) or numpy
+        self.backend = backend
+        self.compiled = use_numba(backend)
         self.batch: ReaderBatch | None = None
         self.reads_total = np.zeros(self.n, np.int64)
         self._rows: np.ndarray | None = None  # reader tag order -> the scene's (None: same)
@@ -41,7 +46,7 @@ class ReadFeed:
         for i, g in zip(rows.tolist(), rngs):
             share = self.batch.readers[0] if self.batch is not None else None
             rd = Reader(sc.world, sc.reader_cfg, g, faults=reader_faults(sc.scenario),
-                        share=share)
+                        share=share, backend=self.backend)
             rd.record_rho = False  # a diagnostic the env does not use
             if self.batch is None:
                 self.batch = ReaderBatch([rd] * self.n)
@@ -53,9 +58,23 @@ class ReadFeed:
             self.batch.set(i, rd)
         self.reads_total[rows] = 0
 
+    def at_columns(self, row: np.ndarray, t_s: np.ndarray, col: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """(pos (K, 3) [m], R_world_antenna (K, 3, 3)) of antenna column col[k] of robot
+        row[k] along its true track at t_s[k] [s]."""
+        if self.compiled:  # the same interpolation and composition in one compiled pass
+            from sim.envs.kernels import track_poses_at
+
+            gt = self.motion.gt
+            return track_poses_at(np.asarray(row, np.int64).reshape(-1),
+                                  np.asarray(t_s, np.float64).reshape(-1),
+                                  np.asarray(col, np.int64).reshape(-1), gt.t, gt.p, gt.cnt,
+                                  self.scene.mounts.T)
+        return self.scene.mounts.poses_at(self.motion.gt.at(row, t_s), col)
+
     def __call__(self, row: np.ndarray, t_s: np.ndarray, col: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-        return self.scene.mounts.poses_at(self.motion.gt.at(row, t_s), col)
+        return self.at_columns(row, t_s, col)
 
     def advance(self, rows: np.ndarray, t_s: np.ndarray) -> None:
         """Run the inventories of rows (k,) up to t_s (k,) [s] and add their reads to the

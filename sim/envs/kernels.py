@@ -1,0 +1,247 @@
+"""Compiled kernels of the env's step (numba), each beside its numpy reference.
+
+Every kernel takes the batched shapes of `sim.envs.core.EnvCore` (n robots per call):
+
+- ``track_poses_at``: antenna poses along the robots' planar tracks, ``BatchTrack.at``
+  (linear interpolation, clamped) then ``AntennaMounts.poses_at`` in one pass (the same
+  operations, no fast-math);
+- ``sectors``: the observation's per-robot sector summary (``Observer._sectors``);
+- ``kinematic_steps``: the exact arcs, footprint test and distance of
+  ``KinematicMotion.move``;
+- ``heading_path``: the planner's predicted path (``InfoPlanner._path``).
+
+Compiled on first call and cached on disk (``cache=True``). This module imports numba:
+callers import it only when ``relock.backend.use_numba`` says so.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["heading_path", "kinematic_steps", "sectors", "track_poses_at"]
+
+jit = numba.njit(cache=True, error_model="numpy", nogil=True)
+helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
+
+
+@jit
+def track_poses_at(row: np.ndarray, q: np.ndarray, col: np.ndarray, t: np.ndarray,
+                   P: np.ndarray, cnt: np.ndarray, T: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(pos (K, 3) [m], R_world_antenna (K, 3, 3)) of antenna column col[k] (mount
+    T (A, 4, 4) in the base frame) of robot row[k] at time q[k] [s], on that robot's planar
+    track (`sim.envs.geometry.BatchTrack`: samples t (n, W) [s], poses P (n, W, 3) (x, y,
+    unwrapped yaw), the first cnt (n,) live): its `at` (np.interp's arithmetic: clamped,
+    a sample's own pose at its time) then `AntennaMounts.poses_at`."""
+    K = q.shape[0]
+    pos = np.empty((K, 3))
+    R = np.empty((K, 3, 3))
+    pose = np.empty(3)
+    for k in range(K):
+        r = row[k]
+        n = cnt[r]
+        x = q[k]
+        j = -1                              # the last sample at or before x
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if t[r, mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        j = lo - 1
+        if j < 0:
+            for d in range(3):
+                pose[d] = P[r, 0, d]
+        elif j >= n - 1 or t[r, j] == x:
+            for d in range(3):
+                pose[d] = P[r, j, d]
+        else:
+            x0 = t[r, j]
+            dx = t[r, j + 1] - x0
+            for d in range(3):
+                y0 = P[r, j, d]
+                pose[d] = (P[r, j + 1, d] - y0) / dx * (x - x0) + y0
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        a = col[k]
+        for j2 in range(3):
+            R[k, 0, j2] = c * T[a, 0, j2] - s * T[a, 1, j2]
+            R[k, 1, j2] = s * T[a, 0, j2] + c * T[a, 1, j2]
+            R[k, 2, j2] = T[a, 2, j2]
+        pos[k, 0] = (c * T[a, 0, 3] - s * T[a, 1, 3]) + pose[0]
+        pos[k, 1] = (s * T[a, 0, 3] + c * T[a, 1, 3]) + pose[1]
+        pos[k, 2] = T[a, 2, 3]
+    return pos, R
+
+
+@jit
+def sectors(xy: np.ndarray, rel: np.ndarray, ci: np.ndarray, grp: np.ndarray,
+            est: np.ndarray, S: int, range_m: float) -> np.ndarray:
+    """``Observer._sectors``: (n S, 3) per robot and sector around robot i's estimated pose
+    est[i] (n, 3) (x, y, yaw) of the tags at xy (H, 2) of robot grp (H,) within range_m:
+    heard n/(n+5), reliable (rel (H,) 0/1 summed) n/(n+5), median of ci (H,) (each robot's
+    sorted ascending) or 1 when none."""
+    nS = est.shape[0] * S
+    out = np.zeros((nS, 3))
+    nh = np.zeros(nS, np.int64)
+    nr = np.zeros(nS)
+    H = xy.shape[0]
+    k_of = np.full(H, -1, np.int64)
+    two_pi = 2.0 * np.pi
+    for i in range(H):
+        g = grp[i]
+        dx = xy[i, 0] - est[g, 0]
+        dy = xy[i, 1] - est[g, 1]
+        if not math.hypot(dx, dy) <= range_m:
+            continue
+        x = math.atan2(dy, dx) - est[g, 2]
+        ang = (x - two_pi * math.floor((x + np.pi) / two_pi)) % two_pi
+        k = min(int(ang / (two_pi / S)), S - 1) + g * S
+        k_of[i] = k
+        nh[k] += 1
+        nr[k] += rel[i]
+    seen = np.zeros(nS, np.int64)
+    lo = np.zeros(nS)
+    hi = np.zeros(nS)
+    for i in range(H):                  # each sector's run in CI order: its middle one or two
+        k = k_of[i]
+        if k < 0:
+            continue
+        j = seen[k]
+        if j == (nh[k] - 1) // 2:
+            lo[k] = ci[i]
+        if j == nh[k] // 2:
+            hi[k] = ci[i]
+        seen[k] = j + 1
+    for k in range(nS):
+        out[k, 0] = nh[k] / (nh[k] + 5.0)
+        out[k, 1] = nr[k] / (nr[k] + 5.0)
+        out[k, 2] = (lo[k] + hi[k]) / 2.0 if nh[k] > 0 else 1.0
+    return out
+
+
+@jit
+def kinematic_steps(pose: np.ndarray, v: np.ndarray, om: np.ndarray, tau: np.ndarray,
+                    bc: np.ndarray, bcos: np.ndarray, bsin: np.ndarray, bh: np.ndarray,
+                    radius_m: float, free: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``KinematicMotion.move`` of k robots: `kinematic_step` row by row from poses
+    (k, 3) with commands v, om (k,) and free discs (k, 3) (clearance <= 1e-6: none), updated
+    in place. Returns poses (k, K, 3), collided (k,), distances (k,) [m]."""
+    n = pose.shape[0]
+    out = np.empty((n, tau.shape[0], 3))
+    hit = np.zeros(n, np.bool_)
+    dist = np.zeros(n)
+    for i in range(n):
+        p, h, d = kinematic_step(pose[i], v[i], om[i], tau, bc, bcos, bsin, bh, radius_m,
+                                 free[i])
+        out[i] = p
+        hit[i] = h
+        dist[i] = d
+    return out, hit, dist
+
+
+@jit
+def kinematic_step(pose: np.ndarray, v: float, om: float, tau: np.ndarray, bc: np.ndarray,
+                   bcos: np.ndarray, bsin: np.ndarray, bh: np.ndarray, radius_m: float,
+                   free: np.ndarray) -> tuple[np.ndarray, bool, float]:
+    """``KinematicMotion.move``'s exact arc, footprint test and distance: poses (K, 3) after
+    driving (v [m/s], om [rad/s]) for times tau (K,) [s] from pose (3,), cut at the first
+    colliding substep (held at the pose before it); whether it collided; the distance
+    driven [m]. Solid footprints: centres bc (B, 2), yaw cos / sin (B,), half sizes bh (B, 2).
+    free (3,) (x, y, clearance [m]; clearance NaN: none) is the disc known free, updated in
+    place as ``KinematicMotion.hits`` does (clearance <= 1e-6, -1 or NaN: none)."""
+    K = tau.shape[0]
+    x0, y0, th0 = pose[0], pose[1], pose[2]
+    poses = np.empty((K, 3))
+    for k in range(K):
+        th = th0 + om * tau[k]
+        if abs(om) > 1e-9:
+            r = v / om
+            poses[k, 0] = x0 + r * (math.sin(th) - math.sin(th0))
+            poses[k, 1] = y0 - r * (math.cos(th) - math.cos(th0))
+        else:
+            poses[k, 0] = x0 + v * tau[k] * math.cos(th0)
+            poses[k, 1] = y0 + v * tau[k] * math.sin(th0)
+        poses[k, 2] = th
+    inside = free[2] == free[2] and free[2] > 1e-6
+    if inside:
+        lim = (free[2] - 1e-6) ** 2
+        for k in range(K):
+            dx, dy = poses[k, 0] - free[0], poses[k, 1] - free[1]
+            if not dx * dx + dy * dy < lim:
+                inside = False
+                break
+    first_hit = -1
+    if not inside:
+        best, kbest = -np.inf, 0
+        for k in range(K):
+            c = np.inf
+            for b in range(bc.shape[0]):
+                dx, dy = poses[k, 0] - bc[b, 0], poses[k, 1] - bc[b, 1]
+                du = max(abs(dx * bcos[b] + dy * bsin[b]) - bh[b, 0], 0.0)
+                dw = max(abs(-dx * bsin[b] + dy * bcos[b]) - bh[b, 1], 0.0)
+                c = min(c, math.sqrt(du * du + dw * dw))
+            c -= radius_m
+            if c > best:
+                best, kbest = c, k
+            if c < 0.0 and first_hit < 0:
+                first_hit = k
+        free[0], free[1], free[2] = poses[kbest, 0], poses[kbest, 1], best
+    if first_hit >= 0:
+        for k in range(first_hit, K):
+            for j in range(3):
+                poses[k, j] = poses[first_hit - 1, j] if first_hit > 0 else pose[j]
+    dist = 0.0
+    px, py = x0, y0
+    for k in range(K):
+        dx, dy = poses[k, 0] - px, poses[k, 1] - py
+        dist += math.sqrt(dx * dx + dy * dy)
+        px, py = poses[k, 0], poses[k, 1]
+    return poses, first_hit >= 0, dist
+
+
+@helper
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of a scalar (NaN stays NaN)."""
+    if x != x:
+        return x
+    return min(max(x, lo), hi)
+
+
+@jit
+def heading_path(x: float, y: float, th: float, v: float, target: float, tau: np.ndarray,
+                 yaw0: float, gain: float, max_turn: float, lanes: int, ox: float, oy: float,
+                 lane_gain: float, psi_max: float, sub: int) -> np.ndarray:
+    """``InfoPlanner._path``: (M, 3) poses at times tau (M,) [s] of the heading loop towards
+    yaw0 + psi at v [m/s] from (x, y, th), ``sub`` exact arcs per interval; psi = target
+    (lanes <= 0) or the lane steering clip(lane_gain (target - lateral offset from the axis
+    through (ox, oy)), +-psi_max). The same operations as the Python loop."""
+    out = np.zeros((tau.shape[0], 3))
+    two_pi = 2 * np.pi
+    t_prev = 0.0
+    for i in range(tau.shape[0]):
+        h = (tau[i] - t_prev) / sub
+        for _ in range(sub):
+            if lanes <= 0:
+                psi = target
+            else:
+                lat = -math.sin(yaw0) * (x - ox) + math.cos(yaw0) * (y - oy)
+                psi = _clip(lane_gain * (target - lat), -psi_max, psi_max)
+            err = (yaw0 + psi - th + np.pi) % two_pi - np.pi
+            om = _clip(gain * err, -max_turn, max_turn)
+            th1 = th + om * h
+            if abs(om) > 1e-9:
+                r = v / om
+                x = x + r * (math.sin(th1) - math.sin(th))
+                y = y - r * (math.cos(th1) - math.cos(th))
+            else:
+                x = x + v * h * math.cos(th)
+                y = y + v * h * math.sin(th)
+            th = th1
+        out[i, 0], out[i, 1], out[i, 2] = x, y, th
+        t_prev = tau[i]
+    return out
