@@ -6,6 +6,7 @@ import pytest
 
 import relock
 from relock import TrackerConfig, synth
+from relock.backend import numba_available
 from relock.tracker import IncrementalLocator
 
 #: the settings these tests were written for: a 1 m threshold, reliable tags frozen, no
@@ -201,13 +202,18 @@ def _feed_group(tr: IncrementalLocator, g: int, table, upto_s: float, from_s: fl
                      table.antenna_pos_m[m], table.boresight[m])
 
 
-def test_groups_are_independent_inventories_solved_in_one_batch():
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_groups_are_independent_inventories_solved_in_one_batch(backend):
     """Three groups fed three noisy inventories, updated on different schedules, one of them
     reset halfway: each group equals its own locator (the solver's method chosen per group;
-    only the shared blocks' rounding differs), and a reset group equals a fresh one."""
+    only the shared blocks' rounding differs), and a reset group equals a fresh one; on the
+    numpy reference path and the compiled one."""
+    if backend == "numba" and not numba_available():
+        pytest.skip("numba is not installed")
     names = ["A", "B", "C"]
     runs = [_reads(np.random.default_rng(10 + g), sigma_rad=0.05)[1] for g in range(3)]
-    kw = dict(ci_threshold_m=0.5, freeze_reliable=False, ci_method="calibrated")
+    kw = dict(ci_threshold_m=0.5, freeze_reliable=False, ci_method="calibrated",
+              backend=backend)
     grouped = IncrementalLocator(names, ["1", "2"], TrackerConfig(**{**BASE, **kw}), groups=3)
     alone = [_tracker(names, ["1", "2"], **kw) for _ in range(3)]
     assert grouped.tag_ids.size == 9 and grouped.group_of.tolist() == [0] * 3 + [1] * 3 + [2] * 3
