@@ -10,6 +10,7 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import sim  # noqa: F401  (registers the relock envs)
+from relock.backend import numba_available
 from sim.envs import ENV_SPECS, LAB_ID
 from sim.envs.relock_env import EnvError, RelockEnv
 from sim.envs.vector import RelockVectorEnv
@@ -78,9 +79,14 @@ def test_vector_env_equals_single_envs_with_the_same_seeds_across_autoresets(mod
     assert ends >= n  # every robot's episode ended at least once: autoreset was exercised
 
 
-def test_vector_robot_is_the_single_env_with_its_seed():
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_vector_robot_is_the_single_env_with_its_seed(monkeypatch, backend):
     """Robot i of reset(seed=s) plays RelockEnv's episode with seed s + i, step by step, at
-    the 0.05 s control period (solves batched across robots)."""
+    the 0.05 s control period (solves batched across robots), on the numpy reference paths
+    and with the compiled kernels (`RELOCK_BACKEND`)."""
+    if backend == "numba" and not numba_available():
+        pytest.skip("numba is not installed")
+    monkeypatch.setenv("RELOCK_BACKEND", backend)
     n, kw = 2, dict(time_budget_s=4.0, decision_period_s=0.05)
     vec = RelockVectorEnv(num_envs=n, **ENV_SPECS[LAB_ID], **kw)
     singles = [RelockEnv(**ENV_SPECS[LAB_ID], **kw) for _ in range(n)]
