@@ -1,6 +1,7 @@
 """What each group of compiled kernels removes from an env step, as ratios to Ant-v5.
 
     python benchmarks/kernel_speed.py [--sim-s 60] [--rounds 3] [--env lab|warehouse|both]
+                                      [--vector N]
 
 One core (BLAS threads pinned to 1). Fast fidelity at Ant-v5's control period
 (``decision_period_s`` = Ant-v5's ``dt``, 0.05 s), the scripted ``straight`` route, the same
@@ -19,6 +20,10 @@ Reported per case, best of the rounds: CPU (process) time per step and steps/s a
 to Ant-v5's CPU steps/s in the same run (less sensitive to other processes on a shared
 machine than wall time, also printed), and the share of the numpy step each group removed.
 Target (issue 20): fast >= 1x Ant-v5 steps/s.
+
+``--vector N``: the same cases on the native vector env with N robots (``gymnasium.make_vec``'s
+vector entry point, every robot driving straight on, action (1, 0), seeds 0..N-1, autoreset);
+steps/s are counted over all robots (issue 20's target: >= 10x Ant-v5's single-env steps/s).
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 
 import relock.backend as backend  # noqa: E402
@@ -99,13 +105,40 @@ def relock(env_id: str, sim_s: float, dt: float) -> tuple[float, float]:
     return n / (time.process_time() - c0), n / (time.perf_counter() - w0)
 
 
+def relock_vector(env_id: str, sim_s: float, dt: float, n: int) -> tuple[float, float]:
+    """(CPU, wall) robot-steps/s of the vector env with n robots driving straight on over
+    sim_s simulated seconds per robot, after 5 s of warm-up."""
+    import gymnasium as gym
+    import numpy as np
+
+    envs = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
+                        decision_period_s=dt)
+    envs.reset(seed=0)
+    a = np.tile(np.array([1.0, 0.0], np.float32), (n, 1))
+    for _ in range(int(round(5.0 / dt))):
+        envs.step(a)
+    steps = max(int(round(sim_s / dt)), 1)
+    c0, w0 = time.process_time(), time.perf_counter()
+    for _ in range(steps):
+        envs.step(a)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    envs.close()
+    return steps * n / cpu, steps * n / wall
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-s", type=float, default=60.0, help="simulated seconds per case")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds (best kept)")
     ap.add_argument("--ant-steps", type=int, default=3000)
     ap.add_argument("--env", choices=("lab", "warehouse", "both"), default="both")
+    ap.add_argument("--vector", type=int, default=0, metavar="N",
+                    help="the vector env with N robots instead of the single env")
     a = ap.parse_args()
+    if a.vector < 0:
+        print(f"kernel_speed: --vector {a.vector}: expected a robot count >= 1 (0: the "
+              "single env)", file=sys.stderr)
+        return 2
     if not backend.numba_available():
         print("kernel_speed: numba is not installed; only the numpy case can run")
         return 2
@@ -119,7 +152,8 @@ def main() -> int:
         for env_id in envs[a.env]:
             for label, on in CASES:
                 set_groups(on)
-                cpu, wall = relock(env_id, a.sim_s, dt)
+                cpu, wall = relock_vector(env_id, a.sim_s, dt, a.vector) if a.vector > 0 \
+                    else relock(env_id, a.sim_s, dt)
                 key = (env_id, label)
                 old = best.get(key, (0.0, 0.0))
                 # ratios to this round's Ant-v5 (interleaved), best over rounds
@@ -142,7 +176,11 @@ def main() -> int:
                   f"{wall_ratio:.3f}x)  {step * 1e3:6.3f} ms CPU per step  removed "
                   f"{100 * (prev - step) / base:5.1f} % of the numpy step")
             prev = step
-    print("target (issue 20): fast >= 1x Ant-v5 steps/s at its control period")
+    if a.vector > 0:
+        print(f"vector env x{a.vector}: steps over all robots; target (issue 20): >= 10x "
+              "Ant-v5's single-env steps/s")
+    else:
+        print("target (issue 20): fast >= 1x Ant-v5 steps/s at its control period")
     return 0
 
 
