@@ -30,6 +30,7 @@ PoseSource = Literal["slam", "gt"]
 class MethodConfig(TypedDict):
     """One estimator configuration of `relock.locate` (as report.json lists it)."""
 
+    method: Literal["paper", "ours"]
     fuse: Literal["kmeans", "joint"]
     ci_method: Literal["paper", "calibrated"]
     floor_z_m: float | None
@@ -39,8 +40,8 @@ class MethodConfig(TypedDict):
 #: `estimator` section name them (a run uses its scenario's: `sim.settings.methods`): the
 #: paper's method, and ours, which also knows where the floor is (z = 0 in every scene).
 METHODS: dict[str, MethodConfig] = {
-    "paper": {"fuse": "kmeans", "ci_method": "paper", "floor_z_m": None},
-    "ours": {"fuse": "joint", "ci_method": "calibrated", "floor_z_m": 0.0},
+    "paper": {"method": "paper", "fuse": "kmeans", "ci_method": "paper", "floor_z_m": None},
+    "ours": {"method": "ours", "fuse": "joint", "ci_method": "calibrated", "floor_z_m": 0.0},
 }
 
 
@@ -103,7 +104,7 @@ def locate_methods(reads: ReadTable, ci_threshold_m: float, worker: Worker | Non
     fused: dict[str, tuple[EstimateTable, float]] = {}
     for name, m in methods.items():
         t0 = time.perf_counter()
-        est = relock.locate(reads, fuse=m.fuse, ci_threshold_m=ci_threshold_m,
+        est = relock.locate(reads, method=m.method, fuse=m.fuse, ci_threshold_m=ci_threshold_m,
                             ci_method=m.ci_method, config=m.config)
         fused[name] = (est, time.perf_counter() - t0)
     per_all = job.result() if job is not None else per_antenna_times(reads, ci_threshold_m,
@@ -126,7 +127,7 @@ def per_antenna_times(reads: ReadTable, ci_threshold_m: float,
         for a in ant_ids:
             sub = reads.select(np.asarray(reads.antenna) == a)
             t0 = time.perf_counter()
-            relock.locate(sub, fuse="none", ci_threshold_m=ci_threshold_m,
+            relock.locate(sub, method=m.method, fuse="none", ci_threshold_m=ci_threshold_m,
                           ci_method=m.ci_method, config=m.config)
             per[a] = time.perf_counter() - t0
         out[name] = per
