@@ -1,8 +1,8 @@
 """Compiled kernels of the reader (numba), each beside its Python reference path.
 
-- ``gen2_run``: the slot walk of ``sim.radio.gen2.Gen2Inventory.run`` (Q-algorithm,
-  rounds, flags) on array state. Same draws in the same order, same arithmetic (no
-  fast-math): the reads are identical to the Python walk's.
+- ``gen2_run``: the slot walk of ``sim.radio.gen2.Gen2Inventory.run`` (Q-algorithm, dynamic
+  or fixed Q, rounds, flags of every session, T4) on array state. Same draws in the same
+  order, same arithmetic (no fast-math): the reads are identical to the Python walk's.
 - ``csr_gather``, ``report_values``: ``ReaderBatch._report``'s gather of each read's reflection
   paths and its link budget, noise, flips, losses and quantisation after the channel (the
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
@@ -64,10 +64,13 @@ def gen2_run(flag: np.ndarray, flag_set: np.ndarray, ahead: np.ndarray, passed: 
     State (updated in place): flag, flag_set (n_tags,); ahead, passed (n_tags,) int with
     their lengths; pw (P,) powered tags ascending; u (U,) uniforms; slots (3,) counts;
     si = [slot, n_slots, q_round, n_ahead, n_passed, ui, replies, target_b, n_out],
-    sf = [t, qfp, command, query_time]; pf = [q_c, query_rep, base_empty, base_coll,
-    base_single, query, query_adjust, s1_persistence] [s]. Reads go to out_tags, out_times
-    from si[8] on. Returns 0 (done), ``NEED_UNIFORMS`` or ``NEED_OUTPUT`` (stopped at a slot
-    boundary: top up and call again)."""
+    sf = [t, qfp, command, query_time]; pf = [q_c (0 for fixed Q), query_rep, base_empty,
+    base_coll, base_single (``LinkTiming.gaps_s``: T4 applied), query, query_adjust,
+    s1_persistence] [s]. s1: expire S1 flags at each Query (S0, S2, S3 flags change only
+    by reads here; their power fallbacks are ``Gen2Inventory.set_powered``'s, on the same
+    arrays). Reads go to out_tags, out_times from si[8] on. Returns 0 (done),
+    ``NEED_UNIFORMS`` or ``NEED_OUTPUT`` (stopped at a slot boundary: top up and call
+    again)."""
     slot, n_slots, q_round = si[0], si[1], si[2]
     na, npass, ui, replies, target_b, n_out = si[3], si[4], si[5], si[6], si[7], si[8]
     t, qfp, command, query_time = sf[0], sf[1], sf[2], sf[3]
@@ -196,14 +199,17 @@ def csr_gather(order: np.ndarray, first: np.ndarray, n_of: np.ndarray, tg: np.nd
 @jit
 def report_values(h: np.ndarray, noise: np.ndarray, flip_u: np.ndarray, loss_u: np.ndarray,
                   rssi_n: np.ndarray, ant_off: np.ndarray, tag_off: np.ndarray,
+                  col: np.ndarray, fwd_db: np.ndarray, rssi_db: np.ndarray,
                   pr: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What ``ReaderBatch._report`` reports of N reads from the channel h (N,) complex, the
     draws (standard normal noise, uniform flip_u and loss_u, standard normal rssi_n, each
-    (N,)) and each read's antenna and tag phase offsets ant_off, tag_off (N,) [rad]:
-    (ok (N,) bool, quantised phase (N,) [rad], rssi (N,) [dBm]). pr = [forward constant,
-    tx power, cable loss, backscatter loss, tag sensitivity, reader sensitivity, phase noise
-    std, pi flip probability, read loss probability, rssi noise std, rssi step] (dB, dBm,
-    rad). The numpy path's operations in its order (``ReaderBatch._report_numpy``)."""
+    (N,)), each read's antenna and tag phase offsets ant_off, tag_off (N,) [rad] and its
+    antenna column col (N,) int: (ok (N,) bool, quantised phase (N,) [rad], rssi (N,) [dBm]).
+    fwd_db, rssi_db (A,): per antenna column, the forward power constant and the round-trip
+    RSSI constant [dBm] (each port's power and gain, ``Reader._fwd_db``, ``Reader._rssi_db``).
+    pr = [tag sensitivity, reader sensitivity, phase noise std, pi flip probability, read
+    loss probability, rssi noise std, rssi step] (dBm, rad, dB). The numpy path's operations
+    in its order (``ReaderBatch._report_numpy``)."""
     N = h.shape[0]
     ok = np.empty(N, np.bool_)
     phase_q = np.empty(N)
@@ -211,19 +217,19 @@ def report_values(h: np.ndarray, noise: np.ndarray, flip_u: np.ndarray, loss_u: 
     two_pi = 2 * np.pi
     for i in range(N):
         amp_db = 20 * np.log10(max(abs(h[i]), 1e-30))
-        p_tag = pr[0] + amp_db
-        r = pr[1] - 2 * pr[2] + 2 * amp_db + pr[3]
-        good = (p_tag >= pr[4]) and (r >= pr[5])
-        flip = flip_u[i] < pr[7]
-        lost = loss_u[i] < pr[8]
-        r = r + rssi_n[i] * pr[9]
+        p_tag = fwd_db[col[i]] + amp_db
+        r = rssi_db[col[i]] + 2 * amp_db
+        good = (p_tag >= pr[0]) and (r >= pr[1])
+        flip = flip_u[i] < pr[3]
+        lost = loss_u[i] < pr[4]
+        r = r + rssi_n[i] * pr[5]
         ok[i] = good and not lost
         hh = h[i] * h[i]
         phase = (-math.atan2(hh.imag, hh.real) + ant_off[i] + tag_off[i]
-                 + noise[i] * pr[6] + (np.pi if flip else 0.0))
+                 + noise[i] * pr[2] + (np.pi if flip else 0.0))
         q = np.rint((phase % two_pi) / two_pi * levels) % levels
         phase_q[i] = q * (two_pi / levels)
-        if pr[10] > 0:
-            r = np.rint(r / pr[10]) * pr[10]
+        if pr[6] > 0:
+            r = np.rint(r / pr[6]) * pr[6]
         rssi[i] = r
     return ok, phase_q, rssi

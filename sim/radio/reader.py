@@ -197,7 +197,25 @@ class Reader:
         #: Number of open-path (blocking) evaluations and of extra powered-set evaluations.
         self.n_field_evaluations = 0
         self.n_power_evaluations = 0
-        self._fwd_const_db = cfg.tx_power_dbm - a.cable_loss_db
+        #: Schedule segments the MAC has entered, and their powered tags summed (the tags in
+        #: the beam of the active port: `n_powered_sum / n_segments` on average).
+        self.n_segments = 0
+        self.n_powered_sum = 0
+        # Per antenna column (world order): the port's power and gain (`cfg.port`); its gain's
+        # difference to `cfg.antenna.gain_dbic` (the channel's pattern) is added in dB, once
+        # on the forward link and twice on the round trip.
+        port = [cfg.port(aid) for aid in self.antenna_ids]
+        d_gain = np.array([g - a.gain_dbic for _, g, _ in port])
+        tx = np.array([p for p, _, _ in port])
+        #: (A,) forward power constant [dBm]: tx - cable loss + gain difference
+        self._fwd_db = tx - a.cable_loss_db + d_gain
+        #: (A,) round-trip RSSI constant [dBm]: tx - 2 cable loss + 2 gain difference
+        #: + backscatter loss
+        self._rssi_db = tx - 2 * a.cable_loss_db + 2 * d_gain + cfg.tag.backscatter_loss_db
+        #: Dwell of each port of the sequence [s] (`port_ids` order) and when each starts
+        #: within a cycle through them.
+        self.port_dwell_s = [cfg.port(aid)[2] for aid in self.port_ids]
+        self._port_start_s = np.concatenate([[0.0], np.cumsum(self.port_dwell_s)])
         self._solo: ReaderBatch | None = None  # this reader alone, for `advance`
         self._streams: tuple[_Stream, _Stream, _Stream, _Stream] | None = None
 
@@ -224,10 +242,25 @@ class Reader:
         slot = np.floor(np.asarray(t_s) / self.cfg.hop_dwell_s).astype(np.int64)
         return self.hop_order[slot % self.hop_order.size]
 
+    @property
+    def cycle_s(self) -> float:
+        """Time of one pass through the antenna sequence [s] (the ports' dwells summed)."""
+        return float(self._port_start_s[-1])
+
     def _port_at(self, t: float) -> tuple[int, float, float]:
-        dwell = self.cfg.antenna_dwell_s
-        j = math.floor(t / dwell + 1e-12)
-        return j % len(self.port_ids), j * dwell, (j + 1) * dwell
+        """(port index into `port_ids`, start [s], end [s]) of the dwell holding time t."""
+        dwells = self.port_dwell_s
+        dwell = dwells[0]
+        if all(d == dwell for d in dwells):
+            j = math.floor(t / dwell + 1e-12)
+            return j % len(self.port_ids), j * dwell, (j + 1) * dwell
+        cyc = self.cycle_s
+        c = math.floor(t / cyc + 1e-12)
+        r = t - c * cyc
+        k = int(np.searchsorted(self._port_start_s, r + 1e-12, side="right")) - 1
+        k = min(max(k, 0), len(dwells) - 1)
+        t0 = c * cyc + float(self._port_start_s[k])
+        return k, t0, t0 + dwells[k]
 
     def _dead(self, col: int, t0: float, t1: float) -> tuple[bool, float]:
         """Is antenna column `col` dead at t0, and the next dead-window edge after t0 (< t1)."""
@@ -341,7 +374,7 @@ class Reader:
             hit = self._cache.get((col, ch))
             if hit is None or _moved(hit["pos"], hit["R"], ap, aR, c.visibility_step_m,
                                      c.visibility_step_deg):
-                vis, cand = self._paths(a_pos, a_R, t_s)
+                vis, cand = self._paths(a_pos, a_R, t_s, col)
                 self.n_field_evaluations += 1
                 hit = dict(pos=ap, R=aR, vis=vis, cand=cand, p_pos=ap, p_R=aR, powered=None)
                 self._cache[(col, ch)] = hit
@@ -351,7 +384,7 @@ class Reader:
             if hit["powered"] is None:
                 job: dict[str, Any] = dict(powered=None)
                 hit["powered"] = job
-                jobs.append(_PowerJob(self, hit, job, a_pos, a_R, t_s))
+                jobs.append(_PowerJob(self, hit, job, a_pos, a_R, t_s, col))
             pending.append((self, key, hit["vis"], hit["powered"]))
         return k
 
@@ -362,9 +395,10 @@ class Reader:
         )
 
     def _paths(
-        self, a_pos: np.ndarray, a_R: np.ndarray, t_s: float
+        self, a_pos: np.ndarray, a_R: np.ndarray, t_s: float, col: int
     ) -> tuple[Visibility, np.ndarray]:
-        """Open paths (global tag rows) and the candidate tags from antenna pose (a_pos, a_R)."""
+        """Open paths (global tag rows) and the candidate tags from the pose (a_pos, a_R) of
+        antenna column `col`."""
         n = self.tag_ids.shape[0]
         freq = float(self.plan_hz[self.channel_index(np.array([t_s]))[0]])
         # Cull tags that even an unblocked LOS (+ margin for constructive multipath) cannot power.
@@ -374,7 +408,7 @@ class Reader:
         g = patch_gain(rel @ a_R[:, 2] / d, ch.gain_dbic, ch.q, ch.front_to_back_db)
         lam = C0_M_S / freq
         bound_db = (
-            self._fwd_const_db
+            self._fwd_db[col]
             + 10 * np.log10(g)
             + self.cfg.tag.gain_dbi
             + 20 * np.log10(lam / (4 * np.pi * d))
@@ -402,6 +436,8 @@ class Reader:
                     field = self._fields.pop(key)
                 self._seg_vis, powered = field
                 self.mac.set_powered(powered)
+                self.n_segments += 1
+                self.n_powered_sum += int(np.count_nonzero(powered))
             tags, times = self.mac.run(stop, t_end_s)
             if tags.size:
                 assert self._seg_vis is not None
@@ -426,14 +462,15 @@ class Reader:
         s = self._streams
         return s[0].take(n), s[1].take(n), s[2].take(n), s[3].take(n)
 
-    def _report_params(self) -> np.ndarray:
-        """The link budget and noise settings `sim.radio.kernels.report_values` takes."""
+    def _report_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The link budget and noise settings `sim.radio.kernels.report_values` takes: the
+        per-column forward and round-trip RSSI constants (A,) [dBm] (each port's power and
+        gain) and the scalar settings."""
         c = self.cfg
-        return np.array([self._fwd_const_db, c.tx_power_dbm, c.antenna.cable_loss_db,
-                         c.tag.backscatter_loss_db, c.tag.sensitivity_dbm,
-                         c.reader_sensitivity_dbm, c.phase_noise_std_rad, c.pi_flip_prob,
-                         self.faults.read_loss_prob, c.rssi_noise_std_db, c.rssi_step_db],
-                        dtype=np.float64)
+        pr = np.array([c.tag.sensitivity_dbm, c.reader_sensitivity_dbm, c.phase_noise_std_rad,
+                       c.pi_flip_prob, self.faults.read_loss_prob, c.rssi_noise_std_db,
+                       c.rssi_step_db], dtype=np.float64)
+        return self._fwd_db, self._rssi_db, pr
 
     def _csr_of(self, vis: Visibility) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reflection paths of `vis` grouped by tag: (stable order of `vis.row`, first
@@ -487,6 +524,7 @@ class _PowerJob(NamedTuple):
     a_pos: np.ndarray
     a_R: np.ndarray
     t_s: float
+    col: int  # antenna column
 
 
 class _Stream:
@@ -702,10 +740,12 @@ class ReaderBatch:
         if r0.compiled:  # the same values in one compiled pass
             from sim.radio.kernels import report_values
 
+            fwd_db, rssi_db, pr = r0._report_params()
             ok, phase_q, rssi = report_values(
                 np.ascontiguousarray(h), z_ph, u_flip, u_loss, z_rssi,
                 self.antenna_offset_rad[row, col, ch_idx], self.tag_offset_rad[row, tags],
-                r0._report_params(), 1 << cfg.phase_bits)
+                np.ascontiguousarray(col, dtype=np.int64), fwd_db, rssi_db, pr,
+                1 << cfg.phase_bits)
         else:
             ok, phase_q, rssi = self._report_numpy(r0, h, row, col, tags, ch_idx, z_ph,
                                                    u_flip, u_loss, z_rssi)
@@ -729,13 +769,8 @@ class ReaderBatch:
         channel h (N,) and draws (N,) each (the reference of `sim.radio.kernels.report_values`)."""
         cfg = r0.cfg
         amp_db = 20 * np.log10(np.maximum(np.abs(h), 1e-30))
-        p_tag = r0._fwd_const_db + amp_db
-        rssi = (
-            cfg.tx_power_dbm
-            - 2 * cfg.antenna.cable_loss_db
-            + 2 * amp_db
-            + cfg.tag.backscatter_loss_db
-        )
+        p_tag = r0._fwd_db[col] + amp_db  # each port's power and gain
+        rssi = r0._rssi_db[col] + 2 * amp_db
         ok = (p_tag >= cfg.tag.sensitivity_dbm) & (rssi >= cfg.reader_sensitivity_dbm)
         noise: np.ndarray = z_ph * cfg.phase_noise_std_rad
         flips = u_flip < cfg.pi_flip_prob
@@ -795,7 +830,8 @@ def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple
 def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
     """Powered masks (n_tags,) from the coherent forward power, one per job (a reader, an
     antenna position (3,), R_world_antenna (3, 3), a time [s], the paths and candidate tags
-    of its cache entry), the jobs of readers sharing a channel in one evaluation."""
+    of its cache entry, the antenna column whose port's power and gain apply), the jobs of
+    readers sharing a channel in one evaluation."""
     out = [np.zeros(jb.reader.tag_ids.shape[0], dtype=bool) for jb in jobs]
     groups: dict[int, list[int]] = {}
     for j, jb in enumerate(jobs):
@@ -821,7 +857,7 @@ def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
             freq.append(np.full(K, float(r.plan_hz[r._channel_at(jb.t_s)])))
             tpos.append(r.tag_pos_m[cand])
             taxis.append(r.tag_axis[cand])
-            const.append(np.full(K, r._fwd_const_db))
+            const.append(np.full(K, r._fwd_db[jb.col]))
             sens.append(np.full(K, r.cfg.tag.sensitivity_dbm))
             base += K
         vis_all = Visibility(
