@@ -208,25 +208,32 @@ def report_values(h: np.ndarray, noise: np.ndarray, flip_u: np.ndarray, loss_u: 
     fwd_db, rssi_db (A,): per antenna column, the forward power constant and the round-trip
     RSSI constant [dBm] (each port's power and gain, ``Reader._fwd_db``, ``Reader._rssi_db``).
     pr = [tag sensitivity, reader sensitivity, phase noise std, pi flip probability, read
-    loss probability, rssi noise std, rssi step] (dBm, rad, dB). The numpy path's operations
-    in its order (``ReaderBatch._report_numpy``)."""
+    loss probability, rssi noise std, rssi step, receiver noise floor (NaN: none)] (dBm, rad,
+    dB); with a noise floor each read's phase noise std grows with 1 / SNR of its RSSI. The
+    numpy path's operations in its order (``ReaderBatch._report_numpy``)."""
     N = h.shape[0]
     ok = np.empty(N, np.bool_)
     phase_q = np.empty(N)
     rssi = np.empty(N)
     two_pi = 2 * np.pi
+    floor = pr[7]
+    thermal = not np.isnan(floor)
     for i in range(N):
         amp_db = 20 * np.log10(max(abs(h[i]), 1e-30))
         p_tag = fwd_db[col[i]] + amp_db
         r = rssi_db[col[i]] + 2 * amp_db
         good = (p_tag >= pr[0]) and (r >= pr[1])
+        sigma = pr[2]
+        if thermal:  # thermal phase noise of a weak echo
+            snr = 10.0 ** ((r - floor) / 10.0)
+            sigma = math.sqrt(pr[2] ** 2 + 0.5 / max(snr, 1e-3))
         flip = flip_u[i] < pr[3]
         lost = loss_u[i] < pr[4]
         r = r + rssi_n[i] * pr[5]
         ok[i] = good and not lost
         hh = h[i] * h[i]
         phase = (-math.atan2(hh.imag, hh.real) + ant_off[i] + tag_off[i]
-                 + noise[i] * pr[2] + (np.pi if flip else 0.0))
+                 + noise[i] * sigma + (np.pi if flip else 0.0))
         q = np.rint((phase % two_pi) / two_pi * levels) % levels
         phase_q[i] = q * (two_pi / levels)
         if pr[6] > 0:

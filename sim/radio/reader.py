@@ -135,10 +135,12 @@ class Reader:
         self._antenna_id_array = np.asarray(self.antenna_ids)
         self.port_ids = list(seq)
         a = cfg.antenna
-        s_mac, s_noise, s_flip, s_loss, s_rssi, s_off, s_clutter = rng.spawn(7)
+        s_mac, s_noise, s_flip, s_loss, s_rssi, s_off, s_clutter, s_clock = rng.spawn(8)
+        self._rng_clock = s_clock
         scat_pos, scat_phase = self._scatterers(s_clutter)
         self.channel = share.channel if share is not None and scat_pos.shape[0] == 0 \
-            and share.channel.scatterer_pos_m.shape[0] == 0 else Channel(
+            and share.channel.scatterer_pos_m.shape[0] == 0 \
+            and share.channel.phase_astigmatism_m == a.phase_astigmatism_m else Channel(
             self.scene,
             gain_dbic=a.gain_dbic,
             hpbw_deg=a.hpbw_deg,
@@ -155,6 +157,7 @@ class Reader:
             scatterer_pos_m=scat_pos,
             scatterer_phase_rad=scat_phase,
             scatterer_rcs_m2=cfg.channel.scatterer_rcs_m2,
+            phase_astigmatism_m=a.phase_astigmatism_m,
         )
         self._rng_noise, self._rng_flip, self._rng_loss, self._rng_rssi = (
             s_noise,
@@ -197,6 +200,7 @@ class Reader:
         #: Number of open-path (blocking) evaluations and of extra powered-set evaluations.
         self.n_field_evaluations = 0
         self.n_power_evaluations = 0
+        self._last_stamp = -np.inf
         #: Schedule segments the MAC has entered, and their powered tags summed (the tags in
         #: the beam of the active port: `n_powered_sum / n_segments` on average).
         self.n_segments = 0
@@ -220,20 +224,30 @@ class Reader:
         self._streams: tuple[_Stream, _Stream, _Stream, _Stream] | None = None
 
     def _scatterers(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Diffuse point scatterers, uniform in the radio geoms' bounding box (z in 0 .. 2.5 m)."""
-        n = self.cfg.channel.diffuse_scatterers
-        if n == 0:
+        """Diffuse point scatterers, uniform in the radio geoms' bounding box (z from the floor
+        to `scatterer_height_m`):
+        `diffuse_scatterers` plus `scatterer_density_m3` per m^3 of that box."""
+        ch = self.cfg.channel
+        n = ch.diffuse_scatterers
+        if n == 0 and ch.scatterer_density_m3 == 0:
             return np.zeros((0, 3)), np.zeros(0)
         sc = self.scene
-        pts = np.concatenate(
-            [
-                sc.box_center - sc.box_half.max(1, keepdims=True),
-                sc.box_center + sc.box_half.max(1, keepdims=True),
-                self.tag_pos_m,
-            ]
-        )
+        if ch.scatterer_density_m3 > 0:  # the boxes' own extents (a room's inner walls)
+            ext = np.einsum("bij,bj->bi", np.abs(sc.box_R), sc.box_half)
+            pts = np.concatenate([sc.box_center - ext, sc.box_center + ext, self.tag_pos_m])
+        else:  # as before the density existed (seeded runs stay as they were)
+            pts = np.concatenate(
+                [
+                    sc.box_center - sc.box_half.max(1, keepdims=True),
+                    sc.box_center + sc.box_half.max(1, keepdims=True),
+                    self.tag_pos_m,
+                ]
+            )
         lo, hi = pts.min(0), pts.max(0)
-        lo[2], hi[2] = 0.0, 2.5
+        lo[2], hi[2] = 0.0, ch.scatterer_height_m
+        n += int(round(ch.scatterer_density_m3 * float(np.prod(hi - lo))))
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros(0)
         return rng.uniform(lo, hi, (n, 3)), rng.uniform(0, 2 * np.pi, n)
 
     # -- schedule --------------------------------------------------------------------------
@@ -465,11 +479,12 @@ class Reader:
     def _report_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The link budget and noise settings `sim.radio.kernels.report_values` takes: the
         per-column forward and round-trip RSSI constants (A,) [dBm] (each port's power and
-        gain) and the scalar settings."""
+        gain) and the scalar settings (the receiver's noise floor NaN when it has none)."""
         c = self.cfg
+        floor = np.nan if c.rx_noise_floor_dbm is None else c.rx_noise_floor_dbm
         pr = np.array([c.tag.sensitivity_dbm, c.reader_sensitivity_dbm, c.phase_noise_std_rad,
                        c.pi_flip_prob, self.faults.read_loss_prob, c.rssi_noise_std_db,
-                       c.rssi_step_db], dtype=np.float64)
+                       c.rssi_step_db, floor], dtype=np.float64)
         return self._fwd_db, self._rssi_db, pr
 
     def _csr_of(self, vis: Visibility) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -755,6 +770,17 @@ class ReaderBatch:
                 if r.record_rho:
                     r.read_rho.append(rho[s0:s0 + n][ok[s0:s0 + n]])
                 s0 += n
+        if cfg.clock_offset_s or cfg.timestamp_jitter_s:
+            # stamped on each reader's clock: late by the offset, jittered, never backwards
+            # (every singulated read drawn, kept or not, as `Reader` alone draws them)
+            t = t.copy()
+            s0 = 0
+            for (_, r, _), n in zip(group, counts):
+                stamp = t[s0:s0 + n] + cfg.clock_offset_s \
+                    + r._rng_clock.normal(0.0, 1.0, n) * cfg.timestamp_jitter_s
+                t[s0:s0 + n] = np.maximum.accumulate(np.maximum(stamp, r._last_stamp))
+                r._last_stamp = float(t[s0 + n - 1])
+                s0 += n
         if not ok.all():
             row, tags, col, a_pos, a_R = row[ok], tags[ok], col[ok], a_pos[ok], a_R[ok]
             t, phase_q, rssi, ch_idx, freq = t[ok], phase_q[ok], rssi[ok], ch_idx[ok], freq[ok]
@@ -772,7 +798,11 @@ class ReaderBatch:
         p_tag = r0._fwd_db[col] + amp_db  # each port's power and gain
         rssi = r0._rssi_db[col] + 2 * amp_db
         ok = (p_tag >= cfg.tag.sensitivity_dbm) & (rssi >= cfg.reader_sensitivity_dbm)
-        noise: np.ndarray = z_ph * cfg.phase_noise_std_rad
+        sigma: float | np.ndarray = cfg.phase_noise_std_rad
+        if cfg.rx_noise_floor_dbm is not None:  # thermal phase noise of a weak echo
+            snr = 10.0 ** ((rssi - cfg.rx_noise_floor_dbm) / 10.0)
+            sigma = np.sqrt(cfg.phase_noise_std_rad ** 2 + 0.5 / np.maximum(snr, 1e-3))
+        noise: np.ndarray = z_ph * sigma
         flips = u_flip < cfg.pi_flip_prob
         lost = u_loss < r0.faults.read_loss_prob
         rssi = rssi + z_rssi * cfg.rssi_noise_std_db

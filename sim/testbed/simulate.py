@@ -125,7 +125,7 @@ def simulate(scenario: Scenario, progress: Progress | None = None, slam_on: Work
                                              slam_config(scenario))
     with progress.phase("reader") as update:
         raw = read(scenario, world, motion.trajectory_gt, rngs["reader"], update)
-        reads_gt = read_table(raw, motion.trajectory_gt, world.T_base_antenna)
+        reads_gt = read_table(raw, motion.trajectory_gt, world.T_base_antenna_true)
     return Simulation(scenario, world, motion, raw, reads_gt, truth_tags, truth_pos, rngs,
                       slam, left)
 
@@ -156,7 +156,7 @@ def read(scenario: Scenario, world: World, trajectory_gt: Trajectory,
     """The reader's raw reads over the whole duration, the antennas moving with the base
     along `trajectory_gt`; `update(fraction_done)` after each `READER_CHUNK_S`."""
     reader = Reader(world, scenario.reader, rng, faults=scenarios.reader_faults(scenario))
-    poses = antenna_pose_fn(trajectory_gt, list(world.antenna_ids), world.T_base_antenna)
+    poses = antenna_pose_fn(trajectory_gt, list(world.antenna_ids), world.T_base_antenna_true)
     duration = float(scenario.duration_s)
     n_chunks = max(1, int(np.ceil(duration / READER_CHUNK_S)))
     parts = []

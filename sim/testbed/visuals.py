@@ -206,7 +206,7 @@ def recording_input(sim_: Simulation, poses: Localisation,
     ids = list(world.antenna_ids)
     ant_gt = motion.antenna_pos_m  # (N, A, 3) at gt.t_s, from the drive
     if ant_gt is None or len(ant_gt) != len(gt.t_s):
-        ant_gt, _ = antenna_pose_fn(gt, ids, world.T_base_antenna)(gt.t_s)
+        ant_gt, _ = antenna_pose_fn(gt, ids, world.T_base_antenna_true)(gt.t_s)
     base_est, ant_est = None, None
     est_traj = poses.slam.trajectory if poses.slam is not None else None
     if est_traj is not None:

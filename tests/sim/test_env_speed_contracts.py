@@ -75,9 +75,17 @@ def test_reader_at_columns_poses_equal_the_full_pose_function(lab):
     assert np.array_equal(poses_b[0], pos[k, col]) and np.array_equal(poses_b[1], R[k, col])
 
 
-def test_reader_batch_gives_each_reader_its_own_reads(lab):
-    """Three readers (own generators, own paths, one sharing the others' channel) advanced
-    together, to different end times, report exactly what each reports alone."""
+@pytest.mark.parametrize("clutter", [False, True], ids=["shared-channel", "own-clutter"])
+def test_reader_batch_gives_each_reader_its_own_reads(lab, clutter):
+    """Three readers (own generators, own paths; without diffuse clutter sharing one
+    channel, with it each its own scatterers and channel) advanced together, to different
+    end times, report exactly what each reports alone (the clock's offset and jitter drawn
+    per reader)."""
+    ch = lab.reader_cfg.channel
+    cfg = lab.reader_cfg.model_copy(update={
+        "clock_offset_s": 0.01, "timestamp_jitter_s": 0.002,
+        "channel": ch if clutter else ch.model_copy(
+            update={"scatterer_density_m3": 0.0, "diffuse_scatterers": 0})})
     p0 = lab.pose0.copy()
     starts = [p0, p0 + [0.3, -0.2, 0.4], p0 + [-0.2, 0.1, -0.3]]
     turns = [0.01, -0.02, 0.03]
@@ -88,13 +96,14 @@ def test_reader_batch_gives_each_reader_its_own_reads(lab):
         return f
 
     def reader(i, share=None):
-        return Reader(lab.world, lab.reader_cfg, rngs(20 + i)["reader"],
+        return Reader(lab.world, cfg, rngs(20 + i)["reader"],
                       faults=reader_faults(lab.scenario), share=share)
 
     alone = [reader(i) for i in range(3)]
     first = reader(0)
     batch = ReaderBatch([first, reader(1, share=first), reader(2, share=first)])
-    assert batch.readers[1].channel is first.channel
+    assert (batch.readers[1].channel is first.channel) == (not clutter)
+    assert (first.channel.scatterer_pos_m.shape[0] > 0) == clutter
 
     def poses(row, t, col):
         out_p, out_R = np.zeros((t.size, 3)), np.zeros((t.size, 3, 3))

@@ -55,7 +55,16 @@ _PORTS = ReaderConfig(ports=[{"antenna": "2", "tx_power_dbm": 24.0, "gain_dbic":
                       gen2=Gen2Config(session="S2", s23_persistence_s=2.5))
 
 
-@pytest.mark.parametrize("cfg", [ReaderConfig(), _PORTS], ids=["default", "ports-S2"])
+# fidelity's reader physics: the clock's offset and jitter (stamped per reader after the
+# report), the antenna's phase astigmatism, denser clutter and no noise floor
+_CLOCK = ReaderConfig(clock_offset_s=0.02, timestamp_jitter_s=0.005,
+                      antenna={"phase_astigmatism_m": 0.01},
+                      channel={"scatterer_density_m3": 0.5, "scatterer_height_m": 2.0})
+_NO_FLOOR = ReaderConfig(rx_noise_floor_dbm=None, phase_noise_std_rad=0.1)
+
+
+@pytest.mark.parametrize("cfg", [ReaderConfig(), _PORTS, _CLOCK, _NO_FLOOR],
+                         ids=["default", "ports-S2", "clock-astig", "no-floor"])
 def test_reader_advance_same_reads_with_either_backend(cfg):
     world, poses, _ = lab_scene(np.random.default_rng(0), n_tags=40)
     out = {}

@@ -178,12 +178,15 @@ def test_sllurp_capture_localises_like_the_direct_path(tmp_path):
         assert len(got.tag) == len(want.tag) > 100
         for f in ("tag", "antenna", "reliable"):
             np.testing.assert_array_equal(getattr(got, f), getattr(want, f), err_msg=f)
-        solved = want.status == "ok"
-        np.testing.assert_array_equal(got.status == "ok", solved)
+        spread, flips = _spread(method, b)
+        # rows whose solved verdict the 1e-15 moves themselves switch are left out of it
+        steady = ~flips
+        assert flips.sum() <= 2, flips.sum()
+        solved = (want.status == "ok") & steady
+        np.testing.assert_array_equal((got.status == "ok")[steady], solved[steady])
         np.testing.assert_array_equal(got.n_reads[solved], want.n_reads[solved])
         # ours calls far fewer rows reliable since issue 18 (honest defaults): 4 here
         assert solved.sum() > 20 and got.reliable.sum() > (10 if method is paper else 2)
-        spread = _spread(method, b)
         for f in ESTIMATE_FIELDS:
             g, w = getattr(got, f)[solved], getattr(want, f)[solved]
             np.testing.assert_array_equal(np.isfinite(g), np.isfinite(w), err_msg=f)
@@ -205,17 +208,20 @@ def _rel(g: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.abs(gg - ww) / np.maximum(1.0, np.abs(ww))
 
 
-def _spread(method, table) -> dict[str, np.ndarray]:
+def _spread(method, table) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Per estimate field and row: the largest relative change when the table's antenna
-    positions move by 1e-15 relative (eight draws)."""
+    positions move by 1e-15 relative (eight draws); and the rows whose "ok" status one of
+    those moves switches."""
     import dataclasses
 
     base = method(table)
     out = {f: np.zeros(len(base.tag)) for f in ESTIMATE_FIELDS}
+    flips = np.zeros(len(base.tag), bool)
     for seed in range(8):
         rng = np.random.default_rng(seed)
         pert = method(dataclasses.replace(table, antenna_pos_m=table.antenna_pos_m * (
             1 + rng.normal(0, 1e-15, table.antenna_pos_m.shape))))
+        flips |= (pert.status == "ok") != (base.status == "ok")
         for f in ESTIMATE_FIELDS:
             out[f] = np.maximum(out[f], _rel(getattr(pert, f), getattr(base, f)))
-    return out
+    return out, flips
