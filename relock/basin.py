@@ -102,7 +102,7 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
     rp = replicate(sub, K)
     sc = dataclasses.replace(cfg.solver, max_iter=bc.max_iter)
     res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0.reshape(-1, 3), cfg=sc,
-                   z_bounds=np.stack([Zc.ravel(), Zc.ravel()], axis=1))
+                   z_bounds=np.stack([Zc.ravel(), Zc.ravel()], axis=1), groups=rp.group)
     cost = res.cost.reshape(K, n)
     pk = res.p.reshape(K, n, 3)
     # where only the tilt rule put the tag on its side of a one-height aperture (the mirror
@@ -116,14 +116,14 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
     with np.errstate(invalid="ignore", divide="ignore"):
         v = np.where(qb > 0, qa / qb, 1.0)
     v = np.maximum(np.nan_to_num(v, nan=1.0, posinf=1e12), 1.0)
-    if m > 1:      # the decimated reads' own minimum near the estimate (z free)
-        c0 = lm_solve(sub.pseg, sub.seg, sub.pos, sub.k, sub.y, P, cfg=sc, z_bounds=zb).cost
-    else:
-        c0 = out.lm.cost[gsel]
+    c0 = out.lm.cost[gsel]
+    if (m > 1).any():  # the decimated reads' own minimum near the estimate (z free)
+        c0 = np.where(m > 1, lm_solve(sub.pseg, sub.seg, sub.pos, sub.k, sub.y, P, cfg=sc,
+                                      z_bounds=zb, groups=sub.group).cost, c0)
     # every m-th read: cost differences ~1/m of the full reads' (the reads' errors are
     # correlated over many reads on a real robot, so little is lost)
     excess = cost - c0[None]
-    acc = pl & (excess <= CHI2_1_95 * out.cov.sigma2[gsel][None] * v / m)
+    acc = pl & (excess <= CHI2_1_95 * out.cov.sigma2[gsel][None] * v / m[None])
     dev = np.where(acc[..., None], np.abs(d), 0.0).max(axis=0)             # (n, 3)
     dev[:, 2] = np.where(acc.any(axis=0) & ~fixed, dev[:, 2] + 0.5 * bc.z_step_m, 0.0)
     ci[gsel] = np.maximum(ci[gsel], dev)
@@ -165,16 +165,25 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
     return out, ci, cov, status
 
 
-def _decimated(probs: ProblemSet, max_reads: int) -> tuple[ProblemSet, int]:
+def _decimated(probs: ProblemSet, max_reads: int) -> tuple[ProblemSet, np.ndarray]:
     """Every m-th read of each problem (m the least with at most ``max_reads`` per problem
-    on the largest one), and m."""
+    on the largest one of its batch group, ``probs.group``; one group: the whole batch), and
+    m per problem (G,)."""
     g = probs.pseg[probs.seg]
     cnt = np.bincount(g, minlength=probs.G)
-    m = int(max(1, np.ceil(cnt.max(initial=0) / max(max_reads, 1))))
-    if m == 1:
-        return probs, 1
+    cap = max(max_reads, 1)
+    if probs.group is None or probs.G == 0:
+        m = np.full(probs.G, int(max(1, np.ceil(cnt.max(initial=0) / cap))), np.int64)
+    else:
+        grp = np.asarray(probs.group, np.int64)
+        _, inv = np.unique(grp, return_inverse=True)
+        top = np.zeros(int(inv.max()) + 1, np.int64)
+        np.maximum.at(top, inv, cnt)
+        m = np.maximum(1, np.ceil(top / cap)).astype(np.int64)[inv]
+    if not (m > 1).any():
+        return probs, m
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-    keep = (np.arange(g.size) - start[g]) % m == 0
+    keep = (np.arange(g.size) - start[g]) % m[g] == 0
     return probs.select_reads(keep), m
 
 
@@ -194,7 +203,8 @@ def _subset(probs: ProblemSet, gsel: np.ndarray) -> ProblemSet:
     ps = probs.select_reads(keep)
     remap = np.full(probs.G, -1)
     remap[gsel] = np.arange(gsel.size)
-    return dataclasses.replace(ps, pseg=remap[ps.pseg], G=int(gsel.size))
+    return dataclasses.replace(ps, pseg=remap[ps.pseg], G=int(gsel.size),
+                               group=None if ps.group is None else ps.group[gsel])
 
 
 def _range_direction(probs: ProblemSet, p: np.ndarray) -> np.ndarray:

@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.config import SolverConfig
 from relock.problems import ProblemSet
 
@@ -65,7 +66,8 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
                 y: np.ndarray, up: np.ndarray, min_out_m: float = 0.0,
                 frames_only: bool = False,
                 min_spread_m: float = SolverConfig.linear_min_spread_m,
-                min_heights_m: float = SolverConfig.linear_min_heights_m
+                min_heights_m: float = SolverConfig.linear_min_heights_m,
+                backend: str = "auto"
                 ) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
     """Aperture frames and a closed-form position per problem from the squared ranges.
 
@@ -78,7 +80,8 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     ``frames_only``: stop after the frames (p NaN, ok False). ``min_spread_m``: in-plane
     spread (std, both axes) the closed form needs [m]; ``min_heights_m``: spread (std) of
     the segment heights above which the height is solved linearly [m] (``SolverConfig``'s
-    ``linear_min_spread_m`` and ``linear_min_heights_m``).
+    ``linear_min_spread_m`` and ``linear_min_heights_m``); ``backend``: the segment sums
+    compiled or numpy (``relock.backend``).
     """
     pseg = np.asarray(pseg, np.int64)
     seg = np.asarray(seg, np.int64)
@@ -96,7 +99,13 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     X = np.asarray(pos, np.float64).T
     ref = np.zeros((3, G))
     ref[:, has] = X[:, start[pst]]
-    Ss = _segment_sums(X, ref, nread, y, k, start)
+    if use_numba(backend):
+        from relock.kernels import segment_sums
+
+        Ss = segment_sums(np.asarray(pos, np.float64), np.asarray(k, np.float64),
+                          np.asarray(y, np.float64), pseg, start, cnt, ref)
+    else:
+        Ss = _segment_sums(X, ref, nread, y, k, start)
     n = cnt.astype(np.float64)
     nn = np.maximum(nread, 1).astype(np.float64)
     # aperture frames from the per-problem first and second moments
@@ -113,7 +122,8 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     inv_rr = np.where(C_rr > 0, 1.0 / np.where(C_rr > 0, C_rr, 1.0), 0.0)
     C_xr = Ss[6:9] - n * mx * mr                          # (3, S)
     C_tr = Ss[15] - n * mt * mr
-    T, ev, (eu, ev_, ew) = _projected_moments(Ss, n, nn, mx, C_xr, C_tr, inv_rr, pst, has)
+    T, ev, (eu, ev_, ew) = _projected_moments(Ss, n, nn, mx, C_xr, C_tr, inv_rr, pst, has,
+                                              backend)
     # normal equations in the plane, columns 2 x.u and 2 x.v
     a_uu, a_uv, a_vv = 4 * _quad(T, eu, eu), 4 * _quad(T, eu, ev_), 4 * _quad(T, ev_, ev_)
     r_u = 2 * (T[6:9] * eu).sum(0)
@@ -170,7 +180,7 @@ _IX = ((0, 1, 2), (1, 3, 4), (2, 4, 5))   # (i, j) -> index of an upper-triangle
 
 def _projected_moments(Ss: np.ndarray, n: np.ndarray, nn: np.ndarray, mx: np.ndarray,
                        C_xr: np.ndarray, C_tr: np.ndarray, inv_rr: np.ndarray,
-                       pst: np.ndarray, has: np.ndarray
+                       pst: np.ndarray, has: np.ndarray, backend: str = "auto"
                        ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
     """Per problem (G): T (15, G) the sums over its segments of R_xx (6), R_xt (3) (the
     segment moments with [1, rho] projected out) and of the within-segment covariance (6);
@@ -198,7 +208,12 @@ def _projected_moments(Ss: np.ndarray, n: np.ndarray, nn: np.ndarray, mx: np.nda
     for i in range(3):
         for j in range(3):
             Cw[:, i, j] = T[9 + _IX[i][j]] / nn
-    ev, vec = np.linalg.eigh(Cw)
+    if use_numba(backend):   # the plane's basis only enters through its span and normal
+        from relock.kernels import eigh_sym3
+
+        ev, vec = eigh_sym3(Cw)
+    else:
+        ev, vec = np.linalg.eigh(Cw)
     return T, ev, (vec[:, :, 2].T, vec[:, :, 1].T, vec[:, :, 0].T)
 
 
@@ -277,7 +292,7 @@ def initial_frames(probs: ProblemSet, cfg: SolverConfig, p_given: np.ndarray | N
     ``_closest_approach_start``; then put in the half-space the mean boresight's tilt
     selects, at least ``init_min_height_m`` from the antenna height.
     """
-    a_mean, b_mean = _mean_antenna(probs)
+    a_mean, b_mean = _mean_antenna(probs, cfg.backend)
     elev = np.arcsin(np.clip(b_mean[:, 2], -1, 1))
     horizontal = np.abs(elev) < np.deg2rad(cfg.horizontal_tol_deg)
     default = -1.0 if cfg.horizontal_side == "below" else 1.0
@@ -287,13 +302,15 @@ def initial_frames(probs: ProblemSet, cfg: SolverConfig, p_given: np.ndarray | N
     h = a_mean[:, 2]
     if p_given is not None:
         frames = linear_init(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, side,
-                             cfg.init_min_height_m, frames_only=True)[0]
+                             cfg.init_min_height_m, frames_only=True,
+                             backend=cfg.backend)[0]
         return Start(np.array(p_given, dtype=np.float64), h, side, horizontal, frames)
     p0 = a_mean + cfg.init_range_m * b_mean
     frames, p_lin, ok = linear_init(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, side,
                                     cfg.init_min_height_m,
                                     min_spread_m=cfg.linear_min_spread_m,
-                                    min_heights_m=cfg.linear_min_heights_m)
+                                    min_heights_m=cfg.linear_min_heights_m,
+                                    backend=cfg.backend)
     if probs.seg.size and not ok.all():
         gi, p = _closest_approach_start(probs, side, h, cfg)
         p0[gi] = p
@@ -303,10 +320,15 @@ def initial_frames(probs: ProblemSet, cfg: SolverConfig, p_given: np.ndarray | N
     return Start(p0, h, side, horizontal, frames)
 
 
-def _mean_antenna(probs: ProblemSet) -> tuple[np.ndarray, np.ndarray]:
+def _mean_antenna(probs: ProblemSet, backend: str = "auto"
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """(G, 3) mean antenna position [m] and mean boresight (unit) of each problem's reads."""
     g = probs.pseg[probs.seg]
     G = probs.G
+    if use_numba(backend):
+        from relock.kernels import mean_antenna
+
+        return mean_antenna(probs.pos, probs.bore, g, G)
     cnt_g = np.bincount(g, minlength=G)
     n = np.maximum(cnt_g, 1)[:, None]
     if g.size and cnt_g.min() > 0 and not np.any(g[1:] < g[:-1]):   # grouped: contiguous sums

@@ -91,7 +91,7 @@ def joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np.
     p0 = np.where(hv[..., None], starts[ks], p_def[None]).reshape(K * G, 3)
     sc = dataclasses.replace(cfg.solver, max_iter=jc.start_iter)
     res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0, cfg=sc, active=hv.ravel(),
-                   z_bounds=None if zb is None else np.concatenate([zb] * K))
+                   z_bounds=None if zb is None else np.concatenate([zb] * K), groups=rp.group)
     rq = np.concatenate([req] * K)
     ok = plausible(rp, res.p, rq, cfg.floor_z_m).reshape(K, G)
     cost = np.where(hv & np.isfinite(res.cost.reshape(K, G)), res.cost.reshape(K, G), np.inf)
@@ -256,7 +256,7 @@ def pulled_beyond_bounds(out: SolveOutput, cov: np.ndarray, cfg: LocateConfig,
         return none, none
     pr = out.probs
     free = lm_solve(pr.pseg, pr.seg, pr.pos, pr.k, pr.y, out.lm.p, c0=out.lm.c,
-                    cfg=cfg.solver, active=at)
+                    cfg=cfg.solver, active=at, groups=pr.group)
     d = free.p - out.lm.p
     with np.errstate(invalid="ignore", divide="ignore"):
         qa = np.einsum("gi,gij,gj->g", d, _pinv(out.cov.cov_p), d)

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from relock.config import SolverConfig
+from relock.backend import use_numba
+from relock.config import BatchConfig, SolverConfig
 from relock.initial import aperture_frames
 from relock.layouts import (
     LMOutput,
@@ -82,8 +83,21 @@ def _reduced(A6: np.ndarray, B: np.ndarray, Dn: np.ndarray, pseg: np.ndarray, G:
     return Sm
 
 
-def _check_contiguous(pseg: np.ndarray, seg: np.ndarray, G: int) -> np.ndarray:
+_GROUPING_ERRORS = ("", "lm_solve: reads must be sorted by segment and segments by problem",
+                    "lm_solve: segment or problem id out of range",
+                    "lm_solve: every segment needs at least one read")
+
+
+def _check_contiguous(pseg: np.ndarray, seg: np.ndarray, G: int, backend: str = "numpy"
+                      ) -> np.ndarray:
     """Validate the grouping ``lm_solve`` requires; returns the reads per segment (S,)."""
+    if use_numba(backend):
+        from relock.kernels import grouping_counts
+
+        err, cnt = grouping_counts(pseg, seg, int(G))
+        if err:
+            raise ValueError(_GROUPING_ERRORS[err])
+        return cnt
     S = pseg.shape[0]
     if seg.size and (bool((seg[1:] < seg[:-1]).any()) or bool((pseg[1:] < pseg[:-1]).any())):
         raise ValueError("lm_solve: reads must be sorted by segment and segments by problem")
@@ -104,7 +118,8 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
              p0: np.ndarray, c0: np.ndarray | None = None,
              cfg: SolverConfig | None = None, active: np.ndarray | None = None,
              frames: tuple[np.ndarray, ...] | None = None,
-             z_bounds: np.ndarray | None = None) -> LMResult:
+             z_bounds: np.ndarray | None = None,
+             groups: np.ndarray | None = None) -> LMResult:
     """Batched LM over G problems.
 
     pseg (S,) problem of each segment (non-decreasing); seg (M,) segment of each read
@@ -115,12 +130,16 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     set is compacted when it halves). ``frames``: ``aperture_frames(...)`` to reuse.
     ``z_bounds`` (G, 2) [m]: box constraint lo <= z <= hi per problem (projected steps;
     +-inf = free), e.g. the half-space a known antenna side and the floor allow.
+    ``groups`` (G,) int: batch groups (``relock.problems.batch_groups``); the method (variable
+    projection or the general LM) and the initial offsets are chosen per group as if each
+    group's problems were the whole batch, so a group's solution does not depend on the
+    others beyond the rounding of the shared blocks.
     """
     cfg = cfg or SolverConfig()
     pseg = np.asarray(pseg, np.int64)
     seg = np.asarray(seg, np.int64)
     G, S = p0.shape[0], pseg.shape[0]
-    seg_cnt = _check_contiguous(pseg, seg, G)
+    seg_cnt = _check_contiguous(pseg, seg, G, cfg.backend)
     seg_start = _starts(seg_cnt)
     prob_scnt = np.bincount(pseg, minlength=G)
     prob_sstart = _starts(prob_scnt)
@@ -133,38 +152,111 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)
     prob_rcnt = np.bincount(pseg, weights=seg_cnt, minlength=G).astype(np.int64)
     bc = cfg.batch
-    fast = bool(run.any()) and projection_eligible(prob_rcnt[run], prob_scnt[run], bc)
-    blocks = [np.flatnonzero(run)] if fast else (
-        padded_blocks(np.flatnonzero(run), prob_rcnt, prob_scnt, bc)
-        if bc.layout == "padded" else None)
+    grp = None if groups is None or G == 0 else np.asarray(groups, np.int64)
+    if grp is not None and bool((grp == grp[0]).all()):
+        grp = None                                     # one group: the whole batch
+    if grp is None:
+        fast = bool(run.any()) and projection_eligible(prob_rcnt[run], prob_scnt[run], bc)
+        proj = run if fast else np.zeros(G, bool)
+        centred = np.full(G, fast and bool(run.all()))
+    else:
+        proj, centred = _group_methods(grp, run, prob_rcnt, prob_scnt, bc)
+    gen = run & ~proj
+    compiled = bool(run.any()) and use_numba(cfg.backend)
+    blocks: list[tuple[np.ndarray, bool]] = []         # (problem ids, general LM)
+    if proj.any() and not compiled:
+        blocks.append((np.flatnonzero(proj), False))
+    ragged = np.zeros(G, bool)
+    if gen.any() and not compiled:
+        gb = padded_blocks(np.flatnonzero(gen), prob_rcnt, prob_scnt, bc) \
+            if bc.layout == "padded" else None
+        if gb is None:
+            ragged = gen
+        else:
+            blocks += [(bk, True) for bk in gb]
     if c0 is None:
+        every = bool(centred.all())
         c_acc = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
-                                 centre_only=fast and bool(run.all()))
+                                 centre_only=every)
+        if not every and centred.any():                # groups started from centred offsets
+            c_p = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
+                                   centre_only=True)
+            on = centred[pseg]
+            c_acc[on] = c_p[on]
     else:
         c_acc = np.array(c0, dtype=np.float64)
     fr = frames if frames is not None else aperture_frames(pseg, seg, pos, G)
     if zb is not None:
         p_acc[:, 2] = np.clip(p_acc[:, 2], zb[:, 0], zb[:, 1])
-    padded = blocks is not None
+    if compiled:                                   # the compiled loop (same arithmetic)
+        return _lm_compiled(proj, gen, p_acc, c_acc, pos, k, y, seg_start, seg_cnt,
+                            prob_sstart, prob_scnt, pseg, fr, zb, run, cfg)
+    padded = bool(blocks)
     out = LMOutput(p=p_acc, c=c_acc, cost=np.full(G, np.inf), converged=np.zeros(G, bool),
                    jtj=np.full((G, 3, 3), np.nan) if padded else None,
                    jsum=np.full((S, 3), np.nan) if padded else None)
     it = 0
-    if blocks is not None:
-        for bk in blocks:
-            lay = PaddedLayout(bk, p_acc[bk].copy(), c_acc, pos, k, y, seg_start, seg_cnt,
-                               prob_sstart, prob_scnt, fr, zb, out, general=not fast,
-                               recentre_rad=bc.recentre_rad)
-            it = max(it, iterate(lay, p_acc[bk].copy(), cfg))
-    elif run.any():
-        gids = np.flatnonzero(run)
+    for bk, general in blocks:
+        lay = PaddedLayout(bk, p_acc[bk].copy(), c_acc, pos, k, y, seg_start, seg_cnt,
+                           prob_sstart, prob_scnt, fr, zb, out, general=general,
+                           recentre_rad=bc.recentre_rad)
+        it = max(it, iterate(lay, p_acc[bk].copy(), cfg))
+    if ragged.any():
+        gids = np.flatnonzero(ragged)
         rag = RaggedLayout(gids, p_acc[gids].copy(), c_acc, pseg, seg,
                            np.ascontiguousarray(pos.T), k, y, seg_start, seg_cnt,
                            prob_sstart, prob_scnt, fr, zb, out)
-        it = iterate(rag, p_acc[gids].copy(), cfg)
+        it = max(it, iterate(rag, p_acc[gids].copy(), cfg))
     cost = out.cost
     return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost), cost, np.nan),
                     converged=out.converged | ~run, n_iter=it, jtj=out.jtj, jsum=out.jsum)
+
+
+def _lm_compiled(proj: np.ndarray, gen: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray,
+                 pos: np.ndarray, k: np.ndarray, y: np.ndarray, seg_start: np.ndarray,
+                 seg_cnt: np.ndarray, prob_sstart: np.ndarray, prob_scnt: np.ndarray,
+                 pseg: np.ndarray, fr: tuple[np.ndarray, ...], zb: np.ndarray | None,
+                 run: np.ndarray, cfg: SolverConfig) -> LMResult:
+    """`lm_solve`'s compiled path: the kernel's LM over the problems of ``proj`` (G,) by
+    variable projection and over those of ``gen`` (G,) with the offsets as unknowns (each
+    problem is iterated on its own, so the two calls make one batch); p_acc, c_acc in
+    place."""
+    from relock.kernels import lm_iterate as lm_kernel
+
+    G, S = p_acc.shape[0], c_acc.shape[0]
+    cost = np.full(G, np.inf)
+    conv = np.zeros(G, bool)
+    jtj = np.full((G, 3, 3), np.nan)
+    jsum = np.full((S, 3), np.nan)
+    it = 0
+    for mask, general in ((proj, False), (gen, True)):
+        if not mask.any():
+            continue
+        it_k, cost_k, conv_k, jtj_k, jsum_k = lm_kernel(
+            mask, p_acc, c_acc, pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, fr,
+            zb, general=general, cfg=cfg)
+        on_s = mask[pseg]
+        cost[mask], conv[mask], jtj[mask] = cost_k[mask], conv_k[mask], jtj_k[mask]
+        jsum[on_s] = jsum_k[on_s]
+        it = max(it, it_k)
+    return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost), cost, np.nan),
+                    converged=conv | ~run, n_iter=it, jtj=jtj, jsum=jsum)
+
+
+def _group_methods(grp: np.ndarray, run: np.ndarray, prob_rcnt: np.ndarray,
+                   prob_scnt: np.ndarray, bc: BatchConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per problem (G,): solved by variable projection, and started from centred offsets,
+    each group deciding as ``lm_solve`` decides for a whole batch."""
+    proj = np.zeros(run.size, bool)
+    centred = np.zeros(run.size, bool)
+    for g in np.unique(grp).tolist():
+        mine = grp == g
+        r = run & mine
+        if r.any() and projection_eligible(prob_rcnt[r], prob_scnt[r], bc):
+            proj |= r
+            if bool(run[mine].all()):
+                centred |= mine
+    return proj, centred
 
 
 def _initial_offsets(p: np.ndarray, pseg: np.ndarray, pos: np.ndarray, k: np.ndarray,
@@ -240,6 +332,14 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     sigma2 = np.where(dof > 0, cost / np.maximum(dof, 1), np.nan)
     if Sm is None:
         Sm = _reduced(A, B, np.maximum(Dn, 1), pseg, G)
+    if use_numba(cfg.backend) and not fz.any():   # (a fixed z: the numpy path below)
+        from relock.kernels import gram_covariance
+
+        cov_p, var_c, cov_pc, singular, ratio = gram_covariance(
+            np.ascontiguousarray(Sm, np.float64), np.ascontiguousarray(B, np.float64), Dn,
+            np.asarray(pseg, np.int64), np.asarray(sigma2, np.float64), float(cfg.cond_rtol))
+        return Covariance(sigma2=sigma2, dof=dof, cov_p=cov_p, var_c=var_c, cov_pc=cov_pc,
+                          singular=singular, eig_ratio=ratio)
     if fz.any():        # z known: only x and y are parameters (z's row and column -> unit)
         Sm = Sm.copy()
         Sm[fz, 2, :] = 0.0
@@ -251,7 +351,11 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     ratio = ev[:, 0] / emax
     singular = ~(ratio > cfg.cond_rtol) | ~np.isfinite(ratio) | (ev[:, 2] <= 0)
     Sm_safe = np.where(singular[:, None, None], np.eye(3)[None], Sm)
-    inv = np.linalg.inv(Sm_safe)
+    try:
+        inv = np.linalg.inv(Sm_safe)
+    except np.linalg.LinAlgError:   # exactly singular despite its eigenvalues (rounding noise)
+        inv, exact = _safe_inv(Sm_safe)
+        singular |= exact
     inv = 0.5 * (inv + np.transpose(inv, (0, 2, 1)))
     if fz.any():
         inv[fz, 2, :] = 0.0
@@ -269,6 +373,19 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     cov_pc[singular[pseg]] = np.inf
     return Covariance(sigma2=sigma2, dof=dof, cov_p=cov_p, var_c=var_c, cov_pc=cov_pc,
                       singular=singular, eig_ratio=ratio)
+
+
+def _safe_inv(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of M (G, 3, 3), the identity's where a matrix is exactly singular; and which
+    were (G,) bool."""
+    out = np.empty_like(M)
+    bad = np.zeros(M.shape[0], bool)
+    for i, m in enumerate(M):
+        try:
+            out[i] = np.linalg.inv(m)
+        except np.linalg.LinAlgError:
+            out[i], bad[i] = np.eye(3), True
+    return out, bad
 
 
 def full_covariance(cov: Covariance, pseg: np.ndarray, g: int) -> np.ndarray:

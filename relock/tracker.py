@@ -30,6 +30,13 @@ plain sigma^2 (J^T J)^-1 of "Trajectory Planning of a Moving Robot Empowers 3D L
 of RFID Tags with a Single Antenna" (eqs. 7-10), over-confident on multipath-correlated
 residuals. A tag that became reliable can be frozen (``freeze_reliable``): it keeps its
 estimate and is no longer re-solved. Settings: ``relock.config.TrackerConfig``.
+
+Groups: one locator can hold ``groups`` independent inventories of the same tags (e.g. one
+per simulated robot). Tag ``t`` of group ``g`` is row ``g * T + t`` of every per-tag array;
+``update(groups=...)`` re-solves the due tags of the chosen groups in one batch (the solver's
+problems of every group concatenated), each group keeping its own update count, and
+``reset_groups`` starts chosen groups afresh. A group's results do not depend on the other
+groups beyond the batching layout's rounding (``relock.layouts``).
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.basin import checked_solve
 from relock.config import TrackerConfig
 from relock.core import locate
@@ -47,7 +55,7 @@ from relock.fit import SolveOutput, solve_problems
 from relock.io import EstimateTable, ReadTable
 from relock.joint import joint_problems, mark_pulled
 from relock.primitives import Z95
-from relock.problems import ProblemSet
+from relock.problems import ProblemSet, batch_groups
 from relock.reliability import RELIABLE_STATUSES, ci_and_cov, reliable_rows, status_of
 from relock.unwrap import unwrap_tracks
 
@@ -102,6 +110,15 @@ class ReadBuffer:
         self.pos[s], self.bore[s] = pos, bore
         self.n = need
 
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the valid rows ``rows`` (bool (n,)), in their order."""
+        sel = np.flatnonzero(rows)
+        k = sel.size
+        for name in ("tag", "ant", "t", "ph", "f", "pos", "bore"):
+            a = getattr(self, name)
+            a[:k] = a[sel]
+        self.n = k
+
 
 def index_of(names: np.ndarray, universe: np.ndarray,
              order: np.ndarray | None = None) -> np.ndarray:
@@ -135,10 +152,22 @@ class IncrementalLocator:
     """
 
     def __init__(self, tag_ids: list[str] | np.ndarray, antenna_ids: list[str] | np.ndarray,
-                 config: TrackerConfig | None = None) -> None:
+                 config: TrackerConfig | None = None, groups: int = 1) -> None:
         cfg = config or TrackerConfig()
         self.config = cfg
-        self.tag_ids = np.asarray(tag_ids).astype(str)
+        G = int(groups)
+        if G < 1:
+            raise ValueError(f"IncrementalLocator groups={groups!r}: expected an integer >= 1")
+        #: the known tags of one group (T,); ``tag_ids`` has every row's (G * T,): these
+        #: when there is one group, else "g|tag" (unique across groups)
+        self.group_tag_ids = np.asarray(tag_ids).astype(str)
+        self.n_groups = G
+        self.tags_per_group = int(self.group_tag_ids.size)
+        self.tag_ids = self.group_tag_ids if G == 1 else np.char.add(
+            np.repeat(np.char.add(np.arange(G).astype(str), "|"), self.tags_per_group),
+            np.tile(self.group_tag_ids, G))
+        #: group of each row (G * T,)
+        self.group_of = np.repeat(np.arange(G, dtype=np.int64), self.tags_per_group)
         self.antenna_ids = np.asarray(antenna_ids).astype(str)
         self.locate_cfg = cfg.locate_config()
         self.solver_cfg = self.locate_cfg.solver
@@ -146,7 +175,7 @@ class IncrementalLocator:
         self.floor_z_m = self.locate_cfg.floor_z_m
         self.cold_every = max(int(cfg.cold_every), 1)
         self.confirmations = 0  # tags re-solved from a cold start before a first verdict
-        self._updates = 0
+        self._updates = np.zeros(G, np.int64)  # updates per group
         T = self.tag_ids.size
         self.buf = ReadBuffer()
         self.pos_m = np.full((T, 3), np.nan)
@@ -163,6 +192,9 @@ class IncrementalLocator:
         self.solves = 0  # tags solved (cumulative), a cost counter
         self._mean6 = np.zeros((T, 6))
         self._slot = np.zeros(T, np.int64)  # scratch: rank of each read tag in add_read_rows
+        #: the bookkeeping of add_read_rows compiled (relock.kernels) or numpy
+        self._compiled = use_numba(self.solver_cfg.backend)
+        self._scratch: np.ndarray | None = None
         self.mean_pos_m = self._mean6[:, :3]  # mean antenna position of the tag's reads
         self.mean_bore = self._mean6[:, 3:]  # mean boresight of the tag's reads
         # caches of what only changes at a solve (`_set`) or with new reads of unplaced tags
@@ -173,6 +205,7 @@ class IncrementalLocator:
         self.heard_revision = 0  # bumped when a tag is heard for the first time (or may be)
         self._placed = np.zeros(T, bool)  # raw_pos_m finite: the guess ignores new reads
         self._guess: tuple[int, np.ndarray] | None = None
+        self._dead_reads = 0  # buffer rows of reset groups not yet compacted away
 
     @property
     def n_tags(self) -> int:
@@ -227,24 +260,33 @@ class IncrementalLocator:
         self.buf.append(ti, ai, np.asarray(t_s, float)[sel], np.asarray(phase_rad, float)[sel],
                         np.asarray(freq_hz, float)[sel], pos, bore)
         T = self.n_tags
-        cnt = np.bincount(ti, minlength=T)
-        u = np.flatnonzero(cnt)                       # the tags read (ascending)
-        n_old = self.n_reads[u].astype(float)
-        n_new = n_old + cnt[u]
-        # per-tag sums of (pos, bore) in read order (np.bincount's, one pass for 6 columns),
-        # in one bin per read tag
-        slot = self._slot
-        slot[u] = np.arange(u.size)
-        w = np.concatenate([pos, bore], axis=1)
-        s6 = np.bincount((slot[ti][:, None] * 6 + _SIX).ravel(), w.ravel(), 6 * u.size)
-        m6 = self._mean6
-        m6[u] = (m6[u] * n_old[:, None] + s6.reshape(-1, 6)) / n_new[:, None]
-        self.n_reads[u] += cnt[u]
-        self._dirty[u] = True
+        if self._compiled:                            # the same sums, one compiled pass
+            from relock.kernels import add_read_stats
+
+            if self._scratch is None:
+                self._scratch = np.zeros((T, 7))
+            u, newly = add_read_stats(ti, np.ascontiguousarray(pos), np.ascontiguousarray(bore),
+                                      self.n_reads, self._mean6, self._dirty, self._scratch)
+        else:
+            cnt = np.bincount(ti, minlength=T)
+            u = np.flatnonzero(cnt)                       # the tags read (ascending)
+            n_old = self.n_reads[u].astype(float)
+            n_new = n_old + cnt[u]
+            newly = not bool((n_old > 0).all())
+            # per-tag sums of (pos, bore) in read order (np.bincount's, one pass for 6
+            # columns), in one bin per read tag
+            slot = self._slot
+            slot[u] = np.arange(u.size)
+            w = np.concatenate([pos, bore], axis=1)
+            s6 = np.bincount((slot[ti][:, None] * 6 + _SIX).ravel(), w.ravel(), 6 * u.size)
+            m6 = self._mean6
+            m6[u] = (m6[u] * n_old[:, None] + s6.reshape(-1, 6)) / n_new[:, None]
+            self.n_reads[u] += cnt[u]
+            self._dirty[u] = True
         if not self._placed[ti].all():
             current = self._guess is not None and self._guess[0] == self.guess_revision
             self.guess_revision += 1
-            newly_heard = not bool((n_old > 0).all())
+            newly_heard = newly
             if newly_heard:
                 self.heard_revision += 1
             if current and not newly_heard and self._guess is not None:
@@ -282,16 +324,31 @@ class IncrementalLocator:
         return self.mean_pos_m[rows] + 1.2 * b
 
     # ------------------------------------------------------------------ the verb
-    def update(self) -> np.ndarray:
-        """Re-solve the tags with new reads; returns the indices of tags that became reliable."""
-        idx = self._due()
+    def update(self, groups: np.ndarray | None = None) -> np.ndarray:
+        """Re-solve the tags with new reads (of ``groups``: bool (G,) or indices; None: all),
+        all in one batch; returns the rows of the tags that became reliable."""
+        gsel = self._group_mask(groups)
+        idx = self._due(gsel)
         if idx.size == 0:
             return idx
+        if self.n_groups == 1:
+            return self._update(idx)
+        with batch_groups(self._group_of_ids):
+            return self._update(idx)
+
+    def _group_of_ids(self, names: np.ndarray) -> np.ndarray:
+        """Group of each tag id (n,) of this locator's ``tag_ids``."""
+        return self.group_of[index_of(np.asarray(names).astype(str), self.tag_ids,
+                                      self._tag_order)]
+
+    def _update(self, idx: np.ndarray) -> np.ndarray:
+        """Solve the due tags ``idx``; the rows that became reliable."""
         was = self.reliable.copy()
         # warm start from an ok solution, except when the reads doubled since the tag's last
         # cold solve: then a cold solve again, so an early basin cannot trap the estimate
-        cold_turn = self.cold_every == 1 or self._updates % self.cold_every == 1
-        refresh = cold_turn & (self.n_reads >= self.config.refresh_factor * self._n_at_cold)
+        cold_turn = (self.cold_every == 1) | (self._updates % self.cold_every == 1)
+        refresh = cold_turn[self.group_of] & (
+            self.n_reads >= self.config.refresh_factor * self._n_at_cold)
         warm = idx[np.all(np.isfinite(self.pos_m[idx]), axis=1) & ~refresh[idx]]
         cold = np.setdiff1d(idx, warm)
         self._n_at_cold[cold] = self.n_reads[cold]
@@ -308,10 +365,27 @@ class IncrementalLocator:
         self.solves += int(idx.size)
         return np.flatnonzero(self.reliable & ~was)
 
-    def _due(self) -> np.ndarray:
-        """Indices of the tags to solve in this update (and count the update)."""
+    def _group_mask(self, groups: np.ndarray | None) -> np.ndarray:
+        """(G,) bool of ``groups`` (bool (G,), indices or None: all)."""
+        G = self.n_groups
+        if groups is None:
+            return np.ones(G, bool)
+        g = np.asarray(groups)
+        if g.dtype == bool:
+            if g.shape != (G,):
+                raise ValueError(f"groups mask of shape {g.shape}: expected ({G},)")
+            return g
+        m = np.zeros(G, bool)
+        m[g.astype(np.int64)] = True
+        return m
+
+    def _due(self, gsel: np.ndarray) -> np.ndarray:
+        """Indices of the tags of groups ``gsel`` (G,) to solve in this update (and count the
+        update of those groups)."""
         cfg = self.config
         dirty = self._dirty & (self.n_reads >= cfg.min_reads)
+        if not gsel.all():
+            dirty &= gsel[self.group_of]
         # re-solve only when the reads grew enough since the last solve (cost control)
         solved = np.all(np.isfinite(self.pos_m), axis=1)
         growth = np.where(solved, cfg.resolve_growth, cfg.cold_growth)
@@ -319,9 +393,11 @@ class IncrementalLocator:
         if cfg.freeze_reliable:
             dirty &= ~self.reliable
         # never-solved tags are solved cold in batches, every `cold_every` updates
-        self._updates += 1
-        if self._updates % self.cold_every != 1 and self.cold_every > 1:
-            dirty &= solved
+        self._updates[gsel] += 1
+        if self.cold_every > 1:
+            off = self._updates % self.cold_every != 1  # (G,) not a cold turn
+            if off.any():
+                dirty &= solved | ~off[self.group_of]
         self._dirty &= ~dirty
         return np.flatnonzero(dirty)
 
@@ -329,7 +405,7 @@ class IncrementalLocator:
         """The reads of ``tags`` as a read table, and their rows in the buffer."""
         b = self.buf
         n = b.n
-        mask = np.zeros(self.n_tags, bool)
+        mask = np.zeros(self.n_tags + 1, bool)  # the last row: reads of a reset group
         mask[tags] = True
         sel = np.flatnonzero(mask[b.tag[:n]])
         table = ReadTable(tag=self.tag_ids[b.tag[sel]], antenna=self.antenna_ids[b.ant[sel]],
@@ -517,6 +593,46 @@ class IncrementalLocator:
         out[slot[j[keep]]] = pos[keep]
         return out
 
+    def reset_groups(self, groups: np.ndarray) -> None:
+        """Start ``groups`` (bool (G,) or indices) afresh, as a new locator would: their
+        reads are forgotten and their tags unsolved, unheard and unreliable."""
+        gsel = self._group_mask(groups)
+        if not gsel.any():
+            return
+        rows = gsel[self.group_of]
+        cfg = self.config
+        self.pos_m[rows] = np.nan
+        self.raw_pos_m[rows] = np.nan
+        self.cov_m2[rows] = np.eye(3) * cfg.prior_std_m**2
+        self.ci_m[rows] = np.inf
+        self.reliable[rows] = False
+        self.n_reads[rows] = 0
+        self.sigma2[rows] = np.nan
+        self.status[rows] = "unsolved"
+        self._dirty[rows] = False
+        self._n_at_solve[rows] = 0
+        self._n_at_cold[rows] = 0
+        self._mean6[rows] = 0.0
+        self._placed[rows] = False
+        self._updates[gsel] = 0
+        b = self.buf
+        n = b.n
+        if gsel.all():
+            b.n = 0
+            self._dead_reads = 0
+        elif n:
+            tg = b.tag[:n]
+            live = tg < self.n_tags
+            dead = live & gsel[self.group_of[np.minimum(tg, self.n_tags - 1)]]
+            tg[dead] = self.n_tags  # a row no selection picks
+            self._dead_reads += int(dead.sum())
+            if 2 * self._dead_reads > n:
+                b.keep(tg < self.n_tags)
+                self._dead_reads = 0
+        self.revision += 1
+        self.guess_revision += 1
+        self.heard_revision += 1
+
     # ------------------------------------------------------------------ summaries
     def translation_aperture_m(self, tags: np.ndarray) -> np.ndarray:
         """(len(tags),) horizontal extent [m] of each tag's aperture driven at a fixed heading:
@@ -531,7 +647,7 @@ class IncrementalLocator:
             return out
         b = self.buf
         n = b.n
-        slot = np.full(self.n_tags, -1)
+        slot = np.full(self.n_tags + 1, -1)  # the last row: reads of a reset group
         slot[tags] = np.arange(tags.size)
         sel = np.flatnonzero(slot[b.tag[:n]] >= 0)
         if sel.size == 0:
