@@ -169,21 +169,29 @@ def summary_table(results: list[EpisodeResult]) -> str:
 #: episode: the same count over distances that differ by millimetres)
 TIE_PER_M = 0.01
 
+#: the paired tables' metrics: EpisodeResult field → (column title, |difference| that ties)
+PAIRED_METRICS: dict[str, tuple[str, float]] = {"reliable_per_m": ("per m", TIE_PER_M),
+                                                "n_reliable": ("per ep.", 0.0)}
 
-def paired_table(results: list[EpisodeResult], reference: str) -> str:
-    """Per env, `reference` minus every other policy in reliable tags per metre, paired by
-    seed: mean difference, its 95 % Student-t interval over the seeds (n ≥ 2) and
-    wins / ties / losses. Empty when the reference is missing or no seed is shared."""
+
+def paired_table(results: list[EpisodeResult], reference: str,
+                 metric: str = "reliable_per_m") -> str:
+    """Per env, `reference` minus every other policy in `metric` (`PAIRED_METRICS`: reliable
+    tags per metre, or per episode), paired by seed: mean difference, its 95 % Student-t
+    interval over the seeds (n ≥ 2) and wins / ties / losses. Empty when the reference is
+    missing or no seed is shared."""
+    title, tie_at = PAIRED_METRICS[metric]
     lines: list[str] = []
     envs = list(dict.fromkeys(r.env for r in results))
     for env in envs:
-        ref = {r.seed: r.reliable_per_m for r in results if r.env == env and r.policy == reference}
+        ref = {r.seed: float(getattr(r, metric)) for r in results
+               if r.env == env and r.policy == reference}
         if not ref:
             continue
         for pol in dict.fromkeys(r.policy for r in results if r.env == env):
             if pol == reference:
                 continue
-            other = {r.seed: r.reliable_per_m for r in results
+            other = {r.seed: float(getattr(r, metric)) for r in results
                      if r.env == env and r.policy == pol}
             seeds = sorted(set(ref) & set(other))
             if not seeds:
@@ -195,13 +203,13 @@ def paired_table(results: list[EpisodeResult], reference: str) -> str:
                 ci = f"[{d.mean() - half:+6.2f}, {d.mean() + half:+6.2f}]"
             else:
                 ci = f"{'—':>16}"
-            tie = np.abs(d) <= TIE_PER_M
+            tie = np.abs(d) <= tie_at
             w, t_, lo = int(np.sum(~tie & (d > 0))), int(np.sum(tie)), int(np.sum(~tie & (d < 0)))
             lines.append(f"{env:<12} {reference + ' - ' + pol:<22} {n:>5d} {d.mean():+8.2f} "
                          f"{ci:>18} {w:>3d}/{t_:d}/{lo:d}")
     if not lines:
         return ""
-    head = (f"{'env':<12} {'difference':<22} {'seeds':>5} {'per m':>8} {'95 % CI':>18} "
+    head = (f"{'env':<12} {'difference':<22} {'seeds':>5} {title:>8} {'95 % CI':>18} "
             f"{'w/t/l':>7}")
     return "\n".join([head, "-" * len(head), *lines])
 
@@ -313,6 +321,8 @@ def cli_main(argv: list[str] | None = None) -> int:
         if paired:
             text += ("\n\npaired by seed (reliable tags per metre; w/t/l: seeds the first "
                      "policy wins / ties / loses)\n" + paired)
+            text += ("\n\npaired by seed (reliable tags per episode, the same time "
+                     "budget)\n" + paired_table(res, reference, "n_reliable"))
         print(text)
         print(f"\n({len(res)} episodes, {time.perf_counter() - t0:.0f} s wall; per m / per s: "
               "reliable tags per metre driven / per second; err / med err: mean / median 3D "

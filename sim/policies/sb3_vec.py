@@ -20,7 +20,9 @@ robots at once, so that robot i plays what `DummyVecEnv`'s env i plays with the 
   decision), and the native env's SAME_STEP autoreset starts its next episode in that same
   step, so `step_wait` returns the new episode's first observation, done True and, as
   stable-baselines3 expects, ``infos[i]["terminal_observation"]`` (the ended episode's last
-  observation) and ``"TimeLimit.truncated"`` (truncated by the time budget, not terminated);
+  observation) and ``"TimeLimit.truncated"`` (truncated by the time budget, not terminated),
+  besides the ended episode's last info entries (``n_reliable``, ``distance_m``, ...), as a
+  single env's last step returns them;
 - ``get_attr("env_steps")`` the env steps each robot has taken (`ActionRepeat.env_steps`);
   other attributes are the native vector env's, the same for every index.
 """
@@ -134,9 +136,15 @@ class NativeVecEnv(VecEnv):
             total[active] += r[active]
             self.env_steps[active] += 1
             ended = np.flatnonzero(active & (term | trunc))
+            final = info.get("final_info", {})
+            everyone = np.ones(n, bool)
             for i in ended.tolist():
-                infos[i] = {"terminal_observation": info["final_obs"][i],
-                            "TimeLimit.truncated": bool(trunc[i] and not term[i])}
+                # the ended episode's last info (n_reliable, distance_m, ...), as the
+                # DummyVecEnv of single envs returns it
+                infos[i] = {k: v[i] for k, v in final.items()
+                            if not k.startswith("_") and final.get("_" + k, everyone)[i]}
+                infos[i].update({"terminal_observation": info["final_obs"][i],
+                                 "TimeLimit.truncated": bool(trunc[i] and not term[i])})
                 self.reset_infos[i] = self._robot_infos(info, np.eye(n, dtype=bool)[i])[i]
             if ended.size:
                 dones[ended] = True

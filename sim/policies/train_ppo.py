@@ -1,11 +1,11 @@
-"""PPO example (stable-baselines3, torch on CPU): train a route policy for a few minutes.
+"""PPO (stable-baselines3, torch on CPU): train a route policy.
 
     python -m sim.policies.train_ppo --minutes 5 --out policy.zip [--env lab] [--seed 0]
-                                     [--vector --n-envs 16]
+        [--n-envs 16] [--decisions N] [--tb DIR] [--curve PNG] [--single-envs]
     testbed policies --scenario lab --ppo policy.zip
 
-Needs the optional `rl` extra (`torch` CPU build and `stable-baselines3`). What makes a few
-minutes of CPU (~100 episodes of 180 steps) enough:
+Needs the optional `rl` extra (`torch` CPU build, `stable-baselines3`, `tensorboard`). A
+decision is one action of one robot. The choices that make minutes of CPU enough:
 
 - actions: the discrete route primitives (`sim.envs.RoutePrimitives`; straight, arc left,
   arc right and slalom — not stop, see `DEFAULT_PRIMITIVES`) held for `repeat` env steps
@@ -14,14 +14,21 @@ minutes of CPU (~100 episodes of 180 steps) enough:
 - `VecNormalize` on observations and rewards (the reward mixes unit tag rewards with the
   −25 collision penalty); the observation statistics are saved beside the model
   (`<out>.meta.json`) and applied again by `PPOPolicy`;
-- short rollouts (4 envs × 64 decisions) so that a 5-minute run gets ~25 updates, and
-  γ = 0.97 per decision (a ~100 s horizon, the time a tag takes to become reliable);
-- `--vector`: the envs are the robots of the native vector env, stepped together
-  (`sim.policies.sb3_vec.NativeVecEnv`, its SAME_STEP autoreset giving stable-baselines3
-  its terminal observations), the same episodes as the `DummyVecEnv` of single envs.
+- short rollouts (64 decisions per robot) and γ = 0.97 per decision (a ~100 s horizon,
+  the time a tag takes to become reliable);
+- the robots are those of the native vector env (`gymnasium.make_vec(...,
+  vectorization_mode="vector_entry_point")`), stepped together, whenever the env is an
+  alias or a registered id (`--env procgen`: every robot on its own layout of the training
+  range): `sim.policies.sb3_vec.NativeVecEnv`, its SAME_STEP autoreset giving
+  stable-baselines3 its terminal observations; the same episodes as a `DummyVecEnv` of
+  single envs (`--single-envs`, and the only way for a scenario name or file);
+- the log (`sim.policies.train_log`): a progress line with an ETA every `--progress-s`,
+  TensorBoard event files (`--tb DIR`), the training curve (`--curve PNG`, and its
+  episodes in the PNG's `.csv`).
 
 The env itself keeps its defaults (reward weights may be passed as options, e.g.
-``train(..., reward={"collision": 50.0})``). Training stops after the wall-clock budget.
+``train(..., reward={"collision": 50.0})``). Training stops after the wall-clock budget
+(or `--decisions`).
 `PPOPolicy` wraps a saved model as a policy for `sim.policies.evaluate` (deterministic).
 """
 
@@ -50,6 +57,15 @@ from sim.outputs.outdir import (
 )
 from sim.policies.base import Env, Info
 from sim.policies.env_factory import ENV_ALIASES, PolicyError, make_env
+from sim.policies.train_log import (
+    CurveRow,
+    format_duration,
+    is_curve_csv,
+    is_png,
+    make_callback,
+    write_curve_csv,
+    write_curve_png,
+)
 
 #: route primitives the policy chooses from (`sim.envs.primitives.PRIMITIVES`); "stop" is
 #: left out: the reward never pays for standing still, and an undertrained policy parks.
@@ -237,44 +253,52 @@ def make_native_vec_env(env_name: str, n_envs: int,
     env_id = ENV_ALIASES.get(env_name, env_name)
     if env_id not in ENV_SPECS:
         raise ValueError(f"env {env_name!r}: the native vector env needs one of "
-                         f"{', '.join([*ENV_ALIASES, *ENV_SPECS])} (else train without "
-                         "--vector)")
+                         f"{', '.join([*ENV_ALIASES, *ENV_SPECS])} (else train with "
+                         "--single-envs)")
     venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point",
                         autoreset_mode=AutoresetMode.SAME_STEP, **env_options)
     return NativeVecEnv(venv, primitives, turn=turn, repeat=repeat)
+
+
+def has_vector_entry_point(env_name: str) -> bool:
+    """Whether `env_name` (an alias or id) is a registered relock id, which the native vector
+    env serves; a scenario name or file is not."""
+    from sim.envs import ENV_SPECS
+
+    return ENV_ALIASES.get(env_name, env_name) in ENV_SPECS
 
 
 def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int = 4,
           primitives: tuple[str, ...] | None = DEFAULT_PRIMITIVES, turn: float = 0.5,
           repeat: int = 3,
           max_steps: int | None = None, ppo_kw: dict[str, Any] | None = None,
-          verbose: int = 0, vector: bool = False, **env_options: Any) -> dict[str, Any]:
+          verbose: int = 0, vector: bool | None = None, tb_dir: Path | None = None,
+          curve: Path | None = None, progress_s: float | None = None,
+          **env_options: Any) -> dict[str, Any]:
     """Train PPO for `minutes` of wall clock (or `max_steps` decisions) on `env_name`.
 
-    Saves the model to `out` and its sidecar (`meta_path(out)`). `n_envs` envs step in one
-    process: `DummyVecEnv` of single envs, or with `vector` the native vector env's robots
-    stepped together (`make_native_vec_env`; the same episodes for the same seed, up to
-    the batched solver's rounding); torch uses one thread. `env_options` go to the env
-    constructor (e.g. ``reward={"collision": 50.0}``, ``time_budget_s=120``).
+    A decision is one action of one robot (held for `repeat` env steps). Saves the model to
+    `out` and its sidecar (`meta_path(out)`). `n_envs` envs step in one process: with
+    `vector` (None: whenever `env_name` has a vector entry point) the native vector env's
+    robots stepped together (`make_native_vec_env`; the same episodes for the same seed as
+    single envs, up to the batched solver's rounding), else a `DummyVecEnv` of single envs;
+    torch uses one thread. `env_options` go to the env constructor (e.g.
+    ``reward={"collision": 50.0}``, ``time_budget_s=120``). `tb_dir`: TensorBoard event
+    files there (stable-baselines3's scalars and `sim.policies.train_log`'s ``episode/*``);
+    `curve`: the training curve PNG there and its episodes beside it (`.csv`);
+    `progress_s`: a progress line with an ETA on stderr that often.
     """
     # torch and stable-baselines3 (the optional `rl` extra, ~2 s) only when training
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
     torch.set_num_threads(1)
     kw = {**PPO_KW, **(ppo_kw or {})}
 
-    class _Deadline(BaseCallback):
-        def __init__(self, seconds: float) -> None:
-            super().__init__()
-            self.t_end = time.perf_counter() + seconds
-
-        def _on_step(self) -> bool:
-            return time.perf_counter() < self.t_end
-
+    if vector is None:
+        vector = has_vector_entry_point(env_name)
     venv: VecEnv
     if vector:
         venv = VecMonitor(make_native_vec_env(env_name, n_envs, primitives, turn, repeat,
@@ -287,11 +311,14 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     norm = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0,
                         gamma=kw["gamma"])
     model = PPO("MlpPolicy", norm, seed=seed, device="cpu", verbose=verbose,
-                policy_kwargs={"net_arch": [64, 64]}, **kw)
-    t0 = time.perf_counter()
+                policy_kwargs={"net_arch": [64, 64]},
+                tensorboard_log=None if tb_dir is None else str(tb_dir), **kw)
+    rows: list[CurveRow] = []
+    t0, cpu0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=max_steps if max_steps is not None else 10**9,
-                callback=_Deadline(60.0 * minutes))
-    wall = time.perf_counter() - t0
+                callback=make_callback(rows, 60.0 * minutes, max_steps, progress_s),
+                tb_log_name="ppo")
+    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out, suffix=".zip") as tmp:  # the suffix keeps SB3 from appending one
         model.save(tmp)
@@ -300,14 +327,21 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
             "vector": vector,
             "primitives": None if primitives is None else list(primitives), "turn": turn,
             "repeat": repeat, "ppo": kw,
-            "decisions": int(model.num_timesteps),
+            "decisions": int(model.num_timesteps), "episodes": len(rows),
             "env_steps": int(sum(norm.get_attr("env_steps"))),
-            "wall_s": wall,
+            "wall_s": wall, "cpu_s": cpu,
             "obs_norm": {"mean": rms.mean.tolist(), "var": rms.var.tolist(),
                          "clip": float(norm.clip_obs), "epsilon": float(norm.epsilon)}}
     atomic_write_text(meta_path(out), json.dumps(meta, indent=1, default=str) + "\n")
+    if curve is not None:
+        write_curve_csv(curve.with_suffix(".csv"), rows)
+        write_curve_png(curve, rows, f"PPO on {env_name} ({n_envs} "
+                        f"{'robots of the native vector env' if vector else 'single envs'}, "
+                        f"seed {seed}): {meta['decisions']:,} decisions × {repeat} env steps "
+                        f"in {format_duration(wall)}")
     return {"env": env_name, "timesteps": int(model.num_timesteps), "repeat": repeat,
-            "env_steps": meta["env_steps"], "wall_s": wall, "out": str(out)}
+            "env_steps": meta["env_steps"], "wall_s": wall, "cpu_s": cpu, "out": str(out),
+            "episodes": len(rows), "vector": vector}
 
 
 def is_policy_file(path: Path) -> bool:
@@ -359,7 +393,10 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim.policies.train_ppo",
                                  description="Train a PPO route policy on CPU for N minutes.")
-    ap.add_argument("--minutes", type=float, default=5.0)
+    ap.add_argument("--minutes", type=float, default=5.0,
+                    help="wall-clock budget (training stops there, or at --decisions)")
+    ap.add_argument("--decisions", type=int, default=None, metavar="N",
+                    help="stop after N decisions (one action of one robot) over all envs")
     ap.add_argument("--out", type=Path, default=Path("policy.zip"),
                     help="the model (.zip); its sidecar goes beside it as STEM.meta.json. An "
                          "existing file is replaced only if it is such a model / sidecar")
@@ -376,12 +413,28 @@ def _main(argv: list[str] | None) -> int:
                     help="--env procgen: draw every episode's layout from seeds A..B "
                          "(default for procgen: sim.envs.procgen.TRAIN_LAYOUTS, "
                          "1000000-1999999; evaluate on seeds outside it)")
-    ap.add_argument("--n-envs", type=int, default=4, help="envs stepped in one process")
-    ap.add_argument("--vector", action="store_true",
-                    help="step the --n-envs robots together in the native vector env "
-                         "(gymnasium.make_vec's vector entry point; --env an alias or a "
-                         "relock id) instead of single envs in a DummyVecEnv")
+    ap.add_argument("--n-envs", type=int, default=4,
+                    help="envs (robots) stepped in one process")
+    vec = ap.add_mutually_exclusive_group()
+    vec.add_argument("--vector", action="store_true",
+                     help="require the native vector env (gymnasium.make_vec's vector entry "
+                          "point: the --n-envs robots stepped together; --env an alias or a "
+                          "relock id). The default whenever --env has one")
+    vec.add_argument("--single-envs", action="store_true",
+                     help="single envs in a DummyVecEnv instead (the default for a scenario "
+                          "name or file)")
+    ap.add_argument("--tb", type=Path, default=None, metavar="DIR",
+                    help="write TensorBoard event files under DIR/ppo_<run>/")
+    ap.add_argument("--curve", type=Path, default=None, metavar="PNG",
+                    help="write the training curve (episode return, reliable tags, "
+                         "collisions vs decisions) to PNG and its episodes to PNG's .csv")
+    ap.add_argument("--progress-s", type=float, default=30.0, metavar="S",
+                    help="a progress line with an ETA on stderr every S seconds "
+                         "(0: none)")
     ap.add_argument("--repeat", type=int, default=3, help="env steps per decision")
+    ap.add_argument("--n-steps", type=int, default=None, metavar="K",
+                    help=f"decisions per robot in each PPO rollout (default "
+                         f"{PPO_KW['n_steps']})")
     ap.add_argument("-v", "--verbose", action="count", default=0,
                     help="print stable-baselines3's progress table per update")
     ap.add_argument("--primitives", default=",".join(DEFAULT_PRIMITIVES),
@@ -390,8 +443,11 @@ def _main(argv: list[str] | None) -> int:
     ap.add_argument("--continuous", action="store_true",
                     help="act on the raw (v, ω) box instead of the route primitives")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
-    if not a.minutes > 0 or a.n_envs < 1 or a.repeat < 1:
-        print("train_ppo: --minutes must be > 0, --n-envs and --repeat ≥ 1", file=sys.stderr)
+    if not a.minutes > 0 or a.n_envs < 1 or a.repeat < 1 or \
+            (a.decisions is not None and a.decisions < 1) or not a.progress_s >= 0 or \
+            (a.n_steps is not None and a.n_steps < 2):
+        print("train_ppo: --minutes must be > 0, --n-envs, --repeat and --decisions ≥ 1, "
+              "--progress-s ≥ 0, --n-steps ≥ 2", file=sys.stderr)
         return 2
     opts: dict[str, Any] = {} if a.budget is None else {"time_budget_s": a.budget}
     if a.start_jitter_m is not None:
@@ -407,19 +463,35 @@ def _main(argv: list[str] | None) -> int:
                           recognise=is_policy_file, force=a.force)
         check_output_file(meta_path(a.out), kind="a policy sidecar (JSON of train_ppo)",
                           recognise=is_meta_file, force=a.force, what="--out's sidecar")
+        if a.curve is not None:
+            check_output_file(a.curve, kind="a PNG", recognise=is_png, force=a.force,
+                              what="--curve")
+            check_output_file(a.curve.with_suffix(".csv"), kind="a training curve CSV",
+                              recognise=is_curve_csv, force=a.force, what="--curve's CSV")
+        if a.tb is not None and a.tb.exists() and not a.tb.is_dir():
+            raise ValueError(f"--tb {a.tb}: exists and is not a folder")
+        vector = True if a.vector else False if a.single_envs else None
         res = train(a.env, a.minutes, a.out, seed=a.seed, n_envs=a.n_envs,
                     primitives=None if a.continuous else prims, repeat=a.repeat,
-                    verbose=a.verbose, vector=a.vector, **opts)
+                    max_steps=a.decisions, verbose=a.verbose, vector=vector, tb_dir=a.tb,
+                    curve=a.curve, progress_s=a.progress_s or None,
+                    ppo_kw=None if a.n_steps is None else {"n_steps": a.n_steps}, **opts)
     except (ImportError, ValueError, OutputError) as exc:
         print(f"train_ppo: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
         print("train_ppo: interrupted; nothing written", file=sys.stderr)
         return exit_status(exc)
-    print(f"trained PPO on {res['env']}{' (vector env)' if a.vector else ''}: "
+    print(f"trained PPO on {res['env']}"
+          f"{' (native vector env)' if res['vector'] else ' (single envs)'}: "
           f"{res['timesteps']} decisions × {res['repeat']} "
-          f"({res['env_steps']} env steps) in {res['wall_s']:.0f} s; wrote {res['out']} "
-          f"and {meta_path(res['out'])}")
+          f"({res['env_steps']} env steps, {res['episodes']} episodes) in "
+          f"{res['wall_s']:.0f} s ({res['timesteps'] / max(res['wall_s'], 1e-9):.1f} "
+          f"decisions/s; {res['cpu_s']:.0f} s of CPU, "
+          f"{res['timesteps'] / max(res['cpu_s'], 1e-9):.1f} per CPU second); wrote "
+          f"{res['out']} and {meta_path(res['out'])}"
+          + (f", {a.curve} and {a.curve.with_suffix('.csv')}" if a.curve else "")
+          + (f"; TensorBoard logs under {a.tb}" if a.tb else ""))
     return 0
 
 

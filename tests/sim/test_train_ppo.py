@@ -209,6 +209,10 @@ def test_native_vec_env_plays_what_dummy_vec_env_plays(env_name, kw):
             np.testing.assert_allclose(i1[i]["terminal_observation"],
                                        i2[i]["terminal_observation"], rtol=1e-7, atol=1e-6)
             assert i1[i]["TimeLimit.truncated"] == i2[i]["TimeLimit.truncated"]
+            # the ended episode's last info, as the single env's last step gives it
+            for k in ("n_reliable", "n_tags", "collided"):
+                assert i1[i][k] == i2[i][k], k
+            assert i1[i]["distance_m"] == pytest.approx(i2[i]["distance_m"], abs=1e-9)
             ends += 1
     assert ends >= 2
     assert nat.get_attr("env_steps") == ref.get_attr("env_steps")
@@ -219,13 +223,22 @@ def test_native_vec_env_plays_what_dummy_vec_env_plays(env_name, kw):
 def test_vector_training_saves_a_model_that_loads_and_acts(tmp_path):
     pytest.importorskip("stable_baselines3")
     from sim.policies.evaluate import make_policy, run_episode
+    from sim.policies.train_log import is_png, read_curve_csv
     from sim.policies.train_ppo import main, train
 
     out = tmp_path / "vec.zip"
     res = train("procgen", 1.0, out, seed=0, n_envs=4, max_steps=256, vector=True,
                 time_budget_s=15.0, layout_seeds=(1000, 1010),
-                ppo_kw={"n_steps": 32, "batch_size": 64})
+                ppo_kw={"n_steps": 32, "batch_size": 64}, tb_dir=tmp_path / "tb",
+                curve=tmp_path / "curve.png")
     assert out.exists() and res["timesteps"] == 256
+    # the log: one curve row per ended episode (5 decisions each, 15 s / 3 s), TensorBoard
+    rows = read_curve_csv(tmp_path / "curve.csv")
+    assert is_png(tmp_path / "curve.png") and len(rows) == res["episodes"] >= 256 // 5 - 4
+    assert all(r.length <= 5 and 0 <= r.n_reliable <= r.n_tags for r in rows)
+    assert [r.decisions for r in rows] == sorted(r.decisions for r in rows) and \
+        rows[-1].decisions <= 256
+    assert list((tmp_path / "tb").glob("ppo_1/events.out.tfevents.*"))
     meta = json.loads(meta_path(out).read_text())
     assert meta["vector"] is True and meta["n_envs"] == 4
     assert res["env_steps"] >= 256 * 3 - 4 * 3 * 12  # episodes of 5 decisions, the last cut
@@ -240,3 +253,9 @@ def test_vector_training_saves_a_model_that_loads_and_acts(tmp_path):
     assert (tmp_path / "cli.zip").exists()
     assert main(["--env", "single_v", "--vector", "--out", str(tmp_path / "x.zip")]) == 2
     assert not (tmp_path / "x.zip").exists()
+    # a --curve that is someone else's file is refused before any training, and kept
+    mine = tmp_path / "notes.png"
+    mine.write_text("not a plot")
+    assert main(["--env", "procgen", "--out", str(tmp_path / "y.zip"), "--curve",
+                 str(mine)]) == 2
+    assert mine.read_text() == "not a plot" and not (tmp_path / "y.zip").exists()
