@@ -132,7 +132,8 @@ def test_policies_cli_pairs_policies_on_the_seeds_layouts(capsys):
     assert rc == 0
     out = capsys.readouterr()
     rows = [ln for ln in out.out.splitlines() if ln.startswith("procgen ")]
-    assert len(rows) == 3  # two policies, then their paired difference
+    # two policies, then their paired difference per metre and per episode
+    assert len(rows) == 4 and sum("straight - v" in ln for ln in rows) == 2
     tags = {ln.split("seed ")[1].split(":")[0]: ln.split("/")[1].split(" ")[0]
             for ln in out.err.splitlines() if "straight" in ln and "seed" in ln}
     want = {str(s): str(len(RelockEnv(scenario=f"procgen:{s}").tag_ids)) for s in (3, 4)}
