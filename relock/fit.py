@@ -6,9 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.config import SolverConfig
 from relock.initial import Start, initial_frames
-from relock.problems import ProblemSet
+from relock.problems import ProblemSet, in_front
 from relock.solver import (
     Covariance,
     LMResult,
@@ -34,6 +35,7 @@ class SolveOutput:
     behind: np.ndarray         # (G,) bool: behind the antenna plane for most reads
     n_reads: np.ndarray        # (G,) reads used
     side_given: np.ndarray | None = None  # (G,) bool: side from the configured
+    fixed_z: np.ndarray | None = None     # (G,) bool: z fixed by a zero-width z bound
 
 
 def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | None = None,
@@ -52,10 +54,11 @@ def solve_problems(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | No
     res = lm_solve(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, st.p0, cfg=cfg,
                    frames=st.frames, z_bounds=z_bounds, groups=probs.group)
     res = _fix_mirror(probs, res, st.height_m, st.side, hs, cfg, st.frames, z_bounds)
-    D = _offsets(res.p, probs)
+    # p - a per read, for the numpy passes (the compiled ones form it on the fly)
+    D = None if use_numba(cfg.backend) else _offsets(res.p, probs)
     if cfg.refine:
         probs, res, D = _refine(probs, res, D, st, hs, cfg, z_bounds)
-    return _output(probs, res, D, st, hs, cfg)
+    return _output(probs, res, D, st, hs, cfg, z_bounds)
 
 
 def _start(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | None,
@@ -73,23 +76,31 @@ def _start(probs: ProblemSet, cfg: SolverConfig, p_init: np.ndarray | None,
     return st
 
 
-def _refine(probs: ProblemSet, res: LMResult, D: np.ndarray, st: Start, hs: np.ndarray,
-            cfg: SolverConfig, z_bounds: np.ndarray | None
-            ) -> tuple[ProblemSet, LMResult, np.ndarray]:
+def _refine(probs: ProblemSet, res: LMResult, D: np.ndarray | None, st: Start,
+            hs: np.ndarray, cfg: SolverConfig, z_bounds: np.ndarray | None
+            ) -> tuple[ProblemSet, LMResult, np.ndarray | None]:
     """Re-unwrap against the model (a read moved to another 2pi (pi) branch), trim reads
     beyond ``outlier_k`` robust sigmas (and ``outlier_floor_rad``), re-solve the touched
-    problems. D (3, M): p - a per read [m]. Returns the reads used, the solution, its D."""
+    problems. D (3, M): p - a per read [m] (None: the compiled pass). Returns the reads
+    used, the solution, its D."""
     G = probs.G
-    g = probs.pseg[probs.seg]
-    pred = probs.k * np.maximum(np.sqrt((D * D).sum(axis=0)), 1e-12) + res.c[probs.seg]
-    y2 = reunwrap_to_model(probs.phase_w, pred, probs.flip)
-    r2 = pred - y2
-    s_rob = robust_sigma(r2, g, G)
-    thr = np.maximum(cfg.outlier_k * s_rob, cfg.outlier_floor_rad)
-    keep = np.abs(r2) <= thr[g]
-    jumped = np.abs(y2 - probs.y) > 1.0      # a read moved to another 2pi (pi) branch
-    y2 = np.where(jumped, y2, probs.y)
-    touched = np.bincount(g, (~keep) | jumped, G) > 0
+    if D is None:
+        from relock.kernels import refine_marks
+
+        keep, y2, touched = refine_marks(res.p, res.c, probs.pos, probs.k, probs.y,
+                                         probs.phase_w, probs.flip, probs.seg, probs.pseg, G,
+                                         float(cfg.outlier_k), float(cfg.outlier_floor_rad))
+    else:
+        g = probs.pseg[probs.seg]
+        pred = probs.k * np.maximum(np.sqrt((D * D).sum(axis=0)), 1e-12) + res.c[probs.seg]
+        y2 = reunwrap_to_model(probs.phase_w, pred, probs.flip)
+        r2 = pred - y2
+        s_rob = robust_sigma(r2, g, G)
+        thr = np.maximum(cfg.outlier_k * s_rob, cfg.outlier_floor_rad)
+        keep = np.abs(r2) <= thr[g]
+        jumped = np.abs(y2 - probs.y) > 1.0      # a read moved to another 2pi (pi) branch
+        y2 = np.where(jumped, y2, probs.y)
+        touched = np.bincount(g, (~keep) | jumped, G) > 0
     if not touched.any():
         return probs, res, D
     # re-solve only the touched problems; segment ids survive for non-empty segments
@@ -105,27 +116,41 @@ def _refine(probs: ProblemSet, res: LMResult, D: np.ndarray, st: Start, hs: np.n
                    n_iter=res.n_iter + new.n_iter,
                    **_merge_gram(res, new, touched, probs.pseg, seg_keep))
     res = _fix_mirror(probs, res, st.height_m, st.side, hs, cfg, fr, z_bounds)
-    return probs, res, _offsets(res.p, probs)
+    return probs, res, None if D is None else _offsets(res.p, probs)
 
 
-def _output(probs: ProblemSet, res: LMResult, D: np.ndarray, st: Start, hs: np.ndarray,
-            cfg: SolverConfig) -> SolveOutput:
-    """Covariance and the half-space and in-front checks of a solution."""
+def _output(probs: ProblemSet, res: LMResult, D: np.ndarray | None, st: Start,
+            hs: np.ndarray, cfg: SolverConfig, z_bounds: np.ndarray | None = None
+            ) -> SolveOutput:
+    """Covariance and the half-space and in-front checks of a solution (a zero-width z
+    bound fixes z: its covariance is that of x and y alone, z's is 0). D: p - a per read
+    or None (unused here: the in-front check forms it per side)."""
     G = probs.G
     h, side, horizontal = st.height_m, st.side, st.horizontal
-    cov = covariance(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, res, cfg)
+    fixed = fixed_z_of(z_bounds, G)
+    cov = covariance(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, res, cfg,
+                     fixed_z=fixed)
     wrong = hs & (side * (res.p[:, 2] - h) < 0)
     gr = probs.pseg[probs.seg]
-    n_reads = np.bincount(gr, minlength=G)
     # a patch antenna reads from the side its boresight faces: an estimate behind the
     # antenna plane for most of its reads is a wrong branch of the cost, not a location
-    front = np.einsum("jm,mj->m", D, probs.bore) > 0        # (p - a) . boresight
-    with np.errstate(invalid="ignore"):
-        behind = np.bincount(gr, front, G) / np.maximum(n_reads, 1) < 0.5
-    assumed = horizontal & hs & (cfg.horizontal_side is None)
+    n_reads = np.bincount(gr, minlength=G)
+    # (p - a) . boresight < 0 for most reads of a side the antennas read it from
+    behind = ~in_front(probs, np.nan_to_num(res.p))
+    known = cfg.tag_side is not None
+    assumed = horizontal & hs & (cfg.horizontal_side is None) & (not known)
     return SolveOutput(lm=res, cov=cov, probs=probs, height_m=h, side=side,
                        horizontal=assumed, wrong_side=wrong, n_reads=n_reads, behind=behind,
-                       side_given=horizontal & hs & (cfg.horizontal_side is not None))
+                       side_given=(horizontal & hs & (cfg.horizontal_side is not None))
+                       | (hs & known), fixed_z=fixed)
+
+
+def fixed_z_of(z_bounds: np.ndarray | None, G: int) -> np.ndarray:
+    """(G,) bool: the z bound (G, 2) [m] has zero width (z fixed, e.g. ``tag_z_m``)."""
+    if z_bounds is None:
+        return np.zeros(G, bool)
+    zb = np.asarray(z_bounds, float)
+    return np.isfinite(zb[:, 0]) & (zb[:, 0] == zb[:, 1])
 
 
 def _offsets(p: np.ndarray, probs: ProblemSet) -> np.ndarray:

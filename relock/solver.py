@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.config import BatchConfig, SolverConfig
 from relock.initial import aperture_frames
 from relock.layouts import (
@@ -82,8 +83,21 @@ def _reduced(A6: np.ndarray, B: np.ndarray, Dn: np.ndarray, pseg: np.ndarray, G:
     return Sm
 
 
-def _check_contiguous(pseg: np.ndarray, seg: np.ndarray, G: int) -> np.ndarray:
+_GROUPING_ERRORS = ("", "lm_solve: reads must be sorted by segment and segments by problem",
+                    "lm_solve: segment or problem id out of range",
+                    "lm_solve: every segment needs at least one read")
+
+
+def _check_contiguous(pseg: np.ndarray, seg: np.ndarray, G: int, backend: str = "numpy"
+                      ) -> np.ndarray:
     """Validate the grouping ``lm_solve`` requires; returns the reads per segment (S,)."""
+    if use_numba(backend):
+        from relock.kernels import grouping_counts
+
+        err, cnt = grouping_counts(pseg, seg, int(G))
+        if err:
+            raise ValueError(_GROUPING_ERRORS[err])
+        return cnt
     S = pseg.shape[0]
     if seg.size and (bool((seg[1:] < seg[:-1]).any()) or bool((pseg[1:] < pseg[:-1]).any())):
         raise ValueError("lm_solve: reads must be sorted by segment and segments by problem")
@@ -125,7 +139,7 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     pseg = np.asarray(pseg, np.int64)
     seg = np.asarray(seg, np.int64)
     G, S = p0.shape[0], pseg.shape[0]
-    seg_cnt = _check_contiguous(pseg, seg, G)
+    seg_cnt = _check_contiguous(pseg, seg, G, cfg.backend)
     seg_start = _starts(seg_cnt)
     prob_scnt = np.bincount(pseg, minlength=G)
     prob_sstart = _starts(prob_scnt)
@@ -148,11 +162,12 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     else:
         proj, centred = _group_methods(grp, run, prob_rcnt, prob_scnt, bc)
     gen = run & ~proj
+    compiled = bool(run.any()) and use_numba(cfg.backend)
     blocks: list[tuple[np.ndarray, bool]] = []         # (problem ids, general LM)
-    if proj.any():
+    if proj.any() and not compiled:
         blocks.append((np.flatnonzero(proj), False))
     ragged = np.zeros(G, bool)
-    if gen.any():
+    if gen.any() and not compiled:
         gb = padded_blocks(np.flatnonzero(gen), prob_rcnt, prob_scnt, bc) \
             if bc.layout == "padded" else None
         if gb is None:
@@ -173,6 +188,9 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     fr = frames if frames is not None else aperture_frames(pseg, seg, pos, G)
     if zb is not None:
         p_acc[:, 2] = np.clip(p_acc[:, 2], zb[:, 0], zb[:, 1])
+    if compiled:                                   # the compiled loop (same arithmetic)
+        return _lm_compiled(proj, gen, p_acc, c_acc, pos, k, y, seg_start, seg_cnt,
+                            prob_sstart, prob_scnt, pseg, fr, zb, run, cfg)
     padded = bool(blocks)
     out = LMOutput(p=p_acc, c=c_acc, cost=np.full(G, np.inf), converged=np.zeros(G, bool),
                    jtj=np.full((G, 3, 3), np.nan) if padded else None,
@@ -192,6 +210,37 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     cost = out.cost
     return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost), cost, np.nan),
                     converged=out.converged | ~run, n_iter=it, jtj=out.jtj, jsum=out.jsum)
+
+
+def _lm_compiled(proj: np.ndarray, gen: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray,
+                 pos: np.ndarray, k: np.ndarray, y: np.ndarray, seg_start: np.ndarray,
+                 seg_cnt: np.ndarray, prob_sstart: np.ndarray, prob_scnt: np.ndarray,
+                 pseg: np.ndarray, fr: tuple[np.ndarray, ...], zb: np.ndarray | None,
+                 run: np.ndarray, cfg: SolverConfig) -> LMResult:
+    """`lm_solve`'s compiled path: the kernel's LM over the problems of ``proj`` (G,) by
+    variable projection and over those of ``gen`` (G,) with the offsets as unknowns (each
+    problem is iterated on its own, so the two calls make one batch); p_acc, c_acc in
+    place."""
+    from relock.kernels import lm_iterate as lm_kernel
+
+    G, S = p_acc.shape[0], c_acc.shape[0]
+    cost = np.full(G, np.inf)
+    conv = np.zeros(G, bool)
+    jtj = np.full((G, 3, 3), np.nan)
+    jsum = np.full((S, 3), np.nan)
+    it = 0
+    for mask, general in ((proj, False), (gen, True)):
+        if not mask.any():
+            continue
+        it_k, cost_k, conv_k, jtj_k, jsum_k = lm_kernel(
+            mask, p_acc, c_acc, pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, fr,
+            zb, general=general, cfg=cfg)
+        on_s = mask[pseg]
+        cost[mask], conv[mask], jtj[mask] = cost_k[mask], conv_k[mask], jtj_k[mask]
+        jsum[on_s] = jsum_k[on_s]
+        it = max(it, it_k)
+    return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost), cost, np.nan),
+                    converged=conv | ~run, n_iter=it, jtj=jtj, jsum=jsum)
 
 
 def _group_methods(grp: np.ndarray, run: np.ndarray, prob_rcnt: np.ndarray,
@@ -245,8 +294,11 @@ class Covariance:
 
 
 def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray,
-               y: np.ndarray, res: LMResult, cfg: SolverConfig | None = None) -> Covariance:
-    """Covariance of (p, offsets) at the LM solution; singular geometry -> inf."""
+               y: np.ndarray, res: LMResult, cfg: SolverConfig | None = None,
+               fixed_z: np.ndarray | None = None) -> Covariance:
+    """Covariance of (p, offsets) at the LM solution; singular geometry -> inf.
+    ``fixed_z`` (G,) bool: z is known there (not a parameter): the x-y block alone is
+    inverted (a straight pass is then regular) and z's row and column are 0."""
     cfg = cfg or SolverConfig()
     G, S = res.p.shape[0], pseg.shape[0]
     Dn = np.bincount(seg, minlength=S).astype(np.float64)
@@ -274,22 +326,46 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
         g = pseg[seg]
         r, J = residuals_jacobian(res.p, res.c, g, seg, pos, k, y)
         A, _, B, _, cost = _sums(g, seg, G, S, J, r)
-    P = 3 + np.bincount(pseg, minlength=G)
+    fz = np.zeros(G, bool) if fixed_z is None else np.asarray(fixed_z, bool)
+    P = 3 + np.bincount(pseg, minlength=G) - fz
     dof = n - P
     sigma2 = np.where(dof > 0, cost / np.maximum(dof, 1), np.nan)
     if Sm is None:
         Sm = _reduced(A, B, np.maximum(Dn, 1), pseg, G)
+    if use_numba(cfg.backend) and not fz.any():   # (a fixed z: the numpy path below)
+        from relock.kernels import gram_covariance
+
+        cov_p, var_c, cov_pc, singular, ratio = gram_covariance(
+            np.ascontiguousarray(Sm, np.float64), np.ascontiguousarray(B, np.float64), Dn,
+            np.asarray(pseg, np.int64), np.asarray(sigma2, np.float64), float(cfg.cond_rtol))
+        return Covariance(sigma2=sigma2, dof=dof, cov_p=cov_p, var_c=var_c, cov_pc=cov_pc,
+                          singular=singular, eig_ratio=ratio)
+    if fz.any():        # z known: only x and y are parameters (z's row and column -> unit)
+        Sm = Sm.copy()
+        Sm[fz, 2, :] = 0.0
+        Sm[fz, :, 2] = 0.0
+        Sm[fz, 2, 2] = np.maximum(Sm[fz, 0, 0] + Sm[fz, 1, 1], 1e-300)
     # conditioning on the scale-normalised matrix (units of k^2 everywhere, so no scaling)
     ev = np.linalg.eigvalsh(Sm)
     emax = np.maximum(ev[:, 2], 1e-300)
     ratio = ev[:, 0] / emax
     singular = ~(ratio > cfg.cond_rtol) | ~np.isfinite(ratio) | (ev[:, 2] <= 0)
     Sm_safe = np.where(singular[:, None, None], np.eye(3)[None], Sm)
-    inv = np.linalg.inv(Sm_safe)
+    try:
+        inv = np.linalg.inv(Sm_safe)
+    except np.linalg.LinAlgError:   # exactly singular despite its eigenvalues (rounding noise)
+        inv, exact = _safe_inv(Sm_safe)
+        singular |= exact
     inv = 0.5 * (inv + np.transpose(inv, (0, 2, 1)))
+    if fz.any():
+        inv[fz, 2, :] = 0.0
+        inv[fz, :, 2] = 0.0
     cov_p = inv * sigma2[:, None, None]
     cov_p[singular] = np.inf
     b = B / np.maximum(Dn, 1)[:, None]                  # (S, 3)
+    if fz.any():
+        b = b.copy()
+        b[fz[pseg], 2] = 0.0
     ib = np.einsum("sij,sj->si", inv[pseg], b)          # (S, 3)
     var_c = sigma2[pseg] * (1.0 / np.maximum(Dn, 1) + np.einsum("si,si->s", b, ib))
     cov_pc = -sigma2[pseg][:, None] * ib
@@ -297,6 +373,19 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
     cov_pc[singular[pseg]] = np.inf
     return Covariance(sigma2=sigma2, dof=dof, cov_p=cov_p, var_c=var_c, cov_pc=cov_pc,
                       singular=singular, eig_ratio=ratio)
+
+
+def _safe_inv(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of M (G, 3, 3), the identity's where a matrix is exactly singular; and which
+    were (G,) bool."""
+    out = np.empty_like(M)
+    bad = np.zeros(M.shape[0], bool)
+    for i, m in enumerate(M):
+        try:
+            out[i] = np.linalg.inv(m)
+        except np.linalg.LinAlgError:
+            out[i], bad[i] = np.eye(3), True
+    return out, bad
 
 
 def full_covariance(cov: Covariance, pseg: np.ndarray, g: int) -> np.ndarray:

@@ -47,14 +47,16 @@ from typing import NamedTuple
 
 import numpy as np
 
+from relock.backend import use_numba
+from relock.basin import checked_solve
 from relock.config import TrackerConfig
 from relock.core import locate
 from relock.fit import SolveOutput, solve_problems
 from relock.io import EstimateTable, ReadTable
-from relock.joint import joint_problems
+from relock.joint import joint_problems, mark_pulled
 from relock.primitives import Z95
 from relock.problems import ProblemSet, batch_groups
-from relock.reliability import RELIABLE_STATUSES, ci_and_cov, status_of
+from relock.reliability import RELIABLE_STATUSES, ci_and_cov, reliable_rows, status_of
 from relock.unwrap import unwrap_tracks
 
 __all__ = ["IncrementalLocator", "ReadBuffer", "TrackerConfig", "TrackerState", "index_of"]
@@ -190,6 +192,9 @@ class IncrementalLocator:
         self.solves = 0  # tags solved (cumulative), a cost counter
         self._mean6 = np.zeros((T, 6))
         self._slot = np.zeros(T, np.int64)  # scratch: rank of each read tag in add_read_rows
+        #: the bookkeeping of add_read_rows compiled (relock.kernels) or numpy
+        self._compiled = use_numba(self.solver_cfg.backend)
+        self._scratch: np.ndarray | None = None
         self.mean_pos_m = self._mean6[:, :3]  # mean antenna position of the tag's reads
         self.mean_bore = self._mean6[:, 3:]  # mean boresight of the tag's reads
         # caches of what only changes at a solve (`_set`) or with new reads of unplaced tags
@@ -255,24 +260,33 @@ class IncrementalLocator:
         self.buf.append(ti, ai, np.asarray(t_s, float)[sel], np.asarray(phase_rad, float)[sel],
                         np.asarray(freq_hz, float)[sel], pos, bore)
         T = self.n_tags
-        cnt = np.bincount(ti, minlength=T)
-        u = np.flatnonzero(cnt)                       # the tags read (ascending)
-        n_old = self.n_reads[u].astype(float)
-        n_new = n_old + cnt[u]
-        # per-tag sums of (pos, bore) in read order (np.bincount's, one pass for 6 columns),
-        # in one bin per read tag
-        slot = self._slot
-        slot[u] = np.arange(u.size)
-        w = np.concatenate([pos, bore], axis=1)
-        s6 = np.bincount((slot[ti][:, None] * 6 + _SIX).ravel(), w.ravel(), 6 * u.size)
-        m6 = self._mean6
-        m6[u] = (m6[u] * n_old[:, None] + s6.reshape(-1, 6)) / n_new[:, None]
-        self.n_reads[u] += cnt[u]
-        self._dirty[u] = True
+        if self._compiled:                            # the same sums, one compiled pass
+            from relock.kernels import add_read_stats
+
+            if self._scratch is None:
+                self._scratch = np.zeros((T, 7))
+            u, newly = add_read_stats(ti, np.ascontiguousarray(pos), np.ascontiguousarray(bore),
+                                      self.n_reads, self._mean6, self._dirty, self._scratch)
+        else:
+            cnt = np.bincount(ti, minlength=T)
+            u = np.flatnonzero(cnt)                       # the tags read (ascending)
+            n_old = self.n_reads[u].astype(float)
+            n_new = n_old + cnt[u]
+            newly = not bool((n_old > 0).all())
+            # per-tag sums of (pos, bore) in read order (np.bincount's, one pass for 6
+            # columns), in one bin per read tag
+            slot = self._slot
+            slot[u] = np.arange(u.size)
+            w = np.concatenate([pos, bore], axis=1)
+            s6 = np.bincount((slot[ti][:, None] * 6 + _SIX).ravel(), w.ravel(), 6 * u.size)
+            m6 = self._mean6
+            m6[u] = (m6[u] * n_old[:, None] + s6.reshape(-1, 6)) / n_new[:, None]
+            self.n_reads[u] += cnt[u]
+            self._dirty[u] = True
         if not self._placed[ti].all():
             current = self._guess is not None and self._guess[0] == self.guess_revision
             self.guess_revision += 1
-            newly_heard = not bool((n_old > 0).all())
+            newly_heard = newly
             if newly_heard:
                 self.heard_revision += 1
             if current and not newly_heard and self._guess is not None:
@@ -473,10 +487,30 @@ class IncrementalLocator:
 
     def _fit(self, probs: ProblemSet, p_init: np.ndarray, hs: np.ndarray, zb: np.ndarray
              ) -> _Fit:
-        """One batched solve from p_init (G, 3) [m] with its CI, covariance and status."""
-        out = solve_problems(probs, self.solver_cfg, p_init=p_init, halfspace=hs, z_bounds=zb)
-        ci, cov = ci_and_cov(out, self.locate_cfg, self.config.ci_method)
-        return _Fit(out, ci, cov, status_of(out, self.locate_cfg))
+        """One batched solve from p_init (G, 3) [m] with its CI, covariance and status; with
+        the calibrated CI, a solution its z bounds hold against the data is "below_floor" /
+        "wrong_half_space" (``relock.joint.mark_pulled``) and the rows that would be
+        reliable pass the basin check (``relock.basin``: a warm start in a wrong basin is
+        found, or its CI widened)."""
+        cfg, calibrated = self.locate_cfg, self.config.ci_method == "calibrated"
+        thr = self.config.ci_threshold_m
+
+        def assess(o: SolveOutput) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            ci, cov = ci_and_cov(o, cfg, self.config.ci_method)
+            st = status_of(o, cfg)
+            if calibrated:
+                st = mark_pulled(st, o, cov, cfg, zb)
+            return ci, cov, st
+
+        def solve(p0: np.ndarray) -> SolveOutput:
+            return solve_problems(probs, self.solver_cfg, p_init=p0, halfspace=hs, z_bounds=zb)
+
+        out = solve(p_init)
+        if not calibrated:
+            return _Fit(out, *assess(out))
+        out, ci, cov, st = checked_solve(out, cfg, thr, hs, zb, assess, solve,
+                                         lambda s, c: reliable_rows(s, c, thr))
+        return _Fit(out, ci, cov, st)
 
     def _confirm(self, st_idx: np.ndarray, probs: ProblemSet, hs: np.ndarray, zb: np.ndarray,
                  sol: _Fit) -> _Fit:

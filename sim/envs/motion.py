@@ -19,6 +19,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from relock.backend import use_numba
 from sim.envs.config import EnvConfig
 from sim.envs.geometry import BatchTrack
 from sim.envs.localisation import LidarLocaliser
@@ -111,6 +112,9 @@ class KinematicMotion(Motion):
         self._free = np.full((n, 3), -1.0)
         self._odo: list[WheelOdometry | None] = [None] * n
         self._enc = np.zeros((n, 2))  # wheel angles [rad] (left, right)
+        #: the arcs, footprint test and distance compiled (`sim.envs.kernels`) or numpy
+        #: (odometry poses always take the numpy path)
+        self.compiled = use_numba("auto")
 
     def reset(self, rows: np.ndarray, poses: np.ndarray,
               rngs: list[dict[str, np.random.Generator]]) -> None:
@@ -134,6 +138,21 @@ class KinematicMotion(Motion):
              t0_s: np.ndarray, dt_s: float) -> np.ndarray:
         tau = self._substeps(dt_s)
         pose = self.pose[rows]
+        t = t0_s[:, None] + tau[None, :]
+        if self.compiled and self.shared_track:  # arcs, footprint test, distance compiled
+            from sim.envs.kernels import kinematic_steps
+
+            fp = self.scene.footprint
+            free = self._free[rows]
+            poses, hit_k, dist = kinematic_steps(
+                np.ascontiguousarray(pose, np.float64), np.asarray(v_mps, np.float64),
+                np.asarray(omega_rad_s, np.float64), tau, fp.c, fp.cos, fp.sin, fp.h,
+                fp.radius_m, free)
+            self._free[rows] = free
+            self.distance_m[rows] += dist
+            self.gt.append(rows, t, poses)
+            self.pose[rows] = poses[:, -1]
+            return np.asarray(hit_k, bool)
         poses = arcs(pose, v_mps, omega_rad_s, tau)  # (k, m, 3)
         hit = self.hits(rows, poses[:, :, :2])
         collided: np.ndarray = np.asarray(hit.any(axis=1))
@@ -144,7 +163,6 @@ class KinematicMotion(Motion):
         d = poses[:, :, :2] - prev[:, :, :2]  # np.diff's
         step = np.sqrt(d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1])
         self.distance_m[rows] += step.sum(axis=1)
-        t = t0_s[:, None] + tau[None, :]
         self.gt.append(rows, t, poses)
         if not self.shared_track:
             dth = poses[:, :, 2] - prev[:, :, 2]

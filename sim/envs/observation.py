@@ -15,6 +15,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from relock.backend import use_numba
 from relock.primitives import TWO_PI, wrap_pi
 from sim.envs.config import EnvConfig
 from sim.envs.geometry import planar_se3
@@ -31,8 +32,10 @@ class Observer:
     """Builds the observations of n robots from their true poses (lidar), estimates and the
     tracker's groups (robot i: group i)."""
 
-    def __init__(self, scene: EnvScene, cfg: EnvConfig) -> None:
+    def __init__(self, scene: EnvScene, cfg: EnvConfig, backend: str = "auto") -> None:
         self.scene, self.cfg = scene, cfg
+        #: the sectors compiled (`sim.envs.kernels`) or numpy
+        self.compiled = use_numba(backend)
         w = scene.world
         #: the observation's lidar: one noise-free planar ring of `lidar_beams` rays
         self.lidar_cfg = scene.scenario.robot.lidar.model_copy(update={
@@ -133,6 +136,12 @@ class Observer:
         if tags is None:
             return out.reshape(n, S, 3)
         xy, rel_all, ci_all, grp = tags
+        if self.compiled:  # the same values in one compiled pass (cheap: no cache needed)
+            from sim.envs.kernels import sectors
+
+            return sectors(np.ascontiguousarray(xy), rel_all, ci_all,
+                           np.asarray(grp, np.int64), np.ascontiguousarray(est, np.float64),
+                           S, float(cfg.sector_range_m)).reshape(n, S, 3)
         e = est[grp]
         d = xy - e[:, :2]
         near = np.hypot(d[:, 0], d[:, 1]) <= cfg.sector_range_m

@@ -91,7 +91,10 @@ class Reader:
     channel: Channel
 
     def __init__(self, world: ReaderWorld, cfg: ReaderConfig, rng: np.random.Generator,
-                 faults: ReaderFaults | None = None, share: Reader | None = None):
+                 faults: ReaderFaults | None = None, share: Reader | None = None,
+                 backend: str = "auto"):
+        # backend: "numba" (compiled MAC walk and report, `sim.radio.kernels`), "numpy" (the
+        # Python reference) or "auto" (numba when installed); the reads are the same
         self.cfg = cfg
         self.faults = faults if faults is not None else cfg.faults
         self.faults_source = "scenario" if faults is not None else "reader"
@@ -174,7 +177,8 @@ class Reader:
             if cfg.antenna_phase_offsets
             else np.zeros((n_ant, chans.size))
         )
-        self.mac = Gen2Inventory(n_tags, cfg.gen2, s_mac)
+        self.mac = Gen2Inventory(n_tags, cfg.gen2, s_mac, backend=backend)
+        self.compiled = self.mac.compiled  # `_report`'s compiled passes too
         self._seg_key: tuple[int, int, bool] | None = None
         self._seg_vis: Visibility | None = None
         self._csr: tuple[Visibility, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -422,6 +426,15 @@ class Reader:
         s = self._streams
         return s[0].take(n), s[1].take(n), s[2].take(n), s[3].take(n)
 
+    def _report_params(self) -> np.ndarray:
+        """The link budget and noise settings `sim.radio.kernels.report_values` takes."""
+        c = self.cfg
+        return np.array([self._fwd_const_db, c.tx_power_dbm, c.antenna.cable_loss_db,
+                         c.tag.backscatter_loss_db, c.tag.sensitivity_dbm,
+                         c.reader_sensitivity_dbm, c.phase_noise_std_rad, c.pi_flip_prob,
+                         self.faults.read_loss_prob, c.rssi_noise_std_db, c.rssi_step_db],
+                        dtype=np.float64)
+
     def _csr_of(self, vis: Visibility) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reflection paths of `vis` grouped by tag: (stable order of `vis.row`, first
         position and count of each tag's paths in that order), kept while `vis` is the
@@ -552,9 +565,9 @@ class ReaderBatch:
     def _check(self, r: Reader) -> None:
         r0 = self.readers[0]
         if r.cfg != r0.cfg or r.faults != r0.faults or r.antenna_ids != r0.antenna_ids \
-                or r.tag_ids.shape != r0.tag_ids.shape:
+                or r.tag_ids.shape != r0.tag_ids.shape or r.compiled != r0.compiled:
             raise ReaderError("ReaderBatch: every reader needs the same config, faults, "
-                              "antennas and tags")
+                              "antennas, tags and backend")
 
     def _stack(self) -> None:
         rs = self.readers
@@ -624,7 +637,15 @@ class ReaderBatch:
             n_r = 0
             for c_s, vis, tg, times, _ in segs:
                 los.append(vis.los_T[tg])
-                if vis.row.size:
+                if vis.row.size and r.compiled:
+                    from sim.radio.kernels import csr_gather
+
+                    rr, pair = csr_gather(*r._csr_of(vis), tg, base)
+                    if rr.size:
+                        rows.append(rr)
+                        faces.append(vis.face[pair])
+                        legs.append(vis.leg_T[pair])
+                elif vis.row.size:
                     # reflection pairs of each read, gathered from its segment's visibility
                     order, first, n_of = r._csr_of(vis)
                     start = first[tg]
@@ -670,6 +691,43 @@ class ReaderBatch:
             a_los = np.abs(h_los)
             with np.errstate(divide="ignore", invalid="ignore"):
                 rho = np.where(a_los > 0, np.abs(h - h_los) / a_los, np.inf)
+        # Random streams are drawn for every singulated read, kept or not, for determinism:
+        # each reader's from its own generators.
+        draws = [r._draws(n) for (_, r, _), n in zip(group, counts)]
+        if len(draws) == 1:
+            z_ph, u_flip, u_loss, z_rssi = draws[0]
+        else:
+            z_ph, u_flip, u_loss, z_rssi = (np.concatenate([d[j] for d in draws])
+                                            for j in range(4))
+        if r0.compiled:  # the same values in one compiled pass
+            from sim.radio.kernels import report_values
+
+            ok, phase_q, rssi = report_values(
+                np.ascontiguousarray(h), z_ph, u_flip, u_loss, z_rssi,
+                self.antenna_offset_rad[row, col, ch_idx], self.tag_offset_rad[row, tags],
+                r0._report_params(), 1 << cfg.phase_bits)
+        else:
+            ok, phase_q, rssi = self._report_numpy(r0, h, row, col, tags, ch_idx, z_ph,
+                                                   u_flip, u_loss, z_rssi)
+        if rho is not None:
+            s0 = 0
+            for (_, r, _), n in zip(group, counts):
+                if r.record_rho:
+                    r.read_rho.append(rho[s0:s0 + n][ok[s0:s0 + n]])
+                s0 += n
+        if not ok.all():
+            row, tags, col, a_pos, a_R = row[ok], tags[ok], col[ok], a_pos[ok], a_R[ok]
+            t, phase_q, rssi, ch_idx, freq = t[ok], phase_q[ok], rssi[ok], ch_idx[ok], freq[ok]
+        return BatchReads(row=row, tag=tags, col=col, t_s=t, phase_rad=phase_q, rssi_dbm=rssi,
+                          channel=ch_idx.astype(np.int64), freq_hz=freq, a_pos=a_pos, a_R=a_R)
+
+    def _report_numpy(self, r0: Reader, h: np.ndarray, row: np.ndarray, col: np.ndarray,
+                      tags: np.ndarray, ch_idx: np.ndarray, z_ph: np.ndarray,
+                      u_flip: np.ndarray, u_loss: np.ndarray, z_rssi: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(kept (N,) bool, quantised phase (N,) [rad], RSSI (N,) [dBm]) of reads with
+        channel h (N,) and draws (N,) each (the reference of `sim.radio.kernels.report_values`)."""
+        cfg = r0.cfg
         amp_db = 20 * np.log10(np.maximum(np.abs(h), 1e-30))
         p_tag = r0._fwd_const_db + amp_db
         rssi = (
@@ -679,14 +737,6 @@ class ReaderBatch:
             + cfg.tag.backscatter_loss_db
         )
         ok = (p_tag >= cfg.tag.sensitivity_dbm) & (rssi >= cfg.reader_sensitivity_dbm)
-        # Random streams are drawn for every singulated read, kept or not, for determinism:
-        # each reader's from its own generators.
-        draws = [r._draws(n) for (_, r, _), n in zip(group, counts)]
-        if len(draws) == 1:
-            z_ph, u_flip, u_loss, z_rssi = draws[0]
-        else:
-            z_ph, u_flip, u_loss, z_rssi = (np.concatenate([d[j] for d in draws])
-                                            for j in range(4))
         noise: np.ndarray = z_ph * cfg.phase_noise_std_rad
         flips = u_flip < cfg.pi_flip_prob
         lost = u_loss < r0.faults.read_loss_prob
@@ -704,17 +754,7 @@ class ReaderBatch:
         phase_q = q * (2 * np.pi / levels)
         if cfg.rssi_step_db > 0:
             rssi = np.round(rssi / cfg.rssi_step_db) * cfg.rssi_step_db
-        if rho is not None:
-            s0 = 0
-            for (_, r, _), n in zip(group, counts):
-                if r.record_rho:
-                    r.read_rho.append(rho[s0:s0 + n][ok[s0:s0 + n]])
-                s0 += n
-        if not ok.all():
-            row, tags, col, a_pos, a_R = row[ok], tags[ok], col[ok], a_pos[ok], a_R[ok]
-            t, phase_q, rssi, ch_idx, freq = t[ok], phase_q[ok], rssi[ok], ch_idx[ok], freq[ok]
-        return BatchReads(row=row, tag=tags, col=col, t_s=t, phase_rad=phase_q, rssi_dbm=rssi,
-                          channel=ch_idx.astype(np.int64), freq_hz=freq, a_pos=a_pos, a_R=a_R)
+        return ok, phase_q, rssi
 
 
 def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple, bool]]]],

@@ -12,7 +12,7 @@ import csv
 import json
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ from relock.io import write_estimates, write_read_table
 from sim.outputs import evaluation, outdir, report
 from sim.radio.reader import write_raw_reads
 from sim.testbed.localise import Localisation, MethodResult
-from sim.testbed.score import ReportData, summary
+from sim.testbed.score import ReportData, run_text
 from sim.testbed.simulate import Simulation
 from sim.testbed.visuals import plot_inputs, recording_id, recording_input, render_plots, write_rrd
 from sim.testbed.worker import Job, Worker
@@ -53,8 +53,11 @@ def output_dir(out_dir: OutDir, command: str, force: bool = False) -> outdir.Out
 
 def write_run(target: outdir.OutputDir, sim_: Simulation, poses: Localisation,
               methods: Mapping[str, MethodResult], data: ReportData, worker: Worker, *,
-              ci_threshold_m: float, plots: bool, recording: bool, cpu0: float) -> None:
-    """Every file of the run directory; `data`'s timing gains the write phase and the jobs."""
+              ci_threshold_m: float, plots: bool, recording: bool, cpu0: float,
+              progress: Callable[[float], None] | None = None) -> None:
+    """Every file of the run directory; `data`'s timing gains the write phase and the jobs.
+    `progress(fraction)` hears how far it is (the run's progress bar)."""
+    step = progress if progress is not None else (lambda frac: None)
     timing = data["timing"]
     t_write, c_write = time.perf_counter(), time.process_time()
     with target.staged() as d:
@@ -67,21 +70,25 @@ def write_run(target: outdir.OutputDir, sim_: Simulation, poses: Localisation,
                 ate_m = (data["slam"] or {}).get("ate_rmse_m")
                 jobs.append(worker.submit("plots", render_plots, d, plot_inputs(
                     sim_, poses, methods, ci_threshold_m, ate_m)))
+            # rough shares of the phase (the read tables' CSVs take most), for its ETA
             write_estimator_files(d, sim_, poses, methods)
+            step(0.6)
             sim_ = sim_.with_all_scans()
+            step(0.7)
             write_scans(d / "scans.npz", sim_.motion.scans)
+            step(0.8)
             if recording:
                 jobs.append(submit_recording(d, sim_, poses, methods, worker))
-            for job in jobs:
+            for i, job in enumerate(jobs):
                 job.result()
+                step(0.8 + 0.19 * (i + 1) / len(jobs))
         finally:
             for job in jobs:
                 job.settle()  # never leave the helper writing into a removed directory
         timing["phases_s"]["write"] = time.perf_counter() - t_write
         timing["phases_cpu_s"]["write"] = time.process_time() - c_write
         job_timing(timing, worker, cpu0)
-        outdir.atomic_write_text(d / "tables.txt", evaluation.tables_text(
-            [summary(data)], timing=False) + "\n")
+        outdir.atomic_write_text(d / "tables.txt", run_text(data, timing=False) + "\n")
         report.write_report(d / "report.json", data)
 
 
