@@ -9,13 +9,13 @@ from typing import Any
 import numpy as np
 
 import scenarios
-from scenarios import Scenario
+from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
+from scenarios import Scenario, packaged_path_scale_sigma
 from scenarios.reader import ReaderConfig
 from sim.envs.config import EnvConfig
 from sim.envs.errors import EnvError
 from sim.envs.geometry import AntennaMounts, Footprint
 from sim.seeding import rngs
-from sim.testbed import packaged_path_scale_sigma
 from sim.world import World, build
 
 
@@ -67,7 +67,8 @@ class EnvScene:
         self.scenario = sc = prepare_scenario(cfg)
         #: the calibrated CI's path-scale prior (the option, else the scenario's)
         self.path_scale_sigma = float(cfg.path_scale_sigma) \
-            if cfg.path_scale_sigma is not None else packaged_path_scale_sigma(sc)
+            if cfg.path_scale_sigma is not None \
+            else packaged_path_scale_sigma(sc, PACKAGED_PATH_SCALE_SIGMA)
         self.world: World = build(sc, rngs(int(sc.seed))["layout"])
         w = self.world
         self.tag_ids = list(w.tag_ids)

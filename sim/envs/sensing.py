@@ -7,6 +7,7 @@ import numpy as np
 
 from relock.backend import use_numba
 from relock.tracker import index_of
+from scenarios import reader_faults
 from sim.envs.motion import Motion
 from sim.envs.scene import EnvScene
 from sim.envs.tracker import ReliabilityTracker
@@ -25,8 +26,8 @@ class ReadFeed:
         self.scene, self.motion, self.tracker = scene, motion, tracker
         #: compiled kernels (`sim.envs.kernels`, the reader's MAC) or the numpy references
         self.compiled = use_numba(backend)
-        self.reader = Reader(scene.world, scene.reader_cfg, rng, faults=scene.scenario.faults,
-                             backend=backend)
+        self.reader = Reader(scene.world, scene.reader_cfg, rng,
+                             faults=reader_faults(scene.scenario), backend=backend)
         self.reader.record_rho = False  # a diagnostic the env does not use
         #: the reader's tag / antenna orders are the tracker's: its row indices carry over
         self._same_rows = (list(self.reader.tag_ids) == scene.tag_ids

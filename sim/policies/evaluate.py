@@ -3,7 +3,8 @@
 Per episode: reliable tags at the end, per metre driven and per second, mean 3D error of the
 reliable tags against ground truth, collisions, reads, wall time. Seeds select the episode's
 random streams (reader MAC and noise, phase offsets, odometry, lidar); the layout is the
-scenario's.
+scenario's, except on `procgen` (`relock/Procgen-v1`), where the seed picks the layout too
+(`scenarios.procgen.layout(seed)`), so policies are paired on the same layouts.
 """
 
 from __future__ import annotations
@@ -18,20 +19,18 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from scipy.stats import t as student_t
 
-import scenarios
-from sim.envs import ENV_SPECS, LAB_ID, WAREHOUSE_ID
-from sim.envs.relock_env import RelockEnv, as_relock_env
+from sim.envs.relock_env import as_relock_env
+from sim.outputs.outdir import OutputDir, atomic_write_text
 from sim.policies import planner, scripted
 from sim.policies.base import Env, Policy
-from sim.policies.outputs import EpisodeTrace
 
-#: Short names of the evaluation environments → registered ids.
-ENV_ALIASES = {"lab": LAB_ID, "warehouse": WAREHOUSE_ID}
-
-
-class PolicyError(ValueError):
-    """Bad policy / evaluation option (one-line message)."""
+# ENV_ALIASES: re-exported, a public name of this module before env_factory
+from sim.policies.env_factory import ENV_ALIASES as ENV_ALIASES
+from sim.policies.env_factory import PolicyError, make_env
+from sim.policies.outputs import EpisodeTrace, write_plot, write_recording
+from sim.policies.train_ppo import PPOPolicy, meta_path
 
 
 @dataclass(frozen=True)
@@ -59,27 +58,6 @@ class EpisodeResult:
     wall_s: float
 
 
-def make_env(name: str, **options: Any) -> RelockEnv:
-    """A `RelockEnv` for an alias ("lab", "warehouse"), a registered id or a scenario.
-
-    A built-in scenario name gets the scene of `relock/Warehouse-v1` if it names a
-    warehouse, else that of `relock/Lab-v1` (the lab replicas share its geometry), with its
-    own scenario; a scenario file gets `EnvConfig`'s defaults (the registered ids' robot
-    settings) and starts where its route does. A relock id of another version is refused.
-    """
-    env_id = ENV_ALIASES.get(name, name)
-    if env_id in ENV_SPECS:
-        return RelockEnv(**{**ENV_SPECS[env_id], **options})
-    if env_id.startswith("relock/"):
-        raise PolicyError(f"env {name!r}: not registered; the relock envs are "
-                          f"{', '.join(ENV_SPECS)} (v0's episodes changed: see "
-                          "sim.envs.relock_env's version history)")
-    if name in scenarios.builtin():
-        base = ENV_SPECS[WAREHOUSE_ID if "warehouse" in name else LAB_ID]
-        return RelockEnv(**{**base, "scenario": name, **options})
-    return RelockEnv(**{"scenario": name, **options})
-
-
 def make_policy(name: str) -> Policy:
     """A policy by name: straight, v, s, lawnmower, planner, or ppo:PATH (stable-baselines3)."""
     table: dict[str, Callable[[], Policy]] = {
@@ -88,8 +66,6 @@ def make_policy(name: str) -> Policy:
     if name in table:
         return table[name]()
     if name.startswith("ppo:"):
-        from sim.policies.train_ppo import PPOPolicy
-
         return PPOPolicy(name[4:])
     raise PolicyError(f"policy {name!r}: allowed {', '.join(table)} or ppo:PATH")
 
@@ -198,8 +174,6 @@ def paired_table(results: list[EpisodeResult], reference: str) -> str:
     """Per env, `reference` minus every other policy in reliable tags per metre, paired by
     seed: mean difference, its 95 % Student-t interval over the seeds (n ≥ 2) and
     wins / ties / losses. Empty when the reference is missing or no seed is shared."""
-    from scipy.stats import t as student_t
-
     lines: list[str] = []
     envs = list(dict.fromkeys(r.env for r in results))
     for env in envs:
@@ -256,7 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate route policies on held-out seeds: reliable tags per metre and "
                     "per second, mean error of reliable tags, collisions.")
     ap.add_argument("--scenario", action="append", metavar="NAME",
-                    help="env alias (lab, warehouse), registered id or scenario name "
+                    help="env alias (lab, warehouse, procgen: the seeds pick procedural "
+                         "layouts), registered id, scenario name or file, or procgen:N "
                          "(repeatable; default: lab and warehouse)")
     ap.add_argument("--seeds", default="1000-1002", help="held-out seeds (default 1000-1002)")
     ap.add_argument("--policies", default=",".join(("straight", "v", "s", "lawnmower",
@@ -324,13 +299,9 @@ def cli_main(argv: list[str] | None = None) -> int:
             opts["start_jitter_deg"] = a.start_jitter_deg
         out = None
         if a.out is not None:
-            from sim.outputs.outdir import OutputDir
-
             inputs = [p for p in (a.scenario or []) if os.path.exists(p)]
             for p in pols:
                 if p.startswith("ppo:"):
-                    from sim.policies.train_ppo import meta_path
-
                     inputs += [p[4:], os.fspath(meta_path(p[4:]))]
             out = OutputDir(a.out, POLICIES_COMMAND, force=a.force, inputs=inputs)
         t0 = time.perf_counter()
@@ -348,9 +319,6 @@ def cli_main(argv: list[str] | None = None) -> int:
               "error of the reliable tags, averaged over seeds; CI cov.: reliable tags inside "
               "their CI95 on all three axes, pooled)")
         if out is not None:
-            from sim.outputs.outdir import atomic_write_text
-            from sim.policies.outputs import write_plot, write_recording
-
             with out.staged() as d:
                 atomic_write_text(d / "policies.txt", text + "\n")
                 atomic_write_text(d / "policies.json", policies_json(res, seeds, envs, pols,

@@ -24,9 +24,11 @@ The env itself keeps its defaults (reward weights may be passed as options, e.g.
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import sys
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +36,16 @@ import gymnasium as gym
 import numpy as np
 
 from sim.envs.primitives import PRIMITIVES, RoutePrimitives
+from sim.outputs.outdir import (
+    OutputError,
+    atomic_path,
+    atomic_write_text,
+    check_output_file,
+    exit_status,
+    handle_signals,
+)
 from sim.policies.base import Env, Info
+from sim.policies.env_factory import ENV_ALIASES, PolicyError, make_env
 
 #: route primitives the policy chooses from (`sim.envs.primitives.PRIMITIVES`); "stop" is
 #: left out: the reward never pays for standing still, and an undertrained policy parks.
@@ -92,8 +103,6 @@ def make_train_env(env_name: str, primitives: tuple[str, ...] | None = DEFAULT_P
                    turn: float = 0.5, repeat: int = 3, **env_options: Any) -> ActionRepeat:
     """The training env: `make_env` → route primitives (None: the raw (v, ω) box) → action
     repeat."""
-    from sim.policies.evaluate import make_env
-
     env: gym.Env[np.ndarray, Any] = make_env(env_name, **env_options)
     if primitives is not None:
         env = PrimitiveSubset(RoutePrimitives(env, turn=turn), tuple(primitives))
@@ -112,9 +121,7 @@ _REPLACED_ON_LOAD = ("policy_class", "observation_space", "action_space", "lr_sc
 def _safe_objects(path: Path, error: type[Exception]) -> dict[str, Any]:
     """`custom_objects` for `PPO.load` that replace every pickled entry of the file's `data`
     (spaces from the weights' shapes), so that loading unpickles nothing."""
-    import io
-    import zipfile
-
+    # torch and stable-baselines3 (the optional `rl` extra, ~2 s) only when a policy loads
     import torch
     from stable_baselines3.common.buffers import RolloutBuffer
     from stable_baselines3.common.policies import ActorCriticPolicy
@@ -156,7 +163,7 @@ class PPOPolicy:
     name = "ppo"
 
     def __init__(self, path: str | Path) -> None:
-        try:
+        try:  # the optional `rl` extra, only when a PPO policy is asked for
             from stable_baselines3 import PPO
         except ImportError as exc:
             raise ImportError("ppo policies need stable-baselines3 and torch (the 'rl' extra): "
@@ -164,8 +171,6 @@ class PPOPolicy:
         p = Path(path)
         if not p.exists():
             raise FileNotFoundError(f"ppo policy {p}: no such file")
-        from sim.policies.evaluate import PolicyError
-
         mp = meta_path(p)
         self.meta: dict[str, Any] = json.loads(mp.read_text()) if mp.exists() else {}
         self.model = PPO.load(str(p), device="cpu",
@@ -223,6 +228,7 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     process (`DummyVecEnv`); torch uses one thread. `env_options` go to the env constructor
     (e.g. ``reward={"collision": 50.0}``, ``time_budget_s=120``).
     """
+    # torch and stable-baselines3 (the optional `rl` extra, ~2 s) only when training
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -251,8 +257,6 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     model.learn(total_timesteps=max_steps if max_steps is not None else 10**9,
                 callback=_Deadline(60.0 * minutes))
     wall = time.perf_counter() - t0
-    from sim.outputs.outdir import atomic_path, atomic_write_text
-
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out, suffix=".zip") as tmp:  # the suffix keeps SB3 from appending one
         model.save(tmp)
@@ -272,8 +276,6 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
 
 def is_policy_file(path: Path) -> bool:
     """Whether `path` is a model saved by stable-baselines3 (a zip with `data`, `policy.pth`)."""
-    import zipfile
-
     try:
         with zipfile.ZipFile(path) as z:
             names = set(z.namelist())
@@ -291,17 +293,34 @@ def is_meta_file(path: Path) -> bool:
     return isinstance(data, dict) and {"env", "ppo"} <= set(data)
 
 
+def _layout_range(env_name: str, text: str | None) -> tuple[int, int] | None:
+    """`--layouts A-B` as the procgen env's `layout_seeds` [A, B + 1); the procgen env's
+    training range when not given; None for other envs (where it is refused)."""
+    from sim.envs import PROCGEN_ID
+    from sim.envs.procgen import TRAIN_LAYOUTS
+
+    procgen = ENV_ALIASES.get(env_name, env_name) == PROCGEN_ID
+    if text is None:
+        return TRAIN_LAYOUTS if procgen else None
+    if not procgen:
+        raise ValueError(f"--layouts {text}: only for --env procgen")
+    lo, sep, hi = text.partition("-")
+    try:
+        a, b = int(lo), int(hi)
+    except ValueError:
+        a = b = -1
+    if not sep or not 0 <= a <= b:
+        raise ValueError(f"--layouts {text!r}: expected A-B, integers 0 <= A <= B")
+    return (a, b + 1)
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m sim.policies.train_ppo ...`; returns the exit status (SIGTERM: 143)."""
-    from sim.outputs.outdir import handle_signals
-
     with handle_signals():
         return _main(argv)
 
 
 def _main(argv: list[str] | None) -> int:
-    from sim.outputs.outdir import OutputError, check_output_file, exit_status
-
     ap = argparse.ArgumentParser(prog="python -m sim.policies.train_ppo",
                                  description="Train a PPO route policy on CPU for N minutes.")
     ap.add_argument("--minutes", type=float, default=5.0)
@@ -317,6 +336,10 @@ def _main(argv: list[str] | None) -> int:
                     help="reset noise of the training envs: start within +-M m (EnvConfig)")
     ap.add_argument("--start-jitter-deg", type=float, default=None, metavar="DEG",
                     help="reset noise of the training envs: start heading within +-DEG")
+    ap.add_argument("--layouts", metavar="A-B", default=None,
+                    help="--env procgen: draw every episode's layout from seeds A..B "
+                         "(default for procgen: sim.envs.procgen.TRAIN_LAYOUTS, "
+                         "1000000-1999999; evaluate on seeds outside it)")
     ap.add_argument("--n-envs", type=int, default=4, help="envs stepped in one process")
     ap.add_argument("--repeat", type=int, default=3, help="env steps per decision")
     ap.add_argument("-v", "--verbose", action="count", default=0,
@@ -337,6 +360,9 @@ def _main(argv: list[str] | None) -> int:
         opts["start_jitter_deg"] = a.start_jitter_deg
     prims = tuple(p.strip() for p in a.primitives.split(",") if p.strip())
     try:
+        layouts = _layout_range(a.env, a.layouts)
+        if layouts is not None:
+            opts["layout_seeds"] = layouts
         check_output_file(a.out, kind="a stable-baselines3 model (.zip)",
                           recognise=is_policy_file, force=a.force)
         check_output_file(meta_path(a.out), kind="a policy sidecar (JSON of train_ppo)",

@@ -17,13 +17,16 @@ to [0, 2π), as a reader reports them.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-C_MPS = 299_792_458.0
+from relock import multipath
+from relock.io import ReadTable
+from relock.primitives import C0_M_S
 
 
 class ApertureError(ValueError):
@@ -90,10 +93,8 @@ def wrapped_phase(
     rng_noise: np.random.Generator,
 ) -> np.ndarray:
     """Reported phase (R,) in [0, 2π): LOS + two-ray deviation (ratio rho) + N(0, noise²)."""
-    from relock import multipath
-
     d = np.linalg.norm(ant_pos_m - tag_pos_m, axis=1)
-    lam = C_MPS / freq_hz
+    lam = C0_M_S / freq_hz
     phi = 4.0 * np.pi * d / lam + offset_rad
     if rho > 0:
         phi = phi + multipath.sample(rho, len(d), rng_mult)
@@ -111,10 +112,8 @@ def make_table(
     freq_hz: np.ndarray,
     antenna_pos_m: np.ndarray,
     boresight: np.ndarray,
-):
+) -> ReadTable:
     """A relock.io.ReadTable from arrays (sorted by time, stable)."""
-    from relock.io import ReadTable
-
     o = np.argsort(t_s, kind="stable")
     return ReadTable(
         tag=np.asarray(tag)[o].astype(str),
@@ -154,7 +153,7 @@ class TrajectoryAperture(BaseModel):
 class SyntheticRun:
     """Reads plus the truth they came from."""
 
-    table: Any  # relock.io.ReadTable
+    table: ReadTable
     tag_ids: np.ndarray  # (T,) str
     tag_pos_m: np.ndarray  # (T, 3)
 
@@ -247,7 +246,7 @@ def geometric_deviation(ant_m: np.ndarray, tag_m: np.ndarray, scat_m: np.ndarray
     path adds rho * exp(j * 2k * excess) to the unit LOS phasor, excess = extra path [m]
     (the floor bounce adds pi).
     """
-    k2 = 4.0 * np.pi * freq_hz / C_MPS
+    k2 = 4.0 * np.pi * freq_hz / C0_M_S
     d = np.linalg.norm(ant_m - tag_m, axis=1)
     ex_s = np.linalg.norm(ant_m - scat_m, axis=1) + np.linalg.norm(scat_m - tag_m, axis=1) - d
     img = tag_m * np.array([1.0, 1.0, -1.0])
@@ -336,19 +335,17 @@ def campaign_reads(cfg: CampaignAperture, seed: int) -> SyntheticRun:
     return SyntheticRun(table, ids, tags)
 
 
-def subset_rows(table, mask: np.ndarray):
+def subset_rows(table: ReadTable, mask: np.ndarray) -> ReadTable:
     """A table of the same type with only the rows where mask (N,) is true."""
-    import dataclasses
-
     n = len(table.t_s)
-    kw = {}
+    kw: dict[str, Any] = {}
     for f in dataclasses.fields(table):
         v = getattr(table, f.name)
         kw[f.name] = v[mask] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v
     return type(table)(**kw)
 
 
-def downsample(table, factor: int):
+def downsample(table: ReadTable, factor: int) -> ReadTable:
     """Keep every factor-th read of each antenna's time-ordered stream (speed x factor)."""
     if factor < 1:
         raise ApertureError(f"downsample factor must be >= 1, got {factor}")

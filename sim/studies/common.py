@@ -3,15 +3,21 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+import relock
+from relock.core import LocateConfig
+from relock.io import EstimateTable, ReadTable
+from relock.unwrap import UnwrapConfig
 from sim.outputs.outdir import atomic_write_text
 
 from .apertures import CampaignAperture
@@ -20,7 +26,8 @@ from .apertures import CampaignAperture
 PERCENTILES = (25, 50, 75, 99)
 
 
-def score(est, tag_ids: np.ndarray, tag_pos_m: np.ndarray, antenna: str) -> dict[str, np.ndarray]:
+def score(est: EstimateTable, tag_ids: np.ndarray, tag_pos_m: np.ndarray, antenna: str
+          ) -> dict[str, np.ndarray]:
     """Per-tag errors and CIs (T,) of the estimate rows of one antenna id (or "fused").
 
     Returns err_x/err_y/err_z (absolute, m), err_3d (m), ci_x/ci_y/ci_z/ci_max (95% half
@@ -129,8 +136,9 @@ def flat_records(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def pyplot():
+def pyplot() -> ModuleType:
     """matplotlib.pyplot on the headless Agg backend."""
+    # matplotlib (~0.2 s) on use: study trials that draw nothing never load it
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -181,12 +189,9 @@ def estimator_params(o: EstimatorOptions) -> dict[str, Any]:
             if not (v is None and type(o).model_fields[k].default is None)}
 
 
-def locate(table, est_opts: Mapping[str, Any] | EstimatorOptions | None, **kw):
+def locate(table: ReadTable, est_opts: Mapping[str, Any] | EstimatorOptions | None,
+           **kw: Any) -> EstimateTable:
     """``relock.locate(table, **kw)`` with the unwrap options of ``est_opts`` applied."""
-    import dataclasses
-
-    import relock
-
     o = EstimatorOptions.model_validate(dict(est_opts or {})) if not isinstance(
         est_opts, EstimatorOptions) else est_opts
     unwrap_kw: dict[str, Any] = {k: v for k, v in (("pi_ambiguity", o.pi_ambiguity),
@@ -195,8 +200,5 @@ def locate(table, est_opts: Mapping[str, Any] | EstimatorOptions | None, **kw):
                                  if v is not None}
     config = None
     if unwrap_kw:
-        from relock.core import LocateConfig
-        from relock.unwrap import UnwrapConfig
-
         config = LocateConfig(unwrap=dataclasses.replace(UnwrapConfig(), **unwrap_kw))
     return relock.locate(table, ci_method=o.ci_method, config=config, **kw)

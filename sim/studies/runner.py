@@ -10,14 +10,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import TypeVar
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
+import scenarios
 from sim.outputs.outdir import OutputDir, exit_status
 
 from .common import flat_records, write_csv, write_json, write_text
-from .engine import ENGINES, EngineError, RunStats, run_trials
+from .engine import ENGINES, EngineError, RunStats, Trial, run_trials
+from .lab import testbed_available
 
 #: Study name -> module implementing it (NAME, DESCRIPTION, Config, PRESETS, TRIAL_FN,
 #: trials(cfg, seed), run_trial(params, seed), report(cfg, records, out_dir) -> markdown).
@@ -46,7 +48,7 @@ class StudyResult:
     out_dir: Path
     summary_path: Path
     stats: RunStats
-    config: Any
+    config: BaseModel
 
 
 def run_study(
@@ -58,7 +60,7 @@ def run_study(
     engine: str = "local",
     address: str | None = None,
     seed: int = 0,
-    config: Any = None,
+    config: BaseModel | None = None,
     progress: bool = True,
     force: bool = False,
 ) -> StudyResult:
@@ -81,8 +83,6 @@ def run_study(
     trials = mod.trials(config, seed)
     fn = mod.trial_fn(config) if hasattr(mod, "trial_fn") else mod.TRIAL_FN
     if getattr(config, "source", "synthetic") == "testbed" or getattr(config, "lab", None):
-        from .lab import testbed_available
-
         if not testbed_available():
             hint = "--set lab=null" if name == "trajectory" else "--source synthetic"
             raise StudyError(f"study {name!r}: testbed runs need sim.testbed, sim.world and "
@@ -93,12 +93,16 @@ def run_study(
                           progress=progress)
 
 
+#: A study's frozen config (each study module's ``Config``).
+StudyConfig = TypeVar("StudyConfig", bound=BaseModel)
+
 #: The files every study writes (besides its own CSVs and PNGs).
 STUDY_FILES = ("config.json", "seeds.csv", "results.jsonl", "trials.csv", "summary.md")
 
 
-def _run_study(mod: ModuleType, name: str, preset: str, out: Path, trials: list[Any], fn: str,
-               *, workers: int, engine: str, address: str | None, seed: int, config: Any,
+def _run_study(mod: ModuleType, name: str, preset: str, out: Path, trials: list[Trial], fn: str,
+               *, workers: int, engine: str, address: str | None, seed: int,
+               config: BaseModel,
                progress: bool) -> StudyResult:
     write_json(out / "config.json", {
         "study": name, "preset": preset, "seed": seed, "engine": engine, "workers": workers,
@@ -129,29 +133,15 @@ def _run_study(mod: ModuleType, name: str, preset: str, out: Path, trials: list[
     return StudyResult(out, summary, stats, config)
 
 
-def override(config: Any, items: list[str]) -> Any:
-    """A copy of a frozen study config with ``KEY=VALUE`` items applied and re-validated."""
-    import json
-
+def override(config: StudyConfig, items: list[str]) -> StudyConfig:
+    """A copy of a frozen study config with ``KEY=VALUE`` items applied and re-validated:
+    the `--set` syntax of every command (`scenarios.parse_override`: dotted key, TOML value,
+    a bare word as a string, `null` for none)."""
     data = config.model_dump(mode="json")
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise StudyError(f"--set {item!r}: expected KEY=VALUE, e.g. iterations=500")
-        try:
-            value = json.loads(raw)
-        except ValueError:
-            value = raw
-        cur = data
-        parts = key.split(".")
-        for k in parts[:-1]:
-            if not isinstance(cur.get(k), dict):
-                raise StudyError(f"--set {item!r}: {k!r} is not a section of the config")
-            cur = cur[k]
-        if parts[-1] not in cur:
-            raise StudyError(f"--set {item!r}: no field {parts[-1]!r}; fields: "
-                             f"{', '.join(sorted(cur))}")
-        cur[parts[-1]] = value
+    try:
+        scenarios.apply_overrides(data, scenarios.parse_overrides(items), root="the config")
+    except scenarios.ScenarioError as exc:
+        raise StudyError(str(exc)) from None
     return type(config).model_validate(data)
 
 
@@ -181,8 +171,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="campaign studies: full testbed simulations or synthetic apertures "
                    "(default: the preset's)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config field of the preset (dotted for nested fields, "
-                   "VALUE as JSON), e.g. --set iterations=500 --set aperture.rho=0.3")
+                   help="override a config field of the preset: dotted key, TOML value, a bare "
+                   "word as a string, null for none (as `testbed run --set`), e.g. "
+                   "--set iterations=500 --set aperture.rho=0.3")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return p
 

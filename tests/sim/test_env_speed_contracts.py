@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from relock import Z95
+from scenarios import reader_faults
 from sim.envs import ENV_SPECS, LAB_ID, WAREHOUSE_ID
 from sim.envs.geometry import PlanarTrack, arc
 from sim.envs.relock_env import RelockEnv
@@ -31,7 +32,8 @@ def test_reader_output_does_not_depend_on_time_slicing(lab):
         return lab.mount_poses(arc(p0, 0.03, 0.01, np.asarray(t, float)))
 
     def run(edges):
-        rd = Reader(lab.world, lab.reader_cfg, rngs(7)["reader"], faults=lab.scenario.faults)
+        rd = Reader(lab.world, lab.reader_cfg, rngs(7)["reader"],
+                    faults=reader_faults(lab.scenario))
         return RawReads.concat([rd.advance(float(e), poses) for e in edges])
 
     T = 12.0
@@ -53,7 +55,8 @@ def test_reader_at_columns_poses_equal_the_full_pose_function(lab):
             return lab.scene.mounts.poses_at(arc(p0, 0.03, -0.02, np.asarray(t, float)), col)
 
     def run(fn):
-        rd = Reader(lab.world, lab.reader_cfg, rngs(3)["reader"], faults=lab.scenario.faults)
+        rd = Reader(lab.world, lab.reader_cfg, rngs(3)["reader"],
+                    faults=reader_faults(lab.scenario))
         parts = [rd.advance(t, fn) for t in (2.0, 4.0, 6.0)]
         return RawReads.concat(parts), parts[-1], rd, rd.last_rows, rd.last_antenna_poses
 
