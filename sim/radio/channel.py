@@ -149,8 +149,11 @@ class Channel:
         scatterer_pos_m: np.ndarray | None = None,
         scatterer_phase_rad: np.ndarray | None = None,
         scatterer_rcs_m2: float = 0.05,
+        compiled: bool = False,
     ) -> None:
         self.scene = scene
+        #: segment transmissions by the compiled walk (`sim.radio.kernels.segment_hits`)
+        self.compiled = compiled
         self.scatterer_pos_m = (
             np.zeros((0, 3)) if scatterer_pos_m is None else np.asarray(scatterer_pos_m, float)
         )
@@ -173,6 +176,7 @@ class Channel:
         self.shadow_db = shadow_db
         self.clearance_m = clearance_m
         self._face_ok = scene.face_area_m2 >= min_reflector_area_m2
+        self._face_big = np.flatnonzero(self._face_ok)
 
     # -- blocking / candidate paths at one instant -------------------------------------
     def candidate_faces(self, a_pos: np.ndarray) -> np.ndarray:
@@ -180,13 +184,14 @@ class Channel:
         sc = self.scene
         if not self.reflections or sc.face_center.shape[0] == 0:
             return np.zeros(0, dtype=int)
-        rel = a_pos[None, :] - sc.face_center
-        height = (rel * sc.face_normal).sum(axis=1)
-        ok = self._face_ok & (height > self.clearance_m)
-        idx = np.nonzero(ok)[0]
+        big = self._face_big  # faces large enough to reflect (most of a warehouse's are not)
+        rel_b = a_pos[None, :] - sc.face_center[big]
+        height_b = (rel_b * sc.face_normal[big]).sum(axis=1)
+        front = height_b > self.clearance_m
+        idx = big[front]
         if idx.size <= self.max_reflectors:
             return idx
-        r = rel[idx]
+        r, height = rel_b[front], height_b[front]
         cu = np.clip(
             (r * sc.face_u[idx]).sum(axis=1), -sc.face_half[idx, 0], sc.face_half[idx, 0]
         )
@@ -196,7 +201,7 @@ class Channel:
         closest = sc.face_center[idx] + cu[:, None] * sc.face_u[idx] + cv[:, None] * sc.face_v[idx]
         dist2 = np.maximum(((a_pos - closest) ** 2).sum(axis=1), 1e-6)
         area = np.minimum(sc.face_area_m2[idx], 1e6)
-        score = area * height[idx] / np.sqrt(dist2) / dist2
+        score = area * height / np.sqrt(dist2) / dist2
         top = np.argsort(-score, kind="stable")[: self.max_reflectors]
         return np.sort(idx[top])
 
@@ -207,7 +212,8 @@ class Channel:
         K = t_pos.shape[0]
         a_rep = np.broadcast_to(a_pos, (K, 3))
         freqs = np.full(K, freq_hz)
-        los_T = segment_transmission(self.scene, a_rep, t_pos, freqs, self.clearance_m)
+        los_T = segment_transmission(self.scene, a_rep, t_pos, freqs, self.clearance_m,
+                                     compiled=self.compiled)
         faces = self.candidate_faces(a_pos)
         rows = np.zeros(0, dtype=int)
         fidx = np.zeros(0, dtype=int)
@@ -233,7 +239,8 @@ class Channel:
             return Visibility(los_T, rows, fidx, np.zeros(0, dtype=complex))
         seg0 = np.concatenate([a_rep[rows], pts])
         seg1 = np.concatenate([pts, t_pos[rows]])
-        T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz), self.clearance_m)
+        T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz), self.clearance_m,
+                                 compiled=self.compiled)
         leg_T = T[:P] * T[P:]
         open_ = np.abs(leg_T) > 0
         return Visibility(los_T, rows[open_], fidx[open_], leg_T[open_])

@@ -19,7 +19,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "gen2_run", "report_values"]
+__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "gen2_run", "report_values",
+           "segment_hits"]
 
 #: ``gen2_run`` stopped before a slot: fewer uniforms left than the slot may draw
 NEED_UNIFORMS = 1
@@ -227,3 +228,139 @@ def report_values(h: np.ndarray, col: np.ndarray, ch_idx: np.ndarray, tags: np.n
             r = np.rint(r / pr[10]) * pr[10]
         rssi[i] = r
     return ok, phase_q, rssi
+
+
+@helper
+def _grow(a: np.ndarray, n: int) -> np.ndarray:
+    """``a`` with room for at least n + 1 entries (doubled when full)."""
+    if n < a.shape[0]:
+        return a
+    b = np.empty(2 * a.shape[0] + 16, a.dtype)
+    b[: a.shape[0]] = a
+    return b
+
+
+@jit
+def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np.ndarray,
+                 t_lo: np.ndarray, t_hi: np.ndarray, blocked: np.ndarray, origin: np.ndarray,
+                 cell_m: float, shape: np.ndarray, cell_start: np.ndarray,
+                 cell_boxes: np.ndarray, large: np.ndarray, center: np.ndarray,
+                 half: np.ndarray, aligned: np.ndarray, bmin: np.ndarray, bmax: np.ndarray,
+                 opaque: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The boxes segments p0 → p1 (S, 3) [m] cross, by a walk through the cells of
+    ``sim.radio.scene.VoxelGrid`` (origin (3,), cell_m, shape (3,), CSR cell_start /
+    cell_boxes, large boxes tested always), each box tested once per segment.
+
+    A segment already blocked (blocked (S,), updated in place) is skipped; crossing an
+    opaque box (opaque (B,)) blocks it and ends its walk (its transmission is 0 whatever
+    else it crosses). Returns (segment, box, chord [m]) of the crossings of transmissive
+    axis-aligned boxes by the segments left open, and the (segment, box) pairs of rotated
+    boxes whose world AABB the segment's overlaps (for the numpy narrow phase). The test is
+    `segment_transmission`'s, operation for operation (inv_seg, length, t_lo, t_hi from it).
+    """
+    S = p0.shape[0]
+    B = center.shape[0]
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    n_large = large.shape[0]
+    stamp = np.full(B, -1, np.int64)
+    h_seg = np.empty(1024, np.int64)
+    h_box = np.empty(1024, np.int64)
+    h_chord = np.empty(1024)
+    r_seg = np.empty(16, np.int64)
+    r_box = np.empty(16, np.int64)
+    nh = 0
+    nr = 0
+    cur = np.empty(3, np.int64)
+    step = np.empty(3, np.int64)
+    td = np.empty(3)
+    tm = np.empty(3)
+    for s in range(S):
+        if blocked[s]:
+            continue
+        smin0, smax0 = min(p0[s, 0], p1[s, 0]), max(p0[s, 0], p1[s, 0])
+        smin1, smax1 = min(p0[s, 1], p1[s, 1]), max(p0[s, 1], p1[s, 1])
+        smin2, smax2 = min(p0[s, 2], p1[s, 2]), max(p0[s, 2], p1[s, 2])
+        n_cells = 1
+        for a in range(3):
+            x0 = (p0[s, a] - origin[a]) / cell_m
+            x1 = (p1[s, a] - origin[a]) / cell_m
+            i0 = int(math.floor(x0))
+            cur[a] = i0
+            n_cells += abs(int(math.floor(x1)) - i0)
+            d = x1 - x0
+            step[a] = 1 if d > 0 else -1
+            if d != 0:
+                td[a] = abs(1.0 / d)
+                tm[a] = ((i0 + 1 - x0) if d > 0 else (x0 - i0)) * td[a]
+            else:
+                td[a] = np.inf
+                tm[a] = np.inf
+        done = False
+        k = -n_large                       # the large boxes first, then the walk's cells
+        cell = 0
+        lo_k, hi_k = 0, 0
+        while not done:
+            if k < 0:
+                b = large[k + n_large]
+                k += 1
+            else:
+                if lo_k >= hi_k:           # the next cell of the walk
+                    if cell >= n_cells:
+                        break
+                    ix, iy, iz = cur[0], cur[1], cur[2]
+                    if 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz:
+                        f = (ix * ny + iy) * nz + iz
+                        lo_k, hi_k = cell_start[f], cell_start[f + 1]
+                    cell += 1
+                    a = 0
+                    if tm[1] < tm[a]:
+                        a = 1
+                    if tm[2] < tm[a]:
+                        a = 2
+                    cur[a] += step[a]
+                    tm[a] += td[a]
+                    continue
+                b = cell_boxes[lo_k]
+                lo_k += 1
+            if stamp[b] == s:
+                continue
+            stamp[b] = s
+            if not (smin0 <= bmax[b, 0] and smax0 >= bmin[b, 0] and smin1 <= bmax[b, 1]
+                    and smax1 >= bmin[b, 1] and smin2 <= bmax[b, 2] and smax2 >= bmin[b, 2]):
+                continue
+            if not aligned[b]:
+                r_seg = _grow(r_seg, nr)
+                r_box = _grow(r_box, nr)
+                r_seg[nr] = s
+                r_box[nr] = b
+                nr += 1
+                continue
+            tmin = -np.inf
+            tmax = np.inf
+            for a in range(3):
+                q0 = p0[s, a] - center[b, a]
+                ta = (-half[b, a] - q0) * inv_seg[s, a]
+                tb = (half[b, a] - q0) * inv_seg[s, a]
+                lo = min(ta, tb)
+                hi = max(ta, tb)
+                tmin = lo if a == 0 else max(tmin, lo)
+                tmax = hi if a == 0 else min(tmax, hi)
+            enter = max(tmin, t_lo[s])
+            leave = min(tmax, t_hi[s])
+            if leave > enter:
+                if opaque[b]:
+                    blocked[s] = True
+                    done = True
+                else:
+                    h_seg = _grow(h_seg, nh)
+                    h_box = _grow(h_box, nh)
+                    h_chord = _grow(h_chord, nh)
+                    h_seg[nh] = s
+                    h_box[nh] = b
+                    h_chord[nh] = (leave - enter) * length[s]
+                    nh += 1
+    keep = np.empty(nh, np.bool_)
+    for i in range(nh):
+        keep[i] = not blocked[h_seg[i]]
+    return h_seg[:nh][keep], h_box[:nh][keep], h_chord[:nh][keep], r_seg[:nr], r_box[:nr]

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 import mujoco
 import numpy as np
 
+from relock.backend import use_numba
 from relock.primitives import C0_M_S
 from scenarios.reader import ReaderConfig, ReaderFaults
 from sim.radio.antenna import patch_gain
@@ -130,6 +131,7 @@ class Reader:
             scatterer_pos_m=scat_pos,
             scatterer_phase_rad=scat_phase,
             scatterer_rcs_m2=cfg.channel.scatterer_rcs_m2,
+            compiled=use_numba(backend),
         )
         self._rng_noise, self._rng_flip, self._rng_loss, self._rng_rssi = (
             s_noise,

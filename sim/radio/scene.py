@@ -147,6 +147,54 @@ class BoxIndex:
         return si[ok], bi[ok]
 
 
+@dataclass(frozen=True)
+class VoxelGrid:
+    """Uniform 3D grid over the boxes' world AABBs, for the compiled segment walk
+    (`sim.radio.kernels.segment_hits`): a segment visits the cells it passes through, in
+    order, and tests the boxes registered there.
+
+    Boxes are registered in every cell their AABB, grown by `GROW_M`, touches; boxes covering
+    more than `LARGE_CELLS` cells (walls) are tested against every segment instead.
+    """
+
+    origin: np.ndarray  # (3,) grid origin [m]
+    cell_m: float
+    shape: tuple[int, int, int]  # (nx, ny, nz)
+    cell_start: np.ndarray  # (nx*ny*nz + 1,) CSR offsets into cell_boxes
+    cell_boxes: np.ndarray  # box ids, grouped by cell (flat index (ix*ny + iy)*nz + iz)
+    large: np.ndarray  # ids of boxes tested against every segment
+
+    GROW_M = 0.02
+    LARGE_CELLS = 64
+
+    @staticmethod
+    def build(bmin: np.ndarray, bmax: np.ndarray, cell_m: float = 0.5) -> VoxelGrid:
+        B = bmin.shape[0]
+        g = VoxelGrid.GROW_M
+        origin = (bmin.min(axis=0) - g) if B else np.zeros(3)
+        top = (bmax.max(axis=0) + g) if B else np.ones(3)
+        shape = np.floor((top - origin) / cell_m).astype(int) + 1
+        i0 = np.clip(np.floor((bmin - g - origin) / cell_m).astype(int), 0, shape - 1)
+        i1 = np.clip(np.floor((bmax + g - origin) / cell_m).astype(int), 0, shape - 1)
+        ext = i1 - i0 + 1
+        n = np.prod(ext, axis=1)
+        large = np.flatnonzero(n > VoxelGrid.LARGE_CELLS)
+        small = np.flatnonzero(n <= VoxelGrid.LARGE_CELLS)
+        cnt = n[small]
+        own = np.repeat(small, cnt)
+        k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        ex, ey, ez = ext[own, 0], ext[own, 1], ext[own, 2]
+        cx = i0[own, 0] + k // (ey * ez)
+        cy = i0[own, 1] + (k // ez) % ey
+        cz = i0[own, 2] + k % ez
+        nx, ny, nz = shape.tolist()
+        flat = (cx * ny + cy) * nz + cz
+        order = np.argsort(flat, kind="stable")
+        start = np.searchsorted(flat[order], np.arange(nx * ny * nz + 1))
+        return VoxelGrid(origin, float(cell_m), (nx, ny, nz), start.astype(np.int64),
+                         own[order].astype(np.int64), large.astype(np.int64))
+
+
 def _expand_rects(i0: np.ndarray, i1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All integer cells of rectangles [i0, i1] (N, 2): (cells (P, 2), owner index (P,))."""
     w = i1[:, 0] - i0[:, 0] + 1
@@ -179,6 +227,12 @@ class RadioScene:
     box_geom: np.ndarray  # (B,) MuJoCo geom id
     plane_point: np.ndarray  # (L, 3)
     plane_normal: np.ndarray  # (L, 3)
+
+    @cached_property
+    def voxel_grid(self) -> VoxelGrid:
+        """3D grid of the boxes for the compiled segment walk (built on first use)."""
+        idx = self.box_index
+        return VoxelGrid.build(idx.bmin, idx.bmax)
 
     @cached_property
     def box_index(self) -> BoxIndex:
@@ -309,6 +363,7 @@ def segment_transmission(
     freq_hz: np.ndarray,
     clearance_m: float = 0.02,
     chunk_pairs: int = 500_000,
+    compiled: bool = False,
 ) -> np.ndarray:
     """Complex transmission of straight segments p0 → p1 through the scene's occluders.
 
@@ -316,6 +371,10 @@ def segment_transmission(
     opaque (metal) box or a plane is crossed, else the product of normal-incidence slab
     transmissions over the chord of every box crossed. Crossings within `clearance_m` of
     either end point are ignored.
+
+    compiled: find the crossings with `sim.radio.kernels.segment_hits` (a walk over the box
+    grid's cells, each segment's walk ended at its first opaque box) instead of the numpy
+    broad phase; the same crossings and the same arithmetic, so the same values.
     """
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
@@ -340,45 +399,83 @@ def segment_transmission(
     if B == 0 or S == 0:
         return np.where(blocked, 0.0, np.exp(out_log + 1j * out_arg))
     opaque_mat = np.array([m in OPAQUE for m in scene.materials])
-    si_all, bi_all = scene.box_index.candidates(p0, p1)
     idx = scene.box_index
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_seg = 1.0 / np.where(np.abs(seg) < 1e-15, 1e-15, seg)  # (S, 3)
+    if compiled:
+        from sim.radio.kernels import segment_hits
+
+        vg = scene.voxel_grid
+        gi, bi, chord, r_si, r_bi = segment_hits(
+            p0, p1, inv_seg, length, t_lo, t_hi, blocked, vg.origin, vg.cell_m,
+            np.array(vg.shape, np.int64), vg.cell_start, vg.cell_boxes, vg.large, idx.center,
+            idx.half_aligned, idx.aligned, idx.bmin, idx.bmax, opaque_mat[scene.box_material])
+        if r_si.size:  # rotated boxes: the numpy narrow phase
+            rg, rb, rc = _crossings(scene, p0, seg, inv_seg, length, t_lo, t_hi, r_si, r_bi)
+            op = opaque_mat[scene.box_material[rb]]
+            blocked[rg[op]] = True
+            gi, bi, chord = (np.concatenate([gi, rg[~op]]), np.concatenate([bi, rb[~op]]),
+                             np.concatenate([chord, rc[~op]]))
+            keep = ~blocked[gi]
+            order = np.argsort(gi[keep] * B + bi[keep], kind="stable")  # the numpy path's order
+            gi, bi, chord = gi[keep][order], bi[keep][order], chord[keep][order]
+        else:  # the walk's order within a segment; sort it as the broad phase gives it
+            order = np.argsort(gi * B + bi, kind="stable")
+            gi, bi, chord = gi[order], bi[order], chord[order]
+        _accumulate(scene, gi, scene.box_material[bi], chord, freq_hz, out_log, out_arg)
+        return np.where(blocked, 0.0, np.exp(out_log + 1j * out_arg))
+    si_all, bi_all = idx.candidates(p0, p1)
     for c0 in range(0, si_all.size, chunk_pairs):
         gi, bi = si_all[c0 : c0 + chunk_pairs], bi_all[c0 : c0 + chunk_pairs]
-        # Narrow phase: slab test in the box frame (axis-aligned boxes: in the world frame).
-        q0 = p0[gi] - idx.center[bi]
-        h = idx.half_aligned[bi]
-        inv = inv_seg[gi]
-        rot = ~idx.aligned[bi]
-        if rot.any():
-            Rb = scene.box_R[bi[rot]]  # (P', 3, 3)
-            q0[rot] = np.einsum("pkj,pk->pj", Rb, q0[rot])
-            dq = np.einsum("pkj,pk->pj", Rb, seg[gi[rot]])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv[rot] = 1.0 / np.where(np.abs(dq) < 1e-15, 1e-15, dq)
-        ta = (-h - q0) * inv
-        tb = (h - q0) * inv
-        lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
-        tmin = np.maximum(np.maximum(lo[:, 0], lo[:, 1]), lo[:, 2])
-        tmax = np.minimum(np.minimum(hi[:, 0], hi[:, 1]), hi[:, 2])
-        enter = np.maximum(tmin, t_lo[gi])
-        leave = np.minimum(tmax, t_hi[gi])
-        hit = np.flatnonzero(leave > enter)
-        if hit.size == 0:
+        gi, bi, chord = _crossings(scene, p0, seg, inv_seg, length, t_lo, t_hi, gi, bi)
+        if gi.size == 0:
             continue
-        gi, bi = gi[hit], bi[hit]
-        chord = (leave[hit] - enter[hit]) * length[gi]
         mat = scene.box_material[bi]
         op = opaque_mat[mat]
         blocked[gi[op]] = True
         keep = ~op
         if np.any(keep):
-            gk, mk, ck = gi[keep], mat[keep], chord[keep]
-            f_u, f_inv = np.unique(freq_hz[gk], return_inverse=True)
-            eps = eps_table(scene, f_u)[f_inv.reshape(-1), mk]
-            _, _, T, _ = slab(eps, np.ones_like(ck), ck, freq_hz[gk])
-            T = np.where(np.abs(T) > 0, T, 1e-300)
-            np.add.at(out_log, gk, np.log(np.abs(T)))
-            np.add.at(out_arg, gk, np.angle(T))
+            _accumulate(scene, gi[keep], mat[keep], chord[keep], freq_hz, out_log, out_arg)
     return np.where(blocked, 0.0, np.exp(out_log + 1j * out_arg))
+
+
+def _crossings(scene: RadioScene, p0: np.ndarray, seg: np.ndarray, inv_seg: np.ndarray,
+               length: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray, gi: np.ndarray,
+               bi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Narrow phase: of the (segment gi, box bi) pairs, those that cross (a slab test in the
+    box frame; axis-aligned boxes in the world frame): (segment, box, chord [m])."""
+    idx = scene.box_index
+    q0 = p0[gi] - idx.center[bi]
+    h = idx.half_aligned[bi]
+    inv = inv_seg[gi]
+    rot = ~idx.aligned[bi]
+    if rot.any():
+        Rb = scene.box_R[bi[rot]]  # (P', 3, 3)
+        q0[rot] = np.einsum("pkj,pk->pj", Rb, q0[rot])
+        dq = np.einsum("pkj,pk->pj", Rb, seg[gi[rot]])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv[rot] = 1.0 / np.where(np.abs(dq) < 1e-15, 1e-15, dq)
+    ta = (-h - q0) * inv
+    tb = (h - q0) * inv
+    lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
+    tmin = np.maximum(np.maximum(lo[:, 0], lo[:, 1]), lo[:, 2])
+    tmax = np.minimum(np.minimum(hi[:, 0], hi[:, 1]), hi[:, 2])
+    enter = np.maximum(tmin, t_lo[gi])
+    leave = np.minimum(tmax, t_hi[gi])
+    hit = np.flatnonzero(leave > enter)
+    gi, bi = gi[hit], bi[hit]
+    return gi, bi, (leave[hit] - enter[hit]) * length[gi]
+
+
+def _accumulate(scene: RadioScene, gk: np.ndarray, mk: np.ndarray, ck: np.ndarray,
+                freq_hz: np.ndarray, out_log: np.ndarray, out_arg: np.ndarray) -> None:
+    """Add the log-magnitude and phase of the slab transmissions of crossings (segment gk,
+    material mk, chord ck [m]) into out_log, out_arg (S,), in the crossings' order."""
+    if gk.size == 0:
+        return
+    f_u, f_inv = np.unique(freq_hz[gk], return_inverse=True)
+    eps = eps_table(scene, f_u)[f_inv.reshape(-1), mk]
+    _, _, T, _ = slab(eps, np.ones_like(ck), ck, freq_hz[gk])
+    T = np.where(np.abs(T) > 0, T, 1e-300)
+    np.add.at(out_log, gk, np.log(np.abs(T)))
+    np.add.at(out_arg, gk, np.angle(T))
