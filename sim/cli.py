@@ -143,6 +143,12 @@ def _cmd_run(a: argparse.Namespace) -> int:
                       ci_threshold_m=a.ci_threshold, write_recording=not a.no_recording)
     _note_slam_skipped("run", rep.data)
     print(rep.tables)
+    peak = rep.data["timing"].get("peak_memory_bytes") or {}
+    if peak:
+        helper = peak.get("helper")
+        print(f"\npeak memory {peak['total'] / 1e9:.2f} GB (this process "
+              f"{peak['main'] / 1e9:.2f} GB" + (f", helper {helper / 1e9:.2f} GB)" if helper
+                                                 else ")"))
     print(f"\nwrote {rep.out_dir}/ (report.json, tables.txt, tags.csv, plots, "
           f"{'' if a.no_recording else 'recording.rrd, '}trajectories, maps, read tables)")
     return 0

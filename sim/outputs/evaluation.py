@@ -469,19 +469,27 @@ def loop_table(runs: Sequence[RunSummary], timing: bool) -> str:
                 *_label(r),
                 _num(r.report["scenario"].get("duration_s")),
                 *([_num(ph.get(k), "{:.2f}") for k in PHASES] if timing else []),
-                *([_num(r.report.get("timing", {}).get("realtime_factor"), "{:.1f}")]
+                *([_num(r.report.get("timing", {}).get("realtime_factor"), "{:.1f}"),
+                   _gb(r.report.get("timing", {}).get("peak_memory_bytes"))]
                   if timing else []),
                 _cm(slam.get("ate_rmse_m")),
                 _num(slam.get("heading_rmse_deg"), "{:.2f}"),
             ]
         )
     return format_table(
-        "Loop — wall time per phase [s], real-time factor, SLAM ATE RMSE [cm], heading [deg]"
+        "Loop — wall time per phase [s], real-time factor, peak memory of the run's processes "
+        "[GB], SLAM ATE RMSE [cm], heading [deg]"
         if timing else "Loop — SLAM ATE RMSE [cm], heading [deg]",
         ["experiment", "path", "sim s", *(PHASES if timing else ()),
-         *(["RTF"] if timing else []), "ATE", "head"],
+         *(["RTF", "peak GB"] if timing else []), "ATE", "head"],
         rows,
     )
+
+
+def _gb(peak: object) -> str:
+    """Peak memory [GB] of `timing["peak_memory_bytes"]` (main + helper), or "—"."""
+    total = peak.get("total") if isinstance(peak, dict) else None
+    return f"{total / 1e9:.2f}" if isinstance(total, int | float) else "—"
 
 
 def coverage_table(runs: Sequence[RunSummary]) -> str:

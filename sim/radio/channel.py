@@ -205,15 +205,22 @@ class Channel:
         top = np.argsort(-score, kind="stable")[: self.max_reflectors]
         return np.sort(idx[top])
 
-    def visibility(self, a_pos: np.ndarray, t_pos: np.ndarray, freq_hz: float) -> Visibility:
-        """Open paths from one antenna position (3,) to tags (K, 3) at `freq_hz`."""
+    def visibility(self, a_pos: np.ndarray, t_pos: np.ndarray, freq_hz: float,
+                   los_min_T: np.ndarray | None = None) -> Visibility:
+        """Open paths from one antenna position (3,) to tags (K, 3) at `freq_hz`.
+
+        los_min_T (K,), with the compiled walk: a LOS whose transmission is proven below it
+        is closed (0) without walking the rest of it; the caller chooses it so that such a
+        tag could not be powered (`sim.radio.reader.Reader._paths`).
+        """
         a_pos = np.asarray(a_pos, dtype=float).reshape(3)
         t_pos = np.asarray(t_pos, dtype=float).reshape(-1, 3)
         K = t_pos.shape[0]
         a_rep = np.broadcast_to(a_pos, (K, 3))
         freqs = np.full(K, freq_hz)
         los_T = segment_transmission(self.scene, a_rep, t_pos, freqs, self.clearance_m,
-                                     compiled=self.compiled)
+                                     compiled=self.compiled,
+                                     min_T=los_min_T if self.compiled else None)
         faces = self.candidate_faces(a_pos)
         rows = np.zeros(0, dtype=int)
         fidx = np.zeros(0, dtype=int)
@@ -237,11 +244,21 @@ class Channel:
         P = rows.size
         if P == 0:
             return Visibility(los_T, rows, fidx, np.zeros(0, dtype=complex))
-        seg0 = np.concatenate([a_rep[rows], pts])
-        seg1 = np.concatenate([pts, t_pos[rows]])
-        T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz), self.clearance_m,
-                                 compiled=self.compiled)
-        leg_T = T[:P] * T[P:]
+        if self.compiled:  # the second legs of the paths whose first leg is open only
+            T1 = segment_transmission(self.scene, a_rep[rows], pts, np.full(P, freq_hz),
+                                      self.clearance_m, compiled=True)
+            go = np.flatnonzero(T1 != 0)
+            T2 = np.zeros(P, dtype=complex)
+            T2[go] = segment_transmission(self.scene, pts[go], t_pos[rows[go]],
+                                          np.full(go.size, freq_hz), self.clearance_m,
+                                          compiled=True)
+            leg_T = T1 * T2
+        else:
+            seg0 = np.concatenate([a_rep[rows], pts])
+            seg1 = np.concatenate([pts, t_pos[rows]])
+            T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz),
+                                     self.clearance_m)
+            leg_T = T[:P] * T[P:]
         open_ = np.abs(leg_T) > 0
         return Visibility(los_T, rows[open_], fidx[open_], leg_T[open_])
 

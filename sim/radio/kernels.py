@@ -246,7 +246,8 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
                  cell_m: float, shape: np.ndarray, cell_start: np.ndarray,
                  cell_boxes: np.ndarray, large: np.ndarray, center: np.ndarray,
                  half: np.ndarray, aligned: np.ndarray, bmin: np.ndarray, bmax: np.ndarray,
-                 opaque: np.ndarray
+                 opaque: np.ndarray, box_mat: np.ndarray, log_min_T: np.ndarray,
+                 root_tab: np.ndarray, f_idx: np.ndarray, k0: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The boxes segments p0 → p1 (S, 3) [m] cross, by a walk through the cells of
     ``sim.radio.scene.VoxelGrid`` (origin (3,), cell_m, shape (3,), CSR cell_start /
@@ -258,6 +259,12 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
     axis-aligned boxes by the segments left open, and the (segment, box) pairs of rotated
     boxes whose world AABB the segment's overlaps (for the numpy narrow phase). The test is
     `segment_transmission`'s, operation for operation (inv_seg, length, t_lo, t_hi from it).
+
+    log_min_T (S,): a segment whose product of slab transmission magnitudes (normal
+    incidence, over the chords crossed so far) falls below exp(log_min_T[s]) is marked
+    blocked too and its walk ended (-inf: never); every |T| <= 1, so the whole product is
+    below it as well. root_tab (F, M) sqrt of the permittivity per frequency and material,
+    f_idx (S,) a segment's row of it, k0 (S,) its wavenumber [rad/m], box_mat (B,).
     """
     S = p0.shape[0]
     B = center.shape[0]
@@ -297,6 +304,8 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
                 td[a] = np.inf
                 tm[a] = np.inf
         done = False
+        cut = log_min_T[s]
+        acc = 0.0                          # log |T| of the crossings so far
         k = -n_large                       # the large boxes first, then the walk's cells
         cell = 0
         lo_k, hi_k = 0, 0
@@ -358,8 +367,22 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
                     h_chord = _grow(h_chord, nh)
                     h_seg[nh] = s
                     h_box[nh] = b
-                    h_chord[nh] = (leave - enter) * length[s]
+                    chord = (leave - enter) * length[s]
+                    h_chord[nh] = chord
                     nh += 1
+                    if cut > -np.inf:      # |T| of the slab, `sim.radio.materials.slab`'s
+                        root = root_tab[f_idx[s], box_mat[b]]
+                        r = (1.0 - root) / (1.0 + root)
+                        delta = k0[s] * chord * root
+                        if delta.imag > 0:
+                            delta = -delta
+                        e1 = np.exp(-1j * delta)
+                        rr = r * r
+                        acc += (math.log(abs(1.0 - rr)) + math.log(abs(e1))
+                                - math.log(abs(1.0 - rr * e1 * e1)))
+                        if acc < cut:
+                            blocked[s] = True
+                            done = True
     keep = np.empty(nh, np.bool_)
     for i in range(nh):
         keep[i] = not blocked[h_seg[i]]

@@ -155,6 +155,11 @@ class Reader:
             else np.zeros((n_ant, chans.size))
         )
         self.mac = Gen2Inventory(n_tags, cfg.gen2, s_mac, backend=backend)
+        #: exact culls before and during the ray walk (`_paths`); False: every candidate of
+        #: the free-space bound is walked in full and kept (the same reads, more work)
+        self.cull = True
+        #: candidates of the free-space bound dropped by those culls (summed over evaluations)
+        self.n_culled_tags = 0
         self.compiled = self.mac.compiled  # `_report`'s compiled passes too
         self._seg_key: tuple[int, int, bool] | None = None
         self._seg_vis: Visibility | None = None
@@ -387,10 +392,35 @@ class Reader:
         cand = np.nonzero(bound_db >= self.cfg.tag.sensitivity_dbm)[0]
         if cand.size == 0:
             return self._empty_vis(), cand
-        vis_c = ch.visibility(a_pos, self.tag_pos_m[cand], freq)
+        min_T = self._los_floor(d[cand], lam) if self.cull else None
+        vis_c = ch.visibility(a_pos, self.tag_pos_m[cand], freq, los_min_T=min_T)
         los_T = np.zeros(n, complex)
         los_T[cand] = vis_c.los_T
-        return Visibility(los_T, cand[vis_c.row], vis_c.face, vis_c.leg_T), cand
+        vis = Visibility(los_T, cand[vis_c.row], vis_c.face, vis_c.leg_T)
+        if self.cull and ch.scatterer_pos_m.shape[0] == 0:
+            # A tag with neither a LOS nor a reflection has h = 0: it is never powered.
+            alive = vis_c.los_T != 0
+            alive[vis_c.row] = True
+            self.n_culled_tags += int(cand.size - np.count_nonzero(alive))
+            cand = cand[alive]
+        return vis, cand
+
+    def _los_floor(self, d_m: np.ndarray, lam_m: float) -> np.ndarray:
+        """(K,) LOS transmission below which a tag at distance d_m [m] can neither be powered
+        nor get reflection paths while this visibility is in use (the antenna within
+        `visibility_step_m` of here), whatever its gains and polarisation: a tighter cull
+        than the free-space bound's, exact (0: no cull; diffuse scatterers: none)."""
+        c = self.cfg.channel
+        if self.channel.scatterer_pos_m.shape[0] or not self.channel.compiled:
+            return np.zeros(d_m.shape)
+        near = np.maximum(d_m - c.visibility_step_m, 1e-3)
+        # |h| <= sqrt(G_a G_t) λ / (4π d) |T|: patch gain at most its peak, |t·e| <= sqrt(G_t)
+        peak_db = (self._fwd_const_db + self.cfg.antenna.gain_dbic + self.cfg.tag.gain_dbi
+                   + 20 * np.log10(lam_m / (4 * np.pi * near)))
+        need = 10.0 ** ((self.cfg.tag.sensitivity_dbm - peak_db) / 20.0)
+        shadow = 10.0 ** (-self.channel.shadow_db / 20.0)  # below it: no reflections either
+        out = np.minimum(need, shadow) * (1.0 - 1e-6)
+        return np.where(d_m - c.visibility_step_m > 1e-3, out, 0.0)
 
     def _power_batch(
         self, jobs: list[tuple[np.ndarray, np.ndarray, float, Visibility, np.ndarray]]

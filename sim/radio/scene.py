@@ -15,6 +15,7 @@ from functools import cached_property, lru_cache
 import mujoco
 import numpy as np
 
+from relock.primitives import C0_M_S
 from sim.radio.materials import MATERIALS, OPAQUE, permittivity, slab
 
 RADIO_GEOM_GROUP = 3
@@ -183,7 +184,7 @@ class VoxelGrid:
         cnt = n[small]
         own = np.repeat(small, cnt)
         k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        ex, ey, ez = ext[own, 0], ext[own, 1], ext[own, 2]
+        ey, ez = ext[own, 1], ext[own, 2]
         cx = i0[own, 0] + k // (ey * ez)
         cy = i0[own, 1] + (k // ez) % ey
         cz = i0[own, 2] + k % ez
@@ -364,6 +365,7 @@ def segment_transmission(
     clearance_m: float = 0.02,
     chunk_pairs: int = 500_000,
     compiled: bool = False,
+    min_T: np.ndarray | None = None,
 ) -> np.ndarray:
     """Complex transmission of straight segments p0 → p1 through the scene's occluders.
 
@@ -375,6 +377,8 @@ def segment_transmission(
     compiled: find the crossings with `sim.radio.kernels.segment_hits` (a walk over the box
     grid's cells, each segment's walk ended at its first opaque box) instead of the numpy
     broad phase; the same crossings and the same arithmetic, so the same values.
+    min_T (S,) (compiled only): a segment whose transmission the walk proves below min_T[s]
+    (the magnitudes of the slabs crossed so far multiply to less) stops there and gets 0.
     """
     p0 = np.asarray(p0, dtype=float)
     p1 = np.asarray(p1, dtype=float)
@@ -406,10 +410,21 @@ def segment_transmission(
         from sim.radio.kernels import segment_hits
 
         vg = scene.voxel_grid
+        if min_T is None:
+            log_min = np.full(S, -np.inf)
+            root_tab, f_idx, k0 = np.ones((1, 1), complex), np.zeros(S, np.int64), np.zeros(S)
+        else:
+            with np.errstate(divide="ignore"):
+                log_min = np.log(np.broadcast_to(np.asarray(min_T, dtype=float), (S,)))
+            f_u, f_inv = np.unique(freq_hz, return_inverse=True)
+            root_tab = np.sqrt(eps_table(scene, f_u) + 0j)
+            f_idx = f_inv.reshape(-1).astype(np.int64)
+            k0 = 2 * np.pi * freq_hz / C0_M_S
         gi, bi, chord, r_si, r_bi = segment_hits(
             p0, p1, inv_seg, length, t_lo, t_hi, blocked, vg.origin, vg.cell_m,
             np.array(vg.shape, np.int64), vg.cell_start, vg.cell_boxes, vg.large, idx.center,
-            idx.half_aligned, idx.aligned, idx.bmin, idx.bmax, opaque_mat[scene.box_material])
+            idx.half_aligned, idx.aligned, idx.bmin, idx.bmax, opaque_mat[scene.box_material],
+            scene.box_material.astype(np.int64), log_min, root_tab, f_idx, np.ascontiguousarray(k0))
         if r_si.size:  # rotated boxes: the numpy narrow phase
             rg, rb, rc = _crossings(scene, p0, seg, inv_seg, length, t_lo, t_hi, r_si, r_bi)
             op = opaque_mat[scene.box_material[rb]]

@@ -89,6 +89,14 @@ def _main_module_hidden() -> Iterator[None]:
             main.__dict__.update(saved)
 
 
+def peak_rss_bytes() -> int:
+    """This process's peak resident set size so far [bytes] (`getrusage`'s ru_maxrss)."""
+    import resource
+
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return int(kb) * (1 if sys.platform == "darwin" else 1024)  # bytes on macOS, KiB on Linux
+
+
 def _timed(fn: Callable[..., T], *args: Any) -> tuple[T, float, float]:
     """fn(*args) with its wall and CPU time [s] (CPU of the process running it)."""
     t0, c0 = time.perf_counter(), time.process_time()
@@ -187,6 +195,15 @@ class Worker:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def helper_peak_rss_bytes(self) -> int | None:
+        """The helper process's peak resident set size so far [bytes]; None without one."""
+        if self._pool is None:
+            return None
+        try:
+            return int(self._pool.submit(peak_rss_bytes).result())
+        except (BrokenProcessPool, OSError):
+            return None
 
     def timing(self) -> dict[str, JobTiming]:
         """Wall and CPU seconds of each finished job, and where it ran."""

@@ -27,7 +27,7 @@ from sim.testbed.localise import Localisation, MethodResult
 from sim.testbed.score import ReportData, summary
 from sim.testbed.simulate import Simulation
 from sim.testbed.visuals import plot_inputs, recording_id, recording_input, render_plots, write_rrd
-from sim.testbed.worker import Job, Worker
+from sim.testbed.worker import Job, Worker, peak_rss_bytes
 from slam.io import write_scans
 from slam.pipeline import SlamResult
 from slam.trajectory import write_tum
@@ -91,6 +91,9 @@ def job_timing(timing: ReportData, worker: Worker, cpu0: float) -> None:
     timing["jobs"] = jobs
     timing["cpu_s"]["main"] = time.process_time() - cpu0
     timing["cpu_s"]["helper"] = sum(j["cpu_s"] for j in jobs.values() if j["in_helper"])
+    main, helper = peak_rss_bytes(), worker.helper_peak_rss_bytes()
+    timing["peak_memory_bytes"] = {"main": main, "helper": helper,
+                                   "total": main + (helper or 0)}
 
 
 def write_estimator_files(d: Path, sim_: Simulation, poses: Localisation,
