@@ -79,9 +79,11 @@ STEP_CPU_S = 2e-4
 RAY_CPU_S = 2.5e-6
 RAY_CPU_S_PER_GEOM = 4e-10
 #: One tag for one simulated second: the channel (paths, power), the MAC's slots over the
-#: powered tags (measured 3·10⁻⁵ on the warehouse, 9·10⁻⁵ with 3-5·10⁴ tags in view and
-#: 2.8·10⁻⁴ with 10⁵: the MAC's cost grows with the tags in view at once).
-TAG_SECOND_CPU_S = 3e-4
+#: powered tags. Measured before the reader's culls and compiled ray walk: 3·10⁻⁵ on the
+#: warehouse, 9·10⁻⁵ with 3-5·10⁴ tags in view at once, 2.8·10⁻⁴ with 10⁵ (the MAC's cost
+#: grows with the tags in view at once); with them ≈ 8·10⁻⁶ on the 10,240-tag
+#: `warehouse_large` (most tags out of reach or behind metal at any moment).
+TAG_SECOND_CPU_S = 1e-4
 #: One read through the estimator (both methods) and the files (measured 2-3·10⁻⁵).
 READ_CPU_S = 5e-5
 #: One MuJoCo geom or site: spec, compile, scene tables.

@@ -7,12 +7,14 @@ import pytest
 
 import scenarios
 from scenarios import ScenarioError
+from scenarios.budget import estimate
 from scenarios.routes import polyline_length_m, route_polyline
 from scenarios.schema import Route
 
 # The paper-campaign replicas; `real_*` replicate the real measurements instead
 # (sim/studies/fidelity.py).
-LAB = [n for n in scenarios.builtin() if n != "warehouse" and not n.startswith("real_")]
+LAB = [n for n in scenarios.builtin()
+       if not n.startswith("warehouse") and not n.startswith("real_")]
 
 
 def test_builtins_present():
@@ -52,6 +54,21 @@ def test_lab_matches_the_paper_campaign(name):
     assert d.max() <= 1.5 + 1e-6
     materials = {s.material for s in scenarios.solids(sc)}
     assert {"metal", "wood", "concrete", "glass", "plastic", "cardboard"} <= materials
+
+
+def test_warehouse_large_is_a_multi_aisle_warehouse_of_10k_tags():
+    sc = scenarios.load("warehouse_large")
+    tags = scenarios.tag_layout(sc, np.random.default_rng(1))
+    assert len(tags.ids) >= 10_000 and len(set(tags.ids)) == len(tags.ids)
+    rows = {r.center_m[1] for r in sc.space.racks}
+    assert len(rows) >= 4 and len(sc.route.aisle_y_m) >= 4
+    # antennas on both sides: every aisle pass reads the rack faces on either hand
+    assert {a.side for a in sc.robot.antennas} == {"left", "right"}
+    # every tag sits on a carton face toward an aisle the patrol drives
+    aisles = np.asarray(sc.route.aisle_y_m)
+    gap = np.abs(tags.pos_m[:, 1][:, None] - aisles[None, :]).min(axis=1)
+    assert gap.max() < 1.5
+    assert estimate(sc).memory_bytes < 4 * 2**30
 
 
 def test_warehouse_size():

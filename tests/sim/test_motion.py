@@ -17,7 +17,8 @@ def _run(sc, duration_s):
     return w, simulate_motion(sc, w, r, duration_s=duration_s)
 
 
-@pytest.mark.parametrize("name", scenarios.builtin())
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "warehouse_large"
+                                  else n for n in scenarios.builtin()])
 def test_every_builtin_simulates(name):
     sc = scenarios.load(name)
     dur = 2.0

@@ -102,3 +102,15 @@ def test_warehouse_builds_with_every_tag():
     w = W.build(sc, rngs(sc.seed)["layout"])
     assert len(w.tag_ids) >= 1000 and len(set(w.tag_ids)) == len(w.tag_ids)
     assert w.model.nsite >= len(w.tag_ids) + 5
+
+
+@pytest.mark.slow
+def test_warehouse_large_builds_with_every_tag():
+    sc = scenarios.load("warehouse_large")
+    w = W.build(sc, rngs(sc.seed)["layout"])
+    assert len(w.tag_ids) >= 10_000 and len(set(w.tag_ids)) == len(w.tag_ids)
+    assert w.model.nsite >= len(w.tag_ids) + 8
+    assert list(w.antenna_ids) == [str(k) for k in range(1, 9)]
+    # the lidar sees one box per rack level, not every carton
+    assert w.lidar_model.ngeom < w.model.ngeom / 5
+
