@@ -73,7 +73,7 @@ def _world_with_tags(n_tags: int, seed: int = 0):
     return rworld, sc, world
 
 
-def row(n_tags: int, seconds: float, ratio: bool) -> dict:
+def row(n_tags: int, seconds: float, ratio: bool, numpy: bool = False) -> dict:
     """One row, in this process (see the module docstring)."""
     import scenarios
     from sim.motion import simulate_motion
@@ -90,16 +90,19 @@ def row(n_tags: int, seconds: float, ratio: bool) -> dict:
         warm = Reader(rworld, sc.reader, rngs(sc.seed)["reader"])
         warm.cull = cull
         warm.advance(min(seconds, 3.0), poses)
-    for cull in ((True, False) if ratio else (True,)):
+    cases = [(True, "auto"), (False, "auto")] if ratio else [(True, "auto")]
+    if numpy:
+        cases.append((False, "numpy"))
+    for cull, backend in cases:
         reader = Reader(rworld, sc.reader, rngs(sc.seed)["reader"],
-                        faults=scenarios.reader_faults(sc))
+                        faults=scenarios.reader_faults(sc), backend=backend)
         reader.cull = cull
         c0, w0 = time.process_time(), time.perf_counter()
         n_chunks = int(np.ceil(seconds / 10.0))
         parts = [reader.advance(min(seconds, 10.0 * k), poses) for k in range(1, n_chunks + 1)]
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
         reads = RawReads.concat(parts)
-        key = "culled" if cull else "unculled"
+        key = "numpy" if backend == "numpy" else "culled" if cull else "unculled"
         out[key] = {"cpu_s": cpu, "wall_s": wall, "reads": len(reads),
                     "tags_read": int(np.unique(reads.tag).size),
                     "culled_tags": reader.n_culled_tags}
@@ -107,7 +110,7 @@ def row(n_tags: int, seconds: float, ratio: bool) -> dict:
             out["peak_rss_bytes"] = peak_rss_bytes()
             first = reads
         else:
-            out["same_reads"] = bool(
+            out[f"same_reads_{key}"] = bool(
                 len(first) == len(reads) and np.array_equal(first.t_s, reads.t_s)
                 and np.array_equal(first.tag, reads.tag)
                 and np.array_equal(first.phase_rad, reads.phase_rad))
@@ -131,10 +134,12 @@ def loop(out_dir: Path) -> dict:
             "tags_read": rep["counts"]["tags_read"]}
 
 
-def _child(n: int, seconds: float, ratio: bool) -> dict:
+def _child(n: int, seconds: float, ratio: bool, numpy: bool) -> dict:
     cmd = [sys.executable, __file__, "--row", str(n), "--seconds", str(seconds)]
     if not ratio:
         cmd.append("--no-ratio")
+    if numpy:
+        cmd.append("--numpy")
     res = subprocess.run(cmd, check=True, capture_output=True, text=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -147,24 +152,33 @@ def main() -> None:
     ap.add_argument("--ratio-max", type=int, default=10240,
                     help="the culls-off ratio on rows up to this many tags")
     ap.add_argument("--no-ratio", action="store_true", help="no culls-off runs")
+    ap.add_argument("--numpy-max", type=int, default=1000,
+                    help="the numpy reference reader (no kernels, no culls: the reader before "
+                         "this work) on rows up to this many tags")
+    ap.add_argument("--numpy", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--loop", action="store_true", help="also the whole loop (minutes)")
     ap.add_argument("--row", type=int, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.row is not None:
-        print(json.dumps(row(a.row, a.seconds, not a.no_ratio)))
+        print(json.dumps(row(a.row, a.seconds, not a.no_ratio, a.numpy)))
         return
     print(f"load: {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f} "
           f"{os.getloadavg()[2]:.1f} (1/5/15 min) on {os.cpu_count()} CPUs")
     print(f"reader alone, {SCENARIO} geometry, {a.seconds:.0f} s of its patrol")
     print("| tags | reader × real time (CPU) | (wall) | peak memory | reads | tags read "
-          "| culls off (CPU) | culls' speed-up | same reads |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+          "| culls off (CPU) | culls' speed-up | numpy reference (CPU) | speed-up over it "
+          "| same reads |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for n in [int(x) for x in a.tags.split(",")]:
-        r = _child(n, a.seconds, not a.no_ratio and n <= a.ratio_max)
+        r = _child(n, a.seconds, not a.no_ratio and n <= a.ratio_max, n <= a.numpy_max)
         c = r["culled"]
-        u = r.get("unculled")
-        extra = (f"{a.seconds / u['cpu_s']:.1f}× | {u['cpu_s'] / c['cpu_s']:.2f}× | "
-                 f"{'yes' if r['same_reads'] else 'NO'}") if u else "— | — | —"
+        extra = ""
+        for key in ("unculled", "numpy"):
+            u = r.get(key)
+            extra += (f"{a.seconds / u['cpu_s']:.1f}× | {u['cpu_s'] / c['cpu_s']:.1f}× | "
+                      if u else "— | — | ")
+        same = [v for k, v in r.items() if k.startswith("same_reads")]
+        extra += ("yes" if all(same) else "NO") if same else "—"
         print(f"| {n:,} | {a.seconds / c['cpu_s']:.1f}× | {a.seconds / c['wall_s']:.1f}× | "
               f"{r['peak_rss_bytes'] / 1e9:.2f} GB | {c['reads']:,} | {c['tags_read']:,} | "
               f"{extra} |", flush=True)
