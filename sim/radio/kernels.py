@@ -6,6 +6,10 @@
 - ``csr_gather``, ``report_values``: ``Reader._report``'s gather of each read's reflection
   paths and its link budget, noise, flips, losses and quantisation after the channel (the
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
+- ``segment_hits``: the box crossings of ``sim.radio.scene.segment_transmission``'s
+  segments by a walk through a 3D grid (the numpy broad phase's crossings, the same slab
+  test; the transmissions then in numpy, so the same values), each walk ended at a metal
+  box or below a transmission floor.
 
 Compiled on first call and cached on disk (``cache=True``: numba's ``__pycache__`` beside
 this file, or ``NUMBA_CACHE_DIR``). This module imports numba: callers import it only when
