@@ -294,7 +294,7 @@ def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
             else:
                 nx, ny, nz = pax + dp[0], pay + dp[1], paz + dp[2]
             if has_zb:                          # relock.lm.bounded_step
-                if (paz <= lo and nz < lo) or (paz >= hi and nz > hi):
+                if (paz <= lo and nz < lo) or (paz >= hi and nz > hi) or lo == hi:
                     damp = 1.0 + mu
                     a2, b2, e2 = A00 * damp, A01, A11 * damp
                     det2 = a2 * e2 - b2 * b2
@@ -304,6 +304,7 @@ def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
                     sc2 = min(1.0, rad / max(math.hypot(sx, sy), 1e-300))
                     sx, sy = sx * sc2, sy * sc2
                     nx, ny, nz = pax + sx, pay + sy, paz + 0.0 * sx
+                    nrm = math.hypot(sx, sy)
                     pred = -(2.0 * (a9[6] * sx + a9[7] * sy) + A00 * sx * sx
                              + 2.0 * A01 * sx * sy + A11 * sy * sy)
                 nz = min(max(nz, lo), hi)
@@ -565,38 +566,6 @@ def refine_marks(p: np.ndarray, c: np.ndarray, pos: np.ndarray, k: np.ndarray,
                     touched[g] = True
         i0 += n
     return keep, y2, touched
-
-
-@jit
-def front_counts(p: np.ndarray, pos: np.ndarray, bore: np.ndarray, g_of_read: np.ndarray,
-                 G: int) -> tuple[np.ndarray, np.ndarray]:
-    """``relock.fit._output``'s in-front check: reads per problem (G,) and whether p is
-    behind the antenna plane ((p - a) . boresight <= 0) for most of them (G,) bool."""
-    n = np.zeros(G, np.int64)
-    front = np.zeros(G, np.int64)
-    M = g_of_read.shape[0]
-    i = 0
-    while i < M:                                # runs of one problem
-        g = g_of_read[i]
-        px, py, pz = p[g, 0], p[g, 1], p[g, 2]
-        f = 0
-        j = i
-        while j < M and g_of_read[j] == g:
-            d = ((px - pos[j, 0]) * bore[j, 0] + (py - pos[j, 1]) * bore[j, 1]
-                 + (pz - pos[j, 2]) * bore[j, 2])
-            f += d > 0
-            j += 1
-        n[g] += j - i
-        front[g] += f
-        i = j
-    behind = np.zeros(G, np.bool_)
-    for g in range(G):
-        behind[g] = front[g] / max(n[g], 1) < 0.5
-    return n, behind
-
-
-# ---------------------------------------------------------------------------------------
-# Covariance of ``relock.solver.covariance`` from the reduced Gram matrices
 
 
 @helper

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from relock.backend import use_numba
-from relock.config import SolverConfig
+from relock.config import BatchConfig, SolverConfig
 from relock.initial import aperture_frames
 from relock.layouts import (
     LMOutput,
@@ -118,7 +118,8 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
              p0: np.ndarray, c0: np.ndarray | None = None,
              cfg: SolverConfig | None = None, active: np.ndarray | None = None,
              frames: tuple[np.ndarray, ...] | None = None,
-             z_bounds: np.ndarray | None = None) -> LMResult:
+             z_bounds: np.ndarray | None = None,
+             groups: np.ndarray | None = None) -> LMResult:
     """Batched LM over G problems.
 
     pseg (S,) problem of each segment (non-decreasing); seg (M,) segment of each read
@@ -129,6 +130,10 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     set is compacted when it halves). ``frames``: ``aperture_frames(...)`` to reuse.
     ``z_bounds`` (G, 2) [m]: box constraint lo <= z <= hi per problem (projected steps;
     +-inf = free), e.g. the half-space a known antenna side and the floor allow.
+    ``groups`` (G,) int: batch groups (``relock.problems.batch_groups``); the method (variable
+    projection or the general LM) and the initial offsets are chosen per group as if each
+    group's problems were the whole batch, so a group's solution does not depend on the
+    others beyond the rounding of the shared blocks.
     """
     cfg = cfg or SolverConfig()
     pseg = np.asarray(pseg, np.int64)
@@ -147,47 +152,111 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)
     prob_rcnt = np.bincount(pseg, weights=seg_cnt, minlength=G).astype(np.int64)
     bc = cfg.batch
-    fast = bool(run.any()) and projection_eligible(prob_rcnt[run], prob_scnt[run], bc)
+    grp = None if groups is None or G == 0 else np.asarray(groups, np.int64)
+    if grp is not None and bool((grp == grp[0]).all()):
+        grp = None                                     # one group: the whole batch
+    if grp is None:
+        fast = bool(run.any()) and projection_eligible(prob_rcnt[run], prob_scnt[run], bc)
+        proj = run if fast else np.zeros(G, bool)
+        centred = np.full(G, fast and bool(run.all()))
+    else:
+        proj, centred = _group_methods(grp, run, prob_rcnt, prob_scnt, bc)
+    gen = run & ~proj
     compiled = bool(run.any()) and use_numba(cfg.backend)
-    blocks = [np.flatnonzero(run)] if fast else (
-        padded_blocks(np.flatnonzero(run), prob_rcnt, prob_scnt, bc)
-        if bc.layout == "padded" and not compiled else None)
+    blocks: list[tuple[np.ndarray, bool]] = []         # (problem ids, general LM)
+    if proj.any() and not compiled:
+        blocks.append((np.flatnonzero(proj), False))
+    ragged = np.zeros(G, bool)
+    if gen.any() and not compiled:
+        gb = padded_blocks(np.flatnonzero(gen), prob_rcnt, prob_scnt, bc) \
+            if bc.layout == "padded" else None
+        if gb is None:
+            ragged = gen
+        else:
+            blocks += [(bk, True) for bk in gb]
     if c0 is None:
+        every = bool(centred.all())
         c_acc = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
-                                 centre_only=fast and bool(run.all()))
+                                 centre_only=every)
+        if not every and centred.any():                # groups started from centred offsets
+            c_p = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
+                                   centre_only=True)
+            on = centred[pseg]
+            c_acc[on] = c_p[on]
     else:
         c_acc = np.array(c0, dtype=np.float64)
     fr = frames if frames is not None else aperture_frames(pseg, seg, pos, G)
     if zb is not None:
         p_acc[:, 2] = np.clip(p_acc[:, 2], zb[:, 0], zb[:, 1])
     if compiled:                                   # the compiled loop (same arithmetic)
-        from relock.kernels import lm_iterate as lm_kernel
-
-        it_k, cost_k, conv_k, jtj, jsum = lm_kernel(run, p_acc, c_acc, pos, k, y, seg_start,
-                                                    seg_cnt, prob_sstart, prob_scnt, fr, zb,
-                                                    general=not fast, cfg=cfg)
-        return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost_k), cost_k, np.nan),
-                        converged=conv_k | ~run, n_iter=it_k, jtj=jtj, jsum=jsum)
-    padded = blocks is not None
+        return _lm_compiled(proj, gen, p_acc, c_acc, pos, k, y, seg_start, seg_cnt,
+                            prob_sstart, prob_scnt, pseg, fr, zb, run, cfg)
+    padded = bool(blocks)
     out = LMOutput(p=p_acc, c=c_acc, cost=np.full(G, np.inf), converged=np.zeros(G, bool),
                    jtj=np.full((G, 3, 3), np.nan) if padded else None,
                    jsum=np.full((S, 3), np.nan) if padded else None)
     it = 0
-    if blocks is not None:
-        for bk in blocks:
-            lay = PaddedLayout(bk, p_acc[bk].copy(), c_acc, pos, k, y, seg_start, seg_cnt,
-                               prob_sstart, prob_scnt, fr, zb, out, general=not fast,
-                               recentre_rad=bc.recentre_rad)
-            it = max(it, iterate(lay, p_acc[bk].copy(), cfg))
-    elif run.any():
-        gids = np.flatnonzero(run)
+    for bk, general in blocks:
+        lay = PaddedLayout(bk, p_acc[bk].copy(), c_acc, pos, k, y, seg_start, seg_cnt,
+                           prob_sstart, prob_scnt, fr, zb, out, general=general,
+                           recentre_rad=bc.recentre_rad)
+        it = max(it, iterate(lay, p_acc[bk].copy(), cfg))
+    if ragged.any():
+        gids = np.flatnonzero(ragged)
         rag = RaggedLayout(gids, p_acc[gids].copy(), c_acc, pseg, seg,
                            np.ascontiguousarray(pos.T), k, y, seg_start, seg_cnt,
                            prob_sstart, prob_scnt, fr, zb, out)
-        it = iterate(rag, p_acc[gids].copy(), cfg)
+        it = max(it, iterate(rag, p_acc[gids].copy(), cfg))
     cost = out.cost
     return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost), cost, np.nan),
                     converged=out.converged | ~run, n_iter=it, jtj=out.jtj, jsum=out.jsum)
+
+
+def _lm_compiled(proj: np.ndarray, gen: np.ndarray, p_acc: np.ndarray, c_acc: np.ndarray,
+                 pos: np.ndarray, k: np.ndarray, y: np.ndarray, seg_start: np.ndarray,
+                 seg_cnt: np.ndarray, prob_sstart: np.ndarray, prob_scnt: np.ndarray,
+                 pseg: np.ndarray, fr: tuple[np.ndarray, ...], zb: np.ndarray | None,
+                 run: np.ndarray, cfg: SolverConfig) -> LMResult:
+    """`lm_solve`'s compiled path: the kernel's LM over the problems of ``proj`` (G,) by
+    variable projection and over those of ``gen`` (G,) with the offsets as unknowns (each
+    problem is iterated on its own, so the two calls make one batch); p_acc, c_acc in
+    place."""
+    from relock.kernels import lm_iterate as lm_kernel
+
+    G, S = p_acc.shape[0], c_acc.shape[0]
+    cost = np.full(G, np.inf)
+    conv = np.zeros(G, bool)
+    jtj = np.full((G, 3, 3), np.nan)
+    jsum = np.full((S, 3), np.nan)
+    it = 0
+    for mask, general in ((proj, False), (gen, True)):
+        if not mask.any():
+            continue
+        it_k, cost_k, conv_k, jtj_k, jsum_k = lm_kernel(
+            mask, p_acc, c_acc, pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, fr,
+            zb, general=general, cfg=cfg)
+        on_s = mask[pseg]
+        cost[mask], conv[mask], jtj[mask] = cost_k[mask], conv_k[mask], jtj_k[mask]
+        jsum[on_s] = jsum_k[on_s]
+        it = max(it, it_k)
+    return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost), cost, np.nan),
+                    converged=conv | ~run, n_iter=it, jtj=jtj, jsum=jsum)
+
+
+def _group_methods(grp: np.ndarray, run: np.ndarray, prob_rcnt: np.ndarray,
+                   prob_scnt: np.ndarray, bc: BatchConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per problem (G,): solved by variable projection, and started from centred offsets,
+    each group deciding as ``lm_solve`` decides for a whole batch."""
+    proj = np.zeros(run.size, bool)
+    centred = np.zeros(run.size, bool)
+    for g in np.unique(grp).tolist():
+        mine = grp == g
+        r = run & mine
+        if r.any() and projection_eligible(prob_rcnt[r], prob_scnt[r], bc):
+            proj |= r
+            if bool(run[mine].all()):
+                centred |= mine
+    return proj, centred
 
 
 def _initial_offsets(p: np.ndarray, pseg: np.ndarray, pos: np.ndarray, k: np.ndarray,
@@ -225,8 +294,11 @@ class Covariance:
 
 
 def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray,
-               y: np.ndarray, res: LMResult, cfg: SolverConfig | None = None) -> Covariance:
-    """Covariance of (p, offsets) at the LM solution; singular geometry -> inf."""
+               y: np.ndarray, res: LMResult, cfg: SolverConfig | None = None,
+               fixed_z: np.ndarray | None = None) -> Covariance:
+    """Covariance of (p, offsets) at the LM solution; singular geometry -> inf.
+    ``fixed_z`` (G,) bool: z is known there (not a parameter): the x-y block alone is
+    inverted (a straight pass is then regular) and z's row and column are 0."""
     cfg = cfg or SolverConfig()
     G, S = res.p.shape[0], pseg.shape[0]
     Dn = np.bincount(seg, minlength=S).astype(np.float64)
@@ -254,12 +326,13 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
         g = pseg[seg]
         r, J = residuals_jacobian(res.p, res.c, g, seg, pos, k, y)
         A, _, B, _, cost = _sums(g, seg, G, S, J, r)
-    P = 3 + np.bincount(pseg, minlength=G)
+    fz = np.zeros(G, bool) if fixed_z is None else np.asarray(fixed_z, bool)
+    P = 3 + np.bincount(pseg, minlength=G) - fz
     dof = n - P
     sigma2 = np.where(dof > 0, cost / np.maximum(dof, 1), np.nan)
     if Sm is None:
         Sm = _reduced(A, B, np.maximum(Dn, 1), pseg, G)
-    if use_numba(cfg.backend):
+    if use_numba(cfg.backend) and not fz.any():   # (a fixed z: the numpy path below)
         from relock.kernels import gram_covariance
 
         cov_p, var_c, cov_pc, singular, ratio = gram_covariance(
@@ -267,6 +340,11 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
             np.asarray(pseg, np.int64), np.asarray(sigma2, np.float64), float(cfg.cond_rtol))
         return Covariance(sigma2=sigma2, dof=dof, cov_p=cov_p, var_c=var_c, cov_pc=cov_pc,
                           singular=singular, eig_ratio=ratio)
+    if fz.any():        # z known: only x and y are parameters (z's row and column -> unit)
+        Sm = Sm.copy()
+        Sm[fz, 2, :] = 0.0
+        Sm[fz, :, 2] = 0.0
+        Sm[fz, 2, 2] = np.maximum(Sm[fz, 0, 0] + Sm[fz, 1, 1], 1e-300)
     # conditioning on the scale-normalised matrix (units of k^2 everywhere, so no scaling)
     ev = np.linalg.eigvalsh(Sm)
     emax = np.maximum(ev[:, 2], 1e-300)
@@ -279,9 +357,15 @@ def covariance(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray
         inv, exact = _safe_inv(Sm_safe)
         singular |= exact
     inv = 0.5 * (inv + np.transpose(inv, (0, 2, 1)))
+    if fz.any():
+        inv[fz, 2, :] = 0.0
+        inv[fz, :, 2] = 0.0
     cov_p = inv * sigma2[:, None, None]
     cov_p[singular] = np.inf
     b = B / np.maximum(Dn, 1)[:, None]                  # (S, 3)
+    if fz.any():
+        b = b.copy()
+        b[fz[pseg], 2] = 0.0
     ib = np.einsum("sij,sj->si", inv[pseg], b)          # (S, 3)
     var_c = sigma2[pseg] * (1.0 / np.maximum(Dn, 1) + np.einsum("si,si->s", b, ib))
     cov_pc = -sigma2[pseg][:, None] * ib

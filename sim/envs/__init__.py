@@ -7,7 +7,11 @@ The version history is in `sim.envs.relock_env`'s docstring; v0 is not registere
 
 One job per module:
 - `relock_env`: `RelockEnv`, the gymnasium shell (spaces, reset/step, info, errors, history);
-- `procgen`: `ProcgenEnv`, `RelockEnv` on a procedural warehouse layout chosen at each reset;
+- `procgen`: `ProcgenEnv`, `RelockEnv` on a procedural warehouse layout chosen at each reset,
+  and `ProcgenVectorEnv`, its vector entry point (each robot on its own layout);
+- `vector`: `RelockVectorEnv`, N robots as one gymnasium `VectorEnv` (the ids' vector entry
+  point: `gymnasium.make_vec(ID, num_envs=N, vectorization_mode="vector_entry_point")`);
+- `core`: `EnvCore`, n robots stepped together, the one code path of both;
 - `config`: every option and its one default (`EnvConfig`, `RewardWeights`, `SCENE_FIELDS`);
 - `scene`: the static scene built once (scenario crop, world, tags, mounts, start pose);
 - `motion`: the two motion backends, exact arcs (fast) and MuJoCo (full), with their tracks;
@@ -16,6 +20,7 @@ One job per module:
 - `tracker`: relock's incremental locator plus the log-det uncertainty of each tag;
 - `reward`: the reward term by term (`REWARD_KEYS`); `observation`: the observation vector;
 - `geometry`: planar arcs, tracks, compositions, antenna poses, the footprint test;
+- `render`: the top-down `rgb_array` frames;
 - `errors`: `EnvError`; `primitives`: the `Discrete(5)` route-primitive wrapper.
 """
 
@@ -26,11 +31,13 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from sim.envs.config import EnvConfig, RewardWeights
+    from sim.envs.core import EnvCore
     from sim.envs.errors import EnvError
     from sim.envs.primitives import RoutePrimitives
-    from sim.envs.procgen import ProcgenEnv
+    from sim.envs.procgen import ProcgenEnv, ProcgenVectorEnv
     from sim.envs.relock_env import RelockEnv
     from sim.envs.scene import prepare_scenario
+    from sim.envs.vector import RelockVectorEnv
 
 LAB_ID = "relock/Lab-v1"
 WAREHOUSE_ID = "relock/Warehouse-v1"
@@ -60,6 +67,10 @@ def env_class(env_id: str) -> type[RelockEnv]:
     cls: type[RelockEnv] = getattr(importlib.import_module(module), name)
     return cls
 
+VECTOR_ENTRY_POINT = "sim.envs.vector:RelockVectorEnv"
+#: Ids whose vector entry point is not `VECTOR_ENTRY_POINT` (a `RelockVectorEnv` subclass).
+VECTOR_ENTRY_POINTS: dict[str, str] = {PROCGEN_ID: "sim.envs.procgen:ProcgenVectorEnv"}
+
 
 def register_envs() -> None:
     """Register every id of `ENV_SPECS` with gymnasium (idempotent)."""
@@ -69,13 +80,15 @@ def register_envs() -> None:
     for env_id, kwargs in ENV_SPECS.items():
         if env_id not in registry:
             register(id=env_id, entry_point=ENTRY_POINTS.get(env_id, ENTRY_POINT),
+                     vector_entry_point=VECTOR_ENTRY_POINTS.get(env_id, VECTOR_ENTRY_POINT),
                      kwargs=dict(kwargs))
 
 
 _LAZY = {"RoutePrimitives": "sim.envs.primitives", "RelockEnv": "sim.envs.relock_env",
-         "ProcgenEnv": "sim.envs.procgen",
+         "ProcgenEnv": "sim.envs.procgen", "ProcgenVectorEnv": "sim.envs.procgen",
          "EnvError": "sim.envs.errors", "prepare_scenario": "sim.envs.scene",
-         "EnvConfig": "sim.envs.config", "RewardWeights": "sim.envs.config"}
+         "EnvConfig": "sim.envs.config", "RewardWeights": "sim.envs.config",
+         "RelockVectorEnv": "sim.envs.vector", "EnvCore": "sim.envs.core"}
 
 
 def __getattr__(name: str) -> Any:
@@ -84,6 +97,8 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'sim.envs' has no attribute {name!r}")
 
 
-__all__ = ["ENTRY_POINT", "ENTRY_POINTS", "ENV_SPECS", "LAB_ID", "PROCGEN_ID", "WAREHOUSE_ID",
-           "EnvConfig", "EnvError", "ProcgenEnv", "RelockEnv", "RewardWeights",
-           "RoutePrimitives", "env_class", "prepare_scenario", "register_envs"]
+__all__ = ["ENTRY_POINT", "ENTRY_POINTS", "ENV_SPECS", "LAB_ID", "PROCGEN_ID",
+           "VECTOR_ENTRY_POINT", "VECTOR_ENTRY_POINTS", "WAREHOUSE_ID", "EnvConfig",
+           "EnvCore", "EnvError", "ProcgenEnv", "ProcgenVectorEnv", "RelockEnv",
+           "RelockVectorEnv", "RewardWeights", "RoutePrimitives", "env_class",
+           "prepare_scenario", "register_envs"]

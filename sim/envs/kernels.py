@@ -1,8 +1,14 @@
 """Compiled kernels of the env's step (numba), each beside its numpy reference.
 
-- ``track_poses_at``: antenna poses along a planar track, ``PlanarTrack.at`` (linear
-  interpolation, clamped) then ``AntennaMounts.poses_at`` in one pass (the same
-  operations, no fast-math).
+Every kernel takes the batched shapes of `sim.envs.core.EnvCore` (n robots per call):
+
+- ``track_poses_at``: antenna poses along the robots' planar tracks, ``BatchTrack.at``
+  (linear interpolation, clamped) then ``AntennaMounts.poses_at`` in one pass (the same
+  operations, no fast-math);
+- ``sectors``: the observation's per-robot sector summary (``Observer._sectors``);
+- ``kinematic_steps``: the exact arcs, footprint test and distance of
+  ``KinematicMotion.move``;
+- ``heading_path``: the planner's predicted path (``InfoPlanner._path``).
 
 Compiled on first call and cached on disk (``cache=True``). This module imports numba:
 callers import it only when ``relock.backend.use_numba`` says so.
@@ -15,63 +21,91 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["track_poses_at"]
+__all__ = ["heading_path", "kinematic_steps", "sectors", "track_poses_at"]
 
 jit = numba.njit(cache=True, error_model="numpy", nogil=True)
 helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
 
 
 @jit
-def track_poses_at(t: np.ndarray, P: np.ndarray, q: np.ndarray, col: np.ndarray,
-                   T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def track_poses_at(row: np.ndarray, q: np.ndarray, col: np.ndarray, t: np.ndarray,
+                   P: np.ndarray, cnt: np.ndarray, T: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """(pos (K, 3) [m], R_world_antenna (K, 3, 3)) of antenna column col[k] (mount
-    T (A, 4, 4) in the base frame) at time q[k] [s] on the planar track of samples t (N,),
-    poses P (N, 3) (x, y, unwrapped yaw)."""
+    T (A, 4, 4) in the base frame) of robot row[k] at time q[k] [s], on that robot's planar
+    track (`sim.envs.geometry.BatchTrack`: samples t (n, W) [s], poses P (n, W, 3) (x, y,
+    unwrapped yaw), the first cnt (n,) live): its `at` (np.interp's arithmetic: clamped,
+    a sample's own pose at its time) then `AntennaMounts.poses_at`."""
     K = q.shape[0]
-    x = np.interp(q, t, P[:, 0])
-    y = np.interp(q, t, P[:, 1])
-    yaw = np.interp(q, t, P[:, 2])
     pos = np.empty((K, 3))
     R = np.empty((K, 3, 3))
+    pose = np.empty(3)
     for k in range(K):
-        c, s = math.cos(yaw[k]), math.sin(yaw[k])
+        r = row[k]
+        n = cnt[r]
+        x = q[k]
+        j = -1                              # the last sample at or before x
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if t[r, mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        j = lo - 1
+        if j < 0:
+            for d in range(3):
+                pose[d] = P[r, 0, d]
+        elif j >= n - 1 or t[r, j] == x:
+            for d in range(3):
+                pose[d] = P[r, j, d]
+        else:
+            x0 = t[r, j]
+            dx = t[r, j + 1] - x0
+            for d in range(3):
+                y0 = P[r, j, d]
+                pose[d] = (P[r, j + 1, d] - y0) / dx * (x - x0) + y0
+        c, s = math.cos(pose[2]), math.sin(pose[2])
         a = col[k]
-        for j in range(3):
-            R[k, 0, j] = c * T[a, 0, j] - s * T[a, 1, j]
-            R[k, 1, j] = s * T[a, 0, j] + c * T[a, 1, j]
-            R[k, 2, j] = T[a, 2, j]
-        pos[k, 0] = (c * T[a, 0, 3] - s * T[a, 1, 3]) + x[k]
-        pos[k, 1] = (s * T[a, 0, 3] + c * T[a, 1, 3]) + y[k]
+        for j2 in range(3):
+            R[k, 0, j2] = c * T[a, 0, j2] - s * T[a, 1, j2]
+            R[k, 1, j2] = s * T[a, 0, j2] + c * T[a, 1, j2]
+            R[k, 2, j2] = T[a, 2, j2]
+        pos[k, 0] = (c * T[a, 0, 3] - s * T[a, 1, 3]) + pose[0]
+        pos[k, 1] = (s * T[a, 0, 3] + c * T[a, 1, 3]) + pose[1]
         pos[k, 2] = T[a, 2, 3]
     return pos, R
 
 
 @jit
-def sectors(xy: np.ndarray, rel: np.ndarray, ci: np.ndarray, ex: float, ey: float,
-            eyaw: float, S: int, range_m: float) -> np.ndarray:
-    """``Observer._sectors``: (S, 3) per sector around the estimated pose (ex, ey, eyaw) of
-    the tags at xy (H, 2) within range_m: heard n/(n+5), reliable (rel (H,) 0/1 summed)
-    n/(n+5), median of ci (H,) (sorted ascending) or 1 when none."""
-    out = np.zeros((S, 3))
-    nh = np.zeros(S, np.int64)
-    nr = np.zeros(S)
+def sectors(xy: np.ndarray, rel: np.ndarray, ci: np.ndarray, grp: np.ndarray,
+            est: np.ndarray, S: int, range_m: float) -> np.ndarray:
+    """``Observer._sectors``: (n S, 3) per robot and sector around robot i's estimated pose
+    est[i] (n, 3) (x, y, yaw) of the tags at xy (H, 2) of robot grp (H,) within range_m:
+    heard n/(n+5), reliable (rel (H,) 0/1 summed) n/(n+5), median of ci (H,) (each robot's
+    sorted ascending) or 1 when none."""
+    nS = est.shape[0] * S
+    out = np.zeros((nS, 3))
+    nh = np.zeros(nS, np.int64)
+    nr = np.zeros(nS)
     H = xy.shape[0]
     k_of = np.full(H, -1, np.int64)
     two_pi = 2.0 * np.pi
     for i in range(H):
-        dx = xy[i, 0] - ex
-        dy = xy[i, 1] - ey
+        g = grp[i]
+        dx = xy[i, 0] - est[g, 0]
+        dy = xy[i, 1] - est[g, 1]
         if not math.hypot(dx, dy) <= range_m:
             continue
-        x = math.atan2(dy, dx) - eyaw
+        x = math.atan2(dy, dx) - est[g, 2]
         ang = (x - two_pi * math.floor((x + np.pi) / two_pi)) % two_pi
-        k = min(int(ang / (two_pi / S)), S - 1)
+        k = min(int(ang / (two_pi / S)), S - 1) + g * S
         k_of[i] = k
         nh[k] += 1
         nr[k] += rel[i]
-    seen = np.zeros(S, np.int64)
-    lo = np.zeros(S)
-    hi = np.zeros(S)
+    seen = np.zeros(nS, np.int64)
+    lo = np.zeros(nS)
+    hi = np.zeros(nS)
     for i in range(H):                  # each sector's run in CI order: its middle one or two
         k = k_of[i]
         if k < 0:
@@ -82,11 +116,32 @@ def sectors(xy: np.ndarray, rel: np.ndarray, ci: np.ndarray, ex: float, ey: floa
         if j == nh[k] // 2:
             hi[k] = ci[i]
         seen[k] = j + 1
-    for k in range(S):
+    for k in range(nS):
         out[k, 0] = nh[k] / (nh[k] + 5.0)
         out[k, 1] = nr[k] / (nr[k] + 5.0)
         out[k, 2] = (lo[k] + hi[k]) / 2.0 if nh[k] > 0 else 1.0
     return out
+
+
+@jit
+def kinematic_steps(pose: np.ndarray, v: np.ndarray, om: np.ndarray, tau: np.ndarray,
+                    bc: np.ndarray, bcos: np.ndarray, bsin: np.ndarray, bh: np.ndarray,
+                    radius_m: float, free: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``KinematicMotion.move`` of k robots: `kinematic_step` row by row from poses
+    (k, 3) with commands v, om (k,) and free discs (k, 3) (clearance <= 1e-6: none), updated
+    in place. Returns poses (k, K, 3), collided (k,), distances (k,) [m]."""
+    n = pose.shape[0]
+    out = np.empty((n, tau.shape[0], 3))
+    hit = np.zeros(n, np.bool_)
+    dist = np.zeros(n)
+    for i in range(n):
+        p, h, d = kinematic_step(pose[i], v[i], om[i], tau, bc, bcos, bsin, bh, radius_m,
+                                 free[i])
+        out[i] = p
+        hit[i] = h
+        dist[i] = d
+    return out, hit, dist
 
 
 @jit
@@ -98,7 +153,7 @@ def kinematic_step(pose: np.ndarray, v: float, om: float, tau: np.ndarray, bc: n
     colliding substep (held at the pose before it); whether it collided; the distance
     driven [m]. Solid footprints: centres bc (B, 2), yaw cos / sin (B,), half sizes bh (B, 2).
     free (3,) (x, y, clearance [m]; clearance NaN: none) is the disc known free, updated in
-    place as ``KinematicMotion.hits`` does."""
+    place as ``KinematicMotion.hits`` does (clearance <= 1e-6, -1 or NaN: none)."""
     K = tau.shape[0]
     x0, y0, th0 = pose[0], pose[1], pose[2]
     poses = np.empty((K, 3))

@@ -3,7 +3,7 @@
 - ``gen2_run``: the slot walk of ``sim.radio.gen2.Gen2Inventory.run`` (Q-algorithm,
   rounds, flags) on array state. Same draws in the same order, same arithmetic (no
   fast-math): the reads are identical to the Python walk's.
-- ``csr_gather``, ``report_values``: ``Reader._report``'s gather of each read's reflection
+- ``csr_gather``, ``report_values``: ``ReaderBatch._report``'s gather of each read's reflection
   paths and its link budget, noise, flips, losses and quantisation after the channel (the
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
 - ``segment_hits``: the box crossings of ``sim.radio.scene.segment_transmission``'s
@@ -199,16 +199,16 @@ def csr_gather(order: np.ndarray, first: np.ndarray, n_of: np.ndarray, tg: np.nd
 
 
 @jit
-def report_values(h: np.ndarray, col: np.ndarray, ch_idx: np.ndarray, tags: np.ndarray,
-                  noise: np.ndarray, flip_u: np.ndarray, loss_u: np.ndarray,
+def report_values(h: np.ndarray, noise: np.ndarray, flip_u: np.ndarray, loss_u: np.ndarray,
                   rssi_n: np.ndarray, ant_off: np.ndarray, tag_off: np.ndarray,
                   pr: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """What ``Reader._report`` reports of N reads from the channel h (N,) complex and the
+    """What ``ReaderBatch._report`` reports of N reads from the channel h (N,) complex, the
     draws (standard normal noise, uniform flip_u and loss_u, standard normal rssi_n, each
-    (N,)): (ok (N,) bool, quantised phase (N,) [rad], rssi (N,) [dBm]). pr = [forward
-    constant, tx power, cable loss, backscatter loss, tag sensitivity, reader sensitivity,
-    phase noise std, pi flip probability, read loss probability, rssi noise std, rssi step]
-    (dB, dBm, rad). The numpy path's operations in its order."""
+    (N,)) and each read's antenna and tag phase offsets ant_off, tag_off (N,) [rad]:
+    (ok (N,) bool, quantised phase (N,) [rad], rssi (N,) [dBm]). pr = [forward constant,
+    tx power, cable loss, backscatter loss, tag sensitivity, reader sensitivity, phase noise
+    std, pi flip probability, read loss probability, rssi noise std, rssi step] (dB, dBm,
+    rad). The numpy path's operations in its order (``ReaderBatch._report_numpy``)."""
     N = h.shape[0]
     ok = np.empty(N, np.bool_)
     phase_q = np.empty(N)
@@ -224,7 +224,7 @@ def report_values(h: np.ndarray, col: np.ndarray, ch_idx: np.ndarray, tags: np.n
         r = r + rssi_n[i] * pr[9]
         ok[i] = good and not lost
         hh = h[i] * h[i]
-        phase = (-math.atan2(hh.imag, hh.real) + ant_off[col[i], ch_idx[i]] + tag_off[tags[i]]
+        phase = (-math.atan2(hh.imag, hh.real) + ant_off[i] + tag_off[i]
                  + noise[i] * pr[6] + (np.pi if flip else 0.0))
         q = np.rint((phase % two_pi) / two_pi * levels) % levels
         phase_q[i] = q * (two_pi / levels)

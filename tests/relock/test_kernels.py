@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import TAGS
 
-from relock import LocateConfig, locate, synth
+from relock import RELIABLE_STATUSES, LocateConfig, locate, synth
 from relock.backend import numba_available, use_numba
 from relock.config import BatchConfig, SolverConfig
 from relock.demo import make_scene
@@ -53,7 +53,7 @@ def test_locate_numba_equals_numpy(fuse, ci_method):
                       config=dataclasses.replace(_cfg(be), floor_z_m=0.0))
            for be in ("numpy", "numba")}
     _same_estimates(out["numba"], out["numpy"], pos_m=1e-9, rel=1e-7)
-    assert (out["numba"].status == "ok").mean() > 0.8
+    assert np.isin(out["numba"].status, list(RELIABLE_STATUSES)).mean() > 0.8
 
 
 @needs_numba
@@ -80,6 +80,25 @@ def test_lm_solve_numba_equals_every_numpy_layout(s_aperture, batch):
     assert (a.p[:, 2] >= 1.3).all() and np.isclose(a.p[:, 2], 1.3).any()
     if b.jtj is not None:
         np.testing.assert_allclose(a.jtj, b.jtj, rtol=1e-8, atol=1e-6)
+
+
+@needs_numba
+def test_lm_solve_numba_equals_numpy_with_z_fixed(s_aperture):
+    """Zero-width z bounds (z known, e.g. ``tag_z_m``): the compiled loop takes the x-y step
+    as ``relock.lm.bounded_step`` does, from the same starts."""
+    pos, bore = s_aperture
+    tb = synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(6), sigma_rad=0.1)
+    probs = prepare(tb, LocateConfig()).probs
+    st = initial_frames(probs, SolverConfig())
+    zb = np.full((probs.G, 2), 1.2)
+    res = {be: lm_solve(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, st.p0 + 0.05,
+                        cfg=SolverConfig(backend=be), frames=st.frames, z_bounds=zb)
+           for be in ("numpy", "numba")}
+    a, b = res["numba"], res["numpy"]
+    assert a.n_iter == b.n_iter and np.array_equal(a.converged, b.converged)
+    np.testing.assert_allclose(a.p, b.p, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a.cost, b.cost, rtol=1e-8)
+    assert (a.p[:, 2] == 1.2).all()
 
 
 @needs_numba
