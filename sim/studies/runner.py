@@ -30,6 +30,7 @@ MODULES = {
     "ci-threshold": "sim.studies.ci_threshold",
     "antennas": "sim.studies.antennas",
     "speed": "sim.studies.speed",
+    "density": "sim.studies.density",
 }
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from relock.backend import numba_available
-from scenarios.reader import ReaderConfig
+from scenarios.reader import PortConfig, ReaderConfig
 from sim.radio.reader import Reader
 from sim.radio.scene import from_model, segment_transmission
 from sim.radio.scenes import Box, make_world, warehouse_scene
@@ -56,13 +56,22 @@ def test_compiled_segment_walk_equals_the_numpy_broad_phase():
     np.testing.assert_array_equal(cut[~closed], ref[~closed])
 
 
-def test_culled_reads_equal_unculled_reads():
+#: per-port power and gain above and below the reader's own: each port's cull bound is its own
+_PORTS = (PortConfig(antenna="1", tx_power_dbm=33.0, gain_dbic=11.0),
+          PortConfig(antenna="2", tx_power_dbm=20.0, gain_dbic=2.0),
+          PortConfig(antenna="3", gain_dbic=9.5))
+
+
+@pytest.mark.parametrize("ports", [(), _PORTS], ids=["reader", "per-port"])
+def test_culled_reads_equal_unculled_reads(ports):
     """A warehouse aisle of metal shelves and cartons: the culls drop many candidates of the
-    free-space bound, and every read stays as it was, bit for bit."""
+    free-space bound, and every read stays as it was, bit for bit (the reader's own settings
+    on every port, or per-port power and gain)."""
     world, poses, _ = warehouse_scene(np.random.default_rng(4), n_tags=300)
+    cfg = ReaderConfig(ports=ports)
     out, culled = {}, {}
     for cull in (True, False):
-        r = Reader(world, ReaderConfig(), np.random.default_rng(9), backend="numba")
+        r = Reader(world, cfg, np.random.default_rng(9), backend="numba")
         r.cull = cull
         out[cull] = [r.advance(t, poses) for t in (3.0, 6.0, 9.0)]
         culled[cull] = r.n_culled_tags
