@@ -149,9 +149,12 @@ class Channel:
         scatterer_pos_m: np.ndarray | None = None,
         scatterer_phase_rad: np.ndarray | None = None,
         scatterer_rcs_m2: float = 0.05,
+        compiled: bool = False,
         phase_astigmatism_m: float = 0.0,
     ) -> None:
         self.scene = scene
+        #: segment transmissions by the compiled walk (`sim.radio.kernels.segment_hits`)
+        self.compiled = compiled
         self.phase_astigmatism_m = phase_astigmatism_m
         self.scatterer_pos_m = (
             np.zeros((0, 3)) if scatterer_pos_m is None else np.asarray(scatterer_pos_m, float)
@@ -175,6 +178,7 @@ class Channel:
         self.shadow_db = shadow_db
         self.clearance_m = clearance_m
         self._face_ok = scene.face_area_m2 >= min_reflector_area_m2
+        self._face_big = np.flatnonzero(self._face_ok)
 
     # -- blocking / candidate paths at one instant -------------------------------------
     def candidate_faces(self, a_pos: np.ndarray) -> np.ndarray:
@@ -182,13 +186,14 @@ class Channel:
         sc = self.scene
         if not self.reflections or sc.face_center.shape[0] == 0:
             return np.zeros(0, dtype=int)
-        rel = a_pos[None, :] - sc.face_center
-        height = (rel * sc.face_normal).sum(axis=1)
-        ok = self._face_ok & (height > self.clearance_m)
-        idx = np.nonzero(ok)[0]
+        big = self._face_big  # faces large enough to reflect (most of a warehouse's are not)
+        rel_b = a_pos[None, :] - sc.face_center[big]
+        height_b = (rel_b * sc.face_normal[big]).sum(axis=1)
+        front = height_b > self.clearance_m
+        idx = big[front]
         if idx.size <= self.max_reflectors:
             return idx
-        r = rel[idx]
+        r, height = rel_b[front], height_b[front]
         cu = np.clip(
             (r * sc.face_u[idx]).sum(axis=1), -sc.face_half[idx, 0], sc.face_half[idx, 0]
         )
@@ -198,18 +203,26 @@ class Channel:
         closest = sc.face_center[idx] + cu[:, None] * sc.face_u[idx] + cv[:, None] * sc.face_v[idx]
         dist2 = np.maximum(((a_pos - closest) ** 2).sum(axis=1), 1e-6)
         area = np.minimum(sc.face_area_m2[idx], 1e6)
-        score = area * height[idx] / np.sqrt(dist2) / dist2
+        score = area * height / np.sqrt(dist2) / dist2
         top = np.argsort(-score, kind="stable")[: self.max_reflectors]
         return np.sort(idx[top])
 
-    def visibility(self, a_pos: np.ndarray, t_pos: np.ndarray, freq_hz: float) -> Visibility:
-        """Open paths from one antenna position (3,) to tags (K, 3) at `freq_hz`."""
+    def visibility(self, a_pos: np.ndarray, t_pos: np.ndarray, freq_hz: float,
+                   los_min_T: np.ndarray | None = None) -> Visibility:
+        """Open paths from one antenna position (3,) to tags (K, 3) at `freq_hz`.
+
+        los_min_T (K,), with the compiled walk: a LOS whose transmission is proven below it
+        is closed (0) without walking the rest of it; the caller chooses it so that such a
+        tag could not be powered (`sim.radio.reader.Reader._paths`).
+        """
         a_pos = np.asarray(a_pos, dtype=float).reshape(3)
         t_pos = np.asarray(t_pos, dtype=float).reshape(-1, 3)
         K = t_pos.shape[0]
         a_rep = np.broadcast_to(a_pos, (K, 3))
         freqs = np.full(K, freq_hz)
-        los_T = segment_transmission(self.scene, a_rep, t_pos, freqs, self.clearance_m)
+        los_T = segment_transmission(self.scene, a_rep, t_pos, freqs, self.clearance_m,
+                                     compiled=self.compiled,
+                                     min_T=los_min_T if self.compiled else None)
         faces = self.candidate_faces(a_pos)
         rows = np.zeros(0, dtype=int)
         fidx = np.zeros(0, dtype=int)
@@ -233,10 +246,21 @@ class Channel:
         P = rows.size
         if P == 0:
             return Visibility(los_T, rows, fidx, np.zeros(0, dtype=complex))
-        seg0 = np.concatenate([a_rep[rows], pts])
-        seg1 = np.concatenate([pts, t_pos[rows]])
-        T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz), self.clearance_m)
-        leg_T = T[:P] * T[P:]
+        if self.compiled:  # the second legs of the paths whose first leg is open only
+            T1 = segment_transmission(self.scene, a_rep[rows], pts, np.full(P, freq_hz),
+                                      self.clearance_m, compiled=True)
+            go = np.flatnonzero(T1 != 0)
+            T2 = np.zeros(P, dtype=complex)
+            T2[go] = segment_transmission(self.scene, pts[go], t_pos[rows[go]],
+                                          np.full(go.size, freq_hz), self.clearance_m,
+                                          compiled=True)
+            leg_T = T1 * T2
+        else:
+            seg0 = np.concatenate([a_rep[rows], pts])
+            seg1 = np.concatenate([pts, t_pos[rows]])
+            T = segment_transmission(self.scene, seg0, seg1, np.full(2 * P, freq_hz),
+                                     self.clearance_m)
+            leg_T = T[:P] * T[P:]
         open_ = np.abs(leg_T) > 0
         return Visibility(los_T, rows[open_], fidx[open_], leg_T[open_])
 
