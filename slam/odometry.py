@@ -77,6 +77,11 @@ class OdometryConfig(BaseModel):
         10.0, gt=0, description="ICP weight along a direction = c / (c + this), c its point count"
     )
     normal_neighbours: int = Field(8, ge=3)
+    point_to_plane_iterations: int = Field(
+        5,
+        ge=0,
+        description="point-to-plane refinements of ICP's answer with the wheel prior (0: off)",
+    )
     hessian_points: int = Field(400, ge=20, description="slice points used for the Hessian")
     rotation_scale_m: float = Field(1.0, gt=0, description="length turning yaw into metres")
     max_correction_m: float = Field(0.5, gt=0, description="larger ICP corrections are rejected")
@@ -197,6 +202,10 @@ class KissScanMatcher:
         frame_down = voxel_down_sample(points, voxel_m * 0.5)
         return voxel_down_sample(frame_down, voxel_m * 1.5), frame_down
 
+    def threshold_m(self) -> float:
+        """The ICP kernel sigma [m] the next alignment uses."""
+        return float(self._threshold.get_threshold())
+
     def align(self, source: np.ndarray, guess: np.ndarray) -> np.ndarray:
         """ICP of source (n, 3) onto the local map from guess (4, 4): the pose T_world_base."""
         sigma = self._threshold.get_threshold()
@@ -284,6 +293,7 @@ class LidarOdometry:
         self._lidar_z_m = lidar_z_m
         self._cut_z: float | None = None  # 3D scans: points below are floor and dropped
         self._tree: cKDTree | None = None
+        self._tree_pts = np.zeros((0, 3))
         self._since_tree = 0
         self._recent_q: list[float] = []
         self._suspect = 0
@@ -349,13 +359,24 @@ class LidarOdometry:
         return source, frame_down
 
     def _match(self, source: np.ndarray, guess: np.ndarray, xy: np.ndarray) -> _Registered:
-        """ICP from the prediction; a too large correction is rejected, the rest fused."""
+        """ICP from the prediction; a too large correction is rejected, the rest fused.
+
+        Then (point_to_plane_iterations > 0) the planar correction is re-estimated
+        point-to-plane against the local map with the wheel prediction as a prior
+        (`_prior_refined`): along a direction the scene leaves free (a racked aisle)
+        KISS-ICP's nearest-point matches stick to where earlier scans put the points, and its
+        answer lags the robot; point-to-plane residuals carry no pull along a wall.
+        """
         cfg = self.config
         corr = np.linalg.inv(guess) @ self.matcher.align(source, guess)  # predicted body frame
         ex, ey, eth = _planar_of(corr)
         if np.hypot(ex, ey) > cfg.max_correction_m or abs(eth) > cfg.max_correction_rad:
             return _Registered(guess, np.zeros(3), rejected=True)
         counts, kept = self._constrained_correction(np.array([ex, ey, eth]), xy)
+        if cfg.point_to_plane_iterations > 0:
+            refined = self._prior_refined(source, guess, np.array([ex, ey, eth]))
+            if refined is not None:
+                kept = _se2(*refined)
         w = counts / (counts + cfg.min_constraining_points)
         degenerate = bool(np.any(w < 0.5))
         if cfg.planar:
@@ -389,6 +410,74 @@ class LidarOdometry:
         ef = V @ (w * (V.T @ e))
         return c, _se2(ef[0], ef[1], ef[2] / L)
 
+    def _prior_refined(
+        self, source: np.ndarray, guess: np.ndarray, e0: np.ndarray
+    ) -> np.ndarray | None:
+        """Planar correction (dx, dy, dyaw) (3,) of guess (4, 4), predicted body frame:
+        point-to-plane Gauss-Newton on the local map from ICP's correction e0 (3,), with the
+        prior min_constraining_points · |(dx, dy, L·dyaw)|² pulling toward the prediction.
+
+        Each source point (n, 3) is matched to its nearest map point; the residual is the
+        distance along that map point's horizontal normal (PCA of its neighbours' xy),
+        Geman-McClure weighted with the ICP kernel. A direction constrained by c points keeps
+        about c / (c + c_min) of what the map says. None when the map is too small to match against.
+        """
+        cfg = self.config
+        tree, pts = self._map_tree()
+        k = cfg.normal_neighbours
+        if tree is None or len(pts) < k + 1 or len(source) < 3:
+            return None
+        L = cfg.rotation_scale_m
+        sigma = self.matcher.threshold_m()
+        gate = 3.0 * sigma
+        e = e0.astype(np.float64).copy()
+        for _ in range(cfg.point_to_plane_iterations):
+            T = guess @ _se2(*e)
+            R2 = T[:2, :2]
+            p = source @ T[:3, :3].T + T[:3, 3]  # [n, 3] world
+            d, j = tree.query(p, k=1, distance_upper_bound=gate)
+            ok = np.isfinite(d)
+            if np.count_nonzero(ok) < k:
+                return None
+            q = pts[j[ok]]  # [m, 3]
+            _, nb_idx = tree.query(q, k=k)
+            nb = pts[nb_idx][:, :, :2]  # [m, k, 2]: horizontal normals (planar motion)
+            nb = nb - nb.mean(axis=1, keepdims=True)
+            C = np.einsum("mki,mkj->mij", nb, nb) / k
+            evals, evecs = np.linalg.eigh(C)
+            normal = evecs[:, :, 0]  # [m, 2] world
+            planarity = 1.0 - evals[:, 0] / np.maximum(evals[:, 1], 1e-12)
+            r = np.einsum("mi,mi->m", normal, p[ok, :2] - q[:, :2])  # [m]
+            # planar motion in the predicted body frame: d p / d(dx, dy) = R2 and
+            # d p / d dyaw = R2 · perp(rotated body point)
+            pb = source[ok, :2] @ _se2(0, 0, e[2])[:2, :2].T  # [m, 2] pred. frame
+            nw = normal @ R2  # normals in the predicted frame, [m, 2]
+            J = np.column_stack(
+                [nw[:, 0], nw[:, 1], pb[:, 0] * nw[:, 1] - pb[:, 1] * nw[:, 0]]
+            )  # [m, 3] wrt (dx, dy, dyaw)
+            J[:, 2] /= L
+            w = planarity * (sigma**2 / (sigma**2 + r**2)) ** 2
+            H = np.einsum("m,mi,mj->ij", w, J, J)
+            g = np.einsum("m,mi,m->i", w, J, r)
+            es = np.array([e[0], e[1], L * e[2]])
+            lam = cfg.min_constraining_points
+            step = np.linalg.solve(H + lam * np.eye(3), -(g + lam * es))
+            es = es + step
+            e = np.array([es[0], es[1], es[2] / L])
+            if np.hypot(step[0], step[1]) < 1e-5 and abs(step[2]) < 1e-5:
+                break
+        return e
+
+    def _map_tree(self) -> tuple[cKDTree | None, np.ndarray]:
+        """KD-tree of the local map's points and those points (m, 3), rebuilt every
+        map_check_every scans."""
+        if self._tree is None or self._since_tree >= self.config.map_check_every:
+            pts = self.matcher.map_points()
+            self._tree_pts = np.asarray(pts, dtype=np.float64)
+            self._tree = cKDTree(self._tree_pts) if len(pts) else None
+            self._since_tree = 0
+        return self._tree, self._tree_pts
+
     def _check_tracking(
         self, source: np.ndarray, pose: np.ndarray, guess: np.ndarray
     ) -> tuple[np.ndarray, bool]:
@@ -414,10 +503,7 @@ class LidarOdometry:
 
     def _inlier_fraction(self, source: np.ndarray, pose: np.ndarray) -> float:
         """Fraction of the scan's points within inlier_distance_m of the local map."""
-        if self._tree is None or self._since_tree >= self.config.map_check_every:
-            pts = self.matcher.map_points()
-            self._tree = cKDTree(pts) if len(pts) else None
-            self._since_tree = 0
+        self._map_tree()
         self._since_tree += 1
         if self._tree is None or len(source) == 0:
             return 1.0

@@ -98,3 +98,26 @@ def test_constraint_hessian_counts_directions():
     c2 = np.linalg.eigvalsh(constraint_hessian(np.concatenate([wall, end]), 8, 1.0))
     assert c2[0] > 10
     assert constraint_hessian(wall[:3], 8, 1.0) == pytest.approx(np.zeros((3, 3)))
+
+
+@pytest.mark.slow
+def test_corridor_point_to_plane_prior_follows_the_wheels():
+    """Point-to-plane refinement with the wheel prior: in a featureless corridor the
+    along-axis motion comes from the wheels, the cross-axis position and heading from the
+    walls, and the estimate is at least as good as the default fusion's bound."""
+    scene = sy.corridor(40.0, 2.0)
+    gt = sy.s_path((2.0, 1.0), 20.0, 0.3, 10.0, 0.5)  # 40 s, 20 m
+    scans = sy.simulate_scans(
+        scene, gt, 10, T_BL, np.random.default_rng(2), range_noise_m=0.005, max_range_m=6.0
+    )
+    odo = sy.wheel_odometry(
+        gt, np.random.default_rng(3), trans_noise=0.01, yaw_bias_rad_per_m=0.01, scale_bias=0.005
+    )
+    res = run_odometry(scans, odo, OdometryConfig(point_to_plane_iterations=5))
+    a = ate(res.trajectory, gt)
+    assert a.rmse_m < 0.1
+    assert np.rad2deg(a.heading_rmse_rad) < 0.5
+    assert ate(odo, gt).rmse_m > 3 * a.rmse_m
+    # along the axis the estimate travels what the wheels say (within their 0.5 % scale)
+    travelled = res.trajectory.positions_xyz[-1, 0] - res.trajectory.positions_xyz[0, 0]
+    assert travelled == pytest.approx(gt.positions_xyz[-1, 0] - gt.positions_xyz[0, 0], rel=0.02)
