@@ -63,7 +63,7 @@ class SlamOdometry(BaseModel):
     #: ICP's weight along a direction is c / (c + this), c the points constraining it
     min_constraining_points: float = Field(10.0, gt=0)
     normal_neighbours: int = Field(8, ge=3)
-    point_to_plane_iterations: int = Field(5, ge=0)
+    point_to_plane_iterations: int = Field(0, ge=0)
     hessian_points: int = Field(400, ge=20)  # slice points for the constraint Hessian
     rotation_scale_m: float = Field(1.0, gt=0)  # length that turns yaw into metres
     max_correction_m: float = Field(0.5, gt=0)  # larger ICP corrections are rejected

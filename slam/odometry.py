@@ -78,7 +78,7 @@ class OdometryConfig(BaseModel):
     )
     normal_neighbours: int = Field(8, ge=3)
     point_to_plane_iterations: int = Field(
-        5,
+        0,
         ge=0,
         description="point-to-plane refinements of ICP's answer with the wheel prior (0: off)",
     )
@@ -361,7 +361,7 @@ class LidarOdometry:
     def _match(self, source: np.ndarray, guess: np.ndarray, xy: np.ndarray) -> _Registered:
         """ICP from the prediction; a too large correction is rejected, the rest fused.
 
-        Then (point_to_plane_iterations > 0) the planar correction is re-estimated
+        With point_to_plane_iterations > 0 the planar correction is re-estimated
         point-to-plane against the local map with the wheel prediction as a prior
         (`_prior_refined`): along a direction the scene leaves free (a racked aisle)
         KISS-ICP's nearest-point matches stick to where earlier scans put the points, and its
