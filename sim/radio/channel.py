@@ -332,12 +332,24 @@ class Channel:
         lam: np.ndarray,
         chunk: int = 4096,
     ) -> np.ndarray:
-        """Diffuse term: point scatterers (bistatic radar equation, random phase, unblocked).
+        """Diffuse term: point scatterers (bistatic radar equation, random phase, unblocked);
+        compiled (`sim.radio.kernels.diffuse_field`) when the channel is.
 
         Each scatterer re-radiates the incident field's component transverse to the new
         direction; amplitude sqrt(G_a)·λ·sqrt(σ)/((4π)^1.5 d1 d2).
         """
         N, J = a_pos.shape[0], self.scatterer_pos_m.shape[0]
+        if self.compiled:  # one fused loop over links × scatterers
+            from sim.radio.kernels import diffuse_field
+
+            sign = -1.0 if self.handedness == "rhcp" else 1.0
+            return diffuse_field(
+                np.ascontiguousarray(a_pos, float), np.ascontiguousarray(R, float),
+                np.ascontiguousarray(t_pos, float), np.ascontiguousarray(t_axis, float),
+                np.ascontiguousarray(lam, float), self.scatterer_pos_m,
+                self.scatterer_phase_rad, float(self.scatterer_rcs_m2), float(self.gain_dbic),
+                float(self.q), float(self.front_to_back_db),
+                sign * 10.0 ** (-self.axial_ratio_db / 20.0), float(self.tag_gain_dbi))
         out = np.zeros(N, dtype=complex)
         S = self.scatterer_pos_m
         for i0 in range(0, N, max(1, chunk // max(J, 1) + 1)):

@@ -6,6 +6,9 @@
 - ``csr_gather``, ``report_values``: ``ReaderBatch._report``'s gather of each read's reflection
   paths and its link budget, noise, flips, losses and quantisation after the channel (the
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
+- ``diffuse_field``: ``sim.radio.channel.Channel``'s diffuse term (every link × every point
+  scatterer, the same formulas in one fused loop; equal to the numpy path's within rounding,
+  its sums in another order).
 - ``segment_hits``: the box crossings of ``sim.radio.scene.segment_transmission``'s
   segments by a walk through a 3D grid (the numpy broad phase's crossings, the same slab
   test; the transmissions then in numpy, so the same values), each walk ended at a metal
@@ -23,8 +26,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "gen2_run", "report_values",
-           "segment_hits"]
+__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "diffuse_field", "gen2_run",
+           "report_values", "segment_hits"]
 
 #: ``gen2_run`` stopped before a slot: fewer uniforms left than the slot may draw
 NEED_UNIFORMS = 1
@@ -404,3 +407,72 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
     for i in range(nh):
         keep[i] = not blocked[h_seg[i]]
     return h_seg[:nh][keep], h_box[:nh][keep], h_chord[:nh][keep], r_seg[:nr], r_box[:nr]
+
+
+@jit
+def diffuse_field(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
+                  lam: np.ndarray, s_pos: np.ndarray, s_phase: np.ndarray, rcs_m2: float,
+                  gain_dbic: float, q: float, front_to_back_db: float, cp_imag: float,
+                  tag_gain_dbi: float) -> np.ndarray:
+    """Sum over point scatterers of the bistatic-radar path of each link (N,) complex.
+
+    a_pos, t_pos, t_axis (N, 3) [m, m, unit]; R (N, 3, 3) antenna frames (columns x, y,
+    boresight); lam (N,) [m]; s_pos (J, 3) [m]; s_phase (J,) [rad]; rcs_m2 [m²];
+    cp_imag: the patch's ±1/AR (its field x̂ + j·cp_imag·ŷ). The formulas of
+    ``Channel._diffuse`` (``patch_gain``, ``patch_polarisation``, ``dipole_vector``)."""
+    N, J = a_pos.shape[0], s_pos.shape[0]
+    out = np.zeros(N, np.complex128)
+    g0 = 10.0 ** (gain_dbic / 10.0)
+    back = 10.0 ** (-front_to_back_db / 10.0)
+    gt = math.sqrt(10.0 ** (tag_gain_dbi / 10.0))
+    amp0 = math.sqrt(rcs_m2) / (4.0 * math.pi) ** 1.5
+    for i in range(N):
+        ax, ay, az = a_pos[i, 0], a_pos[i, 1], a_pos[i, 2]
+        tx, ty, tz = t_pos[i, 0], t_pos[i, 1], t_pos[i, 2]
+        ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
+        # the patch's field before projection, x̂ + j·cp_imag·ŷ: real part r, imaginary m
+        rx, ry, rz = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+        mx, my, mz = cp_imag * R[i, 0, 1], cp_imag * R[i, 1, 1], cp_imag * R[i, 2, 1]
+        bx, by, bz = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
+        li = lam[i]
+        kw = 2.0 * math.pi / li
+        acc_r = 0.0
+        acc_m = 0.0
+        for j in range(J):
+            sx, sy, sz = s_pos[j, 0], s_pos[j, 1], s_pos[j, 2]
+            v1x, v1y, v1z = sx - ax, sy - ay, sz - az
+            d1 = math.sqrt(v1x * v1x + v1y * v1y + v1z * v1z)
+            n1 = max(d1, 1e-12)
+            k1x, k1y, k1z = v1x / n1, v1y / n1, v1z / n1
+            v2x, v2y, v2z = tx - sx, ty - sy, tz - sz
+            d2 = math.sqrt(v2x * v2x + v2y * v2y + v2z * v2z)
+            n2 = max(d2, 1e-12)
+            k2x, k2y, k2z = v2x / n2, v2y / n2, v2z / n2
+            c = min(max(k1x * bx + k1y * by + k1z * bz, 0.0), 1.0)
+            g = g0 * max(c ** q, back)
+            # patch field toward k1: projected on the transverse plane and normalised
+            pr = rx * k1x + ry * k1y + rz * k1z
+            pm = mx * k1x + my * k1y + mz * k1z
+            erx, ery, erz = rx - pr * k1x, ry - pr * k1y, rz - pr * k1z
+            emx, emy, emz = mx - pm * k1x, my - pm * k1y, mz - pm * k1z
+            nrm = max(math.sqrt(erx * erx + ery * ery + erz * erz
+                                + emx * emx + emy * emy + emz * emz), 1e-12)
+            # re-radiated toward the tag: the component transverse to k2
+            qr = erx * k2x + ery * k2y + erz * k2z
+            qm = emx * k2x + emy * k2y + emz * k2z
+            erx, ery, erz = erx - qr * k2x, ery - qr * k2y, erz - qr * k2z
+            emx, emy, emz = emx - qm * k2x, emy - qm * k2y, emz - qm * k2z
+            # the tag's dipole seen along k2
+            ct = ux * k2x + uy * k2y + uz * k2z
+            sin2 = max(1.0 - ct * ct, 1e-12)
+            ad = gt * math.cos(0.5 * math.pi * ct) / sin2
+            wx, wy, wz = (ux - ct * k2x) * ad, (uy - ct * k2y) * ad, (uz - ct * k2z) * ad
+            amp = math.sqrt(g) * li * amp0 / (d1 * d2) / nrm
+            cr = amp * (wx * erx + wy * ery + wz * erz)
+            cm = amp * (wx * emx + wy * emy + wz * emz)
+            ph = s_phase[j] - kw * (d1 + d2)
+            cs, sn = math.cos(ph), math.sin(ph)
+            acc_r += cr * cs - cm * sn
+            acc_m += cr * sn + cm * cs
+        out[i] = acc_r + 1j * acc_m
+    return out

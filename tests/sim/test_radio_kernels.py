@@ -77,3 +77,32 @@ def test_reader_advance_same_reads_with_either_backend(cfg):
             np.testing.assert_array_equal(getattr(x, f), getattr(y, f), err_msg=f)
         n += len(x)
     assert n > 500
+
+
+@pytest.mark.parametrize("hand, ar_db", [("rhcp", 0.0), ("lhcp", 2.5)])
+def test_compiled_diffuse_term_equals_the_numpy_path(hand, ar_db):
+    # Random antenna frames, tags and dipole axes around 50 point scatterers (some behind the
+    # antennas, some near a tag): the fused loop gives the numpy formulas' channel.
+    from scipy.spatial.transform import Rotation
+
+    from sim.radio.channel import Channel, Visibility
+    from sim.radio.scene import from_model
+    from sim.radio.scenes import make_world
+
+    rng = np.random.default_rng(5)
+    N, J = 300, 50
+    scene = from_model(make_world().model)
+    kw = dict(scatterer_pos_m=rng.uniform([-3, -3, 0], [3, 3, 3], (J, 3)),
+              scatterer_phase_rad=rng.uniform(0, 2 * np.pi, J), scatterer_rcs_m2=0.3,
+              handedness=hand, axial_ratio_db=ar_db, gain_dbic=8.0, front_to_back_db=20.0)
+    a = rng.uniform([-1, -1, 0.3], [1, 1, 1.5], (N, 3))
+    R = Rotation.random(N, random_state=6).as_matrix()
+    t = rng.uniform([-3, -3, 0], [3, 3, 3], (N, 3))
+    u = rng.normal(size=(N, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    f = rng.choice([865.7e6, 866.3e6, 866.9e6, 867.5e6], N)
+    vis = Visibility(np.zeros(N, complex), np.zeros(0, int), np.zeros(0, int),
+                     np.zeros(0, complex))  # LOS closed: the diffuse term alone
+    h = {c: Channel(scene, compiled=c, **kw).forward(a, R, t, u, f, vis) for c in (False, True)}
+    assert np.all(np.abs(h[False]) > 0)
+    np.testing.assert_allclose(h[True], h[False], rtol=1e-11, atol=1e-15)
