@@ -405,7 +405,12 @@ FALLBACK = {
     "lack_of_fit": ("the phase does not follow the path as the model says: a reflector "
                     "stronger than the line of sight, or a pose error (compare with "
                     "--pose-source gt)"),
-    "not_converged": "the solver found no stable position: few reads over too little path",
+    # reached only when neither few reads nor a short aperture explains it
+    "not_converged": ("the solver found no stable position, though its reads are not few and "
+                      "its aperture not short: the cost is flat along a direction the path "
+                      "leaves open (a straight level pass fixes only the distance from it); "
+                      "antennas at other heights (the fused estimate) or a route that turns "
+                      "fix the rest"),
     "degenerate_geometry": ("the reads leave a direction of the position unfixed: a straight "
                             "pass, or too little of it"),
     "no_reliable_antenna": ("no single antenna's estimate was reliable, so k-means fusion had "

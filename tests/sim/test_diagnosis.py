@@ -170,3 +170,16 @@ def test_published_figures_only_on_the_papers_replicas():
     assert "All runs" in two and published_all not in two
     six = ev.tables_text([_run(f"r{i}", e) for i, e in enumerate(paper_tables.EXPERIMENTS)])
     assert published_all in six
+
+
+def test_not_converged_with_many_reads_is_not_blamed_on_few_reads():
+    # a's track: 200 reads over 2 m at a slow drive (no λ/4 gaps), not converged; b's track
+    # of the same length is solved. The hint must not claim few reads or a short path.
+    est = _est([("a", "1", np.nan, np.nan, np.nan, np.inf, np.inf, np.inf, False,
+                 "not_converged"),
+                ("b", "1", 2.0, 1.0, 0.4, 0.1, 0.1, 3.0, False, "ok")])
+    reads = _join(_drive("a", 0.01, 1.0, 200), _drive("b", 0.01, 1.0, 200))
+    pos = np.array([[1.0, 1.0, 0.3], [2.0, 1.0, 0.4]])  # both well below the antenna
+    s = diagnosis.diagnose(est, _facts(TRUTH[:2], pos, reads))
+    hint = [x["text"] for x in s["hints"] if "not_converged" in x["text"]]
+    assert hint and "not few" in hint[0] and "too little path" not in hint[0]
