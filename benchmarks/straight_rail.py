@@ -46,9 +46,9 @@ def scenario():
     data = tomllib.loads((BUILTIN_DIR / "real_sbh_straight.toml").read_text())
     ban = data["space"]["banners"][0]
     ban["height_m"] = 0.1
-    ban["bottom_m"] = TAG_Z_M - 0.05          # one row: tags at bottom + height / 2
-    data["tags"][0]["rows"] = 1
-    data["tags"][0]["cols"] = 10
+    ban["bottom_m"] = TAG_Z_M - 0.05          # the banner: one row about the tags' height
+    for t in data["tags"][0]["tags"]:        # the replica's 10 tags, lifted to that height
+        t["pos_m"][2] = TAG_Z_M
     data["reader"]["antenna_sequence"] = ["1"]
     data["robot"]["speed_mps"] = 0.05
     data["description"] = "straight rail, 10 tags at antenna 1's height"
