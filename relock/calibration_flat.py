@@ -70,6 +70,9 @@ def calibrated_position_covariance(
     boresight: np.ndarray | None = None,
     floor_z_m: float | None = 0.0,
     path_scale_sigma: float = DEFAULT_PATH_SCALE_SIGMA,
+    between_tracks: bool = CalibrationConfig.between_tracks,
+    cluster: np.ndarray | None = None,
+    time_s: np.ndarray | None = None,
     backend: str = "auto",
 ) -> np.ndarray:
     """Position block (T, 3, 3) [m^2] of the calibrated covariance for the phase model with
@@ -95,6 +98,13 @@ def calibrated_position_covariance(
     M, T = fr.r.shape[0], fr.T
     tau, s2_k, n_eff, n_fit, P_t = _flat_track_variances(fr, backend)
     gt, w_k, bread, cov, bad = _flat_sandwich(fr, tau, s2_k)
+    if between_tracks and M:
+        cl = None if cluster is None else np.asarray(cluster)
+        if cl is not None and (cl.shape != (M,) or not np.issubdtype(cl.dtype, np.integer)):
+            raise CalibrationError(f"calibration: cluster must be integer ({M},), got "
+                                   f"{cl.shape}")
+        ratio = between_track_ratio(fr, gt, w_k, bread, cl)
+        cov = cov * np.maximum(ratio, 1.0)[:, None, None]
     bad = bad | ~(n_fit > 0)[:, None]
     if small_sample:
         cov, bad = small_sample_cov(cov, bad, n_eff, P_t)
@@ -103,8 +113,11 @@ def calibrated_position_covariance(
     if pos is not None and pos.shape != (M, 3):
         raise CalibrationError(f"calibration: antenna_pos_m must be ({M}, 3), got {pos.shape}")
     if shape_sigma_m > 0 and pos is not None and M > 1:
+        tm = None if time_s is None else np.asarray(time_s, dtype=np.float64)
+        if tm is not None and tm.shape != (M,):
+            raise CalibrationError(f"calibration: time_s must be ({M},), got {tm.shape}")
         cov = cov + _flat_shape_term(fr, gt, pos, bread, shape_sigma_m, shape_length_m,
-                                     backend)
+                                     backend, tm)
     if path_scale_sigma > 0 and pos is not None and tag_pos_m is not None and M:
         tp0 = np.asarray(tag_pos_m, dtype=np.float64)
         if tp0.shape == (T, 3):
@@ -215,24 +228,98 @@ def _flat_sandwich(fr: _FlatReads, tau: np.ndarray, s2_k: np.ndarray
     return gt, w_k, bread, cov, bad
 
 
+def between_track_ratio(fr: _FlatReads, gt: np.ndarray, w_k: np.ndarray, bread: np.ndarray,
+                        cluster: np.ndarray | None = None) -> np.ndarray:
+    """(T,) how much more the tracks of each tag disagree about its position than their own
+    error model says: the Birge ratio Q / E[Q] of the track scores (1 where a tag has one
+    track or no disagreement can be measured).
+
+    Track k's score at the fit, u_k = J_k^T r_k (Jacobian centred per segment), is what the
+    track alone would still pull the position by; the scores sum to zero over a tag. Under
+    the per-track error model (s_k = J_k^T e_k independent across tracks, covariance
+    M_k = s2_k tau_k A_k, A_k = J_k^T J_k) the fitted score u_k = s_k - A_k B sum_j s_j has
+    covariance M_k - A_k B M_k - M_k B A_k + A_k B M B A_k (B = (sum A_k)^-1, M = sum M_k),
+    so Q = sum_k u_k^T B u_k, the tracks' disagreement in the metric of the estimate's
+    own covariance, has the expectation E[Q] = sum_k tr(B Cov u_k) exactly. Q / E[Q] > 1:
+    the tracks' errors are larger or more alike within a track than the model says (a
+    multipath or pose error that shifts a whole track), and the sandwich is scaled by it,
+    i.e. the cluster-robust (per-track) variance where it exceeds the model's."""
+    T = fr.T
+    if cluster is None:
+        K, grp, ctag = fr.n_k.size, fr.trk, fr.ttag
+    else:                                      # tracks pooled per cluster (one tag each)
+        _, grp = np.unique(fr.ttag[fr.trk] * (int(cluster.max(initial=0)) + 1)
+                           + cluster, return_inverse=True)
+        grp = grp.ravel()
+        K = int(grp.max(initial=-1)) + 1
+        ctag = np.zeros(K, np.int64)
+        ctag[grp] = fr.ttag[fr.trk]
+    wr = np.nan_to_num(w_k)[fr.trk]                                         # (M,)
+    u = _group_sums(grp, gt * fr.r[:, None], K)                            # (K, 3)
+    g2 = gt[:, _PI] * gt[:, _PJ]
+    A = _sym3(_group_sums(grp, g2, K))                                     # (K, 3, 3)
+    Mk = _sym3(_group_sums(grp, wr[:, None] * g2, K))
+    Bk = bread[ctag]                                                       # (K, 3, 3)
+    Mt = _sym3(_group_sums(ctag, Mk[:, _PI, _PJ], T))[ctag]                # (K, 3, 3)
+    BA = np.einsum("kij,kjl->kil", Bk, A)
+    BM = np.einsum("kij,kjl->kil", Bk, Mk)
+    e_k = (np.einsum("kii->k", BM) - 2.0 * np.einsum("kij,kji->k", BA, BM)
+           + np.einsum("kij,kjl,kli->k", BA, np.einsum("kij,kjl->kil", Bk, Mt), BA))
+    q_k = np.einsum("ki,kij,kj->k", u, Bk, u)
+    q = np.bincount(ctag, q_k, T)
+    e = np.bincount(ctag, e_k, T)
+    ref = np.bincount(ctag, np.einsum("kii->k", BM), T)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where((e > 1e-9 * ref) & np.isfinite(q), q / e, 1.0)
+    return np.nan_to_num(ratio, nan=1.0, posinf=1.0)
+
+
 def _flat_shape_term(fr: _FlatReads, gt: np.ndarray, pos: np.ndarray, bread: np.ndarray,
-                     sigma_m: float, length_m: float, backend: str = "auto") -> np.ndarray:
+                     sigma_m: float, length_m: float, backend: str = "auto",
+                     time_s: np.ndarray | None = None) -> np.ndarray:
     """``_shape_term`` on flat reads: the exponential kernel's sums along each track by
-    ``chain_sums`` (O(M)), (T, 3, 3) [m^2]."""
+    ``chain_sums`` (O(M)), (T, 3, 3) [m^2].
+
+    ``time_s`` (M,) read times [s]: the wandering error is the robot's, so one process for
+    every antenna that reads a tag at a time; the kernel is then also chained along all of
+    a tag's reads in time order (the horizontal step between consecutive reads of any
+    antennas as the distance travelled), and the term is the larger of the two (the shared
+    one plus the positive part of the difference): antennas stacked on one mast share
+    their error, while reads that the time order cannot place on one path (clocks not
+    aligned across antennas, antennas far apart on the robot) break the shared chain and
+    leave the per-track term."""
     g, trk, T = fr.g, fr.trk, fr.T
     M = g.shape[0]
+    tag_of = fr.ttag[trk]
+    x = np.concatenate([gt * g[:, :1], gt * g[:, 1:2]], axis=1)     # (M, 6): h = x, y
     step = np.hypot(np.diff(pos[:, 0]), np.diff(pos[:, 1]))
     rho_in = np.zeros(M)
     rho_in[1:] = np.where(trk[1:] == trk[:-1], np.exp(-step / length_m), 0.0)
-    x = np.concatenate([gt * g[:, :1], gt * g[:, 1:2]], axis=1)     # (M, 6): h = x, y
     y = chain_sums(x, rho_in, fr.start, fr.n_k, backend=backend)
-    tag_of = fr.ttag[trk]
-    # m[:, i, j] = sum over h = 0, 3 of the per-tag sums of x[:, h + i] y[:, h + j]
+    m = _shape_meat(x, y, tag_of, T)
+    if time_s is not None and fr.n_k.size > fr.T:     # some tag has two tracks or more
+        o = np.lexsort((time_s, tag_of))                               # by tag, then time
+        po, to = pos[o], tag_of[o]
+        step_o = np.hypot(np.diff(po[:, 0]), np.diff(po[:, 1]))
+        rho_o = np.zeros(M)
+        rho_o[1:] = np.where(to[1:] == to[:-1], np.exp(-step_o / length_m), 0.0)
+        n_t = np.bincount(to, minlength=T).astype(np.int64)
+        st = np.concatenate([[0], np.cumsum(n_t)[:-1]]).astype(np.int64)
+        ys = np.empty_like(x)
+        ys[o] = chain_sums(np.ascontiguousarray(x[o]), rho_o, st, n_t, backend=backend)
+        d = _shape_meat(x, ys, tag_of, T) - m
+        w, v = np.linalg.eigh(np.nan_to_num(d))
+        m = m + np.einsum("tpk,tk,tqk->tpq", v, np.maximum(w, 0.0), v)
+    return sigma_m ** 2 * np.einsum("tpa,tab,tbq->tpq", bread, m, bread)
+
+
+def _shape_meat(x: np.ndarray, y: np.ndarray, tag_of: np.ndarray, T: int) -> np.ndarray:
+    """(T, 3, 3): per tag, sum over h = x, y of x_h^T y_h (x, y (M, 6): the two horizontal
+    components' columns side by side), symmetrised."""
     m0 = _group_sums(tag_of, (x[:, 0:3, None] * y[:, None, 0:3]).reshape(-1, 9), T)
     m3 = _group_sums(tag_of, (x[:, 3:6, None] * y[:, None, 3:6]).reshape(-1, 9), T)
     m = (m0 + m3).reshape(T, 3, 3)
-    m = 0.5 * (m + np.swapaxes(m, 1, 2))
-    return sigma_m ** 2 * np.einsum("tpa,tab,tbq->tpq", bread, m, bread)
+    return 0.5 * (m + np.swapaxes(m, 1, 2))
 
 
 def _flat_implausible(fr: _FlatReads, tag_pos_m: np.ndarray, pos: np.ndarray | None,

@@ -209,6 +209,10 @@ class CalibrationConfig:
     shape_length_m: float = 0.3
     #: Student-t correction at the effective degrees of freedom, folded into the covariance
     small_sample: bool = True
+    #: scale the residuals' sandwich by how much more a tag's tracks (segments) disagree
+    #: about its position than their own error model says, when more (the Birge ratio of
+    #: the track scores, ``relock.calibration_flat.between_track_ratio``; flat form only)
+    between_tracks: bool = False
 
     def __post_init__(self) -> None:
         for name in ("pose_sigma_m", "height_sigma_m", "shape_sigma_m"):

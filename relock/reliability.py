@@ -77,6 +77,7 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
     o = np.lexsort((pr.t_s, pr.seg))
     C = np.asarray(calibrated_position_covariance(
         J[o], r[o], pr.seg[o], pr.pseg, out.cov.sigma2, antenna_pos_m=pr.pos[o],
+        cluster=height_clusters(pr)[pr.seg[o]], time_s=pr.t_s[o],
         tag_pos_m=out.lm.p, boresight=pr.bore[o], floor_z_m=floor_z_m,
         path_scale_sigma=path_scale_sigma, backend=backend,
         **dataclasses.asdict(terms or CalibrationConfig())),
@@ -96,6 +97,28 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
         C[fz, :, 2] = 0.0
         ci[fz, 2] = 0.0
     return np.where(bad[:, None] | ~np.isfinite(ci), np.inf, ci), C
+
+
+def height_clusters(probs: ProblemSet, gap_m: float = 0.05) -> np.ndarray:
+    """(S,) int cluster of each segment: within a problem, segments whose mean antenna
+    heights lie within ``gap_m`` [m] of the next one are one cluster (one antenna, or
+    antennas at one height: the tracks that see one multipath field), numbered from 0 per
+    problem."""
+    S = probs.pseg.size
+    if S == 0:
+        return np.zeros(0, np.int64)
+    n = np.maximum(np.bincount(probs.seg, minlength=S), 1)
+    h = np.bincount(probs.seg, probs.pos[:, 2], S) / n
+    o = np.lexsort((h, probs.pseg))
+    new = np.ones(S, bool)
+    new[1:] = (probs.pseg[o][1:] != probs.pseg[o][:-1]) | (np.diff(h[o]) > gap_m)
+    c = np.cumsum(new) - 1
+    first = np.zeros(S, np.int64)
+    first[o] = c
+    # numbered per problem from 0 (subtract each problem's first cluster)
+    start = np.full(probs.G, np.iinfo(np.int64).max)
+    np.minimum.at(start, probs.pseg, first)
+    return first - start[probs.pseg]
 
 
 def ci_and_cov(out: SolveOutput, cfg: LocateConfig, ci_method: str

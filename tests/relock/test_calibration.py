@@ -428,3 +428,139 @@ def test_chain_sums_equal_the_per_track_recurrence_and_the_kernel_sums():
     np.testing.assert_allclose(y, _chain_sums_loop(x, rho, start, n_k), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(y, _chain_sums_kernel(x, rho, start, n_k), rtol=1e-9, atol=1e-9)
 
+
+
+def _segment_fits(rng: np.random.Generator, T: int, shift_m: float, S: int = 4, N: int = 240):
+    """T tags on the curved path, S segments (own offsets) each; phase noise 0.1 rad plus,
+    per segment, the phase of the tag seen shifted by N(0, shift_m^2 I) (a track-wide
+    error). Linearised least squares at the truth: flat (jac_p, resid, segment,
+    segment_tag, sigma2) and the estimation errors (T, 3)."""
+    a = _curved_path(N)
+    truth = np.array([1.2, 1.1, 0.35])
+    d = a - truth
+    dist = np.linalg.norm(d, axis=1)
+    g = -K_RAD_PER_M * d / dist[:, None]                   # d phase / d tag position
+    seg = np.minimum(np.arange(N) * S // N, S - 1)
+    J = np.concatenate([-g, (seg[:, None] == np.arange(S)).astype(float)], axis=1)
+    err = np.empty((T, 3))
+    res = np.empty((T, N))
+    for t in range(T):
+        sh = rng.normal(0.0, shift_m, (S, 3)) if shift_m > 0 else np.zeros((S, 3))
+        e = rng.normal(0.0, 0.1, N) + K_RAD_PER_M * (
+            np.linalg.norm(a - truth - sh[seg], axis=1) - dist)
+        x = np.linalg.lstsq(J, e, rcond=None)[0]
+        err[t] = x[:3]
+        res[t] = e - J @ x
+    jac_p = np.tile(J[:, :3], (T, 1))
+    sigma2 = np.sum(res ** 2, axis=1) / (N - 3 - S)
+    segment = (np.arange(T)[:, None] * S + seg[None]).ravel()
+    return jac_p, res.ravel(), segment, np.repeat(np.arange(T), S), sigma2, err
+
+
+@pytest.mark.slow
+def test_between_track_ratio_covers_track_wide_errors_and_costs_little_without() -> None:
+    """The Birge ratio of the track scores (``between_tracks``, opt-in) never narrows: with
+    i.i.d. noise it widens the CI little (mean variance factor < 1.3, coverage kept); with an
+    error that shifts each track as a whole (invisible to the residuals' autocorrelation)
+    the per-track sandwich under-covers (28 %) and the ratio widens it (> 2x variance) but
+    recovers only part (39 %): one scalar cannot give the shifts' covariance its shape, and
+    a direction that one track alone fixes has no replicate to disagree with. One track
+    per tag is left exactly as it was."""
+    from relock.calibration import calibrated_position_covariance
+
+    rng = np.random.default_rng(21)
+    kw = {**NO_POSE, "shape_sigma_m": 0.0}
+    for shift_m in (0.0, 0.03):
+        jac_p, r, seg, stag, s2, err = _segment_fits(rng, 300, shift_m)
+        cov = {bt: calibrated_position_covariance(jac_p, r, seg, stag, s2, between_tracks=bt,
+                                                  **kw) for bt in (False, True)}
+        cover = {bt: np.mean(np.all(np.abs(err) <= Z95 * np.sqrt(np.einsum("tpp->tp", c)),
+                                    axis=1)) for bt, c in cov.items()}
+        factor = np.einsum("tpp->t", cov[True]) / np.einsum("tpp->t", cov[False])
+        assert np.all(factor >= 1.0 - 1e-12)
+        if shift_m == 0.0:
+            assert cover[False] >= 0.85 and cover[True] >= cover[False], cover
+            assert factor.mean() < 1.3, factor.mean()
+        else:
+            assert cover[False] < 0.75 and cover[True] > cover[False] + 0.05, cover
+            assert factor.mean() > 2.0, factor.mean()
+    # one segment per tag: nothing to compare, the covariance is unchanged
+    jac_p, r, seg, stag, s2, _ = _segment_fits(rng, 20, 0.03, S=1)
+    np.testing.assert_array_equal(
+        calibrated_position_covariance(jac_p, r, seg, stag, s2, between_tracks=True, **kw),
+        calibrated_position_covariance(jac_p, r, seg, stag, s2, between_tracks=False, **kw))
+
+
+def _two_antenna_reads(rng: np.random.Generator, shift_m: float = 0.0, n: int = 120):
+    """One tag read by two antennas stacked on one mast (0.63 and 1.07 m) at the same times
+    along the curved path; the second antenna's path shifted sideways by ``shift_m``."""
+    a1 = _curved_path(n)
+    a2 = a1 + np.array([0.0, shift_m, 0.44])
+    truth = np.array([1.2, 1.1, 0.35])
+    pos = np.concatenate([a1, a2])
+    d = pos - truth
+    g = -K_RAD_PER_M * d / np.linalg.norm(d, axis=1)[:, None]
+    seg = np.repeat([0, 1], n)
+    t = np.tile(np.arange(n) * 0.1, 2)
+    r = rng.normal(0.0, 0.1, 2 * n)
+    r -= np.array([r[seg == s].mean() for s in (0, 1)])[seg]
+    return g, r, seg, pos, t
+
+
+def test_shared_path_error_follows_the_robot_across_antennas() -> None:
+    """With read times, the wandering path error is one process for the antennas that read a
+    tag at a time (stacked on a mast): its term equals the exact double sum over all read
+    pairs of both antennas with the kernel exp(-|s_i - s_j| / L) in the distance travelled,
+    and exceeds the per-track one. Antennas far apart on the robot break the shared chain
+    and leave the per-track term; numpy and compiled sums agree."""
+    from relock.calibration import calibrated_position_covariance
+
+    rng = np.random.default_rng(8)
+    kw = {**NO_POSE, "shape_sigma_m": 0.02, "shape_length_m": 0.3, "small_sample": False}
+    g, r, seg, pos, t = _two_antenna_reads(rng)
+    s2 = np.array([np.sum(r ** 2) / (r.size - 5)])
+    base = {**kw, "shape_sigma_m": 0.0}
+    args = (g, r, seg, np.zeros(2, int), s2)
+    c0 = calibrated_position_covariance(*args, antenna_pos_m=pos, **base)[0]
+    per = calibrated_position_covariance(*args, antenna_pos_m=pos, **kw)[0] - c0
+    shared = calibrated_position_covariance(*args, antenna_pos_m=pos, time_s=t, **kw)[0] - c0
+    # exact: B (sum_ij x_i K_ij x_j^T) B over both antennas' reads, s along the path
+    n = t.size // 2
+    step = np.hypot(*np.diff(pos[:n, :2], axis=0).T)
+    s = np.tile(np.concatenate([[0.0], np.cumsum(step)]), 2)
+    gt = g - np.array([g[seg == k].mean(axis=0) for k in (0, 1)])[seg]
+    B = np.linalg.inv(gt.T @ gt)
+    K = np.exp(-np.abs(s[:, None] - s[None, :]) / 0.3)
+    m = sum((gt * g[:, h:h + 1]).T @ K @ (gt * g[:, h:h + 1]) for h in (0, 1))
+    np.testing.assert_allclose(shared, 0.02 ** 2 * B @ m @ B, rtol=1e-6, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(shared - per) > -1e-15)
+    assert np.trace(shared) > 1.2 * np.trace(per)
+    # antennas 1 m apart sideways: the time order jumps between them, the chain breaks
+    g, r, seg, pos, t = _two_antenna_reads(rng, shift_m=1.0)
+    args = (g, r, seg, np.zeros(2, int), s2)
+    far = [calibrated_position_covariance(*args, antenna_pos_m=pos, time_s=tt, **kw)
+           for tt in (None, t)]
+    np.testing.assert_allclose(far[1], far[0], rtol=1e-9)
+    np.testing.assert_allclose(
+        calibrated_position_covariance(*args, antenna_pos_m=pos, time_s=t, backend="numba",
+                                       **kw),
+        calibrated_position_covariance(*args, antenna_pos_m=pos, time_s=t, backend="numpy",
+                                       **kw), rtol=1e-9)
+
+
+def test_height_clusters_group_segments_by_antenna_height() -> None:
+    """Segments of one problem whose mean antenna heights lie within 5 cm of the next are
+    one cluster, numbered from 0 per problem."""
+    from relock.problems import ProblemSet
+    from relock.reliability import height_clusters
+
+    h = np.array([0.63, 1.07, 0.64, 1.93, 1.07, 0.30, 0.33, 0.50])   # per segment [m]
+    pseg = np.array([0, 0, 0, 0, 0, 1, 1, 1])
+    seg = np.repeat(np.arange(8), 3)
+    M = seg.size
+    pos = np.zeros((M, 3))
+    pos[:, 2] = h[seg]
+    z = np.zeros(M)
+    probs = ProblemSet(pseg=pseg, seg=seg, pos=pos, bore=np.tile([0.0, 1.0, 0.0], (M, 1)),
+                       k=z + 18.0, y=z, phase_w=z, flip=z.astype(bool), t_s=z, G=2)
+    np.testing.assert_array_equal(height_clusters(probs), [0, 1, 0, 2, 1, 0, 0, 1])
