@@ -2,8 +2,9 @@
 simulated validation set (issue 18's straight-aisle target, which no real log here covers).
 
 The scenario is the replica of the real straight run (``scenarios/builtin/real_sbh_straight``:
-the lab, the banner on the left, a 3.35 m straight route) with one row of 10 tags at antenna
-1's height (0.633 m), only antenna 1 in the reader's cycle and the robot at 5 cm/s. It is
+the lab, the banner on the left, a 3.35 m straight route) with the 10 tags of the real
+dataset (x-y kept: a line 0.7 m from the path, 1.35 m long) lifted to antenna 1's height
+(0.633 m), only antenna 1 in the reader's cycle and the robot at 5 cm/s. It is
 simulated once (``sim.testbed.run``) and located three ways, each with ``tag_z_m`` = 0.633:
 
 - ``gt``: the true antenna poses;
@@ -42,13 +43,14 @@ TAG_Z_M = 0.633   # antenna 1's height in the replica
 
 
 def scenario():
-    """The replica straight run, re-dressed as a rail at antenna 1's height."""
+    """The replica straight run, re-dressed as a rail: its tags at antenna 1's height."""
     data = tomllib.loads((BUILTIN_DIR / "real_sbh_straight.toml").read_text())
     ban = data["space"]["banners"][0]
     ban["height_m"] = 0.1
     ban["bottom_m"] = TAG_Z_M - 0.05          # the banner: one row about the tags' height
-    for t in data["tags"][0]["tags"]:        # the replica's 10 tags, lifted to that height
-        t["pos_m"][2] = TAG_Z_M
+    # the replica's first 10 tags (the real dataset's ten), lifted to that height
+    data["tags"][0]["tags"] = [{**t, "pos_m": [t["pos_m"][0], t["pos_m"][1], TAG_Z_M]}
+                               for t in data["tags"][0]["tags"][:10]]
     data["reader"]["antenna_sequence"] = ["1"]
     data["robot"]["speed_mps"] = 0.05
     data["description"] = "straight rail, 10 tags at antenna 1's height"

@@ -35,6 +35,8 @@ Method (an effective-sample-size sandwich, vectorised over tags, one loop over l
    only known to ~2 cm; an Ornstein-Uhlenbeck error along the distance travelled is propagated
    exactly through the fit (B J^T S J B, S from the same Jacobian). It is what keeps a nearly
    straight pass, whose only "curvature" is localisation jitter, from looking confident.
+   The flat form, given read times, also shares it across the antennas that read a tag at
+   one time (it is the robot's error, not an antenna's).
 
 Singular J^T J (straight path, too few reads, a tag exactly at the antenna height) gives an
 infinite variance for every parameter touching the null space, never a tiny one.

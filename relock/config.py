@@ -204,14 +204,17 @@ class CalibrationConfig:
     #: distance travelled): rms [m] and decorrelation length [m] (a lidar particle filter's
     #: error changes as the scan sees different features). It removes the confidence a fit
     #: draws from path wiggles no larger than the localisation error (a "straight" path
-    #: with SLAM jitter). 0: off
+    #: with SLAM jitter). It is the robot's error: antennas that read a tag at one time share
+    #: it (``relock.calibration_flat``, ``time_s``). 0: off
     shape_sigma_m: float = 0.02
     shape_length_m: float = 0.3
     #: Student-t correction at the effective degrees of freedom, folded into the covariance
     small_sample: bool = True
-    #: scale the residuals' sandwich by how much more a tag's tracks (segments) disagree
-    #: about its position than their own error model says, when more (the Birge ratio of
-    #: the track scores, ``relock.calibration_flat.between_track_ratio``; flat form only)
+    #: scale the residuals' sandwich by how much more a tag's tracks (pooled per antenna
+    #: height) disagree about its position than their own error model says, when more (the
+    #: Birge ratio of the track scores, ``relock.calibration_flat.between_track_ratio``;
+    #: flat form only). Off: measured on the lab campaign (fused coverage +1.4 points) and
+    #: the real logs, where it widens good fused rows and costs reliable tags
     between_tracks: bool = False
 
     def __post_init__(self) -> None:
