@@ -242,8 +242,9 @@ def between_track_ratio(fr: _FlatReads, gt: np.ndarray, w_k: np.ndarray, bread: 
     so Q = sum_k u_k^T B u_k, the tracks' disagreement in the metric of the estimate's
     own covariance, has the expectation E[Q] = sum_k tr(B Cov u_k) exactly. Q / E[Q] > 1:
     the tracks' errors are larger or more alike within a track than the model says (a
-    multipath or pose error that shifts a whole track), and the sandwich is scaled by it,
-    i.e. the cluster-robust (per-track) variance where it exceeds the model's."""
+    multipath or pose error that shifts a whole track), and the sandwich is scaled by it:
+    a scalar (trace) form of the cluster-robust variance where it exceeds the model's.
+    ``cluster`` (M,) int: tracks pooled per cluster (e.g. antenna height) first."""
     T = fr.T
     if cluster is None:
         K, grp, ctag = fr.n_k.size, fr.trk, fr.ttag

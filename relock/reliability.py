@@ -75,12 +75,13 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
     # gap-split segments of a pass instead was measured: fewer reliable tags on the
     # simulated default run, no better coverage on the real data
     o = np.lexsort((pr.t_s, pr.seg))
+    cal = terms or CalibrationConfig()
     C = np.asarray(calibrated_position_covariance(
         J[o], r[o], pr.seg[o], pr.pseg, out.cov.sigma2, antenna_pos_m=pr.pos[o],
-        cluster=height_clusters(pr)[pr.seg[o]], time_s=pr.t_s[o],
+        cluster=height_clusters(pr)[pr.seg[o]] if cal.between_tracks else None,
+        time_s=pr.t_s[o],
         tag_pos_m=out.lm.p, boresight=pr.bore[o], floor_z_m=floor_z_m,
-        path_scale_sigma=path_scale_sigma, backend=backend,
-        **dataclasses.asdict(terms or CalibrationConfig())),
+        path_scale_sigma=path_scale_sigma, backend=backend, **dataclasses.asdict(cal)),
         float)
     var = np.diagonal(C, axis1=1, axis2=2)
     with np.errstate(invalid="ignore"):
