@@ -2,7 +2,7 @@
 in the same run.
 
     python benchmarks/env_speed.py [--sim-s S] [--vector N] [--vector-sim-s S] [--no-full]
-                                   [--ant-steps N] [--repeat N] [--legacy]
+                                   [--ant-steps N] [--repeat N] [--legacy] [--procgen]
 
 One core (BLAS/OpenMP threads pinned to 1 before numpy loads). Ant-v5 takes random actions
 and resets on termination; it is timed again right before every case (interleaved), and each
@@ -17,7 +17,11 @@ Ant-v5's control period (`decision_period_s` = Ant-v5's `env.unwrapped.dt`, meas
   driving straight on (action (1, 0)), seeds 0..N-1, `--vector-sim-s` simulated seconds per
   robot (default 60), autoreset on; steps/s counted over all robots;
 - single env, full fidelity (MuJoCo physics + KISS-ICP lidar odometry), Lab.
-Reported: steps/s (wall) and the ratio to Ant-v5's single-env steps/s.
+- `--procgen`: the same single and vector cases on `relock/Procgen-v1` (seeds pick the
+  layouts: the vector env's robots each drive their own layout).
+Reported: steps/s (wall) and the ratio to Ant-v5's single-env steps/s, wall and CPU (process
+time, steadier on a shared machine), and the CPU ratio with the estimator's basin check
+(`relock.basin.basin_check`, timed by a wrapper: the episodes are unchanged) left out.
 Targets (issue 20): single fast >= 1x Ant-v5; vector >= 10x Ant-v5 (over all robots);
 full >= 500 steps/s. `--legacy` adds the 1 s decision cases of issue 7.
 """
@@ -32,35 +36,92 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import time  # noqa: E402
 
-from sim.envs import LAB_ID, WAREHOUSE_ID  # noqa: E402
+from sim.envs import LAB_ID, PROCGEN_ID, WAREHOUSE_ID  # noqa: E402
 
 
-def ant_steps_per_s(n: int) -> tuple[float, float]:
-    """(steps/s, simulated seconds per step) of gymnasium's Ant-v5 over n random steps."""
+class Rate:
+    """Steps over a timed stretch: wall and CPU (process) seconds, and the CPU seconds spent
+    in the basin check meanwhile."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.wall_s = self.cpu_s = self.basin_s = 0.0
+        self._b0 = 0.0
+
+    def start(self) -> None:
+        self._b0 = BASIN_CPU_S[0]
+        self._c0, self._w0 = time.process_time(), time.perf_counter()
+
+    def stop(self, steps: int) -> Rate:
+        self.cpu_s = time.process_time() - self._c0
+        self.wall_s = time.perf_counter() - self._w0
+        self.basin_s = BASIN_CPU_S[0] - self._b0
+        self.steps = steps
+        return self
+
+    @property
+    def wall(self) -> float:
+        return self.steps / self.wall_s
+
+    @property
+    def cpu(self) -> float:
+        return self.steps / self.cpu_s
+
+    @property
+    def cpu_no_basin(self) -> float:
+        return self.steps / max(self.cpu_s - self.basin_s, 1e-9)
+
+
+#: CPU seconds spent in `relock.basin.basin_check` so far (`time_basin_check`)
+BASIN_CPU_S = [0.0]
+
+
+def time_basin_check() -> None:
+    """Count the CPU time of every `relock.basin.basin_check` call in `BASIN_CPU_S` (a
+    wrapper: the same results)."""
+    import relock.basin as basin
+
+    inner = basin.basin_check
+
+    def timed(*args, **kwargs):  # type: ignore[no-untyped-def]
+        c0 = time.process_time()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            BASIN_CPU_S[0] += time.process_time() - c0
+
+    basin.basin_check = timed  # type: ignore[assignment]
+
+
+def ant_steps_per_s(n: int) -> tuple[Rate, float]:
+    """(rates, simulated seconds per step) of gymnasium's Ant-v5 over n random steps."""
     import gymnasium as gym
 
     env = gym.make("Ant-v5")
     env.reset(seed=0)
     env.action_space.seed(0)
-    t0 = time.perf_counter()
+    rate = Rate()
+    rate.start()
     for _ in range(n):
         _, _, term, trunc, _ = env.step(env.action_space.sample())
         if term or trunc:
             env.reset()
-    rate = n / (time.perf_counter() - t0)
+    rate.stop(n)
     dt = float(env.unwrapped.dt)
     env.close()
     return rate, dt
 
 
 def relock_steps_per_s(env_id: str, sim_s: float, steps: int | None = None,
-                       **options) -> tuple[float, int]:
-    """(steps/s, episodes) of one env over `sim_s` simulated seconds (or `steps` steps)."""
-    from sim.envs import ENV_SPECS
-    from sim.envs.relock_env import RelockEnv
+                       **options) -> tuple[Rate, int]:
+    """(rates, episodes) of one env over `sim_s` simulated seconds (or `steps` steps)."""
+    import gymnasium as gym
+
+    from sim.envs import register_envs
     from sim.policies.scripted import Straight
 
-    env = RelockEnv(**{**ENV_SPECS[env_id], **options})
+    register_envs()
+    env = gym.make(env_id, **options).unwrapped
     dt = float(env.cfg.decision_period_s)
     n = steps if steps is not None else max(int(round(sim_s / dt)), 1)
     policy = Straight()
@@ -71,26 +132,29 @@ def relock_steps_per_s(env_id: str, sim_s: float, steps: int | None = None,
     obs, info = env.reset(seed=0)
     policy.reset(env, info)
     episodes = 1
-    t0 = time.perf_counter()
+    rate = Rate()
+    rate.start()
     for i in range(n):
         obs, _, term, trunc, info = env.step(policy.act(obs, info))
         if (term or trunc) and i < n - 1:
             obs, info = env.reset()
             policy.reset(env, info)
             episodes += 1
-    return n / (time.perf_counter() - t0), episodes
+    return rate.stop(n), episodes
 
 
 def vector_steps_per_s(env_id: str, num_envs: int, sim_s: float, **options
-                       ) -> tuple[float, int]:
-    """(robot steps/s over all robots, episodes ended) of the vector env over `sim_s`
+                       ) -> tuple[Rate, int]:
+    """(robot-step rates over all robots, episodes ended) of the vector env over `sim_s`
     simulated seconds per robot."""
+    import gymnasium as gym
     import numpy as np
 
-    from sim.envs import ENV_SPECS
-    from sim.envs.vector import RelockVectorEnv
+    from sim.envs import register_envs
 
-    env = RelockVectorEnv(num_envs=num_envs, **{**ENV_SPECS[env_id], **options})
+    register_envs()
+    env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point",
+                       **options).unwrapped
     dt = float(env.cfg.decision_period_s)
     act = np.tile([1.0, 0.0], (num_envs, 1))
     env.reset(seed=10_000)  # warm-up (lazy imports, first batched solves), not timed
@@ -99,11 +163,12 @@ def vector_steps_per_s(env_id: str, num_envs: int, sim_s: float, **options
     env.reset(seed=0)
     n = max(int(round(sim_s / dt)), 1)
     ended = 0
-    t0 = time.perf_counter()
+    rate = Rate()
+    rate.start()
     for _ in range(n):
         _, _, term, trunc, _ = env.step(act)
         ended += int(np.count_nonzero(term | trunc))
-    return n * num_envs / (time.perf_counter() - t0), ended
+    return rate.stop(n * num_envs), ended
 
 
 def main() -> int:
@@ -121,7 +186,12 @@ def main() -> int:
                     help="also the 1 s decision cases (issue 7)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time every case this many times and keep the fastest (noisy machines)")
+    ap.add_argument("--procgen", action="store_true",
+                    help="also the single and vector cases on relock/Procgen-v1")
+    ap.add_argument("--only", choices=("single", "vector", "full"), default=None,
+                    help="run only these cases")
     a = ap.parse_args()
+    time_basin_check()
     load0 = os.getloadavg()
     print(f"load average at start: {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} "
           f"({os.cpu_count()} cores)")
@@ -139,40 +209,44 @@ def main() -> int:
             cases.append((f"{env_id} {label}",
                           lambda e=env_id, o=opts: relock_steps_per_s(e, a.sim_s, a.steps, **o),
                           None))
-    for env_id in (LAB_ID, WAREHOUSE_ID):
+    ids = (LAB_ID, WAREHOUSE_ID, PROCGEN_ID) if a.procgen else (LAB_ID, WAREHOUSE_ID)
+    for env_id in ids if a.only in (None, "single") else ():
         cases.append((f"{env_id} single, fast {at}",
                       lambda e=env_id: relock_steps_per_s(e, a.sim_s, a.steps, **eq), "fast"))
-    for env_id in (LAB_ID, WAREHOUSE_ID):
+    for env_id in ids if a.only in (None, "vector") else ():
         cases.append((f"{env_id} vector x{a.vector}, fast {at}",
                       lambda e=env_id: vector_steps_per_s(e, a.vector, a.vector_sim_s, **eq),
                       "vector"))
-    if not a.no_full:
+    if not a.no_full and a.only in (None, "full"):
         cases.append((f"{LAB_ID} single, full {at}",
                       lambda: relock_steps_per_s(LAB_ID, a.sim_s, a.steps, **full, **eq),
                       "full"))
     met = []
-    print(f"{'case':<52} {'steps/s':>10} {'Ant-v5/s':>9} {'ratio':>8}")
+    print(f"{'case':<48} {'steps/s':>9} {'Ant-v5/s':>9} {'wall':>7} {'CPU':>7} "
+          f"{'CPU-basin':>9} {'ms CPU':>7}")
     for label, run, target in cases:
         best = None
         for _ in range(a.repeat):
             ant, _ = ant_steps_per_s(a.ant_steps)  # interleaved: the baseline of this case
             rate, eps = run()  # type: ignore[operator]
-            if best is None or rate / ant > best[0] / best[1]:
+            if best is None or rate.cpu / ant.cpu > best[0].cpu / best[1].cpu:
                 best = (rate, ant, eps)
         assert best is not None
         rate, ant, eps = best
         mark = ""
         if target is not None:
-            ok = {"fast": rate >= ant, "vector": rate >= 10.0 * ant,
-                  "full": rate >= 500.0}[target]
+            ok = {"fast": rate.wall >= ant.wall, "vector": rate.wall >= 10.0 * ant.wall,
+                  "full": rate.wall >= 500.0}[target]
             met.append(ok)
             mark = "  target " + ("met" if ok else "MISSED")
-        print(f"{label:<52} {rate:10.1f} {ant:9.1f} {rate / ant:7.3f}x  ({eps} episodes)"
-              f"{mark}", flush=True)
+        print(f"{label:<48} {rate.wall:9.1f} {ant.wall:9.1f} {rate.wall / ant.wall:6.3f}x "
+              f"{rate.cpu / ant.cpu:6.3f}x {rate.cpu_no_basin / ant.cpu:8.3f}x "
+              f"{1e3 / rate.cpu:7.4f}  ({eps} episodes){mark}", flush=True)
     load1 = os.getloadavg()
     print(f"load average at end: {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
-    print("ratio: steps/s (vector: over all robots) / Ant-v5 single-env steps/s, Ant-v5 timed "
-          "right before each case")
+    print("ratios: steps/s (vector: over all robots) / Ant-v5 single-env steps/s, Ant-v5 timed "
+          "right before each case; wall, CPU (process time), CPU without the basin check's; "
+          "ms CPU: per (robot-)step")
     print(f"targets (issue 20, '{at}'): single fast >= 1x Ant-v5; vector >= 10x Ant-v5; "
           "full >= 500 steps/s")
     print(f"targets met: {sum(met)}/{len(met)}")

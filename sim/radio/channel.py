@@ -44,6 +44,11 @@ class Visibility:
     leg_T: np.ndarray
 
 
+#: Diffuse scatterers of N links: (positions (J, 3) [m], phases (J,) [rad], first (N,),
+#: count (N,)): link i's are rows first[i] .. first[i] + count[i] - 1 (`Channel.forward`)
+ScattererSets = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
 @dataclass(frozen=True)
 class Reflection:
     """Image-method geometry of (link, face) pairs, all (P, ...) arrays."""
@@ -274,12 +279,16 @@ class Channel:
         freq_hz: np.ndarray,
         vis: Visibility,
         return_paths: bool = False,
+        scatterers: ScattererSets | None = None,
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Forward channel h_f (N,) complex of N links; dimensionless (|h_f|² = power gain).
 
         a_pos (N, 3) [m]; R_world_antenna (N, 3, 3); t_pos (N, 3) [m]; t_axis (N, 3) unit
         dipole axes; freq_hz (N,); vis: paths per link (vis.row indexes the N links).
         With return_paths: also (h_los (N,), h_refl (P,)), the per-path terms.
+        scatterers: each link's own diffuse scatterers (`ScattererSets`: e.g. the links of
+        several readers of one scene and config, each with its own clutter, in one call);
+        None: this channel's.
         """
         a_pos = np.asarray(a_pos, dtype=float)
         N = a_pos.shape[0]
@@ -317,8 +326,8 @@ class Channel:
             )
             h_ref = h_ref * vis.leg_T * geo.valid
             h = h + np.bincount(r, h_ref.real, N) + 1j * np.bincount(r, h_ref.imag, N)
-        if self.scatterer_pos_m.shape[0]:
-            h = h + self._diffuse(a_pos, R_world_antenna, t_pos, t_axis, lam)
+        if scatterers is not None or self.scatterer_pos_m.shape[0]:
+            h = h + self._diffuse(a_pos, R_world_antenna, t_pos, t_axis, lam, scatterers)
         if return_paths:
             return h, h_los, h_ref
         return h
@@ -330,16 +339,59 @@ class Channel:
         t_pos: np.ndarray,
         t_axis: np.ndarray,
         lam: np.ndarray,
-        chunk: int = 4096,
+        sets: ScattererSets | None = None,
     ) -> np.ndarray:
         """Diffuse term: point scatterers (bistatic radar equation, random phase, unblocked).
 
         Each scatterer re-radiates the incident field's component transverse to the new
-        direction; amplitude sqrt(G_a)·λ·sqrt(σ)/((4π)^1.5 d1 d2).
+        direction; amplitude sqrt(G_a)·λ·sqrt(σ)/((4π)^1.5 d1 d2). Each link over its own
+        scatterers (`sets`; None: this channel's), compiled (`sim.radio.kernels.
+        diffuse_terms`: one pass over every link) or in numpy (`_diffuse_set`, per set).
         """
-        N, J = a_pos.shape[0], self.scatterer_pos_m.shape[0]
+        N = a_pos.shape[0]
+        if sets is None:
+            J = self.scatterer_pos_m.shape[0]
+            sets = (self.scatterer_pos_m, self.scatterer_phase_rad, np.zeros(N, np.int64),
+                    np.full(N, J, np.int64))
+        S, S_phase, first, count = sets
+        if self.compiled:
+            from sim.radio.kernels import diffuse_terms
+
+            ratio = 10.0 ** (-self.axial_ratio_db / 20.0)
+            sign = -1.0 if self.handedness == "rhcp" else 1.0
+            prm = np.array([10.0 ** (self.gain_dbic / 10.0), self.q,
+                            10.0 ** (-self.front_to_back_db / 10.0), sign * ratio,
+                            np.sqrt(10.0 ** (self.tag_gain_dbi / 10.0)),
+                            np.sqrt(self.scatterer_rcs_m2)])
+            c = np.ascontiguousarray
+            return diffuse_terms(c(a_pos, np.float64), c(R, np.float64), c(t_pos, np.float64),
+                                 c(t_axis, np.float64), c(lam, np.float64), c(S, np.float64),
+                                 c(S_phase, np.float64), c(first, np.int64),
+                                 c(count, np.int64), prm)
         out = np.zeros(N, dtype=complex)
-        S = self.scatterer_pos_m
+        for f in np.unique(first).tolist():  # the links of each scatterer set at once
+            idx = np.flatnonzero(first == f)
+            J = int(count[idx[0]])
+            if J:
+                out[idx] = self._diffuse_set(a_pos[idx], R[idx], t_pos[idx], t_axis[idx],
+                                             lam[idx], S[f:f + J], S_phase[f:f + J])
+        return out
+
+    def _diffuse_set(
+        self,
+        a_pos: np.ndarray,
+        R: np.ndarray,
+        t_pos: np.ndarray,
+        t_axis: np.ndarray,
+        lam: np.ndarray,
+        S: np.ndarray,
+        S_phase: np.ndarray,
+        chunk: int = 4096,
+    ) -> np.ndarray:
+        """`_diffuse` of N links over the scatterers at S (J, 3) [m] with phases S_phase (J,)
+        (the numpy reference)."""
+        N, J = a_pos.shape[0], S.shape[0]
+        out = np.zeros(N, dtype=complex)
         for i0 in range(0, N, max(1, chunk // max(J, 1) + 1)):
             sl = slice(i0, min(N, i0 + max(1, chunk // max(J, 1) + 1)))
             n = sl.stop - sl.start
@@ -359,7 +411,7 @@ class Channel:
             amp = (
                 np.sqrt(g) * lam_r * np.sqrt(self.scatterer_rcs_m2) / ((4 * np.pi) ** 1.5 * d1 * d2)
             )
-            ph = -2 * np.pi * (d1 + d2) / lam_r + np.tile(self.scatterer_phase_rad, n)
+            ph = -2 * np.pi * (d1 + d2) / lam_r + np.tile(S_phase, n)
             term = amp * (tv * e).sum(axis=1) * np.exp(1j * ph)
             out[sl] = term.reshape(n, J).sum(axis=1)
         return out

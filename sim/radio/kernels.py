@@ -6,6 +6,9 @@
 - ``csr_gather``, ``report_values``: ``ReaderBatch._report``'s gather of each read's reflection
   paths and its link budget, noise, flips, losses and quantisation after the channel (the
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
+- ``diffuse_terms``: the channel's diffuse clutter term (``Channel._diffuse``), every link
+  over its own reader's scatterers, so that one call serves the readers of a whole batch
+  (the same operations per term; values equal but for the last bits of the sums).
 - ``segment_hits``: the box crossings of ``sim.radio.scene.segment_transmission``'s
   segments by a walk through a 3D grid (the numpy broad phase's crossings, the same slab
   test; the transmissions then in numpy, so the same values), each walk ended at a metal
@@ -23,8 +26,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "gen2_run", "report_values",
-           "segment_hits"]
+__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "diffuse_terms", "gen2_run",
+           "report_values", "segment_hits"]
 
 #: ``gen2_run`` stopped before a slot: fewer uniforms left than the slot may draw
 NEED_UNIFORMS = 1
@@ -404,3 +407,62 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
     for i in range(nh):
         keep[i] = not blocked[h_seg[i]]
     return h_seg[:nh][keep], h_box[:nh][keep], h_chord[:nh][keep], r_seg[:nr], r_box[:nr]
+
+
+@jit
+def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
+                  lam: np.ndarray, S: np.ndarray, S_phase: np.ndarray, first: np.ndarray,
+                  count: np.ndarray, prm: np.ndarray) -> np.ndarray:
+    """``sim.radio.channel.Channel._diffuse`` of N links, link i over its own scatterers
+    S[first[i]:first[i] + count[i]] (positions (J, 3) [m], phases (J,) [rad]): (N,) complex.
+    a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna, lam (N,) [m]. prm = [patch
+    peak gain (linear), cos^q exponent q, back-lobe floor (linear), polarisation's imaginary
+    y weight (∓ 1/axial ratio), tag dipole amplitude sqrt(G_tag), sqrt(RCS [m^2])]. The
+    numpy path's operations per (link, scatterer) in its order; each link's terms summed in
+    scatterer order."""
+    N = a_pos.shape[0]
+    out = np.zeros(N, np.complex128)
+    g0, q, back, wy, tag_amp, sq_rcs = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    four_pi_15 = (4 * np.pi) ** 1.5
+    two_pi = 2 * np.pi
+    half_pi = 0.5 * np.pi
+    for i in range(N):
+        ax, ay, az = a_pos[i, 0], a_pos[i, 1], a_pos[i, 2]
+        tx, ty, tz = t_pos[i, 0], t_pos[i, 1], t_pos[i, 2]
+        ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
+        bx, by, bz = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
+        # the patch's unprojected field vector x + j wy y (antenna x and y axes)
+        p0 = complex(R[i, 0, 0], wy * R[i, 0, 1])
+        p1 = complex(R[i, 1, 0], wy * R[i, 1, 1])
+        p2 = complex(R[i, 2, 0], wy * R[i, 2, 1])
+        lm = lam[i]
+        acc = 0j
+        for j in range(first[i], first[i] + count[i]):
+            sx, sy, sz = S[j, 0], S[j, 1], S[j, 2]
+            vx, vy, vz = sx - ax, sy - ay, sz - az
+            d1 = math.sqrt(vx * vx + vy * vy + vz * vz)
+            n1 = max(d1, 1e-12)
+            k1x, k1y, k1z = vx / n1, vy / n1, vz / n1
+            wx, wy2, wz = tx - sx, ty - sy, tz - sz
+            d2 = math.sqrt(wx * wx + wy2 * wy2 + wz * wz)
+            n2 = max(d2, 1e-12)
+            k2x, k2y, k2z = wx / n2, wy2 / n2, wz / n2
+            c = min(max(k1x * bx + k1y * by + k1z * bz, 0.0), 1.0)
+            g = g0 * max(c ** q, back)
+            pk = p0 * k1x + p1 * k1y + p2 * k1z
+            e0, e1, e2 = p0 - pk * k1x, p1 - pk * k1y, p2 - pk * k1z
+            nrm = math.sqrt(abs(e0) ** 2 + abs(e1) ** 2 + abs(e2) ** 2)
+            nrm = max(nrm, 1e-12)
+            e0, e1, e2 = e0 / nrm, e1 / nrm, e2 / nrm
+            ek = e0 * k2x + e1 * k2y + e2 * k2z
+            e0, e1, e2 = e0 - ek * k2x, e1 - ek * k2y, e2 - ek * k2z
+            cos_t = ux * k2x + uy * k2y + uz * k2z
+            vtx, vty, vtz = ux - cos_t * k2x, uy - cos_t * k2y, uz - cos_t * k2z
+            sin2 = max(1.0 - cos_t ** 2, 1e-12)
+            amp_t = tag_amp * math.cos(half_pi * cos_t) / sin2
+            coupling = (vtx * amp_t) * e0 + (vty * amp_t) * e1 + (vtz * amp_t) * e2
+            amp = math.sqrt(g) * lm * sq_rcs / (four_pi_15 * d1 * d2)
+            ph = -two_pi * (d1 + d2) / lm + S_phase[j]
+            acc += amp * coupling * complex(math.cos(ph), math.sin(ph))
+        out[i] = acc
+    return out

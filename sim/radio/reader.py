@@ -699,10 +699,12 @@ class ReaderBatch:
                     r.read_rho.append(np.zeros(0))
             return BatchReads.empty()
         out = []
-        by_channel: dict[int, list[tuple[int, Reader, list[_Segment]]]] = {}
+        # readers of one radio scene (one config: `_check`) are evaluated together, each
+        # link with its own reader's diffuse scatterers
+        by_scene: dict[int, list[tuple[int, Reader, list[_Segment]]]] = {}
         for s in segs:
-            by_channel.setdefault(id(s[1].channel), []).append(s)
-        for group in by_channel.values():
+            by_scene.setdefault(id(s[1].scene), []).append(s)
+        for group in by_scene.values():
             out.append(self._report(group, poses))
         quiet = {i for i, _, _ in items} - {i for i, _, _ in segs}
         for i in quiet:
@@ -716,8 +718,8 @@ class ReaderBatch:
 
     def _report(self, group: list[tuple[int, Reader, list[_Segment]]],
                 poses: BatchPosesFn) -> BatchReads:
-        """Evaluate the channel at every read of readers sharing one channel (batched) and
-        build what each reports."""
+        """Evaluate the channel at every read of readers of one radio scene (batched, each
+        read with its reader's scatterers) and build what each reports."""
         rws, cols, tgs, ts, rows, faces, legs, los, counts = [], [], [], [], [], [], [], [], []
         base = 0
         for i, r, segs in group:
@@ -771,7 +773,7 @@ class ReaderBatch:
         freq = r0.plan_hz[ch_idx]
         h, h_los, _ = r0.channel.forward(
             a_pos, a_R, r0.tag_pos_m[tags], r0.tag_axis[tags], freq, vis_all,
-            return_paths=True
+            return_paths=True, scatterers=_scatterer_sets([r for _, r, _ in group], counts)
         )
         rho = None
         if any(r.record_rho for _, r, _ in group):
@@ -891,16 +893,51 @@ def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple
             jb.hit["powered"] = jb.hit["powered"]["powered"]
 
 
+#: `_scatterer_sets`' stacks of recent reader sets: key (the channels' ids) -> (the channels
+#: (kept, so that their ids stay theirs), positions (J, 3), phases (J,), first row of each)
+_SETS: dict[tuple[int, ...], tuple[list[Channel], np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _scatterer_sets(readers: Sequence[Reader], counts: Sequence[int]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The diffuse scatterers of links of readers of one scene, counts[k] consecutive links
+    of readers[k] each (`sim.radio.channel.ScattererSets`), or None when every reader has
+    the first one's channel (its own scatterers serve them all)."""
+    ch0 = readers[0].channel
+    if all(r.channel is ch0 for r in readers):
+        return None
+    chans: list[Channel] = []
+    slot: dict[int, int] = {}
+    for r in readers:
+        if id(r.channel) not in slot:
+            slot[id(r.channel)] = len(chans)
+            chans.append(r.channel)
+    key = tuple(id(c) for c in chans)
+    hit = _SETS.get(key)
+    if hit is None:
+        J = np.array([c.scatterer_pos_m.shape[0] for c in chans], np.int64)
+        hit = (chans, np.concatenate([c.scatterer_pos_m for c in chans]).reshape(-1, 3),
+               np.concatenate([c.scatterer_phase_rad for c in chans]),
+               np.concatenate([[0], np.cumsum(J)[:-1]]).astype(np.int64))
+        if len(_SETS) >= 8:
+            _SETS.pop(next(iter(_SETS)))
+        _SETS[key] = hit
+    k = np.array([slot[id(r.channel)] for r in readers], np.int64)
+    n = np.asarray(counts, np.int64)
+    J = np.array([c.scatterer_pos_m.shape[0] for c in chans], np.int64)
+    return hit[1], hit[2], np.repeat(hit[3][k], n), np.repeat(J[k], n)
+
+
 def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
     """Powered masks (n_tags,) from the coherent forward power, one per job (a reader, an
     antenna position (3,), R_world_antenna (3, 3), a time [s], the paths and candidate tags
     of its cache entry, the antenna column whose port's power and gain apply), the jobs of
-    readers sharing a channel in one evaluation."""
+    readers of one radio scene in one evaluation (each with its reader's scatterers)."""
     out = [np.zeros(jb.reader.tag_ids.shape[0], dtype=bool) for jb in jobs]
     groups: dict[int, list[int]] = {}
     for j, jb in enumerate(jobs):
         if jb.hit["cand"].size:
-            groups.setdefault(id(jb.reader.channel), []).append(j)
+            groups.setdefault(id(jb.reader.scene), []).append(j)
     for live in groups.values():
         los, rows, faces, legs, a_pos, a_R, freq, tpos, taxis, const, sens = \
             [], [], [], [], [], [], [], [], [], [], []
@@ -933,6 +970,8 @@ def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
         h = jobs[live[0]].reader.channel.forward(
             np.concatenate(a_pos), np.concatenate(a_R), np.concatenate(tpos),
             np.concatenate(taxis), np.concatenate(freq), vis_all,
+            scatterers=_scatterer_sets([jobs[j].reader for j in live],
+                                       [int(jobs[j].hit["cand"].size) for j in live]),
         )
         p_tag = np.concatenate(const) + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
         ok = p_tag >= np.concatenate(sens)

@@ -77,3 +77,54 @@ def test_reader_advance_same_reads_with_either_backend(cfg):
             np.testing.assert_array_equal(getattr(x, f), getattr(y, f), err_msg=f)
         n += len(x)
     assert n > 500
+
+
+def _links(rng, n):
+    """n random antenna poses (rotations about random axes) and tags in the lab room."""
+    a_pos = rng.uniform([1, 1, 0.3], [9, 6, 1.5], (n, 3))
+    t_pos = a_pos + rng.uniform(-2, 2, (n, 3))
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    R = np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1),
+                  np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], 1),
+                  np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1)],
+                 axis=1)
+    return a_pos, R, t_pos, axis, rng.uniform(0.32, 0.35, n)
+
+
+@pytest.mark.parametrize("hand", ["rhcp", "lhcp"])
+def test_compiled_diffuse_term_equals_numpy_with_a_scatterer_set_per_link(hand):
+    """The diffuse clutter term compiled equals the numpy term, for each link over its own
+    scatterer set (two readers' sets in one call), and a link's term does not depend on
+    the other links of the call."""
+    from sim.radio.channel import Channel
+    from sim.radio.scene import from_model
+
+    world, _, _ = lab_scene(np.random.default_rng(0), n_tags=5)
+    scene = from_model(world.model, world.data)
+    rng = np.random.default_rng(3)
+    S = [rng.uniform([0, 0, 0], [10, 7, 2.5], (J, 3)) for J in (30, 17)]
+    ph = [rng.uniform(0, 2 * np.pi, s.shape[0]) for s in S]
+    kw = dict(handedness=hand, axial_ratio_db=1.5, scatterer_rcs_m2=0.3)
+    n = 200
+    a_pos, R, t_pos, axis, lam = _links(rng, n)
+    set_of = rng.integers(0, 2, n)
+    first = np.where(set_of == 0, 0, 30)
+    count = np.where(set_of == 0, 30, 17)
+    sets = (np.concatenate(S), np.concatenate(ph), first, count)
+    got = {}
+    for compiled in (False, True):
+        ch = Channel(scene, compiled=compiled, **kw)
+        got[compiled] = ch._diffuse(a_pos, R, t_pos, axis, lam, sets)
+        for k in (0, 1):  # each set alone: the channel owning those scatterers
+            own = Channel(scene, compiled=compiled, scatterer_pos_m=S[k],
+                          scatterer_phase_rad=ph[k], **kw)
+            m = set_of == k
+            alone = own._diffuse(a_pos[m], R[m], t_pos[m], axis[m], lam[m])
+            np.testing.assert_allclose(got[compiled][m], alone, rtol=1e-12, atol=1e-18)
+    ref = got[False]
+    assert np.all(np.abs(ref) > 0)
+    np.testing.assert_allclose(got[True], ref, rtol=1e-11, atol=1e-16)
