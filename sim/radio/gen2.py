@@ -176,6 +176,7 @@ class Gen2Inventory:
             c = cfg.q_c if cfg.q_strategy == "dynamic" else 0.0  # fixed: Qfp stays put
             self._pf = np.array([c, lt.query_rep_s, base_empty, base_coll, base_single,
                                  lt.query_s, lt.query_adjust_s, cfg.s1_persistence_s])
+            self._out = (np.empty(0, dtype=np.int64), np.empty(0))  # gen2_run's output
 
     @property
     def q(self) -> int:
@@ -393,8 +394,9 @@ class Gen2Inventory:
         si[8] = 0
         sf[:] = (self.t_s, self.qfp, self._command_s, self._query_s)
         cap = 64 + int(max(start_before_s - self.t_s, 0.0) * 2000.0)
-        tags = np.empty(cap, dtype=np.int64)
-        times = np.empty(cap)
+        tags, times = self._out
+        if tags.size < cap:  # output buffers kept between calls (the reads are copied out)
+            tags, times = self._out = (np.empty(cap, dtype=np.int64), np.empty(cap))
         s1, dual = self.cfg.session == "S1", self.cfg.target == "AB"
         while True:
             status = gen2_run(self._flag_a, self._flag_set_a, self._ahead_a, self._passed_a,
@@ -408,6 +410,7 @@ class Gen2Inventory:
             else:
                 tags = np.concatenate([tags, np.empty(tags.size, dtype=np.int64)])
                 times = np.concatenate([times, np.empty(times.size)])
+                self._out = (tags, times)
         self._slot, self._n_slots, self._q_round = int(si[0]), int(si[1]), int(si[2])
         self._replies, self.target_b = int(si[6]), bool(si[7])
         self.t_s, self.qfp, self._command_s, self._query_s = sf.tolist()

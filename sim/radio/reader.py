@@ -227,6 +227,11 @@ class Reader:
         #: within a cycle through them.
         self.port_dwell_s = [cfg.port(aid)[2] for aid in self.port_ids]
         self._port_start_s = np.concatenate([[0.0], np.cumsum(self.port_dwell_s)])
+        self._uniform_dwell = all(d == self.port_dwell_s[0] for d in self.port_dwell_s)
+        #: the last two `_segment_at` answers: (from [s], until [s], the answer), each the
+        #: answer for every time in [from, until)
+        self._seg_memo: list[tuple[float, float, tuple[int, int, float, bool, float, float,
+                                                        tuple]]] = []
         self._solo: ReaderBatch | None = None  # this reader alone, for `advance`
         self._streams: tuple[_Stream, _Stream, _Stream, _Stream] | None = None
 
@@ -272,7 +277,7 @@ class Reader:
         """(port index into `port_ids`, start [s], end [s]) of the dwell holding time t."""
         dwells = self.port_dwell_s
         dwell = dwells[0]
-        if all(d == dwell for d in dwells):
+        if self._uniform_dwell:
             j = math.floor(t / dwell + 1e-12)
             return j % len(self.port_ids), j * dwell, (j + 1) * dwell
         cyc = self.cycle_s
@@ -344,13 +349,30 @@ class Reader:
     def _segment_at(self, t: float) -> tuple[int, int, float, bool, float, float, tuple]:
         """Schedule segment at time t [s]: (port, antenna column, anchor time [s], dead,
         segment end [s], port dwell end [s], key (port, anchor [ns], dead))."""
+        for lo, hi, seg in self._seg_memo:
+            if lo <= t < hi:
+                return seg
         upd = self.cfg.channel.visibility_update_s
         port, p0, p1 = self._port_at(t)
         col = int(self.port_cols[port])
         k = math.floor(t / upd + 1e-12)
         anchor = max(k * upd, p0)
         dead, stop = self._dead(col, t, min(p1, (k + 1) * upd))
-        return port, col, anchor, dead, stop, p1, (port, int(round(anchor * 1e9)), dead)
+        out = (port, col, anchor, dead, stop, p1, (port, int(round(anchor * 1e9)), dead))
+        # The same answer for every later time up to a bound whose dwell and refresh indices
+        # (the floors above, monotone in time) are still t's and that is before `stop` (no
+        # dead-window edge in between); close to a dwell or refresh edge: no memo.
+        if self._uniform_dwell:
+            dwell = self.port_dwell_s[0]
+            j = math.floor(t / dwell + 1e-12)
+            hi = min(stop, (j + 1 - 1e-9) * dwell, (k + 1 - 1e-9) * upd)
+            if hi > t and math.floor(hi / dwell + 1e-12) == j \
+                    and math.floor(hi / upd + 1e-12) == k:
+                memo = self._seg_memo
+                if len(memo) == 2:
+                    memo.pop(0)
+                memo.append((t, hi, out))
+        return out
 
     def _plan(self, t0: float, t1: float) -> list[tuple[int, float, tuple, bool]]:
         """(antenna column, anchor time [s], key, dead) of the schedule segments that start
@@ -893,9 +915,11 @@ def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple
             jb.hit["powered"] = jb.hit["powered"]["powered"]
 
 
-#: `_scatterer_sets`' stacks of recent reader sets: key (the channels' ids) -> (the channels
-#: (kept, so that their ids stay theirs), positions (J, 3), phases (J,), first row of each)
-_SETS: dict[tuple[int, ...], tuple[list[Channel], np.ndarray, np.ndarray, np.ndarray]] = {}
+#: `_scatterer_sets`' stacks of recent reader lists: key (the readers' channels' ids) -> (the
+#: channels (kept, so that their ids stay theirs), positions (J, 3), phases (J,), each
+#: reader's first row and count)
+_SETS: dict[tuple[int, ...], tuple[list[Channel], np.ndarray, np.ndarray, np.ndarray,
+                                   np.ndarray]] = {}
 
 
 def _scatterer_sets(readers: Sequence[Reader], counts: Sequence[int]
@@ -903,29 +927,28 @@ def _scatterer_sets(readers: Sequence[Reader], counts: Sequence[int]
     """The diffuse scatterers of links of readers of one scene, counts[k] consecutive links
     of readers[k] each (`sim.radio.channel.ScattererSets`), or None when every reader has
     the first one's channel (its own scatterers serve them all)."""
-    ch0 = readers[0].channel
-    if all(r.channel is ch0 for r in readers):
-        return None
-    chans: list[Channel] = []
-    slot: dict[int, int] = {}
-    for r in readers:
-        if id(r.channel) not in slot:
-            slot[id(r.channel)] = len(chans)
-            chans.append(r.channel)
-    key = tuple(id(c) for c in chans)
+    key = tuple(id(r.channel) for r in readers)
     hit = _SETS.get(key)
     if hit is None:
+        ch0 = readers[0].channel
+        if all(r.channel is ch0 for r in readers):
+            return None
+        chans: list[Channel] = []
+        slot: dict[int, int] = {}
+        for r in readers:
+            if id(r.channel) not in slot:
+                slot[id(r.channel)] = len(chans)
+                chans.append(r.channel)
         J = np.array([c.scatterer_pos_m.shape[0] for c in chans], np.int64)
+        k = np.array([slot[id(r.channel)] for r in readers], np.int64)
         hit = (chans, np.concatenate([c.scatterer_pos_m for c in chans]).reshape(-1, 3),
                np.concatenate([c.scatterer_phase_rad for c in chans]),
-               np.concatenate([[0], np.cumsum(J)[:-1]]).astype(np.int64))
+               np.concatenate([[0], np.cumsum(J)[:-1]]).astype(np.int64)[k], J[k])
         if len(_SETS) >= 8:
             _SETS.pop(next(iter(_SETS)))
         _SETS[key] = hit
-    k = np.array([slot[id(r.channel)] for r in readers], np.int64)
     n = np.asarray(counts, np.int64)
-    J = np.array([c.scatterer_pos_m.shape[0] for c in chans], np.int64)
-    return hit[1], hit[2], np.repeat(hit[3][k], n), np.repeat(J[k], n)
+    return hit[1], hit[2], np.repeat(hit[3], n), np.repeat(hit[4], n)
 
 
 def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
