@@ -418,8 +418,8 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
     a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna, lam (N,) [m]. prm = [patch
     peak gain (linear), cos^q exponent q, back-lobe floor (linear), polarisation's imaginary
     y weight (∓ 1/axial ratio), tag dipole amplitude sqrt(G_tag), sqrt(RCS [m^2])]. The
-    numpy path's operations per (link, scatterer) in its order; each link's terms summed in
-    scatterer order."""
+    numpy path's operations per (link, scatterer), complex ones in real and imaginary parts;
+    each link's terms summed in scatterer order."""
     N = a_pos.shape[0]
     out = np.zeros(N, np.complex128)
     g0, q, back, wy, tag_amp, sq_rcs = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
@@ -431,12 +431,12 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
         tx, ty, tz = t_pos[i, 0], t_pos[i, 1], t_pos[i, 2]
         ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
         bx, by, bz = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
-        # the patch's unprojected field vector x + j wy y (antenna x and y axes)
-        p0 = complex(R[i, 0, 0], wy * R[i, 0, 1])
-        p1 = complex(R[i, 1, 0], wy * R[i, 1, 1])
-        p2 = complex(R[i, 2, 0], wy * R[i, 2, 1])
+        # the patch's unprojected field vector p = x + j wy y (antenna x and y axes)
+        pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+        pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
         lm = lam[i]
-        acc = 0j
+        acc_r = 0.0
+        acc_i = 0.0
         for j in range(first[i], first[i] + count[i]):
             sx, sy, sz = S[j, 0], S[j, 1], S[j, 2]
             vx, vy, vz = sx - ax, sy - ay, sz - az
@@ -448,21 +448,34 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
             n2 = max(d2, 1e-12)
             k2x, k2y, k2z = wx / n2, wy2 / n2, wz / n2
             c = min(max(k1x * bx + k1y * by + k1z * bz, 0.0), 1.0)
-            g = g0 * max(c ** q, back)
-            pk = p0 * k1x + p1 * k1y + p2 * k1z
-            e0, e1, e2 = p0 - pk * k1x, p1 - pk * k1y, p2 - pk * k1z
-            nrm = math.sqrt(abs(e0) ** 2 + abs(e1) ** 2 + abs(e2) ** 2)
-            nrm = max(nrm, 1e-12)
-            e0, e1, e2 = e0 / nrm, e1 / nrm, e2 / nrm
-            ek = e0 * k2x + e1 * k2y + e2 * k2z
-            e0, e1, e2 = e0 - ek * k2x, e1 - ek * k2y, e2 - ek * k2z
+            g = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
+            # transverse to k1, normalised
+            pkr = pr0 * k1x + pr1 * k1y + pr2 * k1z
+            pki = pi0 * k1x + pi1 * k1y + pi2 * k1z
+            er0, er1, er2 = pr0 - pkr * k1x, pr1 - pkr * k1y, pr2 - pkr * k1z
+            ei0, ei1, ei2 = pi0 - pki * k1x, pi1 - pki * k1y, pi2 - pki * k1z
+            nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
+                                + er2 * er2 + ei2 * ei2), 1e-12)
+            er0, er1, er2 = er0 / nrm, er1 / nrm, er2 / nrm
+            ei0, ei1, ei2 = ei0 / nrm, ei1 / nrm, ei2 / nrm
+            # re-radiated: transverse to k2
+            ekr = er0 * k2x + er1 * k2y + er2 * k2z
+            eki = ei0 * k2x + ei1 * k2y + ei2 * k2z
+            er0, er1, er2 = er0 - ekr * k2x, er1 - ekr * k2y, er2 - ekr * k2z
+            ei0, ei1, ei2 = ei0 - eki * k2x, ei1 - eki * k2y, ei2 - eki * k2z
             cos_t = ux * k2x + uy * k2y + uz * k2z
-            vtx, vty, vtz = ux - cos_t * k2x, uy - cos_t * k2y, uz - cos_t * k2z
             sin2 = max(1.0 - cos_t ** 2, 1e-12)
             amp_t = tag_amp * math.cos(half_pi * cos_t) / sin2
-            coupling = (vtx * amp_t) * e0 + (vty * amp_t) * e1 + (vtz * amp_t) * e2
+            vtx = (ux - cos_t * k2x) * amp_t
+            vty = (uy - cos_t * k2y) * amp_t
+            vtz = (uz - cos_t * k2z) * amp_t
+            cr = vtx * er0 + vty * er1 + vtz * er2
+            ci = vtx * ei0 + vty * ei1 + vtz * ei2
             amp = math.sqrt(g) * lm * sq_rcs / (four_pi_15 * d1 * d2)
             ph = -two_pi * (d1 + d2) / lm + S_phase[j]
-            acc += amp * coupling * complex(math.cos(ph), math.sin(ph))
-        out[i] = acc
+            ar, ai = amp * cr, amp * ci
+            cp, sp = math.cos(ph), math.sin(ph)
+            acc_r += ar * cp - ai * sp
+            acc_i += ar * sp + ai * cp
+        out[i] = complex(acc_r, acc_i)
     return out
