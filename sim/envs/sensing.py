@@ -49,7 +49,7 @@ class ReadFeed:
                         share=share, backend=self.backend)
             rd.record_rho = False  # a diagnostic the env does not use
             if self.batch is None:
-                self.batch = ReaderBatch([rd] * self.n)
+                self.batch = ReaderBatch([rd] * self.n, stack_macs=True)
                 if list(rd.tag_ids) != sc.tag_ids:
                     self._rows = index_of(np.asarray(rd.tag_ids).astype(str),
                                           np.asarray(sc.tag_ids))

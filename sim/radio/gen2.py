@@ -134,7 +134,30 @@ class Gen2Inventory:
     from the same stream (its uniforms are drawn in the same blocks of 4096, a block ahead).
     It covers every setting of the Python walk: all four sessions (S2/S3 fall back in
     `set_powered`, shared by both walks), single and dual target, dynamic and fixed Q, T4.
+    The scalar state (clock, Qfp, round) lives in two small arrays (`_si`, `_sf`, the
+    compiled walk's) in both walks. `attach` moves a compiled inventory's arrays into a row
+    of a `MacRows`, whose rows `sim.radio.kernels.gen2_run_rows` walks in one call.
     """
+
+    # the scalar state, stored in _si / _sf (gen2_run's layout; see `_state_arrays`)
+    t_s = property(lambda self: float(self._sf[0]),
+                   lambda self, v: self._sf.__setitem__(0, v), doc="the MAC clock [s]")
+    qfp = property(lambda self: float(self._sf[1]),
+                   lambda self, v: self._sf.__setitem__(1, v), doc="the Q-algorithm's Qfp")
+    _command_s = property(lambda self: float(self._sf[2]),
+                          lambda self, v: self._sf.__setitem__(2, v))
+    _query_s = property(lambda self: float(self._sf[3]),
+                        lambda self, v: self._sf.__setitem__(3, v))
+    _slot = property(lambda self: int(self._si[0]), lambda self, v: self._si.__setitem__(0, v))
+    _n_slots = property(lambda self: int(self._si[1]),
+                        lambda self, v: self._si.__setitem__(1, v))
+    _q_round = property(lambda self: int(self._si[2]),
+                        lambda self, v: self._si.__setitem__(2, v))
+    _replies = property(lambda self: int(self._si[6]),
+                        lambda self, v: self._si.__setitem__(6, v))
+    target_b = property(lambda self: bool(self._si[7]),
+                        lambda self, v: self._si.__setitem__(7, int(v)),
+                        doc="dual target: the round inventories B flags")
 
     def __init__(self, n_tags: int, cfg: Gen2Config, rng: np.random.Generator, t0_s: float = 0.0,
                  backend: str = "auto"):
@@ -142,19 +165,17 @@ class Gen2Inventory:
         self.timing = link_timing(cfg)
         self.rng = rng
         self.n_tags = n_tags
+        #: [slot, n_slots, q_round, n_ahead, n_passed, ui, replies, target_b, n_out,
+        #: n_powered, n_uniforms] (`sim.radio.kernels.gen2_run`'s first nine)
+        self._si = np.zeros(11, dtype=np.int64)
+        self._sf = np.zeros(4)  # [t, qfp, command, query_time]
         self.t_s = t0_s
         self.qfp = float(cfg.q_initial)
         self._flag: list[bool] = [False] * n_tags  # inventoried flag per tag (True = B)
         self._flag_set: list[float] = [-np.inf] * n_tags  # when each flag was last set [s]
         self._query_s = -np.inf  # time of the last Query (S1 expiry applied up to it)
-        self.target_b = False
         self._ahead: list[int] = []  # unread participants whose slot is still ahead
         self._passed: list[int] = []  # unread participants whose slot collided
-        self._slot = 0
-        self._n_slots = 0
-        self._q_round = 0
-        self._command_s = 0.0
-        self._replies = 0
         self._u: list[float] = []  # buffered uniforms
         self._ui = 0
         self.slots = np.zeros(3, dtype=np.int64)  # counts of empty, single, collided slots
@@ -162,21 +183,70 @@ class Gen2Inventory:
         self._powered = np.zeros(n_tags, dtype=bool)  # (n_tags,) powered now
         self._off_s = np.full(n_tags, -np.inf)  # (n_tags,) when each tag last lost power [s]
         self.compiled = use_numba(backend)
+        #: (MacRows, row) while attached (compiled walk)
+        self.rows: tuple[MacRows, int] | None = None
         if self.compiled:  # the same state as arrays (lists above unused)
             self._flag_a = np.zeros(n_tags, dtype=bool)
             self._flag_set_a = np.full(n_tags, -np.inf)
             self._ahead_a = np.zeros(n_tags, dtype=np.int64)
             self._passed_a = np.zeros(n_tags, dtype=np.int64)
-            self._pw_a = np.zeros(0, dtype=np.int64)
-            self._ua = np.zeros(0)
-            self._si = np.zeros(9, dtype=np.int64)  # see gen2_run
-            self._sf = np.zeros(4)
+            #: powered tags ascending: the first _si[9]; uniforms: the first _si[10]
+            self._pw_buf = np.zeros(n_tags, dtype=np.int64)
+            self._u_buf = np.zeros(uniform_capacity(n_tags))
             lt = self.timing
             base_empty, base_single, base_coll = lt.gaps_s()
             c = cfg.q_c if cfg.q_strategy == "dynamic" else 0.0  # fixed: Qfp stays put
             self._pf = np.array([c, lt.query_rep_s, base_empty, base_coll, base_single,
                                  lt.query_s, lt.query_adjust_s, cfg.s1_persistence_s])
             self._out = (np.empty(0, dtype=np.int64), np.empty(0))  # gen2_run's output
+
+    def _state_arrays(self) -> tuple[np.ndarray, ...]:
+        """The compiled walk's state arrays, in `MacRows`' order."""
+        return (self._flag_a, self._flag_set_a, self._ahead_a, self._passed_a, self._pw_buf,
+                self._u_buf, self.slots, self._si, self._sf)
+
+    def _set_state_arrays(self, arrays: tuple[np.ndarray, ...]) -> None:
+        (self._flag_a, self._flag_set_a, self._ahead_a, self._passed_a, self._pw_buf,
+         self._u_buf, self.slots, self._si, self._sf) = arrays
+
+    def attach(self, rows: MacRows, row: int) -> None:
+        """Move this compiled inventory's state into row `row` of `rows` (its arrays become
+        views of that row; the row's previous inventory gets its own copies back)."""
+        if not self.compiled:
+            raise ValueError("Gen2Inventory.attach: only the compiled walk has array state")
+        self.detach()
+        old = rows.owner[row]
+        if old is not None:
+            old.detach()
+        views = rows.views(row)
+        for v, a in zip(views, self._state_arrays()):
+            v[...] = a
+        self._set_state_arrays(views)
+        rows.owner[row] = self
+        self.rows = (rows, row)
+
+    def detach(self) -> None:
+        """Own copies of the state again (no longer a row of a `MacRows`)."""
+        if self.rows is None:
+            return
+        rows, row = self.rows
+        self._set_state_arrays(tuple(a.copy() for a in self._state_arrays()))
+        rows.owner[row] = None
+        self.rows = None
+
+    @property
+    def _pw_a(self) -> np.ndarray:
+        """(P,) the powered tags, ascending (compiled walk)."""
+        return self._pw_buf[: self._si[9]]
+
+    def _refill_compiled(self) -> None:
+        """The next block of the uniform stream after the unused ones (as `_refill`)."""
+        si, buf = self._si, self._u_buf
+        ui, nu = int(si[5]), int(si[10])
+        rest = nu - ui
+        buf[:rest] = buf[ui:nu].copy()
+        buf[rest:rest + 4096] = self.rng.random(4096)
+        si[5], si[10] = 0, rest + 4096
 
     @property
     def q(self) -> int:
@@ -235,7 +305,9 @@ class Gen2Inventory:
                     kept = arr[:n][powered[arr[:n]]]
                     arr[: kept.size] = kept
                     self._si[i] = kept.size
-            self._pw_a = np.flatnonzero(powered).astype(np.int64)
+            idx = np.flatnonzero(powered)
+            self._pw_buf[: idx.size] = idx
+            self._si[9] = idx.size
             return
         if session == "S0" and not powered.all():
             self._flag = (np.asarray(self._flag, dtype=bool) & powered).tolist()
@@ -388,11 +460,8 @@ class Gen2Inventory:
             self.end_round()
             self.t_s = max(self.t_s, start_before_s)
             return np.zeros(0, dtype=np.int64), np.zeros(0)
-        si, sf = self._si, self._sf
-        si[0], si[1], si[2], si[6], si[7] = (self._slot, self._n_slots, self._q_round,
-                                             self._replies, int(self.target_b))
+        si = self._si
         si[8] = 0
-        sf[:] = (self.t_s, self.qfp, self._command_s, self._query_s)
         cap = 64 + int(max(start_before_s - self.t_s, 0.0) * 2000.0)
         tags, times = self._out
         if tags.size < cap:  # output buffers kept between calls (the reads are copied out)
@@ -400,19 +469,46 @@ class Gen2Inventory:
         s1, dual = self.cfg.session == "S1", self.cfg.target == "AB"
         while True:
             status = gen2_run(self._flag_a, self._flag_set_a, self._ahead_a, self._passed_a,
-                              self._pw_a, self._ua, tags, times, self.slots, si, sf, self._pf,
-                              s1, dual, float(start_before_s), float(end_by_s))
+                              self._pw_a, self._u_buf[: si[10]], tags, times, self.slots, si,
+                              self._sf, self._pf, s1, dual, float(start_before_s),
+                              float(end_by_s))
             if status == 0:
                 break
             if status == NEED_UNIFORMS:  # the next block of the stream, as `_refill` draws it
-                self._ua = np.concatenate([self._ua[int(si[5]):], self.rng.random(4096)])
-                si[5] = 0
+                self._refill_compiled()
             else:
                 tags = np.concatenate([tags, np.empty(tags.size, dtype=np.int64)])
                 times = np.concatenate([times, np.empty(times.size)])
                 self._out = (tags, times)
-        self._slot, self._n_slots, self._q_round = int(si[0]), int(si[1]), int(si[2])
-        self._replies, self.target_b = int(si[6]), bool(si[7])
-        self.t_s, self.qfp, self._command_s, self._query_s = sf.tolist()
         n = int(si[8])
         return tags[:n].copy(), times[:n].copy()
+
+
+def uniform_capacity(n_tags: int) -> int:
+    """Room of a compiled inventory's uniform buffer: a block of 4096 after the unused
+    ones, fewer than a slot may draw (n_tags + 1)."""
+    return 4096 + n_tags + 64
+
+
+class MacRows:
+    """The state arrays of B compiled inventories of n_tags tags, row by row, so that
+    `sim.radio.kernels.gen2_run_rows` walks any of them in one call (`Gen2Inventory.attach`
+    puts an inventory in a row; `owner[row]` is the inventory there, or None)."""
+
+    def __init__(self, B: int, n_tags: int) -> None:
+        T = n_tags
+        self.flag = np.zeros((B, T), dtype=bool)
+        self.flag_set = np.full((B, T), -np.inf)
+        self.ahead = np.zeros((B, T), dtype=np.int64)
+        self.passed = np.zeros((B, T), dtype=np.int64)
+        self.pw = np.zeros((B, T), dtype=np.int64)
+        self.u = np.zeros((B, uniform_capacity(T)))
+        self.slots = np.zeros((B, 3), dtype=np.int64)
+        self.si = np.zeros((B, 11), dtype=np.int64)
+        self.sf = np.zeros((B, 4))
+        self.owner: list[Gen2Inventory | None] = [None] * B
+
+    def views(self, row: int) -> tuple[np.ndarray, ...]:
+        """Row `row` of every array (`Gen2Inventory._state_arrays`' order)."""
+        return (self.flag[row], self.flag_set[row], self.ahead[row], self.passed[row],
+                self.pw[row], self.u[row], self.slots[row], self.si[row], self.sf[row])

@@ -3,6 +3,7 @@
 - ``gen2_run``: the slot walk of ``sim.radio.gen2.Gen2Inventory.run`` (Q-algorithm, dynamic
   or fixed Q, rounds, flags of every session, T4) on array state. Same draws in the same
   order, same arithmetic (no fast-math): the reads are identical to the Python walk's.
+  ``gen2_run_rows``: the walks of many inventories (rows of stacked state) in one call.
 - ``csr_gather``, ``report_values``: ``ReaderBatch._report``'s gather of each read's reflection
   paths and its link budget, noise, flips, losses and quantisation after the channel (the
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
@@ -27,7 +28,7 @@ import numba
 import numpy as np
 
 __all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "diffuse_terms", "gen2_run",
-           "report_values", "segment_hits"]
+           "gen2_run_rows", "report_values", "segment_hits"]
 
 #: ``gen2_run`` stopped before a slot: fewer uniforms left than the slot may draw
 NEED_UNIFORMS = 1
@@ -181,6 +182,25 @@ def gen2_run(flag: np.ndarray, flag_set: np.ndarray, ahead: np.ndarray, passed: 
     si[5], si[6], si[7], si[8] = ui, replies, target_b, n_out
     sf[0], sf[1], sf[2], sf[3] = t, qfp, command, query_time
     return status
+
+
+@jit
+def gen2_run_rows(rows: np.ndarray, flag: np.ndarray, flag_set: np.ndarray,
+                  ahead: np.ndarray, passed: np.ndarray, pw: np.ndarray, u: np.ndarray,
+                  out_tags: np.ndarray, out_times: np.ndarray, slots: np.ndarray,
+                  si: np.ndarray, sf: np.ndarray, pf: np.ndarray, s1: bool, dual: bool,
+                  start_before_s: np.ndarray, end_by_s: np.ndarray, status: np.ndarray
+                  ) -> None:
+    """``gen2_run`` of the inventories in rows rows (K,) of a ``sim.radio.gen2.MacRows``
+    (state arrays (B, ...), row r's powered tags pw[r, :si[r, 9]], its uniforms
+    u[r, :si[r, 10]]), the k-th one's reads into out_tags[k], out_times[k] (from
+    si[r, 8] on), up to start_before_s[k], end_by_s[k] [s]; status (K,) gets each
+    ``gen2_run``'s answer."""
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        status[k] = gen2_run(flag[r], flag_set[r], ahead[r], passed[r], pw[r, :si[r, 9]],
+                             u[r, :si[r, 10]], out_tags[k], out_times[k], slots[r], si[r],
+                             sf[r], pf, s1, dual, start_before_s[k], end_by_s[k])
 
 
 @jit

@@ -23,7 +23,7 @@ from relock.primitives import C0_M_S
 from scenarios.reader import ReaderConfig, ReaderFaults
 from sim.radio.antenna import patch_gain
 from sim.radio.channel import Channel, Visibility
-from sim.radio.gen2 import Gen2Inventory
+from sim.radio.gen2 import Gen2Inventory, MacRows
 
 # the raw reads' names, re-exported: this module's before sim.radio.raw_reads was split off
 from sim.radio.raw_reads import RAW_COLUMNS as RAW_COLUMNS
@@ -492,35 +492,25 @@ class Reader:
         out = np.minimum(need, shadow) * (1.0 - 1e-6)
         return np.where(d_m - c.visibility_step_m > 1e-3, out, 0.0)
 
-    def _run_mac(self, row: int, t_end_s: float, poses: BatchPosesFn) -> list[_Segment]:
-        """The MAC through the schedule segments up to t_end_s [s] (their fields evaluated
-        ahead, or here when a slot overran a whole segment): the segments with reads."""
-        segs: list[_Segment] = []
-        while self.mac.t_s < t_end_s:
-            port, col, anchor, dead, stop, p1, key = self._segment_at(self.mac.t_s)
-            if key != self._seg_key:
-                self._seg_key = key
-                field = self._fields.pop(key, None)
-                if field is None:  # not planned (a slot overran a whole segment)
-                    _evaluate_fields([(row, self, [(col, anchor, key, dead)])], poses)
-                    field = self._fields.pop(key)
-                self._seg_vis, powered = field
-                self.mac.set_powered(powered)
-                self.n_segments += 1
-                self.n_powered_sum += int(np.count_nonzero(powered))
-            tags, times = self.mac.run(stop, t_end_s)
-            if tags.size:
-                assert self._seg_vis is not None
-                segs.append((col, self._seg_vis, tags, times, port))
-            if self.mac.t_s < stop and self.mac.t_s < t_end_s:
-                break  # the next slot would end after t_end_s
-            if self.mac.t_s >= p1 - 1e-12:
-                self.mac.end_round()
-        # Fields evaluated ahead for segments the MAC has passed are dropped.
+    def _enter_segment(self, row: int, key: tuple, col: int, anchor: float, dead: bool,
+                       poses: BatchPosesFn) -> None:
+        """Make the schedule segment `key` the MAC's: its fields (evaluated ahead, or now
+        when a slot overran a whole segment) and powered tags."""
+        self._seg_key = key
+        field = self._fields.pop(key, None)
+        if field is None:  # not planned (a slot overran a whole segment)
+            _evaluate_fields([(row, self, [(col, anchor, key, dead)])], poses)
+            field = self._fields.pop(key)
+        self._seg_vis, powered = field
+        self.mac.set_powered(powered)
+        self.n_segments += 1
+        self.n_powered_sum += int(np.count_nonzero(powered))
+
+    def _drop_passed_fields(self) -> None:
+        """Forget the fields evaluated ahead for segments the MAC has passed."""
         now = self._seg_key[1] if self._seg_key is not None else -1
         if any(k[1] < now for k in self._fields):
             self._fields = {k: v for k, v in self._fields.items() if k[1] >= now}
-        return segs
 
     def _draws(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(phase noise, flip uniforms, loss uniforms, RSSI noise) (n,) each, standard normal
@@ -663,13 +653,21 @@ class ReaderBatch:
     batched call (and the powered sets due, likewise), so reader i's reads are those of
     `readers[i].advance` alone (the channel's arithmetic is per link)."""
 
-    def __init__(self, readers: Sequence[Reader]) -> None:
+    def __init__(self, readers: Sequence[Reader], stack_macs: bool = False) -> None:
         if not readers:
             raise ReaderError("ReaderBatch: no readers")
         self.readers = list(readers)
         for i in range(1, len(self.readers)):
             self._check(self.readers[i])
         self._stack()
+        #: stack_macs (compiled readers): the readers' MAC states in rows of one `MacRows`
+        #: (row i: readers[i]'s, `set` moves a new reader in), walked in one call per round
+        self.macs: MacRows | None = None
+        r0 = self.readers[0]
+        if stack_macs and r0.mac.compiled:
+            self.macs = MacRows(len(self.readers), r0.tag_ids.shape[0])
+            for i, r in enumerate(self.readers):
+                r.mac.attach(self.macs, i)
 
     def _check(self, r: Reader) -> None:
         r0 = self.readers[0]
@@ -691,6 +689,8 @@ class ReaderBatch:
         """Put `reader` in row `row` (e.g. a robot's new episode)."""
         self._check(reader)
         self.readers[row] = reader
+        if self.macs is not None:
+            reader.mac.attach(self.macs, row)
         self.hop_order[row] = reader.hop_order
         self.antenna_offset_rad[row] = reader.antenna_offset_rad
         self.tag_offset_rad[row] = reader.tag_offset_rad
@@ -713,8 +713,7 @@ class ReaderBatch:
         plans = [p for p in plans if p[2]]
         if plans:
             _evaluate_fields(plans, poses)
-        segs = [(i, r, r._run_mac(i, e, poses)) for i, r, e in items]
-        segs = [s for s in segs if s[2]]
+        segs = [s for s in self._run_macs(items, poses) if s[2]]
         if not segs:
             for _, r, _ in items:
                 if r.record_rho:
@@ -737,6 +736,88 @@ class ReaderBatch:
             return out[0]
         return BatchReads(*(np.concatenate([getattr(o, f.name) for o in out])
                             for f in fields(BatchReads)))
+
+    def _run_macs(self, items: list[tuple[int, Reader, float]], poses: BatchPosesFn
+                  ) -> list[tuple[int, Reader, list[_Segment]]]:
+        """Every (row, reader, end time [s]) of items: its MAC through the schedule segments
+        up to its end time: the segments with reads. In rounds: each reader still short of
+        its end enters the segment of its clock, then all of them walk to that segment's end
+        or their end (the readers in their rows of `macs` in one compiled call), and those
+        whose segment ended go round again."""
+        segs: dict[int, list[_Segment]] = {i: [] for i, _, _ in items}
+        live = [(i, r, e) for i, r, e in items if r.mac.t_s < e]
+        while live:
+            todo = []
+            for i, r, e in live:
+                port, col, anchor, dead, stop, p1, key = r._segment_at(r.mac.t_s)
+                if key != r._seg_key:
+                    r._enter_segment(i, key, col, anchor, dead, poses)
+                todo.append((i, r, e, stop, p1, col, port))
+            walked = self._walk(todo)
+            live = []
+            for (i, r, e, stop, p1, col, port), (tags, times) in zip(todo, walked):
+                if tags.size:
+                    assert r._seg_vis is not None
+                    segs[i].append((col, r._seg_vis, tags, times, port))
+                t = r.mac.t_s
+                if t < stop and t < e:
+                    continue  # the next slot would end after its end time
+                if t >= p1 - 1e-12:
+                    r.mac.end_round()
+                if r.mac.t_s < e:
+                    live.append((i, r, e))
+        for _, r, _ in items:
+            r._drop_passed_fields()
+        return [(i, r, segs[i]) for i, r, _ in items]
+
+    def _walk(self, todo: list[tuple[int, Reader, float, float, float, int, int]]
+              ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """`Gen2Inventory.run(stop, end)` of each (row, reader, end, stop, ...) of todo:
+        (tags, times) each; the inventories in their rows of `macs` in one call of
+        `sim.radio.kernels.gen2_run_rows` (the same walk)."""
+        macs = self.macs
+        out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(todo)
+        ks: list[int] = []
+        for k, (i, r, e, stop, _, _, _) in enumerate(todo):
+            m = r.mac
+            if macs is not None and m.rows is not None and m.rows[0] is macs \
+                    and m.rows[1] == i and m._si[9] > 0:
+                ks.append(k)
+            else:
+                out[k] = m.run(stop, e)
+        if ks:
+            from sim.radio.kernels import NEED_UNIFORMS, gen2_run, gen2_run_rows
+
+            assert macs is not None
+            rows = np.array([todo[k][0] for k in ks], np.int64)
+            ends = np.array([todo[k][2] for k in ks])
+            stops = np.array([todo[k][3] for k in ks])
+            macs.si[rows, 8] = 0
+            cap = 64 + int(max(float((stops - macs.sf[rows, 0]).max()), 0.0) * 2000.0)
+            tags = np.empty((rows.size, cap), np.int64)
+            times = np.empty((rows.size, cap))
+            status = np.zeros(rows.size, np.int64)
+            m0 = todo[ks[0]][1].mac
+            s1, dual = m0.cfg.session == "S1", m0.cfg.target == "AB"
+            gen2_run_rows(rows, macs.flag, macs.flag_set, macs.ahead, macs.passed, macs.pw,
+                          macs.u, tags, times, macs.slots, macs.si, macs.sf, m0._pf, s1, dual,
+                          stops, ends, status)
+            for j, k in enumerate(ks):
+                m = todo[k][1].mac
+                tg, tm = tags[j], times[j]
+                while status[j]:  # a stretch of stream or room for the reads, then go on
+                    if status[j] == NEED_UNIFORMS:
+                        m._refill_compiled()
+                    else:  # the reads so far kept (gen2_run goes on from _si[8])
+                        tg = np.concatenate([tg, np.empty(tg.size, np.int64)])
+                        tm = np.concatenate([tm, np.empty(tm.size)])
+                    status[j] = gen2_run(m._flag_a, m._flag_set_a, m._ahead_a, m._passed_a,
+                                         m._pw_a, m._u_buf[: m._si[10]], tg, tm, m.slots,
+                                         m._si, m._sf, m._pf, s1, dual, float(stops[j]),
+                                         float(ends[j]))
+                n = int(m._si[8])
+                out[k] = (tg[:n], tm[:n])
+        return out  # type: ignore[return-value]
 
     def _report(self, group: list[tuple[int, Reader, list[_Segment]]],
                 poses: BatchPosesFn) -> BatchReads:

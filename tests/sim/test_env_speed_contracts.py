@@ -75,12 +75,14 @@ def test_reader_at_columns_poses_equal_the_full_pose_function(lab):
     assert np.array_equal(poses_b[0], pos[k, col]) and np.array_equal(poses_b[1], R[k, col])
 
 
+@pytest.mark.parametrize("stack", [False, True], ids=["own-macs", "stacked-macs"])
 @pytest.mark.parametrize("clutter", [False, True], ids=["shared-channel", "own-clutter"])
-def test_reader_batch_gives_each_reader_its_own_reads(lab, clutter):
+def test_reader_batch_gives_each_reader_its_own_reads(lab, clutter, stack):
     """Three readers (own generators, own paths; without diffuse clutter sharing one
     channel, with it each its own scatterers and channel) advanced together, to different
     end times, report exactly what each reports alone (the clock's offset and jitter drawn
-    per reader)."""
+    per reader); with their MAC states stacked (one compiled walk for all), too, and a
+    reader moved out of the batch goes on as it would have."""
     ch = lab.reader_cfg.channel
     cfg = lab.reader_cfg.model_copy(update={
         "clock_offset_s": 0.01, "timestamp_jitter_s": 0.002,
@@ -101,7 +103,9 @@ def test_reader_batch_gives_each_reader_its_own_reads(lab, clutter):
 
     alone = [reader(i) for i in range(3)]
     first = reader(0)
-    batch = ReaderBatch([first, reader(1, share=first), reader(2, share=first)])
+    batch = ReaderBatch([first, reader(1, share=first), reader(2, share=first)],
+                        stack_macs=stack)
+    assert (batch.macs is not None) == (stack and first.compiled)
     assert (batch.readers[1].channel is first.channel) == (not clutter)
     assert (first.channel.scatterer_pos_m.shape[0] > 0) == clutter
 
@@ -128,6 +132,18 @@ def test_reader_batch_gives_each_reader_its_own_reads(lab, clutter):
         for i in rows.tolist():
             got[i].append(reads.raw(i, batch.readers[i]))
             want[i].append(alone[i].advance(float(ends[i]), poses_of(i)))
+    # reader 2 leaves the batch (a new one takes its row) and goes on alone
+    gone = batch.readers[2]
+    batch.set(2, reader(5, share=first))
+    assert gone.mac.rows is None
+    for _ in range(5):
+        ends = ends + 0.3
+        reads = batch.advance(ends[:2], poses, np.array([0, 1]))
+        for i in (0, 1):
+            got[i].append(reads.raw(i, batch.readers[i]))
+            want[i].append(alone[i].advance(float(ends[i]), poses_of(i)))
+        got[2].append(gone.advance(float(ends[2]), poses_of(2)))
+        want[2].append(alone[2].advance(float(ends[2]), poses_of(2)))
     for i in range(3):
         a, b = RawReads.concat(got[i]), RawReads.concat(want[i])
         assert len(b) > 50 and _same(a, b)
