@@ -8,7 +8,9 @@ Every kernel takes the batched shapes of `sim.envs.core.EnvCore` (n robots per c
 - ``sectors``: the observation's per-robot sector summary (``Observer._sectors``);
 - ``kinematic_steps``: the exact arcs, footprint test and distance of
   ``KinematicMotion.move``;
-- ``heading_path``: the planner's predicted path (``InfoPlanner._path``).
+- ``heading_path``: the planner's predicted path (``InfoPlanner._path``);
+- ``box_ray_ranges``: the observation's planar lidar rays of every robot against the
+  lidar model's boxes (``Observer``; MuJoCo's ``mj_multiRay`` is its reference).
 
 Compiled on first call and cached on disk (``cache=True``). This module imports numba:
 callers import it only when ``relock.backend.use_numba`` says so.
@@ -21,7 +23,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["heading_path", "kinematic_steps", "sectors", "track_poses_at"]
+__all__ = ["box_ray_ranges", "heading_path", "kinematic_steps", "sectors", "track_poses_at"]
 
 jit = numba.njit(cache=True, error_model="numpy", nogil=True)
 helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
@@ -244,4 +246,57 @@ def heading_path(x: float, y: float, th: float, v: float, target: float, tau: np
             th = th1
         out[i, 0], out[i, 1], out[i, 2] = x, y, th
         t_prev = tau[i]
+    return out
+
+
+@jit
+def box_ray_ranges(origin: np.ndarray, Rw: np.ndarray, dirs: np.ndarray, bc: np.ndarray,
+                   bR: np.ndarray, bh: np.ndarray) -> np.ndarray:
+    """Ranges (n, B) [m] of rays dirs (B, 3) (unit, in the sensor frame) cast from n sensor
+    poses (origins (n, 3) [m], rotations Rw (n, 3, 3) world <- sensor) to the nearest of
+    the boxes (centres bc (G, 3) [m], rotations bR (G, 3, 3) world <- box, half sizes
+    bh (G, 3) [m]); -1 where a ray hits none. A ray starting inside a box hits its exit
+    face (`mujoco.mj_ray`'s boxes, by the slab test)."""
+    n, B, G = origin.shape[0], dirs.shape[0], bc.shape[0]
+    out = np.full((n, B), -1.0)
+    lo = np.empty(3)
+    lv = np.empty(3)
+    for i in range(n):
+        for b in range(B):
+            vx = Rw[i, 0, 0] * dirs[b, 0] + Rw[i, 0, 1] * dirs[b, 1] + Rw[i, 0, 2] * dirs[b, 2]
+            vy = Rw[i, 1, 0] * dirs[b, 0] + Rw[i, 1, 1] * dirs[b, 1] + Rw[i, 1, 2] * dirs[b, 2]
+            vz = Rw[i, 2, 0] * dirs[b, 0] + Rw[i, 2, 1] * dirs[b, 1] + Rw[i, 2, 2] * dirs[b, 2]
+            best = np.inf
+            for g in range(G):
+                px = origin[i, 0] - bc[g, 0]
+                py = origin[i, 1] - bc[g, 1]
+                pz = origin[i, 2] - bc[g, 2]
+                for a in range(3):  # into the box frame (R^T)
+                    lo[a] = bR[g, 0, a] * px + bR[g, 1, a] * py + bR[g, 2, a] * pz
+                    lv[a] = bR[g, 0, a] * vx + bR[g, 1, a] * vy + bR[g, 2, a] * vz
+                t0, t1 = -np.inf, np.inf
+                hit = True
+                for a in range(3):
+                    h = bh[g, a]
+                    if lv[a] == 0.0:
+                        if abs(lo[a]) > h:
+                            hit = False
+                            break
+                        continue
+                    ta = (-h - lo[a]) / lv[a]
+                    tb = (h - lo[a]) / lv[a]
+                    if ta > tb:
+                        ta, tb = tb, ta
+                    t0 = max(t0, ta)
+                    t1 = min(t1, tb)
+                    if t0 > t1:
+                        hit = False
+                        break
+                if not hit or t1 < 0.0:
+                    continue
+                t = t0 if t0 >= 0.0 else t1
+                if t < best:
+                    best = t
+            if best < np.inf:
+                out[i, b] = best
     return out

@@ -28,6 +28,30 @@ from sim.sensors.lidar import Lidar
 SectorTags = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
+def planar_boxes(lidar: Lidar) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """What horizontal rays of `lidar` can hit in the model it casts in, when that is boxes
+    only (and planes with a vertical normal, which such rays never meet): (centres (G, 3)
+    [m], rotations world <- box (G, 3, 3), half sizes (G, 3) [m]); None otherwise. The
+    geoms `mujoco.mj_multiRay` tests with the lidar's settings: its groups, static geoms
+    included, none excluded, visible ones (alpha > 0)."""
+    import mujoco
+
+    from sim.sensors.lidar import LIDAR_GEOM_GROUPS
+
+    m, d, exclude = lidar._model()
+    if exclude != -1:
+        return None
+    on = (np.asarray(LIDAR_GEOM_GROUPS)[m.geom_group] != 0) & (m.geom_rgba[:, 3] != 0)
+    R = d.geom_xmat.reshape(-1, 3, 3)
+    box = on & (m.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
+    flat = on & (m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE) & (np.abs(R[:, 2, 2]) == 1.0)
+    if bool((on & ~box & ~flat).any()):
+        return None
+    g = np.flatnonzero(box)
+    return (np.ascontiguousarray(d.geom_xpos[g]), np.ascontiguousarray(R[g]),
+            np.ascontiguousarray(m.geom_size[g]))
+
+
 class Observer:
     """Builds the observations of n robots from their true poses (lidar), estimates and the
     tracker's groups (robot i: group i)."""
@@ -44,9 +68,15 @@ class Observer:
         # cast() draws nothing (noise-free rays), so this generator is never used
         self.lidar = Lidar(w, self.lidar_cfg, np.random.default_rng(0))
         R_bl = w.T_base_lidar[:3, :3]
+        #: the lidar model's boxes (centres (G, 3), rotations (G, 3, 3), half sizes (G, 3))
+        #: when its rays meet nothing else, for the compiled cast of every robot's rays at
+        #: once (`sim.envs.kernels.box_ray_ranges`); None: MuJoCo's casts, robot by robot
+        self.boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if np.array_equal(R_bl[2], [0.0, 0.0, 1.0]) and np.array_equal(R_bl[:2, 2], [0, 0]):
             # the observation's rays stay horizontal at the lidar's height (planar poses)
             self.lidar.cull_to_plane(float(w.T_base_lidar[2, 3]))
+            if self.compiled and bool((self.lidar.dirs_lidar[:, 2] == 0.0).all()):
+                self.boxes = planar_boxes(self.lidar)
         B, S = cfg.lidar_beams, cfg.sectors
         n = 6 + B + 3 * S + 3
         self.layout = {"pose": slice(0, 4), "command": slice(4, 6),
@@ -80,8 +110,15 @@ class Observer:
                                              np.cos(est[:, 2]), np.sin(est[:, 2])])
         obs[:, L["command"]] = command
         T_wl = planar_se3(pose_gt) @ self.scene.world.T_base_lidar
-        cast = self.lidar.cast
-        r = cast(T_wl[0])[0][None] if n == 1 else np.stack([cast(T)[0] for T in T_wl])
+        if self.boxes is not None:  # every robot's rays in one compiled pass
+            from sim.envs.kernels import box_ray_ranges
+
+            r = box_ray_ranges(np.ascontiguousarray(T_wl[:, :3, 3]),
+                               np.ascontiguousarray(T_wl[:, :3, :3]), self.lidar.dirs_lidar,
+                               *self.boxes)
+        else:
+            cast = self.lidar.cast
+            r = cast(T_wl[0])[0][None] if n == 1 else np.stack([cast(T)[0] for T in T_wl])
         r = np.where(r < 0, cfg.lidar_max_range_m, r)  # (n, B)
         obs[:, L["lidar"]] = np.minimum(np.maximum(r / cfg.lidar_max_range_m, 0.0), 1.0)
         obs[:, L["sectors"]] = self._sectors(est, tracker).reshape(n, -1)

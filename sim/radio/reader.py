@@ -823,7 +823,10 @@ class ReaderBatch:
                 poses: BatchPosesFn) -> BatchReads:
         """Evaluate the channel at every read of readers of one radio scene (batched, each
         read with its reader's scatterers) and build what each reports."""
-        rws, cols, tgs, ts, rows, faces, legs, los, counts = [], [], [], [], [], [], [], [], []
+        tgs, ts, rows, faces, legs, los, counts = [], [], [], [], [], [], []
+        seg_cols: list[int] = []
+        seg_n: list[int] = []
+        ids: list[int] = []
         base = 0
         for i, r, segs in group:
             n_r = 0
@@ -850,16 +853,17 @@ class ReaderBatch:
                         rows.append(read_local + base)
                         faces.append(vis.face[pair])
                         legs.append(vis.leg_T[pair])
-                cols.append(np.full(tg.size, c_s))
+                seg_cols.append(c_s)
+                seg_n.append(tg.size)
                 tgs.append(tg)
                 ts.append(times)
                 base += tg.size
                 n_r += tg.size
-            rws.append(np.full(n_r, i, np.int64))
+            ids.append(i)
             counts.append(n_r)
         one = len(ts) == 1
-        row = rws[0] if len(rws) == 1 else np.concatenate(rws)
-        col = cols[0] if one else np.concatenate(cols)
+        row = np.repeat(np.array(ids, np.int64), counts)
+        col = np.repeat(np.array(seg_cols, np.int64), seg_n)
         tags = tgs[0] if one else np.concatenate(tgs)
         t = ts[0] if one else np.concatenate(ts)
         vis_all = Visibility(

@@ -146,3 +146,35 @@ def test_planner_paths_and_actions_equal_numpy(monkeypatch):
         assert len(acts["numpy"]) == len(acts["numba"])
         for x, y in zip(acts["numpy"], acts["numba"]):
             np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("env_id", ["relock/Lab-v1", "relock/Warehouse-v1"])
+def test_compiled_lidar_rays_equal_mujoco_casts(env_id):
+    """The observation's rays cast against the lidar model's boxes (every robot at once)
+    give MuJoCo's ranges within the observation's max range (beyond it both read as max),
+    from poses all over the room, inside obstacles too."""
+    from sim.envs import ENV_SPECS
+    from sim.envs.geometry import planar_se3
+    from sim.envs.kernels import box_ray_ranges
+    from sim.envs.relock_env import RelockEnv
+
+    env = RelockEnv(**ENV_SPECS[env_id])
+    ob = env.core.observer
+    assert ob.boxes is not None and ob.boxes[0].shape[0] > 10
+    rng = np.random.default_rng(1)
+    room = env.core.scene.room_m
+    n = 200
+    P = np.column_stack([rng.uniform(0.3, room[0] - 0.3, n), rng.uniform(0.3, room[1] - 0.3, n),
+                         rng.uniform(-4, 4, n)])
+    T = planar_se3(P) @ env.core.scene.world.T_base_lidar
+    got = box_ray_ranges(np.ascontiguousarray(T[:, :3, 3]), np.ascontiguousarray(T[:, :3, :3]),
+                         ob.lidar.dirs_lidar, *ob.boxes)
+    want = np.stack([ob.lidar.cast(t)[0] for t in T])
+    mx = ob.lidar_cfg.max_range_m
+
+    def capped(r):
+        return np.where((r < 0) | (r > mx), mx, r)
+
+    near = want[(want >= 0) & (want < mx)]
+    assert near.size > 0.3 * want.size
+    np.testing.assert_allclose(capped(got), capped(want), rtol=0, atol=1e-9)
