@@ -10,7 +10,9 @@ Every kernel takes the batched shapes of `sim.envs.core.EnvCore` (n robots per c
   ``KinematicMotion.move``;
 - ``heading_path``: the planner's predicted path (``InfoPlanner._path``);
 - ``box_ray_ranges``: the observation's planar lidar rays of every robot against the
-  lidar model's boxes (``Observer``; MuJoCo's ``mj_multiRay`` is its reference).
+  lidar model's boxes (``Observer``; MuJoCo's ``mj_multiRay`` is its reference);
+- ``observation_rows``: the rest of ``Observer.observe`` (pose, command, lidar scaling,
+  sectors, global progress, the clip) in one pass.
 
 Compiled on first call and cached on disk (``cache=True``). This module imports numba:
 callers import it only when ``relock.backend.use_numba`` says so.
@@ -23,7 +25,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["box_ray_ranges", "heading_path", "kinematic_steps", "sectors", "track_poses_at"]
+__all__ = ["box_ray_ranges", "heading_path", "kinematic_steps", "observation_rows", "sectors",
+           "track_poses_at"]
 
 jit = numba.njit(cache=True, error_model="numpy", nogil=True)
 helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
@@ -300,3 +303,48 @@ def box_ray_ranges(origin: np.ndarray, Rw: np.ndarray, dirs: np.ndarray, bc: np.
             if best < np.inf:
                 out[i, b] = best
     return out
+
+
+@jit
+def observation_rows(obs: np.ndarray, est: np.ndarray, room: np.ndarray, command: np.ndarray,
+                     ranges: np.ndarray, max_range_m: float, sectors: np.ndarray,
+                     reliable: np.ndarray, n_reads: np.ndarray, t_s: np.ndarray,
+                     budget_s: float) -> None:
+    """``Observer.observe``'s rows into obs (n, 6 + B + 3 S + 3) float32: pose estimates
+    est (n, 3) in the room (2,) [m], commands (n, 2), lidar ranges (n, B) [m] (-1: none),
+    sector summaries (n, 3 S), each robot's tags' verdicts reliable and read counts
+    n_reads (n, T), elapsed times t_s (n,) [s] of budget_s; the numpy path's operations,
+    then clipped to [-1, 1] in float32 (NaN kept)."""
+    n, B, S3, T = est.shape[0], ranges.shape[1], sectors.shape[1], reliable.shape[1]
+    Tn = max(T, 1)
+    for i in range(n):
+        row = np.empty(obs.shape[1])
+        row[0] = 2 * est[i, 0] / room[0] - 1
+        row[1] = 2 * est[i, 1] / room[1] - 1
+        row[2] = math.cos(est[i, 2])
+        row[3] = math.sin(est[i, 2])
+        row[4] = command[i, 0]
+        row[5] = command[i, 1]
+        for b in range(B):
+            r = ranges[i, b]
+            if r < 0:
+                r = max_range_m
+            row[6 + b] = min(max(r / max_range_m, 0.0), 1.0)
+        for k in range(S3):
+            row[6 + B + k] = sectors[i, k]
+        nr = 0
+        nh = 0
+        for t in range(T):
+            nr += reliable[i, t]
+            nh += n_reads[i, t] != 0
+        g = 6 + B + S3
+        row[g] = nr / Tn
+        row[g + 1] = nh / Tn
+        row[g + 2] = min(t_s[i] / budget_s, 1.0)
+        for k in range(obs.shape[1]):
+            x = np.float32(row[k])
+            if x < -1.0:
+                x = np.float32(-1.0)
+            elif x > 1.0:
+                x = np.float32(1.0)
+            obs[i, k] = x

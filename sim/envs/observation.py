@@ -104,11 +104,6 @@ class Observer:
         cfg, room = self.cfg, self.scene.room_m
         n = pose_gt.shape[0]
         obs = np.empty((n, self.size), np.float32)
-        L = self.layout
-        obs[:, L["pose"]] = np.column_stack([2 * est[:, 0] / room[0] - 1,
-                                             2 * est[:, 1] / room[1] - 1,
-                                             np.cos(est[:, 2]), np.sin(est[:, 2])])
-        obs[:, L["command"]] = command
         T_wl = planar_se3(pose_gt) @ self.scene.world.T_base_lidar
         if self.boxes is not None:  # every robot's rays in one compiled pass
             from sim.envs.kernels import box_ray_ranges
@@ -119,9 +114,24 @@ class Observer:
         else:
             cast = self.lidar.cast
             r = cast(T_wl[0])[0][None] if n == 1 else np.stack([cast(T)[0] for T in T_wl])
+        sec = self._sectors(est, tracker).reshape(n, -1)
+        if self.compiled:  # the same values in one compiled pass
+            from sim.envs.kernels import observation_rows
+
+            observation_rows(obs, np.ascontiguousarray(est, np.float64), room,
+                             np.ascontiguousarray(command, np.float64), r,
+                             float(cfg.lidar_max_range_m), sec, tracker.reliable.reshape(n, -1),
+                             tracker.n_reads.reshape(n, -1), np.asarray(t_s, np.float64),
+                             float(cfg.time_budget_s))
+            return obs
+        L = self.layout
+        obs[:, L["pose"]] = np.column_stack([2 * est[:, 0] / room[0] - 1,
+                                             2 * est[:, 1] / room[1] - 1,
+                                             np.cos(est[:, 2]), np.sin(est[:, 2])])
+        obs[:, L["command"]] = command
         r = np.where(r < 0, cfg.lidar_max_range_m, r)  # (n, B)
         obs[:, L["lidar"]] = np.minimum(np.maximum(r / cfg.lidar_max_range_m, 0.0), 1.0)
-        obs[:, L["sectors"]] = self._sectors(est, tracker).reshape(n, -1)
+        obs[:, L["sectors"]] = sec
         T = max(tracker.tags_per_group, 1)
         obs[:, L["global"]] = np.column_stack([
             np.count_nonzero(tracker.reliable.reshape(n, -1), axis=1) / T,

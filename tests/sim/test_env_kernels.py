@@ -51,7 +51,8 @@ def test_antenna_poses_along_the_tracks_equal_numpy():
 @pytest.mark.parametrize("n", [1, 3])
 def test_episode_reads_equal_numpy_with_the_estimator_on_numpy(monkeypatch, n):
     """With the estimator's arithmetic fixed (numpy), the simulator's kernels (MAC walk,
-    report, antenna poses, sectors, tracker bookkeeping) leave a 0.05 s episode's reads,
+    report, diffuse clutter, antenna poses, lidar rays, sectors and the observation's
+    assembly, tracker bookkeeping) leave a 0.05 s episode's reads,
     rewards and observations bit for bit as they were: the single env, and the vector env's
     robots stepped together."""
     _estimator_on_numpy(monkeypatch)
