@@ -131,8 +131,8 @@ class EnvCore:
         reward, terms = self.reward_fn.step(self.tracker, rows, dt, c0 * c0 + c1 * c1,
                                             collided)
         self.collisions[rows] += collided
-        rel = self.tracker.reliable.reshape(self.n, -1)[rows]
-        terminated = collided | rel.all(axis=1)
+        terminated = collided | (self.tracker.group_counts()[0][rows]
+                                 == self.tracker.tags_per_group)
         truncated = ~terminated & last
         for j in np.flatnonzero(terminated | truncated).tolist():
             self.ended[rows[j]] = (("terminated: collision" if collided[j]
@@ -153,12 +153,11 @@ class EnvCore:
         with the robots along the first axis."""
         n = self.n
         tr = self.tracker
-        rel = tr.reliable.reshape(n, -1)
+        n_rel, n_heard = tr.group_counts()
         return {"t_s": self.t_s.copy(), "pose_est": self.motion.est.last(),
                 "pose_gt": self.motion.pose.copy(), "distance_m": self.motion.distance_m.copy(),
                 "n_tags": np.full(n, tr.tags_per_group),
-                "n_heard": np.count_nonzero(tr.n_reads.reshape(n, -1), axis=1),
-                "n_reliable": np.count_nonzero(rel, axis=1),
+                "n_heard": n_heard.copy(), "n_reliable": n_rel.copy(),
                 "newly_reliable": np.zeros(n, np.int64) if newly is None else newly,
                 "collided": np.zeros(n, bool) if collided is None else collided,
                 "reads_total": self.feed.reads_total.copy()}

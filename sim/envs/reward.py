@@ -39,7 +39,7 @@ class Reward:
         tracker's state; collided (k,) bool."""
         rw = self.weights
         u = tracker.logdet_sums(self.floor_std_m)[rows]
-        n_rel = np.count_nonzero(tracker.reliable.reshape(tracker.n_groups, -1)[rows], axis=1)
+        n_rel = tracker.group_counts()[0][rows]
         terms = np.empty((rows.size, 5))
         terms[:, 0] = rw.newly_reliable * (n_rel - self._n_rel_prev[rows])
         terms[:, 1] = rw.logdet * (self._u_prev[rows] - u)

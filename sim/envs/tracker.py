@@ -29,6 +29,21 @@ class ReliabilityTracker(IncrementalLocator):
                  config: TrackerConfig | None = None, groups: int = 1) -> None:
         super().__init__(tag_ids, antenna_ids, config, groups=groups)
         self._logdet: tuple[int, float, np.ndarray, np.ndarray] | None = None
+        self._counts: tuple[tuple[int, int], np.ndarray, np.ndarray] | None = None
+
+    def group_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        """((G,) reliable tags, (G,) heard tags) of each group (cached while the tracker's
+        revisions stay: a verdict changes only with `revision`, a first read only with
+        `heard_revision`; read-only arrays)."""
+        key = (self.revision, self.heard_revision)
+        c = self._counts
+        if c is None or c[0] != key:
+            G = self.n_groups
+            rel = np.add.reduce(self.reliable.reshape(G, -1), axis=1)
+            heard = np.add.reduce(self.n_reads.reshape(G, -1) > 0, axis=1)
+            rel.flags.writeable = heard.flags.writeable = False
+            c = self._counts = (key, rel, heard)
+        return c[1], c[2]
 
     def logdet_terms(self, floor_std_m: float) -> np.ndarray:
         """(T,) per-tag uncertainty in [0, 1]: log det of the covariance between the floor

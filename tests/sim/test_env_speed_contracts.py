@@ -277,7 +277,12 @@ def test_tracker_caches_equal_fresh_computations():
                                    rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(obs[env.obs_layout["sectors"]], _fresh_sectors(env),
                                    rtol=0, atol=1e-6)             # float32 observation
+        n_rel, n_heard = tr.group_counts()
+        assert n_rel.tolist() == [int(tr.reliable.sum())]
+        assert n_heard.tolist() == [int(np.count_nonzero(tr.n_reads))]
     assert tr.heard.any() and np.isfinite(tr.pos_m).any()
+    env.reset(seed=1)                                             # forgotten with the episode
+    assert tr.group_counts()[1].tolist() == [int(np.count_nonzero(tr.n_reads))] == [0]
 
 
 def test_free_disc_collision_short_cut_agrees_with_the_footprint(lab):
