@@ -11,9 +11,11 @@ A and B interleave. The kernel groups are switched by replacing each module's
 
 - estimator: ``relock.kernels`` (LM loop, initial point, refinement, covariance,
   autocorrelation and path-shape sums, the tracker's bookkeeping);
-- reader: ``sim.radio.kernels`` (the Gen2 MAC walk, the report's gather and link budget);
-- env: ``sim.envs.kernels`` (antenna poses along the track, observation sectors, the
-  kinematic motion step).
+- reader: ``sim.radio.kernels`` (the Gen2 MAC walk, every reader's in one call in the
+  vector env; the report's gather and link budget; the diffuse clutter term; the segment
+  walk through the radio boxes);
+- env: ``sim.envs.kernels`` (antenna poses along the track, the observation's lidar rays,
+  sectors and assembly, the kinematic motion step).
 
 Cases are cumulative: numpy, + estimator, + reader, + env (= everything compiled).
 Reported per case, best of the rounds: CPU (process) time per step and steps/s as a ratio
@@ -44,7 +46,7 @@ from sim.envs import ENV_SPECS, LAB_ID, WAREHOUSE_ID  # noqa: E402
 GROUPS = {
     "estimator": ("relock.solver", "relock.fit", "relock.initial", "relock.autocorrelation",
                   "relock.tracker"),
-    "reader": ("sim.radio.gen2",),
+    "reader": ("sim.radio.gen2", "sim.radio.reader"),
     "env": ("sim.envs.sensing", "sim.envs.observation", "sim.envs.motion"),
 }
 CASES = (("numpy", ()), ("+ estimator", ("estimator",)),
