@@ -298,13 +298,23 @@ class Channel:
         if vis.los_T.shape[0] != N:
             raise ChannelError(f"visibility has {vis.los_T.shape[0]} links, geometry has {N}")
         lam = C0_M_S / freq_hz
-        k_los, d = _unit(t_pos - a_pos)
-        if (d <= 0).any():
-            raise ChannelError("a tag coincides with an antenna phase centre (distance 0)")
         boresight = R_world_antenna[:, :, 2]
-        h_los = (
-            self._term(R_world_antenna, boresight, k_los, k_los, t_axis, None, d, lam) * vis.los_T
-        )
+        if self.compiled:  # the same term in one compiled pass
+            from sim.radio.kernels import los_terms
+
+            c = np.ascontiguousarray
+            h_los, d = los_terms(c(a_pos, np.float64), c(R_world_antenna, np.float64),
+                                 c(t_pos, np.float64), c(t_axis, np.float64), c(lam),
+                                 c(vis.los_T, np.complex128), self._prm(),
+                                 float(self.phase_astigmatism_m))
+            if (d <= 0).any():
+                raise ChannelError("a tag coincides with an antenna phase centre (distance 0)")
+        else:
+            k_los, d = _unit(t_pos - a_pos)
+            if (d <= 0).any():
+                raise ChannelError("a tag coincides with an antenna phase centre (distance 0)")
+            h_los = (self._term(R_world_antenna, boresight, k_los, k_los, t_axis, None, d, lam)
+                     * vis.los_T)
         h = h_los.copy()
         h_ref = np.zeros(0, dtype=complex)
         if vis.row.size:
@@ -357,12 +367,7 @@ class Channel:
         if self.compiled:
             from sim.radio.kernels import diffuse_terms
 
-            ratio = 10.0 ** (-self.axial_ratio_db / 20.0)
-            sign = -1.0 if self.handedness == "rhcp" else 1.0
-            prm = np.array([10.0 ** (self.gain_dbic / 10.0), self.q,
-                            10.0 ** (-self.front_to_back_db / 10.0), sign * ratio,
-                            np.sqrt(10.0 ** (self.tag_gain_dbi / 10.0)),
-                            np.sqrt(self.scatterer_rcs_m2)])
+            prm = self._prm()
             c = np.ascontiguousarray
             return diffuse_terms(c(a_pos, np.float64), c(R, np.float64), c(t_pos, np.float64),
                                  c(t_axis, np.float64), c(lam, np.float64), c(S, np.float64),
@@ -376,6 +381,15 @@ class Channel:
                 out[idx] = self._diffuse_set(a_pos[idx], R[idx], t_pos[idx], t_axis[idx],
                                              lam[idx], S[f:f + J], S_phase[f:f + J])
         return out
+
+    def _prm(self) -> np.ndarray:
+        """The pattern settings `sim.radio.kernels.diffuse_terms` and `los_terms` take."""
+        ratio = 10.0 ** (-self.axial_ratio_db / 20.0)
+        sign = -1.0 if self.handedness == "rhcp" else 1.0
+        return np.array([10.0 ** (self.gain_dbic / 10.0), self.q,
+                         10.0 ** (-self.front_to_back_db / 10.0), sign * ratio,
+                         np.sqrt(10.0 ** (self.tag_gain_dbi / 10.0)),
+                         np.sqrt(self.scatterer_rcs_m2)])
 
     def _diffuse_set(
         self,

@@ -9,7 +9,8 @@
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
 - ``diffuse_terms``: the channel's diffuse clutter term (``Channel._diffuse``), every link
   over its own reader's scatterers, so that one call serves the readers of a whole batch
-  (the same operations per term; values equal but for the last bits of the sums).
+  (the same operations per term; values equal but for the last bits of the sums);
+  ``los_terms``: the line-of-sight term of every link likewise.
 - ``segment_hits``: the box crossings of ``sim.radio.scene.segment_transmission``'s
   segments by a walk through a 3D grid (the numpy broad phase's crossings, the same slab
   test; the transmissions then in numpy, so the same values), each walk ended at a metal
@@ -28,7 +29,7 @@ import numba
 import numpy as np
 
 __all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "diffuse_terms", "gen2_run",
-           "gen2_run_rows", "report_values", "segment_hits"]
+           "gen2_run_rows", "los_terms", "report_values", "segment_hits"]
 
 #: ``gen2_run`` stopped before a slot: fewer uniforms left than the slot may draw
 NEED_UNIFORMS = 1
@@ -499,3 +500,64 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
             acc_i += ar * sp + ai * cp
         out[i] = complex(acc_r, acc_i)
     return out
+
+
+@jit
+def los_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
+              lam: np.ndarray, los_T: np.ndarray, prm: np.ndarray, astig_m: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``sim.radio.channel.Channel.forward``'s line-of-sight term of N links (its ``_term``
+    along the direct path, times the path's transmission los_T (N,) complex): (h_los (N,)
+    complex, distance (N,) [m]). a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna,
+    lam (N,) [m]; prm as ``diffuse_terms``' (its last entry unused); astig_m: the phase
+    centre's astigmatism [m] (0: none). The numpy path's operations, complex ones in real
+    and imaginary parts."""
+    N = a_pos.shape[0]
+    h = np.empty(N, np.complex128)
+    dist = np.empty(N)
+    g0, q, back, wy, tag_amp = prm[0], prm[1], prm[2], prm[3], prm[4]
+    two_pi = 2 * np.pi
+    four_pi = 4 * np.pi
+    half_pi = 0.5 * np.pi
+    for i in range(N):
+        vx = t_pos[i, 0] - a_pos[i, 0]
+        vy = t_pos[i, 1] - a_pos[i, 1]
+        vz = t_pos[i, 2] - a_pos[i, 2]
+        d = math.sqrt(vx * vx + vy * vy + vz * vz)
+        dist[i] = d
+        n = max(d, 1e-12)
+        kx, ky, kz = vx / n, vy / n, vz / n
+        c = min(max(kx * R[i, 0, 2] + ky * R[i, 1, 2] + kz * R[i, 2, 2], 0.0), 1.0)
+        g = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
+        pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+        pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
+        pkr = pr0 * kx + pr1 * ky + pr2 * kz
+        pki = pi0 * kx + pi1 * ky + pi2 * kz
+        er0, er1, er2 = pr0 - pkr * kx, pr1 - pkr * ky, pr2 - pkr * kz
+        ei0, ei1, ei2 = pi0 - pki * kx, pi1 - pki * ky, pi2 - pki * kz
+        nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
+                            + er2 * er2 + ei2 * ei2), 1e-12)
+        ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
+        cos_t = ux * kx + uy * ky + uz * kz
+        sin2 = max(1.0 - cos_t ** 2, 1e-12)
+        amp_t = tag_amp * math.cos(half_pi * cos_t) / sin2
+        vtx = (ux - cos_t * kx) * amp_t
+        vty = (uy - cos_t * ky) * amp_t
+        vtz = (uz - cos_t * kz) * amp_t
+        cr = vtx * (er0 / nrm) + vty * (er1 / nrm) + vtz * (er2 / nrm)
+        ci = vtx * (ei0 / nrm) + vty * (ei1 / nrm) + vtz * (ei2 / nrm)
+        path = d
+        if astig_m != 0.0:  # sin²θ·cos 2φ = (k·x)² − (k·y)² in the antenna frame
+            cx = kx * R[i, 0, 0] + ky * R[i, 1, 0] + kz * R[i, 2, 0]
+            cy = kx * R[i, 0, 1] + ky * R[i, 1, 1] + kz * R[i, 2, 1]
+            path = d + astig_m * (cx * cx - cy * cy)
+        s = math.sqrt(g)
+        lm = lam[i]
+        ar = s * cr * lm / (four_pi * d)
+        ai = s * ci * lm / (four_pi * d)
+        ph = -two_pi * path / lm
+        cp, sp = math.cos(ph), math.sin(ph)
+        hr, hi = ar * cp - ai * sp, ar * sp + ai * cp
+        tr, ti = los_T[i].real, los_T[i].imag
+        h[i] = complex(hr * tr - hi * ti, hr * ti + hi * tr)
+    return h, dist

@@ -1,4 +1,5 @@
-"""The compiled MAC walk (numba) gives the Python walk's reads, bit for bit."""
+"""The compiled MAC walk (numba) gives the Python walk's reads, bit for bit; the compiled channel
+terms (line of sight, diffuse clutter) give the numpy terms within rounding."""
 
 import numpy as np
 import pytest
@@ -128,3 +129,31 @@ def test_compiled_diffuse_term_equals_numpy_with_a_scatterer_set_per_link(hand):
     ref = got[False]
     assert np.all(np.abs(ref) > 0)
     np.testing.assert_allclose(got[True], ref, rtol=1e-11, atol=1e-16)
+
+
+@pytest.mark.parametrize("astig", [0.0, 0.01])
+def test_compiled_line_of_sight_term_equals_numpy(astig):
+    """The forward channel's line-of-sight term compiled equals the numpy term (any
+    transmission, polarisation, phase-centre astigmatism), and a tag on the antenna's
+    phase centre is refused by both."""
+    from sim.radio.channel import Channel, ChannelError, Visibility
+    from sim.radio.scene import from_model
+
+    world, _, _ = lab_scene(np.random.default_rng(0), n_tags=5)
+    scene = from_model(world.model, world.data)
+    rng = np.random.default_rng(4)
+    n = 300
+    a_pos, R, t_pos, axis, lam = _links(rng, n)
+    los_T = rng.uniform(0.2, 1.0, n) * np.exp(1j * rng.uniform(-np.pi, np.pi, n))
+    los_T[:20] = 0.0
+    vis = Visibility(los_T, np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex))
+    freq = 299792458.0 / lam
+    h = {}
+    for compiled in (False, True):
+        ch = Channel(scene, compiled=compiled, axial_ratio_db=2.0, phase_astigmatism_m=astig)
+        h[compiled] = ch.forward(a_pos, R, t_pos, axis, freq, vis)
+        with pytest.raises(ChannelError):
+            ch.forward(a_pos[:2], R[:2], a_pos[:2], axis[:2], freq[:2],
+                       Visibility(los_T[:2], vis.row, vis.face, vis.leg_T))
+    assert np.all(h[False][:20] == 0) and np.all(np.abs(h[False][20:]) > 0)
+    np.testing.assert_allclose(h[True], h[False], rtol=1e-12, atol=1e-20)
