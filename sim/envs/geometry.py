@@ -69,13 +69,20 @@ class BatchTrack:
         cnt = self.cnt[rows]
         self._grow(int(cnt.max()) + m)
         last = self.p[rows, cnt - 1, 2]  # (k,)
-        if m == 1 and bool((np.abs(poses[:, 0, 2] - last) < np.pi).all()):
-            u = poses[:, :, 2]  # what np.unwrap gives when no step reaches π
+        yaw = poses[:, :, 2]
+        if m == 1:
+            step = yaw[:, 0] - last
         else:
-            yaw = np.empty((k, m + 1))
-            yaw[:, 0] = last
-            yaw[:, 1:] = poses[:, :, 2]
-            u = np.unwrap(yaw, axis=1)[:, 1:]
+            step = np.empty((k, m))
+            step[:, 0] = yaw[:, 0] - last
+            np.subtract(yaw[:, 1:], yaw[:, :-1], out=step[:, 1:])
+        if bool((np.abs(step) < np.pi).all()):
+            u = yaw  # what np.unwrap gives when no step reaches π (its corrections are 0)
+        else:
+            full = np.empty((k, m + 1))
+            full[:, 0] = last
+            full[:, 1:] = yaw
+            u = np.unwrap(full, axis=1)[:, 1:]
         cols = cnt[:, None] + np.arange(m)  # (k, m)
         r = np.asarray(rows)[:, None]
         self.t[r, cols] = t_s
