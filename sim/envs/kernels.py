@@ -8,7 +8,11 @@ Every kernel takes the batched shapes of `sim.envs.core.EnvCore` (n robots per c
 - ``sectors``: the observation's per-robot sector summary (``Observer._sectors``);
 - ``kinematic_steps``: the exact arcs, footprint test and distance of
   ``KinematicMotion.move``;
-- ``heading_path``: the planner's predicted path (``InfoPlanner._path``).
+- ``heading_path``: the planner's predicted path (``InfoPlanner._path``);
+- ``box_ray_ranges``: the observation's planar lidar rays of every robot against the
+  lidar model's boxes (``Observer``; MuJoCo's ``mj_multiRay`` is its reference);
+- ``observation_rows``: the rest of ``Observer.observe`` (pose, command, lidar scaling,
+  sectors, global progress, the clip) in one pass.
 
 Compiled on first call and cached on disk (``cache=True``). This module imports numba:
 callers import it only when ``relock.backend.use_numba`` says so.
@@ -21,7 +25,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["heading_path", "kinematic_steps", "sectors", "track_poses_at"]
+__all__ = ["box_ray_ranges", "heading_path", "kinematic_steps", "observation_rows", "sectors",
+           "track_poses_at"]
 
 jit = numba.njit(cache=True, error_model="numpy", nogil=True)
 helper = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
@@ -245,3 +250,101 @@ def heading_path(x: float, y: float, th: float, v: float, target: float, tau: np
         out[i, 0], out[i, 1], out[i, 2] = x, y, th
         t_prev = tau[i]
     return out
+
+
+@jit
+def box_ray_ranges(origin: np.ndarray, Rw: np.ndarray, dirs: np.ndarray, bc: np.ndarray,
+                   bR: np.ndarray, bh: np.ndarray) -> np.ndarray:
+    """Ranges (n, B) [m] of rays dirs (B, 3) (unit, in the sensor frame) cast from n sensor
+    poses (origins (n, 3) [m], rotations Rw (n, 3, 3) world <- sensor) to the nearest of
+    the boxes (centres bc (G, 3) [m], rotations bR (G, 3, 3) world <- box, half sizes
+    bh (G, 3) [m]); -1 where a ray hits none. A ray starting inside a box hits its exit
+    face (`mujoco.mj_ray`'s boxes, by the slab test)."""
+    n, B, G = origin.shape[0], dirs.shape[0], bc.shape[0]
+    out = np.full((n, B), -1.0)
+    lo = np.empty(3)
+    lv = np.empty(3)
+    for i in range(n):
+        for b in range(B):
+            vx = Rw[i, 0, 0] * dirs[b, 0] + Rw[i, 0, 1] * dirs[b, 1] + Rw[i, 0, 2] * dirs[b, 2]
+            vy = Rw[i, 1, 0] * dirs[b, 0] + Rw[i, 1, 1] * dirs[b, 1] + Rw[i, 1, 2] * dirs[b, 2]
+            vz = Rw[i, 2, 0] * dirs[b, 0] + Rw[i, 2, 1] * dirs[b, 1] + Rw[i, 2, 2] * dirs[b, 2]
+            best = np.inf
+            for g in range(G):
+                px = origin[i, 0] - bc[g, 0]
+                py = origin[i, 1] - bc[g, 1]
+                pz = origin[i, 2] - bc[g, 2]
+                for a in range(3):  # into the box frame (R^T)
+                    lo[a] = bR[g, 0, a] * px + bR[g, 1, a] * py + bR[g, 2, a] * pz
+                    lv[a] = bR[g, 0, a] * vx + bR[g, 1, a] * vy + bR[g, 2, a] * vz
+                t0, t1 = -np.inf, np.inf
+                hit = True
+                for a in range(3):
+                    h = bh[g, a]
+                    if lv[a] == 0.0:
+                        if abs(lo[a]) > h:
+                            hit = False
+                            break
+                        continue
+                    ta = (-h - lo[a]) / lv[a]
+                    tb = (h - lo[a]) / lv[a]
+                    if ta > tb:
+                        ta, tb = tb, ta
+                    t0 = max(t0, ta)
+                    t1 = min(t1, tb)
+                    if t0 > t1:
+                        hit = False
+                        break
+                if not hit or t1 < 0.0:
+                    continue
+                t = t0 if t0 >= 0.0 else t1
+                if t < best:
+                    best = t
+            if best < np.inf:
+                out[i, b] = best
+    return out
+
+
+@jit
+def observation_rows(obs: np.ndarray, est: np.ndarray, room: np.ndarray, command: np.ndarray,
+                     ranges: np.ndarray, max_range_m: float, sectors: np.ndarray,
+                     reliable: np.ndarray, n_reads: np.ndarray, t_s: np.ndarray,
+                     budget_s: float) -> None:
+    """``Observer.observe``'s rows into obs (n, 6 + B + 3 S + 3) float32: pose estimates
+    est (n, 3) in the room (2,) [m], commands (n, 2), lidar ranges (n, B) [m] (-1: none),
+    sector summaries (n, 3 S), each robot's tags' verdicts reliable and read counts
+    n_reads (n, T), elapsed times t_s (n,) [s] of budget_s; the numpy path's operations,
+    then clipped to [-1, 1] in float32 (NaN kept)."""
+    n, B, S3, T = est.shape[0], ranges.shape[1], sectors.shape[1], reliable.shape[1]
+    Tn = max(T, 1)
+    for i in range(n):
+        row = np.empty(obs.shape[1])
+        row[0] = 2 * est[i, 0] / room[0] - 1
+        row[1] = 2 * est[i, 1] / room[1] - 1
+        row[2] = math.cos(est[i, 2])
+        row[3] = math.sin(est[i, 2])
+        row[4] = command[i, 0]
+        row[5] = command[i, 1]
+        for b in range(B):
+            r = ranges[i, b]
+            if r < 0:
+                r = max_range_m
+            row[6 + b] = min(max(r / max_range_m, 0.0), 1.0)
+        for k in range(S3):
+            row[6 + B + k] = sectors[i, k]
+        nr = 0
+        nh = 0
+        for t in range(T):
+            nr += reliable[i, t]
+            nh += n_reads[i, t] != 0
+        g = 6 + B + S3
+        row[g] = nr / Tn
+        row[g + 1] = nh / Tn
+        row[g + 2] = min(t_s[i] / budget_s, 1.0)
+        for k in range(obs.shape[1]):
+            x = np.float32(row[k])
+            if x < -1.0:
+                x = np.float32(-1.0)
+            elif x > 1.0:
+                x = np.float32(1.0)
+            obs[i, k] = x

@@ -3,12 +3,14 @@
 - ``gen2_run``: the slot walk of ``sim.radio.gen2.Gen2Inventory.run`` (Q-algorithm, dynamic
   or fixed Q, rounds, flags of every session, T4) on array state. Same draws in the same
   order, same arithmetic (no fast-math): the reads are identical to the Python walk's.
+  ``gen2_run_rows``: the walks of many inventories (rows of stacked state) in one call.
 - ``csr_gather``, ``report_values``: ``ReaderBatch._report``'s gather of each read's reflection
   paths and its link budget, noise, flips, losses and quantisation after the channel (the
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
-- ``diffuse_field``: ``sim.radio.channel.Channel``'s diffuse term (every link × every point
-  scatterer, the same formulas in one fused loop; equal to the numpy path's within rounding,
-  its sums in another order).
+- ``diffuse_terms``: the channel's diffuse clutter term (``Channel._diffuse``), every link
+  over its own reader's scatterers, so that one call serves the readers of a whole batch
+  (the same operations per term; values equal but for the last bits of the sums);
+  ``los_terms``: the line-of-sight term of every link likewise.
 - ``segment_hits``: the box crossings of ``sim.radio.scene.segment_transmission``'s
   segments by a walk through a 3D grid (the numpy broad phase's crossings, the same slab
   test; the transmissions then in numpy, so the same values), each walk ended at a metal
@@ -26,8 +28,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "diffuse_field", "gen2_run",
-           "report_values", "segment_hits"]
+__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "diffuse_terms", "gen2_run",
+           "gen2_run_rows", "los_terms", "report_values", "segment_hits"]
 
 #: ``gen2_run`` stopped before a slot: fewer uniforms left than the slot may draw
 NEED_UNIFORMS = 1
@@ -181,6 +183,25 @@ def gen2_run(flag: np.ndarray, flag_set: np.ndarray, ahead: np.ndarray, passed: 
     si[5], si[6], si[7], si[8] = ui, replies, target_b, n_out
     sf[0], sf[1], sf[2], sf[3] = t, qfp, command, query_time
     return status
+
+
+@jit
+def gen2_run_rows(rows: np.ndarray, flag: np.ndarray, flag_set: np.ndarray,
+                  ahead: np.ndarray, passed: np.ndarray, pw: np.ndarray, u: np.ndarray,
+                  out_tags: np.ndarray, out_times: np.ndarray, slots: np.ndarray,
+                  si: np.ndarray, sf: np.ndarray, pf: np.ndarray, s1: bool, dual: bool,
+                  start_before_s: np.ndarray, end_by_s: np.ndarray, status: np.ndarray
+                  ) -> None:
+    """``gen2_run`` of the inventories in rows rows (K,) of a ``sim.radio.gen2.MacRows``
+    (state arrays (B, ...), row r's powered tags pw[r, :si[r, 9]], its uniforms
+    u[r, :si[r, 10]]), the k-th one's reads into out_tags[k], out_times[k] (from
+    si[r, 8] on), up to start_before_s[k], end_by_s[k] [s]; status (K,) gets each
+    ``gen2_run``'s answer."""
+    for k in range(rows.shape[0]):
+        r = rows[k]
+        status[k] = gen2_run(flag[r], flag_set[r], ahead[r], passed[r], pw[r, :si[r, 9]],
+                             u[r, :si[r, 10]], out_tags[k], out_times[k], slots[r], si[r],
+                             sf[r], pf, s1, dual, start_before_s[k], end_by_s[k])
 
 
 @jit
@@ -410,69 +431,133 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
 
 
 @jit
-def diffuse_field(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
-                  lam: np.ndarray, s_pos: np.ndarray, s_phase: np.ndarray, rcs_m2: float,
-                  gain_dbic: float, q: float, front_to_back_db: float, cp_imag: float,
-                  tag_gain_dbi: float) -> np.ndarray:
-    """Sum over point scatterers of the bistatic-radar path of each link (N,) complex.
-
-    a_pos, t_pos, t_axis (N, 3) [m, m, unit]; R (N, 3, 3) antenna frames (columns x, y,
-    boresight); lam (N,) [m]; s_pos (J, 3) [m]; s_phase (J,) [rad]; rcs_m2 [m²];
-    cp_imag: the patch's ±1/AR (its field x̂ + j·cp_imag·ŷ). The formulas of
-    ``Channel._diffuse`` (``patch_gain``, ``patch_polarisation``, ``dipole_vector``)."""
-    N, J = a_pos.shape[0], s_pos.shape[0]
+def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
+                  lam: np.ndarray, S: np.ndarray, S_phase: np.ndarray, first: np.ndarray,
+                  count: np.ndarray, prm: np.ndarray) -> np.ndarray:
+    """``sim.radio.channel.Channel._diffuse`` of N links, link i over its own scatterers
+    S[first[i]:first[i] + count[i]] (positions (J, 3) [m], phases (J,) [rad]): (N,) complex.
+    a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna, lam (N,) [m]. prm = [patch
+    peak gain (linear), cos^q exponent q, back-lobe floor (linear), polarisation's imaginary
+    y weight (∓ 1/axial ratio), tag dipole amplitude sqrt(G_tag), sqrt(RCS [m^2])]. The
+    numpy path's operations per (link, scatterer), complex ones in real and imaginary parts;
+    each link's terms summed in scatterer order."""
+    N = a_pos.shape[0]
     out = np.zeros(N, np.complex128)
-    g0 = 10.0 ** (gain_dbic / 10.0)
-    back = 10.0 ** (-front_to_back_db / 10.0)
-    gt = math.sqrt(10.0 ** (tag_gain_dbi / 10.0))
-    amp0 = math.sqrt(rcs_m2) / (4.0 * math.pi) ** 1.5
+    g0, q, back, wy, tag_amp, sq_rcs = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    four_pi_15 = (4 * np.pi) ** 1.5
+    two_pi = 2 * np.pi
+    half_pi = 0.5 * np.pi
     for i in range(N):
         ax, ay, az = a_pos[i, 0], a_pos[i, 1], a_pos[i, 2]
         tx, ty, tz = t_pos[i, 0], t_pos[i, 1], t_pos[i, 2]
         ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
-        # the patch's field before projection, x̂ + j·cp_imag·ŷ: real part r, imaginary m
-        rx, ry, rz = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
-        mx, my, mz = cp_imag * R[i, 0, 1], cp_imag * R[i, 1, 1], cp_imag * R[i, 2, 1]
         bx, by, bz = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
-        li = lam[i]
-        kw = 2.0 * math.pi / li
+        # the patch's unprojected field vector p = x + j wy y (antenna x and y axes)
+        pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+        pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
+        lm = lam[i]
         acc_r = 0.0
-        acc_m = 0.0
-        for j in range(J):
-            sx, sy, sz = s_pos[j, 0], s_pos[j, 1], s_pos[j, 2]
-            v1x, v1y, v1z = sx - ax, sy - ay, sz - az
-            d1 = math.sqrt(v1x * v1x + v1y * v1y + v1z * v1z)
+        acc_i = 0.0
+        for j in range(first[i], first[i] + count[i]):
+            sx, sy, sz = S[j, 0], S[j, 1], S[j, 2]
+            vx, vy, vz = sx - ax, sy - ay, sz - az
+            d1 = math.sqrt(vx * vx + vy * vy + vz * vz)
             n1 = max(d1, 1e-12)
-            k1x, k1y, k1z = v1x / n1, v1y / n1, v1z / n1
-            v2x, v2y, v2z = tx - sx, ty - sy, tz - sz
-            d2 = math.sqrt(v2x * v2x + v2y * v2y + v2z * v2z)
+            k1x, k1y, k1z = vx / n1, vy / n1, vz / n1
+            wx, wy2, wz = tx - sx, ty - sy, tz - sz
+            d2 = math.sqrt(wx * wx + wy2 * wy2 + wz * wz)
             n2 = max(d2, 1e-12)
-            k2x, k2y, k2z = v2x / n2, v2y / n2, v2z / n2
+            k2x, k2y, k2z = wx / n2, wy2 / n2, wz / n2
             c = min(max(k1x * bx + k1y * by + k1z * bz, 0.0), 1.0)
-            g = g0 * max(c ** q, back)
-            # patch field toward k1: projected on the transverse plane and normalised
-            pr = rx * k1x + ry * k1y + rz * k1z
-            pm = mx * k1x + my * k1y + mz * k1z
-            erx, ery, erz = rx - pr * k1x, ry - pr * k1y, rz - pr * k1z
-            emx, emy, emz = mx - pm * k1x, my - pm * k1y, mz - pm * k1z
-            nrm = max(math.sqrt(erx * erx + ery * ery + erz * erz
-                                + emx * emx + emy * emy + emz * emz), 1e-12)
-            # re-radiated toward the tag: the component transverse to k2
-            qr = erx * k2x + ery * k2y + erz * k2z
-            qm = emx * k2x + emy * k2y + emz * k2z
-            erx, ery, erz = erx - qr * k2x, ery - qr * k2y, erz - qr * k2z
-            emx, emy, emz = emx - qm * k2x, emy - qm * k2y, emz - qm * k2z
-            # the tag's dipole seen along k2
-            ct = ux * k2x + uy * k2y + uz * k2z
-            sin2 = max(1.0 - ct * ct, 1e-12)
-            ad = gt * math.cos(0.5 * math.pi * ct) / sin2
-            wx, wy, wz = (ux - ct * k2x) * ad, (uy - ct * k2y) * ad, (uz - ct * k2z) * ad
-            amp = math.sqrt(g) * li * amp0 / (d1 * d2) / nrm
-            cr = amp * (wx * erx + wy * ery + wz * erz)
-            cm = amp * (wx * emx + wy * emy + wz * emz)
-            ph = s_phase[j] - kw * (d1 + d2)
-            cs, sn = math.cos(ph), math.sin(ph)
-            acc_r += cr * cs - cm * sn
-            acc_m += cr * sn + cm * cs
-        out[i] = acc_r + 1j * acc_m
+            g = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
+            # transverse to k1, normalised
+            pkr = pr0 * k1x + pr1 * k1y + pr2 * k1z
+            pki = pi0 * k1x + pi1 * k1y + pi2 * k1z
+            er0, er1, er2 = pr0 - pkr * k1x, pr1 - pkr * k1y, pr2 - pkr * k1z
+            ei0, ei1, ei2 = pi0 - pki * k1x, pi1 - pki * k1y, pi2 - pki * k1z
+            nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
+                                + er2 * er2 + ei2 * ei2), 1e-12)
+            er0, er1, er2 = er0 / nrm, er1 / nrm, er2 / nrm
+            ei0, ei1, ei2 = ei0 / nrm, ei1 / nrm, ei2 / nrm
+            # re-radiated: transverse to k2
+            ekr = er0 * k2x + er1 * k2y + er2 * k2z
+            eki = ei0 * k2x + ei1 * k2y + ei2 * k2z
+            er0, er1, er2 = er0 - ekr * k2x, er1 - ekr * k2y, er2 - ekr * k2z
+            ei0, ei1, ei2 = ei0 - eki * k2x, ei1 - eki * k2y, ei2 - eki * k2z
+            cos_t = ux * k2x + uy * k2y + uz * k2z
+            sin2 = max(1.0 - cos_t ** 2, 1e-12)
+            amp_t = tag_amp * math.cos(half_pi * cos_t) / sin2
+            vtx = (ux - cos_t * k2x) * amp_t
+            vty = (uy - cos_t * k2y) * amp_t
+            vtz = (uz - cos_t * k2z) * amp_t
+            cr = vtx * er0 + vty * er1 + vtz * er2
+            ci = vtx * ei0 + vty * ei1 + vtz * ei2
+            amp = math.sqrt(g) * lm * sq_rcs / (four_pi_15 * d1 * d2)
+            ph = -two_pi * (d1 + d2) / lm + S_phase[j]
+            ar, ai = amp * cr, amp * ci
+            cp, sp = math.cos(ph), math.sin(ph)
+            acc_r += ar * cp - ai * sp
+            acc_i += ar * sp + ai * cp
+        out[i] = complex(acc_r, acc_i)
     return out
+
+
+@jit
+def los_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
+              lam: np.ndarray, los_T: np.ndarray, prm: np.ndarray, astig_m: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """``sim.radio.channel.Channel.forward``'s line-of-sight term of N links (its ``_term``
+    along the direct path, times the path's transmission los_T (N,) complex): (h_los (N,)
+    complex, distance (N,) [m]). a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna,
+    lam (N,) [m]; prm as ``diffuse_terms``' (its last entry unused); astig_m: the phase
+    centre's astigmatism [m] (0: none). The numpy path's operations, complex ones in real
+    and imaginary parts."""
+    N = a_pos.shape[0]
+    h = np.empty(N, np.complex128)
+    dist = np.empty(N)
+    g0, q, back, wy, tag_amp = prm[0], prm[1], prm[2], prm[3], prm[4]
+    two_pi = 2 * np.pi
+    four_pi = 4 * np.pi
+    half_pi = 0.5 * np.pi
+    for i in range(N):
+        vx = t_pos[i, 0] - a_pos[i, 0]
+        vy = t_pos[i, 1] - a_pos[i, 1]
+        vz = t_pos[i, 2] - a_pos[i, 2]
+        d = math.sqrt(vx * vx + vy * vy + vz * vz)
+        dist[i] = d
+        n = max(d, 1e-12)
+        kx, ky, kz = vx / n, vy / n, vz / n
+        c = min(max(kx * R[i, 0, 2] + ky * R[i, 1, 2] + kz * R[i, 2, 2], 0.0), 1.0)
+        g = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
+        pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+        pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
+        pkr = pr0 * kx + pr1 * ky + pr2 * kz
+        pki = pi0 * kx + pi1 * ky + pi2 * kz
+        er0, er1, er2 = pr0 - pkr * kx, pr1 - pkr * ky, pr2 - pkr * kz
+        ei0, ei1, ei2 = pi0 - pki * kx, pi1 - pki * ky, pi2 - pki * kz
+        nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
+                            + er2 * er2 + ei2 * ei2), 1e-12)
+        ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
+        cos_t = ux * kx + uy * ky + uz * kz
+        sin2 = max(1.0 - cos_t ** 2, 1e-12)
+        amp_t = tag_amp * math.cos(half_pi * cos_t) / sin2
+        vtx = (ux - cos_t * kx) * amp_t
+        vty = (uy - cos_t * ky) * amp_t
+        vtz = (uz - cos_t * kz) * amp_t
+        cr = vtx * (er0 / nrm) + vty * (er1 / nrm) + vtz * (er2 / nrm)
+        ci = vtx * (ei0 / nrm) + vty * (ei1 / nrm) + vtz * (ei2 / nrm)
+        path = d
+        if astig_m != 0.0:  # sin²θ·cos 2φ = (k·x)² − (k·y)² in the antenna frame
+            cx = kx * R[i, 0, 0] + ky * R[i, 1, 0] + kz * R[i, 2, 0]
+            cy = kx * R[i, 0, 1] + ky * R[i, 1, 1] + kz * R[i, 2, 1]
+            path = d + astig_m * (cx * cx - cy * cy)
+        s = math.sqrt(g)
+        lm = lam[i]
+        ar = s * cr * lm / (four_pi * d)
+        ai = s * ci * lm / (four_pi * d)
+        ph = -two_pi * path / lm
+        cp, sp = math.cos(ph), math.sin(ph)
+        hr, hi = ar * cp - ai * sp, ar * sp + ai * cp
+        tr, ti = los_T[i].real, los_T[i].imag
+        h[i] = complex(hr * tr - hi * ti, hr * ti + hi * tr)
+    return h, dist

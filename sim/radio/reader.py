@@ -23,7 +23,7 @@ from relock.primitives import C0_M_S
 from scenarios.reader import ReaderConfig, ReaderFaults
 from sim.radio.antenna import patch_gain
 from sim.radio.channel import Channel, Visibility
-from sim.radio.gen2 import Gen2Inventory
+from sim.radio.gen2 import Gen2Inventory, MacRows
 
 # the raw reads' names, re-exported: this module's before sim.radio.raw_reads was split off
 from sim.radio.raw_reads import RAW_COLUMNS as RAW_COLUMNS
@@ -227,6 +227,11 @@ class Reader:
         #: within a cycle through them.
         self.port_dwell_s = [cfg.port(aid)[2] for aid in self.port_ids]
         self._port_start_s = np.concatenate([[0.0], np.cumsum(self.port_dwell_s)])
+        self._uniform_dwell = all(d == self.port_dwell_s[0] for d in self.port_dwell_s)
+        #: the last two `_segment_at` answers: (from [s], until [s], the answer), each the
+        #: answer for every time in [from, until)
+        self._seg_memo: list[tuple[float, float, tuple[int, int, float, bool, float, float,
+                                                        tuple]]] = []
         self._solo: ReaderBatch | None = None  # this reader alone, for `advance`
         self._streams: tuple[_Stream, _Stream, _Stream, _Stream] | None = None
 
@@ -272,7 +277,7 @@ class Reader:
         """(port index into `port_ids`, start [s], end [s]) of the dwell holding time t."""
         dwells = self.port_dwell_s
         dwell = dwells[0]
-        if all(d == dwell for d in dwells):
+        if self._uniform_dwell:
             j = math.floor(t / dwell + 1e-12)
             return j % len(self.port_ids), j * dwell, (j + 1) * dwell
         cyc = self.cycle_s
@@ -344,13 +349,30 @@ class Reader:
     def _segment_at(self, t: float) -> tuple[int, int, float, bool, float, float, tuple]:
         """Schedule segment at time t [s]: (port, antenna column, anchor time [s], dead,
         segment end [s], port dwell end [s], key (port, anchor [ns], dead))."""
+        for lo, hi, seg in self._seg_memo:
+            if lo <= t < hi:
+                return seg
         upd = self.cfg.channel.visibility_update_s
         port, p0, p1 = self._port_at(t)
         col = int(self.port_cols[port])
         k = math.floor(t / upd + 1e-12)
         anchor = max(k * upd, p0)
         dead, stop = self._dead(col, t, min(p1, (k + 1) * upd))
-        return port, col, anchor, dead, stop, p1, (port, int(round(anchor * 1e9)), dead)
+        out = (port, col, anchor, dead, stop, p1, (port, int(round(anchor * 1e9)), dead))
+        # The same answer for every later time up to a bound whose dwell and refresh indices
+        # (the floors above, monotone in time) are still t's and that is before `stop` (no
+        # dead-window edge in between); close to a dwell or refresh edge: no memo.
+        if self._uniform_dwell:
+            dwell = self.port_dwell_s[0]
+            j = math.floor(t / dwell + 1e-12)
+            hi = min(stop, (j + 1 - 1e-9) * dwell, (k + 1 - 1e-9) * upd)
+            if hi > t and math.floor(hi / dwell + 1e-12) == j \
+                    and math.floor(hi / upd + 1e-12) == k:
+                memo = self._seg_memo
+                if len(memo) == 2:
+                    memo.pop(0)
+                memo.append((t, hi, out))
+        return out
 
     def _plan(self, t0: float, t1: float) -> list[tuple[int, float, tuple, bool]]:
         """(antenna column, anchor time [s], key, dead) of the schedule segments that start
@@ -470,35 +492,25 @@ class Reader:
         out = np.minimum(need, shadow) * (1.0 - 1e-6)
         return np.where(d_m - c.visibility_step_m > 1e-3, out, 0.0)
 
-    def _run_mac(self, row: int, t_end_s: float, poses: BatchPosesFn) -> list[_Segment]:
-        """The MAC through the schedule segments up to t_end_s [s] (their fields evaluated
-        ahead, or here when a slot overran a whole segment): the segments with reads."""
-        segs: list[_Segment] = []
-        while self.mac.t_s < t_end_s:
-            port, col, anchor, dead, stop, p1, key = self._segment_at(self.mac.t_s)
-            if key != self._seg_key:
-                self._seg_key = key
-                field = self._fields.pop(key, None)
-                if field is None:  # not planned (a slot overran a whole segment)
-                    _evaluate_fields([(row, self, [(col, anchor, key, dead)])], poses)
-                    field = self._fields.pop(key)
-                self._seg_vis, powered = field
-                self.mac.set_powered(powered)
-                self.n_segments += 1
-                self.n_powered_sum += int(np.count_nonzero(powered))
-            tags, times = self.mac.run(stop, t_end_s)
-            if tags.size:
-                assert self._seg_vis is not None
-                segs.append((col, self._seg_vis, tags, times, port))
-            if self.mac.t_s < stop and self.mac.t_s < t_end_s:
-                break  # the next slot would end after t_end_s
-            if self.mac.t_s >= p1 - 1e-12:
-                self.mac.end_round()
-        # Fields evaluated ahead for segments the MAC has passed are dropped.
+    def _enter_segment(self, row: int, key: tuple, col: int, anchor: float, dead: bool,
+                       poses: BatchPosesFn) -> None:
+        """Make the schedule segment `key` the MAC's: its fields (evaluated ahead, or now
+        when a slot overran a whole segment) and powered tags."""
+        self._seg_key = key
+        field = self._fields.pop(key, None)
+        if field is None:  # not planned (a slot overran a whole segment)
+            _evaluate_fields([(row, self, [(col, anchor, key, dead)])], poses)
+            field = self._fields.pop(key)
+        self._seg_vis, powered = field
+        self.mac.set_powered(powered)
+        self.n_segments += 1
+        self.n_powered_sum += int(np.count_nonzero(powered))
+
+    def _drop_passed_fields(self) -> None:
+        """Forget the fields evaluated ahead for segments the MAC has passed."""
         now = self._seg_key[1] if self._seg_key is not None else -1
         if any(k[1] < now for k in self._fields):
             self._fields = {k: v for k, v in self._fields.items() if k[1] >= now}
-        return segs
 
     def _draws(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(phase noise, flip uniforms, loss uniforms, RSSI noise) (n,) each, standard normal
@@ -641,13 +653,21 @@ class ReaderBatch:
     batched call (and the powered sets due, likewise), so reader i's reads are those of
     `readers[i].advance` alone (the channel's arithmetic is per link)."""
 
-    def __init__(self, readers: Sequence[Reader]) -> None:
+    def __init__(self, readers: Sequence[Reader], stack_macs: bool = False) -> None:
         if not readers:
             raise ReaderError("ReaderBatch: no readers")
         self.readers = list(readers)
         for i in range(1, len(self.readers)):
             self._check(self.readers[i])
         self._stack()
+        #: stack_macs (compiled readers): the readers' MAC states in rows of one `MacRows`
+        #: (row i: readers[i]'s, `set` moves a new reader in), walked in one call per round
+        self.macs: MacRows | None = None
+        r0 = self.readers[0]
+        if stack_macs and r0.mac.compiled:
+            self.macs = MacRows(len(self.readers), r0.tag_ids.shape[0])
+            for i, r in enumerate(self.readers):
+                r.mac.attach(self.macs, i)
 
     def _check(self, r: Reader) -> None:
         r0 = self.readers[0]
@@ -669,6 +689,8 @@ class ReaderBatch:
         """Put `reader` in row `row` (e.g. a robot's new episode)."""
         self._check(reader)
         self.readers[row] = reader
+        if self.macs is not None:
+            reader.mac.attach(self.macs, row)
         self.hop_order[row] = reader.hop_order
         self.antenna_offset_rad[row] = reader.antenna_offset_rad
         self.tag_offset_rad[row] = reader.tag_offset_rad
@@ -691,18 +713,19 @@ class ReaderBatch:
         plans = [p for p in plans if p[2]]
         if plans:
             _evaluate_fields(plans, poses)
-        segs = [(i, r, r._run_mac(i, e, poses)) for i, r, e in items]
-        segs = [s for s in segs if s[2]]
+        segs = [s for s in self._run_macs(items, poses) if s[2]]
         if not segs:
             for _, r, _ in items:
                 if r.record_rho:
                     r.read_rho.append(np.zeros(0))
             return BatchReads.empty()
         out = []
-        by_channel: dict[int, list[tuple[int, Reader, list[_Segment]]]] = {}
+        # readers of one radio scene (one config: `_check`) are evaluated together, each
+        # link with its own reader's diffuse scatterers
+        by_scene: dict[int, list[tuple[int, Reader, list[_Segment]]]] = {}
         for s in segs:
-            by_channel.setdefault(id(s[1].channel), []).append(s)
-        for group in by_channel.values():
+            by_scene.setdefault(id(s[1].scene), []).append(s)
+        for group in by_scene.values():
             out.append(self._report(group, poses))
         quiet = {i for i, _, _ in items} - {i for i, _, _ in segs}
         for i in quiet:
@@ -714,11 +737,96 @@ class ReaderBatch:
         return BatchReads(*(np.concatenate([getattr(o, f.name) for o in out])
                             for f in fields(BatchReads)))
 
+    def _run_macs(self, items: list[tuple[int, Reader, float]], poses: BatchPosesFn
+                  ) -> list[tuple[int, Reader, list[_Segment]]]:
+        """Every (row, reader, end time [s]) of items: its MAC through the schedule segments
+        up to its end time: the segments with reads. In rounds: each reader still short of
+        its end enters the segment of its clock, then all of them walk to that segment's end
+        or their end (the readers in their rows of `macs` in one compiled call), and those
+        whose segment ended go round again."""
+        segs: dict[int, list[_Segment]] = {i: [] for i, _, _ in items}
+        live = [(i, r, e) for i, r, e in items if r.mac.t_s < e]
+        while live:
+            todo = []
+            for i, r, e in live:
+                port, col, anchor, dead, stop, p1, key = r._segment_at(r.mac.t_s)
+                if key != r._seg_key:
+                    r._enter_segment(i, key, col, anchor, dead, poses)
+                todo.append((i, r, e, stop, p1, col, port))
+            walked = self._walk(todo)
+            live = []
+            for (i, r, e, stop, p1, col, port), (tags, times) in zip(todo, walked):
+                if tags.size:
+                    assert r._seg_vis is not None
+                    segs[i].append((col, r._seg_vis, tags, times, port))
+                t = r.mac.t_s
+                if t < stop and t < e:
+                    continue  # the next slot would end after its end time
+                if t >= p1 - 1e-12:
+                    r.mac.end_round()
+                if r.mac.t_s < e:
+                    live.append((i, r, e))
+        for _, r, _ in items:
+            r._drop_passed_fields()
+        return [(i, r, segs[i]) for i, r, _ in items]
+
+    def _walk(self, todo: list[tuple[int, Reader, float, float, float, int, int]]
+              ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """`Gen2Inventory.run(stop, end)` of each (row, reader, end, stop, ...) of todo:
+        (tags, times) each; the inventories in their rows of `macs` in one call of
+        `sim.radio.kernels.gen2_run_rows` (the same walk)."""
+        macs = self.macs
+        out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(todo)
+        ks: list[int] = []
+        for k, (i, r, e, stop, _, _, _) in enumerate(todo):
+            m = r.mac
+            if macs is not None and m.rows is not None and m.rows[0] is macs \
+                    and m.rows[1] == i and m._si[9] > 0:
+                ks.append(k)
+            else:
+                out[k] = m.run(stop, e)
+        if ks:
+            from sim.radio.kernels import NEED_UNIFORMS, gen2_run, gen2_run_rows
+
+            assert macs is not None
+            rows = np.array([todo[k][0] for k in ks], np.int64)
+            ends = np.array([todo[k][2] for k in ks])
+            stops = np.array([todo[k][3] for k in ks])
+            macs.si[rows, 8] = 0
+            cap = 64 + int(max(float((stops - macs.sf[rows, 0]).max()), 0.0) * 2000.0)
+            tags = np.empty((rows.size, cap), np.int64)
+            times = np.empty((rows.size, cap))
+            status = np.zeros(rows.size, np.int64)
+            m0 = todo[ks[0]][1].mac
+            s1, dual = m0.cfg.session == "S1", m0.cfg.target == "AB"
+            gen2_run_rows(rows, macs.flag, macs.flag_set, macs.ahead, macs.passed, macs.pw,
+                          macs.u, tags, times, macs.slots, macs.si, macs.sf, m0._pf, s1, dual,
+                          stops, ends, status)
+            for j, k in enumerate(ks):
+                m = todo[k][1].mac
+                tg, tm = tags[j], times[j]
+                while status[j]:  # a stretch of stream or room for the reads, then go on
+                    if status[j] == NEED_UNIFORMS:
+                        m._refill_compiled()
+                    else:  # the reads so far kept (gen2_run goes on from _si[8])
+                        tg = np.concatenate([tg, np.empty(tg.size, np.int64)])
+                        tm = np.concatenate([tm, np.empty(tm.size)])
+                    status[j] = gen2_run(m._flag_a, m._flag_set_a, m._ahead_a, m._passed_a,
+                                         m._pw_a, m._u_buf[: m._si[10]], tg, tm, m.slots,
+                                         m._si, m._sf, m._pf, s1, dual, float(stops[j]),
+                                         float(ends[j]))
+                n = int(m._si[8])
+                out[k] = (tg[:n], tm[:n])
+        return out  # type: ignore[return-value]
+
     def _report(self, group: list[tuple[int, Reader, list[_Segment]]],
                 poses: BatchPosesFn) -> BatchReads:
-        """Evaluate the channel at every read of readers sharing one channel (batched) and
-        build what each reports."""
-        rws, cols, tgs, ts, rows, faces, legs, los, counts = [], [], [], [], [], [], [], [], []
+        """Evaluate the channel at every read of readers of one radio scene (batched, each
+        read with its reader's scatterers) and build what each reports."""
+        tgs, ts, rows, faces, legs, los, counts = [], [], [], [], [], [], []
+        seg_cols: list[int] = []
+        seg_n: list[int] = []
+        ids: list[int] = []
         base = 0
         for i, r, segs in group:
             n_r = 0
@@ -745,16 +853,17 @@ class ReaderBatch:
                         rows.append(read_local + base)
                         faces.append(vis.face[pair])
                         legs.append(vis.leg_T[pair])
-                cols.append(np.full(tg.size, c_s))
+                seg_cols.append(c_s)
+                seg_n.append(tg.size)
                 tgs.append(tg)
                 ts.append(times)
                 base += tg.size
                 n_r += tg.size
-            rws.append(np.full(n_r, i, np.int64))
+            ids.append(i)
             counts.append(n_r)
         one = len(ts) == 1
-        row = rws[0] if len(rws) == 1 else np.concatenate(rws)
-        col = cols[0] if one else np.concatenate(cols)
+        row = np.repeat(np.array(ids, np.int64), counts)
+        col = np.repeat(np.array(seg_cols, np.int64), seg_n)
         tags = tgs[0] if one else np.concatenate(tgs)
         t = ts[0] if one else np.concatenate(ts)
         vis_all = Visibility(
@@ -771,7 +880,7 @@ class ReaderBatch:
         freq = r0.plan_hz[ch_idx]
         h, h_los, _ = r0.channel.forward(
             a_pos, a_R, r0.tag_pos_m[tags], r0.tag_axis[tags], freq, vis_all,
-            return_paths=True
+            return_paths=True, scatterers=_scatterer_sets([r for _, r, _ in group], counts)
         )
         rho = None
         if any(r.record_rho for _, r, _ in group):
@@ -891,16 +1000,52 @@ def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple
             jb.hit["powered"] = jb.hit["powered"]["powered"]
 
 
+#: `_scatterer_sets`' stacks of recent reader lists: key (the readers' channels' ids) -> (the
+#: channels (kept, so that their ids stay theirs), positions (J, 3), phases (J,), each
+#: reader's first row and count)
+_SETS: dict[tuple[int, ...], tuple[list[Channel], np.ndarray, np.ndarray, np.ndarray,
+                                   np.ndarray]] = {}
+
+
+def _scatterer_sets(readers: Sequence[Reader], counts: Sequence[int]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The diffuse scatterers of links of readers of one scene, counts[k] consecutive links
+    of readers[k] each (`sim.radio.channel.ScattererSets`), or None when every reader has
+    the first one's channel (its own scatterers serve them all)."""
+    key = tuple(id(r.channel) for r in readers)
+    hit = _SETS.get(key)
+    if hit is None:
+        ch0 = readers[0].channel
+        if all(r.channel is ch0 for r in readers):
+            return None
+        chans: list[Channel] = []
+        slot: dict[int, int] = {}
+        for r in readers:
+            if id(r.channel) not in slot:
+                slot[id(r.channel)] = len(chans)
+                chans.append(r.channel)
+        J = np.array([c.scatterer_pos_m.shape[0] for c in chans], np.int64)
+        k = np.array([slot[id(r.channel)] for r in readers], np.int64)
+        hit = (chans, np.concatenate([c.scatterer_pos_m for c in chans]).reshape(-1, 3),
+               np.concatenate([c.scatterer_phase_rad for c in chans]),
+               np.concatenate([[0], np.cumsum(J)[:-1]]).astype(np.int64)[k], J[k])
+        if len(_SETS) >= 8:
+            _SETS.pop(next(iter(_SETS)))
+        _SETS[key] = hit
+    n = np.asarray(counts, np.int64)
+    return hit[1], hit[2], np.repeat(hit[3], n), np.repeat(hit[4], n)
+
+
 def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
     """Powered masks (n_tags,) from the coherent forward power, one per job (a reader, an
     antenna position (3,), R_world_antenna (3, 3), a time [s], the paths and candidate tags
     of its cache entry, the antenna column whose port's power and gain apply), the jobs of
-    readers sharing a channel in one evaluation."""
+    readers of one radio scene in one evaluation (each with its reader's scatterers)."""
     out = [np.zeros(jb.reader.tag_ids.shape[0], dtype=bool) for jb in jobs]
     groups: dict[int, list[int]] = {}
     for j, jb in enumerate(jobs):
         if jb.hit["cand"].size:
-            groups.setdefault(id(jb.reader.channel), []).append(j)
+            groups.setdefault(id(jb.reader.scene), []).append(j)
     for live in groups.values():
         los, rows, faces, legs, a_pos, a_R, freq, tpos, taxis, const, sens = \
             [], [], [], [], [], [], [], [], [], [], []
@@ -933,6 +1078,8 @@ def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
         h = jobs[live[0]].reader.channel.forward(
             np.concatenate(a_pos), np.concatenate(a_R), np.concatenate(tpos),
             np.concatenate(taxis), np.concatenate(freq), vis_all,
+            scatterers=_scatterer_sets([jobs[j].reader for j in live],
+                                       [int(jobs[j].hit["cand"].size) for j in live]),
         )
         p_tag = np.concatenate(const) + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
         ok = p_tag >= np.concatenate(sens)
