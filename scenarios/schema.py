@@ -206,6 +206,11 @@ class AntennaMount(_Model):
     x_m: float = 0.0
 
 
+#: a multi-channel (spinning 3-D) lidar's defaults: full turn, Velodyne-class divergence
+SPINNING_FOV_H_DEG = 360.0
+SPINNING_SPOT_MRAD = 3.0
+
+
 class Lidar(_Model):
     """Scanning lidar: `beams` azimuth samples × `channels` elevation rings per scan.
 
@@ -224,7 +229,8 @@ class Lidar(_Model):
     echo's leading edge comes from the near side of the light spot (width `spot_mrad` × r:
     the TiM's 8.6 mrad single-pulse divergence + 5.8 mrad multi-pulse supplement), so the
     range reads short by r·tan(i)·spot/2; `rolling`: each beam is measured at its own time
-    of the rotation, from the pose the robot has then (no deskew).
+    of the rotation, from the pose the robot has then (no deskew). With `channels` > 1 the
+    unset `fov_h_deg` and `spot_mrad` are a spinning 3-D lidar's (`_spinning_defaults`).
     """
 
     beams: Annotated[int, Field(ge=8, le=4096)] = 811
@@ -243,6 +249,19 @@ class Lidar(_Model):
     rolling: bool = False
     height_m: PosFloat = 0.45
     x_m: float = 0.1
+
+    @model_validator(mode="before")
+    @classmethod
+    def _spinning_defaults(cls, data: typing.Any) -> typing.Any:
+        """A lidar of several channels is a spinning 3-D one, not the planar TiM571 the
+        defaults describe: unless given, it sees the full turn (`fov_h_deg` 360) with a
+        Velodyne-class divergence (`spot_mrad` 3.0: the VLS-128 manual's 3.0 mrad
+        horizontal). With the TiM's 270° and 14.4 mrad, KISS-ICP drifted metres along the
+        warehouses' racks and the grazing floor ring read ~0.4 m short."""
+        ch = data.get("channels", 1) if isinstance(data, dict) else 1
+        if isinstance(ch, int) and not isinstance(ch, bool) and ch > 1:
+            data = {"fov_h_deg": SPINNING_FOV_H_DEG, "spot_mrad": SPINNING_SPOT_MRAD, **data}
+        return data
 
     @model_validator(mode="after")
     def _ranges(self) -> Lidar:
