@@ -252,6 +252,42 @@ class BasinConfig:
 
 
 @dataclass(frozen=True)
+class WrappedConfig:
+    """The wrapped-phase path (``relock.wrapped``): tags whose reads lie too far apart to
+    unwrap ("sparse_reads", "too_few_reads"), solved by a grid search of the coherent sum
+    of their wrapped phases, a descent on the wrapped residuals and a uniqueness test."""
+
+    enabled: bool = True
+    step_along_m: float = 0.04       # grid step along the path [m] (the phase's fast axis)
+    step_across_m: float = 0.1       # grid step across it and in height [m]
+    margin_m: float = 0.3            # the grid reaches this far beyond the reads' ends [m]
+    range_m: float = 2.5             # ... this far in front of the antennas [m]
+    min_range_m: float = 0.05        # ... from this distance in front of them [m]
+    z_margin_m: float = 2.0          # ... and this far above / below them (no prior) [m]
+    max_grid_points: int = 150_000   # more: every step scaled up alike
+    top_k: int = 12                  # grid maxima refined per tag
+    nms_m: float = 0.1               # grid maxima at least this far apart [m]
+    same_point_m: float = 0.03       # refined maxima closer than this: one [m]
+    max_iter: int = 30               # descent iterations
+    #: the best basin is unique when the next one's wrapped cost is higher by this many
+    #: residual variances (module docstring of ``relock.wrapped``)
+    min_deviance: float = 25.0
+    min_reads: int = 12              # a tag needs this many reads in segments of >= 2 ...
+    min_dof: int = 6                 # ... and reads - 3 - segments at least this
+
+    def __post_init__(self) -> None:
+        if not (self.step_along_m > 0 and self.step_across_m > 0 and self.margin_m >= 0
+                and self.range_m > 0 and self.min_range_m >= 0 and self.z_margin_m >= 0
+                and self.max_grid_points >= 8 and self.top_k >= 1 and self.nms_m >= 0
+                and self.same_point_m > 0 and self.max_iter >= 1 and self.min_deviance >= 0
+                and self.min_reads >= 4 and self.min_dof >= 1):
+            raise LocateError("WrappedConfig: steps, range_m, same_point_m > 0; margin_m, "
+                              "min_range_m, z_margin_m, nms_m, min_deviance >= 0; "
+                              "max_grid_points >= 8, top_k, max_iter, min_dof >= 1, "
+                              "min_reads >= 4")
+
+
+@dataclass(frozen=True)
 class LocateConfig:
     """Parameters of ``locate`` beyond its keyword arguments (defaults in code)."""
 
@@ -297,6 +333,9 @@ class LocateConfig:
     #   horizontal_side). 180: always (the phase cost is symmetric about the aperture plane,
     #   and tags are read from behind the antenna at short range too: a tilt's half-space is
     #   a prior, not a measurement); 90: mirrors in front of the antenna only
+    #: rows whose reads lie too far apart to unwrap, solved on the wrapped phase
+    #: (``relock.wrapped``; joint fusion with the calibrated CI only)
+    wrapped: WrappedConfig = field(default_factory=WrappedConfig)
 
     def __post_init__(self) -> None:
         if self.ci_quantile not in ("normal", "t"):
@@ -340,15 +379,16 @@ def method_defaults(method: str) -> tuple[str, str]:
 
 def paper_config(cfg: LocateConfig | None = None) -> LocateConfig:
     """``cfg`` (default ``LocateConfig()``) with what the paper's method does not have
-    switched off: heading sectors, the lack-of-fit test, the floor, the tag-height prior
-    and the basin check. The known half-space (``solver.tag_side``/``horizontal_side``)
-    stays: the paper assumed it."""
+    switched off: heading sectors, the lack-of-fit test, the floor, the tag-height prior,
+    the basin check and the wrapped-phase path. The known half-space
+    (``solver.tag_side``/``horizontal_side``) stays: the paper assumed it."""
     cfg = cfg or LocateConfig()
     return dataclasses.replace(
         cfg, unwrap=dataclasses.replace(cfg.unwrap, turn_sector_deg=None),
         max_rms_rad=float("inf"), floor_z_m=None, floor_auto=False, tag_z_m=None,
         arc_ci=False, infer_side=False, min_segment_median_reads=0,
-        basin=dataclasses.replace(cfg.basin, enabled=False))
+        basin=dataclasses.replace(cfg.basin, enabled=False),
+        wrapped=dataclasses.replace(cfg.wrapped, enabled=False))
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from relock.reliability import (
     reliable_rows,
     status_of,
 )
+from relock.wrapped import rescue_rows
 
 __all__ = ["FUSE_METHODS", "METHODS", "LocateConfig", "LocateError", "locate"]
 
@@ -111,6 +112,8 @@ def locate(table: ReadTable, *, method: str = "ours", fuse: str | None = None,
                                 Fp, ci_threshold_m, ci_method)
         if ci_method == "calibrated" and cfg.tag_z_m is None and cfg.infer_side:
             per = _infer_sides(pr, out, per, fused, cfg, ci_method, ci_threshold_m)
+        if cfg.wrapped.enabled:
+            fused = rescue_rows(cfg, table, pr, fused, ci_threshold_m, ci_method)
         _append(rows, pr.tags[ti], pr.ants[ai], per)
         _append(rows, pr.tags, np.full(nT, "fused"), fused)
     cols = {k: np.concatenate(v) if v else np.zeros(0) for k, v in rows.items()}

@@ -22,7 +22,8 @@ from relock.problems import ProblemSet, in_front
 from relock.solver import Covariance
 
 #: statuses whose rows may be called reliable (all other statuses never are)
-RELIABLE_STATUSES: tuple[str, ...] = ("ok", "z_side_assumed", "side_inferred", "z_given")
+RELIABLE_STATUSES: tuple[str, ...] = ("ok", "z_side_assumed", "side_inferred", "z_given",
+                                      "wrapped")
 #: statuses of an estimate that is not a location (a wrong branch of the cost): CI = inf
 IMPLAUSIBLE_STATUSES: tuple[str, ...] = ("wrong_half_space", "behind_antenna", "below_floor")
 #: statuses whose rows get CI = inf: the implausible ones, and "sparse_reads" (a position

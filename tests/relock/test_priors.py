@@ -15,13 +15,16 @@ import relock
 from relock import RELIABLE_STATUSES, LocateConfig, LocateError, synth
 from relock.basin import basin_check
 from relock.cli import main
-from relock.config import BasinConfig, CalibrationConfig
+from relock.config import BasinConfig, CalibrationConfig, WrappedConfig
 from relock.core import resolve_floor
 from relock.diagnose import score
 from relock.fit import solve_problems
 from relock.io import EstimateTable, read_estimates, write_read_table
 from relock.problems import prepare
 from relock.reliability import ci_and_cov
+
+#: the unwrapped path alone (the rules for reads farther apart than lambda/4 there)
+NO_WRAPPED = LocateConfig(wrapped=WrappedConfig(enabled=False))
 
 #: calibrated CI without the pose, height and path-shape floors: residual noise only, so
 #: its coverage is a statistical claim about the sandwich alone (on i.i.d. noise: ~95 %)
@@ -243,17 +246,24 @@ def test_isolated_read_pairs_under_pose_jitter_are_never_reliable():
     """Reads farther apart than lambda/4 leave pairs where the jittered recorded step came
     out short: those pairs pull the range in by ~0.7 m while the CI says ~0.3 m. With the
     "sparse_reads" rule no such row is reliable (without it and the basin check, six or
-    seven of 80 are, none covered: measured)."""
+    seven of 80 are, none covered: measured). The wrapped-phase path (``relock.wrapped``,
+    on by default) solves these rows without unwrapping: every reliable one is covered."""
     for seed in (0, 1):
         tb, tags = _jittered_sparse_pass(seed)
-        est = relock.locate(tb)
-        xyz, ci, st, rel = _xyz(est, fused=True)
-        order = np.argsort(np.asarray(est.tag)[np.asarray(est.antenna) == "fused"])
-        covered = np.all(np.abs(xyz[order] - tags) <= ci[order], axis=1)
-        assert covered[rel[order]].all()
-        assert (st == "sparse_reads").sum() >= 10
+        order = None
+        for cfg in (NO_WRAPPED, None):
+            est = relock.locate(tb, config=cfg)
+            xyz, ci, st, rel = _xyz(est, fused=True)
+            order = np.argsort(np.asarray(est.tag)[np.asarray(est.antenna) == "fused"])
+            covered = np.all(np.abs(xyz[order] - tags) <= ci[order], axis=1)
+            assert covered[rel[order]].all()
+            if cfg is NO_WRAPPED:
+                assert (st == "sparse_reads").sum() >= 10
+            else:
+                assert (st == "wrapped").sum() >= 40 and rel.sum() >= 40
         off = relock.locate(tb, config=LocateConfig(min_segment_median_reads=0,
-                                                    basin=BasinConfig(enabled=False)))
+                                                    basin=BasinConfig(enabled=False),
+                                                    wrapped=WrappedConfig(enabled=False)))
         _, _, _, rel_off = _xyz(off, fused=True)
         assert rel_off.sum() >= 3
 
@@ -353,8 +363,9 @@ def test_sparse_reads_is_the_status_whether_or_not_the_lm_converged():
     idx = (np.arange(0, pos.shape[0] - 1, 12)[:, None] + np.array([0, 1])).ravel()
     tb = synth.simulate_reads(BELOW, pos[idx], bore[idx], rng=np.random.default_rng(0),
                               sigma_rad=0.05, t_s=np.arange(idx.size) * 0.1)
-    full = relock.locate(tb)
-    one = relock.locate(tb, config=LocateConfig(solver=relock.SolverConfig(max_iter=1)))
+    full = relock.locate(tb, config=NO_WRAPPED)
+    one = relock.locate(tb, config=dataclasses.replace(
+        NO_WRAPPED, solver=relock.SolverConfig(max_iter=1)))
     st_full, st_one = np.asarray(full.status), np.asarray(one.status)
     assert (st_full == "sparse_reads").all()
     np.testing.assert_array_equal(st_one, st_full)
