@@ -96,6 +96,11 @@ def _parser() -> argparse.ArgumentParser:
     lo.add_argument("--path-scale-sigma", type=float, default=0.0, metavar="FRACTION",
                     help="calibrated CI: prior 1-sigma of an unmodelled relative excess path "
                          "(tags read through cartons: 0.2); default 0 = free space")
+    lo.add_argument("--wrapped", action="store_true",
+                    help="solve tags whose reads lie more than lambda/4 apart on the wrapped "
+                         "phase (a grid search of the coherent sum, then a uniqueness test; "
+                         "relock.wrapped); default off: its rows are only as good as the "
+                         "antenna poses")
     lo.add_argument("--turn-sector-deg", type=float, default=None, metavar="DEG",
                     help="a new phase offset whenever an antenna has turned into another "
                          "sector of this width about its track's first heading (the "
@@ -229,6 +234,11 @@ def _locate(args: argparse.Namespace) -> int:
             raise LocateError(f"--turn-sector-deg {args.turn_sector_deg}: {exc}") from None
         cfg = dataclasses.replace(cfg, unwrap=unwrap)
     cfg = dataclasses.replace(cfg, path_scale_sigma=args.path_scale_sigma)
+    if args.wrapped:
+        if args.method == "paper":
+            raise LocateError("--wrapped: the paper's method has no wrapped-phase path; "
+                              "allowed with --method ours")
+        cfg = dataclasses.replace(cfg, wrapped=dataclasses.replace(cfg.wrapped, enabled=True))
     truth = None
     if args.truth:
         try:

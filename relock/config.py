@@ -255,9 +255,14 @@ class BasinConfig:
 class WrappedConfig:
     """The wrapped-phase path (``relock.wrapped``): tags whose reads lie too far apart to
     unwrap ("sparse_reads", "too_few_reads"), solved by a grid search of the coherent sum
-    of their wrapped phases, a descent on the wrapped residuals and a uniqueness test."""
+    of their wrapped phases, a descent on the wrapped residuals and a uniqueness test.
 
-    enabled: bool = True
+    Off by default: exact and covered with true antenna poses (the simulated warehouse:
+    130 reliable tags, 97 % covered), but its rows inherit the localisation's error, and
+    under the simulated warehouse's SLAM (ATE 37-56 cm) they came out confident and wrong,
+    which the calibrated CI's 5 cm pose term cannot cover (``--wrapped`` turns it on)."""
+
+    enabled: bool = False
     step_along_m: float = 0.04       # grid step along the path [m] (the phase's fast axis)
     step_across_m: float = 0.1       # grid step across it and in height [m]
     margin_m: float = 0.3            # the grid reaches this far beyond the reads' ends [m]

@@ -8,7 +8,10 @@ against a known truth (``python -m relock locate ... --truth FILE``).
   below which the reader's read rate keeps the phase unwrappable;
 - unreliable rows whose aperture is short (the antenna passed too little of the tag), or a
   straight pass (the tag anywhere on a circle about the path: give ``--tag-z``);
-- rows whose reads are mostly isolated pairs ("sparse_reads"), with the same speed;
+- rows whose reads are mostly isolated pairs ("sparse_reads"), with the same speed (and,
+  where the wrapped-phase path was off, that ``--wrapped`` may solve them);
+- rows the wrapped-phase path solved whose best position is not unique
+  ("wrapped_ambiguous");
 - rows on the wrong side of the antenna height (``--tag-side`` or the tilt wrong), below
   the floor, with one side assumed, or whose phase does not follow the distance.
 """
@@ -105,6 +108,10 @@ def hints(table: ReadTable, est: EstimateTable, *, tag_side: str | None = None,
     ci = np.stack([est.ci_x, est.ci_y, est.ci_z], axis=1)
     out: list[str] = []
     per = ant != "fused"
+    wrapped_on = bool(np.isin(st, ("wrapped", "wrapped_ambiguous")).any())
+    tip = "" if wrapped_on else ("; or --wrapped: solve them on the wrapped phase (reliable "
+                                 "only where one position fits clearly best; as good as "
+                                 "the antenna poses)")
     sparse = st == "sparse_reads"
     if sparse.any():
         steps = _track_steps(table)
@@ -116,7 +123,7 @@ def hints(table: ReadTable, est: EstimateTable, *, tag_side: str | None = None,
         out.append(f"{int(sparse.sum())} rows sparse_reads: most of their reads lie more than "
                    f"lambda/4 = {100 * lam4:.1f} cm apart, so their segments hold one or two "
                    "reads and the localisation's jitter decides the position (CI infinite)"
-                   + speed)
+                   + speed + tip)
     few = per & (st == "too_few_reads")
     if few.any():
         steps = _track_steps(table)
@@ -132,10 +139,22 @@ def hints(table: ReadTable, est: EstimateTable, *, tag_side: str | None = None,
                        f"{100 * d:.1f} cm every {dt:.3g} s), so the phase cannot be unwrapped: "
                        f"drive below {vmax:.2g} m/s at this read rate, or read these tags more "
                        "often")
+        if moved and tip:
+            out[-1] += tip
         rest = int(few.sum()) - len(moved)
         if rest:
             out.append(f"{rest} too_few_reads tracks: fewer than 8 reads (or no residual "
                        "degree of freedom) in the part of the pass that unwraps")
+    n = int((st == "wrapped_ambiguous").sum())
+    if n:
+        out.append(f"{n} rows solved on the wrapped phase (reads more than lambda/4 apart) "
+                   "have another position that fits nearly as well (wrapped_ambiguous, CI "
+                   "infinite): more reads per tag, a curved pass, more antenna heights or a "
+                   "prior (--tag-side, --floor-z, --tag-z) decide it")
+    n = int((rel & (st == "wrapped")).sum())
+    if n:
+        out.append(f"{n} reliable rows come from the wrapped-phase path (status wrapped): "
+                   "their CI assumes the antenna poses good to a few cm")
     ap = _aperture(table)
     weak = np.isin(st, ("ok", "z_side_assumed", "side_inferred", "z_given", "lack_of_fit")) \
         & ~rel & np.all(np.isfinite(np.stack([est.x, est.y, est.z], 1)), axis=1)

@@ -25,6 +25,7 @@ from relock.reliability import ci_and_cov
 
 #: the unwrapped path alone (the rules for reads farther apart than lambda/4 there)
 NO_WRAPPED = LocateConfig(wrapped=WrappedConfig(enabled=False))
+WRAPPED = LocateConfig(wrapped=WrappedConfig(enabled=True))
 
 #: calibrated CI without the pose, height and path-shape floors: residual noise only, so
 #: its coverage is a statistical claim about the sandwich alone (on i.i.d. noise: ~95 %)
@@ -247,11 +248,11 @@ def test_isolated_read_pairs_under_pose_jitter_are_never_reliable():
     out short: those pairs pull the range in by ~0.7 m while the CI says ~0.3 m. With the
     "sparse_reads" rule no such row is reliable (without it and the basin check, six or
     seven of 80 are, none covered: measured). The wrapped-phase path (``relock.wrapped``,
-    on by default) solves these rows without unwrapping: every reliable one is covered."""
+    ``--wrapped``) solves these rows without unwrapping: every reliable one is covered."""
     for seed in (0, 1):
         tb, tags = _jittered_sparse_pass(seed)
         order = None
-        for cfg in (NO_WRAPPED, None):
+        for cfg in (NO_WRAPPED, WRAPPED):
             est = relock.locate(tb, config=cfg)
             xyz, ci, st, rel = _xyz(est, fused=True)
             order = np.argsort(np.asarray(est.tag)[np.asarray(est.antenna) == "fused"])

@@ -17,7 +17,8 @@ FREQ_HZ = 866.9e6
 LAMBDA_M = C0_M_S / FREQ_HZ
 #: four antennas on one mast (the simulated robot's): height [m], tilt [deg]
 MAST = ((0.63, 30.0), (1.07, 15.0), (1.53, -15.0), (1.93, -30.0))
-OFF = LocateConfig(wrapped=WrappedConfig(enabled=False))
+OFF = LocateConfig()                                   # the default: the path off
+ON = LocateConfig(wrapped=WrappedConfig(enabled=True))
 
 
 def _pass(rng: np.random.Generator, tags: np.ndarray, *, step_m: float, curved: bool,
@@ -102,12 +103,13 @@ def test_noise_free_sparse_reads_on_a_curved_path_are_recovered_exactly():
     tb = _pass(rng, tags, step_m=0.25, curved=True, sigma_rad=0.0)
     _, _, st_off, rel_off = _fused(relock.locate(tb, config=OFF))
     assert np.isin(st_off, ("sparse_reads", "too_few_reads")).all() and not rel_off.any()
-    xyz, ci, st, rel = _fused(relock.locate(tb))
+    xyz, ci, st, rel = _fused(relock.locate(tb, config=ON))
     assert (st == "wrapped").all() and rel.all(), st
     np.testing.assert_allclose(xyz, tags, atol=1e-4)
     assert np.all(ci < 0.5)
 
 
+@pytest.mark.slow
 def test_an_ambiguous_straight_sparse_pass_is_not_reliable():
     """One antenna height, a straight pass with 1 cm localisation jitter, reads 25 cm
     apart: the tag may lie anywhere on a circle about the path, so neither the wrapped
@@ -116,7 +118,7 @@ def test_an_ambiguous_straight_sparse_pass_is_not_reliable():
     tags = _tags(rng, 3)
     tb = _pass(rng, tags, step_m=0.25, curved=False, sigma_rad=0.1, mast=((1.0, 20.0),),
                lateral_jitter_m=0.01)
-    est = relock.locate(tb)
+    est = relock.locate(tb, config=ON)
     _, _, st, rel = _fused(est)
     assert not rel.any() and not np.asarray(est.reliable).any(), st
 
@@ -130,7 +132,7 @@ def test_wrapped_ci_covers_the_truth_under_phase_noise_monte_carlo():
     with its localisation terms off, is wider still (>= 95 %); no reliable row is more
     than 3x its CI off."""
     cfg = LocateConfig(calibration=CalibrationConfig(pose_sigma_m=0.0, height_sigma_m=0.0,
-                                                     shape_sigma_m=0.0))
+                                                     shape_sigma_m=0.0), wrapped=ON.wrapped)
     for ci_method, lo, hi in (("paper", 0.90, 0.99), ("calibrated", 0.95, 1.0)):
         inside, far, n_rel = [], 0, 0
         for seed in range(5):
@@ -160,7 +162,7 @@ def test_unique_peaks_are_not_wrong_monte_carlo():
         rng = np.random.default_rng(200 + seed)
         tags = _tags(rng, 8)
         tb = _pass(rng, tags, step_m=0.35, curved=True, sigma_rad=0.5)
-        xyz, _, st, rel = _fused(relock.locate(tb))
+        xyz, _, st, rel = _fused(relock.locate(tb, config=ON))
         u = st == "wrapped"
         unique += int(u.sum())
         ambiguous += int((st == "wrapped_ambiguous").sum())
@@ -168,3 +170,30 @@ def test_unique_peaks_are_not_wrong_monte_carlo():
         assert not rel[st == "wrapped_ambiguous"].any()
     assert unique >= 10 and ambiguous >= 10, (unique, ambiguous)
     assert wrong == 0, (wrong, unique)
+
+
+@pytest.mark.slow
+def test_cli_wrapped_flag_statuses_and_hints(tmp_path, capsys):
+    """``locate --wrapped`` solves sparse reads and says so per status; without it the
+    sparse rows' hint names the flag; the paper's method refuses it (one line, exit 2)."""
+    from relock.cli import main
+    from relock.io import read_estimates, write_read_table
+
+    rng = np.random.default_rng(1)
+    tags = _tags(rng, 2)
+    p = tmp_path / "reads.csv"
+    write_read_table(p, _pass(rng, tags, step_m=0.25, curved=True, sigma_rad=0.05))
+    out = tmp_path / "e.csv"
+    assert main(["locate", str(p), "--out", str(out)]) == 0
+    txt = capsys.readouterr().out
+    assert "--wrapped" in txt and "lambda/4" in txt
+    assert main(["locate", str(p), "--out", str(out), "--wrapped"]) == 0
+    txt = capsys.readouterr().out
+    est = read_estimates(out)
+    f = np.asarray(est.antenna) == "fused"
+    assert (np.asarray(est.status)[f] == "wrapped").all() and np.asarray(est.reliable)[f].all()
+    assert "wrapped" in txt and "status wrapped" in txt
+    rc = main(["locate", str(p), "--out", str(tmp_path / "e2.csv"), "--wrapped",
+               "--method", "paper"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "--wrapped" in err and "\n" not in err
