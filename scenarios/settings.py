@@ -191,6 +191,7 @@ class EstimatorMethod(BaseModel):
     sit on cartons (a `shelves` population) and the CI is calibrated, else 0.
     turn_sector_deg: a new phase offset per heading sector of this width (none: off;
     default: relock's 30 deg).
+    wrapped: solve sparse-read tags on the wrapped phase (only with method "ours").
     """
 
     model_config = _FROZEN
@@ -204,6 +205,10 @@ class EstimatorMethod(BaseModel):
     floor_z_m: Annotated[float | None, *_NONE_WORD] = None
     path_scale_sigma: Annotated[float, Field(ge=0)] | Literal["auto"] = "auto"
     turn_sector_deg: Annotated[float | None, Field(gt=0, le=360), *_NONE_WORD] = 30.0
+    #: relock's wrapped-phase path for tags whose reads are too far apart to unwrap
+    #: (`relock.config.WrappedConfig`; its rows are only as good as the poses; off: relock's
+    #: default)
+    wrapped: bool = False
 
     @field_validator("path_scale_sigma")
     @classmethod
@@ -212,6 +217,14 @@ class EstimatorMethod(BaseModel):
             raise ValueError("needs ci_method = 'calibrated' (the paper's CI has no such "
                              "prior); allowed: 0 or 'auto'")
         return pss
+
+    @field_validator("wrapped")
+    @classmethod
+    def _wrapped_needs_ours(cls, w: bool, info: ValidationInfo) -> bool:
+        if w and info.data.get("method") == "paper":
+            raise ValueError("needs method = 'ours' (the paper's method has no wrapped-phase "
+                             "path); allowed: false")
+        return w
 
 
 class Estimator(BaseModel):

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
-from relock.config import LocateConfig, UnwrapConfig
+from relock.config import LocateConfig, UnwrapConfig, WrappedConfig
 from scenarios.derived import packaged_path_scale_sigma
 from scenarios.schema import Scenario
 from scenarios.settings import EstimatorMethod
@@ -40,7 +40,8 @@ class Method:
         return {"method": self.method, "fuse": self.fuse, "ci_method": self.ci_method,
                 "floor_z_m": cfg.floor_z_m,
                 "path_scale_sigma": cfg.path_scale_sigma,
-                "turn_sector_deg": cfg.unwrap.turn_sector_deg}
+                "turn_sector_deg": cfg.unwrap.turn_sector_deg,
+                "wrapped": cfg.wrapped.enabled}
 
 
 def _method(scenario: Scenario, m: EstimatorMethod) -> Method:
@@ -49,7 +50,8 @@ def _method(scenario: Scenario, m: EstimatorMethod) -> Method:
         calibrated = m.ci_method == "calibrated"
         pss = packaged_path_scale_sigma(scenario, PACKAGED_PATH_SCALE_SIGMA) if calibrated else 0.0
     cfg = LocateConfig(floor_z_m=m.floor_z_m, path_scale_sigma=float(pss),
-                       unwrap=UnwrapConfig(turn_sector_deg=m.turn_sector_deg))
+                       unwrap=UnwrapConfig(turn_sector_deg=m.turn_sector_deg),
+                       wrapped=WrappedConfig(enabled=m.wrapped))
     return Method(m.method, m.fuse, m.ci_method, cfg)
 
 

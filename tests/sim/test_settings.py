@@ -117,6 +117,7 @@ def test_estimator_section_agrees_with_relock():
     m = EstimatorMethod(method="ours", fuse="joint", ci_method="calibrated")
     assert m.floor_z_m == LocateConfig().floor_z_m
     assert m.turn_sector_deg == LocateConfig().unwrap.turn_sector_deg
+    assert m.wrapped == LocateConfig().wrapped.enabled
     # the same values are refused on both sides
     for v in (-1.0, 0.0, 1e-6, 30.0, 360.0, 360.5):
         try:
@@ -149,8 +150,10 @@ def test_estimator_section_agrees_with_relock():
 def test_estimator_settings_reach_relock():
     sc = scenarios.load_scenario(None, {"estimator.ours.turn_sector_deg": 45.0,
                                       "estimator.ours.path_scale_sigma": 0.1,
-                                      "estimator.paper.floor_z_m": -0.5})
+                                      "estimator.paper.floor_z_m": -0.5,
+                                      "estimator.ours.wrapped": True})
     ms = methods(sc)
+    assert ms["ours"].config.wrapped.enabled and not ms["paper"].config.wrapped.enabled
     assert ms["ours"].config.unwrap.turn_sector_deg == 45.0
     assert ms["ours"].config.path_scale_sigma == 0.1
     assert ms["paper"].config.floor_z_m == -0.5
