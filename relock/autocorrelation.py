@@ -47,7 +47,8 @@ def track_tau(r: np.ndarray, start: np.ndarray, n_k: np.ndarray, p_k: np.ndarray
     """Integrated autocorrelation time per track, (K,) >= 1 (the method of
     ``relock.calibration.integrated_autocorrelation``: fit-bias correction, Geyer's monotone
     sequence), with the lag sums of each track by FFT and lags only up to the track's
-    length - 1 (the window of a track: up to the longest track of its FFT size).
+    length - 1 (and ``cap``), an even number of lags (Geyer's pairs), whatever the other
+    tracks given.
 
     r (M,) residuals [rad] grouped by track (read order within a track); start, n_k (K,)
     first row and reads of each track; p_k (K,) parameters the fit absorbed, per track.
@@ -76,9 +77,13 @@ def _track_tau_fft(r: np.ndarray, start: np.ndarray, n_k: np.ndarray, p_k: np.nd
     nfft = 2 ** np.ceil(np.log2(np.maximum(2 * n_k, 2))).astype(np.int64)
     for v in np.unique(nfft[n_k > 1] if only is None else nfft[(n_k > 1) & only]):
         grp = (nfft == v) & (n_k > 1)
-        Lb = int(min(cap, n_k[grp].max() - 1))          # the whole group's lag window
+        Lb = int(min(cap, n_k[grp].max() - 1))          # the longest window of the group
         ids = np.flatnonzero(grp if only is None else grp & only)
         n = n_k[ids]
+        # each track's own window: lags up to min(cap, n - 1), an even number of lags
+        # (Geyer's pairs), whatever the other tracks of the batch
+        own = np.minimum(cap, n - 1)
+        own = np.where(own % 2 == 1, own, own - 1)
         rows = np.repeat(np.arange(ids.size), n)
         cols = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
         X = np.zeros((ids.size, int(v)))
@@ -88,7 +93,7 @@ def _track_tau_fft(r: np.ndarray, start: np.ndarray, n_k: np.ndarray, p_k: np.nd
         c0 = acf[:, 0]
         live = c0 > 0
         lag = np.arange(Lb + 1)[None, :]
-        inside = lag < n[:, None]
+        inside = lag <= own[:, None]
         rho = np.where(inside, acf / np.where(live, c0, 1.0)[:, None], 0.0)
         tau_raw, _ = geyer_tau(rho)
         tau_raw = np.maximum(tau_raw, 1.0)

@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from relock.config import LocateConfig
-from relock.fit import SolveOutput
+from relock.fit import SolveOutput, merge_rows
 from relock.problems import ProblemSet, replicate
 from relock.reliability import (
     RELIABLE_STATUSES,
@@ -82,7 +82,7 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
         return BasinCheck(ci, better)
     A = _safe_inv(C_plain[gsel])
     B = _safe_inv(cov[gsel])
-    sub, m = _decimated(_subset(out.probs, gsel), bc.max_reads)
+    sub, m = _decimated(out.probs.take_problems(gsel), bc.max_reads)
     n = gsel.size
     P = p_hat[gsel]
     zb = (np.tile(np.array([-np.inf, np.inf]), (G, 1)) if z_bounds is None
@@ -137,27 +137,44 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
 def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
                   halfspace: np.ndarray, z_bounds: np.ndarray | None,
                   assess: Callable[[SolveOutput], Assessed],
-                  resolve: Callable[[np.ndarray], SolveOutput],
+                  resolve: Callable[[np.ndarray, np.ndarray], SolveOutput],
                   reliable: Callable[[np.ndarray, np.ndarray], np.ndarray]
                   ) -> tuple[SolveOutput, np.ndarray, np.ndarray, np.ndarray]:
     """``assess(out)`` (CI, covariance, status), then the basin check on the rows that
     ``reliable(status, ci)`` would call reliable (at ``ci_threshold_m``): where a plausible
-    point fits better, ``resolve(p_init (G, 3))`` solves again from it (the others from
-    their solution), at most ``cfg.basin.rounds`` times. Returns (out, ci, cov, status)."""
+    point fits better, ``resolve(p_init (G, 3), rows (G,) bool)`` solves those rows again
+    from it (a solve of all G problems in which ``rows`` are solved from ``p_init``; only
+    those rows of it are taken), they are assessed again and, if they would still be
+    reliable, checked again; at most ``cfg.basin.rounds`` times. Every decision is made per
+    row: a row's result does not depend on the other rows of the batch. The rows that would
+    not be reliable but have a reliable status and a finite CI get the lighter check
+    (``light_step_factor``). Returns (out, ci, cov, status)."""
     ci, cov, status = assess(out)
     if not cfg.basin.enabled:
         return out, ci, cov, status
+    ci, cov, status = ci.copy(), cov.copy(), np.array(status, copy=True)
+    G = out.probs.G
+    todo = np.asarray(reliable(status, ci), bool)
+    full = np.zeros(G, bool)          # rows whose final solution had the full check
     for rnd in range(cfg.basin.rounds + 1):
-        cand = reliable(status, ci)
-        bc = basin_check(out, cov, ci, cfg, halfspace, z_bounds, cand)
-        moved = np.all(np.isfinite(bc.better), axis=1)
-        if rnd == cfg.basin.rounds or not moved.any():
-            ci = bc.ci
+        if not todo.any():
             break
-        out = resolve(np.where(moved[:, None], bc.better, out.lm.p))
-        ci, cov, status = assess(out)
+        bc = basin_check(out, cov, ci, cfg, halfspace, z_bounds, todo)
+        moved = todo & np.all(np.isfinite(bc.better), axis=1)
+        if rnd == cfg.basin.rounds:
+            moved[:] = False          # the last round: no re-solve
+        final = todo & ~moved
+        ci[final] = bc.ci[final]
+        full |= final
+        if not moved.any():
+            break
+        new = resolve(np.where(moved[:, None], bc.better, out.lm.p), moved)
+        out = merge_rows(out, new, moved)
+        ci2, cov2, st2 = assess(out)
+        ci[moved], cov[moved], status[moved] = ci2[moved], cov2[moved], st2[moved]
+        todo = moved & np.asarray(reliable(status, ci), bool)
     f = cfg.basin.light_step_factor
-    rest = ~cand & np.all(np.isfinite(ci), axis=1) & np.isin(status, RELIABLE_STATUSES)
+    rest = ~full & np.all(np.isfinite(ci), axis=1) & np.isin(status, RELIABLE_STATUSES)
     if f and rest.any():
         light = dataclasses.replace(cfg, basin=dataclasses.replace(
             cfg.basin, z_step_m=cfg.basin.z_step_m * f, range_offsets_m=(0.0,)))
@@ -166,20 +183,11 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
 
 
 def _decimated(probs: ProblemSet, max_reads: int) -> tuple[ProblemSet, np.ndarray]:
-    """Every m-th read of each problem (m the least with at most ``max_reads`` per problem
-    on the largest one of its batch group, ``probs.group``; one group: the whole batch), and
-    m per problem (G,)."""
+    """Every m-th read of each problem (m the least with at most ``max_reads`` reads, per
+    problem: a problem's profile does not depend on the other problems), and m (G,)."""
     g = probs.pseg[probs.seg]
     cnt = np.bincount(g, minlength=probs.G)
-    cap = max(max_reads, 1)
-    if probs.group is None or probs.G == 0:
-        m = np.full(probs.G, int(max(1, np.ceil(cnt.max(initial=0) / cap))), np.int64)
-    else:
-        grp = np.asarray(probs.group, np.int64)
-        _, inv = np.unique(grp, return_inverse=True)
-        top = np.zeros(int(inv.max()) + 1, np.int64)
-        np.maximum.at(top, inv, cnt)
-        m = np.maximum(1, np.ceil(top / cap)).astype(np.int64)[inv]
+    m = np.maximum(1, -(-cnt // max(max_reads, 1))).astype(np.int64)
     if not (m > 1).any():
         return probs, m
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -195,16 +203,6 @@ def _safe_inv(C: np.ndarray) -> np.ndarray:
     Cs = Cs + np.where(keep, 0.0, 1.0)[:, :, None] * np.eye(3)[None]
     inv = np.linalg.inv(Cs)
     return np.where(keep[:, :, None] & keep[:, None, :], inv, 0.0)
-
-
-def _subset(probs: ProblemSet, gsel: np.ndarray) -> ProblemSet:
-    """The ProblemSet of problems ``gsel`` (sorted indices), renumbered 0 .. len - 1."""
-    keep = np.isin(probs.pseg[probs.seg], gsel)
-    ps = probs.select_reads(keep)
-    remap = np.full(probs.G, -1)
-    remap[gsel] = np.arange(gsel.size)
-    return dataclasses.replace(ps, pseg=remap[ps.pseg], G=int(gsel.size),
-                               group=None if ps.group is None else ps.group[gsel])
 
 
 def _range_direction(probs: ProblemSet, p: np.ndarray) -> np.ndarray:

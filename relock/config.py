@@ -90,16 +90,19 @@ class BatchConfig:
     """How ``lm_solve`` lays a batch of problems out; the LM step is the same in every
     layout (``relock.lm``), the layout only decides how the sums of an iteration are formed.
 
-    - variable projection on one padded block: every problem has at most
-      ``projection_max_segments`` segments and padding to the longest problem adds at most
-      ``max_waste`` of the reads (offsets projected out in closed form per trial);
-    - else the general LM (offsets as unknowns, Schur complement) on the ``layout``:
+    - variable projection (offsets projected out in closed form per trial) for each problem
+      with at most ``projection_max_segments`` segments (decided per problem, so a problem's
+      iterates do not depend on its batch-mates), on padded blocks by read count. Default 0:
+      none. With 4 (the old batch-wide rule's bound) the real logs' per-antenna rows of
+      SBV_V antenna 4 land in other minima (mean error 103 -> 112 cm) and the no-floor
+      joint ablation loses 4 of 18 reliable tags (``benchmarks/real_data.py``);
+    - the others by the general LM (offsets as unknowns, Schur complement) on the ``layout``:
       "padded" blocks by read count (each padded to at most 1 + ``max_waste`` times its reads
       plus ``small_slots`` slots, at most ``max_blocks`` blocks, no problem with more than
       ``padded_max_segments`` segments; otherwise ragged), or "ragged" flat reads.
     """
 
-    projection_max_segments: int = 4
+    projection_max_segments: int = 0
     max_waste: float = 0.3
     layout: Literal["padded", "ragged"] = "padded"
     padded_max_segments: int = 32

@@ -24,7 +24,7 @@ from relock.config import (
     method_defaults,
     paper_config,
 )
-from relock.fit import SolveOutput, main_offset, solve_problems
+from relock.fit import SolveOutput, main_offset, solve_problems, solve_rows
 from relock.fusion import fuse_candidates
 from relock.io import EstimateTable, ReadTable
 from relock.joint import TagRows, joint_estimates, prior_bounds
@@ -133,7 +133,7 @@ def _checked(pr: Prepared, out: SolveOutput, cfg: LocateConfig, ci_method: str,
         return out, ci, status
     out, ci, _, status = checked_solve(
         out, cfg, thr, np.ones(pr.probs.G, bool) if hs is None else hs, zb, assess,
-        lambda p0: solve_problems(pr.probs, cfg.solver, halfspace=hs, z_bounds=zb, p_init=p0),
+        lambda p0, rows: solve_rows(pr.probs, cfg.solver, out, rows, p0, hs, zb),
         lambda st, c: reliable_rows(st, c, thr))
     return out, ci, status
 

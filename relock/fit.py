@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -115,7 +117,9 @@ def _refine(probs: ProblemSet, res: LMResult, D: np.ndarray | None, st: Start,
                    converged=np.where(touched, new.converged, res.converged),
                    n_iter=res.n_iter + new.n_iter,
                    **_merge_gram(res, new, touched, probs.pseg, seg_keep))
-    res = _fix_mirror(probs, res, st.height_m, st.side, hs, cfg, fr, z_bounds)
+    # the re-solved problems only (a problem's solution must not depend on whether another
+    # problem of the batch was touched)
+    res = _fix_mirror(probs, res, st.height_m, st.side, hs & touched, cfg, fr, z_bounds)
     return probs, res, None if D is None else _offsets(res.p, probs)
 
 
@@ -212,3 +216,110 @@ def main_offset(out: SolveOutput) -> np.ndarray:
     okg = first >= 0
     off[okg] = wrapped_offset(out.lm.c[first[okg]])
     return off
+
+
+_R = TypeVar("_R", LMResult, Covariance)
+#: the fields of ``LMResult`` and ``Covariance`` with one entry per segment (the others with
+#: one per problem, but ``n_iter``)
+_SEGMENT_FIELDS = {"c", "jsum", "var_c", "cov_pc"}
+
+
+def merge_rows(base: SolveOutput, sub: SolveOutput, rows: np.ndarray) -> SolveOutput:
+    """``base`` (G problems) with the problems ``rows`` (sorted indices or a (G,) bool mask)
+    replaced by ``sub``'s: either a solve of ``base.probs.take_problems(rows)``-like
+    problems (len(rows) of them, in that order) or of all G (then its ``rows`` are taken).
+    Reads, segments and every per-problem and per-segment result follow their problem."""
+    pa, pb = base.probs, sub.probs
+    G = pa.G
+    rows = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else \
+        np.asarray(rows, np.int64)
+    if pb.G == G and rows.size != G:               # a full solve: take its rows
+        sub = _take_rows(sub, rows)
+        pb = sub.probs
+    inb = np.zeros(G, bool)
+    inb[rows] = True
+    keep_a = ~inb[pa.pseg]                          # (S_a,) base segments kept
+    seg_g = np.concatenate([pa.pseg[keep_a], rows[pb.pseg]])
+    seg_src = np.concatenate([np.flatnonzero(keep_a), pa.pseg.size + np.arange(pb.pseg.size)])
+    order = np.argsort(seg_g, kind="stable")        # new segment j: seg_src[order[j]]
+    new_id = np.empty(pa.pseg.size + pb.pseg.size, np.int64)
+    new_id[seg_src[order]] = np.arange(order.size)
+    ra = keep_a[pa.seg]
+    rseg = np.concatenate([new_id[pa.seg[ra]], new_id[pa.pseg.size + pb.seg]])
+    rord = np.argsort(rseg, kind="stable")
+
+    def reads(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return np.concatenate([a[ra], b])[rord]
+
+    probs = ProblemSet(pseg=seg_g[order], seg=rseg[rord], pos=reads(pa.pos, pb.pos),
+                       bore=reads(pa.bore, pb.bore), k=reads(pa.k, pb.k), y=reads(pa.y, pb.y),
+                       phase_w=reads(pa.phase_w, pb.phase_w), flip=reads(pa.flip, pb.flip),
+                       t_s=reads(pa.t_s, pb.t_s), G=G, group=pa.group)
+
+    def per_problem(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+        if a is None or b is None:
+            return None
+        out = np.array(a, copy=True)
+        out[rows] = b
+        return out
+
+    def per_segment(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+        if a is None or b is None:
+            return None
+        return np.concatenate([a[keep_a], b])[order]
+
+    def merged(a: _R, b: _R) -> _R:
+        kw: dict[str, Any] = {}
+        for f in dataclasses.fields(a):
+            va, vb = getattr(a, f.name), getattr(b, f.name)
+            if f.name == "n_iter":
+                kw[f.name] = max(int(va), int(vb))
+            elif f.name in _SEGMENT_FIELDS:
+                kw[f.name] = per_segment(va, vb)
+            else:
+                kw[f.name] = per_problem(va, vb)
+        return dataclasses.replace(a, **kw)
+
+    out_kw: dict[str, Any] = {f.name: per_problem(getattr(base, f.name), getattr(sub, f.name))
+              for f in dataclasses.fields(base) if f.name not in ("lm", "cov", "probs")}
+    return dataclasses.replace(base, lm=merged(base.lm, sub.lm), cov=merged(base.cov, sub.cov),
+                               probs=probs, **out_kw)
+
+
+def _take_rows(out: SolveOutput, rows: np.ndarray) -> SolveOutput:
+    """The problems ``rows`` (sorted indices) of ``out`` alone, renumbered."""
+    pr = out.probs
+    mine = np.zeros(pr.G, bool)
+    mine[rows] = True
+    segs = mine[pr.pseg]
+
+    def pick(name: str, v: Any) -> Any:
+        if v is None or name == "n_iter":
+            return v
+        return v[segs] if name in _SEGMENT_FIELDS else v[rows]
+
+    def sub(a: _R) -> _R:
+        return dataclasses.replace(a, **{f.name: pick(f.name, getattr(a, f.name))
+                                         for f in dataclasses.fields(a)})
+
+    kw = {f.name: pick(f.name, getattr(out, f.name)) for f in dataclasses.fields(out)
+          if f.name not in ("lm", "cov", "probs")}
+    return dataclasses.replace(out, lm=sub(out.lm), cov=sub(out.cov),
+                               probs=pr.take_problems(rows), **kw)
+
+
+def solve_rows(probs: ProblemSet, cfg: SolverConfig, base: SolveOutput, rows: np.ndarray,
+               p_init: np.ndarray, halfspace: np.ndarray | None = None,
+               z_bounds: np.ndarray | None = None) -> SolveOutput:
+    """``base`` (a solve of ``probs``) with the problems ``rows`` ((G,) bool or sorted
+    indices) solved again from ``p_init`` (G, 3) [m] (``solve_problems`` on those problems
+    alone: each problem's solve is its own, so the others keep theirs)."""
+    rows = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else \
+        np.asarray(rows, np.int64)
+    if rows.size == 0:
+        return base
+    hs = None if halfspace is None else np.asarray(halfspace, bool)[rows]
+    zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)[rows]
+    sub = solve_problems(probs.take_problems(rows), cfg, p_init=np.asarray(p_init)[rows],
+                         halfspace=hs, z_bounds=zb)
+    return merge_rows(base, sub, rows)

@@ -200,7 +200,7 @@ def joint_estimates(cfg: LocateConfig, table: ReadTable, uw: Unwrapped, seg_pair
     def assess(o: SolveOutput) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return _assess(o, cfg, ci_method, alt[0], any_fit, jp.z_bounds)
 
-    def resolve(p0: np.ndarray) -> SolveOutput:
+    def resolve(p0: np.ndarray, rows: np.ndarray) -> SolveOutput:   # (checked_solve takes rows)
         if alt[0] is not None:           # a moved solution: the old alternative is moot
             moved = np.any(p0 != cur[0].lm.p, axis=1)
             alt[0] = np.where(moved[:, None], np.nan, alt[0])

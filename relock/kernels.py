@@ -718,20 +718,11 @@ def track_tau(r: np.ndarray, start: np.ndarray, n_k: np.ndarray, p_k: np.ndarray
               cap: int, max_bias: float, max_lag: int) -> tuple[np.ndarray, np.ndarray]:
     """``relock.autocorrelation.track_tau`` with the lag sums summed directly, lag by lag,
     as far as Geyer's sequence goes (at most ``max_lag``): (tau (K,), done (K,) bool); a
-    track not done needs the FFT path. The lag window of a track is the numpy path's: up to
-    the longest track of its FFT size - 1 (and ``cap``), an even number of lags."""
+    track not done needs the FFT path. The lag window of a track is the numpy path's: its
+    own lags up to its length - 1 (and ``cap``), an even number of lags."""
     K = n_k.shape[0]
     tau = np.ones(K)
     done = np.ones(K, np.bool_)
-    nmax_of = np.zeros(64, np.int64)             # longest track per FFT size (log2)
-    e_of = np.zeros(K, np.int64)
-    for k in range(K):
-        if n_k[k] > 1:
-            e = 0
-            while (1 << e) < 2 * n_k[k]:
-                e += 1
-            e_of[k] = e
-            nmax_of[e] = max(nmax_of[e], n_k[k])
     acf = np.empty(max_lag + 1)
     for k in range(K):
         n = n_k[k]
@@ -743,7 +734,7 @@ def track_tau(r: np.ndarray, start: np.ndarray, n_k: np.ndarray, p_k: np.ndarray
             c0 += x[i] * x[i]
         if not c0 > 0:
             continue
-        lb = min(cap, nmax_of[e_of[k]] - 1)
+        lb = min(cap, n - 1)
         lmax = lb if (lb + 1) % 2 == 0 else lb - 1
         acf[0] = c0
         t_raw, have, ok = _geyer_direct(x, n, c0, acf, 1, lmax, 0.0, max_lag)

@@ -8,6 +8,7 @@ one per tag).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 from dataclasses import dataclass
@@ -63,6 +64,19 @@ class ProblemSet:
                           y=(self.y if y is None else y)[keep], phase_w=self.phase_w[keep],
                           flip=self.flip[keep], t_s=self.t_s[keep], G=self.G,
                           group=self.group)
+
+    def take_problems(self, rows: np.ndarray) -> ProblemSet:
+        """The problems ``rows`` (sorted indices, or a (G,) bool mask) with their reads,
+        renumbered 0 .. len - 1 in that order."""
+        rows = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else \
+            np.asarray(rows, np.int64)
+        mine = np.zeros(self.G, bool)
+        mine[rows] = True
+        ps = self.select_reads(mine[self.pseg[self.seg]])
+        remap = np.full(self.G, -1, np.int64)
+        remap[rows] = np.arange(rows.size)
+        return dataclasses.replace(ps, pseg=remap[ps.pseg], G=int(rows.size),
+                                   group=None if ps.group is None else ps.group[rows])
 
 
 def build_problems(pairs_prob: np.ndarray, uw: Unwrapped, table: ReadTable, seg_ok: np.ndarray,

@@ -15,6 +15,7 @@ Antenna" (eqs. 5, 8, 10): C = sigma^2 (J^T J)^-1, sigma^2 = sum r^2 / (N - P).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +29,6 @@ from relock.layouts import (
     RaggedBlock,
     RaggedLayout,
     padded_blocks,
-    projection_eligible,
 )
 from relock.lm import iterate
 from relock.model import residuals_jacobian
@@ -130,10 +130,12 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     set is compacted when it halves). ``frames``: ``aperture_frames(...)`` to reuse.
     ``z_bounds`` (G, 2) [m]: box constraint lo <= z <= hi per problem (projected steps;
     +-inf = free), e.g. the half-space a known antenna side and the floor allow.
-    ``groups`` (G,) int: batch groups (``relock.problems.batch_groups``); the method (variable
-    projection or the general LM) and the initial offsets are chosen per group as if each
-    group's problems were the whole batch, so a group's solution does not depend on the
-    others beyond the rounding of the shared blocks.
+    ``groups`` (G,) int: batch groups (``relock.problems.batch_groups``), accepted for the
+    callers' sake only: the method (variable projection, ``projection_methods``, or the
+    general LM), the initial offsets and the stopping are decided per problem, and the
+    compiled loop iterates each problem on its own, so a problem's solution does not depend
+    on the other problems of the batch (the numpy layouts: beyond the rounding of their
+    shared padded blocks).
     """
     cfg = cfg or SolverConfig()
     pseg = np.asarray(pseg, np.int64)
@@ -152,20 +154,16 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
     zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)
     prob_rcnt = np.bincount(pseg, weights=seg_cnt, minlength=G).astype(np.int64)
     bc = cfg.batch
-    grp = None if groups is None or G == 0 else np.asarray(groups, np.int64)
-    if grp is not None and bool((grp == grp[0]).all()):
-        grp = None                                     # one group: the whole batch
-    if grp is None:
-        fast = bool(run.any()) and projection_eligible(prob_rcnt[run], prob_scnt[run], bc)
-        proj = run if fast else np.zeros(G, bool)
-        centred = np.full(G, fast and bool(run.all()))
-    else:
-        proj, centred = _group_methods(grp, run, prob_rcnt, prob_scnt, bc)
+    del groups          # every choice below is made per problem: no batch group matters
+    proj = projection_methods(run, prob_scnt, bc)
+    centred = proj      # started from centred offsets (the others: the best ones)
     gen = run & ~proj
     compiled = bool(run.any()) and use_numba(cfg.backend)
     blocks: list[tuple[np.ndarray, bool]] = []         # (problem ids, general LM)
     if proj.any() and not compiled:
-        blocks.append((np.flatnonzero(proj), False))
+        pb = padded_blocks(np.flatnonzero(proj), prob_rcnt, prob_scnt,
+                           dataclasses.replace(bc, max_blocks=max(1, int(proj.sum()))))
+        blocks += [(bk, False) for bk in (pb or [np.flatnonzero(proj)])]
     ragged = np.zeros(G, bool)
     if gen.any() and not compiled:
         gb = padded_blocks(np.flatnonzero(gen), prob_rcnt, prob_scnt, bc) \
@@ -178,7 +176,7 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
         every = bool(centred.all())
         c_acc = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
                                  centre_only=every)
-        if not every and centred.any():                # groups started from centred offsets
+        if not every and centred.any():                # projected: centred offsets
             c_p = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
                                    centre_only=True)
             on = centred[pseg]
@@ -243,20 +241,13 @@ def _lm_compiled(proj: np.ndarray, gen: np.ndarray, p_acc: np.ndarray, c_acc: np
                     converged=conv | ~run, n_iter=it, jtj=jtj, jsum=jsum)
 
 
-def _group_methods(grp: np.ndarray, run: np.ndarray, prob_rcnt: np.ndarray,
-                   prob_scnt: np.ndarray, bc: BatchConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Per problem (G,): solved by variable projection, and started from centred offsets,
-    each group deciding as ``lm_solve`` decides for a whole batch."""
-    proj = np.zeros(run.size, bool)
-    centred = np.zeros(run.size, bool)
-    for g in np.unique(grp).tolist():
-        mine = grp == g
-        r = run & mine
-        if r.any() and projection_eligible(prob_rcnt[r], prob_scnt[r], bc):
-            proj |= r
-            if bool(run[mine].all()):
-                centred |= mine
-    return proj, centred
+def projection_methods(run: np.ndarray, prob_scnt: np.ndarray, bc: BatchConfig
+                       ) -> np.ndarray:
+    """(G,) bool: the problems ``run`` (G,) that ``lm_solve`` solves by variable projection
+    (at most ``bc.projection_max_segments`` segments), the others with the offsets as
+    unknowns. Decided per problem, so a problem's method (and with it its iterates) does not
+    depend on the other problems of its batch."""
+    return np.asarray(run, bool) & (np.asarray(prob_scnt) <= bc.projection_max_segments)
 
 
 def _initial_offsets(p: np.ndarray, pseg: np.ndarray, pos: np.ndarray, k: np.ndarray,

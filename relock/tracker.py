@@ -51,7 +51,7 @@ from relock.backend import use_numba
 from relock.basin import checked_solve
 from relock.config import TrackerConfig
 from relock.core import locate
-from relock.fit import SolveOutput, solve_problems
+from relock.fit import SolveOutput, merge_rows, solve_problems, solve_rows
 from relock.io import EstimateTable, ReadTable
 from relock.joint import joint_problems, mark_pulled
 from relock.primitives import Z95
@@ -485,7 +485,7 @@ class IncrementalLocator:
         self.sigma2[st_idx] = sol.out.cov.sigma2
         self._set(st_idx, sol.out.lm.p, sol.cov, sol.ci, ok)
 
-    def _fit(self, probs: ProblemSet, p_init: np.ndarray, hs: np.ndarray, zb: np.ndarray
+    def _fit(self, probs: ProblemSet, p_init: np.ndarray, hs: np.ndarray, zb: np.ndarray | None
              ) -> _Fit:
         """One batched solve from p_init (G, 3) [m] with its CI, covariance and status; with
         the calibrated CI, a solution its z bounds hold against the data is "below_floor" /
@@ -502,17 +502,20 @@ class IncrementalLocator:
                 st = mark_pulled(st, o, cov, cfg, zb)
             return ci, cov, st
 
-        def solve(p0: np.ndarray) -> SolveOutput:
-            return solve_problems(probs, self.solver_cfg, p_init=p0, halfspace=hs, z_bounds=zb)
-
-        out = solve(p_init)
+        out = solve_problems(probs, self.solver_cfg, p_init=p_init, halfspace=hs,
+                             z_bounds=zb)
         if not calibrated:
             return _Fit(out, *assess(out))
-        out, ci, cov, st = checked_solve(out, cfg, thr, hs, zb, assess, solve,
+
+        def resolve(p0: np.ndarray, rows: np.ndarray) -> SolveOutput:
+            return solve_rows(probs, self.solver_cfg, out, rows, p0, hs, zb)
+
+        out, ci, cov, st = checked_solve(out, cfg, thr, hs, zb, assess, resolve,
                                          lambda s, c: reliable_rows(s, c, thr))
         return _Fit(out, ci, cov, st)
 
-    def _confirm(self, st_idx: np.ndarray, probs: ProblemSet, hs: np.ndarray, zb: np.ndarray,
+    def _confirm(self, st_idx: np.ndarray, probs: ProblemSet, hs: np.ndarray,
+                 zb: np.ndarray | None,
                  sol: _Fit) -> _Fit:
         """Before a first reliable verdict, solve again from a start that knows no history
         (``relock.locate``'s own, cold): a warm start can sit in a wrong basin. A distinct
@@ -531,9 +534,13 @@ class IncrementalLocator:
         rows = np.flatnonzero(new)[have]
         if rows.size == 0:
             return sol
-        p0 = out.lm.p.copy()
-        p0[rows] = p_cold[have]
-        out2, ci2, cov2, status2 = self._fit(probs, p0, hs, zb)
+        # the rows to confirm alone (each problem's solve is its own: the others' results
+        # would be discarded)
+        f2 = self._fit(probs.take_problems(rows), p_cold[have], hs[rows],
+                       None if zb is None else zb[rows])
+        out2 = merge_rows(out, f2.out, rows)
+        ci2, cov2, status2 = ci.copy(), cov.copy(), np.array(status, copy=True)
+        ci2[rows], cov2[rows], status2[rows] = f2.ci, f2.cov, f2.status
         p1, p2 = out.lm.p[rows], out2.lm.p[rows]
         far = ~np.all(np.abs(p2 - p1) <= ci[rows], axis=1)
         ok2 = np.isin(status2[rows], RELIABLE_STATUSES)

@@ -57,7 +57,7 @@ def test_locate_numba_equals_numpy(fuse, ci_method):
 
 
 @needs_numba
-@pytest.mark.parametrize("batch", [BatchConfig(), BatchConfig(projection_max_segments=0),
+@pytest.mark.parametrize("batch", [BatchConfig(projection_max_segments=4), BatchConfig(),
                                    BatchConfig(projection_max_segments=0, layout="ragged")])
 def test_lm_solve_numba_equals_every_numpy_layout(s_aperture, batch):
     """The LM alone from the same starts, with z bounds: the compiled loop against the

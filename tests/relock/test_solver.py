@@ -16,10 +16,11 @@ from relock.problems import prepare
 from relock.reliability import status_of
 from relock.solver import covariance, lm_solve
 
-#: the batching layouts of lm_solve: variable projection on one padded block (the default
-#: for regular batches), the general LM on padded blocks, the general LM on the flat reads
+#: the batching layouts of lm_solve: variable projection on padded blocks (opt-in,
+#: projection_max_segments), the general LM on padded blocks, the general LM on the flat reads
 # the numpy reference layouts; the compiled loop (relock.kernels) where numba is installed
-LAYOUTS = {"projection": SolverConfig(backend="numpy"),
+LAYOUTS = {"projection": SolverConfig(batch=BatchConfig(projection_max_segments=4),
+                                      backend="numpy"),
            "padded": SolverConfig(batch=BatchConfig(projection_max_segments=0), backend="numpy"),
            "ragged": SolverConfig(batch=BatchConfig(projection_max_segments=0, layout="ragged"),
                                   backend="numpy")}

@@ -201,13 +201,11 @@ def test_vector_env_equals_single_procgen_envs_across_autoresets(mode):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="batched-solve rounding flips a tracker verdict (docs/known-gaps.md, Vector env)",
-    strict=False)
 def test_vector_robots_follow_their_seeds_and_the_layout_option():
     """reset(seed=s) puts robot i on layout s + i (ProcgenEnv seeded s + i); the layout
-    option puts the robots on one layout, stepped by one core, equal to single envs within
-    the batched solver's rounding; a sequence gives each robot its own."""
+    option puts the robots on one layout, stepped by one core, equal to single envs (each
+    robot's solves are its own: relock's per-problem decisions); a sequence gives each robot
+    its own."""
     kw = dict(time_budget_s=6.0)
     vec = ProcgenVectorEnv(num_envs=2, **kw)
     obs, info = vec.reset(seed=5)

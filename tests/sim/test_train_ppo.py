@@ -178,9 +178,7 @@ def test_procgen_training_env_draws_its_layouts_from_the_range(tmp_path, capsys)
 
 
 @pytest.mark.parametrize("env_name, kw", [
-    pytest.param("lab", {"time_budget_s": 7.0}, marks=pytest.mark.xfail(
-        reason="batched-solve rounding flips a tracker verdict (docs/known-gaps.md, Vector env)",
-        strict=False)),
+    ("lab", {"time_budget_s": 7.0}),
     ("procgen", {"time_budget_s": 5.0, "layout_seeds": (1000, 1003)})])
 def test_native_vec_env_plays_what_dummy_vec_env_plays(env_name, kw):
     """The SB3 adapter over the native vector env against DummyVecEnv of the single-env

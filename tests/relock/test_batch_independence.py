@@ -1,0 +1,118 @@
+"""A problem's result does not depend on the other problems of its batch (issue 20): the
+solver's method, start, stopping, refinement and mirror passes, the calibrated CI's
+autocorrelation window and the basin check are decided per problem, so a robot's tags are
+solved the same alone or batched with other robots' (the native vector env)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from relock import LocateConfig, locate, synth
+from relock.autocorrelation import track_tau
+from relock.backend import numba_available
+from relock.config import BatchConfig, SolverConfig
+from relock.demo import make_scene
+from relock.fit import merge_rows, solve_problems
+from relock.problems import prepare
+
+BACKENDS = ["numpy"] + (["numba"] if numba_available() else [])
+
+
+def _shelf(n_tags: int = 40, seed: int = 2):
+    """An S pass with heading sectors (LocateConfig's default): 2-8 segments per problem, so
+    a batch mixes variable projection (<= 4 segments) and the general LM."""
+    table, truth = synth.shelf_scene(n_tags, 120, np.random.default_rng(seed))
+    return table, truth
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_problem_solves_the_same_alone_as_in_a_batch(backend):
+    table, _ = _shelf()
+    cfg = SolverConfig(backend=backend, batch=BatchConfig(projection_max_segments=4))
+    probs = prepare(table, LocateConfig(solver=cfg)).probs
+    nseg = np.bincount(probs.pseg, minlength=probs.G)
+    assert (nseg <= cfg.batch.projection_max_segments).any() and \
+        (nseg > cfg.batch.projection_max_segments).any()
+    full = solve_problems(probs, cfg)
+    for rows in (np.flatnonzero(nseg <= 4)[:5], np.flatnonzero(nseg > 4)[:5],
+                 np.array([0, 7, 19, 33])):
+        sub = solve_problems(probs.take_problems(rows), cfg)
+        np.testing.assert_allclose(sub.lm.p, full.lm.p[rows], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(sub.lm.cost, full.lm.cost[rows], rtol=1e-9)
+        np.testing.assert_allclose(sub.cov.cov_p, full.cov.cov_p[rows], rtol=1e-7, atol=1e-15)
+        np.testing.assert_array_equal(sub.n_reads, full.n_reads[rows])
+        # merging the rows' own solve back gives the batch's result
+        m = merge_rows(full, sub, rows)
+        np.testing.assert_allclose(m.lm.p, full.lm.p, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(m.probs.seg, full.probs.seg)
+        np.testing.assert_array_equal(m.probs.pseg, full.probs.pseg)
+        np.testing.assert_allclose(m.probs.y, full.probs.y, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(m.lm.c, full.lm.c, rtol=0, atol=1e-6)
+
+
+def test_merge_rows_puts_each_problems_reads_and_results_in_place():
+    """Rows from a different solve (other reads kept): each problem keeps its own reads and
+    segments, in problem order, and its own results."""
+    table, _ = _shelf(12)
+    cfg = SolverConfig(backend="numpy")
+    probs = prepare(table, LocateConfig(solver=cfg)).probs
+    base = solve_problems(probs, cfg)
+    rows = np.array([1, 4, 5, 10])
+    sub = solve_problems(probs.take_problems(rows), dataclasses.replace(cfg, refine=False))
+    m = merge_rows(base, sub, rows)
+    g = m.probs.pseg[m.probs.seg]
+    assert np.all(np.diff(m.probs.seg) >= 0) and np.all(np.diff(m.probs.pseg) >= 0)
+    n = np.bincount(g, minlength=probs.G)
+    other = np.setdiff1d(np.arange(probs.G), rows)
+    np.testing.assert_array_equal(n[rows], sub.n_reads)
+    np.testing.assert_array_equal(n[other], base.n_reads[other])
+    np.testing.assert_array_equal(m.lm.p[rows], sub.lm.p)
+    np.testing.assert_array_equal(m.lm.p[other], base.lm.p[other])
+    seg_rows = np.isin(m.probs.pseg, rows)
+    np.testing.assert_array_equal(m.lm.c[seg_rows], sub.lm.c)
+    np.testing.assert_array_equal(m.cov.var_c[~seg_rows], base.cov.var_c[~np.isin(
+        base.probs.pseg, rows)])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_tracks_autocorrelation_time_does_not_depend_on_the_other_tracks(backend):
+    """An odd-length track whose residuals share one sign (Geyer's sequence runs to its
+    last lag): its tau alone equals its tau beside a longer track of the same FFT size (the
+    window is its own lags; it was the longest track's of that size)."""
+    rng = np.random.default_rng(3)
+    a = 1.0 + 0.1 * rng.normal(size=9)                           # 9 and 15 reads: FFT size 32
+    b = rng.normal(size=15)
+    alone = track_tau(a, np.array([0]), np.array([9]), np.array([1.0]), backend=backend)
+    both = track_tau(np.concatenate([a, b]), np.array([0, 9]), np.array([9, 15]),
+                     np.array([1.0, 1.0]), backend=backend)
+    assert alone[0] > 5.0                                       # correlated: tau well above 1
+    np.testing.assert_allclose(both[0], alone[0], rtol=1e-12)
+    ref = track_tau(np.concatenate([a, b]), np.array([0, 9]), np.array([9, 15]),
+                    np.array([1.0, 1.0]), backend="numpy")
+    np.testing.assert_allclose(both, ref, rtol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fuse", ["none", "joint"])
+def test_locate_rows_are_the_same_with_or_without_other_tags(fuse):
+    """``locate`` (calibrated CI, the basin check) on five tags' reads, and on those and five
+    other tags': the five tags' rows agree (positions 1e-9 m, CIs 1e-9 relative, statuses
+    and verdicts)."""
+    scene = make_scene(seed=4, n_tags=10, hop=True)
+    tb = scene.table
+    ids = np.unique(tb.tag)
+    keep = np.isin(tb.tag, ids[:5])
+    few = dataclasses.replace(tb, **{f.name: getattr(tb, f.name)[keep]
+                                     for f in dataclasses.fields(tb)})
+    cfg = LocateConfig(floor_z_m=0.0)
+    a = locate(few, fuse=fuse, config=cfg)
+    b = locate(tb, fuse=fuse, config=cfg)
+    rows = np.isin(b.tag, ids[:5])
+    assert list(a.tag) == list(b.tag[rows]) and list(a.status) == list(b.status[rows])
+    np.testing.assert_array_equal(a.reliable, b.reliable[rows])
+    for f in ("x", "y", "z"):
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f)[rows], rtol=0, atol=1e-9)
+    for f in ("ci_x", "ci_y", "ci_z"):
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f)[rows], rtol=1e-9, atol=1e-12)
+    assert a.reliable.any()
