@@ -32,16 +32,18 @@ from typing import NamedTuple
 
 import numpy as np
 
-from relock.config import LocateConfig
+from relock.backend import use_numba
+from relock.config import LocateConfig, SolverConfig
 from relock.fit import SolveOutput, merge_rows
-from relock.problems import ProblemSet, replicate
+from relock.initial import aperture_frames
+from relock.problems import IN_FRONT_MIN_SHARE, ProblemSet, replicate
 from relock.reliability import (
     RELIABLE_STATUSES,
     plausible,
     side_constraint,
     tilt_side_assumed,
 )
-from relock.solver import lm_solve
+from relock.solver import lm_solve, projection_methods
 
 #: 95 % quantile of chi-square with 1 degree of freedom (one axis's CI)
 CHI2_1_95 = 3.841458820694124
@@ -96,20 +98,14 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
     lo, hi = zb[:, 0][None, :], zb[:, 1][None, :]
     inside = (Z >= lo - 1e-9) & (Z <= hi + 1e-9)
     Zc = np.clip(Z, lo, hi)
-    K = Z.shape[0]
-    p0 = np.repeat(P[None], K, axis=0) + np.tile(offs, steps.size)[:, None, None] * e1[None]
-    p0[..., 2] = Zc
-    rp = replicate(sub, K)
+    offk = np.tile(offs, steps.size)                                       # (K,)
     sc = dataclasses.replace(cfg.solver, max_iter=bc.max_iter)
-    res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0.reshape(-1, 3), cfg=sc,
-                   z_bounds=np.stack([Zc.ravel(), Zc.ravel()], axis=1), groups=rp.group)
-    cost = res.cost.reshape(K, n)
-    pk = res.p.reshape(K, n, 3)
     # where only the tilt rule put the tag on its side of a one-height aperture (the mirror
     # in the beam, no prior: ``tilt_side_assumed``), the other side is a candidate too
     hs = np.asarray(halfspace, bool) & ~tilt_side_assumed(out, cfg)
-    req = np.concatenate([side_constraint(sub, cfg.solver, hs[gsel])] * K)
-    pl = plausible(rp, res.p, req, cfg.floor_z_m).reshape(K, n) & inside & np.isfinite(cost)
+    req = side_constraint(sub, cfg.solver, hs[gsel])                       # (M_sub,)
+    cost, pk, pl = _profile(sub, P, offk, Zc, e1, req, cfg.floor_z_m, sc)
+    pl &= inside & np.isfinite(cost)
     d = pk - P[None]
     qa = np.einsum("kni,nij,knj->kn", d, A, d)
     qb = np.einsum("kni,nij,knj->kn", d, B, d)
@@ -180,6 +176,49 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
             cfg.basin, z_step_m=cfg.basin.z_step_m * f, range_offsets_m=(0.0,)))
         ci = basin_check(out, cov, ci, light, halfspace, z_bounds, rest).ci
     return out, ci, cov, status
+
+
+def _profile(sub: ProblemSet, P: np.ndarray, offk: np.ndarray, Zc: np.ndarray,
+             e1: np.ndarray, req: np.ndarray, floor_z_m: float | None, sc: SolverConfig
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The profile's solves: for every problem g of ``sub`` (n) and start j (K), the LM
+    from P[g] + offk[j] e1[g] [m] with z fixed at Zc[j, g] [m], and whether its end point is
+    plausible (``plausible`` with the side ``req`` (M,) requires and the floor). Returns
+    cost (K, n) [rad^2], p (K, n, 3) [m], plausible (K, n) bool. Compiled
+    (``relock.kernels.basin_profile``, no copies of the reads) or numpy (the reference: K
+    stacked copies of the problems in one ``lm_solve``)."""
+    K, n = Zc.shape
+    if use_numba(sc.backend) and n:
+        from relock.kernels import basin_profile
+
+        cnt = np.bincount(sub.seg, minlength=sub.pseg.size).astype(np.int64)
+        scnt = np.bincount(sub.pseg, minlength=n).astype(np.int64)
+        proj = projection_methods(scnt > 0, scnt, sc.batch)
+        fc, fu, fv, fw = (np.ascontiguousarray(f, np.float64)
+                          for f in aperture_frames(sub.pseg, sub.seg, sub.pos, n))
+        f8 = np.float64
+        return basin_profile(
+            np.ascontiguousarray(P, f8), np.ascontiguousarray(offk, f8),
+            np.ascontiguousarray(Zc, f8), np.ascontiguousarray(e1, f8),
+            np.ascontiguousarray(sub.pos, f8), np.ascontiguousarray(sub.bore, f8),
+            np.ascontiguousarray(sub.k, f8), np.ascontiguousarray(sub.y, f8),
+            _starts(cnt), cnt, _starts(scnt), scnt, fc, fu, fv, fw, ~proj, proj,
+            np.ascontiguousarray(req, f8), 0.0 if floor_z_m is None else float(floor_z_m),
+            floor_z_m is not None, IN_FRONT_MIN_SHARE, bool(sc.cylindrical), int(sc.max_iter),
+            float(sc.xtol_m), float(sc.ftol), float(sc.mu0), float(sc.max_step_m),
+            float(sc.batch.recentre_rad))
+    p0 = np.repeat(P[None], K, axis=0) + offk[:, None, None] * e1[None]
+    p0[..., 2] = Zc
+    rp = replicate(sub, K)
+    res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0.reshape(-1, 3), cfg=sc,
+                   z_bounds=np.stack([Zc.ravel(), Zc.ravel()], axis=1), groups=rp.group)
+    pl = plausible(rp, res.p, np.concatenate([req] * K), floor_z_m).reshape(K, n)
+    return res.cost.reshape(K, n), res.p.reshape(K, n, 3), pl
+
+
+def _starts(cnt: np.ndarray) -> np.ndarray:
+    """First index of each run of a grouping with run lengths cnt (int64)."""
+    return np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.int64)
 
 
 def _decimated(probs: ProblemSet, max_reads: int) -> tuple[ProblemSet, np.ndarray]:

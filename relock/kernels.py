@@ -144,6 +144,165 @@ def _solve3(q: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
 
 
 @jit_fast
+def _lm_one(g: int, p0x: float, p0y: float, p0z: float, lo: float, hi: float,
+            has_zb: bool, sh: np.ndarray, ct: np.ndarray, ca: np.ndarray, segT: np.ndarray,
+            segA: np.ndarray, pos: np.ndarray, k: np.ndarray, y: np.ndarray,
+            seg_start: np.ndarray, seg_cnt: np.ndarray, prob_sstart: np.ndarray,
+            prob_scnt: np.ndarray, fc: np.ndarray, ax: np.ndarray, general: bool,
+            cylindrical: bool, max_iter: int, xtol: float, ftol: float, mu0: float,
+            max_step: float, recentre_rad: float, t9: np.ndarray, a9: np.ndarray,
+            Cm: np.ndarray, q: np.ndarray, gq: np.ndarray, mg: np.ndarray, dq: np.ndarray,
+            dp: np.ndarray, res: np.ndarray) -> int:
+    """The LM of problem g from (p0x, p0y, p0z) [m] with z in [lo, hi] (``has_zb``): sh
+    (S,) the phases' shift per segment (the start offsets on entry; ct, ca and segA of g's
+    segments zero), ax (3, 3) its aperture axes (rows u, v, w), fc (3, G) the centres; the
+    rest scratch. Writes res = [p (3), cost, converged] and leaves the accepted Gram in a9
+    and segment sums in segA[s, :3], the offsets in sh + ca (general) or sh - segA[s, 3] /
+    n_s. Returns the iterations. The arithmetic is ``relock.lm``'s."""
+    s0 = prob_sstart[g]
+    s1 = s0 + prob_scnt[g]
+    pax, pay, paz = p0x, p0y, p0z                 # accepted
+    ptx, pty, ptz = pax, pay, paz                 # trial
+    cost_a = np.inf
+    mu = mu0
+    nu = 2.0
+    rad = max_step
+    pred = 0.0
+    conv = False
+    it = 0
+    while it < max_iter:
+        it += 1
+        cost_t = _lm_sums(g, ptx, pty, ptz, pos, k, y, seg_start, seg_cnt, prob_sstart,
+                          prob_scnt, sh, ct, general, segT, t9)
+        # judge (relock.lm.judge)
+        better = cost_t < cost_a
+        worse = not better
+        ddx, ddy, ddz = ptx - pax, pty - pay, ptz - paz
+        step = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
+        dcost = cost_a - cost_t
+        rel = dcost / max(cost_a, 1e-300)
+        small = step < xtol
+        fin_old = math.isfinite(cost_a)
+        newly = (better and fin_old and (small or rel < ftol)) or \
+            (worse and (small or rel >= -1e-12 or mu > 1e10))
+        if better:
+            mu = max(mu / 3.0, 1e-12)
+            nu = 2.0
+        else:
+            mu = mu * nu
+            nu = nu * 2.0
+        rho = dcost / pred if pred > 0 else -1.0
+        if not fin_old:
+            rho = 0.5
+        if rho < 0.25:
+            rad = 0.5 * max(step, 1e-9)
+        elif rho > 0.75:
+            rad = min(max_step, max(rad, 2.0 * step))
+        # accept
+        if better:
+            pax, pay, paz = ptx, pty, ptz
+            cost_a = cost_t
+            for j in range(9):
+                a9[j] = t9[j]
+            for s in range(s0, s1):
+                for j in range(4):
+                    segA[s, j] = segT[s, j]
+                ca[s] = ct[s]
+        if not general:                    # re-centre the phases on the best offsets
+            far = False
+            for s in range(s0, s1):
+                if abs(segA[s, 3] / seg_cnt[s]) > recentre_rad:
+                    far = True
+            if far:
+                for s in range(s0, s1):
+                    sh[s] -= segA[s, 3] / seg_cnt[s]
+                    segA[s, 3] = 0.0
+        # propose (relock.lm.propose) from the accepted point
+        ex, ey, ez = pax - fc[0, g], pay - fc[1, g], paz - fc[2, g]
+        pr0 = ax[0, 0] * ex + ax[0, 1] * ey + ax[0, 2] * ez
+        sv = ax[1, 0] * ex + ax[1, 1] * ey + ax[1, 2] * ez
+        sw = ax[2, 0] * ex + ax[2, 1] * ey + ax[2, 2] * ez
+        rr = max(math.hypot(sv, sw), 1e-3)
+        cph, sph = sv / rr, sw / rr
+        if cylindrical:                    # columns: d p / d (x, r, phi)
+            for r in range(3):
+                Cm[r, 0] = ax[0, r]
+                Cm[r, 1] = ax[1, r] * cph + ax[2, r] * sph
+                Cm[r, 2] = -ax[1, r] * rr * sph + ax[2, r] * rr * cph
+        else:
+            for r in range(3):
+                for j in range(3):
+                    Cm[r, j] = 1.0 if r == j else 0.0
+        A00, A01, A02, A11, A12, A22 = a9[0], a9[1], a9[2], a9[3], a9[4], a9[5]
+        for j in range(3):                 # q = Cm^T A Cm, gq = Cm^T gr
+            c0, c1, c2 = Cm[0, j], Cm[1, j], Cm[2, j]
+            m0 = A00 * c0 + A01 * c1 + A02 * c2
+            m1 = A01 * c0 + A11 * c1 + A12 * c2
+            m2 = A02 * c0 + A12 * c1 + A22 * c2
+            for i in range(3):
+                q[i, j] = Cm[0, i] * m0 + Cm[1, i] * m1 + Cm[2, i] * m2
+            gq[j] = c0 * a9[6] + c1 * a9[7] + c2 * a9[8]
+        for j in range(3):
+            mg[j] = -gq[j]
+        d0, d1, d2 = q[0, 0], q[1, 1], q[2, 2]
+        q[0, 0] = d0 * (1.0 + mu)
+        q[1, 1] = d1 * (1.0 + mu)
+        q[2, 2] = d2 * (1.0 + mu)
+        _solve3(q, mg, dq)
+        q[0, 0], q[1, 1], q[2, 2] = d0, d1, d2
+        for r in range(3):
+            dp[r] = Cm[r, 0] * dq[0] + Cm[r, 1] * dq[1] + Cm[r, 2] * dq[2]
+        nrm = math.sqrt(dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2])
+        scale = min(1.0, rad / max(nrm, 1e-300))
+        for r in range(3):
+            dq[r] *= scale
+            dp[r] *= scale
+        pred = 0.0
+        for i in range(3):
+            pred -= (2.0 * gq[i] + q[i, 0] * dq[0] + q[i, 1] * dq[1]
+                     + q[i, 2] * dq[2]) * dq[i]
+        if cylindrical:
+            r1 = max(rr + dq[1], 1e-3)
+            ph1 = math.atan2(sph, cph) + dq[2]
+            l0, l1, l2 = pr0 + dq[0], r1 * math.cos(ph1), r1 * math.sin(ph1)
+            nx = fc[0, g] + ax[0, 0] * l0 + ax[1, 0] * l1 + ax[2, 0] * l2
+            ny = fc[1, g] + ax[0, 1] * l0 + ax[1, 1] * l1 + ax[2, 1] * l2
+            nz = fc[2, g] + ax[0, 2] * l0 + ax[1, 2] * l1 + ax[2, 2] * l2
+        else:
+            nx, ny, nz = pax + dp[0], pay + dp[1], paz + dp[2]
+        if has_zb:                          # relock.lm.bounded_step
+            if (paz <= lo and nz < lo) or (paz >= hi and nz > hi) or lo == hi:
+                damp = 1.0 + mu
+                a2, b2, e2 = A00 * damp, A01, A11 * damp
+                det2 = a2 * e2 - b2 * b2
+                inv2 = 1.0 / det2 if abs(det2) > 1e-300 else 0.0
+                sx = -(e2 * a9[6] - b2 * a9[7]) * inv2
+                sy = -(a2 * a9[7] - b2 * a9[6]) * inv2
+                sc2 = min(1.0, rad / max(math.hypot(sx, sy), 1e-300))
+                sx, sy = sx * sc2, sy * sc2
+                nx, ny, nz = pax + sx, pay + sy, paz + 0.0 * sx
+                nrm = math.hypot(sx, sy)
+                pred = -(2.0 * (a9[6] * sx + a9[7] * sy) + A00 * sx * sx
+                         + 2.0 * A01 * sx * sy + A11 * sy * sy)
+            nz = min(max(nz, lo), hi)
+            ddx, ddy, ddz = nx - pax, ny - pay, nz - paz
+            nrm = min(nrm, math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz))
+            dp[0], dp[1], dp[2] = ddx, ddy, ddz
+        conv = newly or (better and math.isfinite(cost_t) and nrm < xtol)
+        if general and not conv:           # the offsets follow the position step
+            for s in range(s0, s1):
+                ct[s] = ca[s] - (segA[s, 3] + dp[0] * segA[s, 0] + dp[1] * segA[s, 1]
+                                 + dp[2] * segA[s, 2]) / seg_cnt[s]
+        if conv:
+            break
+        ptx, pty, ptz = nx, ny, nz
+    res[0], res[1], res[2] = pax, pay, paz
+    res[3] = cost_a
+    res[4] = 1.0 if conv else 0.0
+    return it
+
+
+@jit_fast
 def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
                 k: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray,
                 prob_sstart: np.ndarray, prob_scnt: np.ndarray, fc: np.ndarray,
@@ -151,12 +310,13 @@ def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
                 has_zb: bool, general: bool, cylindrical: bool, max_iter: int,
                 xtol: float, ftol: float, mu0: float, max_step: float,
                 recentre_rad: float, cost_out: np.ndarray, conv_out: np.ndarray,
-                jtj: np.ndarray, jsum: np.ndarray) -> int:
+                jtj: np.ndarray, jsum: np.ndarray, iters: np.ndarray) -> int:
     """LM of every problem with ``run`` (G,) from p (G, 3) [m] and offsets c (S,) [rad]
     (both updated in place); writes cost_out (G,) (inf: nothing accepted), conv_out (G,),
-    jtj (G, 3, 3) (reduced J^T J at p) and jsum (S, 3) (segment sums of J) of the problems
-    run. Frames fc, fu, fv, fw (3, G); zb (G, 2) z bounds if ``has_zb``. Returns the
-    largest iteration count. The arithmetic is ``relock.lm``'s, problem by problem."""
+    jtj (G, 3, 3) (reduced J^T J at p), jsum (S, 3) (segment sums of J) and iters (G,)
+    (iterations) of the problems run. Frames fc, fu, fv, fw (3, G); zb (G, 2) z bounds if
+    ``has_zb``. Returns the largest iteration count. Each problem is solved on its own
+    (``_lm_one``): the arithmetic is ``relock.lm``'s, problem by problem."""
     S = c.shape[0]
     segT = np.zeros((S, 4))                     # trial segment sums [J (3), u]
     segA = np.zeros((S, 4))                     # accepted
@@ -172,6 +332,7 @@ def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
     mg = np.zeros(3)
     dq = np.zeros(3)
     dp = np.zeros(3)
+    res = np.zeros(5)
     it_max = 0
     for g in range(run.shape[0]):
         if not run[g]:
@@ -184,145 +345,15 @@ def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
             ax[2, r] = fw[r, g]
         lo = zb[g, 0] if has_zb else -np.inf
         hi = zb[g, 1] if has_zb else np.inf
-        pax, pay, paz = p[g, 0], p[g, 1], p[g, 2]     # accepted
-        ptx, pty, ptz = pax, pay, paz                 # trial
-        cost_a = np.inf
-        mu = mu0
-        nu = 2.0
-        rad = max_step
-        pred = 0.0
-        conv = False
-        it = 0
-        while it < max_iter:
-            it += 1
-            cost_t = _lm_sums(g, ptx, pty, ptz, pos, k, y, seg_start, seg_cnt, prob_sstart,
-                              prob_scnt, sh, ct, general, segT, t9)
-            # judge (relock.lm.judge)
-            better = cost_t < cost_a
-            worse = not better
-            ddx, ddy, ddz = ptx - pax, pty - pay, ptz - paz
-            step = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
-            dcost = cost_a - cost_t
-            rel = dcost / max(cost_a, 1e-300)
-            small = step < xtol
-            fin_old = math.isfinite(cost_a)
-            newly = (better and fin_old and (small or rel < ftol)) or \
-                (worse and (small or rel >= -1e-12 or mu > 1e10))
-            if better:
-                mu = max(mu / 3.0, 1e-12)
-                nu = 2.0
-            else:
-                mu = mu * nu
-                nu = nu * 2.0
-            rho = dcost / pred if pred > 0 else -1.0
-            if not fin_old:
-                rho = 0.5
-            if rho < 0.25:
-                rad = 0.5 * max(step, 1e-9)
-            elif rho > 0.75:
-                rad = min(max_step, max(rad, 2.0 * step))
-            # accept
-            if better:
-                pax, pay, paz = ptx, pty, ptz
-                cost_a = cost_t
-                for j in range(9):
-                    a9[j] = t9[j]
-                for s in range(s0, s1):
-                    for j in range(4):
-                        segA[s, j] = segT[s, j]
-                    ca[s] = ct[s]
-            if not general:                    # re-centre the phases on the best offsets
-                far = False
-                for s in range(s0, s1):
-                    if abs(segA[s, 3] / seg_cnt[s]) > recentre_rad:
-                        far = True
-                if far:
-                    for s in range(s0, s1):
-                        sh[s] -= segA[s, 3] / seg_cnt[s]
-                        segA[s, 3] = 0.0
-            # propose (relock.lm.propose) from the accepted point
-            ex, ey, ez = pax - fc[0, g], pay - fc[1, g], paz - fc[2, g]
-            pr0 = ax[0, 0] * ex + ax[0, 1] * ey + ax[0, 2] * ez
-            sv = ax[1, 0] * ex + ax[1, 1] * ey + ax[1, 2] * ez
-            sw = ax[2, 0] * ex + ax[2, 1] * ey + ax[2, 2] * ez
-            rr = max(math.hypot(sv, sw), 1e-3)
-            cph, sph = sv / rr, sw / rr
-            if cylindrical:                    # columns: d p / d (x, r, phi)
-                for r in range(3):
-                    Cm[r, 0] = ax[0, r]
-                    Cm[r, 1] = ax[1, r] * cph + ax[2, r] * sph
-                    Cm[r, 2] = -ax[1, r] * rr * sph + ax[2, r] * rr * cph
-            else:
-                for r in range(3):
-                    for j in range(3):
-                        Cm[r, j] = 1.0 if r == j else 0.0
-            A00, A01, A02, A11, A12, A22 = a9[0], a9[1], a9[2], a9[3], a9[4], a9[5]
-            for j in range(3):                 # q = Cm^T A Cm, gq = Cm^T gr
-                c0, c1, c2 = Cm[0, j], Cm[1, j], Cm[2, j]
-                m0 = A00 * c0 + A01 * c1 + A02 * c2
-                m1 = A01 * c0 + A11 * c1 + A12 * c2
-                m2 = A02 * c0 + A12 * c1 + A22 * c2
-                for i in range(3):
-                    q[i, j] = Cm[0, i] * m0 + Cm[1, i] * m1 + Cm[2, i] * m2
-                gq[j] = c0 * a9[6] + c1 * a9[7] + c2 * a9[8]
-            for j in range(3):
-                mg[j] = -gq[j]
-            d0, d1, d2 = q[0, 0], q[1, 1], q[2, 2]
-            q[0, 0] = d0 * (1.0 + mu)
-            q[1, 1] = d1 * (1.0 + mu)
-            q[2, 2] = d2 * (1.0 + mu)
-            _solve3(q, mg, dq)
-            q[0, 0], q[1, 1], q[2, 2] = d0, d1, d2
-            for r in range(3):
-                dp[r] = Cm[r, 0] * dq[0] + Cm[r, 1] * dq[1] + Cm[r, 2] * dq[2]
-            nrm = math.sqrt(dp[0] * dp[0] + dp[1] * dp[1] + dp[2] * dp[2])
-            scale = min(1.0, rad / max(nrm, 1e-300))
-            for r in range(3):
-                dq[r] *= scale
-                dp[r] *= scale
-            pred = 0.0
-            for i in range(3):
-                pred -= (2.0 * gq[i] + q[i, 0] * dq[0] + q[i, 1] * dq[1]
-                         + q[i, 2] * dq[2]) * dq[i]
-            if cylindrical:
-                r1 = max(rr + dq[1], 1e-3)
-                ph1 = math.atan2(sph, cph) + dq[2]
-                l0, l1, l2 = pr0 + dq[0], r1 * math.cos(ph1), r1 * math.sin(ph1)
-                nx = fc[0, g] + ax[0, 0] * l0 + ax[1, 0] * l1 + ax[2, 0] * l2
-                ny = fc[1, g] + ax[0, 1] * l0 + ax[1, 1] * l1 + ax[2, 1] * l2
-                nz = fc[2, g] + ax[0, 2] * l0 + ax[1, 2] * l1 + ax[2, 2] * l2
-            else:
-                nx, ny, nz = pax + dp[0], pay + dp[1], paz + dp[2]
-            if has_zb:                          # relock.lm.bounded_step
-                if (paz <= lo and nz < lo) or (paz >= hi and nz > hi) or lo == hi:
-                    damp = 1.0 + mu
-                    a2, b2, e2 = A00 * damp, A01, A11 * damp
-                    det2 = a2 * e2 - b2 * b2
-                    inv2 = 1.0 / det2 if abs(det2) > 1e-300 else 0.0
-                    sx = -(e2 * a9[6] - b2 * a9[7]) * inv2
-                    sy = -(a2 * a9[7] - b2 * a9[6]) * inv2
-                    sc2 = min(1.0, rad / max(math.hypot(sx, sy), 1e-300))
-                    sx, sy = sx * sc2, sy * sc2
-                    nx, ny, nz = pax + sx, pay + sy, paz + 0.0 * sx
-                    nrm = math.hypot(sx, sy)
-                    pred = -(2.0 * (a9[6] * sx + a9[7] * sy) + A00 * sx * sx
-                             + 2.0 * A01 * sx * sy + A11 * sy * sy)
-                nz = min(max(nz, lo), hi)
-                ddx, ddy, ddz = nx - pax, ny - pay, nz - paz
-                nrm = min(nrm, math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz))
-                dp[0], dp[1], dp[2] = ddx, ddy, ddz
-            conv = newly or (better and math.isfinite(cost_t) and nrm < xtol)
-            if general and not conv:           # the offsets follow the position step
-                for s in range(s0, s1):
-                    ct[s] = ca[s] - (segA[s, 3] + dp[0] * segA[s, 0] + dp[1] * segA[s, 1]
-                                     + dp[2] * segA[s, 2]) / seg_cnt[s]
-            if conv:
-                break
-            ptx, pty, ptz = nx, ny, nz
+        it = _lm_one(g, p[g, 0], p[g, 1], p[g, 2], lo, hi, has_zb, sh, ct, ca, segT, segA,
+                     pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, fc, ax, general,
+                     cylindrical, max_iter, xtol, ftol, mu0, max_step, recentre_rad, t9, a9,
+                     Cm, q, gq, mg, dq, dp, res)
         # finish: the accepted state
-        p[g, 0], p[g, 1], p[g, 2] = pax, pay, paz
-        cost_out[g] = cost_a
-        conv_out[g] = conv
+        p[g, 0], p[g, 1], p[g, 2] = res[0], res[1], res[2]
+        cost_out[g] = res[3]
+        conv_out[g] = res[4] > 0.0
+        iters[g] = it
         jtj[g, 0, 0] = a9[0]
         jtj[g, 0, 1] = jtj[g, 1, 0] = a9[1]
         jtj[g, 0, 2] = jtj[g, 2, 0] = a9[2]
@@ -342,14 +373,15 @@ def lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
                k: np.ndarray, y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray,
                prob_sstart: np.ndarray, prob_scnt: np.ndarray,
                frames: tuple[np.ndarray, ...], z_bounds: np.ndarray | None, general: bool,
-               cfg: Any) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+               cfg: Any) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                  np.ndarray]:
     """The compiled LM of ``relock.solver.lm_solve`` on the flat reads: problems ``run``
     (G,) bool from p (G, 3) [m] and offsets c (S,) [rad], both updated in place; pos
     (M, 3) [m], k, y (M,); the grouping as ``lm_solve`` has it; frames as
     ``aperture_frames``; z_bounds (G, 2) [m] or None; ``general``: offsets as unknowns
     (else projected out); cfg a ``SolverConfig``. Returns (iterations, cost (G,) (inf where
-    nothing was accepted or not run), converged (G,), jtj (G, 3, 3), jsum (S, 3)) with NaN
-    Gram rows for the problems not run."""
+    nothing was accepted or not run), converged (G,), jtj (G, 3, 3), jsum (S, 3), iterations
+    (G,)) with NaN Gram rows (0 iterations) for the problems not run."""
     G, S = p.shape[0], c.shape[0]
     fc, fu, fv, fw = (np.ascontiguousarray(f, dtype=np.float64) for f in frames)
     has_zb = z_bounds is not None
@@ -358,6 +390,7 @@ def lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
     conv = np.zeros(G, np.bool_)
     jtj = np.full((G, 3, 3), np.nan)
     jsum = np.full((S, 3), np.nan)
+    iters = np.zeros(G, np.int64)
     f8, i8 = np.float64, np.int64
     it = _lm_iterate(np.ascontiguousarray(run, np.bool_), p, c, np.ascontiguousarray(pos, f8),
                      np.ascontiguousarray(k, f8), np.ascontiguousarray(y, f8),
@@ -366,8 +399,133 @@ def lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
                      fc, fu, fv, fw, zb, has_zb, bool(general), bool(cfg.cylindrical),
                      int(cfg.max_iter), float(cfg.xtol_m), float(cfg.ftol), float(cfg.mu0),
                      float(cfg.max_step_m), float(cfg.batch.recentre_rad), cost, conv, jtj,
-                     jsum)
-    return int(it), cost, conv, jtj, jsum
+                     jsum, iters)
+    return int(it), cost, conv, jtj, jsum, iters
+
+
+# ---------------------------------------------------------------------------------------
+# The basin check's profile (``relock.basin.basin_check``)
+
+
+@jit_fast
+def basin_profile(P: np.ndarray, offk: np.ndarray, Zc: np.ndarray, e1: np.ndarray,
+                  pos: np.ndarray, bore: np.ndarray, k: np.ndarray, y: np.ndarray,
+                  seg_start: np.ndarray, seg_cnt: np.ndarray, prob_sstart: np.ndarray,
+                  prob_scnt: np.ndarray, fc: np.ndarray, fu: np.ndarray, fv: np.ndarray,
+                  fw: np.ndarray, general: np.ndarray, centred: np.ndarray,
+                  req: np.ndarray, floor_z: float, has_floor: bool, min_share: float,
+                  cylindrical: bool, max_iter: int, xtol: float, ftol: float, mu0: float,
+                  max_step: float, recentre_rad: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The profile solves of ``basin_check`` without replicating the reads: for every
+    problem g (n of them, reads grouped as ``lm_solve`` has them) and start j (K of them):
+    the LM from P[g] + offk[j] e1[g] with z fixed at Zc[j, g] (``lm_solve`` with
+    z_bounds (Zc, Zc), offsets started as it starts them: centred where ``centred``, else
+    the best ones; ``general`` per problem) and the plausibility of its end point
+    (``relock.reliability.plausible``: in front of the antennas for most reads of each side
+    holding ``min_share`` of them, above the floor, on the side ``req`` (M,) requires).
+    Returns cost (K, n) [rad^2] (NaN: nothing accepted), p (K, n, 3) [m], plausible (K, n)."""
+    n = P.shape[0]
+    K = offk.shape[0]
+    S = seg_cnt.shape[0]
+    M = k.shape[0]
+    cost = np.full((K, n), np.nan)
+    pk = np.empty((K, n, 3))
+    pl = np.zeros((K, n), np.bool_)
+    segT = np.zeros((S, 4))
+    segA = np.zeros((S, 4))
+    sh = np.zeros(S)
+    ct = np.zeros(S)
+    ca = np.zeros(S)
+    t9 = np.zeros(9)
+    a9 = np.zeros(9)
+    ax = np.zeros((3, 3))
+    Cm = np.zeros((3, 3))
+    q = np.zeros((3, 3))
+    gq = np.zeros(3)
+    mg = np.zeros(3)
+    dq = np.zeros(3)
+    dp = np.zeros(3)
+    res = np.zeros(5)
+    along = np.zeros(M, np.bool_)
+    for g in range(n):
+        s0 = prob_sstart[g]
+        s1 = s0 + prob_scnt[g]
+        if s1 == s0:
+            continue
+        r0 = seg_start[s0]
+        r1 = seg_start[s1 - 1] + seg_cnt[s1 - 1]
+        # the main horizontal boresight (``relock.problems.in_front``) and each read's side
+        bx = 0.0
+        by = 0.0
+        for i in range(r0, r1):
+            bx += bore[i, 0]
+            by += bore[i, 1]
+        nr = max(r1 - r0, 1)
+        if not math.sqrt(bx * bx + by * by) > 1e-9 * nr:
+            if abs(by) > abs(bx):
+                bx, by = 0.0, 1.0
+            else:
+                bx, by = 1.0, 0.0
+        n_al = 0
+        n_con = 0
+        for i in range(r0, r1):
+            along[i] = bore[i, 0] * bx + bore[i, 1] * by >= 0.0
+            n_al += along[i]
+            n_con += req[i] != 0.0
+        n_op = (r1 - r0) - n_al
+        for r in range(3):
+            ax[0, r] = fu[r, g]
+            ax[1, r] = fv[r, g]
+            ax[2, r] = fw[r, g]
+        for j in range(K):
+            px = P[g, 0] + offk[j] * e1[g, 0]
+            py = P[g, 1] + offk[j] * e1[g, 1]
+            pz = Zc[j, g]
+            for s in range(s0, s1):              # start offsets (``lm_solve``'s)
+                a = seg_start[s]
+                if centred[g]:
+                    dx, dy, dz = px - pos[a, 0], py - pos[a, 1], pz - pos[a, 2]
+                    sh[s] = y[a] - k[a] * math.sqrt(dx * dx + dy * dy + dz * dz)
+                else:
+                    acc = 0.0
+                    for i in range(a, a + seg_cnt[s]):
+                        dx, dy, dz = px - pos[i, 0], py - pos[i, 1], pz - pos[i, 2]
+                        acc += y[i] - k[i] * math.sqrt(dx * dx + dy * dy + dz * dz)
+                    sh[s] = acc / max(seg_cnt[s], 1)
+                ct[s] = 0.0
+                ca[s] = 0.0
+                for c4 in range(4):
+                    segA[s, c4] = 0.0
+            _lm_one(g, px, py, pz, pz, pz, True, sh, ct, ca, segT, segA, pos, k, y,
+                    seg_start, seg_cnt, prob_sstart, prob_scnt, fc, ax, general[g],
+                    cylindrical, max_iter, xtol, ftol, mu0, max_step, recentre_rad, t9, a9,
+                    Cm, q, gq, mg, dq, dp, res)
+            qx, qy, qz = res[0], res[1], res[2]
+            pk[j, g, 0], pk[j, g, 1], pk[j, g, 2] = qx, qy, qz
+            if math.isfinite(res[3]):
+                cost[j, g] = res[3]
+            if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz)):
+                continue
+            if has_floor and not qz >= floor_z:
+                continue
+            f_al = 0
+            f_op = 0
+            good = 0
+            for i in range(r0, r1):
+                vz = qz - pos[i, 2]
+                front = ((qx - pos[i, 0]) * bore[i, 0] + (qy - pos[i, 1]) * bore[i, 1]
+                         + vz * bore[i, 2]) > 0.0
+                if along[i]:
+                    f_al += front
+                else:
+                    f_op += front
+                good += (req[i] != 0.0) and req[i] * vz > 0.0
+            ok = (n_al < min_share * nr) or (f_al / max(n_al, 1) >= 0.5)
+            ok = ok and ((n_op < min_share * nr) or (f_op / max(n_op, 1) >= 0.5))
+            ok = ok and (n_con == 0 or good >= 0.5 * n_con)
+            pl[j, g] = ok
+    return cost, pk, pl
 
 
 # ---------------------------------------------------------------------------------------

@@ -104,7 +104,12 @@ def build_problems(pairs_prob: np.ndarray, uw: Unwrapped, table: ReadTable, seg_
                       t_s=table.t_s[src], G=G, group=group)
 
 
-def in_front(probs: ProblemSet, p: np.ndarray, min_share: float = 0.25) -> np.ndarray:
+#: ``in_front``'s default share of a problem's reads that makes a side count
+IN_FRONT_MIN_SHARE = 0.25
+
+
+def in_front(probs: ProblemSet, p: np.ndarray, min_share: float = IN_FRONT_MIN_SHARE
+             ) -> np.ndarray:
     """(G,) bool: p (G, 3) [m] lies in front of the antennas (``(p - a) . b > 0``) for most
     reads of every side they read it from. A patch antenna reads the half-space its
     boresight faces; a tag read from two opposite sides (two aisles, a pass there and back)

@@ -50,6 +50,7 @@ class LMResult:
     # at p, from the padded fast path (None otherwise; NaN rows for problems not iterated):
     jtj: np.ndarray | None = None   # (G, 3, 3) J^T J with the offsets projected out [rad^2/m^2]
     jsum: np.ndarray | None = None  # (S, 3) per-segment sum of d r / d p [rad/m]
+    iters: np.ndarray | None = None  # (G,) iterations of each problem (compiled loop only)
 
 
 def _sums(g: np.ndarray, seg: np.ndarray, G: int, S: int, J: np.ndarray, r: np.ndarray
@@ -226,19 +227,21 @@ def _lm_compiled(proj: np.ndarray, gen: np.ndarray, p_acc: np.ndarray, c_acc: np
     conv = np.zeros(G, bool)
     jtj = np.full((G, 3, 3), np.nan)
     jsum = np.full((S, 3), np.nan)
+    iters = np.zeros(G, np.int64)
     it = 0
     for mask, general in ((proj, False), (gen, True)):
         if not mask.any():
             continue
-        it_k, cost_k, conv_k, jtj_k, jsum_k = lm_kernel(
+        it_k, cost_k, conv_k, jtj_k, jsum_k, iters_k = lm_kernel(
             mask, p_acc, c_acc, pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, fr,
             zb, general=general, cfg=cfg)
         on_s = mask[pseg]
         cost[mask], conv[mask], jtj[mask] = cost_k[mask], conv_k[mask], jtj_k[mask]
+        iters[mask] = iters_k[mask]
         jsum[on_s] = jsum_k[on_s]
         it = max(it, it_k)
     return LMResult(p=p_acc, c=c_acc, cost=np.where(np.isfinite(cost), cost, np.nan),
-                    converged=conv | ~run, n_iter=it, jtj=jtj, jsum=jsum)
+                    converged=conv | ~run, n_iter=it, jtj=jtj, jsum=jsum, iters=iters)
 
 
 def projection_methods(run: np.ndarray, prob_scnt: np.ndarray, bc: BatchConfig

@@ -252,3 +252,39 @@ def test_refinement_trims_the_same_outliers(s_aperture):
     out = {be: locate(tb, fuse="none", config=_cfg(be)) for be in ("numpy", "numba")}
     _same_estimates(out["numba"], out["numpy"], pos_m=1e-9, rel=1e-7)
     assert (out["numba"].n_reads < np.bincount(np.unique(tb.tag, return_inverse=True)[1])).all()
+
+
+@needs_numba
+@pytest.mark.parametrize("scene", ["one_height", "four_heights"])
+def test_basin_check_numba_equals_numpy(scene):
+    """The basin check's profile compiled (no copies of the reads) against the numpy
+    reference (stacked copies in one lm_solve): the same widened CIs and better-fitting
+    points on every row with a finite CI (both profile the same solve)."""
+    from relock.basin import basin_check
+    from relock.reliability import ci_and_cov
+
+    rng = np.random.default_rng(8)
+    if scene == "one_height":
+        base, hd = synth.s_path(200, 3.0, 0.05, 1.0)          # a nearly straight pass
+        pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, 1.0]),
+                                synth.tilted_boresight(20.0))
+        tags = np.column_stack([rng.uniform(0.5, 2.5, 12), rng.uniform(0.8, 1.6, 12),
+                                rng.uniform(0.3, 1.8, 12)])
+        tb = synth.simulate_reads(tags, pos, bore, rng=rng, sigma_rad=0.1)
+    else:
+        tb = make_scene(seed=5, n_tags=12, hop=True).table
+    out = {}
+    for be in ("numpy", "numba"):
+        cfg = dataclasses.replace(_cfg(be), floor_z_m=0.0)
+        pr = prepare(tb, cfg)
+        sol = solve_problems(pr.probs, SolverConfig(backend="numpy"))
+        ci, cov = ci_and_cov(sol, cfg, "calibrated")
+        cand = np.all(np.isfinite(ci), axis=1)
+        out[be] = basin_check(sol, cov, ci, cfg, np.ones(pr.probs.G, bool), None, cand)
+        assert cand.sum() >= 6
+        ci0 = ci
+    a, b = out["numba"], out["numpy"]
+    np.testing.assert_allclose(a.ci, b.ci, rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(np.isnan(a.better), np.isnan(b.better))
+    np.testing.assert_allclose(a.better, b.better, rtol=0, atol=1e-6)
+    assert np.any(a.ci > ci0 + 1e-6)                       # a CI the profile widened
