@@ -10,7 +10,8 @@ A and B interleave. The kernel groups are switched by replacing each module's
 ``use_numba`` (how the env's parts pick their backend) before the env is built:
 
 - estimator: ``relock.kernels`` (LM loop, initial point, refinement, covariance,
-  autocorrelation and path-shape sums, the tracker's bookkeeping);
+  autocorrelation and path-shape sums, the basin check's profile, the in-front test, the
+  tracker's bookkeeping);
 - reader: ``sim.radio.kernels`` (the Gen2 MAC walk, the report's gather and link budget);
 - env: ``sim.envs.kernels`` (antenna poses along the track, observation sectors, the
   kinematic motion step).
@@ -43,7 +44,7 @@ from sim.envs import ENV_SPECS, LAB_ID, WAREHOUSE_ID  # noqa: E402
 
 GROUPS = {
     "estimator": ("relock.solver", "relock.fit", "relock.initial", "relock.autocorrelation",
-                  "relock.tracker"),
+                  "relock.tracker", "relock.basin", "relock.problems"),
     "reader": ("sim.radio.gen2",),
     "env": ("sim.envs.sensing", "sim.envs.observation", "sim.envs.motion"),
 }

@@ -3,7 +3,9 @@
 The solver runs on ``SolverConfig.backend`` "auto" (the compiled kernels when numba is
 installed) and, for comparison, on "numpy"; with numba the compute limit is measured in the
 same process: the LM's passes over the reads (distance, Jacobian and residual sums) and
-nothing else, as many passes as the batched LM took iterations (``--no-limit``: skip).
+nothing else, as many passes over each tag's reads as the batched LM took iterations on
+that tag (``LMResult.iters``; the batch's largest count, ``n_iter``, is one slow tag's)
+(``--no-limit``: skip).
 
 450 tags x 200 reads on a curved (S) path, Gaussian phase noise 0.1 rad, one core. Prints
 amortised ms per tag for: the batched solver (initial point, LM, half-space check,
@@ -88,8 +90,9 @@ def _scipy_loop(probs: ProblemSet, p0: np.ndarray, method: str = "lm") -> np.nda
 
 
 def _limit_kernel():
-    """A numba loop of ``passes`` passes over every problem's reads forming what one LM
-    evaluation needs (distance, Jacobian, residual and their sums), nothing else."""
+    """A numba loop of ``n_pass[g]`` passes over problem g's reads (its own LM iterations)
+    forming what one LM evaluation needs (distance, Jacobian, residual and their sums),
+    nothing else."""
     import math
 
     import numba
@@ -97,8 +100,8 @@ def _limit_kernel():
     @numba.njit(fastmath={"reassoc", "contract", "nsz"}, error_model="numpy")
     def passes(n_pass, p, pos, k, y, start, cnt):  # pragma: no cover (compiled)
         tot = 0.0
-        for _ in range(n_pass):
-            for g in range(p.shape[0]):
+        for g in range(p.shape[0]):
+            for _ in range(n_pass[g]):
                 px, py, pz = p[g, 0], p[g, 1], p[g, 2]
                 a0 = a1 = a2 = a3 = a4 = a5 = b0 = b1 = b2 = j0 = j1 = j2 = su = uu = 0.0
                 for i in range(start[g], start[g] + cnt[g]):
@@ -167,8 +170,9 @@ def main() -> None:
         cnt = np.bincount(g_of, minlength=T)
         start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
         kern = _limit_kernel()
-        args = (int(lm.n_iter), np.ascontiguousarray(lm.p), used.pos, used.k, used.y,
-                start, cnt)
+        n_pass = (np.asarray(lm.iters, np.int64) if lm.iters is not None
+                  else np.full(T, int(lm.n_iter), np.int64))
+        args = (n_pass, np.ascontiguousarray(lm.p), used.pos, used.k, used.y, start, cnt)
         kern(*args)
         _best_of(lambda: kern(*args), a.repeat, "limit")
         limit = CPU_S["limit"] / T * 1e6               # us per tag
@@ -243,8 +247,11 @@ def main() -> None:
           f"{us['lm_numpy']:.2f} us/tag; CPU ratio scipy LM / numpy solver "
           f"{c['scipy'] / c['solver_numpy']:.1f}x")
     if limit is not None:
-        print(f"  compute limit (measured here: {lm.n_iter} passes of the LM's sums over every "
-              f"read, nothing else): {limit:.2f} us/tag; batched LM {us['lm'] / limit:.1f}x, "
+        it = args[0]
+        print(f"  compute limit (measured here: each tag's own LM iterations, mean "
+              f"{it.mean():.2f}, median {np.median(it):.0f}, max {it.max()} (n_iter), passes of "
+              f"the LM's sums over its reads, nothing else): {limit:.2f} us/tag; batched LM "
+              f"{us['lm'] / limit:.1f}x, "
               f"solver {us['solver'] / limit:.1f}x the limit; against issue 20's nominal "
               f"0.7 us/tag: solver {us['solver'] / 0.7:.1f}x (target: within 10x)")
     ok = (c["solver"] <= 0.05, c["scipy"] / c["solver"] >= 30, diff.max() <= 1e-3)

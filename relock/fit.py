@@ -140,7 +140,7 @@ def _output(probs: ProblemSet, res: LMResult, D: np.ndarray | None, st: Start,
     # antenna plane for most of its reads is a wrong branch of the cost, not a location
     n_reads = np.bincount(gr, minlength=G)
     # (p - a) . boresight < 0 for most reads of a side the antennas read it from
-    behind = ~in_front(probs, np.nan_to_num(res.p))
+    behind = ~in_front(probs, np.nan_to_num(res.p), backend=cfg.backend)
     known = cfg.tag_side is not None
     assumed = horizontal & hs & (cfg.horizontal_side is None) & (not known)
     return SolveOutput(lm=res, cov=cov, probs=probs, height_m=h, side=side,

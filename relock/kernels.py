@@ -403,6 +403,66 @@ def lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
     return int(it), cost, conv, jtj, jsum, iters
 
 
+@jit
+def in_front_counts(p: np.ndarray, pos: np.ndarray, bore: np.ndarray, g_of_read: np.ndarray,
+                    G: int, min_share: float) -> np.ndarray:
+    """``relock.problems.in_front``: (G,) bool, p (G, 3) [m] in front of the antennas
+    (``(p - a) . b > 0``) for at least half the reads of every side (horizontal boresight
+    along or against the problem's main one) holding ``min_share`` of its reads; pos, bore
+    (M, 3), g_of_read (M,) the problem of each read (any order)."""
+    M = g_of_read.shape[0]
+    acc = np.zeros((G, 7))        # sum bore x, y; reads; along; along & front; op & front
+    for i in range(M):
+        g = g_of_read[i]
+        acc[g, 0] += bore[i, 0]
+        acc[g, 1] += bore[i, 1]
+        acc[g, 2] += 1.0
+    for g in range(G):
+        n = max(acc[g, 2], 1.0)
+        bx, by = acc[g, 0], acc[g, 1]
+        if not math.sqrt(bx * bx + by * by) > 1e-9 * n:
+            if abs(by) > abs(bx):
+                bx, by = 0.0, 1.0
+            else:
+                bx, by = 1.0, 0.0
+        acc[g, 0], acc[g, 1] = bx, by
+    for i in range(M):
+        g = g_of_read[i]
+        front = ((p[g, 0] - pos[i, 0]) * bore[i, 0] + (p[g, 1] - pos[i, 1]) * bore[i, 1]
+                 + (p[g, 2] - pos[i, 2]) * bore[i, 2]) > 0.0
+        if bore[i, 0] * acc[g, 0] + bore[i, 1] * acc[g, 1] >= 0.0:
+            acc[g, 3] += 1.0
+            acc[g, 4] += front
+        else:
+            acc[g, 5] += front
+    ok = np.empty(G, np.bool_)
+    for g in range(G):
+        n = max(acc[g, 2], 1.0)
+        n_al = acc[g, 3]
+        n_op = acc[g, 2] - n_al
+        good = (n_al < min_share * n) or (acc[g, 4] / max(n_al, 1.0) >= 0.5)
+        ok[g] = good and ((n_op < min_share * n) or (acc[g, 5] / max(n_op, 1.0) >= 0.5))
+    return ok
+
+
+@jit_fast
+def best_offsets(p: np.ndarray, pseg: np.ndarray, pos: np.ndarray, k: np.ndarray,
+                 y: np.ndarray, seg_start: np.ndarray, seg_cnt: np.ndarray) -> np.ndarray:
+    """``relock.solver._initial_offsets`` (not centre-only): (S,) the mean of y - k |p - a|
+    over each segment's reads [rad], at the positions p (G, 3) of their problems."""
+    S = seg_start.shape[0]
+    c = np.zeros(S)
+    for s in range(S):
+        g = pseg[s]
+        px, py, pz = p[g, 0], p[g, 1], p[g, 2]
+        acc = 0.0
+        for i in range(seg_start[s], seg_start[s] + seg_cnt[s]):
+            dx, dy, dz = px - pos[i, 0], py - pos[i, 1], pz - pos[i, 2]
+            acc += y[i] - k[i] * math.sqrt(dx * dx + dy * dy + dz * dz)
+        c[s] = acc / max(seg_cnt[s], 1)
+    return c
+
+
 # ---------------------------------------------------------------------------------------
 # The basin check's profile (``relock.basin.basin_check``)
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.config import LocateConfig
 from relock.io import ReadTable, time_backwards_rows
 from relock.unwrap import Unwrapped, unwrap_tracks
@@ -108,16 +109,24 @@ def build_problems(pairs_prob: np.ndarray, uw: Unwrapped, table: ReadTable, seg_
 IN_FRONT_MIN_SHARE = 0.25
 
 
-def in_front(probs: ProblemSet, p: np.ndarray, min_share: float = IN_FRONT_MIN_SHARE
-             ) -> np.ndarray:
+def in_front(probs: ProblemSet, p: np.ndarray, min_share: float = IN_FRONT_MIN_SHARE,
+             backend: str = "auto") -> np.ndarray:
     """(G,) bool: p (G, 3) [m] lies in front of the antennas (``(p - a) . b > 0``) for most
     reads of every side they read it from. A patch antenna reads the half-space its
     boresight faces; a tag read from two opposite sides (two aisles, a pass there and back)
     lies in front of both, so each group of reads whose horizontal boresight points the
     same way (within 90 deg of the problem's main one, or against it) holding at least
-    ``min_share`` of the problem's reads must see p in front for at least half its reads."""
+    ``min_share`` of the problem's reads must see p in front for at least half its reads.
+    ``backend`` (``relock.backend``): the compiled pass (``relock.kernels``) or numpy."""
     G = probs.G
     g = probs.pseg[probs.seg]
+    if use_numba(backend) and G:
+        from relock.kernels import in_front_counts
+
+        return in_front_counts(np.ascontiguousarray(p, np.float64),
+                               np.ascontiguousarray(probs.pos, np.float64),
+                               np.ascontiguousarray(probs.bore, np.float64),
+                               np.ascontiguousarray(g, np.int64), int(G), float(min_share))
     n = np.maximum(np.bincount(g, minlength=G), 1)
     v = p[g] - probs.pos
     front = np.einsum("ij,ij->i", v, probs.bore) > 0

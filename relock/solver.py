@@ -175,8 +175,14 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
             blocks += [(bk, True) for bk in gb]
     if c0 is None:
         every = bool(centred.all())
-        c_acc = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
-                                 centre_only=every)
+        if compiled and not every:                 # the best offsets, compiled
+            from relock.kernels import best_offsets
+
+            c_acc = best_offsets(p_acc, pseg, pos, k, y, seg_start.astype(np.int64),
+                                 seg_cnt.astype(np.int64))
+        else:
+            c_acc = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
+                                     centre_only=every)
         if not every and centred.any():                # projected: centred offsets
             c_p = _initial_offsets(p_acc, pseg, pos, k, y, seg_cnt, seg_start, prob_rcnt,
                                    centre_only=True)

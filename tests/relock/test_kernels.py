@@ -288,3 +288,28 @@ def test_basin_check_numba_equals_numpy(scene):
     np.testing.assert_array_equal(np.isnan(a.better), np.isnan(b.better))
     np.testing.assert_allclose(a.better, b.better, rtol=0, atol=1e-6)
     assert np.any(a.ci > ci0 + 1e-6)                       # a CI the profile widened
+
+
+@needs_numba
+def test_in_front_numba_equals_numpy():
+    """Reads from two opposite sides (boresights along and against the main one) and a
+    side holding fewer than a quarter of the reads, estimates on both sides of the antennas:
+    the compiled in-front test equals the numpy one, problem by problem."""
+    from relock.problems import in_front
+
+    rng = np.random.default_rng(11)
+    tb = make_scene(seed=2, n_tags=30, hop=False).table
+    probs = prepare(tb, LocateConfig()).probs
+    g = probs.pseg[probs.seg]
+    flip = (g % 3 == 0) & (rng.uniform(size=g.size) < 0.5) | (g % 3 == 1) & \
+        (rng.uniform(size=g.size) < 0.15)
+    bore = np.where(flip[:, None], -probs.bore, probs.bore)
+    pr = dataclasses.replace(probs, bore=bore)
+    mean = np.stack([np.bincount(g, probs.pos[:, j], probs.G) / np.bincount(g) for j in range(3)],
+                    axis=1)
+    for p in (mean + rng.normal(0, 1.0, (probs.G, 3)), mean + 2.0 * bore[np.searchsorted(g,
+              np.arange(probs.G))], mean - 2.0 * bore[np.searchsorted(g, np.arange(probs.G))]):
+        a = in_front(pr, p, backend="numba")
+        b = in_front(pr, p, backend="numpy")
+        np.testing.assert_array_equal(a, b)
+    assert a.any() and (~b).any()
