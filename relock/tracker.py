@@ -36,7 +36,8 @@ per simulated robot). Tag ``t`` of group ``g`` is row ``g * T + t`` of every per
 ``update(groups=...)`` re-solves the due tags of the chosen groups in one batch (the solver's
 problems of every group concatenated), each group keeping its own update count, and
 ``reset_groups`` starts chosen groups afresh. A group's results do not depend on the other
-groups beyond the batching layout's rounding (``relock.layouts``).
+groups: every choice of the solver and the basin check is made per problem (on numpy, the
+padded layout's sums still round with the block they share).
 """
 
 from __future__ import annotations

@@ -116,3 +116,44 @@ def test_locate_rows_are_the_same_with_or_without_other_tags(fuse):
     for f in ("ci_x", "ci_y", "ci_z"):
         np.testing.assert_allclose(getattr(a, f), getattr(b, f)[rows], rtol=1e-9, atol=1e-12)
     assert a.reliable.any()
+
+
+def test_checked_solve_rows_moved_or_not_are_their_own():
+    """checked_solve on a batch with one row trapped at a wrong height (its first solve
+    held by a z bound; the re-solve from the better point the basin check finds is free)
+    and two rows too uncertain to be reliable (the lighter profile): every row's CI, status
+    and estimate equal those of the same row checked alone; the trapped row moved to within
+    5 cm of its tag."""
+    from relock.basin import checked_solve
+    from relock.fit import solve_rows
+    from relock.reliability import ci_and_cov, reliable_rows, status_of
+
+    base, hd = synth.s_path(200, 3.0, 0.4, 1.0)
+    pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, 1.0]), synth.tilted_boresight(30.0))
+    tags = np.array([[1.5, 1.2, 1.5], [1.0, 1.0, 1.9], [2.2, 1.4, 1.3]])
+    tb = synth.simulate_reads(tags, pos, bore, rng=np.random.default_rng(4), sigma_rad=0.05)
+    cfg = LocateConfig(floor_z_m=0.0)
+    probs = prepare(tb, cfg).probs
+    zb0 = np.array([[2.1, 2.1], [-np.inf, np.inf], [-np.inf, np.inf]])
+    thr = 0.5                    # the trapped row would be reliable, the others not
+
+    def run(rows):
+        pr = probs.take_problems(rows)
+        out = solve_problems(pr, cfg.solver, z_bounds=zb0[rows])
+        hs = np.ones(pr.G, bool)
+
+        def assess(o):
+            ci, cov = ci_and_cov(o, cfg, "calibrated")
+            return ci, cov, status_of(o, cfg)
+
+        return checked_solve(out, cfg, thr, hs, None, assess,
+                             lambda p0, r: solve_rows(pr, cfg.solver, out, r, p0, hs),
+                             lambda st, c: reliable_rows(st, c, thr))
+
+    out, ci, _, st = run(np.arange(3))
+    assert np.abs(out.lm.p[0] - tags[0]).max() < 0.05          # the trapped row moved
+    for g in range(3):
+        o1, ci1, _, st1 = run(np.array([g]))
+        np.testing.assert_allclose(o1.lm.p[0], out.lm.p[g], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(ci1[0], ci[g], rtol=1e-9, atol=1e-12)
+        assert st1[0] == st[g]
