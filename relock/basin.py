@@ -195,7 +195,7 @@ def _profile(sub: ProblemSet, P: np.ndarray, offk: np.ndarray, Zc: np.ndarray,
         scnt = np.bincount(sub.pseg, minlength=n).astype(np.int64)
         proj = projection_methods(scnt > 0, scnt, sc.batch)
         fc, fu, fv, fw = (np.ascontiguousarray(f, np.float64)
-                          for f in aperture_frames(sub.pseg, sub.seg, sub.pos, n))
+                          for f in aperture_frames(sub.pseg, sub.seg, sub.pos, n, sc.backend))
         f8 = np.float64
         return basin_profile(
             np.ascontiguousarray(P, f8), np.ascontiguousarray(offk, f8),

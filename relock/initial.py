@@ -17,20 +17,29 @@ from relock.config import SolverConfig
 from relock.problems import ProblemSet
 
 
-def aperture_frames(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, G: int
+def aperture_frames(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, G: int,
+                    backend: str = "auto"
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per problem: centre (3, G) and orthonormal axes u (principal direction of the antenna
     positions), v (horizontal, perpendicular to u), w = u x v, each (3, G).
 
     Moments by one ``np.add.reduceat`` over the reads (grouped by problem, as ``lm_solve``
     requires); the covariance is taken about a per-problem reference read, so large
-    coordinates cost no precision."""
+    coordinates cost no precision. ``backend`` (``relock.backend``): the moments by the
+    compiled pass (``relock.kernels.frame_moments``) or numpy."""
     g = pseg[seg]
     n = np.bincount(g, minlength=G)
     nn = np.maximum(n, 1).astype(np.float64)
     X = np.asarray(pos, np.float64).T                                    # (3, M) view
     S = np.zeros((9, G))
-    if g.size:
+    if g.size and use_numba(backend):
+        from relock.kernels import frame_moments
+
+        err, ref, S = frame_moments(np.ascontiguousarray(g, np.int64),
+                                    np.ascontiguousarray(pos, np.float64), int(G))
+        if err:
+            raise ValueError("aperture_frames: reads must be grouped by problem")
+    elif g.size:
         if np.any(np.diff(g) < 0):
             raise ValueError("aperture_frames: reads must be grouped by problem")
         has = n > 0
@@ -93,7 +102,7 @@ def linear_init(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarra
     has = nseg > 0
     p = np.full((G, 3), np.nan)
     if seg.size == 0 or S == 0:
-        return aperture_frames(pseg, seg, pos, G), p, np.zeros(G, bool)
+        return aperture_frames(pseg, seg, pos, G, backend), p, np.zeros(G, bool)
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.intp)
     pst = np.concatenate([[0], np.cumsum(nseg)[:-1]]).astype(np.intp)[has]
     X = np.asarray(pos, np.float64).T

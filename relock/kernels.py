@@ -637,6 +637,43 @@ def segment_sums(pos: np.ndarray, k: np.ndarray, y: np.ndarray, pseg: np.ndarray
 
 
 @jit
+def frame_moments(g_of_read: np.ndarray, pos: np.ndarray, G: int
+                  ) -> tuple[bool, np.ndarray, np.ndarray]:
+    """``relock.initial.aperture_frames``' moments: (reads not grouped by problem, the
+    reference (3, G) (each problem's first read; 0 without reads), the sums (9, G) of
+    [x (3), x x^T (6, upper)] with x = a - reference [m])."""
+    M = g_of_read.shape[0]
+    ref = np.zeros((3, G))
+    S = np.zeros((9, G))
+    for i in range(1, M):
+        if g_of_read[i] < g_of_read[i - 1]:
+            return True, ref, S
+    i = 0
+    while i < M:
+        g = g_of_read[i]
+        r0, r1, r2 = pos[i, 0], pos[i, 1], pos[i, 2]
+        ref[0, g], ref[1, g], ref[2, g] = r0, r1, r2
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = 0.0
+        j = i
+        while j < M and g_of_read[j] == g:
+            x0, x1, x2 = pos[j, 0] - r0, pos[j, 1] - r1, pos[j, 2] - r2
+            s0 += x0
+            s1 += x1
+            s2 += x2
+            s3 += x0 * x0
+            s4 += x0 * x1
+            s5 += x0 * x2
+            s6 += x1 * x1
+            s7 += x1 * x2
+            s8 += x2 * x2
+            j += 1
+        S[0, g], S[1, g], S[2, g] = s0, s1, s2
+        S[3, g], S[4, g], S[5, g], S[6, g], S[7, g], S[8, g] = s3, s4, s5, s6, s7, s8
+        i = j
+    return False, ref, S
+
+
+@jit
 def mean_antenna(pos: np.ndarray, bore: np.ndarray, g_of_read: np.ndarray,
                  G: int) -> tuple[np.ndarray, np.ndarray]:
     """``relock.initial._mean_antenna``: (G, 3) mean antenna position [m] and mean boresight

@@ -190,7 +190,7 @@ def lm_solve(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, k: np.ndarray, 
             c_acc[on] = c_p[on]
     else:
         c_acc = np.array(c0, dtype=np.float64)
-    fr = frames if frames is not None else aperture_frames(pseg, seg, pos, G)
+    fr = frames if frames is not None else aperture_frames(pseg, seg, pos, G, cfg.backend)
     if zb is not None:
         p_acc[:, 2] = np.clip(p_acc[:, 2], zb[:, 0], zb[:, 1])
     if compiled:                                   # the compiled loop (same arithmetic)

@@ -313,3 +313,19 @@ def test_in_front_numba_equals_numpy():
         b = in_front(pr, p, backend="numpy")
         np.testing.assert_array_equal(a, b)
     assert a.any() and (~b).any()
+
+
+@needs_numba
+def test_aperture_frames_numba_equals_numpy():
+    """The aperture frames (centre, principal axes) from the compiled moments equal the
+    numpy ones to 1e-9; reads not grouped by problem are refused by both."""
+    from relock.initial import aperture_frames
+
+    probs = prepare(make_scene(seed=3, n_tags=20, hop=True).table, LocateConfig()).probs
+    a = aperture_frames(probs.pseg, probs.seg, probs.pos, probs.G, backend="numba")
+    b = aperture_frames(probs.pseg, probs.seg, probs.pos, probs.G, backend="numpy")
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+    for be in ("numba", "numpy"):
+        with pytest.raises(ValueError, match="grouped by problem"):
+            aperture_frames(probs.pseg[::-1].copy(), probs.seg, probs.pos, probs.G, backend=be)
