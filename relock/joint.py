@@ -9,7 +9,7 @@ import numpy as np
 
 from relock.basin import CHI2_1_95, checked_solve
 from relock.config import LocateConfig
-from relock.fit import SolveOutput, main_offset, solve_problems
+from relock.fit import SolveOutput, main_offset, solve_problems, solve_rows
 from relock.initial import Start, initial_frames
 from relock.io import ReadTable
 from relock.problems import ProblemSet, build_problems, replicate
@@ -195,17 +195,17 @@ def joint_estimates(cfg: LocateConfig, table: ReadTable, uw: Unwrapped, seg_pair
     if not calibrated:
         ci, _, status = _assess(out, cfg, ci_method, p_alt, any_fit, jp.z_bounds)
         return _tag_rows(nT, st_idx, out, ci, status, thr)
-    alt, cur = [p_alt], [out]
+    alt, first = [p_alt], out
 
     def assess(o: SolveOutput) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return _assess(o, cfg, ci_method, alt[0], any_fit, jp.z_bounds)
 
-    def resolve(p0: np.ndarray, rows: np.ndarray) -> SolveOutput:   # (checked_solve takes rows)
+    def resolve(p0: np.ndarray, rows: np.ndarray) -> SolveOutput:
+        """The rows ``rows`` solved again from p0 (only those: checked_solve takes them)."""
         if alt[0] is not None:           # a moved solution: the old alternative is moot
-            moved = np.any(p0 != cur[0].lm.p, axis=1)
-            alt[0] = np.where(moved[:, None], np.nan, alt[0])
-        cur[0] = _solve_from(jp, cfg, p0)
-        return cur[0]
+            alt[0] = np.where(rows[:, None], np.nan, alt[0])
+        new = solve_rows(jp.probs, cfg.solver, first, rows, p0, jp.halfspace, jp.z_bounds)
+        return _wrong_side(new, cfg, jp.halfspace)
 
     out, ci, _, status = checked_solve(out, cfg, thr, jp.halfspace, jp.z_bounds, assess,
                                        resolve, lambda st, c: reliable_rows(st, c, thr))
@@ -288,13 +288,6 @@ def _pinv(C: np.ndarray) -> np.ndarray:
     """Batched pseudo-inverse of (G, 3, 3) covariances (0 where not finite)."""
     Cf = np.where(np.isfinite(C), C, 0.0)
     return np.linalg.pinv(Cf)
-
-
-def _solve_from(jp: JointProblems, cfg: LocateConfig, p_init: np.ndarray) -> SolveOutput:
-    """The full joint solve from ``p_init`` (G, 3) [m], with the wrong-side check."""
-    out = solve_problems(jp.probs, cfg.solver, p_init=p_init, halfspace=jp.halfspace,
-                         z_bounds=jp.z_bounds)
-    return _wrong_side(out, cfg, jp.halfspace)
 
 
 def _joint_solve(jp: JointProblems, cfg: LocateConfig, seeds: np.ndarray, alternatives: bool
