@@ -32,16 +32,18 @@ from typing import NamedTuple
 
 import numpy as np
 
-from relock.config import LocateConfig
-from relock.fit import SolveOutput
-from relock.problems import ProblemSet, replicate
+from relock.backend import use_numba
+from relock.config import LocateConfig, SolverConfig
+from relock.fit import SolveOutput, merge_rows
+from relock.initial import aperture_frames
+from relock.problems import IN_FRONT_MIN_SHARE, ProblemSet, replicate
 from relock.reliability import (
     RELIABLE_STATUSES,
     plausible,
     side_constraint,
     tilt_side_assumed,
 )
-from relock.solver import lm_solve
+from relock.solver import lm_solve, projection_methods
 
 #: 95 % quantile of chi-square with 1 degree of freedom (one axis's CI)
 CHI2_1_95 = 3.841458820694124
@@ -82,7 +84,7 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
         return BasinCheck(ci, better)
     A = _safe_inv(C_plain[gsel])
     B = _safe_inv(cov[gsel])
-    sub, m = _decimated(_subset(out.probs, gsel), bc.max_reads)
+    sub, m = _decimated(out.probs.take_problems(gsel), bc.max_reads)
     n = gsel.size
     P = p_hat[gsel]
     zb = (np.tile(np.array([-np.inf, np.inf]), (G, 1)) if z_bounds is None
@@ -96,20 +98,14 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
     lo, hi = zb[:, 0][None, :], zb[:, 1][None, :]
     inside = (Z >= lo - 1e-9) & (Z <= hi + 1e-9)
     Zc = np.clip(Z, lo, hi)
-    K = Z.shape[0]
-    p0 = np.repeat(P[None], K, axis=0) + np.tile(offs, steps.size)[:, None, None] * e1[None]
-    p0[..., 2] = Zc
-    rp = replicate(sub, K)
+    offk = np.tile(offs, steps.size)                                       # (K,)
     sc = dataclasses.replace(cfg.solver, max_iter=bc.max_iter)
-    res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0.reshape(-1, 3), cfg=sc,
-                   z_bounds=np.stack([Zc.ravel(), Zc.ravel()], axis=1), groups=rp.group)
-    cost = res.cost.reshape(K, n)
-    pk = res.p.reshape(K, n, 3)
     # where only the tilt rule put the tag on its side of a one-height aperture (the mirror
     # in the beam, no prior: ``tilt_side_assumed``), the other side is a candidate too
     hs = np.asarray(halfspace, bool) & ~tilt_side_assumed(out, cfg)
-    req = np.concatenate([side_constraint(sub, cfg.solver, hs[gsel])] * K)
-    pl = plausible(rp, res.p, req, cfg.floor_z_m).reshape(K, n) & inside & np.isfinite(cost)
+    req = side_constraint(sub, cfg.solver, hs[gsel])                       # (M_sub,)
+    cost, pk, pl = _profile(sub, P, offk, Zc, e1, req, cfg.floor_z_m, sc)
+    pl &= inside & np.isfinite(cost)
     d = pk - P[None]
     qa = np.einsum("kni,nij,knj->kn", d, A, d)
     qb = np.einsum("kni,nij,knj->kn", d, B, d)
@@ -137,27 +133,44 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
 def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
                   halfspace: np.ndarray, z_bounds: np.ndarray | None,
                   assess: Callable[[SolveOutput], Assessed],
-                  resolve: Callable[[np.ndarray], SolveOutput],
+                  resolve: Callable[[np.ndarray, np.ndarray], SolveOutput],
                   reliable: Callable[[np.ndarray, np.ndarray], np.ndarray]
                   ) -> tuple[SolveOutput, np.ndarray, np.ndarray, np.ndarray]:
     """``assess(out)`` (CI, covariance, status), then the basin check on the rows that
     ``reliable(status, ci)`` would call reliable (at ``ci_threshold_m``): where a plausible
-    point fits better, ``resolve(p_init (G, 3))`` solves again from it (the others from
-    their solution), at most ``cfg.basin.rounds`` times. Returns (out, ci, cov, status)."""
+    point fits better, ``resolve(p_init (G, 3), rows (G,) bool)`` solves those rows again
+    from it (a solve of all G problems in which ``rows`` are solved from ``p_init``; only
+    those rows of it are taken), they are assessed again and, if they would still be
+    reliable, checked again; at most ``cfg.basin.rounds`` times. Every decision is made per
+    row: a row's result does not depend on the other rows of the batch. The rows that would
+    not be reliable but have a reliable status and a finite CI get the lighter check
+    (``light_step_factor``). Returns (out, ci, cov, status)."""
     ci, cov, status = assess(out)
     if not cfg.basin.enabled:
         return out, ci, cov, status
+    ci, cov, status = ci.copy(), cov.copy(), np.array(status, copy=True)
+    G = out.probs.G
+    todo = np.asarray(reliable(status, ci), bool)
+    full = np.zeros(G, bool)          # rows whose final solution had the full check
     for rnd in range(cfg.basin.rounds + 1):
-        cand = reliable(status, ci)
-        bc = basin_check(out, cov, ci, cfg, halfspace, z_bounds, cand)
-        moved = np.all(np.isfinite(bc.better), axis=1)
-        if rnd == cfg.basin.rounds or not moved.any():
-            ci = bc.ci
+        if not todo.any():
             break
-        out = resolve(np.where(moved[:, None], bc.better, out.lm.p))
-        ci, cov, status = assess(out)
+        bc = basin_check(out, cov, ci, cfg, halfspace, z_bounds, todo)
+        moved = todo & np.all(np.isfinite(bc.better), axis=1)
+        if rnd == cfg.basin.rounds:
+            moved[:] = False          # the last round: no re-solve
+        final = todo & ~moved
+        ci[final] = bc.ci[final]
+        full |= final
+        if not moved.any():
+            break
+        new = resolve(np.where(moved[:, None], bc.better, out.lm.p), moved)
+        out = merge_rows(out, new, moved)
+        ci2, cov2, st2 = assess(out)
+        ci[moved], cov[moved], status[moved] = ci2[moved], cov2[moved], st2[moved]
+        todo = moved & np.asarray(reliable(status, ci), bool)
     f = cfg.basin.light_step_factor
-    rest = ~cand & np.all(np.isfinite(ci), axis=1) & np.isin(status, RELIABLE_STATUSES)
+    rest = ~full & np.all(np.isfinite(ci), axis=1) & np.isin(status, RELIABLE_STATUSES)
     if f and rest.any():
         light = dataclasses.replace(cfg, basin=dataclasses.replace(
             cfg.basin, z_step_m=cfg.basin.z_step_m * f, range_offsets_m=(0.0,)))
@@ -165,21 +178,55 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
     return out, ci, cov, status
 
 
+def _profile(sub: ProblemSet, P: np.ndarray, offk: np.ndarray, Zc: np.ndarray,
+             e1: np.ndarray, req: np.ndarray, floor_z_m: float | None, sc: SolverConfig
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The profile's solves: for every problem g of ``sub`` (n) and start j (K), the LM
+    from P[g] + offk[j] e1[g] [m] with z fixed at Zc[j, g] [m], and whether its end point is
+    plausible (``plausible`` with the side ``req`` (M,) requires and the floor). Returns
+    cost (K, n) [rad^2], p (K, n, 3) [m], plausible (K, n) bool. Compiled
+    (``relock.kernels.basin_profile``, no copies of the reads) or numpy (the reference: K
+    stacked copies of the problems in one ``lm_solve``)."""
+    K, n = Zc.shape
+    if use_numba(sc.backend) and n:
+        from relock.kernels import basin_profile
+
+        cnt = np.bincount(sub.seg, minlength=sub.pseg.size).astype(np.int64)
+        scnt = np.bincount(sub.pseg, minlength=n).astype(np.int64)
+        proj = projection_methods(scnt > 0, scnt, sc.batch)
+        fc, fu, fv, fw = (np.ascontiguousarray(f, np.float64)
+                          for f in aperture_frames(sub.pseg, sub.seg, sub.pos, n, sc.backend))
+        f8 = np.float64
+        return basin_profile(
+            np.ascontiguousarray(P, f8), np.ascontiguousarray(offk, f8),
+            np.ascontiguousarray(Zc, f8), np.ascontiguousarray(e1, f8),
+            np.ascontiguousarray(sub.pos, f8), np.ascontiguousarray(sub.bore, f8),
+            np.ascontiguousarray(sub.k, f8), np.ascontiguousarray(sub.y, f8),
+            _starts(cnt), cnt, _starts(scnt), scnt, fc, fu, fv, fw, ~proj, proj,
+            np.ascontiguousarray(req, f8), 0.0 if floor_z_m is None else float(floor_z_m),
+            floor_z_m is not None, IN_FRONT_MIN_SHARE, bool(sc.cylindrical), int(sc.max_iter),
+            float(sc.xtol_m), float(sc.ftol), float(sc.mu0), float(sc.max_step_m),
+            float(sc.batch.recentre_rad))
+    p0 = np.repeat(P[None], K, axis=0) + offk[:, None, None] * e1[None]
+    p0[..., 2] = Zc
+    rp = replicate(sub, K)
+    res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0.reshape(-1, 3), cfg=sc,
+                   z_bounds=np.stack([Zc.ravel(), Zc.ravel()], axis=1), groups=rp.group)
+    pl = plausible(rp, res.p, np.concatenate([req] * K), floor_z_m).reshape(K, n)
+    return res.cost.reshape(K, n), res.p.reshape(K, n, 3), pl
+
+
+def _starts(cnt: np.ndarray) -> np.ndarray:
+    """First index of each run of a grouping with run lengths cnt (int64)."""
+    return np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.int64)
+
+
 def _decimated(probs: ProblemSet, max_reads: int) -> tuple[ProblemSet, np.ndarray]:
-    """Every m-th read of each problem (m the least with at most ``max_reads`` per problem
-    on the largest one of its batch group, ``probs.group``; one group: the whole batch), and
-    m per problem (G,)."""
+    """Every m-th read of each problem (m the least with at most ``max_reads`` reads, per
+    problem: a problem's profile does not depend on the other problems), and m (G,)."""
     g = probs.pseg[probs.seg]
     cnt = np.bincount(g, minlength=probs.G)
-    cap = max(max_reads, 1)
-    if probs.group is None or probs.G == 0:
-        m = np.full(probs.G, int(max(1, np.ceil(cnt.max(initial=0) / cap))), np.int64)
-    else:
-        grp = np.asarray(probs.group, np.int64)
-        _, inv = np.unique(grp, return_inverse=True)
-        top = np.zeros(int(inv.max()) + 1, np.int64)
-        np.maximum.at(top, inv, cnt)
-        m = np.maximum(1, np.ceil(top / cap)).astype(np.int64)[inv]
+    m = np.maximum(1, -(-cnt // max(max_reads, 1))).astype(np.int64)
     if not (m > 1).any():
         return probs, m
     start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -195,16 +242,6 @@ def _safe_inv(C: np.ndarray) -> np.ndarray:
     Cs = Cs + np.where(keep, 0.0, 1.0)[:, :, None] * np.eye(3)[None]
     inv = np.linalg.inv(Cs)
     return np.where(keep[:, :, None] & keep[:, None, :], inv, 0.0)
-
-
-def _subset(probs: ProblemSet, gsel: np.ndarray) -> ProblemSet:
-    """The ProblemSet of problems ``gsel`` (sorted indices), renumbered 0 .. len - 1."""
-    keep = np.isin(probs.pseg[probs.seg], gsel)
-    ps = probs.select_reads(keep)
-    remap = np.full(probs.G, -1)
-    remap[gsel] = np.arange(gsel.size)
-    return dataclasses.replace(ps, pseg=remap[ps.pseg], G=int(gsel.size),
-                               group=None if ps.group is None else ps.group[gsel])
 
 
 def _range_direction(probs: ProblemSet, p: np.ndarray) -> np.ndarray:

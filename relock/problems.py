@@ -8,12 +8,14 @@ one per tag).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Callable, Iterator
 from contextvars import ContextVar
 from dataclasses import dataclass
 
 import numpy as np
 
+from relock.backend import use_numba
 from relock.config import LocateConfig
 from relock.io import ReadTable, time_backwards_rows
 from relock.unwrap import Unwrapped, unwrap_tracks
@@ -64,6 +66,19 @@ class ProblemSet:
                           flip=self.flip[keep], t_s=self.t_s[keep], G=self.G,
                           group=self.group)
 
+    def take_problems(self, rows: np.ndarray) -> ProblemSet:
+        """The problems ``rows`` (sorted indices, or a (G,) bool mask) with their reads,
+        renumbered 0 .. len - 1 in that order."""
+        rows = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else \
+            np.asarray(rows, np.int64)
+        mine = np.zeros(self.G, bool)
+        mine[rows] = True
+        ps = self.select_reads(mine[self.pseg[self.seg]])
+        remap = np.full(self.G, -1, np.int64)
+        remap[rows] = np.arange(rows.size)
+        return dataclasses.replace(ps, pseg=remap[ps.pseg], G=int(rows.size),
+                                   group=None if ps.group is None else ps.group[rows])
+
 
 def build_problems(pairs_prob: np.ndarray, uw: Unwrapped, table: ReadTable, seg_ok: np.ndarray,
            G: int) -> ProblemSet:
@@ -90,15 +105,28 @@ def build_problems(pairs_prob: np.ndarray, uw: Unwrapped, table: ReadTable, seg_
                       t_s=table.t_s[src], G=G, group=group)
 
 
-def in_front(probs: ProblemSet, p: np.ndarray, min_share: float = 0.25) -> np.ndarray:
+#: ``in_front``'s default share of a problem's reads that makes a side count
+IN_FRONT_MIN_SHARE = 0.25
+
+
+def in_front(probs: ProblemSet, p: np.ndarray, min_share: float = IN_FRONT_MIN_SHARE,
+             backend: str = "auto") -> np.ndarray:
     """(G,) bool: p (G, 3) [m] lies in front of the antennas (``(p - a) . b > 0``) for most
     reads of every side they read it from. A patch antenna reads the half-space its
     boresight faces; a tag read from two opposite sides (two aisles, a pass there and back)
     lies in front of both, so each group of reads whose horizontal boresight points the
     same way (within 90 deg of the problem's main one, or against it) holding at least
-    ``min_share`` of the problem's reads must see p in front for at least half its reads."""
+    ``min_share`` of the problem's reads must see p in front for at least half its reads.
+    ``backend`` (``relock.backend``): the compiled pass (``relock.kernels``) or numpy."""
     G = probs.G
     g = probs.pseg[probs.seg]
+    if use_numba(backend) and G:
+        from relock.kernels import in_front_counts
+
+        return in_front_counts(np.ascontiguousarray(p, np.float64),
+                               np.ascontiguousarray(probs.pos, np.float64),
+                               np.ascontiguousarray(probs.bore, np.float64),
+                               np.ascontiguousarray(g, np.int64), int(G), float(min_share))
     n = np.maximum(np.bincount(g, minlength=G), 1)
     v = p[g] - probs.pos
     front = np.einsum("ij,ij->i", v, probs.bore) > 0

@@ -57,7 +57,7 @@ def test_locate_numba_equals_numpy(fuse, ci_method):
 
 
 @needs_numba
-@pytest.mark.parametrize("batch", [BatchConfig(), BatchConfig(projection_max_segments=0),
+@pytest.mark.parametrize("batch", [BatchConfig(projection_max_segments=4), BatchConfig(),
                                    BatchConfig(projection_max_segments=0, layout="ragged")])
 def test_lm_solve_numba_equals_every_numpy_layout(s_aperture, batch):
     """The LM alone from the same starts, with z bounds: the compiled loop against the
@@ -252,3 +252,80 @@ def test_refinement_trims_the_same_outliers(s_aperture):
     out = {be: locate(tb, fuse="none", config=_cfg(be)) for be in ("numpy", "numba")}
     _same_estimates(out["numba"], out["numpy"], pos_m=1e-9, rel=1e-7)
     assert (out["numba"].n_reads < np.bincount(np.unique(tb.tag, return_inverse=True)[1])).all()
+
+
+@needs_numba
+@pytest.mark.parametrize("scene", ["one_height", "four_heights"])
+def test_basin_check_numba_equals_numpy(scene):
+    """The basin check's profile compiled (no copies of the reads) against the numpy
+    reference (stacked copies in one lm_solve): the same widened CIs and better-fitting
+    points on every row with a finite CI (both profile the same solve)."""
+    from relock.basin import basin_check
+    from relock.reliability import ci_and_cov
+
+    rng = np.random.default_rng(8)
+    if scene == "one_height":
+        base, hd = synth.s_path(200, 3.0, 0.05, 1.0)          # a nearly straight pass
+        pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, 1.0]),
+                                synth.tilted_boresight(20.0))
+        tags = np.column_stack([rng.uniform(0.5, 2.5, 12), rng.uniform(0.8, 1.6, 12),
+                                rng.uniform(0.3, 1.8, 12)])
+        tb = synth.simulate_reads(tags, pos, bore, rng=rng, sigma_rad=0.1)
+    else:
+        tb = make_scene(seed=5, n_tags=12, hop=True).table
+    out = {}
+    for be in ("numpy", "numba"):
+        cfg = dataclasses.replace(_cfg(be), floor_z_m=0.0)
+        pr = prepare(tb, cfg)
+        sol = solve_problems(pr.probs, SolverConfig(backend="numpy"))
+        ci, cov = ci_and_cov(sol, cfg, "calibrated")
+        cand = np.all(np.isfinite(ci), axis=1)
+        out[be] = basin_check(sol, cov, ci, cfg, np.ones(pr.probs.G, bool), None, cand)
+        assert cand.sum() >= 6
+        ci0 = ci
+    a, b = out["numba"], out["numpy"]
+    np.testing.assert_allclose(a.ci, b.ci, rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(np.isnan(a.better), np.isnan(b.better))
+    np.testing.assert_allclose(a.better, b.better, rtol=0, atol=1e-6)
+    assert np.any(a.ci > ci0 + 1e-6)                       # a CI the profile widened
+
+
+@needs_numba
+def test_in_front_numba_equals_numpy():
+    """Reads from two opposite sides (boresights along and against the main one) and a
+    side holding fewer than a quarter of the reads, estimates on both sides of the antennas:
+    the compiled in-front test equals the numpy one, problem by problem."""
+    from relock.problems import in_front
+
+    rng = np.random.default_rng(11)
+    tb = make_scene(seed=2, n_tags=30, hop=False).table
+    probs = prepare(tb, LocateConfig()).probs
+    g = probs.pseg[probs.seg]
+    flip = (g % 3 == 0) & (rng.uniform(size=g.size) < 0.5) | (g % 3 == 1) & \
+        (rng.uniform(size=g.size) < 0.15)
+    bore = np.where(flip[:, None], -probs.bore, probs.bore)
+    pr = dataclasses.replace(probs, bore=bore)
+    mean = np.stack([np.bincount(g, probs.pos[:, j], probs.G) / np.bincount(g) for j in range(3)],
+                    axis=1)
+    for p in (mean + rng.normal(0, 1.0, (probs.G, 3)), mean + 2.0 * bore[np.searchsorted(g,
+              np.arange(probs.G))], mean - 2.0 * bore[np.searchsorted(g, np.arange(probs.G))]):
+        a = in_front(pr, p, backend="numba")
+        b = in_front(pr, p, backend="numpy")
+        np.testing.assert_array_equal(a, b)
+    assert a.any() and (~b).any()
+
+
+@needs_numba
+def test_aperture_frames_numba_equals_numpy():
+    """The aperture frames (centre, principal axes) from the compiled moments equal the
+    numpy ones to 1e-9; reads not grouped by problem are refused by both."""
+    from relock.initial import aperture_frames
+
+    probs = prepare(make_scene(seed=3, n_tags=20, hop=True).table, LocateConfig()).probs
+    a = aperture_frames(probs.pseg, probs.seg, probs.pos, probs.G, backend="numba")
+    b = aperture_frames(probs.pseg, probs.seg, probs.pos, probs.G, backend="numpy")
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-9)
+    for be in ("numba", "numpy"):
+        with pytest.raises(ValueError, match="grouped by problem"):
+            aperture_frames(probs.pseg[::-1].copy(), probs.seg, probs.pos, probs.G, backend=be)
