@@ -187,6 +187,11 @@ class ChannelConfig(BaseModel):
     scatterer_rcs_m2: float = Field(0.3, gt=0.0, le=100.0)
     #: Diffuse scatterers lie between the floor and this height [m].
     scatterer_height_m: float = Field(2.5, gt=0.0, le=100.0)
+    #: Tag-to-tag coupling: every other tag within this distance of a read tag re-radiates
+    #: the field it receives into it (matched minimum-scattering tag antenna, σ = λ²G²/4π:
+    #: Nikitin & Rao, IEEE AP Magazine 48(6), 2006; `sim.radio.channel.TagCoupling`) [m];
+    #: 0 = off. A neighbour 10 cm away adds up to 0.28 of the direct amplitude.
+    tag_coupling_radius_m: float = Field(0.5, ge=0.0, le=2.0)
 
 
 class PortConfig(BaseModel):

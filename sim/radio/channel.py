@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from relock.primitives import C0_M_S
 from sim.radio.antenna import cosq_exponent, dipole_vector, patch_gain, patch_polarisation
@@ -124,6 +125,74 @@ def reflection_dyad_apply(
     return (R_s * a_s)[:, None] * s_vec + (R_p * a_p)[:, None] * p_out
 
 
+class TagCoupling:
+    """Tag-to-tag coupling on dense tag populations: every other tag within `radius_m` of a
+    link's tag re-radiates the field it receives (a matched tag is a minimum-scattering
+    antenna, σ = λ²G²/4π: Nikitin & Rao, "Theory and measurement of backscattering from
+    RFID tags", IEEE AP Magazine 48(6), 2006), so the tag sees the sum of the direct field and
+    its neighbours' (`Channel._coupled`). A neighbour 10 cm away adds up to G·λ/(4π·0.1 m)
+    ≈ 0.28 of the direct amplitude (0 dBi, 866 MHz); its path difference changes slowly with
+    the viewing angle, so the phase error is smooth along a pass.
+
+    pos_m / axis: (M, 3) every tag's position and unit dipole axis (a link's tag is found
+    among them by position); radius 0: off.
+    """
+
+    #: Neighbour distances are floored at this fraction of λ (the reactive near field, λ/2π,
+    #: where the far-field product no longer holds; banner tags are ≥ 5 cm apart).
+    min_d_frac = 1.0 / (2.0 * np.pi)
+
+    def __init__(self, pos_m: np.ndarray | None, axis: np.ndarray | None, radius_m: float,
+                 gain_dbi: float) -> None:
+        self.radius_m = float(radius_m)
+        self.pos_m = np.zeros((0, 3)) if pos_m is None else np.asarray(pos_m, float)
+        self.axis = np.zeros((0, 3)) if axis is None else np.asarray(axis, float)
+        self.gain = 10.0 ** (gain_dbi / 10.0)
+        self.active = self.radius_m > 0 and self.pos_m.shape[0] > 1
+        self._tree: cKDTree | None = None
+        self.start = np.zeros(1, dtype=np.int64)
+        self.nbr = np.zeros(0, dtype=np.int64)
+        #: (M,) Σ_j G·λ/(4π d_j) with λ of 800 MHz (longer than any UHF RFID carrier's) and
+        #: d_j floored as in `Channel._coupled` at 1 GHz: bounds |h_coupled| / |h_LOS bound|
+        #: times d/(d − radius) (`sim.radio.reader.Reader._los_floor`)
+        self.bound = np.zeros(self.pos_m.shape[0])
+        if not self.active:
+            return
+        self._tree = cKDTree(self.pos_m)
+        lists = self._tree.query_ball_point(self.pos_m, self.radius_m)
+        nbr, start = [], [0]
+        lam_min, lam_max = C0_M_S / 1e9, C0_M_S / 0.8e9
+        for i, js in enumerate(lists):
+            js = np.asarray([j for j in js if j != i
+                             and np.linalg.norm(self.pos_m[j] - self.pos_m[i]) > 1e-4], int)
+            nbr.append(js)
+            start.append(start[-1] + js.size)
+            if js.size:
+                d = np.maximum(np.linalg.norm(self.pos_m[js] - self.pos_m[i], axis=1),
+                               self.min_d_frac * lam_min)
+                self.bound[i] = float(np.sum(self.gain * lam_max / (4 * np.pi * d)))
+        self.nbr = np.concatenate(nbr) if nbr else np.zeros(0, np.int64)
+        self.start = np.asarray(start, np.int64)
+        self.active = self.nbr.size > 0
+
+    def index(self, t_pos: np.ndarray) -> np.ndarray:
+        """Index (N,) of the tag at each position (-1: not a tag of the population)."""
+        if self._tree is None or t_pos.shape[0] == 0:
+            return np.full(t_pos.shape[0], -1)
+        d, i = self._tree.query(t_pos)
+        return np.where(d < 1e-6, i, -1)
+
+    def pairs(self, t_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(link row (P,), neighbour index (P,)) of every link's neighbours."""
+        i = self.index(t_pos)
+        ok = np.flatnonzero(i >= 0)
+        n = self.start[i[ok] + 1] - self.start[i[ok]]
+        row = np.repeat(ok, n)
+        first = np.repeat(self.start[i[ok]], n)
+        within = np.arange(row.size) - np.repeat(np.cumsum(n) - n, n)
+        return row, self.nbr[first + within]
+
+
 class Channel:
     """Forward channel of reader-antenna/tag links in a `RadioScene`.
 
@@ -151,8 +220,13 @@ class Channel:
         scatterer_rcs_m2: float = 0.05,
         compiled: bool = False,
         phase_astigmatism_m: float = 0.0,
+        coupler_pos_m: np.ndarray | None = None,
+        coupler_axis: np.ndarray | None = None,
+        coupling_radius_m: float = 0.0,
     ) -> None:
         self.scene = scene
+        self.coupling = TagCoupling(coupler_pos_m, coupler_axis, coupling_radius_m,
+                                    tag_gain_dbi)
         #: segment transmissions by the compiled walk (`sim.radio.kernels.segment_hits`)
         self.compiled = compiled
         self.phase_astigmatism_m = phase_astigmatism_m
@@ -319,6 +393,8 @@ class Channel:
             h = h + np.bincount(r, h_ref.real, N) + 1j * np.bincount(r, h_ref.imag, N)
         if self.scatterer_pos_m.shape[0]:
             h = h + self._diffuse(a_pos, R_world_antenna, t_pos, t_axis, lam)
+        if self.coupling.active:
+            h = h + self._coupled(a_pos, R_world_antenna, t_pos, t_axis, lam) * vis.los_T
         if return_paths:
             return h, h_los, h_ref
         return h
@@ -363,6 +439,40 @@ class Channel:
             term = amp * (tv * e).sum(axis=1) * np.exp(1j * ph)
             out[sl] = term.reshape(n, J).sum(axis=1)
         return out
+
+    def _coupled(
+        self,
+        a_pos: np.ndarray,
+        R: np.ndarray,
+        t_pos: np.ndarray,
+        t_axis: np.ndarray,
+        lam: np.ndarray,
+    ) -> np.ndarray:
+        """Tag-to-tag coupling term (N,) of N links: the field that reaches each link's tag
+        by way of its neighbours (`TagCoupling`), each a matched half-wave-dipole tag that
+        receives the patch's field and re-radiates it (antenna mode, minimum-scattering
+        antenna: the antenna → neighbour → tag product of the two Friis links,
+        sqrt(G_a)·(v_j·e)·(t·v_j)·λ²/((4π)² d1 d2))."""
+        N = a_pos.shape[0]
+        out = np.zeros(N, dtype=complex)
+        row, nb = self.coupling.pairs(t_pos)
+        if row.size == 0:
+            return out
+        k1, d1 = _unit(self.coupling.pos_m[nb] - a_pos[row])
+        k2, d2 = _unit(t_pos[row] - self.coupling.pos_m[nb])
+        d2 = np.maximum(d2, self.coupling.min_d_frac * lam[row])
+        Rr = R[row]
+        g = patch_gain(_add(k1 * Rr[:, :, 2], axis=1), self.gain_dbic, self.q,
+                       self.front_to_back_db)
+        e = patch_polarisation(Rr, k1, self.handedness, self.axial_ratio_db)
+        ax = self.coupling.axis[nb]
+        v1 = dipole_vector(ax, k1, self.tag_gain_dbi)
+        v2 = dipole_vector(ax, k2, self.tag_gain_dbi)
+        tv = dipole_vector(t_axis[row], k2, self.tag_gain_dbi)
+        lr = lam[row]
+        term = (np.sqrt(g) * _add(v1 * e, axis=1) * _add(tv * v2, axis=1) * lr * lr
+                / ((4 * np.pi) ** 2 * d1 * d2) * np.exp(-2j * np.pi * (d1 + d2) / lr))
+        return np.bincount(row, term.real, N) + 1j * np.bincount(row, term.imag, N)
 
     def _term(
         self,

@@ -160,6 +160,9 @@ class Reader:
             scatterer_rcs_m2=cfg.channel.scatterer_rcs_m2,
             compiled=use_numba(backend),
             phase_astigmatism_m=a.phase_astigmatism_m,
+            coupler_pos_m=self.tag_pos_m,
+            coupler_axis=self.tag_axis,
+            coupling_radius_m=cfg.channel.tag_coupling_radius_m,
         )
         self._rng_noise, self._rng_flip, self._rng_loss, self._rng_rssi = (
             s_noise,
@@ -461,6 +464,10 @@ class Reader:
         if self.channel.scatterer_pos_m.shape[0] or not self.channel.compiled:
             return np.zeros(d_m.shape)
         near = np.maximum(d_m - c.visibility_step_m, 1e-3)
+        tc = self.channel.coupling
+        if tc.active:  # the neighbours' fields ride on the LOS: |h| <= bound·(1 + coupling)
+            far = np.maximum(near - tc.radius_m, 1e-3)
+            near = near / (1.0 + float(tc.bound.max()) * near / far)
         # |h| <= sqrt(G_a G_t) λ / (4π d) |T|: patch gain at most its peak, |t·e| <= sqrt(G_t)
         # (_fwd_db[col] holds the port's gain less the pattern's peak, gain_dbic)
         peak_db = (self._fwd_db[col] + self.cfg.antenna.gain_dbic + self.cfg.tag.gain_dbi

@@ -129,3 +129,53 @@ def test_mount_calibration_error_moves_only_the_true_mounts():
     w = build(s, np.random.default_rng(0))
     assert all(np.array_equal(w.T_base_antenna[a], nominal[a]) for a in nominal)  # believed
     assert not np.allclose(w.T_base_antenna_true["1"], nominal["1"])
+
+
+def test_tag_coupling_is_the_product_of_the_two_friis_links():
+    """A neighbour d2 beside the tag, both dipoles along z, broadside to the antenna and to
+    each other: h_coupled / h_LOS = G·λ·d / (4π·d1·d2) · e^{-jk(d1 + d2 − d)} (matched
+    minimum-scattering tag, σ = λ²G²/4π); beyond the radius, and for the tag itself, nothing."""
+    scene = from_model(make_world().model)
+    R = frame_from_axes([1, 0, 0], [0, 1, 0])  # boresight +y
+    d, d2 = 1.5, 0.1
+    tags = np.array([[0.0, d, 0.0], [d2, d, 0.0], [0.0, d, 0.9]])  # tag, neighbour, far one
+    axes = np.tile([0.0, 0.0, 1.0], (3, 1))
+    ch0 = Channel(scene, axial_ratio_db=0.0, tag_gain_dbi=0.0)
+    ch1 = Channel(scene, axial_ratio_db=0.0, tag_gain_dbi=0.0, coupler_pos_m=tags,
+                  coupler_axis=axes, coupling_radius_m=0.5)
+    vis = Visibility(np.ones(1, complex), np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex))
+    args = (np.zeros((1, 3)), R[None], tags[:1], axes[:1], np.full(1, F_HZ), vis)
+    h0, h1 = ch0.forward(*args), ch1.forward(*args)
+    lam = C0 / F_HZ
+    d1 = np.hypot(d, d2)
+    expect = lam * d / (4 * np.pi * d1 * d2) * np.exp(-2j * np.pi * (d1 + d2 - d) / lam)
+    # the first leg leaves the patch at cos a = d/d1 off boresight: pattern sqrt(cos^q a),
+    # and the CP field's z component there is 1/sqrt(1 + cos² a) instead of 1/sqrt(2)
+    cos_a, q = d / d1, np.log(0.5) / np.log(np.cos(np.deg2rad(35.0)))
+    expect = expect * np.sqrt(cos_a**q) * np.sqrt(2.0 / (1.0 + cos_a**2))
+    np.testing.assert_allclose((h1 - h0) / h0, expect, rtol=1e-9)
+    # a blocked LOS takes the neighbours' fields with it (they ride on its transmission)
+    vis0 = Visibility(np.zeros(1, complex), np.zeros(0, int), np.zeros(0, int),
+                      np.zeros(0, complex))
+    assert ch1.forward(*args[:5], vis0)[0] == 0
+    # off (radius 0): the channel without couplers
+    ch2 = Channel(scene, axial_ratio_db=0.0, tag_gain_dbi=0.0, coupler_pos_m=tags,
+                  coupler_axis=axes, coupling_radius_m=0.0)
+    assert ch2.forward(*args)[0] == h0[0]
+
+
+def test_tag_coupling_keeps_the_culled_reads_exact():
+    """The reader's LOS cull bounds the neighbours' fields too: culling changes no read."""
+    rows = [(f"t{i}", [0.6 + 0.1 * (i % 5), 1.2 + 0.05 * (i // 5), 1.0], [1.0, 0.0, 0.0])
+            for i in range(15)]
+    world = make_world(tags=rows, n_antennas=1)
+    R = frame_from_axes([1, 0, 0], [0, 1, 0])
+    cfg = ReaderConfig(channel={"scatterer_density_m3": 0.0, "tag_coupling_radius_m": 0.3})
+    out = []
+    for cull in (True, False):
+        reader = Reader(world, cfg, np.random.default_rng(5))
+        reader.cull = cull
+        out.append(reader.advance(3.0, static_poses(np.array([[0.0, 0.0, 1.0]]), R[None])))
+    assert len(out[0]) > 100
+    np.testing.assert_array_equal(out[0].tag, out[1].tag)
+    np.testing.assert_array_equal(out[0].phase_rad, out[1].phase_rad)
