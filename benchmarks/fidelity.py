@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/fidelity.py [--data DIR] [--dataset SBH_S] [--seeds 2] ...
     .venv/bin/python benchmarks/fidelity.py --fig15 [--data DIR]
+    .venv/bin/python benchmarks/fidelity.py --height [--data DIR] [--seeds 2]
 
 The first form is `testbed fidelity` (every option of it): reads the real datasets under
 $RELOCK_REAL_DATA (never copied into the project), builds each one's replica from its own
@@ -14,6 +15,12 @@ measured: reads per tag by tag height and antenna on the real vertical banner, o
 replica `single_v` as it is (antennas tilted +30/+15/−15/−30° to break the height mirror)
 and on `single_v` with level antennas. With the tilts the upper antennas look down at the
 low tags and read them more, inverting the figure; level ones reproduce it. About 20 s.
+
+`--height`: where the joint estimate's height error comes from
+(`sim.studies.fidelity_height`): per dataset, the per-antenna range errors δρ and the joint
+error's height std and horizontal rms, real and simulated (the replicas at the current
+defaults), and the real residuals' common-mode fits (time offset, smooth height error).
+About 2 minutes per seed.
 """
 
 from __future__ import annotations
@@ -69,11 +76,32 @@ def fig15(data: str | None) -> int:
     return 0
 
 
+def height(data: str | None, seeds: int) -> int:
+    from relock.datasets import missing_reason, real_data_root
+    from sim.studies import fidelity as F
+    from sim.studies.fidelity_height import height_report
+
+    root = real_data_root(data)
+    if root is None:
+        print(f"benchmarks/fidelity.py: {missing_reason()}", file=sys.stderr)
+        return 2
+    for ds in F.datasets_in(root):
+        c = F.compare_full(root / ds, seeds=seeds)
+        assert c.real_est is not None and c.sim_est is not None
+        print("\n".join(height_report(ds, c.real, c.real_est, c.real_truth, c.sim, c.sim_est,
+                                       c.sim_truth)), flush=True)
+    return 0
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(add_help=False)
     ap.add_argument("--fig15", action="store_true")
+    ap.add_argument("--height", action="store_true")
     ap.add_argument("--data", default=None)
+    ap.add_argument("--seeds", type=int, default=1)
     known, rest = ap.parse_known_args(sys.argv[1:])
     if known.fig15:
         raise SystemExit(fig15(known.data))
+    if known.height:
+        raise SystemExit(height(known.data, known.seeds))
     raise SystemExit(cli_main(sys.argv[1:]))

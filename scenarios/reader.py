@@ -191,7 +191,7 @@ class ChannelConfig(BaseModel):
     #: the field it receives into it (matched minimum-scattering tag antenna, σ = λ²G²/4π:
     #: Nikitin & Rao, IEEE AP Magazine 48(6), 2006; `sim.radio.channel.TagCoupling`) [m];
     #: 0 = off. A neighbour 10 cm away adds up to 0.28 of the direct amplitude.
-    tag_coupling_radius_m: float = Field(0.5, ge=0.0, le=2.0)
+    tag_coupling_radius_m: float = Field(1.0, ge=0.0, le=2.0)
 
 
 class PortConfig(BaseModel):

@@ -77,7 +77,8 @@ def test_matches_the_simulated_reader_phase():
     world = make_world(tags=[(f"t{i}", pos[i], axes[i]) for i in range(n)], n_antennas=1)
     cfg = ReaderConfig(phase_noise_std_rad=0.0, rx_noise_floor_dbm=None, rssi_noise_std_db=0.0,
                        phase_bits=24, tag_phase_offsets=False, antenna_phase_offsets=False,
-                       antenna={"axial_ratio_db": 1.0}, channel={"scatterer_density_m3": 0.0})
+                       antenna={"axial_ratio_db": 1.0}, channel={"scatterer_density_m3": 0.0,
+                                                                  "tag_coupling_radius_m": 0.0})
     reader = Reader(world, cfg, np.random.default_rng(0))
     a = np.array([0.0, 0.0, 1.0])
     R = frame_from_axes([0.8, 0.0, 0.6], [0.0, 1.0, 0.2])

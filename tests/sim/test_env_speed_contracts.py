@@ -85,7 +85,8 @@ def test_reader_batch_gives_each_reader_its_own_reads(lab, clutter):
     cfg = lab.reader_cfg.model_copy(update={
         "clock_offset_s": 0.01, "timestamp_jitter_s": 0.002,
         "channel": ch if clutter else ch.model_copy(
-            update={"scatterer_density_m3": 0.0, "diffuse_scatterers": 0})})
+            update={"scatterer_density_m3": 0.0, "diffuse_scatterers": 0,
+                    "tag_coupling_radius_m": 0.0})})
     p0 = lab.pose0.copy()
     starts = [p0, p0 + [0.3, -0.2, 0.4], p0 + [-0.2, 0.1, -0.3]]
     turns = [0.01, -0.02, 0.03]

@@ -338,7 +338,7 @@ def test_planner_horizon_caps_at_its_distance_and_a_blocked_start_takes_a_new_ax
     monkeypatch.setenv("RELOCK_BACKEND", "numpy")
     sc = scenarios.load("single_v")
     clean = sc.reader.model_copy(update={"channel": sc.reader.channel.model_copy(
-        update={"scatterer_density_m3": 0.0})})
+        update={"scatterer_density_m3": 0.0, "tag_coupling_radius_m": 0.0})})
     path = tmp_path / "single_v_clean.toml"
     path.write_text(scenarios.dump_toml(sc.model_copy(update={"reader": clean})))
     lab = InfoPlanner()

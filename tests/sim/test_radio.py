@@ -34,7 +34,8 @@ def test_free_space_phase_is_round_trip_distance_plus_offsets():
     world = make_world(tags=tags, n_antennas=1)
     cfg = ReaderConfig(
         phase_noise_std_rad=0.0, rx_noise_floor_dbm=None, rssi_noise_std_db=0.0,
-        antenna={"axial_ratio_db": 0.0}, channel={"scatterer_density_m3": 0.0},
+        antenna={"axial_ratio_db": 0.0}, channel={"scatterer_density_m3": 0.0,
+                                                   "tag_coupling_radius_m": 0.0},
     )
     reader = Reader(world, cfg, np.random.default_rng(0))
     pos, R = facing_antenna([0.0, 0.0, 1.0], [0.0, 1.0, 0.0])

@@ -141,7 +141,7 @@ def test_pi_flips_shift_phase_by_pi():
     world = make_world(tags=tags, n_antennas=1)
     poses = static_poses(np.array([[0.0, 0.0, 1.0]]), frame_from_axes([1, 0, 0], [0, 1, 0])[None])
     cfg = ReaderConfig(phase_noise_std_rad=0.0, rx_noise_floor_dbm=None, pi_flip_prob=0.5,
-                       channel={"scatterer_density_m3": 0.0})
+                       channel={"scatterer_density_m3": 0.0, "tag_coupling_radius_m": 0.0})
     reads = Reader(world, cfg, np.random.default_rng(0)).advance(2.0, poses)
     d = np.angle(np.exp(1j * (reads.phase_rad - reads.phase_rad[0])))
     near0, nearpi = np.abs(d) < 1e-3, np.abs(np.abs(d) - np.pi) < 1e-3

@@ -34,7 +34,8 @@ def test_s0_flags_fall_back_to_a_in_an_idle_gap():
     # not read again; an idle gap unpowers it, so it answers again right after the gap
     # (no diffuse clutter: a fading edge tag would be powered or not by chance after the gap)
     md = model_of(14.0, reader__gen2__target="A", reader__antenna_sequence=["1"],
-                  reader__channel__scatterer_density_m3=0.0)
+                  reader__channel__scatterer_density_m3=0.0,
+                  reader__channel__tag_coupling_radius_m=0.0)
     straight = md.new_reader(md.cfg0).advance(14.0, md.poses)
     r = md.new_reader(md.cfg0)
     before = r.advance(5.0, md.poses)

@@ -141,6 +141,7 @@ def test_doppler_is_the_phase_rate_of_a_moving_antenna():
     md = model_of(6.0, robot__speed_mps=0.4, reader__phase_noise_std_rad=0.0,
                   reader__rx_noise_floor_dbm=None, reader__channel__reflections=False,
                   reader__channel__scatterer_density_m3=0.0, reader__phase_bits=24,
+                  reader__channel__tag_coupling_radius_m=0.0,
                   robot__calibration__phase_centre_depth_m=0.0)
     raw = direct_reads(md)
     sent = run_session(Session(md), rospec(1, report_trigger=2, report_n=500))
