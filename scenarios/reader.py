@@ -190,8 +190,11 @@ class ChannelConfig(BaseModel):
     #: Tag-to-tag coupling: every other tag within this distance of a read tag re-radiates
     #: the field it receives into it (matched minimum-scattering tag antenna, σ = λ²G²/4π:
     #: Nikitin & Rao, IEEE AP Magazine 48(6), 2006; `sim.radio.channel.TagCoupling`) [m];
-    #: 0 = off. A neighbour 10 cm away adds up to 0.28 of the direct amplitude.
-    tag_coupling_radius_m: float = Field(1.0, ge=0.0, le=2.0)
+    #: 0 = off. A neighbour 10 cm away adds up to 0.28 of the direct amplitude. Off by
+    #: default: 1.0 m (converged) moves the real replicas' joint errors toward the real ones
+    #: on all four datasets, but the env's calibrated CI then covers 94 % of its reliable
+    #: tags and single_v's fused error leaves the regression tolerance (docs/fidelity.md).
+    tag_coupling_radius_m: float = Field(0.0, ge=0.0, le=2.0)
 
 
 class PortConfig(BaseModel):
