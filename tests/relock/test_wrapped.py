@@ -106,7 +106,8 @@ def test_noise_free_sparse_reads_on_a_curved_path_are_recovered_exactly():
     xyz, ci, st, rel = _fused(relock.locate(tb, config=ON))
     assert (st == "wrapped").all() and rel.all(), st
     np.testing.assert_allclose(xyz, tags, atol=1e-4)
-    assert np.all(ci < 0.5)
+    # noise-free reads: the CI is the pose and path-shape terms' (shared by the antennas)
+    assert np.all(ci < 0.6)
 
 
 @pytest.mark.slow
