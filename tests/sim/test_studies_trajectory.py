@@ -35,6 +35,31 @@ def _canon(records):
             for r in records]
 
 
+def _same_records(a, b, rtol=1e-9):
+    """Records equal: keys, seeds and params exactly, results' numbers within rtol (a Ray
+    worker runs BLAS on one thread, so sums may round differently in the last bits); NaN of
+    unsolved tags and inf CIs compare equal."""
+    assert [(r["key"], r["seed"], json.dumps(r["params"], sort_keys=True)) for r in a] == \
+        [(r["key"], r["seed"], json.dumps(r["params"], sort_keys=True)) for r in b]
+
+    def close(x, y, where):
+        if isinstance(x, dict):
+            assert isinstance(y, dict) and x.keys() == y.keys(), where
+            for k in x:
+                close(x[k], y[k], f"{where}.{k}")
+        elif isinstance(x, list):
+            assert isinstance(y, list) and len(x) == len(y), where
+            for i, (u, v) in enumerate(zip(x, y)):
+                close(u, v, f"{where}[{i}]")
+        elif isinstance(x, float) or isinstance(y, float):
+            np.testing.assert_allclose(y, x, rtol=rtol, atol=1e-12, err_msg=where)
+        else:
+            assert x == y, where
+
+    for ra, rb in zip(a, b):
+        close(ra["result"], rb["result"], ra["key"])
+
+
 def _cell(agg, route, w, rho, col):
     return next(r[col] for r in agg if r["route"] == route and r["width_m"] == w
                 and r["rho"] == rho)
@@ -124,7 +149,7 @@ def test_ray_engine_equals_local_on_tiny_study(tiny, tmp_path):
     b = run_study("trajectory", "tiny", tmp_path / "b", engine="ray", workers=1, config=cfg,
                   seed=7, progress=False)
     assert not ray.is_initialized()
-    assert _canon(a.stats.records) == _canon(b.stats.records)
+    _same_records(a.stats.records, b.stats.records)
     # Same seed as the tiny study's iterations: the W = 0.3 m cells are the same records.
     keys = {r["key"]: r for r in tiny.stats.records}
     assert _canon(a.stats.records) == _canon([keys[r["key"]] for r in a.stats.records])
