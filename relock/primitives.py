@@ -20,3 +20,20 @@ def wrap_pi(x: float | np.ndarray) -> np.ndarray:
 def wavenumber_rad_m(freq_hz: float | np.ndarray) -> np.ndarray:
     """Round-trip phase per metre of one-way distance, 4*pi/lambda [rad/m]."""
     return 4.0 * np.pi * np.asarray(freq_hz, dtype=np.float64) / C0_M_S
+
+
+def grouped_median(v: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """(n_groups,) median of the values v (n,) of each group id in 0..n_groups-1 (the mean
+    of the two middle values for an even count; NaN for a group without values)."""
+    med = np.full(n_groups, np.nan)
+    if v.size == 0:
+        return med
+    order = np.lexsort((v, group))
+    gs, vs = group[order], v[order]
+    cnt = np.bincount(gs, minlength=n_groups)
+    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    has = cnt > 0
+    lo = start + (cnt - 1) // 2
+    hi = start + cnt // 2
+    med[has] = 0.5 * (vs[lo[has]] + vs[hi[has]])
+    return med

@@ -17,7 +17,7 @@ from relock.config import CalibrationConfig, LocateConfig, SolverConfig
 from relock.fit import SolveOutput
 from relock.initial import aperture_frames
 from relock.model import residuals, residuals_jacobian
-from relock.primitives import Z95
+from relock.primitives import Z95, grouped_median
 from relock.problems import ProblemSet, in_front
 from relock.solver import Covariance
 
@@ -253,21 +253,9 @@ def mirror_ci(out: SolveOutput, ci: np.ndarray, floor_z_m: float | None = None,
 
 def median_segment_reads(probs: ProblemSet) -> np.ndarray:
     """(G,) median number of reads per segment of each problem (0 without segments)."""
-    G = probs.G
     S = probs.pseg.size
     cnt = np.bincount(probs.seg, minlength=S).astype(np.float64)
-    out = np.zeros(G)
-    if S == 0:
-        return out
-    order = np.lexsort((cnt, probs.pseg))
-    ps, cs = probs.pseg[order], cnt[order]
-    n = np.bincount(ps, minlength=G)
-    start = np.concatenate([[0], np.cumsum(n)[:-1]])
-    has = n > 0
-    lo = start + (n - 1) // 2
-    hi = start + n // 2
-    out[has] = 0.5 * (cs[lo[has]] + cs[hi[has]])
-    return out
+    return np.nan_to_num(grouped_median(cnt, probs.pseg, probs.G), nan=0.0)
 
 
 def height_spread(out: SolveOutput) -> np.ndarray:

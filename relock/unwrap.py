@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from relock.config import UnwrapConfig
-from relock.primitives import C0_M_S, TWO_PI, wrap_pi
+from relock.primitives import C0_M_S, TWO_PI, grouped_median, wrap_pi
 
 __all__ = ["UnwrapConfig", "Unwrapped", "reunwrap_to_model", "unwrap_tracks"]
 
@@ -51,22 +51,6 @@ class Unwrapped:
     seg_track: np.ndarray  # (S,) int64 track of each segment
     n_outliers: int        # reads dropped as outliers
     n_short: int           # reads dropped in segments shorter than min_segment_reads
-
-
-def _track_median(v: np.ndarray, tr: np.ndarray, n_tracks: int) -> np.ndarray:
-    """(n_tracks,) median of v per track id (NaN for a track without values)."""
-    med = np.full(n_tracks, np.nan)
-    if v.size == 0:
-        return med
-    order = np.lexsort((v, tr))
-    trs, vs = tr[order], v[order]
-    cnt = np.bincount(trs, minlength=n_tracks)
-    start = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-    has = cnt > 0
-    lo = start + (cnt - 1) // 2
-    hi = start + cnt // 2
-    med[has] = 0.5 * (vs[lo[has]] + vs[hi[has]])
-    return med
 
 
 def _neighbour_outliers(psi: np.ndarray, pos: np.ndarray, lam: np.ndarray,
@@ -89,7 +73,7 @@ def _neighbour_outliers(psi: np.ndarray, pos: np.ndarray, lam: np.ndarray,
     e = np.abs(wrap_pi(psi[1:-1] - mid))
     t_mid = tr[1:-1]
     nt = int(tr.max()) + 1
-    scale = 1.4826 * _track_median(e[ok], t_mid[ok], nt)
+    scale = 1.4826 * grouped_median(e[ok], t_mid[ok], nt)
     lim = np.maximum(thr, k_sigma * np.nan_to_num(scale, nan=0.0))[t_mid]
     out[1:-1] = ok & (e > lim)
     return out

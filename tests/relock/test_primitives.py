@@ -1,0 +1,20 @@
+"""relock.primitives: the grouped median against numpy's."""
+
+import numpy as np
+import pytest
+
+
+def test_grouped_median_is_numpys_median_per_group():
+    from relock.primitives import grouped_median
+
+    rng = np.random.default_rng(4)
+    g = rng.integers(0, 9, 200)
+    g[g == 3] = 4                      # group 3 has no values
+    v = rng.normal(size=200)
+    med = grouped_median(v, g, 10)     # group 9: none either
+    for k in range(10):
+        if np.any(g == k):
+            assert med[k] == pytest.approx(np.median(v[g == k]), abs=1e-15)
+        else:
+            assert np.isnan(med[k])
+    assert np.isnan(grouped_median(np.zeros(0), np.zeros(0, np.int64), 3)).all()
