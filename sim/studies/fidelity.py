@@ -66,6 +66,7 @@ from scenarios.routes import route_polyline
 from scenarios.schema import Scenario
 from sim.outputs import outdir
 from sim.settings import methods
+from sim.studies.fidelity_bootstrap import DEFAULT_RESAMPLES, ratio_intervals
 from sim.studies.fidelity_sim import simulate_run
 
 #: Relative difference above which a row is flagged.
@@ -102,6 +103,10 @@ class Row:
     name: str
     real: float
     sim: float
+    #: 95 % interval of sim/real over paired resamples of the tags
+    #: (`sim.studies.fidelity_bootstrap`); NaN when not computed.
+    ratio_lo: float = math.nan
+    ratio_hi: float = math.nan
 
     @property
     def rel_diff(self) -> float:
@@ -121,6 +126,16 @@ class Row:
         d = self.rel_diff
         return math.isfinite(d) and abs(d) > FLAG_REL_DIFF
 
+    @property
+    def beyond_noise(self) -> bool:
+        """Flagged, and the ratio's tag-resampling interval lies wholly outside the ±30 %
+        band (a flagged row without an interval counts as beyond)."""
+        if not self.flag:
+            return False
+        if not (math.isfinite(self.ratio_lo) or math.isinf(self.ratio_hi)):
+            return True
+        return self.ratio_hi < 1.0 - FLAG_REL_DIFF or self.ratio_lo > 1.0 + FLAG_REL_DIFF
+
 
 @dataclasses.dataclass(frozen=True)
 class FidelityTable:
@@ -137,17 +152,35 @@ class FidelityTable:
     def flagged(self) -> list[Row]:
         return [r for r in self.rows if r.flag]
 
+    def beyond_noise(self) -> list[Row]:
+        """Flagged rows whose difference the tag sample's own noise does not explain."""
+        return [r for r in self.rows if r.beyond_noise]
+
+    @property
+    def has_intervals(self) -> bool:
+        return any(math.isfinite(r.ratio_lo) for r in self.rows)
+
     def format(self) -> str:
         """The side-by-side table as text."""
         lines = [f"== {self.dataset}  vs  replica {self.scenario}{self.note}"
                  f"  (sim {self.wall_s:.0f} s wall)",
-                 f"{'statistic':<36}{'real':>9}{'sim':>9}{'ratio':>7}{'diff':>7}  flag"]
+                 f"{'statistic':<36}{'real':>9}{'sim':>9}{'ratio':>7}{'diff':>7}"
+                 + (f"{'ratio 95%':>14}" if self.has_intervals else "") + "  flag"]
         for r in self.rows:
             d, q = r.rel_diff, r.ratio
+            band = ""
+            if self.has_intervals:
+                band = (f"{_fmt_ratio(r.ratio_lo)}–{_fmt_ratio(r.ratio_hi)}"
+                        if math.isfinite(r.ratio_lo) else "—")
+                band = f"{band:>14}"
+            mark = ">30%" + ("*" if r.beyond_noise and self.has_intervals else "")
             lines.append(f"{r.name:<36}{_fmt(r.real):>9}{_fmt(r.sim):>9}"
                          f"{(f'{q:.2f}' if math.isfinite(q) else '—'):>7}"
                          f"{(f'{d * 100:+.0f}%' if math.isfinite(d) else '—'):>7}"
-                         f"  {'>30%' if r.flag else ''}")
+                         f"{band}  {mark if r.flag else ''}")
+        if self.has_intervals:
+            lines.append("ratio 95%: sim/real over paired resamples of the tags; * = the "
+                         "whole interval is outside ±30 %")
         if self.height_profile:
             bands = list(next(iter(self.height_profile.values())))
             lines.append("simulated reads per tag by tag height (Fig. 15 check):")
@@ -162,8 +195,14 @@ class FidelityTable:
             return float(v) if math.isfinite(v) else None
         return {"dataset": self.dataset, "replica": self.scenario, "note": self.note,
                 "rows": [{"name": r.name, "real": num(r.real), "sim": num(r.sim),
-                          "ratio": num(r.ratio), "flag": bool(r.flag)} for r in self.rows],
-                "flagged": len(self.flagged())}
+                          "ratio": num(r.ratio), "ratio_lo": num(r.ratio_lo),
+                          "ratio_hi": num(r.ratio_hi), "flag": bool(r.flag),
+                          "beyond_noise": bool(r.beyond_noise)} for r in self.rows],
+                "flagged": len(self.flagged()), "beyond_noise": len(self.beyond_noise())}
+
+
+def _fmt_ratio(v: float) -> str:
+    return "inf" if math.isinf(v) else f"{v:.2f}"
 
 
 def _fmt(v: float) -> str:
@@ -534,26 +573,31 @@ class Comparison:
 
 def compare(real_dir: str | Path, scenario: str | Path | Scenario | None = None, *,
             estimate: bool = True, pose_source: str = "slam", seeds: int = 1,
-            duration_s: float | None = None) -> FidelityTable:
+            duration_s: float | None = None, bootstrap: int = 0) -> FidelityTable:
     """Real dataset `real_dir` vs its simulated replica; see `compare_full`."""
     return compare_full(real_dir, scenario, estimate=estimate, pose_source=pose_source,
-                        seeds=seeds, duration_s=duration_s).table
+                        seeds=seeds, duration_s=duration_s, bootstrap=bootstrap).table
 
 
 def compare_full(real_dir: str | Path, scenario: str | Path | Scenario | None = None, *,
                  estimate: bool = True, pose_source: str = "slam", seeds: int = 1,
-                 duration_s: float | None = None) -> Comparison:
+                 duration_s: float | None = None, bootstrap: int = 0) -> Comparison:
     """Real dataset `real_dir` vs its simulated replica, with the inputs of the table.
 
     scenario: None builds the replica from the dataset (`replica_of`); a name, path or
     Scenario is simulated instead (its reader's ports, once). pose_source: "slam" (the
     simulated robot's own estimate, default) or "gt" (true poses). seeds: simulate each
     run this many times (seed + 1000·k) and pool them (steadier simulated statistics).
+    bootstrap: resamples of the tags for each row's ratio interval
+    (`sim.studies.fidelity_bootstrap`); 0: none.
     """
     if pose_source not in ("slam", "gt"):
         raise FidelityError(f"pose_source = {pose_source!r}: allowed 'slam' or 'gt'")
     if not (isinstance(seeds, int) and 1 <= seeds <= 100):
         raise FidelityError(f"seeds = {seeds!r}: allowed a whole number from 1 to 100")
+    if not (isinstance(bootstrap, int) and 0 <= bootstrap <= 10_000):
+        raise FidelityError(f"bootstrap = {bootstrap!r}: allowed a whole number from 0 to "
+                            "10000")
     real, truth_r = load_real(real_dir)
     name = Path(real_dir).name
     antennas = _antenna_sort(np.asarray(real.antenna))
@@ -574,7 +618,10 @@ def compare_full(real_dir: str | Path, scenario: str | Path | Scenario | None = 
     sim_est = locate_ours(sim_p, est_sc) if estimate else None
     sr = statistics(real_p, truth_r, antennas, None, estimate, real_est)
     ss = statistics(sim_p, sim.truth, antennas, sim.rssi_dbm, estimate, sim_est)
-    rows = tuple(Row(k, sr[k], ss[k]) for k in sr)
+    iv = ratio_intervals(real_p, truth_r, real_est, sim_p, sim.truth, sim_est, antennas,
+                         resamples=bootstrap) if bootstrap else {}
+    nan2 = (math.nan, math.nan)
+    rows = tuple(Row(k, sr[k], ss[k], *iv.get(k, nan2)) for k in sr)
     z = np.array([p[2] for p in sim.truth.values()])
     tall = np.ptp(z) > 1.0 if z.size else False
     edges = (0.0, LOW_TAG_MAX_M, HIGH_TAG_MIN_M, 10.0) if tall else (0.0, 0.3, 0.45, 10.0)
@@ -606,6 +653,10 @@ def _parser() -> argparse.ArgumentParser:
                          "as in the real logs) or the true ones")
     ap.add_argument("--seeds", type=int, default=1,
                     help="simulate each replica run this many times and pool (default 1)")
+    ap.add_argument("--bootstrap", type=int, default=DEFAULT_RESAMPLES, metavar="N",
+                    help="resample the tags N times for each row's sim/real interval and "
+                         f"mark rows outside ±30 %% whatever the tags (default "
+                         f"{DEFAULT_RESAMPLES}; 0: off)")
     ap.add_argument("--out", default="out/fidelity", metavar="DIR",
                     help="folder for the tables and plots (default out/fidelity)")
     ap.add_argument("--force", action="store_true",
@@ -676,28 +727,34 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
         return fail(f"--duration-s {args.duration_s}: allowed a number of seconds > 0")
     if not 1 <= args.seeds <= 100:
         return fail(f"--seeds {args.seeds}: allowed 1 to 100")
+    if not 0 <= args.bootstrap <= 10_000:
+        return fail(f"--bootstrap {args.bootstrap}: allowed 0 to 10000")
     try:
         target = outdir.OutputDir(args.out, COMMAND, force=args.force,
                                   inputs=[root / ds for ds in datasets])
     except outdir.OutputError as e:
         return fail(str(e))
-    n_flag, results = 0, []
+    n_flag, n_beyond, results = 0, 0, []
     for ds in datasets:
         try:
             comp = compare_full(root / ds, args.scenario, estimate=not args.no_estimate,
                                 pose_source=args.pose_source, seeds=args.seeds,
-                                duration_s=args.duration_s)
+                                duration_s=args.duration_s, bootstrap=args.bootstrap)
         except (FidelityError, scenarios.ScenarioError) as e:
             return fail(str(e))
         print(comp.table.format(), flush=True)
         n_flag += len(comp.table.flagged())
+        n_beyond += len(comp.table.beyond_noise())
         results.append(comp)
-    print(f"{n_flag} row(s) differ by more than {FLAG_REL_DIFF:.0%}")
+    print(f"{n_flag} row(s) differ by more than {FLAG_REL_DIFF:.0%}"
+          + (f"; {n_beyond} of them whatever the tags (the whole 95 % interval of "
+             f"{args.bootstrap} resamples outside)" if args.bootstrap else ""))
     with target.staged() as d:
         text = "\n\n".join(c.table.format() for c in results)
         outdir.atomic_write_text(d / "fidelity_tables.txt", text + "\n")
         outdir.atomic_write_text(d / "fidelity.json", json.dumps(
-            {"tables": [c.table.as_dict() for c in results], "flagged": n_flag}, indent=1) + "\n")
+            {"tables": [c.table.as_dict() for c in results], "flagged": n_flag,
+             "beyond_noise": n_beyond if args.bootstrap else None}, indent=1) + "\n")
         if not args.no_plots and not args.no_estimate:
             # matplotlib loads only when plots are wanted
             from sim.studies.fidelity_plots import plot_comparison
