@@ -104,8 +104,16 @@ class EnvCore:
 
     def step(self, rows: np.ndarray, actions: np.ndarray) -> StepResult:
         """One decision period for rows (k,) with normalised actions (k, 2) in [-1, 1]."""
-        cfg = self.cfg
         rows = np.asarray(rows, np.int64)
+        moved = self.move(rows, actions)
+        self.feed.advance(rows, self.t_s[rows])
+        return self.finish(rows, moved)
+
+    def move(self, rows: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`step`'s first part: the motion of rows (k,) over one decision period, their
+        clocks moved on. Returns (collided (k,), the commands' squared norm (k,)) for
+        `finish`, after the readers have run up to the new clocks."""
+        cfg = self.cfg
         a0, a1 = actions[:, 0], actions[:, 1]
         v = cfg.max_speed_mps * (a0 + 1.0) / 2.0
         om = cfg.max_turn_rad_s * a1
@@ -115,9 +123,16 @@ class EnvCore:
         dt = float(cfg.decision_period_s)
         t0 = self.t_s[rows]
         collided = self.motion.move(rows, v, om, t0, dt)
-        t1 = t0 + dt
-        self.t_s[rows] = t1
-        self.feed.advance(rows, t1)
+        self.t_s[rows] = t0 + dt
+        return collided, c0 * c0 + c1 * c1
+
+    def finish(self, rows: np.ndarray, moved: tuple[np.ndarray, np.ndarray]) -> StepResult:
+        """`step`'s last part (after `move` and the readers): the tracker, rewards and
+        episode ends of rows (k,)."""
+        cfg = self.cfg
+        collided, effort = moved
+        dt = float(cfg.decision_period_s)
+        t1 = self.t_s[rows]
         last = t1 >= cfg.time_budget_s - 1e-9
         solve = collided | last | (t1 >= self.next_solve_s[rows] - 1e-9)
         newly = np.zeros(rows.size, np.int64)
@@ -128,8 +143,7 @@ class EnvCore:
                 per = np.bincount(self.tracker.group_of[gained], minlength=self.n)
                 newly = per[rows]
             self.next_solve_s[due] = t1[solve] + cfg.solve_period_s
-        reward, terms = self.reward_fn.step(self.tracker, rows, dt, c0 * c0 + c1 * c1,
-                                            collided)
+        reward, terms = self.reward_fn.step(self.tracker, rows, dt, effort, collided)
         self.collisions[rows] += collided
         terminated = collided | (self.tracker.group_counts()[0][rows]
                                  == self.tracker.tags_per_group)

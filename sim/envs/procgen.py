@@ -27,8 +27,10 @@ s + i by the rules above, or drawn from its own generator), and every autoreset 
 next layout as that env's seedless reset would. `reset(options={"layout_seed": k})` puts
 every robot reset on layout k; a sequence of N seeds gives robot i layout k[i]. Robots on
 one layout are stepped by one core (`ProcgenCores`), so robots that share a scene share its
-reader batch and solves; robots on other layouts have their own (a channel evaluation is
-one scene's). Info carries ``layout_seed`` (N,) besides the vector env's keys.
+solves; the readers of every robot, whatever its layout, are one mixed
+`sim.radio.reader.ReaderBatch` (one MAC walk call per segment round, one channel call for
+all their reads and one for all their powered sets, each link against its own layout's
+tags, walls and clutter). Info carries ``layout_seed`` (N,) besides the vector env's keys.
 
 Version history: v1 (scenarios.procgen v1): the first.
 """
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Sequence
+from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
@@ -49,6 +52,7 @@ from sim.envs.core import EnvCore, StepResult
 from sim.envs.errors import EnvError
 from sim.envs.relock_env import InfoType, ObsType, RelockEnv, check_seed
 from sim.envs.vector import RelockVectorEnv
+from sim.radio.reader import BatchReads, ReaderBatch, ReaderError
 
 __all__ = ["TRAIN_LAYOUTS", "ProcgenCores", "ProcgenEnv", "ProcgenVectorEnv"]
 
@@ -208,6 +212,11 @@ class ProcgenCores:
         self.group_of: list[_Group | None] = [None] * n
         self.row_of = np.zeros(n, np.int64)
         self.layout = np.zeros(n, np.int64)  # each robot's layout (its last episode's)
+        #: every robot's reader in row i (mixed worlds), built at the first step
+        #: (`reader_batch`); with _no_batch (readers of other configs) each core runs its own
+        self.readers: ReaderBatch | None = None
+        self._no_batch = False
+        self._stale: set[int] = set()  # robots whose reader changed since
 
     # ------------------------------------------------------------------ episodes
     def reset(self, rows: np.ndarray, generators: list[np.random.Generator],
@@ -232,6 +241,7 @@ class ProcgenCores:
                 js = js[len(free):]
         for g, js in todo.values():
             g.core.reset(self.row_of[rows[js]], [generators[j] for j in js])
+        self._stale.update(rows.tolist())
         self._evict()
 
     def _release(self, i: int) -> None:
@@ -269,7 +279,9 @@ class ProcgenCores:
 
     # ------------------------------------------------------------------ stepping
     def step(self, rows: np.ndarray, actions: np.ndarray) -> StepResult:
-        """`EnvCore.step` of robots rows (k,), each on its core."""
+        """`EnvCore.step` of robots rows (k,), each on its core: every core's motion, then
+        all the robots' readers in one batch (`reader_batch`), then every core's tracker,
+        rewards and episode ends."""
         rows = np.asarray(rows, np.int64)
         k = rows.size
         out = StepResult(np.zeros(k), np.zeros((k, 5)), np.zeros(k, bool), np.zeros(k, bool),
@@ -279,11 +291,85 @@ class ProcgenCores:
             g = self.group_of[i]
             assert g is not None, "reset() first"
             by.setdefault(id(g), (g, []))[1].append(j)
+        batch = self.reader_batch()
+        if batch is None:
+            for g, js in by.values():
+                res = g.core.step(self.row_of[rows[js]], actions[js])
+                self._put(out, js, res)
+            return out
+        moved = []
+        order: list[int] = []  # the robots' readers, core by core (each core's own order)
         for g, js in by.values():
-            res = g.core.step(self.row_of[rows[js]], actions[js])
-            for name in ("reward", "terms", "terminated", "truncated", "collided", "newly"):
-                getattr(out, name)[js] = getattr(res, name)
+            local = self.row_of[rows[js]]
+            moved.append(g.core.move(local, actions[js]))
+            order.extend(rows[js].tolist())
+        robots = np.array(order, np.int64)
+        t_end = np.array([self.group_of[i].core.t_s[self.row_of[i]]  # type: ignore[union-attr]
+                          for i in order])
+        reads = batch.advance(t_end, self._poses, robots)
+        self._ingest(reads, [g for g, _ in by.values()])
+        for (g, js), mv in zip(by.values(), moved):
+            self._put(out, js, g.core.finish(self.row_of[rows[js]], mv))
         return out
+
+    @staticmethod
+    def _put(out: StepResult, js: list[int], res: StepResult) -> None:
+        for name in ("reward", "terms", "terminated", "truncated", "collided", "newly"):
+            getattr(out, name)[js] = getattr(res, name)
+
+    def reader_batch(self) -> ReaderBatch | None:
+        """Every robot's episode reader in row i (robot i), one mixed
+        `sim.radio.reader.ReaderBatch` kept up to date with the resets; None while a robot
+        has no episode, or when the readers cannot batch (then each core runs its own)."""
+        if self._no_batch or any(g is None for g in self.group_of):
+            return None
+        try:
+            if self.readers is None:
+                rds = [g.core.feed.reader(int(r))  # type: ignore[union-attr]
+                       for g, r in zip(self.group_of, self.row_of.tolist())]
+                self.readers = ReaderBatch(rds, stack_macs=True, mixed=True)
+            else:
+                for i in sorted(self._stale):
+                    g = self.group_of[i]
+                    assert g is not None
+                    self.readers.set(i, g.core.feed.reader(int(self.row_of[i])))
+        except ReaderError:
+            self._no_batch, self.readers = True, None
+            return None
+        self._stale.clear()
+        return self.readers
+
+    def _poses(self, row: np.ndarray, t_s: np.ndarray, col: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The reader batch's poses (`sim.radio.reader.BatchPosesFn`): antenna column col[k]
+        of robot row[k] along its true track at t_s[k], from its core's feed."""
+        K = row.size
+        pos, R = np.empty((K, 3)), np.empty((K, 3, 3))
+        cores: dict[int, tuple[_Group, list[int]]] = {}
+        for j, i in enumerate(row.tolist()):
+            g = self.group_of[i]
+            assert g is not None
+            cores.setdefault(id(g), (g, []))[1].append(j)
+        for g, js in cores.values():
+            sel = np.array(js, np.int64) if len(js) < K else slice(None)
+            p, r = g.core.feed.at_columns(self.row_of[row[sel]], t_s[sel], col[sel])
+            pos[sel], R[sel] = p, r
+        return pos, R
+
+    def _ingest(self, reads: BatchReads, groups: list[_Group]) -> None:
+        """The batch's reads (grouped by robot, core by core) to each core's tracker, robot
+        i's as its core's row."""
+        if len(reads) == 0:
+            return
+        gid = {id(g): j for j, g in enumerate(groups)}
+        of = np.array([gid.get(id(g), -1) for g in self.group_of], np.int64)
+        at = of[reads.row]
+        cut = np.flatnonzero(np.diff(at)) + 1
+        for a, b in zip([0, *cut.tolist()], [*cut.tolist(), at.size]):
+            g = groups[int(at[a])]
+            part = {f.name: getattr(reads, f.name)[a:b] for f in fields(BatchReads)}
+            part["row"] = self.row_of[part["row"]]
+            g.core.feed.ingest(BatchReads(**part))
 
     def observe(self) -> np.ndarray:
         """(N, size) float32 observations of every robot."""

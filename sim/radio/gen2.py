@@ -218,7 +218,7 @@ class Gen2Inventory:
         old = rows.owner[row]
         if old is not None:
             old.detach()
-        views = rows.views(row)
+        views = rows.views(row, self.n_tags)
         for v, a in zip(views, self._state_arrays()):
             v[...] = a
         self._set_state_arrays(views)
@@ -491,12 +491,17 @@ def uniform_capacity(n_tags: int) -> int:
 
 
 class MacRows:
-    """The state arrays of B compiled inventories of n_tags tags, row by row, so that
-    `sim.radio.kernels.gen2_run_rows` walks any of them in one call (`Gen2Inventory.attach`
-    puts an inventory in a row; `owner[row]` is the inventory there, or None)."""
+    """The state arrays of B compiled inventories of up to n_tags tags each, row by row, so
+    that `sim.radio.kernels.gen2_run_rows` walks any of them in one call
+    (`Gen2Inventory.attach` puts an inventory in a row, as views of the row's first
+    `Gen2Inventory.n_tags` entries: inventories of different tag counts share one stack;
+    the walk touches only a row's powered tags). `owner[row]` is the inventory there, or
+    None."""
 
     def __init__(self, B: int, n_tags: int) -> None:
         T = n_tags
+        #: the most tags an inventory of a row may have
+        self.n_tags = T
         self.flag = np.zeros((B, T), dtype=bool)
         self.flag_set = np.full((B, T), -np.inf)
         self.ahead = np.zeros((B, T), dtype=np.int64)
@@ -508,7 +513,13 @@ class MacRows:
         self.sf = np.zeros((B, 4))
         self.owner: list[Gen2Inventory | None] = [None] * B
 
-    def views(self, row: int) -> tuple[np.ndarray, ...]:
-        """Row `row` of every array (`Gen2Inventory._state_arrays`' order)."""
-        return (self.flag[row], self.flag_set[row], self.ahead[row], self.passed[row],
-                self.pw[row], self.u[row], self.slots[row], self.si[row], self.sf[row])
+    def views(self, row: int, n_tags: int | None = None) -> tuple[np.ndarray, ...]:
+        """Row `row` of every array (`Gen2Inventory._state_arrays`' order), for an inventory
+        of `n_tags` tags (default: the stack's)."""
+        T = self.n_tags if n_tags is None else n_tags
+        if T > self.n_tags:
+            raise ValueError(f"MacRows: an inventory of {T} tags in rows of {self.n_tags}")
+        U = uniform_capacity(T)
+        return (self.flag[row, :T], self.flag_set[row, :T], self.ahead[row, :T],
+                self.passed[row, :T], self.pw[row, :T], self.u[row, :U], self.slots[row],
+                self.si[row], self.sf[row])

@@ -658,12 +658,20 @@ class ReaderBatch:
     each keeps its own MAC, schedule, field caches, offsets and random streams, and
     `advance` runs every reader's MAC, then evaluates the channel of all their reads in one
     batched call (and the powered sets due, likewise), so reader i's reads are those of
-    `readers[i].advance` alone (the channel's arithmetic is per link)."""
+    `readers[i].advance` alone (the channel's arithmetic is per link).
 
-    def __init__(self, readers: Sequence[Reader], stack_macs: bool = False) -> None:
+    mixed: the readers may be of different worlds (their own tags, walls and clutter; one
+    config, faults, antennas and backend), e.g. one robot per procedural layout. Readers
+    whose channel has no specular reflections and no tag coupling (every term per link:
+    the line of sight through its own reader's walls, evaluated ahead, and its own
+    reader's scatterers) are evaluated together across worlds; the others by world."""
+
+    def __init__(self, readers: Sequence[Reader], stack_macs: bool = False,
+                 mixed: bool = False) -> None:
         if not readers:
             raise ReaderError("ReaderBatch: no readers")
         self.readers = list(readers)
+        self.mixed = mixed
         for i in range(1, len(self.readers)):
             self._check(self.readers[i])
         self._stack()
@@ -672,22 +680,32 @@ class ReaderBatch:
         self.macs: MacRows | None = None
         r0 = self.readers[0]
         if stack_macs and r0.mac.compiled:
-            self.macs = MacRows(len(self.readers), r0.tag_ids.shape[0])
+            self.macs = MacRows(len(self.readers), self._n_tags())
             for i, r in enumerate(self.readers):
                 r.mac.attach(self.macs, i)
+        #: every row's diffuse scatterers stacked (`_row_scatterers`), None: to be built
+        self._scat: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _n_tags(self) -> int:
+        return max(int(r.tag_ids.shape[0]) for r in self.readers)
 
     def _check(self, r: Reader) -> None:
         r0 = self.readers[0]
         if r.cfg != r0.cfg or r.faults != r0.faults or r.antenna_ids != r0.antenna_ids \
-                or r.tag_ids.shape != r0.tag_ids.shape or r.compiled != r0.compiled:
+                or (not self.mixed and r.tag_ids.shape != r0.tag_ids.shape) \
+                or r.compiled != r0.compiled:
             raise ReaderError("ReaderBatch: every reader needs the same config, faults, "
-                              "antennas, tags and backend")
+                              "antennas and backend (and, unless mixed, tags)")
 
     def _stack(self) -> None:
         rs = self.readers
         self.hop_order = np.stack([r.hop_order for r in rs])  # (B, C)
         self.antenna_offset_rad = np.stack([r.antenna_offset_rad for r in rs])  # (B, A, C)
-        self.tag_offset_rad = np.stack([r.tag_offset_rad for r in rs])  # (B, T)
+        T = self._n_tags()
+        #: (B, T) each row's tag offsets (mixed: the first n_tags of its row)
+        self.tag_offset_rad = np.zeros((len(rs), T))
+        for i, r in enumerate(rs):
+            self.tag_offset_rad[i, :r.tag_offset_rad.shape[0]] = r.tag_offset_rad
 
     def __len__(self) -> int:
         return len(self.readers)
@@ -696,11 +714,54 @@ class ReaderBatch:
         """Put `reader` in row `row` (e.g. a robot's new episode)."""
         self._check(reader)
         self.readers[row] = reader
+        self._scat = None
+        T = int(reader.tag_ids.shape[0])
+        if T > self.tag_offset_rad.shape[1]:  # mixed: a world with more tags
+            self._stack()
+            if self.macs is not None:
+                self.macs = MacRows(len(self.readers), T)
+                for i, r in enumerate(self.readers):
+                    r.mac.attach(self.macs, i)
+            return
         if self.macs is not None:
             reader.mac.attach(self.macs, row)
         self.hop_order[row] = reader.hop_order
         self.antenna_offset_rad[row] = reader.antenna_offset_rad
-        self.tag_offset_rad[row] = reader.tag_offset_rad
+        self.tag_offset_rad[row, :T] = reader.tag_offset_rad
+
+    def _group_key(self, r: Reader) -> int:
+        """Readers of one key are evaluated in one channel call: one radio scene, or (mixed)
+        every reader whose channel's terms are all per link."""
+        ch = r.channel
+        if self.mixed and not ch.reflections and not ch.coupling.active:
+            return 0
+        return id(r.scene)
+
+    def _row_scatterers(self, row: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """`_scatterer_sets` of links of batch rows row (N,): every row's scatterers stacked
+        once (rebuilt when a reader changes), or None when every reader has one channel."""
+        if self._scat is None:
+            chans: list[Channel] = []
+            slot: dict[int, int] = {}
+            for r in self.readers:
+                if id(r.channel) not in slot:
+                    slot[id(r.channel)] = len(chans)
+                    chans.append(r.channel)
+            if len(chans) == 1:
+                self._scat = (np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64),
+                              np.zeros(0, np.int64))
+            else:
+                J = np.array([c.scatterer_pos_m.shape[0] for c in chans], np.int64)
+                k = np.array([slot[id(r.channel)] for r in self.readers], np.int64)
+                self._scat = (np.concatenate([c.scatterer_pos_m for c in chans]).reshape(-1, 3),
+                              np.concatenate([c.scatterer_phase_rad for c in chans]),
+                              np.concatenate([[0], np.cumsum(J)[:-1]]).astype(np.int64)[k],
+                              J[k])
+        S, ph, first, count = self._scat
+        if first.size == 0:
+            return None
+        return S, ph, first[row], count[row]
 
     def advance(self, t_end_s: np.ndarray, poses: BatchPosesFn,
                 rows: np.ndarray | None = None) -> BatchReads:
@@ -719,7 +780,7 @@ class ReaderBatch:
         plans = [(i, r, r._plan(r.mac.t_s, e)) for i, r, e in items]
         plans = [p for p in plans if p[2]]
         if plans:
-            _evaluate_fields(plans, poses)
+            _evaluate_fields(plans, poses, self._group_key)
         segs = [s for s in self._run_macs(items, poses) if s[2]]
         if not segs:
             for _, r, _ in items:
@@ -731,7 +792,7 @@ class ReaderBatch:
         # link with its own reader's diffuse scatterers
         by_scene: dict[int, list[tuple[int, Reader, list[_Segment]]]] = {}
         for s in segs:
-            by_scene.setdefault(id(s[1].scene), []).append(s)
+            by_scene.setdefault(self._group_key(s[1]), []).append(s)
         for group in by_scene.values():
             out.append(self._report(group, poses))
         quiet = {i for i, _, _ in items} - {i for i, _, _ in segs}
@@ -831,6 +892,11 @@ class ReaderBatch:
         """Evaluate the channel at every read of readers of one radio scene (batched, each
         read with its reader's scatterers) and build what each reports."""
         tgs, ts, rows, faces, legs, los, counts = [], [], [], [], [], [], []
+        r0 = group[0][1]
+        # mixed worlds: each read's tag from its own reader's tags
+        own = any(r.tag_pos_m is not r0.tag_pos_m for _, r, _ in group)
+        tpos: list[np.ndarray] = []
+        taxis: list[np.ndarray] = []
         seg_cols: list[int] = []
         seg_n: list[int] = []
         ids: list[int] = []
@@ -862,6 +928,9 @@ class ReaderBatch:
                         legs.append(vis.leg_T[pair])
                 seg_cols.append(c_s)
                 seg_n.append(tg.size)
+                if own:
+                    tpos.append(r.tag_pos_m[tg])
+                    taxis.append(r.tag_axis[tg])
                 tgs.append(tg)
                 ts.append(times)
                 base += tg.size
@@ -879,16 +948,19 @@ class ReaderBatch:
             np.concatenate(faces) if faces else _NO_INT,
             np.concatenate(legs) if legs else _NO_COMPLEX,
         )
-        r0 = group[0][1]
         cfg = r0.cfg
         a_pos, a_R = poses(row, t, col)
         slot = np.floor(t / cfg.hop_dwell_s).astype(np.int64)
         ch_idx = self.hop_order[row, slot % self.hop_order.shape[1]]
         freq = r0.plan_hz[ch_idx]
+        if own:
+            t_pos = tpos[0] if one else np.concatenate(tpos)
+            t_axis = taxis[0] if one else np.concatenate(taxis)
+        else:
+            t_pos, t_axis = r0.tag_pos_m[tags], r0.tag_axis[tags]
         h, h_los, _ = r0.channel.forward(
-            a_pos, a_R, r0.tag_pos_m[tags], r0.tag_axis[tags], freq, vis_all,
-            return_paths=True, scatterers=_scatterer_sets([r for _, r, _ in group], counts)
-        )
+            a_pos, a_R, t_pos, t_axis, freq, vis_all, return_paths=True,
+            scatterers=self._row_scatterers(row))
         rho = None
         if any(r.record_rho for _, r, _ in group):
             a_los = np.abs(h_los)
@@ -972,12 +1044,18 @@ class ReaderBatch:
         return ok, phase_q, rssi
 
 
+def _by_scene(r: Reader) -> int:
+    return id(r.scene)
+
+
 def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple, bool]]]],
-                     poses: BatchPosesFn) -> None:
+                     poses: BatchPosesFn, group_key: Callable[[Reader], int] = _by_scene
+                     ) -> None:
     """Open paths and powered tags of the planned segments of (reader row, reader, plan),
     into each reader's `_fields[key]`: the antenna poses at the anchors of every live
     segment in one `poses` call, then per reader its caches (`Reader._field_jobs`), then all
-    the powered sets due in one batched channel evaluation per channel."""
+    the powered sets due in one batched channel evaluation per key (`ReaderBatch.
+    _group_key`: by radio scene unless the batch is mixed)."""
     rr: list[int] = []
     tt: list[float] = []
     cc: list[int] = []
@@ -998,7 +1076,7 @@ def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple
     for _, r, plan in items:
         k = r._field_jobs(plan, pos_k, R_k, k, jobs, pending)
     if jobs:
-        for jb, p in zip(jobs, _power(jobs)):
+        for jb, p in zip(jobs, _power(jobs, group_key)):
             jb.job["powered"] = p
     for r, key, vis, pw in pending:
         r._fields[key] = (vis, pw["powered"] if isinstance(pw, dict) else pw)
@@ -1043,7 +1121,8 @@ def _scatterer_sets(readers: Sequence[Reader], counts: Sequence[int]
     return hit[1], hit[2], np.repeat(hit[3], n), np.repeat(hit[4], n)
 
 
-def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
+def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene
+           ) -> list[np.ndarray]:
     """Powered masks (n_tags,) from the coherent forward power, one per job (a reader, an
     antenna position (3,), R_world_antenna (3, 3), a time [s], the paths and candidate tags
     of its cache entry, the antenna column whose port's power and gain apply), the jobs of
@@ -1052,19 +1131,19 @@ def _power(jobs: list[_PowerJob]) -> list[np.ndarray]:
     groups: dict[int, list[int]] = {}
     for j, jb in enumerate(jobs):
         if jb.hit["cand"].size:
-            groups.setdefault(id(jb.reader.scene), []).append(j)
+            groups.setdefault(key(jb.reader), []).append(j)
     for live in groups.values():
         los, rows, faces, legs, a_pos, a_R, freq, tpos, taxis, const, sens = \
             [], [], [], [], [], [], [], [], [], [], []
         base = 0
-        local = np.full(jobs[live[0]].reader.tag_ids.shape[0], -1)
         for j in live:
             jb = jobs[j]
             r, vis, cand = jb.reader, jb.hit["vis"], jb.hit["cand"]
             K = cand.size
-            local[cand] = np.arange(K)
             los.append(vis.los_T[cand])
             if vis.row.size:
+                local = np.full(r.tag_ids.shape[0], -1)
+                local[cand] = np.arange(K)
                 rows.append(local[vis.row] + base)
                 faces.append(vis.face)
                 legs.append(vis.leg_T)

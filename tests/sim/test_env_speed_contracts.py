@@ -8,7 +8,7 @@ from scenarios import reader_faults
 from sim.envs import ENV_SPECS, LAB_ID, WAREHOUSE_ID
 from sim.envs.geometry import BatchTrack, arc
 from sim.envs.relock_env import RelockEnv
-from sim.radio.reader import RawReads, Reader, ReaderBatch
+from sim.radio.reader import RawReads, Reader, ReaderBatch, ReaderError
 from sim.seeding import rngs
 
 FIELDS = ("t_s", "tag", "antenna", "phase_rad", "rssi_dbm", "channel", "freq_hz")
@@ -372,3 +372,91 @@ def test_tracker_running_means_equal_a_fresh_mean():
         s = np.stack([np.bincount(b.tag[:n], col[:n, j], T) for j in range(3)], 1)
         fresh = (s / np.maximum(cnt, 1)[:, None])[heard]
         np.testing.assert_allclose(mean[heard], fresh, rtol=1e-12, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def layouts():
+    from sim.envs.procgen import ProcgenEnv
+
+    out = []
+    for k in (3, 4, 11):
+        env = ProcgenEnv(time_budget_s=20.0)
+        env.reset(seed=k)
+        out.append(env)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stack", [False, True], ids=["own-macs", "stacked-macs"])
+def test_mixed_reader_batch_gives_each_world_its_own_reads(layouts, stack):
+    """Readers of different worlds (procedural layouts: their own tags, walls and clutter,
+    different tag counts) in one mixed batch (one channel call for all their reads, their
+    MAC states in one stack of rows sized for the most tags) report exactly what each
+    reports alone; a reader of a world with more tags moved into a row regrows the stack
+    and every reader goes on as it would have."""
+    envs = layouts
+    n_tags = [len(e.core.scene.tag_ids) for e in envs]
+    assert len(set(n_tags)) == 3
+    small = int(np.argmin(n_tags[:2]))
+    big = 2 if n_tags[2] > max(n_tags[:2]) else None
+
+    def reader(e, seed):
+        return Reader(e.world, e.reader_cfg, rngs(seed)["reader"],
+                      faults=reader_faults(e.scenario))
+
+    def poses_of(e, turn):
+        p0 = e.pose0.copy()
+
+        def f(t):
+            return e.mount_poses(arc(p0, 0.3, turn, np.asarray(t, float)))
+        return f
+
+    fns = [poses_of(envs[0], 0.02), poses_of(envs[1], -0.03), poses_of(envs[2], 0.01)]
+    alone = [reader(envs[0], 30), reader(envs[1], 31)]
+    batch = ReaderBatch([reader(envs[0], 30), reader(envs[1], 31)], stack_macs=stack,
+                        mixed=True)
+    assert batch.readers[0].channel.scatterer_pos_m.shape[0] > 0
+    with pytest.raises(ReaderError, match="unless mixed"):
+        ReaderBatch([reader(envs[0], 1), reader(envs[1], 2)])
+    which = [0, 1]  # the poses function of each row
+
+    def poses(row, t, col):
+        out_p, out_R = np.zeros((t.size, 3)), np.zeros((t.size, 3, 3))
+        for i in range(2):
+            m = row == i
+            if m.any():
+                pos, R = fns[which[i]](t[m])
+                k = np.arange(int(m.sum()))
+                out_p[m], out_R[m] = pos[k, col[m]], R[k, col[m]]
+        return out_p, out_R
+
+    rs = np.random.default_rng(6)
+    ends = np.zeros(2)
+    got: list[list[RawReads]] = [[], []]
+    want: list[list[RawReads]] = [[], []]
+
+    def run(k):
+        nonlocal ends
+        for _ in range(k):
+            ends = ends + rs.uniform(0.02, 0.4, 2)
+            rows = np.flatnonzero(rs.random(2) < 0.8)
+            if rows.size == 0:
+                continue
+            reads = batch.advance(ends[rows], poses, rows)
+            for i in rows.tolist():
+                got[i].append(reads.raw(i, batch.readers[i]))
+                want[i].append(alone[i].advance(float(ends[i]), fns[which[i]]))
+
+    run(30)
+    if big is not None:  # the smaller world's row gets the biggest world's reader
+        batch.set(small, reader(envs[2], 32))
+        alone[small] = reader(envs[2], 32)
+        which[small] = 2
+        ends[small] = 0.0
+        got[small], want[small] = [], []
+        if stack and batch.readers[0].compiled:
+            assert batch.macs is not None and batch.macs.n_tags == n_tags[2]
+    run(30)
+    for i in range(2):
+        a, b = RawReads.concat(got[i]), RawReads.concat(want[i])
+        assert len(b) > 50 and _same(a, b)

@@ -198,6 +198,13 @@ def test_vector_env_equals_single_procgen_envs_across_autoresets(mode):
     vec.step = step
     ends = compare_runs(vec, ref, steps=30, seed=11)
     assert ends >= n and len(seen) >= 3 and seen <= set(range(1000, 1004))
+    # every robot's reader, whatever its layout, in the one mixed reader batch
+    cores = vec.unwrapped.core
+    batch = cores.reader_batch()
+    assert batch is not None and batch.mixed and len(batch) == n
+    for i in range(n):
+        core, row = cores.where(i)
+        assert batch.readers[i] is core.feed.reader(row)
 
 
 @pytest.mark.slow
