@@ -50,6 +50,7 @@ from scenarios import procgen
 from sim.envs.config import EnvConfig
 from sim.envs.core import EnvCore, StepResult
 from sim.envs.errors import EnvError
+from sim.envs.geometry import AntennaMounts, BatchTrack
 from sim.envs.relock_env import InfoType, ObsType, RelockEnv, check_seed
 from sim.envs.vector import RelockVectorEnv
 from sim.radio.reader import BatchReads, ReaderBatch, ReaderError
@@ -197,6 +198,14 @@ class _Group:
         self.robot = np.full(core.n, -1, np.int64)
 
 
+_READ_FIELDS = tuple(f.name for f in fields(BatchReads))
+
+
+def _read_fields(reads: BatchReads) -> list[np.ndarray]:
+    """The arrays of `reads`, in `BatchReads`' field order."""
+    return [getattr(reads, k) for k in _READ_FIELDS]
+
+
 class ProcgenCores:
     """N robots on procedural layouts, each robot's episode on one row of an `EnvCore` of its
     layout (robots on one layout share a core while they fit in it; the idle cores of the
@@ -217,6 +226,9 @@ class ProcgenCores:
         self.readers: ReaderBatch | None = None
         self._no_batch = False
         self._stale: set[int] = set()  # robots whose reader changed since
+        #: while the readers run: (every robot's true track, the antenna mounts), or None
+        self._tracks: tuple[BatchTrack, AntennaMounts] | None = None
+        self._compiled = False  # the readers' poses by the compiled kernel
 
     # ------------------------------------------------------------------ episodes
     def reset(self, rows: np.ndarray, generators: list[np.random.Generator],
@@ -295,7 +307,7 @@ class ProcgenCores:
         if batch is None:
             for g, js in by.values():
                 res = g.core.step(self.row_of[rows[js]], actions[js])
-                self._put(out, js, res)
+                self._put(out, [js], [res])
             return out
         moved = []
         order: list[int] = []  # the robots' readers, core by core (each core's own order)
@@ -304,18 +316,26 @@ class ProcgenCores:
             moved.append(g.core.move(local, actions[js]))
             order.extend(rows[js].tolist())
         robots = np.array(order, np.int64)
-        t_end = np.array([self.group_of[i].core.t_s[self.row_of[i]]  # type: ignore[union-attr]
-                          for i in order])
-        reads = batch.advance(t_end, self._poses, robots)
+        t_end = np.empty(robots.size)
+        self._stack_tracks(order, t_end)
+        try:
+            reads = batch.advance(t_end, self._poses, robots)
+        finally:
+            self._tracks = None
         self._ingest(reads, [g for g, _ in by.values()])
+        jss, results = [], []
         for (g, js), mv in zip(by.values(), moved):
-            self._put(out, js, g.core.finish(self.row_of[rows[js]], mv))
+            jss.append(js)
+            results.append(g.core.finish(self.row_of[rows[js]], mv))
+        self._put(out, jss, results)
         return out
 
     @staticmethod
-    def _put(out: StepResult, js: list[int], res: StepResult) -> None:
+    def _put(out: StepResult, jss: list[list[int]], results: list[StepResult]) -> None:
+        """Results of the cores (for the entries jss of `out`), into `out`."""
+        at = np.concatenate([np.asarray(js, np.int64) for js in jss])
         for name in ("reward", "terms", "terminated", "truncated", "collided", "newly"):
-            getattr(out, name)[js] = getattr(res, name)
+            getattr(out, name)[at] = np.concatenate([getattr(r, name) for r in results])
 
     def reader_batch(self) -> ReaderBatch | None:
         """Every robot's episode reader in row i (robot i), one mixed
@@ -328,6 +348,7 @@ class ProcgenCores:
                 rds = [g.core.feed.reader(int(r))  # type: ignore[union-attr]
                        for g, r in zip(self.group_of, self.row_of.tolist())]
                 self.readers = ReaderBatch(rds, stack_macs=True, mixed=True)
+                self._compiled = bool(self.group_of[0].core.feed.compiled)  # type: ignore[union-attr]
             else:
                 for i in sorted(self._stale):
                     g = self.group_of[i]
@@ -339,20 +360,65 @@ class ProcgenCores:
         self._stale.clear()
         return self.readers
 
+    def _stack_tracks(self, robots: list[int], t_end: np.ndarray) -> None:
+        """Before the readers run: the true tracks of robots (k,) (each its core's row) in
+        rows of one `BatchTrack` over all the robots, when every core has one antenna mount
+        (`_poses` then evaluates every robot's poses in one pass), and each one's clock
+        into t_end (k,)."""
+        n = self.n
+        m0 = None
+        same = True
+        W = 1
+        for j, i in enumerate(robots):
+            g = self.group_of[i]
+            assert g is not None
+            r = int(self.row_of[i])
+            core = g.core
+            t_end[j] = core.t_s[r]
+            T = core.scene.mounts.T
+            if m0 is None:
+                m0 = T
+            elif T is not m0 and not np.array_equal(T, m0):
+                same = False
+            W = max(W, int(core.motion.gt.cnt[r]))
+        if not same or m0 is None:
+            self._tracks = None
+            return
+        tr = BatchTrack(n, W)
+        for i in robots:
+            g = self.group_of[i]
+            assert g is not None
+            r = int(self.row_of[i])
+            gt = g.core.motion.gt
+            c = int(gt.cnt[r])
+            tr.t[i, :c] = gt.t[r, :c]
+            tr.p[i, :c] = gt.p[r, :c]
+            tr.cnt[i] = c
+        self._tracks = (tr, self.group_of[robots[0]].core.scene.mounts)  # type: ignore[union-attr]
+
     def _poses(self, row: np.ndarray, t_s: np.ndarray, col: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
         """The reader batch's poses (`sim.radio.reader.BatchPosesFn`): antenna column col[k]
-        of robot row[k] along its true track at t_s[k], from its core's feed."""
+        of robot row[k] along its true track at t_s[k] (what its core's feed gives: the
+        robots' tracks stacked, `_stack_tracks`, or else from each core's feed)."""
+        if self._tracks is not None:
+            tr, mounts = self._tracks
+            if self._compiled:
+                from sim.envs.kernels import track_poses_at
+
+                return track_poses_at(np.asarray(row, np.int64).reshape(-1),
+                                      np.asarray(t_s, np.float64).reshape(-1),
+                                      np.asarray(col, np.int64).reshape(-1), tr.t, tr.p,
+                                      tr.cnt, mounts.T)
+            return mounts.poses_at(tr.at(row, t_s), col)
         K = row.size
         pos, R = np.empty((K, 3)), np.empty((K, 3, 3))
-        cores: dict[int, tuple[_Group, list[int]]] = {}
-        for j, i in enumerate(row.tolist()):
-            g = self.group_of[i]
-            assert g is not None
-            cores.setdefault(id(g), (g, []))[1].append(j)
-        for g, js in cores.values():
-            sel = np.array(js, np.int64) if len(js) < K else slice(None)
-            p, r = g.core.feed.at_columns(self.row_of[row[sel]], t_s[sel], col[sel])
+        gid = {id(g): j for j, g in enumerate(self.groups)}
+        at = np.array([gid[id(g)] if g is not None else -1 for g in self.group_of])[row]
+        for j in np.unique(at).tolist():
+            sel = np.flatnonzero(at == j)
+            p, r = self.groups[j].core.feed.at_columns(self.row_of[row[sel]], t_s[sel],
+                                                       col[sel])
             pos[sel], R[sel] = p, r
         return pos, R
 
@@ -365,11 +431,15 @@ class ProcgenCores:
         of = np.array([gid.get(id(g), -1) for g in self.group_of], np.int64)
         at = of[reads.row]
         cut = np.flatnonzero(np.diff(at)) + 1
+        rest = _read_fields(reads)[1:]
+        local = self.row_of[reads.row]
         for a, b in zip([0, *cut.tolist()], [*cut.tolist(), at.size]):
             g = groups[int(at[a])]
-            part = {f.name: getattr(reads, f.name)[a:b] for f in fields(BatchReads)}
-            part["row"] = self.row_of[part["row"]]
-            g.core.feed.ingest(BatchReads(**part))
+            if a == 0 and b == at.size:
+                part = BatchReads(local, *rest)
+            else:
+                part = BatchReads(local[a:b], *(v[a:b] for v in rest))
+            g.core.feed.ingest(part)
 
     def observe(self) -> np.ndarray:
         """(N, size) float32 observations of every robot."""
@@ -383,12 +453,21 @@ class ProcgenCores:
              ) -> dict[str, np.ndarray]:
         """`EnvCore.info` of every robot (robots along the first axis) and ``layout_seed``."""
         out: dict[str, np.ndarray] = {}
-        for g in self.groups:
-            live = g.robot >= 0
-            for key, v in g.core.info().items():
-                if key not in out:
-                    out[key] = np.zeros((self.n, *v.shape[1:]), v.dtype)
-                out[key][g.robot[live]] = v[live]
+        if self.groups:  # every core's info, its robots' rows, stacked key by key
+            robots, infos = [], []
+            for g in self.groups:
+                live = g.robot >= 0
+                inf = g.core.info()
+                if live.all():
+                    robots.append(g.robot)
+                else:
+                    robots.append(g.robot[live])
+                    inf = {k: v[live] for k, v in inf.items()}
+                infos.append(inf)
+            at = np.concatenate(robots)
+            for key, v in infos[0].items():
+                out[key] = np.zeros((self.n, *v.shape[1:]), v.dtype)
+                out[key][at] = np.concatenate([inf[key] for inf in infos])
         out["newly_reliable"] = np.zeros(self.n, np.int64) if newly is None else newly
         out["collided"] = np.zeros(self.n, bool) if collided is None else collided
         out["layout_seed"] = self.layout.copy()
