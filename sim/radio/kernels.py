@@ -438,12 +438,24 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
     S[first[i]:first[i] + count[i]] (positions (J, 3) [m], phases (J,) [rad]): (N,) complex.
     a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna, lam (N,) [m]. prm = [patch
     peak gain (linear), cos^q exponent q, back-lobe floor (linear), polarisation's imaginary
-    y weight (∓ 1/axial ratio), tag dipole amplitude sqrt(G_tag), sqrt(RCS [m^2])]. The
-    numpy path's operations per (link, scatterer), complex ones in real and imaginary parts;
-    each link's terms summed in scatterer order."""
+    y weight (∓ 1/axial ratio), tag dipole amplitude sqrt(G_tag), sqrt(RCS [m^2])]. Each
+    link's terms summed in scatterer order.
+
+    The numpy path's term, rearranged (equal to rounding, ~1e-12 of the sum): with p the
+    patch's field vector, e = (p - (p·k1) k1) / |p - (p·k1) k1| the field transverse to the
+    incident direction k1 and t = a (u - (u·k2) k2) the tag's dipole vector (transverse to
+    k2, so the field's projection transverse to k2 drops out of t·e): t·e = a ((u·p) -
+    (u·k2)(k2·p) - (p·k1)((u·k1) - (u·k2)(k2·k1))) / |e|, |e|² = |p|² - |p·k1|² (p's
+    terms per link); sqrt(G) = sqrt(g0)·max(c^(q/2), sqrt(back)). Where |e|² < 1e-6 |p|²
+    (a nearly linear patch seen along its polarisation) e is formed as the numpy path
+    forms it."""
     N = a_pos.shape[0]
     out = np.zeros(N, np.complex128)
     g0, q, back, wy, tag_amp, sq_rcs = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    sg0 = math.sqrt(g0)
+    sg_back = math.sqrt(g0 * back)
+    s_back = math.sqrt(back)
+    qh = 0.5 * q
     four_pi_15 = (4 * np.pi) ** 1.5
     two_pi = 2 * np.pi
     half_pi = 0.5 * np.pi
@@ -455,45 +467,51 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
         # the patch's unprojected field vector p = x + j wy y (antenna x and y axes)
         pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
         pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
+        p2 = pr0 * pr0 + pr1 * pr1 + pr2 * pr2 + pi0 * pi0 + pi1 * pi1 + pi2 * pi2
+        upr = ux * pr0 + uy * pr1 + uz * pr2
+        upi = ux * pi0 + uy * pi1 + uz * pi2
         lm = lam[i]
+        amp0 = lm * sq_rcs * tag_amp / four_pi_15
+        wave = -two_pi / lm
         acc_r = 0.0
         acc_i = 0.0
         for j in range(first[i], first[i] + count[i]):
             sx, sy, sz = S[j, 0], S[j, 1], S[j, 2]
             vx, vy, vz = sx - ax, sy - ay, sz - az
             d1 = math.sqrt(vx * vx + vy * vy + vz * vz)
-            n1 = max(d1, 1e-12)
-            k1x, k1y, k1z = vx / n1, vy / n1, vz / n1
+            i1 = 1.0 / max(d1, 1e-12)
+            k1x, k1y, k1z = vx * i1, vy * i1, vz * i1
             wx, wy2, wz = tx - sx, ty - sy, tz - sz
             d2 = math.sqrt(wx * wx + wy2 * wy2 + wz * wz)
-            n2 = max(d2, 1e-12)
-            k2x, k2y, k2z = wx / n2, wy2 / n2, wz / n2
+            i2 = 1.0 / max(d2, 1e-12)
+            k2x, k2y, k2z = wx * i2, wy2 * i2, wz * i2
             c = min(max(k1x * bx + k1y * by + k1z * bz, 0.0), 1.0)
-            g = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
-            # transverse to k1, normalised
+            sg = sg0 * max(c ** qh, s_back) if c > 0.0 else sg_back   # sqrt of the gain
             pkr = pr0 * k1x + pr1 * k1y + pr2 * k1z
             pki = pi0 * k1x + pi1 * k1y + pi2 * k1z
-            er0, er1, er2 = pr0 - pkr * k1x, pr1 - pkr * k1y, pr2 - pkr * k1z
-            ei0, ei1, ei2 = pi0 - pki * k1x, pi1 - pki * k1y, pi2 - pki * k1z
-            nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
-                                + er2 * er2 + ei2 * ei2), 1e-12)
-            er0, er1, er2 = er0 / nrm, er1 / nrm, er2 / nrm
-            ei0, ei1, ei2 = ei0 / nrm, ei1 / nrm, ei2 / nrm
-            # re-radiated: transverse to k2
-            ekr = er0 * k2x + er1 * k2y + er2 * k2z
-            eki = ei0 * k2x + ei1 * k2y + ei2 * k2z
-            er0, er1, er2 = er0 - ekr * k2x, er1 - ekr * k2y, er2 - ekr * k2z
-            ei0, ei1, ei2 = ei0 - eki * k2x, ei1 - eki * k2y, ei2 - eki * k2z
             cos_t = ux * k2x + uy * k2y + uz * k2z
-            sin2 = max(1.0 - cos_t ** 2, 1e-12)
-            amp_t = tag_amp * math.cos(half_pi * cos_t) / sin2
-            vtx = (ux - cos_t * k2x) * amp_t
-            vty = (uy - cos_t * k2y) * amp_t
-            vtz = (uz - cos_t * k2z) * amp_t
-            cr = vtx * er0 + vty * er1 + vtz * er2
-            ci = vtx * ei0 + vty * ei1 + vtz * ei2
-            amp = math.sqrt(g) * lm * sq_rcs / (four_pi_15 * d1 * d2)
-            ph = -two_pi * (d1 + d2) / lm + S_phase[j]
+            e2 = p2 - pkr * pkr - pki * pki
+            if e2 >= 1e-6 * p2:
+                vk1 = (ux * k1x + uy * k1y + uz * k1z) \
+                    - cos_t * (k2x * k1x + k2y * k1y + k2z * k1z)
+                cr = (upr - cos_t * (k2x * pr0 + k2y * pr1 + k2z * pr2)) - pkr * vk1
+                ci = (upi - cos_t * (k2x * pi0 + k2y * pi1 + k2z * pi2)) - pki * vk1
+                inv_e = 1.0 / math.sqrt(e2)
+            else:  # the numpy path's projections
+                er0, er1, er2 = pr0 - pkr * k1x, pr1 - pkr * k1y, pr2 - pkr * k1z
+                ei0, ei1, ei2 = pi0 - pki * k1x, pi1 - pki * k1y, pi2 - pki * k1z
+                inv_e = 1.0 / max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
+                                            + er2 * er2 + ei2 * ei2), 1e-12)
+                ekr = (er0 * k2x + er1 * k2y + er2 * k2z)
+                eki = (ei0 * k2x + ei1 * k2y + ei2 * k2z)
+                er0, er1, er2 = er0 - ekr * k2x, er1 - ekr * k2y, er2 - ekr * k2z
+                ei0, ei1, ei2 = ei0 - eki * k2x, ei1 - eki * k2y, ei2 - eki * k2z
+                vtx, vty, vtz = ux - cos_t * k2x, uy - cos_t * k2y, uz - cos_t * k2z
+                cr = vtx * er0 + vty * er1 + vtz * er2
+                ci = vtx * ei0 + vty * ei1 + vtz * ei2
+            sin2 = max(1.0 - cos_t * cos_t, 1e-12)
+            amp = sg * amp0 * i1 * i2 * math.cos(half_pi * cos_t) * inv_e / sin2
+            ph = wave * (d1 + d2) + S_phase[j]
             ar, ai = amp * cr, amp * ci
             cp, sp = math.cos(ph), math.sin(ph)
             acc_r += ar * cp - ai * sp

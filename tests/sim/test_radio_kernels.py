@@ -186,3 +186,33 @@ def test_compiled_line_of_sight_term_equals_numpy(astig):
                        Visibility(los_T[:2], vis.row, vis.face, vis.leg_T))
     assert np.all(h[False][:20] == 0) and np.all(np.abs(h[False][20:]) > 0)
     np.testing.assert_allclose(h[True], h[False], rtol=1e-12, atol=1e-20)
+
+
+@pytest.mark.parametrize("ar_db", [0.0, 80.0])
+def test_compiled_diffuse_term_along_the_polarisation_axis(ar_db):
+    """Scatterers on and next to each antenna's x axis (where a nearly linear patch's field
+    transverse to the incident direction all but vanishes: the compiled term's direct
+    projections, not its rearranged dot products): the compiled term equals numpy's."""
+    from scipy.spatial.transform import Rotation
+
+    from sim.radio.channel import Channel
+    from sim.radio.scene import from_model
+    from sim.radio.scenes import make_world
+
+    rng = np.random.default_rng(8)
+    N = 60
+    scene = from_model(make_world().model)
+    a = rng.uniform([-1, -1, 0.3], [1, 1, 1.5], (N, 3))
+    R = Rotation.random(N, random_state=9).as_matrix()
+    t = a + 1.5 * R[:, :, 2] + rng.uniform(-0.5, 0.5, (N, 3))  # in front of each antenna
+    u = rng.normal(size=(N, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    x, y = R[:, :, 0], R[:, :, 1]
+    S = np.stack([a + 2.0 * x, a - 1.5 * x, a + 2.0 * (x + 1e-4 * y), a + 2.0 * (x + 0.3 * y)],
+                 axis=1).reshape(-1, 3)
+    sets = (S, rng.uniform(0, 2 * np.pi, 4 * N), 4 * np.arange(N), np.full(N, 4))
+    lam = rng.uniform(0.32, 0.35, N)
+    got = {c: Channel(scene, compiled=c, axial_ratio_db=ar_db, scatterer_rcs_m2=0.3)
+           ._diffuse(a, R, t, u, lam, sets) for c in (False, True)}
+    assert np.all(np.abs(got[False]) > 0)
+    np.testing.assert_allclose(got[True], got[False], rtol=1e-9, atol=1e-15)
