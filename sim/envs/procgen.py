@@ -224,6 +224,8 @@ class ProcgenCores:
         #: every robot's reader in row i (mixed worlds), built at the first step
         #: (`reader_batch`); with _no_batch (readers of other configs) each core runs its own
         self.readers: ReaderBatch | None = None
+        #: False: each core runs its own robots' readers (the same reads; for comparisons)
+        self.batch_readers = True
         self._no_batch = False
         self._stale: set[int] = set()  # robots whose reader changed since
         #: while the readers run: (every robot's true track, the antenna mounts), or None
@@ -341,7 +343,7 @@ class ProcgenCores:
         """Every robot's episode reader in row i (robot i), one mixed
         `sim.radio.reader.ReaderBatch` kept up to date with the resets; None while a robot
         has no episode, or when the readers cannot batch (then each core runs its own)."""
-        if self._no_batch or any(g is None for g in self.group_of):
+        if self._no_batch or not self.batch_readers or any(g is None for g in self.group_of):
             return None
         try:
             if self.readers is None:
