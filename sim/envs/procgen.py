@@ -27,8 +27,10 @@ s + i by the rules above, or drawn from its own generator), and every autoreset 
 next layout as that env's seedless reset would. `reset(options={"layout_seed": k})` puts
 every robot reset on layout k; a sequence of N seeds gives robot i layout k[i]. Robots on
 one layout are stepped by one core (`ProcgenCores`), so robots that share a scene share its
-reader batch and solves; robots on other layouts have their own (a channel evaluation is
-one scene's). Info carries ``layout_seed`` (N,) besides the vector env's keys.
+solves; the readers of every robot, whatever its layout, are one mixed
+`sim.radio.reader.ReaderBatch` (one MAC walk call per segment round, one channel call for
+all their reads and one for all their powered sets, each link against its own layout's
+tags, walls and clutter). Info carries ``layout_seed`` (N,) besides the vector env's keys.
 
 Version history: v1 (scenarios.procgen v1): the first.
 """
@@ -37,6 +39,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Sequence
+from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
@@ -47,8 +50,10 @@ from scenarios import procgen
 from sim.envs.config import EnvConfig
 from sim.envs.core import EnvCore, StepResult
 from sim.envs.errors import EnvError
+from sim.envs.geometry import AntennaMounts, BatchTrack
 from sim.envs.relock_env import InfoType, ObsType, RelockEnv, check_seed
 from sim.envs.vector import RelockVectorEnv
+from sim.radio.reader import BatchReads, ReaderBatch, ReaderError
 
 __all__ = ["TRAIN_LAYOUTS", "ProcgenCores", "ProcgenEnv", "ProcgenVectorEnv"]
 
@@ -193,6 +198,14 @@ class _Group:
         self.robot = np.full(core.n, -1, np.int64)
 
 
+_READ_FIELDS = tuple(f.name for f in fields(BatchReads))
+
+
+def _read_fields(reads: BatchReads) -> list[np.ndarray]:
+    """The arrays of `reads`, in `BatchReads`' field order."""
+    return [getattr(reads, k) for k in _READ_FIELDS]
+
+
 class ProcgenCores:
     """N robots on procedural layouts, each robot's episode on one row of an `EnvCore` of its
     layout (robots on one layout share a core while they fit in it; the idle cores of the
@@ -208,6 +221,16 @@ class ProcgenCores:
         self.group_of: list[_Group | None] = [None] * n
         self.row_of = np.zeros(n, np.int64)
         self.layout = np.zeros(n, np.int64)  # each robot's layout (its last episode's)
+        #: every robot's reader in row i (mixed worlds), built at the first step
+        #: (`reader_batch`); with _no_batch (readers of other configs) each core runs its own
+        self.readers: ReaderBatch | None = None
+        #: False: each core runs its own robots' readers (the same reads; for comparisons)
+        self.batch_readers = True
+        self._no_batch = False
+        self._stale: set[int] = set()  # robots whose reader changed since
+        #: while the readers run: (every robot's true track, the antenna mounts), or None
+        self._tracks: tuple[BatchTrack, AntennaMounts] | None = None
+        self._compiled = False  # the readers' poses by the compiled kernel
 
     # ------------------------------------------------------------------ episodes
     def reset(self, rows: np.ndarray, generators: list[np.random.Generator],
@@ -232,6 +255,7 @@ class ProcgenCores:
                 js = js[len(free):]
         for g, js in todo.values():
             g.core.reset(self.row_of[rows[js]], [generators[j] for j in js])
+        self._stale.update(rows.tolist())
         self._evict()
 
     def _release(self, i: int) -> None:
@@ -269,7 +293,9 @@ class ProcgenCores:
 
     # ------------------------------------------------------------------ stepping
     def step(self, rows: np.ndarray, actions: np.ndarray) -> StepResult:
-        """`EnvCore.step` of robots rows (k,), each on its core."""
+        """`EnvCore.step` of robots rows (k,), each on its core: every core's motion, then
+        all the robots' readers in one batch (`reader_batch`), then every core's tracker,
+        rewards and episode ends."""
         rows = np.asarray(rows, np.int64)
         k = rows.size
         out = StepResult(np.zeros(k), np.zeros((k, 5)), np.zeros(k, bool), np.zeros(k, bool),
@@ -279,11 +305,143 @@ class ProcgenCores:
             g = self.group_of[i]
             assert g is not None, "reset() first"
             by.setdefault(id(g), (g, []))[1].append(j)
+        batch = self.reader_batch()
+        if batch is None:
+            for g, js in by.values():
+                res = g.core.step(self.row_of[rows[js]], actions[js])
+                self._put(out, [js], [res])
+            return out
+        moved = []
+        order: list[int] = []  # the robots' readers, core by core (each core's own order)
         for g, js in by.values():
-            res = g.core.step(self.row_of[rows[js]], actions[js])
-            for name in ("reward", "terms", "terminated", "truncated", "collided", "newly"):
-                getattr(out, name)[js] = getattr(res, name)
+            local = self.row_of[rows[js]]
+            moved.append(g.core.move(local, actions[js]))
+            order.extend(rows[js].tolist())
+        robots = np.array(order, np.int64)
+        t_end = np.empty(robots.size)
+        self._stack_tracks(order, t_end)
+        try:
+            reads = batch.advance(t_end, self._poses, robots)
+        finally:
+            self._tracks = None
+        self._ingest(reads, [g for g, _ in by.values()])
+        jss, results = [], []
+        for (g, js), mv in zip(by.values(), moved):
+            jss.append(js)
+            results.append(g.core.finish(self.row_of[rows[js]], mv))
+        self._put(out, jss, results)
         return out
+
+    @staticmethod
+    def _put(out: StepResult, jss: list[list[int]], results: list[StepResult]) -> None:
+        """Results of the cores (for the entries jss of `out`), into `out`."""
+        at = np.concatenate([np.asarray(js, np.int64) for js in jss])
+        for name in ("reward", "terms", "terminated", "truncated", "collided", "newly"):
+            getattr(out, name)[at] = np.concatenate([getattr(r, name) for r in results])
+
+    def reader_batch(self) -> ReaderBatch | None:
+        """Every robot's episode reader in row i (robot i), one mixed
+        `sim.radio.reader.ReaderBatch` kept up to date with the resets; None while a robot
+        has no episode, or when the readers cannot batch (then each core runs its own)."""
+        if self._no_batch or not self.batch_readers or any(g is None for g in self.group_of):
+            return None
+        try:
+            if self.readers is None:
+                rds = [g.core.feed.reader(int(r))  # type: ignore[union-attr]
+                       for g, r in zip(self.group_of, self.row_of.tolist())]
+                self.readers = ReaderBatch(rds, stack_macs=True, mixed=True)
+                self._compiled = bool(self.group_of[0].core.feed.compiled)  # type: ignore[union-attr]
+            else:
+                for i in sorted(self._stale):
+                    g = self.group_of[i]
+                    assert g is not None
+                    self.readers.set(i, g.core.feed.reader(int(self.row_of[i])))
+        except ReaderError:
+            self._no_batch, self.readers = True, None
+            return None
+        self._stale.clear()
+        return self.readers
+
+    def _stack_tracks(self, robots: list[int], t_end: np.ndarray) -> None:
+        """Before the readers run: the true tracks of robots (k,) (each its core's row) in
+        rows of one `BatchTrack` over all the robots, when every core has one antenna mount
+        (`_poses` then evaluates every robot's poses in one pass), and each one's clock
+        into t_end (k,)."""
+        n = self.n
+        m0 = None
+        same = True
+        W = 1
+        for j, i in enumerate(robots):
+            g = self.group_of[i]
+            assert g is not None
+            r = int(self.row_of[i])
+            core = g.core
+            t_end[j] = core.t_s[r]
+            T = core.scene.mounts.T
+            if m0 is None:
+                m0 = T
+            elif T is not m0 and not np.array_equal(T, m0):
+                same = False
+            W = max(W, int(core.motion.gt.cnt[r]))
+        if not same or m0 is None:
+            self._tracks = None
+            return
+        tr = BatchTrack(n, W)
+        for i in robots:
+            g = self.group_of[i]
+            assert g is not None
+            r = int(self.row_of[i])
+            gt = g.core.motion.gt
+            c = int(gt.cnt[r])
+            tr.t[i, :c] = gt.t[r, :c]
+            tr.p[i, :c] = gt.p[r, :c]
+            tr.cnt[i] = c
+        self._tracks = (tr, self.group_of[robots[0]].core.scene.mounts)  # type: ignore[union-attr]
+
+    def _poses(self, row: np.ndarray, t_s: np.ndarray, col: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The reader batch's poses (`sim.radio.reader.BatchPosesFn`): antenna column col[k]
+        of robot row[k] along its true track at t_s[k] (what its core's feed gives: the
+        robots' tracks stacked, `_stack_tracks`, or else from each core's feed)."""
+        if self._tracks is not None:
+            tr, mounts = self._tracks
+            if self._compiled:
+                from sim.envs.kernels import track_poses_at
+
+                return track_poses_at(np.asarray(row, np.int64).reshape(-1),
+                                      np.asarray(t_s, np.float64).reshape(-1),
+                                      np.asarray(col, np.int64).reshape(-1), tr.t, tr.p,
+                                      tr.cnt, mounts.T)
+            return mounts.poses_at(tr.at(row, t_s), col)
+        K = row.size
+        pos, R = np.empty((K, 3)), np.empty((K, 3, 3))
+        gid = {id(g): j for j, g in enumerate(self.groups)}
+        at = np.array([gid[id(g)] if g is not None else -1 for g in self.group_of])[row]
+        for j in np.unique(at).tolist():
+            sel = np.flatnonzero(at == j)
+            p, r = self.groups[j].core.feed.at_columns(self.row_of[row[sel]], t_s[sel],
+                                                       col[sel])
+            pos[sel], R[sel] = p, r
+        return pos, R
+
+    def _ingest(self, reads: BatchReads, groups: list[_Group]) -> None:
+        """The batch's reads (grouped by robot, core by core) to each core's tracker, robot
+        i's as its core's row."""
+        if len(reads) == 0:
+            return
+        gid = {id(g): j for j, g in enumerate(groups)}
+        of = np.array([gid.get(id(g), -1) for g in self.group_of], np.int64)
+        at = of[reads.row]
+        cut = np.flatnonzero(np.diff(at)) + 1
+        rest = _read_fields(reads)[1:]
+        local = self.row_of[reads.row]
+        for a, b in zip([0, *cut.tolist()], [*cut.tolist(), at.size]):
+            g = groups[int(at[a])]
+            if a == 0 and b == at.size:
+                part = BatchReads(local, *rest)
+            else:
+                part = BatchReads(local[a:b], *(v[a:b] for v in rest))
+            g.core.feed.ingest(part)
 
     def observe(self) -> np.ndarray:
         """(N, size) float32 observations of every robot."""
@@ -297,12 +455,21 @@ class ProcgenCores:
              ) -> dict[str, np.ndarray]:
         """`EnvCore.info` of every robot (robots along the first axis) and ``layout_seed``."""
         out: dict[str, np.ndarray] = {}
-        for g in self.groups:
-            live = g.robot >= 0
-            for key, v in g.core.info().items():
-                if key not in out:
-                    out[key] = np.zeros((self.n, *v.shape[1:]), v.dtype)
-                out[key][g.robot[live]] = v[live]
+        if self.groups:  # every core's info, its robots' rows, stacked key by key
+            robots, infos = [], []
+            for g in self.groups:
+                live = g.robot >= 0
+                inf = g.core.info()
+                if live.all():
+                    robots.append(g.robot)
+                else:
+                    robots.append(g.robot[live])
+                    inf = {k: v[live] for k, v in inf.items()}
+                infos.append(inf)
+            at = np.concatenate(robots)
+            for key, v in infos[0].items():
+                out[key] = np.zeros((self.n, *v.shape[1:]), v.dtype)
+                out[key][at] = np.concatenate([inf[key] for inf in infos])
         out["newly_reliable"] = np.zeros(self.n, np.int64) if newly is None else newly
         out["collided"] = np.zeros(self.n, bool) if collided is None else collided
         out["layout_seed"] = self.layout.copy()
