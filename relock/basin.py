@@ -33,9 +33,10 @@ from typing import NamedTuple
 import numpy as np
 
 from relock.backend import use_numba
-from relock.config import LocateConfig, SolverConfig
+from relock.config import BasinConfig, LocateConfig, SolverConfig
 from relock.fit import SolveOutput, merge_rows
 from relock.initial import aperture_frames
+from relock.primitives import Z95
 from relock.problems import IN_FRONT_MIN_SHARE, ProblemSet, replicate
 from relock.reliability import (
     RELIABLE_STATUSES,
@@ -107,11 +108,7 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
     cost, pk, pl = _profile(sub, P, offk, Zc, e1, req, cfg.floor_z_m, sc)
     pl &= inside & np.isfinite(cost)
     d = pk - P[None]
-    qa = np.einsum("kni,nij,knj->kn", d, A, d)
-    qb = np.einsum("kni,nij,knj->kn", d, B, d)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        v = np.where(qb > 0, qa / qb, 1.0)
-    v = np.maximum(np.nan_to_num(v, nan=1.0, posinf=1e12), 1.0)
+    v = _variance_ratio(d, A, B)
     c0 = out.lm.cost[gsel]
     if (m > 1).any():  # the decimated reads' own minimum near the estimate (z free)
         c0 = np.where(m > 1, lm_solve(sub.pseg, sub.seg, sub.pos, sub.k, sub.y, P, cfg=sc,
@@ -119,15 +116,122 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
     # every m-th read: cost differences ~1/m of the full reads' (the reads' errors are
     # correlated over many reads on a real robot, so little is lost)
     excess = cost - c0[None]
-    acc = pl & (excess <= CHI2_1_95 * out.cov.sigma2[gsel][None] * v / m[None])
+    s2m = out.cov.sigma2[gsel] / m                                          # (n,)
+    acc = pl & (excess <= CHI2_1_95 * s2m[None] * v)
     dev = np.where(acc[..., None], np.abs(d), 0.0).max(axis=0)             # (n, 3)
     dev[:, 2] = np.where(acc.any(axis=0) & ~fixed, dev[:, 2] + 0.5 * bc.z_step_m, 0.0)
-    ci[gsel] = np.maximum(ci[gsel], dev)
     gain = np.where(pl & (excess < -1e-9 * np.maximum(c0[None], 1.0)), excess, np.inf)
+    if bc.along_half_m > 0 and (~fixed).any():
+        ca, pa, pla = _along_profile(sub, P, e1, req, zb, cfg.floor_z_m, sc, bc, ~fixed)
+        # the pose floor is a rigid shift of the aperture: the estimate moves with it, the
+        # cost does not see it. The profile's threshold scales with the rest of the
+        # calibrated covariance (correlated residuals, the path's shape), the floor is added
+        # to its reach (for a quadratic cost: the calibrated CI again)
+        floor = np.array([cfg.calibration.pose_sigma_m, cfg.calibration.pose_sigma_m,
+                          cfg.calibration.height_sigma_m]) ** 2
+        Br = _psd_inverse(cov[gsel] - floor[None, :, None] * np.eye(3)[None])
+        ext = _along_extent(ca - c0[None], pa - P[None], pla, A, Br, s2m)
+        dev = np.maximum(dev, np.where(ext > 0, np.sqrt(ext ** 2 + Z95 ** 2 * floor), 0.0))
+        excess_a = ca - c0[None]
+        gain = np.concatenate([gain, np.where(
+            pla & (excess_a < -1e-9 * np.maximum(c0[None], 1.0)), excess_a, np.inf)])
+        pk = np.concatenate([pk, pa])
+    ci[gsel] = np.maximum(ci[gsel], dev)
     j = np.argmin(gain, axis=0)
     found = np.isfinite(gain[j, np.arange(n)])
     better[gsel[found]] = pk[j[found], np.flatnonzero(found)]
     return BasinCheck(ci, better)
+
+
+def _psd_inverse(C: np.ndarray) -> np.ndarray:
+    """Inverses of (n, 3, 3) symmetric matrices, eigenvalues clipped to >= 1e-12 of the
+    largest (a covariance less its floor: positive semi-definite up to rounding)."""
+    w, V = np.linalg.eigh(0.5 * (C + np.swapaxes(C, 1, 2)))
+    w = np.maximum(w, 1e-12 * np.maximum(w[:, -1:], 1e-300))
+    return np.einsum("nij,nj,nkj->nik", V, 1.0 / w, V)
+
+
+def _variance_ratio(d: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(K, n) calibrated-to-plain variance ratio along the displacements d (K, n, 3) [m]
+    (A (n, 3, 3) the plain, B the calibrated inverse covariances), at least 1."""
+    qa = np.einsum("kni,nij,knj->kn", d, A, d)
+    qb = np.einsum("kni,nij,knj->kn", d, B, d)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v = np.where(qb > 0, qa / qb, 1.0)
+    return np.maximum(np.nan_to_num(v, nan=1.0, posinf=1e12), 1.0)
+
+
+def _along_profile(sub: ProblemSet, P: np.ndarray, e1: np.ndarray, req: np.ndarray,
+                   zb: np.ndarray, floor_z_m: float | None, sc: SolverConfig,
+                   bc: BasinConfig, rows: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The along-path profile of the n problems of ``sub`` about P (n, 3) [m]: the position
+    along each problem's horizontal aperture tangent t fixed at t . P + s_j (s_j = j
+    ``along_step_m``, |s_j| <= ``along_half_m``), the rest re-solved from P + s_j t + o e1
+    for every start o of ``along_offsets_m``, the best plausible end point per s_j kept.
+    The phase model depends on distances only, so each problem's reads are rotated to a
+    frame whose third axis is t and the z-fixed solve of ``_profile`` (compiled, or the
+    numpy reference) does the work; plausibility (in front, the floor, the side ``req``
+    (M,) requires, the z bounds ``zb`` (n, 2) [m]) is judged back in the map frame. Only
+    ``rows`` (n,) bool are profiled (others: NaN). Returns cost (J, n) [rad^2] (NaN: none
+    plausible), p (J, n, 3) [m], plausible (J, n), J = 2 N + 1 steps in order of s."""
+    n = P.shape[0]
+    N = int(np.floor(bc.along_half_m / bc.along_step_m + 1e-9))
+    s = bc.along_step_m * np.arange(-N, N + 1)                              # (J,)
+    offs = np.asarray(bc.along_offsets_m, np.float64)
+    J, O = s.size, offs.size
+    fr = aperture_frames(sub.pseg, sub.seg, sub.pos, n, sc.backend)
+    t = fr[1].T.copy()                                                      # (n, 3)
+    t[:, 2] = 0.0
+    tn = np.linalg.norm(t, axis=1, keepdims=True)
+    t = np.where(tn > 1e-9, t / np.maximum(tn, 1e-12), np.array([1.0, 0.0, 0.0]))
+    a = np.stack([-t[:, 1], t[:, 0], np.zeros(n)], axis=1)                 # horizontal normal
+    R = np.stack([a, np.tile([0.0, 0.0, 1.0], (n, 1)), t], axis=1)         # (n, 3, 3): q = R p
+    g = sub.pseg[sub.seg]
+    rot = dataclasses.replace(sub, pos=np.einsum("mij,mj->mi", R[g], sub.pos),
+                              bore=np.einsum("mij,mj->mi", R[g], sub.bore))
+    PR = np.einsum("nij,nj->ni", R, P)
+    e1R = np.einsum("nij,nj->ni", R, e1)
+    offk = np.tile(offs, J)                                                 # (K,)
+    Zc = PR[:, 2][None, :] + np.repeat(s, O)[:, None]                       # (K, n)
+    cost, q, _ = _profile(rot, PR, offk, Zc, e1R, np.zeros(sub.k.size), None, sc)
+    p = np.einsum("nji,knj->kni", R, q)                                     # back: R^T q
+    K = offk.size
+    pl = np.zeros((K, n), bool)
+    for k in range(K):
+        pl[k] = plausible(sub, p[k], req, floor_z_m)
+    pl &= (rows[None] & np.isfinite(cost) & (p[..., 2] >= zb[:, 0][None] - 1e-9)
+           & (p[..., 2] <= zb[:, 1][None] + 1e-9))
+    c = np.where(pl, cost, np.inf).reshape(J, O, n)
+    best = np.argmin(c, axis=1)                                             # (J, n)
+    jj, nn = np.meshgrid(np.arange(J), np.arange(n), indexing="ij")
+    cb = c[jj, best, nn]
+    pb = p.reshape(J, O, n, 3)[jj, best, nn]
+    ok = np.isfinite(cb)
+    return np.where(ok, cb, np.nan), pb, ok
+
+
+def _along_extent(excess: np.ndarray, d: np.ndarray, pl: np.ndarray, A: np.ndarray,
+                  B: np.ndarray, s2m: np.ndarray) -> np.ndarray:
+    """(n, 3) [m] per-axis reach of the along-path profile (``_along_profile``'s J steps,
+    ``excess`` (J, n) [rad^2] over the minimum, displacements d (J, n, 3) [m]): the largest
+    |d| of an accepted point (as in ``basin_check``, ``s2m`` (n,) [rad^2] the residual
+    variance per decimation), and where an accepted step's outer neighbour is plausible but
+    not accepted, the point between them where the excess crosses its threshold (linear in
+    both)."""
+    thr = CHI2_1_95 * s2m[None] * _variance_ratio(d, A, B)                  # (J, n)
+    gap = np.where(pl, excess - thr, np.inf)                                # <= 0: accepted
+    acc = gap <= 0
+    dev = np.where(acc[..., None], np.abs(d), 0.0).max(axis=0)
+    c = (excess.shape[0] - 1) // 2
+    inner = np.r_[np.arange(c, excess.shape[0] - 1), np.arange(c, 0, -1)]
+    outer = np.r_[np.arange(c + 1, excess.shape[0]), np.arange(c - 1, -1, -1)]
+    edge = acc[inner] & pl[outer] & ~acc[outer]                             # (E, n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.clip(-gap[inner] / (gap[outer] - gap[inner]), 0.0, 1.0)
+    f = np.where(edge, np.nan_to_num(f), 0.0)
+    mid = d[inner] + f[..., None] * (d[outer] - d[inner])
+    return np.maximum(dev, np.where(edge[..., None], np.abs(mid), 0.0).max(axis=0))
 
 
 def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
@@ -173,7 +277,8 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
     rest = ~full & np.all(np.isfinite(ci), axis=1) & np.isin(status, RELIABLE_STATUSES)
     if f and rest.any():
         light = dataclasses.replace(cfg, basin=dataclasses.replace(
-            cfg.basin, z_step_m=cfg.basin.z_step_m * f, range_offsets_m=(0.0,)))
+            cfg.basin, z_step_m=cfg.basin.z_step_m * f, range_offsets_m=(0.0,),
+            along_step_m=cfg.basin.along_step_m * f, along_offsets_m=(0.0,)))
         ci = basin_check(out, cov, ci, light, halfspace, z_bounds, rest).ci
     return out, ci, cov, status
 

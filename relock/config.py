@@ -237,13 +237,21 @@ class BasinConfig:
     starts along the range direction); every plausible point whose cost excess is within
     chi-square(1) at 95 % of the residual variance, scaled by the calibrated-to-plain
     variance ratio along its direction, widens the CI to reach it, and a point that fits
-    better replaces the estimate (``rounds`` times at most)."""
+    better replaces the estimate (``rounds`` times at most). The same over positions along
+    the pass (the horizontal tangent of its aperture), the edge interpolated between grid
+    points."""
 
     enabled: bool = True
     z_step_m: float = 0.1            # height grid step [m] ...
     z_half_m: float = 1.5            # ... over +-this about the estimate [m]
     #: x-y starts at each height: these offsets [m] along the horizontal range direction
     range_offsets_m: tuple[float, ...] = (-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0)
+    #: the along-path profile: the position along the pass's horizontal tangent fixed on a
+    #: grid of this step [m] over +-``along_half_m`` [m] (0: off), the rest re-solved from
+    #: starts at ``along_offsets_m`` [m] along the range direction (a short pass)
+    along_step_m: float = 0.1
+    along_half_m: float = 1.0
+    along_offsets_m: tuple[float, ...] = (-0.5, 0.0, 0.5)
     max_iter: int = 25               # LM iterations per profile point
     max_reads: int = 300             # profile every m-th read, at most this many a problem
     rounds: int = 2                  # re-solves from a better-fitting point at most
@@ -255,10 +263,13 @@ class BasinConfig:
     def __post_init__(self) -> None:
         if not (self.z_step_m > 0 and self.z_half_m >= 0 and self.max_iter >= 1
                 and self.rounds >= 0 and len(self.range_offsets_m) >= 1
-                and self.light_step_factor >= 0 and self.max_reads >= 10):
+                and self.light_step_factor >= 0 and self.max_reads >= 10
+                and self.along_step_m > 0 and self.along_half_m >= 0
+                and len(self.along_offsets_m) >= 1):
             raise LocateError("BasinConfig: z_step_m > 0, z_half_m >= 0, max_iter >= 1, "
                               "rounds >= 0, range_offsets_m not empty, "
-                              "light_step_factor >= 0, max_reads >= 10")
+                              "light_step_factor >= 0, max_reads >= 10, along_step_m > 0, "
+                              "along_half_m >= 0, along_offsets_m not empty")
 
 
 @dataclass(frozen=True)

@@ -72,14 +72,16 @@ def test_reward_terms_in_info_sum_to_the_reward_and_follow_their_weights():
     from sim.envs.reward import REWARD_KEYS
 
     w = {"newly_reliable": 2.0, "logdet": 3.0, "time": 0.5, "energy": 0.25, "collision": 7.0}
-    env = _lab(time_budget_s=60.0, start_pose=(3.0, 2.0, 0.0), decision_period_s=2.0,
+    # 80 s: the first tags turn reliable after ~64 s of this drive (the basin check's
+    # along-path profile; ~56 s without it)
+    env = _lab(time_budget_s=80.0, start_pose=(3.0, 2.0, 0.0), decision_period_s=2.0,
                reward=w)
     floor = env.cfg.ci_threshold_m / Z95
     env.reset(seed=3)
     tr = env.tracker
     n_prev, u_prev = 0, tr.logdet_sum(floor)
     seen_reliable = seen_logdet = False
-    for k in range(30):
+    for k in range(40):
         a = np.array([1.0 if k % 3 else 0.0, 0.2 if k % 2 else -0.1], np.float32)
         _, r, term, trunc, info = env.step(a)
         terms = {key: info[key] for key in REWARD_KEYS}
