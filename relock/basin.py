@@ -22,6 +22,16 @@ for a quadratic cost this accepts exactly the CI's ellipsoid, so the CI only gro
 cost is flatter or has another minimum. Each axis's half-width becomes at least the largest
 |p_k - p_hat| of an accepted point (plus half a grid step in z). A plausible point that fits
 better than the minimum is returned: the caller re-solves from it.
+
+The same along the path (``along_*``): on a short pass the position along it is weakly
+determined and the cost flatter than quadratic (the valley bends as the tag slides along).
+The coordinate along the aperture's horizontal tangent t is fixed at t . p_hat + s_j and
+the rest re-solved (the reads rotated so that t is the solver's z: distances, hence the
+cost, do not change), the best plausible end point per s_j kept; the accepted reach is
+interpolated to where the excess crosses its threshold between grid steps. There the
+threshold's v leaves out the pose floor (a rigid shift of the aperture: the estimate moves
+with it one for one, no cost sees it), which is added to the reach instead: for a
+quadratic cost the reach stays inside the calibrated CI.
 """
 
 from __future__ import annotations
@@ -126,7 +136,7 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
         # the pose floor is a rigid shift of the aperture: the estimate moves with it, the
         # cost does not see it. The profile's threshold scales with the rest of the
         # calibrated covariance (correlated residuals, the path's shape), the floor is added
-        # to its reach (for a quadratic cost: the calibrated CI again)
+        # to its reach (a quadratic cost: inside the calibrated CI)
         floor = np.array([cfg.calibration.pose_sigma_m, cfg.calibration.pose_sigma_m,
                           cfg.calibration.height_sigma_m]) ** 2
         Br = _psd_inverse(cov[gsel] - floor[None, :, None] * np.eye(3)[None])
