@@ -249,7 +249,7 @@ class BasinConfig:
     #: the along-path profile: the position along the pass's horizontal tangent fixed on a
     #: grid of this step [m] over +-``along_half_m`` [m] (0: off), the rest re-solved from
     #: starts at ``along_offsets_m`` [m] along the range direction (a short pass)
-    along_step_m: float = 0.1
+    along_step_m: float = 0.2
     along_half_m: float = 1.0
     along_offsets_m: tuple[float, ...] = (-0.5, 0.0, 0.5)
     max_iter: int = 25               # LM iterations per profile point
