@@ -186,12 +186,28 @@ class JointConfig:
     start_iter: int = 8            # LM iterations spent on each start
     top_seeds: int = 2             # LM from the default start and this many seeds of least cost
     alt_min_sep_m: float = 0.3     # a distinct alternative minimum is this far away [m]
+    #: weight each antenna's (height cluster's) reads in the joint fit by the inverse of its
+    #: own error level at the joint solution (``relock.joint.reweighted``): "none" (every read
+    #: counts the same), "variance" (1 / mean squared residual), "info" (1 / (mean squared
+    #: residual x autocorrelation time): smooth residuals carry less information per read)
+    track_weights: str = "info"
+    weight_iter: int = 1           # re-solves, each with weights from the previous solve
+    weight_floor_rad: float = 0.05  # rms below this counts as this [rad] (no infinite weight)
+    weight_unit: str = "antenna"   # "antenna" (height cluster) or "segment"
 
     def __post_init__(self) -> None:
         if self.start_iter < 1 or self.top_seeds < 0 or not self.start_min_sep_m >= 0 \
                 or not self.alt_min_sep_m >= 0:
             raise LocateError("JointConfig: start_iter >= 1, top_seeds >= 0, "
                               "start_min_sep_m >= 0, alt_min_sep_m >= 0")
+        if self.track_weights not in ("none", "variance", "info"):
+            raise LocateError(f"JointConfig.track_weights={self.track_weights!r}; allowed: "
+                              "none, variance, info")
+        if self.weight_unit not in ("antenna", "segment"):
+            raise LocateError(f"JointConfig.weight_unit={self.weight_unit!r}; allowed: "
+                              "antenna, segment")
+        if self.weight_iter < 1 or not self.weight_floor_rad > 0:
+            raise LocateError("JointConfig: weight_iter >= 1, weight_floor_rad > 0 rad")
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from relock.autocorrelation import track_tau
 from relock.basin import CHI2_1_95, checked_solve
 from relock.config import LocateConfig
-from relock.fit import SolveOutput, main_offset, solve_problems, solve_rows
+from relock.fit import SolveOutput, main_offset, merge_rows, solve_problems
 from relock.initial import Start, initial_frames
 from relock.io import ReadTable
 from relock.problems import ProblemSet, build_problems, replicate
@@ -17,6 +18,7 @@ from relock.reliability import (
     NO_CI_STATUSES,
     RELIABLE_STATUSES,
     ci_and_cov,
+    height_clusters,
     plausible,
     reliable_rows,
     side_constraint,
@@ -204,8 +206,14 @@ def joint_estimates(cfg: LocateConfig, table: ReadTable, uw: Unwrapped, seg_pair
         """The rows ``rows`` solved again from p0 (only those: checked_solve takes them)."""
         if alt[0] is not None:           # a moved solution: the old alternative is moot
             alt[0] = np.where(rows[:, None], np.nan, alt[0])
-        new = solve_rows(jp.probs, cfg.solver, first, rows, p0, jp.halfspace, jp.z_bounds)
-        return _wrong_side(new, cfg, jp.halfspace)
+        idx = np.flatnonzero(rows)
+        if idx.size == 0:
+            return first
+        hs, zb = jp.halfspace[idx], jp.z_bounds[idx]
+        sub = solve_problems(jp.probs.take_problems(idx), cfg.solver, p_init=p0[idx],
+                             halfspace=hs, z_bounds=zb)
+        sub = reweighted(_wrong_side(sub, cfg, hs), cfg, hs, zb)
+        return merge_rows(first, sub, idx)
 
     out, ci, _, status = checked_solve(out, cfg, thr, jp.halfspace, jp.z_bounds, assess,
                                        resolve, lambda st, c: reliable_rows(st, c, thr))
@@ -301,7 +309,75 @@ def _joint_solve(jp: JointProblems, cfg: LocateConfig, seeds: np.ndarray, altern
                                 initial=ini)
     out = solve_problems(probs, cfg.solver, p_init=p_init, halfspace=hs, z_bounds=zb,
                          initial=ini)
-    return _wrong_side(out, cfg, hs), p_alt
+    return reweighted(_wrong_side(out, cfg, hs), cfg, hs, zb), p_alt
+
+
+def read_weights(probs: ProblemSet, p: np.ndarray, cfg: LocateConfig) -> np.ndarray:
+    """(M,) weight of each read of ``probs`` for a joint fit at positions p (G, 3) [m]:
+    the inverse of its unit's (``JointConfig.weight_unit``: the antenna height cluster or
+    the segment of the read, within its problem) error level at p with every segment's
+    offset at its best, the mean squared residual (rms at least
+    ``JointConfig.weight_floor_rad``), times the unit's mean autocorrelation time for
+    ``track_weights="info"``; normalised to mean 1 over each problem's reads. 1 where p
+    is not finite."""
+    jc = cfg.joint
+    M, S, G = probs.seg.size, probs.pseg.size, probs.G
+    if M == 0:
+        return np.ones(0)
+    g = probs.pseg[probs.seg]
+    v = np.nan_to_num(p)[g] - probs.pos
+    r = probs.k * np.sqrt(np.einsum("ij,ij->i", v, v)) - probs.y
+    ns = np.maximum(np.bincount(probs.seg, minlength=S), 1)
+    r = r - (np.bincount(probs.seg, r, S) / ns)[probs.seg]
+    if jc.weight_unit == "segment":
+        unit_of_seg = np.arange(S)
+    else:
+        cl = height_clusters(probs)
+        unit_of_seg = probs.pseg * (int(cl.max(initial=0)) + 1) + cl
+    _, unit_of_seg = np.unique(unit_of_seg, return_inverse=True)
+    unit_of_seg = unit_of_seg.ravel()
+    U = int(unit_of_seg.max(initial=-1)) + 1
+    u = unit_of_seg[probs.seg]
+    n_u = np.bincount(u, minlength=U).astype(float)
+    dof_u = np.maximum(n_u - np.bincount(unit_of_seg, minlength=U), 1.0)
+    s2_u = np.maximum(np.bincount(u, r * r, U) / dof_u, jc.weight_floor_rad ** 2)
+    if jc.track_weights == "info":
+        o = np.lexsort((probs.t_s, probs.seg))
+        start = np.concatenate([[0], np.cumsum(ns)[:-1]]).astype(np.int64)
+        n_g = np.maximum(np.bincount(g, minlength=G), 1)
+        P_g = 3.0 + np.bincount(probs.pseg, minlength=G)
+        p_k = P_g[probs.pseg] * ns / n_g[probs.pseg]
+        tau = track_tau(r[o], start, ns.astype(np.int64), p_k, backend=cfg.solver.backend)
+        tau_u = np.bincount(unit_of_seg, tau * ns, U) / np.maximum(
+            np.bincount(unit_of_seg, ns, U), 1)
+        s2_u = s2_u * np.maximum(tau_u, 1.0)
+    w = 1.0 / s2_u[u]
+    w = w / (np.bincount(g, w, G) / np.maximum(np.bincount(g, minlength=G), 1))[g]
+    ok = np.all(np.isfinite(p), axis=1)[g] & np.isfinite(w)
+    return np.where(ok, w, 1.0)
+
+
+def reweighted(out: SolveOutput, cfg: LocateConfig, hs: np.ndarray,
+               zb: np.ndarray | None) -> SolveOutput:
+    """``out`` (a joint solve) solved again, ``JointConfig.weight_iter`` times, with each
+    read weighted by ``read_weights`` at the previous solution (``track_weights="none"``:
+    ``out`` itself). A weight w scales the read's residual by sqrt(w): its k and phase are
+    scaled (the segment offsets are free, so they follow), so the solver, the calibrated
+    sandwich (per-track variances of the weighted residuals) and the basin check all see
+    the weighted problem; the reads are ``out``'s (re-unwrapped and trimmed), the
+    re-solves do not refine again. ``hs`` (G,), ``zb`` (G, 2): as the solve's."""
+    jc = cfg.joint
+    if jc.track_weights == "none" or out.probs.G == 0:
+        return out
+    base = out.probs
+    sc = dataclasses.replace(cfg.solver, refine=False)
+    cur = out
+    for _ in range(jc.weight_iter):
+        s = np.sqrt(read_weights(base, cur.lm.p, cfg))
+        pw = dataclasses.replace(base, k=base.k * s, y=base.y * s)
+        cur = _wrong_side(solve_problems(pw, sc, p_init=cur.lm.p, halfspace=hs, z_bounds=zb),
+                          cfg, hs)
+    return cur
 
 
 def _wrong_side(out: SolveOutput, cfg: LocateConfig, hs: np.ndarray) -> SolveOutput:
