@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -206,14 +207,8 @@ def joint_estimates(cfg: LocateConfig, table: ReadTable, uw: Unwrapped, seg_pair
         """The rows ``rows`` solved again from p0 (only those: checked_solve takes them)."""
         if alt[0] is not None:           # a moved solution: the old alternative is moot
             alt[0] = np.where(rows[:, None], np.nan, alt[0])
-        idx = np.flatnonzero(rows)
-        if idx.size == 0:
-            return first
-        hs, zb = jp.halfspace[idx], jp.z_bounds[idx]
-        sub = solve_problems(jp.probs.take_problems(idx), cfg.solver, p_init=p0[idx],
-                             halfspace=hs, z_bounds=zb)
-        sub = reweighted(_wrong_side(sub, cfg, hs), cfg, hs, zb)
-        return merge_rows(first, sub, idx)
+        return weighted_rows(jp.probs, cfg, first, rows, p0, jp.halfspace, jp.z_bounds,
+                             finish=lambda o, hs: _wrong_side(o, cfg, hs))
 
     out, ci, _, status = checked_solve(out, cfg, thr, jp.halfspace, jp.z_bounds, assess,
                                        resolve, lambda st, c: reliable_rows(st, c, thr))
@@ -309,7 +304,7 @@ def _joint_solve(jp: JointProblems, cfg: LocateConfig, seeds: np.ndarray, altern
                                 initial=ini)
     out = solve_problems(probs, cfg.solver, p_init=p_init, halfspace=hs, z_bounds=zb,
                          initial=ini)
-    return reweighted(_wrong_side(out, cfg, hs), cfg, hs, zb), p_alt
+    return _wrong_side(reweighted(out, cfg, hs, zb), cfg, hs), p_alt
 
 
 def read_weights(probs: ProblemSet, p: np.ndarray, cfg: LocateConfig) -> np.ndarray:
@@ -375,9 +370,27 @@ def reweighted(out: SolveOutput, cfg: LocateConfig, hs: np.ndarray,
     for _ in range(jc.weight_iter):
         s = np.sqrt(read_weights(base, cur.lm.p, cfg))
         pw = dataclasses.replace(base, k=base.k * s, y=base.y * s)
-        cur = _wrong_side(solve_problems(pw, sc, p_init=cur.lm.p, halfspace=hs, z_bounds=zb),
-                          cfg, hs)
+        cur = solve_problems(pw, sc, p_init=cur.lm.p, halfspace=hs, z_bounds=zb)
     return cur
+
+
+def weighted_rows(probs: ProblemSet, cfg: LocateConfig, base: SolveOutput, rows: np.ndarray,
+                  p_init: np.ndarray, halfspace: np.ndarray, z_bounds: np.ndarray | None,
+                  finish: Callable[[SolveOutput, np.ndarray], SolveOutput] | None = None
+                  ) -> SolveOutput:
+    """``base`` (a joint solve of the G problems ``probs``) with the problems ``rows`` ((G,)
+    bool) solved again from ``p_init`` (G, 3) [m] on their own, then ``reweighted`` (and
+    ``finish(out, halfspace)`` applied to the rows' solve); the other rows keep ``base``'s.
+    The basin check's re-solve of a weighted joint fit."""
+    idx = np.flatnonzero(rows)
+    if idx.size == 0:
+        return base
+    hs = np.asarray(halfspace, bool)[idx]
+    zb = None if z_bounds is None else np.asarray(z_bounds, np.float64)[idx]
+    sub = solve_problems(probs.take_problems(idx), cfg.solver, p_init=np.asarray(p_init)[idx],
+                         halfspace=hs, z_bounds=zb)
+    sub = reweighted(sub, cfg, hs, zb)
+    return merge_rows(base, sub if finish is None else finish(sub, hs), idx)
 
 
 def _wrong_side(out: SolveOutput, cfg: LocateConfig, hs: np.ndarray) -> SolveOutput:
