@@ -3,8 +3,9 @@
 Reads <data>/<dataset>/{reads.csv,truth.csv} (``--data DIR``, default ``$RELOCK_REAL_DATA``)
 and prints, per dataset and antenna, a markdown table of the paper's method
 (``relock.locate(method="paper")``: per-antenna fits, plain CI sigma^2 (J^T J)^-1, CI < 1 m,
-k-means fusion) beside ours (``relock.locate()``'s defaults: joint fusion, calibrated CI,
-heading sectors, the basin check, side inference), each with the one true prior a user of
+k-means fusion) beside ours (``relock.locate()``'s defaults: joint fusion with each antenna
+weighted by its residual level, calibrated CI, heading sectors, the basin check, side
+inference), each with the one true prior a user of
 these logs knows: ``tag_side="below"`` for the horizontal banner (the paper "considered the
 half-space known"), nothing for the vertical one (ours also takes the floor at z = 0, its
 default where every antenna is above it). Columns: mean / median error over all tags,
@@ -30,7 +31,7 @@ from collections.abc import Callable
 import numpy as np
 
 import relock
-from relock.config import BasinConfig, LocateConfig, UnwrapConfig
+from relock.config import BasinConfig, JointConfig, LocateConfig, UnwrapConfig
 from relock.datasets import missing_reason, read_truth, real_data_root
 from relock.diagnose import score
 from relock.extras.polarisation import PolarisationConfig, locate_polarised
@@ -70,7 +71,7 @@ Locator = Callable[[str, ReadTable], EstimateTable]
 
 #: pooled ablation: each row switches one more part of ours on (the priors as above)
 _OFF = dict(unwrap=UnwrapConfig(turn_sector_deg=None), basin=BasinConfig(enabled=False),
-            arc_ci=False, infer_side=False)
+            arc_ci=False, infer_side=False, joint=JointConfig(track_weights="none"))
 ABLATION: dict[str, dict] = {
     "joint + calibrated CI, no floor": dict(_OFF, floor_auto=False),
     "+ floor z = 0 (the default where every antenna is above it; = main's 'ours')": dict(_OFF),
@@ -79,7 +80,8 @@ ABLATION: dict[str, dict] = {
                           basin=BasinConfig()),
     "+ arc CI of one-height fits": dict(_OFF, unwrap=UnwrapConfig(turn_sector_deg=30.0),
                                         basin=BasinConfig(), arc_ci=True),
-    "+ side inferred from the joint row (= ours)": {},
+    "+ side inferred from the joint row": dict(joint=JointConfig(track_weights="none")),
+    "+ each antenna weighted by its joint residual level (= ours)": {},
 }
 
 
