@@ -136,9 +136,10 @@ def test_defaults_are_honest_on_every_dataset(ds: str) -> None:
 
 def test_defaults_meet_the_s_route_targets() -> None:
     """Issue 18 on the "S" route: fused mean error <= 20 cm, >= 8/10 fused reliable
-    (measured 19.5 cm, 8/10); the vertical banner: >= 8/10 reliable (9/10; its mean error
-    26.3 cm misses the 20 cm target)."""
+    (measured 19.0 cm, 8/10); the vertical banner: >= 8/10 reliable (9/10) and a mean error
+    within 25 cm (23.9 cm with the joint fit's antenna weights, 26.3 cm without; the 20 cm
+    target is missed)."""
     s = _defaults("SBH_S")["fused"]
     assert s["mean"] <= 0.20 and s["n_rel"] >= 8, s
     v = _defaults("SBV_V")["fused"]
-    assert v["n_rel"] >= 8 and v["mean"] <= 0.30, v
+    assert v["n_rel"] >= 8 and v["mean"] <= 0.25, v
