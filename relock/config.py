@@ -189,7 +189,9 @@ class JointConfig:
     #: weight each antenna's (height cluster's) reads in the joint fit by the inverse of its
     #: own error level at the joint solution (``relock.joint.reweighted``): "none" (every read
     #: counts the same), "variance" (1 / mean squared residual), "info" (1 / (mean squared
-    #: residual x autocorrelation time): smooth residuals carry less information per read)
+    #: residual x autocorrelation time): smooth residuals carry less information per read).
+    #: Measured on the four real logs (``benchmarks/real_data.py``): pooled joint error
+    #: 27.4 -> 26.7 cm, SBV_V 26.3 -> 23.9 cm; per segment instead of per antenna: worse
     track_weights: str = "info"
     weight_iter: int = 1           # re-solves, each with weights from the previous solve
     weight_floor_rad: float = 0.05  # rms below this counts as this [rad] (no infinite weight)

@@ -360,7 +360,10 @@ def reweighted(out: SolveOutput, cfg: LocateConfig, hs: np.ndarray,
     scaled (the segment offsets are free, so they follow), so the solver, the calibrated
     sandwich (per-track variances of the weighted residuals) and the basin check all see
     the weighted problem; the reads are ``out``'s (re-unwrapped and trimmed), the
-    re-solves do not refine again. ``hs`` (G,), ``zb`` (G, 2): as the solve's."""
+    re-solves do not refine again. The trick needs one weight per segment (the offset c_s
+    becomes sqrt(w) c_s): the weight units hold whole segments; a weight varying within a
+    segment (a per-read robust loss) would change the model, not weight it. ``hs`` (G,),
+    ``zb`` (G, 2): as the solve's."""
     jc = cfg.joint
     if jc.track_weights == "none" or out.probs.G == 0:
         return out
