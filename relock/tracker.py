@@ -52,9 +52,9 @@ from relock.backend import use_numba
 from relock.basin import checked_solve
 from relock.config import TrackerConfig
 from relock.core import locate
-from relock.fit import SolveOutput, merge_rows, solve_problems
+from relock.fit import SolveOutput, merge_rows, solve_problems, solve_rows
 from relock.io import EstimateTable, ReadTable
-from relock.joint import joint_problems, mark_pulled, reweighted, weighted_rows
+from relock.joint import joint_problems, mark_pulled
 from relock.primitives import Z95
 from relock.problems import ProblemSet, batch_groups
 from relock.reliability import RELIABLE_STATUSES, ci_and_cov, reliable_rows, status_of
@@ -503,13 +503,13 @@ class IncrementalLocator:
                 st = mark_pulled(st, o, cov, cfg, zb)
             return ci, cov, st
 
-        out = reweighted(solve_problems(probs, self.solver_cfg, p_init=p_init, halfspace=hs,
-                                        z_bounds=zb), cfg, hs, zb)
+        out = solve_problems(probs, self.solver_cfg, p_init=p_init, halfspace=hs,
+                             z_bounds=zb)
         if not calibrated:
             return _Fit(out, *assess(out))
 
         def resolve(p0: np.ndarray, rows: np.ndarray) -> SolveOutput:
-            return weighted_rows(probs, cfg, out, rows, p0, hs, zb)
+            return solve_rows(probs, self.solver_cfg, out, rows, p0, hs, zb)
 
         out, ci, cov, st = checked_solve(out, cfg, thr, hs, zb, assess, resolve,
                                          lambda s, c: reliable_rows(s, c, thr))
