@@ -101,7 +101,10 @@ def test_a_tiny_sweep_shares_the_read_rate_and_resumes(tmp_path):
     path.write_text(SHELF)
     cfg = dens.PRESETS["quick"].model_copy(update={
         "scenarios": (str(path),), "densities_per_m2": (10.0, 400.0),
-        "speeds_cm_s": (2.0, 16.0), "score_tags": 40})
+        "speeds_cm_s": (2.0, 16.0), "score_tags": 40,
+        # 9-10 reliable tags in the usable cell: one tag is 10 points of coverage (9/10
+        # covered before the joint fit's antenna weights, 8/9 with them)
+        "usable": dens.PRESETS["quick"].usable.model_copy(update={"min_coverage": 0.85})})
     out = tmp_path / "out"
     res = run_study("density", "quick", out, engine="inline", config=cfg, progress=False)
     assert res.stats.n_run == 4
