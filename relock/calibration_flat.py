@@ -73,6 +73,9 @@ def calibrated_position_covariance(
     between_tracks: bool = CalibrationConfig.between_tracks,
     cluster: np.ndarray | None = None,
     time_s: np.ndarray | None = None,
+    polarisation: str = CalibrationConfig.polarisation,
+    polarisation_axes: int = CalibrationConfig.polarisation_axes,
+    polarisation_span_m: float = CalibrationConfig.polarisation_span_m,
     backend: str = "auto",
 ) -> np.ndarray:
     """Position block (T, 3, 3) [m^2] of the calibrated covariance for the phase model with
@@ -124,6 +127,13 @@ def calibrated_position_covariance(
             diff = np.nan_to_num(tp0)[fr.ttag[fr.trk]] - pos          # p - a per read [m]
             cov = cov + _path_scale_term(fr.g, gt, fr.r, fr.sg, fr.S, fr.trk, fr.ttag, T, w_k,
                                          bread, diff, path_scale_sigma)
+    if polarisation != "off" and pos is not None and tag_pos_m is not None \
+            and boresight is not None and M:
+        tp0 = np.asarray(tag_pos_m, dtype=np.float64)
+        bs0 = np.asarray(boresight, dtype=np.float64)
+        if tp0.shape == (T, 3) and bs0.shape == (M, 3):
+            cov = cov + polarisation_term(fr, gt, bread, pos, bs0, tp0, polarisation,
+                                          polarisation_axes, polarisation_span_m)
     cov[:, [0, 1, 2], [0, 1, 2]] += np.array([pose_sigma_m ** 2, pose_sigma_m ** 2,
                                               height_sigma_m ** 2])
     if tag_pos_m is not None:
@@ -375,3 +385,81 @@ def _path_scale_term(
         mean = np.where((info > 0) & (var_d > 0), e_hat / var_d, 0.0) / prec
     second = mean * mean + 1.0 / prec
     return np.einsum("tp,tq->tpq", b, b) * np.nan_to_num(second)[:, None, None]
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.sqrt(np.einsum("...i,...i->...", v, v))
+    return v / np.where(n > 0, n, 1.0)[..., None]
+
+
+def polarisation_term(fr: _FlatReads, gt: np.ndarray, bread: np.ndarray, pos: np.ndarray,
+                      boresight: np.ndarray, tag_pos_m: np.ndarray, prior: str,
+                      n_axes: int, span_m: float = 0.0) -> np.ndarray:
+    """Second moment (T, 3, 3) [m^2] of the shift an unmodelled polarisation phase causes.
+
+    A circularly polarised patch and a linear dipole tag add -2 arg(t.e) to the free-space
+    phase (``relock.extras.polarisation_model``): t the dipole axis u across the arrival
+    direction, e = x - j y the patch's circular vector. It changes along a pass as the
+    arrival direction sweeps, and the part of it that looks like a position change (J's
+    column space, the offsets projected out per segment) moves the estimate by
+    b(u) = -B J^T dphi(u) without a trace in the residuals. Every antenna that reads the
+    tag sees the same u, so the shift is shared and does not average down over antennas.
+    u is unknown: its prior is "tag_plane" (uniform in the plane across the tag's mean
+    arrival direction: a tag that faces the antennas) or "sphere" (uniform); the term is
+    the mean of b b^T over ``n_axes`` axes of the prior. The patch's reference axis is
+    taken as z x boresight (fixed to an antenna on a robot that only yaws); a roll about
+    the boresight adds a constant per segment, which the offsets absorb, and the sense
+    (RHCP or LHCP) only flips the sign of the phase. Tags whose reads' antenna heights span
+    less than ``span_m`` [m] (one antenna's fit) get none (0: every tag); so does a tag
+    whose mean arrival direction vanishes (read from opposite sides alike) under
+    "tag_plane".
+    """
+    T, S = fr.T, fr.S
+    tag_of = fr.ttag[fr.trk]
+    zmax = np.full(T, -np.inf)
+    zmin = np.full(T, np.inf)
+    np.maximum.at(zmax, tag_of, pos[:, 2])
+    np.minimum.at(zmin, tag_of, pos[:, 2])
+    use = (zmax - zmin) >= span_m
+    if not use.any():
+        return np.zeros((T, 3, 3))
+    p = np.nan_to_num(tag_pos_m)[tag_of]
+    k = _unit(p - pos)                                                   # (M, 3)
+    b = _unit(boresight)
+    x = np.cross(np.array([0.0, 0.0, 1.0]), b)
+    flat = np.einsum("ij,ij->i", x, x) < 1e-12                          # vertical boresight
+    x[flat] = np.array([1.0, 0.0, 0.0])
+    x = _unit(x - np.einsum("ij,ij->i", x, b)[:, None] * b)
+    y = np.cross(b, x)
+    e = x - 1j * y
+    q = e - np.einsum("ij,ij->i", e, k)[:, None] * k                    # (M, 3) complex
+    n_s = np.maximum(np.bincount(fr.sg, minlength=S), 1)
+    if prior == "tag_plane":
+        nrm = _unit(-np.stack([np.bincount(tag_of, k[:, c], T) for c in range(3)], 1))
+        ref = np.where((np.abs(nrm[:, 2]) < 0.9)[:, None], np.array([0.0, 0.0, 1.0]),
+                       np.array([1.0, 0.0, 0.0]))
+        e1 = _unit(np.cross(nrm, ref))
+        e2 = np.cross(nrm, e1)
+        ang = (np.arange(n_axes) + 0.5) * np.pi / n_axes
+        axes = [np.cos(a) * e1 + np.sin(a) * e2 for a in ang]             # (T, 3) each
+    elif prior == "sphere":
+        i = np.arange(n_axes) + 0.5
+        zz = 1.0 - i / n_axes
+        ph = i * np.pi * (3.0 - np.sqrt(5.0))
+        ss = np.sqrt(np.maximum(1.0 - zz * zz, 0.0))
+        axes = [np.broadcast_to(np.array([ss[j] * np.cos(ph[j]), ss[j] * np.sin(ph[j]),
+                                          zz[j]]), (T, 3)) for j in range(n_axes)]
+    else:
+        raise CalibrationError(f"calibration: polarisation={prior!r}; allowed: off, "
+                               "tag_plane, sphere")
+    m = np.zeros((T, 3, 3))
+    for u in axes:
+        z = np.einsum("ij,ij->i", u[tag_of], q) ** 2                     # (M,) complex
+        zn = z / np.maximum(np.abs(z), 1e-300)
+        zbar = np.bincount(fr.sg, zn.real, S) + 1j * np.bincount(fr.sg, zn.imag, S)
+        dphi = -np.angle(zn * np.conj(zbar[fr.sg]))     # about the segment's circular mean
+        dphi = dphi - (np.bincount(fr.sg, dphi, S) / n_s)[fr.sg]         # offsets out
+        a_t = _group_sums(tag_of, gt * dphi[:, None], T)                  # (T, 3)
+        sh = np.einsum("tpq,tq->tp", bread, a_t)
+        m += sh[:, :, None] * sh[:, None, :]
+    return np.nan_to_num(m / max(len(axes), 1)) * use[:, None, None]

@@ -219,8 +219,30 @@ class CalibrationConfig:
     #: flat form only). Off: measured on the lab campaign (fused coverage +1.4 points) and
     #: the real logs, where it widens good fused rows and costs reliable tags
     between_tracks: bool = False
+    #: the shift an unknown tag dipole axis's polarisation phase causes (shared by every
+    #: antenna that reads the tag, so fusion does not average it down;
+    #: ``relock.calibration_flat.polarisation_term``): the axis's prior "tag_plane"
+    #: (uniform across the tag's mean arrival direction: a tag facing the antennas) or
+    #: "sphere", averaged over ``polarisation_axes`` axes; "off": not counted. Measured
+    #: (docs/fidelity.md): lab campaign fused coverage 92.5 -> 94.4 %, real logs' fused
+    #: rows kept; "sphere" costs the vertical banner 3 of its 9 reliable fused tags
+    polarisation: str = "tag_plane"
+    polarisation_axes: int = 12
+    #: ... only for fits whose antenna heights span at least this [m] (0: every fit): the
+    #: per-antenna rows' CIs cover >= 98 % without it, and it cost them 21 % of their
+    #: reliable rows on the lab campaign
+    polarisation_span_m: float = 0.05
 
     def __post_init__(self) -> None:
+        if self.polarisation not in ("off", "tag_plane", "sphere"):
+            raise LocateError(f"CalibrationConfig.polarisation={self.polarisation!r}; "
+                              "allowed: off, tag_plane, sphere")
+        if not (np.isfinite(self.polarisation_span_m) and self.polarisation_span_m >= 0):
+            raise LocateError(f"CalibrationConfig.polarisation_span_m="
+                              f"{self.polarisation_span_m}; allowed: >= 0 m")
+        if self.polarisation_axes < 1:
+            raise LocateError(f"CalibrationConfig.polarisation_axes="
+                              f"{self.polarisation_axes}; allowed: >= 1")
         for name in ("pose_sigma_m", "height_sigma_m", "shape_sigma_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):

@@ -564,3 +564,94 @@ def test_height_clusters_group_segments_by_antenna_height() -> None:
     probs = ProblemSet(pseg=pseg, seg=seg, pos=pos, bore=np.tile([0.0, 1.0, 0.0], (M, 1)),
                        k=z + 18.0, y=z, phase_w=z, flip=z.astype(bool), t_s=z, G=2)
     np.testing.assert_array_equal(height_clusters(probs), [0, 1, 0, 2, 1, 0, 0, 1])
+
+
+def _two_height_fit(axis: np.ndarray | None, heights: tuple[float, ...] = (0.63, 1.5)):
+    """Passes along x at each antenna height (an S of 15 cm), boresights tilted towards a tag
+    at (0, 1, 1) m, phases with the polarisation phase of a dipole along ``axis`` (None:
+    free space) and 0.1 rad noise (one seed); returns the free-space fit's error, its flat
+    calibration inputs (``calibrated_position_covariance``) and the number of segments."""
+    from relock import LocateConfig, SolverConfig, synth
+    from relock.extras.polarisation_model import polarisation_phase
+    from relock.fit import solve_problems
+    from relock.model import residuals_jacobian
+    from relock.problems import prepare
+
+    n = 400
+    a, bore = [], []
+    for j, h in enumerate(heights):
+        x = np.linspace(-1.5, 1.5, n) * (1 if j % 2 == 0 else -1)
+        a.append(np.column_stack([x, 0.15 * np.sin(np.linspace(0, 2 * np.pi, n)),
+                                  np.full(n, h)]))
+        bore.append(np.broadcast_to(synth.tilted_boresight(15.0 if h < 1.0 else -15.0),
+                                    (n, 3)))
+    pos, bs = np.concatenate(a), np.concatenate(bore)
+    truth = np.array([[0.0, 1.0, 1.0]])
+    t = synth.simulate_reads(truth, pos, bs, rng=np.random.default_rng(0), sigma_rad=0.1,
+                             t_s=np.arange(pos.shape[0]) * 0.05)
+    if axis is not None:
+        ref = np.cross([0.0, 0.0, 1.0], t.boresight)
+        ref /= np.linalg.norm(ref, axis=1)[:, None]
+        pol = polarisation_phase(t.antenna_pos_m, ref, t.boresight, truth[0], axis)
+        t = dataclasses.replace(t, phase_rad=np.mod(t.phase_rad + pol, 2 * np.pi))
+    cfg = LocateConfig(solver=SolverConfig(horizontal_side="above"))
+    out = solve_problems(prepare(t, cfg).probs, cfg.solver, p_init=truth)
+    P = out.probs
+    r, J = residuals_jacobian(out.lm.p, out.lm.c, P.pseg[P.seg], P.seg, P.pos, P.k, P.y)
+    o = np.lexsort((P.t_s, P.seg))
+    args = (J[o], r[o], P.seg[o], P.pseg, out.cov.sigma2)
+    kw = {"antenna_pos_m": P.pos[o], "tag_pos_m": out.lm.p, "floor_z_m": None,
+          "boresight": P.bore[o], "shape_sigma_m": 0.0, **NO_POSE}
+    return out.lm.p[0] - truth[0], args, kw, P.pseg.size
+
+
+@pytest.mark.slow
+def test_polarisation_term_is_the_shift_an_unknown_dipole_axis_causes() -> None:
+    """Two antenna heights, one tag whose dipole lies at any angle in its plane (facing the
+    pass): the free-space fit moves by the shift the polarisation phase's absorbed part
+    causes (up to ~9 cm in range here). The term, the mean of b b^T over the tag-plane
+    prior, matches the second moment of those shifts over 24 axes (trace within 20 %, each
+    axis within a factor 2; first order in the shift)."""
+    from relock.calibration import calibrated_position_covariance
+
+    e0, args, kw, n_seg = _two_height_fit(None)
+    assert n_seg == 2
+    shifts = []
+    for al in (np.arange(24) + 0.5) * np.pi / 24:
+        shifts.append(_two_height_fit(np.array([np.cos(al), 0.0, np.sin(al)]))[0] - e0)
+    b = np.array(shifts)
+    mc = np.einsum("ai,aj->ij", b, b) / b.shape[0]
+    assert np.sqrt(mc[1, 1]) > 0.03                    # the effect is cm-scale in range
+    on = calibrated_position_covariance(*args, **kw, polarisation="tag_plane",
+                                        polarisation_span_m=0.05)[0]
+    off = calibrated_position_covariance(*args, **kw, polarisation="off")[0]
+    term = on - off
+    assert 0.8 <= np.trace(term) / np.trace(mc) <= 1.2, (np.diag(term), np.diag(mc))
+    assert np.all((np.diag(term) >= 0.5 * np.diag(mc)) & (np.diag(term) <= 2 * np.diag(mc)))
+
+
+def test_polarisation_term_only_for_several_heights_and_bad_settings_refused() -> None:
+    """The term widens a two-height fit, leaves a one-height fit alone
+    (``polarisation_span_m``; span 0: it widens that too), and bad settings are refused."""
+    from relock.calibration import calibrated_position_covariance
+    from relock.config import CalibrationConfig, LocateError
+
+    _, args, kw, _ = _two_height_fit(None)
+    on = calibrated_position_covariance(*args, **kw, polarisation="tag_plane",
+                                        polarisation_span_m=0.05)[0]
+    off = calibrated_position_covariance(*args, **kw, polarisation="off")[0]
+    assert np.all(np.diag(on) > np.diag(off))
+    one = {**kw, "antenna_pos_m": kw["antenna_pos_m"] * np.array([1.0, 1.0, 0.0])}
+    np.testing.assert_array_equal(
+        calibrated_position_covariance(*args, **one, polarisation="tag_plane",
+                                       polarisation_span_m=0.05),
+        calibrated_position_covariance(*args, **one, polarisation="off"))
+    assert np.trace(calibrated_position_covariance(
+        *args, **one, polarisation="tag_plane", polarisation_span_m=0.0)[0]) > np.trace(
+        calibrated_position_covariance(*args, **one, polarisation="off")[0])
+    with pytest.raises(CalibrationError, match="polarisation"):
+        calibrated_position_covariance(*args, **kw, polarisation="dipole")
+    for bad in ({"polarisation": "x"}, {"polarisation_axes": 0},
+                {"polarisation_span_m": -1.0}):
+        with pytest.raises(LocateError, match="polarisation"):
+            CalibrationConfig(**bad)

@@ -339,7 +339,11 @@ def test_score_counts_coverage_and_far_reliable_rows():
 def test_touching_the_known_side_is_not_the_wrong_half_space():
     """tag_side 'below' bounds the joint fit at the lowest antenna's height: a tag 1 cm under
     it, which noise pushes onto the bound, stays a location ("ok"); a tag 40 cm above it
-    (the prior is wrong) is pulled across by the data: "wrong_half_space", CI infinite."""
+    (the prior is wrong) is pulled across by the data: "wrong_half_space", CI infinite.
+    The pull is judged against the calibrated variance, so with the polarisation term (an
+    unmodelled shift shared by the antennas, which this S path's swing makes ~20 cm in z)
+    the same pull may be within what that shift allows: then the row's CI covers the
+    truth."""
     base, hd = synth.s_path(200, 3.0, 0.4, 1.0)
     tags = np.array([[1.5, 1.3, 0.59], [1.0, 1.1, 1.0]])
     tabs = []
@@ -347,11 +351,15 @@ def test_touching_the_known_side_is_not_the_wrong_half_space():
         pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, h]), synth.tilted_boresight(0.0))
         tabs.append(synth.simulate_reads(tags, pos, bore, rng=np.random.default_rng(12),
                                          sigma_rad=0.1, antenna_id=a))
-    est = relock.locate(synth.concat(tabs), tag_side="below")
+    no_pol = LocateConfig(calibration=CalibrationConfig(polarisation="off"))
+    est = relock.locate(synth.concat(tabs), tag_side="below", config=no_pol)
     xyz, ci, st, _ = _xyz(est, fused=True)
     assert abs(xyz[0, 2] - 0.6) < 1e-6           # this seed's fit touches the bound
     assert st[0] == "ok" and np.isfinite(ci[0]).all(), (st, xyz)
     assert st[1] == "wrong_half_space" and np.isinf(ci[1]).all(), (st, ci)
+    xyz, ci, st, _ = _xyz(relock.locate(synth.concat(tabs), tag_side="below"), fused=True)
+    assert st[0] == "ok" and np.all(np.abs(xyz - tags)[0] <= ci[0])
+    assert st[1] == "wrong_half_space" or np.all(np.abs(xyz - tags)[1] <= ci[1]), (st, ci)
 
 
 def test_sparse_reads_is_the_status_whether_or_not_the_lm_converged():

@@ -159,8 +159,8 @@ def test_cold_confirmation_keeps_a_good_warm_minimum_and_counts_its_checks():
     CIs are those of the unconfirmed tracker, and no verdict was checked twice."""
     tags, table = _reads(np.random.default_rng(6), sigma_rad=0.05)
     res = []
-    for conf in (False, True):
-        tr = _tracker(["A", "B", "C"], ["1", "2"], ci_threshold_m=0.5,
+    for conf in (False, True):   # 0.6 m: tag B's z CI is 0.51 m with the polarisation term
+        tr = _tracker(["A", "B", "C"], ["1", "2"], ci_threshold_m=0.6,
                                 resolve_growth=0.0, freeze_reliable=False, max_iter=60,
                                 floor_z_m=None, confirm_cold=conf)
         for a, b in ((0.0, 12.0), (12.0, 31.0)):
