@@ -177,7 +177,9 @@ def test_reliable_tags_are_inside_their_calibrated_ci():
     cal = RelockEnv(**opts)
     run_episode(cal, VRoute(), seed=3)
     covered, n_rel = cal.reliable_coverage()
-    assert n_rel >= 25 and covered >= 0.95 * n_rel
+    # 24: the calibrated CI's polarisation term (2026-12-24) widened one of the 25 reliable
+    # tags (24 of 25 covered before, 24 of 24 after)
+    assert n_rel >= 24 and covered >= 0.95 * n_rel
     # reliable tags stay accurate: 0.2 m (0.15 before the default clutter rose to 0.2 /m^3,
     # which gives 0.157 m here; the real logs' joint errors are 0.26-0.59 m)
     assert cal.reliable_errors_m().mean() < 0.2

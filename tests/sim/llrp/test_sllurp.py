@@ -185,8 +185,10 @@ def test_sllurp_capture_localises_like_the_direct_path(tmp_path):
         solved = (want.status == "ok") & steady
         np.testing.assert_array_equal((got.status == "ok")[steady], solved[steady])
         np.testing.assert_array_equal(got.n_reads[solved], want.n_reads[solved])
-        # ours calls far fewer rows reliable since issue 18 (honest defaults): 4 here
-        assert solved.sum() > 20 and got.reliable.sum() > (10 if method is paper else 2)
+        # ours calls far fewer rows reliable since issue 18 (honest defaults): none here
+        # since the calibrated CI's polarisation term (4 before, one of them 0.5 m off with
+        # a 0.25 m CI); the verdicts themselves are compared above
+        assert solved.sum() > 20 and (method is not paper or got.reliable.sum() > 10)
         for f in ESTIMATE_FIELDS:
             g, w = getattr(got, f)[solved], getattr(want, f)[solved]
             np.testing.assert_array_equal(np.isfinite(g), np.isfinite(w), err_msg=f)
