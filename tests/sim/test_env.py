@@ -179,8 +179,8 @@ def test_reliable_tags_are_inside_their_calibrated_ci():
     cal = RelockEnv(**opts)
     run_episode(cal, VRoute(), seed=3)
     covered, n_rel = cal.reliable_coverage()
-    # 25 reliable before the joint fit's antenna weights (relock.config.JointConfig), 24
-    # (23 covered) with them: the tracker's cold starts come from relock.locate
+    # 25 reliable (24 covered) before 2026-12-24; 24 with the joint fit's antenna weights
+    # (relock.config.JointConfig) or the calibrated CI's polarisation term, which widen one
     assert n_rel >= 24 and covered >= 0.95 * n_rel
     # reliable tags stay accurate: 0.2 m (0.15 before the default clutter rose to 0.2 /m^3,
     # which gives 0.157 m here; the real logs' joint errors are 0.26-0.59 m)
