@@ -45,7 +45,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 from sim.envs.primitives import PRIMITIVES
 from sim.envs.vector import RelockVectorEnv
 
-__all__ = ["NativeVecEnv"]
+__all__ = ["NativeVecEnv", "SubprocNativeVecEnv"]
 
 
 class NativeVecEnv(VecEnv):
@@ -199,3 +199,215 @@ class NativeVecEnv(VecEnv):
     def get_images(self) -> Sequence[np.ndarray | None]:
         frames = self.vec.render()
         return [None] * self.num_envs if frames is None else list(frames)
+
+
+# ---------------------------------------------------------------------- worker processes
+def _worker(remote: Any, parent: Any, make: Any, kwargs: dict[str, Any]) -> None:
+    """A worker process's loop: builds `make(**kwargs)` (a `NativeVecEnv`) and serves the
+    parent's commands until "close" (or the pipe closes)."""
+    import time
+    import traceback
+
+    parent.close()
+    try:
+        env = make(**kwargs)
+    except Exception:  # noqa: BLE001 - reported to the parent, which raises it
+        remote.send(("error", traceback.format_exc()))
+        remote.close()
+        return
+    remote.send(("ok", (env.num_envs, env.observation_space, env.action_space,
+                        time.process_time())))
+    while True:
+        try:
+            cmd, arg = remote.recv()
+        except (EOFError, KeyboardInterrupt):
+            break
+        try:
+            if cmd == "step":
+                env.step_async(arg)
+                out: Any = (env.step_wait(), env.reset_infos, time.process_time())
+            elif cmd == "reset":
+                out = (env.reset(), env.reset_infos, time.process_time())
+            elif cmd == "seed":
+                out = env.seed(arg)
+            elif cmd == "get_attr":
+                out = env.get_attr(arg)
+            elif cmd == "set_attr":
+                out = env.set_attr(*arg)
+            elif cmd == "env_method":
+                name, args, kw = arg
+                out = env.env_method(name, *args, **kw)
+            elif cmd == "get_images":
+                out = env.get_images()
+            elif cmd == "close":
+                env.close()
+                remote.send(("ok", None))
+                break
+            else:
+                raise ValueError(f"unknown command {cmd!r}")
+            remote.send(("ok", out))
+        except Exception:  # noqa: BLE001
+            remote.send(("error", traceback.format_exc()))
+    remote.close()
+
+
+class SubprocNativeVecEnv(VecEnv):
+    """N robots of the native vector env split over `n_procs` worker processes (one per
+    core), each stepping its share as one `NativeVecEnv`; the same VecEnv API and episodes.
+
+    Worker w holds robots ``offsets[w] .. offsets[w + 1] - 1`` (`np.array_split` of N) and
+    `seed(s)` seeds it with ``s + offsets[w]``, so robot i is seeded s + i, as in one
+    `NativeVecEnv` of N robots: the same episodes for the same actions, in less wall time on
+    a machine with a free core per worker. `make(n_envs=..., **kwargs)` builds a worker's
+    `NativeVecEnv` (a module-level function: it is pickled to the worker, started with
+    `start_method`). Every worker process has BLAS on one thread. ``get_attr("cpu_s")`` is
+    the CPU time the workers have used so far (their own clocks, at their last step).
+    """
+
+    def __init__(self, make: Any, n_envs: int, n_procs: int, start_method: str = "spawn",
+                 **kwargs: Any) -> None:
+        import multiprocessing as mp
+        import os
+
+        if not 1 <= n_procs <= n_envs:
+            raise ValueError(f"SubprocNativeVecEnv: n_procs={n_procs}: expected 1..n_envs "
+                             f"({n_envs})")
+        sizes = [len(a) for a in np.array_split(np.arange(n_envs), n_procs)]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        ctx: Any = mp.get_context(start_method)
+        # the children inherit the environment: one BLAS / OpenMP / numba thread each
+        pinned = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                   "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
+        saved = {k: os.environ.get(k) for k in pinned}
+        os.environ.update(pinned)
+        self.remotes: list[Any] = []
+        self.procs: list[Any] = []
+        self.closed = False
+        try:
+            for n in sizes:
+                parent, child = ctx.Pipe()
+                p = ctx.Process(target=_worker, args=(child, parent, make,
+                                                      {**kwargs, "n_envs": n}), daemon=True)
+                p.start()
+                child.close()
+                self.remotes.append(parent)
+                self.procs.append(p)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        first = [self._recv(r) for r in self.remotes]
+        _, obs_space, act_space, _ = first[0]
+        #: each worker's CPU time [s] at its last reply
+        self.worker_cpu_s = np.array([f[3] for f in first])
+        self.waiting = False
+        super().__init__(n_envs, obs_space, act_space)
+
+    def _recv(self, remote: Any) -> Any:
+        try:
+            status, out = remote.recv()
+        except EOFError:
+            self.close()
+            raise RuntimeError("SubprocNativeVecEnv: a worker process died") from None
+        if status == "error":
+            self.close()
+            raise RuntimeError(f"SubprocNativeVecEnv: a worker failed:\n{out}")
+        return out
+
+    def _call(self, cmd: str, arg: Any = None) -> list[Any]:
+        for r in self.remotes:
+            r.send((cmd, arg))
+        return [self._recv(r) for r in self.remotes]
+
+    def _split(self, x: np.ndarray) -> list[np.ndarray]:
+        return [x[a:b] for a, b in zip(self.offsets[:-1], self.offsets[1:])]
+
+    def seed(self, seed: int | None = None) -> Sequence[None | int]:  # type: ignore[override]
+        for w, r in enumerate(self.remotes):
+            r.send(("seed", None if seed is None else int(seed) + int(self.offsets[w])))
+        return [s for r in self.remotes for s in self._recv(r)]
+
+    def reset(self) -> VecEnvObs:
+        outs = self._call("reset")
+        self.reset_infos = [i for _, infos, _ in outs for i in infos]
+        self.worker_cpu_s = np.array([c for _, _, c in outs])
+        return np.concatenate([o for o, _, _ in outs])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        a = np.asarray(actions)
+        for r, part in zip(self.remotes, self._split(a)):
+            r.send(("step", part))
+        self.waiting = True
+
+    def step_wait(self) -> VecEnvStepReturn:
+        outs = [self._recv(r) for r in self.remotes]
+        self.waiting = False
+        obs = np.concatenate([o[0][0] for o in outs])
+        rew = np.concatenate([o[0][1] for o in outs])
+        dones = np.concatenate([o[0][2] for o in outs])
+        infos = [i for o in outs for i in o[0][3]]
+        self.reset_infos = [i for o in outs for i in o[1]]
+        self.worker_cpu_s = np.array([o[2] for o in outs])
+        return obs, rew, dones, infos
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for r in self.remotes:
+            try:
+                r.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self.procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+        for r in self.remotes:
+            r.close()
+
+    def _workers_of(self, indices: VecEnvIndices) -> list[tuple[int, list[int]]]:
+        """(worker, its local indices) for the global indices."""
+        idx = (list(range(self.num_envs)) if indices is None else [indices]
+               if isinstance(indices, int) else list(indices))
+        out: dict[int, list[int]] = {}
+        for i in idx:
+            w = int(np.searchsorted(self.offsets, i, side="right") - 1)
+            out.setdefault(w, []).append(i - int(self.offsets[w]))
+        return list(out.items())
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        if attr_name == "cpu_s":
+            return [float(self.worker_cpu_s.sum())]
+        res: list[Any] = []
+        for w, local in self._workers_of(indices):
+            self.remotes[w].send(("get_attr", attr_name))
+            vals = self._recv(self.remotes[w])
+            res.extend(vals[j] for j in local)
+        return res
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        self._call("set_attr", (attr_name, value))
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        res: list[Any] = []
+        for w, local in self._workers_of(indices):
+            self.remotes[w].send(("env_method", (method_name, method_args, method_kwargs)))
+            vals = self._recv(self.remotes[w])
+            res.extend(vals[j] for j in local)
+        return res
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper[Any, Any, Any, Any]],
+                       indices: VecEnvIndices = None) -> list[bool]:
+        return [False] * len(self._indices(indices))
+
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [f for fr in self._call("get_images") for f in fr]

@@ -17,6 +17,7 @@ import csv
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import astuple, dataclass, fields
 from pathlib import Path
 from typing import Any, TextIO
@@ -150,13 +151,15 @@ def write_curve_png(path: str | Path, rows: list[CurveRow], title: str,
 
 
 def make_callback(rows: list[CurveRow], seconds: float, max_steps: int | None,
-                  progress_s: float | None = 30.0, stream: TextIO | None = None) -> Any:
+                  progress_s: float | None = 30.0, stream: TextIO | None = None,
+                  cpu_time: Callable[[], float] = time.process_time) -> Any:
     """A stable-baselines3 callback that appends a `CurveRow` per ended episode to `rows`,
     records ``episode/*`` means and ``time/decisions_per_s`` in the model's logger, prints a
     progress line (decisions, rate, ETA, the last 50 episodes) every `progress_s` seconds
     of wall clock to `stream` (stderr; None: never), and stops after `seconds`. The rate is
     also given per second of this process's CPU time (a shared machine's wall clock
-    understates it)."""
+    understates it): `cpu_time`, this process's by default (with worker processes, theirs
+    too)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     out = sys.stderr if stream is None else stream
@@ -164,7 +167,7 @@ def make_callback(rows: list[CurveRow], seconds: float, max_steps: int | None,
     class _TrainLog(BaseCallback):
         def _on_training_start(self) -> None:
             self.t0 = time.perf_counter()
-            self.cpu0 = time.process_time()
+            self.cpu0 = cpu_time()
             self.t_end = self.t0 + seconds
             self.next_print = self.t0 + (progress_s or 0.0)
             self.n0 = int(self.model.num_timesteps)
@@ -195,7 +198,7 @@ def make_callback(rows: list[CurveRow], seconds: float, max_steps: int | None,
             rate = (n - self.n0) / max(now - self.t0, 1e-9)
             self.logger.record("time/decisions_per_s", rate)
             self.logger.record("time/decisions_per_cpu_s",
-                               (n - self.n0) / max(time.process_time() - self.cpu0, 1e-9))
+                               (n - self.n0) / max(cpu_time() - self.cpu0, 1e-9))
             if progress_s is not None and now >= self.next_print:
                 self.next_print = now + progress_s
                 out.write(self.line(n, now, rate) + "\n")
@@ -218,7 +221,7 @@ def make_callback(rows: list[CurveRow], seconds: float, max_steps: int | None,
                         f"{np.mean([r.n_reliable for r in last]):.1f} of "
                         f"{np.mean([r.n_tags for r in last]):.0f}, collisions "
                         f"{100 * np.mean([r.collided for r in last]):.0f}%")
-            cpu = time.process_time() - self.cpu0
+            cpu = cpu_time() - self.cpu0
             return (f"train_ppo: {n:,}{goal} decisions, {rate:.1f}/s "
                     f"({(n - self.n0) / max(cpu, 1e-9):.1f} per CPU second, "
                     f"{100 * cpu / max(now - self.t0, 1e-9):.0f}% of a core), "

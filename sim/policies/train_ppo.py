@@ -71,10 +71,14 @@ from sim.policies.train_log import (
 #: left out: the reward never pays for standing still, and an undertrained policy parks.
 DEFAULT_PRIMITIVES: tuple[str, ...] = ("straight", "left", "right", "slalom")
 
-#: PPO settings of the example (per decision, i.e. per `repeat` env steps)
+#: PPO settings of the example (per decision, i.e. per `repeat` env steps); γ comes from
+#: `HORIZON_S` and the decision's length unless given
 PPO_KW: dict[str, Any] = {"n_steps": 64, "batch_size": 64, "n_epochs": 10,
-                          "learning_rate": 3e-4, "gamma": 0.97, "gae_lambda": 0.95,
+                          "learning_rate": 3e-4, "gae_lambda": 0.95,
                           "clip_range": 0.2, "ent_coef": 0.01}
+#: the discount's time scale [s]: γ = 1 − t/HORIZON_S per decision of t seconds (0.97 per
+#: 3 s decision, 0.99 per 1 s), about the time a tag takes to become reliable
+HORIZON_S = 100.0
 
 
 def meta_path(model_path: str | Path) -> Path:
@@ -273,7 +277,7 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
           repeat: int = 3,
           max_steps: int | None = None, ppo_kw: dict[str, Any] | None = None,
           verbose: int = 0, vector: bool | None = None, tb_dir: Path | None = None,
-          curve: Path | None = None, progress_s: float | None = None,
+          curve: Path | None = None, progress_s: float | None = None, n_procs: int = 1,
           **env_options: Any) -> dict[str, Any]:
     """Train PPO for `minutes` of wall clock (or `max_steps` decisions) on `env_name`.
 
@@ -286,7 +290,12 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     ``reward={"collision": 50.0}``, ``time_budget_s=120``). `tb_dir`: TensorBoard event
     files there (stable-baselines3's scalars and `sim.policies.train_log`'s ``episode/*``);
     `curve`: the training curve PNG there and its episodes beside it (`.csv`);
-    `progress_s`: a progress line with an ETA on stderr that often.
+    `progress_s`: a progress line with an ETA on stderr that often. `n_procs` > 1 (the
+    native vector env only): the robots split over that many worker processes
+    (`sim.policies.sb3_vec.SubprocNativeVecEnv`, one per core; the same episodes), the
+    model's updates in this one; the CPU time counted is this process's and the workers'.
+    Without ``gamma`` in `ppo_kw`, γ per decision is ``1 - t/HORIZON_S`` for a decision of
+    t = `repeat` × ``decision_period_s`` seconds (0.97 for the default 3 s).
     """
     # torch and stable-baselines3 (the optional `rl` extra, ~2 s) only when training
     import torch
@@ -295,12 +304,25 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
     torch.set_num_threads(1)
-    kw = {**PPO_KW, **(ppo_kw or {})}
+    decision_s = repeat * float(env_options.get("decision_period_s", 1.0))
+    kw = {**PPO_KW, "gamma": round(1.0 - decision_s / HORIZON_S, 6), **(ppo_kw or {})}
 
     if vector is None:
         vector = has_vector_entry_point(env_name)
+    if n_procs < 1 or n_procs > n_envs or (n_procs > 1 and not vector):
+        raise ValueError(f"n_procs={n_procs}: expected 1..n_envs ({n_envs}), and more than "
+                         "one only with the native vector env")
     venv: VecEnv
-    if vector:
+    workers: Any = None
+    if vector and n_procs > 1:
+        from sim.policies.sb3_vec import SubprocNativeVecEnv
+
+        workers = SubprocNativeVecEnv(make_native_vec_env, n_envs, n_procs,
+                                      env_name=env_name, primitives=primitives, turn=turn,
+                                      repeat=repeat, **env_options)
+        venv = VecMonitor(workers)
+        venv.seed(seed)  # robot i: seed + i over the workers too
+    elif vector:
         venv = VecMonitor(make_native_vec_env(env_name, n_envs, primitives, turn, repeat,
                                               **env_options))
         venv.seed(seed)  # robot i: seed + i, as make_vec_env seeds env i
@@ -314,21 +336,31 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
                 policy_kwargs={"net_arch": [64, 64]},
                 tensorboard_log=None if tb_dir is None else str(tb_dir), **kw)
     rows: list[CurveRow] = []
-    t0, cpu0 = time.perf_counter(), time.process_time()
-    model.learn(total_timesteps=max_steps if max_steps is not None else 10**9,
-                callback=make_callback(rows, 60.0 * minutes, max_steps, progress_s),
-                tb_log_name="ppo")
-    wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+
+    def cpu_time() -> float:  # this process's CPU time and its workers'
+        return time.process_time() + (0.0 if workers is None else
+                                      float(workers.worker_cpu_s.sum()))
+
+    try:
+        t0, cpu0 = time.perf_counter(), cpu_time()
+        model.learn(total_timesteps=max_steps if max_steps is not None else 10**9,
+                    callback=make_callback(rows, 60.0 * minutes, max_steps, progress_s,
+                                           cpu_time=cpu_time),
+                    tb_log_name="ppo")
+        wall, cpu = time.perf_counter() - t0, cpu_time() - cpu0
+        env_steps = int(sum(norm.get_attr("env_steps")))
+    finally:
+        norm.close()
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out, suffix=".zip") as tmp:  # the suffix keeps SB3 from appending one
         model.save(tmp)
     rms: Any = norm.obs_rms  # one RunningMeanStd (a Box observation)
     meta = {"env": env_name, "env_options": env_options, "seed": seed, "n_envs": n_envs,
-            "vector": vector,
+            "vector": vector, "n_procs": n_procs,
             "primitives": None if primitives is None else list(primitives), "turn": turn,
             "repeat": repeat, "ppo": kw,
             "decisions": int(model.num_timesteps), "episodes": len(rows),
-            "env_steps": int(sum(norm.get_attr("env_steps"))),
+            "env_steps": env_steps,
             "wall_s": wall, "cpu_s": cpu,
             "obs_norm": {"mean": rms.mean.tolist(), "var": rms.var.tolist(),
                          "clip": float(norm.clip_obs), "epsilon": float(norm.epsilon)}}
@@ -435,6 +467,16 @@ def _main(argv: list[str] | None) -> int:
     ap.add_argument("--n-steps", type=int, default=None, metavar="K",
                     help=f"decisions per robot in each PPO rollout (default "
                          f"{PPO_KW['n_steps']})")
+    ap.add_argument("--batch-size", type=int, default=None, metavar="B",
+                    help=f"PPO minibatch size (default {PPO_KW['batch_size']})")
+    ap.add_argument("--n-epochs", type=int, default=None, metavar="E",
+                    help=f"PPO epochs per update (default {PPO_KW['n_epochs']})")
+    ap.add_argument("--gamma", type=float, default=None,
+                    help=f"discount per decision (default 1 - t/{HORIZON_S:g} for a "
+                         "decision of t seconds: 0.97 at --repeat 3)")
+    ap.add_argument("--procs", type=int, default=1, metavar="K",
+                    help="split the native vector env's --n-envs robots over K worker "
+                         "processes (one per free core; the same episodes)")
     ap.add_argument("-v", "--verbose", action="count", default=0,
                     help="print stable-baselines3's progress table per update")
     ap.add_argument("--primitives", default=",".join(DEFAULT_PRIMITIVES),
@@ -445,10 +487,18 @@ def _main(argv: list[str] | None) -> int:
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
     if not a.minutes > 0 or a.n_envs < 1 or a.repeat < 1 or \
             (a.decisions is not None and a.decisions < 1) or not a.progress_s >= 0 or \
-            (a.n_steps is not None and a.n_steps < 2):
-        print("train_ppo: --minutes must be > 0, --n-envs, --repeat and --decisions ≥ 1, "
-              "--progress-s ≥ 0, --n-steps ≥ 2", file=sys.stderr)
+            (a.n_steps is not None and a.n_steps < 2) or \
+            (a.batch_size is not None and a.batch_size < 2) or \
+            (a.n_epochs is not None and a.n_epochs < 1) or \
+            (a.gamma is not None and not 0.0 < a.gamma <= 1.0) or \
+            not 1 <= a.procs <= a.n_envs:
+        print("train_ppo: --minutes must be > 0, --n-envs, --repeat, --decisions and "
+              "--n-epochs ≥ 1, --progress-s ≥ 0, --n-steps and --batch-size ≥ 2, --gamma "
+              "in (0, 1], --procs in 1..--n-envs", file=sys.stderr)
         return 2
+    ppo_kw = {k: v for k, v in (("n_steps", a.n_steps), ("batch_size", a.batch_size),
+                                ("n_epochs", a.n_epochs), ("gamma", a.gamma))
+              if v is not None}
     opts: dict[str, Any] = {} if a.budget is None else {"time_budget_s": a.budget}
     if a.start_jitter_m is not None:
         opts["start_jitter_m"] = a.start_jitter_m
@@ -471,11 +521,14 @@ def _main(argv: list[str] | None) -> int:
         if a.tb is not None and a.tb.exists() and not a.tb.is_dir():
             raise ValueError(f"--tb {a.tb}: exists and is not a folder")
         vector = True if a.vector else False if a.single_envs else None
+        if a.procs > 1 and (a.single_envs or not has_vector_entry_point(a.env)):
+            raise ValueError(f"--procs {a.procs}: needs the native vector env (--env an "
+                             "alias or a relock id, not --single-envs)")
         res = train(a.env, a.minutes, a.out, seed=a.seed, n_envs=a.n_envs,
                     primitives=None if a.continuous else prims, repeat=a.repeat,
                     max_steps=a.decisions, verbose=a.verbose, vector=vector, tb_dir=a.tb,
                     curve=a.curve, progress_s=a.progress_s or None,
-                    ppo_kw=None if a.n_steps is None else {"n_steps": a.n_steps}, **opts)
+                    ppo_kw=ppo_kw or None, n_procs=a.procs, **opts)
     except (ImportError, ValueError, OutputError) as exc:
         print(f"train_ppo: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
@@ -483,7 +536,8 @@ def _main(argv: list[str] | None) -> int:
         print("train_ppo: interrupted; nothing written", file=sys.stderr)
         return exit_status(exc)
     print(f"trained PPO on {res['env']}"
-          f"{' (native vector env)' if res['vector'] else ' (single envs)'}: "
+          f"{' (native vector env)' if res['vector'] else ' (single envs)'}"
+          f"{f' in {a.procs} worker processes' if a.procs > 1 else ''}: "
           f"{res['timesteps']} decisions × {res['repeat']} "
           f"({res['env_steps']} env steps, {res['episodes']} episodes) in "
           f"{res['wall_s']:.0f} s ({res['timesteps'] / max(res['wall_s'], 1e-9):.1f} "
