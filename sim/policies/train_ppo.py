@@ -1,7 +1,8 @@
 """PPO (stable-baselines3, torch on CPU): train a route policy.
 
     python -m sim.policies.train_ppo --minutes 5 --out policy.zip [--env lab] [--seed 0]
-        [--n-envs 16] [--decisions N] [--tb DIR] [--curve PNG] [--single-envs]
+        [--n-envs 16] [--procs 2] [--repeat 3] [--decisions N] [--tb DIR] [--curve PNG]
+        [--single-envs]
     testbed policies --scenario lab --ppo policy.zip
 
 Needs the optional `rl` extra (`torch` CPU build, `stable-baselines3`, `tensorboard`). A
@@ -14,14 +15,18 @@ decision is one action of one robot. The choices that make minutes of CPU enough
 - `VecNormalize` on observations and rewards (the reward mixes unit tag rewards with the
   −25 collision penalty); the observation statistics are saved beside the model
   (`<out>.meta.json`) and applied again by `PPOPolicy`;
-- short rollouts (64 decisions per robot) and γ = 0.97 per decision (a ~100 s horizon,
-  the time a tag takes to become reliable);
+- short rollouts (64 decisions per robot) and γ = 1 − t/100 s per decision of t seconds
+  (0.97 per 3 s decision, 0.99 per 1 s: a ~100 s horizon, the time a tag takes to become
+  reliable);
 - the robots are those of the native vector env (`gymnasium.make_vec(...,
   vectorization_mode="vector_entry_point")`), stepped together, whenever the env is an
   alias or a registered id (`--env procgen`: every robot on its own layout of the training
   range): `sim.policies.sb3_vec.NativeVecEnv`, its SAME_STEP autoreset giving
   stable-baselines3 its terminal observations; the same episodes as a `DummyVecEnv` of
-  single envs (`--single-envs`, and the only way for a scenario name or file);
+  single envs (`--single-envs`, and the only way for a scenario name or file); with
+  `--procs K` the robots split over K worker processes, one per core
+  (`sim.policies.sb3_vec.SubprocNativeVecEnv`, the same episodes): the env is ~90 % of a
+  decision's CPU time, PPO's forward passes and updates ~2 %;
 - the log (`sim.policies.train_log`): a progress line with an ETA every `--progress-s`,
   TensorBoard event files (`--tb DIR`), the training curve (`--curve PNG`, and its
   episodes in the PNG's `.csv`).
@@ -416,6 +421,29 @@ def _layout_range(env_name: str, text: str | None) -> tuple[int, int] | None:
     return (a, b + 1)
 
 
+def _reward_weights(text: str) -> dict[str, float]:
+    """`--reward K=W,...` as `RewardWeights` options (ValueError naming what is allowed)."""
+    from sim.envs.config import RewardWeights
+
+    out: dict[str, float] = {}
+    for item in (t.strip() for t in text.split(",") if t.strip()):
+        key, sep, val = item.partition("=")
+        try:
+            w = float(val)
+        except ValueError:
+            sep = ""
+        if not sep or key.strip() not in RewardWeights.model_fields:
+            raise ValueError(f"--reward {text!r}: expected K=W[,K=W], K one of "
+                             f"{', '.join(RewardWeights.model_fields)}, W a number >= 0")
+        out[key.strip()] = w
+    try:
+        RewardWeights(**out)
+    except ValueError as exc:
+        raise ValueError(f"--reward {text!r}: weights must be finite numbers >= 0 "
+                         f"({type(exc).__name__})") from None
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """`python -m sim.policies.train_ppo ...`; returns the exit status (SIGTERM: 143)."""
     with handle_signals():
@@ -474,6 +502,10 @@ def _main(argv: list[str] | None) -> int:
     ap.add_argument("--gamma", type=float, default=None,
                     help=f"discount per decision (default 1 - t/{HORIZON_S:g} for a "
                          "decision of t seconds: 0.97 at --repeat 3)")
+    ap.add_argument("--reward", default=None, metavar="K=W[,K=W]",
+                    help="reward weights of the training env (sim.envs.config.RewardWeights: "
+                         "newly_reliable, logdet, time, energy, collision; the others keep "
+                         "their defaults), e.g. newly_reliable=5")
     ap.add_argument("--procs", type=int, default=1, metavar="K",
                     help="split the native vector env's --n-envs robots over K worker "
                          "processes (one per free core; the same episodes)")
@@ -506,6 +538,8 @@ def _main(argv: list[str] | None) -> int:
         opts["start_jitter_deg"] = a.start_jitter_deg
     prims = tuple(p.strip() for p in a.primitives.split(",") if p.strip())
     try:
+        if a.reward is not None:
+            opts["reward"] = _reward_weights(a.reward)
         layouts = _layout_range(a.env, a.layouts)
         if layouts is not None:
             opts["layout_seeds"] = layouts
