@@ -240,7 +240,7 @@ def test_vector_training_saves_a_model_that_loads_and_acts(tmp_path):
         rows[-1].decisions <= 256
     assert list((tmp_path / "tb").glob("ppo_1/events.out.tfevents.*"))
     meta = json.loads(meta_path(out).read_text())
-    assert meta["vector"] is True and meta["n_envs"] == 4
+    assert meta["vector"] is True and meta["n_envs"] == 4 and meta["ppo"]["gamma"] == 0.97
     assert res["env_steps"] >= 256 * 3 - 4 * 3 * 12  # episodes of 5 decisions, the last cut
     pol = make_policy(f"ppo:{out}")
     from sim.envs.procgen import ProcgenEnv
@@ -259,3 +259,75 @@ def test_vector_training_saves_a_model_that_loads_and_acts(tmp_path):
     assert main(["--env", "procgen", "--out", str(tmp_path / "y.zip"), "--curve",
                  str(mine)]) == 2
     assert mine.read_text() == "not a plot" and not (tmp_path / "y.zip").exists()
+
+
+def test_worker_processes_play_what_one_native_vec_env_plays():
+    """`SubprocNativeVecEnv` (robots split over 2 processes) against one `NativeVecEnv` of
+    the same robots, seeds and actions: observations, rewards, dones, terminal observations
+    and the ended episodes' info; a worker that cannot build its env is reported."""
+    pytest.importorskip("stable_baselines3")
+    from sim.policies.sb3_vec import SubprocNativeVecEnv
+    from sim.policies.train_ppo import make_native_vec_env
+
+    kw = {"time_budget_s": 5.0, "layout_seeds": (1000, 1003)}
+    prims = ("straight", "left", "slalom", "stop")
+    # fork: the workers start in a second, not a spawn's ~10 s of imports (the training's
+    # default, spawn, is what the next test runs)
+    sub = SubprocNativeVecEnv(make_native_vec_env, 3, 2, "fork", env_name="procgen",
+                              primitives=prims, repeat=3, **kw)
+    try:
+        nat = make_native_vec_env("procgen", 3, prims, repeat=3, **kw)
+        assert sub.offsets.tolist() == [0, 2, 3]
+        assert sub.observation_space == nat.observation_space
+        assert sub.action_space == nat.action_space
+        assert sub.seed(3) == nat.seed(3) == [3, 4, 5]
+        np.testing.assert_allclose(sub.reset(), nat.reset(), rtol=1e-7, atol=1e-6)
+        rng = np.random.default_rng(0)
+        ends = 0
+        for _ in range(6):
+            a = rng.integers(0, len(prims), 3)
+            o1, r1, d1, i1 = sub.step(a)
+            o2, r2, d2, i2 = nat.step(a)
+            np.testing.assert_allclose(o1, o2, rtol=1e-7, atol=1e-6)
+            np.testing.assert_allclose(r1, r2, rtol=1e-6, atol=1e-6)
+            assert np.array_equal(d1, d2)
+            for i in np.flatnonzero(d1):
+                np.testing.assert_allclose(i1[i]["terminal_observation"],
+                                           i2[i]["terminal_observation"], atol=1e-6)
+                assert i1[i]["n_reliable"] == i2[i]["n_reliable"]
+                assert i1[i]["TimeLimit.truncated"] == i2[i]["TimeLimit.truncated"]
+                ends += 1
+        assert ends >= 3  # every robot's 5 s episode ended at least once
+        assert sub.get_attr("env_steps") == nat.get_attr("env_steps")
+        assert sub.get_attr("env_steps", [2]) == nat.get_attr("env_steps", [2])
+        assert sub.get_attr("cpu_s")[0] > 0
+    finally:
+        sub.close()
+    with pytest.raises(RuntimeError, match="worker failed"):
+        SubprocNativeVecEnv(make_native_vec_env, 2, 2, "fork", env_name="procgen",
+                            primitives=prims, time_budget_s=-1.0)
+    with pytest.raises(ValueError, match="n_procs"):
+        SubprocNativeVecEnv(make_native_vec_env, 2, 3, env_name="procgen", primitives=prims)
+
+
+def test_training_in_worker_processes_with_one_second_decisions(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    from sim.policies.train_ppo import main, train
+
+    out = tmp_path / "p2.zip"
+    res = train("procgen", 1.0, out, seed=0, n_envs=2, n_procs=2, repeat=1, max_steps=32,
+                time_budget_s=5.0, layout_seeds=(1000, 1010), reward={"newly_reliable": 5.0},
+                ppo_kw={"n_steps": 16, "batch_size": 32})
+    meta = json.loads(meta_path(out).read_text())
+    # one env step a decision; γ per 1 s decision from the 100 s horizon
+    assert res["timesteps"] == res["env_steps"] == 32
+    assert meta["n_procs"] == 2 and meta["repeat"] == 1 and meta["ppo"]["gamma"] == 0.99
+    assert 0 < meta["cpu_s"] and meta["env_options"]["reward"] == {"newly_reliable": 5.0}
+    for argv in (["--procs", "3", "--n-envs", "2"], ["--procs", "2", "--single-envs"],
+                 ["--gamma", "0"], ["--batch-size", "1"], ["--n-epochs", "0"],
+                 ["--reward", "newly=3"], ["--reward", "logdet=-1"]):
+        assert main(["--env", "procgen", *argv, "--out", str(tmp_path / "x.zip")]) == 2
+        assert capsys.readouterr().err.count("\n") == 1
+    assert main(["--env", "single_v", "--procs", "2", "--out", str(tmp_path / "x.zip")]) == 2
+    assert "--procs" in capsys.readouterr().err
+    assert not (tmp_path / "x.zip").exists()
