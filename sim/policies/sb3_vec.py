@@ -211,6 +211,10 @@ def _worker(remote: Any, parent: Any, make: Any, kwargs: dict[str, Any]) -> None
     parent.close()
     try:
         env = make(**kwargs)
+    except ValueError as exc:  # a bad option: the parent raises it as a ValueError
+        remote.send(("bad", " ".join(str(exc).split())))
+        remote.close()
+        return
     except Exception:  # noqa: BLE001 - reported to the parent, which raises it
         remote.send(("error", traceback.format_exc()))
         remote.close()
@@ -260,7 +264,9 @@ class SubprocNativeVecEnv(VecEnv):
     `NativeVecEnv` of N robots: the same episodes for the same actions, in less wall time on
     a machine with a free core per worker. `make(n_envs=..., **kwargs)` builds a worker's
     `NativeVecEnv` (a module-level function: it is pickled to the worker, started with
-    `start_method`). Every worker process has BLAS on one thread. ``get_attr("cpu_s")`` is
+    `start_method`); an option its env refuses raises that ValueError here, any other
+    failure a RuntimeError with the worker's traceback. Every worker process has BLAS on
+    one thread. ``get_attr("cpu_s")`` is
     the CPU time the workers have used so far (their own clocks, at their last step).
     """
 
@@ -311,6 +317,9 @@ class SubprocNativeVecEnv(VecEnv):
         except EOFError:
             self.close()
             raise RuntimeError("SubprocNativeVecEnv: a worker process died") from None
+        if status == "bad":
+            self.close()
+            raise ValueError(out)
         if status == "error":
             self.close()
             raise RuntimeError(f"SubprocNativeVecEnv: a worker failed:\n{out}")

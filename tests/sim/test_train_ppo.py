@@ -303,7 +303,7 @@ def test_worker_processes_play_what_one_native_vec_env_plays():
         assert sub.get_attr("cpu_s")[0] > 0
     finally:
         sub.close()
-    with pytest.raises(RuntimeError, match="worker failed"):
+    with pytest.raises(ValueError, match="time_budget_s"):  # the env's own message
         SubprocNativeVecEnv(make_native_vec_env, 2, 2, "fork", env_name="procgen",
                             primitives=prims, time_budget_s=-1.0)
     with pytest.raises(ValueError, match="n_procs"):
@@ -328,6 +328,9 @@ def test_training_in_worker_processes_with_one_second_decisions(tmp_path, capsys
                  ["--reward", "newly=3"], ["--reward", "logdet=-1"]):
         assert main(["--env", "procgen", *argv, "--out", str(tmp_path / "x.zip")]) == 2
         assert capsys.readouterr().err.count("\n") == 1
+    assert main(["--env", "procgen", "--procs", "2", "--n-envs", "2", "--budget", "-1",
+                 "--out", str(tmp_path / "x.zip")]) == 2  # refused by the workers' env
+    assert "time_budget_s" in capsys.readouterr().err
     assert main(["--env", "single_v", "--procs", "2", "--out", str(tmp_path / "x.zip")]) == 2
     assert "--procs" in capsys.readouterr().err
     assert not (tmp_path / "x.zip").exists()
