@@ -521,8 +521,11 @@ class TrackerConfig:
                             backend=self.backend)
 
     def locate_config(self) -> LocateConfig:
-        """The ``LocateConfig`` of the tracker's solves (cold and warm)."""
+        """The ``LocateConfig`` of the tracker's solves (cold and warm). Its joint fit is
+        unweighted (``JointConfig.track_weights="none"``): the warm and basin re-solves do
+        not re-weight, so the cold ones do not either."""
         return LocateConfig(solver=self.solver_config(),
+                            joint=JointConfig(track_weights="none"),
                             floor_z_m=None if self.floor_z_m is None else float(self.floor_z_m),
                             floor_auto=False,
                             path_scale_sigma=float(self.path_scale_sigma),

@@ -66,7 +66,7 @@ from scenarios.routes import route_polyline
 from scenarios.schema import Scenario
 from sim.outputs import outdir
 from sim.settings import methods
-from sim.studies.fidelity_bootstrap import DEFAULT_RESAMPLES, ratio_intervals
+from sim.studies.fidelity_bootstrap import DEFAULT_RESAMPLES, SEED_SEP, ratio_intervals
 from sim.studies.fidelity_sim import simulate_run
 
 #: Relative difference above which a row is flagged.
@@ -86,8 +86,8 @@ HIGH_TAG_MIN_M = 1.5
 WINDOW_MARGIN_M = 0.05
 #: Reads of a phase-noise second difference lie within this span [s].
 NOISE_SPAN_S = 1.0
-#: Each simulated tag gets this suffix and the seed index, so seeds pool as distinct tags.
-SEED_SEP = "~s"
+# SEED_SEP (`sim.studies.fidelity_bootstrap`): each simulated tag gets it and the seed
+# index as a suffix, so seeds pool as distinct tags.
 #: The `--out` marker command.
 COMMAND = "testbed fidelity"
 
@@ -618,7 +618,7 @@ def compare_full(real_dir: str | Path, scenario: str | Path | Scenario | None = 
     sim_est = locate_ours(sim_p, est_sc) if estimate else None
     sr = statistics(real_p, truth_r, antennas, None, estimate, real_est)
     ss = statistics(sim_p, sim.truth, antennas, sim.rssi_dbm, estimate, sim_est)
-    iv = ratio_intervals(real_p, truth_r, real_est, sim_p, sim.truth, sim_est, antennas,
+    iv = ratio_intervals(statistics, real_p, truth_r, real_est, sim_p, sim.truth, sim_est, antennas,
                          resamples=bootstrap) if bootstrap else {}
     nan2 = (math.nan, math.nan)
     rows = tuple(Row(k, sr[k], ss[k], *iv.get(k, nan2)) for k in sr)

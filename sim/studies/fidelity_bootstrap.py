@@ -3,10 +3,10 @@
 A real dataset has about ten tags, so a row such as "joint: error mean m" is the mean of
 ten numbers on each side, and its sim/real ratio moves by tens of percent when other tags
 happen to be drawn. The replica reads the same physical tags at the same positions, so the
-two sides pair tag by tag. `ratio_intervals(comparison)` resamples the tags with
-replacement (the same draw for both sides), recomputes every row with
-`sim.studies.fidelity.statistics` on the resampled reads and estimates, and returns the
-percentile interval of the ratio per row. A row whose interval lies wholly outside
+two sides pair tag by tag. `ratio_intervals(statistics, ...)` resamples the tags with
+replacement (the same draw for both sides), recomputes every row with the comparison's own
+`statistics` (`sim.studies.fidelity.statistics`) on the resampled reads and estimates, and
+returns the percentile interval of the ratio per row. A row whose interval lies wholly outside
 [1 − 30 %, 1 + 30 %] differs from the real one by more than the band whichever tags had been
 labelled; a row whose interval straddles the band's edge cannot be told apart from it with
 this many tags.
@@ -17,7 +17,7 @@ tag keeps its own rows (renamed `<tag>#<k>` when drawn more than once).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -73,16 +73,24 @@ def resample(table: ReadTable, est: EstimateTable | None, truth: dict[str, np.nd
     return reads, out_est, new_truth
 
 
-def ratio_intervals(real: ReadTable, real_truth: dict[str, np.ndarray],
+#: The rows of one side: (reads, truth, antennas, rssi_dbm, estimate, estimates) -> row name
+#: -> value (`sim.studies.fidelity.statistics`).
+Statistics = Callable[[ReadTable, dict[str, np.ndarray], Sequence[str], None, bool,
+                       EstimateTable | None], dict[str, float]]
+
+#: Separator of a pooled simulated seed's copy of a tag: `<tag>~s<seed>`.
+SEED_SEP = "~s"
+
+
+def ratio_intervals(statistics: Statistics, real: ReadTable, real_truth: dict[str, np.ndarray],
                     real_est: EstimateTable | None, sim: ReadTable,
                     sim_truth: dict[str, np.ndarray], sim_est: EstimateTable | None,
                     antennas: Sequence[str], *, resamples: int = DEFAULT_RESAMPLES,
                     seed: int = 0) -> dict[str, tuple[float, float]]:
-    """Row name -> (low, high) of the sim/real ratio over `resamples` paired draws of the
-    tags both sides share (a simulated `<tag>~s<seed>` is `<tag>`'s copy: every seed's
-    copy goes with it); (NaN, NaN) where fewer than half the draws define the ratio."""
-    from sim.studies.fidelity import SEED_SEP, statistics  # the rows' one definition
-
+    """Row name -> (low, high) of the sim/real ratio of every row `statistics` computes,
+    over `resamples` paired draws of the tags both sides share (a simulated `<tag>~s<seed>`
+    is a copy of `<tag>`: every seed's copy goes with it); (NaN, NaN) where fewer than half
+    the draws define the ratio."""
     copies: dict[str, list[str]] = {}
     for sid in sorted(sim_truth):
         copies.setdefault(sid.split(SEED_SEP)[0], []).append(sid)

@@ -40,7 +40,8 @@ def test_resample_keeps_each_drawn_tag_whole_under_a_new_name(real):
 
 def test_a_sample_against_itself_has_every_interval_at_one(real):
     table, truth, est = real
-    iv = ratio_intervals(table, truth, est, table, truth, est, ["1"], resamples=20, seed=1)
+    iv = ratio_intervals(statistics, table, truth, est, table, truth, est, ["1"],
+                         resamples=20, seed=1)
     assert iv, "no rows"
     finite = {k: v for k, v in iv.items() if math.isfinite(v[0])}
     assert "ant 1: error mean m" in finite and "ant 1: gap p90 s" in finite
@@ -55,8 +56,8 @@ def test_the_interval_holds_the_full_sample_ratio_and_is_seeded(real):
     s_table, s_est = noisy[0], noisy[2]
     full_r = statistics(table, truth, ["1"], None, True, est)
     full_s = statistics(s_table, truth, ["1"], None, True, s_est)
-    a = ratio_intervals(table, truth, est, s_table, truth, s_est, ["1"], resamples=60, seed=3)
-    b = ratio_intervals(table, truth, est, s_table, truth, s_est, ["1"], resamples=60, seed=3)
+    a, b = (ratio_intervals(statistics, table, truth, est, s_table, truth, s_est, ["1"],
+                            resamples=60, seed=3) for _ in range(2))
     assert a == b
     name = "ant 1: residual rms rad (median)"
     lo, hi = a[name]
