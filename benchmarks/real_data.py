@@ -18,6 +18,7 @@ each row switches one more part on.
 
     .venv/bin/python benchmarks/real_data.py [--data DIR] [--no-ablation]
         [--turn-sector-deg DEG] [--polarisation rhcp|lhcp]
+        [--polarisation-term off|tag_plane|sphere|profile]
 """
 
 from __future__ import annotations
@@ -120,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--polarisation", choices=["rhcp", "lhcp"], default=None,
                     help="ours: also fit and remove the dipole-tag polarisation phase "
                          "(relock.extras.polarisation; patch reference axis = z x boresight)")
+    ap.add_argument("--polarisation-term", choices=["off", "tag_plane", "sphere", "profile"],
+                    default=None, help="ours (and the ablation): the calibrated CI's "
+                    "polarisation term (CalibrationConfig.polarisation; default tag_plane)")
     ap.add_argument("--data", default=None, metavar="DIR",
                     help="folder of the real datasets (default: $RELOCK_REAL_DATA)")
     opt = ap.parse_args(argv)
@@ -128,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         print(missing_reason(), file=sys.stderr)
         return 2
     base = LocateConfig()
+    if opt.polarisation_term is not None:
+        base = dataclasses.replace(base, calibration=dataclasses.replace(
+            base.calibration, polarisation=opt.polarisation_term))
     if opt.turn_sector_deg is not None:
         base = dataclasses.replace(base, unwrap=UnwrapConfig(turn_sector_deg=opt.turn_sector_deg))
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from relock import dipole
 from relock.autocorrelation import chain_sums, track_tau
 from relock.config import CalibrationConfig
 from relock.sandwich import (
@@ -76,6 +77,7 @@ def calibrated_position_covariance(
     polarisation: str = CalibrationConfig.polarisation,
     polarisation_axes: int = CalibrationConfig.polarisation_axes,
     polarisation_span_m: float = CalibrationConfig.polarisation_span_m,
+    polarisation_profile_axes: int = CalibrationConfig.polarisation_profile_axes,
     backend: str = "auto",
 ) -> np.ndarray:
     """Position block (T, 3, 3) [m^2] of the calibrated covariance for the phase model with
@@ -132,8 +134,10 @@ def calibrated_position_covariance(
         tp0 = np.asarray(tag_pos_m, dtype=np.float64)
         bs0 = np.asarray(boresight, dtype=np.float64)
         if tp0.shape == (T, 3) and bs0.shape == (M, 3):
+            n_ax = polarisation_profile_axes if polarisation == "profile" else \
+                polarisation_axes
             cov = cov + polarisation_term(fr, gt, bread, pos, bs0, tp0, polarisation,
-                                          polarisation_axes, polarisation_span_m)
+                                          n_ax, polarisation_span_m, w_k)
     cov[:, [0, 1, 2], [0, 1, 2]] += np.array([pose_sigma_m ** 2, pose_sigma_m ** 2,
                                               height_sigma_m ** 2])
     if tag_pos_m is not None:
@@ -387,14 +391,10 @@ def _path_scale_term(
     return np.einsum("tp,tq->tpq", b, b) * np.nan_to_num(second)[:, None, None]
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = np.sqrt(np.einsum("...i,...i->...", v, v))
-    return v / np.where(n > 0, n, 1.0)[..., None]
-
-
 def polarisation_term(fr: _FlatReads, gt: np.ndarray, bread: np.ndarray, pos: np.ndarray,
                       boresight: np.ndarray, tag_pos_m: np.ndarray, prior: str,
-                      n_axes: int, span_m: float = 0.0) -> np.ndarray:
+                      n_axes: int, span_m: float = 0.0, w_k: np.ndarray | None = None
+                      ) -> np.ndarray:
     """Second moment (T, 3, 3) [m^2] of the shift an unmodelled polarisation phase causes.
 
     A circularly polarised patch and a linear dipole tag add -2 arg(t.e) to the free-space
@@ -406,7 +406,10 @@ def polarisation_term(fr: _FlatReads, gt: np.ndarray, bread: np.ndarray, pos: np
     tag sees the same u, so the shift is shared and does not average down over antennas.
     u is unknown: its prior is "tag_plane" (uniform in the plane across the tag's mean
     arrival direction: a tag that faces the antennas) or "sphere" (uniform); the term is
-    the mean of b b^T over ``n_axes`` axes of the prior. The patch's reference axis is
+    the mean of b b^T over ``n_axes`` axes of the prior. "profile": the "tag_plane" axes
+    and both senses as a nuisance parameter of the fit (``relock.dipole.profile``, needs
+    the per-track weights ``w_k`` (K,)): the mean of b b^T over the candidates the
+    residuals cannot tell from the best one only. The patch's reference axis is
     taken as z x boresight (fixed to an antenna on a robot that only yaws); a roll about
     the boresight adds a constant per segment, which the offsets absorb, and the sense
     (RHCP or LHCP) only flips the sign of the phase. Tags whose reads' antenna heights span
@@ -423,42 +426,19 @@ def polarisation_term(fr: _FlatReads, gt: np.ndarray, bread: np.ndarray, pos: np
     use = (zmax - zmin) >= span_m
     if not use.any():
         return np.zeros((T, 3, 3))
-    p = np.nan_to_num(tag_pos_m)[tag_of]
-    k = _unit(p - pos)                                                   # (M, 3)
-    b = _unit(boresight)
-    x = np.cross(np.array([0.0, 0.0, 1.0]), b)
-    flat = np.einsum("ij,ij->i", x, x) < 1e-12                          # vertical boresight
-    x[flat] = np.array([1.0, 0.0, 0.0])
-    x = _unit(x - np.einsum("ij,ij->i", x, b)[:, None] * b)
-    y = np.cross(b, x)
-    e = x - 1j * y
-    q = e - np.einsum("ij,ij->i", e, k)[:, None] * k                    # (M, 3) complex
-    n_s = np.maximum(np.bincount(fr.sg, minlength=S), 1)
-    if prior == "tag_plane":
-        nrm = _unit(-np.stack([np.bincount(tag_of, k[:, c], T) for c in range(3)], 1))
-        ref = np.where((np.abs(nrm[:, 2]) < 0.9)[:, None], np.array([0.0, 0.0, 1.0]),
-                       np.array([1.0, 0.0, 0.0]))
-        e1 = _unit(np.cross(nrm, ref))
-        e2 = np.cross(nrm, e1)
-        ang = (np.arange(n_axes) + 0.5) * np.pi / n_axes
-        axes = [np.cos(a) * e1 + np.sin(a) * e2 for a in ang]             # (T, 3) each
-    elif prior == "sphere":
-        i = np.arange(n_axes) + 0.5
-        zz = 1.0 - i / n_axes
-        ph = i * np.pi * (3.0 - np.sqrt(5.0))
-        ss = np.sqrt(np.maximum(1.0 - zz * zz, 0.0))
-        axes = [np.broadcast_to(np.array([ss[j] * np.cos(ph[j]), ss[j] * np.sin(ph[j]),
-                                          zz[j]]), (T, 3)) for j in range(n_axes)]
-    else:
+    if prior not in ("tag_plane", "sphere", "profile"):
         raise CalibrationError(f"calibration: polarisation={prior!r}; allowed: off, "
-                               "tag_plane, sphere")
+                               "tag_plane, sphere, profile")
+    axes = dipole.candidate_axes(tag_of, pos, tag_pos_m, T,
+                                 "sphere" if prior == "sphere" else "tag_plane", n_axes)
+    q = dipole.coupling(pos, boresight, tag_pos_m, tag_of)
+    if prior == "profile":
+        w_read = np.zeros(fr.r.shape[0]) if w_k is None else np.nan_to_num(w_k)[fr.trk]
+        prof = dipole.profile(gt, fr.r, fr.sg, S, tag_of, T, bread, w_read, None,
+                              lambda: dipole.axis_phases(q, axes, tag_of, fr.sg, S))
+        return np.nan_to_num(prof.term(centred=False)) * use[:, None, None]
     m = np.zeros((T, 3, 3))
-    for u in axes:
-        z = np.einsum("ij,ij->i", u[tag_of], q) ** 2                     # (M,) complex
-        zn = z / np.maximum(np.abs(z), 1e-300)
-        zbar = np.bincount(fr.sg, zn.real, S) + 1j * np.bincount(fr.sg, zn.imag, S)
-        dphi = -np.angle(zn * np.conj(zbar[fr.sg]))     # about the segment's circular mean
-        dphi = dphi - (np.bincount(fr.sg, dphi, S) / n_s)[fr.sg]         # offsets out
+    for dphi in dipole.axis_phases(q, axes, tag_of, fr.sg, S):
         a_t = _group_sums(tag_of, gt * dphi[:, None], T)                  # (T, 3)
         sh = np.einsum("tpq,tq->tp", bread, a_t)
         m += sh[:, :, None] * sh[:, None, :]

@@ -246,21 +246,31 @@ class CalibrationConfig:
     #: rows kept; "sphere" costs the vertical banner 3 of its 9 reliable fused tags
     polarisation: str = "tag_plane"
     polarisation_axes: int = 12
+    #: "profile": the dipole axis a nuisance parameter of the fit instead
+    #: (``relock.dipole.profile``: ``polarisation_profile_axes`` axes of the "tag_plane"
+    #: prior x both patch senses; the term is the second moment of the shifts of the
+    #: candidates the residuals cannot tell from the best one). Off by default: on the real
+    #: logs the residuals identify no axis (the set keeps most candidates: the same CIs),
+    #: and on the lab campaign fused coverage is 95.1 -> 94.7 % (docs/real-logs.md)
+    polarisation_profile_axes: int = 36
     #: ... only for fits whose antenna heights span at least this [m] (0: every fit): the
     #: per-antenna rows' CIs cover >= 98 % without it, and it cost them 21 % of their
     #: reliable rows on the lab campaign
     polarisation_span_m: float = 0.05
 
     def __post_init__(self) -> None:
-        if self.polarisation not in ("off", "tag_plane", "sphere"):
+        if self.polarisation not in ("off", "tag_plane", "sphere", "profile"):
             raise LocateError(f"CalibrationConfig.polarisation={self.polarisation!r}; "
-                              "allowed: off, tag_plane, sphere")
+                              "allowed: off, tag_plane, sphere, profile")
         if not (np.isfinite(self.polarisation_span_m) and self.polarisation_span_m >= 0):
             raise LocateError(f"CalibrationConfig.polarisation_span_m="
                               f"{self.polarisation_span_m}; allowed: >= 0 m")
         if self.polarisation_axes < 1:
             raise LocateError(f"CalibrationConfig.polarisation_axes="
                               f"{self.polarisation_axes}; allowed: >= 1")
+        if self.polarisation_profile_axes < 1:
+            raise LocateError(f"CalibrationConfig.polarisation_profile_axes="
+                              f"{self.polarisation_profile_axes}; allowed: >= 1")
         for name in ("pose_sigma_m", "height_sigma_m", "shape_sigma_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
