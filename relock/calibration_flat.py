@@ -434,9 +434,9 @@ def polarisation_term(fr: _FlatReads, gt: np.ndarray, bread: np.ndarray, pos: np
     q = dipole.coupling(pos, boresight, tag_pos_m, tag_of)
     if prior == "profile":
         w_read = np.zeros(fr.r.shape[0]) if w_k is None else np.nan_to_num(w_k)[fr.trk]
-        prof = dipole.profile(gt, fr.r, fr.sg, S, tag_of, T, bread, w_read, None,
+        prof = dipole.profile(gt, fr.r, fr.sg, S, tag_of, T, bread, w_read,
                               lambda: dipole.axis_phases(q, axes, tag_of, fr.sg, S))
-        return np.nan_to_num(prof.term(centred=False)) * use[:, None, None]
+        return np.nan_to_num(prof.term()) * use[:, None, None]
     m = np.zeros((T, 3, 3))
     for dphi in dipole.axis_phases(q, axes, tag_of, fr.sg, S):
         a_t = _group_sums(tag_of, gt * dphi[:, None], T)                  # (T, 3)

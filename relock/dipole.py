@@ -21,7 +21,7 @@ average; when the data pick one axis the set shrinks to it.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,34 +110,26 @@ class DipoleProfile:
     best: np.ndarray       # (T,) int index of the best candidate
     rss0: np.ndarray       # (T,) the residual sum of squares without a term [rad^2]
 
-    def term(self, centred: bool) -> np.ndarray:
-        """(T, 3, 3) [m^2]: the second moment of the accepted candidates' shifts, about their
-        mean (``centred``: the estimate is moved there, ``centre_m``) or about the solution."""
+    def term(self) -> np.ndarray:
+        """(T, 3, 3) [m^2]: the second moment of the accepted candidates' shifts (about the
+        free-space solution, which stays the estimate)."""
         w = self.accepted / np.maximum(self.accepted.sum(axis=1, keepdims=True), 1)
-        d = self.shift_m - (self.centre_m()[:, None, :] if centred else 0.0)
-        return np.einsum("tc,tci,tcj->tij", w, d, d)
-
-    def centre_m(self) -> np.ndarray:
-        """(T, 3) [m]: the mean shift of the accepted candidates."""
-        w = self.accepted / np.maximum(self.accepted.sum(axis=1, keepdims=True), 1)
-        return np.einsum("tc,tci->ti", w, self.shift_m)
+        return np.einsum("tc,tci,tcj->tij", w, self.shift_m, self.shift_m)
 
 
 def profile(gt: np.ndarray, r: np.ndarray, sg: np.ndarray, S: int, tag_of: np.ndarray,
-            T: int, bread: np.ndarray, w_read: np.ndarray, phases: list[np.ndarray] | None,
-            make_phases: object = None, q_chi2: float = CHI2_1_95) -> DipoleProfile:
+            T: int, bread: np.ndarray, w_read: np.ndarray,
+            phases: Callable[[], Iterator[np.ndarray]], q_chi2: float = CHI2_1_95
+            ) -> DipoleProfile:
     """Profile the candidates' phases over each tag's reads.
 
     gt (M, 3) d residual / d position centred per segment [rad/m]; r (M,) residuals of the
     free-space solve (model - phase) [rad]; sg (M,) segment in [0, S); tag_of (M,) tag in
     [0, T); bread (T, 3, 3) (J^T J)^-1 of gt; w_read (M,) effective error variance of each
-    read's track (s^2 tau) [rad^2]; ``phases``: the candidate axes' phases (A of (M,), each
-    centred per segment), or ``make_phases()`` a callable giving a fresh iterator of them
-    (recomputed per pass instead of held: A x M floats)."""
-    def axes_iter() -> Iterator[np.ndarray]:
-        if phases is not None:
-            return iter(phases)
-        return make_phases()  # type: ignore[operator, no-any-return]
+    read's track (s^2 tau) [rad^2]; ``phases()``: a fresh iterator over the candidate axes'
+    phases ((M,) each, centred per segment; ``axis_phases``), called once per pass instead
+    of holding A x M floats; ``q_chi2``: the indistinguishability threshold."""
+    axes_iter = phases
 
     n_s = np.maximum(np.bincount(sg, minlength=S), 1)
     rc = r - (np.bincount(sg, r, S) / n_s)[sg]
