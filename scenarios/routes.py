@@ -174,3 +174,38 @@ def route_polyline(route: RouteFields) -> np.ndarray:
     else:  # pragma: no cover - Literal guards this
         raise ValueError(route.kind)
     return resample(pts, route.spacing_m)
+
+
+def sharp_turns(xy: np.ndarray, max_radius_m: float, min_turn_deg: float,
+                merge_m: float = 0.05) -> list[tuple[int, int, float]]:
+    """The corners of an (N, 2) polyline that a differential drive turns in place at.
+
+    A corner is a run of points where the path turns tighter than `max_radius_m` (heading
+    change per length > 1/max_radius_m), runs less than `merge_m` apart merged, whose net
+    heading change is at least `min_turn_deg`. Returns (first point, last point, net turn
+    [rad], signed, left positive) per corner, in path order; the robot stops at the run's
+    middle point and turns to the heading of the segment after its last point.
+    """
+    xy = np.asarray(xy, dtype=float)
+    if len(xy) < 3 or max_radius_m <= 0:
+        return []
+    d = np.diff(xy, axis=0)
+    seg = np.linalg.norm(d, axis=1)
+    h = np.arctan2(d[:, 1], d[:, 0])  # (N-1,) heading of each segment
+    dh = (np.diff(h) + np.pi) % (2 * np.pi) - np.pi  # (N-2,) turn at points 1..N-2
+    ds = np.maximum(0.5 * (seg[1:] + seg[:-1]), 1e-12)
+    tight = np.abs(dh) > ds / max_radius_m
+    s = np.concatenate([[0.0], np.cumsum(seg)])  # (N,) arc length
+    runs: list[list[int]] = []  # [first, last] point index (into xy)
+    for k in np.flatnonzero(tight):
+        i = int(k) + 1
+        if runs and s[i] - s[runs[-1][1]] < merge_m:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    out = []
+    for i0, i1 in runs:
+        turn = float(np.sum(dh[i0 - 1:i1]))
+        if abs(turn) >= np.deg2rad(min_turn_deg):
+            out.append((i0, i1, turn))
+    return out

@@ -10,10 +10,17 @@ from __future__ import annotations
 import typing
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from scenarios.reader import ReaderConfig
-from scenarios.routes import polyline_length_m, route_bounds, route_points, route_polyline
+from scenarios.routes import (
+    polyline_length_m,
+    route_bounds,
+    route_points,
+    route_polyline,
+    sharp_turns,
+)
 from scenarios.settings import Estimator, Slam
 
 Material = Literal["concrete", "metal", "wood", "cardboard", "plastic", "glass", "drywall"]
@@ -316,6 +323,29 @@ class MountCalibration(_Model):
     phase_centre_depth_m: Annotated[float, Field(ge=-0.5, le=0.5)] = 0.0
 
 
+class TurnInPlace(_Model):
+    """Corners the robot turns in place at, and how it drives them (the real robot's, from
+    its logs: `python benchmarks/real_pauses.py`, docs/fidelity.md).
+
+    Where the route turns by at least `min_turn_deg` tighter than `max_radius_m` (a waypoint
+    corner; the lab routes' rounded bends and slaloms are wider), the robot stops, stands
+    `pause_before_s`, turns in place at up to `rate_rad_s` to the heading after the corner,
+    stands `pause_after_s` and drives on. The real logs hold 7 such turns (SBV_V's four V
+    apexes, SBH_S antenna 2's three S corners; 40–92°): stops of 1.5–2.0 s (median 1.6)
+    before the turn and 2.5–6.7 s (median 3.8) after it, turns at a mean 0.19 rad/s (median
+    over the turns); the smooth drives (SBH_straight, SBH_S antenna 1, SBH_V) hold none.
+    The pauses are commanded: the wheels' velocity servos settle for 0.1–0.2 s of them, so
+    1.8 and 3.9 s give the logs' 1.6 and 3.8 s of standstill.
+    """
+
+    enabled: bool = True
+    min_turn_deg: Annotated[float, Field(gt=0, le=180)] = 30.0
+    max_radius_m: PosFloat = 0.1
+    rate_rad_s: Annotated[float, Field(gt=0, le=5.0)] = 0.19
+    pause_before_s: NonNeg = 1.8
+    pause_after_s: NonNeg = 3.9
+
+
 class Robot(_Model):
     """The robot: speed along the route, mounts and sensors.
 
@@ -333,6 +363,22 @@ class Robot(_Model):
     control_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 50.0
     tracking_settle_m: PosFloat = 0.12  # path tracker: distance to settle a lateral error
     footprint_radius_m: PosFloat = 0.3
+    turn_in_place: TurnInPlace = TurnInPlace()
+    #: False: the robot records no reads while its base stands still (neither driving nor
+    #: turning), as in every real log: all its 14 standstills inside a pass (the stops around
+    #: the turns in place) hold no read of any tag, and the reads come back as the wheels
+    #: move (docs/fidelity.md). True: the reader reads throughout.
+    reads_while_still: bool = False
+
+
+def turns_in_place_s(xy: np.ndarray, robot: Robot) -> float:
+    """Time [s] the robot spends stopped and turning in place along the (N, 2) route `xy`
+    (`Robot.turn_in_place`; 0 when off): both pauses and the turn at its rate, per corner."""
+    tip = robot.turn_in_place
+    if not tip.enabled:
+        return 0.0
+    return float(sum(tip.pause_before_s + tip.pause_after_s + abs(turn) / tip.rate_rad_s
+                     for _, _, turn in sharp_turns(xy, tip.max_radius_m, tip.min_turn_deg)))
 
 
 # --------------------------------------------------------------------------- route
@@ -457,7 +503,7 @@ class Scenario(_Model):
             # the field validation that follows reports the real error (a None left here
             # would be reported first, as if duration_s were the key at fault)
             return {k: v for k, v in data.items() if k != "duration_s"}
-        length_m = polyline_length_m(route_polyline(route))
-        travel_s = length_m / robot.speed_mps
+        xy = route_polyline(route)
+        travel_s = polyline_length_m(xy) / robot.speed_mps + turns_in_place_s(xy, robot)
         return dict(data, duration_s=float(travel_s * (1 + DURATION_MARGIN_FRAC)
                                            + DURATION_MARGIN_S))

@@ -119,6 +119,24 @@ class MotionResult:
     mujoco_warnings: int = 0  # sum of MjData.warning counters after the run (0 = clean)
     pending_scans: PendingScans | None = None
 
+    def still_windows(self, min_s: float = 0.2, wheel_rate_rad_s: float = 0.02
+                      ) -> tuple[tuple[float, float], ...]:
+        """Windows (start, end) [s] of at least `min_s` where both wheels turn slower than
+        `wheel_rate_rad_s` (≈ 1.6 mm/s at the rim): the robot neither drives nor turns."""
+        t = np.asarray(self.trajectory_gt.t_s, float)
+        w = np.asarray(self.wheel_angles_rad, float)
+        if len(t) < 2 or len(w) != len(t):
+            return ()
+        rate = np.abs(np.diff(w, axis=0)) / np.maximum(np.diff(t), 1e-9)[:, None]
+        still = np.all(rate < wheel_rate_rad_s, axis=1)  # (N-1,) per control interval
+        edges = np.flatnonzero(np.diff(np.r_[0, still.astype(np.int8), 0]))
+        out = []
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            t0, t1 = float(t[a]), float(t[b])
+            if t1 - t0 >= min_s:
+                out.append((t0, t1))
+        return tuple(out)
+
     @property
     def tracking_rms_m(self) -> float:
         return float(np.sqrt(np.mean(self.tracking_error_m**2)))
@@ -172,7 +190,7 @@ def simulate_motion(scenario: Scenario, world: World, rngs: dict[str, np.random.
     dt_ctrl = n_sub * dt_phys
     n_ctrl = int(np.ceil(dur / dt_ctrl - 1e-9))
     tracker = PathTracker(PathGeometry.from_polyline(world.route_xy), rob.speed_mps,
-                          settle_m=rob.tracking_settle_m)
+                          settle_m=rob.tracking_settle_m, turn_in_place=rob.turn_in_place)
     lidar = Lidar(world, rob.lidar, rngs["lidar"])
     x0 = world.base_planar()
     odo = WheelOdometry(rob.odometry, rngs["odometry"], x0, world.wheel_angles_rad(),

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from relock.primitives import wrap_pi
-from scenarios.schema import AntennaMount, Lidar
+from scenarios.routes import sharp_turns
+from scenarios.schema import AntennaMount, Lidar, TurnInPlace
 
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
 ROBOT_XML = ASSETS_DIR / "robot" / "robot.xml"
@@ -121,10 +122,20 @@ class PathTracker:
     the path at any speed. e_y is the signed lateral error (left positive), e_θ the heading
     error, κ_ref the path curvature at the closest point. Speed ramps up at the start, slows
     where |κ| would exceed the wheels' speed limit, and ramps down into the end point.
+
+    turn_in_place: at each corner of the path (`scenarios.routes.sharp_turns` with its
+    `max_radius_m`, `min_turn_deg`) the robot brakes to a stop at the corner's middle point,
+    stands `pause_before_s`, turns in place to the heading after the corner (at up to
+    `rate_rad_s`, angular acceleration `YAW_ACCEL_RAD_S2`), stands `pause_after_s` and
+    drives on. None or disabled: every corner is driven through.
     """
 
+    #: Angular acceleration of a turn in place [rad/s²], and the heading error that ends it.
+    YAW_ACCEL_RAD_S2 = 0.5
+    TURN_DONE_RAD = 0.005
+
     def __init__(self, path: PathGeometry, speed_mps: float, settle_m: float = 0.12,
-                 accel_mps2: float = 0.2) -> None:
+                 accel_mps2: float = 0.2, turn_in_place: TurnInPlace | None = None) -> None:
         self.path = path
         self.speed_mps = float(speed_mps)
         self.k_y = 1.0 / settle_m**2
@@ -134,6 +145,23 @@ class PathTracker:
         self._i = 0
         self._v = 0.0
         self.done = False
+        self.turn = turn_in_place if turn_in_place is not None and turn_in_place.enabled \
+            else None
+        #: (stop point index, arc length of the stop [m], heading after the corner [rad]) of
+        #: each corner ahead, in path order
+        self.corners: list[tuple[int, float, float]] = []
+        if self.turn is not None:
+            xy = path.xy
+            for i0, i1, _ in sharp_turns(xy, self.turn.max_radius_m, self.turn.min_turn_deg):
+                mid = (i0 + i1) // 2
+                j = min(i1, len(xy) - 2)
+                h_out = float(np.arctan2(xy[j + 1, 1] - xy[j, 1], xy[j + 1, 0] - xy[j, 0]))
+                self.corners.append((mid, float(path.s_m[mid]), h_out))
+        self._k = 0  # the next corner
+        #: "drive", "before" (standing before a turn), "turn", "after" (standing after it)
+        self.phase = "drive"
+        self._timer = 0.0
+        self._w = 0.0
 
     def closest(self, x: float, y: float) -> tuple[int, float]:
         """Index of the closest path point near the last one, and the signed lateral error."""
@@ -163,18 +191,50 @@ class PathTracker:
         if self.done:
             self._v = 0.0
             return 0.0, 0.0, e_y
+        if self.phase != "drive":
+            return self._turning(yaw, dt_s, e_y)
         kappa = float(self.path.curvature_1pm[i])
         e_th = float(wrap_pi(yaw - self.path.heading_rad[i]))
-        # speed: ramp, curvature limit, stop at the end
+        # speed: ramp, curvature limit, stop at the end (and at the next corner)
         v_max_wheel = MAX_WHEEL_SPEED_RAD_S * WHEEL_RADIUS_M * 0.8
         v_curve = v_max_wheel / (1.0 + 0.5 * TRACK_M * abs(kappa))
         v_end = np.sqrt(2 * self.accel_mps2 * max(remaining, 0.0)) + 0.005
+        if self._k < len(self.corners):
+            to_corner = self.corners[self._k][1] - float(self.path.s_m[i])
+            if to_corner <= 0.002:
+                assert self.turn is not None
+                self.phase, self._timer, self._v = "before", self.turn.pause_before_s, 0.0
+                return self._turning(yaw, dt_s, e_y)
+            v_end = min(v_end, np.sqrt(2 * self.accel_mps2 * to_corner) + 0.005)
         v_target = min(self.speed_mps, v_curve, v_end, float(self.v_profile[i]))
         self._v = min(v_target, self._v + self.accel_mps2 * dt_s)
         v = self._v
         omega = v * (kappa * np.cos(e_th) / max(1.0 - kappa * e_y, 0.2)
                      - self.k_y * e_y - self.k_th * np.sin(e_th))
         return v, float(omega), e_y
+
+    def _turning(self, yaw: float, dt_s: float, e_y: float) -> tuple[float, float, float]:
+        """The command of a stop and turn in place (phases "before", "turn", "after")."""
+        turn = self.turn
+        assert turn is not None
+        if self.phase in ("before", "after"):
+            self._timer -= dt_s
+            if self._timer > 1e-9:
+                return 0.0, 0.0, e_y
+            if self.phase == "after":
+                self.phase = "drive"
+                self._k += 1
+                return 0.0, 0.0, e_y
+            self.phase, self._w = "turn", 0.0
+        err = float(wrap_pi(self.corners[self._k][2] - yaw))
+        if abs(err) < self.TURN_DONE_RAD:
+            self.phase, self._timer, self._w = "after", turn.pause_after_s, 0.0
+            return 0.0, 0.0, e_y
+        # up to the rate, accelerating and braking at YAW_ACCEL_RAD_S2 into the heading
+        a = self.YAW_ACCEL_RAD_S2
+        w_max = min(turn.rate_rad_s, np.sqrt(2 * a * abs(err)), abs(err) / max(dt_s, 1e-9))
+        self._w = float(np.sign(err)) * min(w_max, abs(self._w) + a * dt_s)
+        return 0.0, self._w, e_y
 
 
 def wheel_speeds(v_mps: float, omega_rad_s: float) -> tuple[float, float]:

@@ -37,6 +37,7 @@ from sim import seeding
 from sim.llrp.codec import VENDOR_IMPINJ, Status
 from sim.llrp.spec import InventorySettings, SpecError
 from sim.motion import simulate_motion
+from sim.radio.host import run_faults
 from sim.radio.reader import Reader
 from sim.testbed import antenna_pose_fn
 from sim.world import build
@@ -158,7 +159,7 @@ class ScenarioReader:
         self.antenna_ids = [str(a) for a in self.world.antenna_ids]
         self.poses = antenna_pose_fn(self.trajectory, self.antenna_ids,
                                      self.world.T_base_antenna_true)
-        self.faults = scenarios.reader_faults(scenario)
+        self.faults = run_faults(scenario, self.antenna_ids, motion.still_windows())
         self._lock = threading.Lock()
         self.cfg0 = scenario.reader
         ref = self.new_reader(self.cfg0)

@@ -328,6 +328,7 @@ def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
     import relock
     from sim import seeding
     from sim.motion import simulate_motion
+    from sim.radio.host import run_faults
     from sim.radio.reader import RawReads, Reader
     from sim.settings import methods
     from sim.testbed.simulate import antenna_pose_fn, read_table, tag_truth
@@ -351,7 +352,8 @@ def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
         reader = None
     else:
         motion = simulate_motion(sc, world, rngs, cast_scans=False)
-        reader = Reader(world, sc.reader, rngs["reader"], faults=scenarios.reader_faults(sc))
+        reader = Reader(world, sc.reader, rngs["reader"],
+                        faults=run_faults(sc, list(world.antenna_ids), motion.still_windows()))
         poses = antenna_pose_fn(motion.trajectory_gt, list(world.antenna_ids),
                                 world.T_base_antenna)
         parts = [reader.advance(min(sc.duration_s, t), poses)

@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-import scenarios
 from relock.io import ReadTable
 from scenarios.replica import ReplicaRun
 from sim.motion import simulate_motion
 from sim.outputs import evaluation
+from sim.radio.host import run_faults
 from sim.radio.reader import RawReads, Reader
 from sim.seeding import rngs as make_rngs
 from sim.settings import slam_config
@@ -69,11 +69,12 @@ def simulate_run(run: ReplicaRun, pose_source: str = "slam", seed_offset: int = 
     poses = antenna_pose_fn(motion.trajectory_gt, list(world.antenna_ids),
                             world.T_base_antenna_true)
     duration = float(sc.duration_s)
+    still = motion.still_windows()
     tables, rssi = [], []
     for k, ports in enumerate(run.port_groups):
         rcfg = sc.reader.model_copy(update={"antenna_sequence": tuple(ports)})
         rng = rngs["reader"] if k == 0 else np.random.default_rng([int(sc.seed), 7919, k])
-        reader = Reader(world, rcfg, rng, faults=scenarios.reader_faults(sc))
+        reader = Reader(world, rcfg, rng, faults=run_faults(sc, list(world.antenna_ids), still))
         n = max(1, int(np.ceil(duration / CHUNK_S)))
         raw = RawReads.concat([reader.advance(min(duration, j * CHUNK_S), poses)
                                for j in range(1, n + 1)])

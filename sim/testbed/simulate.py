@@ -14,10 +14,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-import scenarios
 from relock import ReadTable
 from scenarios import Scenario
 from sim.motion import MotionResult, PendingScans, simulate_motion
+from sim.radio.host import run_faults
 from sim.radio.reader import RawReads, Reader
 from sim.seeding import rngs as make_rngs
 from sim.settings import slam_config
@@ -124,7 +124,8 @@ def simulate(scenario: Scenario, progress: Progress | None = None, slam_on: Work
             motion, slam, left = _start_slam(motion, rngs["slam"], slam_on, all_scans,
                                              slam_config(scenario))
     with progress.phase("reader") as update:
-        raw = read(scenario, world, motion.trajectory_gt, rngs["reader"], update)
+        raw = read(scenario, world, motion.trajectory_gt, rngs["reader"], update,
+                   still_s=motion.still_windows())
         reads_gt = read_table(raw, motion.trajectory_gt, world.T_base_antenna_true)
     return Simulation(scenario, world, motion, raw, reads_gt, truth_tags, truth_pos, rngs,
                       slam, left)
@@ -152,10 +153,14 @@ def slam_job(scans: ScanLog, odometry: Trajectory, rng: np.random.Generator,
 
 
 def read(scenario: Scenario, world: World, trajectory_gt: Trajectory,
-         rng: np.random.Generator, update: Callable[[float], None] | None = None) -> RawReads:
+         rng: np.random.Generator, update: Callable[[float], None] | None = None,
+         still_s: Sequence[tuple[float, float]] = ()) -> RawReads:
     """The reader's raw reads over the whole duration, the antennas moving with the base
-    along `trajectory_gt`; `update(fraction_done)` after each `READER_CHUNK_S`."""
-    reader = Reader(world, scenario.reader, rng, faults=scenarios.reader_faults(scenario))
+    along `trajectory_gt`; `update(fraction_done)` after each `READER_CHUNK_S`. still_s: the
+    robot's standstill windows [s] (`MotionResult.still_windows`), read through as the
+    scenario says (`sim.radio.host.run_faults`)."""
+    reader = Reader(world, scenario.reader, rng,
+                    faults=run_faults(scenario, list(world.antenna_ids), still_s))
     poses = antenna_pose_fn(trajectory_gt, list(world.antenna_ids), world.T_base_antenna_true)
     duration = float(scenario.duration_s)
     n_chunks = max(1, int(np.ceil(duration / READER_CHUNK_S)))
