@@ -182,9 +182,10 @@ def sharp_turns(xy: np.ndarray, max_radius_m: float, min_turn_deg: float,
 
     A corner is a run of points where the path turns tighter than `max_radius_m` (heading
     change per length > 1/max_radius_m), runs less than `merge_m` apart merged, whose net
-    heading change is at least `min_turn_deg`. Returns (first point, last point, net turn
-    [rad], signed, left positive) per corner, in path order; the robot stops at the run's
-    middle point and turns to the heading of the segment after its last point.
+    heading change, from `merge_m` before the run to `merge_m` after it, is at least
+    `min_turn_deg`. Returns (first point, last point, net turn [rad], signed, left positive)
+    per corner, that span included, in path order; the robot stops at the middle point of
+    the run and turns to the heading of the segment after its last point.
     """
     xy = np.asarray(xy, dtype=float)
     if len(xy) < 3 or max_radius_m <= 0:
@@ -205,7 +206,11 @@ def sharp_turns(xy: np.ndarray, max_radius_m: float, min_turn_deg: float,
             runs.append([i, i])
     out = []
     for i0, i1 in runs:
-        turn = float(np.sum(dh[i0 - 1:i1]))
+        # the turn from `merge_m` before the run to `merge_m` after it (a rounded corner's
+        # arc starts and ends with turns gentler than the threshold)
+        j0 = max(int(np.searchsorted(s, s[i0] - merge_m, side="right")) - 1, 1)
+        j1 = min(int(np.searchsorted(s, s[i1] + merge_m, side="left")), len(xy) - 2)
+        turn = float(np.sum(dh[j0 - 1:j1]))
         if abs(turn) >= np.deg2rad(min_turn_deg):
-            out.append((i0, i1, turn))
+            out.append((j0, j1, turn))
     return out

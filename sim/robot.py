@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from relock.primitives import wrap_pi
-from scenarios.routes import sharp_turns
+from scenarios.routes import resample, sharp_turns
 from scenarios.schema import AntennaMount, Lidar, TurnInPlace
 
 ASSETS_DIR = Path(__file__).resolve().parent.parent / "assets"
@@ -124,7 +124,8 @@ class PathTracker:
     where |κ| would exceed the wheels' speed limit, and ramps down into the end point.
 
     turn_in_place: at each corner of the path (`scenarios.routes.sharp_turns` with its
-    `max_radius_m`, `min_turn_deg`) the robot brakes to a stop at the corner's middle point,
+    `max_radius_m`, `min_turn_deg`; the rounded span is replaced by the two straight legs
+    meeting at the corner, the waypoint) the robot brakes to a stop at the corner,
     stands `pause_before_s`, turns in place to the heading after the corner (at up to
     `rate_rad_s`, angular acceleration `YAW_ACCEL_RAD_S2`), stands `pause_after_s` and
     drives on. None or disabled: every corner is driven through.
@@ -133,6 +134,8 @@ class PathTracker:
     #: Angular acceleration of a turn in place [rad/s²], and the heading error that ends it.
     YAW_ACCEL_RAD_S2 = 0.5
     TURN_DONE_RAD = 0.005
+    #: No curvature feed-forward this close to a corner [m] (its kink is the turn in place).
+    FF_GAP_M = 0.03
 
     def __init__(self, path: PathGeometry, speed_mps: float, settle_m: float = 0.12,
                  accel_mps2: float = 0.2, turn_in_place: TurnInPlace | None = None) -> None:
@@ -150,13 +153,10 @@ class PathTracker:
         #: (stop point index, arc length of the stop [m], heading after the corner [rad]) of
         #: each corner ahead, in path order
         self.corners: list[tuple[int, float, float]] = []
+        #: (N,) no curvature feed-forward here (the ends of a corner's legs)
+        self._no_ff = np.zeros(len(path.s_m), dtype=bool)
         if self.turn is not None:
-            xy = path.xy
-            for i0, i1, _ in sharp_turns(xy, self.turn.max_radius_m, self.turn.min_turn_deg):
-                mid = (i0 + i1) // 2
-                j = min(i1, len(xy) - 2)
-                h_out = float(np.arctan2(xy[j + 1, 1] - xy[j, 1], xy[j + 1, 0] - xy[j, 0]))
-                self.corners.append((mid, float(path.s_m[mid]), h_out))
+            self._sharpen(sharp_turns(path.xy, self.turn.max_radius_m, self.turn.min_turn_deg))
         self._k = 0  # the next corner
         #: "drive", "before" (standing before a turn), "turn", "after" (standing after it)
         self.phase = "drive"
@@ -177,6 +177,37 @@ class PathTracker:
         e_y = -np.sin(h) * dx + np.cos(h) * dy
         return i, float(e_y)
 
+    def _sharpen(self, found: list[tuple[int, int, float]]) -> None:
+        """Replace each corner's rounded span by its two straight legs meeting at the corner
+        (the waypoint the robot stops and turns at) and note the corners."""
+        if not found:
+            return
+        xy = self.path.xy
+        pieces, vertices, last = [], [], 0
+        for j0, j1, _ in found:
+            u0 = xy[j0] - xy[j0 - 1]
+            u1 = xy[j1 + 1] - xy[j1]
+            u0, u1 = u0 / np.linalg.norm(u0), u1 / np.linalg.norm(u1)
+            A = np.column_stack([u0, -u1])
+            vtx = 0.5 * (xy[j0] + xy[j1])
+            if abs(np.linalg.det(A)) > 1e-6:  # the legs' intersection, if between the ends
+                a, b = np.linalg.solve(A, xy[j1] - xy[j0])
+                if a >= 0 and b <= 0:
+                    vtx = xy[j0] + a * u0
+            pieces += [xy[last:j0 + 1], vtx[None, :]]
+            vertices.append((vtx, float(np.arctan2(u1[1], u1[0]))))
+            last = j1
+        pieces.append(xy[last:])
+        step = float(np.mean(np.diff(self.path.s_m)))
+        self.path = PathGeometry.from_polyline(resample(np.concatenate(pieces), step))
+        self.v_profile = self.path.speed_limit(self.speed_mps, accel_mps2=self.accel_mps2)
+        self._no_ff = np.zeros(len(self.path.s_m), dtype=bool)
+        for vtx, h_out in vertices:
+            k = int(np.argmin(np.sum((self.path.xy - vtx) ** 2, axis=1)))
+            s_k = float(self.path.s_m[k])
+            self.corners.append((k, s_k, h_out))
+            self._no_ff |= np.abs(self.path.s_m - s_k) < self.FF_GAP_M
+
     def command(self, x: float, y: float, yaw: float, dt_s: float) -> tuple[float, float, float]:
         """(v [m/s], ω [rad/s], lateral error [m]) for the pose (x, y, yaw)."""
         i, e_y = self.closest(x, y)
@@ -193,7 +224,7 @@ class PathTracker:
             return 0.0, 0.0, e_y
         if self.phase != "drive":
             return self._turning(yaw, dt_s, e_y)
-        kappa = float(self.path.curvature_1pm[i])
+        kappa = 0.0 if self._no_ff[i] else float(self.path.curvature_1pm[i])
         e_th = float(wrap_pi(yaw - self.path.heading_rad[i]))
         # speed: ramp, curvature limit, stop at the end (and at the next corner)
         v_max_wheel = MAX_WHEEL_SPEED_RAD_S * WHEEL_RADIUS_M * 0.8
