@@ -330,10 +330,12 @@ class TurnInPlace(_Model):
     Where the route turns by at least `min_turn_deg` tighter than `max_radius_m` (a waypoint
     corner; the lab routes' rounded bends and slaloms are wider), the robot stops, stands
     `pause_before_s`, turns in place at up to `rate_rad_s` to the heading after the corner,
-    stands `pause_after_s` and drives on. The real logs hold 7 such turns (SBV_V's four V
-    apexes, SBH_S antenna 2's three S corners; 40–92°): stops of 1.5–2.0 s (median 1.6)
-    before the turn and 2.5–6.7 s (median 3.8) after it, turns at a mean 0.19 rad/s (median
-    over the turns); the smooth drives (SBH_straight, SBH_S antenna 1, SBH_V) hold none.
+    stands `pause_after_s` and drives on. The real logs hold 6 such corners with both stops
+    measurable (SBV_V's four V apexes, two of SBH_S antenna 2's three S corners; 40–92°):
+    stops of 1.46–1.97 s (median 1.62) before the turn and 2.53–6.71 s (median 3.77) after
+    it, turns at a median 0.19 rad/s; the smooth drives (SBH_straight, SBH_S antenna 1,
+    SBH_V) hold none. Their replica routes hold no vertex over 15°, the stop-and-turn
+    drives' one of 40–98° per corner: 30° tells them apart.
     The pauses are commanded: the wheels' velocity servos settle for 0.1–0.2 s of them, so
     1.8 and 3.9 s give the logs' 1.6 and 3.8 s of standstill.
     """
