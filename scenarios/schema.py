@@ -367,7 +367,7 @@ class Robot(_Model):
     footprint_radius_m: PosFloat = 0.3
     turn_in_place: TurnInPlace = TurnInPlace()
     #: False: the robot records no reads while its base stands still (neither driving nor
-    #: turning), as in every real log: all its 14 standstills inside a pass (the stops around
+    #: turning), as in every real log: all its 13 standstills inside a pass (the stops around
     #: the turns in place) hold no read of any tag, and the reads come back as the wheels
     #: move (docs/fidelity.md). True: the reader reads throughout.
     reads_while_still: bool = False

@@ -1,6 +1,6 @@
 """What the robot's host does to its reader: no reads while the robot stands still.
 
-Every standstill inside a real pass (the 14 stops around the real robot's turns in place,
+Every standstill inside a real pass (the 13 stops around the real robot's turns in place,
 `python benchmarks/real_pauses.py`, docs/fidelity.md) holds no read of any tag, on every
 antenna, and the reads come back as soon as the wheels move (they do while the robot turns
 in place). A reader does not know whether it moves, so this is the host's doing: it stops
