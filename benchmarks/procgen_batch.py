@@ -1,13 +1,17 @@
-"""The procedural vector env's readers in one mixed batch across layouts against each
-layout's core running its own, in the same process (interleaved rounds, CPU time).
+"""The procedural vector env's robots, each on its own layout, in one mixed core against a
+core per layout (with one mixed reader batch, and with each core's own readers), in the same
+process (interleaved rounds, CPU time).
 
     python benchmarks/procgen_batch.py [--robots 64] [--steps 100] [--rounds 3]
 
-Two `ProcgenVectorEnv`s of `--robots` robots (seeds 0.. pick the layouts: every robot on its
-own), the second with `ProcgenCores.batch_readers = False` (each core's `ReaderBatch`, as
-before the mixed batch; the same reads); both drive straight on at 0.05 s decisions, reset to
-the same seeds before every timed round. Prints the CPU ms per robot-step of each round and
-the ratio of the fastest rounds (the load average at the start and the end).
+Three `ProcgenVectorEnv`s of `--robots` robots (seeds 0.. pick the layouts: every robot on
+its own): "mixed core" (the default: one `EnvCore` over every robot whatever its layout, each
+batched call spanning them all), "core per layout" (``mix_layouts=False``: a core per layout,
+their readers in one mixed batch) and "readers per core" (``mix_layouts=False`` and
+``ProcgenCores.batch_readers = False``: each core runs its own readers). The same episodes;
+all drive straight on at 0.05 s decisions, reset to the same seeds before every timed round.
+Prints the CPU ms per robot-step of each round and the ratios of the fastest rounds (the load
+average at the start and the end).
 """
 
 from __future__ import annotations
@@ -37,30 +41,33 @@ def main() -> int:
     n = a.robots
     print("load average at start: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     act = np.tile([1.0, 0.0], (n, 1))
+    cases = {"mixed core": (True, True), "core per layout": (False, True),
+             "readers per core": (False, False)}
     envs = {}
-    for batched in (True, False):
+    for name, (mix, batched) in cases.items():
         env = gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point",
-                           decision_period_s=0.05).unwrapped
+                           decision_period_s=0.05, mix_layouts=mix).unwrapped
         env.core.batch_readers = batched
         env.reset(seed=10_000)
         for _ in range(40):  # warm-up (compiles, first solves), not timed
             env.step(act)
-        envs[batched] = env
-    ms: dict[bool, list[float]] = {True: [], False: []}
+        envs[name] = env
+    ms: dict[str, list[float]] = {k: [] for k in cases}
     for r in range(a.rounds):
-        for batched, env in envs.items():
+        for name, env in envs.items():
             env.reset(seed=100 * r)
             for _ in range(10):
                 env.step(act)
             c0 = time.process_time()
             for _ in range(a.steps):
                 env.step(act)
-            ms[batched].append((time.process_time() - c0) / (a.steps * n) * 1e3)
-    for batched in (True, False):
-        label = "one mixed reader batch" if batched else "a reader batch per core"
-        print(f"{label:<26} CPU ms per robot-step: "
-              + " ".join(f"{x:.4f}" for x in ms[batched]))
-    print(f"per-core / mixed (fastest rounds): {min(ms[False]) / min(ms[True]):.2f}x")
+            ms[name].append((time.process_time() - c0) / (a.steps * n) * 1e3)
+    for name in cases:
+        print(f"{name:<18} CPU ms per robot-step: " + " ".join(f"{x:.4f}" for x in ms[name]))
+    best = {k: min(v) for k, v in ms.items()}
+    print(f"core per layout / mixed core (fastest rounds): "
+          f"{best['core per layout'] / best['mixed core']:.2f}x")
+    print(f"readers per core / mixed core: {best['readers per core'] / best['mixed core']:.2f}x")
     print("load average at end: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     return 0
 

@@ -207,6 +207,11 @@ class IncrementalLocator:
         self._placed = np.zeros(T, bool)  # raw_pos_m finite: the guess ignores new reads
         self._guess: tuple[int, np.ndarray] | None = None
         self._dead_reads = 0  # buffer rows of reset groups not yet compacted away
+        #: (G,) known tags of each group: its first ``group_n_tags[g]`` rows (the rest of its
+        #: ``tags_per_group`` rows are padding, never read: `set_group_tags`)
+        self.group_n_tags = np.full(G, self.tags_per_group, np.int64)
+        #: (G * T,) whether each row is a known tag (False: a group's padding)
+        self.known = np.ones(T, bool)
 
     @property
     def n_tags(self) -> int:
@@ -640,6 +645,71 @@ class IncrementalLocator:
         self.revision += 1
         self.guess_revision += 1
         self.heard_revision += 1
+
+    def set_group_tags(self, groups: np.ndarray, tag_ids: list[list[str] | np.ndarray]
+                       ) -> None:
+        """Give groups (k,) their own known tags, tag_ids[j] for groups[j] (each unique),
+        which start afresh (`reset_groups`); a group's first len(tag_ids[j]) rows are its
+        tags, the rest padding (rows never read). Widens every group's rows
+        (`tags_per_group`, keeping every group's state) when a list is longer."""
+        groups = np.asarray(groups, np.int64).reshape(-1)
+        if groups.size == 0:
+            return
+        names = [np.asarray(t).astype(str).reshape(-1) for t in tag_ids]
+        self.reset_groups(groups)
+        need = max(int(t.size) for t in names)
+        if need > self.tags_per_group:
+            self._widen(need)
+        T, G = self.tags_per_group, self.n_groups
+        ids = self.tag_ids.astype(object)
+        for g, t in zip(groups.tolist(), names):
+            pre = "" if G == 1 else f"{g}|"  # the constructor's row names
+            ids[g * T:(g + 1) * T] = [pre + x for x in t.tolist()] + [
+                f"{pre}~pad{j}" for j in range(t.size, T)]
+            self.group_n_tags[g] = t.size
+            self.known[g * T:(g + 1) * T] = np.arange(T) < t.size
+        self.tag_ids = ids.astype(str)
+        self._tag_order = np.argsort(self.tag_ids)
+        self._guess = None
+        self.revision += 1
+        self.guess_revision += 1
+        self.heard_revision += 1
+
+    #: per-row arrays (G * T, ...) and the value of a padding row
+    _ROW_FILL = (("pos_m", np.nan), ("raw_pos_m", np.nan), ("ci_m", np.inf),
+                 ("reliable", False), ("n_reads", 0), ("sigma2", np.nan),
+                 ("status", "unsolved"), ("_dirty", False), ("_n_at_solve", 0),
+                 ("_n_at_cold", 0), ("_mean6", 0.0), ("_slot", 0), ("_placed", False),
+                 ("known", False))
+
+    def _widen(self, T1: int) -> None:
+        """Every group's rows widened to T1 tags (row g·T + t becomes g·T1 + t), each
+        group's state kept; the new rows are padding."""
+        G, T0 = self.n_groups, self.tags_per_group
+        old = (np.arange(G)[:, None] * T1 + np.arange(T0)[None]).reshape(-1)  # (G * T0,)
+        for name, fill in self._ROW_FILL:
+            a = getattr(self, name)
+            b = np.full((G * T1, *a.shape[1:]), fill, a.dtype)
+            b[old] = a
+            setattr(self, name, b)
+        cov = np.tile(np.eye(3) * self.config.prior_std_m**2, (G * T1, 1, 1))
+        cov[old] = self.cov_m2
+        self.cov_m2 = cov
+        self.mean_pos_m = self._mean6[:, :3]
+        self.mean_bore = self._mean6[:, 3:]
+        self._scratch = None
+        buf = self.buf
+        tg = buf.tag[:buf.n]
+        dead = tg >= G * T0
+        tg[:] = np.where(dead, G * T1, old[np.minimum(tg, G * T0 - 1)])
+        self.tags_per_group = T1
+        self.group_of = np.repeat(np.arange(G, dtype=np.int64), T1)
+        ids = np.empty(G * T1, object)
+        ids[old] = self.tag_ids.astype(object)
+        for g in range(G):
+            pre = "" if G == 1 else f"{g}|"
+            ids[g * T1 + T0:(g + 1) * T1] = [f"{pre}~pad{j}" for j in range(T0, T1)]
+        self.tag_ids = ids.astype(str)
 
     # ------------------------------------------------------------------ summaries
     def translation_aperture_m(self, tags: np.ndarray) -> np.ndarray:

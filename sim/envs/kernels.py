@@ -150,6 +150,27 @@ def kinematic_steps(pose: np.ndarray, v: np.ndarray, om: np.ndarray, tau: np.nda
 
 
 @jit
+def kinematic_steps_rows(pose: np.ndarray, v: np.ndarray, om: np.ndarray, tau: np.ndarray,
+                         bc: np.ndarray, bcos: np.ndarray, bsin: np.ndarray, bh: np.ndarray,
+                         lo: np.ndarray, hi: np.ndarray, radius_m: float, free: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`kinematic_steps` of k robots in different scenes: row i against the solid
+    footprints lo[i]:hi[i] (k,) of the stacked boxes (each scene's boxes in a run)."""
+    n = pose.shape[0]
+    out = np.empty((n, tau.shape[0], 3))
+    hit = np.zeros(n, np.bool_)
+    dist = np.zeros(n)
+    for i in range(n):
+        a, b = lo[i], hi[i]
+        p, h, d = kinematic_step(pose[i], v[i], om[i], tau, bc[a:b], bcos[a:b], bsin[a:b],
+                                 bh[a:b], radius_m, free[i])
+        out[i] = p
+        hit[i] = h
+        dist[i] = d
+    return out, hit, dist
+
+
+@jit
 def kinematic_step(pose: np.ndarray, v: float, om: float, tau: np.ndarray, bc: np.ndarray,
                    bcos: np.ndarray, bsin: np.ndarray, bh: np.ndarray, radius_m: float,
                    free: np.ndarray) -> tuple[np.ndarray, bool, float]:
@@ -253,6 +274,21 @@ def heading_path(x: float, y: float, th: float, v: float, target: float, tau: np
 
 
 @jit
+def box_ray_ranges_rows(origin: np.ndarray, Rw: np.ndarray, dirs: np.ndarray, bc: np.ndarray,
+                        bR: np.ndarray, bh: np.ndarray, lo: np.ndarray, hi: np.ndarray
+                        ) -> np.ndarray:
+    """`box_ray_ranges` of n sensors in different scenes: sensor i's rays against the boxes
+    lo[i]:hi[i] (n,) of the stacked boxes (each scene's boxes in a run)."""
+    n, B = origin.shape[0], dirs.shape[0]
+    out = np.empty((n, B))
+    for i in range(n):
+        a, b = lo[i], hi[i]
+        out[i] = box_ray_ranges(origin[i:i + 1], Rw[i:i + 1], dirs, bc[a:b], bR[a:b],
+                                bh[a:b])[0]
+    return out
+
+
+@jit
 def box_ray_ranges(origin: np.ndarray, Rw: np.ndarray, dirs: np.ndarray, bc: np.ndarray,
                    bR: np.ndarray, bh: np.ndarray) -> np.ndarray:
     """Ranges (n, B) [m] of rays dirs (B, 3) (unit, in the sensor frame) cast from n sensor
@@ -309,18 +345,19 @@ def box_ray_ranges(origin: np.ndarray, Rw: np.ndarray, dirs: np.ndarray, bc: np.
 def observation_rows(obs: np.ndarray, est: np.ndarray, room: np.ndarray, command: np.ndarray,
                      ranges: np.ndarray, max_range_m: float, sectors: np.ndarray,
                      reliable: np.ndarray, n_reads: np.ndarray, t_s: np.ndarray,
-                     budget_s: float) -> None:
+                     budget_s: float, n_tags: np.ndarray) -> None:
     """``Observer.observe``'s rows into obs (n, 6 + B + 3 S + 3) float32: pose estimates
-    est (n, 3) in the room (2,) [m], commands (n, 2), lidar ranges (n, B) [m] (-1: none),
-    sector summaries (n, 3 S), each robot's tags' verdicts reliable and read counts
-    n_reads (n, T), elapsed times t_s (n,) [s] of budget_s; the numpy path's operations,
-    then clipped to [-1, 1] in float32 (NaN kept)."""
+    est (n, 3) in each robot's room (n, 2) [m], commands (n, 2), lidar ranges (n, B) [m]
+    (-1: none), sector summaries (n, 3 S), each robot's tags' verdicts reliable and read
+    counts n_reads (n, T) (its first n_tags[i] known, the rest padding), elapsed times t_s
+    (n,) [s] of budget_s; the numpy path's operations, then clipped to [-1, 1] in float32
+    (NaN kept)."""
     n, B, S3, T = est.shape[0], ranges.shape[1], sectors.shape[1], reliable.shape[1]
-    Tn = max(T, 1)
     for i in range(n):
+        Tn = max(n_tags[i], 1)
         row = np.empty(obs.shape[1])
-        row[0] = 2 * est[i, 0] / room[0] - 1
-        row[1] = 2 * est[i, 1] / room[1] - 1
+        row[0] = 2 * est[i, 0] / room[i, 0] - 1
+        row[1] = 2 * est[i, 1] / room[i, 1] - 1
         row[2] = math.cos(est[i, 2])
         row[3] = math.sin(est[i, 2])
         row[4] = command[i, 0]

@@ -15,6 +15,7 @@ Rows are robots; every method takes the rows it acts on (k,) and per-row arrays 
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -42,6 +43,9 @@ class Motion:
         self.pose = np.tile(scene.pose0, (n, 1))
         self.gt = self.est = BatchTrack(n)
         self.distance_m = np.zeros(n)
+        #: a mixed core's scenes (`sim.envs.core.SceneTable`): each robot's solids are its
+        #: own scene's (None: every robot in `scene`)
+        self.table: Any = None
 
     def _start_tracks(self) -> None:
         self.gt = BatchTrack(self.n)
@@ -144,10 +148,19 @@ class KinematicMotion(Motion):
 
             fp = self.scene.footprint
             free = self._free[rows]
-            poses, hit_k, dist = kinematic_steps(
-                np.ascontiguousarray(pose, np.float64), np.asarray(v_mps, np.float64),
-                np.asarray(omega_rad_s, np.float64), tau, fp.c, fp.cos, fp.sin, fp.h,
-                fp.radius_m, free)
+            if self.table is None:
+                poses, hit_k, dist = kinematic_steps(
+                    np.ascontiguousarray(pose, np.float64), np.asarray(v_mps, np.float64),
+                    np.asarray(omega_rad_s, np.float64), tau, fp.c, fp.cos, fp.sin, fp.h,
+                    fp.radius_m, free)
+            else:  # each robot against its own scene's solids, still one call
+                from sim.envs.kernels import kinematic_steps_rows
+
+                c, cos, sin, h, lo, hi = self.table.footprints()
+                poses, hit_k, dist = kinematic_steps_rows(
+                    np.ascontiguousarray(pose, np.float64), np.asarray(v_mps, np.float64),
+                    np.asarray(omega_rad_s, np.float64), tau, c, cos, sin, h, lo[rows],
+                    hi[rows], fp.radius_m, free)
             self._free[rows] = free
             self.distance_m[rows] += dist
             self.gt.append(rows, t, poses)
@@ -190,7 +203,13 @@ class KinematicMotion(Motion):
         test = np.flatnonzero(~inside)
         if test.size:
             m = xy.shape[1]
-            c = self.scene.footprint.clearance_m(xy[test].reshape(-1, 2)).reshape(-1, m)
+            if self.table is None:
+                c = self.scene.footprint.clearance_m(xy[test].reshape(-1, 2)).reshape(-1, m)
+            else:  # each robot against its own scene's solids
+                c = np.empty((test.size, m))
+                for sl, js in self.table.by_slot(rows[test]):
+                    c[js] = sl.scene.footprint.clearance_m(
+                        xy[test[js]].reshape(-1, 2)).reshape(-1, m)
             k = np.argmax(c, axis=1)
             ar = np.arange(test.size)
             self._free[rows[test]] = np.column_stack([xy[test, k, 0], xy[test, k, 1],

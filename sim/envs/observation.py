@@ -97,13 +97,52 @@ class Observer:
         self._sectors_cache = None
 
     def observe(self, pose_gt: np.ndarray, est: np.ndarray, command: np.ndarray,
-                tracker: ReliabilityTracker, t_s: np.ndarray) -> np.ndarray:
+                tracker: ReliabilityTracker, t_s: np.ndarray, room_m: np.ndarray | None = None,
+                ranges: np.ndarray | None = None) -> np.ndarray:
         """The observations (n, size) float32 of the n robots (every group of the tracker) at
         true poses pose_gt (n, 3), estimated poses est (n, 3), last normalised commands
-        (n, 2) and elapsed times t_s (n,) [s]."""
-        cfg, room = self.cfg, self.scene.room_m
+        (n, 2) and elapsed times t_s (n,) [s]; robots in other scenes than this observer's
+        (`sim.envs.core.SceneTable`) give their rooms room_m (n, 2) [m] and their lidar
+        ranges (n, B) [m] (-1: none)."""
+        cfg = self.cfg
         n = pose_gt.shape[0]
+        room = np.broadcast_to(self.scene.room_m, (n, 2)) if room_m is None else room_m
         obs = np.empty((n, self.size), np.float32)
+        n_tags = tracker.group_n_tags
+        if ranges is not None:
+            r = ranges
+        else:
+            r = self.ranges(pose_gt)
+        sec = self._sectors(est, tracker).reshape(n, -1)
+        if self.compiled:  # the same values in one compiled pass
+            from sim.envs.kernels import observation_rows
+
+            observation_rows(obs, np.ascontiguousarray(est, np.float64),
+                             np.ascontiguousarray(room, np.float64),
+                             np.ascontiguousarray(command, np.float64), r,
+                             float(cfg.lidar_max_range_m), sec, tracker.reliable.reshape(n, -1),
+                             tracker.n_reads.reshape(n, -1), np.asarray(t_s, np.float64),
+                             float(cfg.time_budget_s), n_tags)
+            return obs
+        L = self.layout
+        obs[:, L["pose"]] = np.column_stack([2 * est[:, 0] / room[:, 0] - 1,
+                                             2 * est[:, 1] / room[:, 1] - 1,
+                                             np.cos(est[:, 2]), np.sin(est[:, 2])])
+        obs[:, L["command"]] = command
+        r = np.where(r < 0, cfg.lidar_max_range_m, r)  # (n, B)
+        obs[:, L["lidar"]] = np.minimum(np.maximum(r / cfg.lidar_max_range_m, 0.0), 1.0)
+        obs[:, L["sectors"]] = sec
+        T = np.maximum(n_tags, 1)
+        obs[:, L["global"]] = np.column_stack([
+            np.count_nonzero(tracker.reliable.reshape(n, -1), axis=1) / T,
+            np.count_nonzero(tracker.n_reads.reshape(n, -1), axis=1) / T,
+            np.minimum(t_s / cfg.time_budget_s, 1.0)])
+        return np.minimum(np.maximum(obs, -1.0, out=obs), 1.0, out=obs)  # np.clip's values
+
+    def ranges(self, pose_gt: np.ndarray) -> np.ndarray:
+        """(n, B) lidar ranges [m] (-1: none) of robots at true poses pose_gt (n, 3) in this
+        observer's scene."""
+        n = pose_gt.shape[0]
         T_wl = planar_se3(pose_gt) @ self.scene.world.T_base_lidar
         if self.boxes is not None:  # every robot's rays in one compiled pass
             from sim.envs.kernels import box_ray_ranges
@@ -114,30 +153,7 @@ class Observer:
         else:
             cast = self.lidar.cast
             r = cast(T_wl[0])[0][None] if n == 1 else np.stack([cast(T)[0] for T in T_wl])
-        sec = self._sectors(est, tracker).reshape(n, -1)
-        if self.compiled:  # the same values in one compiled pass
-            from sim.envs.kernels import observation_rows
-
-            observation_rows(obs, np.ascontiguousarray(est, np.float64), room,
-                             np.ascontiguousarray(command, np.float64), r,
-                             float(cfg.lidar_max_range_m), sec, tracker.reliable.reshape(n, -1),
-                             tracker.n_reads.reshape(n, -1), np.asarray(t_s, np.float64),
-                             float(cfg.time_budget_s))
-            return obs
-        L = self.layout
-        obs[:, L["pose"]] = np.column_stack([2 * est[:, 0] / room[0] - 1,
-                                             2 * est[:, 1] / room[1] - 1,
-                                             np.cos(est[:, 2]), np.sin(est[:, 2])])
-        obs[:, L["command"]] = command
-        r = np.where(r < 0, cfg.lidar_max_range_m, r)  # (n, B)
-        obs[:, L["lidar"]] = np.minimum(np.maximum(r / cfg.lidar_max_range_m, 0.0), 1.0)
-        obs[:, L["sectors"]] = sec
-        T = max(tracker.tags_per_group, 1)
-        obs[:, L["global"]] = np.column_stack([
-            np.count_nonzero(tracker.reliable.reshape(n, -1), axis=1) / T,
-            np.count_nonzero(tracker.n_reads.reshape(n, -1), axis=1) / T,
-            np.minimum(t_s / cfg.time_budget_s, 1.0)])
-        return np.minimum(np.maximum(obs, -1.0, out=obs), 1.0, out=obs)  # np.clip's values
+        return r
 
     def _sector_tags(self, tr: ReliabilityTracker) -> SectorTags | None:
         """Per-tag inputs of `_sectors` that change only with the tracker's guesses or CIs:

@@ -48,7 +48,7 @@ from gymnasium.vector import AutoresetMode
 
 from scenarios import procgen
 from sim.envs.config import EnvConfig
-from sim.envs.core import EnvCore, StepResult
+from sim.envs.core import EnvCore, SceneSlot, StepResult
 from sim.envs.errors import EnvError
 from sim.envs.geometry import AntennaMounts, BatchTrack
 from sim.envs.relock_env import InfoType, ObsType, RelockEnv, check_seed
@@ -212,12 +212,27 @@ class ProcgenCores:
     last `layout_cache` layouts are kept). The core API `RelockVectorEnv` steps (`step`,
     `observe`, `info`, `started`, `ended`), plus `reset` with each robot's layout."""
 
-    def __init__(self, cfg: EnvConfig, n: int, layout_cache: int, first: int) -> None:
+    def __init__(self, cfg: EnvConfig, n: int, layout_cache: int, first: int,
+                 mix_layouts: bool = True) -> None:
         self.cfg, self.n, self.layout_cache = cfg, n, layout_cache
-        g = _Group(first, EnvCore(layout_config(cfg, first), 1))
-        self.space = g.core.space
         self.groups: list[_Group] = []  # cores holding at least one robot
-        self.idle: OrderedDict[int, _Group] = OrderedDict({id(g): g})  # most recent last
+        self.idle: OrderedDict[int, _Group] = OrderedDict()  # most recent last
+        #: fast fidelity: the mixed core (robot i in its row i, each on its own layout) of
+        #: every robot whose layout fits it (`SceneTable.fits`); the others (and every robot
+        #: in full fidelity) run in a core of their layout
+        self.mixed: _Group | None = None
+        #: the scenes of the last `layout_cache` layouts the mixed core ran (and those it runs)
+        self.slots: OrderedDict[int, SceneSlot] = OrderedDict()
+        if cfg.fidelity == "fast" and mix_layouts:
+            core = EnvCore(layout_config(cfg, first), n, mixed=True, key=first)
+            assert core.table is not None
+            self.mixed = _Group(first, core)
+            self.slots[first] = core.table.slots[0]
+        else:
+            g = _Group(first, EnvCore(layout_config(cfg, first), 1))
+            self.idle[id(g)] = g
+            core = g.core
+        self.space = core.space
         self.group_of: list[_Group | None] = [None] * n
         self.row_of = np.zeros(n, np.int64)
         self.layout = np.zeros(n, np.int64)  # each robot's layout (its last episode's)
@@ -241,8 +256,25 @@ class ProcgenCores:
         for i in rows.tolist():
             self._release(i)
         want: dict[int, list[int]] = {}
+        mix_js: list[int] = []
+        mix_slots: list[SceneSlot] = []
+        m = self.mixed
         for j, k in enumerate(layouts):
+            if m is not None:
+                sl = self._slot(int(k))
+                if m.core.table.fits(sl):  # type: ignore[union-attr]
+                    i = int(rows[j])
+                    m.robot[i] = i
+                    self.group_of[i], self.row_of[i], self.layout[i] = m, i, int(k)
+                    mix_js.append(j)
+                    mix_slots.append(sl)
+                    continue
             want.setdefault(int(k), []).append(j)
+        if mix_js:
+            assert m is not None
+            if not any(g is m for g in self.groups):
+                self.groups.append(m)
+            m.core.reset(rows[mix_js], [generators[j] for j in mix_js], slots=mix_slots)
         todo: dict[int, tuple[_Group, list[int]]] = {}
         for k, js in want.items():
             for g in self._cores_of(k, len(js)):
@@ -266,7 +298,22 @@ class ProcgenCores:
         self.group_of[i] = None
         if not (g.robot >= 0).any():
             self.groups.remove(g)
-            self.idle[id(g)] = g
+            if g is not self.mixed:
+                self.idle[id(g)] = g
+
+    def _slot(self, k: int) -> SceneSlot:
+        """Layout k's scene for the mixed core: the one it runs or keeps, else built (the
+        last `layout_cache` kept)."""
+        sl = self.slots.get(k)
+        if sl is None:
+            assert self.mixed is not None and self.mixed.core.table is not None
+            sl = next((s for s in self.mixed.core.table.slots if s.key == k), None) \
+                or SceneSlot.build(layout_config(self.cfg, k), k)
+        self.slots[k] = sl
+        self.slots.move_to_end(k)
+        while len(self.slots) > self.layout_cache:
+            self.slots.popitem(last=False)
+        return sl
 
     def _cores_of(self, k: int, m: int) -> list[_Group]:
         """Cores of layout k with room for m robots: those in use with free rows, then idle
@@ -368,6 +415,12 @@ class ProcgenCores:
         (`_poses` then evaluates every robot's poses in one pass), and each one's clock
         into t_end (k,)."""
         n = self.n
+        m = self.mixed
+        if m is not None and len(self.groups) == 1 and self.groups[0] is m:
+            # every robot in the mixed core: its rows are the robots, its tracks theirs
+            t_end[:] = m.core.t_s[robots]
+            self._tracks = (m.core.motion.gt, m.core.scene.mounts)
+            return
         m0 = None
         same = True
         W = 1
@@ -505,18 +558,24 @@ class ProcgenVectorEnv(RelockVectorEnv):
                  render_mode: str | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, *,
                  layout_seeds: tuple[int, int] | None = None, layout_cache: int = 4,
-                 **options: Any) -> None:
+                 mix_layouts: bool = True, **options: Any) -> None:
         first, seeds, cache = procgen_options(config, options, layout_seeds, layout_cache)
+        if not isinstance(mix_layouts, bool):
+            raise EnvError(f"ProcgenVectorEnv mix_layouts = {mix_layouts!r}: expected True "
+                           "or False")
+        #: False: a core per layout (as before the mixed core; the same episodes, for
+        #: comparisons)
+        self.mix_layouts = mix_layouts
         #: the range [lo, hi) every reset draws its layouts from (None: the reset's seeds)
         self.layout_seeds = seeds
         self.layout_cache = cache
         self._first = first
         super().__init__(num_envs, config, render_mode, autoreset_mode, **options,
                          scenario=f"{procgen.PREFIX}{first}")
-        self._renderers: dict[int, Any] = {}
+        self._renderers: dict[tuple[int, int], Any] = {}
 
     def _make_core(self, n: int) -> ProcgenCores:  # type: ignore[override]
-        return ProcgenCores(self.cfg, n, self.layout_cache, self._first)
+        return ProcgenCores(self.cfg, n, self.layout_cache, self._first, self.mix_layouts)
 
     def _reset_rows(self, rows: np.ndarray, seeds: list[int | None] | None = None,
                     options: dict[str, Any] | None = None) -> None:
@@ -549,11 +608,13 @@ class ProcgenVectorEnv(RelockVectorEnv):
 
         frames = []
         live = {id(g.core) for g in self.core.groups}
-        self._renderers = {k: v for k, v in self._renderers.items() if k in live}
+        self._renderers = {k: v for k, v in self._renderers.items() if k[0] in live}
         for i in range(self.num_envs):
             core, row = self.core.where(i)
-            r = self._renderers.get(id(core))
-            if r is None or r.core is not core:
-                r = self._renderers[id(core)] = TopDown(core)
+            scene = core.scene_of(row)
+            key = (id(core), id(scene))
+            r = self._renderers.get(key)
+            if r is None or r.core is not core or r.scene is not scene:
+                r = self._renderers[key] = TopDown(core, scene=scene)
             frames.append(r.frame(row))
         return tuple(frames)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim.envs.core import EnvCore
+from sim.envs.scene import EnvScene
 
 _BG = (255, 255, 255)
 _SOLID = (200, 200, 200)
@@ -32,9 +33,12 @@ _EST_POSE = (0, 0, 0)
 class TopDown:
     """Frames of the robots of an `EnvCore` (robot i's copy of the scene per call)."""
 
-    def __init__(self, core: EnvCore, max_px: int = 480) -> None:
+    def __init__(self, core: EnvCore, max_px: int = 480, scene: EnvScene | None = None
+                 ) -> None:
         self.core = core
-        room = core.scene.room_m
+        #: the scene drawn (a mixed core's robots: the scene of the robots drawn)
+        self.scene = core.scene if scene is None else scene
+        room = self.scene.room_m
         self.px_per_m = float(max_px / max(float(room[0]), float(room[1])))
         self.W = max(int(np.ceil(room[0] * self.px_per_m)), 8)
         self.H = max(int(np.ceil(room[1] * self.px_per_m)), 8)
@@ -57,7 +61,7 @@ class TopDown:
     def _background(self) -> np.ndarray:
         img = np.empty((self.H, self.W, 3), np.uint8)
         img[:] = _BG
-        fp = self.core.scene.footprint
+        fp = self.scene.footprint
         X, Y = self._world()
         for c, h, cs, sn in zip(fp.c, fp.h, fp.cos, fp.sin):
             dx, dy = X - c[0], Y - c[1]
@@ -107,8 +111,8 @@ class TopDown:
         self._paths[i].append(pose)
         tr = core.tracker
         T = tr.tags_per_group
-        rows = slice(i * T, (i + 1) * T)
-        truth = core.scene.truth_pos_m[:, :2]
+        truth = self.scene.truth_pos_m[:, :2]
+        rows = slice(i * T, i * T + truth.shape[0])  # a mixed core's padding rows after
         heard = tr.heard[rows]
         rel = tr.reliable[rows]
         pos, ci = tr.pos_m[rows], tr.ci_m[rows]
@@ -125,9 +129,9 @@ class TopDown:
                 self._disc(img, truth[mask], dot, color)
         path = np.array(self._paths[i])[:, :2]
         self._polyline(img, path, _PATH)
-        r_px = core.scene.scenario.robot.footprint_radius_m * self.px_per_m
+        r_px = self.scene.scenario.robot.footprint_radius_m * self.px_per_m
         self._disc(img, pose[None, :2], r_px, _ROBOT)
-        tip = pose[:2] + 1.3 * core.scene.scenario.robot.footprint_radius_m * np.array(
+        tip = pose[:2] + 1.3 * self.scene.scenario.robot.footprint_radius_m * np.array(
             [np.cos(pose[2]), np.sin(pose[2])])
         self._polyline(img, np.vstack([pose[:2], tip]), _EST_POSE)
         est = core.motion.est.last(np.array([i]))[0]

@@ -4,6 +4,8 @@ antenna poses from the robot's *estimated* track (what a real robot knows)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from relock.backend import use_numba
@@ -24,8 +26,11 @@ class ReadFeed:
     """
 
     def __init__(self, scene: EnvScene, motion: Motion, tracker: ReliabilityTracker,
-                 backend: str = "auto") -> None:
+                 backend: str = "auto", table: Any = None) -> None:
         self.scene, self.motion, self.tracker = scene, motion, tracker
+        #: a mixed core's scenes (`sim.envs.core.SceneTable`): robot i's reader is of its
+        #: own scene's world, all in one mixed batch (None: every robot in `scene`)
+        self.table = table
         self.n = motion.n
         #: compiled kernels (`sim.envs.kernels`, the readers' MAC and report) or numpy
         self.backend = backend
@@ -42,6 +47,9 @@ class ReadFeed:
 
     def reset(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
         """New episode readers for rows (k,), each on its generator."""
+        if self.table is not None:
+            self._reset_mixed(rows, rngs)
+            return
         sc = self.scene
         for i, g in zip(rows.tolist(), rngs):
             share = self.batch.readers[0] if self.batch is not None else None
@@ -54,6 +62,28 @@ class ReadFeed:
                     self._rows = index_of(np.asarray(rd.tag_ids).astype(str),
                                           np.asarray(sc.tag_ids))
                 if list(rd.antenna_ids) != sc.antenna_ids:
+                    self._cols = index_of(np.asarray(rd.antenna_ids), np.asarray(sc.antenna_ids))
+            self.batch.set(i, rd)
+        self.reads_total[rows] = 0
+
+    def _reset_mixed(self, rows: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        """`reset` of a mixed core: each row's reader of its own scene (sharing the static
+        parts of the scene's first reader), in one mixed batch."""
+        tab = self.table
+        for i, g in zip(rows.tolist(), rngs):
+            sl = tab.slot(i)
+            sc = sl.scene
+            rd = Reader(sc.world, sc.reader_cfg, g, faults=reader_faults(sc.scenario),
+                        share=sl.reader, backend=self.backend)
+            rd.record_rho = False  # a diagnostic the env does not use
+            if sl.reader is None:
+                sl.reader = rd
+                if list(rd.tag_ids) != sc.tag_ids:
+                    sl.tag_rows = index_of(np.asarray(rd.tag_ids).astype(str),
+                                           np.asarray(sc.tag_ids))
+            if self.batch is None:
+                self.batch = ReaderBatch([rd] * self.n, stack_macs=True, mixed=True)
+                if list(rd.antenna_ids) != sc.antenna_ids:  # every scene's (the mix key)
                     self._cols = index_of(np.asarray(rd.antenna_ids), np.asarray(sc.antenna_ids))
             self.batch.set(i, rd)
         self.reads_total[rows] = 0
@@ -91,6 +121,13 @@ class ReadFeed:
         self.reads_total += np.bincount(reads.row, minlength=self.n)
         T = self.tracker.tags_per_group
         tag = reads.tag if self._rows is None else self._rows[reads.tag]
+        if self.table is not None and any(sl.tag_rows is not None for sl in self.table.slots):
+            tag = tag.copy()
+            at = self.table.of[reads.row]
+            for j, sl in enumerate(self.table.slots):
+                if sl.tag_rows is not None:
+                    sel = at == j
+                    tag[sel] = sl.tag_rows[tag[sel]]
         col = reads.col if self._cols is None else self._cols[reads.col]
         ti = np.where(tag >= 0, reads.row * T + tag, -1)
         if self.motion.shared_track:

@@ -47,7 +47,8 @@ class ReliabilityTracker(IncrementalLocator):
 
     def logdet_terms(self, floor_std_m: float) -> np.ndarray:
         """(T,) per-tag uncertainty in [0, 1]: log det of the covariance between the floor
-        (floor_std_m² I, 0) and the prior (prior_std_m² I, 1); a reliable tag counts 0."""
+        (floor_std_m² I, 0) and the prior (prior_std_m² I, 1); a reliable tag (and a group's
+        padding row, `set_group_tags`) counts 0."""
         return self._logdet_cached(floor_std_m)[0].copy()
 
     def logdet_sum(self, floor_std_m: float) -> float:
@@ -67,7 +68,7 @@ class ReliabilityTracker(IncrementalLocator):
         hi = 3.0 * np.log(self.prior_std_m**2)
         ld = np.where(sign > 0, ld, hi)
         u = np.clip((ld - lo) / (hi - lo), 0.0, 1.0)
-        out = np.where(self.reliable, 0.0, u)
+        out = np.where(self.reliable | ~self.known, 0.0, u)  # padding rows count 0
         sums = out.reshape(self.n_groups, -1).sum(axis=1)
         self._logdet = (self.revision, float(floor_std_m), out, sums)
         return out, sums

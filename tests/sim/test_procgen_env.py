@@ -237,7 +237,8 @@ def test_vector_robots_follow_their_seeds_and_the_layout_option():
     assert tr.all() and info["n_heard"].min() > 0
     _, info = vec.reset(seed=0, options={"layout_seed": [3, 9]})
     assert info["layout_seed"].tolist() == [3, 9]
-    assert vec.core.where(0)[0].scene.scenario.space == procgen.layout(3).space
+    core, row = vec.core.where(0)
+    assert core.scene_of(row).scenario.space == procgen.layout(3).space
     _, info = vec.reset(options={"layout_seed": 4, "reset_mask": np.array([False, True])})
     assert info["layout_seed"].tolist() == [3, 4] and info["_layout_seed"].tolist() == [0, 1]
     for bad, match in [({"layout_seed": -1}, "layout_seed"),
