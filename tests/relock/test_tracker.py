@@ -247,3 +247,65 @@ def test_groups_are_independent_inventories_solved_in_one_batch(backend):
         np.testing.assert_allclose(grouped.pos_m[rows], ref.pos_m, rtol=0, atol=1e-9)
         np.testing.assert_allclose(grouped.ci_m[rows], ref.ci_m, rtol=1e-9, atol=1e-12)
     assert grouped.reliable.any()
+
+
+def _feed_named(tr: IncrementalLocator, g: int, names: list[str], table, upto_s: float,
+                from_s: float) -> None:
+    """Reads of one inventory into group g whose tags are `names` (rows g*T + t; reads of
+    other tags dropped)."""
+    m = (table.t_s >= from_s) & (table.t_s < upto_s)
+    T = tr.tags_per_group
+    ti = relock.tracker.index_of(table.tag[m].astype(str), np.array(names))
+    ai = relock.tracker.index_of(table.antenna[m].astype(str), tr.antenna_ids)
+    tr.add_read_rows(np.where(ti >= 0, g * T + ti, -1), ai, table.t_s[m], table.phase_rad[m],
+                     table.freq_hz[m], table.antenna_pos_m[m], table.boresight[m])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_groups_with_their_own_tags_widen_and_stay_independent(backend):
+    """Groups given their own tag lists (`set_group_tags`, e.g. one procedural layout per
+    robot): a longer list widens every group's rows mid-run, keeping each group's reads,
+    estimates and verdicts; each group equals a locator of its own tags, and its padding
+    rows are never heard nor known."""
+    if backend == "numba" and not numba_available():
+        pytest.skip("numba is not installed")
+    runs = [_reads(np.random.default_rng(20 + g), sigma_rad=0.05)[1] for g in range(3)]
+    kw = dict(ci_threshold_m=0.5, freeze_reliable=False, ci_method="calibrated",
+              backend=backend)
+    cfg = TrackerConfig(**{**BASE, **kw})
+    names = [["A", "B", "C"], ["C", "A"], ["X", "A", "B", "C"]]
+    grouped = IncrementalLocator(names[0], ["1", "2"], cfg, groups=3)
+    grouped.set_group_tags(np.array([1]), [names[1]])
+    assert grouped.tags_per_group == 3 and grouped.group_n_tags.tolist() == [3, 2, 3]
+    alone = [_tracker(names[0], ["1", "2"], **kw), _tracker(names[1], ["1", "2"], **kw),
+             _tracker(names[0], ["1", "2"], **kw)]
+    edges = np.arange(0.0, 31.0, 3.0)
+    for step, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        if step == 4:  # group 2 starts afresh on four tags: every group's rows widen
+            before = grouped.pos_m.reshape(3, 3, 3)[:2].copy()
+            grouped.set_group_tags(np.array([2]), [names[2]])
+            alone[2] = _tracker(names[2], ["1", "2"], **kw)
+            assert grouped.tags_per_group == 4 and grouped.group_n_tags.tolist() == [3, 2, 4]
+            np.testing.assert_array_equal(grouped.pos_m.reshape(3, 4, 3)[:2, :3], before)
+        cur = names[:2] + [names[2] if step >= 4 else names[0]]
+        for g in range(3):
+            _feed_named(grouped, g, cur[g], runs[g], b, a)
+            _feed(alone[g], runs[g], b, a)
+        grouped.update()
+        for g in range(3):
+            alone[g].update()
+    T = grouped.tags_per_group
+    for g in range(3):
+        k = len(names[g])
+        rows = slice(T * g, T * g + k)
+        ref = alone[g]
+        assert np.array_equal(grouped.n_reads[rows], ref.n_reads)
+        assert np.array_equal(grouped.reliable[rows], ref.reliable)
+        assert list(grouped.status[rows]) == list(ref.status)
+        np.testing.assert_allclose(grouped.pos_m[rows], ref.pos_m, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(grouped.ci_m[rows], ref.ci_m, rtol=1e-9, atol=1e-12)
+        assert not grouped.heard[T * g + k:T * (g + 1)].any()
+        assert grouped.tag_ids[T * g + 1] == f"{g}|{names[g][1]}"
+    assert grouped.reliable.any()
+    assert grouped.known.reshape(3, -1).sum(axis=1).tolist() == [3, 2, 4]

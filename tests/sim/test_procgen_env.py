@@ -265,3 +265,54 @@ def test_check_env_and_frames_of_the_procgen_vector_entry_point():
     assert [f.shape for f in frames] == [f.shape for f in singles]
     for f, g in zip(frames, singles):
         np.testing.assert_array_equal(f, g)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_mixed_core_equals_a_core_per_layout(backend, monkeypatch):
+    """Every robot in the one mixed core (each on its own layout: its own solids, lidar
+    boxes, room and tags, padded in the tracker to the longest list) gives the episodes of a
+    core per layout (`mix_layouts=False`), across autoresets onto new layouts; on the
+    compiled kernels and on the numpy reference paths. The mixed core's lidar equals MuJoCo's
+    casts in each robot's own scene."""
+    from relock.backend import numba_available
+    from sim.envs.geometry import planar_se3
+
+    if backend == "numba" and not numba_available():
+        pytest.skip("numba is not installed")
+    monkeypatch.setenv("RELOCK_BACKEND", backend)
+    kw = {**LIVELY, "layout_seeds": (1000, 1006)}
+    n = 5
+    vec = gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point", **kw)
+    ref = gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                       mix_layouts=False, **kw)
+    cores = vec.unwrapped.core
+    widths: set[int] = set()
+    real_step = vec.step
+
+    def step(a):
+        out = real_step(a)
+        widths.update(cores.mixed.core.tracker.group_n_tags.tolist())
+        return out
+
+    vec.step = step
+    ends = compare_runs(vec, ref, steps=24, seed=3)
+    assert ends >= n and len(widths) >= 3
+    assert cores.groups == [cores.mixed] and ref.unwrapped.core.mixed is None
+    core = cores.mixed.core
+    tr = core.tracker
+    assert tr.tags_per_group == max(widths) and len(core.table.slots) >= 2
+    ld = tr.logdet_terms(0.1)
+    assert (ld[~tr.known] == 0.0).all() and (~tr.known).any()
+    rng = np.random.default_rng(0)
+    room = core.table.room_m()
+    P = np.column_stack([rng.uniform(0.3, room[:, 0] - 0.3), rng.uniform(0.3, room[:, 1] - 0.3),
+                         rng.uniform(-4, 4, n)])
+    got = core.table.ranges(P)
+    mx = core.observer.lidar_cfg.max_range_m
+    for i in range(n):
+        ob = core.table.slot(i).observer
+        want = ob.lidar.cast(planar_se3(P[i:i + 1])[0] @ core.scene.world.T_base_lidar)[0]
+        np.testing.assert_allclose(np.where((got[i] < 0) | (got[i] > mx), mx, got[i]),
+                                   np.where((want < 0) | (want > mx), mx, want),
+                                   rtol=0, atol=1e-9)
