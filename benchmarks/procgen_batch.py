@@ -3,13 +3,17 @@ core per layout (with one mixed reader batch, and with each core's own readers),
 process (interleaved rounds, CPU time).
 
     python benchmarks/procgen_batch.py [--robots 64] [--steps 100] [--rounds 3]
+                                       [--decision-s 0.05] [--training]
 
 Three `ProcgenVectorEnv`s of `--robots` robots (seeds 0.. pick the layouts: every robot on
 its own): "mixed core" (the default: one `EnvCore` over every robot whatever its layout, each
 batched call spanning them all), "core per layout" (``mix_layouts=False``: a core per layout,
 their readers in one mixed batch) and "readers per core" (``mix_layouts=False`` and
 ``ProcgenCores.batch_readers = False``: each core runs its own readers). The same episodes;
-all drive straight on at 0.05 s decisions, reset to the same seeds before every timed round.
+all drive straight on at `--decision-s` decisions (default 0.05 s), reset to the same seeds
+before every timed round; `--training` draws every episode's layout from PPO's training
+range (`sim.envs.procgen.TRAIN_LAYOUTS`: each autoreset builds a new layout, as in
+training), else seeds 0.. pick them.
 Prints the CPU ms per robot-step of each round and the ratios of the fastest rounds (the load
 average at the start and the end).
 """
@@ -32,10 +36,14 @@ def main() -> int:
     ap.add_argument("--robots", type=int, default=64)
     ap.add_argument("--steps", type=int, default=100, help="timed steps per round")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--decision-s", type=float, default=0.05)
+    ap.add_argument("--training", action="store_true",
+                    help="layouts drawn from PPO's training range at every reset")
     a = ap.parse_args()
     import gymnasium as gym
 
     from sim.envs import PROCGEN_ID, register_envs
+    from sim.envs.procgen import TRAIN_LAYOUTS
 
     register_envs()
     n = a.robots
@@ -46,7 +54,8 @@ def main() -> int:
     envs = {}
     for name, (mix, batched) in cases.items():
         env = gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point",
-                           decision_period_s=0.05, mix_layouts=mix).unwrapped
+                           decision_period_s=a.decision_s, mix_layouts=mix,
+                           layout_seeds=TRAIN_LAYOUTS if a.training else None).unwrapped
         env.core.batch_readers = batched
         env.reset(seed=10_000)
         for _ in range(40):  # warm-up (compiles, first solves), not timed

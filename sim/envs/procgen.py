@@ -25,12 +25,17 @@ Vectorised (`gymnasium.make_vec(PROCGEN_ID, num_envs=N, vectorization_mode=
 the same options as `ProcgenEnv`. Robot i is `ProcgenEnv` seeded with seed + i (layout
 s + i by the rules above, or drawn from its own generator), and every autoreset draws its
 next layout as that env's seedless reset would. `reset(options={"layout_seed": k})` puts
-every robot reset on layout k; a sequence of N seeds gives robot i layout k[i]. Robots on
-one layout are stepped by one core (`ProcgenCores`), so robots that share a scene share its
-solves; the readers of every robot, whatever its layout, are one mixed
+every robot reset on layout k; a sequence of N seeds gives robot i layout k[i]. In fast
+fidelity every robot, whatever its layout, is row i of one mixed `sim.envs.core.EnvCore`
+(`ProcgenCores`): each batched call spans all of them (the motion and the observation's
+lidar against each robot's own layout's boxes, one tracker whose groups hold each robot's
+own tags, one reward and observation pass), and their readers are one mixed
 `sim.radio.reader.ReaderBatch` (one MAC walk call per segment round, one channel call for
 all their reads and one for all their powered sets, each link against its own layout's
-tags, walls and clutter). Info carries ``layout_seed`` (N,) besides the vector env's keys.
+tags, walls and clutter). The scenes of the last `layout_cache` layouts are kept besides
+those the robots run in. Full fidelity (and ``mix_layouts=False``, for comparisons: the
+same episodes) keeps a core per layout, the readers still in one batch. Info carries
+``layout_seed`` (N,) besides the vector env's keys.
 
 Version history: v1 (scenarios.procgen v1): the first.
 """
@@ -207,9 +212,12 @@ def _read_fields(reads: BatchReads) -> list[np.ndarray]:
 
 
 class ProcgenCores:
-    """N robots on procedural layouts, each robot's episode on one row of an `EnvCore` of its
-    layout (robots on one layout share a core while they fit in it; the idle cores of the
-    last `layout_cache` layouts are kept). The core API `RelockVectorEnv` steps (`step`,
+    """N robots on procedural layouts: in fast fidelity robot i is row i of the one mixed
+    `EnvCore` (`mixed`, each row on its own layout: `sim.envs.core.SceneTable`); otherwise
+    (full fidelity, ``mix_layouts=False``, or a layout whose robot or estimator settings do
+    not fit the mixed core) each robot's episode is a row of an `EnvCore` of its layout
+    (robots on one layout share a core while they fit in it; the idle cores of the last
+    `layout_cache` layouts are kept). The core API `RelockVectorEnv` steps (`step`,
     `observe`, `info`, `started`, `ended`), plus `reset` with each robot's layout."""
 
     def __init__(self, cfg: EnvConfig, n: int, layout_cache: int, first: int,
