@@ -11,6 +11,7 @@ import numpy as np
 import scenarios
 from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
 from scenarios import Scenario, packaged_path_scale_sigma
+from scenarios.loader import PROCGEN_PREFIX
 from scenarios.reader import ReaderConfig
 from sim.envs.config import EnvConfig
 from sim.envs.errors import EnvError
@@ -48,11 +49,16 @@ def prepare_scenario(cfg: EnvConfig) -> Scenario:
         data["robot"]["antennas"] = [a for a in data["robot"]["antennas"]
                                      if a["id"] in cfg.antennas]
     data["duration_s"] = float(cfg.time_budget_s)
+    # a procedural layout is checked as it is generated (`scenarios.procgen.layout`); with
+    # only its duration changed (a positive budget) its geometry holds as checked
+    checked = cfg.scenario.startswith(PROCGEN_PREFIX) and cfg.crop_x_m is None \
+        and cfg.crop_y_m is None and cfg.antennas is None and cfg.time_budget_s > 0
     try:
         out = scenarios.from_dict(data, f"{sc.name} (env)")
         # the geometry once, as every scenario's; the episode's cost grows with its steps,
         # not up front, so the run-resource limits do not apply
-        scenarios.check_scenario(out, resources=False)
+        if not checked:
+            scenarios.check_scenario(out, resources=False)
     except scenarios.ScenarioError as exc:
         raise EnvError(f"RelockEnv scenario: {exc}") from None
     return out
