@@ -32,6 +32,20 @@ interpolated to where the excess crosses its threshold between grid steps. There
 threshold's v leaves out the pose floor (a rigid shift of the aperture: the estimate moves
 with it one for one, no cost sees it), which is added to the reach instead: for a
 quadratic cost the reach stays inside the calibrated CI.
+
+The height profile also gives a point estimate that does not rest on the minimum alone
+(``BasinCheck.centre``, with ``centre_cov``): the profile's point at its mean height, the
+accepted points (the best of each height step) weighted by the likelihood the residuals
+support, exp(-q_r / 2), q_r = (cost_k - cost_hat) / (sigma^2 v_r,k), v_r the variance ratio
+of the residuals' own sandwich (correlated residuals: the calibrated covariance without the
+pose, height, path-shape, polarisation and path-scale priors, errors that move the minimum
+with them and that no cost sees). For a quadratic cost that is the minimum itself (noise-free
+reads: exactly); where the cost is flat or skewed along the profile (a tag between antenna
+heights whose tracks disagree about its height) the mean sits inside the set of heights the
+residuals do not tell apart instead of at whichever end the systematic phase errors favour.
+The CI about it (``BasinCheck.centre_ci``) is at least the CI about the minimum and reaches
+every accepted point from it. ``checked_solve(centred=True)`` reports it
+(``JointConfig.estimate``).
 """
 
 from __future__ import annotations
@@ -50,6 +64,7 @@ from relock.primitives import Z95
 from relock.problems import IN_FRONT_MIN_SHARE, ProblemSet, replicate
 from relock.reliability import (
     RELIABLE_STATUSES,
+    calibrated_ci_cov,
     plausible,
     side_constraint,
     tilt_side_assumed,
@@ -70,16 +85,24 @@ class BasinCheck(NamedTuple):
 
     ci: np.ndarray      # (G, 3) CI95 half-widths [m]: the input's, widened where checked
     better: np.ndarray  # (G, 3) [m] a plausible point that fits better (NaN: none)
+    #: (G, 3) [m] the height profile's point at its likelihood-weighted mean height (NaN:
+    #: not profiled, or no ``centre_cov``)
+    centre: np.ndarray
+    #: (G, 3) CI95 half-widths [m] about ``centre``: at least ``ci``, reaching every
+    #: accepted profile point from it (``ci`` where not profiled)
+    centre_ci: np.ndarray
 
 
 def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateConfig,
                 halfspace: np.ndarray, z_bounds: np.ndarray | None,
-                candidates: np.ndarray) -> BasinCheck:
+                candidates: np.ndarray, centre_cov: np.ndarray | None = None) -> BasinCheck:
     """Profile the cost of the ``candidates`` (G,) bool problems of ``out`` (their reads
     ``out.probs``, as finally used) about their minima; ``cov`` (G, 3, 3) [m^2] their
     calibrated covariances, ``ci`` (G, 3) their CI95 half-widths [m], ``halfspace`` (G,)
     where the half-space rule applies and ``z_bounds`` (G, 2) [m] (None: free) as in the
-    solve. Returns the widened CIs and the better-fitting points (module docstring)."""
+    solve. Returns the widened CIs and the better-fitting points (module docstring), and with
+    ``centre_cov`` (G, 3, 3) [m^2] (the residuals' own covariance, ``residual_covariance``)
+    the profile's mean point and the CI about it."""
     G = out.probs.G
     ci = np.array(ci, dtype=np.float64)
     better = np.full((G, 3), np.nan)
@@ -92,7 +115,7 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
           & np.isfinite(out.cov.sigma2) & (out.cov.sigma2 > 0))
     gsel = np.flatnonzero(ok)
     if gsel.size == 0:
-        return BasinCheck(ci, better)
+        return BasinCheck(ci, better, better.copy(), ci.copy())
     A = _safe_inv(C_plain[gsel])
     B = _safe_inv(cov[gsel])
     sub, m = _decimated(out.probs.take_problems(gsel), bc.max_reads)
@@ -147,10 +170,57 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
             pla & (excess_a < -1e-9 * np.maximum(c0[None], 1.0)), excess_a, np.inf)])
         pk = np.concatenate([pk, pa])
     ci[gsel] = np.maximum(ci[gsel], dev)
+    centre = np.full((G, 3), np.nan)
+    centre_ci = ci.copy()
+    if centre_cov is not None:
+        K = acc.shape[0]                  # the height profile's points (pk: then the along)
+        Cr = np.asarray(centre_cov, np.float64)[gsel]
+        fin = np.all(np.isfinite(Cr.reshape(n, 9)), axis=1)
+        vr = np.where(fin[None], _variance_ratio(d[:K], A, _safe_inv(np.where(
+            fin[:, None, None], Cr, np.eye(3)[None]))), v)
+        mean = _profile_mean(excess / np.maximum(s2m[None] * vr, 1e-300), acc, pk[:K],
+                             steps.size, P)
+        dev_c = np.where(acc[..., None], np.abs(pk[:K] - mean[None]), 0.0).max(axis=0)
+        dev_c[:, 2] = np.where(acc.any(axis=0) & ~fixed, dev_c[:, 2] + 0.5 * bc.z_step_m,
+                               0.0)
+        centre[gsel] = mean
+        centre_ci[gsel] = np.maximum(ci[gsel], dev_c)
     j = np.argmin(gain, axis=0)
     found = np.isfinite(gain[j, np.arange(n)])
     better[gsel[found]] = pk[j[found], np.flatnonzero(found)]
-    return BasinCheck(ci, better)
+    return BasinCheck(ci, better, centre, centre_ci)
+
+
+def _profile_mean(q: np.ndarray, pl: np.ndarray, pk: np.ndarray, n_steps: int,
+                  P: np.ndarray) -> np.ndarray:
+    """(n, 3) [m] the point of a height profile (``pk`` (K, n, 3) [m], K = ``n_steps``
+    heights x starts, height-major; ``q`` (K, n) the calibrated statistic of each point)
+    at its mean height under the weights exp(-q / 2) of the accepted points (``pl`` (K, n):
+    plausible and within the CI's threshold), of each height the one of least q; x and y
+    interpolated between the profile's points at the two heights about that mean, so the
+    point stays in the cost's valley (a mean of x and y too would cut across a curved
+    valley, off it). P (n, 3) where no point is accepted."""
+    K, n = q.shape
+    O = K // n_steps
+    qs = np.where(pl & np.isfinite(q), q, np.inf).reshape(n_steps, O, n)
+    j = np.argmin(qs, axis=1)                                               # (steps, n)
+    qb = np.take_along_axis(qs, j[:, None], axis=1)[:, 0]                   # (steps, n)
+    pb = np.take_along_axis(pk.reshape(n_steps, O, n, 3),
+                            j[:, None, :, None], axis=1)[:, 0]              # (steps, n, 3)
+    fin = np.isfinite(qb)
+    q0 = np.where(fin.any(axis=0), np.where(fin, qb, np.inf).min(axis=0), 0.0)
+    w = np.where(fin, np.exp(-0.5 * (np.where(fin, qb, 0.0) - q0[None])), 0.0)
+    sw = w.sum(axis=0)
+    zb = np.where(fin, pb[..., 2], 0.0)
+    zm = (w * zb).sum(axis=0) / np.maximum(sw, 1e-300)                      # (n,)
+    out = P.copy()
+    for g in np.flatnonzero(sw > 0):                  # per problem: its accepted heights
+        ks = np.flatnonzero(fin[:, g])
+        z, pts = pb[ks, g, 2], pb[ks, g]
+        o = np.argsort(z)
+        z, pts = z[o], pts[o]
+        out[g] = [np.interp(zm[g], z, pts[:, 0]), np.interp(zm[g], z, pts[:, 1]), zm[g]]
+    return out
 
 
 def _psd_inverse(C: np.ndarray) -> np.ndarray:
@@ -248,7 +318,8 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
                   halfspace: np.ndarray, z_bounds: np.ndarray | None,
                   assess: Callable[[SolveOutput], Assessed],
                   resolve: Callable[[np.ndarray, np.ndarray], SolveOutput],
-                  reliable: Callable[[np.ndarray, np.ndarray], np.ndarray]
+                  reliable: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                  centred: bool = False
                   ) -> tuple[SolveOutput, np.ndarray, np.ndarray, np.ndarray]:
     """``assess(out)`` (CI, covariance, status), then the basin check on the rows that
     ``reliable(status, ci)`` would call reliable (at ``ci_threshold_m``): where a plausible
@@ -258,7 +329,10 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
     reliable, checked again; at most ``cfg.basin.rounds`` times. Every decision is made per
     row: a row's result does not depend on the other rows of the batch. The rows that would
     not be reliable but have a reliable status and a finite CI get the lighter check
-    (``light_step_factor``). Returns (out, ci, cov, status)."""
+    (``light_step_factor``). ``centred``: the rows checked in full report the height
+    profile's mean point (``BasinCheck.centre`` under ``residual_covariance``; the offsets
+    and cost re-evaluated there) with the CI about it (``centre_ci``). Returns (out, ci,
+    cov, status)."""
     ci, cov, status = assess(out)
     if not cfg.basin.enabled:
         return out, ci, cov, status
@@ -269,12 +343,18 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
     for rnd in range(cfg.basin.rounds + 1):
         if not todo.any():
             break
-        bc = basin_check(out, cov, ci, cfg, halfspace, z_bounds, todo)
+        bc = basin_check(out, cov, ci, cfg, halfspace, z_bounds, todo,
+                         residual_covariance(out, cfg) if centred else None)
         moved = todo & np.all(np.isfinite(bc.better), axis=1)
         if rnd == cfg.basin.rounds:
             moved[:] = False          # the last round: no re-solve
         final = todo & ~moved
-        ci[final] = bc.ci[final]
+        if centred:
+            go = final & np.all(np.isfinite(bc.centre), axis=1)
+            ci[final] = np.where(go[final, None], bc.centre_ci[final], bc.ci[final])
+            out = moved_to(out, np.where(go[:, None], bc.centre, out.lm.p), go)
+        else:
+            ci[final] = bc.ci[final]
         full |= final
         if not moved.any():
             break
@@ -291,6 +371,34 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
             along_step_m=cfg.basin.along_step_m * f, along_offsets_m=(0.0,)))
         ci = basin_check(out, cov, ci, light, halfspace, z_bounds, rest).ci
     return out, ci, cov, status
+
+
+def residual_covariance(out: SolveOutput, cfg: LocateConfig) -> np.ndarray:
+    """(G, 3, 3) [m^2] the calibrated position covariance of ``out`` from its residuals
+    alone (their level and correlation): without the priors for what no cost sees (pose,
+    height, path shape, polarisation, path scale)."""
+    terms = dataclasses.replace(cfg.calibration, pose_sigma_m=0.0, height_sigma_m=0.0,
+                                shape_sigma_m=0.0, polarisation="off")
+    return calibrated_ci_cov(out, cfg.floor_z_m, None, 0.0, terms, cfg.solver.backend)[1]
+
+
+def moved_to(out: SolveOutput, p: np.ndarray, rows: np.ndarray) -> SolveOutput:
+    """``out`` with the problems ``rows`` ((G,) bool) at positions p (G, 3) [m]: their
+    segment offsets at their best there (the mean phase difference) and the cost
+    re-evaluated; everything else (covariance, statuses) as it was."""
+    if not np.any(rows):
+        return out
+    pr = out.probs
+    G, S = pr.G, pr.pseg.size
+    g = pr.pseg[pr.seg]
+    pos = np.where(rows[:, None], p, out.lm.p)
+    kd = pr.k * np.linalg.norm(pos[g] - pr.pos, axis=1)
+    ns = np.maximum(np.bincount(pr.seg, minlength=S), 1)
+    c_new = np.bincount(pr.seg, pr.y - kd, S) / ns
+    r = kd + c_new[pr.seg] - pr.y
+    c = np.where(rows[pr.pseg], c_new, out.lm.c)
+    cost = np.where(rows, np.bincount(g, r * r, G), out.lm.cost)
+    return dataclasses.replace(out, lm=dataclasses.replace(out.lm, p=pos, c=c, cost=cost))
 
 
 def _profile(sub: ProblemSet, P: np.ndarray, offk: np.ndarray, Zc: np.ndarray,

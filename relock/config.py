@@ -196,6 +196,10 @@ class JointConfig:
     weight_iter: int = 1           # re-solves, each with weights from the previous solve
     weight_floor_rad: float = 0.05  # rms below this counts as this [rad] (no infinite weight)
     weight_unit: str = "antenna"   # "antenna" (height cluster) or "segment"
+    #: the fused row's point: "profile_mean" (where the basin check profiled the row in full:
+    #: the mean of its height profile under the calibrated likelihood, the CI about it at
+    #: least the minimum's, ``relock.basin``) or "minimum" (the least-squares minimum)
+    estimate: str = "profile_mean"
 
     def __post_init__(self) -> None:
         if self.start_iter < 1 or self.top_seeds < 0 or not self.start_min_sep_m >= 0 \
@@ -208,6 +212,9 @@ class JointConfig:
         if self.weight_unit not in ("antenna", "segment"):
             raise LocateError(f"JointConfig.weight_unit={self.weight_unit!r}; allowed: "
                               "antenna, segment")
+        if self.estimate not in ("profile_mean", "minimum"):
+            raise LocateError(f"JointConfig.estimate={self.estimate!r}; allowed: "
+                              "profile_mean, minimum")
         if self.weight_iter < 1 or not self.weight_floor_rad > 0:
             raise LocateError("JointConfig: weight_iter >= 1, weight_floor_rad > 0 rad")
 

@@ -211,7 +211,8 @@ def joint_estimates(cfg: LocateConfig, table: ReadTable, uw: Unwrapped, seg_pair
                              finish=lambda o, hs: _wrong_side(o, cfg, hs))
 
     out, ci, _, status = checked_solve(out, cfg, thr, jp.halfspace, jp.z_bounds, assess,
-                                       resolve, lambda st, c: reliable_rows(st, c, thr))
+                                       resolve, lambda st, c: reliable_rows(st, c, thr),
+                                       centred=cfg.joint.estimate == "profile_mean")
     return _tag_rows(nT, st_idx, out, ci, status, thr)
 
 
