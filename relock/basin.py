@@ -197,9 +197,9 @@ def _profile_mean(q: np.ndarray, pl: np.ndarray, pk: np.ndarray, n_steps: int,
     heights x starts, height-major; ``q`` (K, n) the calibrated statistic of each point)
     at its mean height under the weights exp(-q / 2) of the accepted points (``pl`` (K, n):
     plausible and within the CI's threshold), of each height the one of least q; x and y
-    interpolated between the profile's points at the two heights about that mean, so the
-    point stays in the cost's valley (a mean of x and y too would cut across a curved
-    valley, off it). P (n, 3) where no point is accepted."""
+    P's plus the valley's shift from P's height to the mean height, interpolated between
+    the profile's points, so the point stays in the cost's valley (a mean of x and y too
+    would cut across a curved valley, off it). P (n, 3) where no point is accepted."""
     K, n = q.shape
     O = K // n_steps
     qs = np.where(pl & np.isfinite(q), q, np.inf).reshape(n_steps, O, n)
@@ -219,7 +219,11 @@ def _profile_mean(q: np.ndarray, pl: np.ndarray, pk: np.ndarray, n_steps: int,
         z, pts = pb[ks, g, 2], pb[ks, g]
         o = np.argsort(z)
         z, pts = z[o], pts[o]
-        out[g] = [np.interp(zm[g], z, pts[:, 0]), np.interp(zm[g], z, pts[:, 1]), zm[g]]
+        # the valley's x-y shift from the minimum's height to the mean height (the profile
+        # runs on decimated reads: its own point at the minimum's height is not quite P)
+        dxy = [np.interp(zm[g], z, pts[:, i]) - np.interp(P[g, 2], z, pts[:, i])
+               for i in (0, 1)]
+        out[g] = [P[g, 0] + dxy[0], P[g, 1] + dxy[1], zm[g]]
     return out
 
 
