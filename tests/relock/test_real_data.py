@@ -135,13 +135,14 @@ def test_defaults_are_honest_on_every_dataset(ds: str) -> None:
 
 
 def test_defaults_meet_the_s_route_targets() -> None:
-    """Issue 18 on the "S" route: fused mean error <= 20 cm (measured 19.0 cm) and 7/10
+    """Issue 18 on the "S" route: fused mean error <= 20 cm (measured 18.5 cm) and 7/10
     fused reliable, all inside their CI (the target is 8: the calibrated CI's polarisation
     term takes tag ...A47D's z CI to 1.10 m; without it 8/10 are reliable and ...A425 is
     31.2 cm off in z against a 29.8 cm CI); the vertical banner: >= 8/10 reliable (9/10) and
-    a mean error within 25 cm (23.9 cm with the joint fit's antenna weights, 26.3 cm
-    without; the 20 cm target is missed)."""
+    a mean error within 23 cm (22.0 cm with the fused point at its height profile's mean,
+    23.9 cm at the minimum, 26.3 cm without the joint fit's antenna weights; the 20 cm
+    target is missed)."""
     s = _defaults("SBH_S")["fused"]
     assert s["mean"] <= 0.20 and s["n_rel"] >= 7, s
     v = _defaults("SBV_V")["fused"]
-    assert v["n_rel"] >= 8 and v["mean"] <= 0.25, v
+    assert v["n_rel"] >= 8 and v["mean"] <= 0.23, v
