@@ -196,7 +196,8 @@ def _profile_mean(q: np.ndarray, pl: np.ndarray, pk: np.ndarray, n_steps: int,
     """(n, 3) [m] the point of a height profile (``pk`` (K, n, 3) [m], K = ``n_steps``
     heights x starts, height-major; ``q`` (K, n) the calibrated statistic of each point)
     at its mean height under the weights exp(-q / 2) of the accepted points (``pl`` (K, n):
-    plausible and within the CI's threshold), of each height the one of least q; x and y
+    plausible and within the CI's threshold; P itself, q = 0, where no height step is at
+    its height), of each height the one of least q; x and y
     P's plus the valley's shift from P's height to the mean height, interpolated between
     the profile's points, so the point stays in the cost's valley (a mean of x and y too
     would cut across a curved valley, off it). P (n, 3) where no point is accepted."""
@@ -208,11 +209,15 @@ def _profile_mean(q: np.ndarray, pl: np.ndarray, pk: np.ndarray, n_steps: int,
     pb = np.take_along_axis(pk.reshape(n_steps, O, n, 3),
                             j[:, None, :, None], axis=1)[:, 0]              # (steps, n, 3)
     fin = np.isfinite(qb)
-    q0 = np.where(fin.any(axis=0), np.where(fin, qb, np.inf).min(axis=0), 0.0)
-    w = np.where(fin, np.exp(-0.5 * (np.where(fin, qb, 0.0) - q0[None])), 0.0)
-    sw = w.sum(axis=0)
     zb = np.where(fin, pb[..., 2], 0.0)
-    zm = (w * zb).sum(axis=0) / np.maximum(sw, 1e-300)                      # (n,)
+    # the minimum itself (q = 0) is a point of the profile: where no height step is at its
+    # height (a grid that skips it), it is added, so the mean cannot leave a sharp minimum
+    on_p = (fin & (np.abs(zb - P[None, :, 2]) < 1e-9)).any(axis=0)
+    q0 = np.minimum(np.where(fin, qb, np.inf).min(axis=0, initial=np.inf), 0.0)
+    w = np.where(fin, np.exp(-0.5 * (np.where(fin, qb, 0.0) - q0[None])), 0.0)
+    w_p = np.where(fin.any(axis=0) & ~on_p, np.exp(0.5 * q0), 0.0)         # (n,)
+    sw = w.sum(axis=0) + w_p
+    zm = ((w * zb).sum(axis=0) + w_p * P[:, 2]) / np.maximum(sw, 1e-300)    # (n,)
     out = P.copy()
     for g in np.flatnonzero(sw > 0):                  # per problem: its accepted heights
         ks = np.flatnonzero(fin[:, g])
@@ -333,10 +338,10 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
     reliable, checked again; at most ``cfg.basin.rounds`` times. Every decision is made per
     row: a row's result does not depend on the other rows of the batch. The rows that would
     not be reliable but have a reliable status and a finite CI get the lighter check
-    (``light_step_factor``). ``centred``: the rows checked in full report the height
-    profile's mean point (``BasinCheck.centre`` under ``residual_covariance``; the offsets
-    and cost re-evaluated there) with the CI about it (``centre_ci``). Returns (out, ci,
-    cov, status)."""
+    (``light_step_factor``). ``centred``: every row the check profiled (in full or lightly)
+    reports its height profile's mean point (``BasinCheck.centre`` under
+    ``residual_covariance``; the offsets and cost re-evaluated there) with the CI about it
+    (``centre_ci``). Returns (out, ci, cov, status)."""
     ci, cov, status = assess(out)
     if not cfg.basin.enabled:
         return out, ci, cov, status
@@ -373,7 +378,14 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
         light = dataclasses.replace(cfg, basin=dataclasses.replace(
             cfg.basin, z_step_m=cfg.basin.z_step_m * f, range_offsets_m=(0.0,),
             along_step_m=cfg.basin.along_step_m * f, along_offsets_m=(0.0,)))
-        ci = basin_check(out, cov, ci, light, halfspace, z_bounds, rest).ci
+        if centred:
+            bl = basin_check(out, cov, ci, light, halfspace, z_bounds, rest,
+                             residual_covariance(out, cfg))
+            go = rest & np.all(np.isfinite(bl.centre), axis=1)
+            ci = np.where(go[:, None], bl.centre_ci, bl.ci)
+            out = moved_to(out, np.where(go[:, None], bl.centre, out.lm.p), go)
+        else:
+            ci = basin_check(out, cov, ci, light, halfspace, z_bounds, rest).ci
     return out, ci, cov, status
 
 
