@@ -135,7 +135,7 @@ def test_defaults_are_honest_on_every_dataset(ds: str) -> None:
 
 
 def test_defaults_meet_the_s_route_targets() -> None:
-    """Issue 18 on the "S" route: fused mean error <= 20 cm (measured 18.5 cm) and 7/10
+    """Issue 18 on the "S" route: fused mean error <= 20 cm (measured 17.0 cm) and 7/10
     fused reliable, all inside their CI (the target is 8: the calibrated CI's polarisation
     term takes tag ...A47D's z CI to 1.10 m; without it 8/10 are reliable and ...A425 is
     31.2 cm off in z against a 29.8 cm CI); the vertical banner: >= 8/10 reliable (9/10) and
