@@ -196,6 +196,12 @@ class JointConfig:
     weight_iter: int = 1           # re-solves, each with weights from the previous solve
     weight_floor_rad: float = 0.05  # rms below this counts as this [rad] (no infinite weight)
     weight_unit: str = "antenna"   # "antenna" (height cluster) or "segment"
+    #: the fused row's point: "profile_mean" (where the basin check profiled the row: the
+    #: height profile's point at its mean height under the likelihood the residuals alone
+    #: support, exact on noise-free reads; the CI about it at least the minimum's;
+    #: ``relock.basin``) or "minimum" (the least-squares minimum). Measured on the four real
+    #: logs: pooled joint error 26.7 -> 21.5 cm, SBV_V 23.9 -> 22.0 cm, coverage unchanged
+    estimate: str = "profile_mean"
 
     def __post_init__(self) -> None:
         if self.start_iter < 1 or self.top_seeds < 0 or not self.start_min_sep_m >= 0 \
@@ -208,6 +214,9 @@ class JointConfig:
         if self.weight_unit not in ("antenna", "segment"):
             raise LocateError(f"JointConfig.weight_unit={self.weight_unit!r}; allowed: "
                               "antenna, segment")
+        if self.estimate not in ("profile_mean", "minimum"):
+            raise LocateError(f"JointConfig.estimate={self.estimate!r}; allowed: "
+                              "profile_mean, minimum")
         if self.weight_iter < 1 or not self.weight_floor_rad > 0:
             raise LocateError("JointConfig: weight_iter >= 1, weight_floor_rad > 0 rad")
 
