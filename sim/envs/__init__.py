@@ -1,9 +1,10 @@
-"""Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v1`, `relock/Lab-v1`,
-`relock/Procgen-v1`).
+"""Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v2`, `relock/Lab-v2`,
+`relock/Procgen-v2`; their v1 ids stay registered).
 
 Importing this package is cheap (no gymnasium, pydantic or MuJoCo); the env loads on first use.
-The version history is in `sim.envs.relock_env`'s docstring; v0 is not registered, so
-`gymnasium.make("relock/Lab-v0")` raises gymnasium's `DeprecatedEnv` naming v1.
+The version history is in `sim.envs.relock_env`'s docstring (v2 changes only the reward's
+weights, `sim.envs.config.REWARD_WEIGHTS`); v0 is not registered, so
+`gymnasium.make("relock/Lab-v0")` raises gymnasium's `DeprecatedEnv` naming a newer version.
 
 One job per module:
 - `relock_env`: `RelockEnv`, the gymnasium shell (spaces, reset/step, info, errors, history);
@@ -42,23 +43,35 @@ if TYPE_CHECKING:
 LAB_ID = "relock/Lab-v1"
 WAREHOUSE_ID = "relock/Warehouse-v1"
 PROCGEN_ID = "relock/Procgen-v1"
+#: v2: v1's episodes, reward weights paying for reliable tags (`REWARD_WEIGHTS[2]`)
+LAB_V2_ID = "relock/Lab-v2"
+WAREHOUSE_V2_ID = "relock/Warehouse-v2"
+PROCGEN_V2_ID = "relock/Procgen-v2"
+#: the procedural-warehouse ids (every version)
+PROCGEN_IDS = (PROCGEN_ID, PROCGEN_V2_ID)
 
-#: Registered ids and the scene each sets (`sim.envs.config.SCENE_FIELDS`); every other option
-#: is `EnvConfig`'s default, the same as the bare `RelockEnv()`'s (entry point `ENTRY_POINT`).
-ENV_SPECS: dict[str, dict[str, Any]] = {
+_SCENES: dict[str, dict[str, Any]] = {
     # one aisle of the built-in warehouse: two facing rows of 4 racks (224 tagged cartons);
     # tags on boxes, so the calibrated CI carries the packaged-tag path-scale prior
-    WAREHOUSE_ID: {"scenario": "warehouse", "start_pose": (2.0, 2.5, 0.0),
-                   "crop_x_m": (0.0, 13.0), "crop_y_m": (0.0, 4.5)},
+    "Warehouse": {"scenario": "warehouse", "start_pose": (2.0, 2.5, 0.0),
+                  "crop_x_m": (0.0, 13.0), "crop_y_m": (0.0, 4.5)},
     # the lab replica of the paper's single-banner campaign (50 tags on a banner)
-    LAB_ID: {"scenario": "single_v", "start_pose": (2.0, 2.0, 0.0)},
+    "Lab": {"scenario": "single_v", "start_pose": (2.0, 2.0, 0.0)},
     # procedural warehouses (`scenarios.procgen`): the layout comes from each reset (its seed,
     # or options={"layout_seed": k}); "procgen:0" is only the layout before the first reset
-    PROCGEN_ID: {"scenario": "procgen:0"},
+    "Procgen": {"scenario": "procgen:0"},
+}
+
+#: Registered ids and what each sets: its scene (`sim.envs.config.SCENE_FIELDS`) and, from
+#: v2, `reward_version`; every other option is `EnvConfig`'s default, the same as the bare
+#: `RelockEnv()`'s (entry point `ENTRY_POINT`).
+ENV_SPECS: dict[str, dict[str, Any]] = {
+    **{f"relock/{name}-v1": dict(scene) for name, scene in _SCENES.items()},
+    **{f"relock/{name}-v2": {**scene, "reward_version": 2} for name, scene in _SCENES.items()},
 }
 ENTRY_POINT = "sim.envs.relock_env:RelockEnv"
 #: Ids whose entry point is not `ENTRY_POINT` (a `RelockEnv` subclass taking the same options).
-ENTRY_POINTS: dict[str, str] = {PROCGEN_ID: "sim.envs.procgen:ProcgenEnv"}
+ENTRY_POINTS: dict[str, str] = {i: "sim.envs.procgen:ProcgenEnv" for i in PROCGEN_IDS}
 
 
 def env_class(env_id: str) -> type[RelockEnv]:
@@ -69,7 +82,8 @@ def env_class(env_id: str) -> type[RelockEnv]:
 
 VECTOR_ENTRY_POINT = "sim.envs.vector:RelockVectorEnv"
 #: Ids whose vector entry point is not `VECTOR_ENTRY_POINT` (a `RelockVectorEnv` subclass).
-VECTOR_ENTRY_POINTS: dict[str, str] = {PROCGEN_ID: "sim.envs.procgen:ProcgenVectorEnv"}
+VECTOR_ENTRY_POINTS: dict[str, str] = {i: "sim.envs.procgen:ProcgenVectorEnv"
+                                        for i in PROCGEN_IDS}
 
 
 def register_envs() -> None:
@@ -97,8 +111,9 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'sim.envs' has no attribute {name!r}")
 
 
-__all__ = ["ENTRY_POINT", "ENTRY_POINTS", "ENV_SPECS", "LAB_ID", "PROCGEN_ID",
-           "VECTOR_ENTRY_POINT", "VECTOR_ENTRY_POINTS", "WAREHOUSE_ID", "EnvConfig",
+__all__ = ["ENTRY_POINT", "ENTRY_POINTS", "ENV_SPECS", "LAB_ID", "LAB_V2_ID", "PROCGEN_ID",
+           "PROCGEN_IDS", "PROCGEN_V2_ID", "VECTOR_ENTRY_POINT", "VECTOR_ENTRY_POINTS",
+           "WAREHOUSE_ID", "WAREHOUSE_V2_ID", "EnvConfig",
            "EnvCore", "EnvError", "ProcgenEnv", "ProcgenVectorEnv", "RelockEnv",
            "RelockVectorEnv", "RewardWeights", "RoutePrimitives", "env_class",
            "prepare_scenario", "register_envs"]

@@ -2,14 +2,27 @@
 
 `EnvConfig()` is what the bare `RelockEnv()` runs, and what every registered id runs too:
 an id (`sim.envs.ENV_SPECS`) sets only its scene (`SCENE_FIELDS`: scenario, start pose,
-crop), so the robot, estimator, reward and observation settings have this one source.
+crop) and, from v2, its version's reward (`reward_version`), so the robot, estimator,
+reward and observation settings have this one source.
+
+Reward weights by env version (`REWARD_WEIGHTS`; `reward_version` picks the defaults a
+`reward` option is completed from, so ``reward={"collision": 50}`` on a v2 id keeps v2's
+other weights):
+- v1 (`RewardWeights()`, the bare env's): a reliable tag 1, the log-det term 1, collision
+  25. The log-det term is most of a return (~18 of straight's ~21 on procgen layouts), and
+  weaving routes, which make fewer tags reliable, score highest.
+- v2: a reliable tag 1, the log-det term 0.05 (shaping only), collision 25 (about four
+  episodes' reliable tags on procgen layouts), time 0.01/s, energy 0 (driving is how tags
+  get read; v1's 0.005 made a full-speed episode cost ~0.9 tag). Chosen on procgen
+  training layouts so that the scripted routes' returns order as their reliable tags
+  (`docs/policies.md`, "reward v2").
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from relock import TrackerConfig
 
@@ -45,6 +58,13 @@ class RewardWeights(_Model):
     collision: NonNeg = 25.0
 
 
+#: the env versions' reward weights (see the module docstring); v1's are `RewardWeights()`
+REWARD_WEIGHTS: dict[int, RewardWeights] = {
+    1: RewardWeights(),
+    2: RewardWeights(newly_reliable=1.0, logdet=0.05, time=0.01, energy=0.0, collision=25.0),
+}
+
+
 class EnvConfig(_Model):
     """Options of `RelockEnv` (see its docstring)."""
 
@@ -59,6 +79,8 @@ class EnvConfig(_Model):
     #: obstacles); 0: the start pose exactly.
     start_jitter_m: Annotated[float, Field(ge=0, le=2)] = 0.0
     start_jitter_deg: Annotated[float, Field(ge=0, le=45)] = 0.0
+    #: the env version whose reward weights (`REWARD_WEIGHTS`) complete the `reward` option
+    reward_version: Literal[1, 2] = 1
     time_budget_s: Pos = 180.0
     decision_period_s: Annotated[float, Field(gt=0, le=10)] = 1.0
     #: at 0.03 m/s a tag's consecutive reads stay within λ/4 of each other (the phase unwraps)
@@ -94,6 +116,7 @@ class EnvConfig(_Model):
     prior_std_m: Pos = _TRACKER.prior_std_m
     #: keep a reliable tag's estimate and stop re-solving it (cheaper; an early verdict sticks)
     freeze_reliable: bool = _TRACKER.freeze_reliable
+    #: reward weights; a partial dict is completed from `REWARD_WEIGHTS[reward_version]`
     reward: RewardWeights = RewardWeights()
     #: observation: lidar beams (planar, evenly spaced over 360°), reliability sectors.
     lidar_beams: Annotated[int, Field(ge=4, le=360)] = 32
@@ -118,6 +141,18 @@ class EnvConfig(_Model):
     slam_scan_rate_hz: Annotated[float, Field(gt=0, le=20)] = 1.0
     #: planar pose sampling of the motion within a step [Hz].
     track_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _version_reward(cls, data: Any) -> Any:
+        """Complete a `reward` dict (or none) from the weights of `reward_version`."""
+        if not isinstance(data, dict):
+            return data
+        base = REWARD_WEIGHTS.get(data.get("reward_version", 1))  # type: ignore[call-overload]
+        given = data.get("reward")
+        if base is None or not (given is None or isinstance(given, dict)):
+            return data  # a bad version, or a RewardWeights: the fields' own validation
+        return {**data, "reward": {**base.model_dump(), **(given or {})}}
 
     def tracker_config(self, path_scale_sigma: float) -> TrackerConfig:
         """The estimator settings of the env's tracker (`relock.TrackerConfig`), with the

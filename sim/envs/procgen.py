@@ -1,4 +1,4 @@
-"""`ProcgenEnv` (`relock/Procgen-v1`): `RelockEnv` on a procedural warehouse chosen at reset;
+"""`ProcgenEnv` (`relock/Procgen-v1`, `-v2`): `RelockEnv` on a procedural warehouse chosen at reset;
 `ProcgenVectorEnv`, its vector entry point: N robots, each on its own layout.
 
 The layout of an episode is `scenarios.procgen.layout(k)` (scenario "procgen:k"), with k:
@@ -32,7 +32,8 @@ solves; the readers of every robot, whatever its layout, are one mixed
 all their reads and one for all their powered sets, each link against its own layout's
 tags, walls and clutter). Info carries ``layout_seed`` (N,) besides the vector env's keys.
 
-Version history: v1 (scenarios.procgen v1): the first.
+Version history: v1 (scenarios.procgen v1): the first; v2 (`relock/Procgen-v2`): the same
+layouts and episodes, v2's reward weights (`sim.envs.relock_env`'s history).
 """
 
 from __future__ import annotations

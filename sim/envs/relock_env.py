@@ -63,7 +63,16 @@ room by the footprint radius, an action that is not two finite numbers (finite v
 ignored) or seed, a render mode other than None or "rgb_array", and `step` before `reset` or
 after the episode ended (terminated or truncated) until the next `reset`.
 
-Version history (ids `relock/Lab-vN`, `relock/Warehouse-vN`; v0 is no longer registered):
+Version history (ids `relock/Lab-vN`, `relock/Warehouse-vN`, `relock/Procgen-vN`; v1 and v2
+are registered, v0 is not):
+- v2: the reward's default weights (`sim.envs.config.REWARD_WEIGHTS`, option
+  `reward_version=2`); the episodes (motion, reads, estimates, observations, termination)
+  are v1's. A reliable tag pays 1 and a collision costs 25 as in v1, the log-det term
+  weighs 0.05 (v1: 1) and energy 0 (v1: 0.005): under v1's weights the log-det term made
+  most of a return, and the routes that weave (S, lawnmower) out-scored those that make more
+  tags reliable (straight, V). `relock/Procgen-v1` / `-v2` first appeared with v1 / v2 of
+  this history (`scenarios.procgen` v1 layouts in both). The bare `RelockEnv()` keeps v1's
+  weights.
 - v1: the v0 ids' episodes changed, so the ids were bumped (v1's episodes are v0's as of
   the bump, within 1e-9):
   - the estimator re-solves in one batch every `solve_period_s` (2 s) and at the last step,

@@ -9,11 +9,23 @@ from __future__ import annotations
 from typing import Any
 
 import scenarios
-from sim.envs import ENV_SPECS, LAB_ID, PROCGEN_ID, WAREHOUSE_ID, env_class
+from sim.envs import (
+    ENV_SPECS,
+    LAB_ID,
+    LAB_V2_ID,
+    PROCGEN_ID,
+    PROCGEN_V2_ID,
+    WAREHOUSE_ID,
+    WAREHOUSE_V2_ID,
+    env_class,
+)
 from sim.envs.relock_env import RelockEnv
 
-#: Short names of the evaluation environments → registered ids.
-ENV_ALIASES = {"lab": LAB_ID, "warehouse": WAREHOUSE_ID, "procgen": PROCGEN_ID}
+#: Short names of the evaluation environments → registered ids (the bare names: v1, which
+#: the shipped policies were trained on; the "-v2" names: v2's reward, the same episodes).
+ENV_ALIASES = {"lab": LAB_ID, "warehouse": WAREHOUSE_ID, "procgen": PROCGEN_ID,
+               "lab-v2": LAB_V2_ID, "warehouse-v2": WAREHOUSE_V2_ID,
+               "procgen-v2": PROCGEN_V2_ID}
 
 
 class PolicyError(ValueError):

@@ -403,10 +403,10 @@ def is_meta_file(path: Path) -> bool:
 def _layout_range(env_name: str, text: str | None) -> tuple[int, int] | None:
     """`--layouts A-B` as the procgen env's `layout_seeds` [A, B + 1); the procgen env's
     training range when not given; None for other envs (where it is refused)."""
-    from sim.envs import PROCGEN_ID
+    from sim.envs import PROCGEN_IDS
     from sim.envs.procgen import TRAIN_LAYOUTS
 
-    procgen = ENV_ALIASES.get(env_name, env_name) == PROCGEN_ID
+    procgen = ENV_ALIASES.get(env_name, env_name) in PROCGEN_IDS
     if text is None:
         return TRAIN_LAYOUTS if procgen else None
     if not procgen:

@@ -10,7 +10,15 @@ from gymnasium.utils.env_checker import check_env
 
 import sim  # noqa: F401  (registers the relock envs)
 from relock import Z95
-from sim.envs import ENV_SPECS, LAB_ID, PROCGEN_ID, WAREHOUSE_ID
+from sim.envs import (
+    ENV_SPECS,
+    LAB_ID,
+    LAB_V2_ID,
+    PROCGEN_ID,
+    PROCGEN_V2_ID,
+    WAREHOUSE_ID,
+    WAREHOUSE_V2_ID,
+)
 from sim.envs.relock_env import EnvError, RelockEnv
 
 LAB = ENV_SPECS[LAB_ID]
@@ -25,18 +33,19 @@ RELOCK_IDS = sorted(k for k in gym.registry if k.startswith("relock/"))
 
 def test_import_sim_is_cheap_and_registers_envs():
     code = ("import sys, sim, gymnasium; from gymnasium.envs.registration import registry; "
-            "assert {'relock/Warehouse-v1', 'relock/Lab-v1', 'relock/Procgen-v1'} "
-            "<= set(registry); "
+            "assert {f'relock/{n}-v{v}' for n in ('Warehouse', 'Lab', 'Procgen') "
+            "for v in (1, 2)} <= set(registry); "
             "assert 'mujoco' not in sys.modules and 'sim.envs.relock_env' not in sys.modules; "
             "assert 'pydantic' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 @pytest.mark.filterwarnings("ignore:.*out of date")
-def test_every_registered_id_is_a_spec_and_v0_is_refused_naming_v1():
-    assert RELOCK_IDS == sorted(ENV_SPECS) == sorted([LAB_ID, WAREHOUSE_ID, PROCGEN_ID])
+def test_every_registered_id_is_a_spec_and_v0_is_refused_naming_v2():
+    assert RELOCK_IDS == sorted(ENV_SPECS) == sorted(
+        [LAB_ID, WAREHOUSE_ID, PROCGEN_ID, LAB_V2_ID, WAREHOUSE_V2_ID, PROCGEN_V2_ID])
     for name in ("Lab", "Warehouse"):
-        with pytest.raises(gym.error.DeprecatedEnv, match=f"relock/{name}-v1"):
+        with pytest.raises(gym.error.DeprecatedEnv, match=f"relock/{name}-v2"):
             gym.make(f"relock/{name}-v0")
 
 
@@ -49,17 +58,23 @@ def test_check_env_passes_on_every_registered_id(env_id):
 
 def test_registered_ids_set_only_their_scene_over_the_bare_defaults():
     """One source for every default: the bare `RelockEnv()` runs `EnvConfig()`, and each
-    registered id differs from it only in its scene (scenario, start pose, crop)."""
-    from sim.envs.config import SCENE_FIELDS, EnvConfig
+    registered id differs from it only in its scene (scenario, start pose, crop) and, from
+    v2, its version's reward weights."""
+    from sim.envs.config import REWARD_WEIGHTS, SCENE_FIELDS, EnvConfig, RewardWeights
 
     bare = EnvConfig()
-    assert RelockEnv().cfg == bare
+    assert RelockEnv().cfg == bare and bare.reward == REWARD_WEIGHTS[1] == RewardWeights()
+    own = {*SCENE_FIELDS, "reward_version", "reward"}
     for env_id in RELOCK_IDS:
         cfg = gym.make(env_id).unwrapped.cfg
-        assert set(ENV_SPECS[env_id]) <= set(SCENE_FIELDS)
+        version = int(env_id.rsplit("-v", 1)[1])
+        assert set(ENV_SPECS[env_id]) <= set(SCENE_FIELDS) | {"reward_version"}
         assert cfg == EnvConfig(**ENV_SPECS[env_id])
-        assert cfg.model_dump(exclude=set(SCENE_FIELDS)) == bare.model_dump(
-            exclude=set(SCENE_FIELDS))
+        assert cfg.reward_version == version and cfg.reward == REWARD_WEIGHTS[version]
+        assert cfg.model_dump(exclude=own) == bare.model_dump(exclude=own)
+    # v2 pays mostly for reliable tags: the log-det term is shaping only
+    v2 = REWARD_WEIGHTS[2]
+    assert v2.logdet <= 0.1 * v2.newly_reliable and v2.collision >= 10 * v2.newly_reliable
     # the robot settings the README names, in the bare env and in a scenario-only one
     lab = RelockEnv(scenario="single_v").cfg
     assert (lab.max_speed_mps, lab.max_turn_rad_s, lab.time_budget_s) == (0.03, 0.3, 180.0)

@@ -169,6 +169,8 @@ def test_procgen_training_env_draws_its_layouts_from_the_range(tmp_path, capsys)
     assert seen <= {10, 11}
     assert _layout_range("procgen", None) == TRAIN_LAYOUTS
     assert _layout_range("relock/Procgen-v1", "5-9") == (5, 10)
+    assert _layout_range("procgen-v2", None) == _layout_range("relock/Procgen-v2", None) \
+        == TRAIN_LAYOUTS
     assert _layout_range("lab", None) is None
     for argv in (["--env", "lab", "--layouts", "1-2"], ["--env", "procgen", "--layouts", "9-1"],
                  ["--env", "procgen", "--layouts", "x"]):
