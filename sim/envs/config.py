@@ -11,11 +11,11 @@ other weights):
 - v1 (`RewardWeights()`, the bare env's): a reliable tag 1, the log-det term 1, collision
   25. The log-det term is most of a return (~18 of straight's ~21 on procgen layouts), and
   weaving routes, which make fewer tags reliable, score highest.
-- v2: a reliable tag 1, the log-det term 0.05 (shaping only), collision 25 (about four
+- v2: a reliable tag 1, the log-det term 0.05 (shaping only), collision 25 (five to six
   episodes' reliable tags on procgen layouts), time 0.01/s, energy 0 (driving is how tags
-  get read; v1's 0.005 made a full-speed episode cost ~0.9 tag). Chosen on procgen
+  get read; v1's 0.005 made a full-speed episode cost ~0.9 tag). Chosen on 14 procgen
   training layouts so that the scripted routes' returns order as their reliable tags
-  (`docs/policies.md`, "reward v2").
+  (`benchmarks/reward_versions.py`; `docs/policies.md`, "Round 3: reward v2").
 """
 
 from __future__ import annotations
