@@ -1,4 +1,4 @@
-"""`ProcgenEnv` (`relock/Procgen-v1`): `RelockEnv` on a procedural warehouse chosen at reset;
+"""`ProcgenEnv` (`relock/Procgen-v1`, `-v2`): `RelockEnv` on a procedural warehouse chosen at reset;
 `ProcgenVectorEnv`, its vector entry point: N robots, each on its own layout.
 
 The layout of an episode is `scenarios.procgen.layout(k)` (scenario "procgen:k"), with k:
@@ -37,7 +37,8 @@ those the robots run in. Full fidelity (and ``mix_layouts=False``, for compariso
 same episodes) keeps a core per layout, the readers still in one batch. Info carries
 ``layout_seed`` (N,) besides the vector env's keys.
 
-Version history: v1 (scenarios.procgen v1): the first.
+Version history: v1 (scenarios.procgen v1): the first; v2 (`relock/Procgen-v2`): the same
+layouts and episodes, v2's reward weights (`sim.envs.relock_env`'s history).
 """
 
 from __future__ import annotations
