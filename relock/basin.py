@@ -180,6 +180,9 @@ def basin_check(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, cfg: LocateCo
             fin[:, None, None], Cr, np.eye(3)[None]))), v)
         mean = _profile_mean(excess / np.maximum(s2m[None] * vr, 1e-300), acc, pk[:K],
                              steps.size, P)
+        # a known height (``tag_z_m``) has no height profile: the point stays the minimum,
+        # its z exactly the prior's (the fixed coordinate's CI is 0)
+        mean[fixed] = P[fixed]
         dev_c = np.where(acc[..., None], np.abs(pk[:K] - mean[None]), 0.0).max(axis=0)
         dev_c[:, 2] = np.where(acc.any(axis=0) & ~fixed, dev_c[:, 2] + 0.5 * bc.z_step_m,
                                0.0)

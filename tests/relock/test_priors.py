@@ -60,8 +60,21 @@ def test_tag_z_on_a_straight_rail_noise_free_exact():
             xyz, ci, st, _ = _xyz(est, fused)
             assert np.abs(xyz - RAIL_TAGS).max() < 1e-4
             assert (st == "z_given").all() and (ci[:, 2] == 0).all()
+            assert (xyz[:, 2] == 0.8).all()      # exactly the prior: its CI is 0
     # the CLI says so too
     assert "z_given" in RELIABLE_STATUSES
+
+
+def test_tag_z_is_reported_exactly_on_noisy_reads():
+    """With the height known, every row (per antenna and fused, through the basin check's
+    profiles) reports z as the prior itself, not a float near it: its CI is 0."""
+    pos, bore = _rail()
+    tb = synth.simulate_reads(RAIL_TAGS, pos, bore, rng=np.random.default_rng(3),
+                              sigma_rad=0.15)
+    est = relock.locate(tb, tag_z_m=0.8)
+    z = np.asarray(est.z)
+    assert np.isfinite(z).all() and (z == 0.8).all(), z - 0.8
+    assert (np.asarray(est.ci_z) == 0).all()
 
 
 @pytest.mark.slow
