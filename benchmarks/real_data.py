@@ -5,10 +5,11 @@ and prints, per dataset and antenna, a markdown table of the paper's method
 (``relock.locate(method="paper")``: per-antenna fits, plain CI sigma^2 (J^T J)^-1, CI < 1 m,
 k-means fusion) beside ours (``relock.locate()``'s defaults: joint fusion with each antenna
 weighted by its residual level, calibrated CI, heading sectors, the basin check, side
-inference, the fused point at its height profile's mean), each with the one true prior a
-user of these logs knows: ``tag_side="below"`` for the horizontal banner (the paper
-"considered the half-space known"), nothing for the vertical one (ours also takes the floor
-at z = 0, its default where every antenna is above it). Columns: mean / median error over
+inference, the fused point at its height profile's mean, the z CI within the priors'
+range), each with the one true prior a user of these logs knows: ``tag_side="below"`` for
+the horizontal banner (the paper "considered the half-space known"), nothing for the
+vertical one (ours also takes the floor at z = 0, its default where every antenna is above
+it). Columns: mean / median error over
 all tags, reliable count, mean error of the reliable ones, reliable tags more than 3x their
 CI off (any axis), CI95 coverage (every axis inside; an infinite CI covers; of all rows / of
 the reliable ones), and the paper's Tables I, II and VI for the same setups.
@@ -72,7 +73,7 @@ Locator = Callable[[str, ReadTable], EstimateTable]
 
 #: pooled ablation: each row switches one more part of ours on (the priors as above)
 _OFF = dict(unwrap=UnwrapConfig(turn_sector_deg=None), basin=BasinConfig(enabled=False),
-            arc_ci=False, infer_side=False,
+            arc_ci=False, infer_side=False, prior_range_ci=False,
             joint=JointConfig(track_weights="none", estimate="minimum"))
 ABLATION: dict[str, dict] = {
     "joint + calibrated CI, no floor": dict(_OFF, floor_auto=False),
@@ -83,10 +84,12 @@ ABLATION: dict[str, dict] = {
     "+ arc CI of one-height fits": dict(_OFF, unwrap=UnwrapConfig(turn_sector_deg=30.0),
                                         basin=BasinConfig(), arc_ci=True),
     "+ side inferred from the joint row": dict(joint=JointConfig(track_weights="none",
-                                                                 estimate="minimum")),
+                                                                 estimate="minimum"),
+                                               prior_range_ci=False),
     "+ each antenna weighted by its joint residual level": dict(
-        joint=JointConfig(estimate="minimum")),
-    "+ the fused point at its height profile's mean (= ours)": {},
+        joint=JointConfig(estimate="minimum"), prior_range_ci=False),
+    "+ the fused point at its height profile's mean": dict(prior_range_ci=False),
+    "+ the z CI within the priors' range (floor to antennas; = ours)": {},
 }
 
 

@@ -412,6 +412,9 @@ class LocateConfig:
     #   valley about the aperture axis (``relock.reliability.arc_ci``)
     infer_side: bool = True          # calibrated CI, joint fusion: a per-antenna row whose
     #   side of its antenna's height the joint row decides is solved on that side
+    prior_range_ci: bool = True      # calibrated CI: where the priors bound z on both
+    #   sides (``solver.tag_side`` and the floor), the z half-width reaches no farther than
+    #   the farther bound (``relock.reliability.prior_range_ci``)
     beam_half_angle_deg: float = 180.0  # calibrated CI: a fit from one antenna height
     #   whose mirror (about that height) is within this angle of the boresight for most
     #   reads gets a z CI that reaches the mirror, unless the side is given (solver's
@@ -471,8 +474,8 @@ def paper_config(cfg: LocateConfig | None = None) -> LocateConfig:
     return dataclasses.replace(
         cfg, unwrap=dataclasses.replace(cfg.unwrap, turn_sector_deg=None),
         max_rms_rad=float("inf"), floor_z_m=None, floor_auto=False, tag_z_m=None,
-        arc_ci=False, infer_side=False, min_segment_median_reads=0,
-        basin=dataclasses.replace(cfg.basin, enabled=False),
+        arc_ci=False, infer_side=False, prior_range_ci=False,
+        min_segment_median_reads=0, basin=dataclasses.replace(cfg.basin, enabled=False),
         wrapped=dataclasses.replace(cfg.wrapped, enabled=False))
 
 

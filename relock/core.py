@@ -34,6 +34,7 @@ from relock.reliability import (
     NO_CI_STATUSES,
     RELIABLE_STATUSES,
     ci_and_cov,
+    prior_range_ci,
     reliable_rows,
     status_of,
 )
@@ -138,7 +139,7 @@ def _checked(pr: Prepared, out: SolveOutput, cfg: LocateConfig, ci_method: str,
         out, cfg, thr, np.ones(pr.probs.G, bool) if hs is None else hs, zb, assess,
         lambda p0, rows: solve_rows(pr.probs, cfg.solver, out, rows, p0, hs, zb),
         lambda st, c: reliable_rows(st, c, thr))
-    return out, ci, status
+    return out, prior_range_ci(out, ci, cfg), status
 
 
 def _infer_sides(pr: Prepared, out: SolveOutput, per: TagRows, fused: TagRows,

@@ -21,6 +21,7 @@ from relock.reliability import (
     ci_and_cov,
     height_clusters,
     plausible,
+    prior_range_ci,
     reliable_rows,
     side_constraint,
     status_of,
@@ -213,6 +214,8 @@ def joint_estimates(cfg: LocateConfig, table: ReadTable, uw: Unwrapped, seg_pair
     out, ci, _, status = checked_solve(out, cfg, thr, jp.halfspace, jp.z_bounds, assess,
                                        resolve, lambda st, c: reliable_rows(st, c, thr),
                                        centred=cfg.joint.estimate == "profile_mean")
+    # the basin check's widening (and its moved point) within the priors' z range too
+    ci = prior_range_ci(out, ci, cfg)
     return _tag_rows(nT, st_idx, out, ci, status, thr)
 
 

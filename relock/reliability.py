@@ -136,7 +136,47 @@ def ci_and_cov(out: SolveOutput, cfg: LocateConfig, ci_method: str
             ci = arc_ci(out, cov, ci)
     else:
         ci, cov = plain_ci(out.cov, cfg.ci_quantile), out.cov.cov_p
-    return mirror_ci(out, ci, cfg.floor_z_m, straight_tol_m(cfg.calibration.shape_sigma_m)), cov
+    ci = mirror_ci(out, ci, cfg.floor_z_m, straight_tol_m(cfg.calibration.shape_sigma_m))
+    if ci_method == "calibrated":
+        ci = prior_range_ci(out, ci, cfg)
+    return ci, cov
+
+
+def prior_range_ci(out: SolveOutput, ci: np.ndarray, cfg: LocateConfig) -> np.ndarray:
+    """CI95 half-widths (G, 3) [m] ``ci`` with the z half-width cut to the range the user's
+    priors leave the tag: with ``cfg.solver.tag_side`` "below" (every antenna above the
+    tag) and a floor (``cfg.floor_z_m``), z lies in [floor, lowest antenna height of the
+    problem's reads]; "above": [highest antenna height, +inf) has no second bound. Where z
+    is bounded on both sides, [lo, hi] and the estimate z_hat inside it, the half-width
+    becomes min(ci_z, max(z_hat - lo, hi - z_hat)).
+
+    Why this stays a 95 % interval: the intersection of a 95 % confidence interval with the
+    set the parameter is known to lie in covers the true value whenever the interval does
+    (the true value is in that set), and the symmetric interval about z_hat with the new
+    half-width contains that intersection. So coverage is unchanged where the priors are
+    true, and the interval only narrows where the linearised one reached past a bound (a
+    tag between the floor and the antennas, whose height the aperture leaves loose). x and
+    y keep their half-widths (the basin check already widened them to reach every accepted
+    profile point, which lies within the same bounds). Only the user's side prior and the
+    floor count: a side the tilt rule assumes or the joint row infers is a guess, not a
+    known bound. Off: ``LocateConfig.prior_range_ci``; rows with z fixed or an infinite CI
+    are left as they are."""
+    side = cfg.solver.tag_side
+    if not cfg.prior_range_ci or side != "below" or cfg.floor_z_m is None or out.probs.G == 0:
+        return ci
+    pr = out.probs
+    G = pr.G
+    g = pr.pseg[pr.seg]
+    hi = np.full(G, np.inf)
+    np.minimum.at(hi, g, pr.pos[:, 2])
+    lo = float(cfg.floor_z_m)
+    z = out.lm.p[:, 2]
+    reach = np.maximum(z - lo, hi - z)
+    ok = (np.isfinite(z) & np.isfinite(hi) & np.isfinite(ci[:, 2]) & (z >= lo - 1e-9)
+          & (z <= hi + 1e-9) & (hi > lo))
+    ci = np.array(ci, dtype=np.float64, copy=True)
+    ci[ok, 2] = np.minimum(ci[ok, 2], reach[ok])
+    return ci
 
 
 def arc_ci(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, n_arc: int = 33

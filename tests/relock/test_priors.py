@@ -440,3 +440,56 @@ def test_floor_does_not_decide_the_side_of_a_jittered_straight_pass():
     tb = synth.simulate_reads(tag, pos, bore, rng=np.random.default_rng(2), sigma_rad=0.0)
     st = _xyz(relock.locate(tb, fuse="none", floor_z_m=0.0))[2]
     assert st[0] == "side_inferred"
+
+
+def _two_heights_low_tags(seed: int, n: int = 60):
+    """Two level antennas (0.65, 1.05 m) on a gentle S pass, n tags between the floor and
+    the lower antenna (0.1-0.6 m), sigma 0.3 rad: z is loose, the priors bound it."""
+    rng = np.random.default_rng(seed)
+    base, hd = synth.s_path(240, 3.0, 0.15, 1.0)
+    tags = np.column_stack([rng.uniform(0.8, 2.2, n), rng.uniform(0.9, 1.6, n),
+                            rng.uniform(0.1, 0.6, n)])
+    ids = [f"T{i:03d}" for i in range(n)]
+    tabs = []
+    for j, h in enumerate((0.65, 1.05)):
+        pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, h]), synth.tilted_boresight(0.0))
+        tabs.append(synth.simulate_reads(tags, pos, bore, rng=rng, sigma_rad=0.3,
+                                         antenna_id=str(j + 1), tag_ids=ids))
+    return synth.concat(tabs), dict(zip(ids, tags))
+
+
+@pytest.mark.slow
+def test_prior_range_ci_is_the_ci_cut_to_the_floor_and_the_antennas():
+    """tag_side 'below' and the floor bound z on both sides: each row's z half-width is the
+    unbounded one cut to the farther bound, max(z - floor, lowest antenna - z), and nothing
+    else changes (the basin check off: same points). Every row the unbounded CI covers
+    stays covered (the truth lies within the bounds), rows only become reliable, and some
+    do; with only the floor (no side) nothing is cut."""
+    tb, truth = _two_heights_low_tags(3)
+    off_cfg = LocateConfig(prior_range_ci=False, basin=BasinConfig(enabled=False))
+    on_cfg = dataclasses.replace(off_cfg, prior_range_ci=True)
+    off = relock.locate(tb, config=off_cfg, tag_side="below")
+    on = relock.locate(tb, config=on_cfg, tag_side="below")
+    np.testing.assert_array_equal(on.tag, off.tag)
+    np.testing.assert_array_equal(on.antenna, off.antenna)
+    for k in ("x", "y", "z", "ci_x", "ci_y"):
+        np.testing.assert_array_equal(getattr(on, k), getattr(off, k))
+    h_min = np.where(on.antenna == "2", 1.05, 0.65)
+    reach = np.maximum(on.z - 0.0, h_min - on.z)
+    fin = np.isfinite(on.z) & np.isfinite(off.ci_z)
+    np.testing.assert_allclose(on.ci_z[fin], np.minimum(off.ci_z[fin], reach[fin]),
+                               rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(on.ci_z[~fin], off.ci_z[~fin])
+    assert (on.ci_z[fin] < off.ci_z[fin] - 1e-6).sum() >= 10
+    T = np.array([truth[t] for t in on.tag])
+
+    def covered(e: EstimateTable) -> np.ndarray:
+        err = np.abs(np.column_stack([e.x, e.y, e.z]) - T)
+        return np.all(err <= np.column_stack([e.ci_x, e.ci_y, e.ci_z]), axis=1)
+
+    np.testing.assert_array_equal(covered(on), covered(off))
+    assert not np.any(off.reliable & ~on.reliable)
+    assert on.reliable.sum() > off.reliable.sum()
+    no_side = [relock.locate(tb, config=c) for c in (off_cfg, on_cfg)]
+    for k in ("z", "ci_z"):
+        np.testing.assert_array_equal(getattr(no_side[0], k), getattr(no_side[1], k))

@@ -135,14 +135,14 @@ def test_defaults_are_honest_on_every_dataset(ds: str) -> None:
 
 
 def test_defaults_meet_the_s_route_targets() -> None:
-    """Issue 18 on the "S" route: fused mean error <= 20 cm (measured 17.0 cm) and 7/10
-    fused reliable, all inside their CI (the target is 8: the calibrated CI's polarisation
-    term takes tag ...A47D's z CI to 1.10 m; without it 8/10 are reliable and ...A425 is
-    31.2 cm off in z against a 29.8 cm CI); the vertical banner: >= 8/10 reliable (9/10) and
-    a mean error within 23 cm (22.0 cm with the fused point at its height profile's mean,
-    23.9 cm at the minimum, 26.3 cm without the joint fit's antenna weights; the 20 cm
-    target is missed)."""
+    """Issue 18 on the "S" route: fused mean error <= 20 cm (measured 16.5 cm) and 10/10
+    fused reliable, all inside their CI (7/10 before the z CI was cut to the range the
+    priors leave, floor to antenna 1: the polarisation term took tag ...A47D's z CI to
+    1.10 m, two others' linearised z CI were 2.5-2.7 m); the vertical banner: >= 8/10
+    reliable (9/10) and a mean error within 23 cm (22.0 cm with the fused point at its
+    height profile's mean, 23.9 cm at the minimum, 26.3 cm without the joint fit's antenna
+    weights; the 20 cm target is missed)."""
     s = _defaults("SBH_S")["fused"]
-    assert s["mean"] <= 0.20 and s["n_rel"] >= 7, s
+    assert s["mean"] <= 0.20 and s["n_rel"] >= 10, s
     v = _defaults("SBV_V")["fused"]
     assert v["n_rel"] >= 8 and v["mean"] <= 0.23, v
