@@ -5,11 +5,11 @@ and prints, per dataset and antenna, a markdown table of the paper's method
 (``relock.locate(method="paper")``: per-antenna fits, plain CI sigma^2 (J^T J)^-1, CI < 1 m,
 k-means fusion) beside ours (``relock.locate()``'s defaults: joint fusion with each antenna
 weighted by its residual level, calibrated CI, heading sectors, the basin check, side
-inference, the fused point at its height profile's mean, the z CI within the priors'
-range), each with the one true prior a user of these logs knows: ``tag_side="below"`` for
-the horizontal banner (the paper "considered the half-space known"), nothing for the
-vertical one (ours also takes the floor at z = 0, its default where every antenna is above
-it). Columns: mean / median error over
+inference, the fused point at its height profile's mean (its likelihood scaled by the
+antennas' disagreement), the z CI within the priors' range), each with the one true prior
+a user of these logs knows: ``tag_side="below"`` for the horizontal banner (the paper
+"considered the half-space known"), nothing for the vertical one (ours also takes the floor
+at z = 0, its default where every antenna is above it). Columns: mean / median error over
 all tags, reliable count, mean error of the reliable ones, reliable tags more than 3x their
 CI off (any axis), CI95 coverage (every axis inside; an infinite CI covers; of all rows / of
 the reliable ones), and the paper's Tables I, II and VI for the same setups.
@@ -88,7 +88,10 @@ ABLATION: dict[str, dict] = {
                                                prior_range_ci=False),
     "+ each antenna weighted by its joint residual level": dict(
         joint=JointConfig(estimate="minimum"), prior_range_ci=False),
-    "+ the fused point at its height profile's mean": dict(prior_range_ci=False),
+    "+ the fused point at its height profile's mean": dict(
+        prior_range_ci=False, basin=BasinConfig(centre_between_tracks=False)),
+    "+ that mean's likelihood scaled by the antennas' disagreement (Birge ratio)": dict(
+        prior_range_ci=False),
     "+ the z CI within the priors' range (floor to antennas; = ours)": {},
 }
 

@@ -37,9 +37,16 @@ The height profile also gives a point estimate that does not rest on the minimum
 (``BasinCheck.centre``, with ``centre_cov``): the profile's point at its mean height, the
 accepted points (the best of each height step) weighted by the likelihood the residuals
 support, exp(-q_r / 2), q_r = (cost_k - cost_hat) / (sigma^2 v_r,k), v_r the variance ratio
-of the residuals' own sandwich (correlated residuals: the calibrated covariance without the
-pose, height, path-shape, polarisation and path-scale priors, errors that move the minimum
-with them and that no cost sees). For a quadratic cost that is the minimum itself (noise-free
+of the residuals' own sandwich (correlated residuals, scaled by the Birge ratio where the
+antennas' tracks disagree more than their own errors allow: the calibrated covariance
+without the pose, height, path-shape, polarisation and path-scale priors, errors that move
+the minimum with them and that no cost sees). Those priors stay out of the weights on
+purpose: an error that shifts the whole likelihood (a pose offset) convolves the posterior
+with its own distribution, which widens it (the CI) but leaves its mean where the
+likelihood's is; weights tempered by them instead (the calibrated statistic) move the
+real logs' fused rows closer to the truth (pooled 21.5 -> 19.6 cm, SBV_V 22.0 -> 19.7 cm)
+but keep a profile of finite width on noise-free reads, off the minimum wherever the cost
+is not quadratic. For a quadratic cost the weighted mean is the minimum itself (noise-free
 reads: exactly); where the cost is flat or skewed along the profile (a tag between antenna
 heights whose tracks disagree about its height) the mean sits inside the set of heights the
 residuals do not tell apart instead of at whichever end the systematic phase errors favour.
@@ -395,9 +402,16 @@ def checked_solve(out: SolveOutput, cfg: LocateConfig, ci_threshold_m: float,
 def residual_covariance(out: SolveOutput, cfg: LocateConfig) -> np.ndarray:
     """(G, 3, 3) [m^2] the calibrated position covariance of ``out`` from its residuals
     alone (their level and correlation): without the priors for what no cost sees (pose,
-    height, path shape, polarisation, path scale)."""
+    height, path shape, polarisation, path scale). With ``BasinConfig.centre_between_tracks``
+    the sandwich is scaled by the Birge ratio of the tracks (pooled per antenna height)
+    where it exceeds 1 (``relock.calibration_flat.between_track_ratio``): a cluster-robust
+    variance, what the residuals themselves say about tracks that disagree more than their
+    within-track errors allow (an antenna whose multipath pulls its track away); it is a
+    statistic of the residuals, so it vanishes with them."""
     terms = dataclasses.replace(cfg.calibration, pose_sigma_m=0.0, height_sigma_m=0.0,
-                                shape_sigma_m=0.0, polarisation="off")
+                                shape_sigma_m=0.0, polarisation="off",
+                                between_tracks=(cfg.calibration.between_tracks
+                                                or cfg.basin.centre_between_tracks))
     return calibrated_ci_cov(out, cfg.floor_z_m, None, 0.0, terms, cfg.solver.backend)[1]
 
 

@@ -201,6 +201,7 @@ class JointConfig:
     #: support, exact on noise-free reads; the CI about it at least the minimum's;
     #: ``relock.basin``) or "minimum" (the least-squares minimum). Measured on the four real
     #: logs: pooled joint error 26.7 -> 21.5 cm, SBV_V 23.9 -> 22.0 cm, coverage unchanged
+    #: (with ``BasinConfig.centre_between_tracks``: 20.9 cm, SBV_V 21.6 cm)
     estimate: str = "profile_mean"
 
     def __post_init__(self) -> None:
@@ -318,6 +319,13 @@ class BasinConfig:
     #: the estimate's x-y only), so that their CIs hold too (a straight pass's x-y CI
     #: follows the circle its z may lie on); 0: off
     light_step_factor: int = 2
+    #: the profile mean's residual likelihood (``relock.basin.residual_covariance``) also
+    #: scaled by how much more the antennas' tracks disagree than their own error model says
+    #: (the Birge ratio, ``CalibrationConfig.between_tracks``): a residual statistic, 1 (no
+    #: scaling) where they agree, so noise-free reads keep the minimum. Measured: real logs'
+    #: fused mean 21.5 -> 20.9 cm pooled (SBH_S 16.5 -> 15.5, SBV_V 22.0 -> 21.6), coverage
+    #: unchanged; lab campaign fused coverage 95.4 -> 95.2 % (one row)
+    centre_between_tracks: bool = True
 
     def __post_init__(self) -> None:
         if not (self.z_step_m > 0 and self.z_half_m >= 0 and self.max_iter >= 1
