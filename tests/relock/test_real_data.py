@@ -139,10 +139,11 @@ def test_defaults_meet_the_s_route_targets() -> None:
     fused reliable, all inside their CI (7/10 before the z CI was cut to the range the
     priors leave, floor to antenna 1: the polarisation term took tag ...A47D's z CI to
     1.10 m, two others' linearised z CI were 2.5-2.7 m); the vertical banner: >= 8/10
-    reliable (9/10) and a mean error within 23 cm (22.0 cm with the fused point at its
-    height profile's mean, 23.9 cm at the minimum, 26.3 cm without the joint fit's antenna
-    weights; the 20 cm target is missed)."""
+    reliable (9/10) and a mean error within 22 cm (21.6 cm with the fused point at its
+    height profile's mean under the Birge-scaled residual likelihood, 22.0 cm unscaled,
+    23.9 cm at the minimum, 26.3 cm without the joint fit's antenna weights; the 20 cm
+    target is missed)."""
     s = _defaults("SBH_S")["fused"]
     assert s["mean"] <= 0.20 and s["n_rel"] >= 10, s
     v = _defaults("SBV_V")["fused"]
-    assert v["n_rel"] >= 8 and v["mean"] <= 0.23, v
+    assert v["n_rel"] >= 9 and v["mean"] <= 0.22, v
