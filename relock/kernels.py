@@ -143,22 +143,32 @@ def _solve3(q: np.ndarray, b: np.ndarray, x: np.ndarray) -> None:
     x[2] = (c20 * b[0] + c21 * b[1] + c22 * b[2]) * inv
 
 
-@jit_fast
+@helper_fast
 def _lm_one(g: int, p0x: float, p0y: float, p0z: float, lo: float, hi: float,
             has_zb: bool, sh: np.ndarray, ct: np.ndarray, ca: np.ndarray, segT: np.ndarray,
             segA: np.ndarray, pos: np.ndarray, k: np.ndarray, y: np.ndarray,
             seg_start: np.ndarray, seg_cnt: np.ndarray, prob_sstart: np.ndarray,
             prob_scnt: np.ndarray, fc: np.ndarray, ax: np.ndarray, general: bool,
-            cylindrical: bool, max_iter: int, xtol: float, ftol: float, mu0: float,
-            max_step: float, recentre_rad: float, t9: np.ndarray, a9: np.ndarray,
-            Cm: np.ndarray, q: np.ndarray, gq: np.ndarray, mg: np.ndarray, dq: np.ndarray,
-            dp: np.ndarray, res: np.ndarray) -> int:
+            cylindrical: bool, opts: tuple[int, float, float, float, float, float],
+            work: tuple[np.ndarray, ...]) -> int:
     """The LM of problem g from (p0x, p0y, p0z) [m] with z in [lo, hi] (``has_zb``): sh
     (S,) the phases' shift per segment (the start offsets on entry; ct, ca and segA of g's
     segments zero), ax (3, 3) its aperture axes (rows u, v, w), fc (3, G) the centres; the
     rest scratch. Writes res = [p (3), cost, converged] and leaves the accepted Gram in a9
     and segment sums in segA[s, :3], the offsets in sh + ca (general) or sh - segA[s, 3] /
-    n_s. Returns the iterations. The arithmetic is ``relock.lm``'s."""
+    n_s. Returns the iterations. The arithmetic is ``relock.lm``'s. opts: (max_iter, xtol,
+    ftol, mu0, max_step, recentre_rad); work: the scratch (t9, a9, Cm, q, gq, mg, dq, dp,
+    res).
+
+    Inlined into its two callers (``_lm_iterate``, ``basin_profile``), not a kernel of its
+    own: a fast-math kernel called from another is compiled twice, its own library and the
+    copy linked into the caller (optimised again there, so rounded differently), and which
+    of the two a call runs depends on whether the callee's own library was loaded first,
+    that is on whether the process compiled the kernels or loaded them from the cache. The
+    tuples keep the call under CPython's 30 positional arguments, past which the call is
+    compiled as ``f(*args)``, which numba cannot inline."""
+    max_iter, xtol, ftol, mu0, max_step, recentre_rad = opts
+    t9, a9, Cm, q, gq, mg, dq, dp, res = work
     s0 = prob_sstart[g]
     s1 = s0 + prob_scnt[g]
     pax, pay, paz = p0x, p0y, p0z                 # accepted
@@ -333,6 +343,8 @@ def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
     dq = np.zeros(3)
     dp = np.zeros(3)
     res = np.zeros(5)
+    opts = (max_iter, xtol, ftol, mu0, max_step, recentre_rad)
+    work = (t9, a9, Cm, q, gq, mg, dq, dp, res)
     it_max = 0
     for g in range(run.shape[0]):
         if not run[g]:
@@ -347,8 +359,7 @@ def _lm_iterate(run: np.ndarray, p: np.ndarray, c: np.ndarray, pos: np.ndarray,
         hi = zb[g, 1] if has_zb else np.inf
         it = _lm_one(g, p[g, 0], p[g, 1], p[g, 2], lo, hi, has_zb, sh, ct, ca, segT, segA,
                      pos, k, y, seg_start, seg_cnt, prob_sstart, prob_scnt, fc, ax, general,
-                     cylindrical, max_iter, xtol, ftol, mu0, max_step, recentre_rad, t9, a9,
-                     Cm, q, gq, mg, dq, dp, res)
+                     cylindrical, opts, work)
         # finish: the accepted state
         p[g, 0], p[g, 1], p[g, 2] = res[0], res[1], res[2]
         cost_out[g] = res[3]
@@ -507,6 +518,8 @@ def basin_profile(P: np.ndarray, offk: np.ndarray, Zc: np.ndarray, e1: np.ndarra
     dq = np.zeros(3)
     dp = np.zeros(3)
     res = np.zeros(5)
+    opts = (max_iter, xtol, ftol, mu0, max_step, recentre_rad)
+    work = (t9, a9, Cm, q, gq, mg, dq, dp, res)
     along = np.zeros(M, np.bool_)
     for g in range(n):
         s0 = prob_sstart[g]
@@ -559,8 +572,7 @@ def basin_profile(P: np.ndarray, offk: np.ndarray, Zc: np.ndarray, e1: np.ndarra
                     segA[s, c4] = 0.0
             _lm_one(g, px, py, pz, pz, pz, True, sh, ct, ca, segT, segA, pos, k, y,
                     seg_start, seg_cnt, prob_sstart, prob_scnt, fc, ax, general[g],
-                    cylindrical, max_iter, xtol, ftol, mu0, max_step, recentre_rad, t9, a9,
-                    Cm, q, gq, mg, dq, dp, res)
+                    cylindrical, opts, work)
             qx, qy, qz = res[0], res[1], res[2]
             pk[j, g, 0], pk[j, g, 1], pk[j, g, 2] = qx, qy, qz
             if math.isfinite(res[3]):

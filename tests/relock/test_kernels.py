@@ -329,3 +329,61 @@ def test_aperture_frames_numba_equals_numpy():
     for be in ("numba", "numpy"):
         with pytest.raises(ValueError, match="grouped by problem"):
             aperture_frames(probs.pseg[::-1].copy(), probs.seg, probs.pos, probs.G, backend=be)
+
+
+COLD_OR_CACHED = """
+import sys
+import numpy as np
+from relock import LocateConfig, locate, synth
+from relock.config import SolverConfig
+from relock.demo import make_scene
+from relock.initial import initial_frames
+from relock.problems import prepare
+from relock.solver import lm_solve
+
+rng = np.random.default_rng(7)
+out = {}
+for path in ("straight", "s"):
+    base, hd = (synth.straight_path(120, 2.0) if path == "straight"
+                else synth.s_path(120, 2.0, 0.3, 1.0))
+    pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, 1.0]), synth.tilted_boresight(30.0))
+    tags = np.column_stack([rng.uniform(0, 2, 40), rng.uniform(0.5, 2.0, 40),
+                            rng.uniform(0.3, 2.0, 40)])
+    tb = synth.simulate_reads(tags, pos, bore, rng=rng, sigma_rad=0.2)
+    probs = prepare(tb, LocateConfig()).probs
+    st = initial_frames(probs, SolverConfig())
+    p0 = st.p0 + rng.normal(0.0, 0.5, st.p0.shape)        # far-off starts
+    r = lm_solve(probs.pseg, probs.seg, probs.pos, probs.k, probs.y, p0,
+                 cfg=SolverConfig(backend="numba"), frames=st.frames)
+    out[path + "_p"], out[path + "_conv"] = r.p, r.converged
+est = locate(make_scene(seed=5, n_tags=8, hop=True).table, fuse="joint",
+             ci_method="calibrated", config=LocateConfig(solver=SolverConfig(backend="numba")))
+for f in ("x", "y", "z", "ci_x", "ci_y", "ci_z", "reliable"):
+    out["locate_" + f] = np.asarray(getattr(est, f))
+np.savez(sys.argv[1], **out)
+"""
+
+
+@needs_numba
+@pytest.mark.slow
+def test_a_cold_compile_gives_what_the_cache_gives(tmp_path):
+    """Same machine, same inputs: a process that compiles the estimator's kernels (an empty
+    ``NUMBA_CACHE_DIR``) and one that loads them from that cache give the same solves. The
+    LM from far-off starts on a straight pass (near-singular: a change of 1e-15 grows to
+    metres) and the whole of ``locate`` with the calibrated CI and its basin check."""
+    cache = tmp_path / "numba_cache"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_CACHE_DIR": str(cache),
+           "RELOCK_BACKEND": "numba"}
+    runs = []
+    for name in ("cold", "cached"):
+        r = subprocess.run([sys.executable, "-c", COLD_OR_CACHED, str(tmp_path / name)],
+                           capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+        assert r.returncode == 0, r.stderr
+        runs.append(np.load(tmp_path / f"{name}.npz"))
+        if name == "cold":
+            assert any(cache.rglob("*.nbi"))               # the first run filled the cache
+    cold, cached = runs
+    assert sorted(cold.files) == sorted(cached.files)
+    for key in cold.files:
+        np.testing.assert_allclose(cached[key], cold[key], rtol=0, atol=1e-12, err_msg=key)
+    assert cold["s_conv"].mean() > 0.9 and np.isfinite(cold["locate_x"]).all()
