@@ -685,6 +685,10 @@ class ReaderBatch:
                 r.mac.attach(self.macs, i)
         #: every row's diffuse scatterers stacked (`_row_scatterers`), None: to be built
         self._scat: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: `advance` by `_advance_rows` (the schedule, MAC rounds and report in array
+        #: operations over the rows) where `_fast_ok`; False: the per-reader path (the same
+        #: reads, for comparisons)
+        self.fast = True
 
     def _n_tags(self) -> int:
         return max(int(r.tag_ids.shape[0]) for r in self.readers)
@@ -704,8 +708,18 @@ class ReaderBatch:
         T = self._n_tags()
         #: (B, T) each row's tag offsets (mixed: the first n_tags of its row)
         self.tag_offset_rad = np.zeros((len(rs), T))
+        #: (B, T, 3) each row's tag positions [m] and dipole axes (mixed: the first n_tags)
+        self.tag_pos_m = np.zeros((len(rs), T, 3))
+        self.tag_axis = np.zeros((len(rs), T, 3))
         for i, r in enumerate(rs):
             self.tag_offset_rad[i, :r.tag_offset_rad.shape[0]] = r.tag_offset_rad
+            self.tag_pos_m[i, :r.tag_pos_m.shape[0]] = r.tag_pos_m
+            self.tag_axis[i, :r.tag_axis.shape[0]] = r.tag_axis
+        self._fast_rows: bool | None = None  # `_fast_ok`'s answer, None: to be found
+        #: (B, T) complex: each row's LOS transmissions of its current segment, and the
+        #: `Visibility` they were copied from (`_advance_rows`)
+        self._los = np.zeros((len(rs), T), complex)
+        self._los_of: list[Visibility | None] = [None] * len(rs)
 
     def __len__(self) -> int:
         return len(self.readers)
@@ -728,6 +742,9 @@ class ReaderBatch:
         self.hop_order[row] = reader.hop_order
         self.antenna_offset_rad[row] = reader.antenna_offset_rad
         self.tag_offset_rad[row, :T] = reader.tag_offset_rad
+        self.tag_pos_m[row, :T] = reader.tag_pos_m
+        self.tag_axis[row, :T] = reader.tag_axis
+        self._fast_rows = None
 
     def _group_key(self, r: Reader) -> int:
         """Readers of one key are evaluated in one channel call: one radio scene, or (mixed)
@@ -775,6 +792,8 @@ class ReaderBatch:
                               f"{rows_.size} readers")
         if not bool(np.isfinite(t_end).all()):
             raise ReaderError(f"advance: t_end_s must be finite, got {t_end.tolist()}")
+        if self.fast and self._fast_ok():
+            return self._advance_rows(rows_, t_end, poses)
         ends = t_end.tolist()
         items = [(int(i), self.readers[int(i)], e) for i, e in zip(rows_.tolist(), ends)]
         plans = [(i, r, r._plan(r.mac.t_s, e)) for i, r, e in items]
@@ -804,6 +823,177 @@ class ReaderBatch:
             return out[0]
         return BatchReads(*(np.concatenate([getattr(o, f.name) for o in out])
                             for f in fields(BatchReads)))
+
+    def _fast_ok(self) -> bool:
+        """Whether `_advance_rows` serves this batch: compiled MACs stacked in `macs`
+        (every reader in its own row), every port's dwell the same, no dead antennas and
+        one channel group (`_group_key`) without reflection paths."""
+        if self._fast_rows is None:
+            rs, macs = self.readers, self.macs
+            r0 = rs[0]
+            self._fast_rows = bool(
+                macs is not None and r0._uniform_dwell and not r0.faults.dead_antennas
+                and all(r.mac.rows is not None and r.mac.rows[0] is macs
+                        and r.mac.rows[1] == i for i, r in enumerate(rs))
+                and not any(r.channel.reflections for r in rs)
+                and len({self._group_key(r) for r in rs}) == 1)
+        return self._fast_rows
+
+    def _segments(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """`Reader._segment_at` of every reader at times t (K,) [s] (uniform dwells, no dead
+        antennas: one schedule for all, `_fast_ok`; the same arithmetic): (port, antenna
+        column, anchor [s], anchor [ns] (the key's), segment end [s], port dwell end [s]),
+        (K,) each."""
+        r0 = self.readers[0]
+        dwell = r0.port_dwell_s[0]
+        upd = r0.cfg.channel.visibility_update_s
+        j = np.floor(t / dwell + 1e-12).astype(np.int64)
+        k = np.floor(t / upd + 1e-12).astype(np.int64)
+        port = j % len(r0.port_ids)
+        p1 = (j + 1) * dwell
+        anchor = np.maximum(k * upd, j * dwell)
+        stop = np.minimum(p1, (k + 1) * upd)
+        return (port, r0.port_cols[port], anchor, np.rint(anchor * 1e9).astype(np.int64),
+                stop, p1)
+
+    def _advance_rows(self, rows: np.ndarray, t_end: np.ndarray, poses: BatchPosesFn
+                      ) -> BatchReads:
+        """`advance` in array operations over the rows (`_fast_ok`): each reader's plan,
+        segment entries, MAC walks (one `gen2_run_rows` call per round) and report as the
+        per-reader path makes them, the same reads."""
+        from sim.radio.kernels import NEED_UNIFORMS, gen2_run, gen2_run_rows
+
+        rs, macs = self.readers, self.macs
+        assert macs is not None
+        # each row's current segment key (port, anchor [ns]; never dead here), -1: none
+        cur = np.array([(-1, -1) if r._seg_key is None else r._seg_key[:2]
+                        for r in (rs[i] for i in rows.tolist())], np.int64).reshape(-1, 2)
+        cur_port, cur_ns = cur[:, 0], cur[:, 1]
+        # -- the fields of the segments ahead (`Reader._plan`), evaluated together
+        t = macs.sf[rows, 0].copy()
+        plans: dict[int, list[tuple[int, float, tuple, bool]]] = {}
+        go = np.flatnonzero(t < t_end)
+        while go.size:
+            port, col, anchor, ns, stop, _ = self._segments(t[go])
+            new = np.flatnonzero((port != cur_port[go]) | (ns != cur_ns[go]))
+            for q in new.tolist():
+                j = int(go[q])
+                r = rs[int(rows[j])]
+                key = (int(port[q]), int(ns[q]), False)
+                if key not in r._fields:
+                    plans.setdefault(j, []).append((int(col[q]), float(anchor[q]), key, False))
+            t[go] = stop
+            go = go[stop < t_end[go]]
+        if plans:
+            _evaluate_fields([(int(rows[j]), rs[int(rows[j])], p)
+                              for j, p in sorted(plans.items())], poses, self._group_key)
+        # -- the MACs, in rounds (`_run_macs`, `_walk`)
+        m0 = rs[0].mac
+        s1, dual = m0.cfg.session == "S1", m0.cfg.target == "AB"
+        got_j: list[np.ndarray] = []
+        got_tag: list[np.ndarray] = []
+        got_t: list[np.ndarray] = []
+        got_col: list[np.ndarray] = []
+        got_los: list[np.ndarray] = []
+        live = np.flatnonzero(macs.sf[rows, 0] < t_end)
+        while live.size:
+            br = rows[live]
+            port, col, anchor, ns, stop, p1 = self._segments(macs.sf[br, 0])
+            for q in np.flatnonzero((port != cur_port[live]) | (ns != cur_ns[live])).tolist():
+                j = int(live[q])
+                i = int(rows[j])
+                key = (int(port[q]), int(ns[q]), False)
+                rs[i]._enter_segment(i, key, int(col[q]), float(anchor[q]), False, poses)
+                cur_port[j], cur_ns[j] = key[0], key[1]
+            e = t_end[live]
+            on = macs.si[br, 9] > 0
+            off = br[~on]
+            if off.size:  # nothing powered (`Gen2Inventory.run`): the round ends, time runs
+                macs.si[off[:, None], [0, 1, 3, 4]] = 0
+                macs.sf[off, 0] = np.maximum(macs.sf[off, 0], stop[~on])
+            if on.any():
+                wr, ws, we = br[on], stop[on], e[on]
+                macs.si[wr, 8] = 0
+                cap = 64 + int(max(float((ws - macs.sf[wr, 0]).max()), 0.0) * 2000.0)
+                tags = np.empty((wr.size, cap), np.int64)
+                times = np.empty((wr.size, cap))
+                status = np.zeros(wr.size, np.int64)
+                gen2_run_rows(wr, macs.flag, macs.flag_set, macs.ahead, macs.passed, macs.pw,
+                              macs.u, tags, times, macs.slots, macs.si, macs.sf, m0._pf, s1,
+                              dual, ws, we, status)
+                n = macs.si[wr, 8].copy()
+                if status.any():  # a stretch of stream or room for the reads, then go on
+                    tags_l, times_l = list(tags), list(times)
+                    for q in np.flatnonzero(status).tolist():
+                        m = rs[int(wr[q])].mac
+                        tg, tm = tags[q], times[q]
+                        st = int(status[q])
+                        while st:
+                            if st == NEED_UNIFORMS:
+                                m._refill_compiled()
+                            else:  # the reads so far kept (gen2_run goes on from _si[8])
+                                tg = np.concatenate([tg, np.empty(tg.size, np.int64)])
+                                tm = np.concatenate([tm, np.empty(tm.size)])
+                            st = gen2_run(m._flag_a, m._flag_set_a, m._ahead_a, m._passed_a,
+                                          m._pw_a, m._u_buf[: m._si[10]], tg, tm, m.slots,
+                                          m._si, m._sf, m._pf, s1, dual, float(ws[q]),
+                                          float(we[q]))
+                        n[q] = int(m._si[8])
+                        tags_l[q], times_l[q] = tg, tm
+                    sel = [np.arange(int(c)) for c in n.tolist()]
+                    tg_all = np.concatenate([a[s] for a, s in zip(tags_l, sel)])
+                    tm_all = np.concatenate([a[s] for a, s in zip(times_l, sel)])
+                else:
+                    keep = np.arange(cap) < n[:, None]
+                    tg_all, tm_all = tags[keep], times[keep]
+                if tg_all.size:
+                    jw = np.repeat(live[on], n)
+                    for q in np.flatnonzero(n).tolist():  # the current segments' LOS
+                        i = int(wr[q])
+                        vis = rs[i]._seg_vis
+                        if self._los_of[i] is not vis:
+                            assert vis is not None
+                            self._los[i, :vis.los_T.shape[0]] = vis.los_T
+                            self._los_of[i] = vis
+                    got_j.append(jw)
+                    got_tag.append(tg_all)
+                    got_t.append(tm_all)
+                    got_col.append(np.repeat(col[on], n))
+                    got_los.append(self._los[rows[jw], tg_all])
+            tn = macs.sf[br, 0]
+            rest = ~((tn < stop) & (tn < e))  # else the next slot would end after its end
+            ended = br[rest & (tn >= p1 - 1e-12)]
+            if ended.size:  # `Gen2Inventory.end_round`
+                macs.si[ended[:, None], [0, 1, 3, 4]] = 0
+            live = live[rest & (tn < e)]
+        for i in rows.tolist():
+            r = rs[i]
+            if r._fields:
+                r._drop_passed_fields()
+        if not got_j:
+            for i in rows.tolist():
+                if rs[i].record_rho:
+                    rs[i].read_rho.append(np.zeros(0))
+            return BatchReads.empty()
+        if len(got_j) == 1:
+            jj, tags_r, t_r, col_r, los_r = got_j[0], got_tag[0], got_t[0], got_col[0], got_los[0]
+        else:  # each reader's reads together, in time order (its rounds in order)
+            o = np.argsort(np.concatenate(got_j), kind="stable")
+            jj, tags_r, t_r, col_r, los_r = (np.concatenate(g)[o] for g in
+                                             (got_j, got_tag, got_t, got_col, got_los))
+        per = np.bincount(jj, minlength=rows.size)
+        heard = np.flatnonzero(per)
+        members = [(rs[int(rows[j])], int(per[j])) for j in heard.tolist()]
+        row = rows[jj]
+        vis_all = Visibility(los_r, _NO_INT, _NO_INT, _NO_COMPLEX)
+        out = self._report_links(members, row, col_r, tags_r, t_r, vis_all,
+                                 self.tag_pos_m[row, tags_r], self.tag_axis[row, tags_r], poses)
+        if per.size > heard.size:
+            for j in np.flatnonzero(per == 0).tolist():
+                r = rs[int(rows[j])]
+                if r.record_rho:
+                    r.read_rho.append(np.zeros(0))
+        return out
 
     def _run_macs(self, items: list[tuple[int, Reader, float]], poses: BatchPosesFn
                   ) -> list[tuple[int, Reader, list[_Segment]]]:
@@ -948,27 +1138,39 @@ class ReaderBatch:
             np.concatenate(faces) if faces else _NO_INT,
             np.concatenate(legs) if legs else _NO_COMPLEX,
         )
-        cfg = r0.cfg
-        a_pos, a_R = poses(row, t, col)
-        slot = np.floor(t / cfg.hop_dwell_s).astype(np.int64)
-        ch_idx = self.hop_order[row, slot % self.hop_order.shape[1]]
-        freq = r0.plan_hz[ch_idx]
         if own:
             t_pos = tpos[0] if one else np.concatenate(tpos)
             t_axis = taxis[0] if one else np.concatenate(taxis)
         else:
             t_pos, t_axis = r0.tag_pos_m[tags], r0.tag_axis[tags]
+        return self._report_links([(r, n) for (_, r, _), n in zip(group, counts)], row, col,
+                                  tags, t, vis_all, t_pos, t_axis, poses)
+
+    def _report_links(self, members: list[tuple[Reader, int]], row: np.ndarray,
+                      col: np.ndarray, tags: np.ndarray, t: np.ndarray, vis_all: Visibility,
+                      t_pos: np.ndarray, t_axis: np.ndarray, poses: BatchPosesFn
+                      ) -> BatchReads:
+        """`_report`'s channel and report of its reads (N,), gathered: their batch rows,
+        antenna columns, tags, times [s], open paths, tag positions and axes (N, 3), members
+        the (reader, number of reads) of each row in the reads' order (rows of one channel
+        group, each reader's reads consecutive and in time order)."""
+        r0 = members[0][0]
+        cfg = r0.cfg
+        a_pos, a_R = poses(row, t, col)
+        slot = np.floor(t / cfg.hop_dwell_s).astype(np.int64)
+        ch_idx = self.hop_order[row, slot % self.hop_order.shape[1]]
+        freq = r0.plan_hz[ch_idx]
         h, h_los, _ = r0.channel.forward(
             a_pos, a_R, t_pos, t_axis, freq, vis_all, return_paths=True,
             scatterers=self._row_scatterers(row))
         rho = None
-        if any(r.record_rho for _, r, _ in group):
+        if any(r.record_rho for r, _ in members):
             a_los = np.abs(h_los)
             with np.errstate(divide="ignore", invalid="ignore"):
                 rho = np.where(a_los > 0, np.abs(h - h_los) / a_los, np.inf)
         # Random streams are drawn for every singulated read, kept or not, for determinism:
         # each reader's from its own generators.
-        draws = [r._draws(n) for (_, r, _), n in zip(group, counts)]
+        draws = [r._draws(n) for r, n in members]
         if len(draws) == 1:
             z_ph, u_flip, u_loss, z_rssi = draws[0]
         else:
@@ -988,7 +1190,7 @@ class ReaderBatch:
                                                    u_flip, u_loss, z_rssi)
         if rho is not None:
             s0 = 0
-            for (_, r, _), n in zip(group, counts):
+            for r, n in members:
                 if r.record_rho:
                     r.read_rho.append(rho[s0:s0 + n][ok[s0:s0 + n]])
                 s0 += n
@@ -997,7 +1199,7 @@ class ReaderBatch:
             # (every singulated read drawn, kept or not, as `Reader` alone draws them)
             t = t.copy()
             s0 = 0
-            for (_, r, _), n in zip(group, counts):
+            for r, n in members:
                 stamp = t[s0:s0 + n] + cfg.clock_offset_s \
                     + r._rng_clock.normal(0.0, 1.0, n) * cfg.timestamp_jitter_s
                 t[s0:s0 + n] = np.maximum.accumulate(np.maximum(stamp, r._last_stamp))

@@ -460,3 +460,60 @@ def test_mixed_reader_batch_gives_each_world_its_own_reads(layouts, stack):
     for i in range(2):
         a, b = RawReads.concat(got[i]), RawReads.concat(want[i])
         assert len(b) > 50 and _same(a, b)
+
+
+@pytest.mark.slow
+def test_reader_rows_in_arrays_equal_the_per_reader_path(monkeypatch):
+    """The procedural vector env's mixed reader batch advanced in array operations over its
+    rows (`ReaderBatch._advance_rows`: one schedule, segment entries, MAC rounds and report
+    for all robots) gives exactly the reads of the per-reader path (`fast = False`), robot
+    by robot, over varied actions, collisions and autoresets onto new layouts; a batch with
+    dead antenna windows keeps the per-reader path."""
+    import gymnasium as gym
+
+    from scenarios.reader import DeadAntennaWindow
+    from sim.envs import PROCGEN_ID
+
+    kw = dict(time_budget_s=6.0, decision_period_s=0.2, max_speed_mps=0.4,
+              max_turn_rad_s=1.0, layout_seeds=(1000, 1006))
+    n = 4
+    envs = [gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                         **kw).unwrapped for _ in range(2)]
+    logs: dict[bool, list] = {True: [], False: []}
+    served = [0]
+    real = ReaderBatch.advance
+
+    def advance(self, *a, **k):
+        out = real(self, *a, **k)
+        logs[self.fast].append(out)
+        served[0] += self.fast and self._fast_ok()
+        return out
+
+    monkeypatch.setattr(ReaderBatch, "advance", advance)
+    for env in envs:
+        env.reset(seed=2)
+    rng = np.random.default_rng(4)
+    ends = 0
+    for _ in range(45):
+        act = np.column_stack([rng.uniform(0.0, 1.0, n), rng.uniform(-1.0, 1.0, n)])
+        for k, env in enumerate(envs):
+            env.core.reader_batch().fast = k == 0
+            out = env.step(act)
+        ends += int((out[2] | out[3]).sum())
+    assert len(logs[True]) == len(logs[False]) == served[0] > 30 and ends >= n
+    total = 0
+    for a, b in zip(logs[True], logs[False]):
+        total += len(a)
+        for f in ("row", "tag", "col", "t_s", "phase_rad", "rssi_dbm", "channel", "freq_hz",
+                  "a_pos", "a_R"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    assert total > 1000
+    # dead antenna windows: the per-reader path
+    batch = envs[0].core.reader_batch()
+    r0 = batch.readers[0]
+    assert batch._fast_ok()
+    dead = r0.faults.model_copy(update={"dead_antennas": (DeadAntennaWindow(
+        antenna=r0.antenna_ids[0], start_s=1.0, end_s=2.0),)})
+    world = envs[0].core.where(0)[0].scene_of(envs[0].core.where(0)[1]).world
+    assert not ReaderBatch([Reader(world, r0.cfg, rngs(1)["reader"], faults=dead)],
+                           stack_macs=True)._fast_ok()
