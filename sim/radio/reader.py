@@ -236,7 +236,7 @@ class Reader:
         self._seg_memo: list[tuple[float, float, tuple[int, int, float, bool, float, float,
                                                         tuple]]] = []
         self._solo: ReaderBatch | None = None  # this reader alone, for `advance`
-        self._streams: tuple[_Stream, _Stream, _Stream, _Stream] | None = None
+        self._streams: _Streams | None = None
 
     def _scatterers(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Diffuse point scatterers, uniform in the radio geoms' bounding box (z from the floor
@@ -519,15 +519,14 @@ class Reader:
         if any(k[1] < now for k in self._fields):
             self._fields = {k: v for k, v in self._fields.items() if k[1] >= now}
 
-    def _draws(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(phase noise, flip uniforms, loss uniforms, RSSI noise) (n,) each, standard normal
-        or uniform, from this reader's four streams (buffered: the same values as one call
-        per advance)."""
+    def _draws(self, n: int) -> np.ndarray:
+        """(4, n): phase noise, flip uniforms, loss uniforms, RSSI noise, standard normal or
+        uniform, from this reader's four streams (buffered together, `_Streams`: the same
+        values as one call of each generator per advance)."""
         if self._streams is None:
-            self._streams = (_Stream(self._rng_noise, True), _Stream(self._rng_flip, False),
-                             _Stream(self._rng_loss, False), _Stream(self._rng_rssi, True))
-        s = self._streams
-        return s[0].take(n), s[1].take(n), s[2].take(n), s[3].take(n)
+            self._streams = _Streams((self._rng_noise, self._rng_flip, self._rng_loss,
+                                      self._rng_rssi), (True, False, False, True))
+        return self._streams.take(n)
 
     def _report_params(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The link budget and noise settings `sim.radio.kernels.report_values` takes: the
@@ -595,24 +594,27 @@ class _PowerJob(NamedTuple):
     col: int  # antenna column
 
 
-class _Stream:
-    """Draws of one generator served from a buffer: `take(n)` gives the next n values, the
-    same as calling `rng.normal(0.0, 1.0, n)` (normal) or `rng.random(n)` each time."""
+class _Streams:
+    """Draws of several generators taken together (n of each at a time), from one buffer:
+    `take(n)` gives (G, n), row g the next n values of generator g (its `standard_normal`
+    or `random`: the values of calling it at every take, which the buffering keeps)."""
 
-    def __init__(self, rng: np.random.Generator, normal: bool, chunk: int = 2048) -> None:
-        self.rng, self.normal, self.chunk = rng, normal, chunk
-        self.buf = np.zeros(0)
+    def __init__(self, rngs: Sequence[np.random.Generator], normal: Sequence[bool],
+                 chunk: int = 2048) -> None:
+        self.rngs, self.normal, self.chunk = list(rngs), list(normal), chunk
+        self.buf = np.zeros((len(self.rngs), 0))
         self.i = 0
 
     def take(self, n: int) -> np.ndarray:
         i = self.i
-        if i + n > self.buf.size:
+        if i + n > self.buf.shape[1]:
             m = max(self.chunk, n)
-            new = self.rng.standard_normal(m) if self.normal else self.rng.random(m)
-            self.buf = np.concatenate([self.buf[i:], new])
+            new = np.stack([g.standard_normal(m) if z else g.random(m)
+                            for g, z in zip(self.rngs, self.normal)])
+            self.buf = np.concatenate([self.buf[:, i:], new], axis=1)
             i = 0
         self.i = i + n
-        return self.buf[i:i + n]
+        return self.buf[:, i:i + n]
 
 
 @dataclass(frozen=True)
@@ -1171,11 +1173,8 @@ class ReaderBatch:
         # Random streams are drawn for every singulated read, kept or not, for determinism:
         # each reader's from its own generators.
         draws = [r._draws(n) for r, n in members]
-        if len(draws) == 1:
-            z_ph, u_flip, u_loss, z_rssi = draws[0]
-        else:
-            z_ph, u_flip, u_loss, z_rssi = (np.concatenate([d[j] for d in draws])
-                                            for j in range(4))
+        z_ph, u_flip, u_loss, z_rssi = draws[0] if len(draws) == 1 else np.concatenate(
+            draws, axis=1)
         if r0.compiled:  # the same values in one compiled pass
             from sim.radio.kernels import report_values
 

@@ -517,3 +517,18 @@ def test_reader_rows_in_arrays_equal_the_per_reader_path(monkeypatch):
     world = envs[0].core.where(0)[0].scene_of(envs[0].core.where(0)[1]).world
     assert not ReaderBatch([Reader(world, r0.cfg, rngs(1)["reader"], faults=dead)],
                            stack_macs=True)._fast_ok()
+
+
+def test_buffered_draws_are_the_generators_own_values():
+    """A reader's four draw streams taken together from one buffer (`_Streams`) give each
+    generator's values as calling it at every take would, across buffer refills."""
+    from sim.radio.reader import _Streams
+
+    st = _Streams([np.random.default_rng(k) for k in range(4)], [True, False, False, True],
+                  chunk=64)
+    ref = [np.random.default_rng(k) for k in range(4)]
+    for n in (0, 5, 60, 1, 200, 64, 3):
+        got = st.take(n)
+        assert got.shape == (4, n)
+        for g, (r, normal) in enumerate(zip(ref, [True, False, False, True])):
+            assert np.array_equal(got[g], r.standard_normal(n) if normal else r.random(n))
