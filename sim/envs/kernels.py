@@ -295,35 +295,51 @@ def box_ray_ranges(origin: np.ndarray, Rw: np.ndarray, dirs: np.ndarray, bc: np.
     poses (origins (n, 3) [m], rotations Rw (n, 3, 3) world <- sensor) to the nearest of
     the boxes (centres bc (G, 3) [m], rotations bR (G, 3, 3) world <- box, half sizes
     bh (G, 3) [m]); -1 where a ray hits none. A ray starting inside a box hits its exit
-    face (`mujoco.mj_ray`'s boxes, by the slab test)."""
+    face (`mujoco.mj_ray`'s boxes, by the slab test).
+
+    Each sensor's boxes are walked nearest first (by the distance to their bounding
+    sphere, a lower bound of any hit's range) and a ray's walk stops at the first box whose
+    bound is beyond its nearest hit so far: the same ranges as testing every box (the
+    minimum over the boxes, the same slab test)."""
     n, B, G = origin.shape[0], dirs.shape[0], bc.shape[0]
     out = np.full((n, B), -1.0)
-    lo = np.empty(3)
+    lo = np.empty((G, 3))
     lv = np.empty(3)
+    bound = np.empty(G)
+    rad = np.empty(G)
+    for g in range(G):
+        rad[g] = math.sqrt(bh[g, 0] * bh[g, 0] + bh[g, 1] * bh[g, 1] + bh[g, 2] * bh[g, 2])
     for i in range(n):
+        for g in range(G):
+            px = origin[i, 0] - bc[g, 0]
+            py = origin[i, 1] - bc[g, 1]
+            pz = origin[i, 2] - bc[g, 2]
+            for a in range(3):  # into the box frame (R^T)
+                lo[g, a] = bR[g, 0, a] * px + bR[g, 1, a] * py + bR[g, 2, a] * pz
+            bound[g] = math.sqrt(px * px + py * py + pz * pz) - rad[g]
+        order = np.argsort(bound)
         for b in range(B):
             vx = Rw[i, 0, 0] * dirs[b, 0] + Rw[i, 0, 1] * dirs[b, 1] + Rw[i, 0, 2] * dirs[b, 2]
             vy = Rw[i, 1, 0] * dirs[b, 0] + Rw[i, 1, 1] * dirs[b, 1] + Rw[i, 1, 2] * dirs[b, 2]
             vz = Rw[i, 2, 0] * dirs[b, 0] + Rw[i, 2, 1] * dirs[b, 1] + Rw[i, 2, 2] * dirs[b, 2]
             best = np.inf
-            for g in range(G):
-                px = origin[i, 0] - bc[g, 0]
-                py = origin[i, 1] - bc[g, 1]
-                pz = origin[i, 2] - bc[g, 2]
-                for a in range(3):  # into the box frame (R^T)
-                    lo[a] = bR[g, 0, a] * px + bR[g, 1, a] * py + bR[g, 2, a] * pz
+            for k in range(G):
+                g = order[k]
+                if bound[g] > best * (1.0 + 1e-9) + 1e-9:
+                    break  # this box and every later one lie beyond the nearest hit
+                for a in range(3):
                     lv[a] = bR[g, 0, a] * vx + bR[g, 1, a] * vy + bR[g, 2, a] * vz
                 t0, t1 = -np.inf, np.inf
                 hit = True
                 for a in range(3):
                     h = bh[g, a]
                     if lv[a] == 0.0:
-                        if abs(lo[a]) > h:
+                        if abs(lo[g, a]) > h:
                             hit = False
                             break
                         continue
-                    ta = (-h - lo[a]) / lv[a]
-                    tb = (h - lo[a]) / lv[a]
+                    ta = (-h - lo[g, a]) / lv[a]
+                    tb = (h - lo[g, a]) / lv[a]
                     if ta > tb:
                         ta, tb = tb, ta
                     t0 = max(t0, ta)
