@@ -448,9 +448,17 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
     (u·k2)(k2·p) - (p·k1)((u·k1) - (u·k2)(k2·k1))) / |e|, |e|² = |p|² - |p·k1|² (p's
     terms per link); sqrt(G) = sqrt(g0)·max(c^(q/2), sqrt(back)). Where |e|² < 1e-6 |p|²
     (a nearly linear patch seen along its polarisation) e is formed as the numpy path
-    forms it."""
+    forms it. A link with the previous link's antenna pose and scatterers (e.g. the
+    candidate tags of one powered-set evaluation) reuses its antenna-to-scatterer legs
+    (the same values)."""
     N = a_pos.shape[0]
     out = np.zeros(N, np.complex128)
+    j_max = 0
+    for i in range(N):
+        j_max = max(j_max, count[i])
+    # the previous link's antenna legs per scatterer: d1, 1/d1, k1 (3), sqrt(gain), p·k1 (2)
+    leg = np.empty((j_max, 8))
+    prev = -1
     g0, q, back, wy, tag_amp, sq_rcs = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
     sg0 = math.sqrt(g0)
     sg_back = math.sqrt(g0 * back)
@@ -473,22 +481,41 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
         lm = lam[i]
         amp0 = lm * sq_rcs * tag_amp / four_pi_15
         wave = -two_pi / lm
+        same = prev >= 0 and first[i] == first[prev] and count[i] == count[prev]
+        if same:
+            for u in range(3):
+                if a_pos[i, u] != a_pos[prev, u]:
+                    same = False
+                for w in range(3):
+                    if R[i, u, w] != R[prev, u, w]:
+                        same = False
+        prev = i
         acc_r = 0.0
         acc_i = 0.0
-        for j in range(first[i], first[i] + count[i]):
+        f0 = first[i]
+        for jj in range(count[i]):
+            j = f0 + jj
             sx, sy, sz = S[j, 0], S[j, 1], S[j, 2]
-            vx, vy, vz = sx - ax, sy - ay, sz - az
-            d1 = math.sqrt(vx * vx + vy * vy + vz * vz)
-            i1 = 1.0 / max(d1, 1e-12)
-            k1x, k1y, k1z = vx * i1, vy * i1, vz * i1
+            if same:
+                d1, i1 = leg[jj, 0], leg[jj, 1]
+                k1x, k1y, k1z = leg[jj, 2], leg[jj, 3], leg[jj, 4]
+                sg, pkr, pki = leg[jj, 5], leg[jj, 6], leg[jj, 7]
+            else:
+                vx, vy, vz = sx - ax, sy - ay, sz - az
+                d1 = math.sqrt(vx * vx + vy * vy + vz * vz)
+                i1 = 1.0 / max(d1, 1e-12)
+                k1x, k1y, k1z = vx * i1, vy * i1, vz * i1
+                c = min(max(k1x * bx + k1y * by + k1z * bz, 0.0), 1.0)
+                sg = sg0 * max(c ** qh, s_back) if c > 0.0 else sg_back   # sqrt of the gain
+                pkr = pr0 * k1x + pr1 * k1y + pr2 * k1z
+                pki = pi0 * k1x + pi1 * k1y + pi2 * k1z
+                leg[jj, 0], leg[jj, 1] = d1, i1
+                leg[jj, 2], leg[jj, 3], leg[jj, 4] = k1x, k1y, k1z
+                leg[jj, 5], leg[jj, 6], leg[jj, 7] = sg, pkr, pki
             wx, wy2, wz = tx - sx, ty - sy, tz - sz
             d2 = math.sqrt(wx * wx + wy2 * wy2 + wz * wz)
             i2 = 1.0 / max(d2, 1e-12)
             k2x, k2y, k2z = wx * i2, wy2 * i2, wz * i2
-            c = min(max(k1x * bx + k1y * by + k1z * bz, 0.0), 1.0)
-            sg = sg0 * max(c ** qh, s_back) if c > 0.0 else sg_back   # sqrt of the gain
-            pkr = pr0 * k1x + pr1 * k1y + pr2 * k1z
-            pki = pi0 * k1x + pi1 * k1y + pi2 * k1z
             cos_t = ux * k2x + uy * k2y + uz * k2z
             e2 = p2 - pkr * pkr - pki * pki
             if e2 >= 1e-6 * p2:

@@ -125,6 +125,36 @@ def _links(rng, n):
     return a_pos, R, t_pos, axis, rng.uniform(0.32, 0.35, n)
 
 
+def test_compiled_diffuse_term_of_links_sharing_antenna_poses():
+    """Runs of links from one antenna pose (a powered-set evaluation's candidate tags),
+    broken by a pose or scatterer-set change: the compiled term (reusing each run's
+    antenna-to-scatterer legs) equals the numpy term, and exactly each link's term alone."""
+    from sim.radio.channel import Channel
+    from sim.radio.kernels import diffuse_terms
+    from sim.radio.scene import from_model
+
+    world, _, _ = lab_scene(np.random.default_rng(0), n_tags=5)
+    scene = from_model(world.model, world.data)
+    rng = np.random.default_rng(8)
+    S = rng.uniform([0, 0, 0], [10, 7, 2.5], (40, 3))
+    ph = rng.uniform(0, 2 * np.pi, 40)
+    a_pos, R, t_pos, axis, lam = _links(rng, 120)
+    pose = np.repeat(np.arange(12), 10)  # 12 runs of 10 links
+    a_pos, R = a_pos[pose], R[pose]
+    first = np.where(np.arange(120) % 10 < 7, 0, 25)  # each run's last 3: another set
+    count = np.where(first == 0, 25, 15)
+    sets = (S, ph, first, count)
+    got = {c: Channel(scene, compiled=c, scatterer_rcs_m2=0.3)._diffuse(
+        a_pos, R, t_pos, axis, lam, sets) for c in (False, True)}
+    assert np.all(np.abs(got[False]) > 0)
+    np.testing.assert_allclose(got[True], got[False], rtol=1e-11, atol=1e-16)
+    prm = Channel(scene, compiled=True, scatterer_rcs_m2=0.3)._prm()
+    alone = np.array([diffuse_terms(a_pos[i:i + 1], R[i:i + 1], t_pos[i:i + 1],
+                                    axis[i:i + 1], lam[i:i + 1], S, ph, first[i:i + 1],
+                                    count[i:i + 1], prm)[0] for i in range(120)])
+    assert np.array_equal(got[True], alone)
+
+
 @pytest.mark.parametrize("hand", ["rhcp", "lhcp"])
 def test_compiled_diffuse_term_equals_numpy_with_a_scatterer_set_per_link(hand):
     """The diffuse clutter term compiled equals the numpy term, for each link over its own
