@@ -17,6 +17,13 @@ def wrap_pi(x: float | np.ndarray) -> np.ndarray:
     return x - TWO_PI * np.floor((x + np.pi) / TWO_PI)   # floor: much faster than %
 
 
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """(n,) bool: rows of a (n, 3) with every entry finite (np.all(np.isfinite(a), axis=1)'s
+    values, by columns: a reduction along a short axis is slow)."""
+    f = np.isfinite(a)
+    return f[:, 0] & f[:, 1] & f[:, 2]
+
+
 def wavenumber_rad_m(freq_hz: float | np.ndarray) -> np.ndarray:
     """Round-trip phase per metre of one-way distance, 4*pi/lambda [rad/m]."""
     return 4.0 * np.pi * np.asarray(freq_hz, dtype=np.float64) / C0_M_S

@@ -55,7 +55,7 @@ from relock.core import locate
 from relock.fit import SolveOutput, merge_rows, solve_problems, solve_rows
 from relock.io import EstimateTable, ReadTable
 from relock.joint import joint_problems, mark_pulled
-from relock.primitives import Z95
+from relock.primitives import Z95, finite_rows
 from relock.problems import ProblemSet, batch_groups
 from relock.reliability import RELIABLE_STATUSES, ci_and_cov, reliable_rows, status_of
 from relock.unwrap import unwrap_tracks
@@ -314,8 +314,8 @@ class IncrementalLocator:
         if self._guess is not None and self._guess[0] == self.guess_revision:
             return self._guess[1]
         g = self.pos_m.copy()
-        need = ~np.all(np.isfinite(g), axis=1)
-        raw_ok = need & np.all(np.isfinite(self.raw_pos_m), axis=1)
+        need = ~finite_rows(g)
+        raw_ok = need & finite_rows(self.raw_pos_m)
         g[raw_ok] = self.raw_pos_m[raw_ok]
         need &= ~raw_ok & self.heard
         g[need] = self._boresight_guess(need)

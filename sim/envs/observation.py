@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from relock.backend import use_numba
-from relock.primitives import TWO_PI, wrap_pi
+from relock.primitives import TWO_PI, finite_rows, wrap_pi
 from sim.envs.config import EnvConfig
 from sim.envs.geometry import planar_se3
 from sim.envs.scene import EnvScene
@@ -172,7 +172,7 @@ class Observer:
                 out = (g[sel, :2], *c[2][1:]) if c[2] is not None else None
                 self._tags_cache = (key, sel, out)
                 return out
-        heard = tr.heard & np.all(np.isfinite(g), axis=1)
+        heard = tr.heard & finite_rows(g)
         out = None
         rows = None
         if heard.any():

@@ -1,4 +1,4 @@
-"""relock.primitives: the grouped median against numpy's."""
+"""relock.primitives: the grouped median against numpy's; finite rows."""
 
 import numpy as np
 import pytest
@@ -18,3 +18,17 @@ def test_grouped_median_is_numpys_median_per_group():
         else:
             assert np.isnan(med[k])
     assert np.isnan(grouped_median(np.zeros(0), np.zeros(0, np.int64), 3)).all()
+
+
+def test_finite_rows_is_every_entry_finite():
+    from relock.primitives import finite_rows
+
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(500, 3))
+    a[rng.random((500, 3)) < 0.1] = np.nan
+    a[rng.random((500, 3)) < 0.05] = -np.inf
+    a[7] = np.inf
+    want = np.all(np.isfinite(a), axis=1)
+    assert 0 < want.sum() < 500
+    assert np.array_equal(finite_rows(a), want)
+    assert np.array_equal(finite_rows(np.asfortranarray(a[::2])), want[::2])
