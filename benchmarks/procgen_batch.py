@@ -3,7 +3,7 @@ core per layout (with one mixed reader batch, and with each core's own readers),
 process (interleaved rounds, CPU time).
 
     python benchmarks/procgen_batch.py [--robots 64] [--steps 100] [--rounds 3]
-                                       [--decision-s 0.05] [--training]
+                                       [--decision-s 0.05] [--training] [--per-reader]
 
 Three `ProcgenVectorEnv`s of `--robots` robots (seeds 0.. pick the layouts: every robot on
 its own): "mixed core" (the default: one `EnvCore` over every robot whatever its layout, each
@@ -13,7 +13,9 @@ their readers in one mixed batch) and "readers per core" (``mix_layouts=False`` 
 all drive straight on at `--decision-s` decisions (default 0.05 s), reset to the same seeds
 before every timed round; `--training` draws every episode's layout from PPO's training
 range (`sim.envs.procgen.TRAIN_LAYOUTS`: each autoreset builds a new layout, as in
-training), else seeds 0.. pick them.
+training), else seeds 0.. pick them. `--per-reader` adds "per-reader path": the mixed core
+with its reader batch on the per-reader path (`ReaderBatch.fast = False`, the same reads)
+instead of its rows in array operations (`ReaderBatch._advance_rows`).
 Prints the CPU ms per robot-step of each round and the ratios of the fastest rounds (the load
 average at the start and the end).
 """
@@ -39,6 +41,8 @@ def main() -> int:
     ap.add_argument("--decision-s", type=float, default=0.05)
     ap.add_argument("--training", action="store_true",
                     help="layouts drawn from PPO's training range at every reset")
+    ap.add_argument("--per-reader", action="store_true",
+                    help="add the mixed core on the readers' per-reader path")
     a = ap.parse_args()
     import gymnasium as gym
 
@@ -49,26 +53,38 @@ def main() -> int:
     n = a.robots
     print("load average at start: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     act = np.tile([1.0, 0.0], (n, 1))
-    cases = {"mixed core": (True, True), "core per layout": (False, True),
-             "readers per core": (False, False)}
+    cases = {"mixed core": (True, True, True), "core per layout": (False, True, True),
+             "readers per core": (False, False, True)}
+    if a.per_reader:
+        cases["per-reader path"] = (True, True, False)
     envs = {}
-    for name, (mix, batched) in cases.items():
+
+    def rows_path(env, on: bool) -> None:  # the reader batch's path (it may be rebuilt)
+        batch = None if on else env.core.reader_batch()  # on: every batch's default
+        if batch is not None:
+            batch.fast = False
+
+    for name, (mix, batched, fast) in cases.items():
         env = gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point",
                            decision_period_s=a.decision_s, mix_layouts=mix,
                            layout_seeds=TRAIN_LAYOUTS if a.training else None).unwrapped
         env.core.batch_readers = batched
         env.reset(seed=10_000)
         for _ in range(40):  # warm-up (compiles, first solves), not timed
+            rows_path(env, fast)
             env.step(act)
         envs[name] = env
     ms: dict[str, list[float]] = {k: [] for k in cases}
     for r in range(a.rounds):
         for name, env in envs.items():
+            fast = cases[name][2]
             env.reset(seed=100 * r)
             for _ in range(10):
+                rows_path(env, fast)
                 env.step(act)
             c0 = time.process_time()
             for _ in range(a.steps):
+                rows_path(env, fast)
                 env.step(act)
             ms[name].append((time.process_time() - c0) / (a.steps * n) * 1e3)
     for name in cases:
@@ -77,6 +93,8 @@ def main() -> int:
     print(f"core per layout / mixed core (fastest rounds): "
           f"{best['core per layout'] / best['mixed core']:.2f}x")
     print(f"readers per core / mixed core: {best['readers per core'] / best['mixed core']:.2f}x")
+    if a.per_reader:
+        print(f"per-reader path / mixed core: {best['per-reader path'] / best['mixed core']:.2f}x")
     print("load average at end: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     return 0
 
