@@ -11,6 +11,7 @@ antennas (``relock.fusion``: "kmeans", or the "joint" solve of ``relock.joint``)
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -26,6 +27,7 @@ from relock.config import (
 )
 from relock.fit import SolveOutput, main_offset, solve_problems, solve_rows
 from relock.fusion import fuse_candidates
+from relock.initial import initial_frames
 from relock.io import EstimateTable, ReadTable
 from relock.joint import TagRows, joint_estimates, prior_bounds
 from relock.primitives import Z95
@@ -37,6 +39,7 @@ from relock.reliability import (
     reliable_rows,
     status_of,
 )
+from relock.sides import TagSides, known_side_start, pair_sides, problem_sides
 from relock.wrapped import rescue_rows
 
 __all__ = ["FUSE_METHODS", "METHODS", "LocateConfig", "LocateError", "locate"]
@@ -47,7 +50,7 @@ FUSE_METHODS = ("joint", "kmeans", "exhaustive", "none")
 
 def locate(table: ReadTable, *, method: str = "ours", fuse: str | None = None,
            ci_threshold_m: float = 1.0, ci_method: str | None = None,
-           config: LocateConfig | None = None, tag_side: str | None = None,
+           config: LocateConfig | None = None, tag_side: str | TagSides | None = None,
            floor_z_m: float | None = None, tag_z_m: float | None = None) -> EstimateTable:
     """Localise every tag of ``table``: one row per (tag, antenna), plus a "fused" row per tag
     unless ``fuse="none"``. Per-tag problems go to ``status``; other tags are unaffected.
@@ -62,17 +65,27 @@ def locate(table: ReadTable, *, method: str = "ours", fuse: str | None = None,
     (sigma^2 (J^T J)^-1) or "calibrated" (relock.calibration); default: the method's.
 
     Priors a user knows (each overrides ``config``'s): ``tag_side`` "below"/"above" (the
-    tags lie below / above every antenna's height), ``floor_z_m`` (no tag below it; not
-    given: z = 0 when every antenna is above it, ``LocateConfig.floor_auto``), ``tag_z_m``
-    (every tag at this height: z fixed, the status says "z_given").
+    tags lie below / above every antenna's height), or per tag a mapping tag id -> side or
+    tag id -> {antenna id -> side} (``relock.sides``: the paper's known half-space; pairs it
+    does not name keep the tilt rule; not with ``fuse="joint"`` or ``tag_z_m``),
+    ``floor_z_m`` (no tag below it; not given: z = 0 when every antenna is above it,
+    ``LocateConfig.floor_auto``), ``tag_z_m`` (every tag at this height: z fixed, the
+    status says "z_given").
     """
     fuse_d, ci_d = method_defaults(method)
     fuse = fuse_d if fuse is None else fuse
     ci_method = ci_d if ci_method is None else ci_method
-    cfg = _with_priors(config or LocateConfig(), method, tag_side, floor_z_m, tag_z_m)
+    side_map = tag_side if isinstance(tag_side, Mapping) else None
+    one_side = None if isinstance(tag_side, Mapping) else tag_side
+    cfg = _with_priors(config or LocateConfig(), method, one_side, floor_z_m, tag_z_m)
     cfg = resolve_floor(cfg, table)
     if fuse not in FUSE_METHODS:
         raise LocateError(f"fuse={fuse!r}; allowed: {', '.join(FUSE_METHODS)}")
+    if side_map is not None and (fuse == "joint" or cfg.tag_z_m is not None):
+        raise LocateError("tag_side as a mapping (a side per tag) works with the per-antenna "
+                          "fits; allowed with it: fuse kmeans, exhaustive or none, no tag_z_m")
+    pair_side = None if side_map is None else pair_sides(
+        side_map, np.unique(table.tag), np.unique(table.antenna))   # (nT * nA,) as prepare's
     if ci_method not in CI_METHODS:
         raise LocateError(f"ci_method={ci_method!r}; allowed: {', '.join(CI_METHODS)}")
     if not (0 < ci_threshold_m < np.inf):
@@ -85,7 +98,15 @@ def locate(table: ReadTable, *, method: str = "ours", fuse: str | None = None,
                              rms_residual=z, reliable=z.astype(bool), status=z.astype(str))
     pr = prepare(table, cfg)
     hs, zb = prior_bounds(pr.probs.G, cfg)
-    out = solve_problems(pr.probs, cfg.solver, halfspace=hs, z_bounds=zb)
+    if pair_side is None:
+        out = solve_problems(pr.probs, cfg.solver, halfspace=hs, z_bounds=zb)
+    else:
+        side = problem_sides(pair_side, pr.prob_of_pair, pr.probs.G)
+        st, hs, zb = known_side_start(initial_frames(pr.probs, cfg.solver), side, hs, zb)
+        out = solve_problems(pr.probs, cfg.solver, halfspace=hs, z_bounds=zb, initial=st)
+        given = (np.zeros(side.size, bool) if out.side_given is None else out.side_given)
+        out = dataclasses.replace(out, side_given=given | (side != 0),
+                                  horizontal=out.horizontal & (side == 0))
     out, ci, status = _checked(pr, out, cfg, ci_method, hs, zb, ci_threshold_m)
     per = _antenna_rows(pr, out, ci, status, ci_threshold_m)
     nT, nA = pr.tags.size, pr.ants.size
@@ -199,7 +220,8 @@ def _with_priors(cfg: LocateConfig, method: str, tag_side: str | None,
                  floor_z_m: float | None, tag_z_m: float | None) -> LocateConfig:
     """``cfg`` with the method's settings and the priors given applied."""
     if tag_side not in TAG_SIDES:
-        raise LocateError(f"tag_side={tag_side!r}; allowed: below, above (or None)")
+        raise LocateError(f"tag_side={tag_side!r}; allowed: below, above, a mapping tag id -> "
+                          "side or tag id -> {antenna id -> side} (or None)")
     if method == "paper" and (floor_z_m is not None or tag_z_m is not None):
         raise LocateError("method='paper' has no floor or tag-height prior (the paper's "
                           "whole method knows only the half-space); allowed: tag_side")

@@ -17,7 +17,7 @@ import numpy as np
 from scenarios import Scenario
 from sim import settings
 from sim.outputs import evaluation, outdir
-from sim.testbed.localise import PoseSource, localise, locate_methods
+from sim.testbed.localise import PoseSource, known_sides, localise, locate_methods
 from sim.testbed.progress import Progress
 from sim.testbed.score import Report, build_report, run_text, score
 from sim.testbed.simulate import TestbedError, simulate
@@ -91,8 +91,10 @@ class _Steps:
         with prog.phase("slam"):
             poses = localise(sim_)
         with prog.phase("relock"):
+            w = sim_.world
             methods = locate_methods(poses.reads, self.ci_threshold_m, worker,
-                                     settings.methods(self.scenario))
+                                     settings.methods(self.scenario),
+                                     known_sides(w.tag_ids, w.tag_pos_m, w.T_base_antenna))
         with prog.phase("evaluate"):
             scores = score(sim_, poses, methods, self.ci_threshold_m)
         data = build_report(sim_, scores, methods, pose_source=self.pose_source,
