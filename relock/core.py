@@ -102,7 +102,7 @@ def locate(table: ReadTable, *, method: str = "ours", fuse: str | None = None,
         out = solve_problems(pr.probs, cfg.solver, halfspace=hs, z_bounds=zb)
     else:
         side = problem_sides(pair_side, pr.prob_of_pair, pr.probs.G)
-        st, hs, zb = known_side_start(initial_frames(pr.probs, cfg.solver), side, hs, zb)
+        st, hs = known_side_start(initial_frames(pr.probs, cfg.solver), side, hs)
         out = solve_problems(pr.probs, cfg.solver, halfspace=hs, z_bounds=zb, initial=st)
         given = (np.zeros(side.size, bool) if out.side_given is None else out.side_given)
         out = dataclasses.replace(out, side_given=given | (side != 0),

@@ -10,8 +10,10 @@ experiments took that half-space as known). ``locate(tag_side=...)`` takes it th
   high is above an antenna at 0.63 m and below one at 1.07 m).
 
 A (tag, antenna) pair the mapping does not name keeps the default: the tilt's half-space
-rule. A named pair's per-antenna fit is solved on its side only (z bounded by the antenna's
-mean height [m], the initial point moved there, no tilt rule, the side counted as given).
+rule. A named pair's per-antenna fit is what one side for all tags gives it: the initial
+point on that side of the antenna's mean height [m], and the half-space rule with that side
+instead of the tilt's (a fit that crosses the height is solved again from its mirror; one
+that stays across is "wrong_half_space"); the side counts as given (no "z_side_assumed").
 """
 
 from __future__ import annotations
@@ -71,23 +73,17 @@ def problem_sides(pair_side: np.ndarray, prob_of_pair: np.ndarray, G: int) -> np
     return out
 
 
-def known_side_start(st: Start, side: np.ndarray, halfspace: np.ndarray | None,
-                     z_bounds: np.ndarray | None) -> tuple[Start, np.ndarray, np.ndarray]:
-    """The per-antenna solve's (start, half-space rule mask (G,), z bounds (G, 2) [m]) where
-    ``side`` (G,) (+1 / -1 / 0) gives a problem's side of its antenna height: the initial
-    point mirrored about that height onto it, the tilt rule off, z bounded by the height.
-    Problems with side 0 keep ``st``, ``halfspace`` (None: the rule everywhere) and
-    ``z_bounds`` (None: unbounded)."""
-    G = side.size
+def known_side_start(st: Start, side: np.ndarray, halfspace: np.ndarray | None
+                     ) -> tuple[Start, np.ndarray]:
+    """The per-antenna solve's (start, half-space rule mask (G,)) where ``side`` (G,)
+    (+1 / -1 / 0) gives a problem's side of its antenna height: the initial point mirrored
+    about that height onto it, the half-space rule on with that side. Problems with side 0
+    keep ``st`` and ``halfspace`` (None: the rule everywhere)."""
     known = side != 0
     h = st.height_m
-    hs = np.ones(G, bool) if halfspace is None else np.asarray(halfspace, bool).copy()
-    zb = (np.tile(np.array([-np.inf, np.inf]), (G, 1)) if z_bounds is None
-          else np.array(z_bounds, float))
+    hs = np.ones(side.size, bool) if halfspace is None else np.asarray(halfspace, bool).copy()
     p0 = st.p0.copy()
     flip = known & (np.sign(p0[:, 2] - h) != side)
     p0[flip, 2] = 2.0 * h[flip] - p0[flip, 2]
-    hs[known] = False
-    zb[known & (side > 0), 0] = h[known & (side > 0)]
-    zb[known & (side < 0), 1] = h[known & (side < 0)]
-    return st._replace(p0=p0, side=np.where(known, side, st.side)), hs, zb
+    hs[known] = True
+    return st._replace(p0=p0, side=np.where(known, side, st.side)), hs

@@ -93,3 +93,20 @@ def test_bad_side_mappings_raise_one_clear_value_error(sides, kw, match):
         relock.locate(_table(), tag_side=sides, **kw)
     assert isinstance(exc.value, LocateError) and "\n" not in str(exc.value)
 
+
+
+def test_every_tag_named_below_is_tag_side_below():
+    """Noisy reads: a mapping that names every tag "below" gives the per-antenna rows of
+    ``tag_side="below"`` (the same start, the same half-space rule), to rounding."""
+    base, hd = synth.s_path(200, 3.0, 0.4, 1.0)
+    tabs = []
+    for a, h in HEIGHTS_M.items():
+        pos, bore = synth.mount(base, hd, np.array([0.0, 0.0, h]), synth.tilted_boresight(20.0))
+        tabs.append(synth.simulate_reads(TAGS, pos, bore, rng=np.random.default_rng(9),
+                                         sigma_rad=0.1, antenna_id=a, tag_ids=["A", "B"]))
+    tb = synth.concat(tabs)
+    one = relock.locate(tb, method="paper", fuse="none", tag_side="below")
+    per = relock.locate(tb, method="paper", fuse="none", tag_side={"A": "below", "B": "below"})
+    for f in ("x", "y", "z", "ci_x", "ci_y", "ci_z"):
+        np.testing.assert_allclose(getattr(per, f), getattr(one, f), rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(per.status, one.status)
