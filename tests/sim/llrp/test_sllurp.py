@@ -111,9 +111,13 @@ def test_sllurp_capture_localises_like_the_direct_path(tmp_path):
     from relock import locate
     from relock.calibration import PACKAGED_PATH_SCALE_SIGMA
     from relock.core import LocateConfig
+    from relock.datasets import read_truth
+    from relock.importer import read_mounts
     from relock.io import read_estimates, read_read_table
     from sim import cli as sim_cli
     from sim import testbed
+    from sim.settings import methods as sim_methods
+    from sim.testbed.localise import known_sides, side_prior
 
     sc = scenarios.load_scenario(SCENARIO, {"duration_s": DURATION_S})
     server, port = _serve(tmp_path)
@@ -151,7 +155,8 @@ def test_sllurp_capture_localises_like_the_direct_path(tmp_path):
     np.testing.assert_allclose(a.antenna_pos_m, b.antenna_pos_m, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.boresight, b.boresight, rtol=0, atol=1e-12)
 
-    # the estimates: the paper's method by the relock CLI, ours by the relock API. The
+    # the estimates: the paper's method (given each tag's side of each antenna's height from
+    # the truth, as the testbed gives it: `known_sides`) and ours by the relock API. The
     # estimator is not steady everywhere under last-bit changes of its input: unconverged or
     # degenerate solves end on an arbitrary iterate (their status may switch between those
     # two, their offset and residual jump), and a few poorly placed tags move by micrometres.
@@ -159,9 +164,10 @@ def test_sllurp_capture_localises_like_the_direct_path(tmp_path):
     # solved in the other, with the same reads used, and each estimate field agrees to 1e-9
     # (relative to max(1, |value|)) or, where the estimator itself moves the value when the
     # direct path's antenna positions change by 1e-15 relative, to 10 times that spread.
-    est_paper = tmp_path / "est_paper.csv"
-    assert relock_cli.main(["locate", str(reads), "--method", "paper", "--out",
-                            str(est_paper)]) == 0
+    truth = read_truth(direct / "tags_truth.csv")
+    sides = known_sides(list(truth), np.array(list(truth.values())),
+                        read_mounts(session / "mounts.json"))
+    pm = sim_methods(sc)["paper"]
     m = testbed.METHODS["ours"]
 
     def ours(table):
@@ -170,10 +176,10 @@ def test_sllurp_capture_localises_like_the_direct_path(tmp_path):
                 sc, PACKAGED_PATH_SCALE_SIGMA)))
 
     def paper(table):
-        return locate(table, method="paper")
+        return locate(table, method="paper", tag_side=side_prior(pm, table, sides))
 
     for method, got, want in (
-            (paper, read_estimates(est_paper), read_estimates(direct / "estimates_paper.csv")),
+            (paper, paper(a), read_estimates(direct / "estimates_paper.csv")),
             (ours, ours(a), read_estimates(direct / "estimates_ours.csv"))):
         assert len(got.tag) == len(want.tag) > 100
         for f in ("tag", "antenna", "reliable"):
