@@ -232,8 +232,16 @@ class ReaderConfig(BaseModel):
     hop_dwell_s: float = Field(0.2, gt=0.0, le=4.0)
     #: Antenna ports in the multiplexing order (None: all the world's antennas in order).
     antenna_sequence: tuple[str, ...] | None = None
-    #: Time spent on one antenna port before switching [s].
+    #: Time spent on one antenna port before switching [s] (`port_switch` "dwell").
     antenna_dwell_s: float = Field(0.25, gt=0.0, le=60.0)
+    #: When the reader moves to the next port of `antenna_sequence`. "dwell": after the
+    #: port's fixed dwell (`antenna_dwell_s`, or its `ports` entry's `dwell_s`), the round
+    #: in progress cut short. "round_end": at the end of each complete inventory round (the
+    #: Query's frame run out, QueryAdjusts included), as a multi-port reader in its
+    #: automatic modes does: each port's visit lasts one round, its slots' durations summed
+    #: (a port with no tag in its field: one round of empty slots), each port keeps its own
+    #: dual target and Q between its visits, and the dwells are unused.
+    port_switch: Literal["dwell", "round_end"] = "dwell"
     #: Per-port settings (power, gain, dwell) of the ports they name; the others use the
     #: reader's own.
     ports: tuple[PortConfig, ...] = ()

@@ -183,6 +183,7 @@ class Gen2Inventory:
         self._powered = np.zeros(n_tags, dtype=bool)  # (n_tags,) powered now
         self._off_s = np.full(n_tags, -np.inf)  # (n_tags,) when each tag last lost power [s]
         self.compiled = use_numba(backend)
+        self._stop_round = False
         #: (MacRows, row) while attached (compiled walk)
         self.rows: tuple[MacRows, int] | None = None
         if self.compiled:  # the same state as arrays (lists above unused)
@@ -197,8 +198,31 @@ class Gen2Inventory:
             base_empty, base_single, base_coll = lt.gaps_s()
             c = cfg.q_c if cfg.q_strategy == "dynamic" else 0.0  # fixed: Qfp stays put
             self._pf = np.array([c, lt.query_rep_s, base_empty, base_coll, base_single,
-                                 lt.query_s, lt.query_adjust_s, cfg.s1_persistence_s])
+                                 lt.query_s, lt.query_adjust_s, cfg.s1_persistence_s, 0.0])
             self._out = (np.empty(0, dtype=np.int64), np.empty(0))  # gen2_run's output
+
+    @property
+    def stop_at_round_end(self) -> bool:
+        """Does `run` return at the end of each complete round (the next slot a Query)?
+
+        Set by a reader that switches port at round ends. Then a run with no tag powered
+        walks a round of empty slots too (otherwise it skips to `start_before_s`)."""
+        return self._stop_round
+
+    @stop_at_round_end.setter
+    def stop_at_round_end(self, on: bool) -> None:
+        self._stop_round = bool(on)
+        if self.compiled:
+            self._pf[8] = 1.0 if on else 0.0
+
+    @property
+    def n_powered(self) -> int:
+        """Number of tags powered now."""
+        return int(self._si[9]) if self.compiled else len(self._pw_idx)
+
+    def round_over(self) -> bool:
+        """Is the round over (the next slot starts with a Query)?"""
+        return self._n_slots == 0
 
     def _state_arrays(self) -> tuple[np.ndarray, ...]:
         """The compiled walk's state arrays, in `MacRows`' order."""
@@ -358,7 +382,7 @@ class Gen2Inventory:
         """
         if self.compiled:
             return self._run_compiled(start_before_s, end_by_s)
-        if not self._pw_idx:
+        if not self._pw_idx and not self._stop_round:
             self.end_round()
             self.t_s = max(self.t_s, start_before_s)
             return np.zeros(0, dtype=np.int64), np.zeros(0)
@@ -446,6 +470,8 @@ class Gen2Inventory:
                 self._finish_round()
                 slot, n_slots = 0, 0
                 ahead, passed = self._ahead, self._passed
+                if self._stop_round:
+                    break
         self._u, self._ui = u, ui
         self.t_s, self.qfp, self._slot, self._command_s = t, qfp, slot, command
         self.slots += (n_empty, n_single, n_coll)
@@ -456,7 +482,7 @@ class Gen2Inventory:
         """`run` by `sim.radio.kernels.gen2_run` on the array state."""
         from sim.radio.kernels import NEED_UNIFORMS, gen2_run
 
-        if not self._pw_a.size:
+        if not self._pw_a.size and not self._stop_round:
             self.end_round()
             self.t_s = max(self.t_s, start_before_s)
             return np.zeros(0, dtype=np.int64), np.zeros(0)

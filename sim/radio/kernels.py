@@ -76,11 +76,11 @@ def gen2_run(flag: np.ndarray, flag_set: np.ndarray, ahead: np.ndarray, passed: 
     si = [slot, n_slots, q_round, n_ahead, n_passed, ui, replies, target_b, n_out],
     sf = [t, qfp, command, query_time]; pf = [q_c (0 for fixed Q), query_rep, base_empty,
     base_coll, base_single (``LinkTiming.gaps_s``: T4 applied), query, query_adjust,
-    s1_persistence] [s]. s1: expire S1 flags at each Query (S0, S2, S3 flags change only
-    by reads here; their power fallbacks are ``Gen2Inventory.set_powered``'s, on the same
-    arrays). Reads go to out_tags, out_times from si[8] on. Returns 0 (done),
-    ``NEED_UNIFORMS`` or ``NEED_OUTPUT`` (stopped at a slot boundary: top up and call
-    again)."""
+    s1_persistence [s], stop at a round's end (> 0: return once a round is over)].
+    s1: expire S1 flags at each Query (S0, S2, S3 flags change only by reads here; their
+    power fallbacks are ``Gen2Inventory.set_powered``'s, on the same arrays). Reads go to
+    out_tags, out_times from si[8] on. Returns 0 (done), ``NEED_UNIFORMS`` or
+    ``NEED_OUTPUT`` (stopped at a slot boundary: top up and call again)."""
     slot, n_slots, q_round = si[0], si[1], si[2]
     na, npass, ui, replies, target_b, n_out = si[3], si[4], si[5], si[6], si[7], si[8]
     t, qfp, command, query_time = sf[0], sf[1], sf[2], sf[3]
@@ -179,6 +179,8 @@ def gen2_run(flag: np.ndarray, flag_set: np.ndarray, ahead: np.ndarray, passed: 
             replies = 0
             na = npass = 0
             slot = n_slots = 0
+            if pf[8] > 0.0:                          # the reader switches port here
+                break
     si[0], si[1], si[2], si[3], si[4] = slot, n_slots, q_round, na, npass
     si[5], si[6], si[7], si[8] = ui, replies, target_b, n_out
     sf[0], sf[1], sf[2], sf[3] = t, qfp, command, query_time

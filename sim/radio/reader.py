@@ -186,6 +186,19 @@ class Reader:
             else np.zeros((n_ant, chans.size))
         )
         self.mac = Gen2Inventory(n_tags, cfg.gen2, s_mac, backend=backend)
+        #: `cfg.port_switch` "round_end": the port changes when the MAC ends a round
+        self.round_switch = cfg.port_switch == "round_end"
+        self.mac.stop_at_round_end = self.round_switch
+        #: round_end: the port in use (index into `port_ids`), and the anchor [ns] and count
+        #: of the latest run of port visits with no tag powered (`ReaderBatch._run_macs`)
+        self._port_k = 0
+        self._empty_run: tuple[int, int] = (-1, 0)
+        #: round_end: each port's own inventory state, (dual target B, Qfp), kept while the
+        #: other ports have their rounds (a port with no tag in view would otherwise flip
+        #: the target on every visit, in step with the others' rounds)
+        self._port_state = [(False, float(cfg.gen2.q_initial))] * len(self.port_ids)
+        #: Port changes so far (round_end: one per round; dwell: not counted).
+        self.n_port_switches = 0
         #: exact culls before and during the ray walk (`_paths`); False: every candidate of
         #: the free-space bound is walked in full and kept (the same reads, more work)
         self.cull = True
@@ -194,7 +207,7 @@ class Reader:
         self.compiled = self.mac.compiled  # `_report`'s compiled passes too
         self._seg_key: tuple[int, int, bool] | None = None
         self._seg_vis: Visibility | None = None
-        self._csr: tuple[Visibility, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._csr: list[tuple[Visibility, np.ndarray, np.ndarray, np.ndarray]] = []
         self._cache: dict[tuple[int, int], dict[str, Any]] = {}
         #: Fields evaluated ahead, by segment key: (open paths, powered mask (n_tags,)).
         self._fields: dict[tuple, tuple[Visibility, np.ndarray]] = {}
@@ -351,7 +364,21 @@ class Reader:
 
     def _segment_at(self, t: float) -> tuple[int, int, float, bool, float, float, tuple]:
         """Schedule segment at time t [s]: (port, antenna column, anchor time [s], dead,
-        segment end [s], port dwell end [s], key (port, anchor [ns], dead))."""
+        segment end [s], port dwell end [s], key (port, anchor [ns], dead)).
+
+        round_end (`round_switch`): the port is the one in use (`_port_k`, moved on by the
+        MAC's round ends), with no dwell end (inf); the anchor is the start of the field
+        refresh interval holding t, for every port (so the fields of all ports can be
+        evaluated ahead, `_plan`)."""
+        if self.round_switch:
+            upd = self.cfg.channel.visibility_update_s
+            port = self._port_k
+            col = int(self.port_cols[port])
+            k = math.floor(t / upd + 1e-12)
+            anchor = k * upd
+            dead, stop = self._dead(col, t, (k + 1) * upd)
+            return (port, col, anchor, dead, stop, math.inf,
+                    (port, int(round(anchor * 1e9)), dead))
         for lo, hi, seg in self._seg_memo:
             if lo <= t < hi:
                 return seg
@@ -381,6 +408,23 @@ class Reader:
         """(antenna column, anchor time [s], key, dead) of the schedule segments that start
         before t1 [s], from the one holding t0, in time order, skipping those evaluated."""
         out: list[tuple[int, float, tuple, bool]] = []
+        if self.round_switch:  # which port holds when is the MAC's: every port, every interval
+            upd = self.cfg.channel.visibility_update_s
+            k = math.floor(t0 / upd + 1e-12)
+            seen: set[tuple] = set()
+            while k * upd < t1:
+                anchor, hi = k * upd, (k + 1) * upd
+                for port, col in enumerate(self.port_cols.tolist()):
+                    t = max(t0, anchor)
+                    while t < hi:
+                        dead, stop = self._dead(col, t, hi)
+                        key = (port, int(round(anchor * 1e9)), dead)
+                        if key not in self._fields and key not in seen:
+                            seen.add(key)
+                            out.append((col, anchor, key, dead))
+                        t = stop
+                k += 1
+            return out
         t = t0
         while t < t1:
             _, col, anchor, dead, stop, _, key = self._segment_at(t)
@@ -504,14 +548,48 @@ class Reader:
         """Make the schedule segment `key` the MAC's: its fields (evaluated ahead, or now
         when a slot overran a whole segment) and powered tags."""
         self._seg_key = key
-        field = self._fields.pop(key, None)
+        # round_end: a port comes back within one refresh interval (its field kept until
+        # the interval is passed, `_drop_passed_fields`)
+        take = self._fields.get if self.round_switch else self._fields.pop
+        field = take(key, None)
         if field is None:  # not planned (a slot overran a whole segment)
             _evaluate_fields([(row, self, [(col, anchor, key, dead)])], poses)
-            field = self._fields.pop(key)
+            field = take(key, None)
+            assert field is not None
         self._seg_vis, powered = field
         self.mac.set_powered(powered)
         self.n_segments += 1
         self.n_powered_sum += int(np.count_nonzero(powered))
+
+    def _next_port(self) -> None:
+        """round_end: the MAC ended a round, the next port of the sequence takes over, with
+        its own dual target and Qfp where its last round left them. When
+        every port has just had a round with no tag powered in this refresh interval, the
+        MAC's clock skips to the interval's end (or the next dead-window edge of any port),
+        where the fields change: the empty rounds in between read nothing (the port in use
+        there is then this one, not the one the rounds would have reached)."""
+        assert self._seg_key is not None
+        n_ports = len(self.port_ids)
+        m = self.mac
+        self._port_state[self._port_k] = (m.target_b, m.qfp)
+        self._port_k = (self._port_k + 1) % n_ports
+        m.target_b, m.qfp = self._port_state[self._port_k]
+        self.n_port_switches += 1
+        anchor_ns = self._seg_key[1]
+        if self.mac.n_powered:
+            self._empty_run = (anchor_ns, 0)
+            return
+        n = self._empty_run[1] + 1 if self._empty_run[0] == anchor_ns else 1
+        self._empty_run = (anchor_ns, n)
+        if n < n_ports:
+            return
+        upd = self.cfg.channel.visibility_update_s
+        t = self.mac.t_s
+        edge = (math.floor(t / upd + 1e-12) + 1) * upd
+        for col in self.port_cols.tolist():
+            edge = self._dead(col, t, edge)[1]
+        self.mac.t_s = edge
+        self._empty_run = (anchor_ns, 0)
 
     def _drop_passed_fields(self) -> None:
         """Forget the fields evaluated ahead for segments the MAC has passed."""
@@ -544,13 +622,15 @@ class Reader:
         """Reflection paths of `vis` grouped by tag: (stable order of `vis.row`, first
         position and count of each tag's paths in that order), kept while `vis` is the
         segment's (the same values as searchsorted on the sorted rows)."""
-        c = self._csr
-        if c is not None and c[0] is vis:
-            return c[1], c[2], c[3]
+        for c in self._csr:  # the latest few (round_end: the ports take turns)
+            if c[0] is vis:
+                return c[1], c[2], c[3]
         order = np.argsort(vis.row, kind="stable")
         n_of = np.bincount(vis.row, minlength=self.tag_ids.shape[0])
         first = np.cumsum(n_of) - n_of
-        self._csr = (vis, order, first, n_of)
+        if len(self._csr) > len(self.port_ids):
+            self._csr.pop(0)
+        self._csr.append((vis, order, first, n_of))
         return order, first, n_of
 
     def _column_poses(self, antenna_poses: PosesFn, t: np.ndarray, col: np.ndarray
@@ -811,7 +891,8 @@ class ReaderBatch:
         up to its end time: the segments with reads. In rounds: each reader still short of
         its end enters the segment of its clock, then all of them walk to that segment's end
         or their end (the readers in their rows of `macs` in one compiled call), and those
-        whose segment ended go round again."""
+        whose segment ended go round again (round_end: or whose round ended, on the next
+        port)."""
         segs: dict[int, list[_Segment]] = {i: [] for i, _, _ in items}
         live = [(i, r, e) for i, r, e in items if r.mac.t_s < e]
         while live:
@@ -827,8 +908,11 @@ class ReaderBatch:
                 if tags.size:
                     assert r._seg_vis is not None
                     segs[i].append((col, r._seg_vis, tags, times, port))
+                switched = r.round_switch and r.mac.round_over()
+                if switched:  # round_end: the round is over, so is the port's visit
+                    r._next_port()
                 t = r.mac.t_s
-                if t < stop and t < e:
+                if t < stop and t < e and not switched:
                     continue  # the next slot would end after its end time
                 if t >= p1 - 1e-12:
                     r.mac.end_round()

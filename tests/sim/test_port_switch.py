@@ -1,0 +1,170 @@
+"""Reader port switching at the end of each inventory round (`reader.port_switch`)."""
+
+import copy
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from scenarios.reader import ReaderConfig
+from sim.radio.gen2 import link_timing
+from sim.radio.reader import RawReads, Reader, ReaderBatch
+from sim.radio.scenes import frame_from_axes, lab_scene, make_world, static_poses
+
+N_TAGS = 5
+
+
+def _banner_and_two_ports(second_faces_away: bool):
+    """N_TAGS tags 2 m in front of port 1; port 2 at the same spot, facing them or away."""
+    world = make_world(tags=[(f"t{k}", [0.1 * k, 2.0, 1.0], [1.0, 0.0, 0.0])
+                             for k in range(N_TAGS)], n_antennas=2)
+    R1 = frame_from_axes([1, 0, 0], [0, 1, 0])
+    R2 = frame_from_axes([1, 0, 0], [0, -1, 0]) if second_faces_away else R1
+    return world, static_poses(np.array([[0.0, 0.0, 1.0]] * 2), np.stack([R1, R2]))
+
+
+def _reference_rounds(mac, powered_of_round, t_end_s, n_ports=2):
+    """Run a copy of a reader's MAC alone, one complete round per call, the ports taking
+    turns, each with its own dual target and Qfp: (read times (R,), round of each read (R,),
+    round end times, slot counts (empty, single, collided) of each round)."""
+    times, rounds, ends, slots = [], [], [], []
+    state = [(mac.target_b, mac.qfp)] * n_ports
+    j = 0
+    while mac.t_s < t_end_s:
+        mac.target_b, mac.qfp = state[j % n_ports]
+        mac.set_powered(powered_of_round(j))
+        before = mac.slots.copy()
+        _, tm = mac.run(mac.t_s + 1.0, mac.t_s + 1.0)  # a round is far shorter
+        times.append(tm)
+        rounds.append(np.full(tm.size, j))
+        ends.append(mac.t_s)
+        slots.append(mac.slots - before)
+        state[j % n_ports] = (mac.target_b, mac.qfp)
+        j += 1
+    return np.concatenate(times), np.concatenate(rounds), np.array(ends), np.array(slots)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+@pytest.mark.parametrize("away", [False, True], ids=["both-see-tags", "port-2-empty"])
+def test_each_port_visit_is_one_complete_round(backend, away):
+    # Static scene: every tag powered on port 1, on port 2 too or none. The reader's MAC
+    # then walks exactly the rounds of a lone copy of it that is given those powered sets
+    # round by round: the same read times, every read of round j on port j mod 2, so every
+    # port change falls on a round end.
+    world, poses = _banner_and_two_ports(away)
+    cfg = ReaderConfig(port_switch="round_end")
+    reader = Reader(world, cfg, np.random.default_rng(4), backend=backend)
+    ref_mac = copy.deepcopy(reader.mac)
+    reads = reader.advance(1.5, poses)
+    full, none = np.ones(N_TAGS, bool), np.zeros(N_TAGS, bool)
+    t_ref, round_ref, ends, _ = _reference_rounds(
+        ref_mac, lambda j: full if j % 2 == 0 or not away else none, 1.5)
+    keep = t_ref <= 1.5
+    assert len(reads) > 150
+    np.testing.assert_allclose(reads.t_s, t_ref[keep], rtol=0, atol=1e-12)
+    port = np.where(round_ref[keep] % 2 == 0, "1", "2")
+    np.testing.assert_array_equal(reads.antenna, port)
+    n_rounds = int(np.searchsorted(ends, 1.5, side="right"))
+    assert reader.n_port_switches in (n_rounds, n_rounds + 1)
+    if away:
+        assert not np.any(reads.antenna == "2")
+    else:  # the ports take turns every round: many port changes, each at a round end
+        assert np.count_nonzero(reads.antenna[1:] != reads.antenna[:-1]) > 30
+
+
+def test_a_visit_lasts_its_rounds_slots():
+    # Fixed Q (no QueryAdjust): a round is 2^Q slots, a Query then 2^Q - 1 QueryReps, each
+    # followed by its empty, single or collided gap; the port's visit is exactly that long.
+    # The port with no tag in its field: a round of 2^Q empty slots.
+    world, poses = _banner_and_two_ports(second_faces_away=True)
+    q = 3
+    cfg = ReaderConfig(port_switch="round_end",
+                       gen2={"q_strategy": "fixed", "q_initial": q})
+    reader = Reader(world, cfg, np.random.default_rng(9), backend="numpy")
+    ref_mac = copy.deepcopy(reader.mac)
+    reads = reader.advance(1.0, poses)
+    full, none = np.ones(N_TAGS, bool), np.zeros(N_TAGS, bool)
+    t_ref, _, ends, slots = _reference_rounds(
+        ref_mac, lambda j: full if j % 2 == 0 else none, 1.0)
+    np.testing.assert_allclose(reads.t_s, t_ref[t_ref <= 1.0], rtol=0, atol=1e-12)
+    lt = link_timing(cfg.gen2)
+    gaps = np.array(lt.gaps_s())
+    dwell = np.diff(np.concatenate([[0.0], ends]))
+    want = lt.query_s + (2**q - 1) * lt.query_rep_s + slots @ gaps
+    assert np.all(slots.sum(1) == 2**q)
+    np.testing.assert_allclose(dwell, want, rtol=1e-9)
+    np.testing.assert_allclose(dwell[1::2], lt.query_s + (2**q - 1) * lt.query_rep_s
+                               + 2**q * gaps[0], rtol=1e-9)  # the empty port's rounds
+    done = ends <= 1.0  # every single reply of the rounds done by then is a read
+    assert slots[done, 1].sum() <= reads.t_s.size <= slots[:, 1].sum()
+
+
+def test_round_end_reads_are_seeded_and_do_not_depend_on_chunking():
+    world, poses, _ = lab_scene(np.random.default_rng(0), n_tags=40)
+    cfg = ReaderConfig(port_switch="round_end")
+    one = Reader(world, cfg, np.random.default_rng(11)).advance(14.0, poses)
+    chunks = Reader(world, cfg, np.random.default_rng(11))
+    parts = [chunks.advance(t, poses) for t in (0.9, 9.5, 9.5, 11.03, 14.0)]
+    many = RawReads.concat(parts)
+    assert len(one) > 500
+    for f in ("t_s", "tag", "antenna", "phase_rad", "rssi_dbm", "channel"):
+        np.testing.assert_array_equal(getattr(one, f), getattr(many, f), err_msg=f)
+    other = Reader(world, cfg, np.random.default_rng(12)).advance(14.0, poses)
+    assert len(other) != len(one) or not np.array_equal(other.t_s, one.t_s)
+    # the ports take turns far more often than a fixed dwell would have them
+    fixed = Reader(world, ReaderConfig(port_switch="dwell"), np.random.default_rng(11)).advance(
+        14.0, poses)
+
+    def changes(r):
+        return np.count_nonzero(r.antenna[1:] != r.antenna[:-1])
+
+    assert changes(one) > 3 * changes(fixed)
+
+
+@pytest.mark.parametrize("stack", [False, True], ids=["own-macs", "stacked-macs"])
+def test_reader_batch_equals_single_round_end_readers(stack):
+    world, poses, _ = lab_scene(np.random.default_rng(0), n_tags=40)
+    cfg = ReaderConfig(port_switch="round_end")
+    shift = [0.0, 0.7, 1.9]
+
+    def poses_of(i):
+        return lambda t: poses(np.asarray(t, float) + shift[i])
+
+    alone = [Reader(world, cfg, np.random.default_rng(30 + i)) for i in range(3)]
+    first = Reader(world, cfg, np.random.default_rng(30))
+    batch = ReaderBatch([first] + [Reader(world, cfg, np.random.default_rng(30 + i),
+                                          share=first) for i in (1, 2)], stack_macs=stack)
+
+    def bposes(row, t, col):
+        out_p, out_R = np.zeros((t.size, 3)), np.zeros((t.size, 3, 3))
+        for i in range(3):
+            m = row == i
+            if m.any():
+                pos, R = poses_of(i)(t[m])
+                k = np.arange(int(m.sum()))
+                out_p[m], out_R[m] = pos[k, col[m]], R[k, col[m]]
+        return out_p, out_R
+
+    rs = np.random.default_rng(5)
+    ends = np.full(3, 8.0)
+    got: list[list[RawReads]] = [[], [], []]
+    want: list[list[RawReads]] = [[], [], []]
+    for _ in range(12):
+        ends = ends + rs.uniform(0.05, 0.6, 3)
+        rows = np.flatnonzero(rs.random(3) < 0.8)
+        if rows.size == 0:
+            continue
+        reads = batch.advance(ends[rows], bposes, rows)
+        for i in rows.tolist():
+            got[i].append(reads.raw(i, batch.readers[i]))
+            want[i].append(alone[i].advance(float(ends[i]), poses_of(i)))
+    for i in range(3):
+        a, b = RawReads.concat(got[i]), RawReads.concat(want[i])
+        assert len(b) > 100
+        for f in ("t_s", "tag", "antenna", "phase_rad", "rssi_dbm"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_port_switch_is_checked():
+    with pytest.raises(ValidationError, match="port_switch"):
+        ReaderConfig(port_switch="rounds")
