@@ -240,8 +240,9 @@ class ReaderConfig(BaseModel):
     #: Query's frame run out, QueryAdjusts included), as a multi-port reader in its
     #: automatic modes does: each port's visit lasts one round, its slots' durations summed
     #: (a port with no tag in its field: one round of empty slots), each port keeps its own
-    #: dual target and Q between its visits, and the dwells are unused.
-    port_switch: Literal["dwell", "round_end"] = "dwell"
+    #: dual target and Q between its visits, the carrier is off for each switch (S0 flags
+    #: fall back to A), and the dwells are unused.
+    port_switch: Literal["dwell", "round_end"] = "round_end"
     #: Per-port settings (power, gain, dwell) of the ports they name; the others use the
     #: reader's own.
     ports: tuple[PortConfig, ...] = ()

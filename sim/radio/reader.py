@@ -286,7 +286,9 @@ class Reader:
 
     @property
     def cycle_s(self) -> float:
-        """Time of one pass through the antenna sequence [s] (the ports' dwells summed)."""
+        """Time of one pass through the antenna sequence [s] (the ports' dwells summed;
+        with `port_switch` "round_end" the dwells are unused and a pass lasts one round per
+        port, typically far less)."""
         return float(self._port_start_s[-1])
 
     def _port_at(self, t: float) -> tuple[int, float, float]:
@@ -563,7 +565,8 @@ class Reader:
 
     def _next_port(self) -> None:
         """round_end: the MAC ended a round, the next port of the sequence takes over, with
-        its own dual target and Qfp where its last round left them. When
+        its own dual target and Qfp where its last round left them, after the carrier was
+        off for the switch (no tag powered: S0 flags back to A). When
         every port has just had a round with no tag powered in this refresh interval, the
         MAC's clock skips to the interval's end (or the next dead-window edge of any port),
         where the fields change: the empty rounds in between read nothing (the port in use
@@ -571,12 +574,17 @@ class Reader:
         assert self._seg_key is not None
         n_ports = len(self.port_ids)
         m = self.mac
-        self._port_state[self._port_k] = (m.target_b, m.qfp)
-        self._port_k = (self._port_k + 1) % n_ports
-        m.target_b, m.qfp = self._port_state[self._port_k]
-        self.n_port_switches += 1
+        was_powered = m.n_powered
+        if n_ports > 1:
+            self._port_state[self._port_k] = (m.target_b, m.qfp)
+            self._port_k = (self._port_k + 1) % n_ports
+            m.target_b, m.qfp = self._port_state[self._port_k]
+            self.n_port_switches += 1
+            # the carrier is off while the RF switch changes port: every tag loses power
+            # (S0 flags fall back to A), and the next port's segment powers its own tags
+            m.set_powered(np.zeros(self.tag_ids.shape[0], dtype=bool))
         anchor_ns = self._seg_key[1]
-        if self.mac.n_powered:
+        if was_powered:
             self._empty_run = (anchor_ns, 0)
             return
         n = self._empty_run[1] + 1 if self._empty_run[0] == anchor_ns else 1

@@ -25,13 +25,15 @@ def _banner_and_two_ports(second_faces_away: bool):
 
 def _reference_rounds(mac, powered_of_round, t_end_s, n_ports=2):
     """Run a copy of a reader's MAC alone, one complete round per call, the ports taking
-    turns, each with its own dual target and Qfp: (read times (R,), round of each read (R,),
-    round end times, slot counts (empty, single, collided) of each round)."""
+    turns, each with its own dual target and Qfp, no tag powered in between: (read times
+    (R,), round of each read (R,), round end times, slot counts (empty, single, collided)
+    of each round)."""
     times, rounds, ends, slots = [], [], [], []
     state = [(mac.target_b, mac.qfp)] * n_ports
     j = 0
     while mac.t_s < t_end_s:
         mac.target_b, mac.qfp = state[j % n_ports]
+        mac.set_powered(np.zeros(N_TAGS, bool))  # the carrier off for the switch
         mac.set_powered(powered_of_round(j))
         before = mac.slots.copy()
         _, tm = mac.run(mac.t_s + 1.0, mac.t_s + 1.0)  # a round is far shorter

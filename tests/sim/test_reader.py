@@ -82,9 +82,8 @@ def test_antenna_multiplexing_and_upper_antennas_miss_low_tags(lab):
     # mounts all four beams converge on the banner and every antenna powers nearly every tag, so
     # the MAC, not the geometry, sets the shares.)
     poses = path_poses("straight", 0.05, [3.3, 3.4], 0.0, mount_transforms(tilts_deg=(0.0,) * 4))
-    reads = Reader(world, ReaderConfig(antenna_dwell_s=0.5), np.random.default_rng(1)).advance(
-        20.0, poses
-    )
+    cfg = ReaderConfig(port_switch="dwell", antenna_dwell_s=0.5)
+    reads = Reader(world, cfg, np.random.default_rng(1)).advance(20.0, poses)
     # A read is stamped at the end of its slot; a slot opened before the switch may end after it.
     ids = np.array(["1", "2", "3", "4"])
     now = ids[np.floor(reads.t_s / 0.5).astype(int) % 4]
@@ -238,7 +237,8 @@ def test_port_power_and_gain_shift_rssi_by_the_link_budget():
 
 def test_port_dwells_set_the_multiplexing_schedule():
     world, poses = _two_ports_facing_one_tag()
-    cfg = ReaderConfig(ports=[{"antenna": "1", "dwell_s": 0.1}, {"antenna": "2", "dwell_s": 0.3}])
+    cfg = ReaderConfig(port_switch="dwell",
+                       ports=[{"antenna": "1", "dwell_s": 0.1}, {"antenna": "2", "dwell_s": 0.3}])
     rd = Reader(world, cfg, np.random.default_rng(4))
     reads = rd.advance(8.0, poses)
     assert rd.cycle_s == pytest.approx(0.4)
