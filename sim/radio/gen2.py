@@ -220,6 +220,17 @@ class Gen2Inventory:
         """Number of tags powered now."""
         return int(self._si[9]) if self.compiled else len(self._pw_idx)
 
+    def carrier_off(self) -> None:
+        """The carrier is off for a moment (e.g. an antenna port switch): every S0 flag falls
+        back to A (S1-S3 flags outlast so short a gap); the round is aborted. The powered
+        tags stay as they were set (the caller sets the next ones)."""
+        self.end_round()
+        if self.cfg.session == "S0":
+            if self.compiled:
+                self._flag_a[:] = False
+            else:
+                self._flag = [False] * self.n_tags
+
     def round_over(self) -> bool:
         """Is the round over (the next slot starts with a Query)?"""
         return self._n_slots == 0

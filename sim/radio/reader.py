@@ -189,10 +189,8 @@ class Reader:
         #: `cfg.port_switch` "round_end": the port changes when the MAC ends a round
         self.round_switch = cfg.port_switch == "round_end"
         self.mac.stop_at_round_end = self.round_switch
-        #: round_end: the port in use (index into `port_ids`), and the anchor [ns] and count
-        #: of the latest run of port visits with no tag powered (`ReaderBatch._run_macs`)
+        #: round_end: the port in use (index into `port_ids`)
         self._port_k = 0
-        self._empty_run: tuple[int, int] = (-1, 0)
         #: round_end: each port's own inventory state, (dual target B, Qfp), kept while the
         #: other ports have their rounds (a port with no tag in view would otherwise flip
         #: the target on every visit, in step with the others' rounds)
@@ -566,11 +564,11 @@ class Reader:
     def _next_port(self) -> None:
         """round_end: the MAC ended a round, the next port of the sequence takes over, with
         its own dual target and Qfp where its last round left them, after the carrier was
-        off for the switch (no tag powered: S0 flags back to A). When
-        every port has just had a round with no tag powered in this refresh interval, the
-        MAC's clock skips to the interval's end (or the next dead-window edge of any port),
-        where the fields change: the empty rounds in between read nothing (the port in use
-        there is then this one, not the one the rounds would have reached)."""
+        off for the switch (no tag powered: S0 flags back to A). When the round powered
+        no tag and neither does any port's field of this refresh interval, the MAC's clock
+        skips to the interval's end (or the next dead-window edge of any port), where the
+        fields change: the empty rounds in between would read nothing (the port in use
+        there is then the next one, not the one those rounds would have reached)."""
         assert self._seg_key is not None
         n_ports = len(self.port_ids)
         m = self.mac
@@ -582,22 +580,23 @@ class Reader:
             self.n_port_switches += 1
             # the carrier is off while the RF switch changes port: every tag loses power
             # (S0 flags fall back to A), and the next port's segment powers its own tags
-            m.set_powered(np.zeros(self.tag_ids.shape[0], dtype=bool))
-        anchor_ns = self._seg_key[1]
+            m.carrier_off()
         if was_powered:
-            self._empty_run = (anchor_ns, 0)
             return
-        n = self._empty_run[1] + 1 if self._empty_run[0] == anchor_ns else 1
-        self._empty_run = (anchor_ns, n)
-        if n < n_ports:
-            return
+        anchor_ns = self._seg_key[1]
+        for port in range(n_ports):  # every port's field of this interval powers nothing?
+            live = self._fields.get((port, anchor_ns, False))
+            if live is None:
+                if (port, anchor_ns, True) not in self._fields:
+                    return  # not evaluated ahead: walk on
+            elif live[1].any():
+                return
         upd = self.cfg.channel.visibility_update_s
         t = self.mac.t_s
         edge = (math.floor(t / upd + 1e-12) + 1) * upd
         for col in self.port_cols.tolist():
             edge = self._dead(col, t, edge)[1]
         self.mac.t_s = edge
-        self._empty_run = (anchor_ns, 0)
 
     def _drop_passed_fields(self) -> None:
         """Forget the fields evaluated ahead for segments the MAC has passed."""

@@ -170,3 +170,25 @@ def test_reader_batch_equals_single_round_end_readers(stack):
 def test_port_switch_is_checked():
     with pytest.raises(ValidationError, match="port_switch"):
         ReaderConfig(port_switch="rounds")
+
+
+def test_ports_with_nothing_in_view_skip_to_the_next_field_refresh():
+    # Both ports face away from every tag: one empty round, then the clock moves to the next
+    # field refresh (0.1 s), about one port change per refresh instead of one per empty
+    # round (a fraction of a millisecond each); the tags in view again are read again.
+    world = make_world(tags=[(f"t{k}", [0.1 * k, 2.0, 1.0], [1.0, 0.0, 0.0])
+                             for k in range(N_TAGS)], n_antennas=2)
+    away = frame_from_axes([1, 0, 0], [0, -1, 0])
+    facing = frame_from_axes([1, 0, 0], [0, 1, 0])
+
+    def poses(t):
+        t = np.asarray(t, float)
+        R = np.where((t < 2.0)[:, None, None, None], away, facing)
+        return np.zeros((t.size, 2, 3)) + [0.0, 0.0, 1.0], np.broadcast_to(R, (t.size, 2, 3, 3))
+
+    reader = Reader(world, ReaderConfig(port_switch="round_end"), np.random.default_rng(2))
+    assert len(reader.advance(2.0, poses)) == 0
+    upd = reader.cfg.channel.visibility_update_s
+    assert reader.n_port_switches <= 2.0 / upd + 2
+    reads = reader.advance(2.5, poses)
+    assert len(reads) > 40 and set(reads.antenna) == {"1", "2"}
