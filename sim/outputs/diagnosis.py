@@ -56,7 +56,8 @@ class RunFacts:
     truth_tags (T,), truth_pos_m (T, 3) [m]; zone (T,) int and zone_names (Z,)
     (`sim.outputs.zones`); reads: the read table the estimator saw (tag, antenna, t_s,
     freq_hz, antenna_pos_m); route_xy_m (N, 2): the base's path [m]; speed_mps: the
-    scenario's drive speed; ports: antenna ports multiplexed, dwell_s: time on each;
+    scenario's drive speed; ports: antenna ports multiplexed, dwell_s: time on each (NaN:
+    the reader switches port at each round's end, `reader.port_switch`);
     min_reads, gap_fraction, max_gap_s: the estimator's track rules (`relock.config`);
     ci_threshold_m: the reliability threshold.
     """
@@ -362,11 +363,25 @@ def speed_check(ctx: _Ctx) -> dict[str, Any]:
         out["text"] = (
             f"too fast for the reader's timing: {100 * share:.0f} % of consecutive reads of a "
             f"tag on one antenna and channel are more than λ/4 ({quarter_cm:.1f} cm) of antenna "
-            f"travel apart (typically {dt:.2f} s: {facts.ports} ports × {facts.dwell_s:.2f} s "
-            "dwell), where the phase cannot be unwrapped, so tracks break into short pieces; "
+            f"travel apart (typically {dt:.2f} s: {_timing(facts)}), where the phase cannot "
+            "be unwrapped, so tracks break into short pieces; "
             f"drive ≤ {v:.3f} m/s (now {facts.speed_mps:.3f} m/s), or revisit each port "
-            "sooner (fewer ports, a shorter reader.antenna_dwell_s)")
+            f"sooner ({_sooner(facts)})")
     return out
+
+
+def _timing(facts: RunFacts) -> str:
+    """How the reader shares its time between ports, in a few words."""
+    if np.isfinite(facts.dwell_s):
+        return f"{facts.ports} ports × {facts.dwell_s:.2f} s dwell"
+    return f"{facts.ports} ports, one inventory round each in turn"
+
+
+def _sooner(facts: RunFacts) -> str:
+    """How to revisit each port sooner."""
+    if np.isfinite(facts.dwell_s):
+        return "fewer ports, a shorter reader.antenna_dwell_s"
+    return "fewer ports, or fewer tags in each port's field"
 
 
 def _speed_limit(ctx: _Ctx, rows: np.ndarray) -> tuple[float, float] | None:
@@ -447,10 +462,9 @@ def _cause(name: str, scope: str, m: np.ndarray, ctx: _Ctx, too_fast: bool = Fal
         quarter_cm = facts.gap_fraction * ctx.wavelength_m / 4 * 100
         return (f"the antenna moved more than λ/4 ({quarter_cm:.1f} cm) between reads of a "
                 f"tag on one antenna and channel ({100 * share:.0f} % of read pairs, "
-                f"typically {dt:.2f} s apart: {facts.ports} ports × {facts.dwell_s:.2f} s "
-                f"dwell), so its phase cannot be unwrapped; drive ≤ {v:.3f} m/s (now "
-                f"{facts.speed_mps:.3f} m/s), or revisit each port sooner (fewer ports, a "
-                "shorter reader.antenna_dwell_s)")
+                f"typically {dt:.2f} s apart: {_timing(facts)}), so its phase cannot be "
+                f"unwrapped; drive ≤ {v:.3f} m/s (now {facts.speed_mps:.3f} m/s), or revisit "
+                f"each port sooner ({_sooner(facts)})")
     n_reads = _median(tr.n_reads[rows]) if rows.size else float("nan")
     if name == "too_few_reads" or n_reads < facts.min_reads:
         return (f"fewer than {facts.min_reads} reads to solve from (a median {n_reads:.0f} "

@@ -74,7 +74,8 @@ def run_facts(sim_: Simulation, poses: Localisation, ci_threshold_m: float) -> d
         zone_names=z.names, reads=poses.reads,
         route_xy_m=np.asarray(sim_.motion.trajectory_gt.positions_xyz)[:, :2],
         speed_mps=float(sc.robot.speed_mps), ports=ports,
-        dwell_s=float(sc.reader.antenna_dwell_s), min_reads=int(cfg.min_reads),
+        dwell_s=(float(sc.reader.antenna_dwell_s) if sc.reader.port_switch == "dwell"
+                 else float("nan")), min_reads=int(cfg.min_reads),
         gap_fraction=float(cfg.unwrap.gap_fraction), max_gap_s=float(cfg.unwrap.max_gap_s),
         ci_threshold_m=float(ci_threshold_m))
 

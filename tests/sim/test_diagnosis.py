@@ -24,13 +24,13 @@ def _reads(tags, antenna, t_s, pos_m):
                            antenna_pos_m=np.asarray(pos_m, float))
 
 
-def _facts(truth, pos, reads, *, speed=0.1, zone=None):
+def _facts(truth, pos, reads, *, speed=0.1, zone=None, dwell_s=0.25):
     T = len(truth)
     return diagnosis.RunFacts(
         truth_tags=np.asarray(truth), truth_pos_m=np.asarray(pos, float),
         zone=np.zeros(T, int) if zone is None else zone, zone_names=["all"],
         reads=reads, route_xy_m=np.array([[0.0, 0.0], [10.0, 0.0]]), speed_mps=speed,
-        ports=4, dwell_s=0.25, min_reads=8, gap_fraction=1.0, max_gap_s=10.0,
+        ports=4, dwell_s=dwell_s, min_reads=8, gap_fraction=1.0, max_gap_s=10.0,
         ci_threshold_m=1.0)
 
 
@@ -99,6 +99,12 @@ def test_speed_hint_is_lambda_over_four_per_read_interval(v_mps, too_fast):
         assert sp["max_speed_mps"] == pytest.approx(QUARTER_M / dt, rel=1e-12)
         first = s["hints"][0]
         assert first["category"] == "speed" and f"drive ≤ {QUARTER_M:.3f} m/s" in first["text"]
+        assert "4 ports × 0.25 s dwell" in first["text"]
+        # a reader switching port at round ends has no dwell to shorten
+        s2 = diagnosis.diagnose(est, _facts(TRUTH[:2], POS[:2], reads, speed=v_mps,
+                                            dwell_s=float("nan")))
+        text = s2["hints"][0]["text"]
+        assert "one inventory round each" in text and "antenna_dwell_s" not in text
     else:
         assert sp["split_share"] == 0.0 and not any(h["category"] == "speed"
                                                      for h in s["hints"])
