@@ -233,7 +233,8 @@ def _dwell_label(d: float | str) -> str:
 
 
 def _dwell_ov(d: float | str) -> dict[str, Any]:
-    return {} if d == "scenario" else {"reader.antenna_dwell_s": float(d)}
+    return {} if d == "scenario" else {"reader.antenna_dwell_s": float(d),
+                                       "reader.port_switch": "dwell"}
 
 
 class DensityStudyError(StudyError):
@@ -412,7 +413,10 @@ def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
 def aperture_limit_cm_s(sc: scenarios.Scenario) -> float:
     """The speed [cm/s] at which an antenna travels λ/4 (of the carrier's mean wavelength)
     while the reader serves the other ports: (λ/4) / the time per schedule cycle a port is
-    off (the most of any port). inf with one port (it reads all the time)."""
+    off (the most of any port). inf with one port (it reads all the time); NaN when the
+    reader switches port at round ends (`reader.port_switch`: no fixed cycle)."""
+    if sc.reader.port_switch != "dwell":
+        return math.nan
     seq = sc.reader.antenna_sequence or tuple(a.id for a in sc.robot.antennas)
     dwell = {a: sc.reader.port(a)[2] for a in seq}
     cycle = sum(dwell[a] for a in seq)
