@@ -241,8 +241,10 @@ class ReaderConfig(BaseModel):
     #: automatic modes does: each port's visit lasts one round, its slots' durations summed
     #: (a port with no tag in its field: one round of empty slots), each port keeps its own
     #: dual target and Q between its visits, the carrier is off for each switch (S0 flags
-    #: fall back to A), and the dwells are unused.
-    port_switch: Literal["dwell", "round_end"] = "round_end"
+    #: fall back to A), and the dwells are unused. On the four real datasets round_end
+    #: brings the read-gap rows toward the real ones on three (docs/fidelity.md); not yet
+    #: the default (a worker-process vs native vector env mismatch is open).
+    port_switch: Literal["dwell", "round_end"] = "dwell"
     #: Per-port settings (power, gain, dwell) of the ports they name; the others use the
     #: reader's own.
     ports: tuple[PortConfig, ...] = ()

@@ -304,6 +304,12 @@ class Reader:
         t0 = c * cyc + float(self._port_start_s[k])
         return k, t0, t0 + dwells[k]
 
+    def _next_dead_start(self, col: int, t: float) -> float:
+        """When antenna column `col`'s next dead window after time t starts [s] (inf: none)."""
+        aid = self.antenna_ids[col]
+        return min((w.start_s for w in self.faults.dead_antennas
+                    if w.antenna == aid and w.start_s > t), default=math.inf)
+
     def _dead(self, col: int, t0: float, t1: float) -> tuple[bool, float]:
         """Is antenna column `col` dead at t0, and the next dead-window edge after t0 (< t1)."""
         aid = self.antenna_ids[col]
@@ -904,20 +910,32 @@ class ReaderBatch:
         live = [(i, r, e) for i, r, e in items if r.mac.t_s < e]
         while live:
             todo = []
+            cuts = []
             for i, r, e in live:
                 port, col, anchor, dead, stop, p1, key = r._segment_at(r.mac.t_s)
                 if key != r._seg_key:
                     r._enter_segment(i, key, col, anchor, dead, poses)
-                todo.append((i, r, e, stop, p1, col, port))
+                # round_end: a port going dead ends the slot in progress (no read of a slot
+                # that would end in its dead window)
+                cut_s = r._next_dead_start(col, r.mac.t_s) if r.round_switch \
+                    and r.faults.dead_antennas and not dead else math.inf
+                cut = cut_s < e
+                cuts.append(cut)
+                todo.append((i, r, cut_s if cut else e, stop, p1, col, port))
             walked = self._walk(todo)
             live = []
-            for (i, r, e, stop, p1, col, port), (tags, times) in zip(todo, walked):
+            for (i, r, e, stop, p1, col, port), cut, (tags, times) in zip(todo, cuts, walked):
                 if tags.size:
                     assert r._seg_vis is not None
                     segs[i].append((col, r._seg_vis, tags, times, port))
                 switched = r.round_switch and r.mac.round_over()
                 if switched:  # round_end: the round is over, so is the port's visit
                     r._next_port()
+                elif cut and r.mac.t_s < stop:  # the slot in progress is lost
+                    r.mac.end_round()
+                    r.mac.t_s = stop
+                if cut:
+                    e = next(x for j, _, x in items if j == i)
                 t = r.mac.t_s
                 if t < stop and t < e and not switched:
                     continue  # the next slot would end after its end time

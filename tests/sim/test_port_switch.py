@@ -192,3 +192,20 @@ def test_ports_with_nothing_in_view_skip_to_the_next_field_refresh():
     assert reader.n_port_switches <= 2.0 / upd + 2
     reads = reader.advance(2.5, poses)
     assert len(reads) > 40 and set(reads.antenna) == {"1", "2"}
+
+
+def test_no_read_ends_inside_a_dead_window():
+    # A port going dead ends the slot in progress: no read is stamped inside the window.
+    from scenarios.reader import DeadAntennaWindow, ReaderFaults
+
+    world, poses = _banner_and_two_ports(second_faces_away=False)
+    windows = [(0.3 + 0.2 * k + 0.0013 * k, 0.4 + 0.2 * k) for k in range(8)]
+    faults = ReaderFaults(dead_antennas=tuple(
+        DeadAntennaWindow(antenna=a, start_s=s, end_s=e) for s, e in windows for a in "12"))
+    reader = Reader(world, ReaderConfig(port_switch="round_end"), np.random.default_rng(5),
+                    faults=faults)
+    t = reader.advance(2.0, poses).t_s
+    assert t.size > 150
+    for s, e in windows:
+        assert not np.any((t > s) & (t < e))
+        assert np.any((t > s - 0.1) & (t < s)) and np.any((t > e) & (t < e + 0.1))
