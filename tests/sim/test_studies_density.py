@@ -37,7 +37,7 @@ def test_reader_variants_change_one_factor_at_a_time():
                       dwells_s=(0.5,))
     vs = dens.variants(cfg)
     base = {"reader.gen2.session": "S0", "reader.gen2.target": "AB",
-            "reader.antenna_dwell_s": 0.5}
+            "reader.antenna_dwell_s": 0.5, "reader.port_switch": "dwell"}
     assert vs[0] == ("S0/AB, dwell 0.5 s", base)
     labels = [v[0] for v in vs[1:]]
     assert labels == ["S1/A", "S2/A", "FM0-640k", "antennas 1+3"]
