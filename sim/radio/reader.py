@@ -921,13 +921,15 @@ class ReaderBatch:
 
     def _fast_ok(self) -> bool:
         """Whether `_advance_rows` serves this batch: compiled MACs stacked in `macs`
-        (every reader in its own row), every port's dwell the same, no dead antennas and
-        one channel group (`_group_key`) without reflection paths."""
+        (every reader in its own row), fixed dwells (`port_switch` "dwell"), every port's
+        the same, no dead antennas and one channel group (`_group_key`) without reflection
+        paths."""
         if self._fast_rows is None:
             rs, macs = self.readers, self.macs
             r0 = rs[0]
             self._fast_rows = bool(
-                macs is not None and r0._uniform_dwell and not r0.faults.dead_antennas
+                macs is not None and not r0.round_switch and r0._uniform_dwell
+                and not r0.faults.dead_antennas
                 and all(r.mac.rows is not None and r.mac.rows[0] is macs
                         and r.mac.rows[1] == i for i, r in enumerate(rs))
                 and not any(r.channel.reflections for r in rs)

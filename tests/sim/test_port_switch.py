@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from scenarios.reader import ReaderConfig
+from scenarios.reader import ChannelConfig, ReaderConfig
 from sim.radio.gen2 import link_timing
 from sim.radio.reader import RawReads, Reader, ReaderBatch
 from sim.radio.scenes import frame_from_axes, lab_scene, make_world, static_poses
@@ -124,9 +124,13 @@ def test_round_end_reads_are_seeded_and_do_not_depend_on_chunking():
 
 
 @pytest.mark.parametrize("stack", [False, True], ids=["own-macs", "stacked-macs"])
-def test_reader_batch_equals_single_round_end_readers(stack):
+@pytest.mark.parametrize("reflections", [True, False], ids=["reflections", "los-only"])
+def test_reader_batch_equals_single_round_end_readers(stack, reflections):
+    # los-only with stacked MACs is a batch the array path over rows would take with fixed
+    # dwells; round-end readers must keep to their own schedule there too
     world, poses, _ = lab_scene(np.random.default_rng(0), n_tags=40)
-    cfg = ReaderConfig(port_switch="round_end")
+    cfg = ReaderConfig(port_switch="round_end",
+                       channel=ChannelConfig(reflections=reflections))
     shift = [0.0, 0.7, 1.9]
 
     def poses_of(i):
