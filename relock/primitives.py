@@ -44,3 +44,30 @@ def grouped_median(v: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarra
     hi = start + cnt // 2
     med[has] = 0.5 * (vs[lo[has]] + vs[hi[has]])
     return med
+
+
+def run_cumsum(v: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """(n,) cumulative sums of v (n,) restarting at each run: ``first`` (R,) ascending
+    indices where the runs start (first[0] == 0 when n > 0), each run up to the next start.
+
+    Entry i is the sequential sum of its run's values up to i, the same value as
+    ``np.cumsum`` of that run alone. (A cumsum over all runs less the sum before a run's
+    start carries the earlier runs' rounding: a run's sums would depend on which runs come
+    before it, e.g. on the other tags of a batch.) Runs of similar length are summed
+    together in padded rows (at most twice their length)."""
+    v = np.asarray(v, np.float64)
+    n = v.shape[0]
+    out = np.empty(n)
+    if n == 0:
+        return out
+    first = np.asarray(first, np.int64)
+    length = np.diff(np.append(first, n))
+    width_log2 = np.frexp((length - 1).astype(np.float64))[1]  # 2**e >= length, < 2·length
+    for e in np.unique(width_log2).tolist():
+        sel = np.flatnonzero(width_log2 == e)
+        cols = np.arange(1 << int(e))
+        idx = first[sel, None] + cols
+        valid = cols < length[sel, None]
+        block = np.where(valid, v[np.minimum(idx, n - 1)], 0.0)
+        out[idx[valid]] = np.cumsum(block, axis=1)[valid]
+    return out

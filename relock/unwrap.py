@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from relock.config import UnwrapConfig
-from relock.primitives import C0_M_S, TWO_PI, grouped_median, wrap_pi
+from relock.primitives import C0_M_S, TWO_PI, grouped_median, run_cumsum, wrap_pi
 
 __all__ = ["UnwrapConfig", "Unwrapped", "reunwrap_to_model", "unwrap_tracks"]
 
@@ -136,10 +136,10 @@ def unwrap_tracks(track: np.ndarray, t_s: np.ndarray, phase_rad: np.ndarray,
     if m > 1:
         d[1:] = wrap_pi(x[1:] - x[:-1])
     d[new_seg] = 0.0
-    cs = np.cumsum(d)
     start = np.flatnonzero(new_seg)
     seg_start = start[seg] if m else start
-    u = x[seg_start] + cs - cs[seg_start]
+    # each segment's own running sum: its phases do not depend on the reads before it
+    u = x[seg_start] + run_cumsum(d, start)
     u = np.where(flip, 0.5 * u, u)
     seg_flip = flip[start] if m else np.zeros(0, bool)
     seg_track = rd.tr[start] if m else np.zeros(0, np.int64)
@@ -218,9 +218,9 @@ def _new_segments(rd: _Reads, same: np.ndarray, da: np.ndarray, dt: np.ndarray,
         az = rd.az
         daz = np.zeros(m)
         daz[1:] = np.where(same[1:], wrap_pi(az[1:] - az[:-1]), 0.0)
-        c = np.cumsum(daz)                           # azimuth followed along each track
-        t0 = np.maximum.accumulate(np.where(~same, np.arange(m), 0))   # track's first read
-        sector = np.round(np.degrees(c - c[t0]) / cfg.turn_sector_deg)
+        # azimuth followed along each track from its first read (each track's own sum)
+        c = run_cumsum(daz, np.flatnonzero(~same))
+        sector = np.round(np.degrees(c) / cfg.turn_sector_deg)
         new_seg[1:] |= sector[1:] != sector[:-1]
     if m:
         new_seg[0] = True

@@ -243,7 +243,7 @@ class ReaderConfig(BaseModel):
     #: dual target and Q between its visits, the carrier is off for each switch (S0 flags
     #: fall back to A), and the dwells are unused. On the four real datasets round_end
     #: brings the read-gap rows toward the real ones on three (docs/fidelity.md); not yet
-    #: the default (a worker-process vs native vector env mismatch is open).
+    #: the default. An env sets it with `sim.envs.EnvConfig.port_switch`.
     port_switch: Literal["dwell", "round_end"] = "dwell"
     #: Per-port settings (power, gain, dwell) of the ports they name; the others use the
     #: reader's own.

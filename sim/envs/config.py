@@ -132,6 +132,9 @@ class EnvConfig(_Model):
     #: (and at every antenna switch); the scenario's is 0.1 s. At the env's speeds the
     #: antennas move < 1 cm in 0.25 s, well inside the 5 cm power refresh step.
     fast_visibility_update_s: Annotated[float, Field(gt=0, le=5)] = 0.25
+    #: when the reader moves to its next antenna port (`scenarios.ReaderConfig.port_switch`:
+    #: "dwell" or "round_end"); None: the scenario's.
+    port_switch: Literal["dwell", "round_end"] | None = None
     #: keep only the scenario's racks whose centre x lies in [crop_x_m[0], crop_x_m[1]] and
     #: y in crop_y_m (None: keep all) — a smaller, faster slice of a large warehouse.
     crop_x_m: tuple[float, float] | None = None

@@ -105,6 +105,8 @@ class EnvScene:
                 "reflections": cfg.fast_reflections,
                 "visibility_step_m": cfg.fast_visibility_step_m,
                 "visibility_update_s": cfg.fast_visibility_update_s})})
+        if cfg.port_switch is not None:
+            rc = rc.model_copy(update={"port_switch": cfg.port_switch})
         self.reader_cfg: ReaderConfig = rc
 
     def in_room(self, pose: np.ndarray) -> bool:

@@ -157,3 +157,38 @@ def test_checked_solve_rows_moved_or_not_are_their_own():
         np.testing.assert_allclose(o1.lm.p[0], out.lm.p[g], rtol=0, atol=1e-9)
         np.testing.assert_allclose(ci1[0], ci[g], rtol=1e-9, atol=1e-12)
         assert st1[0] == st[g]
+
+
+@pytest.mark.parametrize("sector_deg", [None, 30.0])
+def test_a_tracks_unwrapped_phases_are_its_own_to_the_last_bit(sector_deg):
+    """`unwrap_tracks` of one tag's track, alone and after other tracks (another robot's
+    tags in a batch): the same phases and segments exactly. A solve of a degenerate
+    geometry (one antenna's short track) turns a last-bit change of its phases into
+    decimetres, so "close" is not enough (the native vector env's robots differed so)."""
+    from relock.unwrap import UnwrapConfig, unwrap_tracks
+
+    rng = np.random.default_rng(7)
+    n = 300
+    t = np.arange(n) * 0.02
+    yaw = np.linspace(0.0, 2.0, n)  # a turn: several heading sectors
+    pos = np.column_stack([np.linspace(0.0, 3.0, n), 0.1 * np.sin(yaw), np.full(n, 1.0)])
+    bore = np.column_stack([np.cos(yaw), np.sin(yaw), np.zeros(n)])
+    k = 4 * np.pi * 866.9e6 / 299_792_458.0
+    tracks = []
+    for j in range(4):  # tag j's track: its true phase plus noise
+        tag = np.array([0.5 + j, 1.5 + 0.3 * j, 0.8])
+        ph = (k * np.linalg.norm(pos - tag, axis=1) + rng.normal(0, 0.05, n)) % (2 * np.pi)
+        tracks.append(ph)
+    cfg = UnwrapConfig(turn_sector_deg=sector_deg)
+    last = unwrap_tracks(np.zeros(n, np.int64), t, tracks[-1], np.full(n, 866.9e6), pos, cfg,
+                         boresight=bore)
+    tr = np.repeat(np.arange(4), n)
+    every = unwrap_tracks(tr, np.tile(t, 4), np.concatenate(tracks), np.full(4 * n, 866.9e6),
+                          np.tile(pos, (4, 1)), cfg, boresight=np.tile(bore, (4, 1)))
+    mine = every.track == 3
+    if sector_deg:
+        assert last.seg.max() >= 1  # the turn split the track into sectors
+    np.testing.assert_array_equal(every.src[mine] - 3 * n, last.src)
+    np.testing.assert_array_equal(every.phase_u[mine], last.phase_u)
+    seg = every.seg[mine]
+    np.testing.assert_array_equal(seg - seg[0], last.seg)

@@ -213,3 +213,40 @@ def test_no_read_ends_inside_a_dead_window():
     for s, e in windows:
         assert not np.any((t > s) & (t < e))
         assert np.any((t > s - 0.1) & (t < s)) and np.any((t > e) & (t < e + 0.1))
+
+
+@pytest.mark.slow
+def test_native_vec_env_of_round_end_readers_equals_its_robots_split():
+    """The native vector env with round-end readers (`port_switch` set by the env's
+    option) against the same robots in two vector envs (robots 0-1 and robot 2, seeded
+    as in the one: the worker processes' split) over the same actions: the same
+    observations and rewards, an autoreset onto new layouts included. (Each robot's reads
+    were its own already; its tracker's solves of a batch of several robots' tags were
+    not, to the last bit of the unwrapped phases, which a degenerate solve magnifies.)"""
+    pytest.importorskip("stable_baselines3")
+    from sim.policies.train_ppo import make_native_vec_env
+
+    kw = {"time_budget_s": 5.0, "layout_seeds": (1000, 1003), "port_switch": "round_end"}
+    prims = ("straight", "left", "slalom", "stop")
+    one = make_native_vec_env("procgen", 3, prims, repeat=3, **kw)
+    parts = [make_native_vec_env("procgen", n, prims, repeat=3, **kw) for n in (2, 1)]
+    one.seed(3)
+    parts[0].seed(3)
+    parts[1].seed(5)
+    np.testing.assert_array_equal(one.reset(), np.concatenate([p.reset() for p in parts]))
+    cores = one.vec.core
+    assert all(g.core.feed.reader(int(r)).round_switch
+               for g, r in zip(cores.group_of, cores.row_of.tolist()))
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(4):
+        a = rng.integers(0, len(prims), 3)
+        o1, r1, d1, _ = one.step(a)
+        got = [p.step(b) for p, b in zip(parts, (a[:2], a[2:]))]
+        np.testing.assert_allclose(o1, np.concatenate([g[0] for g in got]), rtol=1e-7,
+                                   atol=1e-6)
+        np.testing.assert_allclose(r1, np.concatenate([g[1] for g in got]), rtol=1e-6,
+                                   atol=1e-6)
+        assert np.array_equal(d1, np.concatenate([g[2] for g in got]))
+        ends += int(d1.sum())
+    assert ends >= 3  # every robot's 5 s episode ended: the next ones on new layouts
