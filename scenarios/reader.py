@@ -232,19 +232,20 @@ class ReaderConfig(BaseModel):
     hop_dwell_s: float = Field(0.2, gt=0.0, le=4.0)
     #: Antenna ports in the multiplexing order (None: all the world's antennas in order).
     antenna_sequence: tuple[str, ...] | None = None
-    #: Time spent on one antenna port before switching [s] (`port_switch` "dwell").
+    #: Time spent on one antenna port before switching [s]; used only with `port_switch`
+    #: "dwell" (a reader set to a fixed time per antenna).
     antenna_dwell_s: float = Field(0.25, gt=0.0, le=60.0)
-    #: When the reader moves to the next port of `antenna_sequence`. "dwell": after the
-    #: port's fixed dwell (`antenna_dwell_s`, or its `ports` entry's `dwell_s`), the round
-    #: in progress cut short. "round_end": at the end of each complete inventory round (the
-    #: Query's frame run out, QueryAdjusts included), as a multi-port reader in its
-    #: automatic modes does: each port's visit lasts one round, its slots' durations summed
-    #: (a port with no tag in its field: one round of empty slots), each port keeps its own
-    #: dual target and Q between its visits, the carrier is off for each switch (S0 flags
-    #: fall back to A), and the dwells are unused. On the four real datasets round_end
-    #: brings the read-gap rows toward the real ones on three (docs/fidelity.md); not yet
-    #: the default. An env sets it with `sim.envs.EnvConfig.port_switch`.
-    port_switch: Literal["dwell", "round_end"] = "dwell"
+    #: When the reader moves to the next port of `antenna_sequence`. "round_end" (default):
+    #: at the end of each complete inventory round (the Query's frame run out, QueryAdjusts
+    #: included), as a multi-port reader in its automatic modes does and as the real logs
+    #: show (`benchmarks/real_port_timing.py`: a few ms per port visit, docs/fidelity.md):
+    #: each port's visit lasts one round, its slots' durations summed (a port with no tag in
+    #: its field: one round of empty slots), each port keeps its own dual target and Q
+    #: between its visits, the carrier is off for each switch (S0 flags fall back to A), and
+    #: the dwells are unused. "dwell": after the port's fixed dwell (`antenna_dwell_s`, or
+    #: its `ports` entry's `dwell_s`), the round in progress cut short (the gymnasium ids
+    #: v1 and v2 keep it; `sim.envs.EnvConfig.port_switch` sets it for an env).
+    port_switch: Literal["dwell", "round_end"] = "round_end"
     #: Per-port settings (power, gain, dwell) of the ports they name; the others use the
     #: reader's own.
     ports: tuple[PortConfig, ...] = ()

@@ -26,8 +26,9 @@ Rules, all from the data or the robot:
   neighbours' multipath, as in the real banner); dipoles at random angles in the sheet.
 - Robot: antennas at the recorded heights (Frida's for the others), untilted, on the side
   the boresights point to; the reader cycles the pair of ports (1, 2) or (3, 4) that holds
-  the pass's antenna, 0.2 s per port (the robot carries two readers; the real per-tag
-  read rates and gaps fit this, `testbed fidelity`).
+  the pass's antenna (the robot carries two readers), switching port at the end of each
+  inventory round as the real logs' port timing shows (`reader.port_switch` "round_end",
+  `benchmarks/real_port_timing.py`; the per-tag read rates and gaps, `testbed fidelity`).
 """
 
 from __future__ import annotations
@@ -298,7 +299,7 @@ def replica_runs(tracks: Mapping[str, AntennaTrack], truth: Mapping[str, np.ndar
         ports = tuple(p for p in READER_PORTS if set(p) & set(group))
         ports += tuple((a,) for a in group if not any(a in p for p in READER_PORTS))
         reader = base_sc.reader.model_copy(update={
-            "antenna_sequence": ports[0], "antenna_dwell_s": 0.2,
+            "antenna_sequence": ports[0], "port_switch": "round_end",
             "gen2": base_sc.reader.gen2.model_copy(update={"blf_hz": 256e3, "miller_m": 2})})
         robot = base_sc.robot.model_copy(update={"speed_mps": round(speed, 5),
                                                  "antennas": mounts})

@@ -1,9 +1,10 @@
-"""Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v2`, `relock/Lab-v2`,
-`relock/Procgen-v2`; their v1 ids stay registered).
+"""Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v3`, `relock/Lab-v3`,
+`relock/Procgen-v3`; their v1 and v2 ids stay registered).
 
 Importing this package is cheap (no gymnasium, pydantic or MuJoCo); the env loads on first use.
 The version history is in `sim.envs.relock_env`'s docstring (v2 changes only the reward's
-weights, `sim.envs.config.REWARD_WEIGHTS`); v0 is not registered, so
+weights, `sim.envs.config.REWARD_WEIGHTS`; v3 only the reader's port switching, from fixed
+dwells to the scenario's round ends); v0 is not registered, so
 `gymnasium.make("relock/Lab-v0")` raises gymnasium's `DeprecatedEnv` naming a newer version.
 
 One job per module:
@@ -47,8 +48,12 @@ PROCGEN_ID = "relock/Procgen-v1"
 LAB_V2_ID = "relock/Lab-v2"
 WAREHOUSE_V2_ID = "relock/Warehouse-v2"
 PROCGEN_V2_ID = "relock/Procgen-v2"
+#: v3: v2's reward, the reader as the scenario sets it (its ports switched at round ends)
+LAB_V3_ID = "relock/Lab-v3"
+WAREHOUSE_V3_ID = "relock/Warehouse-v3"
+PROCGEN_V3_ID = "relock/Procgen-v3"
 #: the procedural-warehouse ids (every version)
-PROCGEN_IDS = (PROCGEN_ID, PROCGEN_V2_ID)
+PROCGEN_IDS = (PROCGEN_ID, PROCGEN_V2_ID, PROCGEN_V3_ID)
 
 _SCENES: dict[str, dict[str, Any]] = {
     # one aisle of the built-in warehouse: two facing rows of 4 racks (224 tagged cartons);
@@ -62,12 +67,19 @@ _SCENES: dict[str, dict[str, Any]] = {
     "Procgen": {"scenario": "procgen:0"},
 }
 
-#: Registered ids and what each sets: its scene (`sim.envs.config.SCENE_FIELDS`) and, from
-#: v2, `reward_version`; every other option is `EnvConfig`'s default, the same as the bare
-#: `RelockEnv()`'s (entry point `ENTRY_POINT`).
+#: v1 and v2 play their episodes on fixed port dwells (`port_switch`), as when they were
+#: registered; v3 takes the scenario's reader
+_DWELL = {"port_switch": "dwell"}
+
+#: Registered ids and what each sets: its scene (`sim.envs.config.SCENE_FIELDS`), from v2
+#: `reward_version`, and the pins that keep an id's episodes (v1, v2: `_DWELL`); every
+#: other option is `EnvConfig`'s default, the same as the bare `RelockEnv()`'s (entry point
+#: `ENTRY_POINT`).
 ENV_SPECS: dict[str, dict[str, Any]] = {
-    **{f"relock/{name}-v1": dict(scene) for name, scene in _SCENES.items()},
-    **{f"relock/{name}-v2": {**scene, "reward_version": 2} for name, scene in _SCENES.items()},
+    **{f"relock/{name}-v1": {**scene, **_DWELL} for name, scene in _SCENES.items()},
+    **{f"relock/{name}-v2": {**scene, "reward_version": 2, **_DWELL}
+       for name, scene in _SCENES.items()},
+    **{f"relock/{name}-v3": {**scene, "reward_version": 2} for name, scene in _SCENES.items()},
 }
 ENTRY_POINT = "sim.envs.relock_env:RelockEnv"
 #: Ids whose entry point is not `ENTRY_POINT` (a `RelockEnv` subclass taking the same options).
@@ -111,9 +123,10 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'sim.envs' has no attribute {name!r}")
 
 
-__all__ = ["ENTRY_POINT", "ENTRY_POINTS", "ENV_SPECS", "LAB_ID", "LAB_V2_ID", "PROCGEN_ID",
-           "PROCGEN_IDS", "PROCGEN_V2_ID", "VECTOR_ENTRY_POINT", "VECTOR_ENTRY_POINTS",
-           "WAREHOUSE_ID", "WAREHOUSE_V2_ID", "EnvConfig",
+__all__ = ["ENTRY_POINT", "ENTRY_POINTS", "ENV_SPECS", "LAB_ID", "LAB_V2_ID", "LAB_V3_ID",
+           "PROCGEN_ID", "PROCGEN_IDS", "PROCGEN_V2_ID", "PROCGEN_V3_ID", "VECTOR_ENTRY_POINT",
+           "VECTOR_ENTRY_POINTS", "WAREHOUSE_ID", "WAREHOUSE_V2_ID", "WAREHOUSE_V3_ID",
+           "EnvConfig",
            "EnvCore", "EnvError", "ProcgenEnv", "ProcgenVectorEnv", "RelockEnv",
            "RelockVectorEnv", "RewardWeights", "RoutePrimitives", "env_class",
            "prepare_scenario", "register_envs"]

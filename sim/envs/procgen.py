@@ -38,7 +38,8 @@ same episodes) keeps a core per layout, the readers still in one batch. Info car
 ``layout_seed`` (N,) besides the vector env's keys.
 
 Version history: v1 (scenarios.procgen v1): the first; v2 (`relock/Procgen-v2`): the same
-layouts and episodes, v2's reward weights (`sim.envs.relock_env`'s history).
+layouts and episodes, v2's reward weights; v3 (`relock/Procgen-v3`): the same layouts, v2's
+weights, the readers switching port at round ends (`sim.envs.relock_env`'s history).
 """
 
 from __future__ import annotations

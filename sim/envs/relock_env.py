@@ -63,8 +63,15 @@ room by the footprint radius, an action that is not two finite numbers (finite v
 ignored) or seed, a render mode other than None or "rgb_array", and `step` before `reset` or
 after the episode ended (terminated or truncated) until the next `reset`.
 
-Version history (ids `relock/Lab-vN`, `relock/Warehouse-vN`, `relock/Procgen-vN`; v1 and v2
-are registered, v0 is not):
+Version history (ids `relock/Lab-vN`, `relock/Warehouse-vN`, `relock/Procgen-vN`; v1, v2
+and v3 are registered, v0 is not):
+- v3: v2's reward, and the reader as the scenario sets it: since the scenarios' readers
+  switch antenna port at the end of each inventory round (`scenarios.ReaderConfig.
+  port_switch` "round_end", as the real robot's reader does: docs/fidelity.md), each port
+  is visited for one inventory round (milliseconds) instead of a fixed 0.25 s in a 1 s
+  cycle, so the reads, estimates and observations differ from v2's. v1 and v2 pin
+  `port_switch="dwell"` and play the episodes they played before (the bare `RelockEnv()`
+  takes the scenario's reader, as v3).
 - v2: the reward's default weights (`sim.envs.config.REWARD_WEIGHTS`, option
   `reward_version=2`); the episodes (motion, reads, estimates, observations, termination)
   are v1's. A reliable tag pays 1 and a collision costs 25 as in v1, the log-det term

@@ -13,19 +13,25 @@ from sim.envs import (
     ENV_SPECS,
     LAB_ID,
     LAB_V2_ID,
+    LAB_V3_ID,
     PROCGEN_ID,
     PROCGEN_V2_ID,
+    PROCGEN_V3_ID,
     WAREHOUSE_ID,
     WAREHOUSE_V2_ID,
+    WAREHOUSE_V3_ID,
     env_class,
 )
+from sim.envs.config import SCENE_FIELDS
 from sim.envs.relock_env import RelockEnv
 
 #: Short names of the evaluation environments → registered ids (the bare names: v1, which
-#: the shipped policies were trained on; the "-v2" names: v2's reward, the same episodes).
+#: the shipped policies were trained on; the "-v2" names: v2's reward, the same episodes;
+#: the "-v3" names: v2's reward, the reader switching ports at round ends).
 ENV_ALIASES = {"lab": LAB_ID, "warehouse": WAREHOUSE_ID, "procgen": PROCGEN_ID,
                "lab-v2": LAB_V2_ID, "warehouse-v2": WAREHOUSE_V2_ID,
-               "procgen-v2": PROCGEN_V2_ID}
+               "procgen-v2": PROCGEN_V2_ID, "lab-v3": LAB_V3_ID,
+               "warehouse-v3": WAREHOUSE_V3_ID, "procgen-v3": PROCGEN_V3_ID}
 
 
 class PolicyError(ValueError):
@@ -37,9 +43,10 @@ def make_env(name: str, **options: Any) -> RelockEnv:
     scenario ("procgen" is `sim.envs.procgen.ProcgenEnv`: each reset's seed picks its layout;
     "procgen:N" is layout N, whatever the seed).
 
-    A built-in scenario name gets the scene of `relock/Warehouse-v1` if it names a
-    warehouse, else that of `relock/Lab-v1` (the lab replicas share its geometry), with its
-    own scenario; a scenario file gets `EnvConfig`'s defaults (the registered ids' robot
+    A built-in scenario name gets the scene (`SCENE_FIELDS`: start pose, crop) of
+    `relock/Warehouse-v1` if it names a warehouse, else that of `relock/Lab-v1` (the lab
+    replicas share its geometry), with its own scenario, reader included (not the ids' pins);
+    a scenario file gets `EnvConfig`'s defaults (the registered ids' robot
     settings) and starts where its route does. A relock id of another version is refused.
     """
     env_id = ENV_ALIASES.get(name, name)
@@ -50,6 +57,7 @@ def make_env(name: str, **options: Any) -> RelockEnv:
                           f"{', '.join(ENV_SPECS)} (v0's episodes changed: see "
                           "sim.envs.relock_env's version history)")
     if name in scenarios.builtin():
-        base = ENV_SPECS[WAREHOUSE_ID if "warehouse" in name else LAB_ID]
+        spec = ENV_SPECS[WAREHOUSE_ID if "warehouse" in name else LAB_ID]
+        base = {k: v for k, v in spec.items() if k in SCENE_FIELDS}
         return RelockEnv(**{**base, "scenario": name, **options})
     return RelockEnv(**{"scenario": name, **options})

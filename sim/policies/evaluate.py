@@ -3,8 +3,8 @@
 Per episode: reliable tags at the end, per metre driven and per second, mean 3D error of the
 reliable tags against ground truth, collisions, reads, wall time. Seeds select the episode's
 random streams (reader MAC and noise, phase offsets, odometry, lidar); the layout is the
-scenario's, except on `procgen` (`relock/Procgen-v1`, `-v2`), where the seed picks the layout too
-(`scenarios.procgen.layout(seed)`), so policies are paired on the same layouts.
+scenario's, except on `procgen` (`relock/Procgen-v1`, `-v2`, `-v3`), where the seed picks the
+layout too (`scenarios.procgen.layout(seed)`), so policies are paired on the same layouts.
 """
 
 from __future__ import annotations
@@ -247,8 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--scenario", action="append", metavar="NAME",
                     help="env alias (lab, warehouse, procgen: the seeds pick procedural "
                          "layouts; lab-v2, warehouse-v2, procgen-v2: the same episodes, v2's "
-                         "reward), registered id, scenario name or file, or procgen:N "
-                         "(repeatable; default: lab and warehouse)")
+                         "reward; lab-v3, warehouse-v3, procgen-v3: v2's reward, the reader "
+                         "switching ports at round ends), registered id, scenario name or "
+                         "file, or procgen:N (repeatable; default: lab and warehouse)")
     ap.add_argument("--seeds", default="1000-1002", help="held-out seeds (default 1000-1002)")
     ap.add_argument("--policies", default=",".join(("straight", "v", "s", "lawnmower",
                                                     "planner")),

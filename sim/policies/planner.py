@@ -121,7 +121,10 @@ class InfoPlanner:
         #: columns of the antennas in the reader's port cycle (None: all of them, in order)
         cols = list(dict.fromkeys(int(c) for c in reader.port_cols))
         self.ports = None if cols == list(range(len(self.env.antenna_ids))) else np.array(cols)
-        self.cycle_s = reader.cycle_s
+        #: the longest a port waits for its next visit [s]: a fixed-dwell reader's cycle; a
+        #: reader switching at round ends is back after one round of each other port
+        #: (milliseconds), so the tags' own read rates set the interval (`_predicted_info`)
+        self.cycle_s = 0.0 if reader.round_switch else reader.cycle_s
         # forward link: power at the tag at boresight and 1 m minus its sensitivity [dB]
         # (circular to linear polarisation: −3 dB), and the patch's cos^q power pattern
         lam_m = C0_M_S / f_hz

@@ -14,10 +14,13 @@ from sim.envs import (
     ENV_SPECS,
     LAB_ID,
     LAB_V2_ID,
+    LAB_V3_ID,
     PROCGEN_ID,
     PROCGEN_V2_ID,
+    PROCGEN_V3_ID,
     WAREHOUSE_ID,
     WAREHOUSE_V2_ID,
+    WAREHOUSE_V3_ID,
 )
 from sim.envs.relock_env import EnvError, RelockEnv
 
@@ -34,18 +37,19 @@ RELOCK_IDS = sorted(k for k in gym.registry if k.startswith("relock/"))
 def test_import_sim_is_cheap_and_registers_envs():
     code = ("import sys, sim, gymnasium; from gymnasium.envs.registration import registry; "
             "assert {f'relock/{n}-v{v}' for n in ('Warehouse', 'Lab', 'Procgen') "
-            "for v in (1, 2)} <= set(registry); "
+            "for v in (1, 2, 3)} <= set(registry); "
             "assert 'mujoco' not in sys.modules and 'sim.envs.relock_env' not in sys.modules; "
             "assert 'pydantic' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 @pytest.mark.filterwarnings("ignore:.*out of date")
-def test_every_registered_id_is_a_spec_and_v0_is_refused_naming_v2():
+def test_every_registered_id_is_a_spec_and_v0_is_refused_naming_v3():
     assert RELOCK_IDS == sorted(ENV_SPECS) == sorted(
-        [LAB_ID, WAREHOUSE_ID, PROCGEN_ID, LAB_V2_ID, WAREHOUSE_V2_ID, PROCGEN_V2_ID])
+        [LAB_ID, WAREHOUSE_ID, PROCGEN_ID, LAB_V2_ID, WAREHOUSE_V2_ID, PROCGEN_V2_ID,
+         LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID])
     for name in ("Lab", "Warehouse"):
-        with pytest.raises(gym.error.DeprecatedEnv, match=f"relock/{name}-v2"):
+        with pytest.raises(gym.error.DeprecatedEnv, match=f"relock/{name}-v3"):
             gym.make(f"relock/{name}-v0")
 
 
@@ -58,19 +62,25 @@ def test_check_env_passes_on_every_registered_id(env_id):
 
 def test_registered_ids_set_only_their_scene_over_the_bare_defaults():
     """One source for every default: the bare `RelockEnv()` runs `EnvConfig()`, and each
-    registered id differs from it only in its scene (scenario, start pose, crop) and, from
-    v2, its version's reward weights."""
+    registered id differs from it only in its scene (scenario, start pose, crop), from v2
+    its version's reward weights (v3: v2's), and in v1 and v2 the fixed port dwells they
+    were registered with (v3 and the bare env: the scenario's reader, round-end switching)."""
     from sim.envs.config import REWARD_WEIGHTS, SCENE_FIELDS, EnvConfig, RewardWeights
 
     bare = EnvConfig()
     assert RelockEnv().cfg == bare and bare.reward == REWARD_WEIGHTS[1] == RewardWeights()
-    own = {*SCENE_FIELDS, "reward_version", "reward"}
+    assert bare.port_switch is None and RelockEnv().reader_cfg.port_switch == "round_end"
+    own = {*SCENE_FIELDS, "reward_version", "reward", "port_switch"}
     for env_id in RELOCK_IDS:
-        cfg = gym.make(env_id).unwrapped.cfg
+        env = gym.make(env_id).unwrapped
+        cfg = env.cfg
         version = int(env_id.rsplit("-v", 1)[1])
-        assert set(ENV_SPECS[env_id]) <= set(SCENE_FIELDS) | {"reward_version"}
+        assert set(ENV_SPECS[env_id]) <= set(SCENE_FIELDS) | {"reward_version", "port_switch"}
         assert cfg == EnvConfig(**ENV_SPECS[env_id])
-        assert cfg.reward_version == version and cfg.reward == REWARD_WEIGHTS[version]
+        reward = min(version, 2)
+        assert cfg.reward_version == reward and cfg.reward == REWARD_WEIGHTS[reward]
+        assert cfg.port_switch == ("dwell" if version < 3 else None)
+        assert env.reader_cfg.port_switch == ("dwell" if version < 3 else "round_end")
         assert cfg.model_dump(exclude=own) == bare.model_dump(exclude=own)
     # v2 pays mostly for reliable tags: the log-det term is shaping only
     v2 = REWARD_WEIGHTS[2]

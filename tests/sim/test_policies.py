@@ -328,8 +328,10 @@ def test_planner_horizon_caps_at_its_distance_and_a_blocked_start_takes_a_new_ax
     at 1.8 m of driving, turns until the path ahead is clear, takes that heading as its
     aisle axis and drives without a collision (it used to spin in place all episode). At the
     lab env's 0.03 m/s both horizons are 60 s. (The drive is checked on single_v without the
-    diffuse clutter: with it the planner, steered by the phases, covers 0.7 m in the 60 s;
-    and with the reader on fixed port dwells: switching at round ends, 0.8 m.)
+    diffuse clutter: with it the planner, steered by the phases, covers 0.7 m in the 60 s.
+    The reader switches port at round ends, the scenario's default: the planner must not
+    take the unused 4 × 0.25 s dwell cycle as the time between an antenna's reads, which at
+    0.1 m/s predicts every read past the λ/4 unwrapping break and left it at 0.9 m.)
 
     Pinned to the estimator's numpy arithmetic: what the planner does here turns on the
     last bits of the tracker's solves (the LM's damping scaled by 1 + 1e-12, or the
@@ -338,9 +340,8 @@ def test_planner_horizon_caps_at_its_distance_and_a_blocked_start_takes_a_new_ax
 
     monkeypatch.setenv("RELOCK_BACKEND", "numpy")
     sc = scenarios.load("single_v")
-    clean = sc.reader.model_copy(update={"port_switch": "dwell", "channel": sc.reader.channel
-                                         .model_copy(update={"scatterer_density_m3": 0.0,
-                                                             "tag_coupling_radius_m": 0.0})})
+    clean = sc.reader.model_copy(update={"channel": sc.reader.channel.model_copy(
+        update={"scatterer_density_m3": 0.0, "tag_coupling_radius_m": 0.0})})
     path = tmp_path / "single_v_clean.toml"
     path.write_text(scenarios.dump_toml(sc.model_copy(update={"reader": clean})))
     lab = InfoPlanner()
