@@ -2,8 +2,9 @@
 
 `EnvConfig()` is what the bare `RelockEnv()` runs, and what every registered id runs too:
 an id (`sim.envs.ENV_SPECS`) sets only its scene (`SCENE_FIELDS`: scenario, start pose,
-crop) and, from v2, its version's reward (`reward_version`), so the robot, estimator,
-reward and observation settings have this one source.
+crop), from v2 its version's reward (`reward_version`), and in v1 and v2 the fixed port
+dwells (`port_switch`) that keep their episodes, so the robot, estimator, reward and
+observation settings have this one source.
 
 Reward weights by env version (`REWARD_WEIGHTS`; `reward_version` picks the defaults a
 `reward` option is completed from, so ``reward={"collision": 50}`` on a v2 id keeps v2's
@@ -133,7 +134,8 @@ class EnvConfig(_Model):
     #: antennas move < 1 cm in 0.25 s, well inside the 5 cm power refresh step.
     fast_visibility_update_s: Annotated[float, Field(gt=0, le=5)] = 0.25
     #: when the reader moves to its next antenna port (`scenarios.ReaderConfig.port_switch`:
-    #: "dwell" or "round_end"); None: the scenario's.
+    #: "dwell" or "round_end"); None: the scenario's (round_end unless it says otherwise).
+    #: The v1 and v2 ids set "dwell", the port timing they were registered with.
     port_switch: Literal["dwell", "round_end"] | None = None
     #: keep only the scenario's racks whose centre x lies in [crop_x_m[0], crop_x_m[1]] and
     #: y in crop_y_m (None: keep all) — a smaller, faster slice of a large warehouse.

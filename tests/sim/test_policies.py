@@ -452,3 +452,21 @@ def test_a_scenario_file_gets_the_registered_envs_robot_settings_and_its_own_sta
     assert make_env(str(path), time_budget_s=7.0).cfg.time_budget_s == 7.0
     with pytest.raises(PolicyError, match="relock/Lab-v1"):
         make_env("relock/Lab-v0")
+
+
+@pytest.mark.slow
+def test_aliases_keep_their_ids_port_timing_and_a_builtin_name_its_own_reader():
+    """`lab` and `lab-v2` play the fixed port dwells their ids were registered with, `lab-v3`
+    the scenario's round-end switching; a built-in scenario name takes `relock/Lab-v1`'s
+    start pose and reward but its own reader, not the ids' pins."""
+    from sim.envs import LAB_V2_ID, LAB_V3_ID, PROCGEN_V3_ID, WAREHOUSE_V3_ID
+    from sim.policies.env_factory import ENV_ALIASES, make_env
+
+    assert [ENV_ALIASES[a] for a in ("lab-v2", "lab-v3", "warehouse-v3", "procgen-v3")] == [
+        LAB_V2_ID, LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID]
+    for alias, mode in (("lab", "dwell"), ("lab-v2", "dwell"), ("lab-v3", "round_end")):
+        assert make_env(alias).reader_cfg.port_switch == mode, alias
+    own = make_env("single_s")
+    assert own.cfg.port_switch is None and own.reader_cfg.port_switch == "round_end"
+    assert own.cfg.reward_version == 1
+    np.testing.assert_array_equal(own.pose0, make_env("lab").pose0)
