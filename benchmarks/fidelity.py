@@ -12,9 +12,10 @@ four datasets on 2 cores (one seed).
 
 `--fig15`: the paper's Fig. 15 (upper antennas read few low tags, lower ones few high tags)
 measured: reads per tag by tag height and antenna on the real vertical banner, on the lab
-replica `single_v` as it is (antennas tilted +30/+15/−15/−30° to break the height mirror)
-and on `single_v` with level antennas. With the tilts the upper antennas look down at the
-low tags and read them more, inverting the figure; level ones reproduce it. About 20 s.
+replica `single_v` as it is (level antennas, the real robot's) and on `single_v` with the
+tilts it had until the antennas were levelled (+30/+15/−15/−30°, which `relock/Lab-v1` and
+`-v2` keep). Level antennas reproduce the figure; with the tilts the upper antennas look
+down at the low tags and read them more, inverting it. About 20 s.
 
 `--height`: where the joint estimate's height error comes from
 (`sim.studies.fidelity_height`): per dataset, the per-antenna range errors δρ and the joint
@@ -61,12 +62,18 @@ def fig15(data: str | None) -> int:
                      F.height_profile(real, truth, ["1", "2", "3", "4"], BANDS_M)))
     else:
         print(f"(no real SBV_V: {missing_reason()})")
+    from sim.envs import LAB_V1_TILTS_DEG
+
     sc = scenarios.load("single_v")
-    rows.append(("single_v, tilts " + "/".join(f"{a.tilt_deg:+.0f}" for a in sc.robot.antennas),
+    rows.append(("single_v as it is, tilts " + "/".join(f"{a.tilt_deg:+.0f}"
+                                                      for a in sc.robot.antennas),
                  _profile_sim(sc)))
-    level = tuple(a.model_copy(update={"tilt_deg": 0.0}) for a in sc.robot.antennas)
-    rows.append(("single_v, level antennas", _profile_sim(sc.model_copy(update={
-        "robot": sc.robot.model_copy(update={"antennas": level})}))))
+    tilted = tuple(a.model_copy(update={"tilt_deg": LAB_V1_TILTS_DEG.get(a.id, a.tilt_deg)})
+                   for a in sc.robot.antennas)
+    rows.append(("single_v with Lab-v1's tilts " + "/".join(f"{a.tilt_deg:+.0f}"
+                                                           for a in tilted),
+                 _profile_sim(sc.model_copy(update={
+                     "robot": sc.robot.model_copy(update={"antennas": tilted})}))))
     for label, prof in rows:
         bands = list(next(iter(prof.values())))
         print(f"\n{label}: reads per tag by tag height")

@@ -69,6 +69,11 @@ ENV_SPECS: dict[str, dict[str, Any]] = {
     **{f"relock/{name}-v1": dict(scene) for name, scene in _SCENES.items()},
     **{f"relock/{name}-v2": {**scene, "reward_version": 2} for name, scene in _SCENES.items()},
 }
+#: `single_v`'s antenna tilts [deg] when Lab-v1 and -v2 shipped; its antennas are level now
+#: (the real robot's), and those ids keep their episodes by pinning these
+LAB_V1_TILTS_DEG: dict[str, float] = {"1": 30.0, "2": 15.0, "3": -15.0, "4": -30.0}
+for _lab_id in (LAB_ID, LAB_V2_ID):
+    ENV_SPECS[_lab_id]["antenna_tilts_deg"] = dict(LAB_V1_TILTS_DEG)
 ENTRY_POINT = "sim.envs.relock_env:RelockEnv"
 #: Ids whose entry point is not `ENTRY_POINT` (a `RelockEnv` subclass taking the same options).
 ENTRY_POINTS: dict[str, str] = {i: "sim.envs.procgen:ProcgenEnv" for i in PROCGEN_IDS}

@@ -2,7 +2,7 @@
 
 `EnvConfig()` is what the bare `RelockEnv()` runs, and what every registered id runs too:
 an id (`sim.envs.ENV_SPECS`) sets only its scene (`SCENE_FIELDS`: scenario, start pose,
-crop) and, from v2, its version's reward (`reward_version`), so the robot, estimator,
+crop, antenna tilts) and, from v2, its version's reward (`reward_version`), so the robot, estimator,
 reward and observation settings have this one source.
 
 Reward weights by env version (`REWARD_WEIGHTS`; `reward_version` picks the defaults a
@@ -37,7 +37,7 @@ class _Model(BaseModel):
 
 
 #: the options that make a registered id's scene; every other option keeps its default here
-SCENE_FIELDS = ("scenario", "start_pose", "crop_x_m", "crop_y_m")
+SCENE_FIELDS = ("scenario", "start_pose", "crop_x_m", "crop_y_m", "antenna_tilts_deg")
 
 
 class RewardWeights(_Model):
@@ -125,6 +125,10 @@ class EnvConfig(_Model):
     sector_range_m: Pos = 5.0
     #: antennas used (None: all of the scenario's); e.g. ["2"] for the paper's single antenna.
     antennas: tuple[str, ...] | None = None
+    #: boresight tilt [deg, + up] per antenna id, in place of the scenario's (ids not named
+    #: keep theirs; None: the scenario's): how `relock/Lab-v1` and `-v2` keep the tilted
+    #: antennas `single_v` had when they shipped (`sim.envs.LAB_V1_TILTS_DEG`).
+    antenna_tilts_deg: dict[str, Annotated[float, Field(ge=-90, le=90)]] | None = None
     #: fast fidelity radio: line of sight only and a coarser visibility refresh [m].
     fast_reflections: bool = False
     fast_visibility_step_m: Annotated[float, Field(ge=0, le=1)] = 0.2

@@ -72,7 +72,9 @@ are registered, v0 is not):
   most of a return, and the routes that weave (S, lawnmower) out-scored those that make more
   tags reliable (straight, V). `relock/Procgen-v1` / `-v2` first appeared with v1 / v2 of
   this history (`scenarios.procgen` v1 layouts in both). The bare `RelockEnv()` keeps v1's
-  weights.
+  weights. `relock/Lab-v1` and `-v2` keep the tilted antennas (+30/+15/−15/−30°) `single_v`
+  had when they shipped (option `antenna_tilts_deg`, `sim.envs.LAB_V1_TILTS_DEG`); the
+  scenario's antennas, and so the bare `RelockEnv()`'s, are level now, as the real robot's.
 - v1: the v0 ids' episodes changed, so the ids were bumped (v1's episodes are v0's as of
   the bump, within 1e-9):
   - the estimator re-solves in one batch every `solve_period_s` (2 s) and at the last step,

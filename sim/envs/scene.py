@@ -21,7 +21,8 @@ from sim.world import World, build
 
 
 def prepare_scenario(cfg: EnvConfig) -> Scenario:
-    """The scenario of `cfg`: loaded, cropped to `crop_x_m`/`crop_y_m`, antennas selected."""
+    """The scenario of `cfg`: loaded, cropped to `crop_x_m`/`crop_y_m`, antennas re-tilted
+    (`antenna_tilts_deg`) and selected."""
     try:
         sc = scenarios.load(cfg.scenario)
     except scenarios.ScenarioError as exc:
@@ -40,8 +41,15 @@ def prepare_scenario(cfg: EnvConfig) -> Scenario:
         for pop in data["tags"]:
             if pop.get("kind") == "shelves" and pop.get("racks"):
                 pop["racks"] = tuple(n for n in pop["racks"] if n in names)
+    have = [a["id"] for a in data["robot"]["antennas"]]
+    if cfg.antenna_tilts_deg is not None:
+        bad = [a for a in cfg.antenna_tilts_deg if a not in have]
+        if bad:
+            raise EnvError(f"antenna_tilts_deg names antennas {bad}: scenario "
+                           f"'{cfg.scenario}' has antennas {have}")
+        for a in data["robot"]["antennas"]:
+            a["tilt_deg"] = float(cfg.antenna_tilts_deg.get(a["id"], a["tilt_deg"]))
     if cfg.antennas is not None:
-        have = [a["id"] for a in data["robot"]["antennas"]]
         bad = [a for a in cfg.antennas if a not in have]
         if bad or not cfg.antennas:
             raise EnvError(f"antennas={list(cfg.antennas)}: scenario '{cfg.scenario}' has "
@@ -52,7 +60,8 @@ def prepare_scenario(cfg: EnvConfig) -> Scenario:
     # a procedural layout is checked as it is generated (`scenarios.procgen.layout`); with
     # only its duration changed (a positive budget) its geometry holds as checked
     checked = cfg.scenario.startswith(PROCGEN_PREFIX) and cfg.crop_x_m is None \
-        and cfg.crop_y_m is None and cfg.antennas is None and cfg.time_budget_s > 0
+        and cfg.crop_y_m is None and cfg.antennas is None and cfg.antenna_tilts_deg is None \
+        and cfg.time_budget_s > 0
     try:
         out = scenarios.from_dict(data, f"{sc.name} (env)")
         # the geometry once, as every scenario's; the episode's cost grows with its steps,

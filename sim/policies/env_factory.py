@@ -39,8 +39,9 @@ def make_env(name: str, **options: Any) -> RelockEnv:
 
     A built-in scenario name gets the scene of `relock/Warehouse-v1` if it names a
     warehouse, else that of `relock/Lab-v1` (the lab replicas share its geometry), with its
-    own scenario; a scenario file gets `EnvConfig`'s defaults (the registered ids' robot
-    settings) and starts where its route does. A relock id of another version is refused.
+    own scenario and antennas (not Lab-v1's pinned tilts); a scenario file gets
+    `EnvConfig`'s defaults (the registered ids' robot settings) and starts where its route
+    does. A relock id of another version is refused.
     """
     env_id = ENV_ALIASES.get(name, name)
     if env_id in ENV_SPECS:
@@ -50,6 +51,7 @@ def make_env(name: str, **options: Any) -> RelockEnv:
                           f"{', '.join(ENV_SPECS)} (v0's episodes changed: see "
                           "sim.envs.relock_env's version history)")
     if name in scenarios.builtin():
-        base = ENV_SPECS[WAREHOUSE_ID if "warehouse" in name else LAB_ID]
+        base = {k: v for k, v in ENV_SPECS[WAREHOUSE_ID if "warehouse" in name else LAB_ID]
+                .items() if k != "antenna_tilts_deg"}  # the scenario's own antennas
         return RelockEnv(**{**base, "scenario": name, **options})
     return RelockEnv(**{"scenario": name, **options})

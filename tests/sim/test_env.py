@@ -80,6 +80,37 @@ def test_registered_ids_set_only_their_scene_over_the_bare_defaults():
     assert (lab.max_speed_mps, lab.max_turn_rad_s, lab.time_budget_s) == (0.03, 0.3, 180.0)
 
 
+def test_lab_v1_and_v2_keep_their_tilted_antennas_while_single_v_is_level():
+    """gymnasium's versioning: Lab-v1 and -v2 play the episodes they shipped with, on
+    `single_v` with the antennas tilted +30/+15/-15/-30 deg (up positive); the scenario, and
+    the bare env on it, now mount them level at the same heights and side. Checked on the
+    world's antenna frames (their +z is the boresight), which the reader casts from."""
+    import scenarios
+
+    def boresights(env):  # antenna id -> (height [m], boresight elevation [deg], y of it)
+        out = {}
+        for a, T in env.unwrapped.world.T_base_antenna.items():
+            b = np.asarray(T, float)[:3, 2]
+            out[a] = (float(T[2, 3]), float(np.degrees(np.arcsin(b[2]))), float(b[1]))
+        return out
+
+    heights = {"1": 0.63, "2": 1.07, "3": 1.53, "4": 1.93}
+    pinned = {"1": 30.0, "2": 15.0, "3": -15.0, "4": -30.0}
+    sc = scenarios.load("single_v")
+    assert {a.id: (a.height_m, a.side, a.tilt_deg) for a in sc.robot.antennas} == \
+        {a: (h, "left", 0.0) for a, h in heights.items()}
+    for env_id in (LAB_ID, LAB_V2_ID):
+        got = boresights(gym.make(env_id))
+        assert got.keys() == pinned.keys()
+        for a, (h, el, y) in got.items():
+            assert h == pytest.approx(heights[a], abs=1e-9) and y > 0  # left side
+            assert el == pytest.approx(pinned[a], abs=1e-6)
+    for env in (RelockEnv(), RelockEnv(scenario="single_v")):
+        for a, (h, el, y) in boresights(env).items():
+            assert h == pytest.approx(heights[a], abs=1e-9) and y > 0
+            assert el == pytest.approx(0.0, abs=1e-6)
+
+
 def test_reward_terms_in_info_sum_to_the_reward_and_follow_their_weights():
     """`step`'s info carries the reward's five signed terms: their sum is the reward, time and
     energy follow the decision period and the command, the reliability terms follow the

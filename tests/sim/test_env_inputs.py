@@ -123,6 +123,9 @@ def test_stepping_after_a_collision_is_refused():
     ({"crop_x_m": (float("nan"), 5.0)}, r"crop_x_m\.0 = nan"),
     ({"scenario": "nope"}, "RelockEnv scenario: unknown scenario 'nope'"),
     ({"antennas": ()}, "antennas"),
+    ({"antenna_tilts_deg": {"9": 10.0}}, r"antenna_tilts_deg names antennas \['9'\]: .* has "
+                                         r"antennas \['1', '2', '3', '4'\]"),
+    ({"antenna_tilts_deg": {"1": 95.0}}, r"antenna_tilts_deg\.1 = 95\.0"),
 ])
 def test_bad_options_are_one_line(options, match):
     with pytest.raises(EnvError, match=match) as err:
