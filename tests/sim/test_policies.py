@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from relock import Z95
-from sim.envs import ENV_SPECS, LAB_ID, WAREHOUSE_ID
+from sim.envs import ENV_SPECS, LAB_ID, LAB_V1_TILTS_DEG, WAREHOUSE_ID
 from sim.envs.relock_env import RelockEnv
 from sim.policies import cli_main
 from sim.policies.planner import InfoPlanner
@@ -333,7 +333,8 @@ def test_planner_horizon_caps_at_its_distance_and_a_blocked_start_takes_a_new_ax
 
     Pinned to the estimator's numpy arithmetic: what the planner does here turns on the
     last bits of the tracker's solves (the LM's damping scaled by 1 + 1e-12, or the
-    compiled kernels' summation order, leaves it at 0.7-0.8 m after 40 steps)."""
+    compiled kernels' summation order, leaves it at 0.7-0.8 m after 40 steps); so is the
+    drive to the antennas it was tuned on, Lab-v1's tilted ones (level: 0.7 m)."""
     import scenarios
 
     monkeypatch.setenv("RELOCK_BACKEND", "numpy")
@@ -349,7 +350,7 @@ def test_planner_horizon_caps_at_its_distance_and_a_blocked_start_takes_a_new_ax
     lab.reset(lab_env, info)
     assert lab._h_s == 60.0
     env = RelockEnv(scenario=str(path), max_speed_mps=0.1, max_turn_rad_s=0.5,
-                    time_budget_s=60.0)
+                    time_budget_s=60.0, antenna_tilts_deg=LAB_V1_TILTS_DEG)
     planner = InfoPlanner()
     obs, info = env.reset(seed=1)
     planner.reset(env, info)

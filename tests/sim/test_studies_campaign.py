@@ -80,15 +80,17 @@ def test_antennas_joint_improves_with_antennas(tmp_path):
 
 
 def test_lab_trial_contract():
-    """A short testbed simulation through the lab trial: shapes, downsampling, unsolved=inf."""
+    """A short testbed simulation through the lab trial: shapes, downsampling, unsolved=inf.
+    Antenna 4: of `single_v`'s level antennas only it reads the banner in the V's first 10 s
+    (the tilted antenna 1 used to)."""
     from sim.studies import lab
 
     r = lab.run_trial({"scenario": "single_v", "overrides": {"duration_s": 10.0},
-                       "antennas": ["1"], "downsample": [1, 2]}, 5)
+                       "antennas": ["4"], "downsample": [1, 2]}, 5)
     n = r["n_tags"]
-    assert n == 50 and r["n_reads_a1_d1"] > 0
-    assert r["n_reads_a1_d2"] == (r["n_reads_a1_d1"] + 1) // 2
-    for k in ("a1_d1", "a1_d2"):
+    assert n == 50 and r["n_reads_a4_d1"] > 0
+    assert r["n_reads_a4_d2"] == (r["n_reads_a4_d1"] + 1) // 2
+    for k in ("a4_d1", "a4_d2"):
         err, ci = np.array(r[f"err_3d_{k}"]), np.array(r[f"ci_max_{k}"])
         assert err.shape == ci.shape == (n,)
         assert np.all(np.isinf(ci[np.isnan(err)]))
