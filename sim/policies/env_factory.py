@@ -45,9 +45,10 @@ def make_env(name: str, **options: Any) -> RelockEnv:
 
     A built-in scenario name gets the scene (`SCENE_FIELDS`: start pose, crop) of
     `relock/Warehouse-v1` if it names a warehouse, else that of `relock/Lab-v1` (the lab
-    replicas share its geometry), with its own scenario, reader included (not the ids' pins);
-    a scenario file gets `EnvConfig`'s defaults (the registered ids' robot
-    settings) and starts where its route does. A relock id of another version is refused.
+    replicas share its geometry), with its own scenario, reader and antennas (not the ids'
+    pins: Lab-v1's tilts, v1's dwells); a scenario file gets `EnvConfig`'s defaults (the
+    registered ids' robot settings) and starts where its route does. A relock id of another
+    version is refused.
     """
     env_id = ENV_ALIASES.get(name, name)
     if env_id in ENV_SPECS:
@@ -58,6 +59,7 @@ def make_env(name: str, **options: Any) -> RelockEnv:
                           "sim.envs.relock_env's version history)")
     if name in scenarios.builtin():
         spec = ENV_SPECS[WAREHOUSE_ID if "warehouse" in name else LAB_ID]
-        base = {k: v for k, v in spec.items() if k in SCENE_FIELDS}
+        base = {k: v for k, v in spec.items()  # the scenario's own reader and antennas
+                if k in SCENE_FIELDS and k != "antenna_tilts_deg"}
         return RelockEnv(**{**base, "scenario": name, **options})
     return RelockEnv(**{"scenario": name, **options})
