@@ -27,6 +27,7 @@ from relock.sandwich import (
     rescale_variance,
     small_sample_cov,
 )
+from relock.tag_coupling import coupling_term
 
 #: prior 1-sigma of an unmodelled relative excess path length: 0 is free space (see
 #: ``relock.calibration.PACKAGED_PATH_SCALE_SIGMA``)
@@ -78,6 +79,11 @@ def calibrated_position_covariance(
     polarisation_axes: int = CalibrationConfig.polarisation_axes,
     polarisation_span_m: float = CalibrationConfig.polarisation_span_m,
     polarisation_profile_axes: int = CalibrationConfig.polarisation_profile_axes,
+    coupling_radius_m: float = CalibrationConfig.coupling_radius_m,
+    coupling_gain_dbi: float = CalibrationConfig.coupling_gain_dbi,
+    coupling_span_m: float = CalibrationConfig.coupling_span_m,
+    k_rad_m: np.ndarray | None = None,
+    group: np.ndarray | None = None,
     backend: str = "auto",
 ) -> np.ndarray:
     """Position block (T, 3, 3) [m^2] of the calibrated covariance for the phase model with
@@ -89,7 +95,11 @@ def calibrated_position_covariance(
     the reads whose errors may be correlated (e.g. one antenna pass; segments nest in it),
     non-decreasing, read order within a track (None: track = segment, then ``segment`` must
     be non-decreasing). antenna_pos_m, boresight (M, 3); tag_pos_m (T, 3); other arguments
-    as in ``calibrated_covariance``. With the offsets eliminated (Schur complement) the
+    as in ``calibrated_covariance``. coupling_*: the tag-to-tag coupling term
+    (``relock.tag_coupling``; the other rows of tag_pos_m are the neighbours; needs
+    antenna_pos_m and tag_pos_m), k_rad_m (M,) the reads' round-trip wavenumbers 4 pi /
+    lambda [rad/m] (None: |jac_p|), group (T,) int the batch group of each tag (neighbours
+    within one; None: one group). With the offsets eliminated (Schur complement) the
     sandwich needs only the Jacobian centred per segment: O(M) work instead of O(M P^2).
     path_scale_sigma: prior 1-sigma of an unmodelled relative excess path length (needs
     antenna_pos_m and tag_pos_m; 0: off), see ``_path_scale_term``. ``backend``: the
@@ -138,6 +148,18 @@ def calibrated_position_covariance(
                 polarisation_axes
             cov = cov + polarisation_term(fr, gt, bread, pos, bs0, tp0, polarisation,
                                           n_ax, polarisation_span_m, w_k)
+    if coupling_radius_m > 0 and pos is not None and tag_pos_m is not None and M:
+        tp0 = np.asarray(tag_pos_m, dtype=np.float64)
+        if tp0.shape == (T, 3):
+            kk = np.linalg.norm(fr.g, axis=1) if k_rad_m is None else \
+                np.asarray(k_rad_m, dtype=np.float64)
+            grp = None if group is None else np.asarray(group)
+            if kk.shape != (M,) or (grp is not None and grp.shape != (T,)):
+                raise CalibrationError(f"calibration: k_rad_m must be ({M},) and group "
+                                       f"({T},)")
+            cov = cov + coupling_term(gt, bread, fr.ttag[fr.trk], pos, kk, tp0,
+                                      coupling_radius_m, coupling_gain_dbi,
+                                      _height_span(fr, pos) >= coupling_span_m, grp)
     cov[:, [0, 1, 2], [0, 1, 2]] += np.array([pose_sigma_m ** 2, pose_sigma_m ** 2,
                                               height_sigma_m ** 2])
     if tag_pos_m is not None:
@@ -160,6 +182,16 @@ class _FlatReads:
     n_k: np.ndarray      # (K,) reads per track
     start: np.ndarray    # (K,) first read of each track
     ttag: np.ndarray     # (K,) tag of each track
+
+
+def _height_span(fr: _FlatReads, pos: np.ndarray) -> np.ndarray:
+    """(T,) the span of each tag's reads' antenna heights [m] (-inf: no read)."""
+    tag_of = fr.ttag[fr.trk]
+    zmax = np.full(fr.T, -np.inf)
+    zmin = np.full(fr.T, np.inf)
+    np.maximum.at(zmax, tag_of, pos[:, 2])
+    np.minimum.at(zmin, tag_of, pos[:, 2])
+    return zmax - zmin
 
 
 def _flat_reads(jac_p: np.ndarray, resid: np.ndarray, segment: np.ndarray,

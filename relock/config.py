@@ -267,6 +267,15 @@ class CalibrationConfig:
     #: per-antenna rows' CIs cover >= 98 % without it, and it cost them 21 % of their
     #: reliable rows on the lab campaign
     polarisation_span_m: float = 0.05
+    #: the shift tag-to-tag coupling causes (``relock.tag_coupling``): every other estimate
+    #: of the call within ``coupling_radius_m`` [m] of a tag re-radiates into it as a matched
+    #: minimum-scattering tag of gain ``coupling_gain_dbi`` (0 dBi: a compact label's dipole),
+    #: its constant phase unknown; shared by the antennas, so fusion does not average it
+    #: down. Only fits whose antenna heights span at least ``coupling_span_m`` [m] get it (the
+    #: per-antenna rows cover >= 97 % without it). 0: off
+    coupling_radius_m: float = 1.0
+    coupling_gain_dbi: float = 0.0
+    coupling_span_m: float = 0.05
 
     def __post_init__(self) -> None:
         if self.polarisation not in ("off", "tag_plane", "sphere", "profile"):
@@ -281,10 +290,14 @@ class CalibrationConfig:
         if self.polarisation_profile_axes < 1:
             raise LocateError(f"CalibrationConfig.polarisation_profile_axes="
                               f"{self.polarisation_profile_axes}; allowed: >= 1")
-        for name in ("pose_sigma_m", "height_sigma_m", "shape_sigma_m"):
+        for name in ("pose_sigma_m", "height_sigma_m", "shape_sigma_m", "coupling_radius_m",
+                     "coupling_span_m"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise LocateError(f"CalibrationConfig.{name}={v}; allowed: >= 0 m")
+        if not (np.isfinite(self.coupling_gain_dbi) and -20.0 <= self.coupling_gain_dbi <= 6.0):
+            raise LocateError(f"CalibrationConfig.coupling_gain_dbi={self.coupling_gain_dbi}; "
+                              "allowed: -20 .. 6 dBi")
         if not self.shape_length_m > 0:
             raise LocateError(f"CalibrationConfig.shape_length_m={self.shape_length_m}; "
                               "allowed: > 0 m")

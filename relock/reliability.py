@@ -82,7 +82,8 @@ def calibrated_ci_cov(out: SolveOutput, floor_z_m: float | None = 0.0,
         cluster=height_clusters(pr)[pr.seg[o]] if cal.between_tracks else None,
         time_s=pr.t_s[o],
         tag_pos_m=out.lm.p, boresight=pr.bore[o], floor_z_m=floor_z_m,
-        path_scale_sigma=path_scale_sigma, backend=backend, **dataclasses.asdict(cal)),
+        path_scale_sigma=path_scale_sigma, k_rad_m=pr.k[o], group=pr.group,
+        backend=backend, **dataclasses.asdict(cal)),
         float)
     var = np.diagonal(C, axis1=1, axis2=2)
     with np.errstate(invalid="ignore"):

@@ -1,0 +1,120 @@
+"""The calibrated CI's tag-to-tag coupling term (``relock.tag_coupling``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from relock.primitives import C0_M_S
+from relock.tag_coupling import coupling_term, dipole_pair_pattern, neighbour_pairs
+
+TAG = np.array([0.0, 1.0, 1.0])
+#: neighbours on the banner plane y = 1 m, 12-25 cm from the tag
+NEIGHBOURS = np.array([[0.15, 1.0, 1.0], [-0.12, 1.0, 1.08], [0.05, 1.0, 0.8],
+                       [-0.2, 1.0, 0.88], [0.1, 1.0, 1.2]])
+
+
+def _passes(heights: tuple[float, ...] = (0.63, 1.5), n: int = 400):
+    a, bore = [], []
+    for j, h in enumerate(heights):
+        x = np.linspace(-1.5, 1.5, n) * (1 if j % 2 == 0 else -1)
+        a.append(np.column_stack([x, 0.15 * np.sin(np.linspace(0, 2 * np.pi, n)),
+                                  np.full(n, h)]))
+        bore.append(np.tile([0.0, 1.0, 0.0], (n, 1)))
+    return np.concatenate(a), np.concatenate(bore)
+
+
+def _coupling_phase(pos: np.ndarray, lam: float, axis: np.ndarray, psi: np.ndarray
+                    ) -> np.ndarray:
+    """The round-trip phase change (M,) [rad] of the tag's reads from its neighbours'
+    re-radiation (0 dBi parallel dipoles of ``axis``, constant phases ``psi`` (N,))."""
+    d0 = np.linalg.norm(TAG - pos, axis=1)
+    eps = np.zeros(pos.shape[0], complex)
+    for nb, ps in zip(NEIGHBOURS, psi):
+        d1 = np.linalg.norm(nb - pos, axis=1)
+        d2 = np.linalg.norm(TAG - nb)
+        pat = dipole_pair_pattern(np.dot(axis, (TAG - nb) / d2))
+        eps += (lam / (4 * np.pi * d2) * pat * d0 / d1
+                * np.exp(1j * (ps - 2 * np.pi * (d1 + d2 - d0) / lam)))
+    return 2.0 * np.angle(1.0 + eps)
+
+
+def _fit(extra: np.ndarray | None, pos: np.ndarray, bore: np.ndarray):
+    """The free-space fit (noise-free reads + ``extra`` phase) of the tag: its position, and
+    the centred Jacobian, bread, read tag and wavenumber of the calibration."""
+    from relock import LocateConfig, SolverConfig, synth
+    from relock.fit import solve_problems
+    from relock.model import residuals_jacobian
+    from relock.problems import prepare
+
+    t = synth.simulate_reads(TAG[None], pos, bore, rng=np.random.default_rng(0), sigma_rad=0.0,
+                             t_s=np.arange(pos.shape[0]) * 0.05)
+    if extra is not None:
+        t = dataclasses.replace(t, phase_rad=np.mod(t.phase_rad + extra, 2 * np.pi))
+    cfg = LocateConfig(solver=SolverConfig(horizontal_side="above"))
+    out = solve_problems(prepare(t, cfg).probs, cfg.solver, p_init=TAG[None])
+    P = out.probs
+    _, J = residuals_jacobian(out.lm.p, out.lm.c, P.pseg[P.seg], P.seg, P.pos, P.k, P.y)
+    n_s = np.bincount(P.seg)
+    gbar = np.stack([np.bincount(P.seg, J[:, q]) for q in range(3)], 1) / n_s[:, None]
+    gt = J - gbar[P.seg]
+    bread = np.linalg.inv(gt.T @ gt)[None]
+    return out.lm.p[0], gt, bread, P
+
+
+@pytest.mark.slow
+def test_term_is_the_shift_neighbours_of_unknown_phase_and_axis_cause() -> None:
+    """One tag read from two antenna heights, five neighbours 12-25 cm away whose constant
+    re-radiation phase is unknown (uniform) and whose common dipole axis lies at any angle
+    in the banner plane: the free-space fit of the noise-free reads moves by cm. The term
+    (estimated neighbours = true ones) matches the second moment of those moves over 64
+    draws (trace within 25 %, each axis within a factor 2; first order in the coupling)."""
+    pos, bore = _passes()
+    lam = C0_M_S / 866.9e6
+    p0, gt, bread, P = _fit(None, pos, bore)
+    np.testing.assert_allclose(p0, TAG, atol=2e-5)       # noise-free: exact recovery
+    rng = np.random.default_rng(4)
+    shifts = []
+    for al in (np.arange(16) + 0.5) * np.pi / 16:
+        axis = np.array([np.cos(al), 0.0, np.sin(al)])
+        for _ in range(4):
+            psi = rng.uniform(0.0, 2 * np.pi, NEIGHBOURS.shape[0])
+            shifts.append(_fit(_coupling_phase(pos, lam, axis, psi), pos, bore)[0] - p0)
+    b = np.array(shifts)
+    mc = b.T @ b / b.shape[0]
+    assert np.sqrt(np.trace(mc)) > 0.01                     # a cm-scale effect
+    tags = np.concatenate([TAG[None], NEIGHBOURS])
+    use = np.array([True] + [False] * NEIGHBOURS.shape[0])
+    brd = np.concatenate([bread, np.zeros((NEIGHBOURS.shape[0], 3, 3))])
+    term = coupling_term(gt, brd, np.zeros(P.pos.shape[0], np.int64), P.pos, P.k, tags, 1.0,
+                         0.0, use)[0]
+    assert 0.75 <= np.trace(term) / np.trace(mc) <= 1.25, (np.diag(term), np.diag(mc))
+    assert np.all((np.diag(term) >= 0.5 * np.diag(mc)) & (np.diag(term) <= 2 * np.diag(mc)))
+
+
+def test_no_neighbour_no_term_and_the_pairs_respect_radius_groups_and_use() -> None:
+    """Without neighbours in the call (or radius 0, or another batch group) the term is 0;
+    the pairs are every other finite estimate within the radius, both ways."""
+    pos, bore = _passes(n=100)
+    _, gt, bread, P = _fit(None, pos, bore)
+    tag_of = np.zeros(P.pos.shape[0], np.int64)
+    z = coupling_term(gt, bread, tag_of, P.pos, P.k, TAG[None], 1.0, 0.0, np.array([True]))
+    np.testing.assert_array_equal(z, 0.0)
+    tags = np.concatenate([TAG[None], NEIGHBOURS[:1]])
+    brd = np.concatenate([bread, np.zeros((1, 3, 3))])
+    on = coupling_term(gt, brd, tag_of, P.pos, P.k, tags, 1.0, 0.0, np.array([True, False]))
+    assert np.all(np.linalg.eigvalsh(on[0]) >= -1e-15) and np.trace(on[0]) > 0
+    for kw in ({"radius_m": 0.0}, {"group": np.array([0, 1])}):
+        args = {"radius_m": 1.0, "group": None, **kw}
+        np.testing.assert_array_equal(
+            coupling_term(gt, brd, tag_of, P.pos, P.k, tags, args["radius_m"], 0.0,
+                          np.array([True, False]), args["group"]), 0.0)
+    pts = np.array([[0, 0, 0], [0.5, 0, 0], [2.0, 0, 0], [np.nan, 0, 0], [0.0, 0.9, 0]])
+    t, n = neighbour_pairs(pts, 1.0, np.ones(5, bool))
+    assert sorted(zip(t.tolist(), n.tolist())) == [(0, 1), (0, 4), (1, 0), (4, 0)]
+    t, n = neighbour_pairs(pts, 1.0, np.array([False, True, True, True, True]))
+    assert sorted(zip(t.tolist(), n.tolist())) == [(1, 0), (4, 0)]
+    np.testing.assert_allclose(dipole_pair_pattern(np.array([0.0, 1.0, -1.0, 0.5])),
+                               [1.0, 0.0, 0.0, np.cos(np.pi / 4) ** 2 / 0.75])
