@@ -82,6 +82,7 @@ def calibrated_position_covariance(
     coupling_radius_m: float = CalibrationConfig.coupling_radius_m,
     coupling_gain_dbi: float = CalibrationConfig.coupling_gain_dbi,
     coupling_span_m: float = CalibrationConfig.coupling_span_m,
+    coupling_neighbours: int = CalibrationConfig.coupling_neighbours,
     k_rad_m: np.ndarray | None = None,
     group: np.ndarray | None = None,
     backend: str = "auto",
@@ -159,7 +160,8 @@ def calibrated_position_covariance(
                                        f"({T},)")
             cov = cov + coupling_term(gt, bread, fr.ttag[fr.trk], pos, kk, tp0,
                                       coupling_radius_m, coupling_gain_dbi,
-                                      _height_span(fr, pos) >= coupling_span_m, grp)
+                                      _height_span(fr, pos) >= coupling_span_m, grp,
+                                      coupling_neighbours)
     cov[:, [0, 1, 2], [0, 1, 2]] += np.array([pose_sigma_m ** 2, pose_sigma_m ** 2,
                                               height_sigma_m ** 2])
     if tag_pos_m is not None:

@@ -272,10 +272,13 @@ class CalibrationConfig:
     #: minimum-scattering tag of gain ``coupling_gain_dbi`` (0 dBi: a compact label's dipole),
     #: its constant phase unknown; shared by the antennas, so fusion does not average it
     #: down. Only fits whose antenna heights span at least ``coupling_span_m`` [m] get it (the
-    #: per-antenna rows cover >= 97 % without it). 0: off
+    #: per-antenna rows cover >= 97 % without it). At most the ``coupling_neighbours``
+    #: nearest count (a truncation for dense item tags; a 2 m x 0.5 m banner of 50 tags is
+    #: whole). 0: off
     coupling_radius_m: float = 1.0
     coupling_gain_dbi: float = 0.0
     coupling_span_m: float = 0.05
+    coupling_neighbours: int = 64
 
     def __post_init__(self) -> None:
         if self.polarisation not in ("off", "tag_plane", "sphere", "profile"):
@@ -287,6 +290,9 @@ class CalibrationConfig:
         if self.polarisation_axes < 1:
             raise LocateError(f"CalibrationConfig.polarisation_axes="
                               f"{self.polarisation_axes}; allowed: >= 1")
+        if self.coupling_neighbours < 1:
+            raise LocateError(f"CalibrationConfig.coupling_neighbours="
+                              f"{self.coupling_neighbours}; allowed: >= 1")
         if self.polarisation_profile_axes < 1:
             raise LocateError(f"CalibrationConfig.polarisation_profile_axes="
                               f"{self.polarisation_profile_axes}; allowed: >= 1")

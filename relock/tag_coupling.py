@@ -52,39 +52,52 @@ def dipole_pair_pattern(c: np.ndarray) -> np.ndarray:
 
 
 def neighbour_pairs(tag_pos_m: np.ndarray, radius_m: float, use: np.ndarray,
-                    group: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(tag (P,), neighbour (P,)) index pairs: every finite estimate within ``radius_m`` [m]
-    of a finite estimate of a tag in ``use`` (T,) bool, itself excluded, of the same
-    ``group`` (T,) int (None: one group)."""
+                    group: np.ndarray | None = None, max_neighbours: int = 64
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(tag (P,), neighbour (P,)) index pairs, sorted: for each tag in ``use`` (T,) bool
+    with a finite estimate, the ``max_neighbours`` nearest other finite estimates within
+    ``radius_m`` [m] of the same ``group`` (T,) int (None: one group)."""
     tp = np.asarray(tag_pos_m, dtype=np.float64)
-    fin = np.flatnonzero(np.all(np.isfinite(tp), axis=1))
-    if fin.size < 2 or radius_m <= 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    pr = cKDTree(tp[fin]).query_pairs(radius_m, output_type="ndarray")
-    a, b = fin[pr[:, 0]], fin[pr[:, 1]]
-    t = np.concatenate([a, b]).astype(np.int64)
-    n = np.concatenate([b, a]).astype(np.int64)
-    keep = use[t] & (np.linalg.norm(tp[t] - tp[n], axis=1) > 1e-6)
-    if group is not None:
-        keep &= group[t] == group[n]
-    o = np.lexsort((n[keep], t[keep]))
-    return t[keep][o], n[keep][o]
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    fin = np.all(np.isfinite(tp), axis=1)
+    grp = np.zeros(tp.shape[0], np.int64) if group is None else np.asarray(group, np.int64)
+    ts, ns = [], []
+    for gv in np.unique(grp[fin]):
+        idx = np.flatnonzero(fin & (grp == gv))
+        mine = idx[use[idx]]
+        if idx.size < 2 or mine.size == 0 or radius_m <= 0:
+            continue
+        k = min(max_neighbours + 1, idx.size)
+        d, j = cKDTree(tp[idx]).query(tp[mine], k=k, distance_upper_bound=radius_m)
+        d, j = d.reshape(mine.size, k), j.reshape(mine.size, k)
+        ok = np.isfinite(d) & (j < idx.size)
+        t = np.repeat(mine, k).reshape(mine.size, k)[ok]
+        n = idx[np.where(ok, j, 0)][ok]
+        keep = np.linalg.norm(tp[t] - tp[n], axis=1) > 1e-6      # itself (or a duplicate)
+        ts.append(t[keep])
+        ns.append(n[keep])
+    if not ts:
+        return none
+    t, n = np.concatenate(ts), np.concatenate(ns)
+    o = np.lexsort((n, t))
+    return t[o].astype(np.int64), n[o].astype(np.int64)
 
 
 def coupling_term(gt: np.ndarray, bread: np.ndarray, tag_of: np.ndarray, pos: np.ndarray,
                   k_rad_m: np.ndarray, tag_pos_m: np.ndarray, radius_m: float,
                   gain_dbi: float, use: np.ndarray, group: np.ndarray | None = None,
-                  n_axes: int = 12) -> np.ndarray:
+                  max_neighbours: int = 64, n_axes: int = 12) -> np.ndarray:
     """Second moment (T, 3, 3) [m^2] of the estimate's shift from tag-to-tag coupling (the
     module's docstring). gt (M, 3) the Jacobian centred per segment [rad/m], bread (T, 3, 3)
     (J^T J)^-1, tag_of (M,) tag of each read, pos (M, 3) antenna positions [m], k_rad_m
     (M,) the round-trip wavenumber 4 pi / lambda, tag_pos_m (T, 3) the estimates of the
-    call (the neighbours), ``use`` (T,) the tags that get the term, ``group`` (T,) batch
-    group (neighbours only within one), ``n_axes`` axes of the prior."""
+    call (the neighbours: the ``max_neighbours`` nearest within ``radius_m``), ``use`` (T,)
+    the tags that get the term, ``group`` (T,) batch group (neighbours only within one),
+    ``n_axes`` axes of the prior."""
     T = bread.shape[0]
     out = np.zeros((T, 3, 3))
     tp = np.asarray(tag_pos_m, dtype=np.float64)
-    pt, pn = neighbour_pairs(tp, radius_m, use, group)
+    pt, pn = neighbour_pairs(tp, radius_m, use, group, max_neighbours)
     if pt.size == 0 or gt.shape[0] == 0:
         return out
     g_lin = 10.0 ** (gain_dbi / 10.0)

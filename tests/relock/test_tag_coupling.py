@@ -113,6 +113,8 @@ def test_no_neighbour_no_term_and_the_pairs_respect_radius_groups_and_use() -> N
                           np.array([True, False]), args["group"]), 0.0)
     pts = np.array([[0, 0, 0], [0.5, 0, 0], [2.0, 0, 0], [np.nan, 0, 0], [0.0, 0.9, 0]])
     t, n = neighbour_pairs(pts, 1.0, np.ones(5, bool))
+    assert sorted(zip(*neighbour_pairs(pts, 1.0, np.ones(5, bool), max_neighbours=1))) == \
+        [(0, 1), (1, 0), (4, 0)]
     assert sorted(zip(t.tolist(), n.tolist())) == [(0, 1), (0, 4), (1, 0), (4, 0)]
     t, n = neighbour_pairs(pts, 1.0, np.array([False, True, True, True, True]))
     assert sorted(zip(t.tolist(), n.tolist())) == [(1, 0), (4, 0)]
