@@ -120,3 +120,47 @@ def test_no_neighbour_no_term_and_the_pairs_respect_radius_groups_and_use() -> N
     assert sorted(zip(t.tolist(), n.tolist())) == [(1, 0), (4, 0)]
     np.testing.assert_allclose(dipole_pair_pattern(np.array([0.0, 1.0, -1.0, 0.5])),
                                [1.0, 0.0, 0.0, np.cos(np.pi / 4) ** 2 / 0.75])
+
+
+def test_calibrated_covariance_adds_the_term_between_estimates_of_one_call() -> None:
+    """Two tags 15 cm apart, each read from two antenna heights: with ``coupling_radius_m``
+    the flat calibrated covariance of each grows by exactly ``coupling_term`` with the other
+    estimate as its neighbour; off (the default) it is the covariance without it, and a
+    batch group of its own per tag removes it."""
+    from relock.calibration import calibrated_position_covariance
+    from relock.config import CalibrationConfig, LocateError
+
+    pos, _ = _passes(n=150)
+    tags = np.array([TAG, TAG + np.array([0.15, 0.0, 0.0])])
+    k = np.full(pos.shape[0], 4 * np.pi * 866.9e6 / C0_M_S)
+    rng = np.random.default_rng(3)
+    g, r, seg, ap, tag_of = [], [], [], [], []
+    for t in range(2):
+        d = tags[t] - pos
+        g.append(k[:, None] * d / np.linalg.norm(d, axis=1)[:, None])
+        r.append(rng.normal(0.0, 0.05, pos.shape[0]))
+        seg.append(2 * t + (pos[:, 2] > 1.0))
+        ap.append(pos)
+        tag_of.append(np.full(pos.shape[0], t))
+    J, res, sg, A, to = (np.concatenate(v) for v in (g, r, seg, ap, tag_of))
+    o = np.lexsort((np.arange(sg.size), sg))
+    J, res, sg, A, to = J[o], res[o], sg[o], A[o], to[o]
+    args = (J, res, sg, np.array([0, 0, 1, 1]), np.array([0.0025, 0.0025]))
+    kw = {"antenna_pos_m": A, "tag_pos_m": tags, "floor_z_m": None, "polarisation": "off",
+          "k_rad_m": k[:1].repeat(sg.size)}
+    off = calibrated_position_covariance(*args, **kw)
+    on = calibrated_position_covariance(*args, **kw, coupling_radius_m=1.0)
+    sep = calibrated_position_covariance(*args, **kw, coupling_radius_m=1.0,
+                                         group=np.array([0, 1]))
+    gt = J - (np.stack([np.bincount(sg, J[:, q]) for q in range(3)], 1)
+              / np.bincount(sg)[:, None])[sg]
+    bread = np.stack([np.linalg.inv(gt[to == t].T @ gt[to == t]) for t in range(2)])
+    term = coupling_term(gt, bread, to, A, kw["k_rad_m"], tags, 1.0, 0.0, np.ones(2, bool))
+    assert np.all(np.trace(term, axis1=1, axis2=2) > 0)
+    np.testing.assert_allclose(on - off, term, rtol=1e-6, atol=1e-12)
+    np.testing.assert_array_equal(sep, off)
+    assert CalibrationConfig().coupling_radius_m == 0.0
+    for bad in ({"coupling_radius_m": -1.0}, {"coupling_neighbours": 0},
+                {"coupling_gain_dbi": float("nan")}):
+        with pytest.raises(LocateError, match="coupling"):
+            CalibrationConfig(**bad)
