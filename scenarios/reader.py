@@ -191,9 +191,9 @@ class ChannelConfig(BaseModel):
     #: the field it receives into it (matched minimum-scattering tag antenna, σ = λ²G²/4π:
     #: Nikitin & Rao, IEEE AP Magazine 48(6), 2006; `sim.radio.channel.TagCoupling`) [m];
     #: 0 = off. A neighbour 10 cm away adds up to 0.28 of the direct amplitude. Off by
-    #: default: 1.0 m (converged) moves the real replicas' joint errors toward the real ones
-    #: on all four datasets, but the env's calibrated CI then covers 94 % of its reliable
-    #: tags and single_v's fused error leaves the regression tolerance (docs/fidelity.md).
+    #: default: 1.0 m (converged) moves the real replicas' joint errors and residuals toward
+    #: the real ones on all four datasets, but the lab campaign's fused CI95 then covers
+    #: 92.4 % (93.5 % with relock's coupling term), not 95 % (docs/fidelity.md).
     tag_coupling_radius_m: float = Field(0.0, ge=0.0, le=2.0)
 
 
