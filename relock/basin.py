@@ -403,12 +403,12 @@ def residual_covariance(out: SolveOutput, cfg: LocateConfig) -> np.ndarray:
     """(G, 3, 3) [m^2] the calibrated position covariance of ``out`` from its residuals
     alone (their level and correlation): without the priors for what no cost sees (pose,
     height, path shape, polarisation, coupling, path scale). With
-    ``BasinConfig.centre_between_tracks``
-    the sandwich is scaled by the Birge ratio of the tracks (pooled per antenna height)
-    where it exceeds 1 (``relock.calibration_flat.between_track_ratio``): a cluster-robust
-    variance, what the residuals themselves say about tracks that disagree more than their
-    within-track errors allow (an antenna whose multipath pulls its track away); it is a
-    statistic of the residuals, so it vanishes with them."""
+    ``BasinConfig.centre_between_tracks`` the sandwich is scaled by the Birge ratio of the
+    tracks (pooled per antenna height) where it exceeds 1
+    (``relock.calibration_flat.between_track_ratio``): a cluster-robust variance, what the
+    residuals themselves say about tracks that disagree more than their within-track errors
+    allow (an antenna whose multipath pulls its track away); it is a statistic of the
+    residuals, so it vanishes with them."""
     terms = dataclasses.replace(cfg.calibration, pose_sigma_m=0.0, height_sigma_m=0.0,
                                 shape_sigma_m=0.0, polarisation="off", coupling_radius_m=0.0,
                                 between_tracks=(cfg.calibration.between_tracks
