@@ -50,6 +50,48 @@ class Visibility:
 ScattererSets = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
+class TagLegTable:
+    """The scatterer-to-tag legs of links, kept across `Channel.forward` calls: a tag's
+    legs depend only on its position, its dipole axis and its scatterers, which stay where
+    they are while its reader does. Tags are (row, tag) of a batch of `rows` readers of at
+    most `tags` tags each; a tag's legs take as many rows of `legs` as it has scatterers,
+    filled by `sim.radio.kernels.diffuse_terms` on its first link (the values it would
+    compute without the table, so the channel is the same bit for bit).
+
+    Bounded: at most `max_pairs` (tag, scatterer) legs of 64 bytes. When they run out the
+    kernel computes the rest without the table and `full` says so; `reset` then forgets
+    every tag (they are filled again as they come). A row whose reader changes is
+    `forget`-ten (its old rows stay unused until the next reset).
+    """
+
+    def __init__(self, rows: int, tags: int, max_pairs: int) -> None:
+        #: (rows, tags) each tag's first row in `legs`, -1: none yet
+        self.slot = np.full((rows, tags), -1, np.int64)
+        #: (max_pairs, 8): d2 [m], 1/d2, k2 (3), u·k2, cos(π/2 u·k2), sin² (`diffuse_terms`)
+        self.legs = np.empty((max_pairs, 8))
+        #: [rows of `legs` in use, 1 if a tag found no room]
+        self.state = np.zeros(2, np.int64)
+        self.n_resets = 0
+
+    @property
+    def full(self) -> bool:
+        return bool(self.state[1])
+
+    def forget(self, row: int) -> None:
+        self.slot[row] = -1
+
+    def reset(self) -> None:
+        self.slot[:] = -1
+        self.state[:] = 0
+        self.n_resets += 1
+
+
+#: a `TagLegTable` and the (row, tag) of each of N links (N,) int64 each (`Channel.forward`)
+TagLegs = tuple[TagLegTable, np.ndarray, np.ndarray]
+_NO_LEGS = (np.zeros((0, 0), np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+            np.zeros((0, 8)), np.zeros(2, np.int64))
+
+
 @dataclass(frozen=True)
 class Reflection:
     """Image-method geometry of (link, face) pairs, all (P, ...) arrays."""
@@ -354,6 +396,7 @@ class Channel:
         vis: Visibility,
         return_paths: bool = False,
         scatterers: ScattererSets | None = None,
+        tag_legs: TagLegs | None = None,
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Forward channel h_f (N,) complex of N links; dimensionless (|h_f|² = power gain).
 
@@ -363,6 +406,8 @@ class Channel:
         scatterers: each link's own diffuse scatterers (`ScattererSets`: e.g. the links of
         several readers of one scene and config, each with its own clutter, in one call);
         None: this channel's.
+        tag_legs: the compiled diffuse term's kept scatterer-to-tag legs (`TagLegTable`) and
+        each link's tag in it; the same channel (the numpy path ignores them).
         """
         a_pos = np.asarray(a_pos, dtype=float)
         N = a_pos.shape[0]
@@ -411,7 +456,8 @@ class Channel:
             h_ref = h_ref * vis.leg_T * geo.valid
             h = h + np.bincount(r, h_ref.real, N) + 1j * np.bincount(r, h_ref.imag, N)
         if scatterers is not None or self.scatterer_pos_m.shape[0]:
-            h = h + self._diffuse(a_pos, R_world_antenna, t_pos, t_axis, lam, scatterers)
+            h = h + self._diffuse(a_pos, R_world_antenna, t_pos, t_axis, lam, scatterers,
+                                  tag_legs)
         if self.coupling.active:
             h = h + self._coupled(a_pos, R_world_antenna, t_pos, t_axis, lam) * vis.los_T
         if return_paths:
@@ -426,13 +472,15 @@ class Channel:
         t_axis: np.ndarray,
         lam: np.ndarray,
         sets: ScattererSets | None = None,
+        tag_legs: TagLegs | None = None,
     ) -> np.ndarray:
         """Diffuse term: point scatterers (bistatic radar equation, random phase, unblocked).
 
         Each scatterer re-radiates the incident field's component transverse to the new
         direction; amplitude sqrt(G_a)·λ·sqrt(σ)/((4π)^1.5 d1 d2). Each link over its own
         scatterers (`sets`; None: this channel's), compiled (`sim.radio.kernels.
-        diffuse_terms`: one pass over every link) or in numpy (`_diffuse_set`, per set).
+        diffuse_terms`: one pass over every link, with `tag_legs` its scatterer-to-tag legs
+        kept across calls) or in numpy (`_diffuse_set`, per set).
         """
         N = a_pos.shape[0]
         if sets is None:
@@ -445,10 +493,14 @@ class Channel:
 
             prm = self._prm()
             c = np.ascontiguousarray
+            legs = _NO_LEGS
+            if tag_legs is not None:
+                tab, l_row, l_tag = tag_legs
+                legs = (tab.slot, c(l_row, np.int64), c(l_tag, np.int64), tab.legs, tab.state)
             return diffuse_terms(c(a_pos, np.float64), c(R, np.float64), c(t_pos, np.float64),
                                  c(t_axis, np.float64), c(lam, np.float64), c(S, np.float64),
                                  c(S_phase, np.float64), c(first, np.int64),
-                                 c(count, np.int64), prm)
+                                 c(count, np.int64), prm, *legs)
         out = np.zeros(N, dtype=complex)
         for f in np.unique(first).tolist():  # the links of each scatterer set at once
             idx = np.flatnonzero(first == f)

@@ -435,7 +435,8 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
 @jit
 def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
                   lam: np.ndarray, S: np.ndarray, S_phase: np.ndarray, first: np.ndarray,
-                  count: np.ndarray, prm: np.ndarray) -> np.ndarray:
+                  count: np.ndarray, prm: np.ndarray, slot: np.ndarray, l_row: np.ndarray,
+                  l_tag: np.ndarray, legs: np.ndarray, state: np.ndarray) -> np.ndarray:
     """``sim.radio.channel.Channel._diffuse`` of N links, link i over its own scatterers
     S[first[i]:first[i] + count[i]] (positions (J, 3) [m], phases (J,) [rad]): (N,) complex.
     a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna, lam (N,) [m]. prm = [patch
@@ -452,7 +453,14 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
     (a nearly linear patch seen along its polarisation) e is formed as the numpy path
     forms it. A link with the previous link's antenna pose and scatterers (e.g. the
     candidate tags of one powered-set evaluation) reuses its antenna-to-scatterer legs
-    (the same values)."""
+    (the same values).
+
+    The scatterer-to-tag legs, kept across calls (``sim.radio.channel.TagLegTable``): link
+    i's tag is (l_row[i], l_tag[i]) (l_row empty: no table), whose count[i] legs (d2, 1/d2,
+    k2 (3), u·k2, cos(π/2 u·k2), sin²) are rows slot[l_row[i], l_tag[i]] on of legs (L, 8);
+    a tag without rows (slot -1) gets them at state[0] (rows in use, moved on), computed as
+    without the table, or, when fewer than count[i] rows are left, is computed without them
+    and state[1] set to 1 (the table is full). The same values either way."""
     N = a_pos.shape[0]
     out = np.zeros(N, np.complex128)
     j_max = 0
@@ -492,6 +500,20 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
                     if R[i, u, w] != R[prev, u, w]:
                         same = False
         prev = i
+        # this tag's scatterer legs: read (kept), computed and kept (fill), or computed
+        base = -1
+        fill = False
+        if l_row.size and count[i] > 0:
+            base = slot[l_row[i], l_tag[i]]
+            if base < 0:
+                if state[0] + count[i] <= legs.shape[0]:
+                    base = state[0]
+                    state[0] += count[i]
+                    slot[l_row[i], l_tag[i]] = base
+                    fill = True
+                else:
+                    state[1] = 1
+        kept = base >= 0 and not fill
         acc_r = 0.0
         acc_i = 0.0
         f0 = first[i]
@@ -514,11 +536,24 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
                 leg[jj, 0], leg[jj, 1] = d1, i1
                 leg[jj, 2], leg[jj, 3], leg[jj, 4] = k1x, k1y, k1z
                 leg[jj, 5], leg[jj, 6], leg[jj, 7] = sg, pkr, pki
-            wx, wy2, wz = tx - sx, ty - sy, tz - sz
-            d2 = math.sqrt(wx * wx + wy2 * wy2 + wz * wz)
-            i2 = 1.0 / max(d2, 1e-12)
-            k2x, k2y, k2z = wx * i2, wy2 * i2, wz * i2
-            cos_t = ux * k2x + uy * k2y + uz * k2z
+            if kept:
+                b = base + jj
+                d2, i2 = legs[b, 0], legs[b, 1]
+                k2x, k2y, k2z = legs[b, 2], legs[b, 3], legs[b, 4]
+                cos_t, cos_h, sin2 = legs[b, 5], legs[b, 6], legs[b, 7]
+            else:
+                wx, wy2, wz = tx - sx, ty - sy, tz - sz
+                d2 = math.sqrt(wx * wx + wy2 * wy2 + wz * wz)
+                i2 = 1.0 / max(d2, 1e-12)
+                k2x, k2y, k2z = wx * i2, wy2 * i2, wz * i2
+                cos_t = ux * k2x + uy * k2y + uz * k2z
+                cos_h = math.cos(half_pi * cos_t)
+                sin2 = max(1.0 - cos_t * cos_t, 1e-12)
+                if fill:
+                    b = base + jj
+                    legs[b, 0], legs[b, 1] = d2, i2
+                    legs[b, 2], legs[b, 3], legs[b, 4] = k2x, k2y, k2z
+                    legs[b, 5], legs[b, 6], legs[b, 7] = cos_t, cos_h, sin2
             e2 = p2 - pkr * pkr - pki * pki
             if e2 >= 1e-6 * p2:
                 vk1 = (ux * k1x + uy * k1y + uz * k1z) \
@@ -538,8 +573,7 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
                 vtx, vty, vtz = ux - cos_t * k2x, uy - cos_t * k2y, uz - cos_t * k2z
                 cr = vtx * er0 + vty * er1 + vtz * er2
                 ci = vtx * ei0 + vty * ei1 + vtz * ei2
-            sin2 = max(1.0 - cos_t * cos_t, 1e-12)
-            amp = sg * amp0 * i1 * i2 * math.cos(half_pi * cos_t) * inv_e / sin2
+            amp = sg * amp0 * i1 * i2 * cos_h * inv_e / sin2
             ph = wave * (d1 + d2) + S_phase[j]
             ar, ai = amp * cr, amp * ci
             cp, sp = math.cos(ph), math.sin(ph)

@@ -22,7 +22,7 @@ from relock.backend import use_numba
 from relock.primitives import C0_M_S
 from scenarios.reader import ReaderConfig, ReaderFaults
 from sim.radio.antenna import patch_gain
-from sim.radio.channel import Channel, Visibility
+from sim.radio.channel import Channel, TagLegs, TagLegTable, Visibility
 from sim.radio.gen2 import Gen2Inventory, MacRows
 
 # the raw reads' names, re-exported: this module's before sim.radio.raw_reads was split off
@@ -444,12 +444,13 @@ class Reader:
         order = self.hop_order
         return int(order[math.floor(t_s / self.cfg.hop_dwell_s) % order.size])
 
-    def _field_jobs(self, plan: list[tuple[int, float, tuple, bool]], pos_k: np.ndarray,
-                    R_k: np.ndarray, k: int, jobs: list[_PowerJob],
+    def _field_jobs(self, row: int, plan: list[tuple[int, float, tuple, bool]],
+                    pos_k: np.ndarray, R_k: np.ndarray, k: int, jobs: list[_PowerJob],
                     pending: list[tuple[Reader, tuple, Visibility, Any]]) -> int:
-        """This reader's part of `_evaluate_fields`: the planned segments' fields, with the
-        antenna poses of the live ones from row k on of pos_k / R_k; the powered sets due go
-        to `jobs`, the segments waiting for them to `pending`. Returns the next row.
+        """This reader's (batch row `row`) part of `_evaluate_fields`: the planned segments'
+        fields, with the antenna poses of the live ones from row k on of pos_k / R_k; the
+        powered sets due go to `jobs`, the segments waiting for them to `pending`. Returns
+        the next row of pos_k.
 
         In segment order, per (antenna column, channel): the open paths (blocking, candidate
         reflections: the costly part) are recomputed when the antenna moved more than
@@ -480,7 +481,7 @@ class Reader:
             if hit["powered"] is None:
                 job: dict[str, Any] = dict(powered=None)
                 hit["powered"] = job
-                jobs.append(_PowerJob(self, hit, job, a_pos, a_R, t_s, col))
+                jobs.append(_PowerJob(row, self, hit, job, a_pos, a_R, t_s, col))
             pending.append((self, key, hit["vis"], hit["powered"]))
         return k
 
@@ -673,11 +674,14 @@ class Reader:
 #: (reader row (K,), t_s (K,), antenna column (K,)) -> (pos_m (K, 3), R_world_antenna
 #: (K, 3, 3)): the pose of antenna column col[k] of the reader in row row[k] at t_s[k]
 BatchPosesFn = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+#: (batch rows (N,), tags (N,)) of links -> their kept scatterer-to-tag legs, or None
+LegsFn = Callable[[np.ndarray, np.ndarray], TagLegs | None]
 #: a schedule segment with reads: (antenna column, its open paths, tags (R,), times (R,), port)
 _Segment = tuple[int, Visibility, np.ndarray, np.ndarray, int]
 
 
 class _PowerJob(NamedTuple):
+    row: int  # the reader's batch row
     reader: Reader
     hit: dict[str, Any]
     job: dict[str, Any]
@@ -785,8 +789,38 @@ class ReaderBatch:
         #: reads, for comparisons)
         self.fast = True
 
+    #: the most (tag, scatterer) legs a batch keeps (`sim.radio.channel.TagLegTable`, 64
+    #: bytes each: 1 << 20 is 64 MiB; a batch needing fewer takes what it needs); 0: none
+    #: kept (the compiled diffuse term then computes every leg on every call, the same values)
+    leg_pairs_max: int = 1 << 20
+    #: the kept scatterer-to-tag legs of the rows' tags (`_tag_legs`), None: to be built
+    _legs: TagLegTable | None
+
     def _n_tags(self) -> int:
         return max(int(r.tag_ids.shape[0]) for r in self.readers)
+
+    def _tag_legs(self, row: np.ndarray, tags: np.ndarray) -> TagLegs | None:
+        """The kept scatterer-to-tag legs of links to tags `tags` (N,) of batch rows `row`
+        (N,), for `Channel.forward`; None on numpy, without scatterers or with
+        `leg_pairs_max` 0. The table holds every row's tags' legs if they fit in
+        `leg_pairs_max`, else it is refilled whenever it runs full (the tags of the latest
+        calls)."""
+        if self.leg_pairs_max <= 0 or not self.readers[0].channel.compiled:
+            return None
+        tab = self._legs
+        if tab is None or tab.full:
+            need = sum(int(r.tag_ids.shape[0]) * int(r.channel.scatterer_pos_m.shape[0])
+                       for r in self.readers)
+            if need == 0:
+                return None
+            # room for the rows' own tags and those of a few new readers (`set`)
+            size = min(self.leg_pairs_max, need + need // 2)
+            if tab is None or size > tab.legs.shape[0]:
+                tab = TagLegTable(len(self.readers), self.tag_pos_m.shape[1], size)
+                self._legs = tab
+            else:
+                tab.reset()
+        return tab, row, tags
 
     def _check(self, r: Reader) -> None:
         r0 = self.readers[0]
@@ -815,6 +849,7 @@ class ReaderBatch:
         #: `Visibility` they were copied from (`_advance_rows`)
         self._los = np.zeros((len(rs), T), complex)
         self._los_of: list[Visibility | None] = [None] * len(rs)
+        self._legs = None
 
     def __len__(self) -> int:
         return len(self.readers)
@@ -824,6 +859,8 @@ class ReaderBatch:
         self._check(reader)
         self.readers[row] = reader
         self._scat = None
+        if self._legs is not None:
+            self._legs.forget(row)
         T = int(reader.tag_ids.shape[0])
         if T > self.tag_offset_rad.shape[1]:  # mixed: a world with more tags
             self._stack()
@@ -894,7 +931,7 @@ class ReaderBatch:
         plans = [(i, r, r._plan(r.mac.t_s, e)) for i, r, e in items]
         plans = [p for p in plans if p[2]]
         if plans:
-            _evaluate_fields(plans, poses, self._group_key)
+            _evaluate_fields(plans, poses, self._group_key, self._tag_legs)
         segs = [s for s in self._run_macs(items, poses) if s[2]]
         if not segs:
             for _, r, _ in items:
@@ -983,7 +1020,8 @@ class ReaderBatch:
             go = go[stop < t_end[go]]
         if plans:
             _evaluate_fields([(int(rows[j]), rs[int(rows[j])], p)
-                              for j, p in sorted(plans.items())], poses, self._group_key)
+                              for j, p in sorted(plans.items())], poses, self._group_key,
+                             self._tag_legs)
         # -- the MACs, in rounds (`_run_macs`, `_walk`)
         m0 = rs[0].mac
         s1, dual = m0.cfg.session == "S1", m0.cfg.target == "AB"
@@ -1275,7 +1313,7 @@ class ReaderBatch:
         freq = r0.plan_hz[ch_idx]
         h, h_los, _ = r0.channel.forward(
             a_pos, a_R, t_pos, t_axis, freq, vis_all, return_paths=True,
-            scatterers=self._row_scatterers(row))
+            scatterers=self._row_scatterers(row), tag_legs=self._tag_legs(row, tags))
         rho = None
         if any(r.record_rho for r, _ in members):
             a_los = np.abs(h_los)
@@ -1361,13 +1399,14 @@ def _by_scene(r: Reader) -> int:
 
 
 def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple, bool]]]],
-                     poses: BatchPosesFn, group_key: Callable[[Reader], int] = _by_scene
-                     ) -> None:
+                     poses: BatchPosesFn, group_key: Callable[[Reader], int] = _by_scene,
+                     tag_legs: LegsFn | None = None) -> None:
     """Open paths and powered tags of the planned segments of (reader row, reader, plan),
     into each reader's `_fields[key]`: the antenna poses at the anchors of every live
     segment in one `poses` call, then per reader its caches (`Reader._field_jobs`), then all
     the powered sets due in one batched channel evaluation per key (`ReaderBatch.
-    _group_key`: by radio scene unless the batch is mixed)."""
+    _group_key`: by radio scene unless the batch is mixed; `tag_legs`: the batch's kept
+    scatterer-to-tag legs, `ReaderBatch._tag_legs`)."""
     rr: list[int] = []
     tt: list[float] = []
     cc: list[int] = []
@@ -1385,10 +1424,10 @@ def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple
     jobs: list[_PowerJob] = []
     pending: list[tuple[Reader, tuple, Visibility, Any]] = []
     k = 0
-    for _, r, plan in items:
-        k = r._field_jobs(plan, pos_k, R_k, k, jobs, pending)
+    for i, r, plan in items:
+        k = r._field_jobs(i, plan, pos_k, R_k, k, jobs, pending)
     if jobs:
-        for jb, p in zip(jobs, _power(jobs, group_key)):
+        for jb, p in zip(jobs, _power(jobs, group_key, tag_legs)):
             jb.job["powered"] = p
     for r, key, vis, pw in pending:
         r._fields[key] = (vis, pw["powered"] if isinstance(pw, dict) else pw)
@@ -1433,20 +1472,21 @@ def _scatterer_sets(readers: Sequence[Reader], counts: Sequence[int]
     return hit[1], hit[2], np.repeat(hit[3], n), np.repeat(hit[4], n)
 
 
-def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene
-           ) -> list[np.ndarray]:
+def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene,
+           tag_legs: LegsFn | None = None) -> list[np.ndarray]:
     """Powered masks (n_tags,) from the coherent forward power, one per job (a reader, an
     antenna position (3,), R_world_antenna (3, 3), a time [s], the paths and candidate tags
     of its cache entry, the antenna column whose port's power and gain apply), the jobs of
-    readers of one radio scene in one evaluation (each with its reader's scatterers)."""
+    readers of one radio scene in one evaluation (each with its reader's scatterers, and
+    `tag_legs` the batch's kept legs of its jobs' (row, tag))."""
     out = [np.zeros(jb.reader.tag_ids.shape[0], dtype=bool) for jb in jobs]
     groups: dict[int, list[int]] = {}
     for j, jb in enumerate(jobs):
         if jb.hit["cand"].size:
             groups.setdefault(key(jb.reader), []).append(j)
     for live in groups.values():
-        los, rows, faces, legs, a_pos, a_R, freq, tpos, taxis, const, sens = \
-            [], [], [], [], [], [], [], [], [], [], []
+        los, rows, faces, legs, a_pos, a_R, freq, tpos, taxis, const, sens, brow = \
+            [], [], [], [], [], [], [], [], [], [], [], []
         base = 0
         for j in live:
             jb = jobs[j]
@@ -1463,6 +1503,7 @@ def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene
             a_R.append(np.broadcast_to(jb.a_R, (K, 3, 3)))
             freq.append(np.full(K, float(r.plan_hz[r._channel_at(jb.t_s)])))
             tpos.append(r.tag_pos_m[cand])
+            brow.append(np.full(K, jb.row, np.int64))
             taxis.append(r.tag_axis[cand])
             const.append(np.full(K, r._fwd_db[jb.col]))
             sens.append(np.full(K, r.cfg.tag.sensitivity_dbm))
@@ -1478,6 +1519,8 @@ def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene
             np.concatenate(taxis), np.concatenate(freq), vis_all,
             scatterers=_scatterer_sets([jobs[j].reader for j in live],
                                        [int(jobs[j].hit["cand"].size) for j in live]),
+            tag_legs=None if tag_legs is None else tag_legs(
+                np.concatenate(brow), np.concatenate([jobs[j].hit["cand"] for j in live])),
         )
         p_tag = np.concatenate(const) + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
         ok = p_tag >= np.concatenate(sens)

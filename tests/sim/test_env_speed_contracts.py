@@ -532,3 +532,67 @@ def test_buffered_draws_are_the_generators_own_values():
         assert got.shape == (4, n)
         for g, (r, normal) in enumerate(zip(ref, [True, False, False, True])):
             assert np.array_equal(got[g], r.standard_normal(n) if normal else r.random(n))
+
+
+BATCH_FIELDS = ("row", "tag", "col", "t_s", "phase_rad", "rssi_dbm", "channel", "freq_hz",
+                "a_pos", "a_R")
+
+
+@pytest.mark.parametrize("stack", [False, True], ids=["per-reader-path", "rows-path"])
+def test_kept_scatterer_legs_give_the_same_reads(lab, stack):
+    """Readers with their own diffuse clutter in one batch: keeping each tag's
+    scatterer-to-tag legs across channel calls (`ReaderBatch.leg_pairs_max`, the default
+    room, and room for a few tags so that the table runs full and is refilled) gives every
+    read's field bit for bit as computing the legs afresh (`leg_pairs_max = 0`), across a
+    reader replaced in its row (`set`)."""
+    pytest.importorskip("numba")
+    cfg = lab.reader_cfg
+    assert cfg.channel.scatterer_density_m3 > 0
+    if stack:  # the rows path serves channels without specular reflections
+        cfg = cfg.model_copy(update={"channel": cfg.channel.model_copy(
+            update={"reflections": False})})
+    p0 = lab.pose0.copy()
+    starts = [p0, p0 + [0.3, -0.2, 0.4], p0 + [-0.2, 0.1, -0.3]]
+    turns = [0.01, -0.02, 0.03]
+
+    def poses(row, t, col):
+        out_p, out_R = np.zeros((t.size, 3)), np.zeros((t.size, 3, 3))
+        for i in range(3):
+            m = row == i
+            if m.any():
+                pos, R = lab.mount_poses(arc(starts[i], 0.03, turns[i], t[m]))
+                k = np.arange(int(m.sum()))
+                out_p[m], out_R[m] = pos[k, col[m]], R[k, col[m]]
+        return out_p, out_R
+
+    def run(max_pairs):
+        rd: list[Reader] = []
+        for i in range(4):  # one radio scene and tags, each its own clutter
+            rd.append(Reader(lab.world, cfg, rngs(30 + i)["reader"],
+                             faults=reader_faults(lab.scenario), share=rd[0] if rd else None))
+        assert rd[0].compiled and rd[0].channel.scatterer_pos_m.shape[0] > 0
+        assert rd[1].channel is not rd[0].channel
+        batch = ReaderBatch(rd[:3], stack_macs=stack)
+        batch.leg_pairs_max = max_pairs
+        assert batch._fast_ok() == stack
+        out, ends = [], np.zeros(3)
+        for k in range(16):
+            if k == 8:
+                batch.set(1, rd[3])
+            ends = ends + 0.25
+            out.append(batch.advance(ends, poses))
+        return out, batch
+
+    ref, plain = run(0)
+    assert plain._legs is None
+    n = sum(len(b) for b in ref)
+    assert n > 300
+    for max_pairs in (ReaderBatch.leg_pairs_max, 600):
+        got, batch = run(max_pairs)
+        tab = batch._legs
+        assert tab is not None and int(tab.state[0]) > 0
+        assert (tab.n_resets > 0) == (max_pairs == 600)
+        assert len(got) == len(ref)
+        for a, b in zip(got, ref):
+            for f in BATCH_FIELDS:
+                assert np.array_equal(getattr(a, f), getattr(b, f)), f

@@ -316,3 +316,63 @@ def test_mixed_core_equals_a_core_per_layout(backend, monkeypatch):
         np.testing.assert_allclose(np.where((got[i] < 0) | (got[i] > mx), mx, got[i]),
                                    np.where((want < 0) | (want > mx), mx, want),
                                    rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_kept_scatterer_legs_leave_the_vector_episodes_as_they_were(monkeypatch):
+    """The procedural vector env (every robot on its own layout, with its own clutter,
+    across autoresets onto new layouts) gives the same reads, observations, rewards and
+    infos, bit for bit, with the readers keeping each tag's scatterer-to-tag legs (the
+    default) and computing them afresh (`ReaderBatch.leg_pairs_max = 0`)."""
+    pytest.importorskip("numba")
+    from sim.radio.reader import ReaderBatch
+
+    advance, room = ReaderBatch.advance, ReaderBatch.leg_pairs_max
+    tables = []
+
+    def run(max_pairs):
+        monkeypatch.setattr(ReaderBatch, "leg_pairs_max", max_pairs)
+        reads = []
+
+        def kept(self, *a, **kw):
+            out = advance(self, *a, **kw)
+            reads.append(out)
+            if self._legs is not None:
+                tables.append(self._legs)
+            return out
+
+        monkeypatch.setattr(ReaderBatch, "advance", kept)
+        vec = gym.make_vec(PROCGEN_ID, num_envs=5, vectorization_mode="vector_entry_point",
+                           **{**LIVELY, "layout_seeds": (1000, 1006)})
+        steps = [vec.reset(seed=3)]
+        rs = np.random.default_rng(3)
+        for _ in range(24):
+            a = rs.uniform(-1.0, 1.0, (5, 2)).astype(np.float32)
+            a[:, 0] = np.maximum(a[:, 0], 0.2)
+            steps.append(vec.step(a))
+        monkeypatch.setattr(ReaderBatch, "advance", advance)
+        return reads, steps
+
+    ref_reads, ref = run(0)
+    assert not tables
+    got_reads, got = run(room)
+    assert tables and int(tables[-1].state[0]) > 0
+    assert len(got_reads) == len(ref_reads) and sum(len(b) for b in ref_reads) > 200
+    for a, b in zip(got_reads, ref_reads):
+        for f in ("row", "tag", "col", "t_s", "phase_rad", "rssi_dbm", "channel", "freq_hz"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), f
+
+    def same(x, y):
+        if isinstance(x, dict):
+            assert x.keys() == y.keys()
+            for k in x:
+                same(x[k], y[k])
+        elif isinstance(x, (tuple, list)):
+            for u, v in zip(x, y, strict=True):
+                same(u, v)
+        else:
+            assert np.array_equal(np.asarray(x), np.asarray(y))
+
+    ends = sum(int(np.count_nonzero(s[2] | s[3])) for s in got[1:])
+    assert ends >= 5
+    same(got, ref)

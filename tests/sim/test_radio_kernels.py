@@ -149,9 +149,11 @@ def test_compiled_diffuse_term_of_links_sharing_antenna_poses():
     assert np.all(np.abs(got[False]) > 0)
     np.testing.assert_allclose(got[True], got[False], rtol=1e-11, atol=1e-16)
     prm = Channel(scene, compiled=True, scatterer_rcs_m2=0.3)._prm()
+    from sim.radio.channel import _NO_LEGS
+
     alone = np.array([diffuse_terms(a_pos[i:i + 1], R[i:i + 1], t_pos[i:i + 1],
                                     axis[i:i + 1], lam[i:i + 1], S, ph, first[i:i + 1],
-                                    count[i:i + 1], prm)[0] for i in range(120)])
+                                    count[i:i + 1], prm, *_NO_LEGS)[0] for i in range(120)])
     assert np.array_equal(got[True], alone)
 
 
@@ -246,3 +248,61 @@ def test_compiled_diffuse_term_along_the_polarisation_axis(ar_db):
            ._diffuse(a, R, t, u, lam, sets) for c in (False, True)}
     assert np.all(np.abs(got[False]) > 0)
     np.testing.assert_allclose(got[True], got[False], rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("max_pairs", [100_000, 700], ids=["room", "runs-full"])
+def test_kept_tag_legs_give_the_same_diffuse_term(max_pairs):
+    """The compiled clutter term with its scatterer-to-tag legs kept across calls
+    (`TagLegTable`: filled on a tag's first link, read on the later ones; with little room
+    it runs full, the rest computed, and is reset between calls) equals the term computed
+    afresh bit for bit, and the numpy term within rounding: three readers' scatterer
+    sets, each reader's tags heard again and again from moving antennas."""
+    from sim.radio.channel import Channel, TagLegTable
+    from sim.radio.scene import from_model
+
+    world, _, _ = lab_scene(np.random.default_rng(0), n_tags=5)
+    scene = from_model(world.model, world.data)
+    rng = np.random.default_rng(12)
+    J = np.array([30, 17, 41])
+    S = rng.uniform([0, 0, 0], [10, 7, 2.5], (int(J.sum()), 3))
+    ph = rng.uniform(0, 2 * np.pi, S.shape[0])
+    first0 = np.concatenate([[0], np.cumsum(J)[:-1]])
+    n_tags = 9
+    tags_pos = rng.uniform([1, 1, 0.2], [9, 6, 2.0], (3, n_tags, 3))
+    tags_axis = rng.normal(size=(3, n_tags, 3))
+    tags_axis /= np.linalg.norm(tags_axis, axis=2, keepdims=True)
+    ch = {c: Channel(scene, compiled=c, scatterer_rcs_m2=0.3, axial_ratio_db=1.0)
+          for c in (False, True)}
+    tab = TagLegTable(3, n_tags, max_pairs)
+    n_full = 0
+    for call in range(6):
+        n = 80
+        a_pos, R, _, _, lam = _links(rng, n)
+        pose = np.repeat(np.arange(n // 4), 4)  # runs of links from one antenna pose
+        a_pos, R = a_pos[pose], R[pose]
+        row = rng.integers(0, 3, n)
+        tag = rng.integers(0, n_tags, n)
+        sets = (S, ph, first0[row], J[row])
+        t_pos, t_axis = tags_pos[row, tag], tags_axis[row, tag]
+        fresh = ch[True]._diffuse(a_pos, R, t_pos, t_axis, lam, sets)
+        used = int(tab.state[0])
+        kept = ch[True]._diffuse(a_pos, R, t_pos, t_axis, lam, sets, (tab, row, tag))
+        ref = ch[False]._diffuse(a_pos, R, t_pos, t_axis, lam, sets, (tab, row, tag))
+        assert np.array_equal(kept, fresh)
+        assert np.all(np.abs(ref) > 0)
+        np.testing.assert_allclose(kept, ref, rtol=1e-11, atol=1e-16)
+        if call == 0:  # every tag heard gets its legs, once
+            heard = np.unique(row * n_tags + tag)
+            assert used == 0 and int(tab.state[0]) == min(
+                int(J[heard // n_tags].sum()), max_pairs) or tab.full
+        assert (tab.slot[row, tag] >= 0).any()  # kept, some at least
+        if tab.full:
+            n_full += 1
+            tab.reset()
+    assert (n_full > 0) == (max_pairs < n_tags * int(J.sum()))
+    # a forgotten row (its reader replaced) keeps no legs, the others keep theirs
+    ch[True]._diffuse(a_pos[:3], R[:3], tags_pos[:, 0], tags_axis[:, 0], lam[:3],
+                      (S, ph, first0, J), (tab, np.arange(3), np.zeros(3, np.int64)))
+    assert (tab.slot[:, 0] >= 0).all()
+    tab.forget(1)
+    assert not (tab.slot[1] >= 0).any() and (tab.slot[[0, 2], 0] >= 0).all()
