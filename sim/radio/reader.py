@@ -1485,48 +1485,45 @@ def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene,
         if jb.hit["cand"].size:
             groups.setdefault(key(jb.reader), []).append(j)
     for live in groups.values():
-        los, rows, faces, legs, a_pos, a_R, freq, tpos, taxis, const, sens, brow = \
-            [], [], [], [], [], [], [], [], [], [], [], []
+        js = [jobs[j] for j in live]
+        cands = [jb.hit["cand"] for jb in js]
+        K = np.array([c.size for c in cands])
+        rep = np.repeat(np.arange(len(js)), K)  # each link's job
+        los, rows, faces, legs, tpos, taxis = [], [], [], [], [], []
         base = 0
-        for j in live:
-            jb = jobs[j]
-            r, vis, cand = jb.reader, jb.hit["vis"], jb.hit["cand"]
-            K = cand.size
+        for jb, cand in zip(js, cands):
+            r, vis = jb.reader, jb.hit["vis"]
             los.append(vis.los_T[cand])
             if vis.row.size:
                 local = np.full(r.tag_ids.shape[0], -1)
-                local[cand] = np.arange(K)
+                local[cand] = np.arange(cand.size)
                 rows.append(local[vis.row] + base)
                 faces.append(vis.face)
                 legs.append(vis.leg_T)
-            a_pos.append(np.broadcast_to(jb.a_pos, (K, 3)))
-            a_R.append(np.broadcast_to(jb.a_R, (K, 3, 3)))
-            freq.append(np.full(K, float(r.plan_hz[r._channel_at(jb.t_s)])))
             tpos.append(r.tag_pos_m[cand])
-            brow.append(np.full(K, jb.row, np.int64))
             taxis.append(r.tag_axis[cand])
-            const.append(np.full(K, r._fwd_db[jb.col]))
-            sens.append(np.full(K, r.cfg.tag.sensitivity_dbm))
-            base += K
+            base += cand.size
         vis_all = Visibility(
             np.concatenate(los),
             np.concatenate(rows) if rows else np.zeros(0, int),
             np.concatenate(faces) if faces else np.zeros(0, int),
             np.concatenate(legs) if legs else np.zeros(0, complex),
         )
-        h = jobs[live[0]].reader.channel.forward(
-            np.concatenate(a_pos), np.concatenate(a_R), np.concatenate(tpos),
-            np.concatenate(taxis), np.concatenate(freq), vis_all,
-            scatterers=_scatterer_sets([jobs[j].reader for j in live],
-                                       [int(jobs[j].hit["cand"].size) for j in live]),
+        # per job: antenna pose, frequency, port power and gain, tag sensitivity
+        freq = np.array([float(jb.reader.plan_hz[jb.reader._channel_at(jb.t_s)]) for jb in js])
+        const = np.array([jb.reader._fwd_db[jb.col] for jb in js])
+        sens = np.array([jb.reader.cfg.tag.sensitivity_dbm for jb in js])
+        h = js[0].reader.channel.forward(
+            np.array([jb.a_pos for jb in js])[rep], np.array([jb.a_R for jb in js])[rep],
+            np.concatenate(tpos), np.concatenate(taxis), freq[rep], vis_all,
+            scatterers=_scatterer_sets([jb.reader for jb in js], K.tolist()),
             tag_legs=None if tag_legs is None else tag_legs(
-                np.concatenate(brow), np.concatenate([jobs[j].hit["cand"] for j in live])),
+                np.array([jb.row for jb in js], np.int64)[rep], np.concatenate(cands)),
         )
-        p_tag = np.concatenate(const) + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
-        ok = p_tag >= np.concatenate(sens)
+        p_tag = const[rep] + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
+        ok = p_tag >= sens[rep]
         start = 0
-        for j in live:
-            cand = jobs[j].hit["cand"]
+        for j, cand in zip(live, cands):
             out[j][cand] = ok[start : start + cand.size]
             start += cand.size
     return out
