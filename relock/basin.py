@@ -67,12 +67,13 @@ from relock.backend import use_numba
 from relock.config import BasinConfig, LocateConfig, SolverConfig
 from relock.fit import SolveOutput, merge_rows
 from relock.initial import aperture_frames
-from relock.primitives import Z95
+from relock.primitives import Z95, nan_to_num
 from relock.problems import IN_FRONT_MIN_SHARE, ProblemSet, replicate
 from relock.reliability import (
     RELIABLE_STATUSES,
     calibrated_ci_cov,
     plausible,
+    plausible_many,
     side_constraint,
     tilt_side_assumed,
 )
@@ -257,7 +258,7 @@ def _variance_ratio(d: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     qb = np.einsum("kni,nij,knj->kn", d, B, d)
     with np.errstate(invalid="ignore", divide="ignore"):
         v = np.where(qb > 0, qa / qb, 1.0)
-    return np.maximum(np.nan_to_num(v, nan=1.0, posinf=1e12), 1.0)
+    return np.maximum(nan_to_num(v, nan=1.0, posinf=1e12), 1.0)
 
 
 def _along_profile(sub: ProblemSet, P: np.ndarray, e1: np.ndarray, req: np.ndarray,
@@ -295,10 +296,7 @@ def _along_profile(sub: ProblemSet, P: np.ndarray, e1: np.ndarray, req: np.ndarr
     Zc = PR[:, 2][None, :] + np.repeat(s, O)[:, None]                       # (K, n)
     cost, q, _ = _profile(rot, PR, offk, Zc, e1R, np.zeros(sub.k.size), None, sc)
     p = np.einsum("nji,knj->kni", R, q)                                     # back: R^T q
-    K = offk.size
-    pl = np.zeros((K, n), bool)
-    for k in range(K):
-        pl[k] = plausible(sub, p[k], req, floor_z_m)
+    pl = plausible_many(sub, p, req, floor_z_m)
     pl &= (rows[None] & np.isfinite(cost) & (p[..., 2] >= zb[:, 0][None] - 1e-9)
            & (p[..., 2] <= zb[:, 1][None] + 1e-9))
     c = np.where(pl, cost, np.inf).reshape(J, O, n)
@@ -328,7 +326,7 @@ def _along_extent(excess: np.ndarray, d: np.ndarray, pl: np.ndarray, A: np.ndarr
     edge = acc[inner] & pl[outer] & ~acc[outer]                             # (E, n)
     with np.errstate(invalid="ignore", divide="ignore"):
         f = np.clip(-gap[inner] / (gap[outer] - gap[inner]), 0.0, 1.0)
-    f = np.where(edge, np.nan_to_num(f), 0.0)
+    f = np.where(edge, nan_to_num(f), 0.0)
     mid = d[inner] + f[..., None] * (d[outer] - d[inner])
     return np.maximum(dev, np.where(edge[..., None], np.abs(mid), 0.0).max(axis=0))
 

@@ -58,7 +58,7 @@ import numpy as np
 from relock.autocorrelation import track_tau
 from relock.calibration_flat import DEFAULT_PATH_SCALE_SIGMA, calibrated_position_covariance
 from relock.config import CalibrationConfig
-from relock.primitives import Z95
+from relock.primitives import Z95, nan_to_num
 from relock.sandwich import (
     CalibrationError,
     check_floors,
@@ -251,7 +251,7 @@ def plain_covariance(jac: np.ndarray, mask: np.ndarray, sigma2: np.ndarray) -> n
     bread, bad = observable_inverse(jtj)
     cov = bread * sigma2[:, None, None]
     bad = bad | ~np.isfinite(sigma2)[:, None]
-    return finish(np.nan_to_num(cov, nan=0.0, posinf=0.0), bad)
+    return finish(nan_to_num(cov, nan=0.0, posinf=0.0), bad)
 
 
 def calibrated_covariance(
@@ -321,7 +321,7 @@ def calibrated_covariance(
         cov, bad = small_sample_cov(cov, bad, n_eff, P_t)
     bad = bad | ~np.isfinite(sigma2)[:, None]
     if P >= 3 and shape_sigma_m > 0 and pos_sorted is not None:
-        pos = np.where(ok[..., None], np.nan_to_num(pos_sorted), 0.0)
+        pos = np.where(ok[..., None], nan_to_num(pos_sorted), 0.0)
         cov = cov + _shape_term(jac, ok, trk, pos, bread, shape_sigma_m, shape_length_m)
     if P >= 3:
         floor = np.array([pose_sigma_m**2, pose_sigma_m**2, height_sigma_m**2])
@@ -341,7 +341,7 @@ def calibrated_covariance(
         bad = bad | _padded_implausible(tp, ok, pos_sorted, bs, floor_z_m)[:, None]
         if side_assumed is not None and pos_sorted is not None:
             cov = _mirror_z(cov, tp, ok, pos_sorted, n, side_assumed)
-    return finish(np.nan_to_num(cov, nan=0.0, posinf=0.0), bad)
+    return finish(nan_to_num(cov, nan=0.0, posinf=0.0), bad)
 
 
 def _by_track(jac: np.ndarray, r: np.ndarray, ok: np.ndarray, trk: np.ndarray
@@ -384,7 +384,7 @@ def _padded_implausible(tp: np.ndarray, ok: np.ndarray, pos: np.ndarray | None,
     if bs is not None and pos is not None:
         T, N = ok.shape
         rows = np.broadcast_to(np.arange(T)[:, None], (T, N))[ok]
-        frac = in_front_fraction(rows, np.nan_to_num(tp), pos[ok], bs[ok])
+        frac = in_front_fraction(rows, nan_to_num(tp), pos[ok], bs[ok])
         implausible |= ~(frac >= 0.5)
     return implausible
 

@@ -17,6 +17,7 @@ import numpy as np
 from relock import dipole
 from relock.autocorrelation import chain_sums, track_tau
 from relock.config import CalibrationConfig
+from relock.primitives import nan_to_num
 from relock.sandwich import (
     CalibrationError,
     check_floors,
@@ -126,7 +127,7 @@ def calibrated_position_covariance(
     if path_scale_sigma > 0 and pos is not None and tag_pos_m is not None and M:
         tp0 = np.asarray(tag_pos_m, dtype=np.float64)
         if tp0.shape == (T, 3):
-            diff = np.nan_to_num(tp0)[fr.ttag[fr.trk]] - pos          # p - a per read [m]
+            diff = nan_to_num(tp0)[fr.ttag[fr.trk]] - pos          # p - a per read [m]
             cov = cov + _path_scale_term(fr.g, gt, fr.r, fr.sg, fr.S, fr.trk, fr.ttag, T, w_k,
                                          bread, diff, path_scale_sigma)
     if polarisation != "off" and pos is not None and tag_pos_m is not None \
@@ -142,7 +143,7 @@ def calibrated_position_covariance(
                                               height_sigma_m ** 2])
     if tag_pos_m is not None:
         bad = bad | _flat_implausible(fr, tag_pos_m, pos, boresight, floor_z_m)[:, None]
-    return finish(np.nan_to_num(cov, nan=0.0, posinf=0.0), bad)
+    return finish(nan_to_num(cov, nan=0.0, posinf=0.0), bad)
 
 
 @dataclass(frozen=True)
@@ -233,7 +234,7 @@ def _flat_sandwich(fr: _FlatReads, tau: np.ndarray, s2_k: np.ndarray
     gbar = _group_sums(sg, g, S) / n_s[:, None]
     gt = g - gbar[sg]
     A_k = _group_sums(fr.trk, gt[:, _PI] * gt[:, _PJ], K)                      # (K, 6)
-    w_k = np.nan_to_num(s2_k * tau, nan=0.0, posinf=0.0)
+    w_k = nan_to_num(s2_k * tau, nan=0.0, posinf=0.0)
     jtj = _sym3(_group_sums(fr.ttag, A_k, T))
     meat = _sym3(_group_sums(fr.ttag, w_k[:, None] * A_k, T))
     bread, bad = observable_inverse(jtj)
@@ -269,7 +270,7 @@ def between_track_ratio(fr: _FlatReads, gt: np.ndarray, w_k: np.ndarray, bread: 
         K = int(grp.max(initial=-1)) + 1
         ctag = np.zeros(K, np.int64)
         ctag[grp] = fr.ttag[fr.trk]
-    wr = np.nan_to_num(w_k)[fr.trk]                                         # (M,)
+    wr = nan_to_num(w_k)[fr.trk]                                         # (M,)
     u = _group_sums(grp, gt * fr.r[:, None], K)                            # (K, 3)
     g2 = gt[:, _PI] * gt[:, _PJ]
     A = _sym3(_group_sums(grp, g2, K))                                     # (K, 3, 3)
@@ -286,7 +287,7 @@ def between_track_ratio(fr: _FlatReads, gt: np.ndarray, w_k: np.ndarray, bread: 
     ref = np.bincount(ctag, np.einsum("kii->k", BM), T)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where((e > 1e-9 * ref) & np.isfinite(q), q / e, 1.0)
-    return np.nan_to_num(ratio, nan=1.0, posinf=1.0)
+    return nan_to_num(ratio, nan=1.0, posinf=1.0)
 
 
 def _flat_shape_term(fr: _FlatReads, gt: np.ndarray, pos: np.ndarray, bread: np.ndarray,
@@ -323,7 +324,7 @@ def _flat_shape_term(fr: _FlatReads, gt: np.ndarray, pos: np.ndarray, bread: np.
         ys = np.empty_like(x)
         ys[o] = chain_sums(np.ascontiguousarray(x[o]), rho_o, st, n_t, backend=backend)
         d = _shape_meat(x, ys, tag_of, T) - m
-        w, v = np.linalg.eigh(np.nan_to_num(d))
+        w, v = np.linalg.eigh(nan_to_num(d))
         m = m + np.einsum("tpk,tk,tqk->tpq", v, np.maximum(w, 0.0), v)
     return sigma_m ** 2 * np.einsum("tpa,tab,tbq->tpq", bread, m, bread)
 
@@ -349,7 +350,7 @@ def _flat_implausible(fr: _FlatReads, tag_pos_m: np.ndarray, pos: np.ndarray | N
         bs = np.asarray(boresight, dtype=np.float64)
         if bs.shape != (M, 3):
             raise CalibrationError(f"calibration: boresight must be ({M}, 3), got {bs.shape}")
-        frac = in_front_fraction(fr.ttag[fr.trk], np.nan_to_num(tp), pos, bs)
+        frac = in_front_fraction(fr.ttag[fr.trk], nan_to_num(tp), pos, bs)
         implausible |= ~(frac >= 0.5)
     return implausible
 
@@ -388,7 +389,7 @@ def _path_scale_term(
         prec = 1.0 / sigma ** 2 + np.where((info > 0) & (var_d > 0), 1.0 / var_d, 0.0)
         mean = np.where((info > 0) & (var_d > 0), e_hat / var_d, 0.0) / prec
     second = mean * mean + 1.0 / prec
-    return np.einsum("tp,tq->tpq", b, b) * np.nan_to_num(second)[:, None, None]
+    return np.einsum("tp,tq->tpq", b, b) * nan_to_num(second)[:, None, None]
 
 
 def polarisation_term(fr: _FlatReads, gt: np.ndarray, bread: np.ndarray, pos: np.ndarray,
@@ -433,13 +434,13 @@ def polarisation_term(fr: _FlatReads, gt: np.ndarray, bread: np.ndarray, pos: np
                                  "sphere" if prior == "sphere" else "tag_plane", n_axes)
     q = dipole.coupling(pos, boresight, tag_pos_m, tag_of)
     if prior == "profile":
-        w_read = np.zeros(fr.r.shape[0]) if w_k is None else np.nan_to_num(w_k)[fr.trk]
+        w_read = np.zeros(fr.r.shape[0]) if w_k is None else nan_to_num(w_k)[fr.trk]
         prof = dipole.profile(gt, fr.r, fr.sg, S, tag_of, T, bread, w_read,
                               lambda: dipole.axis_phases(q, axes, tag_of, fr.sg, S))
-        return np.nan_to_num(prof.term()) * use[:, None, None]
+        return nan_to_num(prof.term()) * use[:, None, None]
     m = np.zeros((T, 3, 3))
     for dphi in dipole.axis_phases(q, axes, tag_of, fr.sg, S):
         a_t = _group_sums(tag_of, gt * dphi[:, None], T)                  # (T, 3)
         sh = np.einsum("tpq,tq->tp", bread, a_t)
         m += sh[:, :, None] * sh[:, None, :]
-    return np.nan_to_num(m / max(len(axes), 1)) * use[:, None, None]
+    return nan_to_num(m / max(len(axes), 1)) * use[:, None, None]

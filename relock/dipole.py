@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from relock.primitives import cross3, nan_to_num
 from relock.sandwich import CalibrationError
 
 #: chi-square(1) at 95 %: a candidate within this many effective error variances of the best
@@ -52,12 +53,12 @@ def candidate_axes(tag_of: np.ndarray, pos: np.ndarray, tag_pos_m: np.ndarray, T
     hemisphere, the same for every tag). tag_of (M,) tag of each read, pos (M, 3) antenna
     positions, tag_pos_m (T, 3) [m]."""
     if prior == "tag_plane":
-        k = _unit(np.nan_to_num(tag_pos_m)[tag_of] - pos)
+        k = _unit(nan_to_num(tag_pos_m)[tag_of] - pos)
         nrm = _unit(-np.stack([np.bincount(tag_of, k[:, c], T) for c in range(3)], 1))
         ref = np.where((np.abs(nrm[:, 2]) < 0.9)[:, None], np.array([0.0, 0.0, 1.0]),
                        np.array([1.0, 0.0, 0.0]))
-        e1 = _unit(np.cross(nrm, ref))
-        e2 = np.cross(nrm, e1)
+        e1 = _unit(cross3(nrm, ref))
+        e2 = cross3(nrm, e1)
         ang = (np.arange(n_axes) + 0.5) * np.pi / n_axes
         return [np.cos(a) * e1 + np.sin(a) * e2 for a in ang]
     if prior == "sphere":
@@ -75,13 +76,13 @@ def coupling(pos: np.ndarray, boresight: np.ndarray, tag_pos_m: np.ndarray,
              tag_of: np.ndarray) -> np.ndarray:
     """(M, 3) complex q: the RHCP patch vector x - j y across the arrival direction, the
     reference axis x = z x boresight (x world for a vertical boresight)."""
-    k = _unit(np.nan_to_num(tag_pos_m)[tag_of] - pos)
+    k = _unit(nan_to_num(tag_pos_m)[tag_of] - pos)
     b = _unit(boresight)
-    x = np.cross(np.array([0.0, 0.0, 1.0]), b)
+    x = cross3(np.array([0.0, 0.0, 1.0]), b)
     flat = np.einsum("ij,ij->i", x, x) < 1e-12                          # vertical boresight
     x[flat] = np.array([1.0, 0.0, 0.0])
     x = _unit(x - np.einsum("ij,ij->i", x, b)[:, None] * b)
-    y = np.cross(b, x)
+    y = cross3(b, x)
     e = x - 1j * y
     return e - np.einsum("ij,ij->i", e, k)[:, None] * k
 
@@ -145,7 +146,7 @@ def profile(gt: np.ndarray, r: np.ndarray, sg: np.ndarray, S: int, tag_of: np.nd
             b = b0 + s * bd
             rss_l.append(rr + 2.0 * s * rd + dd - np.einsum("ti,tij,tj->t", b, bread, b))
             sh_l.append(-s * np.einsum("tij,tj->ti", bread, bd))
-    rss = np.nan_to_num(np.stack(rss_l, 1), nan=np.inf)                  # (T, C)
+    rss = nan_to_num(np.stack(rss_l, 1), nan=np.inf)                  # (T, C)
     shift = np.stack(sh_l, 1)                                            # (T, C, 3)
     C = rss.shape[1]
     best = np.argmin(rss, axis=1) if C else np.zeros(T, np.int64)
@@ -168,8 +169,8 @@ def profile(gt: np.ndarray, r: np.ndarray, sg: np.ndarray, S: int, tag_of: np.nd
             with np.errstate(invalid="ignore", divide="ignore"):
                 s2_eff = np.where(den > 0, num / den, 0.0)
             excess = rss[:, c] - rss[np.arange(T), best]
-            accepted[:, c] = (excess <= q_chi2 * np.nan_to_num(s2_eff)) | (c == best)
-    return DipoleProfile(rss=rss, shift_m=np.nan_to_num(shift), accepted=accepted,
+            accepted[:, c] = (excess <= q_chi2 * nan_to_num(s2_eff)) | (c == best)
+    return DipoleProfile(rss=rss, shift_m=nan_to_num(shift), accepted=accepted,
                          best=best, rss0=rss0)
 
 
@@ -236,7 +237,7 @@ def fit_candidates(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, bore: np.
                 dp = -np.linalg.solve(jtj + 1e-12 * np.eye(3), jtr[..., None])[..., 0]
                 nrm = np.linalg.norm(dp, axis=1)
                 dp *= np.minimum(1.0, step_max_m / np.maximum(nrm, 1e-300))[:, None]
-                p = p + np.nan_to_num(dp)
+                p = p + nan_to_num(dp)
                 if zb is not None:
                     p[:, 2] = np.clip(p[:, 2], zb[:, 0], zb[:, 1])
                 if np.all(~(nrm > tol_m)):
@@ -245,7 +246,7 @@ def fit_candidates(pseg: np.ndarray, seg: np.ndarray, pos: np.ndarray, bore: np.
             ps.append(p)
             rs.append(np.bincount(g, r * r, G))
     p_m = np.stack(ps, 1)
-    rss = np.nan_to_num(np.stack(rs, 1), nan=np.inf)
+    rss = nan_to_num(np.stack(rs, 1), nan=np.inf)
     return CandidateFit(p_m=p_m, rss=rss, best=np.argmin(rss, axis=1), axes=np.stack(ax))
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from relock.backend import use_numba
 from relock.config import SolverConfig
 from relock.initial import Start, initial_frames
+from relock.primitives import nan_to_num
 from relock.problems import ProblemSet, in_front
 from relock.solver import (
     Covariance,
@@ -140,7 +141,7 @@ def _output(probs: ProblemSet, res: LMResult, D: np.ndarray | None, st: Start,
     # antenna plane for most of its reads is a wrong branch of the cost, not a location
     n_reads = np.bincount(gr, minlength=G)
     # (p - a) . boresight < 0 for most reads of a side the antennas read it from
-    behind = ~in_front(probs, np.nan_to_num(res.p), backend=cfg.backend)
+    behind = ~in_front(probs, nan_to_num(res.p), backend=cfg.backend)
     known = cfg.tag_side is not None
     assumed = horizontal & hs & (cfg.horizontal_side is None) & (not known)
     return SolveOutput(lm=res, cov=cov, probs=probs, height_m=h, side=side,

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from relock.primitives import nan_to_num
+
 _MIRROR_SIGN = np.outer([1.0, 1.0, -1.0], [1.0, 1.0, -1.0])  # M C M, M = diag(1, 1, -1)
 
 
@@ -47,8 +49,8 @@ def _finish(X: np.ndarray, C: np.ndarray, members: np.ndarray) -> Fused:
     cnt = members.sum(axis=1)
     w = members[..., None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        p = np.where(w, np.nan_to_num(X), 0.0).sum(axis=1) / cnt[:, None]
-        Cm = np.where(members[..., None, None], np.nan_to_num(C, posinf=1e300), 0.0).sum(1)
+        p = np.where(w, nan_to_num(X), 0.0).sum(axis=1) / cnt[:, None]
+        Cm = np.where(members[..., None, None], nan_to_num(C, posinf=1e300), 0.0).sum(1)
         cov = Cm / (cnt[:, None, None] ** 2)
     cov = np.where(cov >= 1e299, np.inf, cov)
     p[cnt == 0] = np.nan
@@ -102,7 +104,7 @@ def fuse_candidates(p: np.ndarray, h: np.ndarray, cov: np.ndarray, valid: np.nda
     cov (T, A, 3, 3), ``valid`` (T, A) (reliable estimates only) by "kmeans" or "exhaustive".
     """
     T, A, _ = p.shape
-    X = candidates(np.nan_to_num(p), np.nan_to_num(h))
+    X = candidates(nan_to_num(p), nan_to_num(h))
     V = np.concatenate([valid, valid], axis=1)
     C = _member_cov(cov)
     if method == "exhaustive":

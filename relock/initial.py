@@ -14,6 +14,7 @@ import numpy as np
 
 from relock.backend import use_numba
 from relock.config import SolverConfig
+from relock.primitives import cross3
 from relock.problems import ProblemSet
 
 
@@ -273,10 +274,10 @@ def _frame_axes(C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     C (G, 3, 3); each (3, G)."""
     _, vec = np.linalg.eigh(C)
     u = vec[:, :, 2]
-    v = np.cross(np.array([0.0, 0.0, 1.0]), u)
+    v = cross3(np.array([0.0, 0.0, 1.0]), u)
     nv = np.linalg.norm(v, axis=1, keepdims=True)
     v = np.where(nv > 1e-6, v / np.maximum(nv, 1e-12), np.array([0.0, 1.0, 0.0]))
-    w = np.cross(u, v)
+    w = cross3(u, v)
     return u.T.copy(), v.T.copy(), w.T.copy()
 
 

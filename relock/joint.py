@@ -14,13 +14,14 @@ from relock.config import LocateConfig
 from relock.fit import SolveOutput, main_offset, merge_rows, solve_problems
 from relock.initial import Start, initial_frames
 from relock.io import ReadTable
+from relock.primitives import nan_to_num
 from relock.problems import ProblemSet, build_problems, replicate
 from relock.reliability import (
     NO_CI_STATUSES,
     RELIABLE_STATUSES,
     ci_and_cov,
     height_clusters,
-    plausible,
+    plausible_many,
     prior_range_ci,
     reliable_rows,
     side_constraint,
@@ -63,11 +64,10 @@ def joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np.
         starts[..., 2] = np.clip(starts[..., 2], zb[:, 0], zb[:, 1])
     have = np.all(np.isfinite(starts), axis=2)
     req = side_constraint(probs, cfg.solver, hs)
-    for j in range(1, starts.shape[0]):                   # loop over candidate starts only
-        if not have[j].any():
-            continue
-        if not alternatives:
-            have[j] &= plausible(probs, np.nan_to_num(starts[j]), req, cfg.floor_z_m)
+    some = np.flatnonzero(have[1:].any(axis=1)) + 1        # candidate starts with a seed
+    if not alternatives and some.size:
+        have[some] &= plausible_many(probs, nan_to_num(starts[some]), req, cfg.floor_z_m)
+    for j in some.tolist():                               # loop over candidate starts only
         for i in range(j):
             near = np.linalg.norm(starts[j] - starts[i], axis=1) < jc.start_min_sep_m
             have[j] &= ~(near & have[i])
@@ -78,7 +78,7 @@ def joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np.
         cost0 = np.full(have.shape, np.inf)
         for j in range(1, starts.shape[0]):
             if have[j].any():
-                cost0[j] = np.where(have[j], _projected_cost(probs, np.nan_to_num(starts[j])),
+                cost0[j] = np.where(have[j], _projected_cost(probs, nan_to_num(starts[j])),
                                     np.inf)
         rank = np.argsort(np.argsort(cost0[1:], axis=0), axis=0)
         have[1:] &= rank < jc.top_seeds
@@ -96,8 +96,7 @@ def joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np.
     sc = dataclasses.replace(cfg.solver, max_iter=jc.start_iter)
     res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0, cfg=sc, active=hv.ravel(),
                    z_bounds=None if zb is None else np.concatenate([zb] * K), groups=rp.group)
-    rq = np.concatenate([req] * K)
-    ok = plausible(rp, res.p, rq, cfg.floor_z_m).reshape(K, G)
+    ok = plausible_many(probs, res.p.reshape(K, G, 3), req, cfg.floor_z_m)
     cost = np.where(hv & np.isfinite(res.cost.reshape(K, G)), res.cost.reshape(K, G), np.inf)
     c_pl = np.where(ok, cost, np.inf)
     best = np.where(np.isfinite(c_pl).any(axis=0), np.argmin(c_pl, axis=0), 0)
@@ -268,7 +267,7 @@ def pulled_beyond_bounds(out: SolveOutput, cov: np.ndarray, cfg: LocateConfig,
     with np.errstate(invalid="ignore", divide="ignore"):
         qa = np.einsum("gi,gij,gj->g", d, _pinv(out.cov.cov_p), d)
         qb = np.einsum("gi,gij,gj->g", d, _pinv(cov), d)
-        v = np.maximum(np.nan_to_num(np.where(qb > 0, qa / qb, 1.0), nan=1.0), 1.0)
+        v = np.maximum(nan_to_num(np.where(qb > 0, qa / qb, 1.0), nan=1.0), 1.0)
         gain = out.lm.cost - free.cost
         pulled = gain > CHI2_1_95 * out.cov.sigma2 * v
     return (at_lo & (free.p[:, 2] < zb[:, 0]) & pulled,
@@ -324,7 +323,7 @@ def read_weights(probs: ProblemSet, p: np.ndarray, cfg: LocateConfig) -> np.ndar
     if M == 0:
         return np.ones(0)
     g = probs.pseg[probs.seg]
-    v = np.nan_to_num(p)[g] - probs.pos
+    v = nan_to_num(p)[g] - probs.pos
     r = probs.k * np.sqrt(np.einsum("ij,ij->i", v, v)) - probs.y
     ns = np.maximum(np.bincount(probs.seg, minlength=S), 1)
     r = r - (np.bincount(probs.seg, r, S) / ns)[probs.seg]

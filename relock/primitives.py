@@ -24,6 +24,27 @@ def finite_rows(a: np.ndarray) -> np.ndarray:
     return f[:, 0] & f[:, 1] & f[:, 2]
 
 
+def nan_to_num(x: np.ndarray, nan: float = 0.0, posinf: float | None = None,
+               neginf: float | None = None) -> np.ndarray:
+    """``np.nan_to_num(x, nan=..., posinf=..., neginf=...)``'s values (a copy): where every
+    entry of a float array is finite, just the copy (numpy's version pays for three masks and
+    the float limits' lookup on every call)."""
+    a = np.asarray(x)
+    if a.ndim and a.dtype.kind == "f" and bool(np.isfinite(a).all()):
+        return a.copy()
+    return np.nan_to_num(a, nan=nan, posinf=posinf, neginf=neginf)
+
+
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of 3-vectors along the last axis (broadcast): ``np.cross(a, b)``'s
+    values (the same products and differences), without its axis bookkeeping."""
+    a = np.asarray(a)
+    b = np.asarray(b)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def wavenumber_rad_m(freq_hz: float | np.ndarray) -> np.ndarray:
     """Round-trip phase per metre of one-way distance, 4*pi/lambda [rad/m]."""
     return 4.0 * np.pi * np.asarray(freq_hz, dtype=np.float64) / C0_M_S

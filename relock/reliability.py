@@ -17,7 +17,7 @@ from relock.config import CalibrationConfig, LocateConfig, SolverConfig
 from relock.fit import SolveOutput
 from relock.initial import aperture_frames
 from relock.model import residuals, residuals_jacobian
-from relock.primitives import Z95, grouped_median
+from relock.primitives import Z95, grouped_median, nan_to_num
 from relock.problems import ProblemSet, in_front
 from relock.solver import Covariance
 
@@ -208,21 +208,21 @@ def _arc_ci(out: SolveOutput, cov: np.ndarray, ci: np.ndarray, ok: np.ndarray, n
     pr = out.probs
     G = pr.G
     c, u, v, w = (a.T for a in aperture_frames(pr.pseg, pr.seg, pr.pos, G))   # (G, 3)
-    d = np.nan_to_num(out.lm.p) - c
+    d = nan_to_num(out.lm.p) - c
     x, a, b = (np.einsum("gi,gi->g", d, e) for e in (u, v, w))
     r = np.maximum(np.hypot(a, b), 1e-6)
     phi = np.arctan2(b, a)
     er = (a[:, None] * v + b[:, None] * w) / r[:, None]               # d r / d p
     ephi = (a[:, None] * w - b[:, None] * v) / (r * r)[:, None]       # d phi / d p
     Jc = np.stack([u, er, ephi], axis=1)                               # (G, 3, 3)
-    Cc = np.einsum("gai,gij,gbj->gab", Jc, np.nan_to_num(cov), Jc)
+    Cc = np.einsum("gai,gij,gbj->gab", Jc, nan_to_num(cov), Jc)
     hw = Z95 * np.sqrt(np.maximum(np.einsum("gaa->ga", Cc), 0.0))       # x, r, phi
     half = np.minimum(hw[:, 2], np.pi)
     t = np.linspace(-1.0, 1.0, n_arc)
     ph = phi[:, None] + half[:, None] * t[None, :]                      # (G, n_arc)
     pts = (c + x[:, None] * u)[:, None, :] + r[:, None, None] * (
         np.cos(ph)[..., None] * v[:, None, :] + np.sin(ph)[..., None] * w[:, None, :])
-    dev = np.abs(pts - np.nan_to_num(out.lm.p)[:, None, :]).max(axis=1)   # (G, 3)
+    dev = np.abs(pts - nan_to_num(out.lm.p)[:, None, :]).max(axis=1)   # (G, 3)
     lin = np.abs(u) * hw[:, :1] + np.abs(er) * hw[:, 1:2]
     new = dev + lin
     ok = ok & np.all(np.isfinite(new), axis=1)
@@ -295,7 +295,7 @@ def median_segment_reads(probs: ProblemSet) -> np.ndarray:
     """(G,) median number of reads per segment of each problem (0 without segments)."""
     S = probs.pseg.size
     cnt = np.bincount(probs.seg, minlength=S).astype(np.float64)
-    return np.nan_to_num(grouped_median(cnt, probs.pseg, probs.G), nan=0.0)
+    return nan_to_num(grouped_median(cnt, probs.pseg, probs.G), nan=0.0)
 
 
 def height_spread(out: SolveOutput) -> np.ndarray:
@@ -428,17 +428,35 @@ def plausible(probs: ProblemSet, p: np.ndarray, req_side: np.ndarray,
     they read it from (``relock.problems.in_front``), above the floor, and on the required
     side of the antenna height (``req_side`` (M,)) for most constrained reads. A patch
     antenna reads from the half-space its boresight faces; a tag is not under the floor."""
-    G = probs.G
+    return plausible_many(probs, np.asarray(p)[None], req_side, floor_z_m)[0]
+
+
+def plausible_many(probs: ProblemSet, P: np.ndarray, req_side: np.ndarray,
+                   floor_z_m: float | None) -> np.ndarray:
+    """(K, G) bool: ``plausible(probs, P[k], req_side, floor_z_m)`` for each of K candidate
+    estimates P (K, G, 3) [m] of the G problems (what depends on the reads alone computed
+    once)."""
+    G, K = probs.G, P.shape[0]
     g = probs.pseg[probs.seg]
-    v = p[g] - probs.pos
-    ok = in_front(probs, np.nan_to_num(p))
-    if floor_z_m is not None:
-        ok &= p[:, 2] >= floor_z_m
     con = req_side != 0
     nc = np.bincount(g, con, G)
-    good = np.bincount(g, con & (req_side * v[:, 2] > 0), G)
-    ok &= (nc == 0) | (good >= 0.5 * nc)
-    return ok & np.all(np.isfinite(p), axis=1)
+    free = nc == 0
+    half = 0.5 * nc
+    sz = req_side[con]
+    gc = g[con]
+    zc = probs.pos[con, 2]
+    out = np.empty((K, G), bool)
+    for k in range(K):
+        p = P[k]
+        fin = np.isfinite(p)
+        ok = in_front(probs, p if fin.all() else nan_to_num(p))
+        if floor_z_m is not None:
+            ok &= p[:, 2] >= floor_z_m
+        # the reads with a required side: on it (p - a)_z has that side's sign
+        good = np.bincount(gc, sz * (p[gc, 2] - zc) > 0, G)
+        ok &= free | (good >= half)
+        out[k] = ok & fin[:, 0] & fin[:, 1] & fin[:, 2]
+    return out
 
 
 def z_bounds_of(probs: ProblemSet, req_side: np.ndarray, floor_z_m: float | None

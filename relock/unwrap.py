@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from relock.config import UnwrapConfig
-from relock.primitives import C0_M_S, TWO_PI, grouped_median, run_cumsum, wrap_pi
+from relock.primitives import C0_M_S, TWO_PI, grouped_median, nan_to_num, run_cumsum, wrap_pi
 
 __all__ = ["UnwrapConfig", "Unwrapped", "reunwrap_to_model", "unwrap_tracks"]
 
@@ -74,7 +74,7 @@ def _neighbour_outliers(psi: np.ndarray, pos: np.ndarray, lam: np.ndarray,
     t_mid = tr[1:-1]
     nt = int(tr.max()) + 1
     scale = 1.4826 * grouped_median(e[ok], t_mid[ok], nt)
-    lim = np.maximum(thr, k_sigma * np.nan_to_num(scale, nan=0.0))[t_mid]
+    lim = np.maximum(thr, k_sigma * nan_to_num(scale, nan=0.0))[t_mid]
     out[1:-1] = ok & (e > lim)
     return out
 

@@ -52,7 +52,7 @@ from relock.config import LocateConfig, UnwrapConfig, WrappedConfig
 from relock.fit import SolveOutput, solve_problems
 from relock.io import ReadTable
 from relock.joint import JointProblems, TagRows, joint_problems, mark_pulled
-from relock.primitives import TWO_PI, wrap_pi
+from relock.primitives import TWO_PI, nan_to_num, wrap_pi
 from relock.problems import Prepared, ProblemSet
 from relock.reliability import (
     NO_CI_STATUSES,
@@ -419,7 +419,7 @@ def rescue_rows(cfg: LocateConfig, table: ReadTable, pr: Prepared, fused: TagRow
     # the phases on the 2 pi branch nearest the best point; then the usual joint solve
     probs = jp.probs
     g = probs.pseg[probs.seg]
-    p0 = np.nan_to_num(sr.p)
+    p0 = nan_to_num(sr.p)
     d = np.linalg.norm(p0[g] - probs.pos, axis=1)
     ph = probs.phase_w - probs.k * d
     S = probs.pseg.size

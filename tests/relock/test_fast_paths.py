@@ -73,3 +73,43 @@ def test_joint_start_with_a_shared_initial_point_equals_its_own(s_aperture):
         if alt:
             np.testing.assert_allclose(a[1], b[1], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(ini.p0, p0)          # the shared start is not modified
+
+
+def test_plausible_many_is_plausible_of_each_candidate(s_aperture):
+    """The stacked plausibility test equals `plausible` row by row (candidates in front,
+    behind, under the floor, non-finite, on either side of the antennas' height)."""
+    from relock.reliability import plausible, plausible_many
+
+    probs = _probs(s_aperture)
+    cfg = LocateConfig()
+    rng = np.random.default_rng(8)
+    p0 = initial_frames(probs, cfg.solver).p0
+    P = p0[None] + rng.normal(0.0, 1.5, (9, probs.G, 3))
+    P[2, 0] = np.nan
+    P[3, 1, 2] = np.inf
+    P[4, :, 2] = -0.5                                      # under the floor
+    for hs in (np.ones(probs.G, bool), np.zeros(probs.G, bool)):
+        req = side_constraint(probs, cfg.solver, hs)
+        got = plausible_many(probs, P, req, cfg.floor_z_m)
+        for k in range(P.shape[0]):
+            np.testing.assert_array_equal(got[k], plausible(probs, P[k], req, cfg.floor_z_m))
+            np.testing.assert_array_equal(got[k], _plausible_reference(probs, P[k], req,
+                                                                       cfg.floor_z_m))
+        assert got.any() and not got.all()
+
+
+def _plausible_reference(probs, p, req_side, floor_z_m):
+    """`plausible` as it was written before the stacked version (every read's offset)."""
+    from relock.problems import in_front
+
+    G = probs.G
+    g = probs.pseg[probs.seg]
+    v = p[g] - probs.pos
+    ok = in_front(probs, np.nan_to_num(p))
+    if floor_z_m is not None:
+        ok &= p[:, 2] >= floor_z_m
+    con = req_side != 0
+    nc = np.bincount(g, con, G)
+    good = np.bincount(g, con & (req_side * v[:, 2] > 0), G)
+    ok &= (nc == 0) | (good >= 0.5 * nc)
+    return ok & np.all(np.isfinite(p), axis=1)

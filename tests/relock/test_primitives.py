@@ -47,3 +47,33 @@ def test_run_cumsum_sums_each_run_as_alone():
     for a, m in zip(first.tolist(), lengths.tolist()):
         np.testing.assert_array_equal(got[a:a + m], np.cumsum(v[a:a + m]))
     assert run_cumsum(np.zeros(0), np.zeros(0, np.int64)).shape == (0,)
+
+
+def test_cross3_is_numpys_cross_bit_for_bit():
+    from relock.primitives import cross3
+
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(300, 3))
+    b = rng.normal(size=(300, 3)) * 1e3
+    a[4] = [np.inf, 0.0, 1.0]
+    b[9] = [np.nan, 2.0, -0.0]
+    z = np.array([0.0, 0.0, 1.0])
+    for x, y in ((a, b), (z, a), (a, z), (a[:, None], b[None, :7])):
+        np.testing.assert_array_equal(cross3(x, y), np.cross(x, y))
+    assert np.signbit(cross3(z, -np.eye(3)[1:2] * 0.0)).tolist() == \
+        np.signbit(np.cross(z, -np.eye(3)[1:2] * 0.0)).tolist()
+
+
+def test_nan_to_num_is_numpys_and_a_copy():
+    from relock.primitives import nan_to_num
+
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(50, 3))
+    got = nan_to_num(a)
+    np.testing.assert_array_equal(got, np.nan_to_num(a))
+    assert got is not a and not np.shares_memory(got, a)
+    a[[1, 2, 3], [0, 1, 2]] = [np.nan, np.inf, -np.inf]
+    for kw in ({}, {"nan": 1.0, "posinf": 1e12}, {"nan": np.inf}):
+        np.testing.assert_array_equal(nan_to_num(a, **kw), np.nan_to_num(a, **kw))
+    assert nan_to_num(np.float64(np.nan)) == 0.0
+    np.testing.assert_array_equal(nan_to_num(np.array([1, 2])), [1, 2])
