@@ -316,3 +316,68 @@ def test_mixed_core_equals_a_core_per_layout(backend, monkeypatch):
         np.testing.assert_allclose(np.where((got[i] < 0) | (got[i] > mx), mx, got[i]),
                                    np.where((want < 0) | (want > mx), mx, want),
                                    rtol=0, atol=1e-9)
+
+
+def _old_plausible_many(probs, P, req_side, floor_z_m):
+    """The loop `relock.reliability.plausible_many` replaced: `plausible` of each candidate
+    as it was written before (every read's offset, numpy's nan_to_num)."""
+    from relock.problems import in_front
+
+    G = probs.G
+    g = probs.pseg[probs.seg]
+    out = np.zeros((P.shape[0], G), bool)
+    for k, p in enumerate(P):
+        v = p[g] - probs.pos
+        ok = in_front(probs, np.nan_to_num(p))
+        if floor_z_m is not None:
+            ok &= p[:, 2] >= floor_z_m
+        con = req_side != 0
+        nc = np.bincount(g, con, G)
+        good = np.bincount(g, con & (req_side * v[:, 2] > 0), G)
+        ok &= (nc == 0) | (good >= 0.5 * nc)
+        out[k] = ok & np.all(np.isfinite(p), axis=1)
+    return out
+
+
+def _run(env, steps, seed):
+    """Observations, rewards, ends and the tracker's infos of `steps` seeded random steps."""
+    obs, _ = env.reset(seed=seed)
+    rs = np.random.default_rng(seed)
+    out = [obs]
+    for _ in range(steps):
+        a = np.column_stack([rs.uniform(0.3, 1.0, env.num_envs),
+                             rs.uniform(-0.1, 0.1, env.num_envs)]).astype(np.float32)
+        obs, r, te, tr, info = env.step(a)
+        out += [obs, r, te, tr, info["n_reliable"], info["n_heard"], info["newly_reliable"]]
+    return out
+
+
+@pytest.mark.slow
+def test_tracker_short_cuts_give_the_old_paths_episodes(monkeypatch):
+    """The tracker's cheaper helpers (`plausible_many`, `cross3`, relock's `nan_to_num`)
+    leave the procedural vector env's episodes as the helpers they replaced gave them
+    (the old ones patched back in): several robots, varied actions, autoresets onto new
+    layouts, tags becoming reliable."""
+    import relock.primitives
+
+    # slow, nearly straight drives: tags become reliable within an episode
+    kw = dict(decision_period_s=1.0, time_budget_s=30.0, max_speed_mps=0.1)
+    n, steps = 4, 50
+    new = _run(gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                            **kw), steps, seed=5)
+    with monkeypatch.context() as m:
+        for mod in ("joint", "basin", "reliability"):
+            m.setattr(f"relock.{mod}.plausible_many", _old_plausible_many)
+        for mod in ("initial", "dipole"):
+            m.setattr(f"relock.{mod}.cross3", np.cross)
+        for mod in ("basin", "calibration", "calibration_flat", "dipole", "fit", "fusion",
+                    "joint", "reliability", "unwrap", "wrapped"):
+            m.setattr(f"relock.{mod}.nan_to_num", np.nan_to_num)
+        m.setattr(relock.primitives, "cross3", np.cross)
+        old = _run(gym.make_vec(PROCGEN_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                                **kw), steps, seed=5)
+    ends = sum(int(np.count_nonzero(x)) for x in new[3::7] + new[4::7])
+    assert ends >= n and int(np.max(new[5::7])) > 0      # autoresets, reliable tags
+    for x, y in zip(new, old):
+        np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12,
+                                   atol=1e-12)
