@@ -185,8 +185,10 @@ def main() -> int:
               file=sys.stderr)
         return 2
     print("load average at start: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
-    for setting in names:
-        log, step_cpu, rs = record(setting, a.steps)
+    # every setting recorded before any replay swaps the relock modules (the env holds this
+    # tree's classes as first imported)
+    runs = [(setting, *record(setting, a.steps)) for setting in names]
+    for setting, log, step_cpu, rs in runs:
         n_upd = sum(1 for c in log["calls"] if c[0] == "update")
         best = {"this tree": np.inf, "baseline": np.inf}
         locs: dict[str, Any] = {}

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from relock.autocorrelation import track_tau
+from relock.backend import use_numba
 from relock.basin import CHI2_1_95, checked_solve
 from relock.config import LocateConfig
 from relock.fit import SolveOutput, main_offset, merge_rows, solve_problems
@@ -91,16 +92,32 @@ def joint_start(probs: ProblemSet, cfg: LocateConfig, seeds: np.ndarray, hs: np.
     hv = have[ks]
     multi = hv[1:].any(axis=0)                                        # (G,) tags with a choice
     hv[0] &= multi
-    rp = replicate(probs, K)
     p0 = np.where(hv[..., None], starts[ks], p_def[None]).reshape(K * G, 3)
     sc = dataclasses.replace(cfg.solver, max_iter=jc.start_iter)
-    res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0, cfg=sc, active=hv.ravel(),
-                   z_bounds=None if zb is None else np.concatenate([zb] * K), groups=rp.group)
-    ok = plausible_many(probs, res.p.reshape(K, G, 3), req, cfg.floor_z_m)
-    cost = np.where(hv & np.isfinite(res.cost.reshape(K, G)), res.cost.reshape(K, G), np.inf)
+    zk = None if zb is None else np.concatenate([zb] * K)
+    if use_numba(sc.backend):
+        # the (start, problem) pairs with a start only (each problem is solved on its own:
+        # the others' copies would only be carried along)
+        on = np.flatnonzero(hv.ravel())
+        sub = probs.gather(on % G)
+        r = lm_solve(sub.pseg, sub.seg, sub.pos, sub.k, sub.y, p0[on], cfg=sc,
+                     z_bounds=None if zk is None else zk[on], groups=sub.group)
+        pf = p0.copy()
+        if zk is not None:
+            pf[:, 2] = np.clip(pf[:, 2], zk[:, 0], zk[:, 1])
+        pf[on] = r.p
+        cf = np.full(K * G, np.nan)
+        cf[on] = r.cost
+        P, cost_k = pf.reshape(K, G, 3), cf.reshape(K, G)
+    else:                       # the numpy reference: K stacked copies in one solve
+        rp = replicate(probs, K)
+        res = lm_solve(rp.pseg, rp.seg, rp.pos, rp.k, rp.y, p0, cfg=sc, active=hv.ravel(),
+                       z_bounds=zk, groups=rp.group)
+        P, cost_k = res.p.reshape(K, G, 3), res.cost.reshape(K, G)
+    ok = plausible_many(probs, P, req, cfg.floor_z_m)
+    cost = np.where(hv & np.isfinite(cost_k), cost_k, np.inf)
     c_pl = np.where(ok, cost, np.inf)
     best = np.where(np.isfinite(c_pl).any(axis=0), np.argmin(c_pl, axis=0), 0)
-    P = res.p.reshape(K, G, 3)
     pk = P[best, np.arange(G)]
     p_out = np.where(multi[:, None], pk, p_def)
     if not alternatives:

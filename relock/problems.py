@@ -79,6 +79,36 @@ class ProblemSet:
         return dataclasses.replace(ps, pseg=remap[ps.pseg], G=int(rows.size),
                                    group=None if ps.group is None else ps.group[rows])
 
+    def gather(self, rows: np.ndarray) -> ProblemSet:
+        """The problems ``rows`` (Q,) (indices in any order, repeats allowed) with their
+        segments and reads, as problems 0 .. Q - 1 in that order (``replicate(self, K)`` is
+        ``gather(np.tile(np.arange(G), K))``)."""
+        rows = np.asarray(rows, np.int64).reshape(-1)
+        scnt = np.bincount(self.pseg, minlength=self.G)                 # (G,) segments
+        rcnt = np.bincount(self.seg, minlength=self.pseg.size)          # (S,) reads
+        s0 = np.concatenate([[0], np.cumsum(scnt)[:-1]]).astype(np.int64)
+        ns = scnt[rows]
+        segs = _runs(s0[rows], ns)                                      # old segment ids
+        r0 = np.concatenate([[0], np.cumsum(rcnt)[:-1]]).astype(np.int64)
+        nr = rcnt[segs]
+        reads = _runs(r0[segs], nr)                                     # old read ids
+        pseg = np.repeat(np.arange(rows.size, dtype=np.int64), ns)
+        seg = np.repeat(np.arange(segs.size, dtype=np.int64), nr)
+        return ProblemSet(pseg=pseg, seg=seg, pos=self.pos[reads], bore=self.bore[reads],
+                          k=self.k[reads], y=self.y[reads], phase_w=self.phase_w[reads],
+                          flip=self.flip[reads], t_s=self.t_s[reads], G=int(rows.size),
+                          group=None if self.group is None else self.group[rows])
+
+
+def _runs(start: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """The indices start[i] .. start[i] + length[i] - 1 of every run i, concatenated."""
+    n = int(length.sum())
+    if n == 0:
+        return np.zeros(0, np.int64)
+    ends = np.cumsum(length)
+    first = np.repeat(start - (ends - length), length)
+    return first + np.arange(n, dtype=np.int64)
+
 
 def build_problems(pairs_prob: np.ndarray, uw: Unwrapped, table: ReadTable, seg_ok: np.ndarray,
            G: int) -> ProblemSet:

@@ -113,3 +113,51 @@ def _plausible_reference(probs, p, req_side, floor_z_m):
     good = np.bincount(g, con & (req_side * v[:, 2] > 0), G)
     ok &= (nc == 0) | (good >= 0.5 * nc)
     return ok & np.all(np.isfinite(p), axis=1)
+
+
+def test_gather_takes_problems_in_any_order_with_repeats(s_aperture):
+    """`ProblemSet.gather` equals `replicate` for whole copies and `take_problems` for sorted
+    rows, and gives each gathered problem its own reads and segments in order."""
+    from relock.problems import replicate
+
+    probs = _probs(s_aperture)
+    G = probs.G
+    fields = ("pseg", "seg", "pos", "bore", "k", "y", "phase_w", "flip", "t_s")
+
+    def same(a, b):
+        assert a.G == b.G
+        for f in fields:
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+    same(probs.gather(np.tile(np.arange(G), 3)), replicate(probs, 3))
+    rows = np.array([0, 2, G - 1])
+    same(probs.gather(rows), probs.take_problems(rows))
+    pick = np.array([G - 1, 0, G - 1, 1])
+    got = probs.gather(pick)
+    for q, g in enumerate(pick):
+        same(got.take_problems(np.array([q])), probs.take_problems(np.array([g])))
+    assert probs.gather(np.zeros(0, np.int64)).G == 0
+
+
+def test_joint_start_compiled_equals_the_stacked_reference(s_aperture, monkeypatch):
+    """The compiled joint start (only the starts a problem has, gathered) picks the same
+    points as the numpy reference's stacked copies, within the two paths' rounding."""
+    from relock.backend import numba_available
+
+    if not numba_available():
+        import pytest
+
+        pytest.skip("numba is not installed")
+    probs = _probs(s_aperture)
+    cfg = LocateConfig()
+    rng = np.random.default_rng(9)
+    p0 = initial_frames(probs, cfg.solver).p0
+    seeds = p0[None] + rng.normal(0.0, 0.4, (4, probs.G, 3))
+    seeds[1, ::2] = np.nan
+    hs = np.ones(probs.G, bool)
+    zb = z_bounds_of(probs, side_constraint(probs, cfg.solver, hs), cfg.floor_z_m)
+    fast, alt_f = joint_start(probs, cfg, seeds, hs, zb, alternatives=True)
+    monkeypatch.setenv("RELOCK_BACKEND", "numpy")
+    ref, alt_r = joint_start(probs, cfg, seeds, hs, zb, alternatives=True)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(alt_f, alt_r, rtol=0, atol=1e-7)
