@@ -179,10 +179,12 @@ def main() -> int:
     base = str(Path(a.baseline_src).resolve())
     names = [x.strip() for x in a.settings.split(",") if x.strip()]
     bad = [x for x in names if x not in SETTINGS]
-    if bad or not names or a.rounds < 1 or not (Path(base) / "relock" / "tracker.py").is_file():
-        print(f"tracker_speed: --settings {a.settings!r} (allowed {', '.join(SETTINGS)}), "
-              f"--rounds >= 1, --baseline-src {a.baseline_src!r} must hold relock/tracker.py",
-              file=sys.stderr)
+    why = (f"--settings {a.settings!r}: allowed {', '.join(SETTINGS)}" if bad or not names
+           else "--rounds: allowed >= 1" if a.rounds < 1
+           else f"--baseline-src {a.baseline_src!r}: no relock/tracker.py there"
+           if not (Path(base) / "relock" / "tracker.py").is_file() else "")
+    if why:
+        print(f"tracker_speed: {why}", file=sys.stderr)
         return 2
     print("load average at start: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     # every setting recorded before any replay swaps the relock modules (the env holds this
