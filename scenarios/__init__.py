@@ -2,7 +2,7 @@
 
 from scenarios.check import check_scenario
 from scenarios.derived import packaged_path_scale_sigma, reader_faults, tags_on_boxes
-from scenarios.layout import Solid, TagLayout, solids, tag_layout
+from scenarios.layout import Solid, TagLayout, reference_build, solids, tag_layout
 from scenarios.loader import DEFAULT, ScenarioError, builtin, dump_toml, from_dict
 from scenarios.overrides import apply_overrides, load_scenario, parse_override, parse_overrides
 from scenarios.resolve import load
@@ -28,6 +28,7 @@ __all__ = [
     "parse_overrides",
     "polyline_length_m",
     "reader_faults",
+    "reference_build",
     "route_polyline",
     "solids",
     "tag_layout",

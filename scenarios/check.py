@@ -8,7 +8,7 @@ import numpy as np
 
 from scenarios.budget import check_budget
 from scenarios.derived import reader_faults_conflict
-from scenarios.layout import Solid, solids, tag_layout
+from scenarios.layout import Solid, reference_build, solids, tag_layout
 from scenarios.loader import ScenarioError
 from scenarios.routes import route_polyline
 from scenarios.schema import BannerTags, Scenario, ShelfTags
@@ -96,15 +96,33 @@ def check_scenario(sc: Scenario, *, resources: bool = True) -> None:
     if resources:
         check_budget(sc)
     # solids inside the room (perimeter walls excluded)
-    sol = solids(sc)
-    for s in sol:
-        if s.kind == "wall" and s.name.startswith(("wall_", "ceiling")):
-            continue
-        cxy = s.corners_xy()
-        zlo = s.center_m[2] - s.size_m[2] / 2
-        zhi = s.center_m[2] + s.size_m[2] / 2
-        if (cxy.min() < -_EPS or cxy[:, 0].max() > sx + _EPS or cxy[:, 1].max() > sy + _EPS
-                or zlo < -_EPS or zhi > sz + _EPS):
+    sol = [s for s in solids(sc)
+           if not (s.kind == "wall" and s.name.startswith(("wall_", "ceiling")))]
+    ref = reference_build()
+    if ref:
+        for s in sol:
+            cxy = s.corners_xy()
+            zlo = s.center_m[2] - s.size_m[2] / 2
+            zhi = s.center_m[2] + s.size_m[2] / 2
+            if (cxy.min() < -_EPS or cxy[:, 0].max() > sx + _EPS or cxy[:, 1].max() > sy + _EPS
+                    or zlo < -_EPS or zhi > sz + _EPS):
+                raise ScenarioError(f"{name}: space: '{s.name}' extends outside the room "
+                                    f"[0, {sx}] × [0, {sy}] × [0, {sz}] m")
+    elif sol:  # every solid at once: centres, sizes (N, 3), yaw cos and sin (N, 1)
+        C = np.array([s.center_m for s in sol], float)
+        S = np.array([s.size_m for s in sol], float)
+        yaw = np.array([s.yaw_rad for s in sol], float)
+        cos, sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        lx = np.array([-1.0, 1.0, 1.0, -1.0]) * (S[:, :1] / 2)  # (N, 4) the corners
+        ly = np.array([-1.0, -1.0, 1.0, 1.0]) * (S[:, 1:2] / 2)
+        cx = lx * cos - ly * sin + C[:, :1]
+        cy = lx * sin + ly * cos + C[:, 1:2]
+        zlo = C[:, 2] - S[:, 2] / 2
+        zhi = C[:, 2] + S[:, 2] / 2
+        out = ((np.minimum(cx.min(1), cy.min(1)) < -_EPS) | (cx.max(1) > sx + _EPS)
+               | (cy.max(1) > sy + _EPS) | (zlo < -_EPS) | (zhi > sz + _EPS))
+        if out.any():
+            s = sol[int(np.argmax(out))]
             raise ScenarioError(f"{name}: space: '{s.name}' extends outside the room "
                                 f"[0, {sx}] × [0, {sy}] × [0, {sz}] m")
     # tags
@@ -135,14 +153,34 @@ def check_scenario(sc: Scenario, *, resources: bool = True) -> None:
         raise ScenarioError(f"{name}: route: point ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) m is not "
                             f"inside the room by the robot radius {r} m "
                             f"(room {sx} × {sy} m)")
-    for s in sol:
-        if s.kind == "wall" and s.name.startswith(("wall_", "ceiling")):
-            continue
-        d = _point_box_distance_xy(xy, s)
-        k = int(np.argmin(d))
-        if d[k] < r:
+    if ref:
+        for s in sol:
+            d = _point_box_distance_xy(xy, s)
+            k = int(np.argmin(d))
+            if d[k] < r:
+                raise ScenarioError(f"{name}: route: point ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) m "
+                                    f"is {d[k]:.2f} m from '{s.name}'; clearance must be ≥ "
+                                    f"the robot radius {r} m")
+    elif sol:
+        # the solids that may come within r of the route: a lower bound of their distance
+        # (centre to the route's bounding box, less the footprint's half diagonal) below r
+        lo, hi = xy.min(0), xy.max(0)
+        gap = np.hypot(*np.maximum(np.maximum(lo - C[:, :2], C[:, :2] - hi), 0.0).T) \
+            - np.hypot(S[:, 0], S[:, 1]) / 2
+        cand = np.flatnonzero(gap < r + 1e-6)
+        # (n, K) their distances to every route point, as the loop computes them
+        dx = xy[None, :, 0] - C[cand, :1]
+        dy = xy[None, :, 1] - C[cand, 1:2]
+        c, sn = cos[cand], sin[cand]
+        qx = np.maximum(np.abs(c * dx + sn * dy) - S[cand, :1] / 2, 0.0)
+        qy = np.maximum(np.abs(-sn * dx + c * dy) - S[cand, 1:2] / 2, 0.0)
+        d = np.hypot(qx, qy)
+        near = d.min(1, initial=np.inf) < r
+        if near.any():
+            i = int(np.argmax(near))
+            j, k = int(cand[i]), int(np.argmin(d[i]))
             raise ScenarioError(f"{name}: route: point ({xy[k, 0]:.2f}, {xy[k, 1]:.2f}) m is "
-                                f"{d[k]:.2f} m from '{s.name}'; clearance must be ≥ the robot "
-                                f"radius {r} m")
+                                f"{d[i, k]:.2f} m from '{sol[j].name}'; clearance must be ≥ "
+                                f"the robot radius {r} m")
     if not sc.duration_s > 0:
         raise ScenarioError(f"{name}: duration_s = {sc.duration_s}: must be > 0")

@@ -8,13 +8,23 @@ and the truth files use them too, so there is one source of geometry.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
 from scenarios.schema import Banner, BannerTags, ExplicitTags, Rack, Scenario, ShelfTags
 
 TAG_STANDOFF_M = 0.002  # a tag's centre sits this far in front of the surface it is stuck on
+
+
+def reference_build() -> bool:
+    """Whether ``RELOCK_SCENE_BUILD=reference`` is set: then the scene builders whose array
+    operations replaced per-item Python loops (this module's racks, the check's solids,
+    `sim.world`'s and the radio scene's geoms) run those loops instead. The same scenes; the
+    reference the tests compare against, and the "before" of benchmarks/reset_cost.py."""
+    return os.environ.get("RELOCK_SCENE_BUILD", "") == "reference"
 
 
 @dataclass(frozen=True)
@@ -55,11 +65,70 @@ def _rot_z(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def rack_solids(rack: Rack) -> tuple[list[Solid], list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
+Box = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def rack_solids(rack: Rack) -> tuple[list[Solid], list[Box]]:
     """Uprights and boards of a rack, and its shelf boxes.
 
-    Returns (solids, boxes) where each box is (centre (3,), size (3,), R_world_rack (3, 3)).
+    Returns (solids, boxes) where each box is (centre (3,), size (3,), R_world_rack (3, 3));
+    the arrays are read-only, shared by every call with an equal rack (`_rack_parts`).
     """
+    if reference_build():
+        return _rack_solids(rack)
+    parts = _rack_parts(rack)
+    return list(parts.solids), list(parts.boxes)
+
+
+@dataclass(frozen=True)
+class _RackParts:
+    """What a rack expands to, built once per distinct rack (`_rack_parts`)."""
+
+    solids: tuple[Solid, ...]  # uprights and boards
+    boxes: tuple[Box, ...]  # read-only arrays
+    box_solids: tuple[Solid, ...]  # the shelf boxes as `solids` lists them
+    proxies: tuple[Solid, ...]  # the shelf boxes as `lidar_proxies` lists them
+
+
+@lru_cache(maxsize=8192)
+def _rack_parts(rack: Rack) -> _RackParts:
+    """A rack's solids, boxes, box solids and lidar proxies: a function of the rack's fields
+    alone (frozen and hashable), so racks equal in every field share one expansion (a
+    layout's scenario and the env's copy of it, the check and the world builder)."""
+    sol, boxes = _rack_solids(rack)
+    for box in boxes:
+        for a in box:
+            a.setflags(write=False)
+    return _RackParts(tuple(sol), tuple(boxes), tuple(_box_solids(rack, boxes)),
+                      tuple(_level_proxies(rack, boxes)))
+
+
+def _box_solids(rack: Rack, boxes: list[Box] | tuple[Box, ...]) -> list[Solid]:
+    return [Solid(f"{rack.name}_box{j}", tuple(pc), tuple(size),
+                  float(np.deg2rad(rack.yaw_deg)), rack.box_material, "shelf_box", rack.name)
+            for j, (pc, size, _R) in enumerate(boxes)]
+
+
+def _level_proxies(rack: Rack, boxes: list[Box] | tuple[Box, ...]) -> list[Solid]:
+    out = []
+    n = rack.boxes_per_level
+    for lvl, i0 in enumerate(range(0, len(boxes), max(n, 1))):
+        chunk = boxes[i0:i0 + n]
+        if not chunk:
+            continue
+        R = chunk[0][2]
+        first, last = chunk[0], chunk[-1]
+        c = 0.5 * (first[0] + last[0])
+        span = float(np.linalg.norm(last[0] - first[0])) + float(first[1][0])
+        size = (span, float(first[1][1]), float(first[1][2]))
+        out.append(Solid(f"{rack.name}_level{lvl}_boxes", tuple(c), size,
+                         float(np.arctan2(R[1, 0], R[0, 0])), rack.box_material, "shelf_box",
+                         rack.name))
+    return out
+
+
+def _rack_solids(rack: Rack) -> tuple[list[Solid], list[Box]]:
+    """`rack_solids`, built (the reference path, and what `_rack_parts` keeps)."""
     yaw = np.deg2rad(rack.yaw_deg)
     R = _rot_z(yaw)
     c0 = np.array([rack.center_m[0], rack.center_m[1], 0.0])
@@ -138,13 +207,16 @@ def solids(sc: Scenario) -> list[Solid]:
     for bx in sc.space.clutter:
         out.append(Solid(bx.name, bx.center_m, bx.size_m, float(np.deg2rad(bx.yaw_deg)),
                          bx.material, "box", bx.name))
+    ref = reference_build()
     for rack in sc.space.racks:
-        rs, boxes = rack_solids(rack)
-        out.extend(rs)
-        for j, (pc, size, _R) in enumerate(boxes):
-            out.append(Solid(f"{rack.name}_box{j}", tuple(pc), tuple(size),
-                             float(np.deg2rad(rack.yaw_deg)), rack.box_material, "shelf_box",
-                             rack.name))
+        if ref:
+            rs, boxes = _rack_solids(rack)
+            out.extend(rs)
+            out.extend(_box_solids(rack, boxes))
+        else:
+            parts = _rack_parts(rack)
+            out.extend(parts.solids)
+            out.extend(parts.box_solids)
     for b in sc.space.banners:
         yaw = float(np.deg2rad(b.yaw_deg))
         # sheet: local x along the normal (thickness), local y along the width
@@ -264,19 +336,8 @@ def lidar_proxies(sc: Scenario) -> list[Solid]:
     else is as in `solids(sc)`.
     """
     out = [s for s in solids(sc) if s.kind != "shelf_box"]
+    ref = reference_build()
     for rack in sc.space.racks:
-        _, boxes = rack_solids(rack)
-        n = rack.boxes_per_level
-        for lvl, i0 in enumerate(range(0, len(boxes), max(n, 1))):
-            chunk = boxes[i0:i0 + n]
-            if not chunk:
-                continue
-            R = chunk[0][2]
-            first, last = chunk[0], chunk[-1]
-            c = 0.5 * (first[0] + last[0])
-            span = float(np.linalg.norm(last[0] - first[0])) + float(first[1][0])
-            size = (span, float(first[1][1]), float(first[1][2]))
-            out.append(Solid(f"{rack.name}_level{lvl}_boxes", tuple(c), size,
-                             float(np.arctan2(R[1, 0], R[0, 0])), rack.box_material, "shelf_box",
-                             rack.name))
+        out.extend(_level_proxies(rack, _rack_solids(rack)[1]) if ref
+                   else _rack_parts(rack).proxies)
     return out

@@ -151,12 +151,21 @@ def _add_solids(spec: mujoco.MjSpec, sol: list[scenarios.Solid], radio: bool) ->
     """
     bodies: dict[str, mujoco.MjsBody] = {}
     centres: dict[str, np.ndarray] = {}
-    for s in sol:
-        if s.cluster and s.cluster not in centres:
-            members = np.array([x.center_m for x in sol if x.cluster == s.cluster])
-            centres[s.cluster] = members.mean(axis=0)
-            bodies[s.cluster] = spec.worldbody.add_body(name=f"static_{s.cluster}",
-                                                        pos=centres[s.cluster].tolist())
+    if scenarios.reference_build():  # each cluster's members found by a pass over all
+        for s in sol:
+            if s.cluster and s.cluster not in centres:
+                members = np.array([x.center_m for x in sol if x.cluster == s.cluster])
+                centres[s.cluster] = members.mean(axis=0)
+                bodies[s.cluster] = spec.worldbody.add_body(name=f"static_{s.cluster}",
+                                                            pos=centres[s.cluster].tolist())
+    else:  # the clusters in order of first appearance, their members in one pass
+        of: dict[str, list[tuple[float, float, float]]] = {}
+        for s in sol:
+            if s.cluster:
+                of.setdefault(s.cluster, []).append(s.center_m)
+        for cl, centers in of.items():
+            centres[cl] = np.array(centers).mean(axis=0)
+            bodies[cl] = spec.worldbody.add_body(name=f"static_{cl}", pos=centres[cl].tolist())
     for s in sol:
         parent = bodies[s.cluster] if s.cluster else spec.worldbody
         off = centres[s.cluster] if s.cluster else np.zeros(3)
@@ -195,12 +204,25 @@ def true_mounts(sc: Scenario) -> dict[str, np.ndarray]:
     return out
 
 
+def _drop_asset_antennas(spec: mujoco.MjSpec) -> None:
+    """Delete the robot asset's default antenna sites and panels."""
+    for s in list(spec.sites):
+        if s.name.startswith("antenna_"):
+            spec.delete(s)
+    for g in list(spec.geoms):
+        if g.name.startswith("antenna_") and g.name.endswith("_panel"):
+            spec.delete(g)
+
+
 def build_spec(sc: Scenario, rng: np.random.Generator) -> tuple[mujoco.MjSpec, scenarios.TagLayout,
                                                                  list[scenarios.Solid]]:
     """The MjSpec of the scenario's world, its tag layout (drawn from `rng`) and its solids."""
     spec = mujoco.MjSpec.from_file(str(rb.ROBOT_XML))
     spec.modelname = f"relock_{sc.name}"
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    ref = scenarios.reference_build()
+    if not ref:  # while the spec is small (a delete's cost grows with it); the same model
+        _drop_asset_antennas(spec)
     _add_materials(spec)
     wb = spec.worldbody
     sx, sy, _sz = sc.space.room.size_m
@@ -217,12 +239,8 @@ def build_spec(sc: Scenario, rng: np.random.Generator) -> tuple[mujoco.MjSpec, s
                     type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.005, 0.001], group=5,
                     rgba=[0.1, 0.8, 0.2, 1.0])
     # antenna mounts: replace the asset's default sites and panels with the scenario's
-    for s in list(spec.sites):
-        if s.name.startswith("antenna_"):
-            spec.delete(s)
-    for g in list(spec.geoms):
-        if g.name.startswith("antenna_") and g.name.endswith("_panel"):
-            spec.delete(g)
+    if ref:
+        _drop_asset_antennas(spec)
     base = spec.body("base")
     antenna_class = spec.find_default("antenna_site")
     visual_class = spec.find_default("visual")

@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from relock.primitives import C0_M_S
+from scenarios import reference_build
 from sim.radio.materials import MATERIALS, OPAQUE, permittivity, slab
 
 RADIO_GEOM_GROUP = 3
@@ -261,12 +262,85 @@ def material_of(model: mujoco.MjModel, geom_id: int) -> str:
     return name[3:]
 
 
+#: (axis, sign) of a box's six faces, in the order `from_model` lists them
+_BOX_FACES = tuple((ax, sgn) for ax in range(3) for sgn in (1.0, -1.0))
+
+
 def from_model(model: mujoco.MjModel, data: mujoco.MjData | None = None) -> RadioScene:
     """Extract the radio scene (faces, boxes, planes) from the group-3 geoms of `model`.
 
     Geom poses are taken from a kinematics pass on a copy of `data` (qpos0 if None); radio
-    geoms are assumed static for the run.
+    geoms are assumed static for the run. The box and plane geoms in array operations (the
+    same values as `from_model_loop`, geom by geom; ``RELOCK_SCENE_BUILD=reference`` runs
+    that instead, `scenarios.reference_build`).
     """
+    if reference_build():
+        return from_model_loop(model, data)
+    d = mujoco.MjData(model)
+    if data is not None:
+        d.qpos[:] = data.qpos
+    mujoco.mj_kinematics(model, d)
+    gids = np.nonzero(model.geom_group == RADIO_GEOM_GROUP)[0]
+    mats = tuple(sorted(MATERIALS))
+    # every material's index into mats (-1: not a radio material; its geoms fail below)
+    of_mat = np.array([mats.index(nm[3:]) if nm.startswith("rf_") and nm[3:] in MATERIALS
+                       else -1 for nm in (model.mat(i).name for i in range(model.nmat))]
+                      + [-1], np.int64)  # [-1]: geom_matid -1 (no material)
+    m_idx = of_mat[model.geom_matid[gids]]
+    for g in gids[m_idx < 0].tolist()[:1]:
+        material_of(model, int(g))  # raises SceneError naming the geom
+    gtype = model.geom_type[gids]
+    plane = gtype == mujoco.mjtGeom.mjGEOM_PLANE
+    box = gtype == mujoco.mjtGeom.mjGEOM_BOX
+    pos = d.geom_xpos[gids]  # (G, 3)
+    R = d.geom_xmat[gids].reshape(-1, 3, 3)  # (G, 3, 3)
+    size = model.geom_size[gids]  # (G, 3)
+    # faces: a plane's one, a box's six (`_BOX_FACES`), geom by geom
+    n_face = np.where(plane, 1, np.where(box, 6, 0))
+    start = np.cumsum(n_face) - n_face
+    F = int(n_face.sum())
+    fc, fn, fu, fv = (np.empty((F, 3)) for _ in range(4))
+    fh = np.empty((F, 2))
+    ft = np.empty(F)
+    fm = np.empty(F, np.int64)
+    fg = np.empty(F, np.int64)
+    at = start[plane]
+    fc[at], fn[at], fu[at], fv[at] = pos[plane], R[plane, :, 2], R[plane, :, 0], R[plane, :, 1]
+    hp = size[plane, :2]
+    fh[at] = np.where(hp > 0, hp, _INF_HALF)
+    ft[at] = np.inf
+    fm[at], fg[at] = m_idx[plane], gids[plane]
+    half_b, c_b, R_b = size[box], pos[box], R[box]
+    for k, (ax, sgn) in enumerate(_BOX_FACES):
+        a1, a2 = [i for i in range(3) if i != ax]
+        at = start[box] + k
+        fc[at] = c_b + (sgn * half_b[:, ax])[:, None] * R_b[:, :, ax]
+        fn[at] = sgn * R_b[:, :, ax]
+        fu[at], fv[at] = R_b[:, :, a1], R_b[:, :, a2]
+        fh[at, 0], fh[at, 1] = half_b[:, a1], half_b[:, a2]
+        ft[at] = 2.0 * half_b[:, ax]
+        fm[at], fg[at] = m_idx[box], gids[box]
+    # boxes: every geom but the planes (other types as their local bounding box)
+    solid = np.flatnonzero(~plane)  # (B,) into gids
+    bc = pos[solid]
+    bh = size[solid]
+    for j in np.flatnonzero(~box[solid]).tolist():
+        i = int(solid[j])
+        aabb = model.geom_aabb[gids[i]]
+        bc[j] = pos[i] + R[i] @ aabb[:3]
+        bh[j] = aabb[3:]
+    return RadioScene(
+        materials=mats,
+        face_center=fc, face_normal=fn, face_u=fu, face_v=fv, face_half=fh,
+        face_thickness=ft, face_material=fm, face_geom=fg,
+        box_center=bc, box_R=R[solid].copy(), box_half=bh, box_material=m_idx[solid].copy(),
+        box_geom=gids[solid].astype(np.int64),
+        plane_point=pos[plane].copy(), plane_normal=R[plane, :, 2].copy(),
+    )
+
+
+def from_model_loop(model: mujoco.MjModel, data: mujoco.MjData | None = None) -> RadioScene:
+    """`from_model` geom by geom (the reference its array operations are tested against)."""
     d = mujoco.MjData(model)
     if data is not None:
         d.qpos[:] = data.qpos
