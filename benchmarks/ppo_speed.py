@@ -2,7 +2,7 @@
 
     python benchmarks/ppo_speed.py [--minutes 1.5] [--rounds 1] [--cases before,after]
 
-Each case is a `sim.policies.train_ppo.train` run on ``procgen`` (training layouts, seed 0)
+Each case is a `sim.policies.train_ppo.train` run on ``procgen`` (seed 0; ``v2``: as below)
 for `--minutes` of wall clock; the rounds interleave the cases in this one process, so they
 share the machine's load. Printed per case: decisions, env steps, decisions per second of
 wall clock, per second of CPU time (this process and its worker processes) and env steps
@@ -12,7 +12,10 @@ per CPU second, the 1-min load before and after, and each case's ratio to the fi
   primitive held for 3 env steps of 1 s (main at 0a62eb8's example);
 - ``r1``: the same robots, a decision = one 1 s env step (`--repeat 1`), 128-decision
   rollouts, minibatches of 256;
-- ``after``: ``r1`` with 16 robots in 2 worker processes (`--procs 2`, one per core).
+- ``after``: ``r1`` with 16 robots in 2 worker processes (`--procs 2`, one per core);
+- ``v2``: round 3's training (``--env procgen-v2 --n-envs 16 --procs 2 --repeat 3 --n-steps
+  32``); ``v2-loops``: the same with every new layout's scene built by the per-item loops
+  (``RELOCK_SCENE_BUILD=reference``, `scenarios.reference_build`; the same episodes).
 
 A decision is one action of one robot. On a machine shared with other work only the CPU
 figures compare across runs; wall-clock rates depend on the cores the others leave free.
@@ -28,11 +31,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+#: train_ppo's CLI on procgen-v2, its training layouts (`sim.envs.procgen.TRAIN_LAYOUTS`)
+_V2: dict[str, Any] = {"env": "procgen-v2", "n_envs": 16, "repeat": 3, "n_procs": 2,
+                       "ppo_kw": {"n_steps": 32}, "layout_seeds": (1_000_000, 2_000_000)}
 CASES: dict[str, dict[str, Any]] = {
     "before": {"n_envs": 8, "repeat": 3},
     "r1": {"n_envs": 8, "repeat": 1, "ppo_kw": {"n_steps": 128, "batch_size": 256}},
     "after": {"n_envs": 16, "repeat": 1, "n_procs": 2,
               "ppo_kw": {"n_steps": 128, "batch_size": 256}},
+    "v2": _V2,
+    "v2-loops": {**_V2, "environ": {"RELOCK_SCENE_BUILD": "reference"}},
 }
 
 
@@ -56,9 +64,19 @@ def main(argv: list[str] | None = None) -> int:
         for r in range(a.rounds):
             for name in cases:
                 load0 = os.getloadavg()[0]
+                kw = dict(CASES[name])
+                env, environ = kw.pop("env", "procgen"), kw.pop("environ", {})
+                saved = {k: os.environ.get(k) for k in environ}
+                os.environ.update(environ)  # for this process and its workers
                 t = time.perf_counter()
-                res = train("procgen", a.minutes, Path(tmp) / f"{name}.zip", seed=0,
-                            **CASES[name])
+                try:
+                    res = train(env, a.minutes, Path(tmp) / f"{name}.zip", seed=0, **kw)
+                finally:
+                    for k, v in saved.items():
+                        if v is None:
+                            os.environ.pop(k, None)
+                        else:
+                            os.environ[k] = v
                 setup = time.perf_counter() - t - res["wall_s"]
                 rate = res["timesteps"] / res["wall_s"]
                 per_cpu = res["timesteps"] / res["cpu_s"]

@@ -234,7 +234,11 @@ def _in_plane_frames(u: np.ndarray, v: np.ndarray, n: np.ndarray, alpha: np.ndar
     """R (K, 3, 3) with x = cos α u + sin α v, z = n, y = z × x; u, v, n (K, 3) or (3,)."""
     x = np.cos(alpha)[:, None] * u + np.sin(alpha)[:, None] * v
     z = np.broadcast_to(n, x.shape)
-    y = np.cross(z, x)
+    if reference_build():
+        y = np.cross(z, x)
+    else:  # np.cross's products and differences, without its axis handling
+        y = np.stack([z[:, 1] * x[:, 2] - z[:, 2] * x[:, 1], z[:, 2] * x[:, 0] - z[:, 0] * x[:, 2],
+                      z[:, 0] * x[:, 1] - z[:, 1] * x[:, 0]], axis=-1)
     return np.stack([x, y, z], axis=-1)
 
 

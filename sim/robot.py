@@ -7,11 +7,13 @@ wheels. Antenna site frames: +z boresight, +x horizontal in-plane reference axis
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from relock.primitives import wrap_pi
+from scenarios.layout import reference_build
 from scenarios.routes import resample, sharp_turns
 from scenarios.schema import AntennaMount, Lidar, TurnInPlace
 
@@ -41,7 +43,16 @@ def antenna_rotation(side: str, yaw_deg: float, tilt_deg: float) -> np.ndarray:
 
 
 def T_base_antenna(mount: AntennaMount) -> np.ndarray:
-    """Pose (4, 4) of an antenna site in the base frame, from its scenario mount."""
+    """Pose (4, 4) of an antenna site in the base frame, from its scenario mount (a new
+    array; computed once per distinct mount, or every time with
+    `scenarios.reference_build`)."""
+    if reference_build():
+        return _T_base_antenna.__wrapped__(mount)
+    return _T_base_antenna(mount).copy()
+
+
+@lru_cache(maxsize=256)
+def _T_base_antenna(mount: AntennaMount) -> np.ndarray:
     az = np.deg2rad(_SIDE_AZIMUTH_DEG[mount.side] + mount.yaw_deg)
     T = np.eye(4)
     T[:3, :3] = antenna_rotation(mount.side, mount.yaw_deg, mount.tilt_deg)

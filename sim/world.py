@@ -166,17 +166,42 @@ def _add_solids(spec: mujoco.MjSpec, sol: list[scenarios.Solid], radio: bool) ->
         for cl, centers in of.items():
             centres[cl] = np.array(centers).mean(axis=0)
             bodies[cl] = spec.worldbody.add_body(name=f"static_{cl}", pos=centres[cl].tolist())
-    for s in sol:
+    if scenarios.reference_build():
+        for s in sol:
+            parent = bodies[s.cluster] if s.cluster else spec.worldbody
+            off = centres[s.cluster] if s.cluster else np.zeros(3)
+            pos = (np.asarray(s.center_m) - off).tolist()
+            kw = dict(name=s.name if radio else f"lidar_{s.name}",
+                      type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, quat=_yaw_quat(s.yaw_rad),
+                      size=[v / 2 for v in s.size_m])
+            if radio:
+                parent.add_geom(material=f"rf_{s.material}", group=RADIO_GEOM_GROUP, **kw)
+            else:
+                parent.add_geom(group=LIDAR_GEOM_GROUP, **kw)
+        return
+    if not sol:
+        return
+    # every solid's position in its body and half size in one array operation each (the
+    # same values as solid by solid), its quaternion once per distinct yaw
+    zero = np.zeros(3)
+    offs = np.array([centres[s.cluster] if s.cluster else zero for s in sol])
+    pos_all = (np.array([s.center_m for s in sol]) - offs).tolist()
+    half_all = (np.array([s.size_m for s in sol]) / 2).tolist()
+    quats: dict[str, list[float]] = {}  # by the yaw's bits (-0.0 is not 0.0 here)
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    for s, pos, half in zip(sol, pos_all, half_all):
         parent = bodies[s.cluster] if s.cluster else spec.worldbody
-        off = centres[s.cluster] if s.cluster else np.zeros(3)
-        pos = (np.asarray(s.center_m) - off).tolist()
-        kw = dict(name=s.name if radio else f"lidar_{s.name}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                  pos=pos, quat=_yaw_quat(s.yaw_rad), size=[v / 2 for v in s.size_m])
+        key = float(s.yaw_rad).hex()
+        q = quats.get(key)
+        if q is None:
+            q = quats[key] = _yaw_quat(s.yaw_rad)
         if radio:
-            parent.add_geom(material=f"rf_{s.material}", group=RADIO_GEOM_GROUP, **kw)
+            parent.add_geom(name=s.name, type=box, pos=pos, quat=q, size=half,
+                            material=f"rf_{s.material}", group=RADIO_GEOM_GROUP)
         else:
             # collidable so that the compiler builds the bounding volumes mj_multiRay culls with
-            parent.add_geom(group=LIDAR_GEOM_GROUP, **kw)
+            parent.add_geom(name=f"lidar_{s.name}", type=box, pos=pos, quat=q, size=half,
+                            group=LIDAR_GEOM_GROUP)
 
 
 def true_mounts(sc: Scenario) -> dict[str, np.ndarray]:

@@ -53,6 +53,10 @@ def prepare_scenario(cfg: EnvConfig) -> Scenario:
     # only its duration changed (a positive budget) its geometry holds as checked
     checked = cfg.scenario.startswith(PROCGEN_PREFIX) and cfg.crop_x_m is None \
         and cfg.crop_y_m is None and cfg.antennas is None and cfg.time_budget_s > 0
+    if checked and not scenarios.reference_build():
+        # its fields as validated, the duration (a positive float) replaced: what
+        # validating the dump again gives
+        return sc.model_copy(update={"duration_s": data["duration_s"]})
     try:
         out = scenarios.from_dict(data, f"{sc.name} (env)")
         # the geometry once, as every scenario's; the episode's cost grows with its steps,
