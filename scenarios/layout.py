@@ -90,11 +90,12 @@ class _RackParts:
     proxies: tuple[Solid, ...]  # the shelf boxes as `lidar_proxies` lists them
 
 
-@lru_cache(maxsize=8192)
+@lru_cache(maxsize=512)
 def _rack_parts(rack: Rack) -> _RackParts:
     """A rack's solids, boxes, box solids and lidar proxies: a function of the rack's fields
     alone (frozen and hashable), so racks equal in every field share one expansion (a
-    layout's scenario and the env's copy of it, the check and the world builder)."""
+    layout's scenario and the env's copy of it, the check and the world builder). The last
+    512 distinct racks are kept (~20 kB each; a default procedural layout has at most 20)."""
     sol, boxes = _rack_solids(rack)
     for box in boxes:
         for a in box:
