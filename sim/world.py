@@ -151,23 +151,57 @@ def _add_solids(spec: mujoco.MjSpec, sol: list[scenarios.Solid], radio: bool) ->
     """
     bodies: dict[str, mujoco.MjsBody] = {}
     centres: dict[str, np.ndarray] = {}
-    for s in sol:
-        if s.cluster and s.cluster not in centres:
-            members = np.array([x.center_m for x in sol if x.cluster == s.cluster])
-            centres[s.cluster] = members.mean(axis=0)
-            bodies[s.cluster] = spec.worldbody.add_body(name=f"static_{s.cluster}",
-                                                        pos=centres[s.cluster].tolist())
-    for s in sol:
+    if scenarios.reference_build():  # each cluster's members found by a pass over all
+        for s in sol:
+            if s.cluster and s.cluster not in centres:
+                members = np.array([x.center_m for x in sol if x.cluster == s.cluster])
+                centres[s.cluster] = members.mean(axis=0)
+                bodies[s.cluster] = spec.worldbody.add_body(name=f"static_{s.cluster}",
+                                                            pos=centres[s.cluster].tolist())
+    else:  # the clusters in order of first appearance, their members in one pass
+        of: dict[str, list[tuple[float, float, float]]] = {}
+        for s in sol:
+            if s.cluster:
+                of.setdefault(s.cluster, []).append(s.center_m)
+        for cl, centers in of.items():
+            centres[cl] = np.array(centers).mean(axis=0)
+            bodies[cl] = spec.worldbody.add_body(name=f"static_{cl}", pos=centres[cl].tolist())
+    if scenarios.reference_build():
+        for s in sol:
+            parent = bodies[s.cluster] if s.cluster else spec.worldbody
+            off = centres[s.cluster] if s.cluster else np.zeros(3)
+            pos = (np.asarray(s.center_m) - off).tolist()
+            kw = dict(name=s.name if radio else f"lidar_{s.name}",
+                      type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, quat=_yaw_quat(s.yaw_rad),
+                      size=[v / 2 for v in s.size_m])
+            if radio:
+                parent.add_geom(material=f"rf_{s.material}", group=RADIO_GEOM_GROUP, **kw)
+            else:
+                parent.add_geom(group=LIDAR_GEOM_GROUP, **kw)
+        return
+    if not sol:
+        return
+    # every solid's position in its body and half size in one array operation each (the
+    # same values as solid by solid), its quaternion once per distinct yaw
+    zero = np.zeros(3)
+    offs = np.array([centres[s.cluster] if s.cluster else zero for s in sol])
+    pos_all = (np.array([s.center_m for s in sol]) - offs).tolist()
+    half_all = (np.array([s.size_m for s in sol]) / 2).tolist()
+    quats: dict[str, list[float]] = {}  # by the yaw's bits (-0.0 is not 0.0 here)
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    for s, pos, half in zip(sol, pos_all, half_all):
         parent = bodies[s.cluster] if s.cluster else spec.worldbody
-        off = centres[s.cluster] if s.cluster else np.zeros(3)
-        pos = (np.asarray(s.center_m) - off).tolist()
-        kw = dict(name=s.name if radio else f"lidar_{s.name}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                  pos=pos, quat=_yaw_quat(s.yaw_rad), size=[v / 2 for v in s.size_m])
+        key = float(s.yaw_rad).hex()
+        q = quats.get(key)
+        if q is None:
+            q = quats[key] = _yaw_quat(s.yaw_rad)
         if radio:
-            parent.add_geom(material=f"rf_{s.material}", group=RADIO_GEOM_GROUP, **kw)
+            parent.add_geom(name=s.name, type=box, pos=pos, quat=q, size=half,
+                            material=f"rf_{s.material}", group=RADIO_GEOM_GROUP)
         else:
             # collidable so that the compiler builds the bounding volumes mj_multiRay culls with
-            parent.add_geom(group=LIDAR_GEOM_GROUP, **kw)
+            parent.add_geom(name=f"lidar_{s.name}", type=box, pos=pos, quat=q, size=half,
+                            group=LIDAR_GEOM_GROUP)
 
 
 def true_mounts(sc: Scenario) -> dict[str, np.ndarray]:
@@ -195,12 +229,25 @@ def true_mounts(sc: Scenario) -> dict[str, np.ndarray]:
     return out
 
 
+def _drop_asset_antennas(spec: mujoco.MjSpec) -> None:
+    """Delete the robot asset's default antenna sites and panels."""
+    for s in list(spec.sites):
+        if s.name.startswith("antenna_"):
+            spec.delete(s)
+    for g in list(spec.geoms):
+        if g.name.startswith("antenna_") and g.name.endswith("_panel"):
+            spec.delete(g)
+
+
 def build_spec(sc: Scenario, rng: np.random.Generator) -> tuple[mujoco.MjSpec, scenarios.TagLayout,
                                                                  list[scenarios.Solid]]:
     """The MjSpec of the scenario's world, its tag layout (drawn from `rng`) and its solids."""
     spec = mujoco.MjSpec.from_file(str(rb.ROBOT_XML))
     spec.modelname = f"relock_{sc.name}"
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    ref = scenarios.reference_build()
+    if not ref:  # while the spec is small (a delete's cost grows with it); the same model
+        _drop_asset_antennas(spec)
     _add_materials(spec)
     wb = spec.worldbody
     sx, sy, _sz = sc.space.room.size_m
@@ -217,12 +264,8 @@ def build_spec(sc: Scenario, rng: np.random.Generator) -> tuple[mujoco.MjSpec, s
                     type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.005, 0.001], group=5,
                     rgba=[0.1, 0.8, 0.2, 1.0])
     # antenna mounts: replace the asset's default sites and panels with the scenario's
-    for s in list(spec.sites):
-        if s.name.startswith("antenna_"):
-            spec.delete(s)
-    for g in list(spec.geoms):
-        if g.name.startswith("antenna_") and g.name.endswith("_panel"):
-            spec.delete(g)
+    if ref:
+        _drop_asset_antennas(spec)
     base = spec.body("base")
     antenna_class = spec.find_default("antenna_site")
     visual_class = spec.find_default("visual")
