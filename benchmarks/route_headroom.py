@@ -229,18 +229,37 @@ def _on_layout(env: Any, layout: int) -> Any:
     return OnLayout(env)
 
 
-def _run(spec: tuple[str, int, str, int | None]) -> dict[str, Any]:
+Spec = tuple[str, int, str, "int | None", "str | None"]
+
+
+def _run(spec: Spec) -> dict[str, Any]:
     """One episode: variant `name` on layout `seed` at `fidelity`; with `noise` set, the
-    episode's noise streams are seeded `noise` (layout still `seed`)."""
+    episode's noise streams are seeded `noise` (layout still `seed`); with `params` (JSON of
+    `scenarios.procgen.ProcgenParams` fields), on that generator's layout `seed`, played from
+    a scenario file (`scenarios.procgen.toml_text`; the same episode as the procgen env's
+    when the parameters are the defaults)."""
+    import json
+    import tempfile
+
+    from scenarios import procgen
     from sim.policies.evaluate import make_env, run_episode
 
-    name, seed, fidelity, noise = spec
+    name, seed, fidelity, noise, params = spec
     t0 = time.process_time()
-    env = make_env("procgen-v2", fidelity=fidelity)
-    if noise is None:
-        r = run_episode(env, _policy(name), seed)
+    if params is None:
+        env = make_env("procgen-v2", fidelity=fidelity)
+        if noise is None:
+            r = run_episode(env, _policy(name), seed)
+        else:
+            r = run_episode(_on_layout(env, seed), _policy(name), noise)
     else:
-        r = run_episode(_on_layout(env, seed), _policy(name), noise)
+        p = procgen.params_from_dict(json.loads(params), "--params")
+        with tempfile.TemporaryDirectory(prefix="route_headroom_") as d:
+            path = os.path.join(d, f"layout_{seed}.toml")
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(procgen.toml_text(procgen.layout(seed, p), p))
+            env = make_env(path, fidelity=fidelity)
+        r = run_episode(env, _policy(name), seed if noise is None else noise)
     return {"name": name, "seed": seed, "noise": noise, "reliable": r.n_reliable,
             "covered": r.n_covered, "distance_m": r.distance_m, "collisions": r.collisions,
             "n_tags": r.n_tags, "n_heard": r.n_heard, "cpu_s": time.process_time() - t0}
@@ -332,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", type=int, default=0, metavar="K",
                     help="also run straight K more times per layout with other noise seeds "
                          "(1..K; the layout fixed): the spread a route change must beat")
+    ap.add_argument("--params", metavar="JSON",
+                    help='other layout parameters (scenarios.procgen.ProcgenParams fields), '
+                         'e.g. \'{"standoff_m": [0.55, 2.3]}\': the layouts of that generator')
     ap.add_argument("--quick", action="store_true", help="2 layouts, a few variants")
     a = ap.parse_args(argv)
     try:
@@ -357,9 +379,29 @@ def main(argv: list[str] | None = None) -> int:
     if a.noise < 0:
         print(f"route_headroom: --noise {a.noise}: allowed K >= 0", file=sys.stderr)
         return 2
-    specs: list[tuple[str, int, str, int | None]] = [(n, s, a.fidelity, None) for s in seeds
-                                                      for n in names]
-    specs += [("straight", s, a.fidelity, k) for s in seeds for k in range(1, a.noise + 1)]
+    params = None
+    if a.params is not None:
+        import json
+
+        from scenarios import procgen
+        from scenarios.loader import ScenarioError
+
+        try:
+            data = json.loads(a.params)
+            if not isinstance(data, dict):
+                raise ValueError(f"{a.params!r} is not a JSON object")
+        except ValueError as exc:
+            print(f"route_headroom: --params: {exc}", file=sys.stderr)
+            return 2
+        try:
+            procgen.params_from_dict(data, "--params")
+        except ScenarioError as exc:
+            print(f"route_headroom: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
+        params = json.dumps(data)
+    specs: list[Spec] = [(n, s, a.fidelity, None, params) for s in seeds for n in names]
+    specs += [("straight", s, a.fidelity, k, params) for s in seeds
+              for k in range(1, a.noise + 1)]
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
     with ProcessPoolExecutor(a.jobs) as ex:
@@ -369,8 +411,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {i}/{len(specs)} {r['name']} on {r['seed']}: {r['reliable']} reliable, "
                   f"{r['distance_m']:.2f} m, {r['collisions']} collisions "
                   f"({r['cpu_s']:.1f} s CPU)", file=sys.stderr)
-    print(f"route headroom on procgen-v2 layouts {a.seeds if not a.quick else seeds}, "
-          f"{a.fidelity} fidelity, 180 s budget")
+    print(f"route headroom on procgen-v2 layouts {a.seeds if not a.quick else seeds}"
+          + (f" of the generator with {params}" if params else "")
+          + f", {a.fidelity} fidelity, 180 s budget")
     main_rows = [r for r in rows if r["noise"] is None]
     print(table(main_rows, names, seeds))
     if a.noise:
