@@ -81,11 +81,12 @@ def test_antennas_joint_improves_with_antennas(tmp_path):
 
 def test_lab_trial_contract():
     """A short testbed simulation through the lab trial: shapes, downsampling, unsolved=inf.
-    Antenna 4: of `single_v`'s level antennas only it reads the banner in the V's first 10 s
-    (the tilted antenna 1 used to)."""
+    The level antennas of `single_v` first reach the banner about 15 s into the V (before
+    that, only a marginal tag at the edge of antenna 4's field, depending on where the open
+    paths were last refreshed), so the trial runs 20 s."""
     from sim.studies import lab
 
-    r = lab.run_trial({"scenario": "single_v", "overrides": {"duration_s": 10.0},
+    r = lab.run_trial({"scenario": "single_v", "overrides": {"duration_s": 20.0},
                        "antennas": ["4"], "downsample": [1, 2]}, 5)
     n = r["n_tags"]
     assert n == 50 and r["n_reads_a4_d1"] > 0
