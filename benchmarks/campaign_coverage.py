@@ -53,6 +53,15 @@ def _calibration(items: list[str]) -> CalibrationConfig:
         raise _BadInput(f"--calibration: {e}") from None
 
 
+def _stated_side(run_dir: Path) -> str | None:
+    """`estimator.ours.tag_side` of a run directory's scenario.toml (None: none stated)."""
+    import scenarios
+    from sim.settings import methods
+
+    f = run_dir / "scenario.toml"
+    return methods(scenarios.load(str(f)))["ours"].tag_side if f.exists() else None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("root", type=Path, help="a `testbed campaign --out` folder")
@@ -74,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     tot: dict[str, list[np.ndarray]] = {"antennas": [], "fused": []}
     for d in runs:
-        est = relock.locate(read_read_table(d / src), config=cfg)
+        # the side the replica's scenario states for ours (`estimator.ours.tag_side`)
+        side = _stated_side(d)
+        est = relock.locate(read_read_table(d / src), config=cfg, tag_side=side)
         truth = read_truth(d / "tags_truth.csv")
         xyz = np.stack([est.x, est.y, est.z], 1)
         ci = np.stack([est.ci_x, est.ci_y, est.ci_z], 1)

@@ -209,6 +209,11 @@ class EstimatorMethod(BaseModel):
     #: (`relock.config.WrappedConfig`; its rows are only as good as the poses; off: relock's
     #: default)
     wrapped: bool = False
+    #: what the operator knows of every tag: it lies "below" (or "above") every antenna's
+    #: height (`relock.locate(tag_side=...)`; with a floor, "below" also bounds the z CI);
+    #: "none": unknown, relock infers it. `testbed` gives the paper's method each tag's true
+    #: side instead (`sim.testbed.localise.known_sides`)
+    tag_side: Literal["above", "below", "none"] = "none"
 
     @field_validator("path_scale_sigma")
     @classmethod

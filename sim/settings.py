@@ -33,6 +33,8 @@ class Method:
     fuse: str
     ci_method: str
     config: LocateConfig
+    #: the side of every tag a scenario states ("below", "above"; None: none stated)
+    tag_side: str | None = None
 
     def summary(self) -> dict[str, Any]:
         """The settings a scenario names, resolved (what `report.json` records)."""
@@ -41,7 +43,7 @@ class Method:
                 "floor_z_m": cfg.floor_z_m,
                 "path_scale_sigma": cfg.path_scale_sigma,
                 "turn_sector_deg": cfg.unwrap.turn_sector_deg,
-                "wrapped": cfg.wrapped.enabled}
+                "wrapped": cfg.wrapped.enabled, "tag_side": self.tag_side}
 
 
 def _method(scenario: Scenario, m: EstimatorMethod) -> Method:
@@ -52,7 +54,8 @@ def _method(scenario: Scenario, m: EstimatorMethod) -> Method:
     cfg = LocateConfig(floor_z_m=m.floor_z_m, path_scale_sigma=float(pss),
                        unwrap=UnwrapConfig(turn_sector_deg=m.turn_sector_deg),
                        wrapped=WrappedConfig(enabled=m.wrapped))
-    return Method(m.method, m.fuse, m.ci_method, cfg)
+    return Method(m.method, m.fuse, m.ci_method, cfg,
+                  None if m.tag_side == "none" else m.tag_side)
 
 
 def methods(scenario: Scenario) -> dict[str, Method]:

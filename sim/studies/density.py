@@ -390,7 +390,7 @@ def run_trial(params: dict[str, Any], seed: int) -> dict[str, Any]:
     if len(sub.t_s):
         m = methods(sc)[params.get("method", "ours")]
         est = relock.locate(sub, fuse=m.fuse, ci_threshold_m=sc.estimator.ci_threshold_m,
-                            ci_method=m.ci_method, config=m.config)
+                            ci_method=m.ci_method, config=m.config, tag_side=m.tag_side)
         rows = np.flatnonzero(np.asarray(est.antenna) == "fused")
         if rows.size == 0:  # one antenna: its own rows are the robot's answer
             rows = np.arange(len(est.tag))

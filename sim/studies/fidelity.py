@@ -353,7 +353,7 @@ def locate_ours(table: ReadTable, scenario: Scenario | None = None) -> EstimateT
     scenario's `estimator` section; default: the schema's) — real and simulated alike."""
     m = methods(scenario or Scenario())["ours"]
     return relock.locate(table, method=m.method, fuse=m.fuse, ci_method=m.ci_method,
-                         config=m.config)
+                         config=m.config, tag_side=m.tag_side)
 
 
 def statistics(table: ReadTable, truth: dict[str, np.ndarray], antennas: Sequence[str],

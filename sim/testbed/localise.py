@@ -103,12 +103,14 @@ def known_sides(tag_ids: Sequence[str], tag_pos_m: np.ndarray,
             for t, zt in zip(tag_ids, z, strict=True)}
 
 
-def side_prior(m: Method, reads: ReadTable, sides: TagSides | None) -> TagSides | None:
+def side_prior(m: Method, reads: ReadTable, sides: TagSides | None
+               ) -> TagSides | str | None:
     """The `relock.locate(tag_side=...)` a configuration gets on `reads`: the known sides
     (`known_sides`) of the tags and antennas in `reads` for the paper's method with its
-    per-antenna fusion; None (its own rule) otherwise, and for ours always."""
+    per-antenna fusion; otherwise the side its scenario states (`Method.tag_side`; None:
+    relock's own rule)."""
     if sides is None or m.method != "paper" or m.fuse == "joint":
-        return None
+        return m.tag_side
     tags = set(np.asarray(reads.tag).astype(str).tolist())
     ants = set(np.asarray(reads.antenna).astype(str).tolist())
     return {t: {a: s for a, s in per.items() if a in ants}

@@ -160,6 +160,30 @@ def test_estimator_settings_reach_relock():
     assert scenarios.from_dict(tomllib.loads(scenarios.dump_toml(sc))) == sc
 
 
+def test_a_stated_tag_side_reaches_ours_and_the_known_sides_the_paper():
+    """`estimator.ours.tag_side` is what `relock.locate(tag_side=...)` gets for ours (the
+    horizontal lab banners state "below"); the paper's method keeps each tag's known side;
+    nothing stated, relock's own rule (None)."""
+    from relock import ReadTable
+    from sim.testbed.localise import side_prior
+
+    reads = ReadTable(t_s=np.zeros(1), tag=np.array(["t1"]), antenna=np.array(["1"]),
+                      phase_rad=np.zeros(1), freq_hz=np.full(1, 866e6),
+                      antenna_pos_m=np.zeros((1, 3)), boresight=np.array([[0.0, 1.0, 0.0]]))
+    sides = {"t1": {"1": "above"}}
+    flat = methods(scenarios.load("horizontal_v"))
+    assert side_prior(flat["ours"], reads, sides) == "below"
+    assert side_prior(flat["paper"], reads, sides) == {"t1": {"1": "above"}}
+    assert methods_config(scenarios.load("horizontal_s"))["ours"]["tag_side"] == "below"
+    plain = methods(scenarios.load("single_v"))
+    assert plain["ours"].tag_side is None and side_prior(plain["ours"], reads, sides) is None
+    sc = scenarios.load_scenario(None, {"estimator.ours.tag_side": "above"})
+    assert methods(sc)["ours"].tag_side == "above"
+    assert scenarios.from_dict(tomllib.loads(scenarios.dump_toml(sc))) == sc
+    with pytest.raises(scenarios.ScenarioError, match="estimator.ours.tag_side"):
+        scenarios.load_scenario(None, {"estimator.ours.tag_side": "up"})
+
+
 @pytest.mark.slow
 def test_run_and_slam_use_the_sections(tmp_path):
     """A short run: "ours" set to the paper's settings gives the paper's estimates byte for
