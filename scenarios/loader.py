@@ -103,8 +103,10 @@ def _pick_union(ann: Any, tag: str) -> Any:
     return None
 
 
-def format_validation_error(source: str, err: ValidationError) -> str:
-    """One line: file, dotted field path, offending value, and what is allowed."""
+def format_validation_error(source: str, err: ValidationError,
+                            model: type[BaseModel] | None = None) -> str:
+    """One line: file, dotted field path, offending value, and what is allowed (the keys
+    of `model`, the validated schema; default `Scenario`)."""
     errors = err.errors()
     e = errors[0]
     loc = tuple(e.get("loc", ()))
@@ -112,7 +114,7 @@ def format_validation_error(source: str, err: ValidationError) -> str:
     msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
     value = e.get("input")
     if e.get("type") == "extra_forbidden":
-        keys = _allowed_keys(Scenario, loc)
+        keys = _allowed_keys(model or Scenario, loc)
         allowed = f"allowed keys: {', '.join(keys)}" if keys else "unknown key"
         text = f"{source}: {path}: unknown key (value {value!r}); {allowed}"
     else:

@@ -154,7 +154,7 @@ def params_from_dict(data: dict[str, Any], source: str = "<params>") -> ProcgenP
     try:
         return ProcgenParams.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(format_validation_error(source, err)) from None
+        raise ScenarioError(format_validation_error(source, err, ProcgenParams)) from None
 
 
 # --------------------------------------------------------------------------- local frame

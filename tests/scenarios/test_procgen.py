@@ -187,6 +187,12 @@ def test_bad_params_are_one_line_errors(data, match):
     assert "\n" not in str(exc.value)
 
 
+def test_an_unknown_params_key_names_the_generators_keys():
+    with pytest.raises(ScenarioError, match="allowed keys: .*rack_length_m") as exc:
+        procgen.params_from_dict({"nope": 1})
+    assert "description" not in str(exc.value)  # not the scenario file's keys
+
+
 @pytest.mark.parametrize("seed", [-1, 2**63, 1.5, True, "3"])
 def test_bad_seeds_are_refused(seed):
     with pytest.raises(ScenarioError, match="seed"):
