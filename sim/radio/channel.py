@@ -246,6 +246,11 @@ class Channel:
     Parameters are plain numbers (unpacked from the reader config by the caller).
     """
 
+    #: the compiled diffuse term's phase sines and cosines: by its SIMD polynomial pass
+    #: (True) or libm's (False; the kernel before it, kept for comparisons: the values
+    #: agree within 2.3e-16 per term, `sim.radio.kernels.diffuse_terms`)
+    poly_trig: bool = True
+
     def __init__(
         self,
         scene: RadioScene,
@@ -517,7 +522,7 @@ class Channel:
         return np.array([10.0 ** (self.gain_dbic / 10.0), self.q,
                          10.0 ** (-self.front_to_back_db / 10.0), sign * ratio,
                          np.sqrt(10.0 ** (self.tag_gain_dbi / 10.0)),
-                         np.sqrt(self.scatterer_rcs_m2)])
+                         np.sqrt(self.scatterer_rcs_m2), 1.0 if self.poly_trig else 0.0])
 
     def _diffuse_set(
         self,

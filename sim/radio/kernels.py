@@ -9,7 +9,8 @@
   same draws; values equal to the numpy path's but for the last bit of log10 / atan2).
 - ``diffuse_terms``: the channel's diffuse clutter term (``Channel._diffuse``), every link
   over its own reader's scatterers, so that one call serves the readers of a whole batch
-  (the same operations per term; values equal but for the last bits of the sums);
+  (the same operations per term; values equal but for the last bits of the sums; the
+  phases' sines and cosines of each link in one SIMD pass, ``_sincos_into``);
   ``los_terms``: the line-of-sight term of every link likewise.
 - ``segment_hits``: the box crossings of ``sim.radio.scene.segment_transmission``'s
   segments by a walk through a 3D grid (the numpy broad phase's crossings, the same slab
@@ -28,8 +29,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "csr_gather", "diffuse_terms", "gen2_run",
-           "gen2_run_rows", "los_terms", "report_values", "segment_hits"]
+__all__ = ["NEED_OUTPUT", "NEED_UNIFORMS", "SINCOS_MAX_ARG", "csr_gather", "diffuse_terms",
+           "gen2_run", "gen2_run_rows", "los_terms", "report_values", "segment_hits", "sincos"]
 
 #: ``gen2_run`` stopped before a slot: fewer uniforms left than the slot may draw
 NEED_UNIFORMS = 1
@@ -432,6 +433,59 @@ def segment_hits(p0: np.ndarray, p1: np.ndarray, inv_seg: np.ndarray, length: np
     return h_seg[:nh][keep], h_box[:nh][keep], h_chord[:nh][keep], r_seg[:nr], r_box[:nr]
 
 
+#: |x| below which `_sincos_into` holds its accuracy (its reduction by π/2 exact)
+SINCOS_MAX_ARG = 1e5
+# π/2 in three parts (the first two of 33 bits: q·part exact for |q| < 2^20), fdlibm's
+_PIO2_1 = 1.57079632673412561417e+00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_2T = 2.02226624879595063154e-21
+_TWO_OVER_PI = 0.63661977236758134308
+# minimax polynomials of sin and cos on [-π/4, π/4] (fdlibm's __kernel_sin, __kernel_cos)
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, \
+    -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, \
+    1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, \
+    2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, \
+    -1.13596475577881948265e-11
+
+
+@helper
+def _sincos_into(x: np.ndarray, c_out: np.ndarray, s_out: np.ndarray, n: int) -> None:
+    """cos and sin of x[:n] into c_out[:n], s_out[:n]: reduced by π/2 (three-part π/2,
+    exact for |x| < ``SINCOS_MAX_ARG``), then the polynomials on [-π/4, π/4] and the
+    quadrant's signs; branch-free, so the loop runs in SIMD lanes (libm's calls do not).
+    Within 2.3e-16 of libm's values (``tests/sim/test_radio_kernels.py``)."""
+    for k in range(n):
+        xx = x[k]
+        qf = np.rint(xx * _TWO_OVER_PI)
+        r = ((xx - qf * _PIO2_1) - qf * _PIO2_2) - qf * _PIO2_2T
+        z = r * r
+        sn = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+        cs = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5
+                                                                             + z * _C6)))))
+        m = int(qf) & 3
+        swap = (m & 1) == 1
+        sv = cs if swap else sn
+        cv = sn if swap else cs
+        if m == 1 or m == 2:
+            cv = -cv
+        if m >= 2:
+            sv = -sv
+        c_out[k] = cv
+        s_out[k] = sv
+
+
+@jit
+def sincos(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cos x, sin x) of x (N,) by `_sincos_into` (|x| < ``SINCOS_MAX_ARG``), for tests."""
+    c = np.empty(x.shape[0])
+    s = np.empty(x.shape[0])
+    _sincos_into(x, c, s, x.shape[0])
+    return c, s
+
+
 @jit
 def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
                   lam: np.ndarray, S: np.ndarray, S_phase: np.ndarray, first: np.ndarray,
@@ -441,8 +495,10 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
     S[first[i]:first[i] + count[i]] (positions (J, 3) [m], phases (J,) [rad]): (N,) complex.
     a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna, lam (N,) [m]. prm = [patch
     peak gain (linear), cos^q exponent q, back-lobe floor (linear), polarisation's imaginary
-    y weight (∓ 1/axial ratio), tag dipole amplitude sqrt(G_tag), sqrt(RCS [m^2])]. Each
-    link's terms summed in scatterer order.
+    y weight (∓ 1/axial ratio), tag dipole amplitude sqrt(G_tag), sqrt(RCS [m^2]), and
+    optionally 1: the phases' sines and cosines by `_sincos_into` (a link's in one SIMD
+    pass; within 2.3e-16 of libm's) or 0 (absent): libm's]. Each link's terms summed in
+    scatterer order.
 
     The numpy path's term, rearranged (equal to rounding, ~1e-12 of the sum): with p the
     patch's field vector, e = (p - (p·k1) k1) / |p - (p·k1) k1| the field transverse to the
@@ -468,8 +524,12 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
         j_max = max(j_max, count[i])
     # the previous link's antenna legs per scatterer: d1, 1/d1, k1 (3), sqrt(gain), p·k1 (2)
     leg = np.empty((j_max, 8))
+    # per scatterer of a link: the term's amplitude (real, imaginary), phase, its cosine, sine
+    w_ar, w_ai, w_ph = np.empty(j_max), np.empty(j_max), np.empty(j_max)
+    w_c, w_s = np.empty(j_max), np.empty(j_max)
     prev = -1
     g0, q, back, wy, tag_amp, sq_rcs = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    poly = prm.shape[0] > 6 and prm[6] != 0.0
     sg0 = math.sqrt(g0)
     sg_back = math.sqrt(g0 * back)
     s_back = math.sqrt(back)
@@ -516,6 +576,7 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
         kept = base >= 0 and not fill
         acc_r = 0.0
         acc_i = 0.0
+        ph_max = 0.0
         f0 = first[i]
         for jj in range(count[i]):
             j = f0 + jj
@@ -575,8 +636,18 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
                 ci = vtx * ei0 + vty * ei1 + vtz * ei2
             amp = sg * amp0 * i1 * i2 * cos_h * inv_e / sin2
             ph = wave * (d1 + d2) + S_phase[j]
-            ar, ai = amp * cr, amp * ci
-            cp, sp = math.cos(ph), math.sin(ph)
+            w_ph[jj] = ph
+            w_ar[jj], w_ai[jj] = amp * cr, amp * ci
+            ph_max = max(ph_max, abs(ph))
+        nj = count[i]
+        if poly and ph_max < SINCOS_MAX_ARG:   # the phases' sines and cosines in one pass
+            _sincos_into(w_ph, w_c, w_s, nj)
+        else:
+            for jj in range(nj):
+                w_c[jj], w_s[jj] = math.cos(w_ph[jj]), math.sin(w_ph[jj])
+        for jj in range(nj):   # in scatterer order
+            cp, sp = w_c[jj], w_s[jj]
+            ar, ai = w_ar[jj], w_ai[jj]
             acc_r += ar * cp - ai * sp
             acc_i += ar * sp + ai * cp
         out[i] = complex(acc_r, acc_i)
@@ -590,8 +661,8 @@ def los_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.nd
     """``sim.radio.channel.Channel.forward``'s line-of-sight term of N links (its ``_term``
     along the direct path, times the path's transmission los_T (N,) complex): (h_los (N,)
     complex, distance (N,) [m]). a_pos, t_pos, t_axis (N, 3), R (N, 3, 3) R_world_antenna,
-    lam (N,) [m]; prm as ``diffuse_terms``' (its last entry unused); astig_m: the phase
-    centre's astigmatism [m] (0: none). The numpy path's operations, complex ones in real
+    lam (N,) [m]; prm as ``diffuse_terms``' (from its sixth entry on unused); astig_m: the
+    phase centre's astigmatism [m] (0: none). The numpy path's operations, complex ones in real
     and imaginary parts."""
     N = a_pos.shape[0]
     h = np.empty(N, np.complex128)

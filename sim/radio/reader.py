@@ -65,7 +65,10 @@ def _moved(
     dx, dy, dz = p[0] - p_old[0], p[1] - p_old[1], p[2] - p_old[2]
     if math.sqrt(dx * dx + dy * dy + dz * dz) > step_m:
         return True
-    trace = sum(a * b for a, b in zip(R_old, R))  # trace(R_old^T R)
+    # trace(R_old^T R), left to right (Python 3.11's sum() of the products; 3.12's compensates)
+    trace = (R_old[0] * R[0] + R_old[1] * R[1] + R_old[2] * R[2] + R_old[3] * R[3]
+             + R_old[4] * R[4] + R_old[5] * R[5] + R_old[6] * R[6] + R_old[7] * R[7]
+             + R_old[8] * R[8])
     cos_turn = min(max((trace - 1.0) / 2.0, -1.0), 1.0)
     return math.degrees(math.acos(cos_turn)) > step_deg
 

@@ -62,10 +62,13 @@ _CLOCK = ReaderConfig(clock_offset_s=0.02, timestamp_jitter_s=0.005,
                       antenna={"phase_astigmatism_m": 0.01},
                       channel={"scatterer_density_m3": 0.5, "scatterer_height_m": 2.0})
 _NO_FLOOR = ReaderConfig(rx_noise_floor_dbm=None, phase_noise_std_rad=0.1)
+# tag coupling on (with the default reflections and clutter)
+_COUPLED = ReaderConfig(channel={"tag_coupling_radius_m": 0.3})
 
 
-@pytest.mark.parametrize("cfg", [ReaderConfig(), _PORTS, _CLOCK, _NO_FLOOR],
-                         ids=["default", "ports-S2", "clock-astig", "no-floor"])
+@pytest.mark.parametrize("cfg", [ReaderConfig(), _PORTS, _CLOCK, _NO_FLOOR,
+                                 pytest.param(_COUPLED, marks=pytest.mark.slow)],
+                         ids=["default", "ports-S2", "clock-astig", "no-floor", "coupled"])
 def test_reader_advance_same_reads_with_either_backend(cfg):
     world, poses, _ = lab_scene(np.random.default_rng(0), n_tags=40)
     out = {}
@@ -306,3 +309,104 @@ def test_kept_tag_legs_give_the_same_diffuse_term(max_pairs):
     assert (tab.slot[:, 0] >= 0).all()
     tab.forget(1)
     assert not (tab.slot[1] >= 0).any() and (tab.slot[[0, 2], 0] >= 0).all()
+
+
+def test_polynomial_sincos_is_libms_to_the_last_bits():
+    """The diffuse term's SIMD sine and cosine (`sim.radio.kernels.sincos`) are within
+    2.3e-16 of numpy's (libm) over the phases a link takes, on quadrant edges and up to
+    the bound of its exact reduction."""
+    from sim.radio.kernels import SINCOS_MAX_ARG, sincos
+
+    rng = np.random.default_rng(21)
+    edges = np.arange(-2000, 2001) * (np.pi / 2)
+    x = np.concatenate([rng.uniform(-4e3, 4e3, 200_000), np.linspace(-7, 7, 20_001),
+                        edges, np.nextafter(edges, np.inf), np.nextafter(edges, -np.inf),
+                        rng.uniform(-SINCOS_MAX_ARG, SINCOS_MAX_ARG, 20_000), [0.0, -0.0]])
+    c, s = sincos(x)
+    assert np.abs(c - np.cos(x)).max() <= 2.3e-16
+    assert np.abs(s - np.sin(x)).max() <= 2.3e-16
+    assert np.all(np.abs(c) <= 1.0) and np.all(np.abs(s) <= 1.0)
+
+
+@pytest.mark.parametrize("hand", ["rhcp", "lhcp"])
+def test_diffuse_term_with_simd_trig_equals_libms(hand):
+    """The diffuse term with its phases' sines and cosines by the SIMD pass equals the term
+    with libm's (`Channel.poly_trig` False) to rounding, and numpy's, on random links:
+    scatterers behind the patch (back lobe), at grazing angles to its face, along a tag's
+    dipole axis, and far enough for the phases to pass the SIMD pass's bound (libm's)."""
+    from sim.radio.channel import Channel
+    from sim.radio.scene import from_model
+
+    world, _, _ = lab_scene(np.random.default_rng(0), n_tags=5)
+    scene = from_model(world.model, world.data)
+    rng = np.random.default_rng(22)
+    n = 90
+    a_pos, R, t_pos, axis, lam = _links(rng, n)
+    bs, x_ax = R[:, :, 2], R[:, :, 0]
+    S = np.concatenate([
+        a_pos[:30] - rng.uniform(0.5, 3, (30, 1)) * bs[:30],             # behind
+        a_pos[30:60] + rng.uniform(0.5, 3, (30, 1)) * x_ax[30:60]        # in the face's plane
+        + 1e-4 * bs[30:60],
+        t_pos[60:90] + rng.uniform(0.3, 2, (30, 1)) * axis[60:90],       # along the dipole
+        rng.uniform([0, 0, 0], [10, 7, 2.5], (40, 3)),
+        rng.uniform([2e4, 0, 0], [3e4, 7, 2.5], (3, 3))])                # phases > 1e5 rad
+    ph = rng.uniform(0, 2 * np.pi, S.shape[0])
+    sets = (S, ph, np.zeros(n, np.int64), np.full(n, S.shape[0], np.int64))
+    far = (S.shape[0] - 3, S.shape[0])
+    got = {}
+    for mode in ("numpy", "libm", "simd"):
+        ch = Channel(scene, compiled=mode != "numpy", handedness=hand, axial_ratio_db=1.0,
+                     scatterer_rcs_m2=0.3)
+        ch.poly_trig = mode == "simd"
+        got[mode] = ch._diffuse(a_pos, R, t_pos, axis, lam, sets)
+        # the far scatterers alone: past the SIMD bound, libm's values exactly
+        got[mode + " far"] = ch._diffuse(a_pos, R, t_pos, axis, lam,
+                                         (S[far[0]:far[1]], ph[far[0]:far[1]],
+                                          sets[2], np.full(n, 3, np.int64)))
+    assert np.all(np.abs(got["numpy"]) > 0)
+    np.testing.assert_allclose(got["simd"], got["libm"], rtol=1e-13, atol=1e-20)
+    np.testing.assert_allclose(got["simd"], got["numpy"], rtol=1e-11, atol=1e-16)
+    assert np.array_equal(got["simd far"], got["libm far"])
+    np.testing.assert_allclose(got["libm far"], got["numpy far"], rtol=1e-9, atol=1e-20)
+
+
+def test_forward_channel_with_reflections_and_coupling_on_either_backend():
+    """The whole forward channel (line of sight, specular reflections, tag coupling, diffuse
+    clutter) of a lab room's tags from antenna poses all around (tags behind the patch and
+    at grazing angles among them): compiled with the SIMD trig, with libm's, and on numpy,
+    equal to rounding."""
+    from sim.radio.channel import Channel, Visibility
+
+    world, _, _ = lab_scene(np.random.default_rng(0), n_tags=40)
+    rng = np.random.default_rng(23)
+    probe = Reader(world, ReaderConfig(), np.random.default_rng(1), backend="numpy")
+    t_pos, t_axis = probe.tag_pos_m, probe.tag_axis
+    S = rng.uniform([0, 0, 0], [10, 7, 2.5], (60, 3))
+    ph = rng.uniform(0, 2 * np.pi, 60)
+    kw = dict(reflections=True, max_reflections_per_tag=4, axial_ratio_db=1.0,
+              scatterer_pos_m=S, scatterer_phase_rad=ph, scatterer_rcs_m2=0.3,
+              coupler_pos_m=t_pos, coupler_axis=t_axis, coupling_radius_m=0.3)
+    a_pos, R, _, _, _ = _links(rng, 6)
+    a_pos[:, 1] = rng.uniform(2.5, 6.0, 6)    # around the banners (y = 4.4 m)
+    R[0] = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # boresight along -y: grazing
+    got: dict[str, np.ndarray] = {}
+    n_refl = 0
+    for mode in ("numpy", "libm", "simd"):
+        ch = Channel(probe.scene, compiled=mode != "numpy", **kw)
+        ch.poly_trig = mode == "simd"
+        assert ch.coupling.active
+        h = []
+        for k in range(a_pos.shape[0]):
+            vis = ch.visibility(a_pos[k], t_pos, 866.3e6)
+            n_refl += vis.row.size
+            K = t_pos.shape[0]
+            h.append(ch.forward(np.repeat(a_pos[k:k + 1], K, 0), np.repeat(R[k:k + 1], K, 0),
+                                t_pos, t_axis, np.full(K, 866.3e6),
+                                Visibility(vis.los_T, vis.row, vis.face, vis.leg_T)))
+        got[mode] = np.concatenate(h)
+    assert n_refl > 0 and np.all(np.abs(got["numpy"]) > 0)
+    back = np.einsum("ij,ij->i", np.repeat(R[:, :, 2], 40, 0),
+                     np.tile(t_pos, (6, 1)) - np.repeat(a_pos, 40, 0)) < 0
+    assert back.any() and (~back).any()       # tags behind some patches, in front of others
+    np.testing.assert_allclose(got["simd"], got["libm"], rtol=1e-12, atol=1e-20)
+    np.testing.assert_allclose(got["simd"], got["numpy"], rtol=1e-10, atol=1e-16)
