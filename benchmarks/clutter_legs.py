@@ -7,8 +7,10 @@ Steps `--robots` robots of `relock/Procgen-v1` (0.05 s decisions, straight on) a
 every call of the kernel (the powered sets ahead and the reports) over `--steps` steps, each
 with a copy of its batch's leg table; replays them with the tables filled (every tag's legs
 kept: the steady state within an episode) and without (`leg_pairs_max = 0`: each leg
-computed on each call), in interleaved rounds. Prints the CPU ns per (link, scatterer) pair
-of each round, the ratio of the fastest rounds, and checks the terms agree bit for bit.
+computed on each call), and with the tables filled and libm's phase sines and cosines
+(`Channel.poly_trig` False: the kernel before its SIMD pass), in interleaved rounds. Prints
+the CPU ns per (link, scatterer) pair of each round, the ratios of the fastest rounds, and
+checks the terms with and without the table agree bit for bit.
 """
 
 from __future__ import annotations
@@ -67,20 +69,36 @@ def main() -> int:
     kept = [kernel(*c) for c in calls]  # read from it
     fresh = [kernel(*c[:10], *_NO_LEGS) for c in calls]
     same = all(np.array_equal(x, y) for x, y in zip(kept, fresh))
-    ns: dict[str, list[float]] = {"kept legs": [], "fresh legs": []}
+    libm_calls = []
+    for c in calls:  # the same calls with libm's sines and cosines (`Channel.poly_trig`)
+        prm = c[9].copy()
+        prm[6] = 0.0
+        libm_calls.append(c[:9] + (prm,) + c[10:])
+    libm = [kernel(*c) for c in libm_calls]
+    rel = max(float(np.max(np.abs(x - y), initial=0.0)
+                    / max(float(np.max(np.abs(y), initial=0.0)), 1e-300))
+              for x, y in zip(kept, libm))
+    ns: dict[str, list[float]] = {"kept legs": [], "fresh legs": [], "kept, libm": []}
     for _ in range(a.rounds):
         for name in ns:
             c0 = time.process_time()
-            for c in calls:
-                if name == "kept legs":
+            if name == "kept legs":
+                for c in calls:
                     kernel(*c)
-                else:
+            elif name == "fresh legs":
+                for c in calls:
                     kernel(*c[:10], *_NO_LEGS)
+            else:
+                for c in libm_calls:
+                    kernel(*c)
             ns[name].append((time.process_time() - c0) / pairs * 1e9)
     print(f"{len(calls)} calls, {pairs} (link, scatterer) pairs, terms bit for bit: {same}")
     for name, v in ns.items():
         print(f"{name:<11} CPU ns per pair: " + " ".join(f"{x:.1f}" for x in v))
     print(f"fresh / kept (fastest rounds): {min(ns['fresh legs']) / min(ns['kept legs']):.2f}x")
+    print(f"libm / SIMD trig, kept legs (fastest rounds): "
+          f"{min(ns['kept, libm']) / min(ns['kept legs']):.2f}x; largest difference of a "
+          f"call's terms {rel:.1e} of its largest term")
     print("load average at end: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     return 0 if same else 1
 
