@@ -3,7 +3,8 @@
     nice -n 15 python benchmarks/route_headroom.py [--seeds 1000000-1000011] [--jobs 2]
         [--fidelity fast] [--quick]
 
-Runs parametrised route families on procedural warehouse layouts (`procgen-v2`, the seeds
+Runs parametrised route families on procedural warehouse layouts (`procgen-v2`, or `--env
+procgen-v4`: generator v2's layouts; the seeds
 pick the layouts; the default seeds are training layouts, [10^6, 2·10^6)) through the public
 entry points (`sim.policies.evaluate.make_env` / `run_episode`), the env's 180 s budget:
 
@@ -15,6 +16,8 @@ entry points (`sim.policies.evaluate.make_env` / `run_episode`), the env's 180 s
 - slow then full speed, and slow throughout;
 - turn-backs: out, turn in place, back along the right row's face (both faces) or the start
   line, and out again (re-passing the left face in another lane);
+- with `--only`, the registered policies s, lawnmower, planner and face (the lidar face
+  follower, `sim.policies.scripted.FaceFollow`) besides the variants;
 - the oracle: per layout, the best of all the variants (an upper bound for a policy that
   picks one variant per layout).
 
@@ -207,6 +210,10 @@ def variants(quick: bool = False) -> list[RouteSpec]:
     return out
 
 
+#: registered policies `--only` also takes (besides straight and v)
+REGISTERED = ("s", "lawnmower", "planner", "face")
+
+
 def _policy(name: str) -> Any:
     from sim.policies.evaluate import make_policy
 
@@ -229,7 +236,7 @@ def _on_layout(env: Any, layout: int) -> Any:
     return OnLayout(env)
 
 
-Spec = tuple[str, int, str, "int | None", "str | None"]
+Spec = tuple[str, int, str, "int | None", "str | None", str]
 
 
 def _run(spec: Spec) -> dict[str, Any]:
@@ -244,10 +251,10 @@ def _run(spec: Spec) -> dict[str, Any]:
     from scenarios import procgen
     from sim.policies.evaluate import make_env, run_episode
 
-    name, seed, fidelity, noise, params = spec
+    name, seed, fidelity, noise, params, env_name = spec
     t0 = time.process_time()
     if params is None:
-        env = make_env("procgen-v2", fidelity=fidelity)
+        env = make_env(env_name, fidelity=fidelity)
         if noise is None:
             r = run_episode(env, _policy(name), seed)
         else:
@@ -347,6 +354,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="layouts (default: 12 training layouts)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (at most 2)")
     ap.add_argument("--fidelity", choices=("fast", "full"), default="fast")
+    ap.add_argument("--env", choices=("procgen-v2", "procgen-v4"), default="procgen-v2",
+                    help="the env whose layouts the seeds pick (procgen-v4: generator v2's "
+                         "layouts, v3's reader; default procgen-v2, the study's)")
     ap.add_argument("--only", help="comma-separated variant names (default: all)")
     ap.add_argument("--noise", type=int, default=0, metavar="K",
                     help="also run straight K more times per layout with other noise seeds "
@@ -370,6 +380,8 @@ def main(argv: list[str] | None = None) -> int:
     names = ["straight", "v"] + [v.name for v in vs]
     if a.only:
         want = [n.strip() for n in a.only.split(",") if n.strip()]
+        # the registered policies too (`sim.policies.evaluate.make_policy`)
+        names += [n for n in REGISTERED if n not in names]
         bad = [n for n in want if n not in names]
         if bad:
             print(f"route_headroom: --only {bad[0]!r}: allowed {', '.join(names)}",
@@ -399,8 +411,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"route_headroom: {' '.join(str(exc).split())}", file=sys.stderr)
             return 2
         params = json.dumps(data)
-    specs: list[Spec] = [(n, s, a.fidelity, None, params) for s in seeds for n in names]
-    specs += [("straight", s, a.fidelity, k, params) for s in seeds
+    specs: list[Spec] = [(n, s, a.fidelity, None, params, a.env) for s in seeds
+                         for n in names]
+    specs += [("straight", s, a.fidelity, k, params, a.env) for s in seeds
               for k in range(1, a.noise + 1)]
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
@@ -411,7 +424,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {i}/{len(specs)} {r['name']} on {r['seed']}: {r['reliable']} reliable, "
                   f"{r['distance_m']:.2f} m, {r['collisions']} collisions "
                   f"({r['cpu_s']:.1f} s CPU)", file=sys.stderr)
-    print(f"route headroom on procgen-v2 layouts {a.seeds if not a.quick else seeds}"
+    print(f"route headroom on {a.env} layouts {a.seeds if not a.quick else seeds}"
           + (f" of the generator with {params}" if params else "")
           + f", {a.fidelity} fidelity, 180 s budget")
     main_rows = [r for r in rows if r["noise"] is None]

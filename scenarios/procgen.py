@@ -17,14 +17,26 @@ left), then turned as a whole to one of `ProcgenParams.headings_deg` in the room
   its antennas face), a little before that row's first rack (`start_before_m`), heading
   along the aisle within ±`start_yaw_jitter_deg`; the route is a straight line of `reach_m`
   (the env's 0.03 m/s over its 180 s budget), clear of every solid, so the racks beside it
-  are within the reader's reach for the whole episode.
+  are within the reader's reach for the whole episode;
+- from generator v2 (`PRESETS[2]`): the standoff is drawn across the whole aisle (0.55 m up to
+  its width − 0.5 m, `standoff_across_aisle`), so the start is often far from the lane that
+  pays; with `start_flip_prob` (0 in v1 and v2) the robot starts at the same place facing out
+  of the aisle (the tagged row on its right, behind it; the room extended so that the
+  straight line of `reach_m` stays clear): a route must turn round to drive along the
+  tagged face.
+
+Versions: `PRESETS[v]` are the parameters of generator version v, `layout(seed, version=v)`
+its layouts, named "procgen:N" (v1) and "procgen:vV:N" (v2 on). `ProcgenParams()` is v1's
+preset, and a new field's default keeps v1's draws (it makes no draw in v1), so every v1
+layout stays what it was.
 
 `layout` checks its result with `scenarios.check_scenario` (geometry and the resource budget)
 and raises `ScenarioError` if that ever fails. The same (seed, params) give the same
 scenario on every machine (numpy's seeded generator; no floating-point reductions decide a
-branch but comparisons of drawn values). `GENERATOR_VERSION` changes whenever a seed's
-layout does. `scenarios.load("procgen:N")` is `layout(N)`; `toml_text` writes one as a
-scenario file that loads back equal.
+branch but comparisons of drawn values). `GENERATOR_VERSION` is the newest version; a new
+one is added whenever a seed's layout would change. `scenarios.load("procgen:N")` is
+`layout(N)` (v1), `scenarios.load("procgen:v2:N")` is `layout(N, version=2)`; `toml_text`
+writes one as a scenario file that loads back equal.
 """
 
 from __future__ import annotations
@@ -48,9 +60,11 @@ from scenarios.loader import (
 )
 from scenarios.schema import Material, Scenario
 
-#: Bumped whenever the layout of some seed changes (the env id `relock/Procgen-vN` with it).
-GENERATOR_VERSION = 1
-#: `scenarios.load(PREFIX + "N")` is `layout(N)` with the default parameters.
+#: The newest generator version (`PRESETS`); a new version is added whenever the layout of
+#: some seed would change, the old ones kept (the env ids `relock/Procgen-v1..v3`: v1,
+#: `relock/Procgen-v4`: v2).
+GENERATOR_VERSION = 2
+#: `scenarios.load(PREFIX + "N")` is `layout(N)` (v1), `PREFIX + "vV:N"` `layout(N, version=V)`.
 PREFIX = PROCGEN_PREFIX
 #: First line of every file `toml_text` writes (how a procgen file is recognised).
 HEADER = "# relock-testbed procedural warehouse layout"
@@ -121,6 +135,12 @@ class ProcgenParams(_Model):
     start_before_m: tuple[float, float] = (-0.5, 0.6)
     #: the route's distance to the face of the row on its left (the antennas' side)
     standoff_m: tuple[Annotated[float, Field(ge=0.45)], Pos] = (0.55, 1.4)
+    #: False (v1): the standoff drawn from `standoff_m`, then clipped to the aisle width −
+    #: 0.5 m; True: drawn from `standoff_m` cut to that width (across the aisle, no pile-up)
+    standoff_across_aisle: bool = False
+    #: the chance that the robot starts facing out of the aisle, the tagged row on its right
+    #: (0: no draw, v1's stream); the room grows so that the straight route stays clear
+    start_flip_prob: Prob = 0.0
     start_yaw_jitter_deg: Annotated[float, Field(ge=0, le=20)] = 4.0
     headings_deg: tuple[Annotated[int, Field(ge=0, lt=360, multiple_of=90)], ...] = \
         (0, 90, 180, 270)
@@ -147,6 +167,48 @@ class ProcgenParams(_Model):
         if not self.headings_deg:
             raise ValueError("headings_deg = []: needs at least one heading")
         return self
+
+
+#: The parameters of each generator version. v1: `ProcgenParams()` (the field defaults are
+#: v1's and stay so); v2: the start lane drawn across the aisle, 0.55 m from the tagged face
+#: up to the aisle width − 0.5 m (docs/policies.md, "Procgen-v4").
+PRESETS: dict[int, ProcgenParams] = {
+    1: ProcgenParams(),
+    2: ProcgenParams(standoff_m=(0.55, 6.0), standoff_across_aisle=True),
+}
+VERSIONS = tuple(sorted(PRESETS))
+
+
+def check_version(version: Any) -> int:
+    """`version` as a generator version of `PRESETS`, or a one-line `ScenarioError`."""
+    if isinstance(version, bool) or not isinstance(version, int | np.integer) \
+            or int(version) not in PRESETS:
+        raise ScenarioError(f"procgen generator version {version!r}: allowed "
+                            f"{', '.join(map(str, VERSIONS))}")
+    return int(version)
+
+
+def layout_name(seed: int, version: int = 1) -> str:
+    """The scenario name of layout `seed` of generator `version`: "procgen:N" (v1),
+    "procgen:vV:N" (later versions)."""
+    return f"{PREFIX}{seed}" if version == 1 else f"{PREFIX}v{version}:{seed}"
+
+
+def parse_name(name: str) -> tuple[int, int]:
+    """(version, seed) of a name "procgen:N" or "procgen:vV:N"; a one-line `ScenarioError`
+    otherwise."""
+    text = name[len(PREFIX):] if name.startswith(PREFIX) else ""
+    version_text, sep, seed_text = text.rpartition(":")
+    ok = name.startswith(PREFIX) and seed_text.isascii() and seed_text.isdigit() \
+        and int(seed_text) <= SEED_MAX and (not sep or (
+            version_text[:1] == "v" and version_text[1:].isascii()
+            and version_text[1:].isdigit() and int(version_text[1:]) in PRESETS
+            and int(version_text[1:]) != 1))
+    if not ok:
+        later = ", ".join(f"v{v}" for v in VERSIONS if v != 1)
+        raise ScenarioError(f"scenario '{name}': expected {PREFIX}N (generator v1) or "
+                            f"{PREFIX}vV:N (V one of {later}), N an integer in [0, 2^63)")
+    return (int(version_text[1:]) if sep else 1), int(seed_text)
 
 
 def params_from_dict(data: dict[str, Any], source: str = "<params>") -> ProcgenParams:
@@ -306,7 +368,11 @@ def _local(d: _Draw, p: ProcgenParams) -> dict[str, Any]:
     row_span: list[tuple[float, float]] = []
     a0, a1 = aisle_v[robot_aisle]
     # the route: lateral position from the left row's face, start before its first rack
-    standoff = float(np.clip(d.uniform(p.standoff_m), 0.45, (a1 - a0) - 0.5))
+    if p.standoff_across_aisle:
+        hi = max(min(p.standoff_m[1], (a1 - a0) - 0.5), 0.45)
+        standoff = d.uniform((min(max(p.standoff_m[0], 0.45), hi), hi))
+    else:
+        standoff = float(np.clip(d.uniform(p.standoff_m), 0.45, (a1 - a0) - 0.5))
     v_route = a1 - standoff
     for i, row in enumerate(rows):
         n = d.integer(p.racks_per_row)
@@ -341,18 +407,31 @@ def _local(d: _Draw, p: ProcgenParams) -> dict[str, Any]:
     r_fp = 0.3  # the robot's footprint radius (`scenarios.schema.Robot`)
     left_start = row_span[left_row][0]
     u_start = max(left_start - d.uniform(p.start_before_m), r_fp + 0.3)
-    u_end_needed = u_start + p.reach_m + r_fp + 0.6
+    # facing out of the aisle (v2 on): every solid moves along u so that the straight
+    # route's reach fits between the start and the wall behind the rows' starts
+    flip = p.start_flip_prob > 0 and d.chance(p.start_flip_prob)
+    if flip:
+        shift = max(p.reach_m + r_fp + 0.6 - u_start, 0.0)
+        u_start += shift
+        for rack in racks:
+            rack["center_m"] = (rack["center_m"][0] + shift, rack["center_m"][1])
+        rects = [_Rect(r.u0 + shift, r.u1 + shift, r.v0, r.v1) for r in rects]
+        row_span = [(a + shift, b + shift) for a, b in row_span]
+    u_end_needed = u_start + (0.0 if flip else p.reach_m) + r_fp + 0.6
     ends = [s[1] for s in row_span if np.isfinite(s[1])]
     room_u = max(max(ends) + d.uniform(p.cross_aisle_m), u_end_needed)
     # the start heading: jitter only while the straight route stays clear of every rack
-    yaw_deg = 0.0
+    base_deg = 180.0 if flip else 0.0
+    yaw_deg = base_deg
     for _ in range(20):
-        cand = d.uniform((-p.start_yaw_jitter_deg, p.start_yaw_jitter_deg))
+        cand = base_deg + d.uniform((-p.start_yaw_jitter_deg, p.start_yaw_jitter_deg))
         s = np.linspace(0.0, p.reach_m, 109)
         uv = np.column_stack([u_start + s * np.cos(np.deg2rad(cand)),
                               v_route + s * np.sin(np.deg2rad(cand))])
         clear = min(float(_dist_to_rect(uv, r).min()) for r in rects)
         inside = bool(np.all((uv[:, 1] > r_fp + 0.1) & (uv[:, 1] < room_v - r_fp - 0.1)))
+        if flip:
+            inside = inside and bool(np.all(uv[:, 0] > r_fp + 0.1))
         if clear >= r_fp + 0.15 and inside:
             yaw_deg = cand
             break
@@ -360,7 +439,8 @@ def _local(d: _Draw, p: ProcgenParams) -> dict[str, Any]:
     room_h = max(d.uniform(p.room_height_m), max(r["height_m"] for r in racks) + 0.5)
     end_u = u_start + p.reach_m * np.cos(np.deg2rad(yaw_deg))
     end_v = v_route + p.reach_m * np.sin(np.deg2rad(yaw_deg))
-    corridor = _Rect(u_start - _CORRIDOR_ALONG_M, end_u + _CORRIDOR_ALONG_M,
+    corridor = _Rect(min(u_start, end_u) - _CORRIDOR_ALONG_M,
+                     max(u_start, end_u) + _CORRIDOR_ALONG_M,
                      min(v_route, end_v) - _CORRIDOR_ACROSS_M,
                      max(v_route, end_v) + _CORRIDOR_ACROSS_M)
     clutter: list[dict[str, Any]] = []
@@ -410,7 +490,12 @@ def _r(x: float) -> float:
     return round(float(x), 4)
 
 
-def _scenario_dict(seed: int, loc: dict[str, Any]) -> dict[str, Any]:
+def _heading(deg: float) -> float:
+    """A route heading [deg] below 360 (v1's are all in [-4, 274], kept as they are)."""
+    return float(deg - 360.0 if deg >= 360.0 else deg)
+
+
+def _scenario_dict(seed: int, loc: dict[str, Any], version: int) -> dict[str, Any]:
     h = loc["heading_deg"]
     U, V, H = loc["room"]
     xy, (sx, sy) = _to_world(h, (U, V))
@@ -432,8 +517,8 @@ def _scenario_dict(seed: int, loc: dict[str, Any]) -> dict[str, Any]:
     start = xy(*loc["start"])
     tags = [{**t, "fill": round(float(t["fill"]), 4)} for t in loc["tags"]]
     return {
-        "name": f"{PREFIX}{seed}",
-        "description": (f"procedural warehouse (scenarios.procgen v{GENERATOR_VERSION}, seed "
+        "name": layout_name(seed, version),
+        "description": (f"procedural warehouse (scenarios.procgen v{version}, seed "
                         f"{seed}): {loc['n_aisles']} aisle(s), {len(racks)} racks, "
                         f"{len(clutter)} clutter items"),
         "seed": int(seed),
@@ -445,26 +530,28 @@ def _scenario_dict(seed: int, loc: dict[str, Any]) -> dict[str, Any]:
         "robot": {"lidar": {"beams": 720, "channels": 8, "range_noise_m": 0.02,
                             "dropout": 0.01}},
         "route": {"kind": "straight", "start_m": (_r(start[0]), _r(start[1])),
-                  "heading_deg": round(float(h + loc["yaw_deg"]), 3),
+                  "heading_deg": round(_heading(h + loc["yaw_deg"]), 3),
                   "length_m": float(loc["reach_m"])},
     }
 
 
-def layout(seed: int, params: ProcgenParams | None = None) -> Scenario:
-    """The procedural warehouse of `seed` (an integer in [0, 2^63)) under `params` (default
-    `ProcgenParams()`); a valid scenario (`check_scenario`, resources included)."""
+def layout(seed: int, params: ProcgenParams | None = None, version: int = 1) -> Scenario:
+    """The procedural warehouse of `seed` (an integer in [0, 2^63)) of generator `version`
+    (`PRESETS`; its name and description carry it), under `params` (default: that version's
+    preset); a valid scenario (`check_scenario`, resources included)."""
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) \
             or not 0 <= int(seed) <= SEED_MAX:
         raise ScenarioError(f"procgen seed {seed!r}: expected an integer in [0, 2^63)")
     seed = int(seed)
-    p = params if params is not None else ProcgenParams()
+    version = check_version(version)
+    p = params if params is not None else PRESETS[version]
     rng = np.random.default_rng(np.random.SeedSequence([seed & 0xFFFFFFFF, seed >> 32,
                                                         _STREAM]))
     loc = _local(_Draw(rng), p)
     loc["reach_m"] = p.reach_m
-    data = _scenario_dict(seed, loc)
+    data = _scenario_dict(seed, loc, version)
     data["robot"]["speed_mps"] = p.speed_mps
-    sc = from_dict(data, f"{PREFIX}{seed}")
+    sc = from_dict(data, layout_name(seed, version))
     try:
         check_scenario(sc)
     except ScenarioError as exc:  # a generator bug: say which seed
@@ -474,22 +561,25 @@ def layout(seed: int, params: ProcgenParams | None = None) -> Scenario:
 
 
 def load_name(name: str) -> Scenario:
-    """`layout(N)` for a name "procgen:N" (`scenarios.load` calls this)."""
-    text = name[len(PREFIX):]
-    if not text.isdigit() or not text.isascii() or int(text) > SEED_MAX:
-        raise ScenarioError(f"scenario '{name}': expected {PREFIX}N with N an integer in "
-                            "[0, 2^63)")
-    return layout(int(text))
+    """`layout(N)` for a name "procgen:N", `layout(N, version=V)` for "procgen:vV:N"
+    (`scenarios.load` calls this)."""
+    version, seed = parse_name(name)
+    return layout(seed, version=version)
 
 
 def toml_text(sc: Scenario, params: ProcgenParams | None = None) -> str:
-    """A scenario file of a generated layout: a header naming the generator, the seed and
-    the parameters (when not the defaults), then the resolved scenario (`dump_toml`)."""
-    lines = [HEADER, f"# generator v{GENERATOR_VERSION}, seed {sc.seed}; "
-             f"`scenarios.load('{PREFIX}{sc.seed}')` gives the same scenario"
-             + (" with the default parameters" if params is not None
-                and params != ProcgenParams() else "")]
-    if params is not None and params != ProcgenParams():
+    """A scenario file of a generated layout: a header naming the generator version, the
+    seed and the parameters (when not the version's preset), then the resolved scenario
+    (`dump_toml`)."""
+    try:
+        version = parse_name(sc.name)[0]
+    except ScenarioError:
+        version = 1
+    own = params is not None and params != PRESETS[version]
+    lines = [HEADER, f"# generator v{version}, seed {sc.seed}; "
+             f"`scenarios.load('{layout_name(int(sc.seed), version)}')` gives the same "
+             "scenario" + (" with the default parameters" if own else "")]
+    if params is not None and own:
         lines.append("# params: " + json.dumps(params.model_dump(mode="json"),
                                                separators=(",", ":")))
     return "\n".join(lines) + "\n" + dump_toml(sc)

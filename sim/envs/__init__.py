@@ -1,10 +1,11 @@
 """Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v3`, `relock/Lab-v3`,
-`relock/Procgen-v3`; their v1 and v2 ids stay registered).
+`relock/Procgen-v4`; their earlier ids stay registered).
 
 Importing this package is cheap (no gymnasium, pydantic or MuJoCo); the env loads on first use.
 The version history is in `sim.envs.relock_env`'s docstring (v2 changes only the reward's
 weights, `sim.envs.config.REWARD_WEIGHTS`; v3 only the reader's port switching, from fixed
-dwells to the scenario's round ends); v0 is not registered, so
+dwells to the scenario's round ends; v4, procedural warehouses only, only the layouts:
+generator v2 of `scenarios.procgen`); v0 is not registered, so
 `gymnasium.make("relock/Lab-v0")` raises gymnasium's `DeprecatedEnv` naming a newer version.
 
 One job per module:
@@ -52,8 +53,11 @@ PROCGEN_V2_ID = "relock/Procgen-v2"
 LAB_V3_ID = "relock/Lab-v3"
 WAREHOUSE_V3_ID = "relock/Warehouse-v3"
 PROCGEN_V3_ID = "relock/Procgen-v3"
+#: v4 (procedural warehouses only): v3's reward and reader, the layouts of generator v2
+#: (`scenarios.procgen.PRESETS[2]`: the start lane drawn across the aisle)
+PROCGEN_V4_ID = "relock/Procgen-v4"
 #: the procedural-warehouse ids (every version)
-PROCGEN_IDS = (PROCGEN_ID, PROCGEN_V2_ID, PROCGEN_V3_ID)
+PROCGEN_IDS = (PROCGEN_ID, PROCGEN_V2_ID, PROCGEN_V3_ID, PROCGEN_V4_ID)
 
 _SCENES: dict[str, dict[str, Any]] = {
     # one aisle of the built-in warehouse: two facing rows of 4 racks (224 tagged cartons);
@@ -80,6 +84,8 @@ ENV_SPECS: dict[str, dict[str, Any]] = {
     **{f"relock/{name}-v2": {**scene, "reward_version": 2, **_DWELL}
        for name, scene in _SCENES.items()},
     **{f"relock/{name}-v3": {**scene, "reward_version": 2} for name, scene in _SCENES.items()},
+    # the initial scenario's name carries the generator version of every layout
+    PROCGEN_V4_ID: {"scenario": "procgen:v2:0", "reward_version": 2},
 }
 #: `single_v`'s antenna tilts [deg] when Lab-v1 and -v2 shipped; its antennas are level now
 #: (the real robot's), and those ids keep their episodes by pinning these
@@ -129,7 +135,8 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = ["ENTRY_POINT", "ENTRY_POINTS", "ENV_SPECS", "LAB_ID", "LAB_V2_ID", "LAB_V3_ID",
-           "PROCGEN_ID", "PROCGEN_IDS", "PROCGEN_V2_ID", "PROCGEN_V3_ID", "VECTOR_ENTRY_POINT",
+           "PROCGEN_ID", "PROCGEN_IDS", "PROCGEN_V2_ID", "PROCGEN_V3_ID", "PROCGEN_V4_ID",
+           "VECTOR_ENTRY_POINT",
            "VECTOR_ENTRY_POINTS", "WAREHOUSE_ID", "WAREHOUSE_V2_ID", "WAREHOUSE_V3_ID",
            "EnvConfig",
            "EnvCore", "EnvError", "ProcgenEnv", "ProcgenVectorEnv", "RelockEnv",

@@ -54,6 +54,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from scenarios import procgen
+from scenarios.loader import ScenarioError
 from sim.envs.config import EnvConfig
 from sim.envs.core import EnvCore, SceneSlot, StepResult
 from sim.envs.errors import EnvError
@@ -80,22 +81,24 @@ def _layout_seed(value: Any, what: str) -> int:
     return int(value)
 
 
-def _scenario_layout(name: str) -> int:
+def _scenario_layout(name: str) -> tuple[int, int]:
+    """(generator version, layout) of the initial scenario name."""
     if not name.startswith(procgen.PREFIX):
         raise EnvError(f"ProcgenEnv scenario = {name!r}: the layout comes from the reset; "
-                       f"allowed only {procgen.PREFIX}N, the layout before the first reset")
-    text = name[len(procgen.PREFIX):]
-    if not (text.isascii() and text.isdigit()):
-        raise EnvError(f"ProcgenEnv scenario = {name!r}: expected {procgen.PREFIX}N, N an "
-                       "integer in [0, 2^63)")
-    return _layout_seed(int(text), "ProcgenEnv scenario's N")
+                       f"allowed only {procgen.PREFIX}N or {procgen.PREFIX}vV:N, the layout "
+                       "before the first reset (and its generator version)")
+    try:
+        return procgen.parse_name(name)
+    except ScenarioError as exc:
+        raise EnvError(f"ProcgenEnv {exc}") from None
 
 
 def procgen_options(config: EnvConfig | None, options: dict[str, Any],
                     layout_seeds: Any, layout_cache: Any
-                    ) -> tuple[int, tuple[int, int] | None, int]:
+                    ) -> tuple[str, tuple[int, int] | None, int]:
     """Check a procedural env's constructor arguments; pops ``scenario`` from `options`.
-    Returns (the first layout, `layout_seeds` as (lo, hi) or None, `layout_cache`)."""
+    Returns (the first layout's scenario name, which names the generator version of every
+    layout, `layout_seeds` as (lo, hi) or None, `layout_cache`)."""
     bad = [k for k in _LAYOUT_FIELDS if options.get(k) is not None
            or (config is not None and getattr(config, k) is not None)]
     if bad:
@@ -116,9 +119,11 @@ def procgen_options(config: EnvConfig | None, options: dict[str, Any],
     name = options.pop("scenario", None)
     if name is None and config is not None and config.scenario != EnvConfig().scenario:
         name = config.scenario
-    first = _scenario_layout(name) if name is not None else \
-        (layout_seeds[0] if layout_seeds is not None else 0)
-    return first, layout_seeds, layout_cache
+    if name is not None:
+        version, first = _scenario_layout(name)
+    else:
+        version, first = 1, (layout_seeds[0] if layout_seeds is not None else 0)
+    return procgen.layout_name(first, version), layout_seeds, layout_cache
 
 
 def draw_layout(rng: np.random.Generator, seed: int | None,
@@ -133,8 +138,9 @@ def draw_layout(rng: np.random.Generator, seed: int | None,
 
 
 def layout_config(cfg: EnvConfig, k: int) -> EnvConfig:
-    """`cfg` on layout k."""
-    return cfg.model_copy(update={"scenario": f"{procgen.PREFIX}{k}"})
+    """`cfg` (on a procedural layout) on layout k of the same generator version."""
+    version = procgen.parse_name(cfg.scenario)[0]
+    return cfg.model_copy(update={"scenario": procgen.layout_name(k, version)})
 
 
 class ProcgenEnv(RelockEnv):
@@ -150,12 +156,13 @@ class ProcgenEnv(RelockEnv):
         #: the range [lo, hi) every reset draws its layout from (None: the reset's seed)
         self.layout_seeds = seeds
         self.layout_cache = cache
-        super().__init__(config, render_mode, **options,
-                         scenario=f"{procgen.PREFIX}{first}")
+        super().__init__(config, render_mode, **options, scenario=first)
+        #: the generator version of every layout (`scenarios.procgen.PRESETS`)
+        self.generator_version, k = procgen.parse_name(first)
         #: layout seed -> its core (scene, motion, readers, tracker), most recent last
-        self._cores: OrderedDict[int, EnvCore] = OrderedDict({first: self.core})
+        self._cores: OrderedDict[int, EnvCore] = OrderedDict({k: self.core})
         #: the layout of the current (or, before the first reset, the next) episode
-        self.layout_seed = first
+        self.layout_seed = k
 
     def _use_layout(self, k: int) -> None:
         """Make layout k the env's core (built once, then kept among the last few)."""
@@ -579,9 +586,11 @@ class ProcgenVectorEnv(RelockVectorEnv):
         #: the range [lo, hi) every reset draws its layouts from (None: the reset's seeds)
         self.layout_seeds = seeds
         self.layout_cache = cache
-        self._first = first
+        self._first = procgen.parse_name(first)[1]
         super().__init__(num_envs, config, render_mode, autoreset_mode, **options,
-                         scenario=f"{procgen.PREFIX}{first}")
+                         scenario=first)
+        #: the generator version of every layout (`scenarios.procgen.PRESETS`)
+        self.generator_version = procgen.parse_name(first)[0]
         self._renderers: dict[tuple[int, int], Any] = {}
 
     def _make_core(self, n: int) -> ProcgenCores:  # type: ignore[override]

@@ -17,6 +17,7 @@ from sim.envs import (
     PROCGEN_ID,
     PROCGEN_V2_ID,
     PROCGEN_V3_ID,
+    PROCGEN_V4_ID,
     WAREHOUSE_ID,
     WAREHOUSE_V2_ID,
     WAREHOUSE_V3_ID,
@@ -27,11 +28,13 @@ from sim.envs.relock_env import RelockEnv
 
 #: Short names of the evaluation environments → registered ids (the bare names: v1, which
 #: the shipped policies were trained on; the "-v2" names: v2's reward, the same episodes;
-#: the "-v3" names: v2's reward, the reader switching ports at round ends).
+#: the "-v3" names: v2's reward, the reader switching ports at round ends; "procgen-v4": v3's
+#: reward and reader on generator v2's layouts; "procgen" stays v1, generator v1).
 ENV_ALIASES = {"lab": LAB_ID, "warehouse": WAREHOUSE_ID, "procgen": PROCGEN_ID,
                "lab-v2": LAB_V2_ID, "warehouse-v2": WAREHOUSE_V2_ID,
                "procgen-v2": PROCGEN_V2_ID, "lab-v3": LAB_V3_ID,
-               "warehouse-v3": WAREHOUSE_V3_ID, "procgen-v3": PROCGEN_V3_ID}
+               "warehouse-v3": WAREHOUSE_V3_ID, "procgen-v3": PROCGEN_V3_ID,
+               "procgen-v4": PROCGEN_V4_ID}
 
 
 class PolicyError(ValueError):

@@ -3,8 +3,9 @@
 Per episode: reliable tags at the end, per metre driven and per second, mean 3D error of the
 reliable tags against ground truth, collisions, reads, wall time. Seeds select the episode's
 random streams (reader MAC and noise, phase offsets, odometry, lidar); the layout is the
-scenario's, except on `procgen` (`relock/Procgen-v1`, `-v2`, `-v3`), where the seed picks the
-layout too (`scenarios.procgen.layout(seed)`), so policies are paired on the same layouts.
+scenario's, except on `procgen` (`relock/Procgen-v1`, `-v2`, `-v3`, `-v4`), where the seed
+picks the layout too (`scenarios.procgen.layout(seed)`; v4: `layout(seed, version=2)`), so
+policies are paired on the same layouts.
 """
 
 from __future__ import annotations
@@ -61,10 +62,12 @@ class EpisodeResult:
 
 
 def make_policy(name: str) -> Policy:
-    """A policy by name: straight, v, s, lawnmower, planner, or ppo:PATH (stable-baselines3)."""
+    """A policy by name: straight, v, s, lawnmower, face (the lidar face follower), planner,
+    or ppo:PATH (stable-baselines3)."""
     table: dict[str, Callable[[], Policy]] = {
         "straight": scripted.Straight, "v": scripted.VRoute, "s": scripted.Slalom,
-        "lawnmower": scripted.Lawnmower, "planner": planner.InfoPlanner}
+        "lawnmower": scripted.Lawnmower, "face": scripted.FaceFollow,
+        "planner": planner.InfoPlanner}
     if name in table:
         return table[name]()
     if name.startswith("ppo:"):
@@ -248,12 +251,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="env alias (lab, warehouse, procgen: the seeds pick procedural "
                          "layouts; lab-v2, warehouse-v2, procgen-v2: the same episodes, v2's "
                          "reward; lab-v3, warehouse-v3, procgen-v3: v2's reward, the reader "
-                         "switching ports at round ends), registered id, scenario name or "
-                         "file, or procgen:N (repeatable; default: lab and warehouse)")
+                         "switching ports at round ends; procgen-v4: v3's reward and reader "
+                         "on generator v2's layouts, the start lane drawn across the "
+                         "aisle), registered id, scenario name "
+                         "or file, or procgen:N, procgen:v2:N (repeatable; default: lab and "
+                         "warehouse)")
     ap.add_argument("--seeds", default="1000-1002", help="held-out seeds (default 1000-1002)")
     ap.add_argument("--policies", default=",".join(("straight", "v", "s", "lawnmower",
                                                     "planner")),
-                    help="comma-separated: straight,v,s,lawnmower,planner,ppo:PATH")
+                    help="comma-separated: straight,v,s,lawnmower,face,planner,ppo:PATH")
     ap.add_argument("--ppo", metavar="PATH",
                     help="also evaluate this trained PPO policy (.zip; its pickled entries are "
                          "replaced, never unpickled, and a file with others is refused)")

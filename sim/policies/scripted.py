@@ -158,3 +158,82 @@ class Lawnmower(HeadingPolicy):
         if r < self.leg:
             return base
         return base + sign * np.pi * (r - self.leg) / self.turn
+
+
+class FaceFollow:
+    """Drive along the left row's face in a lane `clearance_m` clear of it, from the lidar.
+
+    The observation's planar lidar (beam k at 2πk/B from the robot's heading, CCW; ranges
+    normalised by `lidar_max_range_m`) gives the points its beams hit; placed with the pose
+    estimate in the frame of the start heading (the axis), those on the left make a map of
+    the left face. The policy follows the axis, steering at most `max_dev_deg` off it
+    towards the lane `clearance_m` (plus the footprint's radius) right of the nearest mapped
+    point on its left within `window_m` along and `face_seen_m` across (uprights, board
+    edges and cartons: the planar lidar sees through a rack between its boards); with none
+    (before a row, past its end) it holds its offset. It stops while anything is within
+    `stop_m` of the footprint ahead. The heading is closed-loop on the pose estimate
+    (deadbeat on ω, turning in place while more than 20° off). The headroom study's "face
+    0.40 fast-in" route (`benchmarks/route_headroom.py`), with the lidar instead of the map.
+    """
+
+    name = "face"
+
+    def __init__(self, clearance_m: float = 0.40, max_dev_deg: float = 40.0,
+                 lookahead_m: float = 0.3, window_m: tuple[float, float] = (-1.0, 1.5),
+                 face_seen_m: float = 3.0, stop_m: float = 0.15) -> None:
+        self.clearance_m = float(clearance_m)
+        self.max_dev = float(np.deg2rad(max_dev_deg))
+        self.lookahead_m = float(lookahead_m)
+        self.window_m = window_m
+        self.face_seen_m = float(face_seen_m)
+        self.stop_m = float(stop_m)
+
+    def reset(self, env: Env, info: Info) -> None:
+        u = as_relock_env(env)
+        self.dt = float(u.cfg.decision_period_s)
+        self.max_turn = float(u.cfg.max_turn_rad_s)
+        self.max_range = float(u.cfg.lidar_max_range_m)
+        self.lidar = u.obs_layout["lidar"]
+        self.r_fp = float(u.footprint.radius_m)
+        p = np.asarray(info["pose_est"], float)
+        self.x0, self.y0, self.axis = float(p[0]), float(p[1]), float(p[2])
+        #: the map: (along, left) [m] in the axis frame of the points seen on the left
+        self._map: list[np.ndarray] = []
+        #: the lane's lateral offset [m] from the start line the policy last aimed at
+        self.lane_m = 0.0
+
+    def _points(self, obs: np.ndarray, rel: float) -> tuple[np.ndarray, np.ndarray]:
+        """(along (K,), left (K,)) [m] of the beams that hit, in a frame turned `rel` [rad]
+        from the robot's heading (the robot at the origin)."""
+        r = np.asarray(obs[self.lidar], float) * self.max_range
+        th = 2 * np.pi * np.arange(r.size) / r.size + rel
+        hit = r < 0.999 * self.max_range
+        return r[hit] * np.cos(th[hit]), r[hit] * np.sin(th[hit])
+
+    def act(self, obs: np.ndarray, info: Info) -> np.ndarray:
+        p = np.asarray(info["pose_est"], float)
+        c, sn = np.cos(self.axis), np.sin(self.axis)
+        dx, dy = p[0] - self.x0, p[1] - self.y0
+        along, lat = dx * c + dy * sn, -dx * sn + dy * c  # the robot in the axis frame
+        x, y = self._points(obs, wrap_heading(p[2] - self.axis))
+        left = (y > 0.15) & (y < self.face_seen_m)
+        self._map.append(np.column_stack([along + x[left], lat + y[left]]))
+        pts = np.concatenate(self._map)
+        lo, hi = self.window_m
+        near = (pts[:, 0] > along + lo) & (pts[:, 0] < along + hi) & (pts[:, 1] > lat + 0.15)
+        if bool(near.any()):
+            self.lane_m = float(pts[near, 1].min()) - self.r_fp - self.clearance_m
+            err_lat = self.lane_m - lat  # > 0: the lane is further left
+        else:
+            err_lat = 0.0  # nothing beside: hold the offset
+        dev = float(np.clip(np.arctan2(err_lat, self.lookahead_m), -self.max_dev,
+                            self.max_dev))
+        err = wrap_heading(self.axis + dev - p[2])
+        om = float(np.clip(err / (self.max_turn * self.dt), -1.0, 1.0))
+        frac = 1.0 if abs(err) <= 0.35 else 0.0  # a large heading change: in place
+        # anything in the footprint's way ahead (robot frame): stop
+        xr, yr = self._points(obs, 0.0)
+        if bool(np.any((xr > 0) & (xr < self.r_fp + self.stop_m + 0.1)
+                       & (np.abs(yr) < self.r_fp + 0.05))):
+            frac = 0.0
+        return np.array([2.0 * frac - 1.0, om], np.float32)
