@@ -18,6 +18,7 @@ from sim.envs import (
     PROCGEN_ID,
     PROCGEN_V2_ID,
     PROCGEN_V3_ID,
+    PROCGEN_V4_ID,
     WAREHOUSE_ID,
     WAREHOUSE_V2_ID,
     WAREHOUSE_V3_ID,
@@ -37,7 +38,7 @@ RELOCK_IDS = sorted(k for k in gym.registry if k.startswith("relock/"))
 def test_import_sim_is_cheap_and_registers_envs():
     code = ("import sys, sim, gymnasium; from gymnasium.envs.registration import registry; "
             "assert {f'relock/{n}-v{v}' for n in ('Warehouse', 'Lab', 'Procgen') "
-            "for v in (1, 2, 3)} <= set(registry); "
+            "for v in (1, 2, 3)} | {'relock/Procgen-v4'} <= set(registry); "
             "assert 'mujoco' not in sys.modules and 'sim.envs.relock_env' not in sys.modules; "
             "assert 'pydantic' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -47,7 +48,7 @@ def test_import_sim_is_cheap_and_registers_envs():
 def test_every_registered_id_is_a_spec_and_v0_is_refused_naming_v3():
     assert RELOCK_IDS == sorted(ENV_SPECS) == sorted(
         [LAB_ID, WAREHOUSE_ID, PROCGEN_ID, LAB_V2_ID, WAREHOUSE_V2_ID, PROCGEN_V2_ID,
-         LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID])
+         LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID, PROCGEN_V4_ID])
     for name in ("Lab", "Warehouse"):
         with pytest.raises(gym.error.DeprecatedEnv, match=f"relock/{name}-v3"):
             gym.make(f"relock/{name}-v0")

@@ -471,3 +471,57 @@ def test_aliases_keep_their_ids_port_timing_and_a_builtin_name_its_own_reader():
     assert own.cfg.port_switch is None and own.reader_cfg.port_switch == "round_end"
     assert own.cfg.reward_version == 1
     np.testing.assert_array_equal(own.pose0, make_env("lab").pose0)
+
+
+def _one_aisle(tmp_path, standoff_m: float) -> tuple[str, float]:
+    """(scenario file, the left face's y [m]) of a one-aisle layout along +x: two rows of
+    three 2 m racks, the start `standoff_m` right of the left row's face, no clutter."""
+    from scenarios import procgen
+
+    p = procgen.ProcgenParams(
+        aisles=(1, 1), aisle_width_m=(2.6, 2.6), headings_deg=(0,), start_yaw_jitter_deg=0.0,
+        racks_per_row=(3, 3), rack_length_m=(2.0, 2.0), rack_gap_prob=0.0,
+        row_offset_m=(0.0, 0.0), clutter=(0, 0), outer_row_prob=1.0, empty_rack_prob=0.0,
+        tagged_rack_prob=1.0, standoff_m=(standoff_m, standoff_m), start_before_m=(0.0, 0.0))
+    sc = procgen.layout(3, p)
+    left = [r for r in sc.space.racks if r.name.startswith("r1")]
+    face_y = min(r.center_m[1] - r.depth_m / 2 for r in left)
+    assert face_y - sc.route.start_m[1] == pytest.approx(standoff_m, abs=1e-3)
+    path = tmp_path / "aisle.toml"
+    path.write_text(procgen.toml_text(sc, p), encoding="utf-8")
+    return str(path), face_y
+
+
+@pytest.mark.slow
+def test_face_policy_drives_into_the_lane_beside_the_left_face(tmp_path):
+    """From 1.6 m off the left face, `face` moves into the lane 0.40 m (footprint) clear of
+    it, from the lidar alone, and keeps it along the row: no collision, the whole drive at
+    about full speed; the same seed gives the same episode."""
+    from sim.policies.evaluate import make_env
+    from sim.policies.scripted import FaceFollow
+
+    path, face_y = _one_aisle(tmp_path, 1.6)
+
+    def run() -> np.ndarray:
+        env = make_env(path, time_budget_s=120.0)
+        pol = FaceFollow()
+        obs, info = env.reset(seed=4)
+        pol.reset(env, info)
+        poses = [info["pose_gt"]]
+        while True:
+            obs, _, term, trunc, info = env.step(pol.act(obs, info))
+            poses.append(info["pose_gt"])
+            assert not info["collided"]
+            if term or trunc:
+                break
+        assert trunc and info["distance_m"] > 0.85 * 0.03 * 120.0
+        return np.array(poses)
+
+    poses = run()
+    gap = face_y - poses[:, 1]  # the robot's centre to the face [m]
+    want = 0.3 + 0.40  # footprint radius + clearance
+    assert gap[0] == pytest.approx(1.6, abs=1e-3)  # positions rounded to 0.1 mm
+    assert gap[-1] == pytest.approx(want, abs=0.08)  # in the lane
+    assert gap.min() > want - 0.1  # never closer than the lane (less a little overshoot)
+    assert np.all(np.diff(poses[:, 0]) > -1e-9)  # along the aisle, never back
+    np.testing.assert_array_equal(run(), poses)

@@ -13,7 +13,7 @@ from gymnasium.vector import AutoresetMode
 import scenarios
 import sim  # noqa: F401  (registers the relock envs)
 from scenarios import procgen
-from sim.envs import PROCGEN_ID
+from sim.envs import PROCGEN_ID, PROCGEN_IDS, PROCGEN_V4_ID
 from sim.envs.procgen import ProcgenEnv, ProcgenVectorEnv
 from sim.envs.relock_env import EnvError, RelockEnv
 from sim.policies import cli_main as policies_main
@@ -440,3 +440,45 @@ def test_tracker_short_cuts_give_the_old_paths_episodes(monkeypatch):
     for x, y in zip(new, old):
         np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12,
                                    atol=1e-12)
+
+
+def test_v4_plays_generator_v2_layouts_and_the_older_ids_v1():
+    """`relock/Procgen-v4` (alias procgen-v4): each reset's seed picks layout "procgen:v2:k",
+    the episode of the plain env on it; v1..v3 (and the alias procgen) keep v1's layouts."""
+    from sim.policies.env_factory import ENV_ALIASES, make_env
+
+    assert ENV_ALIASES["procgen-v4"] == PROCGEN_V4_ID and ENV_ALIASES["procgen"] == PROCGEN_ID
+    env = gym.make(PROCGEN_V4_ID, **SHORT).unwrapped
+    assert env.generator_version == 2 and env.cfg.reward_version == 2
+    info, obs, rew, last = _episode(env, seed=5)
+    assert info["layout_seed"] == 5 and env.cfg.scenario == "procgen:v2:5"
+    assert env.scenario.space == procgen.layout(5, version=2).space
+    assert env.scenario.space != procgen.layout(5).space or \
+        env.scenario.route != procgen.layout(5).route
+    plain = RelockEnv(scenario="procgen:v2:5", reward_version=2, **SHORT)
+    _, obs_p, rew_p, _ = _episode(plain, seed=5)
+    np.testing.assert_allclose(obs, obs_p, atol=1e-6)
+    np.testing.assert_allclose(rew, rew_p, atol=1e-9)
+    _, info = env.reset(seed=1, options={"layout_seed": 9})
+    assert env.cfg.scenario == "procgen:v2:9"
+    for env_id in PROCGEN_IDS[:3]:
+        old = gym.make(env_id, **SHORT).unwrapped
+        old.reset(seed=5)
+        assert old.generator_version == 1 and old.cfg.scenario == "procgen:5"
+    assert make_env("procgen-v4", **SHORT).cfg.scenario.startswith("procgen:v2:")
+    with pytest.raises(EnvError, match="procgen:vV:N"):
+        ProcgenEnv(scenario="procgen:v7:1")
+
+
+@pytest.mark.slow
+def test_v4_vector_robots_get_generator_v2_layouts():
+    vec = gym.make_vec(PROCGEN_V4_ID, num_envs=2, vectorization_mode="vector_entry_point",
+                       time_budget_s=4.0).unwrapped
+    obs, info = vec.reset(seed=7)
+    assert info["layout_seed"].tolist() == [7, 8]
+    for i in range(2):
+        core, row = vec.core.where(i)
+        assert core.scene_of(row).scenario.space == procgen.layout(7 + i, version=2).space
+    single = gym.make(PROCGEN_V4_ID, time_budget_s=4.0).unwrapped
+    o, _ = single.reset(seed=8)
+    np.testing.assert_array_equal(o, obs[1])
