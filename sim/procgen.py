@@ -1,11 +1,13 @@
 """`testbed procgen`: write a procedural warehouse layout as a scenario file (and a top view).
 
-    testbed procgen --seed N --out FILE.toml [--png FILE.png] [--param KEY=VALUE ...] [--force]
+    testbed procgen --seed N --out FILE.toml [--generator V] [--png FILE.png]
+        [--param KEY=VALUE ...] [--force]
 
-The layout is `scenarios.procgen.layout(N, params)`; the file loads back equal
-(`testbed run FILE.toml`, `testbed policies --scenario FILE.toml`); `procgen:N` names the same
-layout without a file wherever a scenario is taken. `--param` sets a field of
-`scenarios.procgen.ProcgenParams` (a TOML value, e.g. `--param aisles=[1,1]`). Outputs never
+The layout is `scenarios.procgen.layout(N, params, version=V)` (generator V, default 1); the
+file loads back equal (`testbed run FILE.toml`, `testbed policies --scenario FILE.toml`);
+`procgen:N` (`procgen:vV:N`) names the same layout without a file wherever a scenario is
+taken. `--param` sets a field of `scenarios.procgen.ProcgenParams` over generator V's preset
+(a TOML value, e.g. `--param aisles=[1,1]`). Outputs never
 replace a file that is not an earlier output of this command unless `--force`
 (`sim.outputs.outdir.check_output_file`), and are written atomically.
 """
@@ -102,7 +104,8 @@ def is_plot_file(path: Path) -> bool:
     return head.startswith(b"\x89PNG") and PNG_SOFTWARE.encode() in head
 
 
-def _params(items: list[str] | None) -> procgen.ProcgenParams | None:
+def _params(items: list[str] | None, version: int = 1) -> procgen.ProcgenParams | None:
+    """The generator parameters of `--param` items over `version`'s preset (None: none)."""
     if not items:
         return None
     data: dict[str, Any] = {}
@@ -116,7 +119,10 @@ def _params(items: list[str] | None) -> procgen.ProcgenParams | None:
         except tomllib.TOMLDecodeError:
             raise ValueError(f"--param {item!r}: {value!r} is not a TOML value "
                              "(e.g. 3, 0.5, [1, 2], \"metal\")") from None
-    return procgen.params_from_dict(data, "--param")
+    base = procgen.PRESETS[version].model_dump()
+    unknown = [k for k in data if k not in base]
+    # an unknown key is refused by the validation, naming the generator's keys
+    return procgen.params_from_dict({**base, **data} if not unknown else data, "--param")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -129,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, required=True, metavar="N",
                     help="layout seed, an integer in [0, 2^63)")
     ap.add_argument("--out", required=True, metavar="FILE.toml", help="the scenario file")
+    ap.add_argument("--generator", type=int, default=1, metavar="V",
+                    help="generator version (scenarios.procgen.PRESETS: 1, the layouts of "
+                         "relock/Procgen-v1..v3; 2, those of relock/Procgen-v4); default 1")
     ap.add_argument("--png", metavar="FILE.png", help="also draw the layout from above")
     ap.add_argument("--param", action="append", metavar="KEY=VALUE",
                     help="a generator parameter (scenarios.procgen.ProcgenParams), TOML value, "
@@ -144,7 +153,8 @@ def cli_main(argv: list[str] | None = None) -> int:
 
     a = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        params = _params(a.param)
+        version = procgen.check_version(a.generator)
+        params = _params(a.param, version)
         if not 0 <= a.seed <= procgen.SEED_MAX:
             raise ValueError(f"--seed {a.seed}: expected an integer in [0, 2^63)")
         out = check_output_file(a.out, kind="a procgen scenario file",
@@ -153,7 +163,7 @@ def cli_main(argv: list[str] | None = None) -> int:
         if a.png is not None:
             png = check_output_file(a.png, kind="a procgen plot", recognise=is_plot_file,
                                     force=a.force, inputs=[out], what="--png")
-        sc = procgen.layout(a.seed, params)
+        sc = procgen.layout(a.seed, params, version=version)
         atomic_write_text(out, procgen.toml_text(sc, params))
         if png is not None:
             plot_layout(sc, png)

@@ -1,7 +1,10 @@
-"""`ProcgenEnv` (`relock/Procgen-v1`, `-v2`): `RelockEnv` on a procedural warehouse chosen at reset;
-`ProcgenVectorEnv`, its vector entry point: N robots, each on its own layout.
+"""`ProcgenEnv` (`relock/Procgen-v1` .. `-v4`): `RelockEnv` on a procedural warehouse chosen at
+reset; `ProcgenVectorEnv`, its vector entry point: N robots, each on its own layout.
 
-The layout of an episode is `scenarios.procgen.layout(k)` (scenario "procgen:k"), with k:
+The layout of an episode is `scenarios.procgen.layout(k, version=V)` (scenario "procgen:k"
+for generator v1, "procgen:vV:k" for later ones), V being the generator version of the
+initial scenario's name (`relock/Procgen-v4`: "procgen:v2:0", generator v2; the other ids
+and the bare `ProcgenEnv()`: v1), with k:
 
 - `reset(options={"layout_seed": k})`: k;
 - else, without `layout_seeds` (the registered id): `reset(seed=s)` gives layout s (so the
@@ -39,7 +42,9 @@ same episodes) keeps a core per layout, the readers still in one batch. Info car
 
 Version history: v1 (scenarios.procgen v1): the first; v2 (`relock/Procgen-v2`): the same
 layouts and episodes, v2's reward weights; v3 (`relock/Procgen-v3`): the same layouts, v2's
-weights, the readers switching port at round ends (`sim.envs.relock_env`'s history).
+weights, the readers switching port at round ends (`sim.envs.relock_env`'s history); v4
+(`relock/Procgen-v4`): v3's reward and readers on generator v2's layouts (the start lane
+drawn across the aisle).
 """
 
 from __future__ import annotations

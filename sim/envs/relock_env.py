@@ -64,7 +64,14 @@ ignored) or seed, a render mode other than None or "rgb_array", and `step` befor
 after the episode ended (terminated or truncated) until the next `reset`.
 
 Version history (ids `relock/Lab-vN`, `relock/Warehouse-vN`, `relock/Procgen-vN`; v1, v2
-and v3 are registered, v0 is not):
+and v3 are registered, and `relock/Procgen-v4`; v0 is not):
+- v4 (`relock/Procgen-v4` only): v3's reward and reader on other layouts, those of
+  generator v2 (`scenarios.procgen.PRESETS[2]`, scenario names "procgen:v2:N"): the start
+  lane is drawn across the aisle, from 0.55 m off the tagged face (on the antennas' side)
+  up to 0.5 m short of the far side, instead of 0.55–1.4 m, so straight is no longer the
+  best route by construction (docs/policies.md, "Procgen-v4"). Procgen-v1..v3 keep
+  generator v1's layouts (`scenarios.procgen.PRESETS[1]`, "procgen:N"); there is no Lab-
+  or Warehouse-v4 (gymnasium's "out of date" warning on Procgen-v3 names v4 all the same).
 - v3: v2's reward, and the reader as the scenario sets it: since the scenarios' readers
   switch antenna port at the end of each inventory round (`scenarios.ReaderConfig.
   port_switch` "round_end", as the real robot's reader does: docs/fidelity.md), each port

@@ -482,3 +482,20 @@ def test_v4_vector_robots_get_generator_v2_layouts():
     single = gym.make(PROCGEN_V4_ID, time_budget_s=4.0).unwrapped
     o, _ = single.reset(seed=8)
     np.testing.assert_array_equal(o, obs[1])
+
+
+def test_procgen_cli_writes_a_generator_v2_layout(tmp_path, capsys):
+    from sim.cli import main
+
+    out = tmp_path / "g2.toml"
+    assert main(["procgen", "--seed", "4", "--generator", "2", "--out", str(out)]) == 0
+    assert scenarios.load(out) == procgen.layout(4, version=2)
+    # --param over generator 2's preset
+    assert main(["procgen", "--seed", "4", "--generator", "2", "--param", "aisles=[1,1]",
+                 "--out", str(out)]) == 0
+    p = procgen.PRESETS[2].model_copy(update={"aisles": (1, 1)})
+    assert scenarios.load(out) == procgen.layout(4, p, version=2)
+    capsys.readouterr()
+    assert main(["procgen", "--seed", "4", "--generator", "9", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "allowed 1, 2" in err
