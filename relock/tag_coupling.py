@@ -4,27 +4,36 @@ On a banner of tags a few centimetres apart every neighbour n of the read tag t 
 the field it receives. A matched tag is a minimum-scattering antenna (Nikitin & Rao, IEEE
 AP Magazine 48(6), 2006): the field that reaches t by way of n is the direct one times
 
-    rho = G / (4 pi d) * lambda * P(a . s),   times exp(-j kappa Delta + j psi),
+    rho = G / (4 pi d) * lambda * (a_perp . b_perp) g(a . s) g(b . s),
+    times exp(-j kappa Delta + j psi),
 
-d = |t - n| (floored at lambda / 2 pi, the reactive near field), G the tag's gain, P the
-half-wave dipole's power pattern of two parallel dipoles of axis a seen along s = (t - n) /
-d, kappa = 2 pi / lambda, Delta = |n - A| + d - |t - A| the excess path from the antenna A
-(the amplitude also scaled by |t - A| / |n - A|) and psi a constant of the pair. The read
-phase, a round trip, changes by 2 Im(rho exp(...)): smooth along a pass (Delta turns slowly
-with the viewing direction), different for each antenna height, and shared by every
-antenna that reads the tag through the same neighbour.
+d = |t - n| (floored at lambda / 2 pi, the reactive near field), G the tags' gain, a and
+b the two tags' dipole axes, a_perp their parts across s = (t - n) / d, g(c) = cos(pi c /
+2) / (1 - c^2) (a half-wave dipole's field pattern over sin theta), kappa = 2 pi / lambda,
+Delta = |n - A| + d - |t - A| the excess path from the antenna A (the amplitude also
+scaled by |t - A| / |n - A|) and psi the pair's constant phase. The read phase, a round
+trip, changes by 2 Im(rho exp(...)): smooth along a pass (Delta turns slowly with the
+viewing direction), different for each antenna height, and shared by every antenna that
+reads the tag through the same neighbour.
 
 The estimator knows the neighbours only as the other estimates of its call (centimetres to
-decimetres off), which fixes kappa Delta's variation along the pass but not psi (kappa =
-18 rad/m): psi is taken uniform and independent per neighbour, the tags' common axis
-uniform in the plane across the tag's mean arrival direction (the polarisation term's
-"tag_plane" prior). The part of the phase that looks like a position change moves the
-estimate by -B J^T dphi; with c_n = sum_i J~_i rho_i exp(-j kappa_i Delta_in) (J~ the
-Jacobian centred per segment: the offsets absorb a constant) its second moment is
+decimetres off), which fixes kappa Delta's variation along the pass, and nothing of the
+axes. A banner's labels sit at any angle in their sheet, each its own: a and b are taken
+independent and uniform in the plane across the tag's mean arrival direction (the
+polarisation term's "tag_plane" prior, ``independent_axes_pattern``), and psi, which for
+circularly polarised antennas carries the angle between a and b, uniform and independent
+per neighbour. (Parallel axes would give the mean of the squared pattern instead of the
+square of its mean: 1.6 times the variance, and one psi for all.) The part of the phase
+that looks like a position change moves the estimate by -B J^T dphi; with c_n = sum_i J~_i
+rho_i exp(-j kappa_i Delta_in) (J~ the Jacobian centred per segment: the offsets absorb a
+constant) its second moment is
 
     B (sum_n 2 Re(c_n c_n^H)) B,
 
-with rho^2 averaged over the axis prior. It vanishes with no neighbour in the call.
+with rho^2 averaged over the axes' prior. It vanishes with no neighbour in the call.
+Checked against the simulator's coupling (``sim.radio.channel.TagCoupling``: the
+patch's circular field, both dipoles, no assumed phase) on a banner grid with random
+angles: trace within 30 % (``tests/relock/test_tag_coupling.py``).
 """
 
 from __future__ import annotations
@@ -49,6 +58,32 @@ def dipole_pair_pattern(c: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         p = np.cos(0.5 * np.pi * c) ** 2 / s2
     return np.where(s2 > 1e-12, p, 0.0)
+
+
+def independent_axes_pattern(t1: np.ndarray, t2: np.ndarray, n1: np.ndarray, n2: np.ndarray,
+                             s_hat: np.ndarray, n_axes: int = 12) -> np.ndarray:
+    """Mean (P,) over the read tag's axis a uniform on the half-turn of the plane (t1, t2)
+    and, independently, the neighbour's axis b on the plane (n1, n2) (all (P, 3) unit, b
+    and a each ``n_axes`` angles) of the squared coupling of two half-wave dipoles along
+    s_hat (P, 3): (a_perp . b_perp)^2 g(a . s)^2 g(b . s)^2, a_perp the axis's part across
+    s and g(c) = cos(pi c / 2) / (1 - c^2) (the field pattern over sin theta). Parallel
+    axes in a plane that holds s give ``dipole_pair_pattern(a . s)`` before the mean."""
+    ang = (np.arange(n_axes) + 0.5) * np.pi / n_axes
+    ca, sa = np.cos(ang), np.sin(ang)
+    a = ca[None, :, None] * t1[:, None] + sa[None, :, None] * t2[:, None]    # (P, K, 3)
+    b = ca[None, :, None] * n1[:, None] + sa[None, :, None] * n2[:, None]
+    cs_a = np.einsum("pki,pi->pk", a, s_hat)
+    cs_b = np.einsum("pki,pi->pk", b, s_hat)
+
+    def g(c: np.ndarray) -> np.ndarray:
+        s2 = 1.0 - c * c
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = np.cos(0.5 * np.pi * c) / s2
+        return np.where(s2 > 1e-12, v, 0.0)
+
+    cross = np.einsum("pki,pli->pkl", a, b) - cs_a[:, :, None] * cs_b[:, None, :]
+    w = cross * g(cs_a)[:, :, None] * g(cs_b)[:, None, :]
+    return np.mean(w * w, axis=(1, 2))
 
 
 def neighbour_pairs(tag_pos_m: np.ndarray, radius_m: float, use: np.ndarray,
@@ -111,12 +146,10 @@ def coupling_term(gt: np.ndarray, bread: np.ndarray, tag_of: np.ndarray, pos: np
     s_vec = tp[pt] - tp[pn]                                                       # (P, 3)
     dist = np.linalg.norm(s_vec, axis=1)
     s_hat = s_vec / dist[:, None]
-    c1 = np.einsum("ij,ij->i", e1[pt], s_hat)
-    c2 = np.einsum("ij,ij->i", e2[pt], s_hat)
-    ang = (np.arange(n_axes) + 0.5) * np.pi / n_axes
-    pat2 = np.mean([dipole_pair_pattern(np.cos(a) * c1 + np.sin(a) * c2) ** 2 for a in ang],
-                   axis=0)
-    amp_p = g_lin / (4.0 * np.pi) * np.sqrt(pat2)                  # (P,) rho / lambda * d
+    # both axes on the read tag's plane (the neighbour is seen from about the same side),
+    # each at its own angle: a banner's labels are stuck at any angle
+    amp_p = g_lin / (4.0 * np.pi) * np.sqrt(independent_axes_pattern(
+        e1[pt], e2[pt], e1[pt], e2[pt], s_hat, n_axes))            # (P,) rho / lambda * d
     # reads grouped by tag: each pair takes every read of its tag
     order = np.argsort(tag_of, kind="stable")
     n_t = np.bincount(tag_of, minlength=T)

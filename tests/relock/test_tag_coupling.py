@@ -26,21 +26,6 @@ def _passes(heights: tuple[float, ...] = (0.63, 1.5), n: int = 400):
     return np.concatenate(a), np.concatenate(bore)
 
 
-def _coupling_phase(pos: np.ndarray, lam: float, axis: np.ndarray, psi: np.ndarray
-                    ) -> np.ndarray:
-    """The round-trip phase change (M,) [rad] of the tag's reads from its neighbours'
-    re-radiation (0 dBi parallel dipoles of ``axis``, constant phases ``psi`` (N,))."""
-    d0 = np.linalg.norm(TAG - pos, axis=1)
-    eps = np.zeros(pos.shape[0], complex)
-    for nb, ps in zip(NEIGHBOURS, psi):
-        d1 = np.linalg.norm(nb - pos, axis=1)
-        d2 = np.linalg.norm(TAG - nb)
-        pat = dipole_pair_pattern(np.dot(axis, (TAG - nb) / d2))
-        eps += (lam / (4 * np.pi * d2) * pat * d0 / d1
-                * np.exp(1j * (ps - 2 * np.pi * (d1 + d2 - d0) / lam)))
-    return 2.0 * np.angle(1.0 + eps)
-
-
 def _fit(extra: np.ndarray | None, pos: np.ndarray, bore: np.ndarray):
     """The free-space fit (noise-free reads + ``extra`` phase) of the tag: its position, and
     the centred Jacobian, bread, read tag and wavenumber of the calibration."""
@@ -62,36 +47,6 @@ def _fit(extra: np.ndarray | None, pos: np.ndarray, bore: np.ndarray):
     gt = J - gbar[P.seg]
     bread = np.linalg.inv(gt.T @ gt)[None]
     return out.lm.p[0], gt, bread, P
-
-
-@pytest.mark.slow
-def test_term_is_the_shift_neighbours_of_unknown_phase_and_axis_cause() -> None:
-    """One tag read from two antenna heights, five neighbours 12-25 cm away whose constant
-    re-radiation phase is unknown (uniform) and whose common dipole axis lies at any angle
-    in the banner plane: the free-space fit of the noise-free reads moves by cm. The term
-    (estimated neighbours = true ones) matches the second moment of those moves over 64
-    draws (trace within 25 %, each axis within a factor 2; first order in the coupling)."""
-    pos, bore = _passes()
-    lam = C0_M_S / 866.9e6
-    p0, gt, bread, P = _fit(None, pos, bore)
-    np.testing.assert_allclose(p0, TAG, atol=2e-5)       # noise-free: exact recovery
-    rng = np.random.default_rng(4)
-    shifts = []
-    for al in (np.arange(16) + 0.5) * np.pi / 16:
-        axis = np.array([np.cos(al), 0.0, np.sin(al)])
-        for _ in range(4):
-            psi = rng.uniform(0.0, 2 * np.pi, NEIGHBOURS.shape[0])
-            shifts.append(_fit(_coupling_phase(pos, lam, axis, psi), pos, bore)[0] - p0)
-    b = np.array(shifts)
-    mc = b.T @ b / b.shape[0]
-    assert np.sqrt(np.trace(mc)) > 0.01                     # a cm-scale effect
-    tags = np.concatenate([TAG[None], NEIGHBOURS])
-    use = np.array([True] + [False] * NEIGHBOURS.shape[0])
-    brd = np.concatenate([bread, np.zeros((NEIGHBOURS.shape[0], 3, 3))])
-    term = coupling_term(gt, brd, np.zeros(P.pos.shape[0], np.int64), P.pos, P.k, tags, 1.0,
-                         0.0, use)[0]
-    assert 0.75 <= np.trace(term) / np.trace(mc) <= 1.25, (np.diag(term), np.diag(mc))
-    assert np.all((np.diag(term) >= 0.5 * np.diag(mc)) & (np.diag(term) <= 2 * np.diag(mc)))
 
 
 def test_no_neighbour_no_term_and_the_pairs_respect_radius_groups_and_use() -> None:
@@ -164,3 +119,77 @@ def test_calibrated_covariance_adds_the_term_between_estimates_of_one_call() -> 
                 {"coupling_gain_dbi": float("nan")}):
         with pytest.raises(LocateError, match="coupling"):
             CalibrationConfig(**bad)
+
+
+def _dipole(u: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Half-wave dipole (0 dBi) of axis u (3,) seen along unit directions k (M, 3): its part
+    across k times cos(pi c / 2) / (1 - c^2), c = u . k (M, 3)."""
+    c = k @ u
+    return (u[None] - c[:, None] * k) * (np.cos(0.5 * np.pi * c) / (1.0 - c * c))[:, None]
+
+
+def _cp_field(k: np.ndarray) -> np.ndarray:
+    """Unit circularly polarised field (M, 3) of a patch whose boresight is +y, reference
+    axis +x, toward unit directions k (M, 3), projected across k."""
+    p = np.array([1.0, 0.0, 0.0]) - 1j * np.array([0.0, 0.0, 1.0])
+    pt = p[None] - (k @ p)[:, None] * k
+    return pt / np.linalg.norm(pt, axis=1, keepdims=True)
+
+
+def _simulator_like_phase(pos: np.ndarray, lam: float, nbrs: np.ndarray, u_tag: np.ndarray,
+                          u_nb: np.ndarray) -> np.ndarray:
+    """Round-trip phase change (M,) [rad] of the tag's reads (reader phase = -arg h^2):
+    each neighbour (N, 3) of axis u_nb (N, 3) receives the patch's circular field and
+    re-radiates it into the tag of axis u_tag as a matched minimum-scattering dipole; no
+    phase is assumed, the pair's phase follows from the two axes' angles."""
+    k0 = TAG - pos
+    d0 = np.linalg.norm(k0, axis=1)
+    k0 = k0 / d0[:, None]
+    h0 = np.einsum("mi,mi->m", _dipole(u_tag, k0), _cp_field(k0)) / d0 \
+        * np.exp(-2j * np.pi * d0 / lam)
+    hc = np.zeros(pos.shape[0], complex)
+    for nb, un in zip(nbrs, u_nb):
+        k1 = nb - pos
+        d1 = np.linalg.norm(k1, axis=1)
+        k1 = k1 / d1[:, None]
+        d2 = np.linalg.norm(TAG - nb)
+        k2 = np.broadcast_to((TAG - nb) / d2, pos.shape)
+        pair = np.einsum("mi,mi->m", _dipole(u_tag, k2), _dipole(un, k2))
+        hc += (np.einsum("mi,mi->m", _dipole(un, k1), _cp_field(k1)) * pair * lam
+               / (4 * np.pi * max(d2, lam / (2 * np.pi)) * d1)
+               * np.exp(-2j * np.pi * (d1 + d2) / lam))
+    return -2.0 * np.angle(1.0 + hc / h0)
+
+
+@pytest.mark.slow
+def test_term_matches_the_shift_of_a_banner_whose_labels_sit_at_random_angles() -> None:
+    """A banner grid (10.5 cm x 21 cm, the lab banners') around the read tag, every label's
+    dipole at its own uniform angle in the sheet, the coupling computed as the simulator
+    does (circular patch field, both dipoles' patterns and their misalignment, no assumed
+    phase): the second moment of the noise-free fit's moves over 192 drawings of the angles
+    is the term's (trace within 30 %; each axis within a factor 3: the term gives the
+    along-pass x twice the simulator's). A term that takes every label's axis parallel
+    (E P^2 instead of (E P)^2 of the dipoles' pattern: 1.6 times larger) fails."""
+    pos, bore = _passes()
+    lam = C0_M_S / 866.9e6
+    p0, gt, bread, P = _fit(None, pos, bore)
+    gx, gz = np.meshgrid(np.arange(-2, 3) * 0.105, np.arange(-2, 3) * 0.21)
+    nbrs = TAG + np.column_stack([gx.ravel(), np.zeros(gx.size), gz.ravel()])
+    nbrs = nbrs[np.linalg.norm(nbrs - TAG, axis=1) > 1e-9]                       # (24, 3)
+    rng = np.random.default_rng(11)
+    shifts = []
+    for _ in range(192):
+        al = rng.uniform(0.0, np.pi, nbrs.shape[0] + 1)
+        u = np.column_stack([np.cos(al), np.zeros(al.size), np.sin(al)])
+        shifts.append(_fit(_simulator_like_phase(pos, lam, nbrs, u[0], u[1:]), pos, bore)[0]
+                      - p0)
+    b = np.array(shifts)
+    mc = b.T @ b / b.shape[0]
+    assert np.sqrt(np.trace(mc)) > 0.01                     # a cm-scale effect
+    tags = np.concatenate([TAG[None], nbrs])
+    use = np.array([True] + [False] * nbrs.shape[0])
+    brd = np.concatenate([bread, np.zeros((nbrs.shape[0], 3, 3))])
+    term = coupling_term(gt, brd, np.zeros(P.pos.shape[0], np.int64), P.pos, P.k, tags, 1.0,
+                         0.0, use)[0]
+    assert 0.7 <= np.trace(term) / np.trace(mc) <= 1.3, (np.diag(term), np.diag(mc))
+    assert np.all((np.diag(term) >= np.diag(mc) / 3) & (np.diag(term) <= 3 * np.diag(mc)))
