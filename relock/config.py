@@ -270,14 +270,15 @@ class CalibrationConfig:
     #: the shift tag-to-tag coupling causes (``relock.tag_coupling``): every other estimate
     #: of the call within ``coupling_radius_m`` [m] of a tag re-radiates into it as a matched
     #: minimum-scattering tag of gain ``coupling_gain_dbi`` (0 dBi: a compact label's dipole),
-    #: its constant phase unknown; shared by the antennas, so fusion does not average it
-    #: down. Only fits whose antenna heights span at least ``coupling_span_m`` [m] get it (the
-    #: per-antenna rows cover >= 97 % without it), from at most the ``coupling_neighbours``
-    #: nearest (a truncation for dense item tags; a 2 m x 0.5 m banner of 50 tags is whole).
-    #: 0: off, the default. Measured at 1 m (docs/fidelity.md): with the simulator's coupling
-    #: on, lab campaign fused coverage 92.4 -> 93.5 %; with it off, 95.7 -> 96.4 % for 17 of
-    #: 505 reliable fused tags
-    coupling_radius_m: float = 0.0
+    #: its constant phase unknown, the two tags' dipole axes independent in the tag's plane;
+    #: shared by the antennas, so fusion does not average it down. Only fits whose antenna
+    #: heights span at least ``coupling_span_m`` [m] get it (the per-antenna rows cover
+    #: >= 97 % without it), from at most the ``coupling_neighbours`` nearest (a truncation
+    #: for dense item tags; a 2 m x 0.5 m banner of 50 tags is whole). 1 m, the default, as
+    #: the simulator's `reader.channel.tag_coupling_radius_m`; 0: off. Measured on the lab
+    #: campaign with the simulator's coupling on (docs/fidelity.md): fused coverage
+    #: 95.4 -> 95.9 % for 13 of 429 reliable fused tags
+    coupling_radius_m: float = 1.0
     coupling_gain_dbi: float = 0.0
     coupling_span_m: float = 0.05
     coupling_neighbours: int = 64

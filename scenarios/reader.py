@@ -190,11 +190,12 @@ class ChannelConfig(BaseModel):
     #: Tag-to-tag coupling: every other tag within this distance of a read tag re-radiates
     #: the field it receives into it (matched minimum-scattering tag antenna, σ = λ²G²/4π:
     #: Nikitin & Rao, IEEE AP Magazine 48(6), 2006; `sim.radio.channel.TagCoupling`) [m];
-    #: 0 = off. A neighbour 10 cm away adds up to 0.28 of the direct amplitude. Off by
-    #: default: 1.0 m (converged) moves the real replicas' joint errors and residuals toward
-    #: the real ones on all four datasets, but the lab campaign's fused CI95 then covers
-    #: 92.4 % (93.5 % with relock's coupling term), not 95 % (docs/fidelity.md).
-    tag_coupling_radius_m: float = Field(0.0, ge=0.0, le=2.0)
+    #: 0 = off. A neighbour 10 cm away adds up to 0.28 of the direct amplitude. 1.0 m (the
+    #: default; converged) moves the real replicas' joint errors and residuals toward the
+    #: real ones on all four datasets; relock's "ours" carries the matching CI term
+    #: (`CalibrationConfig.coupling_radius_m`), and the lab campaign's fused CI95 covers
+    #: >= 95 % with both on (docs/fidelity.md, "The coupling term's dipole axes").
+    tag_coupling_radius_m: float = Field(1.0, ge=0.0, le=2.0)
 
 
 class PortConfig(BaseModel):

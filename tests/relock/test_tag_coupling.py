@@ -80,8 +80,8 @@ def test_no_neighbour_no_term_and_the_pairs_respect_radius_groups_and_use() -> N
 def test_calibrated_covariance_adds_the_term_between_estimates_of_one_call() -> None:
     """Two tags 15 cm apart, each read from two antenna heights: with ``coupling_radius_m``
     the flat calibrated covariance of each grows by exactly ``coupling_term`` with the other
-    estimate as its neighbour; off (the default) it is the covariance without it, and a
-    batch group of its own per tag removes it."""
+    estimate as its neighbour (1 m, the default); off it is the covariance without it, and
+    a batch group of its own per tag removes it."""
     from relock.calibration import calibrated_position_covariance
     from relock.config import CalibrationConfig, LocateError
 
@@ -103,10 +103,9 @@ def test_calibrated_covariance_adds_the_term_between_estimates_of_one_call() -> 
     args = (J, res, sg, np.array([0, 0, 1, 1]), np.array([0.0025, 0.0025]))
     kw = {"antenna_pos_m": A, "tag_pos_m": tags, "floor_z_m": None, "polarisation": "off",
           "k_rad_m": k[:1].repeat(sg.size)}
-    off = calibrated_position_covariance(*args, **kw)
-    on = calibrated_position_covariance(*args, **kw, coupling_radius_m=1.0)
-    sep = calibrated_position_covariance(*args, **kw, coupling_radius_m=1.0,
-                                         group=np.array([0, 1]))
+    off = calibrated_position_covariance(*args, **kw, coupling_radius_m=0.0)
+    on = calibrated_position_covariance(*args, **kw)
+    sep = calibrated_position_covariance(*args, **kw, group=np.array([0, 1]))
     gt = J - (np.stack([np.bincount(sg, J[:, q]) for q in range(3)], 1)
               / np.bincount(sg)[:, None])[sg]
     bread = np.stack([np.linalg.inv(gt[to == t].T @ gt[to == t]) for t in range(2)])
@@ -114,7 +113,7 @@ def test_calibrated_covariance_adds_the_term_between_estimates_of_one_call() -> 
     assert np.all(np.trace(term, axis1=1, axis2=2) > 0)
     np.testing.assert_allclose(on - off, term, rtol=1e-6, atol=1e-12)
     np.testing.assert_array_equal(sep, off)
-    assert CalibrationConfig().coupling_radius_m == 0.0
+    assert CalibrationConfig().coupling_radius_m == 1.0
     for bad in ({"coupling_radius_m": -1.0}, {"coupling_neighbours": 0},
                 {"coupling_gain_dbi": float("nan")}):
         with pytest.raises(LocateError, match="coupling"):
