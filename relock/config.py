@@ -554,6 +554,9 @@ class TrackerConfig:
     #: unwrapping: a new offset per heading sector of this width [deg] (None: off), see
     #: ``UnwrapConfig.turn_sector_deg``
     turn_sector_deg: float | None = 30.0
+    #: calibrated CI: the tag-to-tag coupling term's radius [m] (0: off), see
+    #: ``CalibrationConfig.coupling_radius_m``
+    coupling_radius_m: float = CalibrationConfig.coupling_radius_m
     #: compiled kernels or numpy, see ``SolverConfig.backend``
     backend: Literal["auto", "numpy", "numba"] = "auto"
 
@@ -581,7 +584,9 @@ class TrackerConfig:
                             floor_z_m=None if self.floor_z_m is None else float(self.floor_z_m),
                             floor_auto=False,
                             path_scale_sigma=float(self.path_scale_sigma),
-                            unwrap=UnwrapConfig(turn_sector_deg=self.turn_sector_deg))
+                            unwrap=UnwrapConfig(turn_sector_deg=self.turn_sector_deg),
+                            calibration=CalibrationConfig(
+                                coupling_radius_m=float(self.coupling_radius_m)))
 
 
 def from_dict(cls: type[C], data: dict[str, Any]) -> C:

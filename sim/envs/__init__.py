@@ -67,9 +67,10 @@ _SCENES: dict[str, dict[str, Any]] = {
     "Procgen": {"scenario": "procgen:0"},
 }
 
-#: v1 and v2 play their episodes on fixed port dwells (`port_switch`), as when they were
-#: registered; v3 takes the scenario's reader
-_DWELL = {"port_switch": "dwell"}
+#: v1 and v2 play their episodes on fixed port dwells (`port_switch`) and without tag-to-tag
+#: coupling (`tag_coupling_radius_m`), as when they were registered; v3 takes the
+#: scenario's reader
+_DWELL = {"port_switch": "dwell", "tag_coupling_radius_m": 0.0}
 
 #: Registered ids and what each sets: its scene (`sim.envs.config.SCENE_FIELDS`), from v2
 #: `reward_version`, and the pins that keep an id's episodes (v1, v2: `_DWELL`); every

@@ -3,7 +3,8 @@
 `EnvConfig()` is what the bare `RelockEnv()` runs, and what every registered id runs too:
 an id (`sim.envs.ENV_SPECS`) sets only its scene (`SCENE_FIELDS`: scenario, start pose,
 crop, antenna tilts), from v2 its version's reward (`reward_version`), and in v1 and v2 the
-fixed port dwells (`port_switch`) that keep their episodes, so the robot, estimator, reward
+fixed port dwells (`port_switch`) and no tag coupling (`tag_coupling_radius_m`) that keep
+their episodes, so the robot, estimator, reward
 and observation settings have this one source.
 
 Reward weights by env version (`REWARD_WEIGHTS`; `reward_version` picks the defaults a
@@ -141,6 +142,11 @@ class EnvConfig(_Model):
     #: "dwell" or "round_end"); None: the scenario's (round_end unless it says otherwise).
     #: The v1 and v2 ids set "dwell", the port timing they were registered with.
     port_switch: Literal["dwell", "round_end"] | None = None
+    #: tag-to-tag coupling radius of the reader's channel [m]
+    #: (`scenarios.ReaderConfig.channel.tag_coupling_radius_m`); None: the scenario's (1 m
+    #: unless it says otherwise); the tracker's coupling term takes the same radius (None:
+    #: relock's, 1 m). The v1 and v2 ids set 0, as when they were registered.
+    tag_coupling_radius_m: Annotated[float, Field(ge=0, le=2)] | None = None
     #: keep only the scenario's racks whose centre x lies in [crop_x_m[0], crop_x_m[1]] and
     #: y in crop_y_m (None: keep all) — a smaller, faster slice of a large warehouse.
     crop_x_m: tuple[float, float] | None = None
@@ -173,4 +179,6 @@ class EnvConfig(_Model):
             prior_std_m=self.prior_std_m, freeze_reliable=self.freeze_reliable,
             resolve_growth=self.resolve_growth, cold_growth=self.cold_growth,
             cold_every=self.cold_every, max_iter=self.solver_max_iter, floor_z_m=0.0,
-            path_scale_sigma=float(path_scale_sigma), turn_sector_deg=self.turn_sector_deg)
+            path_scale_sigma=float(path_scale_sigma), turn_sector_deg=self.turn_sector_deg,
+            coupling_radius_m=(_TRACKER.coupling_radius_m if self.tag_coupling_radius_m is None
+                               else float(self.tag_coupling_radius_m)))

@@ -120,6 +120,9 @@ class EnvScene:
                 "visibility_update_s": cfg.fast_visibility_update_s})})
         if cfg.port_switch is not None:
             rc = rc.model_copy(update={"port_switch": cfg.port_switch})
+        if cfg.tag_coupling_radius_m is not None:
+            rc = rc.model_copy(update={"channel": rc.channel.model_copy(update={
+                "tag_coupling_radius_m": cfg.tag_coupling_radius_m})})
         self.reader_cfg: ReaderConfig = rc
 
     def in_room(self, pose: np.ndarray) -> bool:

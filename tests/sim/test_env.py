@@ -63,24 +63,28 @@ def test_check_env_passes_on_every_registered_id(env_id):
 def test_registered_ids_set_only_their_scene_over_the_bare_defaults():
     """One source for every default: the bare `RelockEnv()` runs `EnvConfig()`, and each
     registered id differs from it only in its scene (scenario, start pose, crop), from v2
-    its version's reward weights (v3: v2's), and in v1 and v2 the fixed port dwells they
-    were registered with (v3 and the bare env: the scenario's reader, round-end switching)."""
+    its version's reward weights (v3: v2's), and in v1 and v2 the fixed port dwells and no
+    tag coupling they were registered with (v3 and the bare env: the scenario's reader,
+    round-end switching, coupling 1 m)."""
     from sim.envs.config import REWARD_WEIGHTS, SCENE_FIELDS, EnvConfig, RewardWeights
 
     bare = EnvConfig()
     assert RelockEnv().cfg == bare and bare.reward == REWARD_WEIGHTS[1] == RewardWeights()
     assert bare.port_switch is None and RelockEnv().reader_cfg.port_switch == "round_end"
-    own = {*SCENE_FIELDS, "reward_version", "reward", "port_switch"}
+    own = {*SCENE_FIELDS, "reward_version", "reward", "port_switch", "tag_coupling_radius_m"}
     for env_id in RELOCK_IDS:
         env = gym.make(env_id).unwrapped
         cfg = env.cfg
         version = int(env_id.rsplit("-v", 1)[1])
-        assert set(ENV_SPECS[env_id]) <= set(SCENE_FIELDS) | {"reward_version", "port_switch"}
+        assert set(ENV_SPECS[env_id]) <= set(SCENE_FIELDS) | {"reward_version", "port_switch",
+                                                              "tag_coupling_radius_m"}
         assert cfg == EnvConfig(**ENV_SPECS[env_id])
         reward = min(version, 2)
         assert cfg.reward_version == reward and cfg.reward == REWARD_WEIGHTS[reward]
         assert cfg.port_switch == ("dwell" if version < 3 else None)
         assert env.reader_cfg.port_switch == ("dwell" if version < 3 else "round_end")
+        assert cfg.tag_coupling_radius_m == (0.0 if version < 3 else None)
+        assert env.reader_cfg.channel.tag_coupling_radius_m == (0.0 if version < 3 else 1.0)
         assert cfg.model_dump(exclude=own) == bare.model_dump(exclude=own)
     # v2 pays mostly for reliable tags: the log-det term is shaping only
     v2 = REWARD_WEIGHTS[2]
