@@ -11,7 +11,7 @@ import pytest
 from relock import LocateConfig, locate, synth
 from relock.autocorrelation import track_tau
 from relock.backend import numba_available
-from relock.config import BatchConfig, SolverConfig
+from relock.config import BatchConfig, CalibrationConfig, SolverConfig
 from relock.demo import make_scene
 from relock.fit import merge_rows, solve_problems
 from relock.problems import prepare
@@ -98,14 +98,15 @@ def test_a_tracks_autocorrelation_time_does_not_depend_on_the_other_tracks(backe
 def test_locate_rows_are_the_same_with_or_without_other_tags(fuse):
     """``locate`` (calibrated CI, the basin check) on five tags' reads, and on those and five
     other tags': the five tags' rows agree (positions 1e-9 m, CIs 1e-9 relative, statuses
-    and verdicts)."""
+    and verdicts). The tag-coupling term is off: it makes a row's CI depend on the other
+    tags of the call on purpose (they are its neighbours)."""
     scene = make_scene(seed=4, n_tags=10, hop=True)
     tb = scene.table
     ids = np.unique(tb.tag)
     keep = np.isin(tb.tag, ids[:5])
     few = dataclasses.replace(tb, **{f.name: getattr(tb, f.name)[keep]
                                      for f in dataclasses.fields(tb)})
-    cfg = LocateConfig(floor_z_m=0.0)
+    cfg = LocateConfig(floor_z_m=0.0, calibration=CalibrationConfig(coupling_radius_m=0.0))
     a = locate(few, fuse=fuse, config=cfg)
     b = locate(tb, fuse=fuse, config=cfg)
     rows = np.isin(b.tag, ids[:5])
