@@ -1,11 +1,11 @@
-"""Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v3`, `relock/Lab-v3`,
+"""Gymnasium environments of the RFID inventory robot (`relock/Warehouse-v4`, `relock/Lab-v4`,
 `relock/Procgen-v4`; their earlier ids stay registered).
 
 Importing this package is cheap (no gymnasium, pydantic or MuJoCo); the env loads on first use.
 The version history is in `sim.envs.relock_env`'s docstring (v2 changes only the reward's
 weights, `sim.envs.config.REWARD_WEIGHTS`; v3 only the reader's port switching, from fixed
-dwells to the scenario's round ends; v4, procedural warehouses only, only the layouts:
-generator v2 of `scenarios.procgen`); v0 is not registered, so
+dwells to the scenario's round ends; v4 the scenario's tag-to-tag coupling, and for
+procedural warehouses the layouts of generator v2 of `scenarios.procgen`); v0 is not registered, so
 `gymnasium.make("relock/Lab-v0")` raises gymnasium's `DeprecatedEnv` naming a newer version.
 
 One job per module:
@@ -53,8 +53,11 @@ PROCGEN_V2_ID = "relock/Procgen-v2"
 LAB_V3_ID = "relock/Lab-v3"
 WAREHOUSE_V3_ID = "relock/Warehouse-v3"
 PROCGEN_V3_ID = "relock/Procgen-v3"
-#: v4 (procedural warehouses only): v3's reward and reader, the layouts of generator v2
-#: (`scenarios.procgen.PRESETS[2]`: the start lane drawn across the aisle)
+#: v4: v3's reward, the reader's channel as the scenario sets it (tag-to-tag coupling), and
+#: for procedural warehouses the layouts of generator v2 (`scenarios.procgen.PRESETS[2]`:
+#: the start lane drawn across the aisle)
+LAB_V4_ID = "relock/Lab-v4"
+WAREHOUSE_V4_ID = "relock/Warehouse-v4"
 PROCGEN_V4_ID = "relock/Procgen-v4"
 #: the procedural-warehouse ids (every version)
 PROCGEN_IDS = (PROCGEN_ID, PROCGEN_V2_ID, PROCGEN_V3_ID, PROCGEN_V4_ID)
@@ -71,20 +74,25 @@ _SCENES: dict[str, dict[str, Any]] = {
     "Procgen": {"scenario": "procgen:0"},
 }
 
-#: v1 and v2 play their episodes on fixed port dwells (`port_switch`) and without tag-to-tag
-#: coupling (`tag_coupling_radius_m`), as when they were registered; v3 takes the
-#: scenario's reader
-_DWELL = {"port_switch": "dwell", "tag_coupling_radius_m": 0.0}
+#: v1, v2 and v3 play their episodes without tag-to-tag coupling (`tag_coupling_radius_m`),
+#: v1 and v2 also on fixed port dwells (`port_switch`), as when they were registered; v4
+#: takes the scenario's reader
+_NO_COUPLING = {"tag_coupling_radius_m": 0.0}
+_DWELL = {"port_switch": "dwell", **_NO_COUPLING}
 
 #: Registered ids and what each sets: its scene (`sim.envs.config.SCENE_FIELDS`), from v2
-#: `reward_version`, and the pins that keep an id's episodes (v1, v2: `_DWELL`); every
+#: `reward_version`, and the pins that keep an id's episodes (v1, v2: `_DWELL`; v3:
+#: `_NO_COUPLING`); every
 #: other option is `EnvConfig`'s default, the same as the bare `RelockEnv()`'s (entry point
 #: `ENTRY_POINT`).
 ENV_SPECS: dict[str, dict[str, Any]] = {
     **{f"relock/{name}-v1": {**scene, **_DWELL} for name, scene in _SCENES.items()},
     **{f"relock/{name}-v2": {**scene, "reward_version": 2, **_DWELL}
        for name, scene in _SCENES.items()},
-    **{f"relock/{name}-v3": {**scene, "reward_version": 2} for name, scene in _SCENES.items()},
+    **{f"relock/{name}-v3": {**scene, "reward_version": 2, **_NO_COUPLING}
+       for name, scene in _SCENES.items()},
+    **{f"relock/{name}-v4": {**scene, "reward_version": 2}
+       for name, scene in _SCENES.items() if name != "Procgen"},
     # the initial scenario's name carries the generator version of every layout
     PROCGEN_V4_ID: {"scenario": "procgen:v2:0", "reward_version": 2},
 }

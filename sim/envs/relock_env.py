@@ -63,22 +63,26 @@ room by the footprint radius, an action that is not two finite numbers (finite v
 ignored) or seed, a render mode other than None or "rgb_array", and `step` before `reset` or
 after the episode ended (terminated or truncated) until the next `reset`.
 
-Version history (ids `relock/Lab-vN`, `relock/Warehouse-vN`, `relock/Procgen-vN`; v1, v2
-and v3 are registered, and `relock/Procgen-v4`; v0 is not):
-- v4 (`relock/Procgen-v4` only): v3's reward and reader on other layouts, those of
-  generator v2 (`scenarios.procgen.PRESETS[2]`, scenario names "procgen:v2:N"): the start
-  lane is drawn across the aisle, from 0.55 m off the tagged face (on the antennas' side)
-  up to 0.5 m short of the far side, instead of 0.55–1.4 m, so straight is no longer the
-  best route by construction (docs/policies.md, "Procgen-v4"). Procgen-v1..v3 keep
-  generator v1's layouts (`scenarios.procgen.PRESETS[1]`, "procgen:N"); there is no Lab-
-  or Warehouse-v4 (gymnasium's "out of date" warning on Procgen-v3 names v4 all the same).
+Version history (ids `relock/Lab-vN`, `relock/Warehouse-vN`, `relock/Procgen-vN`; v1 to v4
+are registered; v0 is not):
+- v4: v3's reward and port switching, and the reader's channel as the scenario sets it:
+  tag-to-tag coupling on (`scenarios.ReaderConfig.channel.tag_coupling_radius_m`, 1 m, and
+  the tracker's matching CI term, `relock.CalibrationConfig.coupling_radius_m`:
+  docs/fidelity.md), so the phases, estimates and observations differ from v3's; v1 to v3
+  pin the radius to 0 and play the episodes they played. `relock/Procgen-v4` also plays
+  other layouts, those of generator v2 (`scenarios.procgen.PRESETS[2]`, scenario names
+  "procgen:v2:N"): the start lane is drawn across the aisle, from 0.55 m off the tagged
+  face (on the antennas' side) up to 0.5 m short of the far side, instead of 0.55–1.4 m,
+  so straight is no longer the best route by construction (docs/policies.md,
+  "Procgen-v4"). Procgen-v1..v3 keep generator v1's layouts (`scenarios.procgen.
+  PRESETS[1]`, "procgen:N").
 - v3: v2's reward, and the reader as the scenario sets it: since the scenarios' readers
   switch antenna port at the end of each inventory round (`scenarios.ReaderConfig.
   port_switch` "round_end", as the real robot's reader does: docs/fidelity.md), each port
   is visited for one inventory round (milliseconds) instead of a fixed 0.25 s in a 1 s
   cycle, so the reads, estimates and observations differ from v2's. v1 and v2 pin
   `port_switch="dwell"` and play the episodes they played before (the bare `RelockEnv()`
-  takes the scenario's reader, as v3).
+  takes the scenario's reader, as v4).
 - v2: the reward's default weights (`sim.envs.config.REWARD_WEIGHTS`, option
   `reward_version=2`); the episodes (motion, reads, estimates, observations, termination)
   are v1's. A reliable tag pays 1 and a collision costs 25 as in v1, the log-det term

@@ -14,6 +14,7 @@ from sim.envs import (
     LAB_ID,
     LAB_V2_ID,
     LAB_V3_ID,
+    LAB_V4_ID,
     PROCGEN_ID,
     PROCGEN_V2_ID,
     PROCGEN_V3_ID,
@@ -21,6 +22,7 @@ from sim.envs import (
     WAREHOUSE_ID,
     WAREHOUSE_V2_ID,
     WAREHOUSE_V3_ID,
+    WAREHOUSE_V4_ID,
     env_class,
 )
 from sim.envs.config import SCENE_FIELDS
@@ -28,12 +30,14 @@ from sim.envs.relock_env import RelockEnv
 
 #: Short names of the evaluation environments → registered ids (the bare names: v1, which
 #: the shipped policies were trained on; the "-v2" names: v2's reward, the same episodes;
-#: the "-v3" names: v2's reward, the reader switching ports at round ends; "procgen-v4": v3's
-#: reward and reader on generator v2's layouts; "procgen" stays v1, generator v1).
+#: the "-v3" names: v2's reward, the reader switching ports at round ends; the "-v4" names:
+#: v3's plus the scenario's tag-to-tag coupling, "procgen-v4" on generator v2's layouts;
+#: "procgen" stays v1, generator v1).
 ENV_ALIASES = {"lab": LAB_ID, "warehouse": WAREHOUSE_ID, "procgen": PROCGEN_ID,
                "lab-v2": LAB_V2_ID, "warehouse-v2": WAREHOUSE_V2_ID,
                "procgen-v2": PROCGEN_V2_ID, "lab-v3": LAB_V3_ID,
                "warehouse-v3": WAREHOUSE_V3_ID, "procgen-v3": PROCGEN_V3_ID,
+               "lab-v4": LAB_V4_ID, "warehouse-v4": WAREHOUSE_V4_ID,
                "procgen-v4": PROCGEN_V4_ID}
 
 

@@ -15,6 +15,7 @@ from sim.envs import (
     LAB_ID,
     LAB_V2_ID,
     LAB_V3_ID,
+    LAB_V4_ID,
     PROCGEN_ID,
     PROCGEN_V2_ID,
     PROCGEN_V3_ID,
@@ -22,6 +23,7 @@ from sim.envs import (
     WAREHOUSE_ID,
     WAREHOUSE_V2_ID,
     WAREHOUSE_V3_ID,
+    WAREHOUSE_V4_ID,
 )
 from sim.envs.relock_env import EnvError, RelockEnv
 
@@ -38,19 +40,19 @@ RELOCK_IDS = sorted(k for k in gym.registry if k.startswith("relock/"))
 def test_import_sim_is_cheap_and_registers_envs():
     code = ("import sys, sim, gymnasium; from gymnasium.envs.registration import registry; "
             "assert {f'relock/{n}-v{v}' for n in ('Warehouse', 'Lab', 'Procgen') "
-            "for v in (1, 2, 3)} | {'relock/Procgen-v4'} <= set(registry); "
+            "for v in (1, 2, 3, 4)} <= set(registry); "
             "assert 'mujoco' not in sys.modules and 'sim.envs.relock_env' not in sys.modules; "
             "assert 'pydantic' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 @pytest.mark.filterwarnings("ignore:.*out of date")
-def test_every_registered_id_is_a_spec_and_v0_is_refused_naming_v3():
+def test_every_registered_id_is_a_spec_and_v0_is_refused_naming_v4():
     assert RELOCK_IDS == sorted(ENV_SPECS) == sorted(
         [LAB_ID, WAREHOUSE_ID, PROCGEN_ID, LAB_V2_ID, WAREHOUSE_V2_ID, PROCGEN_V2_ID,
-         LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID, PROCGEN_V4_ID])
+         LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID, LAB_V4_ID, WAREHOUSE_V4_ID, PROCGEN_V4_ID])
     for name in ("Lab", "Warehouse"):
-        with pytest.raises(gym.error.DeprecatedEnv, match=f"relock/{name}-v3"):
+        with pytest.raises(gym.error.DeprecatedEnv, match=f"relock/{name}-v4"):
             gym.make(f"relock/{name}-v0")
 
 
@@ -64,9 +66,9 @@ def test_check_env_passes_on_every_registered_id(env_id):
 def test_registered_ids_set_only_their_scene_over_the_bare_defaults():
     """One source for every default: the bare `RelockEnv()` runs `EnvConfig()`, and each
     registered id differs from it only in its scene (scenario, start pose, crop), from v2
-    its version's reward weights (v3: v2's), and in v1 and v2 the fixed port dwells and no
-    tag coupling they were registered with (v3 and the bare env: the scenario's reader,
-    round-end switching, coupling 1 m)."""
+    its version's reward weights (v3, v4: v2's), and the pins they were registered with: v1
+    and v2 the fixed port dwells and no tag coupling, v3 no tag coupling (v4 and the bare
+    env: the scenario's reader, round-end switching, coupling 1 m)."""
     from sim.envs.config import REWARD_WEIGHTS, SCENE_FIELDS, EnvConfig, RewardWeights
 
     bare = EnvConfig()
@@ -84,8 +86,8 @@ def test_registered_ids_set_only_their_scene_over_the_bare_defaults():
         assert cfg.reward_version == reward and cfg.reward == REWARD_WEIGHTS[reward]
         assert cfg.port_switch == ("dwell" if version < 3 else None)
         assert env.reader_cfg.port_switch == ("dwell" if version < 3 else "round_end")
-        assert cfg.tag_coupling_radius_m == (0.0 if version < 3 else None)
-        assert env.reader_cfg.channel.tag_coupling_radius_m == (0.0 if version < 3 else 1.0)
+        assert cfg.tag_coupling_radius_m == (0.0 if version < 4 else None)
+        assert env.reader_cfg.channel.tag_coupling_radius_m == (0.0 if version < 4 else 1.0)
         assert cfg.model_dump(exclude=own) == bare.model_dump(exclude=own)
     # v2 pays mostly for reliable tags: the log-det term is shaping only
     v2 = REWARD_WEIGHTS[2]

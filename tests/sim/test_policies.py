@@ -460,13 +460,24 @@ def test_aliases_keep_their_ids_port_timing_and_a_builtin_name_its_own_reader():
     """`lab` and `lab-v2` play the fixed port dwells their ids were registered with, `lab-v3`
     the scenario's round-end switching; a built-in scenario name takes `relock/Lab-v1`'s
     start pose and reward but its own reader, not the ids' pins."""
-    from sim.envs import LAB_V2_ID, LAB_V3_ID, PROCGEN_V3_ID, WAREHOUSE_V3_ID
+    from sim.envs import (
+        LAB_V2_ID,
+        LAB_V3_ID,
+        LAB_V4_ID,
+        PROCGEN_V3_ID,
+        WAREHOUSE_V3_ID,
+        WAREHOUSE_V4_ID,
+    )
     from sim.policies.env_factory import ENV_ALIASES, make_env
 
-    assert [ENV_ALIASES[a] for a in ("lab-v2", "lab-v3", "warehouse-v3", "procgen-v3")] == [
-        LAB_V2_ID, LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID]
-    for alias, mode in (("lab", "dwell"), ("lab-v2", "dwell"), ("lab-v3", "round_end")):
-        assert make_env(alias).reader_cfg.port_switch == mode, alias
+    assert [ENV_ALIASES[a] for a in ("lab-v2", "lab-v3", "warehouse-v3", "procgen-v3",
+                                     "lab-v4", "warehouse-v4")] == [
+        LAB_V2_ID, LAB_V3_ID, WAREHOUSE_V3_ID, PROCGEN_V3_ID, LAB_V4_ID, WAREHOUSE_V4_ID]
+    for alias, mode, radius_m in (("lab", "dwell", 0.0), ("lab-v2", "dwell", 0.0),
+                                  ("lab-v3", "round_end", 0.0), ("lab-v4", "round_end", 1.0)):
+        reader = make_env(alias).reader_cfg
+        assert reader.port_switch == mode, alias
+        assert reader.channel.tag_coupling_radius_m == radius_m, alias
     own = make_env("single_s")
     assert own.cfg.port_switch is None and own.reader_cfg.port_switch == "round_end"
     assert own.cfg.reward_version == 1
