@@ -102,9 +102,10 @@ def test_a_tiny_sweep_shares_the_read_rate_and_resumes(tmp_path):
     cfg = dens.PRESETS["quick"].model_copy(update={
         "scenarios": (str(path),), "densities_per_m2": (10.0, 400.0),
         "speeds_cm_s": (2.0, 16.0), "score_tags": 40,
-        # 9-10 reliable tags in the usable cell: one tag is 10 points of coverage (9/10
-        # covered before the joint fit's antenna weights, 8/9 with them)
-        "usable": dens.PRESETS["quick"].usable.model_copy(update={"min_coverage": 0.85})})
+        # 6-10 reliable tags in the usable cell: one tag is 10-17 points of coverage (9/10
+        # covered before the joint fit's antenna weights, 8/9 with them, 5/6 with tag-to-tag
+        # coupling on)
+        "usable": dens.PRESETS["quick"].usable.model_copy(update={"min_coverage": 0.8})})
     out = tmp_path / "out"
     res = run_study("density", "quick", out, engine="inline", config=cfg, progress=False)
     assert res.stats.n_run == 4
@@ -116,10 +117,11 @@ def test_a_tiny_sweep_shares_the_read_rate_and_resumes(tmp_path):
     assert 0.8 < hi["reads_per_s"] / lo["reads_per_s"] < 1.25
     assert 0.25 < hi["slot_efficiency"] < 0.37 and 0.2 < lo["slot_efficiency"] < 0.37
     assert hi["tags_in_beam"] > 20 * lo["tags_in_beam"]
-    # lo: 7 of its 24 tags with the reader switching port at round ends (the default), 10 on
-    # fixed 0.25 s dwells, though round ends give more reads (median 580 against 548 per
-    # tag, all reliable tags inside their CI either way); one tag is 0.04 of the share
-    assert lo["reliable_share"] > 0.25 and hi["reliable_share"] < 0.5 * lo["reliable_share"]
+    # lo: 6 of its 24 tags with tag-to-tag coupling on (the default) and the reader switching
+    # port at round ends (the default), 7 without coupling, 10 on fixed 0.25 s dwells, though
+    # round ends give more reads (median 580 against 548 per tag, all reliable tags inside
+    # their CI either way); one tag is 0.04 of the share
+    assert lo["reliable_share"] > 0.2 and hi["reliable_share"] < 0.5 * lo["reliable_share"]
     use = {u["density_per_m2"]: u["max_speed_cm_s"]
            for u in dens.highest_usable(dens.aggregate(cfg, res.stats.records))}
     assert use[10.0] >= 2.0 and use[400.0] == 0.0
