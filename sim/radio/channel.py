@@ -188,6 +188,11 @@ class TagCoupling:
     #: Neighbour distances are floored at this fraction of λ (the reactive near field, λ/2π,
     #: where the far-field product no longer holds; banner tags are ≥ 5 cm apart).
     min_d_frac = 1.0 / (2.0 * np.pi)
+    #: At most this many nearest neighbours per tag (within `radius_m`). A banner (50 tags,
+    #: two back to back: 100) keeps all of them; a shelf at 400 tags/m² would pair every
+    #: link with ~1,250 tags within 1 m (gigabytes per reader step), and the far ones add
+    #: least (amplitude ∝ 1/d).
+    max_neighbours = 128
 
     def __init__(self, pos_m: np.ndarray | None, axis: np.ndarray | None, radius_m: float,
                  gain_dbi: float) -> None:
@@ -212,6 +217,9 @@ class TagCoupling:
         for i, js in enumerate(lists):
             js = np.asarray([j for j in js if j != i
                              and np.linalg.norm(self.pos_m[j] - self.pos_m[i]) > 1e-4], int)
+            if js.size > self.max_neighbours:
+                dj = np.linalg.norm(self.pos_m[js] - self.pos_m[i], axis=1)
+                js = np.sort(js[np.argsort(dj, kind="stable")[:self.max_neighbours]])
             nbr.append(js)
             start.append(start[-1] + js.size)
             if js.size:
