@@ -28,6 +28,15 @@ from sim.sensors.lidar import Lidar
 SectorTags = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
+def obs_layout(cfg: EnvConfig) -> dict[str, slice]:
+    """Slices of the observation vector: pose, command, lidar (`lidar_beams`), sectors
+    (3 per sector), global; it depends on the config only."""
+    B, S = cfg.lidar_beams, cfg.sectors
+    n = 6 + B + 3 * S + 3
+    return {"pose": slice(0, 4), "command": slice(4, 6), "lidar": slice(6, 6 + B),
+            "sectors": slice(6 + B, 6 + B + 3 * S), "global": slice(6 + B + 3 * S, n)}
+
+
 def planar_boxes(lidar: Lidar) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """What horizontal rays of `lidar` can hit in the model it casts in, when that is boxes
     only (and planes with a vertical normal, which such rays never meet): (centres (G, 3)
@@ -77,12 +86,8 @@ class Observer:
             self.lidar.cull_to_plane(float(w.T_base_lidar[2, 3]))
             if self.compiled and bool((self.lidar.dirs_lidar[:, 2] == 0.0).all()):
                 self.boxes = planar_boxes(self.lidar)
-        B, S = cfg.lidar_beams, cfg.sectors
-        n = 6 + B + 3 * S + 3
-        self.layout = {"pose": slice(0, 4), "command": slice(4, 6),
-                       "lidar": slice(6, 6 + B), "sectors": slice(6 + B, 6 + B + 3 * S),
-                       "global": slice(6 + B + 3 * S, n)}
-        self.size = n
+        self.layout = obs_layout(cfg)
+        self.size = n = self.layout["global"].stop
         self.space = gym.spaces.Box(-1.0, 1.0, (n,), np.float32)
         #: ((revision, heard_revision, guess_revision), tag rows, `_sector_tags` output)
         self._tags_cache: tuple[tuple[int, int, int], np.ndarray | None,

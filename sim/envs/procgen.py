@@ -65,6 +65,7 @@ from sim.envs.core import EnvCore, SceneSlot, StepResult
 from sim.envs.errors import EnvError
 from sim.envs.geometry import AntennaMounts, BatchTrack
 from sim.envs.relock_env import InfoType, ObsType, RelockEnv, check_seed
+from sim.envs.scene import EnvScene
 from sim.envs.vector import RelockVectorEnv
 from sim.radio.reader import BatchReads, ReaderBatch, ReaderError
 
@@ -597,6 +598,11 @@ class ProcgenVectorEnv(RelockVectorEnv):
         #: the generator version of every layout (`scenarios.procgen.PRESETS`)
         self.generator_version = procgen.parse_name(first)[0]
         self._renderers: dict[tuple[int, int], Any] = {}
+
+    def robot_scene(self, i: int) -> EnvScene:
+        """The static scene of robot i's episode: its layout's (after `reset`)."""
+        core, row = self.core.where(i)
+        return core.scene_of(row)
 
     def _make_core(self, n: int) -> ProcgenCores:  # type: ignore[override]
         return ProcgenCores(self.cfg, n, self.layout_cache, self._first, self.mix_layouts)

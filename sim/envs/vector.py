@@ -51,6 +51,7 @@ from gymnasium.vector.utils import batch_space
 from sim.envs.config import EnvConfig
 from sim.envs.core import EnvCore, commands
 from sim.envs.errors import EnvError
+from sim.envs.observation import obs_layout
 from sim.envs.relock_env import (
     RENDER_FPS,
     RENDER_MODES,
@@ -59,6 +60,7 @@ from sim.envs.relock_env import (
     env_config,
 )
 from sim.envs.reward import REWARD_KEYS
+from sim.envs.scene import EnvScene
 
 __all__ = ["RelockVectorEnv"]
 
@@ -106,6 +108,16 @@ class RelockVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     def _make_core(self, n: int) -> EnvCore:
         """The core stepping the n robots (one scene for all)."""
         return EnvCore(self.cfg, n)
+
+    @property
+    def obs_layout(self) -> dict[str, slice]:
+        """Slices of each robot's observation (`RelockEnv.obs_layout`'s)."""
+        return obs_layout(self.cfg)
+
+    def robot_scene(self, i: int) -> EnvScene:
+        """The static scene of robot i's episode (its world, tags, footprint, start pose);
+        the same for every robot here, its layout's in a procedural vector env."""
+        return self.core.scene_of(i)
 
     # ------------------------------------------------------------------ gym API
     #: the options `reset` takes besides ``reset_mask`` (a subclass's, given to `_reset_rows`)

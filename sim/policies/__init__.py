@@ -1,9 +1,10 @@
 """Route policies for `RelockEnv` and their side-by-side evaluation (`testbed policies`).
 
 A policy has `name`, `reset(env, info)` and `act(obs, info) -> action` (the env's normalised
-(v, ω) Box). Built-ins: scripted `straight`, `v`, `s`, `lawnmower`
-(`sim.policies.scripted`), the information-driven `planner` (`sim.policies.planner`), and
-`ppo` when a trained stable-baselines3 policy is given (`sim.policies.train_ppo`).
+(v, ω) Box). Built-ins: scripted `straight`, `v`, `s`, `lawnmower` and the lidar face
+follower `face` (`sim.policies.scripted`), the information-driven `planner`
+(`sim.policies.planner`), and `ppo` when a trained stable-baselines3 policy is given
+(`sim.policies.train_ppo`; its actions may be the lanes of `sim.policies.lanes`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from sim.policies.evaluate import (
     run_episode,
 )
 
-POLICIES = ("straight", "v", "s", "lawnmower", "planner")
+POLICIES = ("straight", "v", "s", "lawnmower", "planner", "face")
 
 __all__ = [
     "ENV_ALIASES",

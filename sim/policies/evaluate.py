@@ -32,7 +32,6 @@ from sim.policies.base import Env, Policy
 from sim.policies.env_factory import ENV_ALIASES as ENV_ALIASES
 from sim.policies.env_factory import PolicyError, make_env
 from sim.policies.outputs import EpisodeTrace, write_plot, write_recording
-from sim.policies.train_ppo import PPOPolicy, meta_path
 from sim.progress import Bar, fmt_duration
 
 
@@ -71,6 +70,10 @@ def make_policy(name: str) -> Policy:
     if name in table:
         return table[name]()
     if name.startswith("ppo:"):
+        # train_ppo on use: `python -m sim.policies.train_ppo` then runs it as __main__
+        # without a second copy already imported through this package
+        from sim.policies.train_ppo import PPOPolicy
+
         return PPOPolicy(name[4:])
     raise PolicyError(f"policy {name!r}: allowed {', '.join(table)} or ppo:PATH")
 
@@ -325,6 +328,8 @@ def cli_main(argv: list[str] | None = None) -> int:
             inputs = [p for p in (a.scenario or []) if os.path.exists(p)]
             for p in pols:
                 if p.startswith("ppo:"):
+                    from sim.policies.train_ppo import meta_path
+
                     inputs += [p[4:], os.fspath(meta_path(p[4:]))]
             out = OutputDir(a.out, POLICIES_COMMAND, force=a.force, inputs=inputs)
         t0 = time.perf_counter()

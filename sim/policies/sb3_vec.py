@@ -14,7 +14,9 @@ robots at once, so that robot i plays what `DummyVecEnv`'s env i plays with the 
 
 - actions (N,) indices into `primitives` (`sim.envs.primitives.PRIMITIVES` names; the
   slalom's arc direction alternates at every env step and restarts with each episode), or
-  with ``primitives=None`` the raw (v, ω) box (N, 2);
+  into lane actions (`sim.policies.lanes.LANES` names: each robot's face follower steers,
+  from its last observation and pose estimate, as `sim.policies.lanes.LaneActions` does a
+  single env), or with ``primitives=None`` the raw (v, ω) box (N, 2);
 - each action is held for `repeat` env steps, rewards summed; a robot whose episode ends
   stops there (`RelockVectorEnv.step_robots` steps only the robots still in their
   decision), and the native env's SAME_STEP autoreset starts its next episode in that same
@@ -44,6 +46,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 
 from sim.envs.primitives import PRIMITIVES
 from sim.envs.vector import RelockVectorEnv
+from sim.policies.lanes import LaneSteer, check_lanes, is_lane_set
 
 __all__ = ["NativeVecEnv", "SubprocNativeVecEnv"]
 
@@ -69,7 +72,13 @@ class NativeVecEnv(VecEnv):
         n = u.num_envs
         space: gym.Space[Any] = u.single_action_space
         self.primitives: tuple[str, ...] | None = None
-        if primitives is not None:
+        #: one lane follower per robot when the actions are lanes (`sim.policies.lanes`)
+        self._lanes: list[LaneSteer] | None = None
+        if primitives is not None and is_lane_set(primitives):
+            self.primitives = check_lanes(primitives)
+            space = gym.spaces.Discrete(len(self.primitives))
+            self._lanes = [LaneSteer() for _ in range(n)]
+        elif primitives is not None:
             names = tuple(primitives)
             bad = [p for p in names if p not in PRIMITIVES]
             if bad or not names:
@@ -82,6 +91,9 @@ class NativeVecEnv(VecEnv):
             self._w = np.array([kinds.get(p, 0.0) for p in names]) * self.turn
             self._slalom = np.array([p == "slalom" for p in names])
         self._sign = np.ones(n)  # each robot's next slalom arc direction
+        #: the robots' last observations (N, size) and pose estimates (N, 3), for the lanes
+        self._obs: np.ndarray | None = None
+        self._pose: np.ndarray | None = None
         self.env_steps = np.zeros(n, np.int64)
         self._actions: np.ndarray | None = None
         super().__init__(n, u.single_observation_space, space)
@@ -93,9 +105,16 @@ class NativeVecEnv(VecEnv):
         if self.primitives is None:
             return np.asarray(actions, np.float32).reshape(self.num_envs, 2)
         k = np.asarray(actions).reshape(-1).astype(np.int64)
-        if k.shape != (self.num_envs,) or (k < 0).any() or (k >= self._a0.size).any():
+        if k.shape != (self.num_envs,) or (k < 0).any() or (k >= len(self.primitives)).any():
             raise ValueError(f"NativeVecEnv actions {actions!r}: expected {self.num_envs} "
-                             f"indices in 0..{self._a0.size - 1}")
+                             f"indices in 0..{len(self.primitives) - 1}")
+        if self._lanes is not None:
+            assert self._obs is not None and self._pose is not None, "reset first"
+            cmd = np.zeros((self.num_envs, 2), np.float32)
+            for i in np.flatnonzero(active).tolist():
+                cmd[i] = self._lanes[i].command(self.primitives[k[i]], self._obs[i],
+                                                self._pose[i])
+            return cmd
         w = self._w[k].copy()
         sl = self._slalom[k]
         w[sl] = self._sign[sl] * self.turn
@@ -114,6 +133,7 @@ class NativeVecEnv(VecEnv):
                              "env takes one options dict for all robots")
         obs, info = self.vec.reset(seed=seeds, options=opts[0] if opts else None)
         self._sign[:] = 1.0
+        self._lanes_seen(obs, info, np.ones(self.num_envs, bool))
         self.reset_infos = self._robot_infos(info, np.ones(self.num_envs, bool))
         self._reset_seeds()
         self._reset_options()
@@ -133,6 +153,8 @@ class NativeVecEnv(VecEnv):
         for _ in range(self.repeat):
             cmd = self._commands(self._actions, active)
             obs, r, term, trunc, info = self.vec.step_robots(cmd, active)
+            # the lanes' followers see the step, a new episode's first pose restarts one
+            self._lanes_seen(obs, info, active & (term | trunc))
             total[active] += r[active]
             self.env_steps[active] += 1
             ended = np.flatnonzero(active & (term | trunc))
@@ -155,6 +177,21 @@ class NativeVecEnv(VecEnv):
         assert obs is not None
         self._actions = None
         return obs, total.astype(np.float32), dones, infos
+
+    def _lanes_seen(self, obs: np.ndarray, info: dict[str, Any], started: np.ndarray) -> None:
+        """Keep the observations and pose estimates the lane followers steer from; restart
+        the followers of the robots in `started` (an episode begun: its first pose)."""
+        if self._lanes is None:
+            return
+        self._obs = np.asarray(obs)
+        self._pose = np.asarray(info["pose_est"], float).copy()
+        u, lidar = self.vec, self.vec.obs_layout["lidar"]
+        for i in np.flatnonzero(started).tolist():
+            # the robot's settings again: a procedural layout may carry another robot
+            self._lanes[i].configure(u.cfg.decision_period_s, u.cfg.max_turn_rad_s,
+                                     u.cfg.lidar_max_range_m, lidar,
+                                     u.robot_scene(i).footprint.radius_m)
+            self._lanes[i].start(self._pose[i])
 
     @staticmethod
     def _robot_infos(info: dict[str, Any], mask: np.ndarray) -> list[dict[str, Any]]:

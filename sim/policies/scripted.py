@@ -79,7 +79,9 @@ class HeadingPolicy:
         """Reference heading [rad] relative to the start heading after s_m [m] of driving."""
         return 0.0
 
-    def act(self, obs: np.ndarray, info: Info) -> np.ndarray:
+    def act(self, obs: np.ndarray, info: Info, hold: bool = False) -> np.ndarray:
+        """The (v, ω) action of this step; `hold`: keep the robot's lateral offset (drive
+        parallel to the axis) whatever the face, still mapping it."""
         p = np.asarray(info["pose_est"], float)
         self.s_m += float(np.hypot(*(p[:2] - self._last[:2])))
         self._last = p.copy()
@@ -190,12 +192,24 @@ class FaceFollow:
 
     def reset(self, env: Env, info: Info) -> None:
         u = as_relock_env(env)
-        self.dt = float(u.cfg.decision_period_s)
-        self.max_turn = float(u.cfg.max_turn_rad_s)
-        self.max_range = float(u.cfg.lidar_max_range_m)
-        self.lidar = u.obs_layout["lidar"]
-        self.r_fp = float(u.footprint.radius_m)
-        p = np.asarray(info["pose_est"], float)
+        self.configure(u.cfg.decision_period_s, u.cfg.max_turn_rad_s, u.cfg.lidar_max_range_m,
+                       u.obs_layout["lidar"], u.footprint.radius_m)
+        self.start(info["pose_est"])
+
+    def configure(self, decision_period_s: float, max_turn_rad_s: float,
+                  lidar_max_range_m: float, lidar: slice, footprint_radius_m: float) -> None:
+        """The env's settings the follower needs (what `reset` reads from the env), so that
+        it can steer a robot of the vector env, which is not a gymnasium Env of its own."""
+        self.dt = float(decision_period_s)
+        self.max_turn = float(max_turn_rad_s)
+        self.max_range = float(lidar_max_range_m)
+        self.lidar = lidar
+        self.r_fp = float(footprint_radius_m)
+
+    def start(self, pose_est: np.ndarray) -> None:
+        """A new episode from the pose estimate (3,) of its first step: the axis and an
+        empty map."""
+        p = np.asarray(pose_est, float)
         self.x0, self.y0, self.axis = float(p[0]), float(p[1]), float(p[2])
         #: the map: (along, left) [m] in the axis frame of the points seen on the left
         self._map: list[np.ndarray] = []
@@ -210,7 +224,9 @@ class FaceFollow:
         hit = r < 0.999 * self.max_range
         return r[hit] * np.cos(th[hit]), r[hit] * np.sin(th[hit])
 
-    def act(self, obs: np.ndarray, info: Info) -> np.ndarray:
+    def act(self, obs: np.ndarray, info: Info, hold: bool = False) -> np.ndarray:
+        """The (v, ω) action of this step; `hold`: keep the robot's lateral offset (drive
+        parallel to the axis) whatever the face, still mapping it."""
         p = np.asarray(info["pose_est"], float)
         c, sn = np.cos(self.axis), np.sin(self.axis)
         dx, dy = p[0] - self.x0, p[1] - self.y0
@@ -221,7 +237,9 @@ class FaceFollow:
         pts = np.concatenate(self._map)
         lo, hi = self.window_m
         near = (pts[:, 0] > along + lo) & (pts[:, 0] < along + hi) & (pts[:, 1] > lat + 0.15)
-        if bool(near.any()):
+        if hold:
+            err_lat = 0.0
+        elif bool(near.any()):
             self.lane_m = float(pts[near, 1].min()) - self.r_fp - self.clearance_m
             err_lat = self.lane_m - lat  # > 0: the lane is further left
         else:

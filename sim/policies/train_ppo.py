@@ -62,6 +62,7 @@ from sim.outputs.outdir import (
 )
 from sim.policies.base import Env, Info
 from sim.policies.env_factory import ENV_ALIASES, PolicyError, make_env
+from sim.policies.lanes import LaneActions, LaneSteer, is_lane_set
 from sim.policies.train_log import (
     CurveRow,
     format_duration,
@@ -130,10 +131,12 @@ class PrimitiveSubset(gym.ActionWrapper[np.ndarray, np.int64, np.int64]):
 
 def make_train_env(env_name: str, primitives: tuple[str, ...] | None = DEFAULT_PRIMITIVES,
                    turn: float = 0.5, repeat: int = 3, **env_options: Any) -> ActionRepeat:
-    """The training env: `make_env` → route primitives (None: the raw (v, ω) box) → action
-    repeat."""
+    """The training env: `make_env` → route primitives or lane actions
+    (`sim.policies.lanes.LANES` names; None: the raw (v, ω) box) → action repeat."""
     env: gym.Env[np.ndarray, Any] = make_env(env_name, **env_options)
-    if primitives is not None:
+    if primitives is not None and is_lane_set(primitives):
+        env = LaneActions(env, tuple(primitives))
+    elif primitives is not None:
         env = PrimitiveSubset(RoutePrimitives(env, turn=turn), tuple(primitives))
     return ActionRepeat(env, repeat)
 
@@ -220,11 +223,22 @@ class PPOPolicy:
         #: the primitives' (v, ω) actions and the model's subset of them (None: a Box model)
         self._routes: RoutePrimitives | None = None
         self._prim: PrimitiveSubset | None = None
+        #: the lane follower when the model chooses lanes (`sim.policies.lanes`)
+        self._lanes: LaneSteer | None = None
 
     def reset(self, env: Env, info: Info) -> None:
         self._k = 0
         self._held = None
-        if self.primitives is not None:
+        if self.primitives is not None and is_lane_set(self.primitives):
+            from sim.envs.relock_env import as_relock_env
+
+            u = as_relock_env(env)
+            self._lanes = LaneSteer()
+            self._lanes.configure(u.cfg.decision_period_s, u.cfg.max_turn_rad_s,
+                                  u.cfg.lidar_max_range_m, u.obs_layout["lidar"],
+                                  u.footprint.radius_m)
+            self._lanes.start(info["pose_est"])
+        elif self.primitives is not None:
             self._routes = RoutePrimitives(env, turn=float(self.meta["turn"]))
             self._prim = PrimitiveSubset(self._routes, self.primitives)
 
@@ -240,6 +254,9 @@ class PPOPolicy:
             held, _ = self.model.predict(self.normalize(obs), deterministic=True)
             self._held = np.asarray(held)
         self._k += 1
+        if self._lanes is not None and self.primitives is not None:
+            name = self.primitives[int(self._held.reshape(()))]
+            return self._lanes.command(name, obs, np.asarray(info["pose_est"], float))
         if self._prim is not None and self._routes is not None:
             k = self._prim.action(int(self._held.reshape(())))
             return self._routes.action(k)
@@ -513,7 +530,9 @@ def _main(argv: list[str] | None) -> int:
                     help="print stable-baselines3's progress table per update")
     ap.add_argument("--primitives", default=",".join(DEFAULT_PRIMITIVES),
                     help="comma-separated route primitives to choose from "
-                         "(straight,left,right,slalom,stop)")
+                         "(straight,left,right,slalom,stop), or lane actions "
+                         "(hold,face0.15,face0.40,face0.80: the face follower holds the "
+                         "lane chosen; sim.policies.lanes)")
     ap.add_argument("--continuous", action="store_true",
                     help="act on the raw (v, ω) box instead of the route primitives")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)

@@ -1,0 +1,117 @@
+"""Lane actions (`sim.policies.lanes`): the face follower holding a lane a policy picks,
+on a single env, on the native vector env's PPO adapter, and through a saved PPO model."""
+
+import numpy as np
+import pytest
+
+from sim.envs.procgen import ProcgenEnv
+from sim.policies.evaluate import run_episode
+from sim.policies.lanes import LANES, LaneActions, check_lanes
+from sim.policies.scripted import FaceFollow
+
+pytestmark = pytest.mark.slow  # seconds each
+
+LANE_SET = ("hold", "face0.15", "face0.40", "face0.80")
+#: generator-v2 layouts (the start lane drawn across the aisle), short episodes
+V4 = {"scenario": "procgen:v2:0", "reward_version": 2, "time_budget_s": 24.0}
+
+
+def test_the_lane_of_face_follow_plays_face_follows_episode():
+    """Always `face0.40` is `FaceFollow` (clearance 0.40): the same actions, step by step."""
+    env = LaneActions(ProcgenEnv(**V4), LANE_SET)
+    obs, info = env.reset(seed=2004)
+    ref_env = ProcgenEnv(**V4)
+    ref_obs, ref_info = ref_env.reset(seed=2004)
+    face = FaceFollow()
+    face.reset(ref_env, ref_info)
+    done = False
+    while not done:
+        _, r, term, trunc, info = env.step(LANE_SET.index("face0.40"))
+        ref_obs, r_ref, t2, tr2, ref_info = ref_env.step(face.act(ref_obs, ref_info))
+        assert r == r_ref and term == t2 and trunc == tr2
+        done = term or trunc
+    assert info["t_s"] == 24.0
+    np.testing.assert_array_equal(info["pose_gt"], ref_info["pose_gt"])
+
+
+def test_lanes_are_where_they_say():
+    """Along a face the robot settles where the lane says: the closer lane keeps it closer
+    to the face on its left (lidar beam at +90°), `hold` keeps the start heading's offset."""
+    left: dict[str, float] = {}
+    lateral: dict[str, float] = {}
+    for name in ("face0.15", "face0.80", "hold"):
+        env = LaneActions(ProcgenEnv(**{**V4, "time_budget_s": 90.0}), LANE_SET)
+        obs, info = env.reset(seed=2008)
+        p0 = np.asarray(info["pose_est"], float)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(LANE_SET.index(name))
+            done = term or trunc
+        assert not info["collided"], name
+        u = env.unwrapped
+        lidar = obs[u.obs_layout["lidar"]]
+        left[name] = float(lidar[lidar.size // 4]) * u.cfg.lidar_max_range_m
+        d = np.asarray(info["pose_est"], float)[:2] - p0[:2]
+        lateral[name] = float(-d[0] * np.sin(p0[2]) + d[1] * np.cos(p0[2]))
+    assert left["face0.15"] + 0.4 < left["face0.80"]
+    assert abs(lateral["hold"]) < 0.05
+    assert lateral["face0.15"] > lateral["face0.80"] + 0.4  # nearer the face: further left
+
+
+def test_native_vec_env_lanes_play_what_single_envs_play():
+    """The PPO adapter's per-robot followers against `LaneActions` on single envs, same
+    seeds and lane sequence, across an autoreset (a new episode restarts the follower)."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sim.policies.train_ppo import make_native_vec_env, make_train_env
+
+    kw = {"time_budget_s": 12.0, "layout_seeds": (1000, 1003)}
+    nat = make_native_vec_env("procgen-v4", 2, LANE_SET, repeat=3, **kw)
+    ref = DummyVecEnv([lambda: make_train_env("procgen-v4", LANE_SET, repeat=3, **kw)] * 2)
+    assert nat.action_space == ref.action_space
+    nat.seed(5)
+    ref.seed(5)
+    np.testing.assert_allclose(nat.reset(), ref.reset(), rtol=1e-7, atol=1e-6)
+    ends = 0
+    for a in np.array([[1, 2], [1, 0], [3, 1], [2, 2], [0, 3], [1, 1], [3, 0]]):
+        o1, r1, d1, i1 = nat.step(a)
+        o2, r2, d2, i2 = ref.step(a)
+        np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(r1, r2, rtol=1e-5, atol=1e-5)
+        assert np.array_equal(d1, d2)
+        ends += int(d2.sum())
+    assert ends >= 2
+    with pytest.raises(ValueError, match="indices"):
+        nat.step(np.array([0, 4]))
+
+
+def test_lane_sets_refuse_unknown_and_mixed_names():
+    assert check_lanes(LANE_SET) == LANE_SET and set(LANE_SET) == set(LANES)
+    for bad in (("face0.40", "left"), ("lane7",), ()):
+        with pytest.raises(ValueError, match="allowed hold, face0.15"):
+            check_lanes(bad)
+
+
+def test_a_lane_model_trains_saves_and_acts_through_testbed_policies(tmp_path):
+    """A few PPO updates on lane actions: the model's sidecar names them, and the loaded
+    policy drives an episode with the face follower (the same episode twice)."""
+    pytest.importorskip("stable_baselines3")
+    from sim.policies.evaluate import make_policy
+    from sim.policies.train_ppo import main, meta_path
+
+    out = tmp_path / "lanes.zip"
+    assert main(["--env", "procgen-v4", "--minutes", "1", "--decisions", "64", "--n-envs",
+                 "2", "--n-steps", "16", "--batch-size", "32", "--budget", "12",
+                 "--primitives", ",".join(LANE_SET), "--out", str(out),
+                 "--progress-s", "0"]) == 0
+    assert '"face0.80"' in meta_path(out).read_text()
+    eps = [run_episode(ProcgenEnv(**V4), make_policy(f"ppo:{out}"), seed=2001)
+           for _ in range(2)]
+    assert eps[0].steps == 24 and eps[0].collisions == 0
+    assert eps[0].distance_m == pytest.approx(eps[1].distance_m, abs=1e-12)
+    # a set mixing lanes with steering primitives: one line, exit 2, nothing written
+    bad = tmp_path / "mixed.zip"
+    assert main(["--env", "procgen-v4", "--minutes", "1", "--primitives", "hold,left",
+                 "--out", str(bad)]) == 2
+    assert not bad.exists()
