@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/fidelity.py [--data DIR] [--dataset SBH_S] [--seeds 2] ...
     .venv/bin/python benchmarks/fidelity.py --fig15 [--data DIR]
     .venv/bin/python benchmarks/fidelity.py --height [--data DIR] [--seeds 2]
+    .venv/bin/python benchmarks/fidelity.py --pose-tracks [--data DIR] [--seeds 2]
 
 The first form is `testbed fidelity` (every option of it): reads the real datasets under
 $RELOCK_REAL_DATA (never copied into the project), builds each one's replica from its own
@@ -22,6 +23,13 @@ down at the low tags and read them more, inverting it. About 20 s.
 error's height std and horizontal rms, real and simulated (the replicas at the current
 defaults), and the real residuals' common-mode fits (time offset, smooth height error).
 About 2 minutes per seed.
+
+`--pose-tracks`: do the logged poses of one drive agree (`sim.studies.fidelity_poses`)? For
+every dataset with two antennas recorded in one drive (`SBH_straight`): the peak-to-peak of
+their robot-frame offset (0 on a rigid mast), the phase's rms against the truth with each
+antenna's own logged positions and with the other antenna's track (+ their median offset),
+and the estimate rows of `testbed fidelity` with each antenna re-tracked on the other's
+poses beside the logged ones and the replica's. About 1 minute per seed.
 """
 
 from __future__ import annotations
@@ -100,10 +108,74 @@ def height(data: str | None, seeds: int) -> int:
     return 0
 
 
+POSE_ROWS = ("error mean m", "error median m", "estimates returned [%]",
+             "residual rms rad (median)")
+
+
+def pose_tracks(data: str | None, seeds: int) -> int:
+    import numpy as np
+
+    from relock.datasets import missing_reason, real_data_root
+    from scenarios.replica import same_pass, tracks_from_reads
+    from sim.studies import fidelity as F
+    from sim.studies.fidelity_poses import drive_offsets, phase_rms_to_truth, retracked
+
+    root = real_data_root(data)
+    if root is None:
+        print(f"benchmarks/fidelity.py: {missing_reason()}", file=sys.stderr)
+        return 2
+    for ds in F.datasets_in(root):
+        real, truth = F.load_real(root / ds)
+        tr = tracks_from_reads(real.antenna, real.t_s, real.antenna_pos_m, real.boresight)
+        ants = sorted(tr, key=lambda a: (len(a), a))
+        pairs = [(a, b) for i, a in enumerate(ants) for b in ants[i + 1:]
+                 if same_pass(tr[a], tr[b])]
+        if not pairs:
+            print(f"\n{ds}: no two antennas in one drive (nothing to check)")
+            continue
+        c = F.compare_full(root / ds, seeds=seeds)
+        assert c.sim_est is not None
+        sim = F.statistics(c.sim, c.sim_truth, ants, None, True, c.sim_est)
+        logged = F.statistics(c.real, truth, ants, None, True, c.real_est)
+        for a, b in pairs:
+            off = drive_offsets(real, a, b)
+            lp = 100 * np.percentile(off.left_m, [5, 50, 95])
+            fp_ = 100 * np.percentile(off.forward_m, [5, 50, 95])
+            print(f"\n{ds}: antennas {a} and {b}, one drive; offset of {b} from {a} in {a}'s "
+                  f"frame [cm], p5 / median / p95: left {lp[0]:.1f} / {lp[1]:.1f} / {lp[2]:.1f},"
+                  f" forward {fp_[0]:.1f} / {fp_[1]:.1f} / {fp_[2]:.1f}; largest departure "
+                  f"from the median: left {100 * np.max(np.abs(off.left_m - lp[1] / 100)):.1f},"
+                  f" forward {100 * np.max(np.abs(off.forward_m - fp_[1] / 100)):.1f}")
+            rows = {}
+            for x, y in ((a, b), (b, a)):
+                fixed = retracked(real, x, y)
+                r0, r1 = phase_rms_to_truth(real, truth, x), phase_rms_to_truth(fixed, truth, x)
+                both = sorted(set(r0) & set(r1))
+                lower = sum(r1[t] < r0[t] for t in both)
+                print(f"  antenna {x}'s phase vs truth, rms [rad] median over tags: own track "
+                      f"{np.median([r0[t] for t in both]):.2f}, on {y}'s "
+                      f"{np.median([r1[t] for t in both]):.2f} (lower on {lower} of "
+                      f"{len(both)} tags)")
+                fp = F.longest_passes(fixed)
+                rows[x] = F.statistics(fp, truth, ants, None, True, F.locate_ours(fp))
+            cols = (logged, rows[a], rows[b])
+            print(f"  {'row':<36}{'logged':>9}{'ant ' + a + ' on ' + b:>12}"
+                  f"{'ant ' + b + ' on ' + a:>12}{'replica':>9}   sim/real of the three")
+            for k in logged:
+                if not (k.startswith(("joint", f"ant {a}:", f"ant {b}:"))
+                        and (k.startswith("joint") or k.endswith(POSE_ROWS))):
+                    continue
+                v = [col[k] for col in cols]
+                print(f"  {k:<36}{v[0]:>9.3g}{v[1]:>12.3g}{v[2]:>12.3g}{sim[k]:>9.3g}   "
+                      + ", ".join(f"{sim[k] / x:.2f}" if x else "—" for x in v))
+    return 0
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(add_help=False)
     ap.add_argument("--fig15", action="store_true")
     ap.add_argument("--height", action="store_true")
+    ap.add_argument("--pose-tracks", action="store_true")
     ap.add_argument("--data", default=None)
     ap.add_argument("--seeds", type=int, default=1)
     known, rest = ap.parse_known_args(sys.argv[1:])
@@ -111,4 +183,6 @@ if __name__ == "__main__":
         raise SystemExit(fig15(known.data))
     if known.height:
         raise SystemExit(height(known.data, known.seeds))
+    if known.pose_tracks:
+        raise SystemExit(pose_tracks(known.data, known.seeds))
     raise SystemExit(cli_main(sys.argv[1:]))
