@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/fidelity.py --fig15 [--data DIR]
     .venv/bin/python benchmarks/fidelity.py --height [--data DIR] [--seeds 2]
     .venv/bin/python benchmarks/fidelity.py --pose-tracks [--data DIR] [--seeds 2]
+    .venv/bin/python benchmarks/fidelity.py --link-margin [--data DIR]
 
 The first form is `testbed fidelity` (every option of it): reads the real datasets under
 $RELOCK_REAL_DATA (never copied into the project), builds each one's replica from its own
@@ -30,6 +31,12 @@ their robot-frame offset (0 on a rigid mast), the phase's rms against the truth 
 antenna's own logged positions and with the other antenna's track (+ their median offset),
 and the estimate rows of `testbed fidelity` with each antenna re-tracked on the other's
 poses beside the logged ones and the replica's. About 1 minute per seed.
+
+`--link-margin`: are the real reads inside the simulated reader's forward link
+(`sim.studies.fidelity_link`)? Per dataset, the number of its tags whose reads the model's
+line-of-sight budget powers (≥ 95 % of them on every antenna) under a uniformly random
+dipole angle in the banner, at the default tag sensitivity and 3, 6 and 9 dB below it; for a
+tall banner, antenna 1's high tags alone. A few seconds.
 """
 
 from __future__ import annotations
@@ -171,11 +178,52 @@ def pose_tracks(data: str | None, seeds: int) -> int:
     return 0
 
 
+def link_margin(data: str | None) -> int:
+    import numpy as np
+
+    from relock.datasets import missing_reason, real_data_root
+    from sim.studies import fidelity as F
+    from sim.studies.fidelity_link import consistent_share
+
+    root = real_data_root(data)
+    if root is None:
+        print(f"benchmarks/fidelity.py: {missing_reason()}", file=sys.stderr)
+        return 2
+    total: dict[float, float] = {}
+    n_tags = 0
+    for ds in F.datasets_in(root):
+        real, truth = F.load_real(root / ds)
+        runs = F.replica_of(real, truth, ds)
+        reader = runs[0].scenario.reader
+        sheet_x = np.array(runs[0].frame[0])  # the banner's long axis in the data frame
+        s0 = reader.tag.sensitivity_dbm
+        sens = (s0, s0 - 3, s0 - 6, s0 - 9)
+        rp = F.longest_passes(real)
+        got = {s: sum(consistent_share(rp, t, truth[t], sheet_x, reader, s) for t in truth)
+               for s in sens}
+        for s in sens:
+            total[s - s0] = total.get(s - s0, 0.0) + got[s]
+        n_tags += len(truth)
+        print(f"{ds}: {len(truth)} tags; expected read as logged (uniform dipole angle), tag "
+              "sensitivity " + ", ".join(f"{s:.0f} dBm: {got[s]:.1f}" for s in sens))
+        z = {t: float(p[2]) for t, p in truth.items()}
+        if max(z.values()) - min(z.values()) > 1.0:
+            one = rp.select(np.asarray(rp.antenna).astype(str) == "1")
+            high = [t for t in sorted(truth, key=z.get) if z[t] > F.HIGH_TAG_MIN_M]
+            shares = [consistent_share(one, t, truth[t], sheet_x, reader, s0) for t in high]
+            print(f"  antenna 1, tags above {F.HIGH_TAG_MIN_M} m: share of dipole angles "
+                  f"that power their reads at {s0:.0f} dBm: " + ", ".join(
+                      f"…{t[-4:]} (z {z[t]:.2f} m) {v:.2f}" for t, v in zip(high, shares)))
+    print(f"all {n_tags} tags: " + ", ".join(f"{d:+.0f} dB: {v:.1f}" for d, v in total.items()))
+    return 0
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(add_help=False)
     ap.add_argument("--fig15", action="store_true")
     ap.add_argument("--height", action="store_true")
     ap.add_argument("--pose-tracks", action="store_true")
+    ap.add_argument("--link-margin", action="store_true")
     ap.add_argument("--data", default=None)
     ap.add_argument("--seeds", type=int, default=1)
     known, rest = ap.parse_known_args(sys.argv[1:])
@@ -183,6 +231,8 @@ if __name__ == "__main__":
         raise SystemExit(fig15(known.data))
     if known.height:
         raise SystemExit(height(known.data, known.seeds))
+    if known.link_margin:
+        raise SystemExit(link_margin(known.data))
     if known.pose_tracks:
         raise SystemExit(pose_tracks(known.data, known.seeds))
     raise SystemExit(cli_main(sys.argv[1:]))

@@ -6,6 +6,7 @@ follows the true poses."""
 import numpy as np
 import pytest
 
+from relock.datasets import missing_reason, real_data_root
 from relock.io import ReadTable
 from relock.primitives import C0_M_S
 from sim.studies.fidelity_poses import drive_offsets, phase_rms_to_truth, retracked
@@ -78,3 +79,26 @@ def test_retracked_antenna_gets_its_true_positions_and_the_phase_follows_them():
     # antenna 2's own reads are untouched
     np.testing.assert_array_equal(fixed.antenna_pos_m[ant == "2"],
                                   table.antenna_pos_m[np.asarray(table.antenna) == "2"])
+
+
+REAL_ROOT = real_data_root()
+
+
+@pytest.mark.skipif(REAL_ROOT is None or not (REAL_ROOT / "SBH_straight").is_dir(),
+                    reason=missing_reason())
+def test_real_straight_drive_antenna_1_carries_a_pose_error_antenna_2_does_not():
+    """SBH_straight's antennas 1 and 2 are one drive on one mast, yet their logged lateral
+    offset moves by ≈ 3 cm (p5–p95); the phase of antenna 1 follows antenna 2's track
+    better than its own, and not the other way round (docs/fidelity.md)."""
+    from relock.datasets import load_dataset
+
+    assert REAL_ROOT is not None
+    real, truth = load_dataset(REAL_ROOT / "SBH_straight")
+    off = drive_offsets(real, "1", "2")
+    p5, p95 = np.percentile(off.left_m, [5, 95])
+    assert 0.025 < p95 - p5 < 0.045
+    for a, b, want in (("1", "2", True), ("2", "1", False)):
+        own = phase_rms_to_truth(real, truth, a)
+        other = phase_rms_to_truth(retracked(real, a, b), truth, a)
+        lower = sum(other[t] < own[t] for t in own)
+        assert (lower >= 8) if want else (lower <= 3), (a, lower)
