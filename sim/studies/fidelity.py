@@ -459,10 +459,13 @@ def datasets_in(root: str | Path) -> list[str]:
                   if p.is_dir() and (p / "reads.csv").is_file() and (p / "truth.csv").is_file())
 
 
-def replica_of(real: ReadTable, truth: dict[str, np.ndarray], name: str) -> list[ReplicaRun]:
-    """The replica runs (`scenarios.replica.ReplicaRun`) of a real dataset's geometry."""
+def replica_of(real: ReadTable, truth: dict[str, np.ndarray], name: str,
+               seed: int | None = None) -> list[ReplicaRun]:
+    """The replica runs (`scenarios.replica.ReplicaRun`) of a real dataset's geometry; seed:
+    the replica's base seed (its random parts: the tags' dipole angles, the banner's filler
+    tags, the runs' seeds; default: from the name, `scenarios.replica.replica_runs`)."""
     tracks = tracks_from_reads(real.antenna, real.t_s, real.antenna_pos_m, real.boresight)
-    runs = replica_runs(tracks, truth, name)
+    runs = replica_runs(tracks, truth, name, seed=seed)
     for r in runs:
         scenarios.check_scenario(r.scenario)
     return runs
@@ -573,15 +576,18 @@ class Comparison:
 
 def compare(real_dir: str | Path, scenario: str | Path | Scenario | None = None, *,
             estimate: bool = True, pose_source: str = "slam", seeds: int = 1,
-            duration_s: float | None = None, bootstrap: int = 0) -> FidelityTable:
+            duration_s: float | None = None, bootstrap: int = 0,
+            replica_seed: int | None = None) -> FidelityTable:
     """Real dataset `real_dir` vs its simulated replica; see `compare_full`."""
     return compare_full(real_dir, scenario, estimate=estimate, pose_source=pose_source,
-                        seeds=seeds, duration_s=duration_s, bootstrap=bootstrap).table
+                        seeds=seeds, duration_s=duration_s, bootstrap=bootstrap,
+                        replica_seed=replica_seed).table
 
 
 def compare_full(real_dir: str | Path, scenario: str | Path | Scenario | None = None, *,
                  estimate: bool = True, pose_source: str = "slam", seeds: int = 1,
-                 duration_s: float | None = None, bootstrap: int = 0) -> Comparison:
+                 duration_s: float | None = None, bootstrap: int = 0,
+                 replica_seed: int | None = None) -> Comparison:
     """Real dataset `real_dir` vs its simulated replica, with the inputs of the table.
 
     scenario: None builds the replica from the dataset (`replica_of`); a name, path or
@@ -589,7 +595,8 @@ def compare_full(real_dir: str | Path, scenario: str | Path | Scenario | None = 
     simulated robot's own estimate, default) or "gt" (true poses). seeds: simulate each
     run this many times (seed + 1000·k) and pool them (steadier simulated statistics).
     bootstrap: resamples of the tags for each row's ratio interval
-    (`sim.studies.fidelity_bootstrap`); 0: none.
+    (`sim.studies.fidelity_bootstrap`); 0: none. replica_seed: another draw of the
+    replica's random parts (`replica_of`; None: the built-in one).
     """
     if pose_source not in ("slam", "gt"):
         raise FidelityError(f"pose_source = {pose_source!r}: allowed 'slam' or 'gt'")
@@ -598,11 +605,15 @@ def compare_full(real_dir: str | Path, scenario: str | Path | Scenario | None = 
     if not (isinstance(bootstrap, int) and 0 <= bootstrap <= 10_000):
         raise FidelityError(f"bootstrap = {bootstrap!r}: allowed a whole number from 0 to "
                             "10000")
+    if replica_seed is not None and not (isinstance(replica_seed, int)
+                                         and 0 <= replica_seed < 2**32):
+        raise FidelityError(f"replica_seed = {replica_seed!r}: allowed a whole number from 0 "
+                            "to 4294967295")
     real, truth_r = load_real(real_dir)
     name = Path(real_dir).name
     antennas = _antenna_sort(np.asarray(real.antenna))
     if scenario is None:
-        runs = replica_of(real, truth_r, name)
+        runs = replica_of(real, truth_r, name, seed=replica_seed)
         label = "+".join(str(r.scenario.name) for r in runs)
     else:
         sc = scenarios.load(scenario) if isinstance(scenario, str | Path) else scenario
@@ -657,6 +668,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="resample the tags N times for each row's sim/real interval and "
                          f"mark rows outside ±30 %% whatever the tags (default "
                          f"{DEFAULT_RESAMPLES}; 0: off)")
+    ap.add_argument("--replica-seed", type=int, default=None, metavar="N",
+                    help="another draw of each replica's random parts (the tags' dipole "
+                         "angles, the banner's filler tags, the runs' seeds; default: the "
+                         "built-in draw, from the dataset's name)")
     ap.add_argument("--out", default="out/fidelity", metavar="DIR",
                     help="folder for the tables and plots (default out/fidelity)")
     ap.add_argument("--force", action="store_true",
@@ -729,6 +744,10 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
         return fail(f"--seeds {args.seeds}: allowed 1 to 100")
     if not 0 <= args.bootstrap <= 10_000:
         return fail(f"--bootstrap {args.bootstrap}: allowed 0 to 10000")
+    if args.replica_seed is not None and not 0 <= args.replica_seed < 2**32:
+        return fail(f"--replica-seed {args.replica_seed}: allowed 0 to 4294967295")
+    if args.replica_seed is not None and args.scenario:
+        return fail("--replica-seed draws a replica again; it cannot go with --scenario")
     try:
         target = outdir.OutputDir(args.out, COMMAND, force=args.force,
                                   inputs=[root / ds for ds in datasets])
@@ -739,7 +758,8 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
         try:
             comp = compare_full(root / ds, args.scenario, estimate=not args.no_estimate,
                                 pose_source=args.pose_source, seeds=args.seeds,
-                                duration_s=args.duration_s, bootstrap=args.bootstrap)
+                                duration_s=args.duration_s, bootstrap=args.bootstrap,
+                                replica_seed=args.replica_seed)
         except (FidelityError, scenarios.ScenarioError) as e:
             return fail(str(e))
         print(comp.table.format(), flush=True)

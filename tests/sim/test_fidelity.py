@@ -143,6 +143,23 @@ def test_track_stats_and_longest_pass_on_a_synthetic_track():
     assert stats["ant 1: tags read [%]"] == 100.0
 
 
+def test_replica_seed_draws_the_random_parts_again_and_keeps_the_geometry():
+    ant, t, pos, bore, truth = _synthetic_dataset()
+    table = ReadTable(tag=np.full(len(t), "T0"), antenna=ant, t_s=t, phase_rad=np.zeros(len(t)),
+                      freq_hz=np.full(len(t), 866e6), antenna_pos_m=pos, boresight=bore)
+    built = fidelity.replica_of(table, truth, "synthetic")
+    again = fidelity.replica_of(table, truth, "synthetic")
+    other = fidelity.replica_of(table, truth, "synthetic", seed=7)
+    assert again[0].scenario == built[0].scenario  # the built-in draw is fixed
+    a = {tg.id: tg for tg in built[0].scenario.tags[0].tags}
+    b = {tg.id: tg for tg in other[0].scenario.tags[0].tags}
+    for i in truth:  # the dataset's tags stay where they are; their dipoles are drawn again
+        assert a[i].pos_m == b[i].pos_m
+    assert any(a[i].dipole != b[i].dipole for i in truth)
+    assert other[0].scenario.route == built[0].scenario.route
+    assert other[0].scenario.seed == 7 != built[0].scenario.seed
+
+
 def test_bad_dataset_is_a_clear_error(tmp_path, capsys):
     with pytest.raises(FidelityError, match="reads.csv"):
         fidelity.load_real(tmp_path)
@@ -153,6 +170,11 @@ def test_bad_dataset_is_a_clear_error(tmp_path, capsys):
     assert fidelity.cli_main(["--real-root", str(tmp_path), "--dataset", "nope",
                               "--out", str(tmp_path / "out")]) == 2
     assert "--dataset nope: no such folder" in capsys.readouterr().err
+    assert fidelity.cli_main(["--real-root", str(tmp_path), "--dataset", "SBH_S",
+                              "--replica-seed", "-1", "--out", str(tmp_path / "out")]) == 2
+    assert "--replica-seed -1: allowed 0 to 4294967295" in capsys.readouterr().err
+    with pytest.raises(FidelityError, match="replica_seed"):
+        fidelity.compare(tmp_path / "SBH_S", replica_seed=-3)
     assert not (tmp_path / "out").exists()
 
 
