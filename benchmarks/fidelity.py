@@ -125,7 +125,25 @@ def pose_tracks(data: str | None, seeds: int) -> int:
     from relock.datasets import missing_reason, real_data_root
     from scenarios.replica import same_pass, tracks_from_reads
     from sim.studies import fidelity as F
-    from sim.studies.fidelity_poses import drive_offsets, phase_rms_to_truth, retracked
+    from sim.studies.fidelity_bootstrap import ratio_intervals
+    from sim.studies.fidelity_poses import (
+        drive_offsets,
+        lateral_wiggle_m,
+        path_offsets_m,
+        phase_rms_to_truth,
+        retracked,
+    )
+
+    def points(est, antenna):
+        m = np.asarray(est.antenna).astype(str) == antenna
+        return {str(t): np.array([x, y, z]) for t, x, y, z in
+                zip(np.asarray(est.tag)[m], est.x[m], est.y[m], est.z[m], strict=True)}
+
+    def counts(rp, est):
+        iv = ratio_intervals(F.statistics, rp, truth, est, c.sim, c.sim_truth, c.sim_est, ants)
+        st = F.statistics(rp, truth, ants, None, True, est)
+        rows_ = [F.Row(k, st[k], sim[k], *iv.get(k, (np.nan, np.nan))) for k in st]
+        return sum(r.flag for r in rows_), sum(r.beyond_noise for r in rows_)
 
     root = real_data_root(data)
     if root is None:
@@ -164,7 +182,26 @@ def pose_tracks(data: str | None, seeds: int) -> int:
                       f"{np.median([r1[t] for t in both]):.2f} (lower on {lower} of "
                       f"{len(both)} tags)")
                 fp = F.longest_passes(fixed)
-                rows[x] = F.statistics(fp, truth, ants, None, True, F.locate_ours(fp))
+                est_x = F.locate_ours(fp)
+                rows[x] = F.statistics(fp, truth, ants, None, True, est_x)
+                w_r = lateral_wiggle_m(c.real, truth, x)
+                w_s = lateral_wiggle_m(c.sim, c.sim_truth, x)
+                o_r = path_offsets_m(c.real, points(c.real_est, x), truth, x)
+                o_f = path_offsets_m(fp, points(est_x, x), truth, x)
+                o_s = path_offsets_m(c.sim, points(c.sim_est, x), c.sim_truth, x)
+                o_t = path_offsets_m(c.real, truth, truth, x)
+                med = {k: float(np.median(list(v.values()))) for k, v in
+                       (("wr", w_r), ("ws", w_s), ("or", o_r), ("of", o_f), ("os", o_s),
+                        ("ot", o_t))}
+                print(f"  antenna {x}: lateral wiggle of the logged track (std about a "
+                      f"quadratic, median over tags) real {100 * med['wr']:.2f} cm, replica "
+                      f"{100 * med['ws']:.2f} cm; its estimates' offset from the path, "
+                      f"median: real {med['or']:.2f} m, re-tracked on {y} {med['of']:.2f} m, "
+                      f"replica {med['os']:.2f} m (the truth's {med['ot']:.2f} m)")
+                f0, b0 = counts(c.real, c.real_est)
+                f1, b1 = counts(fp, est_x)
+                print(f"  {ds}'s rows beyond ±30 % / whatever the tags: logged {f0} / {b0}, "
+                      f"antenna {x} re-tracked on {y} {f1} / {b1}")
             cols = (logged, rows[a], rows[b])
             print(f"  {'row':<36}{'logged':>9}{'ant ' + a + ' on ' + b:>12}"
                   f"{'ant ' + b + ' on ' + a:>12}{'replica':>9}   sim/real of the three")

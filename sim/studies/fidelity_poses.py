@@ -126,3 +126,52 @@ def phase_rms_to_truth(table: ReadTable, truth: dict[str, np.ndarray],
         r = np.unwrap(np.asarray(table.phase_rad, float)[m]) - k * d
         out[tg] = float(np.sqrt(np.mean((r - r.mean()) ** 2)))
     return out
+
+
+def _track_frame(a_xy: np.ndarray, toward_xy: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centre (2,), along (2,), across (2,)) of a nearly straight track's positions (K, 2):
+    its principal direction, and the normal pointing to `toward_xy`'s side."""
+    c = a_xy.mean(axis=0)
+    _, _, vt = np.linalg.svd(a_xy - c)
+    u = vt[0]
+    n = np.array([-u[1], u[0]])
+    if (toward_xy - c) @ n < 0:
+        n = -n
+    return c, u, n
+
+
+def lateral_wiggle_m(table: ReadTable, truth: dict[str, np.ndarray],
+                     antenna: str) -> dict[str, float]:
+    """{tag: std [m] of the track's logged lateral position about a quadratic in the
+    along-track position} (the sub-decimetre weave a straight pass's angle around the path
+    is fitted from), tracks of at least `MIN_READS` reads."""
+    tag = np.asarray(table.tag).astype(str)
+    ant = np.asarray(table.antenna).astype(str)
+    out: dict[str, float] = {}
+    for tg in sorted(truth):
+        m = (tag == tg) & (ant == antenna)
+        if m.sum() < MIN_READS:
+            continue
+        xy = np.asarray(table.antenna_pos_m, float)[m, :2]
+        c, u, n = _track_frame(xy, truth[tg][:2])
+        s, lat = (xy - c) @ u, (xy - c) @ n
+        out[tg] = float(np.std(lat - np.polyval(np.polyfit(s, lat, 2), s)))
+    return out
+
+
+def path_offsets_m(table: ReadTable, points: dict[str, np.ndarray],
+                   truth: dict[str, np.ndarray], antenna: str) -> dict[str, float]:
+    """{tag: horizontal offset [m] of `points[tag]` from the straight line through its track,
+    positive on the truth's side} (a straight pass's estimate on the circle of candidates
+    about the path: the truth's offset, or less when the fit drifted round the circle)."""
+    tag = np.asarray(table.tag).astype(str)
+    ant = np.asarray(table.antenna).astype(str)
+    out: dict[str, float] = {}
+    for tg, p in points.items():
+        m = (tag == tg) & (ant == antenna)
+        if tg not in truth or m.sum() < MIN_READS or not np.all(np.isfinite(p)):
+            continue
+        c, _, n = _track_frame(np.asarray(table.antenna_pos_m, float)[m, :2], truth[tg][:2])
+        out[tg] = float((np.asarray(p, float)[:2] - c) @ n)
+    return out

@@ -9,7 +9,13 @@ import pytest
 from relock.datasets import missing_reason, real_data_root
 from relock.io import ReadTable
 from relock.primitives import C0_M_S
-from sim.studies.fidelity_poses import drive_offsets, phase_rms_to_truth, retracked
+from sim.studies.fidelity_poses import (
+    drive_offsets,
+    lateral_wiggle_m,
+    path_offsets_m,
+    phase_rms_to_truth,
+    retracked,
+)
 
 F_HZ = 866e6
 K = 4 * np.pi * F_HZ / C0_M_S
@@ -79,6 +85,22 @@ def test_retracked_antenna_gets_its_true_positions_and_the_phase_follows_them():
     # antenna 2's own reads are untouched
     np.testing.assert_array_equal(fixed.antenna_pos_m[ant == "2"],
                                   table.antenna_pos_m[np.asarray(table.antenna) == "2"])
+
+
+def test_wiggle_and_path_offsets_of_a_straight_track():
+    table, _ = _drive(step_m=0.0)
+    # a straight logged track: no wiggle; a 3 cm step for 20 of 90 s: std 1.25 cm about a
+    # quadratic (the step's own std, sqrt(p (1 − p)) × 3 cm with p = 2/9, less the fit's)
+    assert max(lateral_wiggle_m(table, TAGS, "1").values()) < 1e-9
+    stepped = lateral_wiggle_m(_drive()[0], TAGS, "1")
+    assert all(0.008 < v < STEP_M * np.sqrt(2 / 9 * 7 / 9) + 1e-9 for v in stepped.values())
+    # antenna 1 drives along y = 0: a point's offset is its y; the mirror about the path's
+    # vertical plane is on the other side, one on the circle above the path has 0
+    pts = {"a": TAGS["a"], "b": np.array([1.1, 0.0, 1.3])}
+    off = path_offsets_m(table, pts, TAGS, "1")
+    assert off["a"] == pytest.approx(0.7, abs=1e-9) and off["b"] == pytest.approx(0.0, abs=1e-9)
+    neg = path_offsets_m(table, {"a": TAGS["a"] * [1, -1, 1]}, TAGS, "1")
+    assert neg["a"] == pytest.approx(-0.7, abs=1e-9)
 
 
 REAL_ROOT = real_data_root()
