@@ -108,6 +108,7 @@ REAL_ROOT = real_data_root()
 
 @pytest.mark.skipif(REAL_ROOT is None or not (REAL_ROOT / "SBH_straight").is_dir(),
                     reason=missing_reason())
+@pytest.mark.slow
 def test_real_straight_drive_antenna_1_carries_a_pose_error_antenna_2_does_not():
     """SBH_straight's antennas 1 and 2 are one drive on one mast, yet their logged lateral
     offset moves by ≈ 3 cm (p5–p95); the phase of antenna 1 follows antenna 2's track
