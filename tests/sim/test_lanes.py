@@ -115,3 +115,22 @@ def test_a_lane_model_trains_saves_and_acts_through_testbed_policies(tmp_path):
     assert main(["--env", "procgen-v4", "--minutes", "1", "--primitives", "hold,left",
                  "--out", str(bad)]) == 2
     assert not bad.exists()
+
+
+def test_the_shipped_procgen_v4_lane_policy_beats_straight_on_a_held_out_layout():
+    """assets/policies/ppo_procgen_v4_lanes.zip (PPO on lane actions, docs/policies.md) on
+    layout 2012, outside its training range: no collision, and more reliable tags than the
+    straight route of the same layout (7 against 3 when it shipped)."""
+    pytest.importorskip("stable_baselines3")
+    from pathlib import Path
+
+    from sim.policies.evaluate import make_policy
+
+    path = (Path(__file__).resolve().parents[2] / "assets" / "policies"
+            / "ppo_procgen_v4_lanes.zip")
+    pol = make_policy(f"ppo:{path}")
+    assert pol.primitives == LANE_SET and pol.repeat == 12
+    v4 = {k: v for k, v in V4.items() if k != "time_budget_s"}
+    ppo = run_episode(ProcgenEnv(**v4), pol, seed=2012)
+    straight = run_episode(ProcgenEnv(**v4), make_policy("straight"), seed=2012)
+    assert ppo.collisions == 0 and ppo.n_reliable >= straight.n_reliable + 2
