@@ -227,6 +227,19 @@ def paired_table(results: list[EpisodeResult], reference: str,
     return "\n".join([head, "-" * len(head), *lines])
 
 
+def training_steps(policies: list[Policy]) -> set[float]:
+    """The env steps [s] the PPO models among `policies` were trained on, where a model's
+    sidecar sets one (`env_options.decision_period_s`); models on the env's default step
+    add nothing."""
+    out: set[float] = set()
+    for p in policies:
+        meta = getattr(p, "meta", None)
+        dt = ((meta or {}).get("env_options") or {}).get("decision_period_s")
+        if dt is not None:
+            out.add(float(dt))
+    return out
+
+
 def parse_seeds(text: str) -> list[int]:
     """'100,101' or '100-104' or a mix → list of ints."""
     out: list[int] = []
@@ -268,6 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "replaced, never unpickled, and a file with others is refused)")
     ap.add_argument("--budget", type=float, metavar="S", help="time budget per episode [s]")
     ap.add_argument("--fidelity", choices=("fast", "full"), default=None)
+    ap.add_argument("--decision-period", type=float, default=None, metavar="S",
+                    help="every policy's env step [s] (default: the env's, 1 s; a PPO model "
+                         "trained on shorter decisions needs its own, e.g. 0.05)")
     ap.add_argument("--start-jitter-m", type=float, default=None, metavar="M",
                     help="reset noise: start within +-M m along and across the start heading "
                          "(seeded per episode; default: the env's fixed start)")
@@ -310,7 +326,8 @@ def cli_main(argv: list[str] | None = None) -> int:
         pols = [p.strip() for p in a.policies.split(",") if p.strip()]
         if a.ppo:
             pols.append(f"ppo:{a.ppo}")
-        names = [make_policy(p).name for p in pols]  # fail fast on a bad name
+        made = [make_policy(p) for p in pols]  # fail fast on a bad name
+        names = [m.name for m in made]
         seeds = parse_seeds(a.seeds)
         if a.reference is not None and a.reference not in names:
             raise PolicyError(f"--reference {a.reference!r}: not among the evaluated policies")
@@ -319,6 +336,22 @@ def cli_main(argv: list[str] | None = None) -> int:
             opts["time_budget_s"] = a.budget
         if a.fidelity is not None:
             opts["fidelity"] = a.fidelity
+        if a.decision_period is not None:
+            if not 0.0 < a.decision_period <= 10.0:
+                raise PolicyError(f"--decision-period {a.decision_period:g}: expected a "
+                                  "step in (0, 10] s")
+            opts["decision_period_s"] = a.decision_period
+        else:
+            trained = training_steps(made)
+            if len(trained) > 1:
+                raise PolicyError(f"--ppo models trained on env steps of "
+                                  f"{', '.join(f'{t:g}' for t in sorted(trained))} s: "
+                                  "evaluate them apart, or pick one with --decision-period")
+            if trained:
+                opts["decision_period_s"] = trained.pop()
+                print(f"testbed policies: every policy steps {opts['decision_period_s']:g} s, "
+                      "the PPO model's training step (--decision-period to choose)",
+                      file=sys.stderr)
         if a.start_jitter_m is not None:
             opts["start_jitter_m"] = a.start_jitter_m
         if a.start_jitter_deg is not None:

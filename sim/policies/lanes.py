@@ -6,7 +6,11 @@ steers the robot into it and along it at full speed, stopping for anything ahead
 
 - ``face0.15`` / ``face0.40`` / ``face0.80``: the lane with that clearance [m] between the
   footprint and the nearest solid seen on the left (`FaceFollow`'s is 0.40);
-- ``hold``: keep the present lateral offset (drive parallel to the start heading).
+- ``hold``: keep the present lateral offset (drive parallel to the start heading);
+- ``to0.15`` / ``to0.40`` / ``to0.80``: ease the lane's clearance towards that value at
+  `LANE_EASE_M_S`, for policies that decide every env step (0.05 s): a lane then moves as
+  far per decision as the robot can follow, so that a new choice each step never asks for
+  a turn in place, and a random policy wanders about the middle lane instead of spinning.
 
 A policy that picks one of these every few seconds chooses standoffs and lane changes (a
 weave towards and away from the face is two of them in turn), which the steering primitives
@@ -25,9 +29,19 @@ import numpy as np
 
 from sim.policies.scripted import FaceFollow
 
-#: lane action → the face follower's clearance [m] (None: hold the present offset)
+#: lane action → the face follower's clearance [m] (None: hold the present offset); the
+#: ``to`` lanes ease towards theirs (`EASED`)
 LANES: dict[str, float | None] = {"hold": None, "face0.15": 0.15, "face0.40": 0.40,
-                                  "face0.80": 0.80}
+                                  "face0.80": 0.80, "to0.15": 0.15, "to0.40": 0.40,
+                                  "to0.80": 0.80}
+#: the lane actions whose clearance eases towards the named one
+EASED: frozenset[str] = frozenset({"to0.15", "to0.40", "to0.80"})
+#: how fast an eased lane's clearance moves [m/s]: the robot's lateral speed at full speed
+#: (`EnvConfig.max_speed_mps`, 0.03 m/s) about 20° off the axis, the largest heading change
+#: `FaceFollow` makes without stopping to turn in place
+LANE_EASE_M_S = 0.01
+#: the clearance [m] an episode's eased lanes start from (`FaceFollow`'s default)
+START_CLEARANCE_M = 0.40
 
 
 def check_lanes(names: Sequence[str]) -> tuple[str, ...]:
@@ -61,15 +75,21 @@ class LaneSteer:
         """`FaceFollow.configure`'s settings."""
         self.follower.configure(decision_period_s, max_turn_rad_s, lidar_max_range_m, lidar,
                                 footprint_radius_m)
+        self._ease_m = LANE_EASE_M_S * float(decision_period_s)
 
     def start(self, pose_est: np.ndarray) -> None:
         """A new episode from its first pose estimate (3,) [m, m, rad]."""
         self.follower.start(pose_est)
+        self.follower.clearance_m = START_CLEARANCE_M
 
     def command(self, name: str, obs: np.ndarray, pose_est: np.ndarray) -> np.ndarray:
         """(2,) float32 normalised (v, ω) of one env step in lane `name` (`LANES`)."""
         clearance = LANES[name]
-        if clearance is not None:
+        if name in EASED and clearance is not None:
+            now = self.follower.clearance_m
+            self.follower.clearance_m = now + float(np.clip(clearance - now, -self._ease_m,
+                                                            self._ease_m))
+        elif clearance is not None:
             self.follower.clearance_m = clearance
         return self.follower.act(obs, {"pose_est": pose_est}, hold=clearance is None)
 
@@ -111,4 +131,5 @@ class LaneActions(gym.Wrapper[np.ndarray, Any, np.ndarray, Any]):
         return obs, float(r), bool(term), bool(trunc), info
 
 
-__all__ = ["LANES", "LaneActions", "LaneSteer", "check_lanes", "is_lane_set"]
+__all__ = ["EASED", "LANES", "LANE_EASE_M_S", "START_CLEARANCE_M", "LaneActions", "LaneSteer",
+           "check_lanes", "is_lane_set"]

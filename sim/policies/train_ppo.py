@@ -51,6 +51,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sim.envs.config import EnvConfig
 from sim.envs.primitives import PRIMITIVES, RoutePrimitives
 from sim.outputs.outdir import (
     OutputError,
@@ -82,6 +83,8 @@ DEFAULT_PRIMITIVES: tuple[str, ...] = ("straight", "left", "right", "slalom")
 PPO_KW: dict[str, Any] = {"n_steps": 64, "batch_size": 64, "n_epochs": 10,
                           "learning_rate": 3e-4, "gae_lambda": 0.95,
                           "clip_range": 0.2, "ent_coef": 0.01}
+#: the env's step [s] where a run sets none (`EnvConfig.decision_period_s`'s default)
+DEFAULT_STEP_S: float = EnvConfig.model_fields["decision_period_s"].default
 #: the discount's time scale [s]: γ = 1 − t/HORIZON_S per decision of t seconds (0.97 per
 #: 3 s decision, 0.99 per 1 s), about the time a tag takes to become reliable
 HORIZON_S = 100.0
@@ -189,7 +192,9 @@ class PPOPolicy:
     """A trained stable-baselines3 PPO model as a route policy (deterministic actions).
 
     Reads the sidecar `<stem>.meta.json` when present (route primitives, action repeat,
-    observation normalisation); without it the model acts on the raw (v, ω) box.
+    the training env's step, observation normalisation); without it the model acts on the
+    raw (v, ω) box. A decision lasts as long as in training (`decision_s`), in env steps
+    of whatever length divides it; an env stepping longer is refused at `reset`.
     """
 
     name = "ppo"
@@ -218,6 +223,12 @@ class PPOPolicy:
             raise PolicyError(f"ppo policy {p}: a discrete (route primitive) model needs its "
                               f"sidecar {mp}, which is missing or names no primitives")
         self.repeat = int(self.meta.get("repeat", 1))
+        #: one decision's length in training [s]: `repeat` steps of the training env's
+        self.decision_s = self.repeat * float(
+            (self.meta.get("env_options") or {}).get("decision_period_s", DEFAULT_STEP_S))
+        #: env steps each decision is held for in the env at hand (set at `reset`)
+        self.hold_steps = self.repeat
+        self._path = p
         self._k = 0
         self._held: np.ndarray | None = None  # the model's last action
         #: the primitives' (v, ω) actions and the model's subset of them (None: a Box model)
@@ -227,12 +238,19 @@ class PPOPolicy:
         self._lanes: LaneSteer | None = None
 
     def reset(self, env: Env, info: Info) -> None:
+        from sim.envs.relock_env import as_relock_env
+
         self._k = 0
         self._held = None
+        u = as_relock_env(env)
+        # a decision lasts as long as in training, whatever the env's step
+        dt = float(u.cfg.decision_period_s)
+        if self.decision_s < dt * (1.0 - 1e-6):
+            raise PolicyError(f"ppo policy {self._path}: trained on {self.decision_s:g} s "
+                              f"decisions, the env steps {dt:g} s; evaluate it with "
+                              f"--decision-period {self.decision_s:g} (or a divisor)")
+        self.hold_steps = max(1, round(self.decision_s / dt))
         if self.primitives is not None and is_lane_set(self.primitives):
-            from sim.envs.relock_env import as_relock_env
-
-            u = as_relock_env(env)
             self._lanes = LaneSteer()
             self._lanes.configure(u.cfg.decision_period_s, u.cfg.max_turn_rad_s,
                                   u.cfg.lidar_max_range_m, u.obs_layout["lidar"],
@@ -250,7 +268,7 @@ class PPOPolicy:
         return o.astype(np.float32)
 
     def act(self, obs: np.ndarray, info: Info) -> np.ndarray:
-        if self._held is None or self._k % self.repeat == 0:
+        if self._held is None or self._k % self.hold_steps == 0:
             held, _ = self.model.predict(self.normalize(obs), deterministic=True)
             self._held = np.asarray(held)
         self._k += 1
@@ -326,7 +344,7 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
     torch.set_num_threads(1)
-    decision_s = repeat * float(env_options.get("decision_period_s", 1.0))
+    decision_s = repeat * float(env_options.get("decision_period_s", DEFAULT_STEP_S))
     kw = {**PPO_KW, "gamma": round(1.0 - decision_s / HORIZON_S, 6), **(ppo_kw or {})}
 
     if vector is None:
@@ -509,6 +527,9 @@ def _main(argv: list[str] | None) -> int:
                     help="a progress line with an ETA on stderr every S seconds "
                          "(0: none)")
     ap.add_argument("--repeat", type=int, default=3, help="env steps per decision")
+    ap.add_argument("--decision-period", type=float, default=None, metavar="S",
+                    help="the env's step [s] (EnvConfig.decision_period_s, default 1; "
+                         "0.05 is Ant-v5's control period); a decision is --repeat steps")
     ap.add_argument("--n-steps", type=int, default=None, metavar="K",
                     help=f"decisions per robot in each PPO rollout (default "
                          f"{PPO_KW['n_steps']})")
@@ -516,6 +537,8 @@ def _main(argv: list[str] | None) -> int:
                     help=f"PPO minibatch size (default {PPO_KW['batch_size']})")
     ap.add_argument("--n-epochs", type=int, default=None, metavar="E",
                     help=f"PPO epochs per update (default {PPO_KW['n_epochs']})")
+    ap.add_argument("--gae-lambda", type=float, default=None, metavar="L",
+                    help=f"GAE's lambda per decision (default {PPO_KW['gae_lambda']})")
     ap.add_argument("--gamma", type=float, default=None,
                     help=f"discount per decision (default 1 - t/{HORIZON_S:g} for a "
                          "decision of t seconds: 0.97 at --repeat 3)")
@@ -532,7 +555,8 @@ def _main(argv: list[str] | None) -> int:
                     help="comma-separated route primitives to choose from "
                          "(straight,left,right,slalom,stop), or lane actions "
                          "(hold,face0.15,face0.40,face0.80: the face follower holds the "
-                         "lane chosen; sim.policies.lanes)")
+                         "lane chosen; to0.15,to0.40,to0.80: it eases towards it, for "
+                         "decisions every step; sim.policies.lanes)")
     ap.add_argument("--continuous", action="store_true",
                     help="act on the raw (v, ω) box instead of the route primitives")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
@@ -542,15 +566,21 @@ def _main(argv: list[str] | None) -> int:
             (a.batch_size is not None and a.batch_size < 2) or \
             (a.n_epochs is not None and a.n_epochs < 1) or \
             (a.gamma is not None and not 0.0 < a.gamma <= 1.0) or \
+            (a.gae_lambda is not None and not 0.0 <= a.gae_lambda <= 1.0) or \
+            (a.decision_period is not None and not 0.0 < a.decision_period <= 10.0) or \
             not 1 <= a.procs <= a.n_envs:
         print("train_ppo: --minutes must be > 0, --n-envs, --repeat, --decisions and "
               "--n-epochs ≥ 1, --progress-s ≥ 0, --n-steps and --batch-size ≥ 2, --gamma "
-              "in (0, 1], --procs in 1..--n-envs", file=sys.stderr)
+              "in (0, 1], --gae-lambda in [0, 1], --decision-period in (0, 10] s, --procs "
+              "in 1..--n-envs", file=sys.stderr)
         return 2
     ppo_kw = {k: v for k, v in (("n_steps", a.n_steps), ("batch_size", a.batch_size),
-                                ("n_epochs", a.n_epochs), ("gamma", a.gamma))
+                                ("n_epochs", a.n_epochs), ("gamma", a.gamma),
+                                ("gae_lambda", a.gae_lambda))
               if v is not None}
     opts: dict[str, Any] = {} if a.budget is None else {"time_budget_s": a.budget}
+    if a.decision_period is not None:
+        opts["decision_period_s"] = a.decision_period
     if a.start_jitter_m is not None:
         opts["start_jitter_m"] = a.start_jitter_m
     if a.start_jitter_deg is not None:

@@ -6,7 +6,7 @@ import pytest
 
 from sim.envs.procgen import ProcgenEnv
 from sim.policies.evaluate import run_episode
-from sim.policies.lanes import LANES, LaneActions, check_lanes
+from sim.policies.lanes import EASED, LANES, LaneActions, check_lanes
 from sim.policies.scripted import FaceFollow
 
 pytestmark = pytest.mark.slow  # seconds each
@@ -16,9 +16,12 @@ LANE_SET = ("hold", "face0.15", "face0.40", "face0.80")
 V4 = {"scenario": "procgen:v2:0", "reward_version": 2, "time_budget_s": 24.0}
 
 
-def test_the_lane_of_face_follow_plays_face_follows_episode():
-    """Always `face0.40` is `FaceFollow` (clearance 0.40): the same actions, step by step."""
-    env = LaneActions(ProcgenEnv(**V4), LANE_SET)
+@pytest.mark.parametrize("lane", ["face0.40", "to0.40"])
+def test_the_lane_of_face_follow_plays_face_follows_episode(lane):
+    """Always `face0.40` (or easing towards 0.40 from 0.40) is `FaceFollow` (clearance
+    0.40): the same actions, step by step."""
+    names = (*LANE_SET, "to0.40")
+    env = LaneActions(ProcgenEnv(**V4), names)
     obs, info = env.reset(seed=2004)
     ref_env = ProcgenEnv(**V4)
     ref_obs, ref_info = ref_env.reset(seed=2004)
@@ -26,7 +29,7 @@ def test_the_lane_of_face_follow_plays_face_follows_episode():
     face.reset(ref_env, ref_info)
     done = False
     while not done:
-        _, r, term, trunc, info = env.step(LANE_SET.index("face0.40"))
+        _, r, term, trunc, info = env.step(names.index(lane))
         ref_obs, r_ref, t2, tr2, ref_info = ref_env.step(face.act(ref_obs, ref_info))
         assert r == r_ref and term == t2 and trunc == tr2
         done = term or trunc
@@ -87,7 +90,7 @@ def test_native_vec_env_lanes_play_what_single_envs_play():
 
 
 def test_lane_sets_refuse_unknown_and_mixed_names():
-    assert check_lanes(LANE_SET) == LANE_SET and set(LANE_SET) == set(LANES)
+    assert check_lanes(LANE_SET) == LANE_SET and set(LANE_SET) | EASED == set(LANES)
     for bad in (("face0.40", "left"), ("lane7",), ()):
         with pytest.raises(ValueError, match="allowed hold, face0.15"):
             check_lanes(bad)
@@ -134,3 +137,64 @@ def test_the_shipped_procgen_v4_lane_policy_beats_straight_on_a_held_out_layout(
     ppo = run_episode(ProcgenEnv(**v4), pol, seed=2012)
     straight = run_episode(ProcgenEnv(**v4), make_policy("straight"), seed=2012)
     assert ppo.collisions == 0 and ppo.n_reliable >= straight.n_reliable + 2
+
+
+def test_a_model_keeps_its_decisions_length_in_seconds(tmp_path, capsys):
+    """A model trained on 0.5 s steps holds each decision 0.5 s in a 0.25 s env (two steps)
+    and is refused, naming the flag, in an env whose steps are longer than its decisions."""
+    pytest.importorskip("stable_baselines3")
+    from sim.policies.env_factory import PolicyError
+    from sim.policies.evaluate import cli_main, make_policy
+    from sim.policies.train_ppo import main
+
+    out = tmp_path / "half.zip"
+    assert main(["--env", "procgen-v4", "--minutes", "1", "--decisions", "32", "--n-envs",
+                 "2", "--n-steps", "16", "--batch-size", "32", "--budget", "6",
+                 "--repeat", "1", "--decision-period", "0.5",
+                 "--primitives", ",".join(LANE_SET), "--out", str(out),
+                 "--progress-s", "0"]) == 0
+    pol = make_policy(f"ppo:{out}")
+    assert pol.decision_s == pytest.approx(0.5)
+    ep = run_episode(ProcgenEnv(**{**V4, "time_budget_s": 6.0, "decision_period_s": 0.25}),
+                     pol, seed=2001)
+    assert pol.hold_steps == 2 and ep.steps == 24 and ep.collisions == 0
+    with pytest.raises(PolicyError, match="--decision-period 0.5"):
+        run_episode(ProcgenEnv(**V4), pol, seed=2001)
+    # testbed policies steps every policy at the model's training step unless told
+    capsys.readouterr()
+    assert cli_main(["--scenario", "procgen-v4", "--seeds", "2001", "--policies", "straight",
+                     "--ppo", str(out), "--budget", "6"]) == 0
+    assert "every policy steps 0.5 s" in capsys.readouterr().err
+    # a step outside (0, 10] s: one line, exit 2
+    assert cli_main(["--scenario", "procgen-v4", "--seeds", "2001", "--policies",
+                     "straight", "--decision-period", "0"]) == 2
+    assert main(["--env", "procgen-v4", "--decision-period", "-1",
+                 "--out", str(tmp_path / "no.zip")]) == 2
+    assert not (tmp_path / "no.zip").exists()
+
+
+def test_eased_lanes_move_as_fast_as_the_robot_follows():
+    """An eased lane's clearance moves `LANE_EASE_M_S` × the step per decision from
+    `START_CLEARANCE_M` and stops at its target; an instant lane jumps; `hold` keeps it."""
+    from sim.policies.lanes import LANE_EASE_M_S, START_CLEARANCE_M, LaneSteer
+
+    env = ProcgenEnv(**{**V4, "decision_period_s": 0.05})
+    obs, info = env.reset(seed=2003)
+    u = env.unwrapped
+    steer = LaneSteer()
+    steer.configure(0.05, u.cfg.max_turn_rad_s, u.cfg.lidar_max_range_m,
+                    u.obs_layout["lidar"], u.footprint.radius_m)
+    steer.start(np.asarray(info["pose_est"], float))
+    pose = np.asarray(info["pose_est"], float)
+    seen = []
+    for k in range(1, 31):
+        steer.command("to0.80" if k <= 20 else "hold", obs, pose)
+        seen.append(steer.follower.clearance_m)
+    np.testing.assert_allclose(seen[:20], START_CLEARANCE_M
+                               + LANE_EASE_M_S * 0.05 * np.arange(1, 21), atol=1e-12)
+    assert seen[20:] == [seen[19]] * 10
+    for _ in range(2000):
+        steer.command("to0.15", obs, pose)
+    assert steer.follower.clearance_m == pytest.approx(0.15, abs=1e-12)
+    steer.command("face0.80", obs, pose)
+    assert steer.follower.clearance_m == 0.80
