@@ -162,6 +162,59 @@ class Lawnmower(HeadingPolicy):
         return base + sign * np.pi * (r - self.leg) / self.turn
 
 
+class FaceMap:
+    """Points (along, left) [m] in an axis frame, binned by `along` in `BIN_M` bins.
+
+    `nearest_left` reads only the bins its window overlaps, so a step's query costs the
+    points near the robot, not every point of the episode so far. It returns exactly what a
+    scan of all the points returns: a point inside the open window lies in one of the bins
+    the window's ends fall in or between.
+    """
+
+    #: the bins' length along the axis [m]
+    BIN_M = 0.5
+
+    def __init__(self) -> None:
+        self._bins: dict[int, np.ndarray] = {}  # bin → (n, 2) (along, left) [m]
+        self._new: dict[int, list[np.ndarray]] = {}  # bin → points added since it was read
+
+    def __len__(self) -> int:
+        return sum(len(a) for a in self._bins.values()) + sum(
+            len(c) for cs in self._new.values() for c in cs)
+
+    def add(self, along_m: np.ndarray, left_m: np.ndarray) -> None:
+        """Add the points (along_m[i], left_m[i]) [m]."""
+        if along_m.size == 0:
+            return
+        pts = np.column_stack([along_m, left_m])
+        k = np.floor(pts[:, 0] / self.BIN_M).astype(np.int64)
+        order = np.argsort(k, kind="stable")
+        k, pts = k[order], pts[order]
+        cut = (np.flatnonzero(np.diff(k)) + 1).tolist()
+        for b, i, j in zip(k[[0, *cut]].tolist(), [0, *cut], [*cut, len(k)]):
+            self._new.setdefault(b, []).append(pts[i:j])
+
+    def _bin(self, b: int) -> np.ndarray | None:
+        new = self._new.pop(b, None)
+        if new is not None:
+            old = self._bins.get(b)
+            self._bins[b] = np.concatenate(new if old is None else [old, *new])
+        return self._bins.get(b)
+
+    def nearest_left(self, lo_m: float, hi_m: float, above_m: float) -> float | None:
+        """The least `left` [m] above `above_m` of the points with lo_m < along < hi_m;
+        None when there is none."""
+        best = np.inf
+        for b in range(int(np.floor(lo_m / self.BIN_M)), int(np.floor(hi_m / self.BIN_M)) + 1):
+            pts = self._bin(b)
+            if pts is None:
+                continue
+            near = (pts[:, 0] > lo_m) & (pts[:, 0] < hi_m) & (pts[:, 1] > above_m)
+            if near.any():
+                best = min(best, float(pts[near, 1].min()))
+        return None if best == np.inf else best
+
+
 class FaceFollow:
     """Drive along the left row's face in a lane `clearance_m` clear of it, from the lidar.
 
@@ -211,8 +264,8 @@ class FaceFollow:
         empty map."""
         p = np.asarray(pose_est, float)
         self.x0, self.y0, self.axis = float(p[0]), float(p[1]), float(p[2])
-        #: the map: (along, left) [m] in the axis frame of the points seen on the left
-        self._map: list[np.ndarray] = []
+        #: the map of the points seen on the left, in the axis frame
+        self._map = FaceMap()
         #: the lane's lateral offset [m] from the start line the policy last aimed at
         self.lane_m = 0.0
 
@@ -233,17 +286,14 @@ class FaceFollow:
         along, lat = dx * c + dy * sn, -dx * sn + dy * c  # the robot in the axis frame
         x, y = self._points(obs, wrap_heading(p[2] - self.axis))
         left = (y > 0.15) & (y < self.face_seen_m)
-        self._map.append(np.column_stack([along + x[left], lat + y[left]]))
-        pts = np.concatenate(self._map)
+        self._map.add(along + x[left], lat + y[left])
         lo, hi = self.window_m
-        near = (pts[:, 0] > along + lo) & (pts[:, 0] < along + hi) & (pts[:, 1] > lat + 0.15)
-        if hold:
-            err_lat = 0.0
-        elif bool(near.any()):
-            self.lane_m = float(pts[near, 1].min()) - self.r_fp - self.clearance_m
+        nearest = None if hold else self._map.nearest_left(along + lo, along + hi, lat + 0.15)
+        if nearest is not None:
+            self.lane_m = nearest - self.r_fp - self.clearance_m
             err_lat = self.lane_m - lat  # > 0: the lane is further left
         else:
-            err_lat = 0.0  # nothing beside: hold the offset
+            err_lat = 0.0  # holding, or nothing beside: keep the offset
         dev = float(np.clip(np.arctan2(err_lat, self.lookahead_m), -self.max_dev,
                             self.max_dev))
         err = wrap_heading(self.axis + dev - p[2])

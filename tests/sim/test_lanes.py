@@ -7,7 +7,7 @@ import pytest
 from sim.envs.procgen import ProcgenEnv
 from sim.policies.evaluate import run_episode
 from sim.policies.lanes import EASED, LANES, LaneActions, check_lanes
-from sim.policies.scripted import FaceFollow
+from sim.policies.scripted import FaceFollow, FaceMap
 
 pytestmark = pytest.mark.slow  # seconds each
 
@@ -198,3 +198,27 @@ def test_eased_lanes_move_as_fast_as_the_robot_follows():
     assert steer.follower.clearance_m == pytest.approx(0.15, abs=1e-12)
     steer.command("face0.80", obs, pose)
     assert steer.follower.clearance_m == 0.80
+
+
+def test_face_map_window_query_is_the_scan_of_every_point():
+    """`FaceMap.nearest_left` reads only the bins its window overlaps; it must return what a
+    scan of all the points returns, including windows whose ends sit on bin edges."""
+    rng = np.random.default_rng(3)
+    fmap = FaceMap()
+    along, left = np.empty(0), np.empty(0)
+    assert fmap.nearest_left(-1.0, 1.5, 0.0) is None
+    for step in range(60):
+        a = rng.uniform(-3.0, 9.0, 40)
+        a[:4] = np.round(a[:4] * 2) / 2  # points exactly on bin edges
+        lf = rng.uniform(0.15, 3.0, 40)
+        fmap.add(a, lf)
+        along, left = np.r_[along, a], np.r_[left, lf]
+        for lo, thr in [(rng.uniform(-4.0, 9.0), rng.uniform(0.0, 2.0)),
+                        (float(np.round(rng.uniform(-4, 9) * 2) / 2), 0.5)]:
+            hi = lo + 2.5
+            near = (along > lo) & (along < hi) & (left > thr)
+            want = float(left[near].min()) if near.any() else None
+            assert fmap.nearest_left(lo, hi, thr) == want, (step, lo, thr)
+    assert len(fmap) == along.size
+    fmap.add(np.empty(0), np.empty(0))
+    assert len(fmap) == along.size
