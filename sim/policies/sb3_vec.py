@@ -46,7 +46,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 
 from sim.envs.primitives import PRIMITIVES
 from sim.envs.vector import RelockVectorEnv
-from sim.policies.lanes import LaneSteer, check_lanes, is_lane_set
+from sim.policies.lanes import LaneSteer, check_lanes, is_continuous_lane, is_lane_set
 
 __all__ = ["NativeVecEnv", "SubprocNativeVecEnv"]
 
@@ -76,7 +76,9 @@ class NativeVecEnv(VecEnv):
         self._lanes: list[LaneSteer] | None = None
         if primitives is not None and is_lane_set(primitives):
             self.primitives = check_lanes(primitives)
-            space = gym.spaces.Discrete(len(self.primitives))
+            space = (gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+                     if is_continuous_lane(self.primitives)
+                     else gym.spaces.Discrete(len(self.primitives)))
             self._lanes = [LaneSteer() for _ in range(n)]
         elif primitives is not None:
             names = tuple(primitives)
@@ -104,6 +106,16 @@ class NativeVecEnv(VecEnv):
         slalom direction (`RoutePrimitives.action`'s)."""
         if self.primitives is None:
             return np.asarray(actions, np.float32).reshape(self.num_envs, 2)
+        if self._lanes is not None and is_continuous_lane(self.primitives):
+            a = np.asarray(actions, float).reshape(-1)
+            if a.shape != (self.num_envs,) or not np.isfinite(a).all():
+                raise ValueError(f"NativeVecEnv actions {actions!r}: expected {self.num_envs} "
+                                 "finite continuous lane actions")
+            assert self._obs is not None and self._pose is not None, "reset first"
+            cmd = np.zeros((self.num_envs, 2), np.float32)
+            for i in np.flatnonzero(active).tolist():
+                cmd[i] = self._lanes[i].command_continuous(a[i], self._obs[i], self._pose[i])
+            return cmd
         k = np.asarray(actions).reshape(-1).astype(np.int64)
         if k.shape != (self.num_envs,) or (k < 0).any() or (k >= len(self.primitives)).any():
             raise ValueError(f"NativeVecEnv actions {actions!r}: expected {self.num_envs} "

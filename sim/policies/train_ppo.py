@@ -63,7 +63,13 @@ from sim.outputs.outdir import (
 )
 from sim.policies.base import Env, Info
 from sim.policies.env_factory import ENV_ALIASES, PolicyError, make_env
-from sim.policies.lanes import LaneActions, LaneSteer, is_lane_set
+from sim.policies.lanes import (
+    CONTINUOUS_LANE,
+    LaneActions,
+    LaneSteer,
+    is_continuous_lane,
+    is_lane_set,
+)
 from sim.policies.train_log import (
     CurveRow,
     format_duration,
@@ -88,6 +94,10 @@ DEFAULT_STEP_S: float = EnvConfig.model_fields["decision_period_s"].default
 #: the discount's time scale [s]: γ = 1 − t/HORIZON_S per decision of t seconds (0.97 per
 #: 3 s decision, 0.99 per 1 s), about the time a tag takes to become reliable
 HORIZON_S = 100.0
+#: gSDE's initial log std per latent feature (`--sde-sample-s`): with the 64 tanh features
+#: about ±0.5, the action's noise starts near 0.5 (a continuous lane: ±0.16 m), the
+#: rl-baselines3-zoo's usual -2
+SDE_LOG_STD_INIT = -2.0
 
 
 def meta_path(model_path: str | Path) -> Path:
@@ -272,6 +282,9 @@ class PPOPolicy:
             held, _ = self.model.predict(self.normalize(obs), deterministic=True)
             self._held = np.asarray(held)
         self._k += 1
+        if self._lanes is not None and is_continuous_lane(self.primitives):
+            return self._lanes.command_continuous(float(self._held.reshape(-1)[0]), obs,
+                                                  np.asarray(info["pose_est"], float))
         if self._lanes is not None and self.primitives is not None:
             name = self.primitives[int(self._held.reshape(()))]
             return self._lanes.command(name, obs, np.asarray(info["pose_est"], float))
@@ -372,8 +385,11 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
                                         "turn": turn, "repeat": repeat, **env_options})
     norm = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0,
                         gamma=kw["gamma"])
+    policy_kw: dict[str, Any] = {"net_arch": [64, 64]}
+    if kw.get("use_sde"):
+        policy_kw["log_std_init"] = SDE_LOG_STD_INIT
     model = PPO("MlpPolicy", norm, seed=seed, device="cpu", verbose=verbose,
-                policy_kwargs={"net_arch": [64, 64]},
+                policy_kwargs=policy_kw,
                 tensorboard_log=None if tb_dir is None else str(tb_dir), **kw)
     rows: list[CurveRow] = []
 
@@ -559,6 +575,9 @@ def _main(argv: list[str] | None) -> int:
                          "decisions every step; sim.policies.lanes)")
     ap.add_argument("--continuous", action="store_true",
                     help="act on the raw (v, ω) box instead of the route primitives")
+    ap.add_argument("--sde-sample-s", type=float, default=None, metavar="S",
+                    help="explore with gSDE (state-dependent noise drawn anew every S s of "
+                         "driving), for continuous actions: --primitives lane or --continuous")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
     if not a.minutes > 0 or a.n_envs < 1 or a.repeat < 1 or \
             (a.decisions is not None and a.decisions < 1) or not a.progress_s >= 0 or \
@@ -568,11 +587,18 @@ def _main(argv: list[str] | None) -> int:
             (a.gamma is not None and not 0.0 < a.gamma <= 1.0) or \
             (a.gae_lambda is not None and not 0.0 <= a.gae_lambda <= 1.0) or \
             (a.decision_period is not None and not 0.0 < a.decision_period <= 10.0) or \
+            (a.sde_sample_s is not None and not a.sde_sample_s > 0.0) or \
             not 1 <= a.procs <= a.n_envs:
         print("train_ppo: --minutes must be > 0, --n-envs, --repeat, --decisions and "
               "--n-epochs ≥ 1, --progress-s ≥ 0, --n-steps and --batch-size ≥ 2, --gamma "
-              "in (0, 1], --gae-lambda in [0, 1], --decision-period in (0, 10] s, --procs "
-              "in 1..--n-envs", file=sys.stderr)
+              "in (0, 1], --gae-lambda in [0, 1], --decision-period in (0, 10] s, "
+              "--sde-sample-s > 0 s, --procs in 1..--n-envs", file=sys.stderr)
+        return 2
+    prims = tuple(p.strip() for p in a.primitives.split(",") if p.strip())
+    if a.sde_sample_s is not None and not (a.continuous or is_continuous_lane(prims)):
+        print(f"train_ppo: --sde-sample-s needs continuous actions (--primitives "
+              f"{CONTINUOUS_LANE} or --continuous), not --primitives {a.primitives}",
+              file=sys.stderr)
         return 2
     ppo_kw = {k: v for k, v in (("n_steps", a.n_steps), ("batch_size", a.batch_size),
                                 ("n_epochs", a.n_epochs), ("gamma", a.gamma),
@@ -585,7 +611,9 @@ def _main(argv: list[str] | None) -> int:
         opts["start_jitter_m"] = a.start_jitter_m
     if a.start_jitter_deg is not None:
         opts["start_jitter_deg"] = a.start_jitter_deg
-    prims = tuple(p.strip() for p in a.primitives.split(",") if p.strip())
+    if a.sde_sample_s is not None:
+        decision_s = a.repeat * (a.decision_period or DEFAULT_STEP_S)
+        ppo_kw.update(use_sde=True, sde_sample_freq=max(1, round(a.sde_sample_s / decision_s)))
     try:
         if a.reward is not None:
             opts["reward"] = _reward_weights(a.reward)

@@ -222,3 +222,100 @@ def test_face_map_window_query_is_the_scan_of_every_point():
     assert len(fmap) == along.size
     fmap.add(np.empty(0), np.empty(0))
     assert len(fmap) == along.size
+
+
+def test_the_continuous_lane_eases_towards_the_clearance_its_action_names():
+    """`lane` maps [-1, 1] linearly onto `LANE_SPAN_M` (clipped), eases there at
+    `LANE_EASE_M_S` like the `to` lanes, and is a Box(-1, 1, (1,)) action of one number."""
+    from sim.policies.lanes import (
+        LANE_EASE_M_S,
+        LANE_SPAN_M,
+        START_CLEARANCE_M,
+        LaneSteer,
+        lane_target_m,
+    )
+
+    lo, hi = LANE_SPAN_M
+    assert lane_target_m(-1.0) == lo and lane_target_m(1.0) == hi
+    assert lane_target_m(0.0) == pytest.approx(0.5 * (lo + hi), abs=1e-15)
+    assert lane_target_m(7.0) == hi and lane_target_m(-7.0) == lo
+    env = LaneActions(ProcgenEnv(**{**V4, "decision_period_s": 0.05}), ("lane",))
+    assert env.action_space.shape == (1,) and env.action_space.low[0] == -1.0
+    obs, info = env.reset(seed=2003)
+    u = env.unwrapped
+    steer = LaneSteer()
+    steer.configure(0.05, u.cfg.max_turn_rad_s, u.cfg.lidar_max_range_m,
+                    u.obs_layout["lidar"], u.footprint.radius_m)
+    steer.start(np.asarray(info["pose_est"], float))
+    pose = np.asarray(info["pose_est"], float)
+    seen = []
+    for _ in range(10):
+        steer.command_continuous(1.0, obs, pose)
+        seen.append(steer.follower.clearance_m)
+    np.testing.assert_allclose(seen, START_CLEARANCE_M + LANE_EASE_M_S * 0.05
+                               * np.arange(1, 11), atol=1e-12)
+    for _ in range(3000):
+        steer.command_continuous(-1.0, obs, pose)
+    assert steer.follower.clearance_m == pytest.approx(lo, abs=1e-12)
+    for bad in (np.nan, [0.1, 0.2]):
+        with pytest.raises(ValueError, match="continuous lane action"):
+            env.step(bad)
+    with pytest.raises(ValueError, match="'lane' alone"):
+        check_lanes(("lane", "hold"))
+
+
+def test_native_vec_env_continuous_lanes_play_what_single_envs_play():
+    """The continuous lane through the PPO adapter against `LaneActions` on single envs,
+    same seeds and actions (some beyond [-1, 1], clipped alike), across an autoreset."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sim.policies.train_ppo import make_native_vec_env, make_train_env
+
+    kw = {"time_budget_s": 6.0, "layout_seeds": (1000, 1003)}
+    nat = make_native_vec_env("procgen-v4", 2, ("lane",), repeat=2, **kw)
+    ref = DummyVecEnv([lambda: make_train_env("procgen-v4", ("lane",), repeat=2, **kw)] * 2)
+    assert nat.action_space == ref.action_space
+    nat.seed(9)
+    ref.seed(9)
+    np.testing.assert_allclose(nat.reset(), ref.reset(), rtol=1e-7, atol=1e-6)
+    ends = 0
+    for a in np.array([[1.0, -1.0], [0.3, 2.5], [-3.0, 0.0], [1.0, 1.0], [0.0, -0.5]]):
+        o1, r1, d1, _ = nat.step(a[:, None].astype(np.float32))
+        o2, r2, d2, _ = ref.step(a[:, None].astype(np.float32))
+        np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(r1, r2, rtol=1e-5, atol=1e-5)
+        assert np.array_equal(d1, d2)
+        ends += int(d2.sum())
+    assert ends >= 2
+    with pytest.raises(ValueError, match="continuous lane actions"):
+        nat.step(np.array([[0.0], [np.nan]], np.float32))
+
+
+def test_a_continuous_lane_model_trains_with_gsde_and_acts(tmp_path):
+    """gSDE on the continuous lane (`--sde-sample-s`): the sidecar records it, the loaded
+    policy plays its mean (the same episode twice), and gSDE with discrete actions is one
+    line, exit 2, nothing written."""
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from sim.policies.evaluate import make_policy
+    from sim.policies.train_ppo import main, meta_path
+
+    out = tmp_path / "lane.zip"
+    assert main(["--env", "procgen-v4", "--minutes", "1", "--decisions", "64", "--n-envs",
+                 "2", "--n-steps", "16", "--batch-size", "32", "--budget", "6",
+                 "--repeat", "1", "--decision-period", "0.5", "--primitives", "lane",
+                 "--sde-sample-s", "2", "--out", str(out), "--progress-s", "0"]) == 0
+    ppo = json.loads(meta_path(out).read_text())["ppo"]
+    assert ppo["use_sde"] is True and ppo["sde_sample_freq"] == 4
+    eps = [run_episode(ProcgenEnv(**{**V4, "time_budget_s": 6.0, "decision_period_s": 0.5}),
+                       make_policy(f"ppo:{out}"), seed=2001) for _ in range(2)]
+    assert eps[0].steps == 12 and eps[0].collisions == 0 and eps[0].distance_m > 0.1
+    assert eps[0].distance_m == pytest.approx(eps[1].distance_m, abs=1e-12)
+    bad = tmp_path / "sde.zip"
+    assert main(["--env", "procgen-v4", "--primitives", ",".join(LANE_SET),
+                 "--sde-sample-s", "2", "--out", str(bad)]) == 2
+    assert main(["--env", "procgen-v4", "--primitives", "lane", "--sde-sample-s", "0",
+                 "--out", str(bad)]) == 2
+    assert not bad.exists() and not meta_path(bad).exists()
