@@ -6,7 +6,7 @@ import pytest
 
 from sim.envs.procgen import ProcgenEnv
 from sim.policies.evaluate import run_episode
-from sim.policies.lanes import EASED, LANES, LaneActions, check_lanes
+from sim.policies.lanes import EASED, LANES, LaneActions, LaneSteer, check_lanes
 from sim.policies.scripted import FaceFollow, FaceMap
 
 pytestmark = pytest.mark.slow  # seconds each
@@ -14,6 +14,37 @@ pytestmark = pytest.mark.slow  # seconds each
 LANE_SET = ("hold", "face0.15", "face0.40", "face0.80")
 #: generator-v2 layouts (the start lane drawn across the aisle), short episodes
 V4 = {"scenario": "procgen:v2:0", "reward_version": 2, "time_budget_s": 24.0}
+
+
+def _steer_after_reset(env, seed: int = 2003):
+    """A `LaneSteer` configured for `env` (0.05 s steps) and started at its reset: (steer,
+    first observation, first pose estimate)."""
+    obs, info = env.reset(seed=seed)
+    u = env.unwrapped
+    steer = LaneSteer()
+    steer.configure(0.05, u.cfg.max_turn_rad_s, u.cfg.lidar_max_range_m,
+                    u.obs_layout["lidar"], u.footprint.radius_m)
+    pose = np.asarray(info["pose_est"], float)
+    steer.start(pose)
+    return steer, obs, pose
+
+
+def _episode_ends_of_equal_steps(nat, ref, actions, seed: int) -> int:
+    """Step the native adapter `nat` and the single envs `ref` alike from `seed` through
+    `actions` (one per step), asserting equal observations, rewards and dones; the number
+    of episodes that ended."""
+    nat.seed(seed)
+    ref.seed(seed)
+    np.testing.assert_allclose(nat.reset(), ref.reset(), rtol=1e-7, atol=1e-6)
+    ends = 0
+    for a in actions:
+        o1, r1, d1, _ = nat.step(a)
+        o2, r2, d2, _ = ref.step(a)
+        np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(r1, r2, rtol=1e-5, atol=1e-5)
+        assert np.array_equal(d1, d2)
+        ends += int(d2.sum())
+    return ends
 
 
 @pytest.mark.parametrize("lane", ["face0.40", "to0.40"])
@@ -73,18 +104,8 @@ def test_native_vec_env_lanes_play_what_single_envs_play():
     nat = make_native_vec_env("procgen-v4", 2, LANE_SET, repeat=3, **kw)
     ref = DummyVecEnv([lambda: make_train_env("procgen-v4", LANE_SET, repeat=3, **kw)] * 2)
     assert nat.action_space == ref.action_space
-    nat.seed(5)
-    ref.seed(5)
-    np.testing.assert_allclose(nat.reset(), ref.reset(), rtol=1e-7, atol=1e-6)
-    ends = 0
-    for a in np.array([[1, 2], [1, 0], [3, 1], [2, 2], [0, 3], [1, 1], [3, 0]]):
-        o1, r1, d1, i1 = nat.step(a)
-        o2, r2, d2, i2 = ref.step(a)
-        np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-5)
-        np.testing.assert_allclose(r1, r2, rtol=1e-5, atol=1e-5)
-        assert np.array_equal(d1, d2)
-        ends += int(d2.sum())
-    assert ends >= 2
+    actions = np.array([[1, 2], [1, 0], [3, 1], [2, 2], [0, 3], [1, 1], [3, 0]])
+    assert _episode_ends_of_equal_steps(nat, ref, actions, seed=5) >= 2
     with pytest.raises(ValueError, match="indices"):
         nat.step(np.array([0, 4]))
 
@@ -176,16 +197,9 @@ def test_a_model_keeps_its_decisions_length_in_seconds(tmp_path, capsys):
 def test_eased_lanes_move_as_fast_as_the_robot_follows():
     """An eased lane's clearance moves `LANE_EASE_M_S` × the step per decision from
     `START_CLEARANCE_M` and stops at its target; an instant lane jumps; `hold` keeps it."""
-    from sim.policies.lanes import LANE_EASE_M_S, START_CLEARANCE_M, LaneSteer
+    from sim.policies.lanes import LANE_EASE_M_S, START_CLEARANCE_M
 
-    env = ProcgenEnv(**{**V4, "decision_period_s": 0.05})
-    obs, info = env.reset(seed=2003)
-    u = env.unwrapped
-    steer = LaneSteer()
-    steer.configure(0.05, u.cfg.max_turn_rad_s, u.cfg.lidar_max_range_m,
-                    u.obs_layout["lidar"], u.footprint.radius_m)
-    steer.start(np.asarray(info["pose_est"], float))
-    pose = np.asarray(info["pose_est"], float)
+    steer, obs, pose = _steer_after_reset(ProcgenEnv(**{**V4, "decision_period_s": 0.05}))
     seen = []
     for k in range(1, 31):
         steer.command("to0.80" if k <= 20 else "hold", obs, pose)
@@ -231,7 +245,6 @@ def test_the_continuous_lane_eases_towards_the_clearance_its_action_names():
         LANE_EASE_M_S,
         LANE_SPAN_M,
         START_CLEARANCE_M,
-        LaneSteer,
         lane_target_m,
     )
 
@@ -241,13 +254,7 @@ def test_the_continuous_lane_eases_towards_the_clearance_its_action_names():
     assert lane_target_m(7.0) == hi and lane_target_m(-7.0) == lo
     env = LaneActions(ProcgenEnv(**{**V4, "decision_period_s": 0.05}), ("lane",))
     assert env.action_space.shape == (1,) and env.action_space.low[0] == -1.0
-    obs, info = env.reset(seed=2003)
-    u = env.unwrapped
-    steer = LaneSteer()
-    steer.configure(0.05, u.cfg.max_turn_rad_s, u.cfg.lidar_max_range_m,
-                    u.obs_layout["lidar"], u.footprint.radius_m)
-    steer.start(np.asarray(info["pose_est"], float))
-    pose = np.asarray(info["pose_est"], float)
+    steer, obs, pose = _steer_after_reset(env)
     seen = []
     for _ in range(10):
         steer.command_continuous(1.0, obs, pose)
@@ -276,18 +283,9 @@ def test_native_vec_env_continuous_lanes_play_what_single_envs_play():
     nat = make_native_vec_env("procgen-v4", 2, ("lane",), repeat=2, **kw)
     ref = DummyVecEnv([lambda: make_train_env("procgen-v4", ("lane",), repeat=2, **kw)] * 2)
     assert nat.action_space == ref.action_space
-    nat.seed(9)
-    ref.seed(9)
-    np.testing.assert_allclose(nat.reset(), ref.reset(), rtol=1e-7, atol=1e-6)
-    ends = 0
-    for a in np.array([[1.0, -1.0], [0.3, 2.5], [-3.0, 0.0], [1.0, 1.0], [0.0, -0.5]]):
-        o1, r1, d1, _ = nat.step(a[:, None].astype(np.float32))
-        o2, r2, d2, _ = ref.step(a[:, None].astype(np.float32))
-        np.testing.assert_allclose(o1, o2, rtol=1e-6, atol=1e-5)
-        np.testing.assert_allclose(r1, r2, rtol=1e-5, atol=1e-5)
-        assert np.array_equal(d1, d2)
-        ends += int(d2.sum())
-    assert ends >= 2
+    actions = np.array([[1.0, -1.0], [0.3, 2.5], [-3.0, 0.0], [1.0, 1.0], [0.0, -0.5]],
+                       np.float32)[:, :, None]
+    assert _episode_ends_of_equal_steps(nat, ref, actions, seed=9) >= 2
     with pytest.raises(ValueError, match="continuous lane actions"):
         nat.step(np.array([[0.0], [np.nan]], np.float32))
 
