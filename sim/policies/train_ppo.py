@@ -100,6 +100,33 @@ HORIZON_S = 100.0
 SDE_LOG_STD_INIT = -2.0
 
 
+def prior_logits(n_actions: int, index: int, p: float) -> np.ndarray:
+    """Logits of a categorical over `n_actions` that picks action `index` with probability
+    `p` and each other action with (1 − p)/(n − 1): the initial policy of `--prior`."""
+    if n_actions < 2 or not 0 <= index < n_actions or not 1.0 / n_actions <= p < 1.0:
+        raise ValueError(f"a prior of p={p} on action {index} of {n_actions}: expected "
+                         f"two or more actions and 1/n ≤ p < 1")
+    logits = np.full(n_actions, np.log((1.0 - p) / (n_actions - 1)))
+    logits[index] = np.log(p)
+    return logits
+
+
+def parse_prior(text: str, primitives: tuple[str, ...] | None) -> tuple[str, float]:
+    """``NAME=P`` of `--prior`: a primitive of `primitives` and its initial probability."""
+    name, sep, value = text.partition("=")
+    try:
+        p = float(value) if sep else float("nan")
+    except ValueError:
+        p = float("nan")
+    if not sep or not np.isfinite(p):
+        raise ValueError(f"--prior {text}: expected NAME=P, e.g. face0.40=0.85")
+    if primitives is None or is_continuous_lane(primitives) or name not in primitives:
+        raise ValueError(f"--prior {text}: {name!r} is not one of the discrete actions "
+                         f"{'(none)' if primitives is None else ','.join(primitives)}")
+    prior_logits(len(primitives), primitives.index(name), p)  # the range check
+    return name, p
+
+
 def meta_path(model_path: str | Path) -> Path:
     """The sidecar `<stem>.meta.json` of a saved model (action mapping, observation stats)."""
     p = Path(model_path)
@@ -331,6 +358,7 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
           max_steps: int | None = None, ppo_kw: dict[str, Any] | None = None,
           verbose: int = 0, vector: bool | None = None, tb_dir: Path | None = None,
           curve: Path | None = None, progress_s: float | None = None, n_procs: int = 1,
+          prior: tuple[str, float] | None = None,
           **env_options: Any) -> dict[str, Any]:
     """Train PPO for `minutes` of wall clock (or `max_steps` decisions) on `env_name`.
 
@@ -348,7 +376,11 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     (`sim.policies.sb3_vec.SubprocNativeVecEnv`, one per core; the same episodes), the
     model's updates in this one; the CPU time counted is this process's and the workers'.
     Without ``gamma`` in `ppo_kw`, γ per decision is ``1 - t/HORIZON_S`` for a decision of
-    t = `repeat` × ``decision_period_s`` seconds (0.97 for the default 3 s).
+    t = `repeat` × ``decision_period_s`` seconds (0.97 for the default 3 s). `prior`
+    ``(name, p)``: the initial policy picks the primitive `name` with probability p and the
+    others evenly (the action head's bias set to `prior_logits`; its weights start near
+    zero), a start from a scripted policy that PPO then moves away from only where its
+    advantages say so.
     """
     # torch and stable-baselines3 (the optional `rl` extra, ~2 s) only when training
     import torch
@@ -360,6 +392,11 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     decision_s = repeat * float(env_options.get("decision_period_s", DEFAULT_STEP_S))
     kw = {**PPO_KW, "gamma": round(1.0 - decision_s / HORIZON_S, 6), **(ppo_kw or {})}
 
+    prior_bias = None
+    if prior is not None:
+        if primitives is None or is_continuous_lane(primitives) or prior[0] not in primitives:
+            raise ValueError(f"prior {prior[0]!r}: not one of the discrete actions")
+        prior_bias = prior_logits(len(primitives), primitives.index(prior[0]), prior[1])
     if vector is None:
         vector = has_vector_entry_point(env_name)
     if n_procs < 1 or n_procs > n_envs or (n_procs > 1 and not vector):
@@ -391,6 +428,10 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
     model = PPO("MlpPolicy", norm, seed=seed, device="cpu", verbose=verbose,
                 policy_kwargs=policy_kw,
                 tensorboard_log=None if tb_dir is None else str(tb_dir), **kw)
+    if prior_bias is not None:
+        head: Any = model.policy.action_net  # a torch.nn.Linear for discrete actions
+        with torch.no_grad():
+            head.bias.copy_(torch.as_tensor(prior_bias))
     rows: list[CurveRow] = []
 
     def cpu_time() -> float:  # this process's CPU time and its workers'
@@ -415,6 +456,7 @@ def train(env_name: str, minutes: float, out: Path, seed: int = 0, n_envs: int =
             "vector": vector, "n_procs": n_procs,
             "primitives": None if primitives is None else list(primitives), "turn": turn,
             "repeat": repeat, "ppo": kw,
+            "prior": None if prior is None else {"action": prior[0], "p": prior[1]},
             "decisions": int(model.num_timesteps), "episodes": len(rows),
             "env_steps": env_steps,
             "wall_s": wall, "cpu_s": cpu,
@@ -578,6 +620,12 @@ def _main(argv: list[str] | None) -> int:
     ap.add_argument("--sde-sample-s", type=float, default=None, metavar="S",
                     help="explore with gSDE (state-dependent noise drawn anew every S s of "
                          "driving), for continuous actions: --primitives lane or --continuous")
+    ap.add_argument("--prior", default=None, metavar="NAME=P",
+                    help="start from a policy that picks the primitive NAME with "
+                         "probability P (the others evenly), e.g. face0.40=0.85: "
+                         "`face`'s lane")
+    ap.add_argument("--ent-coef", type=float, default=None, metavar="C",
+                    help=f"the entropy bonus (default {PPO_KW['ent_coef']})")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
     if not a.minutes > 0 or a.n_envs < 1 or a.repeat < 1 or \
             (a.decisions is not None and a.decisions < 1) or not a.progress_s >= 0 or \
@@ -588,11 +636,13 @@ def _main(argv: list[str] | None) -> int:
             (a.gae_lambda is not None and not 0.0 <= a.gae_lambda <= 1.0) or \
             (a.decision_period is not None and not 0.0 < a.decision_period <= 10.0) or \
             (a.sde_sample_s is not None and not a.sde_sample_s > 0.0) or \
+            (a.ent_coef is not None and not 0.0 <= a.ent_coef < 1.0) or \
             not 1 <= a.procs <= a.n_envs:
         print("train_ppo: --minutes must be > 0, --n-envs, --repeat, --decisions and "
               "--n-epochs ≥ 1, --progress-s ≥ 0, --n-steps and --batch-size ≥ 2, --gamma "
               "in (0, 1], --gae-lambda in [0, 1], --decision-period in (0, 10] s, "
-              "--sde-sample-s > 0 s, --procs in 1..--n-envs", file=sys.stderr)
+              "--sde-sample-s > 0 s, --ent-coef in [0, 1), --procs in 1..--n-envs",
+              file=sys.stderr)
         return 2
     prims = tuple(p.strip() for p in a.primitives.split(",") if p.strip())
     if a.sde_sample_s is not None and not (a.continuous or is_continuous_lane(prims)):
@@ -602,7 +652,7 @@ def _main(argv: list[str] | None) -> int:
         return 2
     ppo_kw = {k: v for k, v in (("n_steps", a.n_steps), ("batch_size", a.batch_size),
                                 ("n_epochs", a.n_epochs), ("gamma", a.gamma),
-                                ("gae_lambda", a.gae_lambda))
+                                ("gae_lambda", a.gae_lambda), ("ent_coef", a.ent_coef))
               if v is not None}
     opts: dict[str, Any] = {} if a.budget is None else {"time_budget_s": a.budget}
     if a.decision_period is not None:
@@ -617,6 +667,8 @@ def _main(argv: list[str] | None) -> int:
     try:
         if a.reward is not None:
             opts["reward"] = _reward_weights(a.reward)
+        prior = None if a.prior is None else \
+            parse_prior(a.prior, None if a.continuous else prims)
         layouts = _layout_range(a.env, a.layouts)
         if layouts is not None:
             opts["layout_seeds"] = layouts
@@ -639,7 +691,7 @@ def _main(argv: list[str] | None) -> int:
                     primitives=None if a.continuous else prims, repeat=a.repeat,
                     max_steps=a.decisions, verbose=a.verbose, vector=vector, tb_dir=a.tb,
                     curve=a.curve, progress_s=a.progress_s or None,
-                    ppo_kw=ppo_kw or None, n_procs=a.procs, **opts)
+                    ppo_kw=ppo_kw or None, n_procs=a.procs, prior=prior, **opts)
     except (ImportError, ValueError, OutputError) as exc:
         print(f"train_ppo: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2

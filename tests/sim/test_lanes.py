@@ -317,3 +317,42 @@ def test_a_continuous_lane_model_trains_with_gsde_and_acts(tmp_path):
     assert main(["--env", "procgen-v4", "--primitives", "lane", "--sde-sample-s", "0",
                  "--out", str(bad)]) == 2
     assert not bad.exists() and not meta_path(bad).exists()
+
+
+def test_a_prior_starts_ppo_from_face_and_is_refused_where_it_names_no_lane(tmp_path, capsys):
+    """`--prior face0.40=P`: before any update the model picks face0.40 with probability P
+    (the others evenly), so its deterministic episode is `face`'s; a prior on a name that
+    is not one of the discrete actions, or with P out of [1/n, 1), is one line, exit 2."""
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    import torch
+    from stable_baselines3 import PPO
+
+    from sim.policies.evaluate import make_policy
+    from sim.policies.train_ppo import main, meta_path, prior_logits, train
+
+    logits = prior_logits(4, 2, 0.85)
+    np.testing.assert_allclose(np.exp(logits), [0.05, 0.05, 0.85, 0.05], rtol=1e-12)
+    out = tmp_path / "prior.zip"
+    train("procgen-v4", 1.0, out, n_envs=2, primitives=LANE_SET, repeat=2, max_steps=32,
+          time_budget_s=12.0, layout_seeds=(1000, 1003), prior=("face0.40", 0.85),
+          ppo_kw={"n_steps": 16, "batch_size": 32, "learning_rate": 0.0})
+    assert json.loads(meta_path(out).read_text())["prior"] == {"action": "face0.40", "p": 0.85}
+    model = PPO.load(out, device="cpu")
+    obs = torch.as_tensor(np.random.default_rng(0).normal(size=(64, 65)), dtype=torch.float32)
+    probs = model.policy.get_distribution(obs).distribution.probs.detach().numpy()
+    np.testing.assert_allclose(probs, np.broadcast_to([0.05, 0.05, 0.85, 0.05], (64, 4)),
+                               atol=0.02)
+    env_kw = {**V4, "time_budget_s": 12.0}
+    ep = run_episode(ProcgenEnv(**env_kw), make_policy(f"ppo:{out}"), seed=2004)
+    ref = run_episode(ProcgenEnv(**env_kw), FaceFollow(), seed=2004)
+    assert ep.distance_m == pytest.approx(ref.distance_m, abs=1e-9) and ep.distance_m > 0.1
+    assert ep.n_reliable == ref.n_reliable
+    for prior in ("face0.25=0.8", "face0.40=1.0", "face0.40=0.2", "face0.40", "face0.40=x"):
+        assert main(["--env", "procgen-v4", "--primitives", ",".join(LANE_SET), "--prior",
+                     prior, "--out", str(tmp_path / "x.zip")]) == 2
+        assert capsys.readouterr().err.count("\n") == 1
+    assert main(["--env", "procgen-v4", "--primitives", "lane", "--prior", "lane=0.9",
+                 "--out", str(tmp_path / "x.zip")]) == 2
+    assert not (tmp_path / "x.zip").exists()
