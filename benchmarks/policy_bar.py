@@ -1,0 +1,175 @@
+"""How often does a 20-layout evaluation find a route better than straight and V?
+
+    python benchmarks/policy_bar.py RUN [RUN ...] [--policy ppo] [--block 20] [--n 20,40]
+        [--draws 20000] [--plot PNG]
+
+Reads the `policies.json` of one or more `testbed policies` runs (the same env, policies
+paired by seed; an episode found in two runs must agree, since a seed's episode is the same
+on one machine) and asks, for `--policy` against straight and V, the learned policy's bar of
+issue 20: per episode, the paired 95 % Student-t interval above zero; per metre, the mean
+difference at least zero.
+
+Prints, per block of `--block` consecutive seeds in the order given (e.g. 2000–2019, then
+4000–4019), and pooled over all seeds: the mean difference, its interval and wins / ties /
+losses against each baseline, and whether the block passes. Then the share of `--draws`
+random sets of N of the evaluated seeds (`--n`; drawn without replacement, with
+replacement where N is more than half of them) on which the bar holds: how likely an
+evaluator's own N layouts are to pass, given what these layouts show. `--plot`: the blocks'
+and the pool's intervals per episode against both baselines, one panel per baseline.
+
+Example (the five held-out sets of docs/policies.md, each ~4 min at 1 s steps):
+
+    for S in 2000 4000 5000 6000 7000; do testbed policies --scenario procgen-v4 \
+        --seeds $S-$((S + 19)) --fidelity fast --policies straight,v,face \
+        --ppo assets/policies/ppo_procgen_v4_lanes.zip --reference ppo --out bar_$S; done
+    python benchmarks/policy_bar.py bar_*/policies.json --policy ppo
+    python benchmarks/policy_bar.py bar_*/policies.json --policy face
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import t as student_t
+
+BASELINES = ("straight", "v")
+METRICS = ("n_reliable", "reliable_per_m")
+
+
+def load_episodes(paths: list[Path]) -> tuple[dict[tuple[str, int], dict[str, Any]], list[int]]:
+    """(policy, seed) → episode over the runs, and the seeds in the order first seen."""
+    by: dict[tuple[str, int], dict[str, Any]] = {}
+    order: list[int] = []
+    for p in paths:
+        try:
+            eps = json.loads(p.read_text())["episodes"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"{p}: not the policies.json of testbed policies ({exc})") from None
+        for e in eps:
+            key = (str(e["policy"]), int(e["seed"]))
+            old = by.get(key)
+            if old is not None and (old["n_reliable"], old["distance_m"]) != \
+                    (e["n_reliable"], e["distance_m"]):
+                raise ValueError(f"{p}: {key[0]} on seed {key[1]} differs from an earlier "
+                                 f"run's ({e['n_reliable']} against {old['n_reliable']} "
+                                 "reliable): not the same code or machine")
+            by[key] = e
+            if key[1] not in order:
+                order.append(key[1])
+    return by, order
+
+
+def paired(d: np.ndarray) -> tuple[float, float, float]:
+    """Mean of the paired differences d (n,) and its 95 % Student-t interval."""
+    h = float(student_t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size))
+    return float(d.mean()), float(d.mean() - h), float(d.mean() + h)
+
+
+def differences(by: dict[tuple[str, int], dict[str, Any]], policy: str, seeds: list[int]
+                ) -> dict[tuple[str, str], np.ndarray]:
+    """(baseline, metric) → policy − baseline per seed (n,)."""
+    return {(b, m): np.array([by[(policy, s)][m] - by[(b, s)][m] for s in seeds], float)
+            for b in BASELINES for m in METRICS}
+
+
+def bar_holds(diff: dict[tuple[str, str], np.ndarray]) -> bool:
+    """Per episode the interval above zero, per metre the mean ≥ 0, against every baseline."""
+    return all(paired(diff[(b, "n_reliable")])[1] > 0 and diff[(b, "reliable_per_m")].mean()
+               >= 0 for b in BASELINES)
+
+
+def pass_share(diff: dict[tuple[str, str], np.ndarray], n: int, draws: int,
+               rng: np.random.Generator) -> float:
+    """Share of `draws` random n-subsets of the seeds on which `bar_holds`."""
+    size = next(iter(diff.values())).size
+    idx = np.stack([rng.choice(size, n, replace=n > size // 2) for _ in range(draws)])
+    q = float(student_t.ppf(0.975, n - 1))
+    ok = np.ones(draws, bool)
+    for b in BASELINES:
+        d = diff[(b, "n_reliable")][idx]
+        ok &= d.mean(axis=1) - q * d.std(axis=1, ddof=1) / np.sqrt(n) > 0
+        ok &= diff[(b, "reliable_per_m")][idx].mean(axis=1) >= 0
+    return float(ok.mean())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("runs", nargs="+", type=Path, help="policies.json of testbed policies")
+    ap.add_argument("--policy", default="ppo")
+    ap.add_argument("--block", type=int, default=20, help="seeds per block (default 20)")
+    ap.add_argument("--n", default="20,40", help="set sizes to resample (default 20,40)")
+    ap.add_argument("--draws", type=int, default=20000)
+    ap.add_argument("--seed", type=int, default=0, help="the resampling's generator")
+    ap.add_argument("--plot", type=Path, default=None, metavar="PNG")
+    a = ap.parse_args(argv)
+    try:
+        sizes = [int(x) for x in a.n.split(",") if x.strip()]
+        by, order = load_episodes(a.runs)
+        seeds = [s for s in order if all((p, s) in by for p in (a.policy, *BASELINES))]
+        if len(seeds) < 2 or a.block < 2 or a.draws < 1 or not sizes or \
+                any(not 2 <= n <= 5 * len(seeds) for n in sizes):
+            raise ValueError(f"{len(seeds)} seeds with {a.policy}, straight and v; need ≥ 2, "
+                             "--block ≥ 2, --draws ≥ 1 and --n in 2..5 × the seeds")
+        if a.plot is not None and a.plot.exists():
+            raise ValueError(f"--plot {a.plot}: exists; not overwritten")
+    except ValueError as exc:
+        print(f"policy_bar: {exc}", file=sys.stderr)
+        return 2
+    blocks = [seeds[i:i + a.block] for i in range(0, len(seeds), a.block)]
+    blocks = [b for b in blocks if len(b) >= 2]
+    rows: list[tuple[str, dict[tuple[str, str], tuple[float, float, float]], bool]] = []
+    for name, ss in [*[(f"{b[0]}–{b[-1]}", b) for b in blocks], ("pooled", seeds)]:
+        diff = differences(by, a.policy, ss)
+        rows.append((f"{name} ({len(ss)})", {k: paired(v) for k, v in diff.items()},
+                     bar_holds(diff)))
+    print(f"{a.policy} minus straight and V, paired by seed (per episode: 95 % interval; "
+          f"per metre: mean)")
+    print(f"{'seeds':<22} {'- straight / ep.':>26} {'/ m':>6} {'- v / ep.':>26} {'/ m':>6}  bar")
+    for name, st, ok in rows:
+        cells = "".join(f" {st[(b, 'n_reliable')][0]:+6.2f} [{st[(b, 'n_reliable')][1]:+6.2f}, "
+                        f"{st[(b, 'n_reliable')][2]:+6.2f}] {st[(b, 'reliable_per_m')][0]:+6.2f}"
+                        for b in BASELINES)
+        print(f"{name:<22}{cells}  {'pass' if ok else 'no'}")
+    rng = np.random.default_rng(a.seed)
+    diff = differences(by, a.policy, seeds)
+    for n in sizes:
+        print(f"random sets of {n} of these {len(seeds)} seeds ({a.draws} draws): the bar "
+              f"holds on {pass_share(diff, n, a.draws, rng):.0%}")
+    if a.plot is not None:
+        _plot(a.plot, a.policy, rows)
+        print(f"wrote {a.plot}")
+    return 0
+
+
+def _plot(path: Path, policy: str,
+          rows: list[tuple[str, dict[tuple[str, str], tuple[float, float, float]], bool]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 0.5 * len(rows) + 1.6), sharey=True)
+    y = np.arange(len(rows))[::-1]
+    for ax, b in zip(axes, BASELINES):
+        for yi, (name, st, _) in zip(y, rows):
+            m, lo, hi = st[(b, "n_reliable")]
+            colour = "tab:green" if lo > 0 else "tab:red"
+            ax.errorbar(m, yi, xerr=[[m - lo], [hi - m]], fmt="o", color=colour, capsize=3,
+                        mfc="black" if name.startswith("pooled") else colour)
+        ax.axvline(0.0, color="grey", lw=1)
+        ax.set_xlabel(f"{policy} − {b}: reliable tags per episode (95 % CI)")
+        ax.grid(alpha=0.3)
+    axes[0].set_yticks(y, [r[0] for r in rows])
+    fig.suptitle(f"{policy} against straight and V, per set of held-out layouts "
+                 "(green: interval above zero)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
