@@ -49,10 +49,9 @@ def _episode(job: tuple[str, str, int]) -> tuple[str, int, int, int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     import numpy as np
-    from scipy.stats import t as student_t
 
     from sim.policies.env_factory import PolicyError
-    from sim.policies.evaluate import parse_seeds
+    from sim.policies.evaluate import paired_interval, parse_seeds
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env", default="procgen-v4")
@@ -80,11 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     for n in names:
         x = np.array([rel[(n, s)] for s in seeds], float)
         d = x - np.array([rel[("defaults", s)] for s in seeds], float)
-        h = float(student_t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size))
+        mean, low, high = paired_interval(d)
         cov = sum(c for m, _, _, c, _ in res if m == n)
         col = sum(k for m, _, _, _, k in res if m == n)
-        print(f"{n:<30} {x.mean():8.2f}  {d.mean():+7.2f} [{d.mean() - h:+6.2f}, "
-              f"{d.mean() + h:+6.2f}]  {(d > 0).sum():>2}/{(d == 0).sum()}/{(d < 0).sum()}  "
+        print(f"{n:<30} {x.mean():8.2f}  {mean:+7.2f} [{low:+6.2f}, "
+              f"{high:+6.2f}]  {(d > 0).sum():>2}/{(d == 0).sum()}/{(d < 0).sum()}  "
               f"{cov / max(x.sum(), 1):7.0%}  {col}")
     return 0
 

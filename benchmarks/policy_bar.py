@@ -66,8 +66,9 @@ def load_episodes(paths: list[Path]) -> tuple[dict[tuple[str, int], dict[str, An
 
 def paired(d: np.ndarray) -> tuple[float, float, float]:
     """Mean of the paired differences d (n,) and its 95 % Student-t interval."""
-    h = float(student_t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size))
-    return float(d.mean()), float(d.mean() - h), float(d.mean() + h)
+    from sim.policies.evaluate import paired_interval
+
+    return paired_interval(d)
 
 
 def differences(by: dict[tuple[str, int], dict[str, Any]], policy: str, seeds: list[int]

@@ -274,13 +274,9 @@ def _run(spec: Spec) -> dict[str, Any]:
 
 def student(d: np.ndarray) -> tuple[float, float, float]:
     """(mean, low, high) of the 95 % Student-t interval of the mean of d."""
-    from scipy.stats import t as student_t
+    from sim.policies.evaluate import paired_interval
 
-    m = float(d.mean())
-    if d.size < 2:
-        return m, float("nan"), float("nan")
-    half = float(student_t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size))
-    return m, m - half, m + half
+    return paired_interval(d)
 
 
 def table(rows: list[dict[str, Any]], names: Sequence[str], seeds: Sequence[int],

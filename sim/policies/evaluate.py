@@ -187,6 +187,17 @@ PAIRED_METRICS: dict[str, tuple[str, float]] = {"reliable_per_m": ("per m", TIE_
                                                 "n_reliable": ("per ep.", 0.0)}
 
 
+def paired_interval(d: np.ndarray) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of paired differences d (n,) and its two-sided 95 %
+    Student-t interval (low and high NaN for n < 2)."""
+    d = np.asarray(d, float)
+    m = float(d.mean())
+    if d.size < 2:
+        return m, float("nan"), float("nan")
+    half = float(student_t.ppf(0.975, d.size - 1) * d.std(ddof=1) / np.sqrt(d.size))
+    return m, m - half, m + half
+
+
 def paired_table(results: list[EpisodeResult], reference: str,
                  metric: str = "reliable_per_m") -> str:
     """Per env, `reference` minus every other policy in `metric` (`PAIRED_METRICS`: reliable
@@ -212,8 +223,8 @@ def paired_table(results: list[EpisodeResult], reference: str,
             d = np.array([ref[s] - other[s] for s in seeds])
             n = d.size
             if n >= 2:
-                half = float(student_t.ppf(0.975, n - 1) * d.std(ddof=1) / np.sqrt(n))
-                ci = f"[{d.mean() - half:+6.2f}, {d.mean() + half:+6.2f}]"
+                _, low, high = paired_interval(d)
+                ci = f"[{low:+6.2f}, {high:+6.2f}]"
             else:
                 ci = f"{'—':>16}"
             tie = np.abs(d) <= tie_at

@@ -397,6 +397,13 @@ def test_paired_table_differences_interval_and_wins_by_seed():
     assert wtl == "3/0/0"
     assert rows["planner-straight"][1] == "0/3/0"
     assert paired_table(res, "lawnmower") == ""
+    # the interval itself, public for scripts that pool runs: exact, and NaN below n = 2
+    from sim.policies.evaluate import paired_interval
+
+    assert paired_interval(np.array([1.0, 2.0, 3.0])) == pytest.approx(
+        (2.0, 2.0 - half, 2.0 + half), rel=1e-12)
+    m1, lo1, hi1 = paired_interval(np.array([4.0]))
+    assert m1 == 4.0 and np.isnan(lo1) and np.isnan(hi1)
 
 
 def test_planner_predicts_reads_only_from_the_antennas_in_the_port_cycle():
