@@ -17,6 +17,9 @@ replacement where N is more than half of them) on which the bar holds: how likel
 evaluator's own N layouts are to pass, given what these layouts show. `--plot`: the blocks'
 and the pool's intervals per episode against both baselines, one panel per baseline.
 
+A run of `testbed policies --repeats K` pairs each seed's mean over the repeats that the
+policy and both baselines played (runs may add repeats to one another's seeds).
+
 Example (the five held-out sets of docs/policies.md, each ~4 min at 1 s steps):
 
     for S in 2000 4000 5000 6000 7000; do testbed policies --scenario procgen-v4 \
@@ -41,9 +44,13 @@ BASELINES = ("straight", "v")
 METRICS = ("n_reliable", "reliable_per_m")
 
 
-def load_episodes(paths: list[Path]) -> tuple[dict[tuple[str, int], dict[str, Any]], list[int]]:
-    """(policy, seed) → episode over the runs, and the seeds in the order first seen."""
-    by: dict[tuple[str, int], dict[str, Any]] = {}
+Key = tuple[str, int, int]  # (policy, seed, repeat)
+
+
+def load_episodes(paths: list[Path]) -> tuple[dict[Key, dict[str, Any]], list[int]]:
+    """(policy, seed, repeat) → episode over the runs (repeat 0 where a run has none), and
+    the seeds in the order first seen."""
+    by: dict[Key, dict[str, Any]] = {}
     order: list[int] = []
     for p in paths:
         try:
@@ -51,11 +58,12 @@ def load_episodes(paths: list[Path]) -> tuple[dict[tuple[str, int], dict[str, An
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ValueError(f"{p}: not the policies.json of testbed policies ({exc})") from None
         for e in eps:
-            key = (str(e["policy"]), int(e["seed"]))
+            key = (str(e["policy"]), int(e["seed"]), int(e.get("repeat", 0)))
             old = by.get(key)
             if old is not None and (old["n_reliable"], old["distance_m"]) != \
                     (e["n_reliable"], e["distance_m"]):
-                raise ValueError(f"{p}: {key[0]} on seed {key[1]} differs from an earlier "
+                rep = f" repeat {key[2]}" if key[2] else ""
+                raise ValueError(f"{p}: {key[0]} on seed {key[1]}{rep} differs from an earlier "
                                  f"run's ({e['n_reliable']} against {old['n_reliable']} "
                                  "reliable): not the same code or machine")
             by[key] = e
@@ -71,10 +79,19 @@ def paired(d: np.ndarray) -> tuple[float, float, float]:
     return paired_interval(d)
 
 
-def differences(by: dict[tuple[str, int], dict[str, Any]], policy: str, seeds: list[int]
+def common_repeats(by: dict[Key, dict[str, Any]], policy: str, seed: int) -> list[int]:
+    """The repeats of `seed` that `policy` and every baseline played."""
+    reps = [{k for (p, s, k) in by if p == q and s == seed} for q in (policy, *BASELINES)]
+    return sorted(set.intersection(*reps))
+
+
+def differences(by: dict[Key, dict[str, Any]], policy: str, seeds: list[int]
                 ) -> dict[tuple[str, str], np.ndarray]:
-    """(baseline, metric) → policy − baseline per seed (n,)."""
-    return {(b, m): np.array([by[(policy, s)][m] - by[(b, s)][m] for s in seeds], float)
+    """(baseline, metric) → policy − baseline per seed (n,): a seed's mean over the
+    repeats all of them played (`testbed policies --repeats`)."""
+    reps = {s: common_repeats(by, policy, s) for s in seeds}
+    return {(b, m): np.array([np.mean([by[(policy, s, k)][m] - by[(b, s, k)][m]
+                                       for k in reps[s]]) for s in seeds], float)
             for b in BASELINES for m in METRICS}
 
 
@@ -111,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sizes = [int(x) for x in a.n.split(",") if x.strip()]
         by, order = load_episodes(a.runs)
-        seeds = [s for s in order if all((p, s) in by for p in (a.policy, *BASELINES))]
+        seeds = [s for s in order if common_repeats(by, a.policy, s)]
         if len(seeds) < 2 or a.block < 2 or a.draws < 1 or not sizes or \
                 any(not 2 <= n <= 5 * len(seeds) for n in sizes):
             raise ValueError(f"{len(seeds)} seeds with {a.policy}, straight and v; need ≥ 2, "
@@ -128,8 +145,11 @@ def main(argv: list[str] | None = None) -> int:
         diff = differences(by, a.policy, ss)
         rows.append((f"{name} ({len(ss)})", {k: paired(v) for k, v in diff.items()},
                      bar_holds(diff)))
+    nrep = sorted({len(common_repeats(by, a.policy, s)) for s in seeds})
+    span = f"{nrep[0]}" if len(nrep) == 1 else f"{nrep[0]}–{nrep[-1]}"
+    each = "" if nrep == [1] else f"; a seed's value: its mean over {span} repeats"
     print(f"{a.policy} minus straight and V, paired by seed (per episode: 95 % interval; "
-          f"per metre: mean)")
+          f"per metre: mean{each})")
     print(f"{'seeds':<22} {'- straight / ep.':>26} {'/ m':>6} {'- v / ep.':>26} {'/ m':>6}  bar")
     for name, st, ok in rows:
         cells = "".join(f" {st[(b, 'n_reliable')][0]:+6.2f} [{st[(b, 'n_reliable')][1]:+6.2f}, "

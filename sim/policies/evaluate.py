@@ -6,6 +6,13 @@ random streams (reader MAC and noise, phase offsets, odometry, lidar); the layou
 scenario's, except on `procgen` (`relock/Procgen-v1`, `-v2`, `-v3`, `-v4`), where the seed
 picks the layout too (`scenarios.procgen.layout(seed)`; v4: `layout(seed, version=2)`), so
 policies are paired on the same layouts.
+
+`--repeats K` plays each seed K times: repeat 0 is the seed's own episode, repeat k ≥ 1 the
+same layout (the same scenario, on `procgen` the seed's layout through `reset(options=
+{"layout_seed": seed})`) under the noise streams of `repeat_seed(seed, k)`. Every policy gets
+the same noise seeds, and the paired tables pair a seed's means over its repeats, so a
+difference between policies is measured against the layouts' spread, not the episodes'
+radio luck.
 """
 
 from __future__ import annotations
@@ -58,6 +65,19 @@ class EpisodeResult:
     reads: int
     episode_return: float
     wall_s: float
+    #: 0: the seed's own episode; k ≥ 1: the same layout under `repeat_seed(seed, k)`'s noise
+    repeat: int = 0
+
+
+def repeat_seed(seed: int, repeat: int) -> int:
+    """The reset seed of repeat `repeat` of `seed`: `seed` itself for repeat 0, else a 32-bit
+    seed drawn from `numpy.random.SeedSequence([seed, repeat])` (distinct streams for every
+    (seed, repeat), the same on every machine)."""
+    if repeat == 0:
+        return int(seed)
+    if repeat < 0 or seed < 0:
+        raise PolicyError(f"repeat {repeat} of seed {seed}: expected seed, repeat ≥ 0")
+    return int(np.random.SeedSequence([int(seed), int(repeat)]).generate_state(1)[0])
 
 
 def make_policy(name: str) -> Policy:
@@ -79,11 +99,19 @@ def make_policy(name: str) -> Policy:
 
 
 def run_episode(env: Env, policy: Policy, seed: int, env_name: str = "",
-                traces: list[EpisodeTrace] | None = None) -> EpisodeResult:
+                traces: list[EpisodeTrace] | None = None, repeat: int = 0) -> EpisodeResult:
     """Run one episode to termination or truncation; returns its scores (and appends its
-    `sim.policies.outputs.EpisodeTrace` to `traces` if given)."""
+    `sim.policies.outputs.EpisodeTrace` to `traces` if given). Repeat k ≥ 1 plays seed's
+    layout under `repeat_seed(seed, k)`'s noise (module docstring)."""
     t0 = time.perf_counter()
-    obs, info = env.reset(seed=int(seed))
+    if repeat == 0:
+        obs, info = env.reset(seed=int(seed))
+    else:
+        from sim.envs.procgen import ProcgenEnv
+
+        procedural = isinstance(getattr(env, "unwrapped", env), ProcgenEnv)
+        obs, info = env.reset(seed=repeat_seed(seed, repeat),
+                              options={"layout_seed": int(seed)} if procedural else None)
     policy.reset(env, info)
     ret, steps = 0.0, 0
     rows = [(info["t_s"], *info["pose_gt"], info["distance_m"], info["n_reliable"])]
@@ -101,7 +129,8 @@ def run_episode(env: Env, policy: Policy, seed: int, env_name: str = "",
         h = np.asarray(rows, float)
         tr = u.tracker
         traces.append(EpisodeTrace(
-            env=env_name or u.cfg.scenario, policy=pname, seed=int(seed), t_s=h[:, 0],
+            env=env_name or u.cfg.scenario, policy=pname, seed=int(seed), repeat=int(repeat),
+            t_s=h[:, 0],
             pose_gt=h[:, 1:4], distance_m=h[:, 4], n_reliable=h[:, 5].astype(int),
             true_pos_m=np.asarray(u.truth_pos_m, float), est_pos_m=tr.pos_m.copy(),
             ci_m=tr.ci_m.copy(), reliable=tr.reliable.copy()))
@@ -120,31 +149,41 @@ def run_episode(env: Env, policy: Policy, seed: int, env_name: str = "",
         median_error_reliable_m=float(np.median(err)) if err.size else float("nan"),
         n_covered=n_cov, collisions=int(u.collisions), reads=int(u.reads_total),
         episode_return=ret,
-        wall_s=time.perf_counter() - t0)
+        wall_s=time.perf_counter() - t0, repeat=int(repeat))
 
 
 def evaluate(envs: list[str], policies: list[str], seeds: list[int],
              env_options: dict[str, Any] | None = None, progress: bool = True,
-             traces: list[EpisodeTrace] | None = None) -> list[EpisodeResult]:
-    """Every policy on every env and seed (one env instance per env name); with `traces`,
-    each episode's `EpisodeTrace` is appended to it."""
+             traces: list[EpisodeTrace] | None = None, repeats: int = 1
+             ) -> list[EpisodeResult]:
+    """Every policy on every env and seed, each seed `repeats` times (`run_episode`'s
+    repeats 0..repeats − 1; one env instance per env name); with `traces`, each episode's
+    `EpisodeTrace` is appended to it."""
+    if not 1 <= repeats <= MAX_REPEATS:
+        raise PolicyError(f"--repeats {repeats}: expected 1..{MAX_REPEATS}")
     out: list[EpisodeResult] = []
-    count = Bar("policies", len(envs) * len(policies) * len(seeds), enabled=False)
+    count = Bar("policies", len(envs) * len(policies) * len(seeds) * repeats, enabled=False)
     for name in envs:
         env = make_env(name, **(env_options or {}))
         for pname in policies:
-            for s in seeds:
-                res = run_episode(env, make_policy(pname), s, env_name=name, traces=traces)
+            for s, k in ((s, k) for s in seeds for k in range(repeats)):
+                res = run_episode(env, make_policy(pname), s, env_name=name, traces=traces,
+                                  repeat=k)
                 out.append(res)
                 count.update(len(out))
                 if progress:
                     left = ("" if len(out) == count.total else
                             f", ETA {fmt_duration(count.rate_eta_s())}")
-                    print(f"  {name:<10} {res.policy:<10} seed {s}: {res.n_reliable}/"
+                    rep = f" repeat {k}" if repeats > 1 else ""
+                    print(f"  {name:<10} {res.policy:<10} seed {s}{rep}: {res.n_reliable}/"
                           f"{res.n_tags} reliable, {res.distance_m:.1f} m, "
                           f"{res.collisions} collisions ({res.wall_s:.1f} s; episode "
                           f"{len(out)} of {count.total:.0f}{left})", file=sys.stderr)
     return out
+
+
+#: the most repeats per seed `evaluate` plays
+MAX_REPEATS = 100
 
 
 def summary_table(results: list[EpisodeResult]) -> str:
@@ -201,26 +240,29 @@ def paired_interval(d: np.ndarray) -> tuple[float, float, float]:
 def paired_table(results: list[EpisodeResult], reference: str,
                  metric: str = "reliable_per_m") -> str:
     """Per env, `reference` minus every other policy in `metric` (`PAIRED_METRICS`: reliable
-    tags per metre, or per episode), paired by seed: mean difference, its 95 % Student-t
-    interval over the seeds (n ≥ 2) and wins / ties / losses. Empty when the reference is
-    missing or no seed is shared."""
+    tags per metre, or per episode), paired by seed (a seed's value: its mean over the
+    repeats both policies played): mean difference, its 95 % Student-t interval over the
+    seeds (n ≥ 2) and wins / ties / losses. Empty when the reference is missing or no seed
+    is shared."""
     title, tie_at = PAIRED_METRICS[metric]
     lines: list[str] = []
     envs = list(dict.fromkeys(r.env for r in results))
     for env in envs:
-        ref = {r.seed: float(getattr(r, metric)) for r in results
+        ref = {(r.seed, r.repeat): float(getattr(r, metric)) for r in results
                if r.env == env and r.policy == reference}
         if not ref:
             continue
         for pol in dict.fromkeys(r.policy for r in results if r.env == env):
             if pol == reference:
                 continue
-            other = {r.seed: float(getattr(r, metric)) for r in results
+            other = {(r.seed, r.repeat): float(getattr(r, metric)) for r in results
                      if r.env == env and r.policy == pol}
-            seeds = sorted(set(ref) & set(other))
+            both = set(ref) & set(other)
+            seeds = sorted({s for s, _ in both})
             if not seeds:
                 continue
-            d = np.array([ref[s] - other[s] for s in seeds])
+            d = np.array([np.mean([ref[k] - other[k] for k in both if k[0] == s])
+                          for s in seeds])
             n = d.size
             if n >= 2:
                 _, low, high = paired_interval(d)
@@ -290,6 +332,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ppo", metavar="PATH",
                     help="also evaluate this trained PPO policy (.zip; its pickled entries are "
                          "replaced, never unpickled, and a file with others is refused)")
+    ap.add_argument("--repeats", type=int, default=1, metavar="K",
+                    help="play each seed K times: its own episode, then its layout under K − 1 "
+                         "other noise seeds (reader, phase offsets, odometry, lidar; the same "
+                         "for every policy); the paired tables pair the seeds' means "
+                         f"(default 1, at most {MAX_REPEATS})")
     ap.add_argument("--budget", type=float, metavar="S", help="time budget per episode [s]")
     ap.add_argument("--fidelity", choices=("fast", "full"), default=None)
     ap.add_argument("--decision-period", type=float, default=None, metavar="S",
@@ -319,12 +366,12 @@ POLICIES_COMMAND = "testbed policies"
 
 
 def policies_json(res: list[EpisodeResult], seeds: list[int], envs: list[str],
-                  pols: list[str], opts: dict[str, Any]) -> str:
+                  pols: list[str], opts: dict[str, Any], repeats: int = 1) -> str:
     """`policies.json`: the episodes and the options; wall-clock seconds only under
     "timing", so the rest is the same for the same seeds."""
     episodes = [{k: v for k, v in asdict(r).items() if k != "wall_s"} for r in res]
-    return json.dumps({"episodes": episodes, "seeds": seeds, "envs": envs, "policies": pols,
-                       "env_options": opts,
+    return json.dumps({"episodes": episodes, "seeds": seeds, "repeats": repeats, "envs": envs,
+                       "policies": pols, "env_options": opts,
                        "timing": {"episode_wall_s": [r.wall_s for r in res]}},
                       indent=2, default=float) + "\n"
 
@@ -340,6 +387,8 @@ def cli_main(argv: list[str] | None = None) -> int:
         made = [make_policy(p) for p in pols]  # fail fast on a bad name
         names = [m.name for m in made]
         seeds = parse_seeds(a.seeds)
+        if not 1 <= a.repeats <= MAX_REPEATS:
+            raise PolicyError(f"--repeats {a.repeats}: expected 1..{MAX_REPEATS}")
         if a.reference is not None and a.reference not in names:
             raise PolicyError(f"--reference {a.reference!r}: not among the evaluated policies")
         opts: dict[str, Any] = {}
@@ -378,13 +427,15 @@ def cli_main(argv: list[str] | None = None) -> int:
             out = OutputDir(a.out, POLICIES_COMMAND, force=a.force, inputs=inputs)
         t0 = time.perf_counter()
         traces: list[EpisodeTrace] | None = [] if out is not None else None
-        res = evaluate(envs, pols, seeds, opts, traces=traces)
+        res = evaluate(envs, pols, seeds, opts, traces=traces, repeats=a.repeats)
         text = summary_table(res)
         reference = a.reference or ("planner" if "planner" in names else names[0])
         paired = paired_table(res, reference)
         if paired:
-            text += ("\n\npaired by seed (reliable tags per metre; w/t/l: seeds the first "
-                     "policy wins / ties / loses)\n" + paired)
+            each = (f"; a seed's value: its mean over {a.repeats} repeats" if a.repeats > 1
+                    else "")
+            text += (f"\n\npaired by seed (reliable tags per metre; w/t/l: seeds the first "
+                     f"policy wins / ties / loses{each})\n" + paired)
             text += ("\n\npaired by seed (reliable tags per episode, the same time "
                      "budget)\n" + paired_table(res, reference, "n_reliable"))
         print(text)
@@ -396,7 +447,7 @@ def cli_main(argv: list[str] | None = None) -> int:
             with out.staged() as d:
                 atomic_write_text(d / "policies.txt", text + "\n")
                 atomic_write_text(d / "policies.json", policies_json(res, seeds, envs, pols,
-                                                                     opts))
+                                                                     opts, a.repeats))
                 write_plot(d / "policies.png", traces or [])
                 write_recording(d / "policies.rrd", traces or [])
             print(f"wrote {out.path}/policies.txt, policies.json, policies.png, policies.rrd")

@@ -1,12 +1,13 @@
 """What `testbed policies --out DIR` leaves beside its tables: a rerun recording and a plot.
 
 - `policies.rrd` (rerun-sdk 0.41, timeline `sim_time`): per env `<env>/tags/true` (static
-  Points3D) and per episode `<env>/<policy>/seed<N>/`: `path` (static LineStrips3D of the
+  Points3D) and per episode `<env>/<policy>/seed<N>/` (`seed<N>/repeat<K>/` for repeats
+  K ≥ 1 of `testbed policies --repeats`): `path` (static LineStrips3D of the
   true base path), `robot` (Points3D of the base over time), `tags` (static Ellipsoids3D of
   the final estimates with their CI95 half-widths, reliable ones green) and the Scalars
   `plots/<env>/<policy>/seed<N>/reliable_tags` over time.
-- `policies.png`: per env, the first seed's true base path of every policy over the true tags
-  (top view), and its reliable tags against metres driven.
+- `policies.png`: per env, the first seed's true base path (its repeat 0) of every policy over
+  the true tags (top view), and its reliable tags against metres driven.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ class EpisodeTrace:
     est_pos_m: np.ndarray  # (T, 3), NaN where unsolved
     ci_m: np.ndarray  # (T, 3) CI95 half-widths, inf where unsolved
     reliable: np.ndarray  # (T,) bool
+    repeat: int = 0  # `sim.policies.evaluate.run_episode`'s repeat
 
 
 def _slug(text: str) -> str:
@@ -58,7 +60,8 @@ def write_recording(path: str | os.PathLike[str], traces: list[EpisodeTrace]) ->
                 rec.log(f"{env}/tags/true", rr.Points3D(tr.true_pos_m, radii=0.02,
                                                        colors=[[200, 200, 200]]), static=True)
                 done_envs.add(env)
-            root = f"{env}/{_slug(tr.policy)}/seed{tr.seed}"
+            episode = f"seed{tr.seed}" + (f"/repeat{tr.repeat}" if tr.repeat else "")
+            root = f"{env}/{_slug(tr.policy)}/{episode}"
             xyz = np.column_stack([tr.pose_gt[:, :2], np.zeros(tr.t_s.size)])
             rec.log(f"{root}/path", rr.LineStrips3D([xyz], colors=[[60, 120, 220]]), static=True)
             if tr.t_s.size:
@@ -66,7 +69,7 @@ def write_recording(path: str | os.PathLike[str], traces: list[EpisodeTrace]) ->
                                  indexes=[rr.TimeColumn(TIMELINE, duration=tr.t_s)],
                                  columns=rr.Points3D.columns(positions=xyz).partition(
                                      np.ones(tr.t_s.size, int)))
-                rec.send_columns(f"plots/{env}/{_slug(tr.policy)}/seed{tr.seed}/reliable_tags",
+                rec.send_columns(f"plots/{env}/{_slug(tr.policy)}/{episode}/reliable_tags",
                                  indexes=[rr.TimeColumn(TIMELINE, duration=tr.t_s)],
                                  columns=rr.Scalars.columns(
                                      scalars=tr.n_reliable.astype(float)))

@@ -144,6 +144,7 @@ def test_episode_trace_follows_the_episode():
 
 
 @pytest.mark.parametrize("argv", [["--policies", "teleport"], ["--seeds", "x"],
+                                  ["--repeats", "0"], ["--repeats", "101"],
                                   ["--policies", "ppo:/nonexistent/policy.zip"]])
 def test_cli_bad_input_is_one_line_exit_2(argv, capsys):
     assert cli_main(["--scenario", "lab", "--budget", "2", *argv]) == 2
@@ -404,6 +405,58 @@ def test_paired_table_differences_interval_and_wins_by_seed():
         (2.0, 2.0 - half, 2.0 + half), rel=1e-12)
     m1, lo1, hi1 = paired_interval(np.array([4.0]))
     assert m1 == 4.0 and np.isnan(lo1) and np.isnan(hi1)
+    # repeats: a seed's value is its mean over the repeats both played (seed 1: planner −
+    # v = +1 and +3 → +2; seed 2: +2 and +4 → +3; seed 3 only repeat 0: +3); v's extra
+    # repeat 2 of seed 1 has no planner episode and is left out
+    from dataclasses import replace
+
+    rep = [replace(ep("planner", 1, 8.0), repeat=1), replace(ep("planner", 2, 9.0), repeat=1),
+           replace(ep("v", 1, 5.0), repeat=1), replace(ep("v", 2, 5.0), repeat=1),
+           replace(ep("v", 1, -50.0), repeat=2)]
+    f = paired_table([r for r in res if r.policy in ("planner", "v")] + rep, "planner")
+    (line,) = f.splitlines()[2:]
+    assert line.split()[4] == "3" and float(line.split()[5]) == pytest.approx(8.0 / 3.0, abs=0.01)
+
+
+def test_repeats_replay_the_seeds_layout_under_other_noise(tmp_path):
+    """`--repeats 3` on procgen-v4: repeat 0 is the seed's own episode; repeats 1 and 2 keep
+    its layout (the same tags, the same places) under other noise (other reads); on a
+    scenario env (lab) the seed picks only the noise, so repeats are other noise too."""
+    from sim.outputs.recording import recorded_entities
+    from sim.policies.evaluate import make_env, make_policy, repeat_seed, run_episode
+
+    seeds = [repeat_seed(s, k) for s in range(50) for k in range(4)]
+    assert len(set(seeds)) == len(seeds) and all(0 <= x < 2**32 for x in seeds)
+    assert [repeat_seed(7, 0), repeat_seed(7, 1)] == [7, repeat_seed(7, 1)]
+
+    out = tmp_path / "rep"
+    assert cli_main(["--scenario", "procgen-v4", "--seeds", "2000", "--policies", "straight",
+                     "--repeats", "3", "--budget", "10", "--fidelity", "fast",
+                     "--out", str(out)]) == 0
+    data = json.loads((out / "policies.json").read_text())
+    assert data["repeats"] == 3
+    eps = {e["repeat"]: e for e in data["episodes"]}
+    assert sorted(eps) == [0, 1, 2] and {e["seed"] for e in eps.values()} == {2000}
+    own = run_episode(make_env("procgen-v4", fidelity="fast", time_budget_s=10.0),
+                      make_policy("straight"), 2000)
+    assert (eps[0]["reads"], eps[0]["n_heard"]) == (own.reads, own.n_heard)
+    assert len({e["n_tags"] for e in eps.values()}) == 1
+    assert len({e["reads"] for e in eps.values()}) == 3
+    ents = recorded_entities(out / "policies.rrd")
+    assert {"/procgen-v4/straight/seed2000/path",
+            "/procgen-v4/straight/seed2000/repeat2/path"} <= ents
+
+    traces: list = []
+    env = make_env("procgen-v4", fidelity="fast", time_budget_s=3.0)
+    for k in (0, 1):
+        run_episode(env, make_policy("straight"), 2000, traces=traces, repeat=k)
+    run_episode(env, make_policy("straight"), repeat_seed(2000, 1), traces=traces)
+    assert np.array_equal(traces[0].true_pos_m, traces[1].true_pos_m)
+    assert traces[2].true_pos_m.shape != traces[0].true_pos_m.shape or \
+        not np.array_equal(traces[2].true_pos_m, traces[0].true_pos_m)
+    lab = make_env("lab", time_budget_s=3.0)
+    a, b = (run_episode(lab, make_policy("straight"), 5, repeat=k) for k in (0, 1))
+    assert a.n_tags == b.n_tags and a.reads != b.reads and b.repeat == 1
 
 
 def test_planner_predicts_reads_only_from_the_antennas_in_the_port_cycle():

@@ -77,6 +77,30 @@ def test_blocks_pool_and_refusals(tmp_path, capsys):
     assert mine.read_text() == "not a plot"
 
 
+def test_repeats_pair_each_seeds_mean_over_common_repeats(tmp_path, capsys):
+    """`testbed policies --repeats`: a seed's difference is its mean over the repeats the
+    policy and both baselines played; a baseline's repeat without the policy's is left out."""
+    mod = _module()
+    eps = []
+    for s in range(4):
+        for k, g in enumerate((1.0 + s, 3.0 + s)):  # per-seed means 2, 3, 4, 5
+            eps.append({"policy": "ppo", "seed": s, "repeat": k, "n_reliable": g,
+                        "distance_m": 5.0, "reliable_per_m": 0.1})
+            for b in ("straight", "v"):
+                eps.append({"policy": b, "seed": s, "repeat": k, "n_reliable": 0.0,
+                            "distance_m": 5.4, "reliable_per_m": 0.0})
+    eps.append({"policy": "v", "seed": 0, "repeat": 2, "n_reliable": 99.0, "distance_m": 5.4,
+                "reliable_per_m": 0.0})
+    path = tmp_path / "rep.json"
+    path.write_text(json.dumps({"episodes": eps}))
+    by, order = mod.load_episodes([path])
+    assert mod.common_repeats(by, "ppo", 0) == [0, 1]
+    diff = mod.differences(by, "ppo", order)
+    assert diff[("v", "n_reliable")] == pytest.approx([2.0, 3.0, 4.0, 5.0])
+    assert mod.main([str(path), "--n", "4", "--draws", "10", "--block", "4"]) == 0
+    assert "its mean over 2 repeats" in capsys.readouterr().out
+
+
 def test_planner_variants_refuse_what_they_do_not_know(capsys):
     mod = _module("planner_variants")
     assert set(mod.VARIANTS) >= {"defaults", "40deg-gain3-no-turn-back"}
