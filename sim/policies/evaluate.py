@@ -154,32 +154,89 @@ def run_episode(env: Env, policy: Policy, seed: int, env_name: str = "",
 
 def evaluate(envs: list[str], policies: list[str], seeds: list[int],
              env_options: dict[str, Any] | None = None, progress: bool = True,
-             traces: list[EpisodeTrace] | None = None, repeats: int = 1
+             traces: list[EpisodeTrace] | None = None, repeats: int = 1, jobs: int = 1
              ) -> list[EpisodeResult]:
     """Every policy on every env and seed, each seed `repeats` times (`run_episode`'s
-    repeats 0..repeats − 1; one env instance per env name); with `traces`, each episode's
-    `EpisodeTrace` is appended to it."""
+    repeats 0..repeats − 1), in that order; with `traces`, each episode's `EpisodeTrace` is
+    appended to it. `jobs` > 1 runs the episodes in that many spawned processes (one env
+    instance per env name in each); an episode depends only on its env, policy, seed and
+    repeat, so the results are the same in any number of processes."""
     if not 1 <= repeats <= MAX_REPEATS:
         raise PolicyError(f"--repeats {repeats}: expected 1..{MAX_REPEATS}")
-    out: list[EpisodeResult] = []
-    count = Bar("policies", len(envs) * len(policies) * len(seeds) * repeats, enabled=False)
-    for name in envs:
-        env = make_env(name, **(env_options or {}))
-        for pname in policies:
-            for s, k in ((s, k) for s in seeds for k in range(repeats)):
-                res = run_episode(env, make_policy(pname), s, env_name=name, traces=traces,
-                                  repeat=k)
-                out.append(res)
-                count.update(len(out))
-                if progress:
-                    left = ("" if len(out) == count.total else
-                            f", ETA {fmt_duration(count.rate_eta_s())}")
-                    rep = f" repeat {k}" if repeats > 1 else ""
-                    print(f"  {name:<10} {res.policy:<10} seed {s}{rep}: {res.n_reliable}/"
-                          f"{res.n_tags} reliable, {res.distance_m:.1f} m, "
-                          f"{res.collisions} collisions ({res.wall_s:.1f} s; episode "
-                          f"{len(out)} of {count.total:.0f}{left})", file=sys.stderr)
-    return out
+    if not 1 <= jobs <= MAX_JOBS:
+        raise PolicyError(f"--jobs {jobs}: expected 1..{MAX_JOBS}")
+    tasks = [(name, pname, s, k) for name in envs for pname in policies for s in seeds
+             for k in range(repeats)]
+    count = Bar("policies", len(tasks), enabled=False)
+    done: list[tuple[EpisodeResult, EpisodeTrace | None]] = []
+
+    def report(res: EpisodeResult) -> None:
+        count.update(len(done))
+        if progress:
+            left = ("" if len(done) == count.total else
+                    f", ETA {fmt_duration(count.rate_eta_s())}")
+            rep = f" repeat {res.repeat}" if repeats > 1 else ""
+            print(f"  {res.env:<10} {res.policy:<10} seed {res.seed}{rep}: {res.n_reliable}/"
+                  f"{res.n_tags} reliable, {res.distance_m:.1f} m, "
+                  f"{res.collisions} collisions ({res.wall_s:.1f} s; episode "
+                  f"{len(done)} of {count.total:.0f}{left})", file=sys.stderr)
+
+    want = traces is not None
+    if jobs == 1:
+        made: dict[str, Env] = {}
+        for task in tasks:
+            done.append(_episode(task, env_options or {}, want, made))
+            report(done[-1][0])
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from multiprocessing import get_context
+
+        from sim.studies.engine import THREAD_ENV
+
+        saved = {k: os.environ.get(k) for k in THREAD_ENV}
+        os.environ.update(THREAD_ENV)  # one BLAS thread per process, inherited at spawn
+        try:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+                futures = {pool.submit(_episode, task, env_options or {}, want): i
+                           for i, task in enumerate(tasks)}
+                slot: list[tuple[EpisodeResult, EpisodeTrace | None] | None] = [None] * len(tasks)
+                for fut in as_completed(futures):
+                    slot[futures[fut]] = fut.result()
+                    done.append(fut.result())
+                    report(done[-1][0])
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        done = [x for x in slot if x is not None]
+    if traces is not None:
+        traces.extend(t for _, t in done if t is not None)
+    return [r for r, _ in done]
+
+
+#: a worker process's env instances, one per env name and options (`_episode`)
+_WORKER_ENVS: dict[str, Env] = {}
+
+
+def _episode(task: tuple[str, str, int, int], env_options: dict[str, Any], want_trace: bool,
+             envs: dict[str, Env] | None = None) -> tuple[EpisodeResult, EpisodeTrace | None]:
+    """One episode of `evaluate` (name, policy, seed, repeat) on the env of `envs` (made on
+    first use; a worker process's own `_WORKER_ENVS` by default)."""
+    name, pname, seed, repeat = task
+    envs = _WORKER_ENVS if envs is None else envs
+    key = json.dumps([name, env_options], sort_keys=True, default=str)
+    if key not in envs:
+        envs[key] = make_env(name, **env_options)
+    out: list[EpisodeTrace] = []
+    res = run_episode(envs[key], make_policy(pname), seed, env_name=name,
+                      traces=out if want_trace else None, repeat=repeat)
+    return res, (out[0] if out else None)
+
+
+#: the most processes `evaluate` plays episodes in
+MAX_JOBS = 64
 
 
 #: the most repeats per seed `evaluate` plays
@@ -337,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "other noise seeds (reader, phase offsets, odometry, lidar; the same "
                          "for every policy); the paired tables pair the seeds' means "
                          f"(default 1, at most {MAX_REPEATS})")
+    ap.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="play the episodes in N processes (the same results; default 1)")
     ap.add_argument("--budget", type=float, metavar="S", help="time budget per episode [s]")
     ap.add_argument("--fidelity", choices=("fast", "full"), default=None)
     ap.add_argument("--decision-period", type=float, default=None, metavar="S",
@@ -389,6 +448,8 @@ def cli_main(argv: list[str] | None = None) -> int:
         seeds = parse_seeds(a.seeds)
         if not 1 <= a.repeats <= MAX_REPEATS:
             raise PolicyError(f"--repeats {a.repeats}: expected 1..{MAX_REPEATS}")
+        if not 1 <= a.jobs <= MAX_JOBS:
+            raise PolicyError(f"--jobs {a.jobs}: expected 1..{MAX_JOBS}")
         if a.reference is not None and a.reference not in names:
             raise PolicyError(f"--reference {a.reference!r}: not among the evaluated policies")
         opts: dict[str, Any] = {}
@@ -427,7 +488,7 @@ def cli_main(argv: list[str] | None = None) -> int:
             out = OutputDir(a.out, POLICIES_COMMAND, force=a.force, inputs=inputs)
         t0 = time.perf_counter()
         traces: list[EpisodeTrace] | None = [] if out is not None else None
-        res = evaluate(envs, pols, seeds, opts, traces=traces, repeats=a.repeats)
+        res = evaluate(envs, pols, seeds, opts, traces=traces, repeats=a.repeats, jobs=a.jobs)
         text = summary_table(res)
         reference = a.reference or ("planner" if "planner" in names else names[0])
         paired = paired_table(res, reference)

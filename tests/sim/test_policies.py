@@ -143,7 +143,32 @@ def test_episode_trace_follows_the_episode():
     assert tr.n_reliable[-1] == res.n_reliable and tr.reliable.sum() == res.n_reliable
 
 
+def test_jobs_play_the_same_episodes_in_the_same_order():
+    """`evaluate(jobs=2)`: the episodes of two spawned processes equal one process's, field
+    for field (wall time aside), traces included, in the serial order."""
+    from dataclasses import asdict
+
+    from sim.policies.evaluate import evaluate
+
+    runs = []
+    for jobs in (1, 2):
+        traces: list = []
+        res = evaluate(["lab"], ["straight", "v"], [5, 6], {"time_budget_s": 3.0},
+                       progress=False, traces=traces, repeats=2, jobs=jobs)
+        runs.append(([{k: ("nan" if v != v else v) for k, v in asdict(r).items()
+                       if k != "wall_s"} for r in res], traces))  # NaN != NaN
+    (one, t1), (two, t2) = runs
+    assert [(e["policy"], e["seed"], e["repeat"]) for e in one] == [
+        (p, s, k) for p in ("straight", "v") for s in (5, 6) for k in (0, 1)]
+    assert two == one
+    assert [(t.policy, t.seed, t.repeat) for t in t2] == [(t.policy, t.seed, t.repeat)
+                                                          for t in t1]
+    for a, b in zip(t1, t2):
+        np.testing.assert_allclose(b.pose_gt, a.pose_gt, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("argv", [["--policies", "teleport"], ["--seeds", "x"],
+                                  ["--jobs", "0"],
                                   ["--repeats", "0"], ["--repeats", "101"],
                                   ["--policies", "ppo:/nonexistent/policy.zip"]])
 def test_cli_bad_input_is_one_line_exit_2(argv, capsys):
