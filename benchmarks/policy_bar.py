@@ -162,13 +162,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"random sets of {n} of these {len(seeds)} seeds ({a.draws} draws): the bar "
               f"holds on {pass_share(diff, n, a.draws, rng):.0%}")
     if a.plot is not None:
-        _plot(a.plot, a.policy, rows)
+        _plot(a.plot, a.policy, rows, "" if nrep == [1] else f"; a seed: its mean over {span} "
+              "repeats")
         print(f"wrote {a.plot}")
     return 0
 
 
 def _plot(path: Path, policy: str,
-          rows: list[tuple[str, dict[tuple[str, str], tuple[float, float, float]], bool]]) -> None:
+          rows: list[tuple[str, dict[tuple[str, str], tuple[float, float, float]], bool]],
+          note: str = "") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,7 +189,7 @@ def _plot(path: Path, policy: str,
         ax.grid(alpha=0.3)
     axes[0].set_yticks(y, [r[0] for r in rows])
     fig.suptitle(f"{policy} against straight and V, per set of held-out layouts "
-                 "(green: interval above zero)", fontsize=10)
+                 f"(green: interval above zero{note})", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
