@@ -18,7 +18,10 @@ evaluator's own N layouts are to pass, given what these layouts show. `--plot`: 
 and the pool's intervals per episode against both baselines, one panel per baseline.
 
 A run of `testbed policies --repeats K` pairs each seed's mean over the repeats that the
-policy and both baselines played (runs may add repeats to one another's seeds).
+policy and both baselines played (runs may add repeats to one another's seeds). With two or
+more repeats on every seed it also splits one episode's paired variance into the noise's
+part and the layouts', and gives the pass share using only each seed's first 1, 2, ... K
+repeats.
 
 Example (the five held-out sets of docs/policies.md, each ~4 min at 1 s steps):
 
@@ -95,6 +98,28 @@ def differences(by: dict[Key, dict[str, Any]], policy: str, seeds: list[int]
             for b in BASELINES for m in METRICS}
 
 
+def first_repeats(by: dict[Key, dict[str, Any]], policy: str, seeds: list[int], k: int
+                  ) -> dict[Key, dict[str, Any]]:
+    """`by` with each seed's first `k` common repeats only (policy and baselines)."""
+    keep = {(s, r) for s in seeds for r in common_repeats(by, policy, s)[:k]}
+    return {key: e for key, e in by.items() if (key[1], key[2]) in keep}
+
+
+def variance_split(by: dict[Key, dict[str, Any]], policy: str, seeds: list[int],
+                   baseline: str) -> tuple[float, float, float, int]:
+    """(total, noise, layout, k): the variance of one episode's paired difference in reliable
+    tags (policy − baseline, over all seeds × their first k common repeats, k the fewest any
+    seed has, ≥ 2), the noise's part (the mean variance within a seed) and the layouts' (the
+    variance of the seeds' means less noise / k)."""
+    k = min(len(common_repeats(by, policy, s)) for s in seeds)
+    if k < 2 or len(seeds) < 2:
+        raise ValueError(f"{policy}: {k} common repeats on some seed; the split needs ≥ 2")
+    d = np.array([[by[(policy, s, r)]["n_reliable"] - by[(baseline, s, r)]["n_reliable"]
+                   for r in common_repeats(by, policy, s)[:k]] for s in seeds], float)
+    noise = float(d.var(axis=1, ddof=1).mean())
+    return float(d.var(ddof=1)), noise, float(d.mean(axis=1).var(ddof=1) - noise / k), k
+
+
 def bar_holds(diff: dict[tuple[str, str], np.ndarray]) -> bool:
     """Per episode the interval above zero, per metre the mean ≥ 0, against every baseline."""
     return all(paired(diff[(b, "n_reliable")])[1] > 0 and diff[(b, "reliable_per_m")].mean()
@@ -161,6 +186,19 @@ def main(argv: list[str] | None = None) -> int:
     for n in sizes:
         print(f"random sets of {n} of these {len(seeds)} seeds ({a.draws} draws): the bar "
               f"holds on {pass_share(diff, n, a.draws, rng):.0%}")
+    if nrep[0] > 1:
+        print("one episode's paired difference in reliable tags, its variance = noise (within "
+              "a seed, over its repeats) + layout (between the seeds' means)")
+        for b in BASELINES:
+            tot, noise, lay, k = variance_split(by, a.policy, seeds, b)
+            print(f"  {a.policy} - {b}: {tot:.2f} ≈ {noise:.2f} + {lay:.2f} (first {k} "
+                  "repeats of every seed)")
+        for k in range(1, nrep[0] + 1):
+            sub = first_repeats(by, a.policy, seeds, k)
+            dk = differences(sub, a.policy, seeds)
+            shares = ", ".join(f"{pass_share(dk, n, a.draws, np.random.default_rng(a.seed)):.0%}"
+                               f" of sets of {n}" for n in sizes)
+            print(f"  the first {k} repeats: the bar holds on {shares}")
     if a.plot is not None:
         _plot(a.plot, a.policy, rows, "" if nrep == [1] else f"; a seed: its mean over {span} "
               "repeats")

@@ -58,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
               "--rounds >= 1", file=sys.stderr)
         return 2
     from sim.policies.train_ppo import train
+    from sim.studies.engine import environ_set
 
     best: dict[str, tuple[float, float, float]] = {}
     with tempfile.TemporaryDirectory(prefix="ppo_speed_") as tmp:
@@ -66,17 +67,9 @@ def main(argv: list[str] | None = None) -> int:
                 load0 = os.getloadavg()[0]
                 kw = dict(CASES[name])
                 env, environ = kw.pop("env", "procgen"), kw.pop("environ", {})
-                saved = {k: os.environ.get(k) for k in environ}
-                os.environ.update(environ)  # for this process and its workers
                 t = time.perf_counter()
-                try:
+                with environ_set(environ):  # for this process and its workers
                     res = train(env, a.minutes, Path(tmp) / f"{name}.zip", seed=0, **kw)
-                finally:
-                    for k, v in saved.items():
-                        if v is None:
-                            os.environ.pop(k, None)
-                        else:
-                            os.environ[k] = v
                 setup = time.perf_counter() - t - res["wall_s"]
                 rate = res["timesteps"] / res["wall_s"]
                 per_cpu = res["timesteps"] / res["cpu_s"]

@@ -191,25 +191,18 @@ def evaluate(envs: list[str], policies: list[str], seeds: list[int],
         from concurrent.futures import ProcessPoolExecutor, as_completed
         from multiprocessing import get_context
 
-        from sim.studies.engine import THREAD_ENV
+        from sim.studies.engine import thread_env
 
-        saved = {k: os.environ.get(k) for k in THREAD_ENV}
-        os.environ.update(THREAD_ENV)  # one BLAS thread per process, inherited at spawn
-        try:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                futures = {pool.submit(_episode, task, env_options or {}, want): i
-                           for i, task in enumerate(tasks)}
-                slot: list[tuple[EpisodeResult, EpisodeTrace | None] | None] = [None] * len(tasks)
-                for fut in as_completed(futures):
-                    slot[futures[fut]] = fut.result()
-                    done.append(fut.result())
-                    report(done[-1][0])
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        slot: list[tuple[EpisodeResult, EpisodeTrace | None] | None] = [None] * len(tasks)
+        # one BLAS thread per process, inherited at spawn
+        with thread_env(), ProcessPoolExecutor(max_workers=jobs,
+                                               mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(_episode, task, env_options or {}, want): i
+                       for i, task in enumerate(tasks)}
+            for fut in as_completed(futures):
+                slot[futures[fut]] = fut.result()
+                done.append(fut.result())
+                report(done[-1][0])
         done = [x for x in slot if x is not None]
     if traces is not None:
         traces.extend(t for _, t in done if t is not None)

@@ -322,7 +322,8 @@ class SubprocNativeVecEnv(VecEnv):
     def __init__(self, make: Any, n_envs: int, n_procs: int, start_method: str = "spawn",
                  **kwargs: Any) -> None:
         import multiprocessing as mp
-        import os
+
+        from sim.studies.engine import environ_set
 
         if not 1 <= n_procs <= n_envs:
             raise ValueError(f"SubprocNativeVecEnv: n_procs={n_procs}: expected 1..n_envs "
@@ -333,12 +334,10 @@ class SubprocNativeVecEnv(VecEnv):
         # the children inherit the environment: one BLAS / OpenMP / numba thread each
         pinned = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
                                    "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
-        saved = {k: os.environ.get(k) for k in pinned}
-        os.environ.update(pinned)
         self.remotes: list[Any] = []
         self.procs: list[Any] = []
         self.closed = False
-        try:
+        with environ_set(pinned):
             for n in sizes:
                 parent, child = ctx.Pipe()
                 p = ctx.Process(target=_worker, args=(child, parent, make,
@@ -347,12 +346,6 @@ class SubprocNativeVecEnv(VecEnv):
                 child.close()
                 self.remotes.append(parent)
                 self.procs.append(p)
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
         first = [self._recv(r) for r in self.remotes]
         _, obs_space, act_space, _ = first[0]
         #: each worker's CPU time [s] at its last reply

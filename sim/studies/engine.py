@@ -251,10 +251,11 @@ class RunStats:
 
 
 @contextlib.contextmanager
-def _thread_env() -> Iterator[None]:
-    """Set THREAD_ENV in this process while workers are spawned (they inherit it)."""
-    old = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update(THREAD_ENV)
+def environ_set(values: Mapping[str, str]) -> Iterator[None]:
+    """Set `values` in this process's environment for the block (processes spawned in it
+    inherit them), then put back what was there."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
     try:
         yield
     finally:
@@ -263,6 +264,11 @@ def _thread_env() -> Iterator[None]:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def thread_env() -> contextlib.AbstractContextManager[None]:
+    """THREAD_ENV set while workers are spawned (`environ_set`)."""
+    return environ_set(THREAD_ENV)
 
 
 def _init_worker() -> None:
@@ -344,7 +350,7 @@ def _kinds_first(todo: dict[str, Trial]) -> dict[str, Trial]:
 
 
 def _run_local(fn: str, trials: list[Trial], workers: int, finish: Callable) -> None:
-    with _thread_env():
+    with thread_env():
         pool = ProcessPoolExecutor(
             max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker
         )

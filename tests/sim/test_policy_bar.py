@@ -101,6 +101,35 @@ def test_repeats_pair_each_seeds_mean_over_common_repeats(tmp_path, capsys):
     assert "its mean over 2 repeats" in capsys.readouterr().out
 
 
+def test_variance_split_of_layout_effects_and_noise(tmp_path, capsys):
+    """ppo − baseline = a_s ± c on seed s's two repeats: the noise part is the within-seed
+    variance 2c², the layouts' the variance of the a_s less c² (noise / 2 repeats); the
+    first-repeat pass share uses repeat 0 alone."""
+    mod = _module()
+    a, c = np.arange(10.0), 1.0
+    eps = []
+    for s in range(10):
+        for k in (0, 1):
+            eps.append({"policy": "ppo", "seed": s, "repeat": k, "distance_m": 5.0,
+                        "n_reliable": a[s] + (c if k == 0 else -c), "reliable_per_m": 0.1})
+            for b in ("straight", "v"):
+                eps.append({"policy": b, "seed": s, "repeat": k, "n_reliable": 0.0,
+                            "distance_m": 5.4, "reliable_per_m": 0.0})
+    path = tmp_path / "split.json"
+    path.write_text(json.dumps({"episodes": eps}))
+    by, order = mod.load_episodes([path])
+    tot, noise, layout, k = mod.variance_split(by, "ppo", order, "v")
+    values = np.concatenate([a + c, a - c])
+    assert k == 2 and noise == pytest.approx(2 * c * c, rel=1e-12)
+    assert layout == pytest.approx(np.var(a, ddof=1) - c * c, rel=1e-12)
+    assert tot == pytest.approx(np.var(values, ddof=1), rel=1e-12)
+    first = mod.differences(mod.first_repeats(by, "ppo", order, 1), "ppo", order)
+    assert first[("v", "n_reliable")] == pytest.approx(a + c)
+    assert mod.main([str(path), "--n", "10", "--draws", "10", "--block", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "the first 1 repeats" in out and "the first 2 repeats" in out
+
+
 def test_planner_variants_refuse_what_they_do_not_know(capsys):
     mod = _module("planner_variants")
     assert set(mod.VARIANTS) >= {"defaults", "40deg-gain3-no-turn-back"}
