@@ -86,6 +86,11 @@ class TagLegTable:
         self.n_resets += 1
 
 
+#: Tag populations that couple into N links (`TagCoupling`), stacked: (positions (M, 3) [m],
+#: unit dipole axes (M, 3), neighbour lists in CSR form: start (M + 1,) and neighbours (P,)
+#: (indices into the M), each link's own tag among the M (N,), -1: none) (`Channel.forward`)
+CouplerSets = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
 #: a `TagLegTable` and the (row, tag) of each of N links (N,) int64 each (`Channel.forward`)
 TagLegs = tuple[TagLegTable, np.ndarray, np.ndarray]
 _NO_LEGS = (np.zeros((0, 0), np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
@@ -229,6 +234,14 @@ class TagCoupling:
         self.nbr = np.concatenate(nbr) if nbr else np.zeros(0, np.int64)
         self.start = np.asarray(start, np.int64)
         self.active = self.nbr.size > 0
+
+    def table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(positions (M, 3) [m], axes (M, 3), start (M + 1,), neighbours (P,)): the
+        neighbour lists in CSR form (`CouplerSets` without the links' tags); every list
+        empty when off."""
+        M = self.pos_m.shape[0]
+        start = self.start if self.start.shape[0] == M + 1 else np.zeros(M + 1, np.int64)
+        return self.pos_m, self.axis, start, self.nbr
 
     def index(self, t_pos: np.ndarray) -> np.ndarray:
         """Index (N,) of the tag at each position (-1: not a tag of the population)."""
@@ -410,6 +423,7 @@ class Channel:
         return_paths: bool = False,
         scatterers: ScattererSets | None = None,
         tag_legs: TagLegs | None = None,
+        couplers: CouplerSets | None = None,
     ) -> np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Forward channel h_f (N,) complex of N links; dimensionless (|h_f|² = power gain).
 
@@ -421,6 +435,9 @@ class Channel:
         None: this channel's.
         tag_legs: the compiled diffuse term's kept scatterer-to-tag legs (`TagLegTable`) and
         each link's tag in it; the same channel (the numpy path ignores them).
+        couplers: each link's tag and the tags that couple into it (`CouplerSets`: e.g. the
+        links of several readers, each of its own tag population, in one call); None: this
+        channel's `coupling`, each link's tag found by its position.
         """
         a_pos = np.asarray(a_pos, dtype=float)
         N = a_pos.shape[0]
@@ -471,8 +488,9 @@ class Channel:
         if scatterers is not None or self.scatterer_pos_m.shape[0]:
             h = h + self._diffuse(a_pos, R_world_antenna, t_pos, t_axis, lam, scatterers,
                                   tag_legs)
-        if self.coupling.active:
-            h = h + self._coupled(a_pos, R_world_antenna, t_pos, t_axis, lam) * vis.los_T
+        if couplers is not None or self.coupling.active:
+            h = h + self._coupled(a_pos, R_world_antenna, t_pos, t_axis, lam,
+                                  couplers) * vis.los_T
         if return_paths:
             return h, h_los, h_ref
         return h
@@ -578,30 +596,50 @@ class Channel:
         t_pos: np.ndarray,
         t_axis: np.ndarray,
         lam: np.ndarray,
+        sets: CouplerSets | None = None,
     ) -> np.ndarray:
         """Tag-to-tag coupling term (N,) of N links: the field that reaches each link's tag
         by way of its neighbours (`TagCoupling`), each a matched half-wave-dipole tag that
         receives the patch's field and re-radiates it (antenna mode, minimum-scattering
         antenna: the antenna → neighbour → tag product of the two Friis links,
-        sqrt(G_a)·(v_j·e)·(t·v_j)·λ²/((4π)² d1 d2))."""
+        sqrt(G_a)·(v_j·e)·(t·v_j)·λ²/((4π)² d1 d2)). sets: the links' populations
+        (`CouplerSets`), None: this channel's. Compiled (`sim.radio.kernels.coupled_terms`,
+        one pass over every link's neighbours) or in numpy (the reference)."""
+        if sets is None:
+            sets = (*self.coupling.table(), self.coupling.index(t_pos))
+        c_pos, c_axis, start, nbr, g = sets
         N = a_pos.shape[0]
+        if self.compiled:
+            from sim.radio.kernels import coupled_terms
+
+            c = np.ascontiguousarray
+            return coupled_terms(c(a_pos, np.float64), c(R, np.float64), c(t_pos, np.float64),
+                                 c(t_axis, np.float64), c(lam, np.float64), c(g, np.int64),
+                                 c(c_pos, np.float64), c(c_axis, np.float64),
+                                 c(start, np.int64), c(nbr, np.int64), self._prm(),
+                                 float(TagCoupling.min_d_frac))
         out = np.zeros(N, dtype=complex)
-        row, nb = self.coupling.pairs(t_pos)
+        ok = np.flatnonzero(g >= 0)
+        n = start[g[ok] + 1] - start[g[ok]]
+        row = np.repeat(ok, n)
         if row.size == 0:
             return out
-        k1, d1 = _unit(self.coupling.pos_m[nb] - a_pos[row])
-        k2, d2 = _unit(t_pos[row] - self.coupling.pos_m[nb])
-        d2 = np.maximum(d2, self.coupling.min_d_frac * lam[row])
+        first = np.repeat(start[g[ok]], n)
+        within = np.arange(row.size) - np.repeat(np.cumsum(n) - n, n)
+        nb = nbr[first + within]
+        k1, d1 = _unit(c_pos[nb] - a_pos[row])
+        k2, d2 = _unit(t_pos[row] - c_pos[nb])
+        d2 = np.maximum(d2, TagCoupling.min_d_frac * lam[row])
         Rr = R[row]
-        g = patch_gain(_add(k1 * Rr[:, :, 2], axis=1), self.gain_dbic, self.q,
-                       self.front_to_back_db)
+        gain = patch_gain(_add(k1 * Rr[:, :, 2], axis=1), self.gain_dbic, self.q,
+                          self.front_to_back_db)
         e = patch_polarisation(Rr, k1, self.handedness, self.axial_ratio_db)
-        ax = self.coupling.axis[nb]
+        ax = c_axis[nb]
         v1 = dipole_vector(ax, k1, self.tag_gain_dbi)
         v2 = dipole_vector(ax, k2, self.tag_gain_dbi)
         tv = dipole_vector(t_axis[row], k2, self.tag_gain_dbi)
         lr = lam[row]
-        term = (np.sqrt(g) * _add(v1 * e, axis=1) * _add(tv * v2, axis=1) * lr * lr
+        term = (np.sqrt(gain) * _add(v1 * e, axis=1) * _add(tv * v2, axis=1) * lr * lr
                 / ((4 * np.pi) ** 2 * d1 * d2) * np.exp(-2j * np.pi * (d1 + d2) / lr))
         return np.bincount(row, term.real, N) + 1j * np.bincount(row, term.imag, N)
 

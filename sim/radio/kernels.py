@@ -713,3 +713,81 @@ def los_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.nd
         tr, ti = los_T[i].real, los_T[i].imag
         h[i] = complex(hr * tr - hi * ti, hr * ti + hi * tr)
     return h, dist
+
+
+@jit
+def coupled_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
+                  lam: np.ndarray, link_tag: np.ndarray, c_pos: np.ndarray,
+                  c_axis: np.ndarray, c_start: np.ndarray, c_nbr: np.ndarray,
+                  prm: np.ndarray, min_d_frac: float) -> np.ndarray:
+    """``sim.radio.channel.Channel._coupled``: the tag-to-tag coupling term (N,) complex of
+    N links, each summed over the neighbours of its tag link_tag[i] (-1: none) in the CSR
+    lists c_start (M + 1,) / c_nbr (P,) of the population at c_pos, c_axis (M, 3) [m, unit];
+    a_pos, t_pos, t_axis (N, 3), R (N, 3, 3), lam (N,) [m]; prm as ``diffuse_terms``' (its
+    first five entries); a neighbour's distance to the link's tag floored at min_d_frac·λ.
+    The numpy path's operations, complex ones in real and imaginary parts, each link's
+    neighbours summed in list order."""
+    N = a_pos.shape[0]
+    out = np.zeros(N, np.complex128)
+    g0, q, back, wy, tag_amp = prm[0], prm[1], prm[2], prm[3], prm[4]
+    two_pi = 2 * np.pi
+    half_pi = 0.5 * np.pi
+    four_pi_sq = (4 * np.pi) ** 2
+    for i in range(N):
+        g = link_tag[i]
+        if g < 0:
+            continue
+        j0, j1 = c_start[g], c_start[g + 1]
+        if j1 <= j0:
+            continue
+        lm = lam[i]
+        d_floor = min_d_frac * lm
+        pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+        pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
+        b0, b1, b2 = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
+        ax, ay, az = a_pos[i, 0], a_pos[i, 1], a_pos[i, 2]
+        tx, ty, tz = t_pos[i, 0], t_pos[i, 1], t_pos[i, 2]
+        ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
+        acc_r = 0.0
+        acc_i = 0.0
+        for jj in range(j0, j1):
+            j = c_nbr[jj]
+            px, py, pz = c_pos[j, 0], c_pos[j, 1], c_pos[j, 2]
+            vx, vy, vz = px - ax, py - ay, pz - az
+            d1 = math.sqrt(vx * vx + vy * vy + vz * vz)
+            n1 = max(d1, 1e-12)
+            k1x, k1y, k1z = vx / n1, vy / n1, vz / n1
+            wx, wy_, wz = tx - px, ty - py, tz - pz
+            d2 = math.sqrt(wx * wx + wy_ * wy_ + wz * wz)
+            n2 = max(d2, 1e-12)
+            k2x, k2y, k2z = wx / n2, wy_ / n2, wz / n2
+            d2 = max(d2, d_floor)
+            c = min(max(k1x * b0 + k1y * b1 + k1z * b2, 0.0), 1.0)
+            gain = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
+            pkr = pr0 * k1x + pr1 * k1y + pr2 * k1z
+            pki = pi0 * k1x + pi1 * k1y + pi2 * k1z
+            er0, er1, er2 = pr0 - pkr * k1x, pr1 - pkr * k1y, pr2 - pkr * k1z
+            ei0, ei1, ei2 = pi0 - pki * k1x, pi1 - pki * k1y, pi2 - pki * k1z
+            nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
+                                + er2 * er2 + ei2 * ei2), 1e-12)
+            qx, qy, qz = c_axis[j, 0], c_axis[j, 1], c_axis[j, 2]
+            ct = qx * k1x + qy * k1y + qz * k1z      # the neighbour seen from the antenna
+            a1 = tag_amp * math.cos(half_pi * ct) / max(1.0 - ct ** 2, 1e-12)
+            v1x, v1y, v1z = (qx - ct * k1x) * a1, (qy - ct * k1y) * a1, (qz - ct * k1z) * a1
+            ct = qx * k2x + qy * k2y + qz * k2z      # the neighbour seen from the tag
+            a2 = tag_amp * math.cos(half_pi * ct) / max(1.0 - ct ** 2, 1e-12)
+            v2x, v2y, v2z = (qx - ct * k2x) * a2, (qy - ct * k2y) * a2, (qz - ct * k2z) * a2
+            ct = ux * k2x + uy * k2y + uz * k2z      # the link's tag seen from the neighbour
+            at = tag_amp * math.cos(half_pi * ct) / max(1.0 - ct ** 2, 1e-12)
+            tvx, tvy, tvz = (ux - ct * k2x) * at, (uy - ct * k2y) * at, (uz - ct * k2z) * at
+            cr = v1x * (er0 / nrm) + v1y * (er1 / nrm) + v1z * (er2 / nrm)
+            ci = v1x * (ei0 / nrm) + v1y * (ei1 / nrm) + v1z * (ei2 / nrm)
+            tt = tvx * v2x + tvy * v2y + tvz * v2z
+            s = math.sqrt(gain) * tt * lm * lm / (four_pi_sq * d1 * d2)
+            ar, ai = s * cr, s * ci
+            ph = -two_pi * (d1 + d2) / lm
+            cp, sp = math.cos(ph), math.sin(ph)
+            acc_r += ar * cp - ai * sp
+            acc_i += ar * sp + ai * cp
+        out[i] = complex(acc_r, acc_i)
+    return out

@@ -22,7 +22,7 @@ from relock.backend import use_numba
 from relock.primitives import C0_M_S
 from scenarios.reader import ReaderConfig, ReaderFaults
 from sim.radio.antenna import patch_gain
-from sim.radio.channel import Channel, TagLegs, TagLegTable, Visibility
+from sim.radio.channel import Channel, CouplerSets, TagLegs, TagLegTable, Visibility
 from sim.radio.gen2 import Gen2Inventory, MacRows
 
 # the raw reads' names, re-exported: this module's before sim.radio.raw_reads was split off
@@ -679,6 +679,8 @@ class Reader:
 BatchPosesFn = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 #: (batch rows (N,), tags (N,)) of links -> their kept scatterer-to-tag legs, or None
 LegsFn = Callable[[np.ndarray, np.ndarray], TagLegs | None]
+#: (batch rows (N,), tags (N,)) -> the links' coupling populations (`ReaderBatch._couplers`)
+CouplersFn = Callable[[np.ndarray, np.ndarray], CouplerSets | None]
 #: a schedule segment with reads: (antenna column, its open paths, tags (R,), times (R,), port)
 _Segment = tuple[int, Visibility, np.ndarray, np.ndarray, int]
 
@@ -825,6 +827,40 @@ class ReaderBatch:
                 tab.reset()
         return tab, row, tags
 
+    def _couplers(self, row: np.ndarray, tags: np.ndarray) -> CouplerSets | None:
+        """The tag populations that couple into links to tags `tags` (N,) of batch rows
+        `row` (N,), for `Channel.forward`: every row's population (`TagCoupling`) stacked
+        once (rebuilt when a reader changes), each link's tag in it; None when no reader's
+        channel couples."""
+        if self._coup is None:
+            pos, axis, start, nbr = [], [], [], []
+            # readers of one world have one population (their tags), each in its channel
+            first: dict[tuple[int, int, float], int] = {}
+            off = np.zeros(len(self.readers), np.int64)
+            m = p = 0
+            for i, r in enumerate(self.readers):
+                tc = r.channel.coupling
+                key = (id(tc.pos_m), id(tc.axis), tc.radius_m)
+                if key not in first:
+                    c_pos, c_axis, c_start, c_nbr = tc.table()
+                    first[key] = m
+                    pos.append(c_pos)
+                    axis.append(c_axis)
+                    start.append(c_start[:-1] + p)
+                    nbr.append(c_nbr + m)
+                    m += c_pos.shape[0]
+                    p += c_nbr.shape[0]
+                off[i] = first[key]
+            active = any(r.channel.coupling.active for r in self.readers)
+            self._coup = (np.concatenate(pos).reshape(-1, 3),
+                          np.concatenate(axis).reshape(-1, 3),
+                          np.concatenate([*start, [p]]).astype(np.int64),
+                          np.concatenate(nbr).astype(np.int64), off) if active else ()
+        if not self._coup:
+            return None
+        c_pos, c_axis, c_start, c_nbr, off = self._coup
+        return c_pos, c_axis, c_start, c_nbr, off[row] + tags
+
     def _check(self, r: Reader) -> None:
         r0 = self.readers[0]
         if r.cfg != r0.cfg or r.faults != r0.faults or r.antenna_ids != r0.antenna_ids \
@@ -853,6 +889,9 @@ class ReaderBatch:
         self._los = np.zeros((len(rs), T), complex)
         self._los_of: list[Visibility | None] = [None] * len(rs)
         self._legs = None
+        #: every row's coupling population stacked (`_couplers`), None: to be built, ():
+        #: no reader's channel couples
+        self._coup: tuple[np.ndarray, ...] | None = None
 
     def __len__(self) -> int:
         return len(self.readers)
@@ -862,6 +901,7 @@ class ReaderBatch:
         self._check(reader)
         self.readers[row] = reader
         self._scat = None
+        self._coup = None
         if self._legs is not None:
             self._legs.forget(row)
         T = int(reader.tag_ids.shape[0])
@@ -883,9 +923,10 @@ class ReaderBatch:
 
     def _group_key(self, r: Reader) -> int:
         """Readers of one key are evaluated in one channel call: one radio scene, or (mixed)
-        every reader whose channel's terms are all per link."""
+        every reader whose channel's terms are all per link (tag coupling included: each
+        link carries its own population, `_couplers`)."""
         ch = r.channel
-        if self.mixed and not ch.reflections and not ch.coupling.active:
+        if self.mixed and not ch.reflections:
             return 0
         return id(r.scene)
 
@@ -934,7 +975,7 @@ class ReaderBatch:
         plans = [(i, r, r._plan(r.mac.t_s, e)) for i, r, e in items]
         plans = [p for p in plans if p[2]]
         if plans:
-            _evaluate_fields(plans, poses, self._group_key, self._tag_legs)
+            _evaluate_fields(plans, poses, self._group_key, self._tag_legs, self._couplers)
         segs = [s for s in self._run_macs(items, poses) if s[2]]
         if not segs:
             for _, r, _ in items:
@@ -1024,7 +1065,7 @@ class ReaderBatch:
         if plans:
             _evaluate_fields([(int(rows[j]), rs[int(rows[j])], p)
                               for j, p in sorted(plans.items())], poses, self._group_key,
-                             self._tag_legs)
+                             self._tag_legs, self._couplers)
         # -- the MACs, in rounds (`_run_macs`, `_walk`)
         m0 = rs[0].mac
         s1, dual = m0.cfg.session == "S1", m0.cfg.target == "AB"
@@ -1316,7 +1357,8 @@ class ReaderBatch:
         freq = r0.plan_hz[ch_idx]
         h, h_los, _ = r0.channel.forward(
             a_pos, a_R, t_pos, t_axis, freq, vis_all, return_paths=True,
-            scatterers=self._row_scatterers(row), tag_legs=self._tag_legs(row, tags))
+            scatterers=self._row_scatterers(row), tag_legs=self._tag_legs(row, tags),
+            couplers=self._couplers(row, tags))
         rho = None
         if any(r.record_rho for r, _ in members):
             a_los = np.abs(h_los)
@@ -1403,13 +1445,15 @@ def _by_scene(r: Reader) -> int:
 
 def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple, bool]]]],
                      poses: BatchPosesFn, group_key: Callable[[Reader], int] = _by_scene,
-                     tag_legs: LegsFn | None = None) -> None:
+                     tag_legs: LegsFn | None = None, couplers: CouplersFn | None = None
+                     ) -> None:
     """Open paths and powered tags of the planned segments of (reader row, reader, plan),
     into each reader's `_fields[key]`: the antenna poses at the anchors of every live
     segment in one `poses` call, then per reader its caches (`Reader._field_jobs`), then all
     the powered sets due in one batched channel evaluation per key (`ReaderBatch.
     _group_key`: by radio scene unless the batch is mixed; `tag_legs`: the batch's kept
-    scatterer-to-tag legs, `ReaderBatch._tag_legs`)."""
+    scatterer-to-tag legs, `ReaderBatch._tag_legs`; `couplers`: its links' coupling
+    populations, `ReaderBatch._couplers`)."""
     rr: list[int] = []
     tt: list[float] = []
     cc: list[int] = []
@@ -1430,7 +1474,7 @@ def _evaluate_fields(items: list[tuple[int, Reader, list[tuple[int, float, tuple
     for i, r, plan in items:
         k = r._field_jobs(i, plan, pos_k, R_k, k, jobs, pending)
     if jobs:
-        for jb, p in zip(jobs, _power(jobs, group_key, tag_legs)):
+        for jb, p in zip(jobs, _power(jobs, group_key, tag_legs, couplers)):
             jb.job["powered"] = p
     for r, key, vis, pw in pending:
         r._fields[key] = (vis, pw["powered"] if isinstance(pw, dict) else pw)
@@ -1476,12 +1520,15 @@ def _scatterer_sets(readers: Sequence[Reader], counts: Sequence[int]
 
 
 def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene,
-           tag_legs: LegsFn | None = None) -> list[np.ndarray]:
+           tag_legs: LegsFn | None = None, couplers: CouplersFn | None = None
+           ) -> list[np.ndarray]:
     """Powered masks (n_tags,) from the coherent forward power, one per job (a reader, an
     antenna position (3,), R_world_antenna (3, 3), a time [s], the paths and candidate tags
     of its cache entry, the antenna column whose port's power and gain apply), the jobs of
     readers of one radio scene in one evaluation (each with its reader's scatterers, and
-    `tag_legs` the batch's kept legs of its jobs' (row, tag))."""
+    `tag_legs` the batch's kept legs of its jobs' (row, tag), `couplers` their coupling
+    populations; None: the first job's channel's, which must then serve every job of a
+    group)."""
     out = [np.zeros(jb.reader.tag_ids.shape[0], dtype=bool) for jb in jobs]
     groups: dict[int, list[int]] = {}
     for j, jb in enumerate(jobs):
@@ -1516,12 +1563,14 @@ def _power(jobs: list[_PowerJob], key: Callable[[Reader], int] = _by_scene,
         freq = np.array([float(jb.reader.plan_hz[jb.reader._channel_at(jb.t_s)]) for jb in js])
         const = np.array([jb.reader._fwd_db[jb.col] for jb in js])
         sens = np.array([jb.reader.cfg.tag.sensitivity_dbm for jb in js])
+        rows_rep = np.array([jb.row for jb in js], np.int64)[rep]
+        tags_rep = np.concatenate(cands)
         h = js[0].reader.channel.forward(
             np.array([jb.a_pos for jb in js])[rep], np.array([jb.a_R for jb in js])[rep],
             np.concatenate(tpos), np.concatenate(taxis), freq[rep], vis_all,
             scatterers=_scatterer_sets([jb.reader for jb in js], K.tolist()),
-            tag_legs=None if tag_legs is None else tag_legs(
-                np.array([jb.row for jb in js], np.int64)[rep], np.concatenate(cands)),
+            tag_legs=None if tag_legs is None else tag_legs(rows_rep, tags_rep),
+            couplers=None if couplers is None else couplers(rows_rep, tags_rep),
         )
         p_tag = const[rep] + 20 * np.log10(np.maximum(np.abs(h), 1e-30))
         ok = p_tag >= sens[rep]

@@ -379,22 +379,41 @@ def layouts():
     from sim.envs.procgen import ProcgenEnv
 
     out = []
+    for k in (3, 4, 11):  # Procgen-v1's reader: no tag coupling, fixed port dwells
+        env = ProcgenEnv(time_budget_s=20.0, tag_coupling_radius_m=0.0, port_switch="dwell")
+        env.reset(seed=k)
+        out.append(env)
+    return out
+
+
+@pytest.fixture(scope="module")
+def coupled_layouts():
+    """The `layouts` with Procgen-v4's reader: tag-to-tag coupling within 1 m, the port
+    switched at round ends."""
+    from sim.envs.procgen import ProcgenEnv
+
+    out = []
     for k in (3, 4, 11):
-        env = ProcgenEnv(time_budget_s=20.0)
+        env = ProcgenEnv(time_budget_s=20.0, tag_coupling_radius_m=1.0,
+                         port_switch="round_end")
         env.reset(seed=k)
         out.append(env)
     return out
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("worlds", ["layouts", "coupled_layouts"])
 @pytest.mark.parametrize("stack", [False, True], ids=["own-macs", "stacked-macs"])
-def test_mixed_reader_batch_gives_each_world_its_own_reads(layouts, stack):
+def test_mixed_reader_batch_gives_each_world_its_own_reads(request, worlds, stack):
     """Readers of different worlds (procedural layouts: their own tags, walls and clutter,
-    different tag counts) in one mixed batch (one channel call for all their reads, their
-    MAC states in one stack of rows sized for the most tags) report exactly what each
-    reports alone; a reader of a world with more tags moved into a row regrows the stack
-    and every reader goes on as it would have."""
-    envs = layouts
+    different tag counts; with tag coupling, each its own tags' neighbours) in one mixed
+    batch (one channel call for all their reads, their MAC states in one stack of rows
+    sized for the most tags) report exactly what each reports alone; a reader of a world
+    with more tags moved into a row regrows the stack and every reader goes on as it would
+    have."""
+    envs = request.getfixturevalue(worlds)
+    if worlds == "coupled_layouts":
+        assert envs[0].reader_cfg.channel.tag_coupling_radius_m == 1.0
     n_tags = [len(e.core.scene.tag_ids) for e in envs]
     assert len(set(n_tags)) == 3
     small = int(np.argmin(n_tags[:2]))
@@ -416,6 +435,7 @@ def test_mixed_reader_batch_gives_each_world_its_own_reads(layouts, stack):
     batch = ReaderBatch([reader(envs[0], 30), reader(envs[1], 31)], stack_macs=stack,
                         mixed=True)
     assert batch.readers[0].channel.scatterer_pos_m.shape[0] > 0
+    assert batch.readers[0].channel.coupling.active == (worlds == "coupled_layouts")
     with pytest.raises(ReaderError, match="unless mixed"):
         ReaderBatch([reader(envs[0], 1), reader(envs[1], 2)])
     which = [0, 1]  # the poses function of each row

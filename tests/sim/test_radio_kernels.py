@@ -1,5 +1,5 @@
 """The compiled MAC walk (numba) gives the Python walk's reads, bit for bit; the compiled channel
-terms (line of sight, diffuse clutter) give the numpy terms within rounding."""
+terms (line of sight, diffuse clutter, tag coupling) give the numpy terms within rounding."""
 
 import numpy as np
 import pytest
@@ -221,6 +221,62 @@ def test_compiled_line_of_sight_term_equals_numpy(astig):
                        Visibility(los_T[:2], vis.row, vis.face, vis.leg_T))
     assert np.all(h[False][:20] == 0) and np.all(np.abs(h[False][20:]) > 0)
     np.testing.assert_allclose(h[True], h[False], rtol=1e-12, atol=1e-20)
+
+
+def test_compiled_coupling_term_equals_numpy_and_each_population_alone():
+    """The tag-to-tag coupling term compiled equals the numpy term, and links of two tag
+    populations in one call with their populations stacked (`CouplerSets`) get what each
+    population's own channel gives them; a link whose tag is in no population gets no
+    coupling, and a pair closer than λ/2π keeps the floored distance."""
+    from sim.radio.channel import Channel, Visibility
+    from sim.radio.scene import from_model
+
+    world, _, _ = lab_scene(np.random.default_rng(0), n_tags=5)
+    scene = from_model(world.model, world.data)
+    rng = np.random.default_rng(8)
+    pops = []
+    for m in (30, 20):
+        pos = rng.uniform([2, 2, 0.2], [3, 2.6, 1.8], (m, 3))
+        ax = rng.normal(size=(m, 3))
+        pops.append((pos, ax / np.linalg.norm(ax, axis=1, keepdims=True)))
+    pos1 = pops[1][0]
+    pos1[1] = pos1[0] + [0.01, 0.0, 0.0]   # 1 cm apart: under the λ/2π floor
+    n = 200
+    a_pos, R, _, _, lam = _links(rng, n)
+    which = rng.integers(0, 2, n)
+    tag = np.array([rng.integers(0, pops[w][0].shape[0]) for w in which])
+    tag[:2] = [0, 1]
+    which[:2] = 1
+    t_pos = np.array([pops[w][0][k] for w, k in zip(which, tag)])
+    t_axis = np.array([pops[w][1][k] for w, k in zip(which, tag)])
+    t_pos[-1] += 0.5   # no tag of either population
+    freq = 299792458.0 / lam
+    vis = Visibility(np.exp(1j * rng.uniform(-np.pi, np.pi, n)), np.zeros(0, int),
+                     np.zeros(0, int), np.zeros(0, complex))
+    kw = dict(axial_ratio_db=2.0, coupling_radius_m=0.4)
+    own = {c: [Channel(scene, compiled=c, coupler_pos_m=p, coupler_axis=a, **kw)
+               for p, a in pops] for c in (False, True)}
+    plain = Channel(scene, axial_ratio_db=2.0).forward(a_pos, R, t_pos, t_axis, freq, vis)
+    tabs = [ch.coupling.table() for ch in own[False]]
+    m0, p0 = tabs[0][0].shape[0], tabs[0][3].shape[0]
+    g = np.where(which == 0, tag, tag + m0)
+    g[-1] = -1
+    sets = (np.concatenate([tabs[0][0], tabs[1][0]]), np.concatenate([tabs[0][1], tabs[1][1]]),
+            np.concatenate([tabs[0][2][:-1], tabs[1][2] + p0]),
+            np.concatenate([tabs[0][3], tabs[1][3] + m0]), g)
+    h = {c: own[c][0].forward(a_pos, R, t_pos, t_axis, freq, vis, couplers=sets)
+         for c in (False, True)}
+    np.testing.assert_allclose(h[True], h[False], rtol=1e-12, atol=1e-20)
+    for w in (0, 1):
+        k = np.flatnonzero((which == w) & (np.arange(n) < n - 1))
+        for c in (False, True):
+            alone = own[c][w].forward(a_pos[k], R[k], t_pos[k], t_axis[k], freq[k],
+                                      Visibility(vis.los_T[k], vis.row, vis.face, vis.leg_T))
+            np.testing.assert_allclose(h[c][k], alone, rtol=1e-12, atol=1e-20)
+    coupled = np.abs(h[False] - plain)
+    assert coupled[-1] == 0 and np.mean(coupled[:-1] > 0) > 0.9
+    # the 1 cm pair: each sees the other at the floored distance, a bounded field
+    assert np.all(np.abs(h[False][:2] - plain[:2]) < 5 * np.abs(plain[:2]))
 
 
 @pytest.mark.parametrize("ar_db", [0.0, 80.0])
