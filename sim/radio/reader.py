@@ -801,6 +801,10 @@ class ReaderBatch:
     #: the kept scatterer-to-tag legs of the rows' tags (`_tag_legs`), None: to be built
     _legs: TagLegTable | None
 
+    #: every row's coupling population stacked (`_couplers`), None: to be built, (): no
+    #: reader's channel couples
+    _coup: tuple[np.ndarray, ...] | None
+
     def _n_tags(self) -> int:
         return max(int(r.tag_ids.shape[0]) for r in self.readers)
 
@@ -859,7 +863,7 @@ class ReaderBatch:
         if not self._coup:
             return None
         c_pos, c_axis, c_start, c_nbr, off = self._coup
-        return c_pos, c_axis, c_start, c_nbr, off[row] + tags
+        return c_pos, c_axis, c_start, c_nbr, off[np.asarray(row, np.int64)] + tags
 
     def _check(self, r: Reader) -> None:
         r0 = self.readers[0]
@@ -889,9 +893,7 @@ class ReaderBatch:
         self._los = np.zeros((len(rs), T), complex)
         self._los_of: list[Visibility | None] = [None] * len(rs)
         self._legs = None
-        #: every row's coupling population stacked (`_couplers`), None: to be built, ():
-        #: no reader's channel couples
-        self._coup: tuple[np.ndarray, ...] | None = None
+        self._coup = None
 
     def __len__(self) -> int:
         return len(self.readers)
