@@ -2,7 +2,7 @@
 in the same run.
 
     python benchmarks/env_speed.py [--sim-s S] [--vector N] [--vector-sim-s S] [--no-full]
-                                   [--ant-steps N] [--repeat N] [--legacy] [--procgen]
+                                   [--ant-steps N] [--repeat N] [--legacy] [--procgen] [--v4]
 
 One core (BLAS/OpenMP threads pinned to 1 before numpy loads). Ant-v5 takes random actions
 and resets on termination; it is timed again right before every case (interleaved), and each
@@ -19,6 +19,8 @@ Ant-v5's control period (`decision_period_s` = Ant-v5's `env.unwrapped.dt`, meas
 - single env, full fidelity (MuJoCo physics + KISS-ICP lidar odometry), Lab.
 - `--procgen`: the same single and vector cases on `relock/Procgen-v1` (seeds pick the
   layouts: the vector env's robots each drive their own layout).
+- `--v4`: the v4 ids instead (`relock/Lab-v4`, `Warehouse-v4`, `Procgen-v4`: the reader
+  switching port at round ends and tag-to-tag coupling, the envs policies are trained on).
 Reported: steps/s (wall) and the ratio to Ant-v5's single-env steps/s, wall and CPU (process
 time, steadier on a shared machine), and the CPU ratio with the estimator's basin check
 (`relock.basin.basin_check`, timed by a wrapper: the episodes are unchanged) left out.
@@ -36,7 +38,7 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import time  # noqa: E402
 
-from sim.envs import LAB_ID, PROCGEN_ID, WAREHOUSE_ID  # noqa: E402
+from sim.envs import LAB_ID, LAB_V4_ID, PROCGEN_ID, PROCGEN_V4_ID, WAREHOUSE_ID, WAREHOUSE_V4_ID  # noqa: E402
 
 
 class Rate:
@@ -188,6 +190,8 @@ def main() -> int:
                     help="time every case this many times and keep the fastest (noisy machines)")
     ap.add_argument("--procgen", action="store_true",
                     help="also the single and vector cases on relock/Procgen-v1")
+    ap.add_argument("--v4", action="store_true",
+                    help="the v4 envs (round-end port switching, tag coupling)")
     ap.add_argument("--only", choices=("single", "vector", "full"), default=None,
                     help="run only these cases")
     a = ap.parse_args()
@@ -209,7 +213,9 @@ def main() -> int:
             cases.append((f"{env_id} {label}",
                           lambda e=env_id, o=opts: relock_steps_per_s(e, a.sim_s, a.steps, **o),
                           None))
-    ids = (LAB_ID, WAREHOUSE_ID, PROCGEN_ID) if a.procgen else (LAB_ID, WAREHOUSE_ID)
+    lab, wh, pg = (LAB_V4_ID, WAREHOUSE_V4_ID, PROCGEN_V4_ID) if a.v4 else (
+        LAB_ID, WAREHOUSE_ID, PROCGEN_ID)
+    ids = (lab, wh, pg) if a.procgen else (lab, wh)
     for env_id in ids if a.only in (None, "single") else ():
         cases.append((f"{env_id} single, fast {at}",
                       lambda e=env_id: relock_steps_per_s(e, a.sim_s, a.steps, **eq), "fast"))
@@ -218,8 +224,8 @@ def main() -> int:
                       lambda e=env_id: vector_steps_per_s(e, a.vector, a.vector_sim_s, **eq),
                       "vector"))
     if not a.no_full and a.only in (None, "full"):
-        cases.append((f"{LAB_ID} single, full {at}",
-                      lambda: relock_steps_per_s(LAB_ID, a.sim_s, a.steps, **full, **eq),
+        cases.append((f"{lab} single, full {at}",
+                      lambda: relock_steps_per_s(lab, a.sim_s, a.steps, **full, **eq),
                       "full"))
     met = []
     print(f"{'case':<48} {'steps/s':>9} {'Ant-v5/s':>9} {'wall':>7} {'CPU':>7} "

@@ -15,7 +15,12 @@ per CPU second, the 1-min load before and after, and each case's ratio to the fi
 - ``after``: ``r1`` with 16 robots in 2 worker processes (`--procs 2`, one per core);
 - ``v2``: round 3's training (``--env procgen-v2 --n-envs 16 --procs 2 --repeat 3 --n-steps
   32``); ``v2-loops``: the same with every new layout's scene built by the per-item loops
-  (``RELOCK_SCENE_BUILD=reference``, `scenarios.reference_build`; the same episodes).
+  (``RELOCK_SCENE_BUILD=reference``, `scenarios.reference_build`; the same episodes);
+- ``lanes``: the shipped lane model's training on ``procgen-v4`` (16 robots, one process,
+  a lane held for 12 env steps of 1 s); ``lanes-0.05``: eased lanes at 0.05 s decisions,
+  64 robots in 2 worker processes.
+
+Another tree's code with this script: ``PYTHONPATH=<tree> python benchmarks/ppo_speed.py``.
 
 A decision is one action of one robot. On a machine shared with other work only the CPU
 figures compare across runs; wall-clock rates depend on the cores the others leave free.
@@ -41,6 +46,16 @@ CASES: dict[str, dict[str, Any]] = {
               "ppo_kw": {"n_steps": 128, "batch_size": 256}},
     "v2": _V2,
     "v2-loops": {**_V2, "environ": {"RELOCK_SCENE_BUILD": "reference"}},
+    # the shipped lane model's training (docs/policies.md, "Lane actions"), one process
+    "lanes": {"env": "procgen-v4", "n_envs": 16, "repeat": 12,
+              "primitives": ("hold", "face0.15", "face0.40", "face0.80"),
+              "ppo_kw": {"n_steps": 32}, "layout_seeds": (1_000_000, 2_000_000)},
+    # eased lanes at Ant-v5's control period ("Decisions every 0.05 s"), both cores
+    "lanes-0.05": {"env": "procgen-v4", "n_envs": 64, "repeat": 1, "n_procs": 2,
+                   "decision_period_s": 0.05,
+                   "primitives": ("hold", "to0.15", "to0.40", "to0.80"),
+                   "ppo_kw": {"n_steps": 128, "batch_size": 512, "gae_lambda": 0.99},
+                   "layout_seeds": (1_000_000, 2_000_000)},
 }
 
 

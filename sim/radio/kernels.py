@@ -208,6 +208,94 @@ def gen2_run_rows(rows: np.ndarray, flag: np.ndarray, flag_set: np.ndarray,
 
 
 @jit
+def gen2_ports_rows(rows: np.ndarray, flag: np.ndarray, flag_set: np.ndarray,
+                    ahead: np.ndarray, passed: np.ndarray, pw: np.ndarray, u: np.ndarray,
+                    out_tags: np.ndarray, out_times: np.ndarray, out_port: np.ndarray,
+                    slots: np.ndarray, si: np.ndarray, sf: np.ndarray, pf: np.ndarray,
+                    s1: bool, s0: bool, dual: bool, interval: np.ndarray, upd_s: float,
+                    end_by_s: np.ndarray, port_k: np.ndarray, seg_port: np.ndarray,
+                    port_tb: np.ndarray, port_qfp: np.ndarray, pw_ports: np.ndarray,
+                    pw_n: np.ndarray, counts: np.ndarray, todo: np.ndarray,
+                    status: np.ndarray) -> None:
+    """A reader that switches antenna port whenever its MAC ends a round
+    (``sim.radio.reader.Reader``, ``port_switch`` "round_end", no dead antennas, S0 or S1):
+    the inventories in rows rows (K,) of a ``sim.radio.gen2.MacRows`` (``gen2_run_rows``'
+    arrays) walked round after round, each on the port in use, through the rest of the
+    field-refresh interval interval[k] (of upd_s [s]) or to end_by_s[k] [s]; the k-th one's
+    reads into out_tags[k], out_times[k] and their port into out_port[k] (from si[r, 8] on).
+
+    At a round's end (``Reader._next_port``): the port's dual target and Qfp are kept in
+    port_tb[k, p], port_qfp[k, p], the next port of the P takes over with its own, the carrier
+    goes off (the round ends, S0 flags fall back to A); then, if the round powered no tag
+    and no port's field of the interval powers any, the clock skips to the interval's end,
+    else the next port's tags (pw_ports[k, p, :pw_n[k, p]], ascending) are powered
+    (``Reader._enter_segment``). port_k (K,) the port in use and seg_port (K,) the port whose
+    tags are powered, both in and out; counts (K, 3) += segments entered, tags powered in
+    them, port switches. Only the k in todo are walked; status[k]: 0 done (its end reached,
+    or the interval's end), else ``gen2_run``'s answer (top up and call again with it in
+    todo)."""
+    P = pw_n.shape[1]
+    for kk in range(todo.shape[0]):
+        k = todo[kk]
+        r = rows[k]
+        st = 0
+        stop = (interval[k] + 1) * upd_s
+        e = end_by_s[k]
+        while True:
+            t = sf[r, 0]
+            if not t < e or math.floor(t / upd_s + 1e-12) != interval[k]:
+                break
+            n0 = si[r, 8]
+            st = gen2_run(flag[r], flag_set[r], ahead[r], passed[r], pw[r, :si[r, 9]],
+                          u[r, :si[r, 10]], out_tags[k], out_times[k], slots[r], si[r],
+                          sf[r], pf, s1, dual, stop, e)
+            for j in range(n0, si[r, 8]):
+                out_port[k, j] = seg_port[k]
+            if st != 0:
+                break
+            if si[r, 1] == 0:                        # the round is over: the next port
+                was = si[r, 9]
+                if P > 1:
+                    p = port_k[k]
+                    port_tb[k, p] = si[r, 7]
+                    port_qfp[k, p] = sf[r, 1]
+                    p = (p + 1) % P
+                    port_k[k] = p
+                    si[r, 7] = port_tb[k, p]
+                    sf[r, 1] = port_qfp[k, p]
+                    counts[k, 2] += 1
+                    si[r, 0] = 0                         # the carrier off: the round ends
+                    si[r, 1] = 0
+                    si[r, 3] = 0
+                    si[r, 4] = 0
+                    if s0:
+                        flag[r, :] = False
+                skip = was == 0
+                if skip:
+                    for q in range(P):
+                        if pw_n[k, q] > 0:
+                            skip = False
+                if skip:                                 # nothing to read until the fields change
+                    sf[r, 0] = (math.floor(sf[r, 0] / upd_s + 1e-12) + 1) * upd_s
+                elif P > 1 and sf[r, 0] < e \
+                        and math.floor(sf[r, 0] / upd_s + 1e-12) == interval[k]:
+                    # (else the caller enters the segment its next walk starts in)
+                    p = port_k[k]
+                    n = pw_n[k, p]
+                    for j in range(n):
+                        pw[r, j] = pw_ports[k, p, j]
+                    si[r, 9] = n
+                    seg_port[k] = p
+                    counts[k, 0] += 1
+                    counts[k, 1] += n
+                continue
+            t = sf[r, 0]
+            if t < stop and t < e:                       # the next slot would end after the end
+                break
+        status[k] = st
+
+
+@jit
 def csr_gather(order: np.ndarray, first: np.ndarray, n_of: np.ndarray, tg: np.ndarray,
                base: int) -> tuple[np.ndarray, np.ndarray]:
     """The reflection paths of reads of tags tg (R,): (read row (P,) = base + the read's

@@ -978,7 +978,8 @@ class ReaderBatch:
         plans = [p for p in plans if p[2]]
         if plans:
             _evaluate_fields(plans, poses, self._group_key, self._tag_legs, self._couplers)
-        segs = [s for s in self._run_macs(items, poses) if s[2]]
+        run = self._run_ports if self._ports_ok(items) else self._run_macs
+        segs = [s for s in run(items, poses) if s[2]]
         if not segs:
             for _, r, _ in items:
                 if r.record_rho:
@@ -1225,6 +1226,130 @@ class ReaderBatch:
             r._drop_passed_fields()
         return [(i, r, segs[i]) for i, r, _ in items]
 
+    def _ports_ok(self, items: list[tuple[int, Reader, float]]) -> bool:
+        """Whether `_run_ports` serves these (row, reader, end): readers that switch port at
+        round ends, compiled and stacked in `macs` (each in its own row), with no dead
+        antennas, in session S0 or S1 (S2 and S3 keep each tag's power history: the
+        per-reader path)."""
+        macs = self.macs
+        if macs is None or not self.fast:
+            return False
+        for i, r, _ in items:
+            m = r.mac
+            if not (r.round_switch and m.rows is not None and m.rows[0] is macs
+                    and m.rows[1] == i and not r.faults.dead_antennas
+                    and m.cfg.session in ("S0", "S1")):
+                return False
+        return True
+
+    def _run_ports(self, items: list[tuple[int, Reader, float]], poses: BatchPosesFn
+                   ) -> list[tuple[int, Reader, list[_Segment]]]:
+        """`_run_macs` of readers that switch port at round ends (`_ports_ok`), one field-
+        refresh interval at a time: each reader enters the segment of its clock, then every
+        one walks its rounds, port after port, to the interval's end or its end time in one
+        compiled call (`sim.radio.kernels.gen2_ports_rows`: the rounds, port switches and
+        segment entries of the per-reader loop). A reader whose ports' fields of the
+        interval are not all evaluated goes on by `_run_macs`."""
+        from sim.radio.kernels import NEED_UNIFORMS, gen2_ports_rows
+
+        macs = self.macs
+        assert macs is not None
+        r0 = items[0][1]
+        cfg, m0 = r0.cfg, r0.mac
+        upd = cfg.channel.visibility_update_s
+        n_ports = len(r0.port_ids)
+        s1, s0, dual = m0.cfg.session == "S1", m0.cfg.session == "S0", m0.cfg.target == "AB"
+        segs: dict[int, list[_Segment]] = {i: [] for i, _, _ in items}
+        rest: list[tuple[int, Reader, float]] = []
+        live = [(i, r, e) for i, r, e in items if r.mac.t_s < e]
+        while live:
+            go: list[tuple[int, Reader, float, int, list[tuple[Visibility, np.ndarray]]]] = []
+            for i, r, e in live:
+                t = r.mac.t_s
+                _, col, anchor, dead, _, _, key = r._segment_at(t)
+                if key != r._seg_key:
+                    r._enter_segment(i, key, col, anchor, dead, poses)
+                got = [r._fields.get((p, key[1], False)) for p in range(n_ports)]
+                fields = [f for f in got if f is not None]
+                if len(fields) < n_ports:
+                    rest.append((i, r, e))
+                else:
+                    go.append((i, r, e, math.floor(t / upd + 1e-12), fields))
+            if not go:
+                break
+            K = len(go)
+            rows = np.array([g[0] for g in go], np.int64)
+            ends = np.array([g[2] for g in go])
+            interval = np.array([g[3] for g in go], np.int64)
+            port_k = np.array([g[1]._port_k for g in go], np.int64)
+            seg_port = np.array([_key_of(g[1])[0] for g in go], np.int64)
+            port_tb = np.array([[int(s[0]) for s in g[1]._port_state] for g in go], np.int64)
+            port_qfp = np.array([[float(s[1]) for s in g[1]._port_state] for g in go])
+            pw_ports = np.zeros((K, n_ports, macs.n_tags), np.int64)
+            pw_n = np.zeros((K, n_ports), np.int64)
+            for q, g in enumerate(go):
+                for p, f in enumerate(g[4]):
+                    idx = np.flatnonzero(f[1])
+                    pw_ports[q, p, :idx.size] = idx
+                    pw_n[q, p] = idx.size
+            counts = np.zeros((K, 3), np.int64)
+            status = np.zeros(K, np.int64)
+            cap = 64 + int(max(float(((interval + 1) * upd - macs.sf[rows, 0]).max()), 0.0)
+                           * 2000.0)
+            tags = np.empty((K, cap), np.int64)
+            times = np.empty((K, cap))
+            port_of = np.empty((K, cap), np.int64)
+            macs.si[rows, 8] = 0
+            todo = np.arange(K)
+            while todo.size:
+                gen2_ports_rows(rows, macs.flag, macs.flag_set, macs.ahead, macs.passed,
+                                macs.pw, macs.u, tags, times, port_of, macs.slots, macs.si,
+                                macs.sf, m0._pf, s1, s0, dual, interval, upd, ends, port_k,
+                                seg_port, port_tb, port_qfp, pw_ports, pw_n, counts, todo,
+                                status)
+                todo = np.flatnonzero(status)
+                for q in todo.tolist():  # a stretch of stream, or room for the reads
+                    if status[q] == NEED_UNIFORMS:
+                        go[q][1].mac._refill_compiled()
+                if (status[todo] != NEED_UNIFORMS).any():
+                    cap *= 2
+                    tags = np.concatenate([tags, np.empty_like(tags)], axis=1)
+                    times = np.concatenate([times, np.empty_like(times)], axis=1)
+                    port_of = np.concatenate([port_of, np.empty_like(port_of)], axis=1)
+                status[:] = 0
+            live = []
+            for q, (i, r, e, _, fields) in enumerate(go):
+                m = r.mac
+                n = int(macs.si[i, 8])
+                if n:
+                    pq = port_of[q, :n]
+                    cut = np.flatnonzero(np.diff(pq)) + 1
+                    for a, b in zip([0, *cut.tolist()], [*cut.tolist(), n]):
+                        p = int(pq[a])
+                        segs[i].append((int(r.port_cols[p]), fields[p][0],
+                                        tags[q, a:b].copy(), times[q, a:b].copy(), p))
+                r._port_k = int(port_k[q])
+                r._port_state = [(bool(port_tb[q, p]), float(port_qfp[q, p]))
+                                 for p in range(n_ports)]
+                r.n_segments += int(counts[q, 0])
+                r.n_powered_sum += int(counts[q, 1])
+                r.n_port_switches += int(counts[q, 2])
+                sk = _key_of(r)
+                if int(seg_port[q]) != sk[0]:
+                    key = (int(seg_port[q]), sk[1], False)
+                    r._seg_key = key
+                    r._seg_vis = fields[key[0]][0]
+                    m._powered = fields[key[0]][1].copy()
+                # on at the next interval, unless the next slot would end after the end
+                if m.t_s < e and math.floor(m.t_s / upd + 1e-12) != interval[q]:
+                    live.append((i, r, e))
+        if rest:
+            for i, _, more in self._run_macs(rest, poses):
+                segs[i].extend(more)
+        for _, r, _ in items:
+            r._drop_passed_fields()
+        return [(i, r, segs[i]) for i, r, _ in items]
+
     def _walk(self, todo: list[tuple[int, Reader, float, float, float, int, int]]
               ) -> list[tuple[np.ndarray, np.ndarray]]:
         """`Gen2Inventory.run(stop, end)` of each (row, reader, end, stop, ...) of todo:
@@ -1439,6 +1564,12 @@ class ReaderBatch:
         if cfg.rssi_step_db > 0:
             rssi = np.round(rssi / cfg.rssi_step_db) * cfg.rssi_step_db
         return ok, phase_q, rssi
+
+
+def _key_of(r: Reader) -> tuple[int, int, bool]:
+    """The key of the schedule segment r's MAC is in (entered)."""
+    assert r._seg_key is not None
+    return r._seg_key
 
 
 def _by_scene(r: Reader) -> int:

@@ -539,6 +539,66 @@ def test_reader_rows_in_arrays_equal_the_per_reader_path(monkeypatch):
                            stack_macs=True)._fast_ok()
 
 
+@pytest.mark.slow
+def test_round_end_port_rounds_compiled_equal_the_per_reader_loop(monkeypatch):
+    """Procgen-v4's readers (the port switched at each round's end, tag coupling) advanced
+    one field-refresh interval at a time in one compiled call per interval
+    (`ReaderBatch._run_ports`: rounds, port switches, segment entries) give exactly the reads
+    and the MAC and port state of the per-reader loop (`fast = False`), robot by robot, over
+    varied actions and autoresets onto new layouts, at 0.05 s and 1 s steps."""
+    import gymnasium as gym
+
+    from sim.envs import PROCGEN_V4_ID
+
+    served = [0]
+    real, real_advance = ReaderBatch._run_ports, ReaderBatch.advance
+    reads: dict[bool, list] = {True: [], False: []}
+
+    def run_ports(self, *a, **k):
+        served[0] += 1
+        return real(self, *a, **k)
+
+    def advance(self, *a, **k):
+        out = real_advance(self, *a, **k)
+        reads[self.fast].append(out)
+        return out
+
+    monkeypatch.setattr(ReaderBatch, "_run_ports", run_ports)
+    monkeypatch.setattr(ReaderBatch, "advance", advance)
+    total = 0
+    for dt, steps in ((0.05, 160), (1.0, 14)):
+        kw = dict(time_budget_s=6.0, decision_period_s=dt, max_speed_mps=0.4,
+                  max_turn_rad_s=1.0, layout_seeds=(1000, 1006))
+        n = 3
+        envs = [gym.make_vec(PROCGEN_V4_ID, num_envs=n, vectorization_mode="vector_entry_point",
+                             **kw).unwrapped for _ in range(2)]
+        logs: list[list] = [[], []]
+        for env in envs:
+            env.reset(seed=2)
+        rng = np.random.default_rng(4)
+        ends = 0
+        for _ in range(steps):
+            act = np.column_stack([rng.uniform(0.0, 1.0, n), rng.uniform(-1.0, 1.0, n)])
+            for k, env in enumerate(envs):
+                batch = env.core.reader_batch()
+                batch.fast = k == 0
+                out = env.step(act)
+                logs[k].append([(r.mac.t_s, r.mac.qfp, r.mac.target_b, r._port_k,
+                                 r.n_segments, r.n_powered_sum, r.n_port_switches,
+                                 r.mac.slots.tolist()) for r in batch.readers])
+            ends += int((out[2] | out[3]).sum())
+            a, b = envs[0].core.reader_batch(), envs[1].core.reader_batch()
+            for ra, rb in zip(a.readers, b.readers):
+                assert np.array_equal(ra.mac.flag_b, rb.mac.flag_b)
+        assert logs[0] == logs[1] and ends >= n
+    assert len(reads[True]) == len(reads[False]) > 100 and served[0] > 100
+    for a, b in zip(reads[True], reads[False]):
+        total += len(a)
+        for f in BATCH_FIELDS:
+            assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    assert total > 1000
+
+
 def test_buffered_draws_are_the_generators_own_values():
     """A reader's four draw streams taken together from one buffer (`_Streams`) give each
     generator's values as calling it at every take would, across buffer refills."""
