@@ -1285,13 +1285,13 @@ class ReaderBatch:
             seg_port = np.array([_key_of(g[1])[0] for g in go], np.int64)
             port_tb = np.array([[int(s[0]) for s in g[1]._port_state] for g in go], np.int64)
             port_qfp = np.array([[float(s[1]) for s in g[1]._port_state] for g in go])
-            pw_ports = np.zeros((K, n_ports, macs.n_tags), np.int64)
-            pw_n = np.zeros((K, n_ports), np.int64)
+            # each (reader, port)'s powered tags ascending, first: a stable sort of the masks
+            mask = np.zeros((K, n_ports, macs.n_tags), bool)
             for q, g in enumerate(go):
                 for p, f in enumerate(g[4]):
-                    idx = np.flatnonzero(f[1])
-                    pw_ports[q, p, :idx.size] = idx
-                    pw_n[q, p] = idx.size
+                    mask[q, p, :f[1].shape[0]] = f[1]
+            pw_ports = np.argsort(~mask, axis=2, kind="stable")
+            pw_n = np.count_nonzero(mask, axis=2)
             counts = np.zeros((K, 3), np.int64)
             status = np.zeros(K, np.int64)
             cap = 64 + int(max(float(((interval + 1) * upd - macs.sf[rows, 0]).max()), 0.0)
