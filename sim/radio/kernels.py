@@ -742,6 +742,23 @@ def diffuse_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
     return out
 
 
+@helper
+def _patch_field(R: np.ndarray, i: int, wy: float, kx: float, ky: float, kz: float
+                 ) -> tuple[float, float, float, float, float, float]:
+    """The patch's unit complex field toward unit (kx, ky, kz) of link i's antenna frame R[i]
+    (``sim.radio.antenna.patch_polarisation``: x + j·wy·y projected transverse to k, then
+    normalised): (real x, y, z, imaginary x, y, z)."""
+    pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
+    pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
+    pkr = pr0 * kx + pr1 * ky + pr2 * kz
+    pki = pi0 * kx + pi1 * ky + pi2 * kz
+    er0, er1, er2 = pr0 - pkr * kx, pr1 - pkr * ky, pr2 - pkr * kz
+    ei0, ei1, ei2 = pi0 - pki * kx, pi1 - pki * ky, pi2 - pki * kz
+    nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
+                        + er2 * er2 + ei2 * ei2), 1e-12)
+    return er0 / nrm, er1 / nrm, er2 / nrm, ei0 / nrm, ei1 / nrm, ei2 / nrm
+
+
 @jit
 def los_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.ndarray,
               lam: np.ndarray, los_T: np.ndarray, prm: np.ndarray, astig_m: float
@@ -769,14 +786,7 @@ def los_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.nd
         kx, ky, kz = vx / n, vy / n, vz / n
         c = min(max(kx * R[i, 0, 2] + ky * R[i, 1, 2] + kz * R[i, 2, 2], 0.0), 1.0)
         g = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
-        pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
-        pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
-        pkr = pr0 * kx + pr1 * ky + pr2 * kz
-        pki = pi0 * kx + pi1 * ky + pi2 * kz
-        er0, er1, er2 = pr0 - pkr * kx, pr1 - pkr * ky, pr2 - pkr * kz
-        ei0, ei1, ei2 = pi0 - pki * kx, pi1 - pki * ky, pi2 - pki * kz
-        nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
-                            + er2 * er2 + ei2 * ei2), 1e-12)
+        er0, er1, er2, ei0, ei1, ei2 = _patch_field(R, i, wy, kx, ky, kz)
         ux, uy, uz = t_axis[i, 0], t_axis[i, 1], t_axis[i, 2]
         cos_t = ux * kx + uy * ky + uz * kz
         sin2 = max(1.0 - cos_t ** 2, 1e-12)
@@ -784,8 +794,8 @@ def los_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: np.nd
         vtx = (ux - cos_t * kx) * amp_t
         vty = (uy - cos_t * ky) * amp_t
         vtz = (uz - cos_t * kz) * amp_t
-        cr = vtx * (er0 / nrm) + vty * (er1 / nrm) + vtz * (er2 / nrm)
-        ci = vtx * (ei0 / nrm) + vty * (ei1 / nrm) + vtz * (ei2 / nrm)
+        cr = vtx * er0 + vty * er1 + vtz * er2
+        ci = vtx * ei0 + vty * ei1 + vtz * ei2
         path = d
         if astig_m != 0.0:  # sin²θ·cos 2φ = (k·x)² − (k·y)² in the antenna frame
             cx = kx * R[i, 0, 0] + ky * R[i, 1, 0] + kz * R[i, 2, 0]
@@ -830,8 +840,6 @@ def coupled_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
             continue
         lm = lam[i]
         d_floor = min_d_frac * lm
-        pr0, pr1, pr2 = R[i, 0, 0], R[i, 1, 0], R[i, 2, 0]
-        pi0, pi1, pi2 = wy * R[i, 0, 1], wy * R[i, 1, 1], wy * R[i, 2, 1]
         b0, b1, b2 = R[i, 0, 2], R[i, 1, 2], R[i, 2, 2]
         ax, ay, az = a_pos[i, 0], a_pos[i, 1], a_pos[i, 2]
         tx, ty, tz = t_pos[i, 0], t_pos[i, 1], t_pos[i, 2]
@@ -852,12 +860,7 @@ def coupled_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
             d2 = max(d2, d_floor)
             c = min(max(k1x * b0 + k1y * b1 + k1z * b2, 0.0), 1.0)
             gain = g0 * (max(c ** q, back) if c > 0.0 else back)   # 0^q = 0 (q > 0)
-            pkr = pr0 * k1x + pr1 * k1y + pr2 * k1z
-            pki = pi0 * k1x + pi1 * k1y + pi2 * k1z
-            er0, er1, er2 = pr0 - pkr * k1x, pr1 - pkr * k1y, pr2 - pkr * k1z
-            ei0, ei1, ei2 = pi0 - pki * k1x, pi1 - pki * k1y, pi2 - pki * k1z
-            nrm = max(math.sqrt(er0 * er0 + ei0 * ei0 + er1 * er1 + ei1 * ei1
-                                + er2 * er2 + ei2 * ei2), 1e-12)
+            er0, er1, er2, ei0, ei1, ei2 = _patch_field(R, i, wy, k1x, k1y, k1z)
             qx, qy, qz = c_axis[j, 0], c_axis[j, 1], c_axis[j, 2]
             ct = qx * k1x + qy * k1y + qz * k1z      # the neighbour seen from the antenna
             a1 = tag_amp * math.cos(half_pi * ct) / max(1.0 - ct ** 2, 1e-12)
@@ -868,8 +871,8 @@ def coupled_terms(a_pos: np.ndarray, R: np.ndarray, t_pos: np.ndarray, t_axis: n
             ct = ux * k2x + uy * k2y + uz * k2z      # the link's tag seen from the neighbour
             at = tag_amp * math.cos(half_pi * ct) / max(1.0 - ct ** 2, 1e-12)
             tvx, tvy, tvz = (ux - ct * k2x) * at, (uy - ct * k2y) * at, (uz - ct * k2z) * at
-            cr = v1x * (er0 / nrm) + v1y * (er1 / nrm) + v1z * (er2 / nrm)
-            ci = v1x * (ei0 / nrm) + v1y * (ei1 / nrm) + v1z * (ei2 / nrm)
+            cr = v1x * er0 + v1y * er1 + v1z * er2
+            ci = v1x * ei0 + v1y * ei1 + v1z * ei2
             tt = tvx * v2x + tvy * v2y + tvz * v2z
             s = math.sqrt(gain) * tt * lm * lm / (four_pi_sq * d1 * d2)
             ar, ai = s * cr, s * ci
